@@ -1,0 +1,255 @@
+"""The nonlinear 3D orbital gyrocompass in CasADi, built once and frozen.
+
+This module is the only place that creates CasADi symbols for the closed loop.
+Everything numeric (simulator, linearisation, estimation) consumes the frozen
+:class:`GyrocompassModel` and its ``casadi.Function`` objects.
+
+Physics (equation numbers of the source paper, see ``docs/physics.md``):
+
+* true attitude: quaternion of the body relative to the orbital frame, with
+  ``C' = -[w_rel x] C`` and ``w_rel = w_body - C (0, 0, -w0)`` (no small angles);
+* Earth horizon sensor, eq. (10): the sensor frame is the body turned by the
+  mounting error ``rho``; it reads roll and pitch of the true local vertical in its
+  axes (``theta_h = asin(v_x)``, ``gamma_h = atan2(-v_z, v_y)``) plus its biases
+  ``e_gamma``, ``e_theta`` and noise;
+* rate gyros, eq. (11): ``(p, q, r) = (I + S)(I - [delta x]) w + D + noise``;
+* on-board gyrocompass, eq. (9): correction signals
+  ``eps = gamma_h - d_gamma``, ``mu = theta_h - d_theta``,
+  ``lam = eps cos(psi_p) + mu sin(psi_p)``, correction vector
+  ``c = (k1 eps, -k2 lam, k3 mu)``, program-frame rate
+  ``w_p = R_y(psi_p) (0, 0, -w0_hat) + (0, psi_p', 0)`` and
+  ``Delta' = Delta x w_p + c + (p, q, r) - w_p``;
+* stabilisation: "ideal" (Delta = 0, the body turns so that the corrected gyro
+  reading equals ``w_p - c``) or "finite" (a first-order rate loop of time constant
+  ``tau`` and an attitude gain on Delta, so Delta is a real state).
+
+Calibration corrections estimated by the four-position method are subtracted
+from the readings on board: ``gamma_h - c_roll``, ``theta_h - c_pitch``,
+``(p, q, r) - D_hat``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from functools import cache
+
+import casadi as ca
+
+from calibopt.model import frames
+
+#: Parameters of the simulator, in order (SI units: rad, rad/s, 1/s, dimensionless).
+PARAM_NAMES: tuple[str, ...] = (
+    "ehs_mount_x_rad",  # rho_x, eq. (10)
+    "ehs_mount_y_rad",  # rho_y (does not enter the reading)
+    "ehs_mount_z_rad",  # rho_z
+    "ehs_bias_roll_rad",  # e_gamma
+    "ehs_bias_pitch_rad",  # e_theta
+    "gyro_misalignment_x_rad",  # delta_x, eq. (11)
+    "gyro_misalignment_y_rad",
+    "gyro_misalignment_z_rad",
+    "gyro_drift_x_rad_s",  # D_x
+    "gyro_drift_y_rad_s",
+    "gyro_drift_z_rad_s",
+    "gyro_scale_factor_x",  # S_x (dimensionless, default 0)
+    "gyro_scale_factor_y",
+    "gyro_scale_factor_z",
+    "k1_1_s",  # gyrocompass gains, eq. (9)
+    "k2_1_s",
+    "k3_1_s",
+    "w0_rad_s",  # true orbital rate
+    "w0_onboard_rad_s",  # on-board computed orbital rate
+    "corr_ehs_roll_rad",  # calibration corrections subtracted on board
+    "corr_ehs_pitch_rad",
+    "corr_gyro_drift_x_rad_s",
+    "corr_gyro_drift_y_rad_s",
+    "corr_gyro_drift_z_rad_s",
+    "stab_gain_1_s",  # finite stabilisation: attitude gain on Delta
+    "stab_inv_tau_1_s",  # finite stabilisation: 1 / rate-loop time constant
+)
+#: The instrument errors (a prefix of :data:`PARAM_NAMES`).
+ERROR_NAMES: tuple[str, ...] = PARAM_NAMES[:14]
+#: The five calibration corrections (eq. 14), in the order of ``corr_*``.
+CORRECTION_NAMES: tuple[str, ...] = (
+    "ehs_roll_rad",
+    "ehs_pitch_rad",
+    "gyro_drift_x_rad_s",
+    "gyro_drift_y_rad_s",
+    "gyro_drift_z_rad_s",
+)
+#: Noise inputs, held constant over one integration step.
+NOISE_NAMES: tuple[str, ...] = (
+    "ehs_roll_noise_rad",
+    "ehs_pitch_noise_rad",
+    "gyro_x_noise_rad_s",
+    "gyro_y_noise_rad_s",
+    "gyro_z_noise_rad_s",
+)
+#: Program input of one RK4 step: yaw and yaw rate at t, t + h/2, t + h.
+PROGRAM_INPUT_NAMES: tuple[str, ...] = (
+    "psi_p_rad@t",
+    "psi_p_dot_rad_s@t",
+    "psi_p_rad@t+h/2",
+    "psi_p_dot_rad_s@t+h/2",
+    "psi_p_rad@t+h",
+    "psi_p_dot_rad_s@t+h",
+)
+#: Outputs recorded at every step (rad): attitude error of the body relative to
+#: the ideal program attitude R_y(psi_p) (yaw -> pitch -> roll angles), and the
+#: on-board correction signals of eq. (9).
+OUTPUT_NAMES: tuple[str, ...] = ("roll", "yaw", "pitch", "eps", "mu", "lam")
+
+PARAM_INDEX = {name: i for i, name in enumerate(PARAM_NAMES)}
+
+
+class Stabilisation(str, Enum):
+    """How the attitude controller follows the program frame."""
+
+    IDEAL = "ideal"  #: Delta = 0: the body follows the program frame exactly
+    FINITE = "finite"  #: first-order rate loop plus attitude gain; Delta is a state
+
+
+@dataclass(frozen=True)
+class GyrocompassModel:
+    """Frozen CasADi functions of the closed loop; see the module docstring.
+
+    ``ode(x, p, psi_p, psi_p_dot, noise) -> xdot``;
+    ``outputs(x, p, psi_p, noise) -> y`` (:data:`OUTPUT_NAMES`);
+    ``step(x, p, u, noise, dt) -> (x_next, y_at_t)``: one classical RK4 step, where
+    ``u`` holds the program yaw and rate at t, t + dt/2 and t + dt.
+    """
+
+    stabilisation: Stabilisation
+    state_names: tuple[str, ...]
+    ode: ca.Function
+    outputs: ca.Function
+    step: ca.Function
+
+    @property
+    def nx(self) -> int:
+        return len(self.state_names)
+
+
+def _params(p: ca.SX) -> dict[str, ca.SX]:
+    return {name: p[i] for i, name in enumerate(PARAM_NAMES)}
+
+
+def _gyro_matrix(prm: dict[str, ca.SX]) -> ca.SX:
+    """``(I + S)(I - [delta x])`` of eq. (11)."""
+    delta = ca.vertcat(
+        prm["gyro_misalignment_x_rad"], prm["gyro_misalignment_y_rad"], prm["gyro_misalignment_z_rad"]
+    )
+    scale = ca.diag(
+        ca.vertcat(
+            1 + prm["gyro_scale_factor_x"], 1 + prm["gyro_scale_factor_y"], 1 + prm["gyro_scale_factor_z"]
+        )
+    )
+    return scale @ (ca.SX.eye(3) - frames.skew(delta))
+
+
+def _drift(prm: dict[str, ca.SX], prefix: str = "") -> ca.SX:
+    return ca.vertcat(*(prm[f"{prefix}gyro_drift_{ax}_rad_s"] for ax in "xyz"))
+
+
+def ehs_reading(c_bo: ca.SX, prm: dict[str, ca.SX], noise: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Roll and pitch read by the Earth horizon sensor, eq. (10), nonlinear [rad].
+
+    The local vertical ``Y0`` in sensor axes is ``C_sb C_bo (0, 1, 0)`` with the
+    mounting rotation ``C_sb = R_x(rho_x) R_z(rho_z) R_y(rho_y)``; for small angles
+    the reading is ``gamma + rho_x + e_gamma`` and ``theta + rho_z + e_theta``.
+    """
+    c_sb = frames.dcm_from_ypr(prm["ehs_mount_x_rad"], prm["ehs_mount_y_rad"], prm["ehs_mount_z_rad"])
+    v = c_sb @ c_bo[:, 1]
+    gamma_h = ca.atan2(-v[2], v[1]) + prm["ehs_bias_roll_rad"] + noise[0]
+    theta_h = ca.asin(v[0]) + prm["ehs_bias_pitch_rad"] + noise[1]
+    return gamma_h, theta_h
+
+
+def onboard(
+    c_bo: ca.SX, delta_stab: ca.SX, prm: dict[str, ca.SX], psi: ca.SX, psi_dot: ca.SX, noise: ca.SX
+) -> dict[str, ca.SX]:
+    """The on-board gyrocompass algorithm, eq. (9), with calibration corrections."""
+    gamma_h, theta_h = ehs_reading(c_bo, prm, noise)
+    eps = gamma_h - prm["corr_ehs_roll_rad"] - delta_stab[0]
+    mu = theta_h - prm["corr_ehs_pitch_rad"] - delta_stab[2]
+    lam = eps * ca.cos(psi) + mu * ca.sin(psi)
+    corr = ca.vertcat(prm["k1_1_s"] * eps, -prm["k2_1_s"] * lam, prm["k3_1_s"] * mu)
+    w_o_hat = ca.vertcat(0, 0, -prm["w0_onboard_rad_s"])
+    w_p = frames.rot_y(psi) @ w_o_hat + ca.vertcat(0, psi_dot, 0)
+    return {"eps": eps, "mu": mu, "lam": lam, "corr": corr, "w_p": w_p}
+
+
+def body_rate_ideal(
+    c_bo: ca.SX, prm: dict[str, ca.SX], psi: ca.SX, psi_dot: ca.SX, noise: ca.SX
+) -> tuple[ca.SX, dict[str, ca.SX]]:
+    """Absolute body rate [rad/s] under ideal stabilisation (Delta = 0 in eq. 9).
+
+    The controller turns the body so that the corrected gyro reading equals
+    ``w_p - c``: ``(I + S)(I - [delta x]) w + D + n - D_hat = w_p - c``.
+    """
+    sig = onboard(c_bo, ca.SX.zeros(3), prm, psi, psi_dot, noise)
+    rhs = sig["w_p"] - sig["corr"] + _drift(prm, "corr_") - _drift(prm) - noise[2:5]
+    return ca.solve(_gyro_matrix(prm), rhs), sig
+
+
+def _rel_rate(c_bo: ca.SX, w_body: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
+    """Body rate relative to the orbital frame, in body axes."""
+    return w_body - c_bo @ ca.vertcat(0, 0, -prm["w0_rad_s"])
+
+
+def _attitude_error(c_bo: ca.SX, psi: ca.SX) -> ca.SX:
+    """(roll, yaw, pitch) of ``E = C_bo R_y(psi_p)^T``: body relative to the ideal program attitude."""
+    return frames.ypr_from_dcm(c_bo @ frames.rot_y(psi).T)
+
+
+def _build(stabilisation: Stabilisation) -> GyrocompassModel:
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    psi = ca.SX.sym("psi_p")
+    psi_dot = ca.SX.sym("psi_p_dot")
+    noise = ca.SX.sym("noise", len(NOISE_NAMES))
+    prm = _params(p)
+    if stabilisation is Stabilisation.IDEAL:
+        state_names = ("q0", "q1", "q2", "q3")
+        x = ca.SX.sym("x", 4)
+        c_bo = frames.dcm_from_quat(x)
+        w_body, sig = body_rate_ideal(c_bo, prm, psi, psi_dot, noise)
+        xdot = frames.quat_rate(x, _rel_rate(c_bo, w_body, prm))
+    else:
+        state_names = ("q0", "q1", "q2", "q3", "d_gamma", "d_psi", "d_theta", "wx", "wy", "wz")
+        x = ca.SX.sym("x", 10)
+        c_bo = frames.dcm_from_quat(x[0:4])
+        delta_stab, w_body = x[4:7], x[7:10]
+        sig = onboard(c_bo, delta_stab, prm, psi, psi_dot, noise)
+        gyro = _gyro_matrix(prm)
+        measured = gyro @ w_body + _drift(prm) + noise[2:5] - _drift(prm, "corr_")
+        command = sig["w_p"] - sig["corr"] - prm["stab_gain_1_s"] * delta_stab
+        w_target = ca.solve(gyro, command + _drift(prm, "corr_") - _drift(prm) - noise[2:5])
+        d_delta = ca.cross(delta_stab, sig["w_p"]) + sig["corr"] + measured - sig["w_p"]  # eq. (9)
+        d_w = prm["stab_inv_tau_1_s"] * (w_target - w_body)
+        xdot = ca.vertcat(frames.quat_rate(x[0:4], _rel_rate(c_bo, w_body, prm)), d_delta, d_w)
+    y = ca.vertcat(_attitude_error(c_bo, psi), sig["eps"], sig["mu"], sig["lam"])
+
+    ode = ca.Function("gyrocompass_ode", [x, p, psi, psi_dot, noise], [xdot],
+                      ["x", "p", "psi_p", "psi_p_dot", "noise"], ["xdot"])
+    outputs = ca.Function("gyrocompass_outputs", [x, p, psi, noise], [y],
+                          ["x", "p", "psi_p", "noise"], ["y"])
+
+    # One classical RK4 step; the program input gives psi_p and its rate at the three
+    # RK4 nodes, so a slew that starts or ends on a step boundary is integrated exactly
+    # as smooth as the program is inside the step.
+    u = ca.SX.sym("u", len(PROGRAM_INPUT_NAMES))
+    dt = ca.SX.sym("dt")
+    k1 = ode(x, p, u[0], u[1], noise)
+    k2 = ode(x + 0.5 * dt * k1, p, u[2], u[3], noise)
+    k3 = ode(x + 0.5 * dt * k2, p, u[2], u[3], noise)
+    k4 = ode(x + dt * k3, p, u[4], u[5], noise)
+    x_next = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("gyrocompass_rk4_step", [x, p, u, noise, dt], [x_next, outputs(x, p, u[0], noise)],
+                       ["x", "p", "u", "noise", "dt"], ["x_next", "y"])
+    return GyrocompassModel(stabilisation, state_names, ode, outputs, step)
+
+
+@cache
+def build_model(stabilisation: Stabilisation | str = Stabilisation.IDEAL) -> GyrocompassModel:
+    """Return the frozen closed-loop model for a stabilisation mode (built once per process)."""
+    return _build(Stabilisation(stabilisation))
