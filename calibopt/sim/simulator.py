@@ -8,7 +8,7 @@ one compiled call. Both return the outputs of
 
 from __future__ import annotations
 
-import warnings
+import sys
 from dataclasses import dataclass
 from functools import cache
 
@@ -77,6 +77,12 @@ class SimResult:
 
 
 @cache
+def _warn_once(message: str) -> None:
+    """Print a one-line warning to stderr, once per process."""
+    print(message, file=sys.stderr)
+
+
+@cache
 def _library_for(stabilisation: Stabilisation):
     model = build_model(stabilisation)
     path = compiled.build_library(compiled.generate_source(model.step))
@@ -107,7 +113,7 @@ class Simulator:
             except compiled.CompilerUnavailable as exc:
                 if backend == "compiled":
                     raise
-                warnings.warn(f"calibopt: {exc}; using the CasADi virtual machine (slower)", stacklevel=2)
+                _warn_once(f"calibopt: warning: {exc}; using the CasADi virtual machine (slower)")
         self.backend = "compiled" if self._lib is not None else "vm"
 
     def _check(self, program: YawProgram, params: np.ndarray, noise: np.ndarray | None, batch: bool):

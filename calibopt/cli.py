@@ -1,0 +1,177 @@
+"""Command line: ``calibopt run``, ``calibopt estimate``, ``calibopt cache``.
+
+The CLI parses arguments, calls the library and writes files; a failure prints
+one line ``calibopt: error: ...`` and exits with code 2, having written nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import warnings
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibopt import __version__
+from calibopt.errors import CalibOptError, OutputError
+
+DEFAULT_STUDY = "paper_fig3"
+OUTPUT_MARKER = ".calibopt-output"
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items() if not str(k).startswith("_")}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _check_output_dir(out: Path, inputs: list[Path]) -> None:
+    """Refuse a folder that holds the user's inputs or files calibopt did not write."""
+    out_r = out.resolve()
+    for p in inputs:
+        if p.resolve().parent == out_r or p.resolve() == out_r:
+            raise OutputError(f"--out {out} holds the input {p}; choose a separate output folder")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out} is a file; give a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / OUTPUT_MARKER).exists():
+        raise OutputError(f"--out {out} is a non-empty folder that calibopt did not create; "
+                          "give a new or empty folder")
+
+
+def _publish(tmp: Path, out: Path) -> None:
+    """Move the finished files from ``tmp`` into ``out`` (created if needed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (tmp / OUTPUT_MARKER).write_text(f"written by calibopt {__version__}\n")
+    for f in tmp.iterdir():
+        os.replace(f, out / f.name)
+
+
+def _staging(out: Path) -> tempfile.TemporaryDirectory:
+    parent = out.resolve().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    return tempfile.TemporaryDirectory(dir=parent, prefix=".calibopt-tmp-")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from calibopt.config import load_study, study_from_dict
+    from calibopt.report import write_reports
+    from calibopt.study import run_study, timeseries_frame
+    from calibopt.telemetry import write_telemetry
+
+    if args.study is None:
+        text = resources.files("calibopt").joinpath(f"studies/{DEFAULT_STUDY}.yaml").read_text()
+        import yaml
+
+        study = study_from_dict(yaml.safe_load(text), DEFAULT_STUDY)
+        inputs: list[Path] = []
+    else:
+        study = load_study(args.study)
+        inputs = [Path(args.study)]
+    out = Path(args.out) if args.out else Path("reports") / study.name
+    _check_output_dir(out, inputs)
+    results = run_study(study)
+    ts = timeseries_frame(results, study.record_every)
+    with _staging(out) as tmp_name:
+        tmp = Path(tmp_name)
+        for p in results["passes"]:
+            write_telemetry(tmp / f"telemetry_pass{p['pass']}.csv", **p["_telemetry"])
+        ts.to_csv(tmp / "timeseries.csv", index=False, float_format="%.10g")
+        (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
+        write_reports(results, ts, study.raw, tmp)
+        _publish(tmp, out)
+    post = results["post_calibration_error_rad"]
+    print(f"calibopt: {study.name}: post-calibration errors at yaw 0 [arcmin]: "
+          + ", ".join(f"{k} {np.rad2deg(v) * 60:+.4f}" for k, v in post.items()) + f"; wrote {out}/")
+    return 0
+
+
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from calibopt.config import load_study
+    from calibopt.estimate import estimate_four_position
+    from calibopt.telemetry import read_telemetry
+
+    study = load_study(args.config, need_maneuver=False)
+    tel = read_telemetry(args.telemetry)
+    result = estimate_four_position(tel, study)
+    text = json.dumps(_jsonable(result), indent=2)
+    if args.json:
+        out = Path(args.json)
+        for p in (Path(args.telemetry), Path(args.config)):
+            if p.resolve() == out.resolve():
+                raise OutputError(f"--json {out} is an input file; choose another name")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    else:
+        print(text)
+    return 0
+
+
+def cmd_cache(args: argparse.Namespace) -> int:
+    from calibopt.sim import compiled
+
+    if args.action == "clear":
+        n = compiled.clear_cache()
+        print(f"calibopt: removed {n} file(s) from {compiled.cache_dir()}")
+        return 0
+    entries = compiled.cache_entries()
+    print(f"cache directory: {compiled.cache_dir()}")
+    print(f"compiler: {compiled.find_compiler() or 'none (CasADi virtual machine fallback)'}")
+    print(f"files: {len(entries)}, {sum(e.size_bytes for e in entries) / 1024:.1f} KiB")
+    for e in entries:
+        print(f"  {e.path.name}  {e.size_bytes / 1024:.1f} KiB")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2
+        self.exit(2, f"calibopt: error: {message} (see calibopt {self.prog.split()[-1]} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="calibopt", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"calibopt {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="run a calibration study (default: the embedded paper_fig3)")
+    run.add_argument("study", nargs="?", help="study YAML (default: embedded paper_fig3)")
+    run.add_argument("--out", help="output folder (default: reports/<study name>/)")
+    run.set_defaults(func=cmd_run)
+    est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
+    est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
+    est.add_argument("--config", required=True, help="study-style YAML (orbit, gyrocompass.gains)")
+    est.add_argument("--method", default="four-position", choices=["four-position"])
+    est.add_argument("--json", help="write the result here (default: print it)")
+    est.set_defaults(func=cmd_estimate)
+    cache = sub.add_parser("cache", help="inspect or clear the compiled-code cache")
+    cache.add_argument("action", choices=["info", "clear"])
+    cache.set_defaults(func=cmd_cache)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            return args.func(args)
+    except CalibOptError as exc:
+        print(f"calibopt: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+

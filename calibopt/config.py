@@ -1,0 +1,344 @@
+"""Study files (YAML): the one place that reads them, checks them and converts units.
+
+Quantities carry their unit in the key: angles end in ``_rad``, ``_deg``,
+``_arcmin`` or ``_arcsec``; rates in ``_rad_s``, ``_deg_s``, ``_deg_h`` or
+``_arcsec_s``. Everything past this module is in rad, rad/s and s. Errors name
+the YAML path and say how to fix it (:class:`calibopt.errors.ConfigError`).
+See ``docs/study-format.md`` for every field.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from calibopt.errors import ConfigError
+from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES
+from calibopt.units import ANGLE_UNITS, RATE_UNITS, circular_orbit_rate_rad_s
+
+# --------------------------------------------------------------------------- field kinds
+
+
+@dataclass(frozen=True)
+class _Num:
+    """A plain number; ``check`` returns an error text or None."""
+
+    default: Any = None
+    required: bool = False
+    check: Callable[[float], str | None] | None = None
+    integer: bool = False
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class _Quantity:
+    """A number whose key ends in a unit suffix of ``units`` (converted to SI)."""
+
+    units: dict[str, float]
+    default: float | None = 0.0
+    required: bool = False
+    check: Callable[[float], str | None] | None = None
+    many: bool = False  # a list of values
+
+
+@dataclass(frozen=True)
+class _Choice:
+    options: tuple[str, ...]
+    default: str
+
+
+@dataclass(frozen=True)
+class _Text:
+    default: str | None = None
+
+
+def _positive(v: float) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v: float) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+_ANGLE, _RATE = ANGLE_UNITS, RATE_UNITS
+
+SCHEMA: dict[str, Any] = {
+    "name": _Text(),
+    "description": _Text(""),
+    "seed": _Num(default=0, integer=True, check=_non_negative),
+    "orbit": {
+        "w0_rad_s": _Num(check=_positive, doc="orbital rate"),
+        "altitude_km": _Num(check=_positive, doc="circular orbit altitude"),
+    },
+    "gyrocompass": {
+        "gains": {
+            "k1": _Num(required=True, check=_positive),
+            "k2": _Num(required=True, check=_positive),
+            "k3": _Num(required=True, check=_positive),
+        },
+        "onboard_orbital_rate": _Quantity(_RATE, default=None, check=_positive),
+        "stabilisation": {
+            "mode": _Choice(("ideal", "finite"), "ideal"),
+            "time_constant_s": _Num(default=2.0, check=_positive),
+            "attitude_gain_1_s": _Num(default=0.2, check=_positive),
+        },
+    },
+    "errors": {
+        "ehs": {
+            "mount_roll": _Quantity(_ANGLE),
+            "mount_yaw": _Quantity(_ANGLE),
+            "mount_pitch": _Quantity(_ANGLE),
+            "bias_roll": _Quantity(_ANGLE),
+            "bias_pitch": _Quantity(_ANGLE),
+        },
+        "gyro": {
+            **{f"misalignment_{a}": _Quantity(_ANGLE) for a in "xyz"},
+            **{f"drift_{a}": _Quantity(_RATE) for a in "xyz"},
+            **{f"scale_factor_{a}_ppm": _Num(default=0.0) for a in "xyz"},
+        },
+        "initial_attitude": {a: _Quantity(_ANGLE) for a in ("roll", "yaw", "pitch")},
+    },
+    "noise": {
+        "ehs_white": _Quantity(_ANGLE, check=_non_negative),
+        "gyro_white": _Quantity(_RATE, check=_non_negative),
+    },
+    "maneuver": {
+        "stops": _Quantity(_ANGLE, default=None, many=True),
+        "dwell_s": _Num(check=_positive),
+        "slew_rate": _Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=math.pi / 180,
+                               check=_positive),
+    },
+    "calibration": {
+        "passes": _Num(default=2, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "window_s": _Num(check=_positive),
+        "verify_s": _Num(default=3000.0, check=_positive),
+    },
+    "simulation": {
+        "dt_s": _Num(default=0.2, check=_positive),
+        "backend": _Choice(("auto", "compiled", "vm"), "auto"),
+        "record_every": _Num(default=5, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+    },
+}
+
+
+def _number(value: Any, path: str, integer: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        kind = "an integer" if integer else "a number"
+        raise ConfigError(path, f"expected {kind}, got {value!r}", f"write {path.rsplit('.', 1)[-1]}: <{kind}>")
+    if integer and (isinstance(value, float) and not value.is_integer()):
+        raise ConfigError(path, f"expected an integer, got {value!r}", "use a whole number")
+    if not math.isfinite(value):
+        raise ConfigError(path, f"must be finite, got {value!r}", "use a finite number")
+    return int(value) if integer else float(value)
+
+
+def _match_quantity(key: str, spec: dict[str, Any]) -> tuple[str, float] | None:
+    for base, kind in spec.items():
+        if isinstance(kind, _Quantity) and key.startswith(base + "_"):
+            factor = kind.units.get(key[len(base) + 1:])
+            if factor is not None:
+                return base, factor
+    return None
+
+
+def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(path or "<top>", f"expected a mapping of keys, got {type(data).__name__}",
+                          "indent the fields under this key")
+    out: dict[str, Any] = {}
+    seen_units: dict[str, str] = {}
+    for key, value in data.items():
+        p = f"{path}.{key}" if path else str(key)
+        kind = spec.get(key)
+        if isinstance(kind, dict):
+            out[key] = _parse(value, kind, p)
+        elif isinstance(kind, _Num):
+            out[key] = None if value is None else _number(value, p, kind.integer)
+            if out[key] is not None and kind.check and (msg := kind.check(out[key])):
+                raise ConfigError(p, f"{msg}, got {value!r}", "see docs/study-format.md")
+        elif isinstance(kind, _Choice):
+            if value not in kind.options:
+                raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {value!r}")
+            out[key] = value
+        elif isinstance(kind, _Text):
+            if not isinstance(value, str):
+                raise ConfigError(p, f"expected text, got {value!r}", "quote the value")
+            out[key] = value
+        elif (m := _match_quantity(str(key), spec)) is not None:
+            base, factor = m
+            q: _Quantity = spec[base]
+            if base in seen_units:
+                raise ConfigError(p, f"{base} is given twice ({seen_units[base]} and {key})", "keep one unit")
+            seen_units[base] = str(key)
+            values = value if q.many else [value]
+            if q.many and not isinstance(value, list):
+                raise ConfigError(p, f"expected a list, got {value!r}", f"write {key}: [0, 90, 180, 270]")
+            conv = [_number(v, f"{p}[{i}]" if q.many else p, False) * factor for i, v in enumerate(values)]
+            for v in conv:
+                if q.check and (msg := q.check(v)):
+                    raise ConfigError(p, f"{msg}, got {value!r}")
+            out[base] = conv if q.many else conv[0]
+        else:
+            raise ConfigError(p, "unknown key", _suggest(str(key), spec))
+    for key, kind in spec.items():
+        p = f"{path}.{key}" if path else key
+        if key in out:
+            continue
+        if isinstance(kind, dict):
+            out[key] = _parse({}, kind, p)
+        elif getattr(kind, "required", False):
+            unit_hint = f"_<unit> with unit one of {', '.join(kind.units)}" if isinstance(kind, _Quantity) else ""
+            raise ConfigError(p, "is required", f"add {key}{unit_hint}")
+        else:
+            out[key] = getattr(kind, "default", None)
+    return out
+
+
+def _suggest(key: str, spec: dict[str, Any]) -> str:
+    names = []
+    for k, v in spec.items():
+        names.append(f"{k}_<{'|'.join(v.units)}>" if isinstance(v, _Quantity) else k)
+    return "known keys here: " + ", ".join(names)
+
+
+# --------------------------------------------------------------------------- typed study
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gyrocompass correction gains of eq. (9) [1/s]."""
+
+    k1: float
+    k2: float
+    k3: float
+
+
+@dataclass(frozen=True)
+class Study:
+    """A checked study in SI units; ``raw`` keeps the file's own values for the report."""
+
+    name: str
+    description: str
+    seed: int
+    w0_rad_s: float
+    gains: Gains
+    w0_onboard_rad_s: float
+    stabilisation: str
+    stab_time_constant_s: float
+    stab_attitude_gain_1_s: float
+    errors: dict[str, float]  # PARAM_NAMES error entries in SI
+    initial_attitude_rad: tuple[float, float, float]
+    ehs_white_rad: float
+    gyro_white_rad_s: float
+    stops_rad: tuple[float, ...] | None
+    dwell_s: float | None
+    slew_rate_rad_s: float
+    passes: int
+    window_s: float | None
+    verify_s: float
+    dt_s: float
+    backend: str
+    record_every: int
+    raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    def params(self) -> list[float]:
+        """The simulator parameter vector (:data:`PARAM_NAMES`), zero corrections."""
+        p = [0.0] * len(PARAM_NAMES)
+        for name, value in self.errors.items():
+            p[PARAM_INDEX[name]] = value
+        p[PARAM_INDEX["k1_1_s"]], p[PARAM_INDEX["k2_1_s"]], p[PARAM_INDEX["k3_1_s"]] = (
+            self.gains.k1, self.gains.k2, self.gains.k3)
+        p[PARAM_INDEX["w0_rad_s"]] = self.w0_rad_s
+        p[PARAM_INDEX["w0_onboard_rad_s"]] = self.w0_onboard_rad_s
+        p[PARAM_INDEX["stab_gain_1_s"]] = self.stab_attitude_gain_1_s
+        p[PARAM_INDEX["stab_inv_tau_1_s"]] = 1.0 / self.stab_time_constant_s
+        return p
+
+
+def _orbit_rate(orbit: dict[str, Any]) -> float:
+    w0, alt = orbit["w0_rad_s"], orbit["altitude_km"]
+    if (w0 is None) == (alt is None):
+        raise ConfigError("orbit", "give exactly one of w0_rad_s or altitude_km",
+                          "e.g. orbit: {altitude_km: 500}")
+    return w0 if w0 is not None else circular_orbit_rate_rad_s(alt)
+
+
+def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool = True) -> Study:
+    """Check a parsed YAML mapping and return a :class:`Study` (raises ConfigError)."""
+    v = _parse(data, SCHEMA, "")
+    w0 = _orbit_rate(v["orbit"])
+    gc = v["gyrocompass"]
+    ehs, gyro = v["errors"]["ehs"], v["errors"]["gyro"]
+    errors = {
+        "ehs_mount_x_rad": ehs["mount_roll"], "ehs_mount_y_rad": ehs["mount_yaw"],
+        "ehs_mount_z_rad": ehs["mount_pitch"], "ehs_bias_roll_rad": ehs["bias_roll"],
+        "ehs_bias_pitch_rad": ehs["bias_pitch"],
+        **{f"gyro_misalignment_{a}_rad": gyro[f"misalignment_{a}"] for a in "xyz"},
+        **{f"gyro_drift_{a}_rad_s": gyro[f"drift_{a}"] for a in "xyz"},
+        **{f"gyro_scale_factor_{a}": gyro[f"scale_factor_{a}_ppm"] * 1e-6 for a in "xyz"},
+    }
+    man, cal = v["maneuver"], v["calibration"]
+    if need_maneuver:
+        if not man["stops"]:
+            raise ConfigError("maneuver.stops_deg", "no stops given",
+                              "list the yaw stops, e.g. stops_deg: [0, 90, 180, 270]")
+        if man["dwell_s"] is None:
+            raise ConfigError("maneuver.dwell_s", "is required", "add dwell_s: <seconds per stop>")
+        if cal["window_s"] is not None and cal["window_s"] > man["dwell_s"]:
+            raise ConfigError("calibration.window_s", f"{cal['window_s']} s is longer than the dwell "
+                              f"{man['dwell_s']} s", "use a window no longer than maneuver.dwell_s")
+    ia = v["errors"]["initial_attitude"]
+    sim = v["simulation"]
+    if need_maneuver and man["dwell_s"] is not None and man["dwell_s"] < 2 * sim["dt_s"]:
+        raise ConfigError("maneuver.dwell_s", "is shorter than two time steps", "raise dwell_s or lower dt_s")
+    return Study(
+        name=v["name"] or default_name,
+        description=v["description"],
+        seed=v["seed"],
+        w0_rad_s=w0,
+        gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
+        w0_onboard_rad_s=gc["onboard_orbital_rate"] if gc["onboard_orbital_rate"] is not None else w0,
+        stabilisation=gc["stabilisation"]["mode"],
+        stab_time_constant_s=gc["stabilisation"]["time_constant_s"],
+        stab_attitude_gain_1_s=gc["stabilisation"]["attitude_gain_1_s"],
+        errors=errors,
+        initial_attitude_rad=(ia["roll"], ia["yaw"], ia["pitch"]),
+        ehs_white_rad=v["noise"]["ehs_white"],
+        gyro_white_rad_s=v["noise"]["gyro_white"],
+        stops_rad=tuple(man["stops"]) if man["stops"] else None,
+        dwell_s=man["dwell_s"],
+        slew_rate_rad_s=man["slew_rate"],
+        passes=cal["passes"],
+        window_s=cal["window_s"],
+        verify_s=cal["verify_s"],
+        dt_s=sim["dt_s"],
+        backend=sim["backend"],
+        record_every=sim["record_every"],
+        raw=data if isinstance(data, dict) else {},
+    )
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file; a missing file or a syntax error is a ConfigError."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(str(p), "file not found", "check the path")
+    try:
+        return yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(str(p), f"not valid YAML{where}: {getattr(exc, 'problem', exc)}",
+                          "fix the YAML syntax") from None
+
+
+def load_study(path: str | Path, need_maneuver: bool = True) -> Study:
+    """Load and check a study file."""
+    return study_from_dict(load_yaml(path), default_name=Path(path).stem, need_maneuver=need_maneuver)

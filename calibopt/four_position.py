@@ -1,0 +1,139 @@
+"""The paper's four-position calibration: stop averages and the closed form of eq. (14).
+
+At each yaw stop (0, 90, 180, 270 deg) the correction signals ``eps, mu, lam``
+are averaged by the paper's recursive mean ``x_n = (x_{n-1} (n-1) + z_n) / n``
+over the end of the stop, then eq. (14) gives the five identifiable combinations:
+
+    lam_0 = eps_0,  lam_90 = mu_90,  lam_180 = -eps_180,  lam_270 = -mu_270
+    phi_gamma - dx = (lam_0  - lam_180) / 2 * (w0 + k2) / w0
+    phi_theta - dz = (lam_90 - lam_270) / 2 * (w0 + k2) / w0
+    Dx = -(eps_90 + eps_270) / 2 * k1
+    Dz = -(mu_0 + mu_180) / 2 * k3
+    Dy = (lam_0 + lam_90 + lam_180 + lam_270) / 4 * (w0 + k2)
+
+They follow from the steady state of eq. (12) at the four angles (derivation in
+``docs/physics.md``; checked against the CasADi model in ``tests/reference``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibopt.errors import TelemetryError
+
+#: The four yaw stops of the method [deg].
+FOUR_POSITION_ANGLES_DEG = (0, 90, 180, 270)
+#: How far a telemetry stop may sit from 0/90/180/270 deg and still count [deg].
+ANGLE_MATCH_TOL_DEG = 1.0
+#: Output keys of the corrections (results.json, estimate --json).
+CORRECTION_KEYS = ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s",
+                   "gyro_drift_z_rad_s")
+
+
+def recursive_mean(z: np.ndarray) -> np.ndarray:
+    """Running estimates ``x_n = (x_{n-1} (n-1) + z_n) / n`` along axis 0 (the last is the mean).
+
+    Written as ``x_n = x_{n-1} + (z_n - x_{n-1}) / n``, the same recursion in a form
+    that does not grow ``x (n-1)``; evaluated as a cumulative sum.
+    """
+    z = np.asarray(z, dtype=float)
+    n = np.arange(1, z.shape[0] + 1).reshape((-1,) + (1,) * (z.ndim - 1))
+    return np.cumsum(z, axis=0) / n
+
+
+@dataclass(frozen=True)
+class StopAverage:
+    """Averaged signals [rad] over one stop's window."""
+
+    yaw_deg: float
+    eps_rad: float
+    mu_rad: float
+    lam_rad: float
+    n_samples: int
+    t_start_s: float
+    t_end_s: float
+
+
+def nearest_position(yaw_rad: float) -> int | None:
+    """The four-position angle (deg) within :data:`ANGLE_MATCH_TOL_DEG` of ``yaw_rad``, else None."""
+    deg = np.rad2deg(yaw_rad) % 360.0
+    for a in FOUR_POSITION_ANGLES_DEG:
+        if abs((deg - a + 180.0) % 360.0 - 180.0) <= ANGLE_MATCH_TOL_DEG:
+            return a
+    return None
+
+
+def corrections(stops: dict[int, StopAverage], k1: float, k2: float, k3: float, w0_rad_s: float) -> dict[str, float]:
+    """Eq. (14): the five corrections [rad, rad/s] from the four stop averages."""
+    missing = [a for a in FOUR_POSITION_ANGLES_DEG if a not in stops]
+    if missing:
+        raise TelemetryError(
+            f"four-position method needs stops at 0, 90, 180, 270 deg; none found at {missing} deg "
+            "(fly those stops or use another method)")
+    lam = {a: stops[a].lam_rad for a in FOUR_POSITION_ANGLES_DEG}
+    eps = {a: stops[a].eps_rad for a in FOUR_POSITION_ANGLES_DEG}
+    mu = {a: stops[a].mu_rad for a in FOUR_POSITION_ANGLES_DEG}
+    gain_lam = (w0_rad_s + k2) / w0_rad_s
+    return {
+        "ehs_roll_rad": (lam[0] - lam[180]) / 2 * gain_lam,
+        "ehs_pitch_rad": (lam[90] - lam[270]) / 2 * gain_lam,
+        "gyro_drift_x_rad_s": -(eps[90] + eps[270]) / 2 * k1,
+        "gyro_drift_y_rad_s": (lam[0] + lam[90] + lam[180] + lam[270]) / 4 * (w0_rad_s + k2),
+        "gyro_drift_z_rad_s": -(mu[0] + mu[180]) / 2 * k3,
+    }
+
+
+def eq14_matrix(k1: float, k2: float, k3: float, w0_rad_s: float) -> np.ndarray:
+    """Eq. (14) as a 5 x 12 matrix on signals ``(eps, mu, lam)`` at 0, 90, 180, 270 deg."""
+    L = np.zeros((5, 12))
+    col = {(a, s): 3 * i + j for i, a in enumerate(FOUR_POSITION_ANGLES_DEG) for j, s in enumerate("eml")}
+    g = (w0_rad_s + k2) / w0_rad_s
+    L[0, col[0, "l"]], L[0, col[180, "l"]] = g / 2, -g / 2
+    L[1, col[90, "l"]], L[1, col[270, "l"]] = g / 2, -g / 2
+    L[2, col[90, "e"]] = L[2, col[270, "e"]] = -k1 / 2
+    for a in FOUR_POSITION_ANGLES_DEG:
+        L[3, col[a, "l"]] = (w0_rad_s + k2) / 4
+    L[4, col[0, "m"]] = L[4, col[180, "m"]] = -k3 / 2
+    return L
+
+
+def average_stops(t_s: np.ndarray, psi_rad: np.ndarray, eps: np.ndarray, mu: np.ndarray, lam: np.ndarray,
+                  segments: list[tuple[int, int]], window_s: float | None) -> list[StopAverage]:
+    """Recursive mean of the signals over the last ``window_s`` of each stop.
+
+    ``segments`` are ``[first, last)`` sample ranges of the stops; ``window_s=None``
+    averages the second half of each stop (the transient of the first half is
+    left out). A stop with fewer than 2 samples in its window is an error.
+    """
+    out = []
+    for first, last in segments:
+        t_end = t_s[last - 1]
+        t_from = (t_s[first] + t_end) / 2 if window_s is None else t_end - window_s
+        sel = np.arange(first, last)[t_s[first:last] >= t_from - 1e-9]
+        if sel.size < 2:
+            raise TelemetryError(
+                f"stop at yaw {np.rad2deg(psi_rad[first]):.2f} deg (t = {t_s[first]:g} s) has {sel.size} "
+                "sample(s) in its averaging window (record longer stops or set calibration.window_s)")
+        z = np.column_stack([eps[sel], mu[sel], lam[sel]])
+        m = recursive_mean(z)[-1]
+        out.append(StopAverage(float(np.rad2deg(psi_rad[first])), *map(float, m), int(sel.size),
+                               float(t_s[sel[0]]), float(t_s[sel[-1]])))
+    return out
+
+
+def by_position(averages: list[StopAverage]) -> dict[int, StopAverage]:
+    """Group stop averages by four-position angle; repeated stops at one angle are averaged."""
+    groups: dict[int, list[StopAverage]] = {}
+    for s in averages:
+        a = nearest_position(np.deg2rad(s.yaw_deg))
+        if a is not None:
+            groups.setdefault(a, []).append(s)
+    out = {}
+    for a, ss in groups.items():
+        n = sum(s.n_samples for s in ss)
+        out[a] = StopAverage(float(a), *(float(np.mean([getattr(s, f) for s in ss]))
+                                         for f in ("eps_rad", "mu_rad", "lam_rad")),
+                             n, ss[0].t_start_s, ss[-1].t_end_s)
+    return out

@@ -1,0 +1,172 @@
+"""Run a calibration study: fly the maneuver, apply eq. (14), repeat, verify.
+
+The result is plain data (dicts, lists, numpy arrays in a pandas frame) that the
+report and the JSON/CSV writers read; nothing here writes files.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from calibopt import __version__
+from calibopt import four_position as fp
+from calibopt.config import Study
+from calibopt.model.gyrocompass import NOISE_NAMES, PARAM_INDEX
+from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.simulator import SimResult, Simulator, initial_state
+
+AXES = ("roll", "yaw", "pitch")
+#: Fraction of the verification flight, at its end, averaged for the steady errors.
+STEADY_FRACTION = 0.2
+
+
+def true_corrections(errors: dict[str, float]) -> dict[str, float]:
+    """The five combinations eq. (14) estimates, from injected errors (rad, rad/s).
+
+    ``ehs_roll = phi_gamma - dx`` with ``phi_gamma = rho_x + e_gamma`` (eq. 10),
+    ``ehs_pitch = phi_theta - dz`` with ``phi_theta = rho_z + e_theta``; drifts ``D``.
+    """
+    return {
+        "ehs_roll_rad": errors["ehs_mount_x_rad"] + errors["ehs_bias_roll_rad"] - errors["gyro_misalignment_x_rad"],
+        "ehs_pitch_rad": errors["ehs_mount_z_rad"] + errors["ehs_bias_pitch_rad"] - errors["gyro_misalignment_z_rad"],
+        "gyro_drift_x_rad_s": errors["gyro_drift_x_rad_s"],
+        "gyro_drift_y_rad_s": errors["gyro_drift_y_rad_s"],
+        "gyro_drift_z_rad_s": errors["gyro_drift_z_rad_s"],
+    }
+
+
+def eq15_prediction(errors: dict[str, float]) -> dict[str, float]:
+    """Eq. (15): after an exact calibration the errors are ``(-dx, -dy, -dz)`` [rad]."""
+    return {ax: -errors[f"gyro_misalignment_{c}_rad"] for ax, c in zip(AXES, "xyz")}
+
+
+@dataclass
+class Flight:
+    """One simulated flight segment with its program and result."""
+
+    phase: str
+    program: YawProgram
+    result: SimResult
+    t0_s: float
+
+
+def _with_corrections(p: np.ndarray, corr: dict[str, float]) -> np.ndarray:
+    q = p.copy()
+    for key, value in corr.items():
+        q[PARAM_INDEX["corr_" + key]] = value
+    return q
+
+
+def _noise(study: Study, n_steps: int, rng: np.random.Generator) -> np.ndarray | None:
+    """White noise per step: EHS 1 sigma per reading [rad], gyro 1 sigma per step [rad/s]."""
+    if study.ehs_white_rad == 0 and study.gyro_white_rad_s == 0:
+        return None
+    sig = np.array([study.ehs_white_rad] * 2 + [study.gyro_white_rad_s] * 3)
+    return rng.standard_normal((n_steps, len(NOISE_NAMES))) * sig
+
+
+def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[YawProgram, int]:
+    """Program of ``stops``, prefixed by a one-step stop at ``from_yaw`` (then a slew) if given."""
+    prefix = [] if from_yaw is None else [Stop(from_yaw, study.dt_s)]
+    return YawProgram.build(prefix + stops, study.slew_rate_rad_s, study.dt_s), len(prefix)
+
+
+def _steady(result: SimResult) -> dict[str, float]:
+    n = max(2, int(len(result.t_s) * STEADY_FRACTION))
+    return {ax: float(np.mean(result.output(ax)[-n:])) for ax in AXES}
+
+
+def run_study(study: Study) -> dict:
+    """Fly ``study.passes`` calibration passes and a verification at yaw 0; return results."""
+    t_start = time.perf_counter()
+    sim = Simulator(study.stabilisation, study.backend)
+    p0 = np.array(study.params())
+    truth = true_corrections(study.errors)
+    rng = np.random.default_rng(study.seed)
+    stops = [Stop(y, study.dwell_s) for y in study.stops_rad]
+    cumulative = dict.fromkeys(fp.CORRECTION_KEYS, 0.0)
+    x = initial_state(sim.model, stops[0].yaw_rad, study.initial_attitude_rad)
+    yaw_now: float | None = None
+    flights: list[Flight] = []
+    passes = []
+    t_now = 0.0
+
+    def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> SimResult:
+        prog, _ = _program(study, [Stop(0.0, study.verify_s)], yaw_start)
+        return prog, sim.run(prog, _with_corrections(p0, corr), x_start, _noise(study, prog.n_steps, rng))
+
+    # Before calibration: the steady errors the instrument errors cause at yaw 0.
+    _, uncal = verify(x, stops[0].yaw_rad, cumulative)
+    for k in range(1, study.passes + 1):
+        prog, n_prefix = _program(study, stops, yaw_now)
+        p = _with_corrections(p0, cumulative)
+        res = sim.run(prog, p, x, _noise(study, prog.n_steps, rng))
+        seg = [(s.first_step, s.last_step) for s in prog.stop_segments()[n_prefix:]]
+        psi = prog.step_inputs()[:, 0]
+        averages = fp.average_stops(res.t_s, psi, res.output("eps"), res.output("mu"), res.output("lam"),
+                                    seg, study.window_s)
+        increment = fp.corrections(fp.by_position(averages), study.gains.k1, study.gains.k2,
+                                   study.gains.k3, study.w0_rad_s)
+        cumulative = {key: cumulative[key] + increment[key] for key in cumulative}
+        flights.append(Flight(f"pass{k}", prog, res, t_now))
+        t_now += prog.duration_s
+        x, yaw_now = res.x_final, float(psi[-1])
+        vprog, vres = verify(x, yaw_now, cumulative)
+        passes.append({
+            "pass": k,
+            "stop_averages": [s.__dict__ for s in averages],
+            "increment": increment,
+            "corrections": dict(cumulative),
+            "correction_error": {key: cumulative[key] - truth[key] for key in truth},
+            "post_calibration_error_rad": _steady(vres),
+            "_telemetry": {"t_s": res.t_s + 0.0, "psi_p_rad": psi, "eps_rad": res.output("eps"),
+                          "mu_rad": res.output("mu"), "lam_rad": res.output("lam")},
+        })
+    flights.append(Flight("verify", vprog, vres, t_now))
+    eq15 = eq15_prediction(study.errors)
+    post = passes[-1]["post_calibration_error_rad"]
+    return {
+        "study": study.name,
+        "calibopt_version": __version__,
+        "seed": study.seed,
+        "backend": sim.backend,
+        "w0_rad_s": study.w0_rad_s,
+        "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},
+        "maneuver": {
+            "stops_deg": [float(np.rad2deg(s.yaw_rad)) for s in stops],
+            "dwell_s": study.dwell_s,
+            "window_s": study.window_s,
+            "slew_rate_deg_s": float(np.rad2deg(study.slew_rate_rad_s)),
+            "duration_per_pass_s": flights[0].program.duration_s,
+            "dt_s": study.dt_s,
+        },
+        "passes": passes,
+        "corrections": dict(cumulative),
+        "truth": truth,
+        "uncalibrated_error_rad": _steady(uncal),
+        "post_calibration_error_rad": post,
+        "eq15_prediction_rad": eq15,
+        "eq15_relative_deviation": {ax: (post[ax] - eq15[ax]) / eq15[ax] if eq15[ax] else None for ax in AXES},
+        "run_time_s": time.perf_counter() - t_start,
+        "_flights": flights,
+    }
+
+
+def timeseries_frame(results: dict, every: int) -> pd.DataFrame:
+    """Decimated time series of all flights (calibration passes, then verification)."""
+    frames = []
+    for f in results["_flights"]:
+        r = f.result
+        sl = slice(None, None, every)
+        frames.append(pd.DataFrame({
+            "t_s": f.t0_s + r.t_s[sl],
+            "phase": f.phase,
+            "psi_p_deg": np.mod(np.rad2deg(f.program.step_inputs()[:, 0]), 360.0)[sl],
+            **{f"{ax}_arcmin": np.rad2deg(r.output(ax)[sl]) * 60 for ax in AXES},
+            **{f"{s}_arcsec": np.rad2deg(r.output(s)[sl]) * 3600 for s in ("eps", "mu", "lam")},
+        }))
+    return pd.concat(frames, ignore_index=True)

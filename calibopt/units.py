@@ -1,0 +1,35 @@
+"""Unit conversion at the boundary (YAML, CSV, CLI, reports); the library works in rad, rad/s, s."""
+
+from __future__ import annotations
+
+import math
+
+#: Angle units accepted in user files, as factors to rad.
+ANGLE_UNITS: dict[str, float] = {
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
+    "arcmin": math.pi / (180.0 * 60.0),
+    "arcsec": math.pi / (180.0 * 3600.0),
+}
+#: Angular-rate units accepted in user files, as factors to rad/s.
+RATE_UNITS: dict[str, float] = {
+    "rad_s": 1.0,
+    "deg_s": math.pi / 180.0,
+    "deg_h": math.pi / (180.0 * 3600.0),
+    "arcsec_s": math.pi / (180.0 * 3600.0),
+}
+
+ARCMIN = ANGLE_UNITS["arcmin"]
+ARCSEC = ANGLE_UNITS["arcsec"]
+DEG = ANGLE_UNITS["deg"]
+DEG_PER_H = RATE_UNITS["deg_h"]
+
+#: Earth's gravitational parameter [km^3/s^2] and equatorial radius [km] (WGS-84).
+MU_EARTH_KM3_S2 = 398600.4418
+R_EARTH_KM = 6378.137
+
+
+def circular_orbit_rate_rad_s(altitude_km: float) -> float:
+    """Orbital rate [rad/s] of a circular orbit at ``altitude_km`` above the equatorial radius."""
+    a = R_EARTH_KM + altitude_km
+    return math.sqrt(MU_EARTH_KM3_S2 / a**3)
