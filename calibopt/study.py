@@ -15,9 +15,11 @@ import pandas as pd
 from calibopt import __version__
 from calibopt import four_position as fp
 from calibopt.config import Study
+from calibopt.estimate import estimate_four_position
 from calibopt.model.gyrocompass import NOISE_NAMES, PARAM_INDEX
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
+from calibopt.telemetry import Telemetry
 
 AXES = ("roll", "yaw", "pitch")
 #: Fraction of the verification flight, at its end, averaged for the steady errors.
@@ -95,7 +97,7 @@ def run_study(study: Study) -> dict:
     passes = []
     t_now = 0.0
 
-    def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> SimResult:
+    def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> tuple[YawProgram, SimResult]:
         prog, _ = _program(study, [Stop(0.0, study.verify_s)], yaw_start)
         return prog, sim.run(prog, _with_corrections(p0, corr), x_start, _noise(study, prog.n_steps, rng))
 
@@ -105,12 +107,13 @@ def run_study(study: Study) -> dict:
         prog, n_prefix = _program(study, stops, yaw_now)
         p = _with_corrections(p0, cumulative)
         res = sim.run(prog, p, x, _noise(study, prog.n_steps, rng))
-        seg = [(s.first_step, s.last_step) for s in prog.stop_segments()[n_prefix:]]
         psi = prog.step_inputs()[:, 0]
-        averages = fp.average_stops(res.t_s, psi, res.output("eps"), res.output("mu"), res.output("lam"),
-                                    seg, study.window_s)
-        increment = fp.corrections(fp.by_position(averages), study.gains.k1, study.gains.k2,
-                                   study.gains.k3, study.w0_rad_s)
+        # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
+        first = prog.stop_segments()[n_prefix].first_step
+        tel = Telemetry(res.t_s[first:], psi[first:], res.output("eps")[first:], res.output("mu")[first:],
+                        res.output("lam")[first:], 0, True)
+        est = estimate_four_position(tel, study)
+        averages, increment = est["stops"], est["corrections"]
         cumulative = {key: cumulative[key] + increment[key] for key in cumulative}
         flights.append(Flight(f"pass{k}", prog, res, t_now))
         t_now += prog.duration_s
@@ -118,13 +121,13 @@ def run_study(study: Study) -> dict:
         vprog, vres = verify(x, yaw_now, cumulative)
         passes.append({
             "pass": k,
-            "stop_averages": [s.__dict__ for s in averages],
+            "stop_averages": averages,
             "increment": increment,
             "corrections": dict(cumulative),
             "correction_error": {key: cumulative[key] - truth[key] for key in truth},
             "post_calibration_error_rad": _steady(vres),
-            "_telemetry": {"t_s": res.t_s + 0.0, "psi_p_rad": psi, "eps_rad": res.output("eps"),
-                          "mu_rad": res.output("mu"), "lam_rad": res.output("lam")},
+            "_telemetry": {"t_s": tel.t_s, "psi_p_rad": tel.psi_p_rad, "eps_rad": tel.eps_rad,
+                           "mu_rad": tel.mu_rad, "lam_rad": tel.lam_rad},
         })
     flights.append(Flight("verify", vprog, vres, t_now))
     eq15 = eq15_prediction(study.errors)

@@ -1,0 +1,165 @@
+"""The command line contracts: files, JSON keys, CSV estimate, bad input (exit 2, nothing written)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from calibopt.cli import main
+from calibopt.four_position import CORRECTION_KEYS
+
+CONFIG = {"orbit": {"altitude_km": 500.0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+          "calibration": {"window_s": 600}}
+
+
+@pytest.fixture(scope="module")
+def paper_out(repo, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "paper"
+    assert main(["run", str(repo / "studies" / "paper_fig3.yaml"), "--out", str(out)]) == 0
+    return out
+
+
+def test_run_writes_the_contract_files(paper_out):
+    for name in ("results.json", "report.html", "report.pdf", "timeseries.csv", "telemetry_pass1.csv"):
+        assert (paper_out / name).stat().st_size > 0, name
+    r = json.loads((paper_out / "results.json").read_text())
+    assert set(r["post_calibration_error_rad"]) == {"roll", "yaw", "pitch"}
+    assert set(r["corrections"]) == set(CORRECTION_KEYS) == set(r["truth"])
+    assert r["seed"] == 20240101
+    assert r["post_calibration_error_rad"]["pitch"] == pytest.approx(-7 * np.pi / 180 / 60, rel=5e-3)
+    html = (paper_out / "report.html").read_text()
+    assert "http://" not in html and "https://" not in html  # self-contained
+    assert html.count("data:image/png;base64,") == 3
+    assert (paper_out / "report.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_embedded_default_study_and_rerun_into_own_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run"]) == 0
+    assert (tmp_path / "reports" / "paper_fig3" / "results.json").exists()
+    assert main(["run"]) == 0  # its own output folder may be written again
+
+
+def _write_config(tmp_path: Path, cfg=None) -> Path:
+    p = tmp_path / "config.yaml"
+    p.write_text(yaml.safe_dump(cfg or CONFIG))
+    return p
+
+
+def test_estimate_four_position_reproduces_the_run(paper_out, tmp_path):
+    out = tmp_path / "est.json"
+    tel = paper_out / "telemetry_pass1.csv"
+    assert main(["estimate", str(tel), "--config", str(_write_config(tmp_path)), "--method", "four-position",
+                 "--json", str(out)]) == 0
+    est = json.loads(out.read_text())
+    run = json.loads((paper_out / "results.json").read_text())
+    assert est["method"] == "four-position"
+    for k in CORRECTION_KEYS:
+        assert est["corrections"][k] == pytest.approx(run["passes"][0]["increment"][k], rel=1e-12)
+
+
+def test_estimate_accepts_other_units_without_lam(paper_out, tmp_path):
+    df = pd.read_csv(paper_out / "telemetry_pass1.csv")
+    conv = pd.DataFrame({"t_s": df.t_s, "psi_p_deg": np.rad2deg(df.psi_p_rad),
+                         "eps_arcsec": np.rad2deg(df.eps_rad) * 3600, "mu_arcmin": np.rad2deg(df.mu_rad) * 60})
+    conv.loc[5, "eps_arcsec"] = np.nan  # a missing sample is dropped and counted
+    csv = tmp_path / "tel.csv"
+    conv.to_csv(csv, index=False, float_format="%.17g", na_rep="nan")
+    out = tmp_path / "est.json"
+    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out)]) == 0
+    est = json.loads(out.read_text())
+    run = json.loads((paper_out / "results.json").read_text())
+    assert est["n_dropped_nan"] == 1
+    for k in CORRECTION_KEYS:
+        assert est["corrections"][k] == pytest.approx(run["passes"][0]["increment"][k], rel=1e-9)
+
+
+def _run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "calibopt.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def _study(repo) -> dict:
+    return yaml.safe_load((repo / "studies" / "paper_fig3.yaml").read_text())
+
+
+def _mutations():
+    def unknown(d):
+        d["maneuver"]["dwel_s"] = 10
+    def wrong_type(d):
+        d["gyrocompass"]["gains"]["k2"] = "fast"
+    def negative_dwell(d):
+        d["maneuver"]["dwell_s"] = -5
+    def no_stops(d):
+        d["maneuver"]["stops_deg"] = []
+    def zero_gain(d):
+        d["gyrocompass"]["gains"]["k1"] = 0
+    def bad_unit(d):
+        d["errors"]["gyro"]["drift_x_furlongs"] = 1
+    return [(unknown, "maneuver.dwel_s"), (wrong_type, "gyrocompass.gains.k2"), (negative_dwell, "maneuver.dwell_s"),
+            (no_stops, "maneuver.stops_deg"), (zero_gain, "gyrocompass.gains.k1"),
+            (bad_unit, "errors.gyro.drift_x_furlongs")]
+
+
+@pytest.mark.parametrize("mutate,field", _mutations())
+def test_bad_study_is_one_line_exit_2_and_writes_nothing(repo, tmp_path, mutate, field):
+    d = _study(repo)
+    mutate(d)
+    study = tmp_path / "bad.yaml"
+    study.write_text(yaml.safe_dump(d))
+    out = tmp_path / "out"
+    r = _run_cli("run", str(study), "--out", str(out))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and lines[0].startswith("calibopt: error:"), r.stderr
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]
+
+
+def _csv_cases():
+    good = "t_s,psi_p_deg,eps_arcsec,mu_arcsec\n0,0,1,2\n1,0,1,2\n2,0,1,2\n3,0,1,2\n"
+    return [
+        ("t_s,psi_p_deg,eps_arcsec\n0,0,1\n1,0,1\n", "mu_<unit>"),
+        ("t_s,psi_p_deg,eps_arcsec,mu_arcsec\n0,0,1,2\n2,0,1,2\n1,0,1,2\n", "row 4"),
+        ("t_s,psi_p_deg,eps_arcsec,mu_arcsec\n0,0,1,2\n0,0,1,2\n", "duplicated"),
+        (good + "4,0,abc,2\n", "row 6, column eps_arcsec"),
+        (good, "none found at [90, 180, 270]"),
+        ("t_s,psi_p_deg,eps_arcsec,mu_arcsec\n0,0,1,2\n1,0,1,2\n", "1 sample(s) in its averaging window"),
+    ]
+
+
+@pytest.mark.parametrize("text,needle", _csv_cases())
+def test_bad_telemetry_is_one_line_exit_2_and_writes_nothing(tmp_path, text, needle):
+    csv = tmp_path / "tel.csv"
+    csv.write_text(text)
+    cfg = _write_config(tmp_path, {k: v for k, v in CONFIG.items() if k != "calibration"})
+    out = tmp_path / "est.json"
+    r = _run_cli("estimate", str(csv), "--config", str(cfg), "--method", "four-position", "--json", str(out))
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert not out.exists()
+
+
+def test_config_without_gains_is_rejected(tmp_path):
+    cfg = _write_config(tmp_path, {"orbit": {"altitude_km": 500.0}})
+    csv = tmp_path / "tel.csv"
+    csv.write_text("t_s,psi_p_deg,eps_arcsec,mu_arcsec\n0,0,1,2\n1,0,1,2\n")
+    r = _run_cli("estimate", str(csv), "--config", str(cfg), "--json", str(tmp_path / "o.json"))
+    assert r.returncode == 2 and "gyrocompass.gains.k1" in r.stderr
+
+
+def test_run_refuses_a_folder_it_did_not_create(repo, tmp_path):
+    (tmp_path / "mine.txt").write_text("user data")
+    r = _run_cli("run", str(repo / "studies" / "paper_fig3.yaml"), "--out", str(tmp_path))
+    assert r.returncode == 2 and "did not create" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt"]
+
+
+def test_cache_info_runs():
+    r = _run_cli("cache", "info")
+    assert r.returncode == 0 and "cache directory" in r.stdout

@@ -1,0 +1,130 @@
+"""Compiled RK4 vs the CasADi VM vs scipy's solve_ivp; batches; the compiled-code cache."""
+
+import multiprocessing
+import os
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from calibopt.model.gyrocompass import PARAM_INDEX, build_model
+from calibopt.model.linear import nominal_params
+from calibopt.sim import compiled
+from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.simulator import Simulator, initial_state
+from paper_values import DRIFT_RAD_S, K1, K2, K3, MISALIGNMENT_RAD, PHI_GAMMA_RAD, PHI_THETA_RAD, W0_LEO_RAD_S
+
+#: RK4 at dt = 0.2 s against DOP853 at rtol 1e-12 on the nonlinear model [rad].
+RK4_VS_REFERENCE_ATOL_RAD = 1e-9
+
+
+def _paper_params(mode: str = "ideal") -> np.ndarray:
+    p = nominal_params(K1, K2, K3, W0_LEO_RAD_S)
+    p[PARAM_INDEX["ehs_bias_roll_rad"]], p[PARAM_INDEX["ehs_bias_pitch_rad"]] = PHI_GAMMA_RAD, PHI_THETA_RAD
+    for a, d, m in zip("xyz", DRIFT_RAD_S, MISALIGNMENT_RAD):
+        p[PARAM_INDEX[f"gyro_drift_{a}_rad_s"]] = d
+        p[PARAM_INDEX[f"gyro_misalignment_{a}_rad"]] = m
+    p[PARAM_INDEX["gyro_scale_factor_x"]] = 2e-4
+    p[PARAM_INDEX["stab_gain_1_s"]], p[PARAM_INDEX["stab_inv_tau_1_s"]] = 0.2, 0.5
+    return p
+
+
+def _maneuver() -> YawProgram:
+    """Stops with slews of both directions and a non-multiple-of-90 angle."""
+    stops = [Stop(0.0, 150.0), Stop(np.deg2rad(90), 120.0), Stop(np.deg2rad(217), 100.0), Stop(np.deg2rad(10), 80.0)]
+    return YawProgram.build(stops, np.deg2rad(2.0), 0.2)
+
+
+@pytest.mark.parametrize("mode", ["ideal", "finite"])
+def test_compiled_equals_virtual_machine(mode):
+    prog = _maneuver()
+    p = _paper_params(mode)
+    noise = np.random.default_rng(4).normal(size=(prog.n_steps, 5)) * 1e-5
+    a = Simulator(mode, backend="compiled").run(prog, p, noise=noise)
+    b = Simulator(mode, backend="vm").run(prog, p, noise=noise)
+    assert a.backend == "compiled" and b.backend == "vm"
+    # -ffp-contract=off: the same operations in the same order (NUMERICS.md)
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.x_final, b.x_final, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("mode", ["ideal", "finite"])
+def test_compiled_rk4_matches_solve_ivp(mode):
+    """Nonlinear closed loop with slews: RK4 (compiled) vs DOP853, segment by segment."""
+    prog = _maneuver()
+    p = _paper_params(mode)
+    model = build_model(mode)
+    res = Simulator(mode, backend="compiled").run(prog, p)
+    x = initial_state(model, 0.0)
+    zero = np.zeros(5)
+    for seg in prog.segments:
+        t0, t1 = seg.first_step * prog.dt_s, seg.last_step * prog.dt_s
+        rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (t1 - t0)
+
+        def rhs(t, xx, seg=seg, rate=rate, t0=t0):
+            return np.array(model.ode(xx, p, seg.yaw_start_rad + rate * (t - t0), rate, zero)).ravel()
+
+        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", rtol=1e-12, atol=1e-14)
+        x = sol.y[:, -1]
+        k = seg.last_step if seg is not prog.segments[-1] else None
+        y_ref = np.array(model.outputs(x, p, seg.yaw_end_rad, zero)).ravel()
+        y_rk4 = res.y[k] if k is not None else np.array(model.outputs(res.x_final, p, seg.yaw_end_rad, zero)).ravel()
+        np.testing.assert_allclose(y_rk4, y_ref, rtol=0, atol=RK4_VS_REFERENCE_ATOL_RAD)
+
+
+def test_batch_equals_single_runs():
+    prog = YawProgram.build([Stop(0.0, 60.0), Stop(np.deg2rad(90), 60.0)], np.deg2rad(1.0), 0.2)
+    rng = np.random.default_rng(9)
+    sim = Simulator(backend="compiled")
+    for n in (1, 3):
+        params = np.tile(_paper_params(), (n, 1))
+        params[:, PARAM_INDEX["ehs_bias_roll_rad"]] *= rng.uniform(0.5, 1.5, n)
+        noise = rng.normal(size=(n, prog.n_steps, 5)) * 1e-5
+        batch = sim.run_batch(prog, params, noise=noise, decim=7)
+        for i in range(n):
+            single = sim.run(prog, params[i], noise=noise[i], decim=7)
+            np.testing.assert_array_equal(batch.y[i], single.y)
+
+
+def test_cache_hit_and_clear(tmp_path, monkeypatch):
+    monkeypatch.setenv("CALIBOPT_CACHE_DIR", str(tmp_path / "c"))
+    src = compiled.generate_source(build_model("ideal").step)
+    lib = compiled.build_library(src)
+    mtime = lib.stat().st_mtime_ns
+    assert compiled.build_library(src) == lib and lib.stat().st_mtime_ns == mtime  # hit: no rebuild
+    assert compiled.build_library(src + "\n/* changed */\n") != lib  # key follows the source
+    assert compiled.cache_key(src, "gcc", ("-O2",)) != compiled.cache_key(src, "gcc", ("-O3",))
+    assert len(compiled.cache_entries()) == 4  # two libraries and their sources
+    assert compiled.clear_cache() == 4 and compiled.cache_entries() == []
+
+
+def _build_in_child(cache: str) -> str:
+    os.environ["CALIBOPT_CACHE_DIR"] = cache
+    from calibopt.sim import simulator
+
+    sim = simulator.Simulator(backend="compiled")
+    prog = YawProgram.build([Stop(0.0, 20.0)], 1.0, 0.2)
+    return float(sim.run(prog, _paper_params()).y[-1, 0]).hex()
+
+
+def test_two_processes_building_at_once(tmp_path):
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
+        a, b = ex.map(_build_in_child, [str(tmp_path)] * 2)
+    assert a == b
+    assert len(list(tmp_path.glob("calibopt_*.so"))) == 1
+    assert not list(tmp_path.glob(".build-*"))
+
+
+def test_no_compiler_falls_back_to_vm_with_one_warning(tmp_path):
+    code = ("from calibopt.sim.simulator import Simulator\n"
+            "from calibopt.sim.program import YawProgram, Stop\n"
+            "s = Simulator(); s2 = Simulator(); print(s.backend)\n")
+    env = {**os.environ, "CALIBOPT_NO_COMPILER": "1", "CALIBOPT_CACHE_DIR": str(tmp_path)}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "vm"
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "virtual machine" in lines[0]
