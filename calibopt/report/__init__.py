@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import io
-import math
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +16,7 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
-from calibopt.units import ARCMIN, ARCSEC, DEG_PER_H  # noqa: E402
+from calibopt.units import ARCMIN, ARCSEC  # noqa: E402
 
 AXES = ("roll", "yaw", "pitch")
 _PHASE_COLOURS = {"verify": "#e8f4e8"}
@@ -68,9 +67,10 @@ def eq15_table(results: dict[str, Any]) -> list[dict[str, str]]:
 
 
 def _shade(ax, ts: pd.DataFrame) -> None:
-    for phase, g in ts.groupby("phase", sort=False):
-        ax.axvspan(g.t_s.iloc[0], g.t_s.iloc[-1], color=_PHASE_COLOURS.get(phase, "#f2f2f8")
-                   if phase == "verify" or phase.endswith(("1", "3", "5")) else "#ffffff", zorder=0)
+    """Shade alternate calibration passes and the verification flight."""
+    for i, (phase, g) in enumerate(ts.groupby("phase", sort=False)):
+        colour = _PHASE_COLOURS.get(phase, "#f2f2f8" if i % 2 == 0 else "#ffffff")
+        ax.axvspan(g.t_s.iloc[0], g.t_s.iloc[-1], color=colour, zorder=0)
 
 
 def figure_errors(ts: pd.DataFrame, results: dict[str, Any]):
@@ -171,7 +171,7 @@ def write_reports(results: dict[str, Any], ts: pd.DataFrame, study_raw: dict[str
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("study.html").render(
         r=results, summary=_summary(results), ctab=ctab, etab=etab, images=[_png(f) for f in figs],
-        inputs_yaml=inputs_yaml, deg_h=lambda v: v / DEG_PER_H,
+        inputs_yaml=inputs_yaml,
     )
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt: {results['study']}"}) as pdf:
@@ -216,6 +216,3 @@ def _inputs_page(inputs_yaml: str):
     fig.text(0.06, 0.93, "\n".join(lines), fontsize=7, family="monospace", va="top")
     return fig
 
-
-def finite_or_none(v: float) -> float | None:
-    return v if v is not None and math.isfinite(v) else None
