@@ -15,11 +15,11 @@ import platform
 import time
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from calibopt.model.gyrocompass import PARAM_INDEX, build_model
 from calibopt.model.linear import nominal_params
 from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.reference import solve_ivp_segments
 from calibopt.sim.simulator import Simulator, initial_state
 from calibopt.units import ARCMIN, ARCSEC, DEG
 
@@ -48,16 +48,8 @@ def timed(fn, repeat: int) -> tuple[float, object]:
 
 def solve_ivp_run(prog: YawProgram, p: np.ndarray, method: str, rtol: float) -> np.ndarray:
     model = build_model("ideal")
-    x = initial_state(model, 0.0)
-    zero = np.zeros(5)
-    for seg in prog.segments:
-        t0, t1 = seg.first_step * prog.dt_s, seg.last_step * prog.dt_s
-        rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (t1 - t0)
-        sol = solve_ivp(lambda t, xx, s=seg, r=rate, t0=t0: np.array(
-            model.ode(xx, p, s.yaw_start_rad + r * (t - t0), r, zero)).ravel(), (t0, t1), x, method=method,
-            rtol=rtol, atol=rtol * 1e-3)
-        x = sol.y[:, -1]
-    return np.array(model.outputs(x, p, prog.segments[-1].yaw_end_rad, zero)).ravel()
+    x = solve_ivp_segments(model, prog, p, initial_state(model, 0.0), method, rtol, rtol * 1e-3)[-1]
+    return np.array(model.outputs(x, p, prog.segments[-1].yaw_end_rad, np.zeros(5))).ravel()
 
 
 def main() -> None:

@@ -8,12 +8,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from calibopt.model.gyrocompass import PARAM_INDEX, build_model
 from calibopt.model.linear import nominal_params
 from calibopt.sim import compiled
 from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.reference import solve_ivp_segments
 from calibopt.sim.simulator import Simulator, initial_state
 from paper_values import DRIFT_RAD_S, K1, K2, K3, MISALIGNMENT_RAD, PHI_GAMMA_RAD, PHI_THETA_RAD, W0_LEO_RAD_S
 
@@ -58,17 +58,9 @@ def test_compiled_rk4_matches_solve_ivp(mode):
     p = _paper_params(mode)
     model = build_model(mode)
     res = Simulator(mode, backend="compiled").run(prog, p)
-    x = initial_state(model, 0.0)
+    states = solve_ivp_segments(model, prog, p, initial_state(model, 0.0))
     zero = np.zeros(5)
-    for seg in prog.segments:
-        t0, t1 = seg.first_step * prog.dt_s, seg.last_step * prog.dt_s
-        rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (t1 - t0)
-
-        def rhs(t, xx, seg=seg, rate=rate, t0=t0):
-            return np.array(model.ode(xx, p, seg.yaw_start_rad + rate * (t - t0), rate, zero)).ravel()
-
-        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", rtol=1e-12, atol=1e-14)
-        x = sol.y[:, -1]
+    for seg, x in zip(prog.segments, states):
         k = seg.last_step if seg is not prog.segments[-1] else None
         y_ref = np.array(model.outputs(x, p, seg.yaw_end_rad, zero)).ravel()
         y_rk4 = res.y[k] if k is not None else np.array(model.outputs(res.x_final, p, seg.yaw_end_rad, zero)).ravel()

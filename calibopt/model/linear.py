@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from calibopt.model import frames
-from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_NAMES, _params, _rel_rate, body_rate_ideal
+from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, PARAM_NAMES, _params, _rel_rate, body_rate_ideal
 
 #: Error states of the linear model (rad).
 ERROR_STATE_NAMES = ("roll", "yaw", "pitch")
@@ -90,9 +90,8 @@ def error_ode() -> ca.Function:
 def nominal_params(k1: float, k2: float, k3: float, w0: float) -> np.ndarray:
     """Parameter vector with zero instrument errors and corrections, on-board ``w0`` exact."""
     p = np.zeros(len(PARAM_NAMES))
-    idx = {n: i for i, n in enumerate(PARAM_NAMES)}
-    p[idx["k1_1_s"]], p[idx["k2_1_s"]], p[idx["k3_1_s"]] = k1, k2, k3
-    p[idx["w0_rad_s"]] = p[idx["w0_onboard_rad_s"]] = w0
+    p[PARAM_INDEX["k1_1_s"]], p[PARAM_INDEX["k2_1_s"]], p[PARAM_INDEX["k3_1_s"]] = k1, k2, k3
+    p[PARAM_INDEX["w0_rad_s"]] = p[PARAM_INDEX["w0_onboard_rad_s"]] = w0
     return p
 
 

@@ -16,6 +16,7 @@ so a cached library runs on any x86-64.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -150,7 +151,9 @@ def generate_source(step: ca.Function) -> str:
     )
 
 
+@functools.cache
 def _supports_openmp(compiler: str) -> bool:
+    """Whether ``compiler`` builds OpenMP code (probed once per process, also on cache hits)."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp, "t.c")
         src.write_text("#include <omp.h>\nint f(void){return omp_get_max_threads();}\n")

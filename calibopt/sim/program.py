@@ -92,21 +92,6 @@ class YawProgram:
                 u[seg.first_step : seg.last_step, 2 * col + 1] = rate
         return u
 
-    def yaw_at(self, t_s: np.ndarray | float) -> np.ndarray:
-        """Program yaw [rad] at times ``t_s`` (piecewise linear; for reference integrators)."""
-        t = np.asarray(t_s, dtype=float)
-        knots_t = [0.0] + [s.last_step * self.dt_s for s in self.segments]
-        knots_y = [self.segments[0].yaw_start_rad] + [s.yaw_end_rad for s in self.segments]
-        return np.interp(t, knots_t, knots_y)
-
-    def rate_at(self, t_s: float) -> float:
-        """Program yaw rate [rad/s] at ``t_s`` (the segment containing ``t_s``)."""
-        k = int(t_s // self.dt_s)
-        for seg in self.segments:
-            if seg.first_step <= k < seg.last_step:
-                return (seg.yaw_end_rad - seg.yaw_start_rad) / ((seg.last_step - seg.first_step) * self.dt_s)
-        return 0.0
-
     def times_s(self) -> np.ndarray:
         """Start time [s] of every step."""
         return np.arange(self.n_steps) * self.dt_s
