@@ -19,7 +19,8 @@ import yaml
 
 from calibopt.errors import ConfigError
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES
-from calibopt.units import ANGLE_UNITS, RATE_UNITS, circular_orbit_rate_rad_s
+from calibopt.sim.noise import NoiseModel, PeriodicError
+from calibopt.units import ANGLE_UNITS, ARW_UNITS, RATE_UNITS, RRW_UNITS, circular_orbit_rate_rad_s
 
 # --------------------------------------------------------------------------- field kinds
 
@@ -104,8 +105,33 @@ SCHEMA: dict[str, Any] = {
         "initial_attitude": {a: _Quantity(_ANGLE) for a in ("roll", "yaw", "pitch")},
     },
     "noise": {
-        "ehs_white": _Quantity(_ANGLE, check=_non_negative),
-        "gyro_white": _Quantity(_RATE, check=_non_negative),
+        "ehs_sample_period_s": _Num(check=_positive),
+        "ehs_white": _Quantity(_ANGLE, check=_positive),
+        "ehs_markov": _Quantity(_ANGLE, check=_positive),
+        "ehs_markov_time_s": _Num(check=_positive),
+        "ehs_periodic": {
+            "roll": _Quantity(_ANGLE, check=_non_negative),
+            "pitch": _Quantity(_ANGLE, check=_non_negative),
+            "roll_phase": _Quantity(_ANGLE),
+            "pitch_phase": _Quantity(_ANGLE),
+            "harmonic": _Num(default=1, integer=True, check=_positive),
+            "arg_latitude_at_t0": _Quantity(_ANGLE),
+        },
+        "gyro_white": _Quantity(_RATE, check=_positive),
+        "gyro_arw": _Quantity(ARW_UNITS, check=_positive),
+        "gyro_bias_markov": _Quantity(_RATE, check=_positive),
+        "gyro_bias_markov_time_s": _Num(check=_positive),
+        "gyro_bias_random_walk": _Quantity(RRW_UNITS, check=_positive),
+    },
+    "estimation": {
+        "loss": _Choice(("l2", "huber"), "l2"),
+        "huber_threshold_sigma": _Num(default=3.0, check=_positive),
+        "max_iterations": _Num(default=10, integer=True, check=_positive),
+        "bounds": {
+            "ehs_roll": _Quantity(_ANGLE, default=None, check=_positive),
+            "ehs_pitch": _Quantity(_ANGLE, default=None, check=_positive),
+            **{f"gyro_drift_{a}": _Quantity(_RATE, default=None, check=_positive) for a in "xyz"},
+        },
     },
     "maneuver": {
         "stops": _Quantity(_ANGLE, default=None, many=True),
@@ -120,6 +146,7 @@ SCHEMA: dict[str, Any] = {
     },
     "simulation": {
         "dt_s": _Num(default=0.2, check=_positive),
+        "telemetry_every": _Num(default=1, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
         "backend": _Choice(("auto", "compiled", "vm"), "auto"),
         "record_every": _Num(default=5, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
     },
@@ -235,8 +262,9 @@ class Study:
     stab_attitude_gain_1_s: float
     errors: dict[str, float]  # PARAM_NAMES error entries in SI
     initial_attitude_rad: tuple[float, float, float]
-    ehs_white_rad: float
-    gyro_white_rad_s: float
+    noise: NoiseModel
+    noise_given: bool  # the file has a noise section with at least one term
+    estimation: EstimationOptions
     stops_rad: tuple[float, ...] | None
     dwell_s: float | None
     slew_rate_rad_s: float
@@ -246,6 +274,7 @@ class Study:
     dt_s: float
     backend: str
     record_every: int
+    telemetry_every: int
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
 
     def params(self) -> list[float]:
@@ -260,6 +289,54 @@ class Study:
         p[PARAM_INDEX["stab_gain_1_s"]] = self.stab_attitude_gain_1_s
         p[PARAM_INDEX["stab_inv_tau_1_s"]] = 1.0 / self.stab_time_constant_s
         return p
+
+
+@dataclass(frozen=True)
+class EstimationOptions:
+    """Options of the least-squares estimator (``estimation`` section)."""
+
+    loss: str = "l2"
+    huber_threshold_sigma: float = 3.0
+    max_iterations: int = 10
+    #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
+    bounds: dict[str, float | None] = field(default_factory=dict)
+
+
+def _estimation(e: dict[str, Any]) -> EstimationOptions:
+    b = e["bounds"]
+    bounds = {"ehs_roll_rad": b["ehs_roll"], "ehs_pitch_rad": b["ehs_pitch"],
+              **{f"gyro_drift_{a}_rad_s": b[f"gyro_drift_{a}"] for a in "xyz"}}
+    return EstimationOptions(e["loss"], e["huber_threshold_sigma"], e["max_iterations"], bounds)
+
+
+def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:
+    """The ``noise`` section as a :class:`NoiseModel`; correlated terms need their time constants."""
+    for sigma, tau in (("ehs_markov", "ehs_markov_time_s"), ("gyro_bias_markov", "gyro_bias_markov_time_s")):
+        if n[sigma] and n[tau] is None:
+            raise ConfigError(f"noise.{tau}", f"is required with noise.{sigma}_<unit>",
+                              f"add {tau}: <correlation time in seconds>")
+    ts = n["ehs_sample_period_s"]
+    m = round(ts / dt_s) if ts is not None else 1
+    if ts is not None and (m < 1 or abs(m * dt_s - ts) > 1e-9 * ts):
+        raise ConfigError("noise.ehs_sample_period_s", f"{ts} s is not a whole multiple of simulation.dt_s = {dt_s} s",
+                          "make the EHS sample period a multiple of the integration step")
+    per = n["ehs_periodic"]
+    periodic = None
+    if per["roll"] or per["pitch"]:
+        periodic = PeriodicError(per["roll"], per["pitch"], per["roll_phase"], per["pitch_phase"],
+                                 per["harmonic"], per["arg_latitude_at_t0"])
+    return NoiseModel(
+        ehs_sample_period_s=ts,
+        ehs_white_rad=n["ehs_white"],
+        ehs_markov_rad=n["ehs_markov"],
+        ehs_markov_time_s=n["ehs_markov_time_s"] or math.inf,
+        periodic=periodic,
+        gyro_white_rad_s=n["gyro_white"],
+        gyro_arw_rad_sqrt_s=n["gyro_arw"],
+        gyro_bias_markov_rad_s=n["gyro_bias_markov"],
+        gyro_bias_markov_time_s=n["gyro_bias_markov_time_s"] or math.inf,
+        gyro_bias_random_walk_rad_s_sqrt_s=n["gyro_bias_random_walk"],
+    )
 
 
 def _orbit_rate(orbit: dict[str, Any]) -> float:
@@ -296,6 +373,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
                               f"{man['dwell_s']} s", "use a window no longer than maneuver.dwell_s")
     ia = v["errors"]["initial_attitude"]
     sim = v["simulation"]
+    noise = _noise(v["noise"], sim["dt_s"])
     if need_maneuver and man["dwell_s"] is not None and man["dwell_s"] < 2 * sim["dt_s"]:
         raise ConfigError("maneuver.dwell_s", "is shorter than two time steps", "raise dwell_s or lower dt_s")
     return Study(
@@ -310,8 +388,9 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stab_attitude_gain_1_s=gc["stabilisation"]["attitude_gain_1_s"],
         errors=errors,
         initial_attitude_rad=(ia["roll"], ia["yaw"], ia["pitch"]),
-        ehs_white_rad=v["noise"]["ehs_white"],
-        gyro_white_rad_s=v["noise"]["gyro_white"],
+        noise=noise,
+        noise_given=not noise.is_zero,
+        estimation=_estimation(v["estimation"]),
         stops_rad=tuple(man["stops"]) if man["stops"] else None,
         dwell_s=man["dwell_s"],
         slew_rate_rad_s=man["slew_rate"],
@@ -321,6 +400,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         dt_s=sim["dt_s"],
         backend=sim["backend"],
         record_every=sim["record_every"],
+        telemetry_every=sim["telemetry_every"],
         raw=data if isinstance(data, dict) else {},
     )
 

@@ -63,12 +63,9 @@ def _with_corrections(p: np.ndarray, corr: dict[str, float]) -> np.ndarray:
     return q
 
 
-def _noise(study: Study, n_steps: int, rng: np.random.Generator) -> np.ndarray | None:
-    """White noise per step: EHS 1 sigma per reading [rad], gyro 1 sigma per step [rad/s]."""
-    if study.ehs_white_rad == 0 and study.gyro_white_rad_s == 0:
-        return None
-    sig = np.array([study.ehs_white_rad] * 2 + [study.gyro_white_rad_s] * 3)
-    return rng.standard_normal((n_steps, len(NOISE_NAMES))) * sig
+def _noise(study: Study, n_steps: int, rng: np.random.Generator, t0_s: float) -> np.ndarray | None:
+    """Noise of one flight from the study's noise model (:mod:`calibopt.sim.noise`)."""
+    return study.noise.generate(rng, n_steps, study.dt_s, study.w0_rad_s, t0_s)
 
 
 def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[YawProgram, int]:

@@ -19,6 +19,18 @@ RATE_UNITS: dict[str, float] = {
     "arcsec_s": math.pi / (180.0 * 3600.0),
 }
 
+#: Angle random walk units (angle per sqrt(time)), as factors to rad/sqrt(s).
+ARW_UNITS: dict[str, float] = {
+    "rad_sqrt_s": 1.0,
+    "deg_sqrt_h": math.pi / 180.0 / 60.0,
+    "arcsec_sqrt_h": math.pi / (180.0 * 3600.0) / 60.0,
+}
+#: Rate random walk units (rate per sqrt(time)), as factors to rad/s/sqrt(s).
+RRW_UNITS: dict[str, float] = {
+    "rad_s_sqrt_s": 1.0,
+    "deg_h_sqrt_h": math.pi / (180.0 * 3600.0) / 60.0,
+}
+
 ARCMIN = ANGLE_UNITS["arcmin"]
 ARCSEC = ANGLE_UNITS["arcsec"]
 DEG = ANGLE_UNITS["deg"]

@@ -233,3 +233,23 @@ def as_ptr(a: np.ndarray | None) -> ctypes._Pointer | None:
     if a.dtype != np.float64 or not a.flags.c_contiguous:
         raise TypeError("compiled simulator needs C-contiguous float64 arrays")
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+@functools.cache
+def _external_cached(fn_name: str, source: str) -> ca.Function:
+    return ca.external(fn_name, str(build_library(source)))
+
+
+def external(fn: ca.Function) -> ca.Function:
+    """``fn`` as CasADi-generated C compiled by gcc (cached on disk), loaded with ``casadi.external``.
+
+    Falls back to ``fn`` itself (the virtual machine) when there is no C compiler. The
+    result is a ``casadi.Function`` with the same signature, so ``map``/``mapaccum``
+    of it loop over compiled code.
+    """
+    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False, "verbose": False})
+    cg.add(fn)
+    try:
+        return _external_cached(fn.name(), cg.dump())
+    except CompilerUnavailable:
+        return fn

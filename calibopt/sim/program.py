@@ -45,7 +45,14 @@ class YawProgram:
     segments: tuple[Segment, ...]
 
     @classmethod
-    def build(cls, stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float) -> YawProgram:
+    def build(cls, stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float,
+              align_steps: int = 1) -> YawProgram:
+        """Program of ``stops``; with ``align_steps = m`` every segment spans a multiple of m steps.
+
+        Aligning to the steps of one Earth-sensor sample keeps every stop and slew
+        boundary on a sample instant, so telemetry sampled per EHS reading sees the
+        program exactly (it is linear between samples).
+        """
         if not stops:
             raise ValueError("a yaw program needs at least one stop")
         if slew_rate_rad_s <= 0 or dt_s <= 0:
@@ -59,11 +66,12 @@ class YawProgram:
                 if math.isclose(abs(delta), math.pi):
                     delta = math.pi
                 n_slew = math.ceil(abs(delta) / (slew_rate_rad_s * dt_s) - 1e-9)
+                n_slew = -(-n_slew // align_steps) * align_steps
                 if n_slew > 0:
                     segments.append(Segment("slew", step, step + n_slew, yaw, yaw + delta, -1))
                     step += n_slew
                     yaw += delta
-            n_dwell = max(1, round(stop.dwell_s / dt_s))
+            n_dwell = max(1, round(stop.dwell_s / (dt_s * align_steps))) * align_steps
             segments.append(Segment("stop", step, step + n_dwell, yaw, yaw, i))
             step += n_dwell
         return cls(tuple(stops), float(slew_rate_rad_s), float(dt_s), tuple(segments))

@@ -1,0 +1,79 @@
+"""The estimator's time grid: one node per Earth-sensor sample of the on-board loop.
+
+Telemetry rows sit on this grid; samples the telemetry lacks (gaps in time, NaN rows
+dropped, telemetry decimated below the loop rate) are nodes marked *missing*, where the
+loop's input is unknown and the filter models it as noise. The program yaw between
+nodes is linear (it is, for slews that start and end on sample instants).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibopt.errors import TelemetryError
+from calibopt.telemetry import Telemetry
+
+#: Relative tolerance of a time step against a whole number of sample periods.
+GRID_TOL = 1e-3
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Nodes ``t_s`` (N,), program yaw ``psi_rad`` (N,, unwrapped), signals ``y`` (N, 2: eps, mu),
+    ``rec`` (recorded flags), RK4 program input ``U`` (N, 6 n_sub), RK4 step ``h_s``."""
+
+    t_s: np.ndarray
+    psi_rad: np.ndarray
+    y: np.ndarray
+    rec: np.ndarray
+    sample_period_s: float
+    n_sub: int
+    h_s: float
+    U: np.ndarray
+
+    @property
+    def n_recorded(self) -> int:
+        return int(self.rec.sum())
+
+
+def sample_period_from(tel: Telemetry) -> float:
+    """The smallest spacing that appears in the telemetry (the loop's sample period when not given)."""
+    dt = np.diff(tel.t_s)
+    return float(np.median(dt[dt <= 1.5 * dt.min()]))
+
+
+def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float) -> Grid:
+    """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``."""
+    ts = float(sample_period_s)
+    rel = (tel.t_s - tel.t_s[0]) / ts
+    k = np.rint(rel).astype(np.int64)
+    bad = np.flatnonzero(np.abs(rel - k) > GRID_TOL)
+    if bad.size:
+        i = int(bad[0])
+        raise TelemetryError(
+            f"sample at t_s = {tel.t_s[i]:g} is not on the loop's sample grid of {ts:g} s from t_s = {tel.t_s[0]:g} "
+            "(set noise.ehs_sample_period_s to the on-board sample period, or resample the telemetry)")
+    n = int(k[-1]) + 1
+    if n > 20 * tel.t_s.size + 1000:
+        raise TelemetryError(f"telemetry spans {n} loop samples of {ts:g} s but has only {tel.t_s.size} rows "
+                             "(check noise.ehs_sample_period_s and the time column)")
+    t = tel.t_s[0] + np.arange(n) * ts
+    psi_rec = np.unwrap(tel.psi_p_rad)
+    psi = np.interp(t, tel.t_s, psi_rec)
+    y = np.zeros((n, 2))
+    y[k, 0], y[k, 1] = tel.eps_rad, tel.mu_rad
+    rec = np.zeros(n, dtype=bool)
+    rec[k] = True
+    n_sub = max(1, math.ceil(ts / dt_s - 1e-9))
+    h = ts / n_sub
+    psi_next = np.append(psi[1:], psi[-1])
+    rate = (psi_next - psi) / ts
+    U = np.empty((n, 6 * n_sub))
+    for s in range(n_sub):
+        for c, frac in enumerate((0.0, 0.5, 1.0)):
+            U[:, 6 * s + 2 * c] = psi + rate * (s + frac) * h
+            U[:, 6 * s + 2 * c + 1] = rate
+    return Grid(t, psi, y, rec, ts, n_sub, h, U)

@@ -1,0 +1,194 @@
+"""Innovations of a Kalman filter, affine in the unknowns: the exact Gaussian likelihood as least squares.
+
+Along a reference trajectory the loop is linear (CasADi's Jacobians of the sample
+map, :mod:`calibopt.estimation.model`). With the unknowns ``theta`` (instrument-error
+combinations and nuisance: initial state, periodic EHS error coefficients) entering
+affinely and the noise covariances known, the filter's predicted state is
+``m_j + M_j theta`` and its innovation ``e_j(theta) = e0_j - E_j theta`` has a covariance
+``S_j`` that does not depend on ``theta``. Hence (Schweppe's prediction-error form)
+
+    -2 log L(theta) = sum_j (e0_j - E_j theta)^T S_j^-1 (e0_j - E_j theta) + const,
+
+a weighted linear least-squares problem. :func:`innovation_rows` returns its whitened
+rows ``L_j^-1 e0_j`` and ``L_j^-1 E_j`` (``S_j = L_j L_j^T``).
+
+Filter state ``z = (dx, g, b)``: deviation of the loop state from the reference, the
+EHS Gauss-Markov error (roll, pitch; when modelled) and the gyro bias-instability
+rate error (x, y, z; when modelled). Per sample ``j`` (period ``T_s``):
+
+* recorded (input-driven): ``dx+ = (Gx - Gn Hx) dx + (Gp - Gn Hp) dp + Gd b + w_gyro``;
+* missing (closed loop):   ``dx+ = Gx dx + Gp dp + Gn (g + periodic + v) + Gd b + w_gyro``;
+* measurement of a recorded sample: ``y = h0 + Hx dx + Hp dp + g + periodic + v``,
+
+with ``v`` the white EHS noise (covariance ``R``), ``Gd`` the drift columns of ``Gp``
+(a gyro rate error acts like a drift over the sample), ``Cov(w_gyro) = sigma^2 Qg``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibopt.model.gyrocompass import ERROR_NAMES
+from calibopt.sim.noise import NoiseModel
+
+_DRIFT_COLS = [ERROR_NAMES.index(f"gyro_drift_{a}_rad_s") for a in "xyz"]
+
+
+@dataclass(frozen=True)
+class FilterNoise:
+    """Noise statistics of one estimation grid, per EHS sample (SI units)."""
+
+    ehs_white_rad: float
+    gyro_step_sigma_rad_s: float
+    markov_a: float  # EHS Gauss-Markov: g+ = a g + ...; 0 when not modelled
+    markov_sigma_rad: float
+    bias_a: float  # gyro bias: b+ = a b + ...; 1 for a random walk
+    bias_q: float  # variance added to b per sample [rad^2/s^2]
+    bias_p0: float  # initial variance of b
+
+    @property
+    def has_markov(self) -> bool:
+        return self.markov_sigma_rad > 0
+
+    @property
+    def has_bias(self) -> bool:
+        return self.bias_q > 0 or self.bias_p0 > 0
+
+    @classmethod
+    def from_model(cls, noise: NoiseModel, sample_period_s: float, step_s: float,
+                   white_floor_rad: float) -> FilterNoise:
+        ts = sample_period_s
+        ma = math.exp(-ts / noise.ehs_markov_time_s) if noise.ehs_markov_rad else 0.0
+        if noise.gyro_bias_markov_rad_s:
+            ba = math.exp(-ts / noise.gyro_bias_markov_time_s)
+            bq, bp0 = noise.gyro_bias_markov_rad_s**2 * (1 - ba * ba), noise.gyro_bias_markov_rad_s**2
+        elif noise.gyro_bias_random_walk_rad_s_sqrt_s:
+            ba, bq, bp0 = 1.0, noise.gyro_bias_random_walk_rad_s_sqrt_s**2 * ts, 0.0
+        else:
+            ba, bq, bp0 = 1.0, 0.0, 0.0
+        return cls(max(noise.ehs_white_rad, white_floor_rad), noise.gyro_step_sigma_rad_s(step_s), ma,
+                   noise.ehs_markov_rad, ba, bq, bp0)
+
+
+def innovation_rows(
+    jac: dict[str, np.ndarray],
+    rec: np.ndarray,
+    e0_meas: np.ndarray,
+    param_map: np.ndarray,
+    x0_tangent: np.ndarray,
+    periodic: np.ndarray | None,
+    noise: FilterNoise,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whitened innovations of every recorded sample.
+
+    ``jac``: Jacobians along the reference (:func:`model.jacobians_along`); ``rec``: recorded
+    flags; ``e0_meas = y - h0`` at recorded samples; ``param_map`` (14 x n_par) maps the
+    estimated parameters to instrument errors; ``x0_tangent`` (nx x n_t) the initial-state
+    nuisance directions; ``periodic`` ``(N, 2, n_per)`` regressors of the periodic EHS error.
+    Unknowns are ordered ``(x0 nuisance, periodic, parameters)``. Returns ``(w_e0, w_E, S)``:
+    ``(n_rec, 2)``, ``(n_rec, 2, n_theta)`` and the innovation covariances ``(n_rec, 2, 2)``.
+    """
+    n = rec.size
+    nx = x0_tangent.shape[0]
+    n_t = x0_tangent.shape[1]
+    n_per = 0 if periodic is None else periodic.shape[2]
+    n_par = param_map.shape[1]
+    n_th = n_t + n_per + n_par
+    ig = slice(nx, nx + 2) if noise.has_markov else None
+    off = nx + (2 if noise.has_markov else 0)
+    ib = slice(off, off + 3) if noise.has_bias else None
+    nz = off + (3 if noise.has_bias else 0)
+    sl_per = slice(n_t, n_t + n_per)
+    sl_par = slice(n_t + n_per, n_th)
+
+    gx, gn, hx = jac["Gx"], jac["Gn"], jac["Hx"]
+    gp_par = jac["Gp"] @ param_map  # (N, nx, n_par)
+    hp_par = jac["Hp"] @ param_map
+    gd = jac["Gp"][:, :, _DRIFT_COLS]
+    r_w = noise.ehs_white_rad**2
+    q_g = noise.gyro_step_sigma_rad_s**2 * jac["Qg"]
+
+    # Transition F (N, nz, nz), input Gamma (N, nz, n_th), process noise Q (N, nz, nz).
+    recf = rec[:, None, None]
+    F = np.zeros((n, nz, nz))
+    F[:, :nx, :nx] = np.where(recf, gx - gn @ hx, gx)
+    Gam = np.zeros((n, nz, n_th))
+    Gam[:, :nx, sl_par] = np.where(recf, gp_par - gn @ hp_par, gp_par)
+    Q = np.zeros((n, nz, nz))
+    Q[:, :nx, :nx] = q_g + np.where(recf, 0.0, r_w * gn @ gn.transpose(0, 2, 1))
+    if periodic is not None:
+        Gam[:, :nx, sl_per] = np.where(recf, 0.0, gn @ periodic)
+    if ig is not None:
+        F[:, :nx, ig] = np.where(recf, 0.0, gn)
+        F[:, ig, ig] = noise.markov_a * np.eye(2)
+        Q[:, ig, ig] = noise.markov_sigma_rad**2 * (1 - noise.markov_a**2) * np.eye(2)
+    if ib is not None:
+        F[:, :nx, ib] = gd
+        F[:, ib, ib] = noise.bias_a * np.eye(3)
+        Q[:, ib, ib] = noise.bias_q * np.eye(3)
+    H = np.zeros((n, 2, nz))
+    H[:, :, :nx] = hx
+    if ig is not None:
+        H[:, :, ig] = np.eye(2)
+    Pi = np.zeros((n, 2, n_th))
+    Pi[:, :, sl_par] = hp_par
+    if periodic is not None:
+        Pi[:, :, sl_per] = periodic
+
+    P = np.zeros((nz, nz))
+    if ig is not None:
+        P[ig, ig] = noise.markov_sigma_rad**2 * np.eye(2)
+    if ib is not None:
+        P[ib, ib] = noise.bias_p0 * np.eye(3)
+    m = np.zeros(nz)
+    M = np.zeros((nz, n_th))
+    M[:nx, :n_t] = x0_tangent
+    R = r_w * np.eye(2)
+    deterministic = not P.any() and not Q.any()
+
+    idx = np.flatnonzero(rec)
+    n_rec = idx.size
+    w_e0 = np.empty((n_rec, 2))
+    w_E = np.empty((n_rec, 2, n_th))
+    S_all = np.empty((n_rec, 2, 2))
+    k = 0
+    if deterministic:
+        # No process noise and a known initial covariance of zero: P stays 0, the
+        # innovations are output errors, whitened by R alone.
+        inv_sw = 1.0 / math.sqrt(r_w)
+        for j in range(n):
+            if rec[j]:
+                w_e0[k] = inv_sw * e0_meas[k]
+                w_E[k] = inv_sw * (H[j] @ M + Pi[j])
+                S_all[k] = R
+                k += 1
+            M = F[j] @ M + Gam[j]
+        return w_e0, w_E, S_all
+
+    eye = np.eye(nz)
+    for j in range(n):
+        if rec[j]:
+            Hj = H[j]
+            PHt = P @ Hj.T
+            S = Hj @ PHt + R
+            L = np.linalg.cholesky(S)
+            Linv = np.linalg.inv(L)
+            e0 = e0_meas[k] - Hj @ m
+            E = Hj @ M + Pi[j]
+            w_e0[k] = Linv @ e0
+            w_E[k] = Linv @ E
+            S_all[k] = S
+            K = PHt @ np.linalg.inv(S)
+            m = m + K @ e0
+            M = M - K @ E
+            IKH = eye - K @ Hj
+            P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
+            k += 1
+        Fj = F[j]
+        m = Fj @ m
+        M = Fj @ M + Gam[j]
+        P = Fj @ P @ Fj.T + Q[j]
+    return w_e0, w_E, S_all

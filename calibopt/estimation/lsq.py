@@ -1,0 +1,410 @@
+"""Least-squares estimation of the five calibration combinations from every telemetry sample.
+
+Unknowns: the five combinations that eq. (14) estimates (``ehs_roll = phi_gamma - dx``,
+``ehs_pitch = phi_theta - dz``, ``Dx, Dy, Dz``; eqs. 10, 11, 15) plus nuisance: the
+initial loop state and, when the study has one, the coefficients of the EHS error
+periodic in the argument of latitude. The model is the simulator's nonlinear closed
+loop along the telemetry's own yaw program (any stops, any dwell, slews and
+transients included), driven by the recorded correction signals
+(:mod:`calibopt.estimation.model`), weighted by the noise statistics through the
+Kalman-filter innovations (:mod:`calibopt.estimation.kalman`).
+
+Each Gauss-Newton iteration linearises about the current estimate and solves one
+small least-squares problem with cvxpy + Clarabel: the whitened rows are first
+reduced by a QR factorisation to an n x n triangle (n = number of unknowns), the
+unknowns are scaled to order 1, optional bounds from instrument specs are imposed;
+with ``loss: huber`` the full set of whitened innovations enters a Huber loss
+instead. The reported covariance is the inverse Fisher information at the solution.
+
+Representative of the unobservable directions: in the nonlinear model the five
+combinations are carried by the EHS biases and the drifts, with EHS mounting and
+gyro-axis misalignment zero (eq. 15: the misalignment itself cannot be estimated).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from calibopt.config import Study
+from calibopt.errors import CalibOptError, TelemetryError
+from calibopt.estimation import kalman
+from calibopt.estimation.grid import Grid, build_grid, sample_period_from
+from calibopt.estimation.model import jacobians_along, reference_trajectory, sample_functions
+from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
+from calibopt.sim.simulator import dcm_ypr, initial_state
+from calibopt.telemetry import Telemetry
+from calibopt.units import ARCSEC
+
+#: The five combinations (keys of ``corrections``), as in the foundation issue.
+COMBO_KEYS = ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s")
+#: The full parameter set of the identifiability analysis (rho enters only through phi, eq. 10).
+FULL_KEYS = ("phi_gamma_rad", "phi_theta_rad", "gyro_misalignment_x_rad", "gyro_misalignment_y_rad",
+             "gyro_misalignment_z_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s")
+_MODEL_COLUMN = {
+    "ehs_roll_rad": "ehs_bias_roll_rad", "ehs_pitch_rad": "ehs_bias_pitch_rad",
+    "phi_gamma_rad": "ehs_bias_roll_rad", "phi_theta_rad": "ehs_bias_pitch_rad",
+}
+#: Minimum samples per stop for least squares.
+MIN_STOP_SAMPLES = 3
+#: A direction is unobservable when its singular value, relative to the largest, is below this
+#: (information in angle-equivalent units: angles in rad, rates divided by w0).
+UNOBSERVABLE_RTOL = 1e-6
+#: Weight unit when the study gives no noise model (the variance is then estimated from residuals).
+UNIT_SIGMA_RAD = ARCSEC
+
+
+class IdentifiabilityError(CalibOptError):
+    """The telemetry cannot determine some of the five combinations."""
+
+    def __init__(self, message: str, names: list[str]):
+        self.names = names
+        super().__init__(message)
+
+
+def param_map(keys: tuple[str, ...]) -> np.ndarray:
+    """``(14, len(keys))``: instrument-error increments of the model per estimated parameter."""
+    T = np.zeros((len(ERROR_NAMES), len(keys)))
+    for j, key in enumerate(keys):
+        T[ERROR_NAMES.index(_MODEL_COLUMN.get(key, key)), j] = 1.0
+    return T
+
+
+def full_to_combos() -> np.ndarray:
+    """``(5, 8)``: the combinations as linear functions of the full set (eqs. 10, 14, 15)."""
+    A = np.zeros((5, 8))
+    A[0, 0], A[0, 2] = 1.0, -1.0
+    A[1, 1], A[1, 4] = 1.0, -1.0
+    A[2, 5] = A[3, 6] = A[4, 7] = 1.0
+    return A
+
+
+def natural_scale(keys: tuple[str, ...], w0_rad_s: float) -> np.ndarray:
+    """Angle-equivalent unit of each parameter: 1 rad for angles, ``w0`` rad/s for rates.
+
+    A drift ``D`` moves the steady attitude by about ``D / w0`` (eq. 12), so this makes
+    all unknowns comparable (order 1 together) for SVDs and condition numbers.
+    """
+    return np.array([w0_rad_s if k.endswith("_rad_s") else 1.0 for k in keys])
+
+
+@dataclass
+class LinearSolve:
+    """One Gauss-Newton step: the solution, covariance and the reduced problem."""
+
+    theta: np.ndarray
+    cov: np.ndarray
+    r22_nat: np.ndarray  # Cholesky factor of the parameters' marginal information, natural units
+    rss: float
+    n_rows: int
+    solver_status: str
+    solve_time_s: float
+    residuals: np.ndarray  # whitened innovations at the solution, (n_rec, 2)
+
+
+def _solve(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
+           lo: np.ndarray | None, hi: np.ndarray | None, loss: str, huber_m: float) -> LinearSolve:
+    """Minimise the whitened innovations over ``theta`` (nuisance first, then parameters)."""
+    t0 = time.perf_counter()
+    A = w_E.reshape(-1, w_E.shape[-1])
+    b = w_e0.reshape(-1)
+    n_th = A.shape[1]
+    col = np.linalg.norm(A, axis=0)
+    col[col == 0] = 1.0
+    As = A / col
+    Q, R = np.linalg.qr(As)
+    z = Q.T @ b
+    # Unconstrained solution, to scale the unknowns to order 1 (NUMERICS.md: Clarabel misreports
+    # badly scaled problems as optimal).
+    with np.errstate(all="ignore"):
+        x_ls = np.linalg.lstsq(R, z, rcond=None)[0]
+        rinv = np.linalg.pinv(R)
+    sd = np.linalg.norm(rinv, axis=1)
+    s = np.maximum(np.abs(x_ls), sd)
+    s[~np.isfinite(s) | (s == 0)] = 1.0
+    v = cp.Variable(n_th)
+    x = cp.multiply(s, v)
+    cons = []
+    par = slice(n_nuis, n_th)
+    if lo is not None:
+        keep = np.isfinite(lo)
+        if keep.any():
+            cons.append(cp.multiply(1.0 / col[par][keep], x[par][keep]) >= lo[keep])
+    if hi is not None:
+        keep = np.isfinite(hi)
+        if keep.any():
+            cons.append(cp.multiply(1.0 / col[par][keep], x[par][keep]) <= hi[keep])
+    if loss == "huber":
+        obj = cp.sum(cp.huber(As @ x - b, huber_m))
+    else:
+        obj = cp.sum_squares(R @ x - z)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError as exc:
+        raise CalibOptError(f"least-squares solver failed: {exc}") from None
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or v.value is None:
+        raise CalibOptError(f"least-squares solver ended with status {prob.status} (check the bounds in "
+                            "estimation.bounds and the telemetry)")
+    xs = s * v.value
+    if loss != "huber" and not cons:
+        # Clarabel on the scaled reduced problem must agree with the direct solution.
+        if not np.allclose(xs, x_ls, rtol=1e-5, atol=1e-7 * np.max(np.abs(x_ls) + sd)):
+            xs = x_ls  # pragma: no cover - defensive, reported through solver_status
+            status = f"{prob.status}; replaced by the direct solution (Clarabel disagreed)"
+        else:
+            status = prob.status
+    else:
+        status = prob.status
+    theta = xs / col
+    cov = (rinv @ rinv.T) / np.outer(col, col)
+    r22 = R[n_nuis:, n_nuis:] * col[par] * nat  # information of the parameters, nuisance marginalised
+    res = (b - A @ theta).reshape(-1, 2)
+    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), b.size, status,
+                       time.perf_counter() - t0, res)
+
+
+def _x0_tangent(x0: np.ndarray) -> np.ndarray:
+    """Initial-state nuisance directions: small body rotations of the quaternion, then other states."""
+    q = x0[:4]
+    w, v = q[0], q[1:4]
+    # d/d(delta) of (1, delta/2) (x) q at delta = 0 (Hamilton product, left)
+    jq = 0.5 * np.vstack([-v[None, :], w * np.eye(3) - _skew(v)])
+    n_rest = x0.size - 4
+    J = np.zeros((x0.size, 3 + n_rest))
+    J[:4, :3] = jq
+    J[4:, 3:] = np.eye(n_rest)
+    return J
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def _retract(x0: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Apply a nuisance step: ``q <- normalise((1, d/2) (x) q)``, other states additively."""
+    x = x0.copy()
+    q = x0[:4]
+    dq = np.concatenate([[1.0], 0.5 * d[:3]])
+    w1, v1, w2, v2 = dq[0], dq[1:], q[0], q[1:]
+    qn = np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+    x[:4] = qn / np.linalg.norm(qn)
+    x[4:] += d[3:]
+    return x
+
+
+def _periodic_regressors(grid: Grid, study: Study) -> tuple[np.ndarray | None, list[str]]:
+    per = study.noise.periodic
+    if per is None:
+        return None, []
+    u = per.harmonic * study.w0_rad_s * grid.t_s
+    reg = np.zeros((grid.t_s.size, 2, 4))
+    reg[:, 0, 0], reg[:, 0, 1] = np.cos(u), np.sin(u)
+    reg[:, 1, 2], reg[:, 1, 3] = np.cos(u), np.sin(u)
+    return reg, ["roll_cos_rad", "roll_sin_rad", "pitch_cos_rad", "pitch_sin_rad"]
+
+
+@dataclass
+class Problem:
+    """An estimation problem: grid, noise, model functions and the parameter set."""
+
+    study: Study
+    grid: Grid
+    keys: tuple[str, ...]
+    noise: kalman.FilterNoise
+    weights_known: bool
+    base_params: np.ndarray
+    periodic: np.ndarray | None
+    periodic_keys: list[str] = field(default_factory=list)
+
+    @property
+    def fns(self):
+        return sample_functions(self.study.stabilisation, self.grid.n_sub)
+
+    def params_with(self, theta_par: np.ndarray) -> np.ndarray:
+        p = self.base_params.copy()
+        p[: len(ERROR_NAMES)] += param_map(self.keys) @ theta_par
+        return p
+
+    def rows(self, theta_par: np.ndarray, x0: np.ndarray):
+        """Reference trajectory at ``(theta_par, x0)`` and the whitened innovation rows about it."""
+        g = self.grid
+        p = self.params_with(theta_par)
+        x, h0 = reference_trajectory(self.fns, x0, p, g.U, g.y, g.rec, g.h_s)
+        jac = jacobians_along(self.fns, x, p, g.U, g.y, g.rec, g.h_s)
+        e0 = (g.y - h0)[g.rec]
+        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys), _x0_tangent(x0), self.periodic,
+                                      self.noise)
+
+
+def make_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
+    """Check the telemetry for least squares and set up the grid and noise statistics."""
+    segs = tel.stop_segments()
+    if not segs:
+        raise TelemetryError("no yaw stop found in psi_p (a stop is >= 2 consecutive samples at the same yaw); "
+                             "the telemetry must contain the stops of the calibration maneuver")
+    for first, last in segs:
+        if last - first < MIN_STOP_SAMPLES:
+            raise TelemetryError(
+                f"stop at yaw {np.rad2deg(tel.psi_p_rad[first]):.2f} deg (t = {tel.t_s[first]:g} s) has "
+                f"{last - first} samples; least squares needs at least {MIN_STOP_SAMPLES} per stop "
+                "(record the whole stop)")
+    ts = study.noise.ehs_sample_period_s if study.noise.ehs_sample_period_s is not None else sample_period_from(tel)
+    grid = build_grid(tel, ts, study.dt_s)
+    weights_known = study.noise_given
+    if weights_known:
+        noise = kalman.FilterNoise.from_model(study.noise, ts, grid.h_s, white_floor_rad=1e-9)
+    else:
+        noise = kalman.FilterNoise(UNIT_SIGMA_RAD, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    base = np.array(study.params())
+    base[: len(ERROR_NAMES)] = 0.0  # the unknowns start from zero; the study's errors are not known here
+    for k in ("corr_ehs_roll_rad", "corr_ehs_pitch_rad", "corr_gyro_drift_x_rad_s", "corr_gyro_drift_y_rad_s",
+              "corr_gyro_drift_z_rad_s"):
+        base[PARAM_INDEX[k]] = 0.0
+    periodic, pkeys = _periodic_regressors(grid, study)
+    return Problem(study, grid, keys, noise, weights_known, base, periodic, pkeys)
+
+
+def initial_guess(problem: Problem) -> np.ndarray:
+    """Loop state at the first sample: attitude error from the first recorded signals."""
+    g = problem.grid
+    model = build_model(problem.study.stabilisation)
+    eps, mu = g.y[int(np.flatnonzero(g.rec)[0])]
+    return initial_state(model, float(g.psi_rad[0]), (float(eps), 0.0, float(mu)))
+
+
+def name_directions(vectors: np.ndarray, keys: tuple[str, ...], threshold: float = 0.2) -> list[str]:
+    """Readable names of (null-space) direction vectors: ``a*k1 + b*k2`` with the large components."""
+    out = []
+    for v in vectors.T:
+        v = v / np.max(np.abs(v))
+        terms = [f"{v[i]:+.3g}*{keys[i]}" for i in np.flatnonzero(np.abs(v) > threshold)]
+        out.append(" ".join(terms).lstrip("+"))
+    return out
+
+
+def unobservable(r22_nat: np.ndarray, keys: tuple[str, ...], rtol: float = UNOBSERVABLE_RTOL):
+    """Singular values (relative) and the directions below ``rtol`` of a parameter information factor."""
+    sv, vt = np.linalg.svd(r22_nat)[1:]
+    rel = sv / sv[0] if sv.size and sv[0] > 0 else np.zeros_like(sv)
+    null = vt[rel < rtol].T
+    return rel, null
+
+
+def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
+    """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem."""
+    t_start = time.perf_counter()
+    opts = study.estimation
+    prob = make_problem(tel, study)
+    keys = prob.keys
+    nat = natural_scale(keys, study.w0_rad_s)
+    theta = np.zeros(len(keys))
+    x0 = initial_guess(prob)
+    n_t = _x0_tangent(x0).shape[1]
+    n_nuis = n_t + len(prob.periodic_keys)
+    bound = np.array([opts.bounds.get(k) if opts.bounds.get(k) is not None else np.inf for k in keys])
+    history = []
+    converged = False
+    fit = None
+    for it in range(1, opts.max_iterations + 1):
+        w_e0, w_E, _ = prob.rows(theta, x0)
+        fit = _solve(w_e0, w_E, n_nuis, nat, -bound - theta, bound - theta, opts.loss,
+                     opts.huber_threshold_sigma)
+        step = fit.theta[n_nuis:]
+        scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
+        sig = np.sqrt(np.diag(fit.cov)[n_nuis:] * scale2)
+        theta = theta + step
+        x0 = _retract(x0, fit.theta[:n_t])
+        rel_step = np.abs(step) / np.maximum(sig, 1e-300)
+        history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_step)),
+                        "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
+                        "solver_status": fit.solver_status, "solve_time_s": fit.solve_time_s})
+        tiny = np.abs(step) <= 1e-10 * (np.abs(theta) + nat * 1e-6)
+        if np.all((rel_step <= 1e-3) | tiny):
+            converged = True
+            break
+    assert fit is not None
+    rel_sv, null = unobservable(fit.r22_nat, keys)
+    scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
+    cov = fit.cov[n_nuis:, n_nuis:] * scale2
+    if null.size:
+        names = sorted({keys[i] for v in null.T for i in np.flatnonzero(np.abs(v) > 0.2 * np.max(np.abs(v)))})
+        raise IdentifiabilityError(
+            "the telemetry cannot estimate " + ", ".join(names) + " (unobservable direction(s): "
+            + "; ".join(name_directions(null, keys)) + "); fly stops at more yaw angles, e.g. 0, 90, 180, 270 deg",
+            names)
+    sigma = np.sqrt(np.diag(cov))
+    info_nat = fit.r22_nat.T @ fit.r22_nat
+    d = np.sqrt(np.diag(info_nat))
+    cond = float(np.linalg.cond(info_nat / np.outer(d, d)))
+    res = fit.residuals / math.sqrt(scale2)
+    diag = residual_diagnostics(res)
+    att = _attitude_of(x0, float(prob.grid.psi_rad[0]))
+    per = fit.theta[n_t:n_nuis]
+    return {
+        "method": "lsq",
+        "corrections": dict(zip(keys, map(float, theta))),
+        "sigma": dict(zip(keys, map(float, sigma))),
+        "covariance": {"keys": list(keys), "matrix": cov.tolist()},
+        "identifiable": True,
+        "condition_number": cond,
+        "condition_number_definition": "2-norm condition number of the five combinations' Fisher information "
+                                       "(initial state and other nuisance marginalised), scaled to unit diagonal",
+        "singular_values_relative": rel_sv.tolist(),
+        "n_samples": int(prob.grid.n_recorded),
+        "n_dropped_nan": tel.n_dropped_nan,
+        "n_missing_samples": int(prob.grid.rec.size - prob.grid.n_recorded),
+        "sample_period_s": prob.grid.sample_period_s,
+        "rk4_step_s": prob.grid.h_s,
+        "noise": _noise_report(prob, scale2),
+        "loss": opts.loss,
+        "bounds": {k: (None if math.isinf(b) else float(b)) for k, b in zip(keys, bound)},
+        "converged": converged,
+        "iterations": history,
+        "residuals": diag,
+        "nuisance": {
+            "initial_attitude_rad": att,
+            **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}
+               if prob.periodic_keys else {}),
+        },
+        "w0_rad_s": study.w0_rad_s,
+        "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},
+        "run_time_s": time.perf_counter() - t_start,
+    }
+
+
+def _attitude_of(x0: np.ndarray, psi0: float) -> dict[str, float]:
+    """(roll, yaw, pitch) [rad] of the initial body attitude relative to the program frame."""
+    q0, qv = x0[0], x0[1:4]
+    qn = np.linalg.norm(x0[:4])
+    q0, qv = q0 / qn, qv / qn
+    c = (q0**2 - qv @ qv) * np.eye(3) + 2 * np.outer(qv, qv) - 2 * q0 * _skew(qv)
+    e = c @ dcm_ypr(0.0, psi0, 0.0).T
+    return {"roll": float(np.arctan2(-e[2, 1], e[1, 1])), "yaw": float(np.arctan2(-e[0, 2], e[0, 0])),
+            "pitch": float(np.arcsin(np.clip(e[0, 1], -1, 1)))}
+
+
+def residual_diagnostics(res: np.ndarray) -> dict[str, Any]:
+    """Whitened innovations: should be zero-mean, unit-variance and white if the model is right."""
+    out = {}
+    for i, axis in enumerate(("eps", "mu")):
+        r = res[:, i]
+        rc = r - r.mean()
+        lag1 = float(rc[1:] @ rc[:-1] / (rc @ rc)) if rc.size > 1 and rc @ rc > 0 else 0.0
+        out[axis] = {"mean": float(r.mean()), "std": float(r.std()), "lag1_autocorrelation": lag1,
+                     "max_abs": float(np.max(np.abs(r))), "n_beyond_3sigma": int(np.sum(np.abs(r) > 3))}
+    n = res.size
+    out["chi2_per_sample"] = float(res.ravel() @ res.ravel() / n)
+    return out
+
+
+def _noise_report(prob: Problem, scale2: float) -> dict[str, Any]:
+    if prob.weights_known:
+        return {"source": "config", **prob.study.noise.describe()}
+    return {"source": "estimated from residuals (the config gives no noise model): white EHS noise",
+            "ehs_white_rad": float(UNIT_SIGMA_RAD * math.sqrt(scale2))}

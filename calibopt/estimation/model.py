@@ -1,0 +1,172 @@
+"""The estimator's view of the closed loop: one Earth-sensor sample of the simulator's RK4 model.
+
+Between two EHS samples the on-board loop integrates the nonlinear model of
+:mod:`calibopt.model.gyrocompass` with the reading's error held (``n_sub`` RK4 steps
+of the simulator's own step function, so a noise-free telemetry file is reproduced
+to rounding). Two forms of the same sample map are used:
+
+* **input-driven** (the sample is recorded): the EHS error that drove the loop is
+  known from the telemetry, ``n_ehs = y - h0(x, p)`` with ``y = (eps, mu)`` recorded
+  and ``h0`` the noise-free signals of eq. (9)/(10). The loop's response to sensor
+  noise is then known exactly; only gyro noise is process noise;
+* **closed-loop** (the sample is missing: a gap, a NaN row, decimated telemetry):
+  ``n_ehs`` is unknown and enters as process noise through ``dx+/dn_ehs``.
+
+``sample_jacobians`` gives, at a point of the reference trajectory, the value and
+CasADi's exact Jacobians of the sample map and of ``h0`` with respect to state,
+the 14 instrument errors (:data:`ERROR_NAMES`) and the EHS noise, and the gyro-noise
+covariance ``sum_i J_i J_i^T`` for unit white rate noise per RK4 step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from calibopt.model.gyrocompass import ERROR_NAMES, OUTPUT_NAMES, PARAM_NAMES, Stabilisation, build_model
+from calibopt.sim import compiled
+
+_EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
+
+
+@dataclass(frozen=True)
+class SampleFunctions:
+    """``ref(x, p, U, y, r, h) -> (x_next, h0)`` and ``jac(x, p, U, y, r, h) -> (...)`` for one sample.
+
+    ``U`` holds the RK4 program input of the ``n_sub`` steps (6 per step), ``h`` is the
+    RK4 step [s], ``r`` = 1 for a recorded sample (input-driven), 0 for a missing one.
+    ``jac`` returns ``x_next, h0, Hx, Hp, Gx, Gp, Gn, Qg`` (``Hp``/``Gp`` over
+    :data:`ERROR_NAMES`; ``Gn`` over the two EHS noise inputs; ``Qg`` for unit per-step
+    gyro rate noise).
+    """
+
+    stabilisation: Stabilisation
+    n_sub: int
+    nx: int
+    ref: ca.Function
+    jac: ca.Function
+
+
+@cache
+def _step_jacobian(stabilisation: Stabilisation) -> ca.Function:
+    """One RK4 step and its exact Jacobians: ``(x, p, u, n_ehs, n_gyro, h) -> (x+, Jx, Jp, Jn, Jg)``."""
+    model = build_model(stabilisation)
+    x = ca.SX.sym("x", model.nx)
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    u = ca.SX.sym("u", 6)
+    h = ca.SX.sym("h")
+    n_ehs = ca.SX.sym("n_ehs", 2)
+    n_gyro = ca.SX.sym("n_gyro", 3)
+    xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
+    errs = p[: len(ERROR_NAMES)]
+    return ca.Function(f"co_step_jac_{stabilisation.value}", [x, p, u, n_ehs, n_gyro, h],
+                       [xn, ca.jacobian(xn, x), ca.jacobian(xn, errs), ca.jacobian(xn, n_ehs),
+                        ca.jacobian(xn, n_gyro)])
+
+
+@cache
+def _signals(stabilisation: Stabilisation) -> ca.Function:
+    """Noise-free signals ``h0 = (eps, mu)`` and their Jacobians: ``(x, p, psi) -> (h0, Hx, Hp)``."""
+    model = build_model(stabilisation)
+    x = ca.SX.sym("x", model.nx)
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    psi = ca.SX.sym("psi")
+    y = model.outputs(x, p, psi, ca.SX.zeros(5))
+    h0 = ca.vertcat(y[_EPS], y[_MU])
+    return ca.Function(f"co_signals_{stabilisation.value}", [x, p, psi],
+                       [h0, ca.jacobian(h0, x), ca.jacobian(h0, p[: len(ERROR_NAMES)])])
+
+
+@cache
+def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFunctions:
+    """Build (once per process) and compile the sample map of ``n_sub`` RK4 steps.
+
+    The Jacobians of the sample are chained from the exact one-step Jacobians
+    (``Gx = J_n ... J_1`` and so on), so the generated code stays one step long.
+    """
+    stab = Stabilisation(stabilisation)
+    step, sig = _step_jacobian(stab), _signals(stab)
+    nx = build_model(stab).nx
+    x = ca.MX.sym("x", nx)
+    p = ca.MX.sym("p", len(PARAM_NAMES))
+    u = ca.MX.sym("U", 6 * n_sub)
+    h = ca.MX.sym("h")
+    y = ca.MX.sym("y", 2)
+    r = ca.MX.sym("r")
+    h0, hx, hp = sig(x, p, u[0])
+    n_in = r * (y - h0)
+    zero3 = ca.MX.zeros(3)
+    xk = x
+    gx = ca.MX.eye(nx)
+    gp = ca.MX.zeros(nx, len(ERROR_NAMES))
+    gn = ca.MX.zeros(nx, 2)
+    qg = ca.MX.zeros(nx, nx)
+    for i in range(n_sub):
+        xk, jx, jp, jn, jg = step(xk, p, u[6 * i: 6 * i + 6], n_in, zero3, h)
+        gx = jx @ gx
+        gp = jx @ gp + jp
+        gn = jx @ gn + jn
+        qg = jx @ qg @ jx.T + jg @ jg.T
+    names_in = ["x", "p", "U", "y", "r", "h"]
+    # ref: the state only (no Jacobians), for the sequential reference trajectory
+    xr = x
+    for i in range(n_sub):
+        xr = step(xr, p, u[6 * i: 6 * i + 6], n_in, zero3, h)[0]
+    ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}", [x, p, u, y, r, h], [xr, h0],
+                      names_in, ["x_next", "h0"])
+    jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}", [x, p, u, y, r, h],
+                      [xk, h0, hx, hp, gx, gp, gn, qg],
+                      names_in, ["x_next", "h0", "Hx", "Hp", "Gx", "Gp", "Gn", "Qg"])
+    return SampleFunctions(stab, n_sub, nx, compiled.external(ref), compiled.external(jac))
+
+
+def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
+                         rec: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Propagate the sample map from ``x0``: states ``(N+1, nx)`` and noise-free signals ``(N, 2)``."""
+    n = U.shape[0]
+    x = np.empty((n + 1, fns.nx))
+    x[0] = x0
+    xs, hs = _fold(fns, n)(x0, p, U.T, y.T, rec[None, :].astype(float), h)
+    x[1:] = np.array(xs).T
+    return x, np.array(hs).T
+
+
+_FOLDS: dict[tuple[str, int], ca.Function] = {}
+
+
+def _fold(fns: SampleFunctions, n: int) -> ca.Function:
+    """``mapaccum`` of the compiled sample map over ``n`` samples (the state is accumulated)."""
+    key = (fns.ref.name(), n)
+    if key not in _FOLDS:
+        if len(_FOLDS) > 16:
+            _FOLDS.clear()
+        _FOLDS[key] = fns.ref.mapaccum("co_ref_fold", n, [0], [0])
+    return _FOLDS[key]
+
+
+def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
+                    rec: np.ndarray, h: float) -> dict[str, np.ndarray]:
+    """Jacobians of every sample at states ``x[:N]`` (arrays with the sample index first)."""
+    n = U.shape[0]
+    f = fns.jac.map(n)
+    out = f(x[:n].T, p, U.T, y.T, rec[None, :].astype(float), h)
+    nx = fns.nx
+    ne = len(ERROR_NAMES)
+
+    def stack(m: ca.DM, rows: int, cols: int) -> np.ndarray:
+        # map concatenates the per-sample results horizontally: (rows, n * cols)
+        return np.array(m).reshape(rows, n, cols).transpose(1, 0, 2)
+
+    return {
+        "x_next": np.array(out[0]).T,
+        "h0": np.array(out[1]).T,
+        "Hx": stack(out[2], 2, nx),
+        "Hp": stack(out[3], 2, ne),
+        "Gx": stack(out[4], nx, nx),
+        "Gp": stack(out[5], nx, ne),
+        "Gn": stack(out[6], nx, 2),
+        "Qg": stack(out[7], nx, nx),
+    }
