@@ -1,7 +1,8 @@
-"""Command line: ``calibopt run``, ``calibopt estimate``, ``calibopt cache``.
+"""Command line: ``calibopt run``, ``calibopt estimate``, ``calibopt identify``, ``calibopt cache``.
 
 The CLI parses arguments, calls the library and writes files; a failure prints
-one line ``calibopt: error: ...`` and exits with code 2, having written nothing.
+one line ``calibopt: error: ...`` and exits with code 2 (bad input) or 3 (the
+telemetry cannot determine some combinations), having written nothing.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from calibopt import __version__
-from calibopt.errors import CalibOptError, OutputError
+from calibopt.errors import CalibOptError, IdentifiabilityError, OutputError
 
 DEFAULT_STUDY = "paper_fig3"
 OUTPUT_MARKER = ".calibopt-output"
@@ -97,27 +98,70 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
+    """Write ``result`` to ``target`` atomically (or print it); never over an input file."""
+    text = json.dumps(_jsonable(result), indent=2)
+    if not target:
+        print(text)
+        return
+    out = Path(target)
+    for p in inputs:
+        if p.resolve() == out.resolve():
+            raise OutputError(f"--json {out} is an input file; choose another name")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, out)
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     from calibopt.config import load_study
-    from calibopt.estimate import estimate_four_position
+    from calibopt.estimate import estimate
     from calibopt.telemetry import read_telemetry
 
     study = load_study(args.config, need_maneuver=False)
     tel = read_telemetry(args.telemetry)
-    result = estimate_four_position(tel, study)
-    text = json.dumps(_jsonable(result), indent=2)
+    result = estimate(tel, study, args.method)
+    _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
     if args.json:
-        out = Path(args.json)
-        for p in (Path(args.telemetry), Path(args.config)):
-            if p.resolve() == out.resolve():
-                raise OutputError(f"--json {out} is an input file; choose another name")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out)
-    else:
-        print(text)
+        corr = result["corrections"]
+        sig = result.get("sigma", {})
+        print(f"calibopt: {args.method}: " + ", ".join(
+            f"{k} {_fmt(k, v)}" + (f" +- {_fmt(k, sig[k])}" if k in sig else "") for k, v in corr.items())
+            + f"; wrote {args.json}")
     return 0
+
+
+def _fmt(key: str, value: float) -> str:
+    """A correction in the engineer's units: arcsec for angles, deg/h for rates."""
+    if key.endswith("_rad_s"):
+        return f"{np.rad2deg(value) * 3600:.4g} deg/h"
+    return f"{np.rad2deg(value) * 3600:.4g} arcsec"
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from calibopt.config import load_study
+    from calibopt.estimation import identifiability as ident
+    from calibopt.telemetry import read_telemetry
+
+    need = args.telemetry is None
+    study = load_study(args.study, need_maneuver=need)
+    if args.telemetry is not None:
+        tel = read_telemetry(args.telemetry)
+        inputs = [Path(args.study), Path(args.telemetry)]
+    else:
+        from calibopt.study import design_telemetry
+
+        tel = design_telemetry(study)
+        inputs = [Path(args.study)]
+    result = ident.analyse(tel, study)
+    _write_json(result, args.json, inputs)
+    stops, full = result["stops_combinations"], result["full_set"]
+    print(f"calibopt: stops at {', '.join(f'{a:.1f}' for a in result['stop_angles_deg'])} deg; "
+          f"full set: {full['n_unobservable']} unobservable direction(s): {'; '.join(full['unobservable_directions'])}"
+          f"; five combinations: " + ("all determined by the stops" if not stops["n_unobservable"] else
+                                      "NOT determined: " + "; ".join(stops["unobservable_directions"])))
+    return 0 if not stops["n_unobservable"] else 3
 
 
 def cmd_cache(args: argparse.Namespace) -> int:
@@ -152,9 +196,15 @@ def build_parser() -> argparse.ArgumentParser:
     est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
     est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
     est.add_argument("--config", required=True, help="study-style YAML (orbit, gyrocompass.gains)")
-    est.add_argument("--method", default="four-position", choices=["four-position"])
+    est.add_argument("--method", default="lsq", choices=["lsq", "four-position"],
+                     help="lsq: least squares on every sample (default); four-position: the paper's eq. (14)")
     est.add_argument("--json", help="write the result here (default: print it)")
     est.set_defaults(func=cmd_estimate)
+    idn = sub.add_parser("identify", help="which errors a maneuver (study) or a telemetry file can determine")
+    idn.add_argument("study", help="study YAML (its maneuver is analysed unless --telemetry is given)")
+    idn.add_argument("--telemetry", help="analyse this telemetry CSV's yaw program instead")
+    idn.add_argument("--json", help="write the analysis here (default: print it)")
+    idn.set_defaults(func=cmd_identify)
     cache = sub.add_parser("cache", help="inspect or clear the compiled-code cache")
     cache.add_argument("action", choices=["info", "clear"])
     cache.set_defaults(func=cmd_cache)
@@ -169,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             return args.func(args)
     except CalibOptError as exc:
         print(f"calibopt: error: {exc}", file=sys.stderr)
-        return 2
+        return 3 if isinstance(exc, IdentifiabilityError) else 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -140,6 +140,7 @@ SCHEMA: dict[str, Any] = {
                                check=_positive),
     },
     "calibration": {
+        "method": _Choice(("four-position", "lsq"), "four-position"),
         "passes": _Num(default=2, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
         "window_s": _Num(check=_positive),
         "verify_s": _Num(default=3000.0, check=_positive),
@@ -268,6 +269,7 @@ class Study:
     stops_rad: tuple[float, ...] | None
     dwell_s: float | None
     slew_rate_rad_s: float
+    calibration_method: str
     passes: int
     window_s: float | None
     verify_s: float
@@ -394,6 +396,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stops_rad=tuple(man["stops"]) if man["stops"] else None,
         dwell_s=man["dwell_s"],
         slew_rate_rad_s=man["slew_rate"],
+        calibration_method=cal["method"],
         passes=cal["passes"],
         window_s=cal["window_s"],
         verify_s=cal["verify_s"],

@@ -21,3 +21,11 @@ class TelemetryError(CalibOptError):
 
 class OutputError(CalibOptError):
     """The output folder cannot be written safely."""
+
+
+class IdentifiabilityError(CalibOptError):
+    """The data cannot determine some of the five combinations; ``names`` lists them."""
+
+    def __init__(self, message: str, names: list[str]):
+        self.names = names
+        super().__init__(message)

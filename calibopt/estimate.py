@@ -9,7 +9,8 @@ from calibopt.config import Study
 from calibopt.errors import TelemetryError
 from calibopt.telemetry import Telemetry
 
-METHODS = ("four-position",)
+#: Estimation methods of ``calibopt estimate``; the first is the default.
+METHODS = ("lsq", "four-position")
 
 
 def estimate_four_position(tel: Telemetry, study: Study) -> dict[str, Any]:
@@ -32,3 +33,29 @@ def estimate_four_position(tel: Telemetry, study: Study) -> dict[str, Any]:
         "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},
         "window_s": study.window_s,
     }
+
+
+def estimate_lsq(tel: Telemetry, study: Study, identifiability: bool = True) -> dict[str, Any]:
+    """Least squares on every sample (:mod:`calibopt.estimation.lsq`) with the identifiability checks.
+
+    Fails (:class:`calibopt.estimation.lsq.IdentifiabilityError`) before solving when the
+    stops cannot determine all five combinations; appends the full-set analysis.
+    """
+    from calibopt.estimation import identifiability as ident
+    from calibopt.estimation import lsq
+
+    lsq.check_stops(tel)
+    ident.require_stop_identifiable(tel, study)
+    out = lsq.estimate_lsq(tel, study)
+    if identifiability:
+        out["identifiability"] = ident.analyse(tel, study)
+    return out
+
+
+def estimate(tel: Telemetry, study: Study, method: str = METHODS[0]) -> dict[str, Any]:
+    """Dispatch on ``method`` (:data:`METHODS`)."""
+    if method == "lsq":
+        return estimate_lsq(tel, study)
+    if method == "four-position":
+        return estimate_four_position(tel, study)
+    raise ValueError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")

@@ -15,8 +15,9 @@ import pandas as pd
 from calibopt import __version__
 from calibopt import four_position as fp
 from calibopt.config import Study
-from calibopt.estimate import estimate_four_position
-from calibopt.model.gyrocompass import NOISE_NAMES, PARAM_INDEX
+from calibopt.errors import IdentifiabilityError, TelemetryError
+from calibopt.estimate import METHODS, estimate
+from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
 from calibopt.telemetry import Telemetry
@@ -69,9 +70,87 @@ def _noise(study: Study, n_steps: int, rng: np.random.Generator, t0_s: float) ->
 
 
 def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[YawProgram, int]:
-    """Program of ``stops``, prefixed by a one-step stop at ``from_yaw`` (then a slew) if given."""
-    prefix = [] if from_yaw is None else [Stop(from_yaw, study.dt_s)]
-    return YawProgram.build(prefix + stops, study.slew_rate_rad_s, study.dt_s), len(prefix)
+    """Program of ``stops``, prefixed by a one-sample stop at ``from_yaw`` (then a slew) if given.
+
+    Segments are aligned to the EHS sample period, so every stop and slew starts on a sample.
+    """
+    m = study.noise.steps_per_sample(study.dt_s)
+    prefix = [] if from_yaw is None else [Stop(from_yaw, study.dt_s * m)]
+    return YawProgram.build(prefix + stops, study.slew_rate_rad_s, study.dt_s, align_steps=m), len(prefix)
+
+
+def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:
+    """The telemetry the spacecraft sends: one row per EHS sample (every ``simulation.telemetry_every``-th)
+    from ``first_step`` on, with the signals the loop used over that sample."""
+    every = study.noise.steps_per_sample(study.dt_s) * study.telemetry_every
+    k = np.arange(first_step, prog.n_steps, every)
+    psi = prog.step_inputs()[k, 0]
+    return Telemetry(res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k], 0, True)
+
+
+def design_telemetry(study: Study) -> Telemetry:
+    """Time grid and program yaw of the study's maneuver as telemetry (signals zero), for analyses."""
+    prog, _ = _program(study, [Stop(y, study.dwell_s) for y in study.stops_rad], None)
+    every = study.noise.steps_per_sample(study.dt_s) * study.telemetry_every
+    k = np.arange(0, prog.n_steps, every)
+    z = np.zeros(k.size)
+    return Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
+
+
+def maneuver_program(study: Study) -> YawProgram:
+    """The study's calibration maneuver (its stops, dwell and slew rate), aligned to EHS samples."""
+    return _program(study, [Stop(y, study.dwell_s) for y in study.stops_rad], None)[0]
+
+
+def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
+                       params: np.ndarray | None = None, x0: np.ndarray | None = None,
+                       n_threads: int = 0) -> list[Telemetry]:
+    """Fly the study's maneuver ``n_draws`` times (compiled batch) and return the telemetry of each.
+
+    Draw ``i`` uses the noise of ``numpy.random.default_rng([seed, i])`` (``seed`` defaults to
+    the study's), so a draw does not depend on the batch size or thread count. ``params``
+    ``(n_draws, 26)`` defaults to the study's errors; ``x0`` to the study's initial attitude.
+    """
+    sim = Simulator(study.stabilisation, study.backend)
+    prog = maneuver_program(study)
+    seed = study.seed if seed is None else seed
+    if params is None:
+        params = np.tile(np.array(study.params()), (n_draws, 1))
+    if x0 is None:
+        x0 = np.tile(initial_state(sim.model, prog.segments[0].yaw_start_rad, study.initial_attitude_rad),
+                     (n_draws, 1))
+    noise = None
+    if study.noise_given:
+        noise = np.stack([study.noise.generate(np.random.default_rng([seed, i]), prog.n_steps, study.dt_s,
+                                               study.w0_rad_s) for i in range(n_draws)])
+    every = study.noise.steps_per_sample(study.dt_s) * study.telemetry_every
+    res = sim.run_batch(prog, params, x0, noise, decim=every, n_threads=n_threads)
+    psi = prog.step_inputs()[::every, 0]
+    out = []
+    for i in range(n_draws):
+        y = res.y[i]
+        eps, mu, lam = (y[:, OUTPUT_NAMES.index(k)] for k in ("eps", "mu", "lam"))
+        out.append(Telemetry(res.t_s, psi, eps, mu, lam, 0, True))
+    return out
+
+
+def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[str, dict]:
+    """Both estimators on the same telemetry, with their errors against the injected truth."""
+    out: dict[str, dict] = {}
+    for method in METHODS:
+        try:
+            est = estimate(tel, study, method)
+        except IdentifiabilityError as exc:
+            out[method] = {"error": str(exc)}
+            continue
+        except TelemetryError as exc:
+            if method == study.calibration_method:
+                raise
+            out[method] = {"error": str(exc)}
+            continue
+        est["error_vs_truth"] = {k: est["corrections"][k] - truth[k] for k in truth}
+        out[method] = est
+    return out
 
 
 def _steady(result: SimResult) -> dict[str, float]:
@@ -96,21 +175,24 @@ def run_study(study: Study) -> dict:
 
     def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> tuple[YawProgram, SimResult]:
         prog, _ = _program(study, [Stop(0.0, study.verify_s)], yaw_start)
-        return prog, sim.run(prog, _with_corrections(p0, corr), x_start, _noise(study, prog.n_steps, rng))
+        return prog, sim.run(prog, _with_corrections(p0, corr), x_start, _noise(study, prog.n_steps, rng, t_now))
 
     # Before calibration: the steady errors the instrument errors cause at yaw 0.
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
     for k in range(1, study.passes + 1):
         prog, n_prefix = _program(study, stops, yaw_now)
         p = _with_corrections(p0, cumulative)
-        res = sim.run(prog, p, x, _noise(study, prog.n_steps, rng))
+        res = sim.run(prog, p, x, _noise(study, prog.n_steps, rng, t_now))
         psi = prog.step_inputs()[:, 0]
         # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
         first = prog.stop_segments()[n_prefix].first_step
-        tel = Telemetry(res.t_s[first:], psi[first:], res.output("eps")[first:], res.output("mu")[first:],
-                        res.output("lam")[first:], 0, True)
-        est = estimate_four_position(tel, study)
-        averages, increment = est["stops"], est["corrections"]
+        tel = telemetry_of(study, prog, res, first)
+        residual_truth = {key: truth[key] - cumulative[key] for key in truth}
+        ests = _estimates(tel, study, residual_truth)
+        if "error" in ests[study.calibration_method]:
+            raise IdentifiabilityError(ests[study.calibration_method]["error"], [])
+        averages = ests["four-position"].get("stops", [])
+        increment = ests[study.calibration_method]["corrections"]
         cumulative = {key: cumulative[key] + increment[key] for key in cumulative}
         flights.append(Flight(f"pass{k}", prog, res, t_now))
         t_now += prog.duration_s
@@ -120,6 +202,7 @@ def run_study(study: Study) -> dict:
             "pass": k,
             "stop_averages": averages,
             "increment": increment,
+            "estimates": ests,
             "corrections": dict(cumulative),
             "correction_error": {key: cumulative[key] - truth[key] for key in truth},
             "post_calibration_error_rad": _steady(vres),
@@ -136,6 +219,8 @@ def run_study(study: Study) -> dict:
         "backend": sim.backend,
         "w0_rad_s": study.w0_rad_s,
         "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},
+        "calibration_method": study.calibration_method,
+        "noise": study.noise.describe() if study.noise_given else None,
         "maneuver": {
             "stops_deg": [float(np.rad2deg(s.yaw_rad)) for s in stops],
             "dwell_s": study.dwell_s,

@@ -71,12 +71,21 @@ def test_estimate_accepts_other_units_without_lam(paper_out, tmp_path):
     csv = tmp_path / "tel.csv"
     conv.to_csv(csv, index=False, float_format="%.17g", na_rep="nan")
     out = tmp_path / "est.json"
-    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out)]) == 0
+    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--method", "four-position",
+                 "--json", str(out)]) == 0
     est = json.loads(out.read_text())
     run = json.loads((paper_out / "results.json").read_text())
     assert est["n_dropped_nan"] == 1
     for k in CORRECTION_KEYS:
         assert est["corrections"][k] == pytest.approx(run["passes"][0]["increment"][k], rel=1e-9)
+    # lsq (the default) on the same file: the dropped sample becomes a missing loop sample
+    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out)]) == 0
+    est = json.loads(out.read_text())
+    ref = run["passes"][0]["estimates"]["lsq"]
+    assert est["method"] == "lsq" and est["n_dropped_nan"] == 1 and est["n_missing_samples"] == 1
+    assert est["n_samples"] == ref["n_samples"] - 1
+    for k in CORRECTION_KEYS:
+        assert est["corrections"][k] == pytest.approx(ref["corrections"][k], rel=1e-6)
 
 
 def _run_cli(*args, cwd=None):

@@ -26,6 +26,7 @@ with ``v`` the white EHS noise (covariance ``R``), ``Gd`` the drift columns of `
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -81,6 +82,7 @@ def innovation_rows(
     x0_tangent: np.ndarray,
     periodic: np.ndarray | None,
     noise: FilterNoise,
+    compiled_filter: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened innovations of every recorded sample.
 
@@ -90,6 +92,8 @@ def innovation_rows(
     nuisance directions; ``periodic`` ``(N, 2, n_per)`` regressors of the periodic EHS error.
     Unknowns are ordered ``(x0 nuisance, periodic, parameters)``. Returns ``(w_e0, w_E, S)``:
     ``(n_rec, 2)``, ``(n_rec, 2, n_theta)`` and the innovation covariances ``(n_rec, 2, 2)``.
+    The recursion runs in compiled C (cached) unless ``compiled_filter`` is False or there
+    is no compiler; the numpy implementation is the reference.
     """
     n = rec.size
     nx = x0_tangent.shape[0]
@@ -143,12 +147,21 @@ def innovation_rows(
         P[ig, ig] = noise.markov_sigma_rad**2 * np.eye(2)
     if ib is not None:
         P[ib, ib] = noise.bias_p0 * np.eye(3)
-    m = np.zeros(nz)
     M = np.zeros((nz, n_th))
     M[:nx, :n_t] = x0_tangent
-    R = r_w * np.eye(2)
-    deterministic = not P.any() and not Q.any()
 
+    args = (F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M)
+    lib = _kalman_library() if compiled_filter else None
+    if lib is not None and nz <= _MAXZ and n_th <= _MAXTH:
+        return _filter_c(lib, *args)
+    return _filter_py(*args, deterministic=not P.any() and not Q.any())
+
+
+def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
+    """The filter recursion in numpy (reference implementation; used without a C compiler)."""
+    n, nz, n_th = Gam.shape
+    m = np.zeros(nz)
+    R = r_w * np.eye(2)
     idx = np.flatnonzero(rec)
     n_rec = idx.size
     w_e0 = np.empty((n_rec, 2))
@@ -192,3 +205,138 @@ def innovation_rows(
         M = Fj @ M + Gam[j]
         P = Fj @ P @ Fj.T + Q[j]
     return w_e0, w_E, S_all
+
+
+_MAXZ, _MAXTH = 16, 48
+
+_KALMAN_C = r"""
+/* calibopt: Kalman filter with unknowns entering affinely; whitened innovations (see kalman.py). */
+#include <math.h>
+#include <string.h>
+#define MZ 16
+#define MT 48
+int co_kalman(long n, int nz, int nt, const double* F, const double* G, const double* Q, const double* H,
+              const double* Pi, const double* e0, const double* rec, double rw, const double* P0,
+              const double* M0, double* we0, double* wE, double* Sout) {
+  double P[MZ * MZ], Pn[MZ * MZ], T[MZ * MZ], m[MZ], mn[MZ], M[MZ * MT], Mn[MZ * MT];
+  double PHt[MZ * 2], K[MZ * 2], E[2 * MT];
+  long j, k = 0;
+  int a, b, c;
+  memcpy(P, P0, sizeof(double) * nz * nz);
+  memcpy(M, M0, sizeof(double) * nz * nt);
+  for (a = 0; a < nz; ++a) m[a] = 0.0;
+  for (j = 0; j < n; ++j) {
+    const double* Fj = F + j * nz * nz;
+    if (rec[j] != 0.0) {
+      const double* Hj = H + j * 2 * nz;
+      const double* Pij = Pi + j * 2 * nt;
+      double S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
+      for (a = 0; a < nz; ++a)
+        for (b = 0; b < 2; ++b) {
+          double s = 0.0;
+          for (c = 0; c < nz; ++c) s += P[a * nz + c] * Hj[b * nz + c];
+          PHt[a * 2 + b] = s;
+        }
+      S00 = rw; S01 = 0.0; S11 = rw;
+      for (c = 0; c < nz; ++c) {
+        S00 += Hj[c] * PHt[c * 2];
+        S01 += Hj[c] * PHt[c * 2 + 1];
+        S11 += Hj[nz + c] * PHt[c * 2 + 1];
+      }
+      l11 = sqrt(S00); l21 = S01 / l11; l22 = sqrt(S11 - l21 * l21);
+      v0 = e0[2 * k]; v1 = e0[2 * k + 1];
+      for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
+      for (b = 0; b < nt; ++b) {
+        double s0 = Pij[b], s1 = Pij[nt + b];
+        for (c = 0; c < nz; ++c) { s0 += Hj[c] * M[c * nt + b]; s1 += Hj[nz + c] * M[c * nt + b]; }
+        E[b] = s0; E[nt + b] = s1;
+        w0 = s0 / l11; w1 = (s1 - l21 * w0) / l22;
+        wE[(k * 2) * nt + b] = w0; wE[(k * 2 + 1) * nt + b] = w1;
+      }
+      w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
+      we0[2 * k] = w0; we0[2 * k + 1] = w1;
+      Sout[4 * k] = S00; Sout[4 * k + 1] = S01; Sout[4 * k + 2] = S01; Sout[4 * k + 3] = S11;
+      d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
+      for (a = 0; a < nz; ++a) {
+        K[a * 2] = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01;
+        K[a * 2 + 1] = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
+        m[a] += K[a * 2] * v0 + K[a * 2 + 1] * v1;
+        for (b = 0; b < nt; ++b) M[a * nt + b] -= K[a * 2] * E[b] + K[a * 2 + 1] * E[nt + b];
+      }
+      /* Joseph form: P = (I - K H) P (I - K H)^T + rw K K^T */
+      for (a = 0; a < nz; ++a)
+        for (b = 0; b < nz; ++b) T[a * nz + b] = (a == b) - K[a * 2] * Hj[b] - K[a * 2 + 1] * Hj[nz + b];
+      for (a = 0; a < nz; ++a)
+        for (b = 0; b < nz; ++b) {
+          double s = 0.0;
+          for (c = 0; c < nz; ++c) s += T[a * nz + c] * P[c * nz + b];
+          Pn[a * nz + b] = s;
+        }
+      for (a = 0; a < nz; ++a)
+        for (b = 0; b < nz; ++b) {
+          double s = rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
+          for (c = 0; c < nz; ++c) s += Pn[a * nz + c] * T[b * nz + c];
+          P[a * nz + b] = s;
+        }
+      ++k;
+    }
+    /* time update: m = F m; M = F M + Gam; P = F P F^T + Q */
+    for (a = 0; a < nz; ++a) {
+      double s = 0.0;
+      for (c = 0; c < nz; ++c) s += Fj[a * nz + c] * m[c];
+      mn[a] = s;
+      for (b = 0; b < nt; ++b) {
+        double t = G[(j * nz + a) * nt + b];
+        for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * M[c * nt + b];
+        Mn[a * nt + b] = t;
+      }
+      for (b = 0; b < nz; ++b) {
+        double t = 0.0;
+        for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * P[c * nz + b];
+        T[a * nz + b] = t;
+      }
+    }
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < nz; ++b) {
+        double t = Q[(j * nz + a) * nz + b];
+        for (c = 0; c < nz; ++c) t += T[a * nz + c] * Fj[b * nz + c];
+        Pn[a * nz + b] = t;
+      }
+    memcpy(m, mn, sizeof(double) * nz);
+    memcpy(M, Mn, sizeof(double) * nz * nt);
+    memcpy(P, Pn, sizeof(double) * nz * nz);
+  }
+  return 0;
+}
+"""
+
+
+@functools.cache
+def _kalman_library():
+    """The compiled filter (cached like the simulator), or None without a C compiler."""
+    import ctypes
+
+    from calibopt.sim import compiled
+
+    try:
+        lib = ctypes.CDLL(str(compiled.build_library(_KALMAN_C)))
+    except compiled.CompilerUnavailable:
+        return None
+    dbl = ctypes.POINTER(ctypes.c_double)
+    lib.co_kalman.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int] + [dbl] * 7 + [ctypes.c_double] + [dbl] * 5
+    lib.co_kalman.restype = ctypes.c_int
+    return lib
+
+
+def _filter_c(lib, F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M):
+    from calibopt.sim import compiled
+
+    n, nz, n_th = Gam.shape
+    n_rec = int(np.count_nonzero(rec))
+    w_e0 = np.empty((n_rec, 2))
+    w_E = np.empty((n_rec, 2, n_th))
+    S = np.empty((n_rec, 2, 2))
+    arrs = [np.ascontiguousarray(a, dtype=float) for a in (F, Gam, Q, H, Pi, e0_meas, rec)]
+    lib.co_kalman(n, nz, n_th, *map(compiled.as_ptr, arrs), float(r_w),
+                  *map(compiled.as_ptr, (np.ascontiguousarray(P), np.ascontiguousarray(M), w_e0, w_E, S)))
+    return w_e0, w_E, S

@@ -25,14 +25,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
 from calibopt.config import Study
-from calibopt.errors import CalibOptError, TelemetryError
+from calibopt.errors import CalibOptError, IdentifiabilityError, TelemetryError
 from calibopt.estimation import kalman
 from calibopt.estimation.grid import Grid, build_grid, sample_period_from
 from calibopt.estimation.model import jacobians_along, reference_trajectory, sample_functions
@@ -55,16 +55,10 @@ MIN_STOP_SAMPLES = 3
 #: A direction is unobservable when its singular value, relative to the largest, is below this
 #: (information in angle-equivalent units: angles in rad, rates divided by w0).
 UNOBSERVABLE_RTOL = 1e-6
+#: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
+OUTLIER_FACTOR = 2.0
 #: Weight unit when the study gives no noise model (the variance is then estimated from residuals).
 UNIT_SIGMA_RAD = ARCSEC
-
-
-class IdentifiabilityError(CalibOptError):
-    """The telemetry cannot determine some of the five combinations."""
-
-    def __init__(self, message: str, names: list[str]):
-        self.names = names
-        super().__init__(message)
 
 
 def param_map(keys: tuple[str, ...]) -> np.ndarray:
@@ -242,8 +236,8 @@ class Problem:
                                       self.noise)
 
 
-def make_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
-    """Check the telemetry for least squares and set up the grid and noise statistics."""
+def check_stops(tel: Telemetry) -> None:
+    """The telemetry must contain stops of at least :data:`MIN_STOP_SAMPLES` samples."""
     segs = tel.stop_segments()
     if not segs:
         raise TelemetryError("no yaw stop found in psi_p (a stop is >= 2 consecutive samples at the same yaw); "
@@ -254,6 +248,11 @@ def make_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEY
                 f"stop at yaw {np.rad2deg(tel.psi_p_rad[first]):.2f} deg (t = {tel.t_s[first]:g} s) has "
                 f"{last - first} samples; least squares needs at least {MIN_STOP_SAMPLES} per stop "
                 "(record the whole stop)")
+
+
+def make_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
+    """Check the telemetry for least squares and set up the grid and noise statistics."""
+    check_stops(tel)
     ts = study.noise.ehs_sample_period_s if study.noise.ehs_sample_period_s is not None else sample_period_from(tel)
     grid = build_grid(tel, ts, study.dt_s)
     weights_known = study.noise_given
@@ -282,7 +281,7 @@ def name_directions(vectors: np.ndarray, keys: tuple[str, ...], threshold: float
     """Readable names of (null-space) direction vectors: ``a*k1 + b*k2`` with the large components."""
     out = []
     for v in vectors.T:
-        v = v / np.max(np.abs(v))
+        v = v / v[np.argmax(np.abs(v))]
         terms = [f"{v[i]:+.3g}*{keys[i]}" for i in np.flatnonzero(np.abs(v) > threshold)]
         out.append(" ".join(terms).lstrip("+"))
     return out
@@ -290,8 +289,10 @@ def name_directions(vectors: np.ndarray, keys: tuple[str, ...], threshold: float
 
 def unobservable(r22_nat: np.ndarray, keys: tuple[str, ...], rtol: float = UNOBSERVABLE_RTOL):
     """Singular values (relative) and the directions below ``rtol`` of a parameter information factor."""
-    sv, vt = np.linalg.svd(r22_nat)[1:]
-    rel = sv / sv[0] if sv.size and sv[0] > 0 else np.zeros_like(sv)
+    n = r22_nat.shape[1]
+    sv, vt = np.linalg.svd(r22_nat, full_matrices=True)[1:]
+    sv = np.concatenate([sv, np.zeros(n - sv.size)])  # fewer rows than unknowns: the rest are zero
+    rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
     null = vt[rel < rtol].T
     return rel, null
 
@@ -309,6 +310,7 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
     n_nuis = n_t + len(prob.periodic_keys)
     bound = np.array([opts.bounds.get(k) if opts.bounds.get(k) is not None else np.inf for k in keys])
     history = []
+    outliers: list[float] = []
     converged = False
     fit = None
     for it in range(1, opts.max_iterations + 1):
@@ -325,7 +327,20 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
                         "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
                         "solver_status": fit.solver_status, "solve_time_s": fit.solve_time_s})
         tiny = np.abs(step) <= 1e-10 * (np.abs(theta) + nat * 1e-6)
-        if np.all((rel_step <= 1e-3) | tiny):
+        new_outliers = 0
+        if opts.loss == "huber":
+            # A sample far outside the noise is a telemetry glitch, not what the loop used: from now
+            # on it is a missing loop sample (its input unknown), not a recorded one.
+            bad = np.any(np.abs(fit.residuals / math.sqrt(scale2)) > OUTLIER_FACTOR * opts.huber_threshold_sigma,
+                         axis=1)
+            if bad.any():
+                nodes = np.flatnonzero(prob.grid.rec)[bad]
+                rec = prob.grid.rec.copy()
+                rec[nodes] = False
+                prob.grid = replace(prob.grid, rec=rec)
+                outliers.extend(float(t) for t in prob.grid.t_s[nodes])
+                new_outliers = int(bad.sum())
+        if new_outliers == 0 and np.all((rel_step <= 1e-3) | tiny):
             converged = True
             break
     assert fit is not None
@@ -363,6 +378,8 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
         "rk4_step_s": prob.grid.h_s,
         "noise": _noise_report(prob, scale2),
         "loss": opts.loss,
+        "n_outliers": len(outliers),
+        "outlier_times_s": sorted(outliers),
         "bounds": {k: (None if math.isinf(b) else float(b)) for k, b in zip(keys, bound)},
         "converged": converged,
         "iterations": history,

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -48,6 +49,7 @@ class SampleFunctions:
     nx: int
     ref: ca.Function
     jac: ca.Function
+    lib: Any = None  # compiled loops (ctypes), or None: the CasADi virtual machine is used
 
 
 @cache
@@ -115,12 +117,92 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     xr = x
     for i in range(n_sub):
         xr = step(xr, p, u[6 * i: 6 * i + 6], n_in, zero3, h)[0]
-    ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}", [x, p, u, y, r, h], [xr, h0],
-                      names_in, ["x_next", "h0"])
+    ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}", [x, p, u, y, r, h],
+                      [ca.densify(xr), ca.densify(h0)], names_in, ["x_next", "h0"])
     jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}", [x, p, u, y, r, h],
-                      [xk, h0, hx, hp, gx, gp, gn, qg],
-                      names_in, ["x_next", "h0", "Hx", "Hp", "Gx", "Gp", "Gn", "Qg"])
-    return SampleFunctions(stab, n_sub, nx, compiled.external(ref), compiled.external(jac))
+                      [ca.densify(e) for e in (xk, h0, hx, hp, gx, gp, gn, qg)],
+                      names_in, list(JAC_OUTPUTS))
+    lib = None
+    try:
+        lib = _loop_library(ref, jac)
+    except compiled.CompilerUnavailable:
+        pass
+    return SampleFunctions(stab, n_sub, nx, ref, jac, lib)
+
+
+#: Outputs of the sample Jacobian function, in order.
+JAC_OUTPUTS = ("x_next", "h0", "Hx", "Hp", "Gx", "Gp", "Gn", "Qg")
+
+_LOOP_DRIVER = r"""
+/* ---- calibopt estimation driver: the reference trajectory and the Jacobians along it ---- */
+#include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#define CO_NX {nx}
+#define CO_NU {nu}
+
+int co_ref_loop(long n, const double* x0, const double* p, const double* U, const double* y,
+                const double* r, double h, double* x_out, double* h0_out) {{
+  const casadi_real* arg[{ref_arg} + 1];
+  casadi_real* res[{ref_res} + 1];
+  casadi_int iw[{ref_iw} + 1];
+  casadi_real w[{ref_w} + 1];
+  long k;
+  memcpy(x_out, x0, CO_NX * sizeof(double));
+  for (k = 0; k < n; ++k) {{
+    arg[0] = x_out + k * CO_NX; arg[1] = p; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k; arg[4] = r + k;
+    arg[5] = &h;
+    res[0] = x_out + (k + 1) * CO_NX; res[1] = h0_out + 2 * k;
+    if ({ref}(arg, res, iw, w, 0)) return 1;
+  }}
+  return 0;
+}}
+
+int co_jac_loop(long n, const double* x, const double* p, const double* U, const double* y,
+                const double* r, double h, double** out) {{
+  long k;
+  int status = 0;
+  static const long sz[8] = {{{sizes}}};
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) reduction(|:status)
+#endif
+  for (k = 0; k < n; ++k) {{
+    const casadi_real* arg[{jac_arg} + 1];
+    casadi_real* res[{jac_res} + 1];
+    casadi_int iw[{jac_iw} + 1];
+    casadi_real w[{jac_w} + 1];
+    int i;
+    arg[0] = x + k * CO_NX; arg[1] = p; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k; arg[4] = r + k;
+    arg[5] = &h;
+    for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
+    status |= {jac}(arg, res, iw, w, 0);
+  }}
+  return status;
+}}
+"""
+
+
+def _loop_library(ref: ca.Function, jac: ca.Function):
+    """Compile ``ref`` and ``jac`` with C loops over the samples (cached); ctypes handle."""
+    import ctypes
+
+    cg = ca.CodeGenerator("co_estimation.c", {"with_header": False, "verbose": False})
+    cg.add(ref)
+    cg.add(jac)
+    sizes = ", ".join(str(jac.nnz_out(i)) for i in range(jac.n_out()))
+    src = cg.dump() + _LOOP_DRIVER.format(
+        nx=ref.size1_in(0), nu=ref.size1_in(2), ref=ref.name(), jac=jac.name(), sizes=sizes,
+        ref_arg=ref.sz_arg(), ref_res=ref.sz_res(), ref_iw=ref.sz_iw(), ref_w=ref.sz_w(),
+        jac_arg=jac.sz_arg(), jac_res=jac.sz_res(), jac_iw=jac.sz_iw(), jac_w=jac.sz_w())
+    path = compiled.build_library(src)
+    lib = ctypes.CDLL(str(path))
+    dbl = ctypes.POINTER(ctypes.c_double)
+    lib.co_ref_loop.argtypes = [ctypes.c_long] + [dbl] * 5 + [ctypes.c_double] + [dbl] * 2
+    lib.co_ref_loop.restype = ctypes.c_int
+    lib.co_jac_loop.argtypes = [ctypes.c_long] + [dbl] * 5 + [ctypes.c_double, ctypes.POINTER(dbl)]
+    lib.co_jac_loop.restype = ctypes.c_int
+    return lib
 
 
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
@@ -128,8 +210,17 @@ def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U:
     """Propagate the sample map from ``x0``: states ``(N+1, nx)`` and noise-free signals ``(N, 2)``."""
     n = U.shape[0]
     x = np.empty((n + 1, fns.nx))
+    recf = np.ascontiguousarray(rec, dtype=float)
+    if fns.lib is not None:
+        h0 = np.empty((n, 2))
+        args = [np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y)]
+        status = fns.lib.co_ref_loop(n, *map(compiled.as_ptr, (*args, recf)), h, compiled.as_ptr(x),
+                                     compiled.as_ptr(h0))
+        if status:
+            raise RuntimeError("compiled estimation model reported an evaluation error")
+        return x, h0
     x[0] = x0
-    xs, hs = _fold(fns, n)(x0, p, U.T, y.T, rec[None, :].astype(float), h)
+    xs, hs = _fold(fns, n)(x0, p, U.T, y.T, recf[None, :], h)
     x[1:] = np.array(xs).T
     return x, np.array(hs).T
 
@@ -151,10 +242,24 @@ def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.nd
                     rec: np.ndarray, h: float) -> dict[str, np.ndarray]:
     """Jacobians of every sample at states ``x[:N]`` (arrays with the sample index first)."""
     n = U.shape[0]
-    f = fns.jac.map(n)
-    out = f(x[:n].T, p, U.T, y.T, rec[None, :].astype(float), h)
     nx = fns.nx
     ne = len(ERROR_NAMES)
+    shapes = {"x_next": (nx, 1), "h0": (2, 1), "Hx": (2, nx), "Hp": (2, ne), "Gx": (nx, nx), "Gp": (nx, ne),
+              "Gn": (nx, 2), "Qg": (nx, nx)}
+    recf = np.ascontiguousarray(rec, dtype=float)
+    if fns.lib is not None:
+        import ctypes
+
+        bufs = {k: np.empty((n, c, r)) for k, (r, c) in shapes.items()}  # column-major per sample
+        ptrs = (ctypes.POINTER(ctypes.c_double) * 8)(*(compiled.as_ptr(bufs[k]) for k in JAC_OUTPUTS))
+        args = [np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y)]
+        status = fns.lib.co_jac_loop(n, *map(compiled.as_ptr, (*args, recf)), h, ptrs)
+        if status:
+            raise RuntimeError("compiled estimation model reported an evaluation error")
+        out_c = {k: v.transpose(0, 2, 1) for k, v in bufs.items()}
+        out_c["x_next"], out_c["h0"] = out_c["x_next"][:, :, 0], out_c["h0"][:, :, 0]
+        return out_c
+    out = fns.jac.map(n)(x[:n].T, p, U.T, y.T, recf[None, :], h)
 
     def stack(m: ca.DM, rows: int, cols: int) -> np.ndarray:
         # map concatenates the per-sample results horizontally: (rows, n * cols)

@@ -1,0 +1,136 @@
+"""Identifiability: which instrument errors a maneuver (a design or a telemetry file) can determine.
+
+Two analyses, both from CasADi's exact derivatives of the model:
+
+* **dynamic Fisher information** of the full parameter set ``(phi_gamma, phi_theta,
+  delta_x, delta_y, delta_z, Dx, Dy, Dz)`` (eqs. 10, 11; the EHS mounting ``rho`` enters
+  only through ``phi = rho + e``, and ``rho_y`` not at all) along the maneuver's own yaw
+  program, every sample, transients and slews included, with the initial state
+  marginalised and the study's noise model as weights. Its SVD (in angle-equivalent
+  units, rates divided by ``w0``) names the unobservable directions: for any maneuver
+  they contain the three directions of eq. (15), ``delta + (dx, 0, dz) in phi`` (a
+  gyro-axis misalignment is indistinguishable from a body attitude offset);
+* **stop (steady-state) rank**: the steady correction signals ``(eps, mu)`` of every stop,
+  ``G(psi)`` of the linear model (:mod:`calibopt.model.linear`, the paper's Table 1 for
+  any angle). A combination that the stops cannot determine is only seen through
+  transients and slews, where the gyro scale factors and the stabilisation dynamics
+  (left out of the paper's model) enter at full size; calibopt does not call such a
+  combination identifiable. Stops at 0 and 180 deg only leave ``Dx`` and ``ehs_pitch``
+  undetermined, as the paper's eq. (14) implies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from calibopt.config import Study
+from calibopt.errors import IdentifiabilityError
+from calibopt.estimation import lsq
+from calibopt.model.gyrocompass import build_model
+from calibopt.model.linear import linearise
+from calibopt.sim.simulator import initial_state
+from calibopt.telemetry import Telemetry
+
+#: Two stops are the same position if their yaw differs by less than this [deg].
+SAME_STOP_DEG = 0.01
+
+
+@dataclass(frozen=True)
+class Directions:
+    """Relative singular values (descending) and named null directions of an information matrix."""
+
+    keys: tuple[str, ...]
+    relative_singular_values: np.ndarray
+    null_vectors: np.ndarray  # (n_keys, n_null)
+
+    @property
+    def n_unobservable(self) -> int:
+        return int(self.null_vectors.shape[1])
+
+    def names(self) -> list[str]:
+        return lsq.name_directions(self.null_vectors, self.keys)
+
+    def involved(self) -> list[str]:
+        """Keys with a large component in some null direction."""
+        out = set()
+        for v in self.null_vectors.T:
+            out |= {self.keys[i] for i in np.flatnonzero(np.abs(v) > 0.2 * np.max(np.abs(v)))}
+        return sorted(out, key=self.keys.index)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"keys": list(self.keys), "relative_singular_values": self.relative_singular_values.tolist(),
+                "n_unobservable": self.n_unobservable, "unobservable_directions": self.names()}
+
+
+def stop_angles_rad(tel: Telemetry) -> list[float]:
+    """Distinct yaw angles of the telemetry's stops (first occurrence order)."""
+    out: list[float] = []
+    for first, _ in tel.stop_segments():
+        a = float(np.mod(tel.psi_p_rad[first], 2 * np.pi))
+        if all(abs((np.rad2deg(a - b) + 180) % 360 - 180) > SAME_STOP_DEG for b in out):
+            out.append(a)
+    return out
+
+
+def steady_state_directions(angles_rad: list[float], study: Study,
+                            keys: tuple[str, ...] = lsq.COMBO_KEYS) -> Directions:
+    """Null directions of the stops' steady signals ``(eps, mu) = G(psi) e`` over ``keys``."""
+    g = study.gains
+    T = lsq.param_map(keys)
+    rows = [linearise(a, g.k1, g.k2, g.k3, study.w0_rad_s).G[:2] @ T for a in angles_rad]
+    J = np.vstack(rows) * lsq.natural_scale(keys, study.w0_rad_s) if rows else np.zeros((1, len(keys)))
+    return _directions(J, keys)
+
+
+def _directions(J: np.ndarray, keys: tuple[str, ...]) -> Directions:
+    rel, null = lsq.unobservable(J, keys)
+    return Directions(keys, rel, null)
+
+
+def dynamic_directions(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq.FULL_KEYS) -> Directions:
+    """SVD of the Fisher information of ``keys`` along the telemetry's yaw program, at zero errors.
+
+    The loop is linearised about the nominal trajectory (zero instrument errors, the body on
+    the program), so the analysis is that of the maneuver, not of one noise realisation.
+    """
+    nominal = replace(tel, eps_rad=np.zeros_like(tel.eps_rad), mu_rad=np.zeros_like(tel.mu_rad),
+                      lam_rad=np.zeros_like(tel.lam_rad))
+    prob = lsq.make_problem(nominal, study, keys)
+    x0 = initial_state(build_model(study.stabilisation), float(prob.grid.psi_rad[0]))
+    w_e0, w_E, _ = prob.rows(np.zeros(len(keys)), x0)
+    n_nuis = w_E.shape[2] - len(keys)
+    A = w_E.reshape(-1, w_E.shape[2])
+    col = np.linalg.norm(A, axis=0)
+    col[col == 0] = 1.0
+    R = np.linalg.qr(A / col, mode="r")
+    r22 = R[n_nuis:, n_nuis:] * col[n_nuis:] * lsq.natural_scale(keys, study.w0_rad_s)
+    return _directions(r22, keys)
+
+
+def require_stop_identifiable(tel: Telemetry, study: Study) -> Directions:
+    """Raise :class:`calibopt.errors.IdentifiabilityError` naming the combinations the stops cannot determine."""
+    angles = stop_angles_rad(tel)
+    d = steady_state_directions(angles, study)
+    if d.n_unobservable:
+        names = d.involved()
+        raise IdentifiabilityError(
+            f"the telemetry's stops (yaw {', '.join(f'{np.rad2deg(a):.1f}' for a in angles)} deg) cannot estimate "
+            + ", ".join(names) + " (unobservable: " + "; ".join(d.names()) + "); add stops at other yaw angles, "
+            "e.g. 0, 90, 180, 270 deg", names)
+    return d
+
+
+def analyse(tel: Telemetry, study: Study, full: bool = True) -> dict[str, Any]:
+    """Both analyses for a telemetry file (or a design's noise-free telemetry)."""
+    angles = stop_angles_rad(tel)
+    stops = steady_state_directions(angles, study)
+    out: dict[str, Any] = {
+        "stop_angles_deg": [float(np.rad2deg(a)) for a in angles],
+        "stops_combinations": stops.as_dict(),
+    }
+    if full:
+        out["full_set"] = dynamic_directions(tel, study).as_dict()
+    return out

@@ -1,0 +1,255 @@
+"""Least-squares estimation: exact recovery, Gauss-Newton, honest covariances, identifiability, bad input."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from calibopt.config import study_from_dict
+from calibopt.errors import ConfigError, IdentifiabilityError, TelemetryError
+from calibopt.estimate import estimate, estimate_lsq
+from calibopt.estimation import identifiability as ident
+from calibopt.estimation import kalman, lsq, model
+from calibopt.study import design_telemetry, simulate_telemetry, true_corrections
+from calibopt.telemetry import Telemetry
+
+KEYS = lsq.COMBO_KEYS
+#: the Earth-sensor and gyro noise of the reference case (issue "optimal design", realistic_leo)
+REALISTIC_NOISE = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
+                   "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002}
+
+
+def make_study(stops=(0, 90, 180, 270), dwell=300.0, noise=None, errors=None, mode="ideal", **extra):
+    d = {
+        "name": "t",
+        "seed": 7,
+        "orbit": {"w0_rad_s": 1.1068e-3},
+        "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}, "stabilisation": {"mode": mode}},
+        "errors": errors if errors is not None else {
+            "ehs": {"bias_roll_arcmin": 6.0, "bias_pitch_arcmin": -4.0},
+            "gyro": {"drift_x_deg_h": 0.3, "drift_y_deg_h": -0.2, "drift_z_deg_h": 0.5},
+            "initial_attitude": {"roll_arcmin": 2.0, "yaw_arcmin": 5.0, "pitch_arcmin": -3.0},
+        },
+        "maneuver": {"stops_deg": list(stops), "dwell_s": dwell, "slew_rate_deg_s": 1.0},
+        **extra,
+    }
+    if noise:
+        d["noise"] = noise
+    return study_from_dict(d)
+
+
+def rel_errors(est: dict, study) -> dict:
+    truth = true_corrections(study.errors)
+    return {k: abs(est["corrections"][k] - truth[k]) / abs(truth[k]) for k in KEYS}
+
+
+@pytest.mark.parametrize("mode,sample_s", [("ideal", None), ("ideal", 1.0), ("finite", 1.0)])
+def test_noise_free_recovery_at_arbitrary_angles_and_short_dwells(mode, sample_s):
+    # 150 s stops: the loop's time constant is about 1/0.0149 s = 67 s, so nothing has settled.
+    noise = {"ehs_sample_period_s": sample_s} if sample_s else None
+    study = make_study(stops=(17, 133, 251, 305), dwell=150.0, mode=mode, **({"noise": noise} if noise else {}))
+    tel = simulate_telemetry(study)[0]
+    est = estimate(tel, study, "lsq")
+    assert est["converged"]
+    assert max(rel_errors(est, study).values()) < 1e-6, rel_errors(est, study)
+    assert est["identifiable"] and est["n_samples"] == tel.t_s.size
+
+
+def test_gauss_newton_removes_the_bias_of_the_linear_formulas():
+    # The paper's example sizes (degree EHS biases, arcsec/s drifts), misalignment zero so the
+    # combinations are exact, 4 x 600 s: one linearisation about zero is biased, iterating is not.
+    errors = {"ehs": {"bias_roll_deg": 1.0, "bias_pitch_deg": 1.5},
+              "gyro": {"drift_x_arcsec_s": 0.5, "drift_y_arcsec_s": 1.0, "drift_z_arcsec_s": 1.5}}
+    study = make_study(dwell=600.0, errors=errors)
+    tel = simulate_telemetry(study)[0]
+    est = estimate(tel, study, "lsq")
+    truth = true_corrections(study.errors)
+    linear = est["iterations"][0]["step"]  # the first step from zero = the linearised estimate
+    lin_rel = max(abs(linear[k] - truth[k]) / abs(truth[k]) for k in KEYS)
+    assert lin_rel > 1e-3
+    assert max(rel_errors(est, study).values()) < 1e-7
+    assert 2 <= len(est["iterations"]) <= 8
+
+
+def test_gaps_and_dropped_samples_are_missing_loop_samples():
+    study = make_study(stops=(30, 120, 210, 300), dwell=200.0, noise={"ehs_sample_period_s": 1.0})
+    tel = simulate_telemetry(study)[0]
+    keep = np.ones(tel.t_s.size, bool)
+    keep[100:160] = False  # a 60 s gap inside the first stop
+    keep[400:405] = False  # five samples lost in a slew
+    keep[1::37] = False  # scattered NaN rows dropped by the reader
+    cut = Telemetry(tel.t_s[keep], tel.psi_p_rad[keep], tel.eps_rad[keep], tel.mu_rad[keep], tel.lam_rad[keep],
+                    0, True)
+    est = estimate(cut, study, "lsq")
+    assert est["n_missing_samples"] == int((~keep).sum())
+    assert max(rel_errors(est, study).values()) < 1e-6
+
+
+def test_decimated_telemetry_models_the_lost_loop_samples():
+    noise = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02}
+    full_study = make_study(dwell=400.0, noise=noise)
+    dec_study = make_study(dwell=400.0, noise=noise, simulation={"telemetry_every": 5})
+    tel_full, tel_dec = simulate_telemetry(full_study)[0], simulate_telemetry(dec_study)[0]
+    np.testing.assert_array_equal(tel_dec.eps_rad, tel_full.eps_rad[::5])  # same flight, every 5th row
+    est_full, est_dec = estimate(tel_full, full_study, "lsq"), estimate(tel_dec, dec_study, "lsq")
+    assert est_dec["n_missing_samples"] == 4 * est_dec["n_samples"] - 4
+    for k in KEYS:
+        # decimation loses information (the unrecorded loop inputs) but the estimate stays consistent
+        assert est_dec["sigma"][k] > est_full["sigma"][k]
+        truth = true_corrections(full_study.errors)[k]
+        assert abs(est_dec["corrections"][k] - truth) < 4 * est_dec["sigma"][k]
+
+
+def test_compiled_filter_equals_the_numpy_reference():
+    noise = {**REALISTIC_NOISE, "gyro_bias_markov_deg_h": 0.01, "gyro_bias_markov_time_s": 2000.0,
+             "ehs_periodic": {"roll_deg": 0.01, "pitch_deg": 0.005}}
+    study = make_study(dwell=200.0, noise=noise)
+    tel = simulate_telemetry(study)[0]
+    keep = np.ones(tel.t_s.size, bool)
+    keep[50:70] = False
+    tel = Telemetry(tel.t_s[keep], tel.psi_p_rad[keep], tel.eps_rad[keep], tel.mu_rad[keep], tel.lam_rad[keep],
+                    0, True)
+    prob = lsq.make_problem(tel, study)
+    x0 = lsq.initial_guess(prob)
+    g = prob.grid
+    p = prob.params_with(np.zeros(5))
+    x, h0 = model.reference_trajectory(prob.fns, x0, p, g.U, g.y, g.rec, g.h_s)
+    jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.rec, g.h_s)
+    args = (jac, g.rec, (g.y - h0)[g.rec], lsq.param_map(KEYS), lsq._x0_tangent(x0), prob.periodic, prob.noise)
+    a = kalman.innovation_rows(*args)
+    b = kalman.innovation_rows(*args, compiled_filter=False)
+    for u, v in zip(a, b):
+        np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
+
+
+def test_sample_jacobians_match_finite_differences():
+    study = make_study(stops=(0, 90), dwell=50.0, noise={"ehs_sample_period_s": 1.0})
+    fns = model.sample_functions("ideal", 5)
+    tel = simulate_telemetry(study)[0]
+    prob = lsq.make_problem(tel, study)
+    g = prob.grid
+    j = 60  # inside the slew
+    x0 = lsq.initial_guess(prob)
+    p = prob.params_with(np.array([1e-3, -2e-3, 1e-6, 2e-6, -1e-6]))
+    xs, _ = model.reference_trajectory(fns, x0, p, g.U, g.y, g.rec, g.h_s)
+    sl = slice(j, j + 1)
+    jac = model.jacobians_along(fns, xs[sl], p, g.U[sl], g.y[sl], g.rec[sl], g.h_s)
+
+    def f(x, pp):
+        return model.reference_trajectory(fns, x, pp, g.U[sl], g.y[sl], g.rec[sl], g.h_s)[0][1]
+
+    h = 1e-7
+    num_x = np.column_stack([(f(xs[j] + h * e, p) - f(xs[j] - h * e, p)) / (2 * h) for e in np.eye(4)])
+    gx, gn, hx = jac["Gx"][0], jac["Gn"][0], jac["Hx"][0]
+    np.testing.assert_allclose(gx - gn @ hx, num_x, atol=1e-7)  # input-driven transition
+    for col in (3, 8):  # an EHS bias and a drift
+        e = np.zeros(p.size)
+        e[col] = h
+        num = (f(xs[j], p + e) - f(xs[j], p - e)) / (2 * h)
+        np.testing.assert_allclose(jac["Gp"][0][:, col] - gn @ jac["Hp"][0][:, col], num, atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    """200 noisy flights of one maneuver (compiled batch), estimated by lsq and by eq. (14)."""
+    study = make_study(dwell=900.0, noise=REALISTIC_NOISE, calibration={"window_s": 300.0})
+    tels = simulate_telemetry(study, n_draws=200, seed=11)
+    truth = true_corrections(study.errors)
+    est, sig, fp = [], [], []
+    for tel in tels:
+        e = estimate_lsq(tel, study, identifiability=False)
+        est.append([e["corrections"][k] - truth[k] for k in KEYS])
+        sig.append(np.array(e["covariance"]["matrix"]))
+        f = estimate(tel, study, "four-position")
+        fp.append([f["corrections"][k] - truth[k] for k in KEYS])
+    return np.array(est), np.array(sig), np.array(fp)
+
+
+def test_monte_carlo_covariance_matches_the_reported_one(monte_carlo):
+    err, covs, _ = monte_carlo
+    n = err.shape[0]
+    reported = covs.mean(axis=0)
+    empirical = np.cov(err.T)
+    ratio = np.sqrt(np.diag(empirical) / np.diag(reported))
+    assert np.all(np.abs(ratio - 1) < 0.2), ratio
+    corr_e = empirical / np.sqrt(np.outer(np.diag(empirical), np.diag(empirical)))
+    corr_r = reported / np.sqrt(np.outer(np.diag(reported), np.diag(reported)))
+    assert np.max(np.abs(corr_e - corr_r)) < 0.2
+    # unbiased: the mean error is within 3.5 standard errors
+    assert np.all(np.abs(err.mean(axis=0)) < 3.5 * np.sqrt(np.diag(reported) / n))
+
+
+def test_lsq_beats_four_position_on_the_same_telemetry(monte_carlo):
+    err, _, fp = monte_carlo
+    rms_lsq, rms_fp = np.sqrt((err**2).mean(axis=0)), np.sqrt((fp**2).mean(axis=0))
+    assert np.all(rms_lsq < rms_fp), (rms_lsq, rms_fp)
+    assert np.all(rms_fp[:2] / rms_lsq[:2] > 3)  # the EHS combinations: eq. (14) amplifies noise 182x
+
+
+def test_four_position_design_has_exactly_the_three_directions_of_eq15():
+    study = make_study(dwell=600.0, noise=REALISTIC_NOISE)
+    d = ident.dynamic_directions(design_telemetry(study), study)
+    assert d.n_unobservable == 3
+    k = {name: i for i, name in enumerate(lsq.FULL_KEYS)}
+    expected = np.zeros((8, 3))
+    expected[[k["phi_gamma_rad"], k["gyro_misalignment_x_rad"]], 0] = 1
+    expected[k["gyro_misalignment_y_rad"], 1] = 1
+    expected[[k["phi_theta_rad"], k["gyro_misalignment_z_rad"]], 2] = 1
+    proj = d.null_vectors @ d.null_vectors.T
+    np.testing.assert_allclose(proj @ expected, expected, atol=1e-6)  # the same null space
+    assert d.relative_singular_values[4] > 1e-3  # and the five combinations are well determined
+    stops = ident.steady_state_directions(ident.stop_angles_rad(design_telemetry(study)), study)
+    assert stops.n_unobservable == 0
+
+
+def test_stops_at_0_and_180_cannot_determine_dx_and_ehs_pitch():
+    study = make_study(stops=(0, 180), dwell=600.0, noise=REALISTIC_NOISE)
+    tel = simulate_telemetry(study)[0]
+    with pytest.raises(IdentifiabilityError) as exc:
+        estimate(tel, study, "lsq")
+    assert set(exc.value.names) == {"ehs_pitch_rad", "gyro_drift_x_rad_s"}
+    assert "ehs_pitch_rad" in str(exc.value) and "gyro_drift_x_rad_s" in str(exc.value)
+
+
+def test_bounds_and_huber_loss():
+    noise = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.01}
+    study = make_study(dwell=300.0, noise=noise)
+    tel = simulate_telemetry(study)[0]
+    truth = true_corrections(study.errors)
+    bounded = replace(study, estimation=replace(study.estimation, bounds={**dict.fromkeys(KEYS),
+                                                                          "ehs_roll_rad": 0.5 * truth["ehs_roll_rad"]}))
+    e = estimate(tel, bounded, "lsq")
+    assert e["corrections"]["ehs_roll_rad"] == pytest.approx(0.5 * truth["ehs_roll_rad"], rel=1e-6)
+    # telemetry glitches: 15 samples with a 0.5 deg spike that the loop never saw
+    bad = tel.eps_rad.copy()
+    idx = np.random.default_rng(3).choice(np.arange(50, bad.size - 50), 15, replace=False)
+    bad[idx] += np.deg2rad(0.5)
+    glitchy = replace(tel, eps_rad=bad)
+    l2 = estimate(glitchy, study, "lsq")
+    hub = estimate(glitchy, replace(study, estimation=replace(study.estimation, loss="huber")), "lsq")
+    assert hub["n_outliers"] >= 15
+    for k in KEYS:
+        assert abs(hub["corrections"][k] - truth[k]) < 4 * hub["sigma"][k]
+    assert max(abs(l2["corrections"][k] - truth[k]) / l2["sigma"][k] for k in KEYS) > 5
+
+
+def test_bad_estimation_input():
+    study = make_study(dwell=300.0)
+    tel = simulate_telemetry(study)[0]
+    spin = Telemetry(tel.t_s, np.linspace(0, 6, tel.t_s.size), tel.eps_rad, tel.mu_rad, tel.lam_rad, 0, True)
+    with pytest.raises(TelemetryError, match="no yaw stop"):
+        estimate(spin, study, "lsq")
+    psi = np.linspace(0, 6, tel.t_s.size)
+    psi[10:12] = psi[10]  # a stop of two samples
+    with pytest.raises(TelemetryError, match="at least 3 per stop"):
+        estimate(Telemetry(tel.t_s, psi, tel.eps_rad, tel.mu_rad, tel.lam_rad, 0, True), study, "lsq")
+    with pytest.raises(ConfigError, match="noise.ehs_white_deg"):
+        make_study(noise={"ehs_white_deg": 0.0})
+    with pytest.raises(ConfigError, match="noise.ehs_markov_time_s"):
+        make_study(noise={"ehs_markov_deg": 0.01})
+    with pytest.raises(ConfigError, match="noise.ehs_sample_period_s"):
+        make_study(noise={"ehs_sample_period_s": 0.3})
+    off_grid = Telemetry(tel.t_s + np.where(np.arange(tel.t_s.size) == 40, 0.07, 0.0), tel.psi_p_rad, tel.eps_rad,
+                         tel.mu_rad, tel.lam_rad, 0, True)
+    with pytest.raises(TelemetryError, match="sample grid"):
+        estimate(off_grid, replace(study, noise=replace(study.noise, ehs_sample_period_s=0.2)), "lsq")
