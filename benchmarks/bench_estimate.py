@@ -1,0 +1,151 @@
+"""Estimation benchmark: lsq against the four-position method on the same noisy telemetry, the
+calibration of the reported sigmas, and the estimator's run time for one hour of 10 Hz telemetry.
+
+    python benchmarks/bench_estimate.py [--quick] [--draws N] [--json OUT]
+
+Monte Carlo: the paper's four stops at 0/90/180/270 deg filling 3300 s with 1 deg/s slews,
+Earth-sensor white noise 0.02 deg per 1 s sample plus Gauss-Markov 0.01 deg (300 s),
+gyro angle random walk 0.002 deg/sqrt(h) (the reference case of the design issue), and the
+same without the Gauss-Markov term. Instrument errors are drawn per flight (EHS biases
+0.1 deg, drifts 0.05 deg/h, misalignment 30 arcsec; 1 sigma); every flight is estimated by
+lsq and by eq. (14) at several averaging windows (the best window is reported, to be fair).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from calibopt.config import study_from_dict
+from calibopt.estimate import estimate_four_position, estimate_lsq
+from calibopt.model.gyrocompass import PARAM_INDEX
+from calibopt.study import simulate_telemetry, true_corrections
+from calibopt.units import ARCSEC, DEG, DEG_PER_H
+
+KEYS = ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s")
+NOISE = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01, "ehs_markov_time_s": 300.0,
+         "gyro_arw_deg_sqrt_h": 0.002}
+DWELL_S = (3300.0 - 3 * 90.0) / 4  # four stops and three 90 deg slews at 1 deg/s fill 3300 s
+WINDOWS_S = (150.0, 300.0, 450.0, 600.0, DWELL_S)
+
+
+def study(noise: dict, dwell_s: float = DWELL_S, stops=(0, 90, 180, 270), dt_s: float = 0.2):
+    return study_from_dict({
+        "name": "bench", "seed": 2026, "orbit": {"w0_rad_s": 1.1068e-3},
+        "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+        "maneuver": {"stops_deg": list(stops), "dwell_s": dwell_s, "slew_rate_deg_s": 1.0},
+        "noise": noise, "simulation": {"dt_s": dt_s},
+    })
+
+
+def draw_params(st, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    p = np.tile(np.array(st.params()), (n, 1))
+    for name, sig in (("ehs_bias_roll_rad", 0.1 * DEG), ("ehs_bias_pitch_rad", 0.1 * DEG),
+                      *((f"gyro_misalignment_{a}_rad", 30 * ARCSEC) for a in "xyz"),
+                      *((f"gyro_drift_{a}_rad_s", 0.05 * DEG_PER_H) for a in "xyz")):
+        p[:, PARAM_INDEX[name]] = sig * rng.standard_normal(n)
+    return p
+
+
+def monte_carlo(noise: dict, n: int, seed: int) -> dict:
+    st = study(noise)
+    params = draw_params(st, n, seed)
+    t0 = time.perf_counter()
+    tels = simulate_telemetry(st, n_draws=n, seed=seed, params=params)
+    t_sim = time.perf_counter() - t0
+    err_l, cov_l, err_f = [], [], {w: [] for w in WINDOWS_S}
+    t_est = 0.0
+    for i, tel in enumerate(tels):
+        errors = {name: params[i, PARAM_INDEX[name]] for name in PARAM_INDEX if name in st.errors}
+        truth = true_corrections(errors)
+        t1 = time.perf_counter()
+        e = estimate_lsq(tel, st, identifiability=False)
+        t_est += time.perf_counter() - t1
+        err_l.append([e["corrections"][k] - truth[k] for k in KEYS])
+        cov_l.append(e["covariance"]["matrix"])
+        for w in WINDOWS_S:
+            f = estimate_four_position(tel, replace(st, window_s=w))
+            err_f[w].append([f["corrections"][k] - truth[k] for k in KEYS])
+    err_l, cov_l = np.array(err_l), np.array(cov_l)
+    rms_l = np.sqrt((err_l**2).mean(axis=0))
+    rms_f = {w: np.sqrt((np.array(v) ** 2).mean(axis=0)) for w, v in err_f.items()}
+    best_w = {k: min(WINDOWS_S, key=lambda w: rms_f[w][j]) for j, k in enumerate(KEYS)}
+    rms_fb = np.array([rms_f[best_w[k]][j] for j, k in enumerate(KEYS)])
+    sig_rep = np.sqrt(np.diag(cov_l.mean(axis=0)))
+    sig_emp = err_l.std(axis=0, ddof=1)
+    return {
+        "n_draws": n, "seed": seed, "noise": noise, "dwell_s": DWELL_S,
+        "rms_lsq": dict(zip(KEYS, rms_l.tolist())),
+        "rms_four_position_best_window": dict(zip(KEYS, rms_fb.tolist())),
+        "four_position_best_window_s": best_w,
+        "ratio_four_position_over_lsq": dict(zip(KEYS, (rms_fb / rms_l).tolist())),
+        "sigma_reported": dict(zip(KEYS, sig_rep.tolist())),
+        "sigma_empirical_over_reported": dict(zip(KEYS, (sig_emp / sig_rep).tolist())),
+        "bias_over_standard_error": dict(zip(KEYS, (err_l.mean(axis=0) / (sig_rep / np.sqrt(n))).tolist())),
+        "simulation_s": t_sim, "lsq_s_per_flight": t_est / n,
+    }
+
+
+def timing_10hz_hour() -> dict:
+    """One hour of 10 Hz telemetry (36,000 rows; loop and EHS sample period 0.1 s)."""
+    noise = {"ehs_sample_period_s": 0.1, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
+             "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002}
+    st = study(noise, dwell_s=(3600.0 - 270.0) / 4, dt_s=0.1)
+    params = draw_params(st, 1, 5)
+    tel = simulate_telemetry(st, params=params)[0]
+    estimate_lsq(tel, st)  # warm: compiles once per cache
+    out = {"n_rows": int(tel.t_s.size)}
+    for ident in (False, True):
+        t0 = time.perf_counter()
+        e = estimate_lsq(tel, st, identifiability=ident)
+        out["with_identifiability_s" if ident else "lsq_s"] = time.perf_counter() - t0
+    out["gauss_newton_iterations"] = len(e["iterations"])
+    return out
+
+
+def _fmt(key: str, v: float) -> str:
+    return f"{v / DEG_PER_H:9.5f} deg/h" if key.endswith("_rad_s") else f"{v / ARCSEC:9.3f} arcsec"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="40 draws, for CI")
+    ap.add_argument("--draws", type=int, default=None)
+    ap.add_argument("--json", help="write the numbers here")
+    a = ap.parse_args(argv)
+    n = a.draws or (40 if a.quick else 200)
+    result = {"machine": {"python": sys.version.split()[0], "platform": platform.platform(),
+                          "cpus": os.cpu_count()}}
+    for label, noise in (("realistic", NOISE),
+                         ("no_gauss_markov", {k: v for k, v in NOISE.items() if not k.startswith("ehs_markov")})):
+        r = monte_carlo(noise, n, 2026)
+        result[label] = r
+        print(f"\n== {label}: {n} flights, 4 stops x {DWELL_S:.1f} s (3300 s) ==")
+        print(f"{'combination':22s} {'lsq RMS':>18s} {'4-pos RMS (best w)':>20s} {'ratio':>7s} "
+              f"{'emp/rep sigma':>13s}")
+        for k in KEYS:
+            print(f"{k:22s} {_fmt(k, r['rms_lsq'][k]):>18s} {_fmt(k, r['rms_four_position_best_window'][k]):>20s} "
+                  f"{r['ratio_four_position_over_lsq'][k]:7.1f} {r['sigma_empirical_over_reported'][k]:13.3f}")
+        print(f"simulation {r['simulation_s']:.2f} s for {n} flights; lsq {r['lsq_s_per_flight'] * 1e3:.0f} ms "
+              "per flight")
+    t = timing_10hz_hour()
+    result["timing_10hz_1h"] = t
+    print(f"\none hour of 10 Hz telemetry ({t['n_rows']} rows): lsq {t['lsq_s']:.2f} s "
+          f"({t['gauss_newton_iterations']} Gauss-Newton iterations), with identifiability "
+          f"{t['with_identifiability_s']:.2f} s")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
