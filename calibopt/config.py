@@ -127,6 +127,7 @@ SCHEMA: dict[str, Any] = {
         "loss": _Choice(("l2", "huber"), "l2"),
         "huber_threshold_sigma": _Num(default=3.0, check=_positive),
         "max_iterations": _Num(default=10, integer=True, check=_positive),
+        "scale_factor_prior_ppm": _Num(check=_positive),
         "bounds": {
             "ehs_roll": _Quantity(_ANGLE, default=None, check=_positive),
             "ehs_pitch": _Quantity(_ANGLE, default=None, check=_positive),
@@ -300,6 +301,8 @@ class EstimationOptions:
     loss: str = "l2"
     huber_threshold_sigma: float = 3.0
     max_iterations: int = 10
+    #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
+    scale_factor_prior: float | None = None
     #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
     bounds: dict[str, float | None] = field(default_factory=dict)
 
@@ -308,7 +311,10 @@ def _estimation(e: dict[str, Any]) -> EstimationOptions:
     b = e["bounds"]
     bounds = {"ehs_roll_rad": b["ehs_roll"], "ehs_pitch_rad": b["ehs_pitch"],
               **{f"gyro_drift_{a}_rad_s": b[f"gyro_drift_{a}"] for a in "xyz"}}
-    return EstimationOptions(e["loss"], e["huber_threshold_sigma"], e["max_iterations"], bounds)
+    sf = e["scale_factor_prior_ppm"]
+    return EstimationOptions(loss=e["loss"], huber_threshold_sigma=e["huber_threshold_sigma"],
+                             max_iterations=e["max_iterations"], bounds=bounds,
+                             scale_factor_prior=None if sf is None else sf * 1e-6)
 
 
 def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:

@@ -253,3 +253,38 @@ def test_bad_estimation_input():
                          tel.mu_rad, tel.lam_rad, 0, True)
     with pytest.raises(TelemetryError, match="sample grid"):
         estimate(off_grid, replace(study, noise=replace(study.noise, ehs_sample_period_s=0.2)), "lsq")
+
+
+def test_information_does_not_depend_on_the_gains_when_every_loop_sample_is_recorded():
+    # Input-driven form: the gains multiply recorded signals only. The residual dependence
+    # (about 1 %) is the continuous attitude inside a held 1 s sample; decimated telemetry
+    # loses the loop's inputs, and then the gains matter (factors of 0.6 to 2.8 here).
+    noise = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "gyro_arw_deg_sqrt_h": 0.002}
+    ratios = {}
+    for every in (1, 10):
+        sig = []
+        for gains in ({"k1": 0.03, "k2": 0.2, "k3": 0.03}, {"k1": 0.06, "k2": 0.08, "k3": 0.01}):
+            st = make_study(dwell=600.0, noise=noise, gyrocompass={"gains": gains},
+                            simulation={"telemetry_every": every})
+            info = ident.fisher_information(design_telemetry(st), st, KEYS)
+            sig.append(np.sqrt(np.diag(np.linalg.inv(info))))
+        ratios[every] = sig[0] / sig[1]
+    assert np.all(np.abs(ratios[1] - 1) < 0.03), ratios[1]
+    assert np.max(np.abs(ratios[10] - 1)) > 0.3, ratios[10]
+
+
+def test_gyro_scale_factors_as_nuisance():
+    # Scale factors act during slews (the paper leaves them out). Noise-free, 100-300 ppm bias the
+    # default estimate by percent; estimated as nuisance with a spec prior they are recovered.
+    errors = {"ehs": {"bias_roll_arcmin": 6.0, "bias_pitch_arcmin": -4.0},
+              "gyro": {"drift_x_deg_h": 0.3, "drift_y_deg_h": -0.2, "drift_z_deg_h": 0.5,
+                       "scale_factor_x_ppm": 300, "scale_factor_y_ppm": 200, "scale_factor_z_ppm": -100}}
+    study = make_study(stops=(17, 133, 251, 305), dwell=300.0, errors=errors, noise={"ehs_sample_period_s": 1.0})
+    tel = simulate_telemetry(study)[0]
+    plain = estimate(tel, study, "lsq")
+    assert max(rel_errors(plain, study).values()) > 0.1
+    with_sf = replace(study, estimation=replace(study.estimation, scale_factor_prior=1e-3))
+    est = estimate(tel, with_sf, "lsq")
+    assert max(rel_errors(est, study).values()) < 1e-4
+    sf = est["nuisance"]["gyro_scale_factor"]
+    assert sf["gyro_scale_factor_y"] == pytest.approx(200e-6, rel=1e-3)

@@ -90,11 +90,18 @@ def _directions(J: np.ndarray, keys: tuple[str, ...]) -> Directions:
     return Directions(keys, rel, null)
 
 
-def dynamic_directions(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq.FULL_KEYS) -> Directions:
-    """SVD of the Fisher information of ``keys`` along the telemetry's yaw program, at zero errors.
+def fisher_information(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq.FULL_KEYS) -> np.ndarray:
+    """Fisher information of ``keys`` (initial state marginalised) along the telemetry's yaw program."""
+    r22 = _information_factor(tel, study, keys)
+    return r22.T @ r22
+
+
+def _information_factor(tel: Telemetry, study: Study, keys: tuple[str, ...]) -> np.ndarray:
+    """Triangular ``R`` with ``R^T R`` the marginal Fisher information of ``keys``.
 
     The loop is linearised about the nominal trajectory (zero instrument errors, the body on
-    the program), so the analysis is that of the maneuver, not of one noise realisation.
+    the program), so this is the information of the maneuver, not of one noise realisation.
+    Units are angle-equivalent (:func:`lsq.natural_scale`); weights from the study's noise.
     """
     nominal = replace(tel, eps_rad=np.zeros_like(tel.eps_rad), mu_rad=np.zeros_like(tel.mu_rad),
                       lam_rad=np.zeros_like(tel.lam_rad))
@@ -106,8 +113,12 @@ def dynamic_directions(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq
     col = np.linalg.norm(A, axis=0)
     col[col == 0] = 1.0
     R = np.linalg.qr(A / col, mode="r")
-    r22 = R[n_nuis:, n_nuis:] * col[n_nuis:] * lsq.natural_scale(keys, study.w0_rad_s)
-    return _directions(r22, keys)
+    return R[n_nuis:, n_nuis:] * col[n_nuis:] * lsq.natural_scale(keys, study.w0_rad_s)
+
+
+def dynamic_directions(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq.FULL_KEYS) -> Directions:
+    """SVD of :func:`fisher_information`: the unobservable directions of the maneuver."""
+    return _directions(_information_factor(tel, study, keys), keys)
 
 
 def require_stop_identifiable(tel: Telemetry, study: Study) -> Directions:

@@ -50,6 +50,8 @@ _MODEL_COLUMN = {
     "ehs_roll_rad": "ehs_bias_roll_rad", "ehs_pitch_rad": "ehs_bias_pitch_rad",
     "phi_gamma_rad": "ehs_bias_roll_rad", "phi_theta_rad": "ehs_bias_pitch_rad",
 }
+#: Gyro scale-factor errors (eq. 11 with S; dimensionless), optional nuisance of the estimator.
+SCALE_FACTOR_KEYS = ("gyro_scale_factor_x", "gyro_scale_factor_y", "gyro_scale_factor_z")
 #: Minimum samples per stop for least squares.
 MIN_STOP_SAMPLES = 3
 #: A direction is unobservable when its singular value, relative to the largest, is below this
@@ -102,11 +104,19 @@ class LinearSolve:
 
 
 def _solve(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
-           lo: np.ndarray | None, hi: np.ndarray | None, loss: str, huber_m: float) -> LinearSolve:
-    """Minimise the whitened innovations over ``theta`` (nuisance first, then parameters)."""
+           lo: np.ndarray | None, hi: np.ndarray | None, loss: str, huber_m: float,
+           prior_rows: tuple[np.ndarray, np.ndarray] | None = None) -> LinearSolve:
+    """Minimise the whitened innovations over ``theta`` (nuisance first, then parameters).
+
+    ``prior_rows = (A_p, b_p)`` are extra whitened rows (Gaussian priors on nuisance).
+    """
     t0 = time.perf_counter()
     A = w_E.reshape(-1, w_E.shape[-1])
     b = w_e0.reshape(-1)
+    n_tel = b.size
+    if prior_rows is not None and prior_rows[0].size:
+        A = np.vstack([A, prior_rows[0]])
+        b = np.concatenate([b, prior_rows[1]])
     n_th = A.shape[1]
     col = np.linalg.norm(A, axis=0)
     col[col == 0] = 1.0
@@ -158,8 +168,8 @@ def _solve(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
     theta = xs / col
     cov = (rinv @ rinv.T) / np.outer(col, col)
     r22 = R[n_nuis:, n_nuis:] * col[par] * nat  # information of the parameters, nuisance marginalised
-    res = (b - A @ theta).reshape(-1, 2)
-    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), b.size, status,
+    res = (b - A @ theta)[:n_tel].reshape(-1, 2)
+    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), n_tel, status,
                        time.perf_counter() - t0, res)
 
 
@@ -301,32 +311,46 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
     """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem."""
     t_start = time.perf_counter()
     opts = study.estimation
-    prob = make_problem(tel, study)
-    keys = prob.keys
+    sf_keys = SCALE_FACTOR_KEYS if opts.scale_factor_prior is not None else ()
+    prob = make_problem(tel, study, sf_keys + COMBO_KEYS)
+    keys = COMBO_KEYS
+    n_sf = len(sf_keys)
     nat = natural_scale(keys, study.w0_rad_s)
-    theta = np.zeros(len(keys))
+    theta_all = np.zeros(len(prob.keys))
     x0 = initial_guess(prob)
     n_t = _x0_tangent(x0).shape[1]
-    n_nuis = n_t + len(prob.periodic_keys)
+    n_front = n_t + len(prob.periodic_keys)
+    n_nuis = n_front + n_sf
     bound = np.array([opts.bounds.get(k) if opts.bounds.get(k) is not None else np.inf for k in keys])
     history = []
     outliers: list[float] = []
     converged = False
     fit = None
     for it in range(1, opts.max_iterations + 1):
-        w_e0, w_E, _ = prob.rows(theta, x0)
+        w_e0, w_E, _ = prob.rows(theta_all, x0)
+        prior = None
+        if n_sf:
+            # Gaussian prior on the gyro scale factors (instrument spec), as whitened pseudo-measurements
+            sig_p = opts.scale_factor_prior
+            A_p = np.zeros((n_sf, w_E.shape[2]))
+            A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
+            prior = (A_p, -theta_all[:n_sf] / sig_p)
+        theta = theta_all[n_sf:]
         fit = _solve(w_e0, w_E, n_nuis, nat, -bound - theta, bound - theta, opts.loss,
-                     opts.huber_threshold_sigma)
+                     opts.huber_threshold_sigma, prior)
         step = fit.theta[n_nuis:]
         scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
         sig = np.sqrt(np.diag(fit.cov)[n_nuis:] * scale2)
-        theta = theta + step
+        theta_all = theta_all + fit.theta[n_front:]
+        theta = theta_all[n_sf:]
         x0 = _retract(x0, fit.theta[:n_t])
         rel_step = np.abs(step) / np.maximum(sig, 1e-300)
         history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_step)),
                         "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
                         "solver_status": fit.solver_status, "solve_time_s": fit.solve_time_s})
         tiny = np.abs(step) <= 1e-10 * (np.abs(theta) + nat * 1e-6)
+        if n_sf:
+            tiny &= np.all(np.abs(fit.theta[n_front:n_nuis]) <= 1e-3 * np.sqrt(np.diag(fit.cov)[n_front:n_nuis]))
         new_outliers = 0
         if opts.loss == "huber":
             # A sample far outside the noise is a telemetry glitch, not what the loop used: from now
@@ -360,7 +384,7 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
     res = fit.residuals / math.sqrt(scale2)
     diag = residual_diagnostics(res)
     att = _attitude_of(x0, float(prob.grid.psi_rad[0]))
-    per = fit.theta[n_t:n_nuis]
+    per = fit.theta[n_t:n_front]
     return {
         "method": "lsq",
         "corrections": dict(zip(keys, map(float, theta))),
@@ -388,6 +412,9 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
             "initial_attitude_rad": att,
             **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}
                if prob.periodic_keys else {}),
+            **({"gyro_scale_factor": dict(zip(sf_keys, map(float, theta_all[:n_sf]))),
+                "gyro_scale_factor_sigma": dict(zip(sf_keys, map(float, np.sqrt(
+                    np.diag(fit.cov)[n_front:n_nuis] * scale2))))} if n_sf else {}),
         },
         "w0_rad_s": study.w0_rad_s,
         "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},

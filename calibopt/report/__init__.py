@@ -52,6 +52,26 @@ def corrections_table(results: dict[str, Any]) -> list[dict[str, str]]:
     return rows
 
 
+def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
+    """Rows: error of each estimator against the truth on the same telemetry, per pass (lsq with 1 sigma)."""
+    rows = []
+    for key in _LABELS:
+        row = {"quantity": _LABELS[key]}
+        for p in results["passes"]:
+            for method in ("four-position", "lsq"):
+                e = p.get("estimates", {}).get(method, {})
+                label = f"{method} error, pass {p['pass']}"
+                if "error_vs_truth" not in e:
+                    row[label] = "not identifiable" if "error" in e else "–"
+                    continue
+                text = _fmt(key, e["error_vs_truth"][key])
+                if "sigma" in e:
+                    text += f" ± {_fmt(key, e['sigma'][key])}"
+                row[label] = text
+        rows.append(row)
+    return rows
+
+
 def eq15_table(results: dict[str, Any]) -> list[dict[str, str]]:
     rows = []
     for ax in AXES:
@@ -158,6 +178,7 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
         ("slew rate, step", f"{m['slew_rate_deg_s']:g} °/s, dt = {m['dt_s']:g} s"),
         ("duration of one pass", f"{m['duration_per_pass_s']:g} s"),
         ("passes", str(len(results["passes"]))),
+        ("corrections applied from", results.get("calibration_method", "four-position")),
         ("run time", f"{results['run_time_s']:.2f} s"),
     ]
 
@@ -166,16 +187,17 @@ def write_reports(results: dict[str, Any], ts: pd.DataFrame, study_raw: dict[str
     """Write ``report.html`` (self-contained) and ``report.pdf`` into ``out``."""
     figs = [figure_errors(ts, results), figure_post(ts, results), figure_signals(ts, results)]
     inputs_yaml = yaml.safe_dump(study_raw, sort_keys=False)
-    ctab, etab = corrections_table(results), eq15_table(results)
+    ctab, etab, mtab = corrections_table(results), eq15_table(results), methods_table(results)
     env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("study.html").render(
-        r=results, summary=_summary(results), ctab=ctab, etab=etab, images=[_png(f) for f in figs],
+        r=results, summary=_summary(results), ctab=ctab, etab=etab, mtab=mtab, images=[_png(f) for f in figs],
         inputs_yaml=inputs_yaml,
     )
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt: {results['study']}"}) as pdf:
         pdf.savefig(_text_page(results, ctab, etab))
+        pdf.savefig(_methods_page(results, mtab))
         for f in figs:
             pdf.savefig(f)
         pdf.savefig(_inputs_page(inputs_yaml))
@@ -206,6 +228,18 @@ def _text_page(results, ctab, etab):
     ax.text(0, y - 0.48, "Eq. (15): with exact corrections the errors settle at roll = −δx, yaw = −δy, "
             "pitch = −δz;\nthe limit is the gyro-axis misalignment. Deviations are given in per cent of −δ.",
             fontsize=8, transform=ax.transAxes)
+    return fig
+
+
+def _methods_page(results, mtab):
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    ax.axis("off")
+    _table(ax, mtab, 0.98, "Least squares (lsq) against the four-position method (eq. 14), same telemetry", 0.25)
+    ax.text(0, 0.68, f"Corrections applied after each pass: {results.get('calibration_method', 'four-position')}.\n"
+            "Errors are against the combinations still in the instruments at the start of the pass; lsq uses every\n"
+            "sample (transients and slews included) with the noise model as weights, 1 sigma from its covariance.",
+            fontsize=8, transform=ax.transAxes, va="top")
     return fig
 
 
