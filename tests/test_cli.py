@@ -172,3 +172,82 @@ def test_run_refuses_a_folder_it_did_not_create(repo, tmp_path):
 def test_cache_info_runs():
     r = _run_cli("cache", "info")
     assert r.returncode == 0 and "cache directory" in r.stdout
+
+
+def _noisy_study(stops, tmp_path: Path) -> Path:
+    d = {"name": "noisy", "seed": 3, "orbit": {"w0_rad_s": 1.1068e-3},
+         "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+         "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                    "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": 0.03, "drift_z_deg_h": -0.04,
+                             "misalignment_x_arcsec": 30.0}},
+         "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
+                   "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002},
+         "maneuver": {"stops_deg": list(stops), "dwell_s": 300.0},
+         "calibration": {"passes": 1, "verify_s": 600.0}}
+    p = tmp_path / f"study_{len(stops)}.yaml"
+    p.write_text(yaml.safe_dump(d))
+    return p
+
+
+def test_estimate_lsq_json_contract(tmp_path):
+    study = _noisy_study((0, 90, 180, 270), tmp_path)
+    out = tmp_path / "run"
+    assert main(["run", str(study), "--out", str(out)]) == 0
+    est_path = tmp_path / "est.json"
+    assert main(["estimate", str(out / "telemetry_pass1.csv"), "--config", str(study), "--json", str(est_path)]) == 0
+    est = json.loads(est_path.read_text())
+    for key in ("method", "corrections", "sigma", "covariance", "identifiable", "condition_number", "n_samples",
+                "noise"):
+        assert key in est, key
+    assert est["method"] == "lsq" and est["identifiable"] is True
+    assert list(est["corrections"]) == list(CORRECTION_KEYS) == list(est["sigma"]) == est["covariance"]["keys"]
+    cov = np.array(est["covariance"]["matrix"])
+    assert cov.shape == (5, 5) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
+    assert np.allclose(np.sqrt(np.diag(cov)), [est["sigma"][k] for k in CORRECTION_KEYS])
+    assert est["noise"]["ehs_white_rad"] == pytest.approx(np.deg2rad(0.02))
+    assert est["n_samples"] == len(pd.read_csv(out / "telemetry_pass1.csv"))
+    assert est["identifiability"]["full_set"]["n_unobservable"] == 3
+    # the run reports lsq against the four-position method on the same telemetry
+    run = json.loads((out / "results.json").read_text())
+    assert set(run["passes"][0]["estimates"]) == {"lsq", "four-position"}
+    assert run["passes"][0]["estimates"]["lsq"]["corrections"] == pytest.approx(est["corrections"], rel=1e-9)
+
+
+def test_estimate_exits_3_naming_what_stops_at_0_and_180_cannot_give(tmp_path):
+    study = _noisy_study((0, 180), tmp_path)
+    out = tmp_path / "run"
+    r = _run_cli("run", str(study), "--out", str(out))  # four-position cannot run on this design either
+    assert r.returncode == 2 and not out.exists()
+    # telemetry of that design, written by the simulator
+    from calibopt.config import load_study
+    from calibopt.study import simulate_telemetry
+    from calibopt.telemetry import write_telemetry
+
+    tel = simulate_telemetry(load_study(study))[0]
+    csv = tmp_path / "tel.csv"
+    write_telemetry(csv, tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad)
+    est = tmp_path / "est.json"
+    r = _run_cli("estimate", str(csv), "--config", str(study), "--json", str(est))
+    assert r.returncode == 3, r.stderr
+    line = r.stderr.strip()
+    assert len(line.splitlines()) == 1 and "ehs_pitch_rad" in line and "gyro_drift_x_rad_s" in line
+    assert not est.exists()
+    r = _run_cli("identify", str(study))
+    assert r.returncode == 3 and "NOT determined" in r.stdout
+
+
+def test_identify_a_design(repo, tmp_path):
+    out = tmp_path / "ident.json"
+    assert main(["identify", str(repo / "studies" / "paper_fig3.yaml"), "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["stop_angles_deg"] == [0.0, 90.0, 180.0, 270.0]
+    assert r["full_set"]["n_unobservable"] == 3 and r["stops_combinations"]["n_unobservable"] == 0
+
+
+def test_noise_sigma_must_be_positive(tmp_path):
+    cfg = _write_config(tmp_path, {**CONFIG, "noise": {"ehs_white_deg": 0}})
+    csv = tmp_path / "tel.csv"
+    csv.write_text("t_s,psi_p_deg,eps_arcsec,mu_arcsec\n0,0,1,2\n1,0,1,2\n")
+    r = _run_cli("estimate", str(csv), "--config", str(cfg), "--json", str(tmp_path / "o.json"))
+    assert r.returncode == 2 and "noise.ehs_white_deg" in r.stderr and "> 0" in r.stderr
+    assert not (tmp_path / "o.json").exists()

@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from calibopt.model.gyrocompass import NOISE_NAMES
 
@@ -136,6 +135,8 @@ class NoiseModel:
 
 def markov(rng: np.random.Generator, n: int, n_axes: int, sigma: float, dt_over_tau: float) -> np.ndarray:
     """Stationary first-order Gauss-Markov sequence ``(n, n_axes)`` of 1 sigma ``sigma``."""
+    from scipy.signal import lfilter  # imported here: scipy.signal takes a second to import
+
     a = math.exp(-dt_over_tau)
     w = rng.standard_normal((n, n_axes)) * sigma
     w[1:] *= math.sqrt(1.0 - a * a)
