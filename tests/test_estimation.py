@@ -288,3 +288,18 @@ def test_gyro_scale_factors_as_nuisance():
     assert max(rel_errors(est, study).values()) < 1e-4
     sf = est["nuisance"]["gyro_scale_factor"]
     assert sf["gyro_scale_factor_y"] == pytest.approx(200e-6, rel=1e-3)
+
+
+def test_a_study_calibrated_by_lsq_reaches_eq15_after_one_short_pass():
+    from calibopt.study import run_study
+
+    errors = {"ehs": {"bias_roll_arcmin": 20.0, "bias_pitch_arcmin": -15.0},
+              "gyro": {"drift_x_deg_h": 0.3, "drift_y_deg_h": -0.2, "drift_z_deg_h": 0.5,
+                       "misalignment_x_arcsec": 30.0, "misalignment_y_arcsec": -20.0, "misalignment_z_arcsec": 40.0}}
+    study = make_study(dwell=200.0, errors=errors, calibration={"method": "lsq", "passes": 1, "verify_s": 4000.0})
+    r = run_study(study)
+    for ax in ("roll", "yaw", "pitch"):
+        assert r["post_calibration_error_rad"][ax] == pytest.approx(r["eq15_prediction_rad"][ax], rel=0.02)
+    fp = r["passes"][0]["estimates"]["four-position"]["error_vs_truth"]
+    ls = r["passes"][0]["estimates"]["lsq"]["error_vs_truth"]
+    assert all(abs(ls[k]) < 0.01 * abs(fp[k]) for k in KEYS)  # 200 s stops: eq. (14) sees transients
