@@ -162,13 +162,17 @@ def _supports_openmp(compiler: str) -> bool:
         return r.returncode == 0
 
 
-def build_library(source: str) -> Path:
-    """Compile ``source`` into the cache (if not there yet) and return the library path."""
+def build_library(source: str, native: bool = False, libs: tuple[str, ...] = ()) -> Path:
+    """Compile ``source`` into the cache (if not there yet) and return the library path.
+
+    ``native`` adds ``-march=native`` (the CPU is part of the cache key, so a library is never
+    loaded on a processor it was not built for).
+    """
     compiler = find_compiler()
     if compiler is None:
         raise CompilerUnavailable("no C compiler found (set CC or install gcc)")
-    flags = BASE_FLAGS + (("-fopenmp",) if _supports_openmp(compiler) else ())
-    key = cache_key(source, compiler, flags)
+    flags = BASE_FLAGS + (("-fopenmp",) if _supports_openmp(compiler) else ()) + (("-march=native",) if native else ())
+    key = cache_key(source, compiler, flags + libs)
     directory = cache_dir()
     lib = directory / f"calibopt_{key}.so"
     if lib.exists():
@@ -178,7 +182,7 @@ def build_library(source: str) -> Path:
         src = Path(tmp, f"calibopt_{key}.c")
         src.write_text(source)
         tmp_lib = Path(tmp, lib.name)
-        r = subprocess.run([compiler, *flags, str(src), "-o", str(tmp_lib), "-lm"],
+        r = subprocess.run([compiler, *flags, str(src), "-o", str(tmp_lib), *libs, "-lm"],
                            capture_output=True, text=True)
         if r.returncode != 0:
             raise CompilerUnavailable(f"{compiler} failed: {r.stderr.strip().splitlines()[-1:]}")
