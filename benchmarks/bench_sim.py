@@ -276,7 +276,8 @@ def main(argv=None) -> int:
           f"batched = {runs['calibopt_compiled'] / runs['scipy_solve_ivp_rk45_noise_free']:.0f}x that")
     if a.json:
         Path(a.json).write_text(json.dumps({
-            "runs_per_s": runs, "bytes_per_draw": {"statistics": stats_bytes, "parameters": params.nbytes / n_batch}, "flops_per_run": flops, "operations_per_run": counts,
+            "runs_per_s": runs, "flops_per_run": flops, "operations_per_run": counts,
+            "bytes_per_draw": {"statistics": stats_bytes, "parameters": params.nbytes / n_batch},
             "ceiling_runs_per_s": {"all_threads": ceil_all, "one_thread": ceil_one},
             "fraction_of_ceiling": {"all_threads": runs["calibopt_compiled"] / ceil_all,
                                     "one_thread": runs["calibopt_compiled_1thread"] / ceil_one},

@@ -307,7 +307,8 @@ def cpu_vector_width() -> int:
 def _has_libmvec() -> bool:
     import glob
 
-    return bool(glob.glob("/lib*/*/libmvec.so*") + glob.glob("/usr/lib*/*/libmvec.so*") + glob.glob("/lib*/libmvec.so*"))
+    patterns = ("/lib*/*/libmvec.so*", "/usr/lib*/*/libmvec.so*", "/lib*/libmvec.so*")
+    return any(glob.glob(pattern) for pattern in patterns)
 
 
 @cache
