@@ -1,4 +1,4 @@
-"""Command line: ``calibopt run``, ``calibopt estimate``, ``calibopt identify``, ``calibopt cache``.
+"""Command line: ``calibopt run``, ``estimate``, ``identify``, ``design``, ``cache``.
 
 The CLI parses arguments, calls the library and writes files; a failure prints
 one line ``calibopt: error: ...`` and exits with code 2 (bad input) or 3 (the
@@ -164,6 +164,34 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0 if not stops["n_unobservable"] else 3
 
 
+def cmd_design(args: argparse.Namespace) -> int:
+    from calibopt.config import load_study
+    from calibopt.design import design_json, run_design
+    from calibopt.report.design import write_design_report
+
+    study = load_study(args.study, need_maneuver=False)
+    out = Path(args.out) if args.out else Path("reports") / f"{study.name}_design"
+    _check_output_dir(out, [Path(args.study)])
+    if args.executor == "dask":
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:
+            raise CalibOptError("--executor dask needs Dask distributed (pip install 'calibopt[dask]')") from None
+    results, mc = run_design(study, args.draws, args.executor, args.scheduler, gm_variant=not args.no_gm_variant)
+    with _staging(out) as tmp_name:
+        tmp = Path(tmp_name)
+        (tmp / "design.json").write_text(json.dumps(_jsonable(design_json(results)), indent=2))
+        (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2, default=str))
+        mc.to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
+        write_design_report(results, study.raw, tmp)
+        _publish(tmp, out)
+    r = results["variants"]["realistic"]["ratio_optimised_lsq_to_closed_form"]
+    print(f"calibopt: {study.name}: {len(results['design']['stops'])} stops, {results['design']['total_time_s']:.0f} s; "
+          "optimised lsq / four-position closed form (Monte Carlo RMS): "
+          + ", ".join(f"{k} {v:.3f}" for k, v in r.items()) + f"; wrote {out}/")
+    return 0
+
+
 def cmd_cache(args: argparse.Namespace) -> int:
     from calibopt.sim import compiled
 
@@ -200,6 +228,16 @@ def build_parser() -> argparse.ArgumentParser:
                      help="lsq: least squares on every sample (default); four-position: the paper's eq. (14)")
     est.add_argument("--json", help="write the result here (default: print it)")
     est.set_defaults(func=cmd_estimate)
+    des = sub.add_parser("design", help="optimise the calibration maneuver and validate it by Monte Carlo")
+    des.add_argument("study", help="study YAML with design, priors and noise sections")
+    des.add_argument("--out", help="output folder (default: reports/<study name>_design/)")
+    des.add_argument("--draws", type=int, help="Monte Carlo draws (default: monte_carlo.draws, 200)")
+    des.add_argument("--executor", choices=["local", "dask"], default="local",
+                     help="local process pool (default) or Dask distributed")
+    des.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster)")
+    des.add_argument("--no-gm-variant", action="store_true",
+                     help="skip the comparison with the Earth-sensor Gauss-Markov term off")
+    des.set_defaults(func=cmd_design)
     idn = sub.add_parser("identify", help="which errors a maneuver (study) or a telemetry file can determine")
     idn.add_argument("study", help="study YAML (its maneuver is analysed unless --telemetry is given)")
     idn.add_argument("--telemetry", help="analyse this telemetry CSV's yaw program instead")

@@ -146,6 +146,33 @@ SCHEMA: dict[str, Any] = {
         "window_s": _Num(check=_positive),
         "verify_s": _Num(default=3000.0, check=_positive),
     },
+    "priors": {
+        "ehs_bias": _Quantity(_ANGLE, check=_non_negative),
+        "ehs_mount": _Quantity(_ANGLE, check=_non_negative),
+        "gyro_misalignment": _Quantity(_ANGLE, check=_non_negative),
+        "gyro_drift": _Quantity(_RATE, check=_non_negative),
+        "initial_attitude": _Quantity(_ANGLE, check=_non_negative),
+    },
+    "design": {
+        "t_max_s": _Num(check=_positive),
+        "min_dwell_s": _Num(default=60.0, check=_positive),
+        "n_stops_min": _Num(default=2, integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
+        "n_stops_max": _Num(default=8, integer=True, check=lambda v: None if 2 <= v <= 12 else "must be 2..12"),
+        "criterion": _Choice(("expected_error", "A", "D", "E", "modified_E"), "expected_error"),
+        "axis_weights": {"roll": _Num(default=1.0, check=_non_negative), "yaw": _Num(default=1.0, check=_non_negative),
+                         "pitch": _Num(default=1.0, check=_non_negative)},
+        "starts_per_n": _Num(default=3, integer=True, check=_positive),
+        "optimise_gains": _Choice(("auto", "yes", "no"), "auto"),
+        "zeta_min": _Num(default=0.5, check=_positive),
+        "pareto_t_max": _Quantity({"s": 1.0}, default=None, many=True, check=_positive),
+        "robust_noise_scales": _Quantity({"x": 1.0}, default=None, many=True, check=_positive),
+        "robust_mode": _Choice(("average", "worst"), "average"),
+    },
+    "monte_carlo": {
+        "draws": _Num(default=200, integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
+        "seed": _Num(integer=True, check=_non_negative),
+        "chunk": _Num(default=25, integer=True, check=_positive),
+    },
     "simulation": {
         "dt_s": _Num(default=0.2, check=_positive),
         "telemetry_every": _Num(default=1, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
@@ -278,6 +305,9 @@ class Study:
     backend: str
     record_every: int
     telemetry_every: int
+    priors: dict[str, float] = field(default_factory=dict)  # 1 sigma, SI units
+    design: dict[str, Any] = field(default_factory=dict)
+    monte_carlo: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
 
     def params(self) -> list[float]:
@@ -410,6 +440,9 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         backend=sim["backend"],
         record_every=sim["record_every"],
         telemetry_every=sim["telemetry_every"],
+        priors=dict(v["priors"]),
+        design=dict(v["design"]),
+        monte_carlo=dict(v["monte_carlo"]),
         raw=data if isinstance(data, dict) else {},
     )
 

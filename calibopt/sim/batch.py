@@ -295,10 +295,12 @@ def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
                                 sz_res=step.sz_res(), sz_iw=step.sz_iw(), sz_w=step.sz_w())
 
 
+@cache
 def cpu_vector_width() -> int:
     """Doubles per SIMD register this CPU has (8 with AVX-512F, 4 with AVX2, else 2)."""
     try:
-        flags = next((ln for ln in open("/proc/cpuinfo") if ln.startswith("flags")), "").split()
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln for ln in f if ln.startswith("flags")), "").split()
     except OSError:
         flags = []
     return 8 if "avx512f" in flags else 4 if "avx2" in flags else 2

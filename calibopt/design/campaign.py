@@ -1,0 +1,226 @@
+"""Monte Carlo validation of designs: the same draws for every design, compiled batches, lsq estimates.
+
+Draw ``i`` of a campaign takes its instrument errors from the study's priors with
+``numpy.random.default_rng([seed, i])`` and its noise from the compiled counter-based
+generator as sample ``i`` of ``seed`` (:mod:`calibopt.sim.batch`), so a draw is the same
+for every design compared, any chunking, any executor (local processes or Dask) and any
+thread count. Each chunk of draws is flown for each arm by the batched compiled loop;
+the telemetry is estimated by lsq (or, for the closed-form arm, eq. (14) on in-loop stop
+averages over several windows, the best window chosen afterwards, to be fair). The excess
+post-calibration error of a draw is ``S (c_hat - c)`` (the steady error beyond the
+misalignment floor, :func:`calibopt.design.information.steady_error_map`). Only per-draw
+rows come back: memory is flat in the number of draws.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from calibopt import four_position as fp
+from calibopt.config import Study
+from calibopt.design.information import steady_error_map
+from calibopt.design.optimise import Design
+from calibopt.errors import CalibOptError
+from calibopt.estimation.lsq import COMBO_KEYS
+from calibopt.model.gyrocompass import PARAM_INDEX, build_model
+from calibopt.sim import batch
+from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.simulator import initial_state
+from calibopt.study import true_corrections
+from calibopt.telemetry import Telemetry
+
+AXES = ("roll", "yaw", "pitch")
+#: Averaging windows tried for the closed form [s] (the full dwell is added).
+WINDOWS_S = (60.0, 120.0, 200.0, 300.0, 450.0, 600.0, 900.0)
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One compared design: a maneuver and an estimation method (``lsq`` or ``closed-form``)."""
+
+    name: str
+    design: Design
+    method: str
+
+
+def draw_params(study: Study, i: int) -> np.ndarray:
+    """Simulator parameters of draw ``i``: instrument errors from the priors (1 sigma, zero mean)."""
+    rng = np.random.default_rng([study.monte_carlo.get("seed") or study.seed, i])
+    p = np.array(study.params())
+    pr = study.priors
+    z = rng.standard_normal(12)
+    p[PARAM_INDEX["ehs_bias_roll_rad"]], p[PARAM_INDEX["ehs_bias_pitch_rad"]] = pr.get("ehs_bias", 0.0) * z[:2]
+    p[PARAM_INDEX["ehs_mount_x_rad"]], p[PARAM_INDEX["ehs_mount_z_rad"]] = pr.get("ehs_mount", 0.0) * z[2:4]
+    for j, a in enumerate("xyz"):
+        p[PARAM_INDEX[f"gyro_misalignment_{a}_rad"]] = pr.get("gyro_misalignment", 0.0) * z[4 + j]
+        p[PARAM_INDEX[f"gyro_drift_{a}_rad_s"]] = pr.get("gyro_drift", 0.0) * z[7 + j]
+    return np.concatenate([p, pr.get("initial_attitude", 0.0) * z[10:12]])  # roll, pitch of the start
+
+
+def _truth(p: np.ndarray) -> dict[str, float]:
+    names = ("ehs_mount_x_rad", "ehs_mount_z_rad", "ehs_bias_roll_rad", "ehs_bias_pitch_rad",
+             *(f"gyro_misalignment_{a}_rad" for a in "xyz"), *(f"gyro_drift_{a}_rad_s" for a in "xyz"))
+    return true_corrections({n: p[PARAM_INDEX[n]] for n in names})
+
+
+def _program(study: Study, design: Design) -> YawProgram:
+    m = study.noise.steps_per_sample(study.dt_s)
+    return YawProgram.build([Stop(y, d) for y, d in zip(design.yaw_rad, design.dwell_s)], design.slew_rate_rad_s,
+                            study.dt_s, align_steps=m)
+
+
+def _windows(prog: YawProgram) -> tuple[list[tuple[int, int]], list[tuple[int, float]]]:
+    """Step windows at the end of every stop for each trial length; and (stop, length) labels."""
+    wins, labels = [], []
+    for length in (*WINDOWS_S, math.inf):
+        for s in prog.stop_segments():
+            n = s.last_step - s.first_step
+            k = n if math.isinf(length) else min(n, max(2, round(length / prog.dt_s)))
+            wins.append((s.last_step - k, s.last_step))
+            labels.append((s.stop_index, length))
+    return wins, labels
+
+
+def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int = 1) -> list[dict[str, Any]]:
+    """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window)."""
+    from calibopt.estimation.lsq import estimate_lsq
+
+    seed = int(study.monte_carlo.get("seed") or study.seed)
+    draws = np.array([draw_params(study, i) for i in range(first, last)])
+    params, att = draws[:, :-2], draws[:, -2:]
+    model = build_model(study.stabilisation)
+    S = steady_error_map((study.gains.k1, study.gains.k2, study.gains.k3), study.w0_rad_s)
+    m = study.noise.steps_per_sample(study.dt_s)
+    every = m * study.telemetry_every
+    rows: list[dict[str, Any]] = []
+    for arm in arms:
+        prog = _program(study, arm.design)
+        gains = arm.design.gains
+        p = params.copy()
+        p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains
+        x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
+        wins, labels = _windows(prog) if arm.method == "closed-form" else ([], [])
+        res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.w0_rad_s,
+                                    study.stabilisation, windows=wins, trace_every=0 if wins else every,
+                                    n_threads=n_threads, sample_offset=first)
+        st = replace(study, gains=type(study.gains)(*gains))
+        psi = prog.step_inputs()[::every, 0]
+        for j in range(last - first):
+            truth = _truth(params[j])
+            base = {"draw": first + j, "arm": arm.name, "method": arm.method,
+                    **{f"true_{k}": truth[k] for k in COMBO_KEYS}}
+            if arm.method == "closed-form":
+                for length in sorted({lab[1] for lab in labels}):
+                    stops = {}
+                    for (si, ln), w in zip(labels, res.window_mean[j]):
+                        if ln == length:
+                            a = fp.nearest_position(arm.design.yaw_rad[si])
+                            stops[a] = fp.StopAverage(float(np.degrees(arm.design.yaw_rad[si])), *map(float, w), 0,
+                                                      0.0, 0.0)
+                    est = fp.corrections(stops, *gains, study.w0_rad_s)
+                    rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length))
+            else:
+                y = res.trace[j]
+                tel = Telemetry(prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
+                est = estimate_lsq(tel, st)["corrections"]
+                rows.append(_row(base, est, truth, S, None))
+    return rows
+
+
+def _row(base, est, truth, S, window) -> dict[str, Any]:
+    dc = np.array([est[k] - truth[k] for k in COMBO_KEYS])
+    excess = S @ dc
+    return {**base, "window_s": window, **{f"est_{k}": est[k] for k in COMBO_KEYS},
+            **{f"excess_{ax}_rad": float(v) for ax, v in zip(AXES, excess)}}
+
+
+def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "local",
+                 scheduler: str | None = None, chunk: int | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
+    """All draws for all arms, in chunks on local processes (default) or Dask; rows in draw order."""
+    chunk = chunk or int(study.monte_carlo.get("chunk") or 25)
+    bounds = [(i, min(i + chunk, n_draws)) for i in range(0, n_draws, chunk)]
+    rows: list[dict[str, Any]] = []
+    done = 0
+    if executor == "dask":
+        try:
+            from dask.distributed import Client, LocalCluster, as_completed
+        except ImportError:
+            raise CalibOptError("--executor dask needs Dask distributed (pip install 'calibopt[dask]')") from None
+        cluster = None if scheduler else LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1,
+                                                       processes=True, dashboard_address=None)
+        with Client(scheduler or cluster) as client:
+            futures = [client.submit(run_chunk, study, arms, a, b, pure=False) for a, b in bounds]
+            for fut in as_completed(futures):
+                rows.extend(fut.result())
+                done += 1
+                if progress:
+                    progress(done, len(bounds))
+        if cluster is not None:
+            cluster.close()
+    elif executor == "local":
+        workers = min(os.cpu_count() or 1, len(bounds))
+        if workers <= 1:
+            for a, b in bounds:
+                rows.extend(run_chunk(study, arms, a, b, n_threads=0))
+                done += 1
+                if progress:
+                    progress(done, len(bounds))
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                for out in pool.map(run_chunk, *zip(*[(study, arms, a, b) for a, b in bounds])):
+                    rows.extend(out)
+                    done += 1
+                    if progress:
+                        progress(done, len(bounds))
+    else:
+        raise CalibOptError(f"unknown executor {executor!r} (use local or dask)")
+    df = pd.DataFrame(rows)
+    return df.sort_values(["draw", "arm", "window_s"], na_position="first", kind="stable").reset_index(drop=True)
+
+
+def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
+    """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window)."""
+    out = {}
+    for arm, g in df.groupby("arm", sort=False):
+        if g["method"].iloc[0] == "closed-form":
+            best, best_tot = None, math.inf
+            for w, gw in g.groupby(g["window_s"].astype(str)):
+                tot = float(np.sqrt(sum((gw[f"excess_{ax}_rad"] ** 2).mean() for ax in AXES)))
+                if tot < best_tot:
+                    best, best_tot = w, tot
+            g = g[g["window_s"].astype(str) == best]
+            window = best
+        else:
+            window = None
+        out[arm] = {"method": g["method"].iloc[0], "window_s": window, "n_draws": int(len(g)),
+                    "rms_rad": {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES},
+                    "rms_combination": {k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean()))
+                                        for k in COMBO_KEYS}}
+    return out
+
+
+def terminal_progress(label: str) -> Callable[[int, int], None]:
+    """A tqdm progress bar on stderr (quiet when stderr is not a terminal)."""
+    from tqdm import tqdm
+
+    bar = {"b": None}
+
+    def update(done: int, total: int) -> None:
+        if bar["b"] is None:
+            bar["b"] = tqdm(total=total, desc=label, file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
+        bar["b"].n = done
+        bar["b"].refresh()
+        if done >= total:
+            bar["b"].close()
+
+    return update

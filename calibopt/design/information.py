@@ -1,0 +1,186 @@
+"""Fisher information of a calibration maneuver, as a CasADi graph of the design variables.
+
+The loop in input-driven form (docs/estimation.md), linearised (eq. 12 plus the slew
+coupling, checked against CasADi's linearisation of the exact error ODE in the tests):
+
+    b'  = -w0 c al - psi' th - k1 eps - Dx
+    al' =  w0 (c b + s th)   + k2 lam - Dy
+    th' = -w0 s al + psi' b  - k3 mu  - Dz,     (eps, mu) = (b + ehs_roll, th + ehs_pitch) + g + v,
+
+with ``c, s = cos, sin(psi)``. The gains multiply recorded inputs only, so they drop
+out of the information (every loop sample recorded). The Earth-sensor Gauss-Markov
+error ``g`` is a filter state; gyro angle random walk is process noise. In continuous
+time (samples of ``T_s`` much shorter than the loop's time constants) the white sensor
+noise is a measurement of density ``sigma^2 T_s``, and the Kalman-Bucy filter's
+sensitivities give the information
+
+    P' = A P + P A^T + Q - P H^T R^-1 H P,   M' = A M + Gamma - P H^T R^-1 E,
+    I' = E^T R^-1 E,                          E = H M + Pi,
+
+with unknowns ``theta = (initial attitude (3, nuisance), ehs_roll, ehs_pitch, Dx, Dy, Dz)``.
+Each stop is cut into ``n`` sub-steps of ``dwell / n`` (so the dwell is a smooth design
+variable), each slew into sub-steps with ``psi`` moving at the rate limit; a sub-step is
+one Kalman update with its samples lumped and the exact time update (``_kf_segment``). With telemetry
+decimated below the loop rate the loop's inputs are unknown: the closed-loop matrix (with
+the gains) is used and the unrecorded share of the white noise drives it as process noise.
+
+The exact discrete information (the estimator's own Kalman filter along the real sample
+grid, :func:`calibopt.estimation.identifiability.fisher_information`) is the reference
+against which designs are finally compared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from calibopt.estimation.lsq import COMBO_KEYS, param_map
+from calibopt.model.linear import linearise
+
+N_NUIS = 3  #: initial attitude error (roll, yaw, pitch), nuisance
+N_PAR = len(COMBO_KEYS)
+
+
+@dataclass(frozen=True)
+class NoiseDensities:
+    """Continuous-time noise of the design model (SI units)."""
+
+    ehs_white_rad: float  # 1 sigma per EHS sample
+    sample_period_s: float
+    markov_rad: float = 0.0
+    markov_time_s: float = float("inf")
+    gyro_arw_rad_sqrt_s: float = 0.0
+    telemetry_every: int = 1
+
+    @classmethod
+    def from_study(cls, study) -> NoiseDensities:
+        n = study.noise
+        ts = n.ehs_sample_period_s or study.dt_s
+        return cls(n.ehs_white_rad or 1e-9, ts, n.ehs_markov_rad, n.ehs_markov_time_s,
+                   float(np.hypot(n.gyro_arw_rad_sqrt_s, n.gyro_white_rad_s * np.sqrt(study.dt_s))),
+                   study.telemetry_every)
+
+
+def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> np.ndarray:
+    """``S`` (3 x 5): steady attitude error (roll, yaw, pitch) at yaw 0 per unit correction error.
+
+    A correction wrong by ``dc`` leaves the instrument error ``-dc`` in the loop; the steady
+    state of eq. (12) at the operational gains is ``a = -A^-1 B e`` (:mod:`calibopt.model.linear`).
+    """
+    lin = linearise(0.0, *gains_1_s, w0_rad_s)
+    return np.linalg.solve(lin.A, lin.B @ param_map(COMBO_KEYS))  # -A^-1 B (-dc)
+
+
+def _model(psi, psi_dot, w0, gains, noise: NoiseDensities):
+    """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (MX or float)."""
+    c, s = ca.cos(psi), ca.sin(psi)
+    k1, k2, k3 = gains
+    a_in = ca.vertcat(ca.horzcat(0, -w0 * c, -psi_dot), ca.horzcat(w0 * c, 0, w0 * s),
+                      ca.horzcat(psi_dot, -w0 * s, 0))
+    b_u = ca.vertcat(ca.horzcat(-k1, 0), ca.horzcat(k2 * c, k2 * s), ca.horzcat(0, -k3))
+    h_a = ca.DM([[1, 0, 0], [0, 0, 1]])
+    gm = noise.markov_rad > 0
+    closed = noise.telemetry_every > 1
+    r_white = noise.ehs_white_rad**2 * noise.sample_period_s
+    q_a = noise.gyro_arw_rad_sqrt_s**2 * ca.DM.eye(3)
+    if closed:
+        a_aa = a_in + b_u @ h_a
+        q_a = q_a + b_u @ b_u.T * (r_white * (1 - 1 / noise.telemetry_every))
+    else:
+        a_aa = a_in
+    gam_a = ca.horzcat(ca.DM.zeros(3, N_NUIS), b_u if closed else ca.DM.zeros(3, 2), -ca.DM.eye(3))
+    pi_ = ca.horzcat(ca.DM.zeros(2, N_NUIS), ca.DM.eye(2), ca.DM.zeros(2, 3))
+    if gm:
+        A = ca.blockcat([[a_aa, b_u if closed else ca.DM.zeros(3, 2)],
+                         [ca.DM.zeros(2, 3), -1.0 / noise.markov_time_s * ca.DM.eye(2)]])
+        gam = ca.vertcat(gam_a, ca.DM.zeros(2, N_NUIS + N_PAR))
+        Q = ca.diagcat(q_a, 2 * noise.markov_rad**2 / noise.markov_time_s * ca.DM.eye(2))
+        H = ca.horzcat(h_a, ca.DM.eye(2))
+    else:
+        A, gam, Q, H = a_aa, gam_a, q_a, h_a
+    return A, gam, Q, H, pi_, r_white * noise.telemetry_every
+
+
+def _expm_taylor(Ah, order: int = 6):
+    """``exp(A h)`` and ``int_0^h exp(A s) ds / h`` by Taylor series (``|A h|`` is below 0.3 here)."""
+    n = Ah.shape[0]
+    term = ca.DM.eye(n)
+    phi, psi_int = ca.DM.eye(n), ca.DM.eye(n)
+    for k in range(1, order + 1):
+        term = term @ Ah / k
+        phi = phi + term
+        psi_int = psi_int + term / (k + 1)
+    return phi, psi_int
+
+
+def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise):
+    """``n`` sub-steps of a Kalman filter whose measurements over a sub-step are lumped.
+
+    Over a sub-step of ``h`` the ``h / T_s`` samples are one measurement of covariance
+    ``R / h`` (exact for what changes slowly over ``h``; stable for any ``h``, unlike an
+    explicit Riccati integration), then the exact time update of the linear model.
+    """
+    h = duration / n
+    for i in range(n):
+        psi = psi0 + rate * (i + 0.5) * h
+        A, gam, Q, H, Pi, R = _model(psi, rate, w0, gains, noise)
+        E = H @ M + Pi
+        S = H @ P @ H.T + R / h * ca.DM.eye(2)
+        K = P @ H.T @ ca.inv(S)
+        I = I + E.T @ ca.solve(S, E)
+        M = M - K @ E
+        IKH = ca.DM.eye(P.shape[0]) - K @ H
+        P = IKH @ P @ IKH.T + K @ (R / h * ca.DM.eye(2)) @ K.T
+        phi, phi_int = _expm_taylor(A * h)
+        M = phi @ M + h * phi_int @ gam
+        P = phi @ P @ phi.T + h * Q
+        P = 0.5 * (P + P.T)
+    return P, M, I
+
+
+def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
+                      n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None):
+    """Information (8 x 8: nuisance then the five combinations) of stops ``psi`` held ``dwell``.
+
+    ``psi``, ``dwell``, ``gains`` may be CasADi MX (design variables). Slews go from stop to
+    stop at ``slew_rate_rad_s``, upwards unless ``slew_signs[i] = -1``; their duration is
+    ``|psi[i+1] - psi[i]| / rate`` (the optimiser keeps the yaws increasing, so it is smooth).
+    """
+    n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
+    gm = noise.markov_rad > 0
+    nz = 3 + (2 if gm else 0)
+    P = ca.MX.zeros(nz, nz)
+    if gm:
+        P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
+    M = ca.MX.zeros(nz, N_NUIS + N_PAR)
+    M[:3, :N_NUIS] = ca.DM.eye(3)
+    I = ca.MX.zeros(N_NUIS + N_PAR, N_NUIS + N_PAR)
+    for i in range(n):
+        if i > 0:
+            d = psi[i] - psi[i - 1]
+            sign = 1.0 if slew_signs is None else slew_signs[i - 1]
+            dur = sign * d / slew_rate_rad_s
+            P, M, I = _kf_segment(P, M, I, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, w0_rad_s, gains,
+                                  noise)
+        P, M, I = _kf_segment(P, M, I, psi[i], 0.0, dwell[i], n_rk_stop, w0_rad_s, gains, noise)
+    return 0.5 * (I + I.T)
+
+
+def marginal(info, ridge: float = 0.0):
+    """Information of the five combinations with the initial attitude marginalised (Schur complement)."""
+    inn = info[:N_NUIS, :N_NUIS] + ridge * ca.DM.eye(N_NUIS)
+    return info[N_NUIS:, N_NUIS:] - info[N_NUIS:, :N_NUIS] @ ca.solve(inn, info[:N_NUIS, N_NUIS:])
+
+
+def information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
+                         gains_free: bool = False, **kw) -> ca.Function:
+    """``F(psi[n], dwell[n], gains[3]) -> marginal information (5 x 5)`` as a CasADi Function."""
+    psi = ca.MX.sym("psi", n_stops)
+    dwell = ca.MX.sym("dwell", n_stops)
+    g = ca.MX.sym("gains", 3)
+    gains_used = (g[0], g[1], g[2]) if gains_free else gains
+    info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, **kw)
+    return ca.Function(f"co_design_info_{n_stops}", [psi, dwell, g], [marginal(info, 1e-30)],
+                       ["psi", "dwell", "gains"], ["info"])

@@ -1,0 +1,422 @@
+"""Optimal design of the calibration maneuver: criteria, IPOPT multi-start, brute-force sweep, Pareto.
+
+Design variables: the yaw of every stop (increasing: every slew turns the same way at the
+rate limit, so its duration ``(psi[i+1] - psi[i]) / rate`` is smooth), the dwell of every
+stop and, where they matter (telemetry decimated below the loop rate), the gains during
+calibration. Constraints: total time with slews ``<= T_max``, dwell ``>= min_dwell``, total
+sweep ``<= 360 deg``, gain bounds, damping ratio of the roll-yaw and pitch-yaw loops
+``>= zeta_min`` (checked afterwards on the eigenvalues for all yaw angles).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from calibopt.design.information import NoiseDensities, information_function, steady_error_map
+from calibopt.estimation.lsq import COMBO_KEYS
+from calibopt.model.linear import linearise
+from calibopt.units import ARCSEC
+
+
+class Criterion(str, Enum):
+    """Design criteria on the five combinations' information ``F`` (initial state marginalised).
+
+    * ``expected_error``: ``trace(W S F^-1 S^T)`` [rad^2], the expected squared post-calibration
+      attitude error beyond the misalignment floor (``S``: steady error map at the operational
+      gains, :func:`steady_error_map`; ``W``: axis weights);
+    * ``A``: ``trace(Fn^-1)``; ``D``: ``-log det Fn``; ``E``: ``-lambda_min(Fn)``;
+      ``modified_E``: ``lambda_max(Fn) / lambda_min(Fn)`` - with ``Fn`` the information in
+      angle-equivalent units (rates divided by ``w0``). All are minimised.
+    """
+
+    EXPECTED_ERROR = "expected_error"
+    A = "A"
+    D = "D"
+    E = "E"
+    MODIFIED_E = "modified_E"
+
+
+def criterion_value(info: np.ndarray, criterion: Criterion, S: np.ndarray, W: np.ndarray, w0: float) -> float:
+    """Numeric value of ``criterion`` for a 5 x 5 information matrix (physical units)."""
+    nat = np.array([1.0, 1.0, w0, w0, w0])
+    try:
+        if criterion is Criterion.EXPECTED_ERROR:
+            return float(np.trace(W @ S @ np.linalg.solve(info, S.T)))
+        fn = info * np.outer(nat, nat)
+        lam = np.linalg.eigvalsh(fn)
+        if lam[0] <= 0:
+            return math.inf
+        if criterion is Criterion.A:
+            return float(np.sum(1 / lam))
+        if criterion is Criterion.D:
+            return float(-np.sum(np.log(lam)))
+        if criterion is Criterion.E:
+            return float(-lam[0])
+        return float(lam[-1] / lam[0])
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+@dataclass(frozen=True)
+class Design:
+    """A maneuver: stop yaws [rad], dwells [s], calibration gains [1/s], slew rate [rad/s]."""
+
+    yaw_rad: tuple[float, ...]
+    dwell_s: tuple[float, ...]
+    gains: tuple[float, float, float]
+    slew_rate_rad_s: float
+    label: str = ""
+
+    @property
+    def slew_s(self) -> float:
+        """Slew time: every slew takes the short way at the rate limit (as the yaw program flies it)."""
+        return float(sum(abs(math.remainder(b - a, 2 * math.pi)) for a, b in zip(self.yaw_rad, self.yaw_rad[1:]))
+                     / self.slew_rate_rad_s)
+
+    @property
+    def total_time_s(self) -> float:
+        return float(sum(self.dwell_s)) + self.slew_s
+
+    def as_dict(self) -> dict[str, Any]:
+        stops = [{"yaw_deg": math.degrees(y), "dwell_s": d} for y, d in zip(self.yaw_rad, self.dwell_s)]
+        return {"stops": stops, "gains": dict(zip(("k1", "k2", "k3"), self.gains)),
+                "slew_rate_deg_s": math.degrees(self.slew_rate_rad_s), "total_time_s": self.total_time_s}
+
+
+@dataclass
+class DesignProblem:
+    """Everything the optimiser needs (SI units)."""
+
+    w0_rad_s: float
+    operational_gains: tuple[float, float, float]
+    noise: NoiseDensities
+    slew_rate_rad_s: float
+    t_max_s: float
+    min_dwell_s: float = 60.0
+    n_stops: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)
+    criterion: Criterion = Criterion.EXPECTED_ERROR
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    gain_bounds: tuple[tuple[float, float], ...] = ((0.005, 0.2), (0.02, 1.0), (0.005, 0.2))
+    zeta_min: float = 0.5
+    starts_per_n: int = 3
+    seed: int = 0
+    optimise_gains: bool | None = None  # None: only where they matter (decimated telemetry)
+    max_iter: int = 150
+    _fns: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def S(self) -> np.ndarray:
+        return steady_error_map(self.operational_gains, self.w0_rad_s)
+
+    @property
+    def W(self) -> np.ndarray:
+        return np.diag(self.axis_weights)
+
+    @property
+    def gains_matter(self) -> bool:
+        return self.noise.telemetry_every > 1
+
+    def info_fn(self, n: int, gains_free: bool) -> ca.Function:
+        key = (n, gains_free)
+        if key not in self._fns:
+            # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
+            n_rk = int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
+            self._fns[key] = information_function(n, self.slew_rate_rad_s, self.w0_rad_s, self.operational_gains,
+                                                  self.noise, gains_free=gains_free, n_rk_stop=n_rk)
+        return self._fns[key]
+
+    def value(self, info: np.ndarray) -> float:
+        return criterion_value(info, self.criterion, self.S, self.W, self.w0_rad_s)
+
+
+def damping(gains: tuple[float, float, float], w0: float) -> tuple[float, float]:
+    """Damping ratios of the roll-yaw (yaw 0) and pitch-yaw (yaw 90 deg) loops of eq. (12)."""
+    k1, k2, k3 = gains
+    wn = math.sqrt(w0 * (w0 + k2))
+    return k1 / (2 * wn), k3 / (2 * wn)
+
+
+def stability_margin(gains: tuple[float, float, float], w0: float, n_psi: int = 37) -> dict[str, float]:
+    """Largest real part and smallest damping of the closed loop's eigenvalues over all yaw angles."""
+    worst_re, worst_zeta = -math.inf, math.inf
+    for psi in np.linspace(0, math.pi, n_psi):
+        ev = np.linalg.eigvals(linearise(psi, *gains, w0).A)
+        worst_re = max(worst_re, float(ev.real.max()))
+        osc = ev[np.abs(ev.imag) > 1e-12]
+        if osc.size:
+            worst_zeta = min(worst_zeta, float(np.min(-osc.real / np.abs(osc))))
+    return {"max_real_part_1_s": worst_re, "min_damping": worst_zeta if math.isfinite(worst_zeta) else 1.0}
+
+
+def _nlp(problem: DesignProblem, n: int, gains_free: bool):
+    """IPOPT problem for ``n`` stops; variables ``(psi[n], dwell[n] / T_max, gains[3])``."""
+    T = problem.t_max_s
+    x = ca.MX.sym("x", 2 * n + 3)
+    psi, frac, g = x[:n], x[n:2 * n], x[2 * n:]
+    info = problem.info_fn(n, gains_free)(psi, frac * T, g)
+    info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
+    nat = ca.DM([1.0, 1.0, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
+    extra_x, extra_g, extra_lb, extra_ub = [], [], [], []
+    crit = problem.criterion
+    if crit is Criterion.EXPECTED_ERROR:
+        S = ca.DM(problem.S)
+        f = ca.trace(ca.DM(problem.W) @ S @ ca.solve(info, S.T)) / ARCSEC**2
+    else:
+        fn = info * (nat @ nat.T)
+        fn = fn / (ca.trace(fn) / 5)  # normalised; the scale is added back below
+        scale = ca.log(ca.trace(info * (nat @ nat.T)) / 5)
+        if crit is Criterion.A:
+            f = ca.trace(ca.inv(fn)) * ca.exp(-scale)
+        elif crit is Criterion.D:
+            f = -ca.log(ca.det(fn)) - 5 * scale
+        else:
+            # E / modified E through Cholesky slacks: Fn - t I = L1 L1^T (and s I - Fn = L2 L2^T)
+            t = ca.MX.sym("t")
+            l1 = ca.MX.sym("l1", 15)
+            L1 = ca.tril(_unpack(l1))
+            extra_x += [t, l1]
+            extra_g.append(_lower(fn - t * ca.DM.eye(5) - L1 @ L1.T))
+            extra_lb += [0.0] * 15
+            extra_ub += [0.0] * 15
+            if crit is Criterion.E:
+                f = -t
+            else:
+                s_ = ca.MX.sym("s")
+                l2 = ca.MX.sym("l2", 15)
+                L2 = ca.tril(_unpack(l2))
+                extra_x += [s_, l2]
+                extra_g.append(_lower(s_ * ca.DM.eye(5) - fn - L2 @ L2.T))
+                extra_lb += [0.0] * 15
+                extra_ub += [0.0] * 15
+                f = s_ / t
+    cons = [psi[1:] - psi[:-1], psi[-1] - psi[0], ca.sum1(frac) * T + (psi[-1] - psi[0]) / problem.slew_rate_rad_s]
+    lb = [0.0] * (n - 1) + [0.0, 0.0]
+    ub = [math.pi] * (n - 1) + [2 * math.pi, T]  # a gap over 180 deg would be flown the short way
+    if gains_free:
+        wn = ca.sqrt(problem.w0_rad_s * (problem.w0_rad_s + g[1]))
+        cons += [g[0] / (2 * wn), g[2] / (2 * wn)]
+        lb += [problem.zeta_min] * 2
+        ub += [ca.inf] * 2
+    xx = ca.vertcat(x, *extra_x)
+    gg = ca.vertcat(*cons, *extra_g)
+    nlp = {"x": xx, "f": f, "g": gg}
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": problem.max_iter,
+            "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8}
+    solver = ca.nlpsol(f"co_design_{n}", "ipopt", nlp, opts)
+    return solver, np.array(lb + extra_lb), np.array([float(u) for u in ub] + extra_ub), len(extra_x)
+
+
+def _unpack(v):
+    L = ca.MX.zeros(5, 5)
+    k = 0
+    for i in range(5):
+        for j in range(i + 1):
+            L[i, j] = v[k]
+            k += 1
+    return L
+
+
+def _lower(m):
+    return ca.vertcat(*[m[i, j] for i in range(5) for j in range(i + 1)])
+
+
+def flown_program(design: Design, study):
+    """The yaw program that flies ``design`` (segments aligned to the EHS samples)."""
+    from calibopt.sim.program import Stop, YawProgram
+
+    m = study.noise.steps_per_sample(study.dt_s)
+    return YawProgram.build([Stop(y, d) for y, d in zip(design.yaw_rad, design.dwell_s)], design.slew_rate_rad_s,
+                            study.dt_s, align_steps=m)
+
+
+def finalise(design: Design, problem: DesignProblem, study) -> Design:
+    """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
+    (slews rounded up to whole samples) fits ``T_max`` and every dwell is at least ``min_dwell``."""
+    ts = (study.noise.ehs_sample_period_s or study.dt_s)
+    yaws, dwells = [design.yaw_rad[0]], [design.dwell_s[0]]
+    for y, d in zip(design.yaw_rad[1:], design.dwell_s[1:]):
+        if abs(math.remainder(y - yaws[-1], 2 * math.pi)) < math.radians(0.05):
+            dwells[-1] += d
+        else:
+            yaws.append(y)
+            dwells.append(d)
+    min_d = math.ceil(problem.min_dwell_s / ts - 1e-9) * ts
+    dwells = [max(min_d, math.floor(d / ts + 1e-9) * ts) for d in dwells]
+    out = replace(design, yaw_rad=tuple(yaws), dwell_s=tuple(dwells))
+    for _ in range(100):
+        excess = flown_program(out, study).duration_s - problem.t_max_s
+        if excess <= 1e-9:
+            return out
+        d = list(out.dwell_s)
+        i = int(np.argmax(d))
+        d[i] -= math.ceil(excess / ts - 1e-9) * ts
+        if d[i] < min_d:
+            raise RuntimeError("the design cannot be fitted into T_max with the minimum dwell")
+        out = replace(out, dwell_s=tuple(d))
+    raise RuntimeError("could not fit the design into T_max")  # pragma: no cover
+
+
+def exact_information(design: Design, study) -> np.ndarray:
+    """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
+    from dataclasses import replace
+
+    from calibopt.estimation import identifiability as ident
+    from calibopt.estimation.lsq import natural_scale
+    from calibopt.telemetry import Telemetry
+
+    st = replace(study, gains=type(study.gains)(*design.gains))
+    prog = flown_program(design, st)
+    every = st.noise.steps_per_sample(st.dt_s) * st.telemetry_every
+    k = np.arange(0, prog.n_steps, every)
+    z = np.zeros(k.size)
+    tel = Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
+    nat = natural_scale(COMBO_KEYS, st.w0_rad_s)
+    return ident.fisher_information(tel, st, COMBO_KEYS) / np.outer(nat, nat)
+
+
+@dataclass
+class StartResult:
+    n_stops: int
+    start: str
+    status: str
+    success: bool
+    criterion_model: float
+    criterion_exact: float
+    design: Design
+    active_constraints: list[str]
+    iterations: int
+    time_s: float
+
+
+def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> list[str]:
+    psi, frac = x[:n], x[n:2 * n]
+    out = []
+    total = frac.sum() * problem.t_max_s + (psi[-1] - psi[0]) / problem.slew_rate_rad_s
+    if total >= problem.t_max_s * (1 - 1e-6):
+        out.append("total time = T_max")
+    for i, d in enumerate(frac * problem.t_max_s):
+        if d <= problem.min_dwell_s * (1 + 1e-6):
+            out.append(f"dwell {i + 1} = min_dwell")
+    for i in range(n - 1):
+        if psi[i + 1] - psi[i] <= 1e-6:
+            out.append(f"stops {i + 1},{i + 2} merge")
+    if psi[-1] - psi[0] >= 2 * math.pi * (1 - 1e-6):
+        out.append("sweep = 360 deg")
+    if gains_free:
+        for j, (lo, hi) in enumerate(problem.gain_bounds):
+            if x[2 * n + j] <= lo * (1 + 1e-6) or x[2 * n + j] >= hi * (1 - 1e-6):
+                out.append(f"k{j + 1} at bound")
+    return out
+
+
+def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list[StartResult]]:
+    """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion."""
+    gains_free = problem.gains_matter if problem.optimise_gains is None else problem.optimise_gains
+    rng = np.random.default_rng(problem.seed)
+    results: list[StartResult] = []
+    T = problem.t_max_s
+    for n in problem.n_stops:
+        solver, lbg, ubg, n_extra = _nlp(problem, n, gains_free)
+        starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]
+        for k in range(problem.starts_per_n - 1):
+            starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
+        for label, psi0 in starts:
+            t0 = time.perf_counter()
+            slew = (psi0[-1] - psi0[0]) / problem.slew_rate_rad_s
+            frac0 = np.full(n, max((T - slew) / n, problem.min_dwell_s) / T * 0.999)
+            g0 = np.array(problem.operational_gains)
+            x0 = np.concatenate([psi0, frac0, g0])
+            lbx = np.concatenate([np.full(n, -math.pi), np.full(n, problem.min_dwell_s / T),
+                                  [b[0] for b in problem.gain_bounds] if gains_free else g0])
+            ubx = np.concatenate([np.full(n, 3 * math.pi), np.ones(n),
+                                  [b[1] for b in problem.gain_bounds] if gains_free else g0])
+            if n_extra:
+                x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
+                lbx = np.concatenate([lbx, np.full(x0.size - lbx.size, -np.inf)])
+                ubx = np.concatenate([ubx, np.full(x0.size - ubx.size, np.inf)])
+            try:
+                sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                stats = solver.stats()
+                x = np.array(sol["x"]).ravel()
+                status, success, iters = stats["return_status"], bool(stats["success"]), stats["iter_count"]
+            except RuntimeError as exc:  # pragma: no cover - IPOPT evaluation failure
+                x, status, success, iters = x0, f"failed: {exc}"[:80], False, 0
+            psi, frac = x[:n], x[n:2 * n]
+            gains = tuple(map(float, x[2 * n:2 * n + 3]))
+            raw = Design(tuple(map(float, psi)), tuple(map(float, frac * T)), gains, problem.slew_rate_rad_s,
+                         f"optimised n={n}")
+            info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
+            crit_model = problem.value(info_model)
+            try:
+                design = finalise(raw, problem, study)
+                feasible = True
+            except RuntimeError:
+                design, feasible = raw, False
+            crit_exact = problem.value(exact_information(design, study)) if np.isfinite(crit_model) else math.inf
+            feasible &= (flown_program(design, study).duration_s <= T + 1e-9
+                         and min(design.dwell_s) >= problem.min_dwell_s - 1e-9)
+            if gains_free:
+                feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
+            results.append(StartResult(n, label, status, success and feasible, crit_model, crit_exact, design,
+                                       _active(problem, n, x, gains_free), iters, time.perf_counter() - t0))
+            if progress:
+                progress(len(results), len(problem.n_stops) * problem.starts_per_n)
+    ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
+    if not ok:
+        raise RuntimeError("no start converged to a feasible identifiable design")
+    best = min(ok, key=lambda r: r.criterion_exact)
+    return best.design, results
+
+
+def _slack_start(problem, n, x0, gains_free):
+    """Feasible starting slacks for the E / modified-E formulations."""
+    psi, frac, g = x0[:n], x0[n:2 * n], x0[2 * n:2 * n + 3]
+    info = np.array(problem.info_fn(n, gains_free)(psi, frac * problem.t_max_s, g))
+    nat = np.array([1, 1, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
+    fn = info * np.outer(nat, nat)
+    fn = fn / (np.trace(fn) / 5) + 1e-10 * np.eye(5)
+    lam = np.linalg.eigvalsh(fn)
+    t = 0.5 * lam[0]
+    out = [t, _pack(np.linalg.cholesky(fn - t * np.eye(5)))]
+    if problem.criterion is Criterion.MODIFIED_E:
+        s = 2 * lam[-1]
+        out += [s, _pack(np.linalg.cholesky(s * np.eye(5) - fn))]
+    return np.concatenate([np.atleast_1d(v) for v in out])
+
+
+def _pack(L):
+    return np.array([L[i, j] for i in range(5) for j in range(i + 1)])
+
+
+def symmetric_designs(problem: DesignProblem) -> list[Design]:
+    """The brute-force sweep: n = 2..8 equally spaced stops, in sequence and alternating, equal dwell."""
+    out = []
+    g = problem.operational_gains
+    for n in range(2, 9):
+        angles = [2 * math.pi * i / n for i in range(n)]
+        orders = {"in sequence": angles}
+        if n % 2 == 0 and n >= 4:
+            half = n // 2
+            orders["alternating"] = [a for i in range(half) for a in (angles[i], angles[i + half])]
+        for label, psi in orders.items():
+            d = Design(tuple(psi), tuple([1.0] * n), g, problem.slew_rate_rad_s, f"{label} n={n}")
+            dwell = (problem.t_max_s - d.slew_s) / n
+            if dwell >= problem.min_dwell_s:
+                out.append(Design(tuple(psi), tuple([dwell] * n), g, problem.slew_rate_rad_s, f"{label} n={n}"))
+    return out
+
+
+def fitted(design: Design, problem: DesignProblem, study) -> Design:
+    """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
+    ts = study.noise.ehs_sample_period_s or study.dt_s
+    d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
+    while flown_program(d, study).duration_s > problem.t_max_s + 1e-9:
+        d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))
+    return d

@@ -1,0 +1,157 @@
+"""HTML and PDF report of a design study (``calibopt design``); reads saved results, never simulates."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
+from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
+
+from calibopt.report import _png  # noqa: E402
+from calibopt.units import ARCSEC  # noqa: E402
+
+AXES = ("roll", "yaw", "pitch")
+ARMS = ("four-position closed form", "four-position lsq", "optimised lsq")
+
+
+def _program_curve(design: dict[str, Any]) -> tuple[list[float], list[float]]:
+    t, y = [0.0], [design["stops"][0]["yaw_deg"]]
+    rate = design["slew_rate_deg_s"]
+    for i, s in enumerate(design["stops"]):
+        if i:
+            d = (s["yaw_deg"] - y[-1] + 180) % 360 - 180
+            t.append(t[-1] + abs(d) / rate)
+            y.append(y[-1] + d)
+        t.append(t[-1] + s["dwell_s"])
+        y.append(y[-1])
+    return t, y
+
+
+def figure_maneuver(results):
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    v = results["variants"]["realistic"]
+    fp = next(s for s in v["sweep"] if s["label"] == "in sequence n=4")["design"]
+    for d, lab, st in ((v["design"], "optimised design", "-"), (fp, "four-position (same time)", "--")):
+        t, y = _program_curve(d)
+        ax.plot(t, y, st, lw=1.5, label=lab)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("program yaw ψp [deg]")
+    ax.set_title("Calibration maneuvers (stops at the rate-limited slews), total time "
+                 f"{v['design']['total_time_s']:.0f} s")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def figure_rms(results):
+    variants = list(results["variants"])
+    fig, axs = plt.subplots(1, len(variants), figsize=(10, 3.8), squeeze=False)
+    for ax, name in zip(axs[0], variants):
+        v = results["variants"][name]
+        x = np.arange(3)
+        for k, arm in enumerate(ARMS):
+            mc = [v["monte_carlo"][arm]["rms_rad"][a] / ARCSEC for a in AXES]
+            ax.bar(x + (k - 1) * 0.27, mc, 0.25, label=f"{arm} (Monte Carlo)")
+            if arm in v["predicted"]:
+                pr = [v["predicted"][arm][a] / ARCSEC for a in AXES]
+                ax.plot(x + (k - 1) * 0.27, pr, "k_", ms=16, mew=2)
+        ax.set_xticks(x, AXES)
+        ax.set_yscale("log")
+        ax.set_ylabel("RMS excess error [arcsec]")
+        ax.set_title(f"{name.replace('_', ' ')}: black marks = predicted", fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    axs[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def figure_pareto(results):
+    v = results["variants"]["realistic"]
+    p = v.get("pareto") or []
+    fig, ax = plt.subplots(figsize=(10, 4))
+    if p:
+        t = [q["t_max_s"] for q in p]
+        ax.loglog(t, [math.sqrt(q["criterion"]) / ARCSEC for q in p], "o-", label="optimised design (lsq)")
+        ax.loglog(t, [math.sqrt(q["criterion_four_position_lsq"]) / ARCSEC for q in p], "s--",
+                  label="four-position, lsq")
+        c = np.array([q["criterion"] for q in p])
+        ax.axhline(math.sqrt(c.min()) / ARCSEC, color="C3", ls=":", lw=1,
+                   label=f"lowest value reached ({math.sqrt(c.min()) / ARCSEC:.1f}″ at {t[int(np.argmin(c))]:.0f} s)")
+    ax.axvline(results["t_max_s"], color="k", lw=0.8)
+    ax.set_xlabel("time budget T_max incl. slews [s]")
+    ax.set_ylabel("sqrt(criterion) [arcsec]")
+    ax.set_title("Trade of the expected post-calibration error against time (Pareto sweep over T_max)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _rows(results):
+    rows = []
+    for name, v in results["variants"].items():
+        for arm in ARMS:
+            mc = v["monte_carlo"][arm]
+            pr = v["predicted"].get(arm)
+            rows.append({"variant": name, "design / estimator": arm, "window": mc["window_s"] or "–",
+                         **{f"MC {a} [″]": f"{mc['rms_rad'][a] / ARCSEC:.2f}" for a in AXES},
+                         **{f"predicted {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr else "–") for a in AXES}})
+    return rows
+
+
+def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out: Path) -> None:
+    figs = [figure_maneuver(results), figure_rms(results), figure_pareto(results)]
+    env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
+                      autoescape=select_autoescape(["html"]))
+    html = env.get_template("design.html").render(
+        r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs],
+        inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES)
+    (out / "report.html").write_text(html, encoding="utf-8")
+    with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt design: {results['study']}"}) as pdf:
+        pdf.savefig(_summary_page(results))
+        for f in figs:
+            pdf.savefig(f)
+    plt.close("all")
+
+
+def _summary_page(results):
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.05, 0.03, 0.9, 0.94])
+    ax.axis("off")
+    v = results["variants"]["realistic"]
+    lines = [f"calibopt design: {results['study']}", "",
+             f"criterion: {results['criterion_name']}; T_max = {results['t_max_s']:.0f} s including slews",
+             "gains: " + ("optimised (telemetry decimated below the loop rate)" if results["gains_matter"] else
+                          "not a design variable: every loop sample is recorded,"),
+             "" if results["gains_matter"] else "       so the lsq information does not depend on them",
+             "", "chosen maneuver:"]
+    for s in v["design"]["stops"]:
+        lines.append(f"   yaw {s['yaw_deg']:8.2f} deg   dwell {s['dwell_s']:8.1f} s")
+    lines += [f"   total {v['design']['total_time_s']:.1f} s incl. slews at {v['design']['slew_rate_deg_s']} deg/s", ""]
+    for name, vv in results["variants"].items():
+        r = vv["ratio_optimised_lsq_to_closed_form"]
+        m = vv["ratio_monte_carlo_to_predicted"]["optimised lsq"]
+        lines.append(f"{name}:")
+        lines.append("   optimised lsq / four-position closed form (MC RMS): " + ", ".join(f"{a} {r[a]:.3f}" for a in AXES))
+        lines.append("   Monte Carlo / predicted (optimised lsq): " + ", ".join(f"{a} {m[a]:.2f}" for a in AXES))
+        lines.append(f"   criterion {vv['criterion']['value']:.4g} rad^2; best symmetric "
+                     f"{vv['criterion']['best_symmetric_value']:.4g} ({vv['criterion']['best_symmetric']})")
+    ax.text(0, 1, "\n".join(lines), va="top", family="monospace", fontsize=7, transform=ax.transAxes)
+    rows = _rows(results)
+    cols = list(rows[0])
+    t = ax.table(cellText=[[r[c] for c in cols] for r in rows], colLabels=cols, loc="lower left",
+                 bbox=[0.0, 0.05, 1.0, 0.3], cellLoc="center")
+    t.auto_set_font_size(False)
+    t.set_fontsize(5.5)
+    ax.text(0, 0.37, "RMS excess post-calibration error beyond the misalignment floor, Monte Carlo and predicted "
+            "(same draws for every design)", fontsize=8, transform=ax.transAxes)
+    return fig
