@@ -186,7 +186,8 @@ def cmd_design(args: argparse.Namespace) -> int:
         write_design_report(results, study.raw, tmp)
         _publish(tmp, out)
     r = results["variants"]["realistic"]["ratio_optimised_lsq_to_closed_form"]
-    print(f"calibopt: {study.name}: {len(results['design']['stops'])} stops, {results['design']['total_time_s']:.0f} s; "
+    d = results["design"]
+    print(f"calibopt: {study.name}: {len(d['stops'])} stops, {d['total_time_s']:.0f} s; "
           "optimised lsq / four-position closed form (Monte Carlo RMS): "
           + ", ".join(f"{k} {v:.3f}" for k, v in r.items()) + f"; wrote {out}/")
     return 0

@@ -91,7 +91,8 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     ok = [r for r in starts if r.success and math.isfinite(r.criterion_exact)]
     stop_ok = {}
     for r in ok:
-        d = ident.steady_state_directions(list(r.design.yaw_rad), replace(study, gains=type(study.gains)(*r.design.gains)))
+        st_r = replace(study, gains=type(study.gains)(*r.design.gains))
+        d = ident.steady_state_directions(list(r.design.yaw_rad), st_r)
         stop_ok[id(r)] = d.n_unobservable == 0
     identifiable = [r for r in ok if stop_ok[id(r)]]
     if identifiable:

@@ -109,6 +109,9 @@ class DesignProblem:
     seed: int = 0
     optimise_gains: bool | None = None  # None: only where they matter (decimated telemetry)
     max_iter: int = 150
+    #: ``(n, gains_free) -> casadi.Function(psi, dwell, gains) -> 5 x 5 information``; replaces the
+    #: gyrocompass model (analytic test cases)
+    info_override: Any = None
     _fns: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -125,6 +128,8 @@ class DesignProblem:
 
     def info_fn(self, n: int, gains_free: bool) -> ca.Function:
         key = (n, gains_free)
+        if self.info_override is not None:
+            return self._fns.setdefault(key, self.info_override(n, gains_free))
         if key not in self._fns:
             # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
             n_rk = int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
@@ -134,6 +139,19 @@ class DesignProblem:
 
     def value(self, info: np.ndarray) -> float:
         return criterion_value(info, self.criterion, self.S, self.W, self.w0_rad_s)
+
+    # The three places where a design meets the real maneuver; an analytic ``info_override``
+    # replaces them by the override itself.
+    def exact(self, design: Design, study) -> np.ndarray:
+        if self.info_override is not None:
+            return np.array(self.info_fn(len(design.yaw_rad), False)(design.yaw_rad, design.dwell_s, design.gains))
+        return exact_information(design, study)
+
+    def finalised(self, design: Design, study) -> Design:
+        return design if self.info_override is not None else finalise(design, self, study)
+
+    def duration_s(self, design: Design, study) -> float:
+        return design.total_time_s if self.info_override is not None else flown_program(design, study).duration_s
 
 
 def damping(gains: tuple[float, float, float], w0: float) -> tuple[float, float]:
@@ -208,7 +226,8 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     gg = ca.vertcat(*cons, *extra_g)
     nlp = {"x": xx, "f": f, "g": gg}
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": problem.max_iter,
-            "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8}
+            "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8,
+            "ipopt.bound_relax_factor": 0.0}
     solver = ca.nlpsol(f"co_design_{n}", "ipopt", nlp, opts)
     return solver, np.array(lb + extra_lb), np.array([float(u) for u in ub] + extra_ub), len(extra_x)
 
@@ -345,6 +364,7 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                 sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
                 stats = solver.stats()
                 x = np.array(sol["x"]).ravel()
+                x[:lbx.size] = np.clip(x[:lbx.size], lbx, ubx)
                 status, success, iters = stats["return_status"], bool(stats["success"]), stats["iter_count"]
             except RuntimeError as exc:  # pragma: no cover - IPOPT evaluation failure
                 x, status, success, iters = x0, f"failed: {exc}"[:80], False, 0
@@ -355,13 +375,13 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
             info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
             crit_model = problem.value(info_model)
             try:
-                design = finalise(raw, problem, study)
+                design = problem.finalised(raw, study)
                 feasible = True
             except RuntimeError:
                 design, feasible = raw, False
-            crit_exact = problem.value(exact_information(design, study)) if np.isfinite(crit_model) else math.inf
-            feasible &= (flown_program(design, study).duration_s <= T + 1e-9
-                         and min(design.dwell_s) >= problem.min_dwell_s - 1e-9)
+            crit_exact = problem.value(problem.exact(design, study)) if np.isfinite(crit_model) else math.inf
+            feasible &= (problem.duration_s(design, study) <= T * (1 + 1e-9)
+                         and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
             if gains_free:
                 feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
             results.append(StartResult(n, label, status, success and feasible, crit_model, crit_exact, design,

@@ -141,7 +141,8 @@ def _summary_page(results):
         r = vv["ratio_optimised_lsq_to_closed_form"]
         m = vv["ratio_monte_carlo_to_predicted"]["optimised lsq"]
         lines.append(f"{name}:")
-        lines.append("   optimised lsq / four-position closed form (MC RMS): " + ", ".join(f"{a} {r[a]:.3f}" for a in AXES))
+        lines.append("   optimised lsq / four-position closed form (MC RMS): "
+                     + ", ".join(f"{a} {r[a]:.3f}" for a in AXES))
         lines.append("   Monte Carlo / predicted (optimised lsq): " + ", ".join(f"{a} {m[a]:.2f}" for a in AXES))
         lines.append(f"   criterion {vv['criterion']['value']:.4g} rad^2; best symmetric "
                      f"{vv['criterion']['best_symmetric_value']:.4g} ({vv['criterion']['best_symmetric']})")

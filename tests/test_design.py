@@ -1,0 +1,198 @@
+"""Optimal design: the information model, exact derivatives, constraints, an analytic optimum, campaigns."""
+
+import math
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pytest
+import yaml
+
+from calibopt.config import study_from_dict
+from calibopt.design import four_position_fitted, problem_from_study
+from calibopt.design.campaign import Arm, run_campaign, summarise
+from calibopt.design.information import NoiseDensities, information_graph, steady_error_map
+from calibopt.design.optimise import (
+    Criterion,
+    Design,
+    DesignProblem,
+    damping,
+    exact_information,
+    flown_program,
+    optimise,
+    stability_margin,
+)
+from calibopt.estimation import identifiability as ident
+from calibopt.estimation.lsq import COMBO_KEYS, natural_scale
+from calibopt.model.linear import error_ode, nominal_params, linearise
+
+STUDY = {
+    "name": "d", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
+    "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+    "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
+              "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002},
+    "priors": {"ehs_bias_deg": 0.1, "gyro_misalignment_arcsec": 30.0, "gyro_drift_deg_h": 0.05},
+    "maneuver": {"slew_rate_deg_s": 1.0},
+    "design": {"t_max_s": 1500.0, "n_stops_min": 3, "n_stops_max": 4, "starts_per_n": 2},
+    "monte_carlo": {"draws": 6, "chunk": 3},
+}
+
+
+@pytest.fixture(scope="module")
+def study():
+    return study_from_dict(STUDY, need_maneuver=False)
+
+
+def test_input_driven_model_is_the_casadi_linearisation():
+    # A_closed(psi, psi') of the exact error ODE = A_in + B_u C of the design model, slews included
+    a = ca.SX.sym("a", 3)
+    p = nominal_params(0.03, 0.2, 0.03, 1.1e-3)
+    from calibopt.design.information import _model
+
+    noise = NoiseDensities(3e-4, 1.0, telemetry_every=2)  # closed loop: the gains enter
+    for psi, rate in ((0.3, 0.0), (2.1, 0.0174)):
+        A = np.array(ca.Function("j", [a], [ca.jacobian(error_ode()(a, p, psi, rate), a)])(np.zeros(3)))
+        np.testing.assert_allclose(np.array(_model(psi, rate, 1.1e-3, (0.03, 0.2, 0.03), noise)[0]), A, atol=1e-15)
+
+
+def test_design_information_matches_the_estimators_exact_information(study):
+    d = Design(tuple(np.radians([10, 100, 200, 300])), (300.0,) * 4, (0.03, 0.2, 0.03), math.radians(1.0))
+    nd = NoiseDensities.from_study(study)
+    info = np.array(ca.Function("f", [], [information_graph(d.yaw_rad, d.dwell_s, d.slew_rate_rad_s,
+                                                            study.w0_rad_s, d.gains, nd)])()["o0"])
+    from calibopt.design.information import marginal
+
+    m = np.array(ca.DM(marginal(ca.DM(info))))
+    exact = exact_information(d, study)
+    ratio = np.sqrt(np.diag(np.linalg.inv(m)) / np.diag(np.linalg.inv(exact)))
+    assert np.all(np.abs(ratio - 1) < 0.05), ratio
+
+
+def test_information_is_symmetric_psd_and_adds_up_over_stops(study):
+    nd = NoiseDensities.from_study(study)
+    psi, dwell = np.radians([0.0, 90.0, 200.0]), (200.0, 300.0, 250.0)
+    infos = []
+    for n in (1, 2, 3):
+        f = ca.Function("f", [], [information_graph(psi[:n], dwell[:n], math.radians(1), study.w0_rad_s,
+                                                    (0.03, 0.2, 0.03), nd)])
+        infos.append(np.array(f()["o0"]))
+    scale = natural_scale(("a", "a", "a") + COMBO_KEYS, study.w0_rad_s)
+    for k, info in enumerate(infos):
+        np.testing.assert_allclose(info, info.T, rtol=1e-12, atol=1e-12 * np.abs(info).max())
+        inc = (info - (infos[k - 1] if k else 0)) * np.outer(scale, scale)
+        assert np.linalg.eigvalsh(inc / np.abs(inc).max()).min() > -1e-9  # each stop adds information
+    total = infos[0] + (infos[1] - infos[0]) + (infos[2] - infos[1])
+    np.testing.assert_allclose(total, infos[2])
+
+
+def test_exact_derivatives_of_the_criterion_match_finite_differences(study):
+    prob = problem_from_study(study)
+    S = ca.DM(prob.S)
+    f = prob.info_fn(4, False)
+    x = ca.MX.sym("x", 8)
+    info = f(x[:4], x[4:], ca.DM([0.03, 0.2, 0.03]))
+    crit = ca.Function("c", [x], [ca.trace(S @ ca.solve(info, S.T)) * 1e8])
+    grad = ca.Function("g", [x], [ca.gradient(crit(x), x)])
+    x0 = np.concatenate([np.radians([5.0, 95.0, 185.0, 275.0]), [250.0, 300.0, 280.0, 320.0]])
+    g = np.array(grad(x0)).ravel()
+    for i in range(8):
+        h = 1e-5 if i < 4 else 1e-2
+        e = np.zeros(8)
+        e[i] = h
+        fd = (float(crit(x0 + e)) - float(crit(x0 - e))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-8 * np.abs(g).max())
+
+
+def test_optimiser_respects_time_dwell_and_stability(study):
+    prob = problem_from_study(study)
+    best, starts = optimise(prob, study)
+    for r in starts:
+        if r.success:
+            assert flown_program(r.design, study).duration_s <= prob.t_max_s + 1e-9
+            assert min(r.design.dwell_s) >= prob.min_dwell_s - 1e-9
+    assert flown_program(best, study).duration_s <= prob.t_max_s + 1e-9
+    # where gains are design variables (decimated telemetry), the damping constraint holds
+    dec = replace(study, telemetry_every=5)
+    pd_ = replace(problem_from_study(dec), n_stops=(4,), starts_per_n=1, zeta_min=0.7)
+    best_d, _ = optimise(pd_, dec)
+    assert min(damping(best_d.gains, study.w0_rad_s)) >= 0.7 - 1e-6
+    assert stability_margin(best_d.gains, study.w0_rad_s)["max_real_part_1_s"] < 0
+    for (lo, hi), k in zip(pd_.gain_bounds, best_d.gains):
+        assert lo - 1e-9 <= k <= hi + 1e-9
+    # the optimised design beats the four-position method at the same time (both lsq, exact criterion)
+    assert prob.value(exact_information(best, study)) < prob.value(
+        exact_information(four_position_fitted(prob, study), study))
+
+
+def test_optimiser_finds_the_analytic_d_optimum():
+    """Equal-weight stops with trigonometric regressors (1, cos, sin, cos 2, sin 2): equally spaced is D-optimal."""
+
+    def info_fn(n, gains_free):
+        psi, dwell, g = ca.MX.sym("psi", n), ca.MX.sym("dwell", n), ca.MX.sym("g", 3)
+        info = 0
+        for i in range(n):
+            f = ca.vertcat(1, ca.cos(psi[i]), ca.sin(psi[i]), ca.cos(2 * psi[i]), ca.sin(2 * psi[i]))
+            info = info + dwell[i] / 100.0 * (f @ f.T)
+        return ca.Function("info", [psi, dwell, g], [info])
+
+    prob = DesignProblem(w0_rad_s=1.0, operational_gains=(0.03, 0.2, 0.03), noise=NoiseDensities(1.0, 1.0),
+                         slew_rate_rad_s=1e6, t_max_s=1000.0, min_dwell_s=1.0, n_stops=(5,), criterion=Criterion.D,
+                         starts_per_n=4, seed=1, info_override=info_fn)
+    best, starts = optimise(prob, None)
+    gaps = np.degrees(np.diff(best.yaw_rad))
+    np.testing.assert_allclose(gaps, 72.0, atol=0.5)
+    np.testing.assert_allclose(best.dwell_s, 200.0, rtol=1e-3)
+
+
+def test_campaign_is_the_same_on_any_executor_and_chunking(study):
+    prob = problem_from_study(study)
+    fpd = four_position_fitted(prob, study)
+    arms = [Arm("four-position closed form", fpd, "closed-form"), Arm("four-position lsq", fpd, "lsq")]
+    a = run_campaign(study, arms, 6, "local", chunk=3)
+    b = run_campaign(study, arms, 6, "local", chunk=2)
+    pytest.importorskip("dask.distributed")
+    c = run_campaign(study, arms, 6, "dask", chunk=3)
+    cols = [c_ for c_ in a.columns if c_.startswith(("est_", "excess_", "true_"))]
+    np.testing.assert_array_equal(a[cols].to_numpy(), b[cols].to_numpy())
+    np.testing.assert_array_equal(a[cols].to_numpy(), c[cols].to_numpy())
+    s = summarise(a)
+    assert s["four-position closed form"]["window_s"] is not None
+    assert s["four-position lsq"]["rms_rad"]["roll"] < s["four-position closed form"]["rms_rad"]["roll"]
+
+
+def test_steady_error_map_is_eq15():
+    # a correction error dc of the EHS roll combination leaves -dc in the loop: at yaw 0 the steady signals
+    # are zero again only with the attitude offset S dc
+    S = steady_error_map((0.03, 0.2, 0.03), 1.1068e-3)
+    lin = linearise(0.0, 0.03, 0.2, 0.03, 1.1068e-3)
+    from calibopt.estimation.lsq import param_map
+
+    for j in range(5):
+        e = -param_map(COMBO_KEYS)[:, j]
+        a_ss, _ = lin.steady_state(e)
+        np.testing.assert_allclose(S[:, j], a_ss, atol=1e-12)
+    assert ident  # the module is importable alongside (used by the CLI)
+
+
+def test_design_cli_contract(tmp_path):
+    from calibopt.cli import main
+
+    d = {**STUDY, "design": {**STUDY["design"], "n_stops_max": 3, "starts_per_n": 1, "pareto_t_max_s": [1000, 2000]},
+         "monte_carlo": {"draws": 4, "chunk": 2}}
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(d))
+    out = tmp_path / "out"
+    assert main(["design", str(p), "--out", str(out), "--no-gm-variant"]) == 0
+    for name in ("design.json", "mc.csv", "report.html", "report.pdf"):
+        assert (out / name).stat().st_size > 0
+    import json
+
+    dj = json.loads((out / "design.json").read_text())
+    assert {"stops", "gains", "slew_rate_deg_s", "total_time_s", "criterion", "predicted_rms_rad"} <= set(dj)
+    assert set(dj["stops"][0]) >= {"yaw_deg", "dwell_s"} and set(dj["gains"]) == {"k1", "k2", "k3"}
+    assert set(dj["predicted_rms_rad"]) == {"roll", "yaw", "pitch"} and dj["total_time_s"] <= 1500.0
+    import pandas as pd
+
+    mc = pd.read_csv(out / "mc.csv")
+    assert set(mc["arm"]) == {"four-position closed form", "four-position lsq", "optimised lsq"}
+    assert mc[mc.arm == "optimised lsq"].draw.nunique() == 4
