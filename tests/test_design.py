@@ -24,7 +24,7 @@ from calibopt.design.optimise import (
 )
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.lsq import COMBO_KEYS, natural_scale
-from calibopt.model.linear import error_ode, nominal_params, linearise
+from calibopt.model.linear import error_ode, linearise, nominal_params
 
 STUDY = {
     "name": "d", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
