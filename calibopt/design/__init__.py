@@ -118,6 +118,22 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     }
 
 
+def gauss_markov_floor(problem: DesignProblem, study: Study, t_max_s: float) -> float:
+    """Lower bound of the expected-error criterion set by the Earth-sensor Gauss-Markov error alone.
+
+    Whatever the maneuver, an EHS combination is a constant seen through the stationary
+    Gauss-Markov error ``g`` (sigma, tau) of the same axis; observed continuously for ``T`` with
+    nothing else unknown, its variance is ``sigma^2 / (1 + T / (2 tau))`` (the Fisher information of
+    the mean of an Ornstein-Uhlenbeck process). White noise, drifts and the loop only add to it.
+    """
+    n = study.noise
+    if not n.ehs_markov_rad:
+        return 0.0
+    v = n.ehs_markov_rad**2 / (1.0 + t_max_s / (2.0 * n.ehs_markov_time_s))
+    Se = problem.S[:, :2]
+    return float(np.trace(problem.W @ Se @ (v * np.eye(2)) @ Se.T))
+
+
 def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress: bool) -> list[dict[str, Any]]:
     """Best criterion against the time budget (fewer starts), with the four-position reference."""
     out = []
@@ -133,6 +149,7 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
         fpd = four_position_fitted(p, study)
         crit_fp = p.value(exact_information(fpd, study)) if min(fpd.dwell_s) > 0 else math.inf
         out.append({"t_max_s": float(t), "criterion": crit, "criterion_four_position_lsq": crit_fp,
+                    "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
                     "design": best.as_dict() if best else None})
         if bar:
             bar(k + 1, len(t_values))
@@ -153,6 +170,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
     results: dict[str, Any] = {"study": study.name, "calibopt_version": __version__, "seed": study.seed,
                                "criterion_name": problem.criterion.value, "t_max_s": problem.t_max_s,
                                "n_draws": n_draws, "executor": executor,
+                               "ehs_markov_time_s": (None if math.isinf(study.noise.ehs_markov_time_s)
+                                                     else study.noise.ehs_markov_time_s),
                                "operational_gains": dict(zip(("k1", "k2", "k3"), problem.operational_gains)),
                                "steady_error_map": {"rows": list(AXES), "cols": list(COMBO_KEYS), "S": S.tolist()},
                                "gains_matter": problem.gains_matter, "variants": {}}
@@ -175,6 +194,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
         v = {
             "design": {**best.as_dict(), "total_time_s": flown_program(best, st).duration_s},
             "criterion": {"name": prob.criterion.value, "value": block["criterion"],
+                          "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
                           "best_symmetric": block["best_sweep"]["label"],
                           "best_symmetric_value": block["best_sweep"]["criterion"],
                           "four_position_lsq_value": prob.value(exact_information(fpd, st))},

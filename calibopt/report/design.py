@@ -44,7 +44,7 @@ def figure_maneuver(results):
         ax.plot(t, y, st, lw=1.5, label=lab)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("program yaw ψp [deg]")
-    ax.set_title("Calibration maneuvers (stops at the rate-limited slews), total time "
+    ax.set_title("Calibration maneuvers (stops joined by rate-limited slews), total time "
                  f"{v['design']['total_time_s']:.0f} s")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -83,9 +83,13 @@ def figure_pareto(results):
         ax.loglog(t, [math.sqrt(q["criterion"]) / ARCSEC for q in p], "o-", label="optimised design (lsq)")
         ax.loglog(t, [math.sqrt(q["criterion_four_position_lsq"]) / ARCSEC for q in p], "s--",
                   label="four-position, lsq")
-        c = np.array([q["criterion"] for q in p])
-        ax.axhline(math.sqrt(c.min()) / ARCSEC, color="C3", ls=":", lw=1,
-                   label=f"lowest value reached ({math.sqrt(c.min()) / ARCSEC:.1f}″ at {t[int(np.argmin(c))]:.0f} s)")
+        floor = [q.get("gauss_markov_floor", 0.0) for q in p]
+        if any(floor):
+            tt = np.geomspace(min(t), max(t), 60)
+            r = results["variants"]["realistic"]["criterion"]
+            f_t = [math.sqrt(r["gauss_markov_floor"] * (1 + results["t_max_s"] / (2 * _tau(results)))
+                             / (1 + x / (2 * _tau(results)))) / ARCSEC for x in tt]
+            ax.loglog(tt, f_t, "k:", lw=1.2, label="Gauss-Markov floor: no design goes below (bound)")
     ax.axvline(results["t_max_s"], color="k", lw=0.8)
     ax.set_xlabel("time budget T_max incl. slews [s]")
     ax.set_ylabel("sqrt(criterion) [arcsec]")
@@ -94,6 +98,10 @@ def figure_pareto(results):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _tau(results) -> float:
+    return float(results.get("ehs_markov_time_s") or 300.0)
 
 
 def _rows(results):
