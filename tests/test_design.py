@@ -196,3 +196,19 @@ def test_design_cli_contract(tmp_path):
     mc = pd.read_csv(out / "mc.csv")
     assert set(mc["arm"]) == {"four-position closed form", "four-position lsq", "optimised lsq"}
     assert mc[mc.arm == "optimised lsq"].draw.nunique() == 4
+
+
+@pytest.mark.slow
+def test_realistic_leo_meets_the_design_targets(repo):
+    """The reference case: 200 draws, optimised lsq at most 1/2.5 of the four-position closed form per axis,
+    Monte Carlo within 1.25x of the prediction, criterion no worse than the best symmetric design."""
+    from calibopt.config import load_study
+    from calibopt.design import run_design
+
+    results, mc = run_design(load_study(repo / "studies" / "realistic_leo.yaml"), progress=False)
+    for name, v in results["variants"].items():
+        assert all(r <= 0.4 for r in v["ratio_optimised_lsq_to_closed_form"].values()), name
+        assert all(0.8 <= r <= 1.25 for r in v["ratio_monte_carlo_to_predicted"]["optimised lsq"].values()), name
+        assert v["criterion"]["value"] <= v["criterion"]["best_symmetric_value"] * (1 + 1e-9), name
+        assert v["design"]["total_time_s"] <= results["t_max_s"]
+    assert mc.groupby(["variant", "arm"]).draw.nunique().min() == 200
