@@ -48,6 +48,13 @@ class _Quantity:
 
 
 @dataclass(frozen=True)
+class _NumList:
+    """A list of plain numbers, each checked."""
+
+    check: Callable[[float], str | None] | None = None
+
+
+@dataclass(frozen=True)
 class _Choice:
     options: tuple[str, ...]
     default: str
@@ -165,7 +172,7 @@ SCHEMA: dict[str, Any] = {
         "optimise_gains": _Choice(("auto", "yes", "no"), "auto"),
         "zeta_min": _Num(default=0.5, check=_positive),
         "pareto_t_max": _Quantity({"s": 1.0}, default=None, many=True, check=_positive),
-        "robust_noise_scales": _Quantity({"x": 1.0}, default=None, many=True, check=_positive),
+        "robust_noise_scales": _NumList(check=_positive),
         "robust_mode": _Choice(("average", "worst"), "average"),
     },
     "monte_carlo": {
@@ -219,6 +226,14 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             out[key] = None if value is None else _number(value, p, kind.integer)
             if out[key] is not None and kind.check and (msg := kind.check(out[key])):
                 raise ConfigError(p, f"{msg}, got {value!r}", "see docs/study-format.md")
+        elif isinstance(kind, _NumList):
+            if not isinstance(value, list) or not value:
+                raise ConfigError(p, f"expected a non-empty list of numbers, got {value!r}",
+                                  f"write {key}: [0.5, 1, 2]")
+            out[key] = [_number(x, f"{p}[{i}]", False) for i, x in enumerate(value)]
+            for x in out[key]:
+                if kind.check and (msg := kind.check(x)):
+                    raise ConfigError(p, f"{msg}, got {x!r}")
         elif isinstance(kind, _Choice):
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {value!r}")

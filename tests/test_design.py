@@ -212,3 +212,17 @@ def test_realistic_leo_meets_the_design_targets(repo):
         assert v["criterion"]["value"] <= v["criterion"]["best_symmetric_value"] * (1 + 1e-9), name
         assert v["design"]["total_time_s"] <= results["t_max_s"]
     assert mc.groupby(["variant", "arm"]).draw.nunique().min() == 200
+
+
+@pytest.mark.parametrize("kw", [{"criterion": Criterion.A}, {"criterion": Criterion.D}, {"criterion": Criterion.E},
+                                {"criterion": Criterion.MODIFIED_E}, {"robust_scales": (0.5, 1.0, 2.0)},
+                                {"robust_scales": (0.5, 1.0, 2.0), "robust_mode": "worst"}])
+def test_every_criterion_and_the_robust_option_optimise(study, kw):
+    prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1, _fns={}, **kw)
+    best, starts = optimise(prob, study)
+    assert starts[0].success and flown_program(best, study).duration_s <= prob.t_max_s + 1e-9
+    # the optimiser improves on its equally spaced start (same criterion, exact information)
+    from calibopt.design.optimise import fitted, symmetric_designs
+
+    eq = fitted(next(d for d in symmetric_designs(prob) if d.label == "in sequence n=4"), prob, study)
+    assert prob.score(best, study) <= prob.score(eq, study) * (1 + 1e-6)

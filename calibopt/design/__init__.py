@@ -61,6 +61,8 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
         seed=study.seed,
         zeta_min=float(d.get("zeta_min") or 0.5),
         optimise_gains=None if og == "auto" else og == "yes",
+        robust_scales=tuple(d.get("robust_noise_scales") or ()),
+        robust_mode=d.get("robust_mode") or "average",
     )
 
 
@@ -102,11 +104,11 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         d = fitted(d, problem, study)
         angles = list(d.yaw_rad)
         sd = ident.steady_state_directions(angles, study)
-        crit = problem.value(exact_information(d, study)) if sd.n_unobservable == 0 else math.inf
+        crit = problem.score(d, study) if sd.n_unobservable == 0 else math.inf
         sweep.append({"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0,
                       "design": d.as_dict()})
     best_sweep = min((s for s in sweep if math.isfinite(s["criterion"])), key=lambda s: s["criterion"])
-    crit_best = problem.value(exact_information(best, study))
+    crit_best = problem.score(best, study)
     return {
         "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
         "starts": [{"n_stops": r.n_stops, "start": r.start, "status": r.status, "success": r.success,
@@ -143,11 +145,11 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
                     starts_per_n=1, _fns={})
         try:
             best, _ = optimise(p, replace(study, design={**study.design, "t_max_s": t}))
-            crit = p.value(exact_information(best, study))
+            crit = p.score(best, study)
         except RuntimeError:
             best, crit = None, math.inf
         fpd = four_position_fitted(p, study)
-        crit_fp = p.value(exact_information(fpd, study)) if min(fpd.dwell_s) > 0 else math.inf
+        crit_fp = p.score(fpd, study) if min(fpd.dwell_s) > 0 else math.inf
         out.append({"t_max_s": float(t), "criterion": crit, "criterion_four_position_lsq": crit_fp,
                     "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
                     "design": best.as_dict() if best else None})
@@ -197,7 +199,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
                           "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
                           "best_symmetric": block["best_sweep"]["label"],
                           "best_symmetric_value": block["best_sweep"]["criterion"],
-                          "four_position_lsq_value": prob.value(exact_information(fpd, st))},
+                          "four_position_lsq_value": prob.score(fpd, st),
+                          "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode},
             "predicted_rms_rad": pred["optimised lsq"],
             "predicted": pred,
             "monte_carlo": mc,

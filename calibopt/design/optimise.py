@@ -109,6 +109,10 @@ class DesignProblem:
     seed: int = 0
     optimise_gains: bool | None = None  # None: only where they matter (decimated telemetry)
     max_iter: int = 150
+    #: robust design: the criterion averaged over (``average``) or maximised over (``worst``) these
+    #: multipliers of every noise sigma (a prior on the uncertain noise levels); empty = nominal only
+    robust_scales: tuple[float, ...] = ()
+    robust_mode: str = "average"
     #: ``(n, gains_free) -> casadi.Function(psi, dwell, gains) -> 5 x 5 information``; replaces the
     #: gyrocompass model (analytic test cases)
     info_override: Any = None
@@ -126,16 +130,31 @@ class DesignProblem:
     def gains_matter(self) -> bool:
         return self.noise.telemetry_every > 1
 
-    def info_fn(self, n: int, gains_free: bool) -> ca.Function:
-        key = (n, gains_free)
+    @property
+    def scales(self) -> tuple[float, ...]:
+        return tuple(self.robust_scales) or (1.0,)
+
+    def info_fn(self, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
+        key = (n, gains_free, scale)
         if self.info_override is not None:
             return self._fns.setdefault(key, self.info_override(n, gains_free))
         if key not in self._fns:
             # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
             n_rk = int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
+            noise = replace(self.noise, ehs_white_rad=self.noise.ehs_white_rad * scale,
+                            markov_rad=self.noise.markov_rad * scale,
+                            gyro_arw_rad_sqrt_s=self.noise.gyro_arw_rad_sqrt_s * scale)
             self._fns[key] = information_function(n, self.slew_rate_rad_s, self.w0_rad_s, self.operational_gains,
-                                                  self.noise, gains_free=gains_free, n_rk_stop=n_rk)
+                                                  noise, gains_free=gains_free, n_rk_stop=n_rk)
         return self._fns[key]
+
+    def combine(self, values: list[float]) -> float:
+        """Nominal, average or worst case over the noise scales."""
+        return float(max(values) if self.robust_mode == "worst" else np.mean(values))
+
+    def score(self, design: Design, study) -> float:
+        """The exact criterion of ``design`` (robust over the noise scales when asked)."""
+        return self.combine([self.value(self.exact(design, _scaled(study, k))) for k in self.scales])
 
     def value(self, info: np.ndarray) -> float:
         return criterion_value(info, self.criterion, self.S, self.W, self.w0_rad_s)
@@ -178,42 +197,48 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     T = problem.t_max_s
     x = ca.MX.sym("x", 2 * n + 3)
     psi, frac, g = x[:n], x[n:2 * n], x[2 * n:]
-    info = problem.info_fn(n, gains_free)(psi, frac * T, g)
-    info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
     nat = ca.DM([1.0, 1.0, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
     extra_x, extra_g, extra_lb, extra_ub = [], [], [], []
     crit = problem.criterion
-    if crit is Criterion.EXPECTED_ERROR:
-        S = ca.DM(problem.S)
-        f = ca.trace(ca.DM(problem.W) @ S @ ca.solve(info, S.T)) / ARCSEC**2
+    smooth = crit in (Criterion.EXPECTED_ERROR, Criterion.A, Criterion.D)
+    scales = problem.scales if smooth else (1.0,)
+    fs = []
+    for k in scales:
+        info = problem.info_fn(n, gains_free, k)(psi, frac * T, g)
+        info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
+        if smooth:
+            fs.append(_smooth_criterion(info, crit, problem, nat))
+    if smooth and len(fs) > 1 and problem.robust_mode == "worst":
+        t_w = ca.MX.sym("t_worst")
+        extra_x.append(t_w)
+        extra_g.append(ca.vertcat(*[t_w - fk for fk in fs]))
+        extra_lb += [0.0] * len(fs)
+        extra_ub += [ca.inf] * len(fs)
+        f = t_w
+    elif smooth:
+        f = sum(fs) / len(fs)
     else:
-        fn = info * (nat @ nat.T)
-        fn = fn / (ca.trace(fn) / 5)  # normalised; the scale is added back below
-        scale = ca.log(ca.trace(info * (nat @ nat.T)) / 5)
-        if crit is Criterion.A:
-            f = ca.trace(ca.inv(fn)) * ca.exp(-scale)
-        elif crit is Criterion.D:
-            f = -ca.log(ca.det(fn)) - 5 * scale
+        # E / modified E through Cholesky slacks: Fn - t I = L1 L1^T (and s I - Fn = L2 L2^T), with
+        # Fn the natural-unit information divided by a fixed constant (that of the equally spaced start)
+        fn = info * (nat @ nat.T) / _e_norm(problem, n, gains_free)
+        t = ca.MX.sym("t")
+        l1 = ca.MX.sym("l1", 15)
+        L1 = ca.tril(_unpack(l1))
+        extra_x += [t, l1]
+        extra_g.append(_lower(fn - t * ca.DM.eye(5) - L1 @ L1.T))
+        extra_lb += [0.0] * 15
+        extra_ub += [0.0] * 15
+        if crit is Criterion.E:
+            f = -t
         else:
-            # E / modified E through Cholesky slacks: Fn - t I = L1 L1^T (and s I - Fn = L2 L2^T)
-            t = ca.MX.sym("t")
-            l1 = ca.MX.sym("l1", 15)
-            L1 = ca.tril(_unpack(l1))
-            extra_x += [t, l1]
-            extra_g.append(_lower(fn - t * ca.DM.eye(5) - L1 @ L1.T))
+            s_ = ca.MX.sym("s")
+            l2 = ca.MX.sym("l2", 15)
+            L2 = ca.tril(_unpack(l2))
+            extra_x += [s_, l2]
+            extra_g.append(_lower(s_ * ca.DM.eye(5) - fn - L2 @ L2.T))
             extra_lb += [0.0] * 15
             extra_ub += [0.0] * 15
-            if crit is Criterion.E:
-                f = -t
-            else:
-                s_ = ca.MX.sym("s")
-                l2 = ca.MX.sym("l2", 15)
-                L2 = ca.tril(_unpack(l2))
-                extra_x += [s_, l2]
-                extra_g.append(_lower(s_ * ca.DM.eye(5) - fn - L2 @ L2.T))
-                extra_lb += [0.0] * 15
-                extra_ub += [0.0] * 15
-                f = s_ / t
+            f = s_ / t
     cons = [psi[1:] - psi[:-1], psi[-1] - psi[0], ca.sum1(frac) * T + (psi[-1] - psi[0]) / problem.slew_rate_rad_s]
     lb = [0.0] * (n - 1) + [0.0, 0.0]
     ub = [math.pi] * (n - 1) + [2 * math.pi, T]  # a gap over 180 deg would be flown the short way
@@ -232,6 +257,28 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     return solver, np.array(lb + extra_lb), np.array([float(u) for u in ub] + extra_ub), len(extra_x)
 
 
+def _smooth_criterion(info, crit: Criterion, problem: DesignProblem, nat):
+    """Expected error [arcsec^2], A or D of a symbolic information matrix."""
+    if crit is Criterion.EXPECTED_ERROR:
+        S = ca.DM(problem.S)
+        return ca.trace(ca.DM(problem.W) @ S @ ca.solve(info, S.T)) / ARCSEC**2
+    fn = info * (nat @ nat.T)
+    scale = ca.trace(fn) / 5
+    fn = fn / scale  # normalised; the scale is added back
+    if crit is Criterion.A:
+        return ca.trace(ca.inv(fn)) / scale
+    return -ca.log(ca.det(fn)) - 5 * ca.log(scale)
+
+
+def _e_norm(problem: DesignProblem, n: int, gains_free: bool) -> float:
+    """Mean eigenvalue (natural units) of the equally spaced, equal-dwell design of ``n`` stops."""
+    psi = np.arange(n) * 2 * math.pi / n
+    frac = np.full(n, max((problem.t_max_s - psi[-1] / problem.slew_rate_rad_s) / n, problem.min_dwell_s))
+    info = np.array(problem.info_fn(n, gains_free)(psi, frac, problem.operational_gains))
+    nat = np.array([1, 1, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
+    return float(np.trace(info * np.outer(nat, nat)) / 5)
+
+
 def _unpack(v):
     L = ca.MX.zeros(5, 5)
     k = 0
@@ -244,6 +291,16 @@ def _unpack(v):
 
 def _lower(m):
     return ca.vertcat(*[m[i, j] for i in range(5) for j in range(i + 1)])
+
+
+def _scaled(study, k: float):
+    """``study`` with every noise sigma multiplied by ``k``."""
+    if study is None or k == 1.0:
+        return study
+    n = study.noise
+    return replace(study, noise=replace(n, ehs_white_rad=n.ehs_white_rad * k, ehs_markov_rad=n.ehs_markov_rad * k,
+                                        gyro_arw_rad_sqrt_s=n.gyro_arw_rad_sqrt_s * k,
+                                        gyro_white_rad_s=n.gyro_white_rad_s * k))
 
 
 def flown_program(design: Design, study):
@@ -356,8 +413,11 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                                   [b[0] for b in problem.gain_bounds] if gains_free else g0])
             ubx = np.concatenate([np.full(n, 3 * math.pi), np.ones(n),
                                   [b[1] for b in problem.gain_bounds] if gains_free else g0])
-            if n_extra:
+            if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
                 x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
+            elif n_extra:  # worst case over the noise scales: start the epigraph variable above all
+                x0 = np.concatenate([x0, [1e6]])
+            if n_extra:
                 lbx = np.concatenate([lbx, np.full(x0.size - lbx.size, -np.inf)])
                 ubx = np.concatenate([ubx, np.full(x0.size - ubx.size, np.inf)])
             try:
@@ -379,7 +439,7 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                 feasible = True
             except RuntimeError:
                 design, feasible = raw, False
-            crit_exact = problem.value(problem.exact(design, study)) if np.isfinite(crit_model) else math.inf
+            crit_exact = problem.score(design, study) if np.isfinite(crit_model) else math.inf
             feasible &= (problem.duration_s(design, study) <= T * (1 + 1e-9)
                          and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
             if gains_free:
@@ -400,8 +460,7 @@ def _slack_start(problem, n, x0, gains_free):
     psi, frac, g = x0[:n], x0[n:2 * n], x0[2 * n:2 * n + 3]
     info = np.array(problem.info_fn(n, gains_free)(psi, frac * problem.t_max_s, g))
     nat = np.array([1, 1, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
-    fn = info * np.outer(nat, nat)
-    fn = fn / (np.trace(fn) / 5) + 1e-10 * np.eye(5)
+    fn = info * np.outer(nat, nat) / _e_norm(problem, n, gains_free) + 1e-10 * np.eye(5)
     lam = np.linalg.eigvalsh(fn)
     t = 0.5 * lam[0]
     out = [t, _pack(np.linalg.cholesky(fn - t * np.eye(5)))]
