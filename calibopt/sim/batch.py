@@ -368,7 +368,13 @@ def run_monte_carlo(
     ``vector_math=False`` uses libm per lane (bitwise equal to :class:`Simulator`, slower).
     """
     lanes = lanes or max(4, cpu_vector_width())
-    lib = _library(Stabilisation(stabilisation), lanes, vector_math)
+    try:
+        lib = _library(Stabilisation(stabilisation), lanes, vector_math)
+    except compiled.CompilerUnavailable as exc:
+        from calibopt.sim.simulator import _warn_once
+
+        _warn_once(f"calibopt: warning: {exc}; Monte Carlo on the CasADi virtual machine (much slower)")
+        lib = None
     params = np.ascontiguousarray(np.atleast_2d(params), dtype=float)
     n = params.shape[0]
     if params.shape[1] != len(PARAM_NAMES):
@@ -388,6 +394,9 @@ def run_monte_carlo(
     n_tr = -(-program.n_steps // trace_every) if trace_every > 0 else 0
     trace = np.zeros((n, n_tr, len(OUTPUT_NAMES))) if trace_every > 0 else None
     cn = _c_noise(noise, program.dt_s, w0_rad_s) if noise is not None and not noise.is_zero else None
+    if lib is None:
+        return _run_vm(program, params, x0, noise if cn is not None else None, seed, w0_rad_s, stabilisation, win,
+                       tail_steps, trace_every, sample_offset)
     status = lib.calibopt_mc(
         n, sample_offset, seed & 0xFFFFFFFFFFFFFFFF, program.n_steps, program.dt_s,
         compiled.as_ptr(x0), compiled.as_ptr(params), compiled.as_ptr(u),
@@ -397,6 +406,27 @@ def run_monte_carlo(
     if status:
         raise RuntimeError("compiled Monte Carlo step reported an evaluation error")
     return MonteCarloResult(wm, tm, xf, trace, trace_every)
+
+
+def _run_vm(program, params, x0, noise, seed, w0_rad_s, stabilisation, win, tail_steps, trace_every, offset):
+    """The same statistics from the CasADi virtual machine and the numpy generator (no C compiler)."""
+    from calibopt.sim.simulator import Simulator
+
+    sim = Simulator(stabilisation, backend="vm")
+    n = params.shape[0]
+    wm, tm, xf, traces = np.zeros((n, len(win), 3)), np.zeros((n, len(OUTPUT_NAMES))), [], []
+    for i in range(n):
+        nz = None if noise is None else reference_noise(noise, seed, offset + i, program.n_steps, program.dt_s,
+                                                        w0_rad_s)
+        r = sim.run(program, params[i], x0[i], nz)
+        for j, (a, b) in enumerate(win):
+            wm[i, j] = r.y[a:b, 3:6].mean(axis=0)
+        if tail_steps:
+            tm[i] = r.y[-tail_steps:].mean(axis=0)
+        xf.append(r.x_final)
+        if trace_every > 0:
+            traces.append(r.y[::trace_every])
+    return MonteCarloResult(wm, tm, np.array(xf), np.array(traces) if trace_every > 0 else None, trace_every)
 
 
 # --------------------------------------------------------------------------- reference (numpy)
