@@ -248,10 +248,14 @@ def main(argv=None) -> int:
     }
     counts = op_counts(prog.n_steps, m)
     flops = float(sum(counts.values()))
-    thr_all = machine_throughput(n_threads, 0.2 if a.quick else 0.5)
-    thr_one = machine_throughput(1, 0.2 if a.quick else 0.5)
-    ceil_all = 1.0 / sum(counts[k] / thr_all[k] for k in counts)
-    ceil_one = 1.0 / sum(counts[k] / thr_one[k] for k in counts)
+    if batch.cpu_vector_width() == 8:  # the micro-kernels use AVX-512 libmvec
+        thr_all = machine_throughput(n_threads, 0.2 if a.quick else 0.5)
+        thr_one = machine_throughput(1, 0.2 if a.quick else 0.5)
+        ceil_all = 1.0 / sum(counts[k] / thr_all[k] for k in counts)
+        ceil_one = 1.0 / sum(counts[k] / thr_one[k] for k in counts)
+    else:
+        thr_all = thr_one = {}
+        ceil_all = ceil_one = float("nan")
 
     print(f"maneuver: {prog.duration_s:g} s, {prog.n_steps} RK4 steps of {prog.dt_s} s, noise on; "
           f"batch of {n_batch} samples, {batch.cpu_vector_width()} doubles per vector, {n_threads} threads")
