@@ -135,6 +135,7 @@ SCHEMA: dict[str, Any] = {
         "huber_threshold_sigma": _Num(default=3.0, check=_positive),
         "max_iterations": _Num(default=10, integer=True, check=_positive),
         "scale_factor_prior_ppm": _Num(check=_positive),
+        "slews": _Choice(("auto", "model", "reset"), "auto"),
         "bounds": {
             "ehs_roll": _Quantity(_ANGLE, default=None, check=_positive),
             "ehs_pitch": _Quantity(_ANGLE, default=None, check=_positive),
@@ -350,6 +351,9 @@ class EstimationOptions:
     scale_factor_prior: float | None = None
     #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
     bounds: dict[str, float | None] = field(default_factory=dict)
+    #: How slews enter: "model" (the loop is modelled through them), "reset" (slew samples unused,
+    #: the loop state free at the start of every stop), "auto" (model unless a Hausman test rejects it).
+    slews: str = "auto"
 
 
 def _estimation(e: dict[str, Any]) -> EstimationOptions:
@@ -358,7 +362,7 @@ def _estimation(e: dict[str, Any]) -> EstimationOptions:
               **{f"gyro_drift_{a}_rad_s": b[f"gyro_drift_{a}"] for a in "xyz"}}
     sf = e["scale_factor_prior_ppm"]
     return EstimationOptions(loss=e["loss"], huber_threshold_sigma=e["huber_threshold_sigma"],
-                             max_iterations=e["max_iterations"], bounds=bounds,
+                             max_iterations=e["max_iterations"], bounds=bounds, slews=e["slews"],
                              scale_factor_prior=None if sf is None else sf * 1e-6)
 
 

@@ -303,3 +303,61 @@ def test_a_study_calibrated_by_lsq_reaches_eq15_after_one_short_pass():
     fp = r["passes"][0]["estimates"]["four-position"]["error_vs_truth"]
     ls = r["passes"][0]["estimates"]["lsq"]["error_vs_truth"]
     assert all(abs(ls[k]) < 0.01 * abs(fp[k]) for k in KEYS)  # 200 s stops: eq. (14) sees transients
+
+
+def _eq12_telemetry(sigma_rad=0.0, seed=0):
+    """Telemetry of an independent eq. (12) simulator (no slew kinematics); truth of the five."""
+    import eq12_reference as ref
+
+    a = ref.ARCSEC
+    phi, delta = (120 * a, -90 * a), (20 * a, -30 * a, 10 * a)
+    drift = tuple(v * ref.DEG / 3600 for v in (0.05, -0.08, 0.03))
+    cols = ref.simulate((15, 110, 200, 290, 20), (500, 700, 600, 800, 300), 1.1068e-3, (0.03, 0.2, 0.03),
+                        phi, delta, drift, (60 * a, -200 * a, 30 * a), sigma_rad, seed)
+    tel = Telemetry(cols[0], cols[1], cols[2], cols[3], cols[2] * np.cos(cols[1]) + cols[3] * np.sin(cols[1]), 0, True)
+    truth = dict(zip(KEYS, (phi[0] - delta[0], phi[1] - delta[2], *drift)))
+    return tel, truth
+
+
+def test_telemetry_whose_slews_the_model_contradicts_is_estimated_from_the_stops():
+    # eq. (12) has no psi' term: in its world the attitude error does not turn with the body in a
+    # slew, which the nonlinear model (and a real spacecraft) does. The slew model then biases the
+    # estimate by tens of percent; `slews: auto` sees it (Hausman test) and uses the stops alone.
+    tel, truth = _eq12_telemetry()
+    study = make_study(noise={"ehs_sample_period_s": 1.0})
+    modelled = lsq.estimate_lsq(tel, replace(study, estimation=replace(study.estimation, slews="model")))
+    assert max(abs(modelled["corrections"][k] - truth[k]) / abs(truth[k]) for k in KEYS) > 0.2
+    est = estimate(tel, study, "lsq")
+    assert est["slews"]["used"] == "reset" and est["slews"]["test"]["p_value"] < lsq.SLEW_TEST_ALPHA
+    rel = {k: abs(est["corrections"][k] - truth[k]) / abs(truth[k]) for k in KEYS}
+    # what is left is second order: eq. (12) is linear, calibopt's model is not (errors ~ 100 arcsec)
+    assert max(rel.values()) < 0.01, rel
+
+
+def test_noisy_eq12_telemetry_gives_honest_sigmas_from_the_stops():
+    # `slews: reset` makes no assumption about the slews: on telemetry of the other model of them
+    # its errors stay within its (much larger) sigmas. (With 72 arcsec of noise per sample the
+    # tests of `auto` do not always see the difference: the slews are where the modelled fit gets
+    # its EHS information, and a wrong slew model is absorbed by the biases; docs/estimation.md.)
+    noise = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02}
+    study = make_study(noise=noise)
+    study = replace(study, estimation=replace(study.estimation, slews="reset"))
+    z = []
+    for seed in range(6):
+        tel, truth = _eq12_telemetry(0.02 * np.pi / 180, seed)
+        est = estimate(tel, study, "lsq")
+        assert est["slews"]["used"] == "reset"
+        z.append([(est["corrections"][k] - truth[k]) / est["sigma"][k] for k in KEYS])
+    assert np.max(np.abs(z)) < 4.0 and np.sqrt(np.mean(np.square(z))) < 1.6
+
+
+def test_auto_keeps_the_slew_model_on_telemetry_it_explains():
+    study = make_study(dwell=400.0, noise={"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02})
+    for seed in range(3):
+        st = replace(study, seed=200 + seed)
+        est = estimate(simulate_telemetry(st)[0], st, "lsq")
+        assert est["slews"]["used"] == "model" and est["slews"]["test"]["p_value"] > lsq.SLEW_TEST_ALPHA
+    reset = lsq.estimate_lsq(simulate_telemetry(study)[0],
+                             replace(study, estimation=replace(study.estimation, slews="reset")))
+    assert reset["slews"]["used"] == "reset"
+    assert reset["sigma"]["ehs_roll_rad"] > 3 * est["sigma"]["ehs_roll_rad"]  # the price of ignoring slews

@@ -112,7 +112,11 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.w0_rad_s,
                                     study.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first)
-        st = replace(study, gains=type(study.gains)(*gains))
+        # The telemetry is flown by the estimator's own model, slews included, so the slew model is
+        # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
+        st = replace(study, gains=type(study.gains)(*gains),
+                     estimation=replace(study.estimation, slews="model" if study.estimation.slews == "auto"
+                                        else study.estimation.slews))
         psi = prog.step_inputs()[::every, 0]
         for j in range(last - first):
             truth = _truth(params[j])

@@ -83,21 +83,26 @@ def innovation_rows(
     periodic: np.ndarray | None,
     noise: FilterNoise,
     compiled_filter: bool = True,
+    resets: tuple[tuple[int, np.ndarray], ...] = (),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened innovations of every recorded sample.
 
     ``jac``: Jacobians along the reference (:func:`model.jacobians_along`); ``rec``: recorded
     flags; ``e0_meas = y - h0`` at recorded samples; ``param_map`` (14 x n_par) maps the
     estimated parameters to instrument errors; ``x0_tangent`` (nx x n_t) the initial-state
-    nuisance directions; ``periodic`` ``(N, 2, n_per)`` regressors of the periodic EHS error.
-    Unknowns are ordered ``(x0 nuisance, periodic, parameters)``. Returns ``(w_e0, w_E, S)``:
+    nuisance directions; ``periodic`` ``(N, 2, n_per)`` regressors of the periodic EHS error;
+    ``resets`` ``(j, T_j)``: at node ``j`` the loop state is free again (the start of a stop whose
+    slew is not modelled), ``dx_j = T_j d_j`` with new nuisance ``d_j`` (the transition into ``j``
+    is replaced; the sensor and gyro error states carry on). Unknowns are ordered
+    ``(x0 nuisance, reset nuisance in order, periodic, parameters)``. Returns ``(w_e0, w_E, S)``:
     ``(n_rec, 2)``, ``(n_rec, 2, n_theta)`` and the innovation covariances ``(n_rec, 2, 2)``.
     The recursion runs in compiled C (cached) unless ``compiled_filter`` is False or there
     is no compiler; the numpy implementation is the reference.
     """
     n = rec.size
     nx = x0_tangent.shape[0]
-    n_t = x0_tangent.shape[1]
+    n_t0 = x0_tangent.shape[1]
+    n_t = n_t0 * (1 + len(resets))
     n_per = 0 if periodic is None else periodic.shape[2]
     n_par = param_map.shape[1]
     n_th = n_t + n_per + n_par
@@ -142,13 +147,22 @@ def innovation_rows(
     if periodic is not None:
         Pi[:, :, sl_per] = periodic
 
+    for r, (j, tan) in enumerate(resets):
+        if not 0 < j < n:
+            raise ValueError(f"reset node {j} outside 1..{n - 1}")
+        F[j - 1, :nx, :] = 0.0
+        Q[j - 1, :nx, :] = 0.0
+        Q[j - 1, :, :nx] = 0.0
+        Gam[j - 1, :nx, :] = 0.0
+        Gam[j - 1, :nx, n_t0 * (r + 1):n_t0 * (r + 2)] = tan
+
     P = np.zeros((nz, nz))
     if ig is not None:
         P[ig, ig] = noise.markov_sigma_rad**2 * np.eye(2)
     if ib is not None:
         P[ib, ib] = noise.bias_p0 * np.eye(3)
     M = np.zeros((nz, n_th))
-    M[:nx, :n_t] = x0_tangent
+    M[:nx, :n_t0] = x0_tangent
 
     args = (F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M)
     lib = _kalman_library() if compiled_filter else None
@@ -207,14 +221,14 @@ def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
     return w_e0, w_E, S_all
 
 
-_MAXZ, _MAXTH = 16, 48
+_MAXZ, _MAXTH = 16, 128
 
 _KALMAN_C = r"""
 /* calibopt: Kalman filter with unknowns entering affinely; whitened innovations (see kalman.py). */
 #include <math.h>
 #include <string.h>
 #define MZ 16
-#define MT 48
+#define MT 128
 int co_kalman(long n, int nz, int nt, const double* F, const double* G, const double* Q, const double* H,
               const double* Pi, const double* e0, const double* rec, double rw, const double* P0,
               const double* M0, double* we0, double* wE, double* Sout) {

@@ -225,6 +225,9 @@ class Problem:
     base_params: np.ndarray
     periodic: np.ndarray | None
     periodic_keys: list[str] = field(default_factory=list)
+    #: Nodes where the loop state is free again (first node of every stop after the first, slews
+    #: not modelled; see :func:`reset_problem`); empty when the slews are modelled.
+    reset_nodes: tuple[int, ...] = ()
 
     @property
     def fns(self):
@@ -235,15 +238,32 @@ class Problem:
         p[: len(ERROR_NAMES)] += param_map(self.keys) @ theta_par
         return p
 
-    def rows(self, theta_par: np.ndarray, x0: np.ndarray):
-        """Reference trajectory at ``(theta_par, x0)`` and the whitened innovation rows about it."""
+    def trajectory(self, theta_par: np.ndarray, starts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Reference states ``(N+1, nx)`` and signals ``(N, 2)``, restarted at every reset node."""
         g = self.grid
         p = self.params_with(theta_par)
-        x, h0 = reference_trajectory(self.fns, x0, p, g.U, g.y, g.rec, g.h_s)
+        bounds = (0, *self.reset_nodes, g.t_s.size)
+        xs, hs = [], []
+        for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+            x, h0 = reference_trajectory(self.fns, starts[s], p, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
+            xs.append(x[:-1] if b < g.t_s.size else x)
+            hs.append(h0)
+        return np.concatenate(xs), np.concatenate(hs)
+
+    def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray]):
+        """Reference trajectory at ``(theta_par, starts)`` and the whitened innovation rows about it.
+
+        ``starts``: the loop state at the first node and at every reset node (a single state
+        array when there are no resets)."""
+        g = self.grid
+        starts = [starts] if isinstance(starts, np.ndarray) and starts.ndim == 1 else list(starts)
+        p = self.params_with(theta_par)
+        x, h0 = self.trajectory(theta_par, starts)
         jac = jacobians_along(self.fns, x, p, g.U, g.y, g.rec, g.h_s)
         e0 = (g.y - h0)[g.rec]
-        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys), _x0_tangent(x0), self.periodic,
-                                      self.noise)
+        resets = tuple((j, _x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
+        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys), _x0_tangent(starts[0]), self.periodic,
+                                      self.noise, resets=resets)
 
 
 def check_stops(tel: Telemetry) -> None:
@@ -329,27 +349,88 @@ def unobservable(r22_nat: np.ndarray, keys: tuple[str, ...], rtol: float = UNOBS
     return rel, null
 
 
-def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
-    """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem."""
-    t_start = time.perf_counter()
+def reset_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEYS, free: bool = True) -> Problem:
+    """The problem with the slews not modelled: stops only, the loop state free at every stop's start.
+
+    The telemetry is cut to the first stop's first sample and the last stop's last one;
+    samples in slews are not used (missing nodes) and the loop state at the first node of
+    every later stop is a new nuisance unknown (:func:`kalman.innovation_rows` ``resets``).
+    What the slews do to the loop (body rotation about a tilted axis, gyro scale factors and
+    misalignment times the slew rate, a program that is not what the telemetry's yaw column
+    says between samples) then cannot bias the estimate; the price is the information the
+    slews and the continuity of the state carry. With ``free=False`` the state is carried
+    through the slews by the model (their samples still unused): the hypothesis nested in the
+    reset problem that the likelihood-ratio test of the slew model (:func:`slew_tests`) checks.
+    """
+    segs = tel.stop_segments()
+    check_stops(tel)
+    a, b = segs[0][0], segs[-1][1]
+    cut = replace(tel, t_s=tel.t_s[a:b], psi_p_rad=tel.psi_p_rad[a:b], eps_rad=tel.eps_rad[a:b],
+                  mu_rad=tel.mu_rad[a:b], lam_rad=tel.lam_rad[a:b])
+    prob = make_problem(cut, study, keys)
+    g = prob.grid
+    k = np.rint((cut.t_s - cut.t_s[0]) / g.sample_period_s).astype(np.int64)
+    in_stop = np.zeros(g.t_s.size, dtype=bool)
+    nodes = []
+    for first, last in segs:
+        lo, hi = int(k[first - a]), int(k[last - 1 - a])
+        in_stop[lo:hi + 1] = True
+        nodes.append(lo)
+    prob.grid = replace(g, rec=g.rec & in_stop)
+    prob.reset_nodes = tuple(j for j in nodes[1:] if j > 0) if free else ()
+    return prob
+
+
+@dataclass
+class _Fit:
+    """One Gauss-Newton solution (internal): estimate, covariance and what the report needs."""
+
+    prob: Problem
+    keys: tuple[str, ...]
+    theta: np.ndarray  # the five combinations
+    theta_all: np.ndarray  # with the scale-factor nuisance in front
+    cov_unscaled: np.ndarray  # (5, 5) before the residual variance factor
+    scale2: float
+    fit: LinearSolve
+    starts: list[np.ndarray]
+    history: list[dict[str, Any]]
+    outliers: list[float]
+    converged: bool
+    n_front: int
+    n_nuis: int
+    n_t0: int
+    bound: np.ndarray
+
+    @property
+    def cov(self) -> np.ndarray:
+        return self.cov_unscaled * self.scale2
+
+
+def _gauss_newton(prob: Problem, study: Study) -> _Fit:
     opts = study.estimation
-    sf_keys = SCALE_FACTOR_KEYS if opts.scale_factor_prior is not None else ()
-    prob = make_problem(tel, study, sf_keys + COMBO_KEYS)
+    n_sf = len(prob.keys) - len(COMBO_KEYS)
     keys = COMBO_KEYS
-    n_sf = len(sf_keys)
     nat = natural_scale(keys, study.w0_rad_s)
     theta_all = np.zeros(len(prob.keys))
     x0 = initial_guess(prob)
-    n_t = _x0_tangent(x0).shape[1]
+    n_t0 = _x0_tangent(x0).shape[1]
+    if prob.reset_nodes:
+        # start every stop where the loop, flown through the slews, would be
+        x_cont, _ = reference_trajectory(prob.fns, x0, prob.params_with(theta_all), prob.grid.U, prob.grid.y,
+                                         prob.grid.rec, prob.grid.h_s)
+        starts = [x0] + [x_cont[j].copy() for j in prob.reset_nodes]
+    else:
+        starts = [x0]
+    n_t = n_t0 * len(starts)
     n_front = n_t + len(prob.periodic_keys)
     n_nuis = n_front + n_sf
     bound = np.array([opts.bounds.get(k) if opts.bounds.get(k) is not None else np.inf for k in keys])
-    history = []
+    history: list[dict[str, Any]] = []
     outliers: list[float] = []
     converged = False
     fit = None
     for it in range(1, opts.max_iterations + 1):
-        w_e0, w_E, _ = prob.rows(theta_all, x0)
+        w_e0, w_E, _ = prob.rows(theta_all, starts)
         prior = None
         if n_sf:
             # Gaussian prior on the gyro scale factors (instrument spec), as whitened pseudo-measurements
@@ -365,7 +446,7 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
         sig = np.sqrt(np.diag(fit.cov)[n_nuis:] * scale2)
         theta_all = theta_all + fit.theta[n_front:]
         theta = theta_all[n_sf:]
-        x0 = _retract(x0, fit.theta[:n_t])
+        starts = [_retract(x, fit.theta[n_t0 * i:n_t0 * (i + 1)]) for i, x in enumerate(starts)]
         rel_step = np.abs(step) / np.maximum(sig, 1e-300)
         history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_step)),
                         "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
@@ -391,25 +472,188 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
             break
     assert fit is not None
     rel_sv, null = unobservable(fit.r22_nat, keys)
-    scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
-    cov = fit.cov[n_nuis:, n_nuis:] * scale2
     if null.size:
         names = sorted({keys[i] for v in null.T for i in np.flatnonzero(np.abs(v) > 0.2 * np.max(np.abs(v)))})
         raise IdentifiabilityError(
             "the telemetry cannot estimate " + ", ".join(names) + " (unobservable direction(s): "
             + "; ".join(name_directions(null, keys)) + "); fly stops at more yaw angles, e.g. 0, 90, 180, 270 deg",
             names)
+    scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
+    return _Fit(prob, keys, theta_all[n_sf:], theta_all, fit.cov[n_nuis:, n_nuis:], scale2, fit, starts, history,
+                outliers, converged, n_front, n_nuis, n_t0, bound)
+
+
+#: Significance level of the test of the slew model (``estimation.slews: auto``).
+SLEW_TEST_ALPHA = 1e-3
+#: ... and the smallest shift between the two estimates that matters (angle-equivalent: drifts
+#: divided by w0): 0.01 arcsec, or 1 % of the largest estimate. Below it the difference is rounding
+#: or second-order (noise-free telemetry, where any difference is "significant"), not evidence.
+SLEW_TEST_FLOOR_RAD = 0.01 * ARCSEC
+SLEW_TEST_FLOOR_REL = 0.01
+
+
+def hausman(efficient: _Fit, robust: _Fit) -> dict[str, float]:
+    """Hausman test of the slew model: ``d = theta_reset - theta_model``, ``H = d^T (C_r - C_m)^+ d``.
+
+    Under the hypothesis that the slews are modelled right both estimates are consistent and the
+    model's is efficient, so ``Cov(d) = C_r - C_m`` and ``H ~ chi2(rank)``. Both covariances use
+    the residual variance of the reset fit (consistent either way).
+    """
+    from scipy.stats import chi2
+
+    s2 = robust.scale2
+    d = robust.theta - efficient.theta
+    nat = natural_scale(COMBO_KEYS, efficient.prob.study.w0_rad_s)
+    dc = (robust.cov_unscaled - efficient.cov_unscaled) * s2 / np.outer(nat, nat)
+    w, v = np.linalg.eigh(0.5 * (dc + dc.T))
+    keep = w > 1e-6 * max(float(w.max()), 1e-300)
+    dn = v.T @ (d / nat)
+    stat = float(np.sum(dn[keep] ** 2 / w[keep]))
+    dof = int(keep.sum())
+    return {"statistic": stat, "dof": dof, "p_value": float(chi2.sf(stat, dof)) if dof else 1.0,
+            "max_shift_over_sigma": float(np.max(np.abs(d) / np.sqrt(np.diag(robust.cov)))),
+            "max_shift_angle_equivalent_rad": float(np.max(np.abs(d) / nat)),
+            "floor_angle_equivalent_rad": float(max(SLEW_TEST_FLOOR_RAD,
+                                                    SLEW_TEST_FLOOR_REL * np.max(np.abs(robust.theta) / nat)))}
+
+
+def likelihood_ratio(carried: _Fit, robust: _Fit) -> dict[str, float]:
+    """Likelihood-ratio test on the stop samples: state carried through the slews vs free at each stop.
+
+    Both fits use the same samples (the stops); the free fit has ``q = n_t x (stops - 1)`` more
+    unknowns. With the noise known, ``chi2_carried - chi2_free ~ chi2(q)`` under the hypothesis
+    that the slews are modelled right; with the noise level estimated from the residuals the
+    F statistic ``(d chi2 / q) / (chi2_free / (n - p))`` is used. Far more powerful than the
+    Hausman test when the free fit is much less precise than the modelled one.
+    """
+    from scipy.stats import chi2, f
+
+    q = robust.fit.theta.size - carried.fit.theta.size
+    d = carried.fit.rss - robust.fit.rss
+    if robust.prob.weights_known:
+        return {"statistic": float(d), "dof": int(q), "p_value": float(chi2.sf(d, q)) if q > 0 else 1.0}
+    dof2 = max(robust.fit.n_rows - robust.fit.theta.size, 1)
+    fstat = (d / max(q, 1)) / max(robust.fit.rss / dof2, 1e-300)
+    return {"statistic": float(fstat), "dof": int(q), "dof_residual": int(dof2),
+            "p_value": float(f.sf(fstat, q, dof2)) if q > 0 else 1.0}
+
+
+#: Seconds after the end of a slew that belong to its window in :func:`slew_window_test`.
+SLEW_WINDOW_AFTER_S = 200.0
+
+
+def slew_window_test(fit_: _Fit, tel: Telemetry) -> dict[str, float]:
+    """Goodness of fit of the slew model where it acts: the slews and the first
+    :data:`SLEW_WINDOW_AFTER_S` of every later stop.
+
+    The whitened innovations of the modelled fit are N(0, 1) if the model is right; their chi2
+    over the slew windows is tested against ``chi2(2 n)`` with the noise known, or (noise level
+    estimated) their mean square against that of the remaining samples by an F test.
+    """
+    from scipy.stats import chi2, f
+
+    g = fit_.prob.grid
+    t = g.t_s[np.flatnonzero(g.rec)]
+    segs = tel.stop_segments()
+    in_window = np.ones(t.size, dtype=bool)
+    for i, (first, last) in enumerate(segs):
+        start = tel.t_s[first] + (SLEW_WINDOW_AFTER_S if i > 0 else 0.0)
+        in_window &= ~((t >= start) & (t <= tel.t_s[last - 1]))
+    in_window &= t >= tel.t_s[segs[0][0]]  # before the first stop: the initial transient, not a slew
+    res = fit_.fit.residuals
+    n_w = int(in_window.sum())
+    if n_w == 0 or n_w == t.size:
+        return {"statistic": 0.0, "n_samples": n_w, "p_value": 1.0}
+    c_w = float(np.sum(res[in_window] ** 2))
+    if fit_.prob.weights_known:
+        return {"statistic": c_w, "dof": 2 * n_w, "n_samples": n_w, "p_value": float(chi2.sf(c_w, 2 * n_w))}
+    c_r = float(np.sum(res[~in_window] ** 2))
+    d_w, d_r = 2 * n_w, 2 * int((~in_window).sum())
+    fstat = (c_w / d_w) / max(c_r / d_r, 1e-300)
+    return {"statistic": fstat, "dof": d_w, "dof_residual": d_r, "n_samples": n_w,
+            "p_value": float(f.sf(fstat, d_w, d_r))}
+
+
+def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
+    """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem.
+
+    ``estimation.slews`` chooses how the slews enter (:class:`calibopt.config.EstimationOptions`);
+    with ``auto`` both fits are made and the Hausman test (:func:`hausman`) decides.
+    """
+    t_start = time.perf_counter()
+    opts = study.estimation
+    sf_keys = SCALE_FACTOR_KEYS if opts.scale_factor_prior is not None else ()
+    mode = opts.slews
+    n_stops = len(tel.stop_segments())
+    if n_stops < 2:
+        mode = "model"  # one stop: no slew between stops to doubt
+    bounded = any(v is not None for v in opts.bounds.values()) or opts.scale_factor_prior is not None
+    slews: dict[str, Any] = {"mode": opts.slews}
+    if mode == "reset":
+        chosen = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS), study)
+        slews["used"] = "reset"
+    else:
+        chosen = _gauss_newton(make_problem(tel, study, sf_keys + COMBO_KEYS), study)
+        slews["used"] = "model"
+        if mode == "auto" and bounded:
+            slews["test"] = None
+            slews["note"] = ("with bounds or a scale-factor prior the estimates are not unbiased: "
+                             "the slew model is not tested")
+        elif mode == "auto":
+            try:
+                robust = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS), study)
+            except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
+                slews["test"] = None
+                slews["note"] = f"the stops alone give no estimate ({exc}): the slew model is not tested"
+            else:
+                try:
+                    carried = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS, free=False), study)
+                    lr = likelihood_ratio(carried, robust)
+                except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
+                    lr = {"p_value": 1.0, "note": f"not computed: {exc}"}
+                test = hausman(chosen, robust)
+                win = slew_window_test(chosen, tel)
+                p_value = min((v if math.isfinite(v) else 1.0)
+                              for v in (test["p_value"], lr["p_value"], win["p_value"]))
+                slews["test"] = {"name": "slews modelled vs loop state free at every stop: chi2 of the "
+                                         "innovations in the slew windows, likelihood ratio on the stop samples, "
+                                         "Hausman on the estimates (the smallest p decides)",
+                                 "alpha": SLEW_TEST_ALPHA, "p_value": p_value, "likelihood_ratio": lr,
+                                 "slew_windows": win,
+                                 "hausman": {k: v for k, v in test.items() if "shift" not in k and "floor" not in k},
+                                 **{k: v for k, v in test.items() if "shift" in k or "floor" in k}}
+                shift = test["max_shift_angle_equivalent_rad"]
+                if p_value < SLEW_TEST_ALPHA and shift > test["floor_angle_equivalent_rad"]:
+                    chosen = robust
+                    slews["used"] = "reset"
+                    slews["note"] = ("the telemetry contradicts the model of the slews (p = "
+                                     f"{p_value:.2g}); the estimate uses the stops only, with the loop "
+                                     "state free at the start of every stop")
+    out = _report(chosen, tel)
+    out["slews"] = slews
+    out["run_time_s"] = time.perf_counter() - t_start
+    return out
+
+
+def _report(fit_: _Fit, tel: Telemetry) -> dict[str, Any]:
+    prob, keys, fit = fit_.prob, fit_.keys, fit_.fit
+    study = prob.study
+    sf_keys = prob.keys[: len(prob.keys) - len(keys)]
+    n_sf = len(sf_keys)
+    rel_sv, _ = unobservable(fit.r22_nat, keys)
+    scale2 = fit_.scale2
+    cov = fit_.cov
     sigma = np.sqrt(np.diag(cov))
     info_nat = fit.r22_nat.T @ fit.r22_nat
     d = np.sqrt(np.diag(info_nat))
     cond = float(np.linalg.cond(info_nat / np.outer(d, d)))
     res = fit.residuals / math.sqrt(scale2)
     diag = residual_diagnostics(res)
-    att = _attitude_of(x0, float(prob.grid.psi_rad[0]))
-    per = fit.theta[n_t:n_front]
+    att = _attitude_of(fit_.starts[0], float(prob.grid.psi_rad[0]))
+    per = fit.theta[fit_.n_front - len(prob.periodic_keys):fit_.n_front]
     return {
         "method": "lsq",
-        "corrections": dict(zip(keys, map(float, theta))),
+        "corrections": dict(zip(keys, map(float, fit_.theta))),
         "sigma": dict(zip(keys, map(float, sigma))),
         "covariance": {"keys": list(keys), "matrix": cov.tolist()},
         "identifiable": True,
@@ -417,30 +661,30 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
         "condition_number_definition": "2-norm condition number of the five combinations' Fisher information "
                                        "(initial state and other nuisance marginalised), scaled to unit diagonal",
         "singular_values_relative": rel_sv.tolist(),
-        "n_samples": int(prob.grid.n_recorded),
+        "n_samples": int(tel.t_s.size),
+        "n_samples_used": int(prob.grid.n_recorded),
         "n_dropped_nan": tel.n_dropped_nan,
         "n_missing_samples": int(prob.grid.rec.size - prob.grid.n_recorded),
         "sample_period_s": prob.grid.sample_period_s,
         "rk4_step_s": prob.grid.h_s,
         "noise": _noise_report(prob, scale2),
-        "loss": opts.loss,
-        "n_outliers": len(outliers),
-        "outlier_times_s": sorted(outliers),
-        "bounds": {k: (None if math.isinf(b) else float(b)) for k, b in zip(keys, bound)},
-        "converged": converged,
-        "iterations": history,
+        "loss": study.estimation.loss,
+        "n_outliers": len(fit_.outliers),
+        "outlier_times_s": sorted(fit_.outliers),
+        "bounds": {k: (None if math.isinf(b) else float(b)) for k, b in zip(keys, fit_.bound)},
+        "converged": fit_.converged,
+        "iterations": fit_.history,
         "residuals": diag,
         "nuisance": {
             "initial_attitude_rad": att,
             **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}
                if prob.periodic_keys else {}),
-            **({"gyro_scale_factor": dict(zip(sf_keys, map(float, theta_all[:n_sf]))),
+            **({"gyro_scale_factor": dict(zip(sf_keys, map(float, fit_.theta_all[:n_sf]))),
                 "gyro_scale_factor_sigma": dict(zip(sf_keys, map(float, np.sqrt(
-                    np.diag(fit.cov)[n_front:n_nuis] * scale2))))} if n_sf else {}),
+                    np.diag(fit.cov)[fit_.n_front:fit_.n_nuis] * scale2))))} if n_sf else {}),
         },
         "w0_rad_s": study.w0_rad_s,
         "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},
-        "run_time_s": time.perf_counter() - t_start,
     }
 
 
