@@ -406,7 +406,8 @@ class _Fit:
         return self.cov_unscaled * self.scale2
 
 
-def _gauss_newton(prob: Problem, study: Study) -> _Fit:
+def _gauss_newton(prob: Problem, study: Study, warm: _Fit | None = None) -> _Fit:
+    """Gauss-Newton from zero errors, or from the solution ``warm`` of the same telemetry."""
     opts = study.estimation
     n_sf = len(prob.keys) - len(COMBO_KEYS)
     keys = COMBO_KEYS
@@ -414,7 +415,14 @@ def _gauss_newton(prob: Problem, study: Study) -> _Fit:
     theta_all = np.zeros(len(prob.keys))
     x0 = initial_guess(prob)
     n_t0 = _x0_tangent(x0).shape[1]
-    if prob.reset_nodes:
+    if warm is not None:
+        # the other fit's loop state at this problem's nodes (same sample period, shifted grid)
+        theta_all = warm.theta_all.copy()
+        xw, _ = warm.prob.trajectory(warm.theta_all, warm.starts)
+        off = int(round((prob.grid.t_s[0] - warm.prob.grid.t_s[0]) / prob.grid.sample_period_s))
+        x0 = xw[off].copy()
+        starts = [x0] + [xw[off + j].copy() for j in prob.reset_nodes]
+    elif prob.reset_nodes:
         # start every stop where the loop, flown through the slews, would be
         x_cont, _ = reference_trajectory(prob.fns, x0, prob.params_with(theta_all), prob.grid.U, prob.grid.y,
                                          prob.grid.rec, prob.grid.h_s)
@@ -601,13 +609,14 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
                              "the slew model is not tested")
         elif mode == "auto":
             try:
-                robust = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS), study)
+                robust = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS), study, warm=chosen)
             except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
                 slews["test"] = None
                 slews["note"] = f"the stops alone give no estimate ({exc}): the slew model is not tested"
             else:
                 try:
-                    carried = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS, free=False), study)
+                    carried = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS, free=False), study,
+                                            warm=chosen)
                     lr = likelihood_ratio(carried, robust)
                 except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
                     lr = {"p_value": 1.0, "note": f"not computed: {exc}"}

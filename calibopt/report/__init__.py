@@ -69,6 +69,23 @@ def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
                     text += f" ± {_fmt(key, e['sigma'][key])}"
                 row[label] = text
         rows.append(row)
+    row = {"quantity": "lsq: slews"}
+    for p in results["passes"]:
+        e = p.get("estimates", {}).get("lsq", {})
+        row[f"four-position error, pass {p['pass']}"] = ""
+        sl = e.get("slews")
+        text = "–"
+        if sl:
+            test = sl.get("test")
+            text = sl["used"]
+            if test:
+                text += f" (test p = {test['p_value']:.2g}"
+                if sl["used"] == "model" and test["p_value"] < test["alpha"]:
+                    text += (f"; shift {test['max_shift_angle_equivalent_rad'] / ARCSEC:.2g}″ below "
+                             f"{test['floor_angle_equivalent_rad'] / ARCSEC:.2g}″")
+                text += ")"
+        row[f"lsq error, pass {p['pass']}"] = text
+    rows.append(row)
     return rows
 
 
@@ -238,7 +255,8 @@ def _methods_page(results, mtab):
     _table(ax, mtab, 0.98, "Least squares (lsq) against the four-position method (eq. 14), same telemetry", 0.25)
     ax.text(0, 0.68, f"Corrections applied after each pass: {results.get('calibration_method', 'four-position')}.\n"
             "Errors are against the combinations still in the instruments at the start of the pass; lsq uses every\n"
-            "sample (transients and slews included) with the noise model as weights, 1 sigma from its covariance.",
+            "sample (transients and slews included; the stops only where 'lsq: slews' says reset) with the noise\n"
+            "model as weights, 1 sigma from its covariance.",
             fontsize=8, transform=ax.transAxes, va="top")
     return fig
 
