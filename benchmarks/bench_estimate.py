@@ -108,6 +108,12 @@ def timing_10hz_hour() -> dict:
         e = estimate_lsq(tel, st, identifiability=ident)
         out["with_identifiability_s" if ident else "lsq_s"] = time.perf_counter() - t0
     out["gauss_newton_iterations"] = len(e["iterations"])
+    out["slews_used"] = e["slews"]["used"]
+    # the modelled fit alone (estimation.slews: model), without the stop-only fits that test it
+    model_only = replace(st, estimation=replace(st.estimation, slews="model"))
+    t0 = time.perf_counter()
+    estimate_lsq(tel, model_only, identifiability=False)
+    out["lsq_slews_model_s"] = time.perf_counter() - t0
     return out
 
 
@@ -140,7 +146,8 @@ def main(argv=None) -> int:
     result["timing_10hz_1h"] = t
     print(f"\none hour of 10 Hz telemetry ({t['n_rows']} rows): lsq {t['lsq_s']:.2f} s "
           f"({t['gauss_newton_iterations']} Gauss-Newton iterations), with identifiability "
-          f"{t['with_identifiability_s']:.2f} s")
+          f"{t['with_identifiability_s']:.2f} s; slews {t['slews_used']} (auto: three fits); the modelled fit "
+          f"alone {t['lsq_slews_model_s']:.2f} s")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(result, f, indent=2)

@@ -153,6 +153,9 @@ def test_sample_jacobians_match_finite_differences():
 def monte_carlo():
     """200 noisy flights of one maneuver (compiled batch), estimated by lsq and by eq. (14)."""
     study = make_study(dwell=900.0, noise=REALISTIC_NOISE, calibration={"window_s": 300.0})
+    # the modelled fit (what `slews: auto` keeps on telemetry the model explains: 200 of these
+    # 200 draws, measured) without the cost of the stop-only fits that test it
+    study = replace(study, estimation=replace(study.estimation, slews="model"))
     tels = simulate_telemetry(study, n_draws=200, seed=11)
     truth = true_corrections(study.errors)
     est, sig, fp = [], [], []
