@@ -617,7 +617,8 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
                 try:
                     carried = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS, free=False), study,
                                             warm=chosen)
-                    lr = likelihood_ratio(carried, robust)
+                    lr = (likelihood_ratio(carried, robust) if carried.converged and robust.converged else
+                          {"p_value": 1.0, "note": "not computed: a fit did not converge"})
                 except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
                     lr = {"p_value": 1.0, "note": f"not computed: {exc}"}
                 test = hausman(chosen, robust)
@@ -632,7 +633,7 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
                                  "hausman": {k: v for k, v in test.items() if "shift" not in k and "floor" not in k},
                                  **{k: v for k, v in test.items() if "shift" in k or "floor" in k}}
                 shift = test["max_shift_angle_equivalent_rad"]
-                if p_value < SLEW_TEST_ALPHA and shift > test["floor_angle_equivalent_rad"]:
+                if p_value < SLEW_TEST_ALPHA and shift > test["floor_angle_equivalent_rad"] and robust.converged:
                     chosen = robust
                     slews["used"] = "reset"
                     slews["note"] = ("the telemetry contradicts the model of the slews (p = "
