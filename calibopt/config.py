@@ -352,7 +352,8 @@ class EstimationOptions:
     #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
     bounds: dict[str, float | None] = field(default_factory=dict)
     #: How slews enter: "model" (the loop is modelled through them), "reset" (slew samples unused,
-    #: the loop state free at the start of every stop), "auto" (model unless a Hausman test rejects it).
+    #: the loop state free at the start of every stop), "auto" (model unless the telemetry contradicts
+    #: it; :func:`calibopt.estimation.lsq.estimate_lsq`).
     slews: str = "auto"
 
 

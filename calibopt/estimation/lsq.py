@@ -349,7 +349,7 @@ def unobservable(r22_nat: np.ndarray, keys: tuple[str, ...], rtol: float = UNOBS
     return rel, null
 
 
-def reset_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEYS, free: bool = True) -> Problem:
+def reset_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
     """The problem with the slews not modelled: stops only, the loop state free at every stop's start.
 
     The telemetry is cut to the first stop's first sample and the last stop's last one;
@@ -358,9 +358,9 @@ def reset_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KE
     What the slews do to the loop (body rotation about a tilted axis, gyro scale factors and
     misalignment times the slew rate, a program that is not what the telemetry's yaw column
     says between samples) then cannot bias the estimate; the price is the information the
-    slews and the continuity of the state carry. With ``free=False`` the state is carried
-    through the slews by the model (their samples still unused): the hypothesis nested in the
-    reset problem that the likelihood-ratio test of the slew model (:func:`slew_tests`) checks.
+    slews and the continuity of the state carry. The same problem with ``reset_nodes=()``
+    carries the state through the slews by the model (their samples still unused): the
+    hypothesis nested in it that :func:`likelihood_ratio` tests.
     """
     segs = tel.stop_segments()
     check_stops(tel)
@@ -377,7 +377,7 @@ def reset_problem(tel: Telemetry, study: Study, keys: tuple[str, ...] = COMBO_KE
         in_stop[lo:hi + 1] = True
         nodes.append(lo)
     prob.grid = replace(g, rec=g.rec & in_stop)
-    prob.reset_nodes = tuple(j for j in nodes[1:] if j > 0) if free else ()
+    prob.reset_nodes = tuple(j for j in nodes[1:] if j > 0)
     return prob
 
 
@@ -398,7 +398,6 @@ class _Fit:
     converged: bool
     n_front: int
     n_nuis: int
-    n_t0: int
     bound: np.ndarray
 
     @property
@@ -488,7 +487,7 @@ def _gauss_newton(prob: Problem, study: Study, warm: _Fit | None = None) -> _Fit
             names)
     scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
     return _Fit(prob, keys, theta_all[n_sf:], theta_all, fit.cov[n_nuis:, n_nuis:], scale2, fit, starts, history,
-                outliers, converged, n_front, n_nuis, n_t0, bound)
+                outliers, converged, n_front, n_nuis, bound)
 
 
 #: Significance level of the test of the slew model (``estimation.slews: auto``).
@@ -518,8 +517,15 @@ def hausman(efficient: _Fit, robust: _Fit) -> dict[str, float]:
     dn = v.T @ (d / nat)
     stat = float(np.sum(dn[keep] ** 2 / w[keep]))
     dof = int(keep.sum())
-    return {"statistic": stat, "dof": dof, "p_value": float(chi2.sf(stat, dof)) if dof else 1.0,
-            "max_shift_over_sigma": float(np.max(np.abs(d) / np.sqrt(np.diag(robust.cov)))),
+    return {"statistic": stat, "dof": dof, "p_value": float(chi2.sf(stat, dof)) if dof else 1.0}
+
+
+def estimate_shift(efficient: _Fit, robust: _Fit) -> dict[str, float]:
+    """How far apart the two estimates are, against the floor below which a difference does not
+    count (:data:`SLEW_TEST_FLOOR_RAD`, :data:`SLEW_TEST_FLOOR_REL`; angle-equivalent units)."""
+    d = robust.theta - efficient.theta
+    nat = natural_scale(COMBO_KEYS, efficient.prob.study.w0_rad_s)
+    return {"max_shift_over_sigma": float(np.max(np.abs(d) / np.sqrt(np.diag(robust.cov)))),
             "max_shift_angle_equivalent_rad": float(np.max(np.abs(d) / nat)),
             "floor_angle_equivalent_rad": float(max(SLEW_TEST_FLOOR_RAD,
                                                     SLEW_TEST_FLOOR_REL * np.max(np.abs(robust.theta) / nat)))}
@@ -531,8 +537,8 @@ def likelihood_ratio(carried: _Fit, robust: _Fit) -> dict[str, float]:
     Both fits use the same samples (the stops); the free fit has ``q = n_t x (stops - 1)`` more
     unknowns. With the noise known, ``chi2_carried - chi2_free ~ chi2(q)`` under the hypothesis
     that the slews are modelled right; with the noise level estimated from the residuals the
-    F statistic ``(d chi2 / q) / (chi2_free / (n - p))`` is used. Far more powerful than the
-    Hausman test when the free fit is much less precise than the modelled one.
+    F statistic ``(d chi2 / q) / (chi2_free / (n - p))`` is used. It does not need the free
+    fit to be precise, as the Hausman test does; neither is more powerful in every case measured.
     """
     from scipy.stats import chi2, f
 
@@ -586,7 +592,9 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
     """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem.
 
     ``estimation.slews`` chooses how the slews enter (:class:`calibopt.config.EstimationOptions`);
-    with ``auto`` both fits are made and the Hausman test (:func:`hausman`) decides.
+    with ``auto`` the stops are also fitted alone, and the stop-only fit is taken when the smallest
+    p of :func:`slew_window_test`, :func:`likelihood_ratio` and :func:`hausman` is below
+    :data:`SLEW_TEST_ALPHA` and the estimates differ by more than the floor (:func:`estimate_shift`).
     """
     t_start = time.perf_counter()
     opts = study.estimation
@@ -609,19 +617,21 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
                              "the slew model is not tested")
         elif mode == "auto":
             try:
-                robust = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS), study, warm=chosen)
+                stops_only = reset_problem(tel, study, sf_keys + COMBO_KEYS)
+                carried_problem = replace(stops_only, reset_nodes=())  # before any fit changes the grid
+                robust = _gauss_newton(stops_only, study, warm=chosen)
             except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
                 slews["test"] = None
                 slews["note"] = f"the stops alone give no estimate ({exc}): the slew model is not tested"
             else:
                 try:
-                    carried = _gauss_newton(reset_problem(tel, study, sf_keys + COMBO_KEYS, free=False), study,
-                                            warm=chosen)
+                    carried = _gauss_newton(carried_problem, study, warm=chosen)
                     lr = (likelihood_ratio(carried, robust) if carried.converged and robust.converged else
                           {"p_value": 1.0, "note": "not computed: a fit did not converge"})
                 except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
                     lr = {"p_value": 1.0, "note": f"not computed: {exc}"}
                 test = hausman(chosen, robust)
+                shift = estimate_shift(chosen, robust)
                 win = slew_window_test(chosen, tel)
                 p_value = min((v if math.isfinite(v) else 1.0)
                               for v in (test["p_value"], lr["p_value"], win["p_value"]))
@@ -629,11 +639,9 @@ def estimate_lsq(tel: Telemetry, study: Study) -> dict[str, Any]:
                                          "innovations in the slew windows, likelihood ratio on the stop samples, "
                                          "Hausman on the estimates (the smallest p decides)",
                                  "alpha": SLEW_TEST_ALPHA, "p_value": p_value, "likelihood_ratio": lr,
-                                 "slew_windows": win,
-                                 "hausman": {k: v for k, v in test.items() if "shift" not in k and "floor" not in k},
-                                 **{k: v for k, v in test.items() if "shift" in k or "floor" in k}}
-                shift = test["max_shift_angle_equivalent_rad"]
-                if p_value < SLEW_TEST_ALPHA and shift > test["floor_angle_equivalent_rad"] and robust.converged:
+                                 "slew_windows": win, "hausman": test, **shift}
+                apart = shift["max_shift_angle_equivalent_rad"] > shift["floor_angle_equivalent_rad"]
+                if p_value < SLEW_TEST_ALPHA and apart and robust.converged:
                     chosen = robust
                     slews["used"] = "reset"
                     slews["note"] = ("the telemetry contradicts the model of the slews (p = "
