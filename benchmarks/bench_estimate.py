@@ -23,10 +23,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from calibopt.calibration import simulate_telemetry, true_corrections
 from calibopt.config import study_from_dict
-from calibopt.estimate import estimate_four_position, estimate_lsq
+from calibopt.estimation.four_position import estimate_four_position
+from calibopt.estimation.lsq import estimate_lsq
 from calibopt.model.gyrocompass import PARAM_INDEX
-from calibopt.study import simulate_telemetry, true_corrections
 from calibopt.units import ARCSEC, DEG, DEG_PER_H
 
 KEYS = ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s")

@@ -35,9 +35,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import numpy_rk4  # noqa: E402
 
+from calibopt import codegen as compiled
 from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX, build_model  # noqa: E402
 from calibopt.model.linear import nominal_params  # noqa: E402
-from calibopt.sim import batch, compiled  # noqa: E402
+from calibopt.sim import batch  # noqa: E402
 from calibopt.sim.noise import NoiseModel  # noqa: E402
 from calibopt.sim.program import Stop, YawProgram  # noqa: E402
 from calibopt.sim.simulator import Simulator, initial_state  # noqa: E402
@@ -147,7 +148,7 @@ _FLOPS_PER_KERNEL_OP = {"addmul": 2}  # a*b + c is two operations
 
 def machine_throughput(n_threads: int, seconds: float) -> dict[str, float]:
     """Operations per second (per lane, all threads) of each kind, from compiled micro-kernels."""
-    lib = ctypes.CDLL(str(compiled.build_library(_KERNELS, native=True, libs=("-lmvec",))))
+    lib = ctypes.CDLL(str(compiled.default_cache().build(_KERNELS, native=True, libs=("-lmvec",))))
     lib.co_throughput.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_int]
     lib.co_throughput.restype = ctypes.c_double
     out = {}

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from calibopt import __version__
-from calibopt.errors import CalibOptError, IdentifiabilityError, OutputError
+from calibopt.choices import Executor, Method, values
+from calibopt.errors import CalibOptError, OutputError
 
 DEFAULT_STUDY = "paper_fig3"
 OUTPUT_MARKER = ".calibopt-output"
@@ -66,9 +67,9 @@ def _staging(out: Path) -> tempfile.TemporaryDirectory:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from calibopt.calibration import run_study, timeseries_frame
     from calibopt.config import load_study, study_from_dict
     from calibopt.report import write_reports
-    from calibopt.study import run_study, timeseries_frame
     from calibopt.telemetry import write_telemetry
 
     if args.study is None:
@@ -83,7 +84,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("reports") / study.name
     _check_output_dir(out, inputs)
     results = run_study(study)
-    ts = timeseries_frame(results, study.record_every)
+    ts = timeseries_frame(results, study.simulation.record_every)
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
         for p in results["passes"]:
@@ -121,7 +122,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     study = load_study(args.config, need_maneuver=False)
     tel = read_telemetry(args.telemetry)
-    result = estimate(tel, study, args.method)
+    result = estimate(tel, study.estimation_spec(), args.method)
+    if not result.success:
+        print(f"calibopt: warning: {result['message']}", file=sys.stderr)
     _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
     if args.json:
         corr = result["corrections"]
@@ -150,11 +153,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
         tel = read_telemetry(args.telemetry)
         inputs = [Path(args.study), Path(args.telemetry)]
     else:
-        from calibopt.study import design_telemetry
+        from calibopt.calibration import design_telemetry
 
         tel = design_telemetry(study)
         inputs = [Path(args.study)]
-    result = ident.analyse(tel, study)
+    result = ident.analyse(tel, study.estimation_spec())
     _write_json(result, args.json, inputs)
     stops, full = result["stops_combinations"], result["full_set"]
     print(f"calibopt: stops at {', '.join(f'{a:.1f}' for a in result['stop_angles_deg'])} deg; "
@@ -194,7 +197,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_cache(args: argparse.Namespace) -> int:
-    from calibopt.sim import compiled
+    from calibopt import codegen as compiled
 
     if args.action == "clear":
         n = compiled.clear_cache()
@@ -225,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
     est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
     est.add_argument("--config", required=True, help="study-style YAML (orbit, gyrocompass.gains)")
-    est.add_argument("--method", default="lsq", choices=["lsq", "four-position"],
+    est.add_argument("--method", default=Method.LSQ.value, choices=values(Method),
                      help="lsq: least squares on every sample (default); four-position: the paper's eq. (14)")
     est.add_argument("--json", help="write the result here (default: print it)")
     est.set_defaults(func=cmd_estimate)
@@ -233,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     des.add_argument("study", help="study YAML with design, priors and noise sections")
     des.add_argument("--out", help="output folder (default: reports/<study name>_design/)")
     des.add_argument("--draws", type=int, help="Monte Carlo draws (default: monte_carlo.draws, 200)")
-    des.add_argument("--executor", choices=["local", "dask"], default="local",
+    des.add_argument("--executor", choices=values(Executor), default=Executor.LOCAL.value,
                      help="local process pool (default) or Dask distributed")
     des.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster)")
     des.add_argument("--no-gm-variant", action="store_true",
@@ -258,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             return args.func(args)
     except CalibOptError as exc:
         print(f"calibopt: error: {exc}", file=sys.stderr)
-        return 3 if isinstance(exc, IdentifiabilityError) else 2
+        return exc.exit_code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -11,14 +11,30 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling, values
 from calibopt.errors import ConfigError
-from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES
+from calibopt.model.gyrocompass import Stabilisation
+from calibopt.model.names import AXES
+from calibopt.sections import (
+    CalibrationOptions,
+    DesignOptions,
+    EstimationOptions,
+    Gains,
+    LoopSpec,
+    Maneuver,
+    MonteCarloOptions,
+    Priors,
+    SimulationOptions,
+    Study,
+    default_of,
+)
 from calibopt.sim.noise import NoiseModel, PeriodicError
 from calibopt.units import ANGLE_UNITS, ARW_UNITS, RATE_UNITS, RRW_UNITS, circular_orbit_rate_rad_s
 
@@ -75,6 +91,13 @@ def _non_negative(v: float) -> str | None:
 
 _ANGLE, _RATE = ANGLE_UNITS, RATE_UNITS
 
+
+def _D(cls: type, name: str) -> Any:
+    """A section default as the YAML spells it (an Enum by its value)."""
+    v = default_of(cls, name)
+    return v.value if isinstance(v, Enum) else v
+
+
 SCHEMA: dict[str, Any] = {
     "name": _Text(),
     "description": _Text(""),
@@ -91,9 +114,9 @@ SCHEMA: dict[str, Any] = {
         },
         "onboard_orbital_rate": _Quantity(_RATE, default=None, check=_positive),
         "stabilisation": {
-            "mode": _Choice(("ideal", "finite"), "ideal"),
-            "time_constant_s": _Num(default=2.0, check=_positive),
-            "attitude_gain_1_s": _Num(default=0.2, check=_positive),
+            "mode": _Choice(values(Stabilisation), default_of(LoopSpec, "stabilisation").value),
+            "time_constant_s": _Num(default=default_of(LoopSpec, "stab_time_constant_s"), check=_positive),
+            "attitude_gain_1_s": _Num(default=default_of(LoopSpec, "stab_attitude_gain_1_s"), check=_positive),
         },
     },
     "errors": {
@@ -131,11 +154,11 @@ SCHEMA: dict[str, Any] = {
         "gyro_bias_random_walk": _Quantity(RRW_UNITS, check=_positive),
     },
     "estimation": {
-        "loss": _Choice(("l2", "huber"), "l2"),
-        "huber_threshold_sigma": _Num(default=3.0, check=_positive),
-        "max_iterations": _Num(default=10, integer=True, check=_positive),
+        "loss": _Choice(values(Loss), _D(EstimationOptions, "loss")),
+        "huber_threshold_sigma": _Num(default=_D(EstimationOptions, "huber_threshold_sigma"), check=_positive),
+        "max_iterations": _Num(default=_D(EstimationOptions, "max_iterations"), integer=True, check=_positive),
         "scale_factor_prior_ppm": _Num(check=_positive),
-        "slews": _Choice(("auto", "model", "reset"), "auto"),
+        "slews": _Choice(values(SlewHandling), _D(EstimationOptions, "slews")),
         "bounds": {
             "ehs_roll": _Quantity(_ANGLE, default=None, check=_positive),
             "ehs_pitch": _Quantity(_ANGLE, default=None, check=_positive),
@@ -145,14 +168,14 @@ SCHEMA: dict[str, Any] = {
     "maneuver": {
         "stops": _Quantity(_ANGLE, default=None, many=True),
         "dwell_s": _Num(check=_positive),
-        "slew_rate": _Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=math.pi / 180,
+        "slew_rate": _Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
                                check=_positive),
     },
     "calibration": {
-        "method": _Choice(("four-position", "lsq"), "four-position"),
-        "passes": _Num(default=2, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "method": _Choice(values(Method), _D(CalibrationOptions, "method")),
+        "passes": _Num(default=_D(CalibrationOptions, "passes"), integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
         "window_s": _Num(check=_positive),
-        "verify_s": _Num(default=3000.0, check=_positive),
+        "verify_s": _Num(default=_D(CalibrationOptions, "verify_s"), check=_positive),
     },
     "priors": {
         "ehs_bias": _Quantity(_ANGLE, check=_non_negative),
@@ -163,29 +186,29 @@ SCHEMA: dict[str, Any] = {
     },
     "design": {
         "t_max_s": _Num(check=_positive),
-        "min_dwell_s": _Num(default=60.0, check=_positive),
-        "n_stops_min": _Num(default=2, integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
-        "n_stops_max": _Num(default=8, integer=True, check=lambda v: None if 2 <= v <= 12 else "must be 2..12"),
-        "criterion": _Choice(("expected_error", "A", "D", "E", "modified_E"), "expected_error"),
-        "axis_weights": {"roll": _Num(default=1.0, check=_non_negative), "yaw": _Num(default=1.0, check=_non_negative),
-                         "pitch": _Num(default=1.0, check=_non_negative)},
-        "starts_per_n": _Num(default=3, integer=True, check=_positive),
-        "optimise_gains": _Choice(("auto", "yes", "no"), "auto"),
-        "zeta_min": _Num(default=0.5, check=_positive),
+        "min_dwell_s": _Num(default=_D(DesignOptions, "min_dwell_s"), check=_positive),
+        "n_stops_min": _Num(default=_D(DesignOptions, "n_stops_min"), integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
+        "n_stops_max": _Num(default=_D(DesignOptions, "n_stops_max"), integer=True, check=lambda v: None if 2 <= v <= 12 else "must be 2..12"),
+        "criterion": _Choice(("expected_error", "A", "D", "E", "modified_E"), _D(DesignOptions, "criterion")),
+        "axis_weights": {ax: _Num(default=w, check=_non_negative)
+                         for ax, w in zip(AXES, _D(DesignOptions, "axis_weights"))},
+        "starts_per_n": _Num(default=_D(DesignOptions, "starts_per_n"), integer=True, check=_positive),
+        "optimise_gains": _Choice(values(OptimiseGains), _D(DesignOptions, "optimise_gains")),
+        "zeta_min": _Num(default=_D(DesignOptions, "zeta_min"), check=_positive),
         "pareto_t_max": _Quantity({"s": 1.0}, default=None, many=True, check=_positive),
         "robust_noise_scales": _NumList(check=_positive),
-        "robust_mode": _Choice(("average", "worst"), "average"),
+        "robust_mode": _Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
     },
     "monte_carlo": {
-        "draws": _Num(default=200, integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
+        "draws": _Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
         "seed": _Num(integer=True, check=_non_negative),
-        "chunk": _Num(default=25, integer=True, check=_positive),
+        "chunk": _Num(default=_D(MonteCarloOptions, "chunk"), integer=True, check=_positive),
     },
     "simulation": {
-        "dt_s": _Num(default=0.2, check=_positive),
-        "telemetry_every": _Num(default=1, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
-        "backend": _Choice(("auto", "compiled", "vm"), "auto"),
-        "record_every": _Num(default=5, integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "dt_s": _Num(default=_D(SimulationOptions, "dt_s"), check=_positive),
+        "telemetry_every": _Num(default=_D(SimulationOptions, "telemetry_every"), integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "backend": _Choice(values(Backend), _D(SimulationOptions, "backend")),
+        "record_every": _Num(default=_D(SimulationOptions, "record_every"), integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
     },
 }
 
@@ -283,87 +306,13 @@ def _suggest(key: str, spec: dict[str, Any]) -> str:
 # --------------------------------------------------------------------------- typed study
 
 
-@dataclass(frozen=True)
-class Gains:
-    """Gyrocompass correction gains of eq. (9) [1/s]."""
-
-    k1: float
-    k2: float
-    k3: float
-
-
-@dataclass(frozen=True)
-class Study:
-    """A checked study in SI units; ``raw`` keeps the file's own values for the report."""
-
-    name: str
-    description: str
-    seed: int
-    w0_rad_s: float
-    gains: Gains
-    w0_onboard_rad_s: float
-    stabilisation: str
-    stab_time_constant_s: float
-    stab_attitude_gain_1_s: float
-    errors: dict[str, float]  # PARAM_NAMES error entries in SI
-    initial_attitude_rad: tuple[float, float, float]
-    noise: NoiseModel
-    noise_given: bool  # the file has a noise section with at least one term
-    estimation: EstimationOptions
-    stops_rad: tuple[float, ...] | None
-    dwell_s: float | None
-    slew_rate_rad_s: float
-    calibration_method: str
-    passes: int
-    window_s: float | None
-    verify_s: float
-    dt_s: float
-    backend: str
-    record_every: int
-    telemetry_every: int
-    priors: dict[str, float] = field(default_factory=dict)  # 1 sigma, SI units
-    design: dict[str, Any] = field(default_factory=dict)
-    monte_carlo: dict[str, Any] = field(default_factory=dict)
-    raw: dict[str, Any] = field(repr=False, default_factory=dict)
-
-    def params(self) -> list[float]:
-        """The simulator parameter vector (:data:`PARAM_NAMES`), zero corrections."""
-        p = [0.0] * len(PARAM_NAMES)
-        for name, value in self.errors.items():
-            p[PARAM_INDEX[name]] = value
-        p[PARAM_INDEX["k1_1_s"]], p[PARAM_INDEX["k2_1_s"]], p[PARAM_INDEX["k3_1_s"]] = (
-            self.gains.k1, self.gains.k2, self.gains.k3)
-        p[PARAM_INDEX["w0_rad_s"]] = self.w0_rad_s
-        p[PARAM_INDEX["w0_onboard_rad_s"]] = self.w0_onboard_rad_s
-        p[PARAM_INDEX["stab_gain_1_s"]] = self.stab_attitude_gain_1_s
-        p[PARAM_INDEX["stab_inv_tau_1_s"]] = 1.0 / self.stab_time_constant_s
-        return p
-
-
-@dataclass(frozen=True)
-class EstimationOptions:
-    """Options of the least-squares estimator (``estimation`` section)."""
-
-    loss: str = "l2"
-    huber_threshold_sigma: float = 3.0
-    max_iterations: int = 10
-    #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
-    scale_factor_prior: float | None = None
-    #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
-    bounds: dict[str, float | None] = field(default_factory=dict)
-    #: How slews enter: "model" (the loop is modelled through them), "reset" (slew samples unused,
-    #: the loop state free at the start of every stop), "auto" (model unless the telemetry contradicts
-    #: it; :func:`calibopt.estimation.lsq.estimate_lsq`).
-    slews: str = "auto"
-
-
 def _estimation(e: dict[str, Any]) -> EstimationOptions:
     b = e["bounds"]
     bounds = {"ehs_roll_rad": b["ehs_roll"], "ehs_pitch_rad": b["ehs_pitch"],
               **{f"gyro_drift_{a}_rad_s": b[f"gyro_drift_{a}"] for a in "xyz"}}
     sf = e["scale_factor_prior_ppm"]
-    return EstimationOptions(loss=e["loss"], huber_threshold_sigma=e["huber_threshold_sigma"],
-                             max_iterations=e["max_iterations"], bounds=bounds, slews=e["slews"],
+    return EstimationOptions(loss=Loss(e["loss"]), huber_threshold_sigma=e["huber_threshold_sigma"],
+                             max_iterations=e["max_iterations"], bounds=bounds, slews=SlewHandling(e["slews"]),
                              scale_factor_prior=None if sf is None else sf * 1e-6)
 
 
@@ -434,35 +383,43 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
     noise = _noise(v["noise"], sim["dt_s"])
     if need_maneuver and man["dwell_s"] is not None and man["dwell_s"] < 2 * sim["dt_s"]:
         raise ConfigError("maneuver.dwell_s", "is shorter than two time steps", "raise dwell_s or lower dt_s")
+    st = gc["stabilisation"]
+    loop = LoopSpec(
+        gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
+        w0_rad_s=w0,
+        w0_onboard_rad_s=gc["onboard_orbital_rate"] if gc["onboard_orbital_rate"] is not None else w0,
+        stabilisation=Stabilisation(st["mode"]),
+        stab_time_constant_s=st["time_constant_s"],
+        stab_attitude_gain_1_s=st["attitude_gain_1_s"],
+    )
+    d, mc, pr = v["design"], v["monte_carlo"], v["priors"]
+    if d["n_stops_max"] < d["n_stops_min"]:
+        raise ConfigError("design.n_stops_max", f"{d['n_stops_max']} is below n_stops_min {d['n_stops_min']}",
+                          "raise n_stops_max")
+    w = d["axis_weights"]
     return Study(
         name=v["name"] or default_name,
         description=v["description"],
         seed=v["seed"],
-        w0_rad_s=w0,
-        gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
-        w0_onboard_rad_s=gc["onboard_orbital_rate"] if gc["onboard_orbital_rate"] is not None else w0,
-        stabilisation=gc["stabilisation"]["mode"],
-        stab_time_constant_s=gc["stabilisation"]["time_constant_s"],
-        stab_attitude_gain_1_s=gc["stabilisation"]["attitude_gain_1_s"],
+        loop=loop,
         errors=errors,
         initial_attitude_rad=(ia["roll"], ia["yaw"], ia["pitch"]),
         noise=noise,
         noise_given=not noise.is_zero,
         estimation=_estimation(v["estimation"]),
-        stops_rad=tuple(man["stops"]) if man["stops"] else None,
-        dwell_s=man["dwell_s"],
-        slew_rate_rad_s=man["slew_rate"],
-        calibration_method=cal["method"],
-        passes=cal["passes"],
-        window_s=cal["window_s"],
-        verify_s=cal["verify_s"],
-        dt_s=sim["dt_s"],
-        backend=sim["backend"],
-        record_every=sim["record_every"],
-        telemetry_every=sim["telemetry_every"],
-        priors=dict(v["priors"]),
-        design=dict(v["design"]),
-        monte_carlo=dict(v["monte_carlo"]),
+        maneuver=Maneuver(tuple(man["stops"]) if man["stops"] else None, man["dwell_s"], man["slew_rate"]),
+        calibration=CalibrationOptions(Method(cal["method"]), cal["passes"], cal["window_s"], cal["verify_s"]),
+        simulation=SimulationOptions(sim["dt_s"], sim["telemetry_every"], Backend(sim["backend"]),
+                                     sim["record_every"]),
+        priors=Priors(pr["ehs_bias"], pr["ehs_mount"], pr["gyro_misalignment"], pr["gyro_drift"],
+                      pr["initial_attitude"]),
+        design=DesignOptions(
+            t_max_s=d["t_max_s"], min_dwell_s=d["min_dwell_s"], n_stops_min=d["n_stops_min"],
+            n_stops_max=d["n_stops_max"], criterion=d["criterion"], axis_weights=(w["roll"], w["yaw"], w["pitch"]),
+            starts_per_n=d["starts_per_n"], optimise_gains=OptimiseGains(d["optimise_gains"]),
+            zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
+            robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"])),
+        monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         raw=data if isinstance(data, dict) else {},
     )
 

@@ -1,10 +1,16 @@
-"""The error family of calibopt: every user-facing failure is one of these, with a fix."""
+"""The error family of calibopt: every user-facing failure is one of these, with a fix.
+
+The CLI prints one line ``calibopt: error: ...`` and exits with :attr:`CalibOptError.exit_code`:
+2 for bad input or a failed computation, 3 when the data cannot determine some combinations.
+"""
 
 from __future__ import annotations
 
 
 class CalibOptError(Exception):
-    """Base class: a failure the user can act on (the CLI prints it on one line, exit 2)."""
+    """Base class: a failure the user can act on (the CLI prints it on one line)."""
+
+    exit_code = 2
 
 
 class ConfigError(CalibOptError):
@@ -26,6 +32,20 @@ class OutputError(CalibOptError):
 class IdentifiabilityError(CalibOptError):
     """The data cannot determine some of the five combinations; ``names`` lists them."""
 
+    exit_code = 3
+
     def __init__(self, message: str, names: list[str]):
         self.names = names
         super().__init__(message)
+
+
+class SolverError(CalibOptError):
+    """A numerical solver (Clarabel through cvxpy, IPOPT) failed or returned no usable solution."""
+
+
+class DesignError(CalibOptError):
+    """A design cannot be found: an infeasible time budget, or no optimiser start converged."""
+
+
+class CompileError(CalibOptError):
+    """gcc rejected code calibopt generated: a bug in calibopt, never a reason to fall back silently."""

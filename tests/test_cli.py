@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from calibopt.cli import main
-from calibopt.four_position import CORRECTION_KEYS
+from calibopt.model.names import COMBO_KEYS as CORRECTION_KEYS
 
 CONFIG = {"orbit": {"altitude_km": 500.0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
           "calibration": {"window_s": 600}}
@@ -219,8 +219,8 @@ def test_estimate_exits_3_naming_what_stops_at_0_and_180_cannot_give(tmp_path):
     r = _run_cli("run", str(study), "--out", str(out))  # four-position cannot run on this design either
     assert r.returncode == 2 and not out.exists()
     # telemetry of that design, written by the simulator
+    from calibopt.calibration import simulate_telemetry
     from calibopt.config import load_study
-    from calibopt.study import simulate_telemetry
     from calibopt.telemetry import write_telemetry
 
     tel = simulate_telemetry(load_study(study))[0]

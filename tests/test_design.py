@@ -23,8 +23,9 @@ from calibopt.design.optimise import (
     stability_margin,
 )
 from calibopt.estimation import identifiability as ident
-from calibopt.estimation.lsq import COMBO_KEYS, natural_scale
+from calibopt.estimation.problem import natural_scale
 from calibopt.model.linear import error_ode, linearise, nominal_params
+from calibopt.model.names import COMBO_KEYS
 
 STUDY = {
     "name": "d", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
@@ -59,7 +60,7 @@ def test_design_information_matches_the_estimators_exact_information(study):
     d = Design(tuple(np.radians([10, 100, 200, 300])), (300.0,) * 4, (0.03, 0.2, 0.03), math.radians(1.0))
     nd = NoiseDensities.from_study(study)
     info = np.array(ca.Function("f", [], [information_graph(d.yaw_rad, d.dwell_s, d.slew_rate_rad_s,
-                                                            study.w0_rad_s, d.gains, nd)])()["o0"])
+                                                            study.loop.w0_rad_s, d.gains, nd)])()["o0"])
     from calibopt.design.information import marginal
 
     m = np.array(ca.DM(marginal(ca.DM(info))))
@@ -73,10 +74,10 @@ def test_information_is_symmetric_psd_and_adds_up_over_stops(study):
     psi, dwell = np.radians([0.0, 90.0, 200.0]), (200.0, 300.0, 250.0)
     infos = []
     for n in (1, 2, 3):
-        f = ca.Function("f", [], [information_graph(psi[:n], dwell[:n], math.radians(1), study.w0_rad_s,
+        f = ca.Function("f", [], [information_graph(psi[:n], dwell[:n], math.radians(1), study.loop.w0_rad_s,
                                                     (0.03, 0.2, 0.03), nd)])
         infos.append(np.array(f()["o0"]))
-    scale = natural_scale(("a", "a", "a") + COMBO_KEYS, study.w0_rad_s)
+    scale = natural_scale(("a", "a", "a") + COMBO_KEYS, study.loop.w0_rad_s)
     for k, info in enumerate(infos):
         np.testing.assert_allclose(info, info.T, rtol=1e-12, atol=1e-12 * np.abs(info).max())
         inc = (info - (infos[k - 1] if k else 0)) * np.outer(scale, scale)
@@ -115,8 +116,8 @@ def test_optimiser_respects_time_dwell_and_stability(study):
     dec = replace(study, telemetry_every=5)
     pd_ = replace(problem_from_study(dec), n_stops=(4,), starts_per_n=1, zeta_min=0.7)
     best_d, _ = optimise(pd_, dec)
-    assert min(damping(best_d.gains, study.w0_rad_s)) >= 0.7 - 1e-6
-    assert stability_margin(best_d.gains, study.w0_rad_s)["max_real_part_1_s"] < 0
+    assert min(damping(best_d.gains, study.loop.w0_rad_s)) >= 0.7 - 1e-6
+    assert stability_margin(best_d.gains, study.loop.w0_rad_s)["max_real_part_1_s"] < 0
     for (lo, hi), k in zip(pd_.gain_bounds, best_d.gains):
         assert lo - 1e-9 <= k <= hi + 1e-9
     # the optimised design beats the four-position method at the same time (both lsq, exact criterion)
@@ -165,7 +166,7 @@ def test_steady_error_map_is_eq15():
     # are zero again only with the attitude offset S dc
     S = steady_error_map((0.03, 0.2, 0.03), 1.1068e-3)
     lin = linearise(0.0, 0.03, 0.2, 0.03, 1.1068e-3)
-    from calibopt.estimation.lsq import param_map
+    from calibopt.estimation.problem import param_map
 
     for j in range(5):
         e = -param_map(COMBO_KEYS)[:, j]

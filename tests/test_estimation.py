@@ -5,12 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from calibopt.calibration import design_telemetry, simulate_telemetry, true_corrections
 from calibopt.config import study_from_dict
 from calibopt.errors import ConfigError, IdentifiabilityError, TelemetryError
-from calibopt.estimate import estimate, estimate_lsq
+from calibopt.estimation import estimate, kalman, lsq, model
 from calibopt.estimation import identifiability as ident
-from calibopt.estimation import kalman, lsq, model
-from calibopt.study import design_telemetry, simulate_telemetry, true_corrections
+from calibopt.estimation.lsq import estimate_lsq
 from calibopt.telemetry import Telemetry
 
 KEYS = lsq.COMBO_KEYS
@@ -294,7 +294,7 @@ def test_gyro_scale_factors_as_nuisance():
 
 
 def test_a_study_calibrated_by_lsq_reaches_eq15_after_one_short_pass():
-    from calibopt.study import run_study
+    from calibopt.calibration import run_study
 
     errors = {"ehs": {"bias_roll_arcmin": 20.0, "bias_pitch_arcmin": -15.0},
               "gyro": {"drift_x_deg_h": 0.3, "drift_y_deg_h": -0.2, "drift_z_deg_h": 0.5,

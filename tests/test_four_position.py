@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from calibopt import four_position as fp
+from calibopt.calibration import run_study, true_corrections
 from calibopt.config import study_from_dict
+from calibopt.estimation import four_position as fp
 from calibopt.model.gyrocompass import ERROR_NAMES
 from calibopt.model.linear import linearise
-from calibopt.study import run_study, true_corrections
+from calibopt.model.names import COMBO_KEYS
 from calibopt.units import ARCMIN
 from paper_values import K1, K2, K3, POST_CALIBRATION_RAD, W0_LEO_RAD_S
 
@@ -51,7 +52,7 @@ def test_eq14_function_matches_its_matrix():
     s = rng.normal(size=12) * 1e-4
     stops = {a: fp.StopAverage(a, *s[3 * i: 3 * i + 3], 10, 0, 1) for i, a in enumerate(fp.FOUR_POSITION_ANGLES_DEG)}
     got = fp.corrections(stops, K1, K2, K3, W0_LEO_RAD_S)
-    np.testing.assert_allclose([got[k] for k in fp.CORRECTION_KEYS], fp.eq14_matrix(K1, K2, K3, W0_LEO_RAD_S) @ s,
+    np.testing.assert_allclose([got[k] for k in COMBO_KEYS], fp.eq14_matrix(K1, K2, K3, W0_LEO_RAD_S) @ s,
                                rtol=1e-13)
 
 
@@ -81,7 +82,7 @@ def test_small_errors_long_dwell_recover_injected_errors():
     """Errors 1/100 of the paper's: one pass recovers them to 1e-3 and eq. (15) holds to 1 %."""
     res = run_study(study_from_dict(_study(0.01, 6000, 3000, 1)))
     truth = res["truth"]
-    for key in fp.CORRECTION_KEYS:
+    for key in COMBO_KEYS:
         assert res["corrections"][key] == pytest.approx(truth[key], rel=SMALL_ERROR_RECOVERY_REL), key
     for ax in ("roll", "yaw", "pitch"):
         pred = res["eq15_prediction_rad"][ax]

@@ -25,20 +25,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from calibopt import four_position as fp
-from calibopt.config import Study
+from calibopt.calibration import true_corrections
+from calibopt.choices import SlewHandling
 from calibopt.design.information import steady_error_map
 from calibopt.design.optimise import Design
 from calibopt.errors import CalibOptError
-from calibopt.estimation.lsq import COMBO_KEYS
+from calibopt.estimation import four_position as fp
 from calibopt.model.gyrocompass import PARAM_INDEX, build_model
+from calibopt.model.names import AXES, COMBO_KEYS
+from calibopt.sections import Study
 from calibopt.sim import batch
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import initial_state
-from calibopt.study import true_corrections
 from calibopt.telemetry import Telemetry
 
-AXES = ("roll", "yaw", "pitch")
 #: Averaging windows tried for the closed form [s] (the full dwell is added).
 WINDOWS_S = (60.0, 120.0, 200.0, 300.0, 450.0, 600.0, 900.0)
 
@@ -54,16 +54,16 @@ class Arm:
 
 def draw_params(study: Study, i: int) -> np.ndarray:
     """Simulator parameters of draw ``i``: instrument errors from the priors (1 sigma, zero mean)."""
-    rng = np.random.default_rng([study.monte_carlo.get("seed") or study.seed, i])
+    rng = np.random.default_rng([study.mc_seed, i])
     p = np.array(study.params())
     pr = study.priors
     z = rng.standard_normal(12)
-    p[PARAM_INDEX["ehs_bias_roll_rad"]], p[PARAM_INDEX["ehs_bias_pitch_rad"]] = pr.get("ehs_bias", 0.0) * z[:2]
-    p[PARAM_INDEX["ehs_mount_x_rad"]], p[PARAM_INDEX["ehs_mount_z_rad"]] = pr.get("ehs_mount", 0.0) * z[2:4]
+    p[PARAM_INDEX["ehs_bias_roll_rad"]], p[PARAM_INDEX["ehs_bias_pitch_rad"]] = pr.ehs_bias_rad * z[:2]
+    p[PARAM_INDEX["ehs_mount_x_rad"]], p[PARAM_INDEX["ehs_mount_z_rad"]] = pr.ehs_mount_rad * z[2:4]
     for j, a in enumerate("xyz"):
-        p[PARAM_INDEX[f"gyro_misalignment_{a}_rad"]] = pr.get("gyro_misalignment", 0.0) * z[4 + j]
-        p[PARAM_INDEX[f"gyro_drift_{a}_rad_s"]] = pr.get("gyro_drift", 0.0) * z[7 + j]
-    return np.concatenate([p, pr.get("initial_attitude", 0.0) * z[10:12]])  # roll, pitch of the start
+        p[PARAM_INDEX[f"gyro_misalignment_{a}_rad"]] = pr.gyro_misalignment_rad * z[4 + j]
+        p[PARAM_INDEX[f"gyro_drift_{a}_rad_s"]] = pr.gyro_drift_rad_s * z[7 + j]
+    return np.concatenate([p, pr.initial_attitude_rad * z[10:12]])  # roll, pitch of the start
 
 
 def _truth(p: np.ndarray) -> dict[str, float]:
@@ -73,9 +73,9 @@ def _truth(p: np.ndarray) -> dict[str, float]:
 
 
 def _program(study: Study, design: Design) -> YawProgram:
-    m = study.noise.steps_per_sample(study.dt_s)
+    m = study.noise.steps_per_sample(study.simulation.dt_s)
     return YawProgram.build([Stop(y, d) for y, d in zip(design.yaw_rad, design.dwell_s)], design.slew_rate_rad_s,
-                            study.dt_s, align_steps=m)
+                            study.simulation.dt_s, align_steps=m)
 
 
 def _windows(prog: YawProgram) -> tuple[list[tuple[int, int]], list[tuple[int, float]]]:
@@ -94,13 +94,13 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
     """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window)."""
     from calibopt.estimation.lsq import estimate_lsq
 
-    seed = int(study.monte_carlo.get("seed") or study.seed)
+    seed = int(study.mc_seed)
     draws = np.array([draw_params(study, i) for i in range(first, last)])
     params, att = draws[:, :-2], draws[:, -2:]
-    model = build_model(study.stabilisation)
-    S = steady_error_map((study.gains.k1, study.gains.k2, study.gains.k3), study.w0_rad_s)
-    m = study.noise.steps_per_sample(study.dt_s)
-    every = m * study.telemetry_every
+    model = build_model(study.loop.stabilisation)
+    S = steady_error_map(study.loop.gains.as_tuple(), study.loop.w0_rad_s)
+    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    every = m * study.simulation.telemetry_every
     rows: list[dict[str, Any]] = []
     for arm in arms:
         prog = _program(study, arm.design)
@@ -109,14 +109,14 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains
         x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
         wins, labels = _windows(prog) if arm.method == "closed-form" else ([], [])
-        res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.w0_rad_s,
-                                    study.stabilisation, windows=wins, trace_every=0 if wins else every,
+        res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
+                                    study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first)
         # The telemetry is flown by the estimator's own model, slews included, so the slew model is
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
-        st = replace(study, gains=type(study.gains)(*gains),
-                     estimation=replace(study.estimation, slews="model" if study.estimation.slews == "auto"
-                                        else study.estimation.slews))
+        opts = study.estimation
+        spec = replace(study.estimation_spec().with_gains(gains), options=replace(
+            opts, slews=SlewHandling.MODEL if opts.slews is SlewHandling.AUTO else opts.slews))
         psi = prog.step_inputs()[::every, 0]
         for j in range(last - first):
             truth = _truth(params[j])
@@ -130,20 +130,20 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
                             a = fp.nearest_position(arm.design.yaw_rad[si])
                             stops[a] = fp.StopAverage(float(np.degrees(arm.design.yaw_rad[si])), *map(float, w), 0,
                                                       0.0, 0.0)
-                    est = fp.corrections(stops, *gains, study.w0_rad_s)
-                    rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length))
+                    est = fp.corrections(stops, *gains, study.loop.w0_rad_s)
+                    rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
             else:
                 y = res.trace[j]
                 tel = Telemetry(prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
-                est = estimate_lsq(tel, st)["corrections"]
-                rows.append(_row(base, est, truth, S, None))
+                fit = estimate_lsq(tel, spec, analysis=False)
+                rows.append(_row(base, fit["corrections"], truth, S, None, fit.success))
     return rows
 
 
-def _row(base, est, truth, S, window) -> dict[str, Any]:
+def _row(base, est, truth, S, window, success: bool) -> dict[str, Any]:
     dc = np.array([est[k] - truth[k] for k in COMBO_KEYS])
     excess = S @ dc
-    return {**base, "window_s": window, **{f"est_{k}": est[k] for k in COMBO_KEYS},
+    return {**base, "window_s": window, "success": bool(success), **{f"est_{k}": est[k] for k in COMBO_KEYS},
             **{f"excess_{ax}_rad": float(v) for ax, v in zip(AXES, excess)}}
 
 
@@ -151,7 +151,7 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
                  scheduler: str | None = None, chunk: int | None = None,
                  progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
     """All draws for all arms, in chunks on local processes (default) or Dask; rows in draw order."""
-    chunk = chunk or int(study.monte_carlo.get("chunk") or 25)
+    chunk = chunk or int(study.monte_carlo.chunk)
     bounds = [(i, min(i + chunk, n_draws)) for i in range(0, n_draws, chunk)]
     rows: list[dict[str, Any]] = []
     done = 0
@@ -196,6 +196,8 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
     """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window)."""
     out = {}
     for arm, g in df.groupby("arm", sort=False):
+        n_failed = int((~g["success"].astype(bool)).sum())
+        g = g[g["success"].astype(bool)]  # a fit that did not converge is not an estimate
         if g["method"].iloc[0] == "closed-form":
             best, best_tot = None, math.inf
             for w, gw in g.groupby(g["window_s"].astype(str)):
@@ -207,6 +209,7 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
         else:
             window = None
         out[arm] = {"method": g["method"].iloc[0], "window_s": window, "n_draws": int(len(g)),
+                    "n_failed_fits": n_failed,
                     "rms_rad": {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES},
                     "rms_combination": {k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean()))
                                         for k in COMBO_KEYS}}

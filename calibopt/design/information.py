@@ -36,8 +36,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from calibopt.estimation.lsq import COMBO_KEYS, param_map
+from calibopt.estimation.problem import param_map
 from calibopt.model.linear import linearise
+from calibopt.model.names import COMBO_KEYS
 
 N_NUIS = 3  #: initial attitude error (roll, yaw, pitch), nuisance
 N_PAR = len(COMBO_KEYS)
@@ -57,10 +58,10 @@ class NoiseDensities:
     @classmethod
     def from_study(cls, study) -> NoiseDensities:
         n = study.noise
-        ts = n.ehs_sample_period_s or study.dt_s
+        ts = n.ehs_sample_period_s or study.simulation.dt_s
         return cls(n.ehs_white_rad or 1e-9, ts, n.ehs_markov_rad, n.ehs_markov_time_s,
-                   float(np.hypot(n.gyro_arw_rad_sqrt_s, n.gyro_white_rad_s * np.sqrt(study.dt_s))),
-                   study.telemetry_every)
+                   float(np.hypot(n.gyro_arw_rad_sqrt_s, n.gyro_white_rad_s * np.sqrt(study.simulation.dt_s))),
+                   study.simulation.telemetry_every)
 
 
 def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> np.ndarray:

@@ -10,18 +10,21 @@ sweep ``<= 360 deg``, gain bounds, damping ratio of the roll-yaw and pitch-yaw l
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from calibopt.choices import RobustMode
 from calibopt.design.information import NoiseDensities, information_function, steady_error_map
-from calibopt.estimation.lsq import COMBO_KEYS
+from calibopt.errors import DesignError
 from calibopt.model.linear import linearise
+from calibopt.model.names import COMBO_KEYS
 from calibopt.units import ARCSEC
 
 
@@ -112,11 +115,10 @@ class DesignProblem:
     #: robust design: the criterion averaged over (``average``) or maximised over (``worst``) these
     #: multipliers of every noise sigma (a prior on the uncertain noise levels); empty = nominal only
     robust_scales: tuple[float, ...] = ()
-    robust_mode: str = "average"
+    robust_mode: RobustMode = RobustMode.AVERAGE
     #: ``(n, gains_free) -> casadi.Function(psi, dwell, gains) -> 5 x 5 information``; replaces the
     #: gyrocompass model (analytic test cases)
     info_override: Any = None
-    _fns: dict = field(default_factory=dict, repr=False)
 
     @property
     def S(self) -> np.ndarray:
@@ -135,18 +137,16 @@ class DesignProblem:
         return tuple(self.robust_scales) or (1.0,)
 
     def info_fn(self, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        key = (n, gains_free, scale)
+        """The information model of ``n`` stops (built once per full set of its inputs, :func:`_info_function`)."""
         if self.info_override is not None:
-            return self._fns.setdefault(key, self.info_override(n, gains_free))
-        if key not in self._fns:
-            # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
-            n_rk = int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
-            noise = replace(self.noise, ehs_white_rad=self.noise.ehs_white_rad * scale,
-                            markov_rad=self.noise.markov_rad * scale,
-                            gyro_arw_rad_sqrt_s=self.noise.gyro_arw_rad_sqrt_s * scale)
-            self._fns[key] = information_function(n, self.slew_rate_rad_s, self.w0_rad_s, self.operational_gains,
-                                                  noise, gains_free=gains_free, n_rk_stop=n_rk)
-        return self._fns[key]
+            return _override_function(self.info_override, n, gains_free)
+        # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
+        n_rk = int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
+        noise = replace(self.noise, ehs_white_rad=self.noise.ehs_white_rad * scale,
+                        markov_rad=self.noise.markov_rad * scale,
+                        gyro_arw_rad_sqrt_s=self.noise.gyro_arw_rad_sqrt_s * scale)
+        return _info_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), noise,
+                              gains_free, n_rk)
 
     def combine(self, values: list[float]) -> float:
         """Nominal, average or worst case over the noise scales."""
@@ -171,6 +171,19 @@ class DesignProblem:
 
     def duration_s(self, design: Design, study) -> float:
         return design.total_time_s if self.info_override is not None else flown_program(design, study).duration_s
+
+
+@functools.lru_cache(maxsize=64)
+def _info_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
+                   noise: NoiseDensities, gains_free: bool, n_rk_stop: int) -> ca.Function:
+    """:func:`information_function`, cached on every input it depends on."""
+    return information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, gains_free=gains_free,
+                                n_rk_stop=n_rk_stop)
+
+
+@functools.lru_cache(maxsize=64)
+def _override_function(override: Any, n: int, gains_free: bool) -> ca.Function:
+    return override(n, gains_free)
 
 
 def damping(gains: tuple[float, float, float], w0: float) -> tuple[float, float]:
@@ -254,7 +267,8 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
             "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8,
             "ipopt.bound_relax_factor": 0.0}
     solver = ca.nlpsol(f"co_design_{n}", "ipopt", nlp, opts)
-    return solver, np.array(lb + extra_lb), np.array([float(u) for u in ub] + extra_ub), len(extra_x)
+    parts = ca.Function(f"co_design_parts_{n}", [x], [ca.vertcat(*fs) if fs else ca.MX(0)])
+    return solver, np.array(lb + extra_lb), np.array([float(u) for u in ub] + extra_ub), len(extra_x), parts
 
 
 def _smooth_criterion(info, crit: Criterion, problem: DesignProblem, nat):
@@ -307,15 +321,15 @@ def flown_program(design: Design, study):
     """The yaw program that flies ``design`` (segments aligned to the EHS samples)."""
     from calibopt.sim.program import Stop, YawProgram
 
-    m = study.noise.steps_per_sample(study.dt_s)
+    m = study.noise.steps_per_sample(study.simulation.dt_s)
     return YawProgram.build([Stop(y, d) for y, d in zip(design.yaw_rad, design.dwell_s)], design.slew_rate_rad_s,
-                            study.dt_s, align_steps=m)
+                            study.simulation.dt_s, align_steps=m)
 
 
 def finalise(design: Design, problem: DesignProblem, study) -> Design:
     """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
     (slews rounded up to whole samples) fits ``T_max`` and every dwell is at least ``min_dwell``."""
-    ts = (study.noise.ehs_sample_period_s or study.dt_s)
+    ts = (study.noise.ehs_sample_period_s or study.simulation.dt_s)
     yaws, dwells = [design.yaw_rad[0]], [design.dwell_s[0]]
     for y, d in zip(design.yaw_rad[1:], design.dwell_s[1:]):
         if abs(math.remainder(y - yaws[-1], 2 * math.pi)) < math.radians(0.05):
@@ -334,27 +348,32 @@ def finalise(design: Design, problem: DesignProblem, study) -> Design:
         i = int(np.argmax(d))
         d[i] -= math.ceil(excess / ts - 1e-9) * ts
         if d[i] < min_d:
-            raise RuntimeError("the design cannot be fitted into T_max with the minimum dwell")
+            raise DesignError(f"the design cannot be fitted into design.t_max_s = {problem.t_max_s:g} s with "
+                              f"min_dwell_s = {problem.min_dwell_s:g} s (raise t_max_s or lower min_dwell_s)")
         out = replace(out, dwell_s=tuple(d))
-    raise RuntimeError("could not fit the design into T_max")  # pragma: no cover
+    raise DesignError("could not fit the design into design.t_max_s")  # pragma: no cover
 
 
 def exact_information(design: Design, study) -> np.ndarray:
     """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
-    from dataclasses import replace
 
     from calibopt.estimation import identifiability as ident
-    from calibopt.estimation.lsq import natural_scale
+    from calibopt.estimation.problem import natural_scale
+
+    spec = study.estimation_spec().with_gains(design.gains)
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
+    return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
+
+
+def design_grid_telemetry(design: Design, study):
+    """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses)."""
     from calibopt.telemetry import Telemetry
 
-    st = replace(study, gains=type(study.gains)(*design.gains))
-    prog = flown_program(design, st)
-    every = st.noise.steps_per_sample(st.dt_s) * st.telemetry_every
+    prog = flown_program(design, study)
+    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
-    tel = Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
-    nat = natural_scale(COMBO_KEYS, st.w0_rad_s)
-    return ident.fisher_information(tel, st, COMBO_KEYS) / np.outer(nat, nat)
+    return Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
 
 
 @dataclass
@@ -399,7 +418,7 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
     results: list[StartResult] = []
     T = problem.t_max_s
     for n in problem.n_stops:
-        solver, lbg, ubg, n_extra = _nlp(problem, n, gains_free)
+        solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
         starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
@@ -415,8 +434,8 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                                   [b[1] for b in problem.gain_bounds] if gains_free else g0])
             if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
                 x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
-            elif n_extra:  # worst case over the noise scales: start the epigraph variable above all
-                x0 = np.concatenate([x0, [1e6]])
+            elif n_extra:  # worst case over the noise scales: the epigraph variable starts just above all
+                x0 = np.concatenate([x0, [1.01 * float(np.max(np.array(parts(x0))))]])
             if n_extra:
                 lbx = np.concatenate([lbx, np.full(x0.size - lbx.size, -np.inf)])
                 ubx = np.concatenate([ubx, np.full(x0.size - ubx.size, np.inf)])
@@ -437,7 +456,7 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
             try:
                 design = problem.finalised(raw, study)
                 feasible = True
-            except RuntimeError:
+            except DesignError:
                 design, feasible = raw, False
             crit_exact = problem.score(design, study) if np.isfinite(crit_model) else math.inf
             feasible &= (problem.duration_s(design, study) <= T * (1 + 1e-9)
@@ -450,7 +469,8 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                 progress(len(results), len(problem.n_stops) * problem.starts_per_n)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
     if not ok:
-        raise RuntimeError("no start converged to a feasible identifiable design")
+        raise DesignError(f"no optimiser start converged to a feasible design within design.t_max_s = {T:g} s "
+                          f"({len(results)} start(s); raise t_max_s, lower min_dwell_s or add starts_per_n)")
     best = min(ok, key=lambda r: r.criterion_exact)
     return best.design, results
 
@@ -494,7 +514,7 @@ def symmetric_designs(problem: DesignProblem) -> list[Design]:
 
 def fitted(design: Design, problem: DesignProblem, study) -> Design:
     """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
-    ts = study.noise.ehs_sample_period_s or study.dt_s
+    ts = study.noise.ehs_sample_period_s or study.simulation.dt_s
     d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
     while flown_program(d, study).duration_s > problem.t_max_s + 1e-9:
         d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))

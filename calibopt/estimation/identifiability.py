@@ -6,7 +6,7 @@ Two analyses, both from CasADi's exact derivatives of the model:
   delta_x, delta_y, delta_z, Dx, Dy, Dz)`` (eqs. 10, 11; the EHS mounting ``rho`` enters
   only through ``phi = rho + e``, and ``rho_y`` not at all) along the maneuver's own yaw
   program, every sample, transients and slews included, with the initial state
-  marginalised and the study's noise model as weights. Its SVD (in angle-equivalent
+  marginalised and the spec's noise model as weights. Its SVD (in angle-equivalent
   units, rates divided by ``w0``) names the unobservable directions: for any maneuver
   they contain the three directions of eq. (15), ``delta + (dx, 0, dz) in phi`` (a
   gyro-axis misalignment is indistinguishable from a body attitude offset);
@@ -26,11 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from calibopt.config import Study
 from calibopt.errors import IdentifiabilityError
-from calibopt.estimation import lsq
+from calibopt.estimation.nullspace import name_directions, unobservable
+from calibopt.estimation.problem import make_problem, natural_scale, param_map
 from calibopt.model.gyrocompass import build_model
 from calibopt.model.linear import linearise
+from calibopt.model.names import COMBO_KEYS, FULL_KEYS
+from calibopt.sections import EstimationSpec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
 
@@ -51,7 +53,7 @@ class Directions:
         return int(self.null_vectors.shape[1])
 
     def names(self) -> list[str]:
-        return lsq.name_directions(self.null_vectors, self.keys)
+        return name_directions(self.null_vectors, self.keys)
 
     def involved(self) -> list[str]:
         """Keys with a large component in some null direction."""
@@ -75,56 +77,56 @@ def stop_angles_rad(tel: Telemetry) -> list[float]:
     return out
 
 
-def steady_state_directions(angles_rad: list[float], study: Study,
-                            keys: tuple[str, ...] = lsq.COMBO_KEYS) -> Directions:
+def steady_state_directions(angles_rad: list[float], spec: EstimationSpec,
+                            keys: tuple[str, ...] = COMBO_KEYS) -> Directions:
     """Null directions of the stops' steady signals ``(eps, mu) = G(psi) e`` over ``keys``."""
-    g = study.gains
-    T = lsq.param_map(keys)
-    rows = [linearise(a, g.k1, g.k2, g.k3, study.w0_rad_s).G[:2] @ T for a in angles_rad]
-    J = np.vstack(rows) * lsq.natural_scale(keys, study.w0_rad_s) if rows else np.zeros((1, len(keys)))
+    g = spec.loop.gains
+    T = param_map(keys)
+    rows = [linearise(a, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ T for a in angles_rad]
+    J = np.vstack(rows) * natural_scale(keys, spec.loop.w0_rad_s) if rows else np.zeros((1, len(keys)))
     return _directions(J, keys)
 
 
 def _directions(J: np.ndarray, keys: tuple[str, ...]) -> Directions:
-    rel, null = lsq.unobservable(J, keys)
+    rel, null = unobservable(J, keys)
     return Directions(keys, rel, null)
 
 
-def fisher_information(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq.FULL_KEYS) -> np.ndarray:
+def fisher_information(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS) -> np.ndarray:
     """Fisher information of ``keys`` (initial state marginalised) along the telemetry's yaw program."""
-    r22 = _information_factor(tel, study, keys)
+    r22 = _information_factor(tel, spec, keys)
     return r22.T @ r22
 
 
-def _information_factor(tel: Telemetry, study: Study, keys: tuple[str, ...]) -> np.ndarray:
+def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...]) -> np.ndarray:
     """Triangular ``R`` with ``R^T R`` the marginal Fisher information of ``keys``.
 
     The loop is linearised about the nominal trajectory (zero instrument errors, the body on
     the program), so this is the information of the maneuver, not of one noise realisation.
-    Units are angle-equivalent (:func:`lsq.natural_scale`); weights from the study's noise.
+    Units are angle-equivalent (:func:`natural_scale`); weights from the spec's noise.
     """
     nominal = replace(tel, eps_rad=np.zeros_like(tel.eps_rad), mu_rad=np.zeros_like(tel.mu_rad),
                       lam_rad=np.zeros_like(tel.lam_rad))
-    prob = lsq.make_problem(nominal, study, keys)
-    x0 = initial_state(build_model(study.stabilisation), float(prob.grid.psi_rad[0]))
+    prob = make_problem(nominal, spec, keys)
+    x0 = initial_state(build_model(spec.loop.stabilisation), float(prob.grid.psi_rad[0]))
     w_e0, w_E, _ = prob.rows(np.zeros(len(keys)), x0)
     n_nuis = w_E.shape[2] - len(keys)
     A = w_E.reshape(-1, w_E.shape[2])
     col = np.linalg.norm(A, axis=0)
     col[col == 0] = 1.0
     R = np.linalg.qr(A / col, mode="r")
-    return R[n_nuis:, n_nuis:] * col[n_nuis:] * lsq.natural_scale(keys, study.w0_rad_s)
+    return R[n_nuis:, n_nuis:] * col[n_nuis:] * natural_scale(keys, spec.loop.w0_rad_s)
 
 
-def dynamic_directions(tel: Telemetry, study: Study, keys: tuple[str, ...] = lsq.FULL_KEYS) -> Directions:
+def dynamic_directions(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS) -> Directions:
     """SVD of :func:`fisher_information`: the unobservable directions of the maneuver."""
-    return _directions(_information_factor(tel, study, keys), keys)
+    return _directions(_information_factor(tel, spec, keys), keys)
 
 
-def require_stop_identifiable(tel: Telemetry, study: Study) -> Directions:
+def require_stop_identifiable(tel: Telemetry, spec: EstimationSpec) -> Directions:
     """Raise :class:`calibopt.errors.IdentifiabilityError` naming the combinations the stops cannot determine."""
     angles = stop_angles_rad(tel)
-    d = steady_state_directions(angles, study)
+    d = steady_state_directions(angles, spec)
     if d.n_unobservable:
         names = d.involved()
         raise IdentifiabilityError(
@@ -134,14 +136,14 @@ def require_stop_identifiable(tel: Telemetry, study: Study) -> Directions:
     return d
 
 
-def analyse(tel: Telemetry, study: Study, full: bool = True) -> dict[str, Any]:
+def analyse(tel: Telemetry, spec: EstimationSpec, full: bool = True) -> dict[str, Any]:
     """Both analyses for a telemetry file (or a design's noise-free telemetry)."""
     angles = stop_angles_rad(tel)
-    stops = steady_state_directions(angles, study)
+    stops = steady_state_directions(angles, spec)
     out: dict[str, Any] = {
         "stop_angles_deg": [float(np.rad2deg(a)) for a in angles],
         "stops_combinations": stops.as_dict(),
     }
     if full:
-        out["full_set"] = dynamic_directions(tel, study).as_dict()
+        out["full_set"] = dynamic_directions(tel, spec).as_dict()
     return out

@@ -227,8 +227,8 @@ _KALMAN_C = r"""
 /* calibopt: Kalman filter with unknowns entering affinely; whitened innovations (see kalman.py). */
 #include <math.h>
 #include <string.h>
-#define MZ 16
-#define MT 128
+#define MZ @MAXZ@
+#define MT @MAXTH@
 int co_kalman(long n, int nz, int nt, const double* F, const double* G, const double* Q, const double* H,
               const double* Pi, const double* e0, const double* rec, double rw, const double* P0,
               const double* M0, double* we0, double* wE, double* Sout) {
@@ -327,23 +327,19 @@ int co_kalman(long n, int nz, int nt, const double* F, const double* G, const do
 
 @functools.cache
 def _kalman_library():
-    """The compiled filter (cached like the simulator), or None without a C compiler."""
-    import ctypes
+    """The compiled filter (cached like the simulator), or None without a C compiler (warned once)."""
+    from calibopt.codegen import CompilerUnavailable, default_cache, warn_once
 
-    from calibopt.sim import compiled
-
+    src = _KALMAN_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
     try:
-        lib = ctypes.CDLL(str(compiled.build_library(_KALMAN_C)))
-    except compiled.CompilerUnavailable:
+        return default_cache().library(src, {"co_kalman": ("liipppppppdppppp", "i")})
+    except CompilerUnavailable as exc:
+        warn_once(f"calibopt: warning: {exc}; the estimator's Kalman filter runs in numpy (slower)")
         return None
-    dbl = ctypes.POINTER(ctypes.c_double)
-    lib.co_kalman.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int] + [dbl] * 7 + [ctypes.c_double] + [dbl] * 5
-    lib.co_kalman.restype = ctypes.c_int
-    return lib
 
 
 def _filter_c(lib, F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M):
-    from calibopt.sim import compiled
+    from calibopt.codegen import as_ptr
 
     n, nz, n_th = Gam.shape
     n_rec = int(np.count_nonzero(rec))
@@ -351,6 +347,6 @@ def _filter_c(lib, F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M):
     w_E = np.empty((n_rec, 2, n_th))
     S = np.empty((n_rec, 2, 2))
     arrs = [np.ascontiguousarray(a, dtype=float) for a in (F, Gam, Q, H, Pi, e0_meas, rec)]
-    lib.co_kalman(n, nz, n_th, *map(compiled.as_ptr, arrs), float(r_w),
-                  *map(compiled.as_ptr, (np.ascontiguousarray(P), np.ascontiguousarray(M), w_e0, w_E, S)))
+    lib.co_kalman(n, nz, n_th, *map(as_ptr, arrs), float(r_w),
+                  *map(as_ptr, (np.ascontiguousarray(P), np.ascontiguousarray(M), w_e0, w_E, S)))
     return w_e0, w_E, S

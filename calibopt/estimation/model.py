@@ -27,8 +27,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from calibopt.codegen import CompilerUnavailable, as_ptr, default_cache, ptr_array, warn_once
+from calibopt.errors import SolverError
 from calibopt.model.gyrocompass import ERROR_NAMES, OUTPUT_NAMES, PARAM_NAMES, Stabilisation, build_model
-from calibopt.sim import compiled
 
 _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
 
@@ -125,8 +126,8 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     lib = None
     try:
         lib = _loop_library(ref, jac)
-    except compiled.CompilerUnavailable:
-        pass
+    except CompilerUnavailable as exc:
+        warn_once(f"calibopt: warning: {exc}; the estimator's model runs on the CasADi virtual machine (slower)")
     return SampleFunctions(stab, n_sub, nx, ref, jac, lib)
 
 
@@ -185,8 +186,6 @@ int co_jac_loop(long n, const double* x, const double* p, const double* U, const
 
 def _loop_library(ref: ca.Function, jac: ca.Function):
     """Compile ``ref`` and ``jac`` with C loops over the samples (cached); ctypes handle."""
-    import ctypes
-
     cg = ca.CodeGenerator("co_estimation.c", {"with_header": False, "verbose": False})
     cg.add(ref)
     cg.add(jac)
@@ -195,14 +194,7 @@ def _loop_library(ref: ca.Function, jac: ca.Function):
         nx=ref.size1_in(0), nu=ref.size1_in(2), ref=ref.name(), jac=jac.name(), sizes=sizes,
         ref_arg=ref.sz_arg(), ref_res=ref.sz_res(), ref_iw=ref.sz_iw(), ref_w=ref.sz_w(),
         jac_arg=jac.sz_arg(), jac_res=jac.sz_res(), jac_iw=jac.sz_iw(), jac_w=jac.sz_w())
-    path = compiled.build_library(src)
-    lib = ctypes.CDLL(str(path))
-    dbl = ctypes.POINTER(ctypes.c_double)
-    lib.co_ref_loop.argtypes = [ctypes.c_long] + [dbl] * 5 + [ctypes.c_double] + [dbl] * 2
-    lib.co_ref_loop.restype = ctypes.c_int
-    lib.co_jac_loop.argtypes = [ctypes.c_long] + [dbl] * 5 + [ctypes.c_double, ctypes.POINTER(dbl)]
-    lib.co_jac_loop.restype = ctypes.c_int
-    return lib
+    return default_cache().library(src, {"co_ref_loop": ("lpppppdpp", "i"), "co_jac_loop": ("lpppppdP", "i")})
 
 
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
@@ -214,10 +206,10 @@ def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U:
     if fns.lib is not None:
         h0 = np.empty((n, 2))
         args = [np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y)]
-        status = fns.lib.co_ref_loop(n, *map(compiled.as_ptr, (*args, recf)), h, compiled.as_ptr(x),
-                                     compiled.as_ptr(h0))
+        status = fns.lib.co_ref_loop(n, *map(as_ptr, (*args, recf)), h, as_ptr(x),
+                                     as_ptr(h0))
         if status:
-            raise RuntimeError("compiled estimation model reported an evaluation error")
+            raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
         return x, h0
     x[0] = x0
     xs, hs = _fold(fns, n)(x0, p, U.T, y.T, recf[None, :], h)
@@ -248,14 +240,12 @@ def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.nd
               "Gn": (nx, 2), "Qg": (nx, nx)}
     recf = np.ascontiguousarray(rec, dtype=float)
     if fns.lib is not None:
-        import ctypes
-
         bufs = {k: np.empty((n, c, r)) for k, (r, c) in shapes.items()}  # column-major per sample
-        ptrs = (ctypes.POINTER(ctypes.c_double) * 8)(*(compiled.as_ptr(bufs[k]) for k in JAC_OUTPUTS))
+        ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
         args = [np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y)]
-        status = fns.lib.co_jac_loop(n, *map(compiled.as_ptr, (*args, recf)), h, ptrs)
+        status = fns.lib.co_jac_loop(n, *map(as_ptr, (*args, recf)), h, ptrs)
         if status:
-            raise RuntimeError("compiled estimation model reported an evaluation error")
+            raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
         out_c = {k: v.transpose(0, 2, 1) for k, v in bufs.items()}
         out_c["x_next"], out_c["h0"] = out_c["x_next"][:, :, 0], out_c["h0"][:, :, 0]
         return out_c

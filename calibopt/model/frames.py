@@ -1,6 +1,6 @@
 """Rotation helpers on CasADi symbols (the only place frames are defined).
 
-Conventions (EQUATIONS.md, "Frames"):
+Conventions (docs/physics.md, "Frames"):
 
 * Orbital frame X0 Y0 Z0: Y0 up along the radius vector, X0 along the motion,
   Z0 = -orbit normal; it turns at ``w_O = (0, 0, -w0)`` in its own axes.
@@ -16,7 +16,10 @@ Conventions (EQUATIONS.md, "Frames"):
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
+import numpy as np
 
 
 def skew(v: ca.SX) -> ca.SX:
@@ -97,3 +100,69 @@ def euler_rate_matrix(roll_rad: ca.SX, pitch_rad: ca.SX) -> ca.SX:
     col_pitch = rx @ ca.DM([0, 0, 1])
     col_yaw = rx @ rot_z(pitch_rad) @ ca.DM([0, 1, 0])
     return ca.horzcat(col_roll, col_yaw, col_pitch)
+
+
+def quat_mul_left(dq: ca.SX, q: ca.SX) -> ca.SX:
+    """Hamilton product ``dq (x) q`` (scalar first)."""
+    w1, v1, w2, v2 = dq[0], dq[1:4], q[0], q[1:4]
+    return ca.vertcat(w1 * w2 - ca.dot(v1, v2), w1 * v2 + w2 * v1 + ca.cross(v1, v2))
+
+
+# --------------------------------------------------------------------------- numeric evaluation
+# The numeric layers evaluate the symbolic definitions above (never a NumPy copy of them).
+
+
+@functools.cache
+def _numeric() -> dict[str, ca.Function]:
+    r, y, p = ca.SX.sym("roll"), ca.SX.sym("yaw"), ca.SX.sym("pitch")
+    m = ca.SX.sym("dcm", 3, 3)
+    q = ca.SX.sym("q", 4)
+    d = ca.SX.sym("d", 3)
+    small = quat_mul_left(ca.vertcat(1, 0.5 * d), q)
+    jac = ca.substitute(ca.jacobian(small, d), d, ca.SX.zeros(3))
+    return {
+        "dcm_ypr": ca.Function("dcm_ypr", [r, y, p], [dcm_from_ypr(r, y, p)]),
+        "ypr": ca.Function("ypr_from_dcm", [m], [ypr_from_dcm(m)]),
+        "dcm_quat": ca.Function("dcm_from_quat", [q], [dcm_from_quat(q)]),
+        "retract": ca.Function("quat_retract", [q, d], [small / ca.norm_2(small)]),
+        "left_jac": ca.Function("quat_left_jacobian", [q], [jac]),
+    }
+
+
+def dcm_ypr(roll_rad: float, yaw_rad: float, pitch_rad: float) -> np.ndarray:
+    """Numeric :func:`dcm_from_ypr`."""
+    return np.array(_numeric()["dcm_ypr"](roll_rad, yaw_rad, pitch_rad))
+
+
+def ypr(dcm: np.ndarray) -> np.ndarray:
+    """Numeric :func:`ypr_from_dcm`: ``(roll, yaw, pitch)`` [rad]."""
+    return np.array(_numeric()["ypr"](dcm)).ravel()
+
+
+def quat_left_jacobian(q: np.ndarray) -> np.ndarray:
+    """``(4, 3)``: derivative of ``(1, d/2) (x) q`` with respect to a small body rotation ``d`` at 0."""
+    return np.array(_numeric()["left_jac"](q))
+
+
+def quat_retract(q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``normalise((1, d/2) (x) q)``: ``q`` turned by the small rotation ``d`` [rad]."""
+    return np.array(_numeric()["retract"](q, d)).ravel()
+
+
+def quat_from_dcm(dcm: np.ndarray) -> np.ndarray:
+    """Scalar-first quaternion whose passive DCM (:func:`dcm_from_quat`) is ``dcm``.
+
+    The passive DCM of a quaternion is the transpose of its active rotation matrix.
+    """
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(np.asarray(dcm).T).as_quat()
+    qq = np.array([w, x, y, z])
+    return qq if w >= 0 else -qq
+
+
+def attitude_of(x0: np.ndarray, psi0_rad: float) -> dict[str, float]:
+    """(roll, yaw, pitch) [rad] of the body attitude (quaternion ``x0[:4]``) relative to the program frame."""
+    e = np.array(_numeric()["dcm_quat"](x0[:4])) @ dcm_ypr(0.0, psi0_rad, 0.0).T
+    roll, yaw, pitch = ypr(e)
+    return {"roll": float(roll), "yaw": float(yaw), "pitch": float(pitch)}

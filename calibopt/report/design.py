@@ -15,7 +15,7 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
-from calibopt.report import _png  # noqa: E402
+from calibopt.report.study import _png  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
 AXES = ("roll", "yaw", "pitch")

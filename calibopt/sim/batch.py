@@ -31,8 +31,9 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, warn_once
+from calibopt.errors import SolverError
 from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_NAMES, Stabilisation, build_model
-from calibopt.sim import compiled
 from calibopt.sim.noise import NoiseModel
 from calibopt.sim.program import YawProgram
 
@@ -94,7 +95,6 @@ CO_LANEWISE1(co_vfabs, __builtin_fabs)
 #define exp(x) co_vexp(x)
 #define log(x) co_vlog(x)
 #define atan2(y, x) co_vatan2(y, x)
-#define casadi_real co_vec
 """
 
 _DRIVER = r"""
@@ -107,6 +107,7 @@ _DRIVER = r"""
 #define CO_NX {nx}
 #define CO_NP {np}
 #define CO_NY {ny}
+#define CO_MAX_WIN {max_win}
 #define CO_SZ_ARG {sz_arg}
 #define CO_SZ_RES {sz_res}
 #define CO_SZ_IW {sz_iw}
@@ -146,7 +147,7 @@ static int co_group(long s0, long n_samples, long sample_offset, uint64_t seed, 
                     const double* x0, const double* p, const double* u, const co_noise* nz,
                     long n_win, const long* win, long tail_steps, long trace_every,
                     double* win_mean, double* tail_mean, double* x_final, double* trace) {{
-  co_vec x[CO_NX], xn[CO_NX], pv[CO_NP], uv[6], nv[5], y[CO_NY], dtv, wsum[64 * 3], tsum[CO_NY];
+  co_vec x[CO_NX], xn[CO_NX], pv[CO_NP], uv[6], nv[5], y[CO_NY], dtv, wsum[CO_MAX_WIN * 3], tsum[CO_NY];
   co_vec g0, g1, b0, b1, b2;
   const co_vec* arg[CO_SZ_ARG + 1];
   co_vec* res[CO_SZ_RES + 1];
@@ -279,7 +280,9 @@ def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
     ``mvec`` = 8 or 4 calls glibc's vector math library (libmvec, AVX-512 or AVX2) for the
     transcendental functions; 0 applies libm per lane (portable, bitwise equal to the scalar code).
     """
-    cg = ca.CodeGenerator("calibopt_mc.c", {"with_header": False, "verbose": False})
+    # casadi_real is the code generator's own option; what C cannot do with a vector type (broadcast a
+    # scalar constant on assignment, a ternary on a NULL input, a scalar default) is rewritten below.
+    cg = ca.CodeGenerator("calibopt_mc.c", {"with_header": False, "verbose": False, "casadi_real": "co_vec"})
     cg.add(step)
     src = cg.dump()
     src = src.replace("#include <math.h>\n", "#include <math.h>\n" + _VEC_HEADER.format(w=lanes, mvec=mvec), 1)
@@ -289,10 +292,11 @@ def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
     src = re.sub(r"(_default_in\(casadi_int i\) \{\s*switch \(i\) \{\s*default: return )0;", r"\1CO_B(0.0);", src)
     body = src.split("static int casadi_f0(", 1)[1].split("\n}\n", 1)[0]
     if "?" in body:
-        raise compiled.CompilerUnavailable("the generated step has conditionals; no vector build")
+        raise CompilerUnavailable("the generated step has conditionals; no vector build")
     nx, np_ = step.size1_in(0), step.size1_in(1)
     return src + _DRIVER.format(nx=nx, np=np_, ny=step.size1_out(1), fname=step.name(), sz_arg=step.sz_arg(),
-                                sz_res=step.sz_res(), sz_iw=step.sz_iw(), sz_w=step.sz_w())
+                                sz_res=step.sz_res(), sz_iw=step.sz_iw(), sz_w=step.sz_w(),
+                                max_win=MAX_WINDOWS)
 
 
 @cache
@@ -317,15 +321,8 @@ def _has_libmvec() -> bool:
 def _library(stabilisation: Stabilisation, lanes: int, vector_math: bool):
     mvec = lanes if vector_math and lanes == cpu_vector_width() and lanes in (4, 8) and _has_libmvec() else 0
     src = vector_source(build_model(stabilisation).step, lanes, mvec)
-    path = compiled.build_library(src, native=True, libs=("-lmvec",) if mvec else ())
-    lib = ctypes.CDLL(str(path))
-    dbl = ctypes.POINTER(ctypes.c_double)
-    lg = ctypes.POINTER(ctypes.c_long)
-    lib.calibopt_mc.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_ulonglong, ctypes.c_long, ctypes.c_double,
-                                dbl, dbl, dbl, ctypes.POINTER(_CoNoise), ctypes.c_long, lg, ctypes.c_long,
-                                ctypes.c_long, dbl, dbl, dbl, dbl, ctypes.c_int]
-    lib.calibopt_mc.restype = ctypes.c_int
-    return lib
+    return default_cache().library(src, {"calibopt_mc": ("llulppp" + "slLll" + "ppppi", "i")}, native=True,
+                                   libs=("-lmvec",) if mvec else ())
 
 
 @dataclass(frozen=True)
@@ -370,10 +367,8 @@ def run_monte_carlo(
     lanes = lanes or max(4, cpu_vector_width())
     try:
         lib = _library(Stabilisation(stabilisation), lanes, vector_math)
-    except compiled.CompilerUnavailable as exc:
-        from calibopt.sim.simulator import _warn_once
-
-        _warn_once(f"calibopt: warning: {exc}; Monte Carlo on the CasADi virtual machine (much slower)")
+    except CompilerUnavailable as exc:
+        warn_once(f"calibopt: warning: {exc}; Monte Carlo on the CasADi virtual machine (much slower)")
         lib = None
     params = np.ascontiguousarray(np.atleast_2d(params), dtype=float)
     n = params.shape[0]
@@ -399,12 +394,10 @@ def run_monte_carlo(
                        tail_steps, trace_every, sample_offset)
     status = lib.calibopt_mc(
         n, sample_offset, seed & 0xFFFFFFFFFFFFFFFF, program.n_steps, program.dt_s,
-        compiled.as_ptr(x0), compiled.as_ptr(params), compiled.as_ptr(u),
-        ctypes.byref(cn) if cn is not None else None, len(windows),
-        win.ctypes.data_as(ctypes.POINTER(ctypes.c_long)), tail_steps, trace_every,
-        compiled.as_ptr(wm), compiled.as_ptr(tm), compiled.as_ptr(xf), compiled.as_ptr(trace), n_threads)
+        as_ptr(x0), as_ptr(params), as_ptr(u), ctypes.byref(cn) if cn is not None else None, len(windows),
+        as_long_ptr(win), tail_steps, trace_every, as_ptr(wm), as_ptr(tm), as_ptr(xf), as_ptr(trace), n_threads)
     if status:
-        raise RuntimeError("compiled Monte Carlo step reported an evaluation error")
+        raise SolverError("the compiled Monte Carlo step reported an evaluation error")
     return MonteCarloResult(wm, tm, xf, trace, trace_every)
 
 

@@ -8,14 +8,16 @@ one compiled call. Both return the outputs of
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from functools import cache
 
 import casadi as ca
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from calibopt.choices import Backend
+from calibopt.codegen import CompilerUnavailable, as_ptr, default_cache, warn_once
+from calibopt.errors import SolverError
+from calibopt.model.frames import dcm_ypr, quat_from_dcm
 from calibopt.model.gyrocompass import (
     NOISE_NAMES,
     OUTPUT_NAMES,
@@ -24,29 +26,7 @@ from calibopt.model.gyrocompass import (
     Stabilisation,
     build_model,
 )
-from calibopt.sim import compiled
 from calibopt.sim.program import YawProgram
-
-
-def dcm_ypr(roll_rad: float, yaw_rad: float, pitch_rad: float) -> np.ndarray:
-    """Numeric ``R_x(roll) R_z(pitch) R_y(yaw)`` (passive), as :func:`frames.dcm_from_ypr`."""
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
-    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    rx = np.array([[1, 0, 0], [0, cr, sr], [0, -sr, cr]])
-    rz = np.array([[cp, sp, 0], [-sp, cp, 0], [0, 0, 1]])
-    ry = np.array([[cy, 0, -sy], [0, 1, 0], [sy, 0, cy]])
-    return rx @ rz @ ry
-
-
-def quat_from_dcm(dcm: np.ndarray) -> np.ndarray:
-    """Scalar-first quaternion whose passive DCM (:func:`frames.dcm_from_quat`) is ``dcm``.
-
-    The passive DCM of a quaternion is the transpose of its active rotation matrix.
-    """
-    x, y, z, w = Rotation.from_matrix(np.asarray(dcm).T).as_quat()
-    q = np.array([w, x, y, z])
-    return q if w >= 0 else -q
 
 
 def initial_state(
@@ -76,17 +56,85 @@ class SimResult:
         return self.y[..., OUTPUT_NAMES.index(name)]
 
 
-@cache
-def _warn_once(message: str) -> None:
-    """Print a one-line warning to stderr, once per process."""
-    print(message, file=sys.stderr)
+_DRIVER = r"""
+/* ---- calibopt driver: loop over time steps and over samples ---- */
+#include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#define CO_NX {nx}
+#define CO_NP {np}
+#define CO_NU {nu}
+#define CO_NN {nn}
+#define CO_NY {ny}
+#define CO_SZ_ARG {sz_arg}
+#define CO_SZ_RES {sz_res}
+#define CO_SZ_IW {sz_iw}
+#define CO_SZ_W {sz_w}
+
+/* Integrate n_steps RK4 steps; keep y every `decim` steps (from step 0) and the final state. */
+int calibopt_run(long n_steps, long decim, double dt, const double* x0, const double* p,
+                 const double* u, const double* noise, double* y_out, double* x_final) {{
+  double x[CO_NX], xn[CO_NX], y[CO_NY], zero_noise[CO_NN];
+  const casadi_real* arg[CO_SZ_ARG + 1];
+  casadi_real* res[CO_SZ_RES + 1];
+  casadi_int iw[CO_SZ_IW + 1];
+  casadi_real w[CO_SZ_W + 1];
+  long k, k_out = 0;
+  memset(zero_noise, 0, sizeof(zero_noise));
+  memcpy(x, x0, sizeof(x));
+  for (k = 0; k < n_steps; ++k) {{
+    arg[0] = x; arg[1] = p; arg[2] = u + k * CO_NU;
+    arg[3] = noise ? noise + k * CO_NN : zero_noise; arg[4] = &dt;
+    res[0] = xn; res[1] = y;
+    if ({fname}(arg, res, iw, w, 0)) return 1;
+    if (k % decim == 0) {{ memcpy(y_out + k_out * CO_NY, y, sizeof(y)); ++k_out; }}
+    memcpy(x, xn, sizeof(x));
+  }}
+  memcpy(x_final, x, sizeof(x));
+  return 0;
+}}
+
+/* Independent samples (own x0, p, noise; shared program u), threaded over samples. */
+int calibopt_run_batch(long n_samples, long n_steps, long decim, double dt, const double* x0,
+                       const double* p, const double* u, const double* noise, double* y_out,
+                       double* x_final, int n_threads) {{
+  long s, n_out = (n_steps + decim - 1) / decim;
+  int status = 0;
+#ifdef _OPENMP
+  if (n_threads > 0) omp_set_num_threads(n_threads);
+#pragma omp parallel for schedule(dynamic, 1) reduction(|:status)
+#endif
+  for (s = 0; s < n_samples; ++s) {{
+    status |= calibopt_run(n_steps, decim, dt, x0 + s * CO_NX, p + s * CO_NP, u,
+                           noise ? noise + s * n_steps * CO_NN : 0,
+                           y_out + s * n_out * CO_NY, x_final + s * CO_NX);
+  }}
+  return status;
+}}
+"""
+
+
+def generate_source(step: ca.Function) -> str:
+    """C source: CasADi's code for ``step`` followed by the calibopt driver loops."""
+    cg = ca.CodeGenerator("calibopt_step.c", {"with_header": False, "verbose": False})
+    cg.add(step)
+    nx, np_, nu, nn = (step.size1_in(i) for i in range(4))
+    return cg.dump() + _DRIVER.format(
+        nx=nx, np=np_, nu=nu, nn=nn, ny=step.size1_out(1), fname=step.name(),
+        sz_arg=step.sz_arg(), sz_res=step.sz_res(), sz_iw=step.sz_iw(), sz_w=step.sz_w(),
+    )
+
+
+
+
+#: ctypes signatures of the driver (:func:`calibopt.codegen.cbuf.declare`).
+_SIGNATURES = {"calibopt_run": ("lldpppppp", "i"), "calibopt_run_batch": ("llldppppppi", "i")}
 
 
 @cache
 def _library_for(stabilisation: Stabilisation):
-    model = build_model(stabilisation)
-    path = compiled.build_library(compiled.generate_source(model.step))
-    return compiled.load_library(path)
+    return default_cache().library(generate_source(build_model(stabilisation).step), _SIGNATURES)
 
 
 @cache
@@ -102,18 +150,17 @@ class Simulator:
     warning when no C compiler works).
     """
 
-    def __init__(self, stabilisation: Stabilisation | str = Stabilisation.IDEAL, backend: str = "auto"):
-        if backend not in ("auto", "compiled", "vm"):
-            raise ValueError(f"backend must be 'auto', 'compiled' or 'vm', not {backend!r}")
+    def __init__(self, stabilisation: Stabilisation | str = Stabilisation.IDEAL, backend: Backend | str = Backend.AUTO):
+        backend = Backend(backend)
         self.model = build_model(stabilisation)
         self._lib = None
-        if backend in ("auto", "compiled"):
+        if backend in (Backend.AUTO, Backend.COMPILED):
             try:
                 self._lib = _library_for(self.model.stabilisation)
-            except compiled.CompilerUnavailable as exc:
-                if backend == "compiled":
+            except CompilerUnavailable as exc:
+                if backend is Backend.COMPILED:
                     raise
-                _warn_once(f"calibopt: warning: {exc}; using the CasADi virtual machine (slower)")
+                warn_once(f"calibopt: warning: {exc}; using the CasADi virtual machine (slower)")
         self.backend = "compiled" if self._lib is not None else "vm"
 
     def _check(self, program: YawProgram, params: np.ndarray, noise: np.ndarray | None, batch: bool):
@@ -145,9 +192,9 @@ class Simulator:
             y = np.empty((len(t), len(OUTPUT_NAMES)))
             xf = np.empty(self.model.nx)
             nz = None if noise is None else np.ascontiguousarray(noise, dtype=float)
-            status = self._lib.calibopt_run(n, decim, program.dt_s, *map(compiled.as_ptr, (x0, params, u, nz, y, xf)))
+            status = self._lib.calibopt_run(n, decim, program.dt_s, *map(as_ptr, (x0, params, u, nz, y, xf)))
             if status:
-                raise RuntimeError("compiled RK4 step reported an evaluation error")
+                raise SolverError("the compiled RK4 step reported an evaluation error (a non-finite state)")
             return SimResult(t, y, xf, "compiled")
         nz = np.zeros((n, len(NOISE_NAMES))) if noise is None else noise
         xs, ys = _vm_loop(self.model.stabilisation, n)(x0, params, u.T, nz.T, program.dt_s)
@@ -183,8 +230,8 @@ class Simulator:
         nz = None if noise is None else np.ascontiguousarray(noise, dtype=float)
         status = self._lib.calibopt_run_batch(
             n_samples, program.n_steps, decim, program.dt_s,
-            *map(compiled.as_ptr, (x0, params, u, nz, y, xf)), n_threads,
+            *map(as_ptr, (x0, params, u, nz, y, xf)), n_threads,
         )
         if status:
-            raise RuntimeError("compiled RK4 step reported an evaluation error")
+            raise SolverError("the compiled RK4 step reported an evaluation error (a non-finite state)")
         return SimResult(t, y, xf, "compiled")

@@ -1,4 +1,4 @@
-"""Run a calibration study: fly the maneuver, apply eq. (14), repeat, verify.
+"""Fly calibration passes and verification flights: the maneuver, the estimate, the corrections, eq. (15).
 
 The result is plain data (dicts, lists, numpy arrays in a pandas frame) that the
 report and the JSON/CSV writers read; nothing here writes files.
@@ -13,16 +13,16 @@ import numpy as np
 import pandas as pd
 
 from calibopt import __version__
-from calibopt import four_position as fp
-from calibopt.config import Study
-from calibopt.errors import IdentifiabilityError, TelemetryError
-from calibopt.estimate import METHODS, estimate
+from calibopt.choices import Method
+from calibopt.errors import IdentifiabilityError, SolverError, TelemetryError
+from calibopt.estimation import estimate
 from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX
+from calibopt.model.names import AXES, COMBO_KEYS
+from calibopt.sections import Study
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
 from calibopt.telemetry import Telemetry
 
-AXES = ("roll", "yaw", "pitch")
 #: Fraction of the verification flight, at its end, averaged for the steady errors.
 STEADY_FRACTION = 0.2
 
@@ -66,7 +66,7 @@ def _with_corrections(p: np.ndarray, corr: dict[str, float]) -> np.ndarray:
 
 def _noise(study: Study, n_steps: int, rng: np.random.Generator, t0_s: float) -> np.ndarray | None:
     """Noise of one flight from the study's noise model (:mod:`calibopt.sim.noise`)."""
-    return study.noise.generate(rng, n_steps, study.dt_s, study.w0_rad_s, t0_s)
+    return study.noise.generate(rng, n_steps, study.simulation.dt_s, study.loop.w0_rad_s, t0_s)
 
 
 def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[YawProgram, int]:
@@ -74,15 +74,15 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[Y
 
     Segments are aligned to the EHS sample period, so every stop and slew starts on a sample.
     """
-    m = study.noise.steps_per_sample(study.dt_s)
-    prefix = [] if from_yaw is None else [Stop(from_yaw, study.dt_s * m)]
-    return YawProgram.build(prefix + stops, study.slew_rate_rad_s, study.dt_s, align_steps=m), len(prefix)
+    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
+    return YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m), len(prefix)
 
 
 def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:
     """The telemetry the spacecraft sends: one row per EHS sample (every ``simulation.telemetry_every``-th)
     from ``first_step`` on, with the signals the loop used over that sample."""
-    every = study.noise.steps_per_sample(study.dt_s) * study.telemetry_every
+    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(first_step, prog.n_steps, every)
     psi = prog.step_inputs()[k, 0]
     return Telemetry(res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k], 0, True)
@@ -90,8 +90,8 @@ def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int
 
 def design_telemetry(study: Study) -> Telemetry:
     """Time grid and program yaw of the study's maneuver as telemetry (signals zero), for analyses."""
-    prog, _ = _program(study, [Stop(y, study.dwell_s) for y in study.stops_rad], None)
-    every = study.noise.steps_per_sample(study.dt_s) * study.telemetry_every
+    prog, _ = _program(study, [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad], None)
+    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
     return Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
@@ -99,7 +99,7 @@ def design_telemetry(study: Study) -> Telemetry:
 
 def maneuver_program(study: Study) -> YawProgram:
     """The study's calibration maneuver (its stops, dwell and slew rate), aligned to EHS samples."""
-    return _program(study, [Stop(y, study.dwell_s) for y in study.stops_rad], None)[0]
+    return _program(study, [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad], None)[0]
 
 
 def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
@@ -111,7 +111,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
     the study's), so a draw does not depend on the batch size or thread count. ``params``
     ``(n_draws, 26)`` defaults to the study's errors; ``x0`` to the study's initial attitude.
     """
-    sim = Simulator(study.stabilisation, study.backend)
+    sim = Simulator(study.loop.stabilisation, study.simulation.backend)
     prog = maneuver_program(study)
     seed = study.seed if seed is None else seed
     if params is None:
@@ -121,9 +121,9 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
                      (n_draws, 1))
     noise = None
     if study.noise_given:
-        noise = np.stack([study.noise.generate(np.random.default_rng([seed, i]), prog.n_steps, study.dt_s,
-                                               study.w0_rad_s) for i in range(n_draws)])
-    every = study.noise.steps_per_sample(study.dt_s) * study.telemetry_every
+        noise = np.stack([study.noise.generate(np.random.default_rng([seed, i]), prog.n_steps, study.simulation.dt_s,
+                                               study.loop.w0_rad_s) for i in range(n_draws)])
+    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     res = sim.run_batch(prog, params, x0, noise, decim=every, n_threads=n_threads)
     psi = prog.step_inputs()[::every, 0]
     out = []
@@ -137,19 +137,20 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
 def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[str, dict]:
     """Both estimators on the same telemetry, with their errors against the injected truth."""
     out: dict[str, dict] = {}
-    for method in METHODS:
+    spec = study.estimation_spec()
+    for method in Method:
         try:
-            est = estimate(tel, study, method)
+            est = estimate(tel, spec, method)
         except IdentifiabilityError as exc:
-            out[method] = {"error": str(exc)}
+            out[method.value] = {"error": str(exc)}
             continue
         except TelemetryError as exc:
-            if method == study.calibration_method:
+            if method == study.calibration.method:
                 raise
-            out[method] = {"error": str(exc)}
+            out[method.value] = {"error": str(exc)}
             continue
         est["error_vs_truth"] = {k: est["corrections"][k] - truth[k] for k in truth}
-        out[method] = est
+        out[method.value] = est
     return out
 
 
@@ -159,14 +160,14 @@ def _steady(result: SimResult) -> dict[str, float]:
 
 
 def run_study(study: Study) -> dict:
-    """Fly ``study.passes`` calibration passes and a verification at yaw 0; return results."""
+    """Fly ``study.calibration.passes`` calibration passes and a verification at yaw 0; return results."""
     t_start = time.perf_counter()
-    sim = Simulator(study.stabilisation, study.backend)
+    sim = Simulator(study.loop.stabilisation, study.simulation.backend)
     p0 = np.array(study.params())
     truth = true_corrections(study.errors)
     rng = np.random.default_rng(study.seed)
-    stops = [Stop(y, study.dwell_s) for y in study.stops_rad]
-    cumulative = dict.fromkeys(fp.CORRECTION_KEYS, 0.0)
+    stops = [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad]
+    cumulative = dict.fromkeys(COMBO_KEYS, 0.0)
     x = initial_state(sim.model, stops[0].yaw_rad, study.initial_attitude_rad)
     yaw_now: float | None = None
     flights: list[Flight] = []
@@ -174,12 +175,12 @@ def run_study(study: Study) -> dict:
     t_now = 0.0
 
     def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> tuple[YawProgram, SimResult]:
-        prog, _ = _program(study, [Stop(0.0, study.verify_s)], yaw_start)
+        prog, _ = _program(study, [Stop(0.0, study.calibration.verify_s)], yaw_start)
         return prog, sim.run(prog, _with_corrections(p0, corr), x_start, _noise(study, prog.n_steps, rng, t_now))
 
     # Before calibration: the steady errors the instrument errors cause at yaw 0.
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
-    for k in range(1, study.passes + 1):
+    for k in range(1, study.calibration.passes + 1):
         prog, n_prefix = _program(study, stops, yaw_now)
         p = _with_corrections(p0, cumulative)
         res = sim.run(prog, p, x, _noise(study, prog.n_steps, rng, t_now))
@@ -189,10 +190,14 @@ def run_study(study: Study) -> dict:
         tel = telemetry_of(study, prog, res, first)
         residual_truth = {key: truth[key] - cumulative[key] for key in truth}
         ests = _estimates(tel, study, residual_truth)
-        if "error" in ests[study.calibration_method]:
-            raise IdentifiabilityError(ests[study.calibration_method]["error"], [])
+        chosen = ests[study.calibration.method.value]
+        if "error" in chosen:
+            raise IdentifiabilityError(chosen["error"], [])
+        if not chosen.success:
+            raise SolverError(f"pass {k}: {study.calibration.method.value}: {chosen['message']} (check the study's "
+                              "noise model and errors; nothing was applied)")
         averages = ests["four-position"].get("stops", [])
-        increment = ests[study.calibration_method]["corrections"]
+        increment = chosen["corrections"]
         cumulative = {key: cumulative[key] + increment[key] for key in cumulative}
         flights.append(Flight(f"pass{k}", prog, res, t_now))
         t_now += prog.duration_s
@@ -217,17 +222,17 @@ def run_study(study: Study) -> dict:
         "calibopt_version": __version__,
         "seed": study.seed,
         "backend": sim.backend,
-        "w0_rad_s": study.w0_rad_s,
-        "gains_1_s": {"k1": study.gains.k1, "k2": study.gains.k2, "k3": study.gains.k3},
-        "calibration_method": study.calibration_method,
+        "w0_rad_s": study.loop.w0_rad_s,
+        "gains_1_s": study.loop.gains.as_dict(),
+        "calibration_method": study.calibration.method.value,
         "noise": study.noise.describe() if study.noise_given else None,
         "maneuver": {
             "stops_deg": [float(np.rad2deg(s.yaw_rad)) for s in stops],
-            "dwell_s": study.dwell_s,
-            "window_s": study.window_s,
-            "slew_rate_deg_s": float(np.rad2deg(study.slew_rate_rad_s)),
+            "dwell_s": study.maneuver.dwell_s,
+            "window_s": study.calibration.window_s,
+            "slew_rate_deg_s": float(np.rad2deg(study.maneuver.slew_rate_rad_s)),
             "duration_per_pass_s": flights[0].program.duration_s,
-            "dt_s": study.dt_s,
+            "dt_s": study.simulation.dt_s,
         },
         "passes": passes,
         "corrections": dict(cumulative),

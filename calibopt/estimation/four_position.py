@@ -12,7 +12,7 @@ over the end of the stop, then eq. (14) gives the five identifiable combinations
     Dy = (lam_0 + lam_90 + lam_180 + lam_270) / 4 * (w0 + k2)
 
 They follow from the steady state of eq. (12) at the four angles (derivation in
-``docs/physics.md``; checked against the CasADi model in ``tests/reference``).
+``docs/physics.md``; checked against the CasADi model in ``tests/test_model.py``).
 """
 
 from __future__ import annotations
@@ -22,14 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibopt.errors import TelemetryError
+from calibopt.estimation.result import FourPositionResult
+from calibopt.sections import EstimationSpec
+from calibopt.telemetry import Telemetry
 
 #: The four yaw stops of the method [deg].
 FOUR_POSITION_ANGLES_DEG = (0, 90, 180, 270)
 #: How far a telemetry stop may sit from 0/90/180/270 deg and still count [deg].
 ANGLE_MATCH_TOL_DEG = 1.0
-#: Output keys of the corrections (results.json, estimate --json).
-CORRECTION_KEYS = ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s",
-                   "gyro_drift_z_rad_s")
 
 
 def recursive_mean(z: np.ndarray) -> np.ndarray:
@@ -137,3 +137,26 @@ def by_position(averages: list[StopAverage]) -> dict[int, StopAverage]:
                                          for f in ("eps_rad", "mu_rad", "lam_rad")),
                              n, ss[0].t_start_s, ss[-1].t_end_s)
     return out
+
+
+def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPositionResult:
+    """Eq. (14) on stop averages of recorded signals (``calibration.window_s`` or half of each stop)."""
+    segments = tel.stop_segments()
+    if not segments:
+        raise TelemetryError("no yaw stop found in psi_p (a stop is >= 2 consecutive samples at the same yaw); "
+                             "record the stops of the maneuver")
+    averages = average_stops(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, segments, spec.window_s)
+    g = spec.loop.gains
+    corr = corrections(by_position(averages), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
+    return FourPositionResult({
+        "method": "four-position",
+        "status": "ok",
+        "message": "eq. (14) on the stop averages",
+        "corrections": corr,
+        "stops": [s.__dict__ for s in averages],
+        "n_samples": int(tel.t_s.size),
+        "n_dropped_nan": tel.n_dropped_nan,
+        "w0_rad_s": spec.loop.w0_rad_s,
+        "gains_1_s": g.as_dict(),
+        "window_s": spec.window_s,
+    })

@@ -1,0 +1,62 @@
+"""Every closed set of choices in calibopt, as an Enum (the YAML and CLI spell the values)."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class Method(str, Enum):
+    """Estimators of the five combinations (``calibopt estimate --method``, ``calibration.method``)."""
+
+    LSQ = "lsq"  #: least squares on every telemetry sample (calibopt.estimation.lsq)
+    FOUR_POSITION = "four-position"  #: the paper's closed form, eq. (14), on stop averages
+
+
+class SlewHandling(str, Enum):
+    """How the least-squares fit uses the slews (``estimation.slews``)."""
+
+    AUTO = "auto"  #: model the slews unless the telemetry contradicts the model (three tests)
+    MODEL = "model"  #: the loop is modelled through the slews
+    RESET = "reset"  #: stops only, the loop state free at the start of every stop
+
+
+class Loss(str, Enum):
+    """Loss on the whitened innovations (``estimation.loss``)."""
+
+    L2 = "l2"  #: Gaussian likelihood
+    HUBER = "huber"  #: robust; samples beyond two thresholds are treated as not recorded
+
+
+class RobustMode(str, Enum):
+    """How a robust design combines the criterion over noise-level multipliers (``design.robust_mode``)."""
+
+    AVERAGE = "average"  #: mean over the multipliers
+    WORST = "worst"  #: maximum over the multipliers (epigraph form)
+
+
+class OptimiseGains(str, Enum):
+    """Whether the design optimises the calibration gains (``design.optimise_gains``)."""
+
+    AUTO = "auto"  #: only where they matter (telemetry decimated below the loop rate)
+    YES = "yes"
+    NO = "no"
+
+
+class Backend(str, Enum):
+    """Simulator backend (``simulation.backend``)."""
+
+    AUTO = "auto"  #: compiled C, or the CasADi VM with a warning when no compiler works
+    COMPILED = "compiled"  #: CasADi-generated C compiled by gcc (cached)
+    VM = "vm"  #: the CasADi virtual machine
+
+
+class Executor(str, Enum):
+    """Where Monte Carlo chunks run (``calibopt design --executor``)."""
+
+    LOCAL = "local"  #: a local process pool
+    DASK = "dask"  #: Dask distributed
+
+
+def values(enum: type[Enum]) -> tuple[str, ...]:
+    """The spelled values of an Enum, in declaration order."""
+    return tuple(m.value for m in enum)

@@ -1,0 +1,212 @@
+"""The compiled-code cache: CasADi-generated C compiled by gcc, kept on disk, loaded once per process.
+
+A :class:`CompiledCache` owns its directory (``$CALIBOPT_CACHE_DIR``, else
+``$XDG_CACHE_HOME/calibopt``, else ``~/.cache/calibopt``), the compiler probe and the
+libraries it has loaded. The key of a library hashes the complete C source, the compiler
+and its flags, the casadi version and the platform/CPU, so a library built for another
+processor or casadi is never loaded. A library is compiled in a temporary folder and
+renamed into place (atomic on POSIX), so two processes building at once both end with a
+complete file. gcc is called with ``-ffp-contract=off`` so results equal the CasADi virtual
+machine bit for bit (docs/physics.md, "Numerics"), and without ``-march=native`` unless asked
+(the CPU is in the key then).
+
+No compiler is :class:`CompilerUnavailable` (callers fall back to the CasADi virtual machine
+and warn once); gcc rejecting code calibopt generated is :class:`calibopt.errors.CompileError`
+(a bug, never a silent fallback).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+from calibopt.errors import CompileError
+
+BASE_FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
+_LOCK = threading.Lock()
+
+
+class CompilerUnavailable(RuntimeError):
+    """No working C compiler (or no vector build possible); callers fall back to the CasADi VM."""
+
+
+@functools.cache
+def warn_once(message: str) -> None:
+    """Print a one-line warning to stderr, once per process."""
+    print(message, file=sys.stderr)
+
+
+def default_directory() -> Path:
+    """``$CALIBOPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/calibopt``, else ``~/.cache/calibopt``."""
+    env = os.environ.get("CALIBOPT_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "calibopt"
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$CC`` or ``gcc``/``cc`` on PATH; None if there is none.
+
+    ``CALIBOPT_NO_COMPILER=1`` pretends there is none (to exercise the fallback).
+    """
+    if os.environ.get("CALIBOPT_NO_COMPILER") == "1":
+        return None
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _cpu_id() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def cache_key(source: str, compiler: str, flags: tuple[str, ...]) -> str:
+    """SHA-256 over source, compiler, flags, casadi version, platform and CPU."""
+    h = hashlib.sha256()
+    for part in (source, compiler, " ".join(flags), ca.__version__, platform.platform(),
+                 platform.machine(), _cpu_id()):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+@functools.cache
+def _supports_openmp(compiler: str) -> bool:
+    """Whether ``compiler`` builds OpenMP code (probed once per process, also on cache hits)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp, "t.c")
+        src.write_text("#include <omp.h>\nint f(void){return omp_get_max_threads();}\n")
+        r = subprocess.run([compiler, "-fopenmp", "-shared", "-fPIC", str(src), "-o", str(Path(tmp, "t.so"))],
+                           capture_output=True)
+        return r.returncode == 0
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    path: Path
+    size_bytes: int
+
+
+class CompiledCache:
+    """A directory of compiled libraries, with the compiler probe and the libraries loaded from it."""
+
+    def __init__(self, directory: str | Path):
+        self.directory = Path(directory)
+        self._loaded: dict[str, ctypes.CDLL] = {}
+
+    def __repr__(self) -> str:
+        return f"CompiledCache({str(self.directory)!r})"
+
+    @property
+    def compiler(self) -> str | None:
+        return find_compiler()
+
+    def flags(self, native: bool = False) -> tuple[str, ...]:
+        compiler = self.compiler
+        omp = ("-fopenmp",) if compiler and _supports_openmp(compiler) else ()
+        return BASE_FLAGS + omp + (("-march=native",) if native else ())
+
+    def build(self, source: str, native: bool = False, libs: tuple[str, ...] = ()) -> Path:
+        """Compile ``source`` into the cache (if not there yet) and return the library path."""
+        compiler = self.compiler
+        if compiler is None:
+            raise CompilerUnavailable("no C compiler found (set CC or install gcc)")
+        flags = self.flags(native)
+        key = cache_key(source, compiler, flags + libs)
+        lib = self.directory / f"calibopt_{key}.so"
+        if lib.exists():
+            return lib
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=self.directory, prefix=".build-") as tmp:
+            src = Path(tmp, f"calibopt_{key}.c")
+            src.write_text(source)
+            tmp_lib = Path(tmp, lib.name)
+            r = subprocess.run([compiler, *flags, str(src), "-o", str(tmp_lib), *libs, "-lm"],
+                               capture_output=True, text=True)
+            if r.returncode != 0:
+                last = (r.stderr.strip().splitlines() or ["no message"])[-1]
+                raise CompileError(f"{compiler} rejected code generated by calibopt ({last}); this is a bug in "
+                                   "calibopt, please report it with the output of 'calibopt cache info'")
+            os.replace(src, self.directory / src.name)  # keep the source next to the library
+            os.replace(tmp_lib, lib)  # atomic: readers see no file or a complete one
+        return lib
+
+    def load(self, path: Path) -> ctypes.CDLL:
+        """Load a library of this cache once per process."""
+        with _LOCK:
+            if str(path) not in self._loaded:
+                self._loaded[str(path)] = ctypes.CDLL(str(path))
+            return self._loaded[str(path)]
+
+    def library(self, source: str, signatures: dict[str, tuple[str, str]], native: bool = False,
+                libs: tuple[str, ...] = ()) -> ctypes.CDLL:
+        """Build (or find) and load ``source``, declaring ``signatures`` (:func:`calibopt.codegen.cbuf.declare`)."""
+        from calibopt.codegen.cbuf import declare
+
+        lib = self.load(self.build(source, native, libs))
+        for name, (args, ret) in signatures.items():
+            declare(lib, name, args, ret)
+        return lib
+
+    def entries(self) -> list[CacheEntry]:
+        """Compiled libraries and sources currently in the cache."""
+        if not self.directory.is_dir():
+            return []
+        return [CacheEntry(f, f.stat().st_size) for f in sorted(self.directory.glob("calibopt_*")) if f.is_file()]
+
+    def clear(self) -> int:
+        """Delete the cached libraries and sources; return how many files were removed."""
+        entries = self.entries()
+        for e in entries:
+            e.path.unlink(missing_ok=True)
+        return len(entries)
+
+
+_CACHES: dict[Path, CompiledCache] = {}
+
+
+def default_cache() -> CompiledCache:
+    """The cache of :func:`default_directory` (one object per directory and process)."""
+    d = default_directory()
+    if d not in _CACHES:
+        _CACHES[d] = CompiledCache(d)
+    return _CACHES[d]
+
+
+@functools.cache
+def _external_cached(fn_name: str, source: str) -> ca.Function:
+    return ca.external(fn_name, str(default_cache().build(source)))
+
+
+def external(fn: ca.Function) -> ca.Function:
+    """``fn`` as CasADi-generated C compiled by gcc (cached on disk), loaded with ``casadi.external``.
+
+    Falls back to ``fn`` itself (the virtual machine, with a warning) when there is no C compiler.
+    """
+    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False, "verbose": False})
+    cg.add(fn)
+    try:
+        return _external_cached(fn.name(), cg.dump())
+    except CompilerUnavailable as exc:
+        warn_once(f"calibopt: warning: {exc}; {fn.name()} runs on the CasADi virtual machine (slower)")
+        return fn

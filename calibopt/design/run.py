@@ -1,0 +1,249 @@
+"""A design study: optimise the maneuver, validate it by Monte Carlo against the four-position method.
+
+:func:`run_design` optimises the maneuver of a study (``design`` section), sweeps the
+symmetric designs, traces the criterion against the time budget (Pareto), and flies a
+Monte Carlo campaign of the four-position method (closed form, best window; and lsq) and
+the optimised design (lsq) on the same draws. Plain data out; the CLI writes the files.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from calibopt import __version__
+from calibopt.choices import OptimiseGains, RobustMode
+from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
+from calibopt.design.information import NoiseDensities, steady_error_map
+from calibopt.design.optimise import (
+    Criterion,
+    Design,
+    DesignProblem,
+    damping,
+    design_grid_telemetry,
+    exact_information,
+    fitted,
+    flown_program,
+    optimise,
+    stability_margin,
+    symmetric_designs,
+)
+from calibopt.errors import ConfigError, DesignError
+from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import Study
+
+
+def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProblem:
+    """The design problem of a study's ``design`` section (:class:`calibopt.sections.DesignOptions`)."""
+    d = study.design
+    if d.t_max_s is None and t_max_s is None:
+        raise ConfigError("design.t_max_s", "is required for calibopt design", "add t_max_s: <seconds incl. slews>")
+    if not study.noise_given or not study.noise.ehs_white_rad:
+        raise ConfigError("noise.ehs_white_<unit>", "a design needs the Earth-sensor noise",
+                          "give noise.ehs_white_deg (1 sigma per sample)")
+    og = OptimiseGains(d.optimise_gains)
+    return DesignProblem(
+        w0_rad_s=study.loop.w0_rad_s,
+        operational_gains=study.loop.gains.as_tuple(),
+        noise=NoiseDensities.from_study(study),
+        slew_rate_rad_s=study.maneuver.slew_rate_rad_s,
+        t_max_s=float(t_max_s or d.t_max_s),
+        min_dwell_s=float(d.min_dwell_s),
+        n_stops=tuple(range(d.n_stops_min, d.n_stops_max + 1)),
+        criterion=Criterion(d.criterion),
+        axis_weights=tuple(d.axis_weights),
+        starts_per_n=int(d.starts_per_n),
+        seed=study.seed,
+        zeta_min=float(d.zeta_min),
+        optimise_gains=None if og is OptimiseGains.AUTO else og is OptimiseGains.YES,
+        robust_scales=tuple(d.robust_noise_scales),
+        robust_mode=RobustMode(d.robust_mode),
+    )
+
+
+def four_position_design(problem: DesignProblem) -> Design:
+    """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
+    psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
+    d = Design(psi, (1.0,) * 4, problem.operational_gains, problem.slew_rate_rad_s, "four-position")
+    return Design(psi, ((problem.t_max_s - d.slew_s) / 4,) * 4, problem.operational_gains,
+                  problem.slew_rate_rad_s, "four-position")
+
+
+def four_position_fitted(problem: DesignProblem, study: Study) -> Design:
+    """:func:`four_position_design` with dwells in whole samples, fitting ``T_max`` as flown."""
+    return fitted(four_position_design(problem), problem, study)
+
+
+def predicted_rms(design: Design, study: Study, S: np.ndarray) -> dict[str, float]:
+    """Predicted RMS excess attitude error per axis of lsq on ``design`` (exact covariance)."""
+    cov = np.linalg.inv(exact_information(design, study))
+    return {ax: float(math.sqrt(v)) for ax, v in zip(AXES, np.diag(S @ cov @ S.T))}
+
+
+def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    best, starts = optimise(problem, study, terminal_progress("design: IPOPT starts") if progress else None)
+    from calibopt.estimation import identifiability as ident
+
+    spec = study.estimation_spec()
+    ok = [r for r in starts if r.success and math.isfinite(r.criterion_exact)]
+    stop_ok = {}
+    for r in ok:
+        d = ident.steady_state_directions(list(r.design.yaw_rad), spec.with_gains(r.design.gains))
+        stop_ok[id(r)] = d.n_unobservable == 0
+    identifiable = [r for r in ok if stop_ok[id(r)]]
+    if identifiable:
+        best = min(identifiable, key=lambda r: r.criterion_exact).design
+    sweep = []
+    for d in symmetric_designs(problem):
+        d = fitted(d, problem, study)
+        angles = list(d.yaw_rad)
+        sd = ident.steady_state_directions(angles, spec)
+        crit = problem.score(d, study) if sd.n_unobservable == 0 else math.inf
+        sweep.append({"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0,
+                      "design": d.as_dict()})
+    best_sweep = min((s for s in sweep if math.isfinite(s["criterion"])), key=lambda s: s["criterion"])
+    crit_best = problem.score(best, study)
+    return {
+        "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
+        "starts": [{"n_stops": r.n_stops, "start": r.start, "status": r.status, "success": r.success,
+                    "identifiable_by_stops": stop_ok.get(id(r), False),
+                    "criterion_model": r.criterion_model, "criterion_exact": r.criterion_exact,
+                    "active_constraints": r.active_constraints, "iterations": r.iterations, "time_s": r.time_s,
+                    "design": r.design.as_dict()} for r in starts],
+        "time_s": time.perf_counter() - t0,
+    }
+
+
+def gauss_markov_floor(problem: DesignProblem, study: Study, t_max_s: float) -> float:
+    """Lower bound of the expected-error criterion set by the Earth-sensor Gauss-Markov error alone.
+
+    Whatever the maneuver, an EHS combination is a constant seen through the stationary
+    Gauss-Markov error ``g`` (sigma, tau) of the same axis; observed continuously for ``T`` with
+    nothing else unknown, its variance is ``sigma^2 / (1 + T / (2 tau))`` (the Fisher information of
+    the mean of an Ornstein-Uhlenbeck process). White noise, drifts and the loop only add to it.
+    """
+    n = study.noise
+    if not n.ehs_markov_rad:
+        return 0.0
+    v = n.ehs_markov_rad**2 / (1.0 + t_max_s / (2.0 * n.ehs_markov_time_s))
+    Se = problem.S[:, :2]
+    return float(np.trace(problem.W @ Se @ (v * np.eye(2)) @ Se.T))
+
+
+def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress: bool) -> list[dict[str, Any]]:
+    """Best criterion against the time budget (fewer starts), with the four-position reference."""
+    out = []
+    bar = terminal_progress("design: Pareto sweep") if progress else None
+    for k, t in enumerate(t_values):
+        p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
+                    starts_per_n=1)
+        try:
+            best, _ = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))))
+            crit = p.score(best, study)
+        except DesignError:
+            best, crit = None, math.inf
+        fpd = four_position_fitted(p, study)
+        crit_fp = p.score(fpd, study) if min(fpd.dwell_s) > 0 else math.inf
+        out.append({"t_max_s": float(t), "criterion": crit, "criterion_four_position_lsq": crit_fp,
+                    "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
+                    "design": best.as_dict() if best else None})
+        if bar:
+            bar(k + 1, len(t_values))
+    return out
+
+
+def run_design(study: Study, n_draws: int | None = None, executor: str = "local", scheduler: str | None = None,
+               gm_variant: bool = True, progress: bool = True) -> tuple[dict[str, Any], Any]:
+    """The whole design study; returns ``(results, mc_frame)``."""
+    t_start = time.perf_counter()
+    problem = problem_from_study(study)
+    n_draws = int(n_draws or study.monte_carlo.draws)
+    S = steady_error_map(problem.operational_gains, problem.w0_rad_s)
+    variants = [("realistic", study)]
+    if gm_variant and study.noise.ehs_markov_rad:
+        variants.append(("no_gauss_markov", replace(study, noise=replace(study.noise, ehs_markov_rad=0.0,
+                                                                         ehs_markov_time_s=math.inf))))
+    results: dict[str, Any] = {"study": study.name, "calibopt_version": __version__, "seed": study.seed,
+                               "criterion_name": problem.criterion.value, "t_max_s": problem.t_max_s,
+                               "n_draws": n_draws, "executor": executor,
+                               "ehs_markov_time_s": (None if math.isinf(study.noise.ehs_markov_time_s)
+                                                     else study.noise.ehs_markov_time_s),
+                               "operational_gains": dict(zip(("k1", "k2", "k3"), problem.operational_gains)),
+                               "steady_error_map": {"rows": list(AXES), "cols": list(COMBO_KEYS), "S": S.tolist()},
+                               "gains_matter": problem.gains_matter, "variants": {}}
+    frames = []
+    for label, st in variants:
+        prob = problem_from_study(st)
+        block = _design_block(prob, st, progress)
+        best: Design = block["best"]
+        fpd = four_position_fitted(prob, st)
+        arms = [Arm("four-position closed form", fpd, "closed-form"), Arm("four-position lsq", fpd, "lsq"),
+                Arm("optimised lsq", best, "lsq")]
+        df = run_campaign(st, arms, n_draws, executor, scheduler,
+                          progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
+        df.insert(0, "variant", label)
+        frames.append(df)
+        mc = summarise(df)
+        pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S)}
+        cf = mc["four-position closed form"]["rms_rad"]
+        opt = mc["optimised lsq"]["rms_rad"]
+        v = {
+            "design": {**best.as_dict(), "total_time_s": flown_program(best, st).duration_s},
+            "criterion": {"name": prob.criterion.value, "value": block["criterion"],
+                          "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
+                          "best_symmetric": block["best_sweep"]["label"],
+                          "best_symmetric_value": block["best_sweep"]["criterion"],
+                          "four_position_lsq_value": prob.score(fpd, st),
+                          "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode},
+            "predicted_rms_rad": pred["optimised lsq"],
+            "predicted": pred,
+            "monte_carlo": mc,
+            "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
+            "ratio_monte_carlo_to_predicted": {arm: {ax: mc[arm]["rms_rad"][ax] / pred[arm][ax] for ax in AXES}
+                                               for arm in pred},
+            "stability": {"damping_roll_yaw_pitch_yaw": damping(best.gains, prob.w0_rad_s),
+                          **stability_margin(best.gains, prob.w0_rad_s)},
+            "starts": block["starts"],
+            "sweep": block["sweep"],
+            "design_time_s": block["time_s"],
+        }
+        v["identifiability"] = _identify(best, st.with_gains(best.gains))
+        if label == "realistic":
+            tv = list(study.design.pareto_t_max_s)
+            if tv:
+                v["pareto"] = pareto(prob, st, tv, progress)
+        results["variants"][label] = v
+    main = results["variants"]["realistic"]
+    results.update({k: main[k] for k in ("design", "criterion", "predicted_rms_rad")})
+    results["run_time_s"] = time.perf_counter() - t_start
+    import pandas as pd
+
+    return results, pd.concat(frames, ignore_index=True)
+
+
+def _identify(design: Design, study: Study) -> dict[str, Any]:
+    """Identifiability of ``design`` as flown (its noise-free telemetry grid)."""
+    from calibopt.estimation import identifiability as ident
+
+    return ident.analyse(design_grid_telemetry(design, study), study.estimation_spec())
+
+
+def design_json(results: dict[str, Any]) -> dict[str, Any]:
+    """The ``design.json`` contract."""
+    d = results["design"]
+    return {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
+            "total_time_s": d["total_time_s"], "criterion": results["criterion"],
+            "predicted_rms_rad": results["predicted_rms_rad"],
+            "gains_matter": results["gains_matter"],
+            "variants": {k: {"design": v["design"], "criterion": v["criterion"],
+                             "predicted_rms_rad": v["predicted_rms_rad"],
+                             "monte_carlo_rms_rad": {a: m["rms_rad"] for a, m in v["monte_carlo"].items()},
+                             "ratio_optimised_lsq_to_closed_form": v["ratio_optimised_lsq_to_closed_form"],
+                             "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
+                         for k, v in results["variants"].items()},
+            "seed": results["seed"], "calibopt_version": results["calibopt_version"]}

@@ -1,0 +1,49 @@
+"""Estimate the five calibration combinations from telemetry: one front end, one module per method.
+
+``estimate(telemetry, spec, method)`` dispatches through :data:`METHODS` (the scipy
+``solve_ivp`` habit); :class:`calibopt.sections.EstimationSpec` carries what an estimator
+needs (loop, noise, options). Methods: ``lsq`` (:mod:`.lsq`), ``four-position``
+(:mod:`.four_position`, the paper's eq. 14).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from calibopt.choices import Method
+from calibopt.estimation.result import EstimateResult, FourPositionResult, LsqResult
+from calibopt.sections import EstimationSpec
+from calibopt.telemetry import Telemetry
+
+
+def _lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
+    from calibopt.estimation.lsq import estimate_lsq_checked
+
+    return estimate_lsq_checked(tel, spec)
+
+
+def _four_position(tel: Telemetry, spec: EstimationSpec) -> FourPositionResult:
+    from calibopt.estimation.four_position import estimate_four_position
+
+    return estimate_four_position(tel, spec)
+
+
+#: The estimators, by method; the first is the default of ``calibopt estimate``.
+METHODS: dict[Method, Callable[[Telemetry, EstimationSpec], EstimateResult]] = {
+    Method.LSQ: _lsq,
+    Method.FOUR_POSITION: _four_position,
+}
+
+
+def estimate(tel: Telemetry, spec: EstimationSpec, method: Method | str = Method.LSQ) -> EstimateResult:
+    """Estimate the five combinations from ``tel`` by ``method`` (:data:`METHODS`)."""
+    from calibopt.errors import CalibOptError
+
+    try:
+        m = Method(method)
+    except ValueError:
+        raise CalibOptError(f"unknown method {method!r}; use one of {', '.join(x.value for x in Method)}") from None
+    return METHODS[m](tel, spec)
+
+
+__all__ = ["METHODS", "EstimateResult", "FourPositionResult", "LsqResult", "estimate"]

@@ -1,0 +1,135 @@
+"""Gauss-Newton on the nonlinear loop; each step a linear least-squares problem (:mod:`.linear_solve`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from calibopt.errors import IdentifiabilityError
+from calibopt.estimation.linear_solve import LinearSolve, solve_step
+from calibopt.estimation.model import reference_trajectory
+from calibopt.estimation.nullspace import name_directions, unobservable
+from calibopt.estimation.problem import Problem, initial_guess, natural_scale, retract, x0_tangent
+from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import EstimationSpec
+
+#: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
+OUTLIER_FACTOR = 2.0
+
+
+@dataclass
+class Fit:
+    """One Gauss-Newton solution (internal): estimate, covariance and what the report needs."""
+
+    prob: Problem
+    keys: tuple[str, ...]
+    theta: np.ndarray  # the five combinations
+    theta_all: np.ndarray  # with the scale-factor nuisance in front
+    cov_unscaled: np.ndarray  # (5, 5) before the residual variance factor
+    scale2: float
+    fit: LinearSolve
+    starts: list[np.ndarray]
+    history: list[dict[str, Any]]
+    outliers: list[float]
+    converged: bool
+    n_front: int
+    n_nuis: int
+    bound: np.ndarray
+
+    @property
+    def cov(self) -> np.ndarray:
+        return self.cov_unscaled * self.scale2
+
+
+def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -> Fit:
+    """Gauss-Newton from zero errors, or from the solution ``warm`` of the same telemetry.
+
+    ``prob`` is not changed: samples the Huber loss rejects are dropped from a copy, which the
+    returned :class:`Fit` holds.
+    """
+    prob = replace(prob)
+    opts = spec.options
+    n_sf = len(prob.keys) - len(COMBO_KEYS)
+    keys = COMBO_KEYS
+    nat = natural_scale(keys, spec.loop.w0_rad_s)
+    theta_all = np.zeros(len(prob.keys))
+    x0 = initial_guess(prob)
+    n_t0 = x0_tangent(x0).shape[1]
+    if warm is not None:
+        # the other fit's loop state at this problem's nodes (same sample period, shifted grid)
+        theta_all = warm.theta_all.copy()
+        xw, _ = warm.prob.trajectory(warm.theta_all, warm.starts)
+        off = int(round((prob.grid.t_s[0] - warm.prob.grid.t_s[0]) / prob.grid.sample_period_s))
+        x0 = xw[off].copy()
+        starts = [x0] + [xw[off + j].copy() for j in prob.reset_nodes]
+    elif prob.reset_nodes:
+        # start every stop where the loop, flown through the slews, would be
+        x_cont, _ = reference_trajectory(prob.fns, x0, prob.params_with(theta_all), prob.grid.U, prob.grid.y,
+                                         prob.grid.rec, prob.grid.h_s)
+        starts = [x0] + [x_cont[j].copy() for j in prob.reset_nodes]
+    else:
+        starts = [x0]
+    n_t = n_t0 * len(starts)
+    n_front = n_t + len(prob.periodic_keys)
+    n_nuis = n_front + n_sf
+    bound = np.array([opts.bounds.get(k) if opts.bounds.get(k) is not None else np.inf for k in keys])
+    history: list[dict[str, Any]] = []
+    outliers: list[float] = []
+    converged = False
+    fit = None
+    for it in range(1, opts.max_iterations + 1):
+        w_e0, w_E, _ = prob.rows(theta_all, starts)
+        prior = None
+        if n_sf:
+            # Gaussian prior on the gyro scale factors (instrument spec), as whitened pseudo-measurements
+            sig_p = opts.scale_factor_prior
+            A_p = np.zeros((n_sf, w_E.shape[2]))
+            A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
+            prior = (A_p, -theta_all[:n_sf] / sig_p)
+        theta = theta_all[n_sf:]
+        fit = solve_step(w_e0, w_E, n_nuis, nat, -bound - theta, bound - theta, opts.loss,
+                     opts.huber_threshold_sigma, prior)
+        step = fit.theta[n_nuis:]
+        scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
+        sig = np.sqrt(np.diag(fit.cov)[n_nuis:] * scale2)
+        theta_all = theta_all + fit.theta[n_front:]
+        theta = theta_all[n_sf:]
+        starts = [retract(x, fit.theta[n_t0 * i:n_t0 * (i + 1)]) for i, x in enumerate(starts)]
+        rel_step = np.abs(step) / np.maximum(sig, 1e-300)
+        history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_step)),
+                        "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
+                        "solver_status": fit.solver_status, "solve_time_s": fit.solve_time_s})
+        tiny = np.abs(step) <= 1e-10 * (np.abs(theta) + nat * 1e-6)
+        if n_sf:
+            tiny &= np.all(np.abs(fit.theta[n_front:n_nuis]) <= 1e-3 * np.sqrt(np.diag(fit.cov)[n_front:n_nuis]))
+        new_outliers = 0
+        if opts.loss == "huber":
+            # A sample far outside the noise is a telemetry glitch, not what the loop used: from now
+            # on it is a missing loop sample (its input unknown), not a recorded one.
+            bad = np.any(np.abs(fit.residuals / math.sqrt(scale2)) > OUTLIER_FACTOR * opts.huber_threshold_sigma,
+                         axis=1)
+            if bad.any():
+                nodes = np.flatnonzero(prob.grid.rec)[bad]
+                rec = prob.grid.rec.copy()
+                rec[nodes] = False
+                prob.grid = replace(prob.grid, rec=rec)
+                outliers.extend(float(t) for t in prob.grid.t_s[nodes])
+                new_outliers = int(bad.sum())
+        if new_outliers == 0 and np.all((rel_step <= 1e-3) | tiny):
+            converged = True
+            break
+    assert fit is not None
+    rel_sv, null = unobservable(fit.r22_nat, keys)
+    if null.size:
+        names = sorted({keys[i] for v in null.T for i in np.flatnonzero(np.abs(v) > 0.2 * np.max(np.abs(v)))})
+        raise IdentifiabilityError(
+            "the telemetry cannot estimate " + ", ".join(names) + " (unobservable direction(s): "
+            + "; ".join(name_directions(null, keys)) + "); fly stops at more yaw angles, e.g. 0, 90, 180, 270 deg",
+            names)
+    scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
+    return Fit(prob, keys, theta_all[n_sf:], theta_all, fit.cov[n_nuis:, n_nuis:], scale2, fit, starts, history,
+                outliers, converged, n_front, n_nuis, bound)
+

@@ -1,0 +1,96 @@
+"""One Gauss-Newton step: the whitened linear least-squares problem, reduced by QR, solved by cvxpy + Clarabel."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from calibopt.errors import SolverError
+
+
+@dataclass
+class LinearSolve:
+    """One Gauss-Newton step: the solution, covariance and the reduced problem."""
+
+    theta: np.ndarray
+    cov: np.ndarray
+    r22_nat: np.ndarray  # Cholesky factor of the parameters' marginal information, natural units
+    rss: float
+    n_rows: int
+    solver_status: str
+    solve_time_s: float
+    residuals: np.ndarray  # whitened innovations at the solution, (n_rec, 2)
+
+
+def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
+           lo: np.ndarray | None, hi: np.ndarray | None, loss: str, huber_m: float,
+           prior_rows: tuple[np.ndarray, np.ndarray] | None = None) -> LinearSolve:
+    """Minimise the whitened innovations over ``theta`` (nuisance first, then parameters).
+
+    ``prior_rows = (A_p, b_p)`` are extra whitened rows (Gaussian priors on nuisance).
+    """
+    t0 = time.perf_counter()
+    A = w_E.reshape(-1, w_E.shape[-1])
+    b = w_e0.reshape(-1)
+    n_tel = b.size
+    if prior_rows is not None and prior_rows[0].size:
+        A = np.vstack([A, prior_rows[0]])
+        b = np.concatenate([b, prior_rows[1]])
+    n_th = A.shape[1]
+    col = np.linalg.norm(A, axis=0)
+    col[col == 0] = 1.0
+    As = A / col
+    Q, R = np.linalg.qr(As)
+    z = Q.T @ b
+    # Unconstrained solution, to scale the unknowns to order 1 (NUMERICS.md: Clarabel misreports
+    # badly scaled problems as optimal).
+    with np.errstate(all="ignore"):
+        x_ls = np.linalg.lstsq(R, z, rcond=None)[0]
+        rinv = np.linalg.pinv(R)
+    sd = np.linalg.norm(rinv, axis=1)
+    s = np.maximum(np.abs(x_ls), sd)
+    s[~np.isfinite(s) | (s == 0)] = 1.0
+    v = cp.Variable(n_th)
+    x = cp.multiply(s, v)
+    cons = []
+    par = slice(n_nuis, n_th)
+    if lo is not None:
+        keep = np.isfinite(lo)
+        if keep.any():
+            cons.append(cp.multiply(1.0 / col[par][keep], x[par][keep]) >= lo[keep])
+    if hi is not None:
+        keep = np.isfinite(hi)
+        if keep.any():
+            cons.append(cp.multiply(1.0 / col[par][keep], x[par][keep]) <= hi[keep])
+    if loss == "huber":
+        obj = cp.sum(cp.huber(As @ x - b, huber_m))
+    else:
+        obj = cp.sum_squares(R @ x - z)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError as exc:
+        raise SolverError(f"least-squares solver failed: {exc}") from None
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or v.value is None:
+        raise SolverError(f"least-squares solver ended with status {prob.status} (check the bounds in "
+                            "estimation.bounds and the telemetry)")
+    xs = s * v.value
+    if loss != "huber" and not cons:
+        # Clarabel on the scaled reduced problem must agree with the direct solution.
+        if not np.allclose(xs, x_ls, rtol=1e-5, atol=1e-7 * np.max(np.abs(x_ls) + sd)):
+            xs = x_ls  # pragma: no cover - defensive, reported through solver_status
+            status = f"{prob.status}; replaced by the direct solution (Clarabel disagreed)"
+        else:
+            status = prob.status
+    else:
+        status = prob.status
+    theta = xs / col
+    cov = (rinv @ rinv.T) / np.outer(col, col)
+    r22 = R[n_nuis:, n_nuis:] * col[par] * nat  # information of the parameters, nuisance marginalised
+    res = (b - A @ theta)[:n_tel].reshape(-1, 2)
+    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), n_tel, status,
+                       time.perf_counter() - t0, res)
+

@@ -1,0 +1,216 @@
+"""The least-squares problem: parameter maps, the nuisance initial state, the grid and noise of one telemetry file.
+
+:class:`Problem` holds what one Gauss-Newton fit needs (grid, filter noise, model functions,
+parameter set, reset nodes); it is not changed by a fit (:func:`calibopt.estimation.gauss_newton.gauss_newton`
+works on its own copy when it drops outliers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from calibopt.errors import TelemetryError
+from calibopt.estimation import kalman
+from calibopt.estimation.grid import Grid, build_grid, sample_period_from
+from calibopt.estimation.model import jacobians_along, reference_trajectory, sample_functions
+from calibopt.model.frames import quat_left_jacobian, quat_retract
+from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
+from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import EstimationSpec
+from calibopt.sim.simulator import initial_state
+from calibopt.telemetry import Telemetry
+from calibopt.units import ARCSEC
+
+_MODEL_COLUMN = {
+    "ehs_roll_rad": "ehs_bias_roll_rad", "ehs_pitch_rad": "ehs_bias_pitch_rad",
+    "phi_gamma_rad": "ehs_bias_roll_rad", "phi_theta_rad": "ehs_bias_pitch_rad",
+}
+#: Minimum samples per stop for least squares.
+MIN_STOP_SAMPLES = 3
+#: Weight unit when the spec gives no noise model (the variance is then estimated from residuals).
+UNIT_SIGMA_RAD = ARCSEC
+
+
+def param_map(keys: tuple[str, ...]) -> np.ndarray:
+    """``(14, len(keys))``: instrument-error increments of the model per estimated parameter."""
+    T = np.zeros((len(ERROR_NAMES), len(keys)))
+    for j, key in enumerate(keys):
+        T[ERROR_NAMES.index(_MODEL_COLUMN.get(key, key)), j] = 1.0
+    return T
+
+
+def full_to_combos() -> np.ndarray:
+    """``(5, 8)``: the combinations as linear functions of the full set (eqs. 10, 14, 15)."""
+    A = np.zeros((5, 8))
+    A[0, 0], A[0, 2] = 1.0, -1.0
+    A[1, 1], A[1, 4] = 1.0, -1.0
+    A[2, 5] = A[3, 6] = A[4, 7] = 1.0
+    return A
+
+
+def natural_scale(keys: tuple[str, ...], w0_rad_s: float) -> np.ndarray:
+    """Angle-equivalent unit of each parameter: 1 rad for angles, ``w0`` rad/s for rates.
+
+    A drift ``D`` moves the steady attitude by about ``D / w0`` (eq. 12), so this makes
+    all unknowns comparable (order 1 together) for SVDs and condition numbers.
+    """
+    return np.array([w0_rad_s if k.endswith("_rad_s") else 1.0 for k in keys])
+
+
+
+def x0_tangent(x0: np.ndarray) -> np.ndarray:
+    """Initial-state nuisance directions: small body rotations of the quaternion, then other states."""
+    n_rest = x0.size - 4
+    J = np.zeros((x0.size, 3 + n_rest))
+    J[:4, :3] = quat_left_jacobian(x0[:4])
+    J[4:, 3:] = np.eye(n_rest)
+    return J
+
+
+def retract(x0: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Apply a nuisance step: ``q <- normalise((1, d/2) (x) q)``, other states additively."""
+    x = x0.copy()
+    x[:4] = quat_retract(x0[:4], d[:3])
+    x[4:] += d[3:]
+    return x
+
+
+def periodic_regressors(grid: Grid, spec: EstimationSpec) -> tuple[np.ndarray | None, list[str]]:
+    per = spec.noise.periodic
+    if per is None:
+        return None, []
+    u = per.harmonic * spec.loop.w0_rad_s * grid.t_s
+    reg = np.zeros((grid.t_s.size, 2, 4))
+    reg[:, 0, 0], reg[:, 0, 1] = np.cos(u), np.sin(u)
+    reg[:, 1, 2], reg[:, 1, 3] = np.cos(u), np.sin(u)
+    return reg, ["roll_cos_rad", "roll_sin_rad", "pitch_cos_rad", "pitch_sin_rad"]
+
+
+@dataclass
+class Problem:
+    """An estimation problem: grid, noise, model functions and the parameter set."""
+
+    spec: EstimationSpec
+    grid: Grid
+    keys: tuple[str, ...]
+    noise: kalman.FilterNoise
+    weights_known: bool
+    base_params: np.ndarray
+    periodic: np.ndarray | None
+    periodic_keys: list[str] = field(default_factory=list)
+    #: Nodes where the loop state is free again (first node of every stop after the first, slews
+    #: not modelled; see :func:`reset_problem`); empty when the slews are modelled.
+    reset_nodes: tuple[int, ...] = ()
+
+    @property
+    def fns(self):
+        return sample_functions(self.spec.loop.stabilisation, self.grid.n_sub)
+
+    def params_with(self, theta_par: np.ndarray) -> np.ndarray:
+        p = self.base_params.copy()
+        p[: len(ERROR_NAMES)] += param_map(self.keys) @ theta_par
+        return p
+
+    def trajectory(self, theta_par: np.ndarray, starts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Reference states ``(N+1, nx)`` and signals ``(N, 2)``, restarted at every reset node."""
+        g = self.grid
+        p = self.params_with(theta_par)
+        bounds = (0, *self.reset_nodes, g.t_s.size)
+        xs, hs = [], []
+        for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+            x, h0 = reference_trajectory(self.fns, starts[s], p, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
+            xs.append(x[:-1] if b < g.t_s.size else x)
+            hs.append(h0)
+        return np.concatenate(xs), np.concatenate(hs)
+
+    def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray]):
+        """Reference trajectory at ``(theta_par, starts)`` and the whitened innovation rows about it.
+
+        ``starts``: the loop state at the first node and at every reset node (a single state
+        array when there are no resets)."""
+        g = self.grid
+        starts = [starts] if isinstance(starts, np.ndarray) and starts.ndim == 1 else list(starts)
+        p = self.params_with(theta_par)
+        x, h0 = self.trajectory(theta_par, starts)
+        jac = jacobians_along(self.fns, x, p, g.U, g.y, g.rec, g.h_s)
+        e0 = (g.y - h0)[g.rec]
+        resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
+        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys), x0_tangent(starts[0]), self.periodic,
+                                      self.noise, resets=resets)
+
+
+def check_stops(tel: Telemetry) -> None:
+    """The telemetry must contain stops of at least :data:`MIN_STOP_SAMPLES` samples."""
+    segs = tel.stop_segments()
+    if not segs:
+        raise TelemetryError("no yaw stop found in psi_p (a stop is >= 2 consecutive samples at the same yaw); "
+                             "the telemetry must contain the stops of the calibration maneuver")
+    for first, last in segs:
+        if last - first < MIN_STOP_SAMPLES:
+            raise TelemetryError(
+                f"stop at yaw {np.rad2deg(tel.psi_p_rad[first]):.2f} deg (t = {tel.t_s[first]:g} s) has "
+                f"{last - first} samples; least squares needs at least {MIN_STOP_SAMPLES} per stop "
+                "(record the whole stop)")
+
+
+def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
+    """Check the telemetry for least squares and set up the grid and noise statistics."""
+    check_stops(tel)
+    ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
+    grid = build_grid(tel, ts, spec.dt_s)
+    weights_known = spec.noise_known
+    if weights_known:
+        noise = kalman.FilterNoise.from_model(spec.noise, ts, grid.h_s, white_floor_rad=1e-9)
+    else:
+        noise = kalman.FilterNoise(UNIT_SIGMA_RAD, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    base = np.array(spec.loop.params())
+    base[: len(ERROR_NAMES)] = 0.0  # the unknowns start from zero; the spec's errors are not known here
+    for k in ("corr_ehs_roll_rad", "corr_ehs_pitch_rad", "corr_gyro_drift_x_rad_s", "corr_gyro_drift_y_rad_s",
+              "corr_gyro_drift_z_rad_s"):
+        base[PARAM_INDEX[k]] = 0.0
+    periodic, pkeys = periodic_regressors(grid, spec)
+    return Problem(spec, grid, keys, noise, weights_known, base, periodic, pkeys)
+
+
+def initial_guess(problem: Problem) -> np.ndarray:
+    """Loop state at the first sample: attitude error from the first recorded signals."""
+    g = problem.grid
+    model = build_model(problem.spec.loop.stabilisation)
+    eps, mu = g.y[int(np.flatnonzero(g.rec)[0])]
+    return initial_state(model, float(g.psi_rad[0]), (float(eps), 0.0, float(mu)))
+
+
+
+def reset_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
+    """The problem with the slews not modelled: stops only, the loop state free at every stop's start.
+
+    The telemetry is cut to the first stop's first sample and the last stop's last one;
+    samples in slews are not used (missing nodes) and the loop state at the first node of
+    every later stop is a new nuisance unknown (:func:`kalman.innovation_rows` ``resets``).
+    What the slews do to the loop (body rotation about a tilted axis, gyro scale factors and
+    misalignment times the slew rate, a program that is not what the telemetry's yaw column
+    says between samples) then cannot bias the estimate; the price is the information the
+    slews and the continuity of the state carry. The same problem with ``reset_nodes=()``
+    carries the state through the slews by the model (their samples still unused): the
+    hypothesis nested in it that :func:`likelihood_ratio` tests.
+    """
+    segs = tel.stop_segments()
+    check_stops(tel)
+    a, b = segs[0][0], segs[-1][1]
+    cut = replace(tel, t_s=tel.t_s[a:b], psi_p_rad=tel.psi_p_rad[a:b], eps_rad=tel.eps_rad[a:b],
+                  mu_rad=tel.mu_rad[a:b], lam_rad=tel.lam_rad[a:b])
+    prob = make_problem(cut, spec, keys)
+    g = prob.grid
+    k = np.rint((cut.t_s - cut.t_s[0]) / g.sample_period_s).astype(np.int64)
+    in_stop = np.zeros(g.t_s.size, dtype=bool)
+    nodes = []
+    for first, last in segs:
+        lo, hi = int(k[first - a]), int(k[last - 1 - a])
+        in_stop[lo:hi + 1] = True
+        nodes.append(lo)
+    prob.grid = replace(g, rec=g.rec & in_stop)
+    prob.reset_nodes = tuple(j for j in nodes[1:] if j > 0)
+    return prob
+

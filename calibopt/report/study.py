@@ -1,0 +1,270 @@
+"""HTML and PDF reports of a study run; they read saved results and never simulate."""
+
+from __future__ import annotations
+
+import base64
+import io
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+import yaml  # noqa: E402
+from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
+from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
+
+from calibopt.units import ARCMIN, ARCSEC  # noqa: E402
+
+AXES = ("roll", "yaw", "pitch")
+_PHASE_COLOURS = {"verify": "#e8f4e8"}
+_ANGLE_KEYS = ("ehs_roll_rad", "ehs_pitch_rad")
+_LABELS = {
+    "ehs_roll_rad": "EHS roll  φγ − δx",
+    "ehs_pitch_rad": "EHS pitch  φθ − δz",
+    "gyro_drift_x_rad_s": "gyro drift Dx",
+    "gyro_drift_y_rad_s": "gyro drift Dy",
+    "gyro_drift_z_rad_s": "gyro drift Dz",
+}
+
+
+def _fmt(key: str, value: float | None) -> str:
+    """A correction in the paper's units: arcmin for angles, arcsec/s for drifts."""
+    if value is None:
+        return "–"
+    if key in _ANGLE_KEYS:
+        return f"{value / ARCMIN:.4f}′"
+    return f"{value / ARCSEC:.5f}″/s"
+
+
+def corrections_table(results: dict[str, Any]) -> list[dict[str, str]]:
+    """Rows: true, estimated after each pass and final error, in arcmin and arcsec/s."""
+    rows = []
+    truth = results.get("truth") or {}
+    for key in _LABELS:
+        row = {"quantity": _LABELS[key], "true": _fmt(key, truth.get(key))}
+        for p in results["passes"]:
+            row[f"pass {p['pass']}"] = _fmt(key, p["corrections"][key])
+            row[f"error {p['pass']}"] = _fmt(key, p["correction_error"][key])
+        rows.append(row)
+    return rows
+
+
+def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
+    """Rows: error of each estimator against the truth on the same telemetry, per pass (lsq with 1 sigma)."""
+    rows = []
+    for key in _LABELS:
+        row = {"quantity": _LABELS[key]}
+        for p in results["passes"]:
+            for method in ("four-position", "lsq"):
+                e = p.get("estimates", {}).get(method, {})
+                label = f"{method} error, pass {p['pass']}"
+                if "error_vs_truth" not in e:
+                    row[label] = "not identifiable" if "error" in e else "–"
+                    continue
+                text = _fmt(key, e["error_vs_truth"][key])
+                if "sigma" in e:
+                    text += f" ± {_fmt(key, e['sigma'][key])}"
+                row[label] = text
+        rows.append(row)
+    row = {"quantity": "lsq: slews"}
+    for p in results["passes"]:
+        e = p.get("estimates", {}).get("lsq", {})
+        row[f"four-position error, pass {p['pass']}"] = ""
+        sl = e.get("slews")
+        text = "–"
+        if sl:
+            test = sl.get("test")
+            text = sl["used"]
+            if test:
+                text += f" (test p = {test['p_value']:.2g}"
+                if sl["used"] == "model" and test["p_value"] < test["alpha"]:
+                    text += (f"; shift {test['max_shift_angle_equivalent_rad'] / ARCSEC:.2g}″ below "
+                             f"{test['floor_angle_equivalent_rad'] / ARCSEC:.2g}″")
+                text += ")"
+        row[f"lsq error, pass {p['pass']}"] = text
+    rows.append(row)
+    return rows
+
+
+def eq15_table(results: dict[str, Any]) -> list[dict[str, str]]:
+    rows = []
+    for ax in AXES:
+        pred = results["eq15_prediction_rad"][ax]
+        row = {"axis": ax, "eq. (15): −δ": f"{pred / ARCMIN:.4f}′",
+               "uncalibrated": f"{results['uncalibrated_error_rad'][ax] / ARCMIN:.4f}′"}
+        for p in results["passes"]:
+            v = p["post_calibration_error_rad"][ax]
+            dev = f" ({(v - pred) / pred * 100:+.2f} %)" if pred else ""
+            row[f"after pass {p['pass']}"] = f"{v / ARCMIN:.4f}′{dev}"
+        rows.append(row)
+    return rows
+
+
+def _shade(ax, ts: pd.DataFrame) -> None:
+    """Shade alternate calibration passes and the verification flight."""
+    for i, (phase, g) in enumerate(ts.groupby("phase", sort=False)):
+        colour = _PHASE_COLOURS.get(phase, "#f2f2f8" if i % 2 == 0 else "#ffffff")
+        ax.axvspan(g.t_s.iloc[0], g.t_s.iloc[-1], color=colour, zorder=0)
+
+
+def figure_errors(ts: pd.DataFrame, results: dict[str, Any]):
+    """Fig. 3 of the paper: attitude errors through the maneuver(s) and after calibration."""
+    fig, axs = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    axs[0].plot(ts.t_s, ts.psi_p_deg, color="k", lw=1)
+    axs[0].set_ylabel("program yaw ψp [deg]")
+    for ax_name, ax in zip(AXES, axs[1:]):
+        _shade(ax, ts)
+        ax.plot(ts.t_s, ts[f"{ax_name}_arcmin"], lw=1, label=f"{ax_name} error")
+        ax.axhline(results["eq15_prediction_rad"][ax_name] / ARCMIN, color="C3", ls="--", lw=1,
+                   label="eq. (15): −δ")
+        ax.set_ylabel(f"{ax_name} [arcmin]")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    for phase, g in ts.groupby("phase", sort=False):
+        axs[0].text(g.t_s.iloc[0], axs[0].get_ylim()[1], f" {phase}", va="top", fontsize=8)
+    axs[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{results['study']}: attitude errors (body vs program frame), calibration passes and verification")
+    fig.tight_layout()
+    return fig
+
+
+def figure_post(ts: pd.DataFrame, results: dict[str, Any]):
+    """The verification flight at yaw 0 after the last pass, zoomed on eq. (15)."""
+    v = ts[ts.phase == "verify"]
+    fig, axs = plt.subplots(1, 3, figsize=(10, 3.2))
+    for ax_name, ax in zip(AXES, axs):
+        pred = results["eq15_prediction_rad"][ax_name] / ARCMIN
+        ax.plot(v.t_s - v.t_s.iloc[0], v[f"{ax_name}_arcmin"], lw=1)
+        ax.axhline(pred, color="C3", ls="--", lw=1, label="−δ")
+        span = max(abs(pred) * 0.5, 0.5)
+        ax.set_ylim(pred - span, pred + span)
+        ax.set_title(f"{ax_name}: {results['post_calibration_error_rad'][ax_name] / ARCMIN:.3f}′ (−δ = {pred:.3f}′)",
+                     fontsize=9)
+        ax.set_xlabel("time after calibration [s]")
+        ax.grid(alpha=0.3)
+    axs[0].set_ylabel("error [arcmin]")
+    fig.tight_layout()
+    return fig
+
+
+def figure_signals(ts: pd.DataFrame, results: dict[str, Any]):
+    """Correction signals during the passes, with the averaging windows."""
+    cal = ts[ts.phase != "verify"]
+    fig, axs = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True)
+    for s, ax in zip(("eps", "mu", "lam"), axs):
+        _shade(ax, cal)
+        ax.plot(cal.t_s, cal[f"{s}_arcsec"], lw=1)
+        ax.set_ylabel(f"{s} [arcsec]")
+        ax.grid(alpha=0.3)
+        lim = max(1.0, float(cal[f"{s}_arcsec"].abs().quantile(0.98)))
+        ax.set_ylim(-1.2 * lim, 1.2 * lim)
+    offsets = {p: g.t_s.iloc[0] for p, g in cal.groupby("phase", sort=False)}
+    for p in results["passes"]:
+        t0 = offsets.get(f"pass{p['pass']}", 0.0)
+        for stop in p["stop_averages"]:
+            for ax, s in zip(axs, ("eps_rad", "mu_rad", "lam_rad")):
+                ax.hlines(stop[s] / ARCSEC, t0 + stop["t_start_s"], t0 + stop["t_end_s"], color="C3", lw=2)
+    axs[0].set_title("correction signals; red: recursive mean over each stop's averaging window", fontsize=9)
+    axs[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
+    m = results["maneuver"]
+    g = results["gains_1_s"]
+    return [
+        ("study", results["study"]),
+        ("calibopt version", results["calibopt_version"]),
+        ("seed", str(results["seed"])),
+        ("simulator backend", results["backend"]),
+        ("orbital rate w0", f"{results['w0_rad_s']:.6e} rad/s"),
+        ("gains k1, k2, k3", f"{g['k1']}, {g['k2']}, {g['k3']} 1/s"),
+        ("stops", ", ".join(f"{a:g}°" for a in m["stops_deg"])),
+        ("dwell per stop / averaging window", f"{m['dwell_s']:g} s / "
+         + (f"{m['window_s']:g} s" if m["window_s"] else "second half of each stop")),
+        ("slew rate, step", f"{m['slew_rate_deg_s']:g} °/s, dt = {m['dt_s']:g} s"),
+        ("duration of one pass", f"{m['duration_per_pass_s']:g} s"),
+        ("passes", str(len(results["passes"]))),
+        ("corrections applied from", results.get("calibration_method", "four-position")),
+        ("run time", f"{results['run_time_s']:.2f} s"),
+    ]
+
+
+def write_reports(results: dict[str, Any], ts: pd.DataFrame, study_raw: dict[str, Any], out: Path) -> None:
+    """Write ``report.html`` (self-contained) and ``report.pdf`` into ``out``."""
+    figs = [figure_errors(ts, results), figure_post(ts, results), figure_signals(ts, results)]
+    inputs_yaml = yaml.safe_dump(study_raw, sort_keys=False)
+    ctab, etab, mtab = corrections_table(results), eq15_table(results), methods_table(results)
+    env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
+                      autoescape=select_autoescape(["html"]))
+    html = env.get_template("study.html").render(
+        r=results, summary=_summary(results), ctab=ctab, etab=etab, mtab=mtab, images=[_png(f) for f in figs],
+        inputs_yaml=inputs_yaml,
+    )
+    (out / "report.html").write_text(html, encoding="utf-8")
+    with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt: {results['study']}"}) as pdf:
+        pdf.savefig(_text_page(results, ctab, etab))
+        pdf.savefig(_methods_page(results, mtab))
+        for f in figs:
+            pdf.savefig(f)
+        pdf.savefig(_inputs_page(inputs_yaml))
+    plt.close("all")
+
+
+def _table(ax, rows: list[dict[str, str]], y: float, title: str, height: float) -> None:
+    ax.text(0.0, y, title, fontsize=11, weight="bold", transform=ax.transAxes)
+    cols = list(rows[0])
+    t = ax.table(cellText=[[r[c] for c in cols] for r in rows], colLabels=cols, loc="upper left",
+                 bbox=[0.0, y - 0.02 - height, 1.0, height], cellLoc="center")
+    t.auto_set_font_size(False)
+    t.set_fontsize(7)
+
+
+def _text_page(results, ctab, etab):
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    ax.axis("off")
+    ax.text(0, 1.0, f"calibopt report: {results['study']}", fontsize=15, weight="bold", transform=ax.transAxes)
+    y = 0.95
+    for k, v in _summary(results):
+        ax.text(0, y, k, fontsize=9, transform=ax.transAxes)
+        ax.text(0.42, y, v, fontsize=9, transform=ax.transAxes)
+        y -= 0.022
+    _table(ax, ctab, y - 0.03, "Corrections (eq. 14): true, estimated (cumulative) and error per pass", 0.2)
+    _table(ax, etab, y - 0.3, "Eq. (15) check: steady errors at yaw 0 after calibration", 0.12)
+    ax.text(0, y - 0.48, "Eq. (15): with exact corrections the errors settle at roll = −δx, yaw = −δy, "
+            "pitch = −δz;\nthe limit is the gyro-axis misalignment. Deviations are given in per cent of −δ.",
+            fontsize=8, transform=ax.transAxes)
+    return fig
+
+
+def _methods_page(results, mtab):
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    ax.axis("off")
+    _table(ax, mtab, 0.98, "Least squares (lsq) against the four-position method (eq. 14), same telemetry", 0.25)
+    ax.text(0, 0.68, f"Corrections applied after each pass: {results.get('calibration_method', 'four-position')}.\n"
+            "Errors are against the combinations still in the instruments at the start of the pass; lsq uses every\n"
+            "sample (transients and slews included; the stops only where 'lsq: slews' says reset) with the noise\n"
+            "model as weights, 1 sigma from its covariance.",
+            fontsize=8, transform=ax.transAxes, va="top")
+    return fig
+
+
+def _inputs_page(inputs_yaml: str):
+    fig = plt.figure(figsize=(8.27, 11.69))
+    fig.text(0.06, 0.96, "Study inputs (as given)", fontsize=13, weight="bold")
+    lines = inputs_yaml.splitlines()[:90]
+    fig.text(0.06, 0.93, "\n".join(lines), fontsize=7, family="monospace", va="top")
+    return fig
+

@@ -1,0 +1,207 @@
+"""The typed, frozen sections of a study: the one home of every default.
+
+:mod:`calibopt.config` reads YAML into these (its schema takes its defaults from the
+fields below); every other layer takes the sections it needs, never the YAML. All
+values are in SI units (rad, rad/s, s, 1/s; scale factors dimensionless).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Stabilisation
+from calibopt.sim.noise import NoiseModel
+from calibopt.units import DEG
+
+
+def default_of(cls: type, name: str) -> Any:
+    """The default of field ``name`` of dataclass ``cls`` (the schema reads its defaults here)."""
+    for f in fields(cls):
+        if f.name == name:
+            return f.default
+    raise KeyError(f"{cls.__name__} has no field {name}")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gyrocompass correction gains of eq. (9) [1/s]."""
+
+    k1: float
+    k2: float
+    k3: float
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.k1, self.k2, self.k3)
+
+    def as_dict(self) -> dict[str, float]:
+        return {"k1": self.k1, "k2": self.k2, "k3": self.k3}
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """The on-board loop: gains, true and on-board orbital rate, stabilisation (eq. 9)."""
+
+    gains: Gains
+    w0_rad_s: float
+    w0_onboard_rad_s: float
+    stabilisation: Stabilisation = Stabilisation.IDEAL
+    #: finite stabilisation: time constant of the rate loop [s] and attitude gain on Delta [1/s]
+    stab_time_constant_s: float = 2.0
+    stab_attitude_gain_1_s: float = 0.2
+
+    def with_gains(self, gains: Gains | tuple[float, float, float]) -> LoopSpec:
+        return replace(self, gains=gains if isinstance(gains, Gains) else Gains(*map(float, gains)))
+
+    def params(self, errors: dict[str, float] | None = None) -> np.ndarray:
+        """The simulator parameter vector (:data:`PARAM_NAMES`) with ``errors``, zero corrections."""
+        p = np.zeros(len(PARAM_NAMES))
+        for name, value in (errors or {}).items():
+            p[PARAM_INDEX[name]] = value
+        p[PARAM_INDEX["k1_1_s"]], p[PARAM_INDEX["k2_1_s"]], p[PARAM_INDEX["k3_1_s"]] = self.gains.as_tuple()
+        p[PARAM_INDEX["w0_rad_s"]] = self.w0_rad_s
+        p[PARAM_INDEX["w0_onboard_rad_s"]] = self.w0_onboard_rad_s
+        p[PARAM_INDEX["stab_gain_1_s"]] = self.stab_attitude_gain_1_s
+        p[PARAM_INDEX["stab_inv_tau_1_s"]] = 1.0 / self.stab_time_constant_s
+        return p
+
+
+@dataclass(frozen=True)
+class Maneuver:
+    """The calibration maneuver: yaw stops [rad], dwell per stop [s], slew rate limit [rad/s]."""
+
+    stops_rad: tuple[float, ...] | None = None
+    dwell_s: float | None = None
+    slew_rate_rad_s: float = DEG
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """How ``calibopt run`` calibrates (``calibration`` section)."""
+
+    method: Method = Method.FOUR_POSITION  #: estimator whose corrections are applied after each pass
+    passes: int = 2  #: repetitions, each from the previous corrections
+    window_s: float | None = None  #: averaging window at the end of each stop; None: second half
+    verify_s: float = 3000.0  #: verification flight at yaw 0 after each pass [s]
+
+
+@dataclass(frozen=True)
+class EstimationOptions:
+    """Options of the least-squares estimator (``estimation`` section)."""
+
+    loss: Loss = Loss.L2
+    huber_threshold_sigma: float = 3.0
+    max_iterations: int = 10
+    #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
+    scale_factor_prior: float | None = None
+    #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
+    bounds: dict[str, float | None] = field(default_factory=dict)
+    #: How slews enter (:class:`calibopt.choices.SlewHandling`).
+    slews: SlewHandling = SlewHandling.AUTO
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """The optimal-design problem (``design`` section)."""
+
+    t_max_s: float | None = None  #: time budget including slews (required for ``calibopt design``)
+    min_dwell_s: float = 60.0
+    n_stops_min: int = 2
+    n_stops_max: int = 8
+    criterion: str = "expected_error"  #: :class:`calibopt.design.optimise.Criterion` value
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    starts_per_n: int = 3
+    optimise_gains: OptimiseGains = OptimiseGains.AUTO
+    zeta_min: float = 0.5
+    pareto_t_max_s: tuple[float, ...] = ()
+    robust_noise_scales: tuple[float, ...] = ()
+    robust_mode: RobustMode = RobustMode.AVERAGE
+
+
+@dataclass(frozen=True)
+class MonteCarloOptions:
+    """Monte Carlo campaigns (``monte_carlo`` section)."""
+
+    draws: int = 200
+    seed: int | None = None  #: None: the study's seed
+    chunk: int = 25  #: draws per task
+
+
+@dataclass(frozen=True)
+class Priors:
+    """1 sigma of the instrument errors drawn per Monte Carlo draw (``priors`` section), SI units."""
+
+    ehs_bias_rad: float = 0.0
+    ehs_mount_rad: float = 0.0
+    gyro_misalignment_rad: float = 0.0
+    gyro_drift_rad_s: float = 0.0
+    initial_attitude_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """The simulator (``simulation`` section)."""
+
+    dt_s: float = 0.2  #: RK4 step
+    telemetry_every: int = 1  #: telemetry keeps every n-th EHS sample
+    backend: Backend = Backend.AUTO
+    record_every: int = 5  #: decimation of timeseries.csv
+
+
+@dataclass(frozen=True)
+class EstimationSpec:
+    """What an estimator needs and nothing more: the loop, the noise, the options, the RK4 step."""
+
+    loop: LoopSpec
+    noise: NoiseModel
+    #: whether the noise model is known (weights from it); else the white level is estimated
+    noise_known: bool
+    options: EstimationOptions = EstimationOptions()
+    dt_s: float = default_of(SimulationOptions, "dt_s")
+    #: averaging window of the four-position method [s]; None: the second half of each stop
+    window_s: float | None = None
+
+    def with_gains(self, gains) -> EstimationSpec:
+        return replace(self, loop=self.loop.with_gains(gains))
+
+
+@dataclass(frozen=True)
+class Study:
+    """A checked study in SI units; ``raw`` keeps the file's own values for the report."""
+
+    name: str
+    description: str
+    seed: int
+    loop: LoopSpec
+    errors: dict[str, float]  # PARAM_NAMES error entries in SI
+    initial_attitude_rad: tuple[float, float, float]
+    noise: NoiseModel
+    noise_given: bool  # the file has a noise section with at least one term
+    estimation: EstimationOptions = EstimationOptions()
+    maneuver: Maneuver = Maneuver()
+    calibration: CalibrationOptions = CalibrationOptions()
+    simulation: SimulationOptions = SimulationOptions()
+    priors: Priors = Priors()
+    design: DesignOptions = DesignOptions()
+    monte_carlo: MonteCarloOptions = MonteCarloOptions()
+    raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    def params(self) -> np.ndarray:
+        """The simulator parameter vector (:data:`PARAM_NAMES`) with the study's errors, zero corrections."""
+        return self.loop.params(self.errors)
+
+    def estimation_spec(self) -> EstimationSpec:
+        """The estimator's view of this study."""
+        return EstimationSpec(self.loop, self.noise, self.noise_given, self.estimation, self.simulation.dt_s,
+                              self.calibration.window_s)
+
+    @property
+    def mc_seed(self) -> int:
+        """Seed of the Monte Carlo draws (``monte_carlo.seed``, else the study's)."""
+        return self.seed if self.monte_carlo.seed is None else self.monte_carlo.seed
+
+    def with_gains(self, gains) -> Study:
+        return replace(self, loop=self.loop.with_gains(gains))
