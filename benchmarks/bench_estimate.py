@@ -68,12 +68,12 @@ def monte_carlo(noise: dict, n: int, seed: int) -> dict:
         errors = {name: params[i, PARAM_INDEX[name]] for name in PARAM_INDEX if name in st.errors}
         truth = true_corrections(errors)
         t1 = time.perf_counter()
-        e = estimate_lsq(tel, st, identifiability=False)
+        e = estimate_lsq(tel, st, analysis=False)
         t_est += time.perf_counter() - t1
         err_l.append([e["corrections"][k] - truth[k] for k in KEYS])
         cov_l.append(e["covariance"]["matrix"])
         for w in WINDOWS_S:
-            f = estimate_four_position(tel, replace(st, window_s=w))
+            f = estimate_four_position(tel, replace(st.estimation_spec(), window_s=w))
             err_f[w].append([f["corrections"][k] - truth[k] for k in KEYS])
     err_l, cov_l = np.array(err_l), np.array(cov_l)
     rms_l = np.sqrt((err_l**2).mean(axis=0))
@@ -106,14 +106,14 @@ def timing_10hz_hour() -> dict:
     out = {"n_rows": int(tel.t_s.size)}
     for ident in (False, True):
         t0 = time.perf_counter()
-        e = estimate_lsq(tel, st, identifiability=ident)
+        e = estimate_lsq(tel, st, analysis=ident)
         out["with_identifiability_s" if ident else "lsq_s"] = time.perf_counter() - t0
     out["gauss_newton_iterations"] = len(e["iterations"])
     out["slews_used"] = e["slews"]["used"]
     # the modelled fit alone (estimation.slews: model), without the stop-only fits that test it
     model_only = replace(st, estimation=replace(st.estimation, slews="model"))
     t0 = time.perf_counter()
-    estimate_lsq(tel, model_only, identifiability=False)
+    estimate_lsq(tel, model_only, analysis=False)
     out["lsq_slews_model_s"] = time.perf_counter() - t0
     return out
 

@@ -117,7 +117,7 @@ def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
 
 def cmd_estimate(args: argparse.Namespace) -> int:
     from calibopt.config import load_study
-    from calibopt.estimate import estimate
+    from calibopt.estimation import estimate
     from calibopt.telemetry import read_telemetry
 
     study = load_study(args.config, need_maneuver=False)
@@ -197,15 +197,16 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_cache(args: argparse.Namespace) -> int:
-    from calibopt import codegen as compiled
+    from calibopt.codegen import default_cache
 
+    cache = default_cache()
     if args.action == "clear":
-        n = compiled.clear_cache()
-        print(f"calibopt: removed {n} file(s) from {compiled.cache_dir()}")
+        n = cache.clear()
+        print(f"calibopt: removed {n} file(s) from {cache.directory}")
         return 0
-    entries = compiled.cache_entries()
-    print(f"cache directory: {compiled.cache_dir()}")
-    print(f"compiler: {compiled.find_compiler() or 'none (CasADi virtual machine fallback)'}")
+    entries = cache.entries()
+    print(f"cache directory: {cache.directory}")
+    print(f"compiler: {cache.compiler or 'none (CasADi virtual machine fallback)'}")
     print(f"files: {len(entries)}, {sum(e.size_bytes for e in entries) / 1024:.1f} KiB")
     for e in entries:
         print(f"  {e.path.name}  {e.size_bytes / 1024:.1f} KiB")

@@ -14,8 +14,22 @@ import numpy as np
 
 from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Stabilisation
+from calibopt.model.names import COMBO_KEYS
 from calibopt.sim.noise import NoiseModel
 from calibopt.units import DEG
+
+
+def _coerce(obj: Any, **enums: type) -> None:
+    """Turn the named fields of a frozen dataclass into their Enum (a value spelled as text is accepted)."""
+    from calibopt.errors import CalibOptError
+
+    for name, enum in enums.items():
+        v = getattr(obj, name)
+        try:
+            object.__setattr__(obj, name, enum(v))
+        except ValueError:
+            raise CalibOptError(f"{type(obj).__name__}.{name}: {v!r} is not one of "
+                                f"{', '.join(m.value for m in enum)}") from None
 
 
 def default_of(cls: type, name: str) -> Any:
@@ -53,6 +67,9 @@ class LoopSpec:
     stab_time_constant_s: float = 2.0
     stab_attitude_gain_1_s: float = 0.2
 
+    def __post_init__(self):
+        _coerce(self, stabilisation=Stabilisation)
+
     def with_gains(self, gains: Gains | tuple[float, float, float]) -> LoopSpec:
         return replace(self, gains=gains if isinstance(gains, Gains) else Gains(*map(float, gains)))
 
@@ -87,6 +104,9 @@ class CalibrationOptions:
     window_s: float | None = None  #: averaging window at the end of each stop; None: second half
     verify_s: float = 3000.0  #: verification flight at yaw 0 after each pass [s]
 
+    def __post_init__(self):
+        _coerce(self, method=Method)
+
 
 @dataclass(frozen=True)
 class EstimationOptions:
@@ -98,9 +118,12 @@ class EstimationOptions:
     #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
     scale_factor_prior: float | None = None
     #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
-    bounds: dict[str, float | None] = field(default_factory=dict)
+    bounds: dict[str, float | None] = field(default_factory=lambda: dict.fromkeys(COMBO_KEYS))
     #: How slews enter (:class:`calibopt.choices.SlewHandling`).
     slews: SlewHandling = SlewHandling.AUTO
+
+    def __post_init__(self):
+        _coerce(self, loss=Loss, slews=SlewHandling)
 
 
 @dataclass(frozen=True)
@@ -119,6 +142,9 @@ class DesignOptions:
     pareto_t_max_s: tuple[float, ...] = ()
     robust_noise_scales: tuple[float, ...] = ()
     robust_mode: RobustMode = RobustMode.AVERAGE
+
+    def __post_init__(self):
+        _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode)
 
 
 @dataclass(frozen=True)
@@ -149,6 +175,9 @@ class SimulationOptions:
     telemetry_every: int = 1  #: telemetry keeps every n-th EHS sample
     backend: Backend = Backend.AUTO
     record_every: int = 5  #: decimation of timeseries.csv
+
+    def __post_init__(self):
+        _coerce(self, backend=Backend)
 
 
 @dataclass(frozen=True)
@@ -205,3 +234,15 @@ class Study:
 
     def with_gains(self, gains) -> Study:
         return replace(self, loop=self.loop.with_gains(gains))
+
+
+def as_spec(spec_or_study: EstimationSpec | Study) -> EstimationSpec:
+    """An :class:`EstimationSpec` from a spec or a whole study (the estimator's view of it)."""
+    if isinstance(spec_or_study, EstimationSpec):
+        return spec_or_study
+    if isinstance(spec_or_study, Study):
+        return spec_or_study.estimation_spec()
+    from calibopt.errors import CalibOptError
+
+    raise CalibOptError(f"expected a Study or an EstimationSpec, got {type(spec_or_study).__name__} "
+                        "(load one with calibopt.load_study)")

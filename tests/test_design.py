@@ -113,7 +113,7 @@ def test_optimiser_respects_time_dwell_and_stability(study):
             assert min(r.design.dwell_s) >= prob.min_dwell_s - 1e-9
     assert flown_program(best, study).duration_s <= prob.t_max_s + 1e-9
     # where gains are design variables (decimated telemetry), the damping constraint holds
-    dec = replace(study, telemetry_every=5)
+    dec = replace(study, simulation=replace(study.simulation, telemetry_every=5))
     pd_ = replace(problem_from_study(dec), n_stops=(4,), starts_per_n=1, zeta_min=0.7)
     best_d, _ = optimise(pd_, dec)
     assert min(damping(best_d.gains, study.loop.w0_rad_s)) >= 0.7 - 1e-6
@@ -219,7 +219,7 @@ def test_realistic_leo_meets_the_design_targets(repo):
                                 {"criterion": Criterion.MODIFIED_E}, {"robust_scales": (0.5, 1.0, 2.0)},
                                 {"robust_scales": (0.5, 1.0, 2.0), "robust_mode": "worst"}])
 def test_every_criterion_and_the_robust_option_optimise(study, kw):
-    prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1, _fns={}, **kw)
+    prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1, **kw)
     best, starts = optimise(prob, study)
     assert starts[0].success and flown_program(best, study).duration_s <= prob.t_max_s + 1e-9
     # the optimiser improves on its equally spaced start (same criterion, exact information)

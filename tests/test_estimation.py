@@ -8,12 +8,13 @@ import pytest
 from calibopt.calibration import design_telemetry, simulate_telemetry, true_corrections
 from calibopt.config import study_from_dict
 from calibopt.errors import ConfigError, IdentifiabilityError, TelemetryError
-from calibopt.estimation import estimate, kalman, lsq, model
+from calibopt.estimation import estimate, kalman, lsq, model, problem
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.lsq import estimate_lsq
+from calibopt.model.names import COMBO_KEYS, FULL_KEYS
 from calibopt.telemetry import Telemetry
 
-KEYS = lsq.COMBO_KEYS
+KEYS = COMBO_KEYS
 #: the Earth-sensor and gyro noise of the reference case (issue "optimal design", realistic_leo)
 REALISTIC_NOISE = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
                    "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002}
@@ -109,13 +110,13 @@ def test_compiled_filter_equals_the_numpy_reference():
     keep[50:70] = False
     tel = Telemetry(tel.t_s[keep], tel.psi_p_rad[keep], tel.eps_rad[keep], tel.mu_rad[keep], tel.lam_rad[keep],
                     0, True)
-    prob = lsq.make_problem(tel, study)
-    x0 = lsq.initial_guess(prob)
+    prob = problem.make_problem(tel, study.estimation_spec())
+    x0 = problem.initial_guess(prob)
     g = prob.grid
     p = prob.params_with(np.zeros(5))
     x, h0 = model.reference_trajectory(prob.fns, x0, p, g.U, g.y, g.rec, g.h_s)
     jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.rec, g.h_s)
-    args = (jac, g.rec, (g.y - h0)[g.rec], lsq.param_map(KEYS), lsq._x0_tangent(x0), prob.periodic, prob.noise)
+    args = (jac, g.rec, (g.y - h0)[g.rec], problem.param_map(KEYS), problem.x0_tangent(x0), prob.periodic, prob.noise)
     a = kalman.innovation_rows(*args)
     b = kalman.innovation_rows(*args, compiled_filter=False)
     for u, v in zip(a, b):
@@ -126,10 +127,10 @@ def test_sample_jacobians_match_finite_differences():
     study = make_study(stops=(0, 90), dwell=50.0, noise={"ehs_sample_period_s": 1.0})
     fns = model.sample_functions("ideal", 5)
     tel = simulate_telemetry(study)[0]
-    prob = lsq.make_problem(tel, study)
+    prob = problem.make_problem(tel, study.estimation_spec())
     g = prob.grid
     j = 60  # inside the slew
-    x0 = lsq.initial_guess(prob)
+    x0 = problem.initial_guess(prob)
     p = prob.params_with(np.array([1e-3, -2e-3, 1e-6, 2e-6, -1e-6]))
     xs, _ = model.reference_trajectory(fns, x0, p, g.U, g.y, g.rec, g.h_s)
     sl = slice(j, j + 1)
@@ -160,7 +161,7 @@ def monte_carlo():
     truth = true_corrections(study.errors)
     est, sig, fp = [], [], []
     for tel in tels:
-        e = estimate_lsq(tel, study, identifiability=False)
+        e = estimate_lsq(tel, study, analysis=False)
         est.append([e["corrections"][k] - truth[k] for k in KEYS])
         sig.append(np.array(e["covariance"]["matrix"]))
         f = estimate(tel, study, "four-position")
@@ -193,7 +194,7 @@ def test_four_position_design_has_exactly_the_three_directions_of_eq15():
     study = make_study(dwell=600.0, noise=REALISTIC_NOISE)
     d = ident.dynamic_directions(design_telemetry(study), study)
     assert d.n_unobservable == 3
-    k = {name: i for i, name in enumerate(lsq.FULL_KEYS)}
+    k = {name: i for i, name in enumerate(FULL_KEYS)}
     expected = np.zeros((8, 3))
     expected[[k["phi_gamma_rad"], k["gyro_misalignment_x_rad"]], 0] = 1
     expected[k["gyro_misalignment_y_rad"], 1] = 1

@@ -26,7 +26,7 @@ def test_units_are_converted_at_the_boundary():
                          "maneuver": {"stops_deg": [0, 90], "dwell_s": 10}})
     assert s.errors["gyro_misalignment_x_rad"] == pytest.approx(3 * ARCMIN)
     assert s.errors["gyro_drift_y_rad_s"] == pytest.approx(0.05 * DEG_PER_H)
-    assert s.stops_rad == pytest.approx((0.0, 90 * DEG))
+    assert s.maneuver.stops_rad == pytest.approx((0.0, 90 * DEG))
 
 
 @pytest.mark.parametrize("orbit", [{}, {"w0_rad_s": 1e-3, "altitude_km": 500}])

@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from calibopt.estimation.problem import param_map
-from calibopt.model.linear import linearise
+from calibopt.model.linear import input_driven_model, linearise
 from calibopt.model.names import COMBO_KEYS
 
 N_NUIS = 3  #: initial attitude error (roll, yaw, pitch), nuisance
@@ -75,13 +75,12 @@ def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> 
 
 
 def _model(psi, psi_dot, w0, gains, noise: NoiseDensities):
-    """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (MX or float)."""
-    c, s = ca.cos(psi), ca.sin(psi)
-    k1, k2, k3 = gains
-    a_in = ca.vertcat(ca.horzcat(0, -w0 * c, -psi_dot), ca.horzcat(w0 * c, 0, w0 * s),
-                      ca.horzcat(psi_dot, -w0 * s, 0))
-    b_u = ca.vertcat(ca.horzcat(-k1, 0), ca.horzcat(k2 * c, k2 * s), ca.horzcat(0, -k3))
-    h_a = ca.DM([[1, 0, 0], [0, 0, 1]])
+    """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (MX or float).
+
+    The loop's matrices come from the one model (:func:`calibopt.model.linear.input_driven_model`,
+    CasADi's Jacobians of the exact error ODE with the recorded signals as its input).
+    """
+    a_in, b_u, b_c, h_a, d_c = input_driven_model(psi, psi_dot, gains, w0)
     gm = noise.markov_rad > 0
     closed = noise.telemetry_every > 1
     r_white = noise.ehs_white_rad**2 * noise.sample_period_s
@@ -91,8 +90,10 @@ def _model(psi, psi_dot, w0, gains, noise: NoiseDensities):
         q_a = q_a + b_u @ b_u.T * (r_white * (1 - 1 / noise.telemetry_every))
     else:
         a_aa = a_in
-    gam_a = ca.horzcat(ca.DM.zeros(3, N_NUIS), b_u if closed else ca.DM.zeros(3, 2), -ca.DM.eye(3))
-    pi_ = ca.horzcat(ca.DM.zeros(2, N_NUIS), ca.DM.eye(2), ca.DM.zeros(2, 3))
+    # the five combinations: the drifts act on the attitude (B_c), the EHS biases on the signals (D_c),
+    # which drive the loop through B_u where the loop's inputs are not recorded
+    gam_a = ca.horzcat(ca.DM.zeros(3, N_NUIS), b_c + (b_u @ d_c if closed else 0))
+    pi_ = ca.horzcat(ca.DM.zeros(2, N_NUIS), d_c)
     if gm:
         A = ca.blockcat([[a_aa, b_u if closed else ca.DM.zeros(3, 2)],
                          [ca.DM.zeros(2, 3), -1.0 / noise.markov_time_s * ca.DM.eye(2)]])

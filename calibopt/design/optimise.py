@@ -263,7 +263,9 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     xx = ca.vertcat(x, *extra_x)
     gg = ca.vertcat(*cons, *extra_g)
     nlp = {"x": xx, "f": f, "g": gg}
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": problem.max_iter,
+    # the epigraph and slack forms (worst case, E, modified E) take more iterations than a smooth criterion
+    max_iter = problem.max_iter * (3 if extra_x else 1)
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,
             "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8,
             "ipopt.bound_relax_factor": 0.0}
     solver = ca.nlpsol(f"co_design_{n}", "ipopt", nlp, opts)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 from calibopt.choices import Method
 from calibopt.estimation.result import EstimateResult, FourPositionResult, LsqResult
-from calibopt.sections import EstimationSpec
+from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 
 
@@ -35,10 +35,16 @@ METHODS: dict[Method, Callable[[Telemetry, EstimationSpec], EstimateResult]] = {
 }
 
 
-def estimate(tel: Telemetry, spec: EstimationSpec, method: Method | str = Method.LSQ) -> EstimateResult:
-    """Estimate the five combinations from ``tel`` by ``method`` (:data:`METHODS`)."""
+def estimate(tel: Telemetry, spec: EstimationSpec | Study, method: Method | str = Method.LSQ) -> EstimateResult:
+    """Estimate the five combinations from ``tel`` by ``method`` (:data:`METHODS`).
+
+    ``spec``: what the estimator needs (:meth:`calibopt.sections.Study.estimation_spec`), or a whole study.
+    """
     from calibopt.errors import CalibOptError
 
+    spec = as_spec(spec)
+    if not isinstance(tel, Telemetry):
+        raise CalibOptError(f"expected Telemetry, got {type(tel).__name__} (read a file with calibopt.read_telemetry)")
     try:
         m = Method(method)
     except ValueError:

@@ -32,7 +32,7 @@ from calibopt.estimation.problem import make_problem, natural_scale, param_map
 from calibopt.model.gyrocompass import build_model
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS, FULL_KEYS
-from calibopt.sections import EstimationSpec
+from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
 
@@ -80,6 +80,7 @@ def stop_angles_rad(tel: Telemetry) -> list[float]:
 def steady_state_directions(angles_rad: list[float], spec: EstimationSpec,
                             keys: tuple[str, ...] = COMBO_KEYS) -> Directions:
     """Null directions of the stops' steady signals ``(eps, mu) = G(psi) e`` over ``keys``."""
+    spec = as_spec(spec)
     g = spec.loop.gains
     T = param_map(keys)
     rows = [linearise(a, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ T for a in angles_rad]
@@ -94,7 +95,7 @@ def _directions(J: np.ndarray, keys: tuple[str, ...]) -> Directions:
 
 def fisher_information(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS) -> np.ndarray:
     """Fisher information of ``keys`` (initial state marginalised) along the telemetry's yaw program."""
-    r22 = _information_factor(tel, spec, keys)
+    r22 = _information_factor(tel, as_spec(spec), keys)
     return r22.T @ r22
 
 
@@ -120,13 +121,13 @@ def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, .
 
 def dynamic_directions(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS) -> Directions:
     """SVD of :func:`fisher_information`: the unobservable directions of the maneuver."""
-    return _directions(_information_factor(tel, spec, keys), keys)
+    return _directions(_information_factor(tel, as_spec(spec), keys), keys)
 
 
 def require_stop_identifiable(tel: Telemetry, spec: EstimationSpec) -> Directions:
     """Raise :class:`calibopt.errors.IdentifiabilityError` naming the combinations the stops cannot determine."""
     angles = stop_angles_rad(tel)
-    d = steady_state_directions(angles, spec)
+    d = steady_state_directions(angles, as_spec(spec))
     if d.n_unobservable:
         names = d.involved()
         raise IdentifiabilityError(
@@ -136,8 +137,9 @@ def require_stop_identifiable(tel: Telemetry, spec: EstimationSpec) -> Direction
     return d
 
 
-def analyse(tel: Telemetry, spec: EstimationSpec, full: bool = True) -> dict[str, Any]:
+def analyse(tel: Telemetry, spec: EstimationSpec | Study, full: bool = True) -> dict[str, Any]:
     """Both analyses for a telemetry file (or a design's noise-free telemetry)."""
+    spec = as_spec(spec)
     angles = stop_angles_rad(tel)
     stops = steady_state_directions(angles, spec)
     out: dict[str, Any] = {

@@ -44,11 +44,11 @@ from calibopt.estimation.slew_tests import (
 )
 from calibopt.model.frames import attitude_of
 from calibopt.model.names import COMBO_KEYS, SCALE_FACTOR_KEYS
-from calibopt.sections import EstimationSpec
+from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 
 
-def estimate_lsq(tel: Telemetry, spec: EstimationSpec, analysis: bool = True) -> LsqResult:
+def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = True) -> LsqResult:
     """Least squares on every sample, with the identifiability checks first (the one lsq entry point).
 
     Fails (:class:`calibopt.errors.IdentifiabilityError`) before solving when the stops cannot
@@ -57,6 +57,7 @@ def estimate_lsq(tel: Telemetry, spec: EstimationSpec, analysis: bool = True) ->
     """
     from calibopt.estimation import identifiability as ident
 
+    spec = as_spec(spec)
     check_stops(tel)
     ident.require_stop_identifiable(tel, spec)
     out = fit_lsq(tel, spec)

@@ -172,11 +172,16 @@ def onboard(
     gamma_h, theta_h = ehs_reading(c_bo, prm, noise)
     eps = gamma_h - prm["corr_ehs_roll_rad"] - delta_stab[0]
     mu = theta_h - prm["corr_ehs_pitch_rad"] - delta_stab[2]
+    return {"eps": eps, "mu": mu, **loop_command(eps, mu, prm, psi, psi_dot)}
+
+
+def loop_command(eps: ca.SX, mu: ca.SX, prm: dict[str, ca.SX], psi: ca.SX, psi_dot: ca.SX) -> dict[str, ca.SX]:
+    """Eq. (9) from the correction signals ``eps``, ``mu``: ``lam``, the correction vector ``c`` and ``w_p``."""
     lam = eps * ca.cos(psi) + mu * ca.sin(psi)
     corr = ca.vertcat(prm["k1_1_s"] * eps, -prm["k2_1_s"] * lam, prm["k3_1_s"] * mu)
     w_o_hat = ca.vertcat(0, 0, -prm["w0_onboard_rad_s"])
     w_p = frames.rot_y(psi) @ w_o_hat + ca.vertcat(0, psi_dot, 0)
-    return {"eps": eps, "mu": mu, "lam": lam, "corr": corr, "w_p": w_p}
+    return {"lam": lam, "corr": corr, "w_p": w_p}
 
 
 def body_rate_ideal(
@@ -188,8 +193,22 @@ def body_rate_ideal(
     ``w_p - c``: ``(I + S)(I - [delta x]) w + D + n - D_hat = w_p - c``.
     """
     sig = onboard(c_bo, ca.SX.zeros(3), prm, psi, psi_dot, noise)
-    rhs = sig["w_p"] - sig["corr"] + _drift(prm, "corr_") - _drift(prm) - noise[2:5]
-    return ca.solve(_gyro_matrix(prm), rhs), sig
+    return _ideal_rate(sig, prm, noise[2:5]), sig
+
+
+def _ideal_rate(cmd: dict[str, ca.SX], prm: dict[str, ca.SX], gyro_noise: ca.SX) -> ca.SX:
+    """Solve ``(I + S)(I - [delta x]) w + D + n - D_hat = w_p - c`` for the body rate ``w``."""
+    rhs = cmd["w_p"] - cmd["corr"] + _drift(prm, "corr_") - _drift(prm) - gyro_noise
+    return ca.solve(_gyro_matrix(prm), rhs)
+
+
+def body_rate_from_signals(prm: dict[str, ca.SX], eps: ca.SX, mu: ca.SX, psi: ca.SX, psi_dot: ca.SX) -> ca.SX:
+    """Absolute body rate under ideal stabilisation when the loop is driven by given signals ``eps``, ``mu``.
+
+    The input-driven form of the loop (docs/estimation.md): the recorded correction signals are
+    the loop's input, whatever the sensor error in them.
+    """
+    return _ideal_rate(loop_command(eps, mu, prm, psi, psi_dot), prm, ca.SX.zeros(3))
 
 
 def _rel_rate(c_bo: ca.SX, w_body: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:

@@ -22,7 +22,15 @@ import casadi as ca
 import numpy as np
 
 from calibopt.model import frames
-from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, PARAM_NAMES, _params, _rel_rate, body_rate_ideal
+from calibopt.model.gyrocompass import (
+    ERROR_NAMES,
+    PARAM_INDEX,
+    PARAM_NAMES,
+    _params,
+    _rel_rate,
+    body_rate_from_signals,
+    body_rate_ideal,
+)
 
 #: Error states of the linear model (rad).
 ERROR_STATE_NAMES = ("roll", "yaw", "pitch")
@@ -134,3 +142,53 @@ def eq12_matrices(psi_rad: float, k1: float, k2: float, k3: float, w0: float) ->
     B[2, i["gyro_misalignment_y_rad"]] = -w0 * s
     B[2, i["gyro_drift_z_rad_s"]] = -1.0
     return A, B, C, D
+
+
+#: Columns of the input-driven model's parameter map: the five combinations (model.names.COMBO_KEYS).
+_COMBO_ERROR_COLUMNS = ("ehs_bias_roll_rad", "ehs_bias_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s",
+                        "gyro_drift_z_rad_s")
+
+
+@cache
+def _input_driven_function() -> ca.Function:
+    """``(psi, psi_dot, k1, k2, k3, w0) -> (A_in, B_u, B_c, H, D_c)`` of the input-driven error model at zero error.
+
+    The loop driven by recorded signals ``u = (eps, mu)`` (ideal stabilisation):
+    ``a' = A_in a + B_u u + B_c c`` and ``(eps, mu) = H a + D_c c + n_ehs``, with ``c`` the five
+    combinations (EHS biases and drifts carry them, eq. 15). All by CasADi's exact Jacobians of
+    the exact error-coordinate ODE (:func:`error_ode`), the EHS noise entering through ``u``.
+    """
+    a = ca.SX.sym("a", 3)
+    u = ca.SX.sym("u", 2)
+    psi, psi_dot = ca.SX.sym("psi_p"), ca.SX.sym("psi_p_dot")
+    k = ca.SX.sym("k", 3)
+    w0 = ca.SX.sym("w0")
+    p = ca.SX.zeros(len(PARAM_NAMES))
+    for name, v in (("k1_1_s", k[0]), ("k2_1_s", k[1]), ("k3_1_s", k[2]), ("w0_rad_s", w0),
+                    ("w0_onboard_rad_s", w0)):
+        p[PARAM_INDEX[name]] = v
+    c = ca.SX.sym("c", len(_COMBO_ERROR_COLUMNS))
+    for j, name in enumerate(_COMBO_ERROR_COLUMNS):
+        p[PARAM_INDEX[name]] = c[j]
+    prm = _params(p)
+    e_dcm = frames.dcm_from_ypr(a[0], a[1], a[2])
+    c_bo = e_dcm @ frames.rot_y(psi)
+    w_body = body_rate_from_signals(prm, u[0], u[1], psi, psi_dot)
+    w_e = _rel_rate(c_bo, w_body, prm) - e_dcm @ ca.vertcat(0, psi_dot, 0)
+    a_dot = ca.solve(frames.euler_rate_matrix(a[0], a[2]), w_e)
+    _, sig = body_rate_ideal(c_bo, prm, psi, psi_dot, ca.SX.zeros(5))
+    h = ca.vertcat(sig["eps"], sig["mu"])
+    point = ca.vertcat(a, u, c)
+    outs = [ca.jacobian(a_dot, a), ca.jacobian(a_dot, u), ca.jacobian(a_dot, c), ca.jacobian(h, a), ca.jacobian(h, c)]
+    outs = [ca.substitute(o, point, ca.SX.zeros(point.shape[0])) for o in outs]
+    return ca.Function("input_driven_model", [psi, psi_dot, k, w0], outs,
+                       ["psi_p", "psi_p_dot", "gains", "w0"], ["A_in", "B_u", "B_c", "H", "D_c"])
+
+
+def input_driven_model(psi, psi_dot, gains, w0_rad_s):
+    """``A_in, B_u, B_c, H, D_c`` of the input-driven error model (see :func:`_input_driven_function`).
+
+    Arguments may be numbers or CasADi MX (the design's variables); the matrices come back as
+    the same kind.
+    """
+    return _input_driven_function()(psi, psi_dot, ca.vertcat(*gains), w0_rad_s)

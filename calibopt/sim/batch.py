@@ -321,7 +321,7 @@ def _has_libmvec() -> bool:
 def _library(stabilisation: Stabilisation, lanes: int, vector_math: bool):
     mvec = lanes if vector_math and lanes == cpu_vector_width() and lanes in (4, 8) and _has_libmvec() else 0
     src = vector_source(build_model(stabilisation).step, lanes, mvec)
-    return default_cache().library(src, {"calibopt_mc": ("llulppp" + "slLll" + "ppppi", "i")}, native=True,
+    return default_cache().library(src, {"calibopt_mc": ("lluldpppslLllppppi", "i")}, native=True,
                                    libs=("-lmvec",) if mvec else ())
 
 
