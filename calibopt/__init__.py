@@ -74,7 +74,8 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
 
     _check_study(study)
     if study.maneuver.stops_rad is None or study.maneuver.dwell_s is None:
-        raise ConfigError("maneuver", "simulating telemetry needs stops and a dwell", "give maneuver.stops_deg and dwell_s")
+        raise ConfigError("maneuver", "simulating telemetry needs stops and a dwell",
+                          "give maneuver.stops_deg and dwell_s")
     return _sim(study, n_draws=n_draws, seed=seed)
 
 
@@ -84,7 +85,8 @@ def run_calibration(study: Study) -> dict:
 
     _check_study(study)
     if study.maneuver.stops_rad is None or study.maneuver.dwell_s is None:
-        raise ConfigError("maneuver", "a calibration run needs stops and a dwell", "give maneuver.stops_deg and dwell_s")
+        raise ConfigError("maneuver", "a calibration run needs stops and a dwell",
+                          "give maneuver.stops_deg and dwell_s")
     return run_study(study)
 
 

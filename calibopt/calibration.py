@@ -6,6 +6,7 @@ report and the JSON/CSV writers read; nothing here writes files.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 
@@ -64,9 +65,9 @@ def _with_corrections(p: np.ndarray, corr: dict[str, float]) -> np.ndarray:
     return q
 
 
-def _noise(study: Study, n_steps: int, rng: np.random.Generator, t0_s: float) -> np.ndarray | None:
+def _noise(study: Study, n_steps: int, flight: int, t0_s: float) -> np.ndarray | None:
     """Noise of one flight from the study's noise model (:mod:`calibopt.sim.noise`)."""
-    return study.noise.generate(rng, n_steps, study.simulation.dt_s, study.loop.w0_rad_s, t0_s)
+    return study.noise.generate(study.seed, flight, n_steps, study.simulation.dt_s, study.loop.w0_rad_s, t0_s)
 
 
 def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[YawProgram, int]:
@@ -76,7 +77,8 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[Y
     """
     m = study.noise.steps_per_sample(study.simulation.dt_s)
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
-    return YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m), len(prefix)
+    prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m)
+    return prog, len(prefix)
 
 
 def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:
@@ -107,7 +109,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
                        n_threads: int = 0) -> list[Telemetry]:
     """Fly the study's maneuver ``n_draws`` times (compiled batch) and return the telemetry of each.
 
-    Draw ``i`` uses the noise of ``numpy.random.default_rng([seed, i])`` (``seed`` defaults to
+    Draw ``i`` uses the noise of draw ``i`` of ``seed`` (:meth:`NoiseModel.generate`; ``seed`` defaults to
     the study's), so a draw does not depend on the batch size or thread count. ``params``
     ``(n_draws, 26)`` defaults to the study's errors; ``x0`` to the study's initial attitude.
     """
@@ -121,7 +123,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
                      (n_draws, 1))
     noise = None
     if study.noise_given:
-        noise = np.stack([study.noise.generate(np.random.default_rng([seed, i]), prog.n_steps, study.simulation.dt_s,
+        noise = np.stack([study.noise.generate(seed, i, prog.n_steps, study.simulation.dt_s,
                                                study.loop.w0_rad_s) for i in range(n_draws)])
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     res = sim.run_batch(prog, params, x0, noise, decim=every, n_threads=n_threads)
@@ -165,7 +167,7 @@ def run_study(study: Study) -> dict:
     sim = Simulator(study.loop.stabilisation, study.simulation.backend)
     p0 = np.array(study.params())
     truth = true_corrections(study.errors)
-    rng = np.random.default_rng(study.seed)
+    flight = itertools.count()  # noise draw of each flight: uncalibrated verify, pass 1, verify 1, ...
     stops = [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad]
     cumulative = dict.fromkeys(COMBO_KEYS, 0.0)
     x = initial_state(sim.model, stops[0].yaw_rad, study.initial_attitude_rad)
@@ -176,14 +178,15 @@ def run_study(study: Study) -> dict:
 
     def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> tuple[YawProgram, SimResult]:
         prog, _ = _program(study, [Stop(0.0, study.calibration.verify_s)], yaw_start)
-        return prog, sim.run(prog, _with_corrections(p0, corr), x_start, _noise(study, prog.n_steps, rng, t_now))
+        noise = _noise(study, prog.n_steps, next(flight), t_now)
+        return prog, sim.run(prog, _with_corrections(p0, corr), x_start, noise)
 
     # Before calibration: the steady errors the instrument errors cause at yaw 0.
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
     for k in range(1, study.calibration.passes + 1):
         prog, n_prefix = _program(study, stops, yaw_now)
         p = _with_corrections(p0, cumulative)
-        res = sim.run(prog, p, x, _noise(study, prog.n_steps, rng, t_now))
+        res = sim.run(prog, p, x, _noise(study, prog.n_steps, next(flight), t_now))
         psi = prog.step_inputs()[:, 0]
         # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
         first = prog.stop_segments()[n_prefix].first_step

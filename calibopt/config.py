@@ -89,6 +89,15 @@ def _non_negative(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
+def _at_least(lo: float, hi: float | None = None) -> Callable[[float], str | None]:
+    """A check ``lo <= v`` (``<= hi`` when given)."""
+    def check(v: float) -> str | None:
+        if hi is None:
+            return None if v >= lo else f"must be >= {lo:g}"
+        return None if lo <= v <= hi else f"must be {lo:g}..{hi:g}"
+    return check
+
+
 _ANGLE, _RATE = ANGLE_UNITS, RATE_UNITS
 
 
@@ -173,7 +182,7 @@ SCHEMA: dict[str, Any] = {
     },
     "calibration": {
         "method": _Choice(values(Method), _D(CalibrationOptions, "method")),
-        "passes": _Num(default=_D(CalibrationOptions, "passes"), integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "passes": _Num(default=_D(CalibrationOptions, "passes"), integer=True, check=_at_least(1)),
         "window_s": _Num(check=_positive),
         "verify_s": _Num(default=_D(CalibrationOptions, "verify_s"), check=_positive),
     },
@@ -187,8 +196,8 @@ SCHEMA: dict[str, Any] = {
     "design": {
         "t_max_s": _Num(check=_positive),
         "min_dwell_s": _Num(default=_D(DesignOptions, "min_dwell_s"), check=_positive),
-        "n_stops_min": _Num(default=_D(DesignOptions, "n_stops_min"), integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
-        "n_stops_max": _Num(default=_D(DesignOptions, "n_stops_max"), integer=True, check=lambda v: None if 2 <= v <= 12 else "must be 2..12"),
+        "n_stops_min": _Num(default=_D(DesignOptions, "n_stops_min"), integer=True, check=_at_least(2)),
+        "n_stops_max": _Num(default=_D(DesignOptions, "n_stops_max"), integer=True, check=_at_least(2, 12)),
         "criterion": _Choice(("expected_error", "A", "D", "E", "modified_E"), _D(DesignOptions, "criterion")),
         "axis_weights": {ax: _Num(default=w, check=_non_negative)
                          for ax, w in zip(AXES, _D(DesignOptions, "axis_weights"))},
@@ -200,15 +209,15 @@ SCHEMA: dict[str, Any] = {
         "robust_mode": _Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
     },
     "monte_carlo": {
-        "draws": _Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=lambda v: None if v >= 2 else "must be >= 2"),
+        "draws": _Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),
         "seed": _Num(integer=True, check=_non_negative),
         "chunk": _Num(default=_D(MonteCarloOptions, "chunk"), integer=True, check=_positive),
     },
     "simulation": {
         "dt_s": _Num(default=_D(SimulationOptions, "dt_s"), check=_positive),
-        "telemetry_every": _Num(default=_D(SimulationOptions, "telemetry_every"), integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "telemetry_every": _Num(default=_D(SimulationOptions, "telemetry_every"), integer=True, check=_at_least(1)),
         "backend": _Choice(values(Backend), _D(SimulationOptions, "backend")),
-        "record_every": _Num(default=_D(SimulationOptions, "record_every"), integer=True, check=lambda v: None if v >= 1 else "must be >= 1"),
+        "record_every": _Num(default=_D(SimulationOptions, "record_every"), integer=True, check=_at_least(1)),
     },
 }
 

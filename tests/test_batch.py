@@ -43,19 +43,19 @@ def test_batched_equals_the_single_run_path_and_the_vm(case):
     exact = batch.run_monte_carlo(prog, p, x0, NOISE, 9, W0, trace_every=1, vector_math=False)
     sim, vm = Simulator(backend="compiled"), Simulator(backend="vm")
     for i in (0, 4, 10):
-        nz = batch.reference_noise(NOISE, 9, i, prog.n_steps, prog.dt_s, W0)
+        nz = NOISE.generate(9, i, prog.n_steps, prog.dt_s, W0)
         s = sim.run(prog, p[i], x0, nz)
         # libm per lane: bitwise the scalar compiled path (up to the generator's own libm/numpy rounding)
         np.testing.assert_allclose(exact.trace[i], s.y, rtol=0, atol=1e-15)
         np.testing.assert_allclose(r.trace[i], s.y, rtol=0, atol=1e-13)  # libmvec: a few ulp per call
         np.testing.assert_allclose(r.x_final[i], s.x_final, rtol=0, atol=1e-13)
-    v = vm.run(prog, p[3], x0, batch.reference_noise(NOISE, 9, 3, prog.n_steps, prog.dt_s, W0))
+    v = vm.run(prog, p[3], x0, NOISE.generate(9, 3, prog.n_steps, prog.dt_s, W0))
     np.testing.assert_allclose(r.trace[3], v.y, rtol=0, atol=1e-13)
 
 
 def test_numpy_transcription_agrees_with_the_casadi_model(case):
     prog, p, x0 = case
-    nz = batch.reference_noise(NOISE, 9, 0, prog.n_steps, prog.dt_s, W0)
+    nz = NOISE.generate(9, 0, prog.n_steps, prog.dt_s, W0)
     xf, _ = numpy_rk4.run(prog, p[:3], x0, np.stack([nz] * 3))
     s = Simulator().run(prog, p[0], x0, nz)
     np.testing.assert_allclose(xf[0], s.x_final, atol=1e-14)
@@ -94,12 +94,12 @@ def test_generator_statistics():
                    gyro_arw_rad_sqrt_s=1e-6)
     n = NoiseModel(ehs_sample_period_s=1.0, ehs_white_rad=2e-4)
     dt = 0.2
-    z = batch.reference_noise(n, 3, 0, 500_000, dt, W0)
+    z = n.generate(3, 0, 500_000, dt, W0)
     ehs = z[::5, 0]
     assert ehs.std() == pytest.approx(2e-4, rel=0.01) and abs(ehs.mean()) < 4 * 2e-4 / np.sqrt(ehs.size)
     assert abs(np.corrcoef(ehs[1:], ehs[:-1])[0, 1]) < 0.01
-    g = batch.reference_noise(m, 3, 1, 500_000, dt, W0)
-    gm = g[::5, 1] - batch.reference_noise(NoiseModel(ehs_sample_period_s=1.0, ehs_white_rad=2e-4), 3, 1, 500_000,
+    g = m.generate(3, 1, 500_000, dt, W0)
+    gm = g[::5, 1] - NoiseModel(ehs_sample_period_s=1.0, ehs_white_rad=2e-4).generate(3, 1, 500_000,
                                            dt, W0)[::5, 1]
     assert gm.std() == pytest.approx(1e-4, rel=0.1)
     assert np.corrcoef(gm[50:], gm[:-50])[0, 1] == pytest.approx(np.exp(-1), abs=0.05)

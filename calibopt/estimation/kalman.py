@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibopt.model.gyrocompass import ERROR_NAMES
-from calibopt.sim.noise import NoiseModel
+from calibopt.sim.noise import NoiseModel, gauss_markov
 
 _DRIFT_COLS = [ERROR_NAMES.index(f"gyro_drift_{a}_rad_s") for a in "xyz"]
 
@@ -62,10 +62,10 @@ class FilterNoise:
     def from_model(cls, noise: NoiseModel, sample_period_s: float, step_s: float,
                    white_floor_rad: float) -> FilterNoise:
         ts = sample_period_s
-        ma = math.exp(-ts / noise.ehs_markov_time_s) if noise.ehs_markov_rad else 0.0
+        ma = gauss_markov(noise.ehs_markov_time_s, ts)[0] if noise.ehs_markov_rad else 0.0
         if noise.gyro_bias_markov_rad_s:
-            ba = math.exp(-ts / noise.gyro_bias_markov_time_s)
-            bq, bp0 = noise.gyro_bias_markov_rad_s**2 * (1 - ba * ba), noise.gyro_bias_markov_rad_s**2
+            ba, q = gauss_markov(noise.gyro_bias_markov_time_s, ts)
+            bq, bp0 = noise.gyro_bias_markov_rad_s**2 * q, noise.gyro_bias_markov_rad_s**2
         elif noise.gyro_bias_random_walk_rad_s_sqrt_s:
             ba, bq, bp0 = 1.0, noise.gyro_bias_random_walk_rad_s_sqrt_s**2 * ts, 0.0
         else:

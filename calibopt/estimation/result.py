@@ -47,4 +47,4 @@ class LsqResult(EstimateResult):
 
 
 class FourPositionResult(EstimateResult):
-    """Result of the paper's closed form, eq. (14) (:func:`calibopt.estimation.four_position.estimate_four_position`)."""
+    """Result of the paper's closed form, eq. (14) (:func:`.four_position.estimate_four_position`)."""

@@ -9,10 +9,10 @@ groups of ``W`` samples, threaded with OpenMP.
 Noise is generated inside the loop from a counter-based generator: every normal deviate
 is a pure function of ``(seed, global sample index, stream, counter)`` (SplitMix64
 hashing, Box-Muller), so results are bitwise identical for any thread count or batch
-split (``sample_offset`` places a chunk in the campaign). The noise model is that of
-:mod:`calibopt.sim.noise` (EHS white + Gauss-Markov + periodic per EHS sample, gyro white
-rate noise and bias instability per step); :func:`reference_noise` is the same generator
-in numpy, for tests.
+split (``sample_offset`` places a chunk in the campaign). The noise model and the generator
+are those of :mod:`calibopt.sim.noise` (EHS white + Gauss-Markov + periodic per EHS sample,
+gyro white rate noise and bias instability per step); :meth:`NoiseModel.generate` is the
+same generator in NumPy (bitwise equal, tested), used by single flights.
 
 Statistics are accumulated in the loop: per-window means of the outputs (e.g. the stop
 averages of eps, mu, lam), the mean of the outputs over the last ``tail_steps`` steps
@@ -23,7 +23,6 @@ averages of eps, mu, lam), the mean of the outputs over the last ``tail_steps`` 
 from __future__ import annotations
 
 import ctypes
-import math
 import re
 from dataclasses import dataclass
 from functools import cache
@@ -262,16 +261,9 @@ class _CoNoise(ctypes.Structure):
 
 
 def _c_noise(noise: NoiseModel, dt_s: float, w0_rad_s: float, t0_s: float = 0.0) -> _CoNoise:
-    per = noise.periodic
-    return _CoNoise(
-        noise.ehs_white_rad, noise.ehs_markov_rad,
-        math.exp(-noise.steps_per_sample(dt_s) * dt_s / noise.ehs_markov_time_s) if noise.ehs_markov_rad else 0.0,
-        per.roll_rad if per else 0.0, per.pitch_rad if per else 0.0,
-        per.roll_phase_rad if per else 0.0, per.pitch_phase_rad if per else 0.0,
-        float(per.harmonic) if per else 1.0, per.u0_rad if per else 0.0, w0_rad_s, t0_s,
-        noise.gyro_step_sigma_rad_s(dt_s), noise.gyro_bias_markov_rad_s,
-        math.exp(-dt_s / noise.gyro_bias_markov_time_s) if noise.gyro_bias_markov_rad_s else 0.0,
-        noise.gyro_bias_random_walk_rad_s_sqrt_s * math.sqrt(dt_s), noise.steps_per_sample(dt_s))
+    """The generator's constants in C (:meth:`NoiseModel.discrete`, the same ones the NumPy twin uses)."""
+    d = noise.discrete(dt_s, w0_rad_s, t0_s)
+    return _CoNoise(*(getattr(d, name) for name, _ in _CoNoise._fields_))
 
 
 def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
@@ -409,8 +401,7 @@ def _run_vm(program, params, x0, noise, seed, w0_rad_s, stabilisation, win, tail
     n = params.shape[0]
     wm, tm, xf, traces = np.zeros((n, len(win), 3)), np.zeros((n, len(OUTPUT_NAMES))), [], []
     for i in range(n):
-        nz = None if noise is None else reference_noise(noise, seed, offset + i, program.n_steps, program.dt_s,
-                                                        w0_rad_s)
+        nz = None if noise is None else noise.generate(seed, offset + i, program.n_steps, program.dt_s, w0_rad_s)
         r = sim.run(program, params[i], x0[i], nz)
         for j, (a, b) in enumerate(win):
             wm[i, j] = r.y[a:b, 3:6].mean(axis=0)
@@ -420,71 +411,3 @@ def _run_vm(program, params, x0, noise, seed, w0_rad_s, stabilisation, win, tail
         if trace_every > 0:
             traces.append(r.y[::trace_every])
     return MonteCarloResult(wm, tm, np.array(xf), np.array(traces) if trace_every > 0 else None, trace_every)
-
-
-# --------------------------------------------------------------------------- reference (numpy)
-
-_M1, _M2, _GOLD = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0x9E3779B97F4A7C15)
-
-
-def _mix(z: np.ndarray) -> np.ndarray:
-    with np.errstate(over="ignore"):
-        z = (z + _GOLD).astype(np.uint64)
-        z = (z ^ (z >> np.uint64(30))) * _M1
-        z = (z ^ (z >> np.uint64(27))) * _M2
-        return z ^ (z >> np.uint64(31))
-
-
-def _normal2(key: np.uint64, ctr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c = np.asarray(ctr, dtype=np.uint64)
-    with np.errstate(over="ignore"):
-        a = _mix(key ^ _mix(np.uint64(2) * c))
-        b = _mix(key ^ _mix(np.uint64(2) * c + np.uint64(1)))
-    u1 = ((a >> np.uint64(11)).astype(float) + 0.5) * 2.0**-53
-    u2 = ((b >> np.uint64(11)).astype(float) + 0.5) * 2.0**-53
-    r = np.sqrt(-2.0 * np.log(u1))
-    return r * np.cos(6.283185307179586 * u2), r * np.sin(6.283185307179586 * u2)
-
-
-def reference_noise(noise: NoiseModel, seed: int, sample: int, n_steps: int, dt_s: float,
-                    w0_rad_s: float) -> np.ndarray:
-    """The compiled generator's noise of campaign sample ``sample``, ``(n_steps, 5)``, in numpy."""
-    cn = _c_noise(noise, dt_s, w0_rad_s)
-    with np.errstate(over="ignore"):
-        key = _mix(np.uint64(seed) ^ _mix(np.uint64(sample) + np.uint64(0x632BE59BD9B4E019)))
-    m = cn.m
-    n_samp = -(-n_steps // m)
-    js = np.arange(n_samp, dtype=np.uint64)
-    z0, z1 = _normal2(key, js)
-    z2, z3 = _normal2(key, (np.uint64(1) << np.uint64(40)) + js)
-    g = np.zeros((n_samp, 2))
-    if cn.gm_sigma > 0:
-        q = cn.gm_sigma * math.sqrt(1 - cn.gm_a**2)
-        g[0] = cn.gm_sigma * z2[0], cn.gm_sigma * z3[0]
-        for j in range(1, n_samp):
-            g[j] = cn.gm_a * g[j - 1] + q * np.array([z2[j], z3[j]])
-    t = cn.t0 + np.arange(n_samp) * m * dt_s
-    ang = cn.per_n * (cn.per_u0 + cn.w0 * t)
-    ehs = np.column_stack([cn.ehs_white * z0 + g[:, 0] + cn.per_roll * np.cos(ang + cn.ph_roll),
-                           cn.ehs_white * z1 + g[:, 1] + cn.per_pitch * np.cos(ang + cn.ph_pitch)])
-    out = np.zeros((n_steps, 5))
-    out[:, :2] = np.repeat(ehs, m, axis=0)[:n_steps]
-    k = np.arange(n_steps, dtype=np.uint64)
-    if cn.gyro_sigma > 0:
-        a0, a1 = _normal2(key, (np.uint64(2) << np.uint64(40)) + np.uint64(2) * k)
-        a2, _ = _normal2(key, (np.uint64(2) << np.uint64(40)) + np.uint64(2) * k + np.uint64(1))
-        out[:, 2:5] += cn.gyro_sigma * np.column_stack([a0, a1, a2])
-    if cn.bias_gm_sigma > 0 or cn.bias_rw > 0:
-        b0, b1 = _normal2(key, (np.uint64(3) << np.uint64(40)) + np.uint64(2) * k)
-        b2, _ = _normal2(key, (np.uint64(3) << np.uint64(40)) + np.uint64(2) * k + np.uint64(1))
-        z = np.column_stack([b0, b1, b2])
-        b = np.zeros((n_steps, 3))
-        if cn.bias_gm_sigma > 0:
-            q = cn.bias_gm_sigma * math.sqrt(1 - cn.bias_a**2)
-            b[0] = cn.bias_gm_sigma * z[0]
-            for j in range(1, n_steps):
-                b[j] = cn.bias_a * b[j - 1] + q * z[j]
-        else:
-            b[1:] = np.cumsum(cn.bias_rw * z[1:], axis=0)
-        out[:, 2:5] += b
-    return out
