@@ -5,7 +5,7 @@ calibration of the reported sigmas, and the estimator's run time for one hour of
 
 Monte Carlo: the paper's four stops at 0/90/180/270 deg filling 3300 s with 1 deg/s slews,
 Earth-sensor white noise 0.02 deg per 1 s sample plus Gauss-Markov 0.01 deg (300 s),
-gyro angle random walk 0.002 deg/sqrt(h) (the reference case of the design issue), and the
+gyro angle random walk 0.002 deg/sqrt(h) (the reference case of docs/design.md), and the
 same without the Gauss-Markov term. Instrument errors are drawn per flight (EHS biases
 0.1 deg, drifts 0.05 deg/h, misalignment 30 arcsec; 1 sigma); every flight is estimated by
 lsq and by eq. (14) at several averaging windows (the best window is reported, to be fair).

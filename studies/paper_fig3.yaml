@@ -1,7 +1,7 @@
 # The worked example of the source paper (Fig. 3): deliberately exaggerated
 # instrument errors, four-position calibration at 0/90/180/270 deg, repeated.
 #
-# Values from the paper (EQUATIONS.md, "The paper's worked example"):
+# Values from the paper (docs/paper.md, "The paper's worked example (Fig. 3)"):
 #   phi_gamma = 1.0 deg, phi_theta = 1.5 deg (the scan's units read as degrees;
 #   put here as EHS biases, mounting error zero: only the sum enters, eq. 10),
 #   Dx, Dy, Dz = 0.5, 1.0, 1.5 arcsec/s, dx, dy, dz = 3, 5, 7 arcmin,

@@ -1,4 +1,4 @@
-# The reference case of the design issue: a realistic LEO calibration, optimised against
+# The reference case of docs/design.md: a realistic LEO calibration, optimised against
 # the four-position method at equal total time.
 #   circular orbit w0 = 1.1068e-3 rad/s; EHS white noise 0.02 deg (1 sigma per 1 s sample)
 #   plus Gauss-Markov 0.01 deg with a 300 s correlation time, both axes; gyro angle random

@@ -1,7 +1,7 @@
 """Values of the source paper used by the tests, with their provenance.
 
 Source: "Spatial orbital gyrocompass", Cosmic Research (Kosmicheskie
-Issledovaniya) 62(1), 2024, as restated in the project's shared EQUATIONS.md
+Issledovaniya) 62(1), 2024, as restated in docs/paper.md
 ("The paper's worked example (Fig. 3)"). Copied here so tests never read ../shared.
 """
 

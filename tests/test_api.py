@@ -124,3 +124,14 @@ def test_estimator_without_a_compiler_warns_once_and_gives_the_same_answer(tmp_p
     assert len(warnings) == len(set(warnings)) >= 2  # each fallback (model, filter) says so, once
     assert all("virtual machine" in w or "numpy" in w for w in warnings)
     assert not [ln for ln in outs["compiled"][1].splitlines() if "warning" in ln]
+
+
+def test_code_and_docs_point_only_inside_the_repository(repo):
+    outside = ("EQUATIONS.md", "NUMERICS.md", "../shared", "tests/reference", "issue #")
+    for path in [*repo.glob("calibopt/**/*.py"), *repo.glob("docs/*.md"), *repo.glob("tests/*.py"),
+                 *repo.glob("studies/*.yaml"), repo / "README.md"]:
+        if path.name == "test_api.py":
+            continue
+        text = path.read_text()
+        for word in outside:
+            assert word not in text, f"{path.relative_to(repo)} points at {word}"

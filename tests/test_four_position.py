@@ -12,7 +12,7 @@ from calibopt.model.names import COMBO_KEYS
 from calibopt.units import ARCMIN
 from paper_values import K1, K2, K3, POST_CALIBRATION_RAD, W0_LEO_RAD_S
 
-#: Small-error, long-dwell limit: relative recovery of the five combinations (issue #2).
+#: Small-error, long-dwell limit: relative recovery of the five combinations.
 SMALL_ERROR_RECOVERY_REL = 1e-3
 #: ... and post-calibration errors equal -delta to this relative tolerance.
 EQ15_REL = 0.01

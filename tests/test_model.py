@@ -35,7 +35,7 @@ def test_quaternion_kinematics_give_dcm_rate():
 @pytest.mark.parametrize("gains", GAIN_SETS)
 @pytest.mark.parametrize("yaw_deg", YAWS_DEG)
 def test_linearisation_equals_eq12(yaw_deg, gains):
-    """CasADi's Jacobians at a stop equal EQUATIONS.md eq. (12) (A, B, C, D).
+    """CasADi's Jacobians at a stop equal eq. (12) of docs/paper.md (A, B, C, D).
 
     Known difference: eq. (12) has no gyro scale factors (the paper takes them as 1);
     the model gives them the columns -w0 sin(psi) (roll) and +w0 cos(psi) (pitch).

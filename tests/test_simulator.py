@@ -48,7 +48,7 @@ def test_compiled_equals_virtual_machine(mode):
     a = Simulator(mode, backend="compiled").run(prog, p, noise=noise)
     b = Simulator(mode, backend="vm").run(prog, p, noise=noise)
     assert a.backend == "compiled" and b.backend == "vm"
-    # -ffp-contract=off: the same operations in the same order (NUMERICS.md)
+    # -ffp-contract=off: the same operations in the same order (docs/physics.md, "Numerics")
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-15)
     np.testing.assert_allclose(a.x_final, b.x_final, rtol=0, atol=1e-15)
 

@@ -45,7 +45,7 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
     As = A / col
     Q, R = np.linalg.qr(As)
     z = Q.T @ b
-    # Unconstrained solution, to scale the unknowns to order 1 (NUMERICS.md: Clarabel misreports
+    # Unconstrained solution, to scale the unknowns to order 1 (docs/physics.md, "Numerics": Clarabel misreports
     # badly scaled problems as optimal).
     with np.errstate(all="ignore"):
         x_ls = np.linalg.lstsq(R, z, rcond=None)[0]

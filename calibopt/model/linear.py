@@ -5,8 +5,8 @@ coordinates ``a = (roll, yaw, pitch)`` of ``E = C_bo R_y(psi_p)^T`` (the body
 relative to the ideal program attitude): ``E' = -[w_e x] E`` with
 ``w_e = w_rel - E (0, psi_p', 0)`` and ``a' = B(a)^-1 w_e`` (:func:`frames.euler_rate_matrix`).
 This is exact, so its Jacobian at ``a = 0`` and zero instrument errors is the
-linear model ``a' = A(psi) a + B(psi) e``. EQUATIONS.md eq. (12) is that model with
-``a = (beta, alpha, theta)`` (tested in ``tests/reference``).
+linear model ``a' = A(psi) a + B(psi) e``. docs/paper.md eq. (12) is that model with
+``a = (beta, alpha, theta)`` (tested in ``tests/test_model.py``).
 
 The linear signals are ``s = (eps, mu, lam) = C a + D e``; the steady state at a
 stop is ``a_ss = -A^-1 B e`` and ``s_ss = (D - C A^-1 B) e = G(psi) e``: the
@@ -111,7 +111,7 @@ def linearise(psi_rad: float, k1: float, k2: float, k3: float, w0_rad_s: float) 
 
 
 def eq12_matrices(psi_rad: float, k1: float, k2: float, k3: float, w0: float) -> tuple[np.ndarray, ...]:
-    """``A, B, C, D`` of EQUATIONS.md eq. (12) written out by hand (the paper's form).
+    """``A, B, C, D`` of eq. (12) (docs/paper.md) written out by hand (the paper's form).
 
     State ``(beta, alpha, theta)``, errors in :data:`ERROR_NAMES` order; with
     ``phi_gamma = rho_x + e_gamma``, ``phi_theta = rho_z + e_theta``:
