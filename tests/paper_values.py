@@ -2,7 +2,7 @@
 
 Source: "Spatial orbital gyrocompass", Cosmic Research (Kosmicheskie
 Issledovaniya) 62(1), 2024, as restated in docs/paper.md
-("The paper's worked example (Fig. 3)"). Copied here so tests never read ../shared.
+("The paper's worked example (Fig. 3)"). Copied here so the tests read nothing outside the repository.
 """
 
 from calibopt.units import ARCMIN, ARCSEC, DEG
