@@ -62,7 +62,7 @@ def monte_carlo(noise: dict, n: int, seed: int) -> dict:
     t0 = time.perf_counter()
     tels = simulate_telemetry(st, n_draws=n, seed=seed, params=params)
     t_sim = time.perf_counter() - t0
-    err_l, cov_l, err_f = [], [], {w: [] for w in WINDOWS_S}
+    err_l, cov_l, err_f, used = [], [], {w: [] for w in WINDOWS_S}, []
     t_est = 0.0
     for i, tel in enumerate(tels):
         errors = {name: params[i, PARAM_INDEX[name]] for name in PARAM_INDEX if name in st.errors}
@@ -71,6 +71,7 @@ def monte_carlo(noise: dict, n: int, seed: int) -> dict:
         e = estimate_lsq(tel, st, analysis=False)
         t_est += time.perf_counter() - t1
         err_l.append([e["corrections"][k] - truth[k] for k in KEYS])
+        used.append(e["slews"]["used"])
         cov_l.append(e["covariance"]["matrix"])
         for w in WINDOWS_S:
             f = estimate_four_position(tel, replace(st.estimation_spec(), window_s=w))
@@ -92,6 +93,7 @@ def monte_carlo(noise: dict, n: int, seed: int) -> dict:
         "sigma_empirical_over_reported": dict(zip(KEYS, (sig_emp / sig_rep).tolist())),
         "bias_over_standard_error": dict(zip(KEYS, (err_l.mean(axis=0) / (sig_rep / np.sqrt(n))).tolist())),
         "simulation_s": t_sim, "lsq_s_per_flight": t_est / n,
+        "n_slew_model_kept": int(sum(u == "model" for u in used)),
     }
 
 
@@ -142,7 +144,7 @@ def main(argv=None) -> int:
             print(f"{k:22s} {_fmt(k, r['rms_lsq'][k]):>18s} {_fmt(k, r['rms_four_position_best_window'][k]):>20s} "
                   f"{r['ratio_four_position_over_lsq'][k]:7.1f} {r['sigma_empirical_over_reported'][k]:13.3f}")
         print(f"simulation {r['simulation_s']:.2f} s for {n} flights; lsq {r['lsq_s_per_flight'] * 1e3:.0f} ms "
-              "per flight")
+              f"per flight; auto kept the slew model in {r['n_slew_model_kept']}/{n} (else the stops only)")
     t = timing_10hz_hour()
     result["timing_10hz_1h"] = t
     print(f"\none hour of 10 Hz telemetry ({t['n_rows']} rows): lsq {t['lsq_s']:.2f} s "

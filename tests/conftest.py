@@ -19,3 +19,21 @@ def _isolated_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def repo() -> Path:
     return REPO
+
+
+@pytest.fixture(scope="session")
+def paper_out(tmp_path_factory) -> Path:
+    """The paper study (Fig. 3) run once per test session by the CLI, as a user would: its output folder."""
+    from calibopt.cli import main
+
+    out = tmp_path_factory.mktemp("run") / "paper"
+    assert main(["run", str(REPO / "studies" / "paper_fig3.yaml"), "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def paper_results(paper_out) -> dict:
+    """``results.json`` of :func:`paper_out`."""
+    import json
+
+    return json.loads((paper_out / "results.json").read_text())

@@ -17,13 +17,6 @@ CONFIG = {"orbit": {"altitude_km": 500.0}, "gyrocompass": {"gains": {"k1": 0.03,
           "calibration": {"window_s": 600}}
 
 
-@pytest.fixture(scope="module")
-def paper_out(repo, tmp_path_factory):
-    out = tmp_path_factory.mktemp("run") / "paper"
-    assert main(["run", str(repo / "studies" / "paper_fig3.yaml"), "--out", str(out)]) == 0
-    return out
-
-
 def test_run_writes_the_contract_files(paper_out):
     for name in ("results.json", "report.html", "report.pdf", "timeseries.csv", "telemetry_pass1.csv"):
         assert (paper_out / name).stat().st_size > 0, name
@@ -219,8 +212,8 @@ def test_estimate_exits_3_naming_what_stops_at_0_and_180_cannot_give(tmp_path):
     r = _run_cli("run", str(study), "--out", str(out))  # four-position cannot run on this design either
     assert r.returncode == 2 and not out.exists()
     # telemetry of that design, written by the simulator
+    from calibopt import load_study
     from calibopt.calibration import simulate_telemetry
-    from calibopt.config import load_study
     from calibopt.telemetry import write_telemetry
 
     tel = simulate_telemetry(load_study(study))[0]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from calibopt.config import study_from_dict
+from calibopt import study_from_dict
 from calibopt.design import four_position_fitted, problem_from_study
 from calibopt.design.campaign import Arm, run_campaign, summarise
 from calibopt.design.information import NoiseDensities, information_graph, steady_error_map
@@ -45,15 +45,25 @@ def study():
 
 
 def test_input_driven_model_is_the_casadi_linearisation():
-    # A_closed(psi, psi') of the exact error ODE = A_in + B_u C of the design model, slews included
-    a = ca.SX.sym("a", 3)
-    p = nominal_params(0.03, 0.2, 0.03, 1.1e-3)
-    from calibopt.design.information import _model
+    """The design's linear model comes from the one model: matrix by matrix against eq. (12) with the slew
+    coupling written out by hand, and closed (A_in + B_u H) against CasADi's Jacobian of the exact error ODE."""
+    from calibopt.model.linear import input_driven_model
 
-    noise = NoiseDensities(3e-4, 1.0, telemetry_every=2)  # closed loop: the gains enter
-    for psi, rate in ((0.3, 0.0), (2.1, 0.0174)):
+    a = ca.SX.sym("a", 3)
+    k1, k2, k3, w0 = 0.03, 0.2, 0.03, 1.1e-3
+    p = nominal_params(k1, k2, k3, w0)
+    for psi, rate in ((0.3, 0.0), (2.1, 0.0174), (-1.0, -0.01)):
+        c, s = np.cos(psi), np.sin(psi)
+        A_in, B_u, B_c, H, D_c = (np.array(m) for m in input_driven_model(psi, rate, (k1, k2, k3), w0))
+        # b' = -w0 c al - psi' th - k1 eps - Dx; al' = w0 (c b + s th) + k2 lam - Dy
+        # th' = -w0 s al + psi' b - k3 mu - Dz
+        np.testing.assert_allclose(A_in, [[0, -w0 * c, -rate], [w0 * c, 0, w0 * s], [rate, -w0 * s, 0]], atol=1e-18)
+        np.testing.assert_allclose(B_u, [[-k1, 0], [k2 * c, k2 * s], [0, -k3]], atol=1e-18)
+        np.testing.assert_allclose(B_c, np.hstack([np.zeros((3, 2)), -np.eye(3)]), atol=1e-18)
+        np.testing.assert_allclose(H, [[1, 0, 0], [0, 0, 1]], atol=1e-18)
+        np.testing.assert_allclose(D_c, np.hstack([np.eye(2), np.zeros((2, 3))]), atol=1e-18)
         A = np.array(ca.Function("j", [a], [ca.jacobian(error_ode()(a, p, psi, rate), a)])(np.zeros(3)))
-        np.testing.assert_allclose(np.array(_model(psi, rate, 1.1e-3, (0.03, 0.2, 0.03), noise)[0]), A, atol=1e-15)
+        np.testing.assert_allclose(A_in + B_u @ H, A, atol=1e-15)
 
 
 def test_design_information_matches_the_estimators_exact_information(study):
@@ -148,7 +158,7 @@ def test_optimiser_finds_the_analytic_d_optimum():
 def test_campaign_is_the_same_on_any_executor_and_chunking(study):
     prob = problem_from_study(study)
     fpd = four_position_fitted(prob, study)
-    arms = [Arm("four-position closed form", fpd, "closed-form"), Arm("four-position lsq", fpd, "lsq")]
+    arms = [Arm("four-position closed form", fpd, "four-position"), Arm("four-position lsq", fpd, "lsq")]
     a = run_campaign(study, arms, 6, "local", chunk=3)
     b = run_campaign(study, arms, 6, "local", chunk=2)
     pytest.importorskip("dask.distributed")
@@ -203,7 +213,7 @@ def test_design_cli_contract(tmp_path):
 def test_realistic_leo_meets_the_design_targets(repo):
     """The reference case: 200 draws, optimised lsq at most 1/2.5 of the four-position closed form per axis,
     Monte Carlo within 1.25x of the prediction, criterion no worse than the best symmetric design."""
-    from calibopt.config import load_study
+    from calibopt import load_study
     from calibopt.design import run_design
 
     results, mc = run_design(load_study(repo / "studies" / "realistic_leo.yaml"), progress=False)

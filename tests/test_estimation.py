@@ -5,8 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from calibopt import study_from_dict
 from calibopt.calibration import design_telemetry, simulate_telemetry, true_corrections
-from calibopt.config import study_from_dict
 from calibopt.errors import ConfigError, IdentifiabilityError, TelemetryError
 from calibopt.estimation import estimate, kalman, lsq, model, problem
 from calibopt.estimation import identifiability as ident
@@ -235,6 +235,15 @@ def test_bounds_and_huber_loss():
     for k in KEYS:
         assert abs(hub["corrections"][k] - truth[k]) < 4 * hub["sigma"][k]
     assert max(abs(l2["corrections"][k] - truth[k]) / l2["sigma"][k] for k in KEYS) > 5
+    # a fit never changes the problem it is given: the rejected samples live in the fit's own copy
+    from calibopt.estimation.gauss_newton import gauss_newton
+
+    hub_spec = replace(study, estimation=replace(study.estimation, loss="huber")).estimation_spec()
+    prob = problem.make_problem(glitchy, hub_spec)
+    rec = prob.grid.rec.copy()
+    fit = gauss_newton(prob, hub_spec)
+    np.testing.assert_array_equal(prob.grid.rec, rec)
+    assert fit.prob.grid.n_recorded <= rec.sum() - 15
 
 
 def test_bad_estimation_input():

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from calibopt import study_from_dict
 from calibopt.calibration import run_study, true_corrections
-from calibopt.config import study_from_dict
 from calibopt.estimation import four_position as fp
 from calibopt.model.gyrocompass import ERROR_NAMES
 from calibopt.model.linear import linearise
@@ -99,10 +99,8 @@ def test_true_corrections_are_the_eq14_combinations():
 
 
 @pytest.fixture(scope="module")
-def paper_run(repo):
-    from calibopt.config import load_study
-
-    return run_study(load_study(repo / "studies" / "paper_fig3.yaml"))
+def paper_run(paper_results):
+    return paper_results  # the session's one flight of the paper study (conftest.py)
 
 
 def test_paper_example_reproduces_eq15(paper_run):

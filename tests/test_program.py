@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from calibopt.config import study_from_dict
+from calibopt import study_from_dict
 from calibopt.errors import ConfigError
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.units import ARCMIN, DEG, DEG_PER_H

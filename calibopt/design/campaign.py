@@ -5,7 +5,7 @@ Draw ``i`` of a campaign takes its instrument errors from the study's priors wit
 generator as sample ``i`` of ``seed`` (:mod:`calibopt.sim.batch`), so a draw is the same
 for every design compared, any chunking, any executor (local processes or Dask) and any
 thread count. Each chunk of draws is flown for each arm by the batched compiled loop;
-the telemetry is estimated by lsq (or, for the closed-form arm, eq. (14) on in-loop stop
+the telemetry is estimated by lsq (or, for the four-position arm, eq. (14) on in-loop stop
 averages over several windows, the best window chosen afterwards, to be fair). The excess
 post-calibration error of a draw is ``S (c_hat - c)`` (the steady error beyond the
 misalignment floor, :func:`calibopt.design.information.steady_error_map`). Only per-draw
@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from calibopt.calibration import true_corrections
-from calibopt.choices import SlewHandling
+from calibopt.choices import Method, SlewHandling
 from calibopt.design.information import steady_error_map
 from calibopt.design.optimise import Design
 from calibopt.errors import CalibOptError
@@ -45,11 +45,14 @@ WINDOWS_S = (60.0, 120.0, 200.0, 300.0, 450.0, 600.0, 900.0)
 
 @dataclass(frozen=True)
 class Arm:
-    """One compared design: a maneuver and an estimation method (``lsq`` or ``closed-form``)."""
+    """One compared design: a maneuver and an estimation method (:class:`calibopt.choices.Method`)."""
 
     name: str
     design: Design
-    method: str
+    method: Method
+
+    def __post_init__(self):
+        object.__setattr__(self, "method", Method(self.method))
 
 
 def draw_params(study: Study, i: int) -> np.ndarray:
@@ -108,7 +111,7 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         p = params.copy()
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains
         x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
-        wins, labels = _windows(prog) if arm.method == "closed-form" else ([], [])
+        wins, labels = _windows(prog) if arm.method is Method.FOUR_POSITION else ([], [])
         res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first)
@@ -120,9 +123,9 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         psi = prog.step_inputs()[::every, 0]
         for j in range(last - first):
             truth = _truth(params[j])
-            base = {"draw": first + j, "arm": arm.name, "method": arm.method,
+            base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,
                     **{f"true_{k}": truth[k] for k in COMBO_KEYS}}
-            if arm.method == "closed-form":
+            if arm.method is Method.FOUR_POSITION:
                 for length in sorted({lab[1] for lab in labels}):
                     stops = {}
                     for (si, ln), w in zip(labels, res.window_mean[j]):
@@ -198,7 +201,7 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
     for arm, g in df.groupby("arm", sort=False):
         n_failed = int((~g["success"].astype(bool)).sum())
         g = g[g["success"].astype(bool)]  # a fit that did not converge is not an estimate
-        if g["method"].iloc[0] == "closed-form":
+        if g["method"].iloc[0] == Method.FOUR_POSITION.value:
             best, best_tot = None, math.inf
             for w, gw in g.groupby(g["window_s"].astype(str)):
                 tot = float(np.sqrt(sum((gw[f"excess_{ax}_rad"] ** 2).mean() for ax in AXES)))

@@ -25,6 +25,7 @@ from calibopt.design.information import NoiseDensities, information_function, st
 from calibopt.errors import DesignError
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import DesignOptions, default_of
 from calibopt.units import ARCSEC
 
 
@@ -102,20 +103,21 @@ class DesignProblem:
     noise: NoiseDensities
     slew_rate_rad_s: float
     t_max_s: float
-    min_dwell_s: float = 60.0
-    n_stops: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)
-    criterion: Criterion = Criterion.EXPECTED_ERROR
-    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    min_dwell_s: float = default_of(DesignOptions, "min_dwell_s")
+    n_stops: tuple[int, ...] = tuple(range(default_of(DesignOptions, "n_stops_min"),
+                                           default_of(DesignOptions, "n_stops_max") + 1))
+    criterion: Criterion = Criterion(default_of(DesignOptions, "criterion"))
+    axis_weights: tuple[float, float, float] = default_of(DesignOptions, "axis_weights")
     gain_bounds: tuple[tuple[float, float], ...] = ((0.005, 0.2), (0.02, 1.0), (0.005, 0.2))
-    zeta_min: float = 0.5
-    starts_per_n: int = 3
+    zeta_min: float = default_of(DesignOptions, "zeta_min")
+    starts_per_n: int = default_of(DesignOptions, "starts_per_n")
     seed: int = 0
     optimise_gains: bool | None = None  # None: only where they matter (decimated telemetry)
     max_iter: int = 150
     #: robust design: the criterion averaged over (``average``) or maximised over (``worst``) these
     #: multipliers of every noise sigma (a prior on the uncertain noise levels); empty = nominal only
     robust_scales: tuple[float, ...] = ()
-    robust_mode: RobustMode = RobustMode.AVERAGE
+    robust_mode: RobustMode = default_of(DesignOptions, "robust_mode")
     #: ``(n, gains_free) -> casadi.Function(psi, dwell, gains) -> 5 x 5 information``; replaces the
     #: gyrocompass model (analytic test cases)
     info_override: Any = None

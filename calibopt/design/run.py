@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from calibopt import __version__
-from calibopt.choices import OptimiseGains, RobustMode
+from calibopt.choices import Method, OptimiseGains, RobustMode
 from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.optimise import (
@@ -182,8 +182,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
         block = _design_block(prob, st, progress)
         best: Design = block["best"]
         fpd = four_position_fitted(prob, st)
-        arms = [Arm("four-position closed form", fpd, "closed-form"), Arm("four-position lsq", fpd, "lsq"),
-                Arm("optimised lsq", best, "lsq")]
+        arms = [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
+                Arm("optimised lsq", best, Method.LSQ)]
         df = run_campaign(st, arms, n_draws, executor, scheduler,
                           progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
         df.insert(0, "variant", label)

@@ -17,9 +17,9 @@ from calibopt.telemetry import Telemetry
 
 
 def _lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
-    from calibopt.estimation.lsq import estimate_lsq_checked
+    from calibopt.estimation.lsq import estimate_lsq
 
-    return estimate_lsq_checked(tel, spec)
+    return estimate_lsq(tel, spec)
 
 
 def _four_position(tel: Telemetry, spec: EstimationSpec) -> FourPositionResult:

@@ -66,10 +66,6 @@ def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = 
     return out
 
 
-#: The front end's name for :func:`estimate_lsq` with the analysis.
-estimate_lsq_checked = estimate_lsq
-
-
 def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem (no pre-checks).
 

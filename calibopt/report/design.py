@@ -15,10 +15,10 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
+from calibopt.model.names import AXES  # noqa: E402
 from calibopt.report.study import _png  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
-AXES = ("roll", "yaw", "pitch")
 ARMS = ("four-position closed form", "four-position lsq", "optimised lsq")
 
 

@@ -16,18 +16,12 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
+from calibopt.model.names import AXES, COMBO_LABELS  # noqa: E402
 from calibopt.units import ARCMIN, ARCSEC  # noqa: E402
 
-AXES = ("roll", "yaw", "pitch")
 _PHASE_COLOURS = {"verify": "#e8f4e8"}
 _ANGLE_KEYS = ("ehs_roll_rad", "ehs_pitch_rad")
-_LABELS = {
-    "ehs_roll_rad": "EHS roll  φγ − δx",
-    "ehs_pitch_rad": "EHS pitch  φθ − δz",
-    "gyro_drift_x_rad_s": "gyro drift Dx",
-    "gyro_drift_y_rad_s": "gyro drift Dy",
-    "gyro_drift_z_rad_s": "gyro drift Dz",
-}
+_LABELS = COMBO_LABELS
 
 
 def _fmt(key: str, value: float | None) -> str:
