@@ -73,7 +73,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
     from calibopt.calibration import simulate_telemetry as _sim
 
     _check_study(study)
-    if study.maneuver.stops_rad is None or study.maneuver.dwell_s is None:
+    if not study.maneuver.defined:
         raise ConfigError("maneuver", "simulating telemetry needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
     return _sim(study, n_draws=n_draws, seed=seed)
@@ -84,7 +84,7 @@ def run_calibration(study: Study) -> dict:
     from calibopt.calibration import run_study
 
     _check_study(study)
-    if study.maneuver.stops_rad is None or study.maneuver.dwell_s is None:
+    if not study.maneuver.defined:
         raise ConfigError("maneuver", "a calibration run needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
     return run_study(study)

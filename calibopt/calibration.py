@@ -23,6 +23,7 @@ from calibopt.sections import Study
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
 from calibopt.telemetry import Telemetry
+from calibopt.units import ARCMIN
 
 #: Fraction of the verification flight, at its end, averaged for the steady errors.
 STEADY_FRACTION = 0.2
@@ -92,7 +93,7 @@ def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int
 
 def design_telemetry(study: Study) -> Telemetry:
     """Time grid and program yaw of the study's maneuver as telemetry (signals zero), for analyses."""
-    prog, _ = _program(study, [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad], None)
+    prog, _ = _program(study, study.maneuver.stops(), None)
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
@@ -101,7 +102,7 @@ def design_telemetry(study: Study) -> Telemetry:
 
 def maneuver_program(study: Study) -> YawProgram:
     """The study's calibration maneuver (its stops, dwell and slew rate), aligned to EHS samples."""
-    return _program(study, [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad], None)[0]
+    return _program(study, study.maneuver.stops(), None)[0]
 
 
 def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
@@ -156,6 +157,10 @@ def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[st
     return out
 
 
+def _rss(err: dict[str, float]) -> float:
+    return float(np.sqrt(sum(v * v for v in err.values())))
+
+
 def _steady(result: SimResult) -> dict[str, float]:
     n = max(2, int(len(result.t_s) * STEADY_FRACTION))
     return {ax: float(np.mean(result.output(ax)[-n:])) for ax in AXES}
@@ -168,7 +173,7 @@ def run_study(study: Study) -> dict:
     p0 = np.array(study.params())
     truth = true_corrections(study.errors)
     flight = itertools.count()  # noise draw of each flight: uncalibrated verify, pass 1, verify 1, ...
-    stops = [Stop(y, study.maneuver.dwell_s) for y in study.maneuver.stops_rad]
+    stops = study.maneuver.stops()
     cumulative = dict.fromkeys(COMBO_KEYS, 0.0)
     x = initial_state(sim.model, stops[0].yaw_rad, study.initial_attitude_rad)
     yaw_now: float | None = None
@@ -206,6 +211,14 @@ def run_study(study: Study) -> dict:
         t_now += prog.duration_s
         x, yaw_now = res.x_final, float(psi[-1])
         vprog, vres = verify(x, yaw_now, cumulative)
+        before = passes[-1]["post_calibration_error_rad"] if passes else _steady(uncal)
+        after = _steady(vres)
+        warning = None
+        if _rss(after) > _rss(before):
+            warning = (f"pass {k} ({study.calibration.method.value}) left the attitude error at yaw 0 larger than "
+                       f"before it: {_rss(after) / ARCMIN:.3f}' against {_rss(before) / ARCMIN:.3f}' (root sum "
+                       "square of roll, yaw, pitch); check the noise model and the dwells, or use calibration.method: "
+                       "lsq")
         passes.append({
             "pass": k,
             "stop_averages": averages,
@@ -213,7 +226,8 @@ def run_study(study: Study) -> dict:
             "estimates": ests,
             "corrections": dict(cumulative),
             "correction_error": {key: cumulative[key] - truth[key] for key in truth},
-            "post_calibration_error_rad": _steady(vres),
+            "post_calibration_error_rad": after,
+            "warning": warning,
             "_telemetry": {"t_s": tel.t_s, "psi_p_rad": tel.psi_p_rad, "eps_rad": tel.eps_rad,
                            "mu_rad": tel.mu_rad, "lam_rad": tel.lam_rad},
         })
@@ -231,7 +245,9 @@ def run_study(study: Study) -> dict:
         "noise": study.noise.describe() if study.noise_given else None,
         "maneuver": {
             "stops_deg": [float(np.rad2deg(s.yaw_rad)) for s in stops],
-            "dwell_s": study.maneuver.dwell_s,
+            "dwell_s": (study.maneuver.dwells_s[0] if len(set(study.maneuver.dwells_s)) == 1
+                        else list(study.maneuver.dwells_s)),
+            "stops": [{"yaw_deg": float(np.rad2deg(s.yaw_rad)), "dwell_s": s.dwell_s} for s in stops],
             "window_s": study.calibration.window_s,
             "slew_rate_deg_s": float(np.rad2deg(study.maneuver.slew_rate_rad_s)),
             "duration_per_pass_s": flights[0].program.duration_s,
@@ -244,6 +260,7 @@ def run_study(study: Study) -> dict:
         "post_calibration_error_rad": post,
         "eq15_prediction_rad": eq15,
         "eq15_relative_deviation": {ax: (post[ax] - eq15[ax]) / eq15[ax] if eq15[ax] else None for ax in AXES},
+        "warnings": [p["warning"] for p in passes if p["warning"]],
         "run_time_s": time.perf_counter() - t_start,
         "_flights": flights,
     }

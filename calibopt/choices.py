@@ -10,6 +10,7 @@ class Method(str, Enum):
 
     LSQ = "lsq"  #: least squares on every telemetry sample (calibopt.estimation.lsq)
     FOUR_POSITION = "four-position"  #: the paper's closed form, eq. (14), on stop averages
+    STOP_AVERAGE = "stop-average"  #: eq. (14) generalised: least squares of the stop averages at any stops
 
 
 class SlewHandling(str, Enum):

@@ -93,6 +93,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
         write_reports(results, ts, study.raw, tmp)
         _publish(tmp, out)
+    for w in results["warnings"]:
+        print(f"calibopt: warning: {w}")
     post = results["post_calibration_error_rad"]
     print(f"calibopt: {study.name}: post-calibration errors at yaw 0 [arcmin]: "
           + ", ".join(f"{k} {np.rad2deg(v) * 60:+.4f}" for k, v in post.items()) + f"; wrote {out}/")

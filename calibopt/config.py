@@ -61,6 +61,8 @@ class _Quantity:
     required: bool = False
     check: Callable[[float], str | None] | None = None
     many: bool = False  # a list of values
+    #: the key without a unit suffix takes a list of mappings of this schema instead (per-stop records)
+    records: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -175,7 +177,11 @@ SCHEMA: dict[str, Any] = {
         },
     },
     "maneuver": {
-        "stops": _Quantity(_ANGLE, default=None, many=True),
+        "stops": _Quantity(_ANGLE, default=None, many=True, records={
+            "yaw": _Quantity(_ANGLE, default=None, required=True),
+            "dwell_s": _Num(required=True, check=_positive),
+            "gains": {k: _Num(check=_positive) for k in ("k1", "k2", "k3")},
+        }),
         "dwell_s": _Num(check=_positive),
         "slew_rate": _Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
                                check=_positive),
@@ -253,7 +259,16 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
     for key, value in data.items():
         p = f"{path}.{key}" if path else str(key)
         kind = spec.get(key)
-        if isinstance(kind, dict):
+        if isinstance(kind, _Quantity) and kind.records is not None:
+            if not isinstance(value, list) or not value or not all(isinstance(r, dict) for r in value):
+                raise ConfigError(p, f"expected a list of stops, got {value!r}",
+                                  f"write {key}: [{{yaw_deg: 0, dwell_s: 600}}, {{yaw_deg: 90, dwell_s: 600}}] "
+                                  f"or {key}_deg: [0, 90] with dwell_s")
+            if key in seen_units:
+                raise ConfigError(p, f"{key} is given twice ({seen_units[key]} and {key})", "keep one form")
+            seen_units[key] = str(key)
+            out[key] = [_parse(r, kind.records, f"{p}[{i}]") for i, r in enumerate(value)]
+        elif isinstance(kind, dict):
             out[key] = _parse(value, kind, p)
         elif isinstance(kind, _Num):
             out[key] = None if value is None else _number(value, p, kind.integer)
@@ -355,6 +370,42 @@ def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:
     )
 
 
+def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bool) -> Maneuver:
+    """The ``maneuver`` section: ``stops_<angle>`` + ``dwell_s``, or per-stop records ``stops: [{yaw_<angle>, dwell_s}]``."""
+    stops = man["stops"]
+    gains = None
+    if stops and isinstance(stops[0], dict):
+        if man["dwell_s"] is not None:
+            raise ConfigError("maneuver.dwell_s", "is not used with per-stop records",
+                              "give dwell_s in every stop of maneuver.stops, or use stops_deg with dwell_s")
+        yaws = tuple(r["yaw"] for r in stops)
+        dwells = tuple(r["dwell_s"] for r in stops)
+        given = [r["gains"] for r in stops]
+        for i, g in enumerate(given):
+            if any(g[k] is not None for k in g) and not all(g[k] is not None for k in g):
+                raise ConfigError(f"maneuver.stops[{i}].gains", "give all three of k1, k2, k3", "or leave gains out")
+        if any(g["k1"] is not None for g in given):
+            gains = tuple(Gains(g["k1"], g["k2"], g["k3"]) if g["k1"] is not None else None for g in given)
+        paths = [f"maneuver.stops[{i}].dwell_s" for i in range(len(stops))]
+    else:
+        yaws = tuple(stops) if stops else None
+        dwells = (man["dwell_s"],) * len(yaws) if yaws and man["dwell_s"] is not None else None
+        paths = ["maneuver.dwell_s"] * (len(yaws) if yaws else 0)
+    if need:
+        if not yaws:
+            raise ConfigError("maneuver.stops_deg", "no stops given",
+                              "list the yaw stops, e.g. stops_deg: [0, 90, 180, 270], or maneuver.stops records")
+        if dwells is None:
+            raise ConfigError("maneuver.dwell_s", "is required", "add dwell_s: <seconds per stop>")
+    for d, path in zip(dwells or (), paths):
+        if d < 2 * dt_s:
+            raise ConfigError(path, "is shorter than two time steps", "raise the dwell or lower simulation.dt_s")
+        if need and window_s is not None and window_s > d:
+            raise ConfigError("calibration.window_s", f"{window_s} s is longer than the dwell {d} s ({path})",
+                              "use a window no longer than the shortest dwell")
+    return Maneuver(yaws, dwells, man["slew_rate"], gains)
+
+
 def _orbit_rate(orbit: dict[str, Any]) -> float:
     w0, alt = orbit["w0_rad_s"], orbit["altitude_km"]
     if (w0 is None) == (alt is None):
@@ -378,20 +429,10 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         **{f"gyro_scale_factor_{a}": gyro[f"scale_factor_{a}_ppm"] * 1e-6 for a in "xyz"},
     }
     man, cal = v["maneuver"], v["calibration"]
-    if need_maneuver:
-        if not man["stops"]:
-            raise ConfigError("maneuver.stops_deg", "no stops given",
-                              "list the yaw stops, e.g. stops_deg: [0, 90, 180, 270]")
-        if man["dwell_s"] is None:
-            raise ConfigError("maneuver.dwell_s", "is required", "add dwell_s: <seconds per stop>")
-        if cal["window_s"] is not None and cal["window_s"] > man["dwell_s"]:
-            raise ConfigError("calibration.window_s", f"{cal['window_s']} s is longer than the dwell "
-                              f"{man['dwell_s']} s", "use a window no longer than maneuver.dwell_s")
-    ia = v["errors"]["initial_attitude"]
     sim = v["simulation"]
+    maneuver = _maneuver(man, sim["dt_s"], cal["window_s"], need_maneuver)
+    ia = v["errors"]["initial_attitude"]
     noise = _noise(v["noise"], sim["dt_s"])
-    if need_maneuver and man["dwell_s"] is not None and man["dwell_s"] < 2 * sim["dt_s"]:
-        raise ConfigError("maneuver.dwell_s", "is shorter than two time steps", "raise dwell_s or lower dt_s")
     st = gc["stabilisation"]
     loop = LoopSpec(
         gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
@@ -416,7 +457,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         noise=noise,
         noise_given=not noise.is_zero,
         estimation=_estimation(v["estimation"]),
-        maneuver=Maneuver(tuple(man["stops"]) if man["stops"] else None, man["dwell_s"], man["slew_rate"]),
+        maneuver=maneuver,
         calibration=CalibrationOptions(Method(cal["method"]), cal["passes"], cal["window_s"], cal["verify_s"]),
         simulation=SimulationOptions(sim["dt_s"], sim["telemetry_every"], Backend(sim["backend"]),
                                      sim["record_every"]),

@@ -16,6 +16,7 @@ from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, S
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Stabilisation
 from calibopt.model.names import COMBO_KEYS
 from calibopt.sim.noise import NoiseModel
+from calibopt.sim.program import Stop
 from calibopt.units import DEG
 
 
@@ -88,18 +89,30 @@ class LoopSpec:
 
 @dataclass(frozen=True)
 class Maneuver:
-    """The calibration maneuver: yaw stops [rad], dwell per stop [s], slew rate limit [rad/s]."""
+    """The calibration maneuver: yaw stops [rad], the dwell of each stop [s], slew rate limit [rad/s].
+
+    ``stop_gains``: the gyrocompass gains during each stop (None: the loop's own gains), or None.
+    """
 
     stops_rad: tuple[float, ...] | None = None
-    dwell_s: float | None = None
+    dwells_s: tuple[float, ...] | None = None
     slew_rate_rad_s: float = DEG
+    stop_gains: tuple[Gains | None, ...] | None = None
+
+    @property
+    def defined(self) -> bool:
+        return bool(self.stops_rad) and self.dwells_s is not None
+
+    def stops(self) -> list[Stop]:
+        """The stops as the yaw program takes them."""
+        return [Stop(y, d) for y, d in zip(self.stops_rad, self.dwells_s)]
 
 
 @dataclass(frozen=True)
 class CalibrationOptions:
     """How ``calibopt run`` calibrates (``calibration`` section)."""
 
-    method: Method = Method.FOUR_POSITION  #: estimator whose corrections are applied after each pass
+    method: Method = Method.LSQ  #: estimator whose corrections are applied after each pass
     passes: int = 2  #: repetitions, each from the previous corrections
     window_s: float | None = None  #: averaging window at the end of each stop; None: second half
     verify_s: float = 3000.0  #: verification flight at yaw 0 after each pass [s]

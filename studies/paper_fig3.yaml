@@ -34,6 +34,7 @@ maneuver:
   dwell_s: 1800
   slew_rate_deg_s: 1.0
 calibration:
+  method: four-position   # the paper's eq. (14); calibopt's default is lsq
   passes: 2
   window_s: 600
   verify_s: 3000

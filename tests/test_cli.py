@@ -202,15 +202,15 @@ def test_estimate_lsq_json_contract(tmp_path):
     assert est["identifiability"]["full_set"]["n_unobservable"] == 3
     # the run reports lsq against the four-position method on the same telemetry
     run = json.loads((out / "results.json").read_text())
-    assert set(run["passes"][0]["estimates"]) == {"lsq", "four-position"}
+    assert set(run["passes"][0]["estimates"]) == {"lsq", "four-position", "stop-average"}
     assert run["passes"][0]["estimates"]["lsq"]["corrections"] == pytest.approx(est["corrections"], rel=1e-9)
 
 
 def test_estimate_exits_3_naming_what_stops_at_0_and_180_cannot_give(tmp_path):
     study = _noisy_study((0, 180), tmp_path)
     out = tmp_path / "run"
-    r = _run_cli("run", str(study), "--out", str(out))  # four-position cannot run on this design either
-    assert r.returncode == 2 and not out.exists()
+    r = _run_cli("run", str(study), "--out", str(out))  # the default lsq cannot determine them either
+    assert r.returncode == 3 and not out.exists() and "ehs_pitch_rad" in r.stderr
     # telemetry of that design, written by the simulator
     from calibopt import load_study
     from calibopt.calibration import simulate_telemetry

@@ -74,7 +74,7 @@ def _study(scale: float, dwell: float, window: float, passes: int, **extra) -> d
                             "misalignment_z_arcmin": 7 * scale, "drift_x_arcsec_s": 0.5 * scale,
                             "drift_y_arcsec_s": 1.0 * scale, "drift_z_arcsec_s": 1.5 * scale}},
         "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": dwell},
-        "calibration": {"passes": passes, "window_s": window, "verify_s": 4000}, **extra,
+        "calibration": {"method": "four-position", "passes": passes, "window_s": window, "verify_s": 4000}, **extra,
     }
 
 

@@ -3,7 +3,7 @@
 ``estimate(telemetry, spec, method)`` dispatches through :data:`METHODS` (the scipy
 ``solve_ivp`` habit); :class:`calibopt.sections.EstimationSpec` carries what an estimator
 needs (loop, noise, options). Methods: ``lsq`` (:mod:`.lsq`), ``four-position``
-(:mod:`.four_position`, the paper's eq. 14).
+(:mod:`.four_position`, the paper's eq. 14), ``stop-average`` (:mod:`.stop_average`, eq. 14 at any stops).
 """
 
 from __future__ import annotations
@@ -28,10 +28,17 @@ def _four_position(tel: Telemetry, spec: EstimationSpec) -> FourPositionResult:
     return estimate_four_position(tel, spec)
 
 
+def _stop_average(tel: Telemetry, spec: EstimationSpec) -> EstimateResult:
+    from calibopt.estimation.stop_average import estimate_stop_average
+
+    return estimate_stop_average(tel, spec)
+
+
 #: The estimators, by method; the first is the default of ``calibopt estimate``.
 METHODS: dict[Method, Callable[[Telemetry, EstimationSpec], EstimateResult]] = {
     Method.LSQ: _lsq,
     Method.FOUR_POSITION: _four_position,
+    Method.STOP_AVERAGE: _stop_average,
 }
 
 

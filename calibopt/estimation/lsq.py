@@ -96,7 +96,7 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
         elif mode == "auto":
             try:
                 stops_only = reset_problem(tel, spec, sf_keys + COMBO_KEYS)
-                carried_problem = replace(stops_only, reset_nodes=())  # before any fit changes the grid
+                carried_problem = replace(stops_only, reset_nodes=())  # the same samples, state carried
                 robust = gauss_newton(stops_only, spec, warm=chosen)
             except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
                 slews["test"] = None

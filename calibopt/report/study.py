@@ -230,6 +230,9 @@ def _text_page(results, ctab, etab):
     ax.axis("off")
     ax.text(0, 1.0, f"calibopt report: {results['study']}", fontsize=15, weight="bold", transform=ax.transAxes)
     y = 0.95
+    for w in results.get("warnings", []):
+        ax.text(0, y, "Warning: " + w, fontsize=8, color="#b00000", wrap=True, transform=ax.transAxes)
+        y -= 0.035
     for k, v in _summary(results):
         ax.text(0, y, k, fontsize=9, transform=ax.transAxes)
         ax.text(0.42, y, v, fontsize=9, transform=ax.transAxes)

@@ -1,0 +1,73 @@
+"""The paper's method at any stops: eq. (14) generalised to a least-squares fit of the stop averages.
+
+At each stop the correction signals are averaged over the end of the stop (the paper's
+recursive mean, :func:`calibopt.estimation.four_position.average_stops`). In the steady state
+of eq. (12) at a stop of yaw ``psi`` the averages are ``(eps, mu) = G(psi) c``, with ``c`` the
+five combinations and ``G`` the generalised Table 1 (:class:`calibopt.model.linear.LinearStopModel`,
+CasADi's linearisation of the one model). With stops at three or more angles that determine
+``c`` (checked: :func:`calibopt.estimation.identifiability.require_stop_identifiable`) the averages
+of all stops are fitted by least squares (equal weights: the minimum-variance left inverse for
+independent, equally noisy averages, the Gauss-Markov theorem).
+
+At 0/90/180/270 deg the fit and eq. (14) are both exact inverses of the same steady-state map,
+so on steady averages they give the same corrections; they weight the three redundant
+combinations of the eight averages differently, so on noisy averages they differ within the
+noise (eq. 14 uses every average once with weight 1/2; the fit has the smaller variance).
+Like eq. (14) it assumes every transient has died out at the end of each stop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calibopt.errors import TelemetryError
+from calibopt.estimation.four_position import average_stops
+from calibopt.estimation.problem import natural_scale, param_map
+from calibopt.estimation.result import EstimateResult
+from calibopt.model.linear import linearise
+from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import EstimationSpec
+from calibopt.telemetry import Telemetry
+
+
+class StopAverageResult(EstimateResult):
+    """Result of the generalised eq. (14) (:func:`estimate_stop_average`)."""
+
+
+def steady_signal_map(psi_rad: float, spec: EstimationSpec) -> np.ndarray:
+    """``(2, 5)``: steady ``(eps, mu)`` at a stop of yaw ``psi_rad`` per unit combination (generalised Table 1)."""
+    g = spec.loop.gains
+    return linearise(psi_rad, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ param_map(COMBO_KEYS)
+
+
+def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageResult:
+    """Least squares of the generalised Table 1 on the stop averages (any >= 3 determining stop angles)."""
+    from calibopt.estimation.identifiability import require_stop_identifiable
+
+    segments = tel.stop_segments()
+    if not segments:
+        raise TelemetryError("no yaw stop found in psi_p (a stop is >= 2 consecutive samples at the same yaw); "
+                             "record the stops of the maneuver")
+    require_stop_identifiable(tel, spec)
+    averages = average_stops(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, segments, spec.window_s)
+    G = np.vstack([steady_signal_map(np.deg2rad(s.yaw_deg), spec) for s in averages])
+    y = np.concatenate([[s.eps_rad, s.mu_rad] for s in averages])
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)  # unknowns of order 1 together
+    xs, *_ = np.linalg.lstsq(G * nat, y, rcond=None)
+    corr = xs * nat
+    res = y - G @ corr
+    dof = y.size - len(COMBO_KEYS)
+    return StopAverageResult({
+        "method": "stop-average",
+        "status": "ok",
+        "message": f"least squares of the generalised Table 1 on {len(averages)} stop averages",
+        "corrections": dict(zip(COMBO_KEYS, map(float, corr))),
+        "stops": [s.__dict__ for s in averages],
+        "residual_rms_rad": float(np.sqrt(res @ res / y.size)),
+        "dof": int(dof),
+        "n_samples": int(tel.t_s.size),
+        "n_dropped_nan": tel.n_dropped_nan,
+        "w0_rad_s": spec.loop.w0_rad_s,
+        "gains_1_s": spec.loop.gains.as_dict(),
+        "window_s": spec.window_s,
+    })
