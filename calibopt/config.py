@@ -371,7 +371,7 @@ def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:
 
 
 def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bool) -> Maneuver:
-    """The ``maneuver`` section: ``stops_<angle>`` + ``dwell_s``, or per-stop records ``stops: [{yaw_<angle>, dwell_s}]``."""
+    """The ``maneuver`` section: ``stops_<angle>`` + ``dwell_s``, or records ``stops: [{yaw_<angle>, dwell_s}]``."""
     stops = man["stops"]
     gains = None
     if stops and isinstance(stops[0], dict):
