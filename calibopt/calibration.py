@@ -137,10 +137,24 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
     return out
 
 
-def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[str, dict]:
-    """Both estimators on the same telemetry, with their errors against the injected truth."""
+def maneuver_gains(study: Study):
+    """The gains the calibration maneuver is flown with: the stops' own (one set for all), else the loop's."""
+    from calibopt.errors import ConfigError
+
+    g = study.maneuver.stop_gains
+    if g is None or all(x is None for x in g):
+        return study.loop.gains
+    if any(x != g[0] for x in g):
+        i = next(i for i, x in enumerate(g) if x != g[0])
+        raise ConfigError(f"maneuver.stops[{i}].gains", "gains that change from stop to stop are not flown yet",
+                          "give every stop the same gains (or none: the loop's gyrocompass.gains)")
+    return g[0]
+
+
+def _estimates(tel: Telemetry, study: Study, truth: dict[str, float], gains=None) -> dict[str, dict]:
+    """Every estimator on the same telemetry, with their errors against the injected truth."""
     out: dict[str, dict] = {}
-    spec = study.estimation_spec()
+    spec = study.estimation_spec() if gains is None else study.estimation_spec().with_gains(gains)
     for method in Method:
         try:
             est = estimate(tel, spec, method)
@@ -171,6 +185,8 @@ def run_study(study: Study) -> dict:
     t_start = time.perf_counter()
     sim = Simulator(study.loop.stabilisation, study.simulation.backend)
     p0 = np.array(study.params())
+    gains = maneuver_gains(study)  # the maneuver's gains; verification flies the loop's own
+    p_pass = study.loop.with_gains(gains).params(study.errors)
     truth = true_corrections(study.errors)
     flight = itertools.count()  # noise draw of each flight: uncalibrated verify, pass 1, verify 1, ...
     stops = study.maneuver.stops()
@@ -190,14 +206,14 @@ def run_study(study: Study) -> dict:
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
     for k in range(1, study.calibration.passes + 1):
         prog, n_prefix = _program(study, stops, yaw_now)
-        p = _with_corrections(p0, cumulative)
+        p = _with_corrections(p_pass, cumulative)
         res = sim.run(prog, p, x, _noise(study, prog.n_steps, next(flight), t_now))
         psi = prog.step_inputs()[:, 0]
         # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
         first = prog.stop_segments()[n_prefix].first_step
         tel = telemetry_of(study, prog, res, first)
         residual_truth = {key: truth[key] - cumulative[key] for key in truth}
-        ests = _estimates(tel, study, residual_truth)
+        ests = _estimates(tel, study, residual_truth, gains)
         chosen = ests[study.calibration.method.value]
         if "error" in chosen:
             raise IdentifiabilityError(chosen["error"], [])

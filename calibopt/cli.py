@@ -79,11 +79,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         study = study_from_dict(yaml.safe_load(text), DEFAULT_STUDY)
         inputs: list[Path] = []
     else:
-        study = load_study(args.study)
+        study = load_study(args.study, need_maneuver=not args.design)
         inputs = [Path(args.study)]
+    design = None
+    if args.design:
+        from calibopt.design.export import read_design, with_design
+
+        design = read_design(args.design)
+        study = with_design(study, design)
+        inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / study.name
     _check_output_dir(out, inputs)
     results = run_study(study)
+    if design is not None:
+        results = {**results, "design_file": design.record()}
     ts = timeseries_frame(results, study.simulation.record_every)
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
@@ -149,17 +158,30 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from calibopt.estimation import identifiability as ident
     from calibopt.telemetry import read_telemetry
 
-    need = args.telemetry is None
+    if args.telemetry is not None and args.design is not None:
+        raise CalibOptError("give --telemetry or --design, not both")
+    need = args.telemetry is None and args.design is None
     study = load_study(args.study, need_maneuver=need)
+    inputs = [Path(args.study)]
+    if args.design is not None:
+        from calibopt.design.export import read_design, with_design
+
+        study = with_design(study, read_design(args.design))
+        inputs.append(Path(args.design))
     if args.telemetry is not None:
         tel = read_telemetry(args.telemetry)
-        inputs = [Path(args.study), Path(args.telemetry)]
+        inputs.append(Path(args.telemetry))
     else:
         from calibopt.calibration import design_telemetry
 
         tel = design_telemetry(study)
-        inputs = [Path(args.study)]
     result = ident.analyse(tel, study.estimation_spec())
+    if args.telemetry is None:
+        from calibopt.design.run import predict
+
+        stops_ok = not result["stops_combinations"]["n_unobservable"]
+        result.update(predict(study) if stops_ok else {"predicted_note": "not predicted: the stops cannot determine "
+                                                                          "the five combinations"})
     _write_json(result, args.json, inputs)
     stops, full = result["stops_combinations"], result["full_set"]
     print(f"calibopt: stops at {', '.join(f'{a:.1f}' for a in result['stop_angles_deg'])} deg; "
@@ -183,9 +205,23 @@ def cmd_design(args: argparse.Namespace) -> int:
         except ImportError:
             raise CalibOptError("--executor dask needs Dask distributed (pip install 'calibopt[dask]')") from None
     results, mc = run_design(study, args.draws, args.executor, args.scheduler, gm_variant=not args.no_gm_variant)
+    from calibopt.design.export import designed_study, flown_program, maneuver_table
+
+    dj = design_json(results)
+    man = _design_maneuver(dj)
+    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    table = maneuver_table(flown_program(man, study.simulation.dt_s, m))
+    import yaml
+
+    designed = designed_study(study.raw, man if results["gains_matter"] else _without_gains(man),
+                              name=f"{study.name}_designed")
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
-        (tmp / "design.json").write_text(json.dumps(_jsonable(design_json(results)), indent=2))
+        (tmp / "design.json").write_text(json.dumps(_jsonable(dj), indent=2))
+        table.to_csv(tmp / "maneuver.csv", index=False, float_format="%.15g")
+        (tmp / "designed_study.yaml").write_text(
+            f"# {study.name} with the maneuver chosen by calibopt design (design.json); run: calibopt run <this file>\n"
+            + yaml.safe_dump(designed, sort_keys=False))
         (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2, default=str))
         mc.to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
         write_design_report(results, study.raw, tmp)
@@ -195,6 +231,52 @@ def cmd_design(args: argparse.Namespace) -> int:
     print(f"calibopt: {study.name}: {len(d['stops'])} stops, {d['total_time_s']:.0f} s; "
           "optimised lsq / four-position closed form (Monte Carlo RMS): "
           + ", ".join(f"{k} {v:.3f}" for k, v in r.items()) + f"; wrote {out}/")
+    return 0
+
+
+def _design_maneuver(dj: dict):
+    """The maneuver of a ``design.json`` mapping (SI units)."""
+    import math
+
+    from calibopt.sections import Gains, Maneuver
+
+    g = Gains(*(dj["gains"][k] for k in ("k1", "k2", "k3")))
+    return Maneuver(tuple(math.radians(s["yaw_deg"]) for s in dj["stops"]), tuple(s["dwell_s"] for s in dj["stops"]),
+                    math.radians(dj["slew_rate_deg_s"]), (g,) * len(dj["stops"]))
+
+
+def _without_gains(man):
+    from dataclasses import replace
+
+    return replace(man, stop_gains=None)
+
+
+def cmd_maneuver(args: argparse.Namespace) -> int:
+    from calibopt.design.export import flown_program, maneuver_table, read_design
+    from calibopt.sections import Maneuver
+
+    d = read_design(args.design)
+    if d.slew_rate_rad_s is None:
+        from calibopt.errors import ConfigError
+
+        raise ConfigError(f"{d.path}: slew_rate_deg_s", "is required to build the command table",
+                          "add slew_rate_deg_s to the design file")
+    m = round(args.sample_period / args.dt)
+    if m < 1 or abs(m * args.dt - args.sample_period) > 1e-9 * args.sample_period:
+        raise CalibOptError(f"--sample-period {args.sample_period:g} s is not a whole multiple of --dt {args.dt:g} s")
+    table = maneuver_table(flown_program(Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s), args.dt, m))
+    total = float(table["t_end_s"].iloc[-1])
+    if d.total_time_s is not None and abs(total - d.total_time_s) > args.sample_period / 2:
+        print(f"calibopt: warning: the maneuver as flown on the {args.sample_period:g} s sample grid lasts "
+              f"{total:g} s, the design file says total_time_s {d.total_time_s:g} s", file=sys.stderr)
+    target = Path(args.csv)
+    if target.resolve() == Path(args.design).resolve():
+        raise OutputError(f"--csv {target} is the design file; choose another name")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp")
+    table.to_csv(tmp, index=False, float_format="%.15g")
+    os.replace(tmp, target)
+    print(f"calibopt: {len(table)} segments, {total:g} s; wrote {target}")
     return 0
 
 
@@ -227,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a calibration study (default: the embedded paper_fig3)")
     run.add_argument("study", nargs="?", help="study YAML (default: embedded paper_fig3)")
     run.add_argument("--out", help="output folder (default: reports/<study name>/)")
+    run.add_argument("--design", help="fly this design.json's maneuver (stops, dwells, gains, slew rate)")
     run.set_defaults(func=cmd_run)
     est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
     est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
@@ -248,8 +331,16 @@ def build_parser() -> argparse.ArgumentParser:
     idn = sub.add_parser("identify", help="which errors a maneuver (study) or a telemetry file can determine")
     idn.add_argument("study", help="study YAML (its maneuver is analysed unless --telemetry is given)")
     idn.add_argument("--telemetry", help="analyse this telemetry CSV's yaw program instead")
+    idn.add_argument("--design", help="analyse this design.json's maneuver (and predict its accuracy)")
     idn.add_argument("--json", help="write the analysis here (default: print it)")
     idn.set_defaults(func=cmd_identify)
+    man = sub.add_parser("maneuver", help="the time-tagged command table of a design.json")
+    man.add_argument("design", help="design.json (written by calibopt design, or by hand)")
+    man.add_argument("--csv", required=True, help="write the table here (t_start_s,t_end_s,kind,yaw_start_deg,...)")
+    man.add_argument("--dt", type=float, default=0.2, help="RK4 step of the program grid [s] (default 0.2)")
+    man.add_argument("--sample-period", type=float, default=1.0,
+                     help="Earth-sensor sample period: segments start on it [s] (default 1.0)")
+    man.set_defaults(func=cmd_maneuver)
     cache = sub.add_parser("cache", help="inspect or clear the compiled-code cache")
     cache.add_argument("action", choices=["info", "clear"])
     cache.set_defaults(func=cmd_cache)

@@ -62,7 +62,7 @@ def test_study_format_documents_every_key_and_only_keys_that_exist(repo):
 
     def matches(token: str, path: str, kind) -> bool:
         if token == path:
-            return not isinstance(kind, _Quantity)
+            return not isinstance(kind, _Quantity) or kind.records is not None
         rest = token[len(path) + 1:] if token.startswith(path + "_") else None
         return isinstance(kind, _Quantity) and rest is not None and (rest.startswith("<") or rest in kind.units)
 

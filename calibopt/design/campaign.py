@@ -5,7 +5,8 @@ Draw ``i`` of a campaign takes its instrument errors from the study's priors wit
 generator as sample ``i`` of ``seed`` (:mod:`calibopt.sim.batch`), so a draw is the same
 for every design compared, any chunking, any executor (local processes or Dask) and any
 thread count. Each chunk of draws is flown for each arm by the batched compiled loop;
-the telemetry is estimated by lsq (or, for the four-position arm, eq. (14) on in-loop stop
+the telemetry is estimated by lsq (or, for the four-position and stop-average arms, eq. (14) or its
+least-squares generalisation on in-loop stop
 averages over several windows, the best window chosen afterwards, to be fair). The excess
 post-calibration error of a draw is ``S (c_hat - c)`` (the steady error beyond the
 misalignment floor, :func:`calibopt.design.information.steady_error_map`). Only per-draw
@@ -31,6 +32,7 @@ from calibopt.design.information import steady_error_map
 from calibopt.design.optimise import Design
 from calibopt.errors import CalibOptError
 from calibopt.estimation import four_position as fp
+from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.sections import Study
@@ -111,7 +113,8 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         p = params.copy()
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains
         x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
-        wins, labels = _windows(prog) if arm.method is Method.FOUR_POSITION else ([], [])
+        averaged = arm.method in (Method.FOUR_POSITION, Method.STOP_AVERAGE)
+        wins, labels = _windows(prog) if averaged else ([], [])
         res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first)
@@ -134,6 +137,12 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
                             stops[a] = fp.StopAverage(float(np.degrees(arm.design.yaw_rad[si])), *map(float, w), 0,
                                                       0.0, 0.0)
                     est = fp.corrections(stops, *gains, study.loop.w0_rad_s)
+                    rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
+            elif arm.method is Method.STOP_AVERAGE:
+                for length in sorted({lab[1] for lab in labels}):
+                    sel = [(arm.design.yaw_rad[si], w[:2]) for (si, ln), w in zip(labels, res.window_mean[j])
+                           if ln == length]
+                    est, _ = fit_stop_averages([a for a, _ in sel], np.array([w for _, w in sel]), spec)
                     rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
             else:
                 y = res.trace[j]
@@ -195,13 +204,22 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
     return df.sort_values(["draw", "arm", "window_s"], na_position="first", kind="stable").reset_index(drop=True)
 
 
+def rms_interval(rms: float, n: int, level: float = 0.95) -> list[float]:
+    """Central ``level`` interval of an RMS over ``n`` independent zero-mean Gaussian draws:
+    ``n RMS^2 / sigma^2 ~ chi2(n)``, so ``sigma`` lies in ``RMS sqrt(n / chi2_(1+-level)/2(n))``."""
+    from scipy.stats import chi2
+
+    a = (1 - level) / 2
+    return [float(rms * math.sqrt(n / chi2.ppf(1 - a, n))), float(rms * math.sqrt(n / chi2.ppf(a, n)))]
+
+
 def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
     """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window)."""
     out = {}
     for arm, g in df.groupby("arm", sort=False):
         n_failed = int((~g["success"].astype(bool)).sum())
         g = g[g["success"].astype(bool)]  # a fit that did not converge is not an estimate
-        if g["method"].iloc[0] == Method.FOUR_POSITION.value:
+        if g["method"].iloc[0] in (Method.FOUR_POSITION.value, Method.STOP_AVERAGE.value):
             best, best_tot = None, math.inf
             for w, gw in g.groupby(g["window_s"].astype(str)):
                 tot = float(np.sqrt(sum((gw[f"excess_{ax}_rad"] ** 2).mean() for ax in AXES)))
@@ -211,9 +229,11 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
             window = best
         else:
             window = None
+        rms = {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES}
         out[arm] = {"method": g["method"].iloc[0], "window_s": window, "n_draws": int(len(g)),
                     "n_failed_fits": n_failed,
-                    "rms_rad": {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES},
+                    "rms_rad": rms,
+                    "rms_ci95_rad": {ax: rms_interval(rms[ax], len(g)) for ax in AXES},
                     "rms_combination": {k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean()))
                                         for k in COMBO_KEYS}}
     return out

@@ -171,6 +171,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
     results: dict[str, Any] = {"study": study.name, "calibopt_version": __version__, "seed": study.seed,
                                "criterion_name": problem.criterion.value, "t_max_s": problem.t_max_s,
                                "n_draws": n_draws, "executor": executor,
+                               "dt_s": study.simulation.dt_s,
+                               "sample_period_s": study.noise.ehs_sample_period_s or study.simulation.dt_s,
                                "ehs_markov_time_s": (None if math.isinf(study.noise.ehs_markov_time_s)
                                                      else study.noise.ehs_markov_time_s),
                                "operational_gains": dict(zip(("k1", "k2", "k3"), problem.operational_gains)),
@@ -183,7 +185,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
         best: Design = block["best"]
         fpd = four_position_fitted(prob, st)
         arms = [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
-                Arm("optimised lsq", best, Method.LSQ)]
+                Arm("optimised lsq", best, Method.LSQ), Arm("optimised stop-average", best, Method.STOP_AVERAGE)]
         df = run_campaign(st, arms, n_draws, executor, scheduler,
                           progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
         df.insert(0, "variant", label)
@@ -237,7 +239,8 @@ def design_json(results: dict[str, Any]) -> dict[str, Any]:
     """The ``design.json`` contract."""
     d = results["design"]
     return {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
-            "total_time_s": d["total_time_s"], "criterion": results["criterion"],
+            "total_time_s": d["total_time_s"], "dt_s": results["dt_s"],
+            "ehs_sample_period_s": results["sample_period_s"], "criterion": results["criterion"],
             "predicted_rms_rad": results["predicted_rms_rad"],
             "gains_matter": results["gains_matter"],
             "variants": {k: {"design": v["design"], "criterion": v["criterion"],
@@ -247,3 +250,29 @@ def design_json(results: dict[str, Any]) -> dict[str, Any]:
                              "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
                          for k, v in results["variants"].items()},
             "seed": results["seed"], "calibopt_version": results["calibopt_version"]}
+
+
+def predict(study: Study) -> dict[str, Any]:
+    """Predicted accuracy of lsq on the study's maneuver and noise, before flying it.
+
+    From the information the design uses (:func:`calibopt.design.optimise.exact_information`: the
+    estimator's own Kalman filter on the maneuver's sample grid, slews modelled): ``predicted_sigma``
+    (1 sigma of the five combinations, the keys of ``calibopt estimate``) and
+    ``predicted_excess_rms_rad`` (expected post-calibration attitude error at yaw 0 beyond the
+    misalignment floor of eq. 15, ``sqrt(diag(S C S^T))``, ``S`` the steady error map).
+    """
+    from calibopt.calibration import maneuver_gains
+
+    if not study.noise_given or not study.noise.ehs_white_rad:
+        return {"predicted_note": "not predicted: the study gives no Earth-sensor noise (noise.ehs_white_<unit>)"}
+    man = study.maneuver
+    design = Design(man.stops_rad, man.dwells_s, maneuver_gains(study).as_tuple(), man.slew_rate_rad_s)
+    cov = np.linalg.inv(exact_information(design, study))
+    S = steady_error_map(study.loop.gains.as_tuple(), study.loop.w0_rad_s)
+    return {
+        "predicted_sigma": {k: float(math.sqrt(cov[i, i])) for i, k in enumerate(COMBO_KEYS)},
+        "predicted_excess_rms_rad": {ax: float(math.sqrt(v)) for ax, v in zip(AXES, np.diag(S @ cov @ S.T))},
+        "predicted_definition": "lsq with the slews modelled, Cramer-Rao bound of the maneuver for the study's noise "
+                                "(the estimator's Kalman information on the sample grid); excess = attitude error "
+                                "at yaw 0 beyond -delta (eq. 15)",
+    }

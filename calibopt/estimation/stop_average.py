@@ -40,6 +40,16 @@ def steady_signal_map(psi_rad: float, spec: EstimationSpec) -> np.ndarray:
     return linearise(psi_rad, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ param_map(COMBO_KEYS)
 
 
+def fit_stop_averages(psi_rad, eps_mu_rad: np.ndarray, spec: EstimationSpec) -> tuple[dict[str, float], np.ndarray]:
+    """Least squares of ``(eps, mu) = G(psi) c`` over the stops: the corrections and the residuals [rad]."""
+    G = np.vstack([steady_signal_map(float(a), spec) for a in psi_rad])
+    y = np.asarray(eps_mu_rad, dtype=float).reshape(-1)
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)  # unknowns of order 1 together
+    xs, *_ = np.linalg.lstsq(G * nat, y, rcond=None)
+    corr = xs * nat
+    return dict(zip(COMBO_KEYS, map(float, corr))), y - G @ corr
+
+
 def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageResult:
     """Least squares of the generalised Table 1 on the stop averages (any >= 3 determining stop angles)."""
     from calibopt.estimation.identifiability import require_stop_identifiable
@@ -50,20 +60,16 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
                              "record the stops of the maneuver")
     require_stop_identifiable(tel, spec)
     averages = average_stops(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, segments, spec.window_s)
-    G = np.vstack([steady_signal_map(np.deg2rad(s.yaw_deg), spec) for s in averages])
-    y = np.concatenate([[s.eps_rad, s.mu_rad] for s in averages])
-    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)  # unknowns of order 1 together
-    xs, *_ = np.linalg.lstsq(G * nat, y, rcond=None)
-    corr = xs * nat
-    res = y - G @ corr
-    dof = y.size - len(COMBO_KEYS)
+    corr, res = fit_stop_averages([np.deg2rad(s.yaw_deg) for s in averages],
+                                  np.array([[s.eps_rad, s.mu_rad] for s in averages]), spec)
+    dof = res.size - len(COMBO_KEYS)
     return StopAverageResult({
         "method": "stop-average",
         "status": "ok",
         "message": f"least squares of the generalised Table 1 on {len(averages)} stop averages",
-        "corrections": dict(zip(COMBO_KEYS, map(float, corr))),
+        "corrections": corr,
         "stops": [s.__dict__ for s in averages],
-        "residual_rms_rad": float(np.sqrt(res @ res / y.size)),
+        "residual_rms_rad": float(np.sqrt(res @ res / res.size)),
         "dof": int(dof),
         "n_samples": int(tel.t_s.size),
         "n_dropped_nan": tel.n_dropped_nan,

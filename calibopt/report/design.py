@@ -19,7 +19,10 @@ from calibopt.model.names import AXES  # noqa: E402
 from calibopt.report.study import _png  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
-ARMS = ("four-position closed form", "four-position lsq", "optimised lsq")
+
+def _arms(v: dict[str, Any]) -> list[str]:
+    """The compared designs of a variant, in the campaign's order."""
+    return list(v["monte_carlo"])
 
 
 def _program_curve(design: dict[str, Any]) -> tuple[list[float], list[float]]:
@@ -58,16 +61,22 @@ def figure_rms(results):
     for ax, name in zip(axs[0], variants):
         v = results["variants"][name]
         x = np.arange(3)
-        for k, arm in enumerate(ARMS):
-            mc = [v["monte_carlo"][arm]["rms_rad"][a] / ARCSEC for a in AXES]
-            ax.bar(x + (k - 1) * 0.27, mc, 0.25, label=f"{arm} (Monte Carlo)")
+        arms = _arms(v)
+        w = 0.8 / len(arms)
+        for k, arm in enumerate(arms):
+            m = v["monte_carlo"][arm]
+            mc = np.array([m["rms_rad"][a] / ARCSEC for a in AXES])
+            ci = np.array([m["rms_ci95_rad"][a] for a in AXES]).T / ARCSEC
+            off = (k - (len(arms) - 1) / 2) * w
+            ax.bar(x + off, mc, w * 0.92, label=f"{arm} (Monte Carlo)", yerr=[mc - ci[0], ci[1] - mc], capsize=2,
+                   error_kw={"lw": 0.8})
             if arm in v["predicted"]:
                 pr = [v["predicted"][arm][a] / ARCSEC for a in AXES]
-                ax.plot(x + (k - 1) * 0.27, pr, "k_", ms=16, mew=2)
+                ax.plot(x + off, pr, "k_", ms=12, mew=2)
         ax.set_xticks(x, AXES)
         ax.set_yscale("log")
         ax.set_ylabel("RMS excess error [arcsec]")
-        ax.set_title(f"{name.replace('_', ' ')}: black marks = predicted", fontsize=9)
+        ax.set_title(f"{name.replace('_', ' ')}: bars 95 % intervals, black marks = predicted", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     axs[0][0].legend(fontsize=7)
     fig.tight_layout()
@@ -95,7 +104,10 @@ def figure_pareto(results):
     ax.set_ylabel("sqrt(criterion) [arcsec]")
     ax.set_title("Trade of the expected post-calibration error against time (Pareto sweep over T_max)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    if p:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no Pareto sweep (design.pareto_t_max_s not given)", ha="center", transform=ax.transAxes)
     fig.tight_layout()
     return fig
 
@@ -107,13 +119,27 @@ def _tau(results) -> float:
 def _rows(results):
     rows = []
     for name, v in results["variants"].items():
-        for arm in ARMS:
+        for arm in _arms(v):
             mc = v["monte_carlo"][arm]
             pr = v["predicted"].get(arm)
-            rows.append({"variant": name, "design / estimator": arm, "window": mc["window_s"] or "–",
-                         **{f"MC {a} [″]": f"{mc['rms_rad'][a] / ARCSEC:.2f}" for a in AXES},
-                         **{f"predicted {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr else "–") for a in AXES}})
+            rows.append({"variant": name, "design / estimator": arm, "window [s]": mc["window_s"] or "–",
+                         "draws": str(mc["n_draws"]) + (f" ({mc['n_failed_fits']} failed)" if mc.get("n_failed_fits")
+                                                        else ""),
+                         **{f"MC {a} [″] (95 %)": _with_interval(mc, a) for a in AXES},
+                         **{f"pred. {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr else "–") for a in AXES}})
     return rows
+
+
+def _with_interval(mc: dict[str, Any], axis: str) -> str:
+    lo, hi = (x / ARCSEC for x in mc["rms_ci95_rad"][axis])
+    return f"{mc['rms_rad'][axis] / ARCSEC:.2f} ({lo:.2f}–{hi:.2f})"
+
+
+def _stability_text(st: dict[str, Any]) -> str:
+    zr, zp = st["damping_roll_yaw_pitch_yaw"]
+    return (f"damping ratio {zr:.3f} (roll-yaw, yaw 0) and {zp:.3f} (pitch-yaw, yaw 90 deg); largest real part of the "
+            f"closed-loop eigenvalues over all yaw angles {st['max_real_part_1_s']:.3g} 1/s; smallest damping "
+            f"{st['min_damping']:.3f}")
 
 
 def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out: Path) -> None:
@@ -122,10 +148,12 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("design.html").render(
         r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs],
+        stability=_stability_text(results["variants"]["realistic"]["stability"]),
         inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES)
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt design: {results['study']}"}) as pdf:
         pdf.savefig(_summary_page(results))
+        pdf.savefig(_table_page(results))
         for f in figs:
             pdf.savefig(f)
     plt.close("all")
@@ -137,6 +165,7 @@ def _summary_page(results):
     ax.axis("off")
     v = results["variants"]["realistic"]
     lines = [f"calibopt design: {results['study']}", "",
+             f"Monte Carlo: {results['n_draws']} draws flown per design (--draws overrides monte_carlo.draws)",
              f"criterion: {results['criterion_name']}; T_max = {results['t_max_s']:.0f} s including slews",
              "gains: " + ("optimised (telemetry decimated below the loop rate)" if results["gains_matter"] else
                           "not a design variable: every loop sample is recorded,"),
@@ -155,12 +184,21 @@ def _summary_page(results):
         lines.append(f"   criterion {vv['criterion']['value']:.4g} rad^2; best symmetric "
                      f"{vv['criterion']['best_symmetric_value']:.4g} ({vv['criterion']['best_symmetric']})")
     ax.text(0, 1, "\n".join(lines), va="top", family="monospace", fontsize=7, transform=ax.transAxes)
+    return fig
+
+
+def _table_page(results):
+    """The comparison table on a landscape page of its own, columns sized to their text (nothing clipped)."""
     rows = _rows(results)
     cols = list(rows[0])
-    t = ax.table(cellText=[[r[c] for c in cols] for r in rows], colLabels=cols, loc="lower left",
-                 bbox=[0.0, 0.05, 1.0, 0.3], cellLoc="center")
+    fig = plt.figure(figsize=(11.69, 8.27))
+    ax = fig.add_axes([0.03, 0.05, 0.94, 0.88])
+    ax.axis("off")
+    ax.set_title(f"RMS excess post-calibration error beyond the misalignment floor: Monte Carlo with 95 % interval "
+                 f"({results['n_draws']} draws flown, the same for every design) and predicted", fontsize=9, loc="left")
+    t = ax.table(cellText=[[r[c] for c in cols] for r in rows], colLabels=cols, loc="upper left", cellLoc="center")
     t.auto_set_font_size(False)
-    t.set_fontsize(5.5)
-    ax.text(0, 0.37, "RMS excess post-calibration error beyond the misalignment floor, Monte Carlo and predicted "
-            "(same draws for every design)", fontsize=8, transform=ax.transAxes)
+    t.set_fontsize(6.5)
+    t.auto_set_column_width(list(range(len(cols))))
+    t.scale(1.0, 1.4)
     return fig

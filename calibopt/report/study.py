@@ -11,6 +11,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
@@ -133,8 +134,12 @@ def figure_post(ts: pd.DataFrame, results: dict[str, Any]):
         pred = results["eq15_prediction_rad"][ax_name] / ARCMIN
         ax.plot(v.t_s - v.t_s.iloc[0], v[f"{ax_name}_arcmin"], lw=1)
         ax.axhline(pred, color="C3", ls="--", lw=1, label="−δ")
-        span = max(abs(pred) * 0.5, 0.5)
-        ax.set_ylim(pred - span, pred + span)
+        # scale to the data: the settled second half of the flight and -delta, with a margin
+        y = v[f"{ax_name}_arcmin"].to_numpy()
+        y = y[len(y) // 2:]
+        lo, hi = min(pred, float(np.quantile(y, 0.01))), max(pred, float(np.quantile(y, 0.99)))
+        pad = max(0.15 * (hi - lo), 0.05 * max(abs(lo), abs(hi)), 0.05)
+        ax.set_ylim(lo - pad, hi + pad)
         ax.set_title(f"{ax_name}: {results['post_calibration_error_rad'][ax_name] / ARCMIN:.3f}′ (−δ = {pred:.3f}′)",
                      fontsize=9)
         ax.set_xlabel("time after calibration [s]")
@@ -183,8 +188,9 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
         ("simulator backend", results["backend"]),
         ("orbital rate w0", f"{results['w0_rad_s']:.6e} rad/s"),
         ("gains k1, k2, k3", f"{g['k1']}, {g['k2']}, {g['k3']} 1/s"),
-        ("stops", ", ".join(f"{a:g}°" for a in m["stops_deg"])),
-        ("dwell per stop / averaging window", f"{m['dwell_s']:g} s / "
+        ("stops", ", ".join(f"{a:.4g}°" for a in m["stops_deg"])),
+        ("dwell per stop / averaging window", (f"{m['dwell_s']:g} s" if not isinstance(m["dwell_s"], list)
+                                               else ", ".join(f"{d:g}" for d in m["dwell_s"]) + " s") + " / "
          + (f"{m['window_s']:g} s" if m["window_s"] else "second half of each stop")),
         ("slew rate, step", f"{m['slew_rate_deg_s']:g} °/s, dt = {m['dt_s']:g} s"),
         ("duration of one pass", f"{m['duration_per_pass_s']:g} s"),

@@ -1,0 +1,142 @@
+"""From design to flight: read a ``design.json``, fly it, export it as a command table and a study.
+
+A design file (written by ``calibopt design`` or by hand) gives the stops (``yaw_deg``, ``dwell_s``),
+the calibration ``gains`` (k1, k2, k3 [1/s]) and ``slew_rate_deg_s``. It is flown as
+:class:`calibopt.sim.program.YawProgram` flies any maneuver: every segment on the Earth-sensor
+sample grid (dwells rounded to whole samples, slews lasting the smallest whole number of samples
+within the rate limit, the short way round), from the first stop's yaw.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from calibopt.errors import ConfigError
+from calibopt.sections import Gains, Maneuver, Study
+from calibopt.sim.program import Stop, YawProgram
+
+_FIX = "give the design.json that calibopt design wrote"
+#: Columns of ``maneuver.csv`` (the contract).
+MANEUVER_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s")
+
+
+@dataclass(frozen=True)
+class DesignFile:
+    """A checked design file, in SI units."""
+
+    path: str
+    sha256: str
+    stops_rad: tuple[float, ...]
+    dwells_s: tuple[float, ...]
+    gains: Gains | None
+    slew_rate_rad_s: float | None
+    total_time_s: float | None
+
+    def maneuver(self, study: Study) -> Maneuver:
+        """The design's maneuver; what the design leaves out (slew rate) comes from ``study``."""
+        rate = self.slew_rate_rad_s if self.slew_rate_rad_s is not None else study.maneuver.slew_rate_rad_s
+        gains = None if self.gains is None else (self.gains,) * len(self.stops_rad)
+        return Maneuver(self.stops_rad, self.dwells_s, rate, gains)
+
+    def record(self) -> dict[str, str]:
+        return {"file": self.path, "sha256": self.sha256}
+
+
+def _num(value: Any, where: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(where, f"expected a finite number, got {value!r}", "fix the design file")
+    if positive and value <= 0:
+        raise ConfigError(where, f"must be > 0, got {value!r}", "fix the design file")
+    return float(value)
+
+
+def read_design(path: str | Path) -> DesignFile:
+    """Read and check a design file (raises :class:`ConfigError` naming the field)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(str(p), "design file not found", _FIX)
+    raw = p.read_bytes()
+    try:
+        d = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(p), f"not valid JSON ({exc})", _FIX) from None
+    if not isinstance(d, dict):
+        raise ConfigError(str(p), "expected a JSON object with stops", _FIX)
+    stops = d.get("stops")
+    if not isinstance(stops, list) or len(stops) < 1:
+        raise ConfigError(f"{p}: stops", "expected a non-empty list of {yaw_deg, dwell_s}", "fix the design file")
+    yaws, dwells = [], []
+    for i, s in enumerate(stops):
+        if not isinstance(s, dict) or "yaw_deg" not in s or "dwell_s" not in s:
+            raise ConfigError(f"{p}: stops[{i}]", f"expected {{yaw_deg, dwell_s}}, got {s!r}", "fix the design file")
+        yaws.append(math.radians(_num(s["yaw_deg"], f"{p}: stops[{i}].yaw_deg")))
+        dwells.append(_num(s["dwell_s"], f"{p}: stops[{i}].dwell_s", positive=True))
+    gains = None
+    if d.get("gains") is not None:
+        g = d["gains"]
+        if not isinstance(g, dict) or set(g) != {"k1", "k2", "k3"}:
+            raise ConfigError(f"{p}: gains", f"expected {{k1, k2, k3}}, got {g!r}", "fix the design file")
+        gains = Gains(*(_num(g[k], f"{p}: gains.{k}", positive=True) for k in ("k1", "k2", "k3")))
+    rate = d.get("slew_rate_deg_s")
+    rate = None if rate is None else math.radians(_num(rate, f"{p}: slew_rate_deg_s", positive=True))
+    total = d.get("total_time_s")
+    total = None if total is None else _num(total, f"{p}: total_time_s", positive=True)
+    return DesignFile(str(p), hashlib.sha256(raw).hexdigest(), tuple(yaws), tuple(dwells), gains, rate, total)
+
+
+def with_design(study: Study, design: DesignFile) -> Study:
+    """``study`` flying the design's maneuver (stops, dwells, gains, slew rate); everything else the study's."""
+    man = design.maneuver(study)
+    shortest = min(man.dwells_s)
+    if shortest < 2 * study.simulation.dt_s:
+        raise ConfigError(f"{design.path}: stops", f"a dwell of {shortest:g} s is shorter than two time steps",
+                          "fix the design file or lower simulation.dt_s")
+    cal = study.calibration
+    if cal.window_s is not None and cal.window_s > shortest:
+        cal = replace(cal, window_s=None)  # the averaging window cannot be longer than a stop
+    return replace(study, maneuver=man, calibration=cal)
+
+
+def flown_program(maneuver: Maneuver, dt_s: float, steps_per_sample: int) -> YawProgram:
+    """The yaw program that flies ``maneuver`` (segments on the sample grid)."""
+    return YawProgram.build([Stop(y, d) for y, d in zip(maneuver.stops_rad, maneuver.dwells_s)],
+                            maneuver.slew_rate_rad_s, dt_s, align_steps=steps_per_sample)
+
+
+def maneuver_table(program: YawProgram) -> pd.DataFrame:
+    """The time-tagged command table: one row per segment (``maneuver.csv``, :data:`MANEUVER_COLUMNS`)."""
+    rows = []
+    h = program.dt_s
+    for seg in program.segments:
+        t0, t1 = seg.first_step * h, seg.last_step * h
+        y0, y1 = math.degrees(seg.yaw_start_rad), math.degrees(seg.yaw_end_rad)
+        rows.append({"t_start_s": t0, "t_end_s": t1, "kind": seg.kind, "yaw_start_deg": y0, "yaw_end_deg": y1,
+                     "rate_deg_s": 0.0 if seg.kind == "stop" else (y1 - y0) / (t1 - t0)})
+    return pd.DataFrame(rows, columns=list(MANEUVER_COLUMNS))
+
+
+def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = None) -> dict[str, Any]:
+    """The study file ``raw`` with ``maneuver`` written in (per-stop records), runnable by ``calibopt run``."""
+    out = json.loads(json.dumps(raw))  # a deep copy of plain data
+    stops = []
+    for i, (y, d) in enumerate(zip(maneuver.stops_rad, maneuver.dwells_s)):
+        rec: dict[str, Any] = {"yaw_deg": float(math.degrees(y)), "dwell_s": float(d)}
+        if maneuver.stop_gains is not None and maneuver.stop_gains[i] is not None:
+            rec["gains"] = maneuver.stop_gains[i].as_dict()
+        stops.append(rec)
+    out["maneuver"] = {"stops": stops, "slew_rate_deg_s": float(math.degrees(maneuver.slew_rate_rad_s))}
+    cal = out.get("calibration") or {}
+    if cal.get("window_s") is not None and cal["window_s"] > min(maneuver.dwells_s):
+        cal = {k: v for k, v in cal.items() if k != "window_s"}  # second half of each stop
+    if cal:
+        out["calibration"] = cal
+    if name:
+        out["name"] = name
+    return out
