@@ -276,7 +276,9 @@ def run_study(study: Study) -> dict:
         "post_calibration_error_rad": post,
         "eq15_prediction_rad": eq15,
         "eq15_relative_deviation": {ax: (post[ax] - eq15[ax]) / eq15[ax] if eq15[ax] else None for ax in AXES},
-        "warnings": [p["warning"] for p in passes if p["warning"]],
+        "warnings": [p["warning"] for p in passes if p["warning"]]
+        + [f"pass {p['pass']}: {study.calibration.method.value}: {w}" for p in passes
+           for w in p["estimates"][study.calibration.method.value].get("warnings", [])],
         "run_time_s": time.perf_counter() - t_start,
         "_flights": flights,
     }

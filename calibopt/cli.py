@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -21,7 +22,7 @@ import numpy as np
 
 from calibopt import __version__
 from calibopt.choices import Executor, Method, values
-from calibopt.errors import CalibOptError, OutputError
+from calibopt.errors import CalibOptError, OutputError, ResultError
 
 DEFAULT_STUDY = "paper_fig3"
 OUTPUT_MARKER = ".calibopt-output"
@@ -37,6 +38,30 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
+
+
+def _finite_json(obj: Any, what: str) -> str:
+    """JSON text of ``obj``; a NaN or infinity anywhere is a ResultError naming its key (nothing is written)."""
+    data = _jsonable(obj)
+    try:
+        return json.dumps(data, indent=2, allow_nan=False)
+    except ValueError:
+        raise ResultError(f"{what}: the result holds a non-finite value at {_first_non_finite(data)}; "
+                          "nothing was written (check the study's gains, errors and noise)") from None
+
+
+def _first_non_finite(obj: Any, path: str = "") -> str:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if (p := _first_non_finite(v, f"{path}.{k}" if path else str(k))):
+                return p
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            if (p := _first_non_finite(v, f"{path}[{i}]")):
+                return p
+    elif isinstance(obj, float) and not math.isfinite(obj):
+        return path or "<top>"
+    return ""
 
 
 def _check_output_dir(out: Path, inputs: list[Path]) -> None:
@@ -73,10 +98,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from calibopt.telemetry import write_telemetry
 
     if args.study is None:
-        text = resources.files("calibopt").joinpath(f"studies/{DEFAULT_STUDY}.yaml").read_text()
-        import yaml
+        from calibopt.config import parse_yaml
 
-        study = study_from_dict(yaml.safe_load(text), DEFAULT_STUDY)
+        text = resources.files("calibopt").joinpath(f"studies/{DEFAULT_STUDY}.yaml").read_text()
+        study = study_from_dict(parse_yaml(text, DEFAULT_STUDY), DEFAULT_STUDY)
         inputs: list[Path] = []
     else:
         study = load_study(args.study, need_maneuver=not args.design)
@@ -88,7 +113,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         design = read_design(args.design)
         study = with_design(study, design)
         inputs.append(Path(args.design))
-    out = Path(args.out) if args.out else Path("reports") / study.name
+    out = Path(args.out) if args.out else Path("reports") / _safe_name(study.name)
     _check_output_dir(out, inputs)
     results = run_study(study)
     if design is not None:
@@ -99,7 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         for p in results["passes"]:
             write_telemetry(tmp / f"telemetry_pass{p['pass']}.csv", **p["_telemetry"])
         ts.to_csv(tmp / "timeseries.csv", index=False, float_format="%.10g")
-        (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
+        (tmp / "results.json").write_text(_finite_json(results, "results.json"))
         write_reports(results, ts, study.raw, tmp)
         _publish(tmp, out)
     for w in results["warnings"]:
@@ -112,7 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
     """Write ``result`` to ``target`` atomically (or print it); never over an input file."""
-    text = json.dumps(_jsonable(result), indent=2)
+    text = _finite_json(result, target or "the result")
     if not target:
         print(text)
         return
@@ -136,6 +161,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     result = estimate(tel, study.estimation_spec(), args.method)
     if not result.success:
         print(f"calibopt: warning: {result['message']}", file=sys.stderr)
+    for w in result.get("warnings", []):
+        print(f"calibopt: warning: {w}", file=sys.stderr)
     _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
     if args.json:
         corr = result["corrections"]
@@ -197,7 +224,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     from calibopt.report.design import write_design_report
 
     study = load_study(args.study, need_maneuver=False)
-    out = Path(args.out) if args.out else Path("reports") / f"{study.name}_design"
+    out = Path(args.out) if args.out else Path("reports") / f"{_safe_name(study.name)}_design"
     _check_output_dir(out, [Path(args.study)])
     if args.executor == "dask":
         try:
@@ -217,12 +244,12 @@ def cmd_design(args: argparse.Namespace) -> int:
                               name=f"{study.name}_designed")
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
-        (tmp / "design.json").write_text(json.dumps(_jsonable(dj), indent=2))
+        (tmp / "design.json").write_text(_finite_json(dj, "design.json"))
         table.to_csv(tmp / "maneuver.csv", index=False, float_format="%.15g")
         (tmp / "designed_study.yaml").write_text(
             f"# {study.name} with the maneuver chosen by calibopt design (design.json); run: calibopt run <this file>\n"
             + yaml.safe_dump(designed, sort_keys=False))
-        (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2, default=str))
+        (tmp / "results.json").write_text(_finite_json(results, "results.json"))
         mc.to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
         write_design_report(results, study.raw, tmp)
         _publish(tmp, out)
@@ -297,6 +324,24 @@ def cmd_cache(args: argparse.Namespace) -> int:
     return 0
 
 
+def _draws(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of draws, got {text!r}") from None
+    if n < 2:
+        raise argparse.ArgumentTypeError(f"needs at least 2 draws for an RMS, got {n}")
+    return n
+
+
+def _safe_name(name: str) -> str:
+    """A study name as a folder name: no path separators, no leading dots, printable characters only."""
+    import re
+
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).lstrip(".") or "study"
+    return safe[:100]
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2
         self.exit(2, f"calibopt: error: {message} (see calibopt {self.prog.split()[-1]} --help)\n")
@@ -321,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     des = sub.add_parser("design", help="optimise the calibration maneuver and validate it by Monte Carlo")
     des.add_argument("study", help="study YAML with design, priors and noise sections")
     des.add_argument("--out", help="output folder (default: reports/<study name>_design/)")
-    des.add_argument("--draws", type=int, help="Monte Carlo draws (default: monte_carlo.draws, 200)")
+    des.add_argument("--draws", type=_draws, help="Monte Carlo draws, >= 2 (default: monte_carlo.draws, 200)")
     des.add_argument("--executor", choices=values(Executor), default=Executor.LOCAL.value,
                      help="local process pool (default) or Dask distributed")
     des.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster)")
@@ -356,6 +401,10 @@ def main(argv: list[str] | None = None) -> int:
     except CalibOptError as exc:
         print(f"calibopt: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:  # e.g. `calibopt cache info | head -1`: the reader has gone, so has our output
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

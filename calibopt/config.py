@@ -228,14 +228,31 @@ SCHEMA: dict[str, Any] = {
 }
 
 
+def _short(value: Any) -> str:
+    """A value for an error message: its repr, cut to a readable length (a YAML alias bomb stays one line)."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxstring, r.maxother, r.maxlist, r.maxdict, r.maxlevel = 60, 60, 6, 6, 3
+    return r.repr(value)
+
+
 def _number(value: Any, path: str, integer: bool) -> float:
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            pass
+        else:  # YAML 1.1 reads 1e-3 or 1.0e6 (no sign in the exponent) as text
+            raise ConfigError(path, f"expected a number, got the text {value!r}",
+                              "YAML reads exponents without a sign as text: write 1.0e+6, 1.0e-3 or 0.001")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "an integer" if integer else "a number"
-        raise ConfigError(path, f"expected {kind}, got {value!r}", f"write {path.rsplit('.', 1)[-1]}: <{kind}>")
+        raise ConfigError(path, f"expected {kind}, got {_short(value)}", f"write {path.rsplit('.', 1)[-1]}: <{kind}>")
     if integer and (isinstance(value, float) and not value.is_integer()):
-        raise ConfigError(path, f"expected an integer, got {value!r}", "use a whole number")
+        raise ConfigError(path, f"expected an integer, got {_short(value)}", "use a whole number")
     if not math.isfinite(value):
-        raise ConfigError(path, f"must be finite, got {value!r}", "use a finite number")
+        raise ConfigError(path, f"must be finite, got {_short(value)}", "use a finite number")
     return int(value) if integer else float(value)
 
 
@@ -261,7 +278,7 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
         kind = spec.get(key)
         if isinstance(kind, _Quantity) and kind.records is not None:
             if not isinstance(value, list) or not value or not all(isinstance(r, dict) for r in value):
-                raise ConfigError(p, f"expected a list of stops, got {value!r}",
+                raise ConfigError(p, f"expected a list of stops, got {_short(value)}",
                                   f"write {key}: [{{yaw_deg: 0, dwell_s: 600}}, {{yaw_deg: 90, dwell_s: 600}}] "
                                   f"or {key}_deg: [0, 90] with dwell_s")
             if key in seen_units:
@@ -273,22 +290,24 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
         elif isinstance(kind, _Num):
             out[key] = None if value is None else _number(value, p, kind.integer)
             if out[key] is not None and kind.check and (msg := kind.check(out[key])):
-                raise ConfigError(p, f"{msg}, got {value!r}", "see docs/study-format.md")
+                raise ConfigError(p, f"{msg}, got {_short(value)}", "see docs/study-format.md")
         elif isinstance(kind, _NumList):
             if not isinstance(value, list) or not value:
-                raise ConfigError(p, f"expected a non-empty list of numbers, got {value!r}",
+                raise ConfigError(p, f"expected a non-empty list of numbers, got {_short(value)}",
                                   f"write {key}: [0.5, 1, 2]")
             out[key] = [_number(x, f"{p}[{i}]", False) for i, x in enumerate(value)]
             for x in out[key]:
                 if kind.check and (msg := kind.check(x)):
-                    raise ConfigError(p, f"{msg}, got {x!r}")
+                    raise ConfigError(p, f"{msg}, got {_short(x)}")
         elif isinstance(kind, _Choice):
             if value not in kind.options:
-                raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {value!r}")
+                raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
             out[key] = value
         elif isinstance(kind, _Text):
             if not isinstance(value, str):
-                raise ConfigError(p, f"expected text, got {value!r}", "quote the value")
+                raise ConfigError(p, f"expected text, got {_short(value)}", "quote the value")
+            if any(ord(c) < 32 and c not in "\n\t" for c in value):
+                raise ConfigError(p, f"contains control characters: {_short(value)}", "use printable text")
             out[key] = value
         elif (m := _match_quantity(str(key), spec)) is not None:
             base, factor = m
@@ -298,11 +317,11 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             seen_units[base] = str(key)
             values = value if q.many else [value]
             if q.many and not isinstance(value, list):
-                raise ConfigError(p, f"expected a list, got {value!r}", f"write {key}: [0, 90, 180, 270]")
+                raise ConfigError(p, f"expected a list, got {_short(value)}", f"write {key}: [0, 90, 180, 270]")
             conv = [_number(v, f"{p}[{i}]" if q.many else p, False) * factor for i, v in enumerate(values)]
             for v in conv:
                 if q.check and (msg := q.check(v)):
-                    raise ConfigError(p, f"{msg}, got {value!r}")
+                    raise ConfigError(p, f"{msg}, got {_short(value)}")
             out[base] = conv if q.many else conv[0]
         else:
             raise ConfigError(p, "unknown key", _suggest(str(key), spec))
@@ -406,6 +425,60 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
     return Maneuver(yaws, dwells, man["slew_rate"], gains)
 
 
+#: Largest |lambda| dt of the loop that RK4 integrates stably (its real-axis limit is 2.785).
+RK4_STABLE_LAMBDA_DT = 2.5
+#: Largest steady attitude error (and initial error) in the gyrocompass's domain [deg].
+MAX_ATTITUDE_ERROR_DEG = 20.0
+#: Largest Earth-sensor noise, 1 sigma per sample [deg].
+MAX_EHS_NOISE_DEG = 5.0
+
+
+def _check_physics(loop: LoopSpec, errors: dict[str, float], attitude: tuple[float, float, float],
+                   noise: NoiseModel, dt_s: float) -> None:
+    """Refuse a study the loop or the integrator cannot represent (it would give NaN, not an answer)."""
+    import numpy as np
+
+    from calibopt.model.gyrocompass import ERROR_NAMES
+    from calibopt.model.linear import linearise
+
+    for name in ("gyro_scale_factor_x", "gyro_scale_factor_y", "gyro_scale_factor_z"):
+        if abs(errors.get(name, 0.0)) > 0.1:
+            raise ConfigError(f"errors.gyro.{name[5:]}_ppm", f"{errors[name] * 1e6:g} ppm is not a scale-factor error "
+                              "of a working gyro", "give it in ppm (200 ppm = 0.02 %)")
+    g = loop.gains
+    e = np.array([errors.get(n, 0.0) for n in ERROR_NAMES])
+    for psi in np.linspace(0.0, math.pi, 7):
+        lin = linearise(float(psi), g.k1, g.k2, g.k3, loop.w0_rad_s)
+        lam = np.linalg.eigvals(lin.A)
+        if lam.real.max() > 0:
+            raise ConfigError("gyrocompass.gains", f"the loop is unstable with k1, k2, k3 = {g.k1:g}, {g.k2:g}, "
+                              f"{g.k3:g} 1/s (eigenvalue {lam[np.argmax(lam.real)]:.3g} 1/s at yaw "
+                              f"{math.degrees(psi):.0f} deg)", "use positive gains of the paper's size (0.03, 0.2)")
+        if np.abs(lam).max() * dt_s > RK4_STABLE_LAMBDA_DT:
+            raise ConfigError("simulation.dt_s", f"{dt_s:g} s is too long for the gains (fastest loop mode "
+                              f"{np.abs(lam).max():.3g} 1/s; RK4 needs |lambda| dt <= {RK4_STABLE_LAMBDA_DT})",
+                              f"use dt_s <= {RK4_STABLE_LAMBDA_DT / np.abs(lam).max():.3g} or smaller gains")
+        a_ss = lin.steady_state(e)[0]
+        if np.abs(a_ss).max() > math.radians(MAX_ATTITUDE_ERROR_DEG):
+            off = math.degrees(np.abs(a_ss).max())
+            raise ConfigError("errors", f"the instrument errors hold the attitude {off:.3g} deg off at yaw "
+                              f"{math.degrees(psi):.0f} deg, outside the gyrocompass's domain "
+                              f"({MAX_ATTITUDE_ERROR_DEG:g} deg)", "check the units of the errors (arcsec, deg/h)")
+    if loop.stabilisation.value == "finite":
+        fast = max(1.0 / loop.stab_time_constant_s, loop.stab_attitude_gain_1_s)
+        if fast * dt_s > RK4_STABLE_LAMBDA_DT / 2:
+            raise ConfigError("gyrocompass.stabilisation.time_constant_s", f"{loop.stab_time_constant_s:g} s is too "
+                              f"short for simulation.dt_s = {dt_s:g} s", "use a time constant of at least a few dt_s")
+    for name, v in zip(("roll", "yaw", "pitch"), attitude):
+        if abs(v) > math.radians(MAX_ATTITUDE_ERROR_DEG):
+            raise ConfigError(f"errors.initial_attitude.{name}", f"{math.degrees(v):.3g} deg is outside the "
+                              f"gyrocompass's domain ({MAX_ATTITUDE_ERROR_DEG:g} deg)", "check the unit")
+    for name, v in (("ehs_white", noise.ehs_white_rad), ("ehs_markov", noise.ehs_markov_rad)):
+        if v > math.radians(MAX_EHS_NOISE_DEG):
+            raise ConfigError(f"noise.{name}_<angle>", f"{math.degrees(v):.3g} deg (1 sigma) is not an Earth-sensor "
+                              f"noise (at most {MAX_EHS_NOISE_DEG:g} deg)", "check the unit")
+
+
 def _orbit_rate(orbit: dict[str, Any]) -> float:
     w0, alt = orbit["w0_rad_s"], orbit["altitude_km"]
     if (w0 is None) == (alt is None):
@@ -442,6 +515,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stab_time_constant_s=st["time_constant_s"],
         stab_attitude_gain_1_s=st["attitude_gain_1_s"],
     )
+    _check_physics(loop, errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])
     d, mc, pr = v["design"], v["monte_carlo"], v["priors"]
     if d["n_stops_max"] < d["n_stops_min"]:
         raise ConfigError("design.n_stops_max", f"{d['n_stops_max']} is below n_stops_min {d['n_stops_min']}",
@@ -474,18 +548,48 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
     )
 
 
+class _StudyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a key given twice in one mapping (the last one would win silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ConfigError(f"line {key_node.start_mark.line + 1}", f"key {_short(key)} is given twice "
+                                  f"(first at line {seen[key] + 1})", "keep one of them")
+            try:
+                seen[key] = key_node.start_mark.line
+            except TypeError:  # an unhashable key; the mapping constructor reports it
+                pass
+        return super().construct_mapping(node, deep=deep)
+
+
+def parse_yaml(text: str, source: str = "<study>") -> Any:
+    """Parse study YAML (duplicate keys refused); a syntax error is a ConfigError naming the line."""
+    try:
+        return yaml.load(text, Loader=_StudyLoader)  # noqa: S506 - a SafeLoader subclass
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc.path}", exc.problem, exc.fix) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(source, f"not valid YAML{where}: {getattr(exc, 'problem', exc)}",
+                          "fix the YAML syntax") from None
+
+
 def load_yaml(path: str | Path) -> Any:
-    """Read a YAML file; a missing file or a syntax error is a ConfigError."""
+    """Read a YAML file; a missing or unreadable file or a syntax error is a ConfigError."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(str(p), "file not found", "check the path")
     try:
-        return yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(p), f"not valid YAML{where}: {getattr(exc, 'problem', exc)}",
-                          "fix the YAML syntax") from None
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), f"not UTF-8 text (byte {exc.start})", "save the study as UTF-8") from None
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot be read ({exc.strerror})", "check the path and its permissions") from None
+    return parse_yaml(text, str(p))
 
 
 def load_study(path: str | Path, need_maneuver: bool = True) -> Study:

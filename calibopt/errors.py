@@ -49,3 +49,9 @@ class DesignError(CalibOptError):
 
 class CompileError(CalibOptError):
     """gcc rejected code calibopt generated: a bug in calibopt, never a reason to fall back silently."""
+
+
+class ResultError(CalibOptError):
+    """A computation ended but its result is not trustworthy (non-finite values, a fit that failed); exit 4."""
+
+    exit_code = 4

@@ -69,6 +69,9 @@ def read_telemetry(path: str | Path) -> Telemetry:
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise TelemetryError(f"{p}: not a readable CSV ({str(exc).splitlines()[0]})") from None
     df.columns = [c.strip() for c in df.columns]
+    if "phase" in df.columns or any(c.startswith(("roll_", "yaw_", "pitch_")) for c in df.columns):
+        raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
+                             "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
     if "t_s" not in df.columns:
         raise TelemetryError(f"{p}: missing column t_s (time in seconds); columns found: {', '.join(df.columns)}")
     cols = {"t_s": ("t_s", 1.0)}
@@ -87,8 +90,19 @@ def read_telemetry(path: str | Path) -> Telemetry:
             r = bad[0]
             raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]!r} is not a number "
                                  "(write a number, or nan for a missing sample)")
+        inf = np.flatnonzero(np.isinf(num))
+        if inf.size:
+            r = inf[0]
+            raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]!r} is not finite "
+                                 "(write a number, or nan for a missing sample)")
         nan_rows |= is_nan
         values[key] = num * factor
+        if key in ("eps", "mu", "lam"):
+            big = np.flatnonzero(np.abs(values[key]) > np.pi / 2)
+            if big.size:
+                r = big[0]
+                raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]} is not a correction signal "
+                                     "of the gyrocompass (|value| > 90 deg; check the unit suffix of the column)")
     keep = ~nan_rows
     t = values["t_s"][keep]
     if t.size < 2:

@@ -205,7 +205,8 @@ def test_design_cli_contract(tmp_path):
     import pandas as pd
 
     mc = pd.read_csv(out / "mc.csv")
-    assert set(mc["arm"]) == {"four-position closed form", "four-position lsq", "optimised lsq", "optimised stop-average"}
+    assert set(mc["arm"]) == {"four-position closed form", "four-position lsq", "optimised lsq",
+                              "optimised stop-average"}
     assert mc[mc.arm == "optimised lsq"].draw.nunique() == 4
 
 

@@ -65,6 +65,11 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     )
 
 
+def _finite_or_none(x: float) -> float | None:
+    """A criterion, or None where there is none (an unidentifiable or failed design): JSON has no infinity."""
+    return float(x) if math.isfinite(x) else None
+
+
 def four_position_design(problem: DesignProblem) -> Design:
     """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
     psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
@@ -103,16 +108,17 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         d = fitted(d, problem, study)
         angles = list(d.yaw_rad)
         sd = ident.steady_state_directions(angles, spec)
-        crit = problem.score(d, study) if sd.n_unobservable == 0 else math.inf
+        crit = _finite_or_none(problem.score(d, study)) if sd.n_unobservable == 0 else None
         sweep.append({"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0,
                       "design": d.as_dict()})
-    best_sweep = min((s for s in sweep if math.isfinite(s["criterion"])), key=lambda s: s["criterion"])
+    best_sweep = min((s for s in sweep if s["criterion"] is not None), key=lambda s: s["criterion"])
     crit_best = problem.score(best, study)
     return {
         "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
         "starts": [{"n_stops": r.n_stops, "start": r.start, "status": r.status, "success": r.success,
                     "identifiable_by_stops": stop_ok.get(id(r), False),
-                    "criterion_model": r.criterion_model, "criterion_exact": r.criterion_exact,
+                    "criterion_model": _finite_or_none(r.criterion_model),
+                    "criterion_exact": _finite_or_none(r.criterion_exact),
                     "active_constraints": r.active_constraints, "iterations": r.iterations, "time_s": r.time_s,
                     "design": r.design.as_dict()} for r in starts],
         "time_s": time.perf_counter() - t0,
@@ -146,9 +152,9 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
             best, _ = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))))
             crit = p.score(best, study)
         except DesignError:
-            best, crit = None, math.inf
+            best, crit = None, None
         fpd = four_position_fitted(p, study)
-        crit_fp = p.score(fpd, study) if min(fpd.dwell_s) > 0 else math.inf
+        crit_fp = _finite_or_none(p.score(fpd, study)) if min(fpd.dwell_s) > 0 else None
         out.append({"t_max_s": float(t), "criterion": crit, "criterion_four_position_lsq": crit_fp,
                     "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
                     "design": best.as_dict() if best else None})

@@ -39,10 +39,24 @@ class Grid:
         return int(self.rec.sum())
 
 
+#: Longest loop sample period calibopt accepts [s]: longer ones are times in the wrong unit.
+MAX_SAMPLE_PERIOD_S = 10.0
+
+
 def sample_period_from(tel: Telemetry) -> float:
-    """The smallest spacing that appears in the telemetry (the loop's sample period when not given)."""
+    """The loop's sample period when not given: the most common spacing of the rows.
+
+    Every row must then lie on that grid (:func:`build_grid` names the worst one that does not):
+    a few rows off the grid cannot make the period look shorter.
+    """
     dt = np.diff(tel.t_s)
-    return float(np.median(dt[dt <= 1.5 * dt.min()]))
+    q = np.round(dt, 6)
+    vals, counts = np.unique(q, return_counts=True)
+    period = float(np.median(dt[q == vals[np.argmax(counts)]]))
+    if period > MAX_SAMPLE_PERIOD_S:
+        raise TelemetryError(f"the rows are {period:g} s apart: is t_s in seconds? (milliseconds would read as "
+                             f"{period:g} s; calibopt takes loop sample periods up to {MAX_SAMPLE_PERIOD_S:g} s)")
+    return period
 
 
 def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float) -> Grid:
@@ -50,12 +64,14 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float) -> Grid:
     ts = float(sample_period_s)
     rel = (tel.t_s - tel.t_s[0]) / ts
     k = np.rint(rel).astype(np.int64)
-    bad = np.flatnonzero(np.abs(rel - k) > GRID_TOL)
+    off = np.abs(rel - k)
+    bad = np.flatnonzero(off > GRID_TOL)
     if bad.size:
-        i = int(bad[0])
+        i = int(bad[np.argmax(off[bad])])
         raise TelemetryError(
-            f"sample at t_s = {tel.t_s[i]:g} is not on the loop's sample grid of {ts:g} s from t_s = {tel.t_s[0]:g} "
-            "(set noise.ehs_sample_period_s to the on-board sample period, or resample the telemetry)")
+            f"{bad.size} row(s) are not on the loop's sample grid of {ts:g} s from t_s = {tel.t_s[0]:g}; the worst, "
+            f"t_s = {tel.t_s[i]:.6g}, is {off[i] * ts:.3g} s off (set noise.ehs_sample_period_s to the on-board "
+            "sample period, or resample the telemetry onto the grid)")
     n = int(k[-1]) + 1
     if n > 20 * tel.t_s.size + 1000:
         raise TelemetryError(f"telemetry spans {n} loop samples of {ts:g} s but has only {tel.t_s.size} rows "

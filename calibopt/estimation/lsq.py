@@ -175,6 +175,7 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "converged": fit_.converged,
         "iterations": fit_.history,
         "residuals": diag,
+        "warnings": residual_warnings(diag, prob, res),
         "nuisance": {
             "initial_attitude_rad": att,
             **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}
@@ -187,6 +188,35 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "gains_1_s": spec.loop.gains.as_dict(),
     })
 
+
+
+#: Residual diagnostics that contradict the noise model (warned, with the fix).
+CHI2_WARN = 2.0  #: chi2 per sample with the noise known
+LAG1_WARN = 0.5  #: lag-1 autocorrelation of the whitened innovations
+OUTLIER_WARN_SIGMA = 8.0  #: a whitened innovation this large with the l2 loss
+
+
+def residual_warnings(diag: dict[str, Any], prob: Problem, res: np.ndarray) -> list[str]:
+    """One line per way the residuals contradict the noise model, each with what to do."""
+    out = []
+    if prob.weights_known and diag["chi2_per_sample"] > CHI2_WARN:
+        out.append(f"the residuals are {diag['chi2_per_sample']:.3g} times the variance the noise model predicts: "
+                   "the reported sigmas are too small (declare the sensors' real noise in noise:, or the data has "
+                   "unmodelled errors)")
+    lag = max(diag["eps"]["lag1_autocorrelation"], diag["mu"]["lag1_autocorrelation"])
+    if lag > LAG1_WARN:
+        out.append(f"the residuals are correlated from sample to sample (lag-1 autocorrelation {lag:.3f}): the "
+                   "reported sigmas are too small (declare the correlated noise, noise.ehs_markov_<unit> and "
+                   "_time_s, or the telemetry has dynamics the model lacks)")
+    if prob.spec.options.loss != "huber":
+        big = np.max(np.abs(res), axis=1)
+        if big.size and big.max() > OUTLIER_WARN_SIGMA:
+            j = int(np.argmax(big))
+            t = float(prob.grid.t_s[np.flatnonzero(prob.grid.rec)[j]])
+            out.append(f"{int((big > OUTLIER_WARN_SIGMA).sum())} sample(s) lie more than {OUTLIER_WARN_SIGMA:g} sigma "
+                       f"from the model (the worst, {big.max():.0f} sigma, at t_s = {t:g}): telemetry glitches move "
+                       "the l2 estimate (use estimation.loss: huber)")
+    return out
 
 
 def residual_diagnostics(res: np.ndarray) -> dict[str, Any]:

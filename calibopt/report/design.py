@@ -85,15 +85,22 @@ def figure_rms(results):
 
 def figure_pareto(results):
     v = results["variants"]["realistic"]
-    p = v.get("pareto") or []
+    p = [q for q in (v.get("pareto") or []) if q["criterion"] is not None]
+    expected = results["criterion_name"] == "expected_error"  # only then is sqrt(criterion) an angle
     fig, ax = plt.subplots(figsize=(10, 4))
+
+    def shown(c):
+        return math.sqrt(c) / ARCSEC if expected else c
+
     if p:
         t = [q["t_max_s"] for q in p]
-        ax.loglog(t, [math.sqrt(q["criterion"]) / ARCSEC for q in p], "o-", label="optimised design (lsq)")
-        ax.loglog(t, [math.sqrt(q["criterion_four_position_lsq"]) / ARCSEC for q in p], "s--",
-                  label="four-position, lsq")
+        plot = ax.loglog if expected else ax.semilogx
+        plot(t, [shown(q["criterion"]) for q in p], "o-", label="optimised design (lsq)")
+        fp4 = [(q["t_max_s"], q["criterion_four_position_lsq"]) for q in p if q["criterion_four_position_lsq"]]
+        if fp4:
+            plot([a for a, _ in fp4], [shown(c) for _, c in fp4], "s--", label="four-position, lsq")
         floor = [q.get("gauss_markov_floor", 0.0) for q in p]
-        if any(floor):
+        if expected and any(floor):
             tt = np.geomspace(min(t), max(t), 60)
             r = results["variants"]["realistic"]["criterion"]
             f_t = [math.sqrt(r["gauss_markov_floor"] * (1 + results["t_max_s"] / (2 * _tau(results)))
@@ -101,8 +108,8 @@ def figure_pareto(results):
             ax.loglog(tt, f_t, "k:", lw=1.2, label="Gauss-Markov floor: no design goes below (bound)")
     ax.axvline(results["t_max_s"], color="k", lw=0.8)
     ax.set_xlabel("time budget T_max incl. slews [s]")
-    ax.set_ylabel("sqrt(criterion) [arcsec]")
-    ax.set_title("Trade of the expected post-calibration error against time (Pareto sweep over T_max)")
+    ax.set_ylabel("sqrt(criterion) [arcsec]" if expected else f"criterion {results['criterion_name']}")
+    ax.set_title("Trade of the criterion against time (Pareto sweep over T_max)")
     ax.grid(alpha=0.3, which="both")
     if p:
         ax.legend(fontsize=8)

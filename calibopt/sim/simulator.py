@@ -142,6 +142,16 @@ def _vm_loop(stabilisation: Stabilisation, n_steps: int) -> ca.Function:
     return build_model(stabilisation).step.mapaccum("rk4_loop", n_steps)
 
 
+def _finite(res: SimResult) -> SimResult:
+    """The result, or a SolverError naming when the loop left the finite numbers (it diverged)."""
+    if np.isfinite(res.y).all() and np.isfinite(res.x_final).all():
+        return res
+    bad = np.argwhere(~np.isfinite(res.y))
+    when = f" at t = {res.t_s[bad[0][-2]]:g} s" if bad.size else ""
+    raise SolverError(f"the simulated loop diverged (non-finite attitude{when}): check gyrocompass.gains, the "
+                      "errors and simulation.dt_s")
+
+
 class Simulator:
     """RK4 simulator of one stabilisation mode on a chosen backend.
 
@@ -195,10 +205,10 @@ class Simulator:
             status = self._lib.calibopt_run(n, decim, program.dt_s, *map(as_ptr, (x0, params, u, nz, y, xf)))
             if status:
                 raise SolverError("the compiled RK4 step reported an evaluation error (a non-finite state)")
-            return SimResult(t, y, xf, "compiled")
+            return _finite(SimResult(t, y, xf, "compiled"))
         nz = np.zeros((n, len(NOISE_NAMES))) if noise is None else noise
         xs, ys = _vm_loop(self.model.stabilisation, n)(x0, params, u.T, nz.T, program.dt_s)
-        return SimResult(t, np.array(ys).T[::decim].copy(), np.array(xs)[:, -1].copy(), "vm")
+        return _finite(SimResult(t, np.array(ys).T[::decim].copy(), np.array(xs)[:, -1].copy(), "vm"))
 
     def run_batch(
         self,
@@ -234,4 +244,4 @@ class Simulator:
         )
         if status:
             raise SolverError("the compiled RK4 step reported an evaluation error (a non-finite state)")
-        return SimResult(t, y, xf, "compiled")
+        return _finite(SimResult(t, y, xf, "compiled"))

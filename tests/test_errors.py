@@ -1,0 +1,156 @@
+"""One test per failure mode: a clear one-line error and the right exit code, nothing written, no traceback."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from calibopt.cli import _finite_json, main
+from calibopt.errors import ResultError
+
+BASE = {"name": "e", "orbit": {"w0_rad_s": 1.1068e-3}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+        "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 200}, "calibration": {"passes": 1, "verify_s": 300}}
+
+
+def _run(tmp_path, capsys, text: str | bytes, *extra) -> tuple[int, str]:
+    p = tmp_path / "s.yaml"
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    out = tmp_path / "out"
+    code = main(["run", str(p), "--out", str(out), *extra])
+    err = capsys.readouterr().err
+    assert not out.exists(), "a failed run writes nothing"
+    assert "Traceback" not in err
+    return code, err
+
+
+def _with(**sections) -> str:
+    d = json.loads(json.dumps(BASE))
+    for k, v in sections.items():
+        d[k] = {**d.get(k, {}), **v} if isinstance(v, dict) else v
+    return yaml.safe_dump(d)
+
+
+@pytest.mark.parametrize("text, match", [
+    (_with() + "seed: 1\nseed: 2\n", "key 'seed' is given twice"),
+    (_with() + "noise:\n  ehs_white_deg: 2e-2\n", "exponents without a sign"),
+    (_with(gyrocompass={"gains": {"k1": 1.0e6, "k2": 0.2, "k3": 0.03}}), "simulation.dt_s.*too long for the gains"),
+    (_with(errors={"ehs": {"bias_roll_deg": 90}}), "outside the gyrocompass's domain"),
+    (_with(noise={"ehs_white_deg": 1.0e+6}), r"noise.ehs_white_<angle>.*not an Earth-sensor noise"),
+    (_with(errors={"gyro": {"scale_factor_x_ppm": -1.0e+6}}), "scale_factor_x_ppm"),
+    (_with(gyrocompass={"stabilisation": {"mode": "finite", "time_constant_s": 0.01}}), "time_constant_s.*too short"),
+], ids=["duplicate-key", "yaml11-exponent", "rk4-unstable", "bias-90deg", "noise-1e6", "scale-factor", "tau-below-dt"])
+def test_bad_study_values_are_one_line_exit_2(tmp_path, capsys, text, match):
+    code, err = _run(tmp_path, capsys, text)
+    assert code == 2 and err.startswith("calibopt: error:") and len(err.strip().splitlines()) == 1
+    assert __import__("re").search(match, err), err
+
+
+def test_non_utf8_control_characters_and_alias_bomb(tmp_path, capsys):
+    code, err = _run(tmp_path, capsys, b"name: \xff\xfe\n")
+    assert code == 2 and "UTF-8" in err
+    code, err = _run(tmp_path, capsys, _with(name="a\x00b"))
+    assert code == 2 and "name: contains control characters" in err
+    bomb = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"{c}: &{c} [*{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}]\n" for p, c in zip("abcdefgh", "bcdefghi"))
+    code, err = _run(tmp_path, capsys, bomb + "maneuver:\n  stops_deg: *i\n")
+    assert code == 2 and len(err) < 600
+
+
+@pytest.mark.parametrize("draws", ["0", "1", "-3", "many"])
+def test_draws_below_two_are_refused(tmp_path, capsys, draws):
+    p = tmp_path / "s.yaml"
+    p.write_text(_with())
+    with pytest.raises(SystemExit) as exc:
+        main(["design", str(p), "--draws", draws, "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2 and "--draws" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_a_study_name_cannot_write_outside_reports(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.yaml").write_text(_with(name="../../escaped name"))
+    assert main(["run", "s.yaml"]) == 0
+    made = [p for p in (tmp_path / "reports").iterdir()]
+    assert len(made) == 1 and made[0].parent == tmp_path / "reports" and "/" not in made[0].name
+    assert not (tmp_path.parent / "escaped").exists()
+
+
+@pytest.fixture(scope="module")
+def telemetry(paper_out):
+    return pd.read_csv(paper_out / "telemetry_pass1.csv")
+
+
+CONFIG = {"orbit": {"altitude_km": 500.0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}}}
+
+
+def _estimate(tmp_path, capsys, df: pd.DataFrame, *extra) -> tuple[int, str]:
+    csv, cfg, out = tmp_path / "t.csv", tmp_path / "c.yaml", tmp_path / "est.json"
+    df.to_csv(csv, index=False, float_format="%.17g")
+    cfg.write_text(yaml.safe_dump(CONFIG))
+    code = main(["estimate", str(csv), "--config", str(cfg), "--json", str(out), *extra])
+    err = capsys.readouterr().err
+    if code:
+        assert not out.exists() and "Traceback" not in err
+    return code, err
+
+
+def test_rows_off_the_sample_grid_are_refused_naming_the_worst(tmp_path, capsys, telemetry):
+    df = telemetry.copy()
+    df.loc[100:110, "t_s"] += 0.1  # half a sample
+    code, err = _estimate(tmp_path, capsys, df)
+    assert code == 2 and "11 row(s) are not on the loop's sample grid of 0.2 s" in err and "0.1 s off" in err
+
+
+def test_times_in_milliseconds_are_refused(tmp_path, capsys, telemetry):
+    df = telemetry.copy()
+    df["t_s"] = (df.t_s * 1000).round()
+    code, err = _estimate(tmp_path, capsys, df)
+    assert code == 2 and "is t_s in seconds" in err
+
+
+@pytest.mark.parametrize("value, match", [(np.inf, "is not finite"), (1e300, "not a correction signal")])
+def test_non_finite_or_impossible_cells_are_refused(tmp_path, capsys, telemetry, value, match):
+    df = telemetry.copy()
+    df.loc[42, "eps_rad"] = value
+    code, err = _estimate(tmp_path, capsys, df)
+    assert code == 2 and "row 44" in err and match in err
+
+
+def test_the_runs_own_timeseries_is_not_telemetry(tmp_path, capsys, paper_out):
+    code, err = _estimate(tmp_path, capsys, pd.read_csv(paper_out / "timeseries.csv"))
+    assert code == 2 and "timeseries.csv" in err
+
+
+def test_residuals_that_contradict_the_noise_model_are_warned(tmp_path, capsys, telemetry):
+    code, err = _estimate(tmp_path, capsys, telemetry)  # noise free: the residuals are correlated rounding
+    assert code == 0 and "lag-1 autocorrelation" in err
+    df = telemetry.copy()
+    df.loc[5000, "eps_rad"] += 0.5  # one glitch
+    code, err = _estimate(tmp_path, capsys, df)
+    assert code == 0 and "estimation.loss: huber" in err
+
+
+def test_a_non_finite_result_is_never_written():
+    with pytest.raises(ResultError, match=r"non-finite value at passes\[0\]\.corrections\.ehs_roll_rad") as exc:
+        _finite_json({"passes": [{"corrections": {"ehs_roll_rad": float("nan")}}]}, "results.json")
+    assert exc.value.exit_code == 4
+
+
+def test_a_closed_pipe_is_not_a_traceback():
+    r = subprocess.run(f"{sys.executable} -m calibopt.cli cache info | head -1", shell=True, capture_output=True,
+                       text=True)
+    assert r.returncode == 0 and "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr
+
+
+def test_the_d_criterion_design_writes_its_report(tmp_path):
+    d = {**BASE, "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+         "priors": {"ehs_bias_deg": 0.1, "gyro_drift_deg_h": 0.05},
+         "design": {"t_max_s": 1200.0, "n_stops_min": 3, "n_stops_max": 3, "starts_per_n": 1, "criterion": "D",
+                    "pareto_t_max_s": [800, 1600]},
+         "monte_carlo": {"draws": 2, "chunk": 2}}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(d))
+    assert main(["design", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"), "--no-gm-variant"]) == 0
+    assert (tmp_path / "o" / "report.pdf").stat().st_size > 0
