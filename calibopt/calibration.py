@@ -127,8 +127,22 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
         noise = np.stack([study.noise.generate(seed, i, prog.n_steps, study.simulation.dt_s,
                                                study.loop.w0_rad_s) for i in range(n_draws)])
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
-    res = sim.run_batch(prog, params, x0, noise, decim=every, n_threads=n_threads)
     psi = prog.step_inputs()[::every, 0]
+    if study.stop_gains() is not None:  # gains that change from stop to stop: each draw flown in pieces
+        p_start, schedule = _gain_schedule(study, prog, 0)
+        gains_cols = [PARAM_INDEX[k] for k in ("k1_1_s", "k2_1_s", "k3_1_s")]
+        ys = []
+        for i in range(n_draws):
+            def with_gains(q, i=i):
+                out = params[i].copy()
+                out[gains_cols] = q[gains_cols]
+                return out
+            r = sim.run(prog, with_gains(p_start), x0[i], None if noise is None else noise[i],
+                        schedule=[(k, with_gains(q)) for k, q in schedule])
+            ys.append(r.y[::every])
+        res = SimResult(prog.times_s()[::every], np.stack(ys), x0, sim.backend)
+    else:
+        res = sim.run_batch(prog, params, x0, noise, decim=every, n_threads=n_threads)
     out = []
     for i in range(n_draws):
         y = res.y[i]
@@ -138,23 +152,33 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
 
 
 def maneuver_gains(study: Study):
-    """The gains the calibration maneuver is flown with: the stops' own (one set for all), else the loop's."""
-    from calibopt.errors import ConfigError
-
-    g = study.maneuver.stop_gains
-    if g is None or all(x is None for x in g):
-        return study.loop.gains
-    if any(x != g[0] for x in g):
-        i = next(i for i, x in enumerate(g) if x != g[0])
-        raise ConfigError(f"maneuver.stops[{i}].gains", "gains that change from stop to stop are not flown yet",
-                          "give every stop the same gains (or none: the loop's gyrocompass.gains)")
-    return g[0]
+    """The gains of the calibration maneuver when all its stops fly one set (else the first stop's)."""
+    g = study.stop_gains()
+    return study.loop.gains if g is None else g[0]
 
 
-def _estimates(tel: Telemetry, study: Study, truth: dict[str, float], gains=None) -> dict[str, dict]:
+def _gain_schedule(study: Study, prog: YawProgram, n_prefix: int) -> tuple[np.ndarray, list]:
+    """Parameters at the start of a pass and ``[(first_step, params)]`` where a stop with other gains begins
+    (the slew into a stop flies that stop's gains)."""
+    g = study.stop_gains()
+    if g is None:
+        return study.params(), []
+    params = [study.loop.with_gains(x).params(study.errors) for x in g]
+    stops = prog.stop_segments()[n_prefix:]
+    segs = list(prog.segments)
+    schedule = []
+    for i in range(1, len(stops)):
+        k = segs.index(stops[i])
+        first = segs[k - 1].first_step if k > 0 and segs[k - 1].kind == "slew" else stops[i].first_step
+        if g[i] != g[i - 1]:
+            schedule.append((first, params[i]))
+    return params[0], schedule
+
+
+def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[str, dict]:
     """Every estimator on the same telemetry, with their errors against the injected truth."""
     out: dict[str, dict] = {}
-    spec = study.estimation_spec() if gains is None else study.estimation_spec().with_gains(gains)
+    spec = study.estimation_spec()
     for method in Method:
         try:
             est = estimate(tel, spec, method)
@@ -185,8 +209,6 @@ def run_study(study: Study) -> dict:
     t_start = time.perf_counter()
     sim = Simulator(study.loop.stabilisation, study.simulation.backend)
     p0 = np.array(study.params())
-    gains = maneuver_gains(study)  # the maneuver's gains; verification flies the loop's own
-    p_pass = study.loop.with_gains(gains).params(study.errors)
     truth = true_corrections(study.errors)
     flight = itertools.count()  # noise draw of each flight: uncalibrated verify, pass 1, verify 1, ...
     stops = study.maneuver.stops()
@@ -206,14 +228,16 @@ def run_study(study: Study) -> dict:
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
     for k in range(1, study.calibration.passes + 1):
         prog, n_prefix = _program(study, stops, yaw_now)
-        p = _with_corrections(p_pass, cumulative)
-        res = sim.run(prog, p, x, _noise(study, prog.n_steps, next(flight), t_now))
+        # the maneuver flies its stops' gains (a schedule when they differ); verification flies the loop's own
+        p_start, schedule = _gain_schedule(study, prog, n_prefix)
+        res = sim.run(prog, _with_corrections(p_start, cumulative), x, _noise(study, prog.n_steps, next(flight), t_now),
+                      schedule=[(k, _with_corrections(q, cumulative)) for k, q in schedule])
         psi = prog.step_inputs()[:, 0]
         # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
         first = prog.stop_segments()[n_prefix].first_step
         tel = telemetry_of(study, prog, res, first)
         residual_truth = {key: truth[key] - cumulative[key] for key in truth}
-        ests = _estimates(tel, study, residual_truth, gains)
+        ests = _estimates(tel, study, residual_truth)
         chosen = ests[study.calibration.method.value]
         if "error" in chosen:
             raise IdentifiabilityError(chosen["error"], [])

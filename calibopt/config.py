@@ -515,7 +515,8 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stab_time_constant_s=st["time_constant_s"],
         stab_attitude_gain_1_s=st["attitude_gain_1_s"],
     )
-    _check_physics(loop, errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])
+    for g in {loop.gains, *(maneuver.stop_gains or ())} - {None}:  # every set of gains the maneuver flies
+        _check_physics(loop.with_gains(g), errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])
     d, mc, pr = v["design"], v["monte_carlo"], v["priors"]
     if d["n_stops_max"] < d["n_stops_min"]:
         raise ConfigError("design.n_stops_max", f"{d['n_stops_max']} is below n_stops_min {d['n_stops_min']}",

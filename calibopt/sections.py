@@ -205,9 +205,24 @@ class EstimationSpec:
     dt_s: float = default_of(SimulationOptions, "dt_s")
     #: averaging window of the four-position method [s]; None: the second half of each stop
     window_s: float | None = None
+    #: the gains flown at each stop of the telemetry, in order (each from the end of the stop before); None: the
+    #: loop's gains throughout
+    stop_gains: tuple[Gains, ...] | None = None
 
     def with_gains(self, gains) -> EstimationSpec:
-        return replace(self, loop=self.loop.with_gains(gains))
+        """The spec with one set of gains for the whole telemetry."""
+        return replace(self, loop=self.loop.with_gains(gains), stop_gains=None)
+
+    def gains_of_stops(self, n_stops: int) -> list[Gains]:
+        """The gains of each of ``n_stops`` telemetry stops (TelemetryError if the schedule does not fit)."""
+        if self.stop_gains is None:
+            return [self.loop.gains] * n_stops
+        if len(self.stop_gains) != n_stops:
+            from calibopt.errors import TelemetryError
+
+            raise TelemetryError(f"the telemetry has {n_stops} stop(s) but maneuver.stops gives gains for "
+                                 f"{len(self.stop_gains)}; give the config the maneuver that was flown")
+        return list(self.stop_gains)
 
 
 @dataclass(frozen=True)
@@ -236,9 +251,16 @@ class Study:
         return self.loop.params(self.errors)
 
     def estimation_spec(self) -> EstimationSpec:
-        """The estimator's view of this study."""
+        """The estimator's view of this study (with the maneuver's per-stop gains when it has them)."""
         return EstimationSpec(self.loop, self.noise, self.noise_given, self.estimation, self.simulation.dt_s,
-                              self.calibration.window_s)
+                              self.calibration.window_s, self.stop_gains())
+
+    def stop_gains(self) -> tuple[Gains, ...] | None:
+        """The gains of every stop of the maneuver when any stop has its own; None when all fly the loop's."""
+        g = self.maneuver.stop_gains
+        if g is None or all(x is None or x == self.loop.gains for x in g):
+            return None
+        return tuple(x if x is not None else self.loop.gains for x in g)
 
     @property
     def mc_seed(self) -> int:

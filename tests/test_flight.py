@@ -191,3 +191,51 @@ def test_a_pass_that_makes_the_attitude_worse_says_so(tmp_path, capsys):
     worse = math.dist([r["passes"][0]["post_calibration_error_rad"][a] for a in AXES], [0, 0, 0])
     assert worse > math.dist([r["uncalibrated_error_rad"][a] for a in AXES], [0, 0, 0])
     assert worse / ARCMIN > 1.0
+
+
+PER_STOP = [{"yaw_deg": 0, "dwell_s": 900, "gains": {"k1": 0.05, "k2": 0.3, "k3": 0.05}},
+            {"yaw_deg": 90, "dwell_s": 900},
+            {"yaw_deg": 180, "dwell_s": 900, "gains": {"k1": 0.02, "k2": 0.15, "k3": 0.02}},
+            {"yaw_deg": 270, "dwell_s": 900}]
+
+
+def test_gains_that_change_from_stop_to_stop_are_flown_and_estimated(tmp_path):
+    study = {**LOOP, "name": "sg", "errors": SMALL_ERRORS, "maneuver": {"stops": PER_STOP},
+             "calibration": {"passes": 1, "verify_s": 6000}}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(study))
+    assert main(["run", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "out")]) == 0
+    r = json.loads((tmp_path / "out" / "results.json").read_text())
+    for ax in AXES:
+        assert r["post_calibration_error_rad"][ax] == pytest.approx(r["eq15_prediction_rad"][ax], rel=0.01), ax
+    est = r["passes"][0]["estimates"]
+    assert "one set of gains" in est["four-position"]["error"]  # eq. (14) cannot, and says so
+    truth = json.loads(json.dumps(r["truth"]))
+    # noise free: lsq to the second-order misalignment terms (the model carries the combinations by the biases);
+    # 900 s stops are too short for the stop averages (the yaw loop has not settled), long ones recover them
+    for k in COMBO_KEYS:
+        assert est["lsq"]["corrections"][k] == pytest.approx(truth[k], rel=1e-4)
+    long = study_from_dict({**study, "maneuver": {"stops": [{**s, "dwell_s": 8000} for s in PER_STOP]},
+                            "calibration": {"window_s": 3000}})
+    from calibopt import simulate_telemetry
+
+    sa = estimate(simulate_telemetry(long)[0], long, "stop-average")
+    for k in COMBO_KEYS:
+        assert sa.corrections[k] == pytest.approx(truth[k], rel=2e-3), k
+    # the flight is the piecewise flight: the first stop's segment equals a flight with its gains throughout
+    one = {**study, "maneuver": {"stops": [{**PER_STOP[0], "dwell_s": 900}], "slew_rate_deg_s": 1.0}}
+    a = study_from_dict(one)
+    tel_a = simulate_telemetry(a)[0]
+    tel = read_telemetry(tmp_path / "out" / "telemetry_pass1.csv")
+    np.testing.assert_allclose(tel.eps_rad[:900], tel_a.eps_rad[:900], rtol=0, atol=1e-15)
+    # the telemetry with a config that names the same per-stop gains gives the run's estimate
+    cfg = {**LOOP, "maneuver": {"stops": PER_STOP}}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["estimate", str(tmp_path / "out" / "telemetry_pass1.csv"), "--config", str(tmp_path / "c.yaml"),
+                 "--json", str(tmp_path / "e.json")]) == 0
+    e = json.loads((tmp_path / "e.json").read_text())
+    for k in COMBO_KEYS:
+        assert e["corrections"][k] == pytest.approx(est["lsq"]["corrections"][k], rel=1e-12)
+    # a config whose stops do not match the telemetry's is refused
+    (tmp_path / "c2.yaml").write_text(yaml.safe_dump({**LOOP, "maneuver": {"stops": PER_STOP[:3]}}))
+    assert main(["estimate", str(tmp_path / "out" / "telemetry_pass1.csv"), "--config", str(tmp_path / "c2.yaml"),
+                 "--json", str(tmp_path / "e2.json")]) == 2 and not (tmp_path / "e2.json").exists()

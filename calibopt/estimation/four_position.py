@@ -146,7 +146,11 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
         raise TelemetryError("no yaw stop found in psi_p (a stop is >= 2 consecutive samples at the same yaw); "
                              "record the stops of the maneuver")
     averages = average_stops(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, segments, spec.window_s)
-    g = spec.loop.gains
+    flown = spec.gains_of_stops(len(segments))
+    if any(x != flown[0] for x in flown):
+        raise TelemetryError("eq. (14) takes one set of gains, but the stops fly different ones (maneuver.stops "
+                             "gains); use --method stop-average or lsq")
+    g = flown[0]
     corr = corrections(by_position(averages), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
     return FourPositionResult({
         "method": "four-position",

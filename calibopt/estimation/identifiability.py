@@ -78,12 +78,15 @@ def stop_angles_rad(tel: Telemetry) -> list[float]:
 
 
 def steady_state_directions(angles_rad: list[float], spec: EstimationSpec,
-                            keys: tuple[str, ...] = COMBO_KEYS) -> Directions:
-    """Null directions of the stops' steady signals ``(eps, mu) = G(psi) e`` over ``keys``."""
+                            keys: tuple[str, ...] = COMBO_KEYS, gains: list | None = None) -> Directions:
+    """Null directions of the stops' steady signals ``(eps, mu) = G(psi) e`` over ``keys``.
+
+    ``gains``: the gains of each stop (default: the loop's for all).
+    """
     spec = as_spec(spec)
-    g = spec.loop.gains
+    gains = gains or [spec.loop.gains] * len(angles_rad)
     T = param_map(keys)
-    rows = [linearise(a, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ T for a in angles_rad]
+    rows = [linearise(a, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ T for a, g in zip(angles_rad, gains)]
     J = np.vstack(rows) * natural_scale(keys, spec.loop.w0_rad_s) if rows else np.zeros((1, len(keys)))
     return _directions(J, keys)
 
@@ -124,10 +127,19 @@ def dynamic_directions(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ..
     return _directions(_information_factor(tel, as_spec(spec), keys), keys)
 
 
+def _stop_directions(tel: Telemetry, spec: EstimationSpec) -> tuple[list[float], Directions]:
+    """Distinct stop angles and the stop-rank analysis (every stop with its own gains when they differ)."""
+    angles = stop_angles_rad(tel)
+    if spec.stop_gains is None:
+        return angles, steady_state_directions(angles, spec)
+    segs = tel.stop_segments()
+    per_stop = [float(tel.psi_p_rad[first]) for first, _ in segs]
+    return angles, steady_state_directions(per_stop, spec, gains=spec.gains_of_stops(len(segs)))
+
+
 def require_stop_identifiable(tel: Telemetry, spec: EstimationSpec) -> Directions:
     """Raise :class:`calibopt.errors.IdentifiabilityError` naming the combinations the stops cannot determine."""
-    angles = stop_angles_rad(tel)
-    d = steady_state_directions(angles, as_spec(spec))
+    angles, d = _stop_directions(tel, as_spec(spec))
     if d.n_unobservable:
         names = d.involved()
         raise IdentifiabilityError(
@@ -140,8 +152,7 @@ def require_stop_identifiable(tel: Telemetry, spec: EstimationSpec) -> Direction
 def analyse(tel: Telemetry, spec: EstimationSpec | Study, full: bool = True) -> dict[str, Any]:
     """Both analyses for a telemetry file (or a design's noise-free telemetry)."""
     spec = as_spec(spec)
-    angles = stop_angles_rad(tel)
-    stops = steady_state_directions(angles, spec)
+    angles, stops = _stop_directions(tel, spec)
     out: dict[str, Any] = {
         "stop_angles_deg": [float(np.rad2deg(a)) for a in angles],
         "stops_combinations": stops.as_dict(),

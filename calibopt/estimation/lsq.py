@@ -193,7 +193,8 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
 #: Residual diagnostics that contradict the noise model (warned, with the fix).
 CHI2_WARN = 2.0  #: chi2 per sample with the noise known
 LAG1_WARN = 0.5  #: lag-1 autocorrelation of the whitened innovations
-OUTLIER_WARN_SIGMA = 8.0  #: a whitened innovation this large with the l2 loss
+OUTLIER_WARN_SIGMA = 8.0  #: a whitened innovation this large with the l2 loss (noise model known)
+OUTLIER_WARN_SIGMA_ESTIMATED = 30.0  #: ... with the noise level estimated from the residuals themselves
 
 
 def residual_warnings(diag: dict[str, Any], prob: Problem, res: np.ndarray) -> list[str]:
@@ -210,10 +211,11 @@ def residual_warnings(diag: dict[str, Any], prob: Problem, res: np.ndarray) -> l
                    "_time_s, or the telemetry has dynamics the model lacks)")
     if prob.spec.options.loss != "huber":
         big = np.max(np.abs(res), axis=1)
-        if big.size and big.max() > OUTLIER_WARN_SIGMA:
+        limit = OUTLIER_WARN_SIGMA if prob.weights_known else OUTLIER_WARN_SIGMA_ESTIMATED
+        if big.size and big.max() > limit:
             j = int(np.argmax(big))
             t = float(prob.grid.t_s[np.flatnonzero(prob.grid.rec)[j]])
-            out.append(f"{int((big > OUTLIER_WARN_SIGMA).sum())} sample(s) lie more than {OUTLIER_WARN_SIGMA:g} sigma "
+            out.append(f"{int((big > limit).sum())} sample(s) lie more than {limit:g} sigma "
                        f"from the model (the worst, {big.max():.0f} sigma, at t_s = {t:g}): telemetry glitches move "
                        "the l2 estimate (use estimation.loss: huber)")
     return out

@@ -143,7 +143,7 @@ _LOOP_DRIVER = r"""
 #define CO_NX {nx}
 #define CO_NU {nu}
 
-int co_ref_loop(long n, const double* x0, const double* p, const double* U, const double* y,
+int co_ref_loop(long n, const double* x0, const double* p, long p_stride, const double* U, const double* y,
                 const double* r, double h, double* x_out, double* h0_out) {{
   const casadi_real* arg[{ref_arg} + 1];
   casadi_real* res[{ref_res} + 1];
@@ -152,7 +152,8 @@ int co_ref_loop(long n, const double* x0, const double* p, const double* U, cons
   long k;
   memcpy(x_out, x0, CO_NX * sizeof(double));
   for (k = 0; k < n; ++k) {{
-    arg[0] = x_out + k * CO_NX; arg[1] = p; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k; arg[4] = r + k;
+    arg[0] = x_out + k * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k;
+    arg[4] = r + k;
     arg[5] = &h;
     res[0] = x_out + (k + 1) * CO_NX; res[1] = h0_out + 2 * k;
     if ({ref}(arg, res, iw, w, 0)) return 1;
@@ -160,7 +161,7 @@ int co_ref_loop(long n, const double* x0, const double* p, const double* U, cons
   return 0;
 }}
 
-int co_jac_loop(long n, const double* x, const double* p, const double* U, const double* y,
+int co_jac_loop(long n, const double* x, const double* p, long p_stride, const double* U, const double* y,
                 const double* r, double h, double** out) {{
   long k;
   int status = 0;
@@ -174,7 +175,8 @@ int co_jac_loop(long n, const double* x, const double* p, const double* U, const
     casadi_int iw[{jac_iw} + 1];
     casadi_real w[{jac_w} + 1];
     int i;
-    arg[0] = x + k * CO_NX; arg[1] = p; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k; arg[4] = r + k;
+    arg[0] = x + k * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k;
+    arg[4] = r + k;
     arg[5] = &h;
     for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
     status |= {jac}(arg, res, iw, w, 0);
@@ -194,27 +196,35 @@ def _loop_library(ref: ca.Function, jac: ca.Function):
         nx=ref.size1_in(0), nu=ref.size1_in(2), ref=ref.name(), jac=jac.name(), sizes=sizes,
         ref_arg=ref.sz_arg(), ref_res=ref.sz_res(), ref_iw=ref.sz_iw(), ref_w=ref.sz_w(),
         jac_arg=jac.sz_arg(), jac_res=jac.sz_res(), jac_iw=jac.sz_iw(), jac_w=jac.sz_w())
-    return default_cache().library(src, {"co_ref_loop": ("lpppppdpp", "i"), "co_jac_loop": ("lpppppdP", "i")})
+    return default_cache().library(src, {"co_ref_loop": ("lpplpppdpp", "i"), "co_jac_loop": ("lpplpppdP", "i")})
 
 
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
                          rec: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Propagate the sample map from ``x0``: states ``(N+1, nx)`` and noise-free signals ``(N, 2)``."""
+    """Propagate the sample map from ``x0``: states ``(N+1, nx)`` and noise-free signals ``(N, 2)``.
+
+    ``p``: the parameters, one vector or one per sample ``(N, n_par)`` (gains that change from stop to stop).
+    """
     n = U.shape[0]
     x = np.empty((n + 1, fns.nx))
     recf = np.ascontiguousarray(rec, dtype=float)
     if fns.lib is not None:
         h0 = np.empty((n, 2))
-        args = [np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y)]
-        status = fns.lib.co_ref_loop(n, *map(as_ptr, (*args, recf)), h, as_ptr(x),
-                                     as_ptr(h0))
+        x0c, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y))
+        status = fns.lib.co_ref_loop(n, as_ptr(x0c), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf),
+                                     h, as_ptr(x), as_ptr(h0))
         if status:
             raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
         return x, h0
     x[0] = x0
-    xs, hs = _fold(fns, n)(x0, p, U.T, y.T, recf[None, :], h)
+    xs, hs = _fold(fns, n)(x0, p.T if p.ndim == 2 else p, U.T, y.T, recf[None, :], h)
     x[1:] = np.array(xs).T
     return x, np.array(hs).T
+
+
+def _stride(p: np.ndarray) -> int:
+    """Doubles between the parameter vectors of consecutive samples: 0 for one vector for all."""
+    return p.shape[1] if p.ndim == 2 else 0
 
 
 _FOLDS: dict[tuple[str, int], ca.Function] = {}
@@ -242,14 +252,15 @@ def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.nd
     if fns.lib is not None:
         bufs = {k: np.empty((n, c, r)) for k, (r, c) in shapes.items()}  # column-major per sample
         ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
-        args = [np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y)]
-        status = fns.lib.co_jac_loop(n, *map(as_ptr, (*args, recf)), h, ptrs)
+        xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y))
+        status = fns.lib.co_jac_loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h,
+                                     ptrs)
         if status:
             raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
         out_c = {k: v.transpose(0, 2, 1) for k, v in bufs.items()}
         out_c["x_next"], out_c["h0"] = out_c["x_next"][:, :, 0], out_c["h0"][:, :, 0]
         return out_c
-    out = fns.jac.map(n)(x[:n].T, p, U.T, y.T, recf[None, :], h)
+    out = fns.jac.map(n)(x[:n].T, p.T if p.ndim == 2 else p, U.T, y.T, recf[None, :], h)
 
     def stack(m: ca.DM, rows: int, cols: int) -> np.ndarray:
         # map concatenates the per-sample results horizontally: (rows, n * cols)

@@ -109,8 +109,9 @@ class Problem:
         return sample_functions(self.spec.loop.stabilisation, self.grid.n_sub)
 
     def params_with(self, theta_par: np.ndarray) -> np.ndarray:
+        """Model parameters at ``theta_par``: one vector, or one per node when the gains change by stop."""
         p = self.base_params.copy()
-        p[: len(ERROR_NAMES)] += param_map(self.keys) @ theta_par
+        p[..., : len(ERROR_NAMES)] += param_map(self.keys) @ theta_par
         return p
 
     def trajectory(self, theta_par: np.ndarray, starts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +121,8 @@ class Problem:
         bounds = (0, *self.reset_nodes, g.t_s.size)
         xs, hs = [], []
         for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-            x, h0 = reference_trajectory(self.fns, starts[s], p, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
+            pp = p[a:b] if p.ndim == 2 else p
+            x, h0 = reference_trajectory(self.fns, starts[s], pp, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
             xs.append(x[:-1] if b < g.t_s.size else x)
             hs.append(h0)
         return np.concatenate(xs), np.concatenate(hs)
@@ -170,8 +172,24 @@ def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = C
     for k in ("corr_ehs_roll_rad", "corr_ehs_pitch_rad", "corr_gyro_drift_x_rad_s", "corr_gyro_drift_y_rad_s",
               "corr_gyro_drift_z_rad_s"):
         base[PARAM_INDEX[k]] = 0.0
+    if spec.stop_gains is not None:
+        base = _per_node_gains(base, tel, grid, spec)
     periodic, pkeys = periodic_regressors(grid, spec)
     return Problem(spec, grid, keys, noise, weights_known, base, periodic, pkeys)
+
+
+def _per_node_gains(base: np.ndarray, tel: Telemetry, grid: Grid, spec: EstimationSpec) -> np.ndarray:
+    """``(N, n_par)``: the parameters at every node, each with the gains of its stop (a slew flies the gains of
+    the stop it leads to: a node after the last sample of stop ``i`` belongs to stop ``i + 1``)."""
+    segs = tel.stop_segments()
+    gains = spec.gains_of_stops(len(segs))
+    ends = np.array([tel.t_s[last - 1] for _, last in segs[:-1]])
+    idx = np.searchsorted(ends, grid.t_s, side="left")
+    P = np.tile(base, (grid.t_s.size, 1))
+    cols = [PARAM_INDEX[k] for k in ("k1_1_s", "k2_1_s", "k3_1_s")]
+    for i, g in enumerate(gains):
+        P[np.ix_(idx == i, cols)] = g.as_tuple()
+    return P
 
 
 def initial_guess(problem: Problem) -> np.ndarray:

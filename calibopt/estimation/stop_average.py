@@ -34,15 +34,17 @@ class StopAverageResult(EstimateResult):
     """Result of the generalised eq. (14) (:func:`estimate_stop_average`)."""
 
 
-def steady_signal_map(psi_rad: float, spec: EstimationSpec) -> np.ndarray:
+def steady_signal_map(psi_rad: float, spec: EstimationSpec, gains=None) -> np.ndarray:
     """``(2, 5)``: steady ``(eps, mu)`` at a stop of yaw ``psi_rad`` per unit combination (generalised Table 1)."""
-    g = spec.loop.gains
+    g = gains or spec.loop.gains
     return linearise(psi_rad, g.k1, g.k2, g.k3, spec.loop.w0_rad_s).G[:2] @ param_map(COMBO_KEYS)
 
 
-def fit_stop_averages(psi_rad, eps_mu_rad: np.ndarray, spec: EstimationSpec) -> tuple[dict[str, float], np.ndarray]:
-    """Least squares of ``(eps, mu) = G(psi) c`` over the stops: the corrections and the residuals [rad]."""
-    G = np.vstack([steady_signal_map(float(a), spec) for a in psi_rad])
+def fit_stop_averages(psi_rad, eps_mu_rad: np.ndarray, spec: EstimationSpec,
+                      gains: list | None = None) -> tuple[dict[str, float], np.ndarray]:
+    """Least squares of ``(eps, mu) = G(psi) c`` over the stops (each with its ``gains``): corrections, residuals."""
+    gains = gains or [None] * len(psi_rad)
+    G = np.vstack([steady_signal_map(float(a), spec, g) for a, g in zip(psi_rad, gains)])
     y = np.asarray(eps_mu_rad, dtype=float).reshape(-1)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)  # unknowns of order 1 together
     xs, *_ = np.linalg.lstsq(G * nat, y, rcond=None)
@@ -61,7 +63,8 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
     require_stop_identifiable(tel, spec)
     averages = average_stops(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, segments, spec.window_s)
     corr, res = fit_stop_averages([np.deg2rad(s.yaw_deg) for s in averages],
-                                  np.array([[s.eps_rad, s.mu_rad] for s in averages]), spec)
+                                  np.array([[s.eps_rad, s.mu_rad] for s in averages]), spec,
+                                  spec.gains_of_stops(len(segments)))
     dof = res.size - len(COMBO_KEYS)
     return StopAverageResult({
         "method": "stop-average",

@@ -142,6 +142,28 @@ def _vm_loop(stabilisation: Stabilisation, n_steps: int) -> ca.Function:
     return build_model(stabilisation).step.mapaccum("rk4_loop", n_steps)
 
 
+@dataclass(frozen=True)
+class _Piece:
+    """Consecutive steps of a program (their RK4 inputs), flown as a program of their own."""
+
+    u: np.ndarray
+    dt_s: float
+
+    @property
+    def n_steps(self) -> int:
+        return self.u.shape[0]
+
+    @property
+    def segments(self):
+        return ()
+
+    def step_inputs(self) -> np.ndarray:
+        return self.u
+
+    def times_s(self) -> np.ndarray:
+        return np.arange(self.n_steps) * self.dt_s
+
+
 def _finite(res: SimResult) -> SimResult:
     """The result, or a SolverError naming when the loop left the finite numbers (it diverged)."""
     if np.isfinite(res.y).all() and np.isfinite(res.x_final).all():
@@ -189,8 +211,15 @@ class Simulator:
         x0: np.ndarray | None = None,
         noise: np.ndarray | None = None,
         decim: int = 1,
+        schedule: list[tuple[int, np.ndarray]] | None = None,
     ) -> SimResult:
-        """Integrate one maneuver; ``noise`` is ``(n_steps, 5)`` per-step noise or None."""
+        """Integrate one maneuver; ``noise`` is ``(n_steps, 5)`` per-step noise or None.
+
+        ``schedule``: ``[(first_step, params), ...]`` (increasing steps): the parameters change at those
+        steps (gains that differ from stop to stop); ``params`` hold before the first.
+        """
+        if schedule:
+            return self._run_scheduled(program, params, x0, noise, decim, schedule)
         params = np.ascontiguousarray(params, dtype=float)
         self._check(program, params, noise, batch=False)
         x0 = initial_state(self.model, program.segments[0].yaw_start_rad) if x0 is None else x0
@@ -209,6 +238,24 @@ class Simulator:
         nz = np.zeros((n, len(NOISE_NAMES))) if noise is None else noise
         xs, ys = _vm_loop(self.model.stabilisation, n)(x0, params, u.T, nz.T, program.dt_s)
         return _finite(SimResult(t, np.array(ys).T[::decim].copy(), np.array(xs)[:, -1].copy(), "vm"))
+
+    def _run_scheduled(self, program, params, x0, noise, decim, schedule) -> SimResult:
+        """The flight in pieces of constant parameters, each continuing from the last state (same steps)."""
+        if decim != 1:
+            raise ValueError("a parameter schedule is flown with decim = 1")
+        x0 = initial_state(self.model, program.segments[0].yaw_start_rad) if x0 is None else x0
+        starts = [0] + [k for k, _ in schedule] + [program.n_steps]
+        plist = [params] + [p for _, p in schedule]
+        u = np.ascontiguousarray(program.step_inputs())
+        ys, x = [], np.ascontiguousarray(x0, dtype=float)
+        for a, b, p in zip(starts[:-1], starts[1:], plist):
+            if b <= a:
+                continue
+            piece = _Piece(u[a:b], program.dt_s)
+            r = self.run(piece, p, x, None if noise is None else noise[a:b])
+            ys.append(r.y)
+            x = r.x_final
+        return SimResult(program.times_s(), np.concatenate(ys), x, self.backend)
 
     def run_batch(
         self,
