@@ -255,10 +255,12 @@ def run_study(study: Study) -> dict:
         after = _steady(vres)
         warning = None
         if _rss(after) > _rss(before):
+            fix = ("compare with the predicted accuracy (calibopt identify) and check the noise model"
+                   if study.calibration.method is Method.LSQ else
+                   "the stop averages need long, settled stops; use calibration.method: lsq")
             warning = (f"pass {k} ({study.calibration.method.value}) left the attitude error at yaw 0 larger than "
                        f"before it: {_rss(after) / ARCMIN:.3f}' against {_rss(before) / ARCMIN:.3f}' (root sum "
-                       "square of roll, yaw, pitch); check the noise model and the dwells, or use calibration.method: "
-                       "lsq")
+                       f"square of roll, yaw, pitch); {fix}")
         passes.append({
             "pass": k,
             "stop_averages": averages,

@@ -153,13 +153,31 @@ def test_a_hand_written_design_is_flown_as_commanded_and_reaches_eq15(tmp_path):
             assert row[f"{name}_rad"] == pytest.approx(y[OUTPUT_NAMES.index(name)], abs=1e-9 + 1e-6 * abs(y[3]))
 
 
+def test_stop_average_is_eq14_at_the_four_positions_on_any_averages():
+    from calibopt.estimation import four_position as fp
+    from calibopt.estimation.stop_average import fit_stop_averages
+
+    rng = np.random.default_rng(1)
+    for gains in ((0.03, 0.2, 0.03), (0.05, 0.3, 0.02)):
+        spec = study_from_dict({**LOOP, "gyrocompass": {"gains": dict(zip(("k1", "k2", "k3"), gains))}},
+                               need_maneuver=False).estimation_spec()
+        em = rng.normal(size=(4, 2)) * 1e-4  # eps, mu averages that no steady state explains
+        angles = (0, 90, 180, 270)
+        stops = {a: fp.StopAverage(a, em[i, 0], em[i, 1], em[i, 0] * math.cos(math.radians(a))
+                                   + em[i, 1] * math.sin(math.radians(a)), 1, 0, 0) for i, a in enumerate(angles)}
+        closed = fp.corrections(stops, *gains, spec.loop.w0_rad_s)
+        fitted, _ = fit_stop_averages([math.radians(a) for a in angles], em, spec)
+        for k in COMBO_KEYS:
+            assert fitted[k] == pytest.approx(closed[k], rel=1e-12)
+
+
 def test_stop_average_is_eq14_at_the_four_positions_and_works_at_any_stops(paper_out, tmp_path):
     st = study_from_dict({**LOOP, "orbit": {"altitude_km": 500.0}, "calibration": {"window_s": 600}},
                          need_maneuver=False)
     tel = read_telemetry(paper_out / "telemetry_pass1.csv")
     fp, sa = estimate(tel, st, "four-position"), estimate(tel, st, "stop-average")
     for k in COMBO_KEYS:
-        assert sa.corrections[k] == pytest.approx(fp.corrections[k], rel=1e-6)
+        assert sa.corrections[k] == pytest.approx(fp.corrections[k], rel=1e-10)
     # three stops, noise free, long dwells: the generalised Table 1 recovers the injected combinations
     three = study_from_dict({**LOOP, "errors": SMALL_ERRORS, "maneuver": {"stops_deg": [0, 120, 240], "dwell_s": 6000},
                              "calibration": {"window_s": 3000}})

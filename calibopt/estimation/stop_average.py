@@ -9,11 +9,10 @@ CasADi's linearisation of the one model). With stops at three or more angles tha
 of all stops are fitted by least squares (equal weights: the minimum-variance left inverse for
 independent, equally noisy averages, the Gauss-Markov theorem).
 
-At 0/90/180/270 deg the fit and eq. (14) are both exact inverses of the same steady-state map,
-so on steady averages they give the same corrections; they weight the three redundant
-combinations of the eight averages differently, so on noisy averages they differ within the
-noise (eq. 14 uses every average once with weight 1/2; the fit has the smaller variance).
-Like eq. (14) it assumes every transient has died out at the end of each stop.
+At 0/90/180/270 deg the fit is eq. (14): on any eight averages, noisy or not, the least-squares
+solution equals the paper's closed form (tested to 1e-13 on random averages), so this is the
+paper's method, generalised. Like eq. (14) it assumes every transient has died out at the end
+of each stop: short stops give it large errors (the EHS terms are amplified by (w0 + k2) / w0).
 """
 
 from __future__ import annotations
