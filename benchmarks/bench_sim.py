@@ -8,7 +8,7 @@ the scalar compiled loop, the CasADi virtual machine, CasADi-generated C of the 
 fold through ``casadi.external``, ``scipy.integrate.solve_ivp`` (RK45 and LSODA at
 rtol 1e-8, restarted at every step because the noise is held per step), and numpy RK4
 vectorised over samples. Every peer gets the very noise the batched loop draws
-(``calibopt.sim.batch.reference_noise``) and its final attitude is checked against it.
+(``calibopt.sim.noise.NoiseModel.generate``) and its final attitude is checked against it.
 
 The ceiling: the floating-point operations of one RK4 step (CasADi's instruction count)
 and of the noise generator, each at the throughput this machine reaches for it (measured
@@ -196,7 +196,7 @@ def main(argv=None) -> int:
     x0 = initial_state(build_model("ideal"), 0.0)
     params = np.tile(p, (n_batch, 1))
     m = NOISE.steps_per_sample(prog.dt_s)
-    noise0 = batch.reference_noise(NOISE, SEED, 0, prog.n_steps, prog.dt_s, W0)
+    noise0 = NOISE.generate(SEED, 0, prog.n_steps, prog.dt_s, W0)
 
     def mc(threads):
         return batch.run_monte_carlo(prog, params, x0, NOISE, SEED, W0, n_threads=threads)
@@ -223,7 +223,7 @@ def main(argv=None) -> int:
 
     t_rk45_free, _ = timed(lambda: solve_ivp_segments(build_model("ideal"), prog, p, x0, "RK45", 1e-8, 1e-11))
     n_np = 128 if a.quick else 512
-    np_noise = np.stack([batch.reference_noise(NOISE, SEED, i, prog.n_steps, prog.dt_s, W0) for i in range(n_np)])
+    np_noise = np.stack([NOISE.generate(SEED, i, prog.n_steps, prog.dt_s, W0) for i in range(n_np)])
     t_np, (x_np, _) = timed(lambda: numpy_rk4.run(prog, params[:n_np], x0, np_noise))
 
     runs = {

@@ -311,16 +311,32 @@ def cmd_cache(args: argparse.Namespace) -> int:
     from calibopt.codegen import default_cache
 
     cache = default_cache()
-    if args.action == "clear":
-        n = cache.clear()
-        print(f"calibopt: removed {n} file(s) from {cache.directory}")
-        return 0
     entries = cache.entries()
+    if args.action == "clear":
+        size = sum(e.size_bytes for e in entries) / 1024
+        if not entries and not list(cache.directory.glob(".build-*")):
+            print(f"calibopt: nothing to remove in {cache.directory}")
+            return 0
+        if not args.yes:
+            if not sys.stdin.isatty():
+                raise CalibOptError(f"cache clear would remove {len(entries)} file(s) ({size:.1f} KiB) from "
+                                    f"{cache.directory}; add --yes to confirm")
+            answer = input(f"remove {len(entries)} compiled file(s) ({size:.1f} KiB) from {cache.directory}, "
+                           "shared by every calibopt on this machine? [y/N] ")
+            if answer.strip().lower() not in ("y", "yes"):
+                print("calibopt: nothing removed")
+                return 0
+        n = cache.clear()
+        print(f"calibopt: removed {n} file(s) and build folder(s) calibopt wrote in {cache.directory} "
+              f"({size:.1f} KiB); they are rebuilt when needed")
+        return 0
     print(f"cache directory: {cache.directory}")
     print(f"compiler: {cache.compiler or 'none (CasADi virtual machine fallback)'}")
     print(f"files: {len(entries)}, {sum(e.size_bytes for e in entries) / 1024:.1f} KiB")
+    bad = dict(cache.damaged())
     for e in entries:
-        print(f"  {e.path.name}  {e.size_bytes / 1024:.1f} KiB")
+        note = f"  (damaged: {bad[e.path]}; rebuilt on next use)" if e.path in bad else ""
+        print(f"  {e.path.name}  {e.size_bytes / 1024:.1f} KiB{note}")
     return 0
 
 
@@ -388,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     man.set_defaults(func=cmd_maneuver)
     cache = sub.add_parser("cache", help="inspect or clear the compiled-code cache")
     cache.add_argument("action", choices=["info", "clear"])
+    cache.add_argument("--yes", action="store_true", help="clear without asking")
     cache.set_defaults(func=cmd_cache)
     return parser
 

@@ -91,8 +91,38 @@ def test_cache_hit_and_clear(tmp_path):
     assert cache.build(src) == lib and lib.stat().st_mtime_ns == mtime  # hit: no rebuild
     assert cache.build(src + "\n/* changed */\n") != lib  # key follows the source
     assert cache_key(src, "gcc", ("-O2",)) != cache_key(src, "gcc", ("-O3",))
-    assert len(cache.entries()) == 4  # two libraries and their sources
-    assert cache.clear() == 4 and cache.entries() == []
+    assert len(cache.entries()) == 6  # two libraries, their sources and their build records
+    (tmp_path / "c" / "calibopt_notes.txt").write_text("a user's file")
+    (tmp_path / "c" / ".build-killed").mkdir()  # a build killed half way
+    assert cache.clear() == 7 and cache.entries() == []
+    assert (tmp_path / "c" / "calibopt_notes.txt").exists()  # only what calibopt wrote is removed
+    assert not (tmp_path / "c" / ".build-killed").exists()
+
+
+def test_a_damaged_library_is_rebuilt_not_loaded(tmp_path):
+    code = ("from calibopt.sim.simulator import Simulator\n"
+            "from calibopt.sim.program import YawProgram, Stop\n"
+            "import numpy as np\n"
+            "from calibopt.model.linear import nominal_params\n"
+            "s = Simulator(backend='compiled')\n"
+            "p = np.array(nominal_params(0.03, 0.2, 0.03, 1.1e-3))\n"
+            "print(s.run(YawProgram.build([Stop(0.0, 10.0)], 1.0, 0.2), p).y[-1, 0])\n")
+    env = {**os.environ, "CALIBOPT_CACHE_DIR": str(tmp_path)}
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert first.returncode == 0, first.stderr
+    lib = next(tmp_path.glob("calibopt_*.so"))
+    lib.write_bytes(lib.read_bytes()[:1000])  # truncated (a full disk, a killed copy)
+    again = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout == first.stdout and "damaged" in again.stderr and "rebuilding" in again.stderr
+
+
+def test_an_unwritable_cache_falls_back_to_a_temporary_one(tmp_path):
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("a file where the cache should be")
+    cache = compiled.CompiledCache(blocker / "cache")
+    lib = cache.build(generate_source(build_model("ideal").step))
+    assert lib.exists() and not str(lib).startswith(str(blocker))
 
 
 def test_gcc_rejecting_generated_code_is_an_error_not_a_fallback(tmp_path):
