@@ -40,7 +40,7 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def _finite_json(obj: Any, what: str) -> str:
+def finite_json(obj: Any, what: str) -> str:
     """JSON text of ``obj``; a NaN or infinity anywhere is a ResultError naming its key (nothing is written)."""
     data = _jsonable(obj)
     try:
@@ -124,7 +124,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         for p in results["passes"]:
             write_telemetry(tmp / f"telemetry_pass{p['pass']}.csv", **p["_telemetry"])
         ts.to_csv(tmp / "timeseries.csv", index=False, float_format="%.10g")
-        (tmp / "results.json").write_text(_finite_json(results, "results.json"))
+        (tmp / "results.json").write_text(finite_json(results, "results.json"))
         write_reports(results, ts, study.raw, tmp)
         _publish(tmp, out)
     for w in results["warnings"]:
@@ -137,7 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
     """Write ``result`` to ``target`` atomically (or print it); never over an input file."""
-    text = _finite_json(result, target or "the result")
+    text = finite_json(result, target or "the result")
     if not target:
         print(text)
         return
@@ -244,12 +244,12 @@ def cmd_design(args: argparse.Namespace) -> int:
                               name=f"{study.name}_designed")
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
-        (tmp / "design.json").write_text(_finite_json(dj, "design.json"))
+        (tmp / "design.json").write_text(finite_json(dj, "design.json"))
         table.to_csv(tmp / "maneuver.csv", index=False, float_format="%.15g")
         (tmp / "designed_study.yaml").write_text(
             f"# {study.name} with the maneuver chosen by calibopt design (design.json); run: calibopt run <this file>\n"
             + yaml.safe_dump(designed, sort_keys=False))
-        (tmp / "results.json").write_text(_finite_json(results, "results.json"))
+        (tmp / "results.json").write_text(finite_json(results, "results.json"))
         mc.to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
         write_design_report(results, study.raw, tmp)
         _publish(tmp, out)

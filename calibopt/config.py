@@ -42,7 +42,7 @@ from calibopt.units import ANGLE_UNITS, ARW_UNITS, RATE_UNITS, RRW_UNITS, circul
 
 
 @dataclass(frozen=True)
-class _Num:
+class Num:
     """A plain number; ``check`` returns an error text or None."""
 
     default: Any = None
@@ -53,7 +53,7 @@ class _Num:
 
 
 @dataclass(frozen=True)
-class _Quantity:
+class Quantity:
     """A number whose key ends in a unit suffix of ``units`` (converted to SI)."""
 
     units: dict[str, float]
@@ -66,20 +66,20 @@ class _Quantity:
 
 
 @dataclass(frozen=True)
-class _NumList:
+class NumList:
     """A list of plain numbers, each checked."""
 
     check: Callable[[float], str | None] | None = None
 
 
 @dataclass(frozen=True)
-class _Choice:
+class Choice:
     options: tuple[str, ...]
     default: str
 
 
 @dataclass(frozen=True)
-class _Text:
+class Text:
     default: str | None = None
 
 
@@ -110,120 +110,120 @@ def _D(cls: type, name: str) -> Any:
 
 
 SCHEMA: dict[str, Any] = {
-    "name": _Text(),
-    "description": _Text(""),
-    "seed": _Num(default=0, integer=True, check=_non_negative),
+    "name": Text(),
+    "description": Text(""),
+    "seed": Num(default=0, integer=True, check=_non_negative),
     "orbit": {
-        "w0_rad_s": _Num(check=_positive, doc="orbital rate"),
-        "altitude_km": _Num(check=_positive, doc="circular orbit altitude"),
+        "w0_rad_s": Num(check=_positive, doc="orbital rate"),
+        "altitude_km": Num(check=_positive, doc="circular orbit altitude"),
     },
     "gyrocompass": {
         "gains": {
-            "k1": _Num(required=True, check=_positive),
-            "k2": _Num(required=True, check=_positive),
-            "k3": _Num(required=True, check=_positive),
+            "k1": Num(required=True, check=_positive),
+            "k2": Num(required=True, check=_positive),
+            "k3": Num(required=True, check=_positive),
         },
-        "onboard_orbital_rate": _Quantity(_RATE, default=None, check=_positive),
+        "onboard_orbital_rate": Quantity(_RATE, default=None, check=_positive),
         "stabilisation": {
-            "mode": _Choice(values(Stabilisation), default_of(LoopSpec, "stabilisation").value),
-            "time_constant_s": _Num(default=default_of(LoopSpec, "stab_time_constant_s"), check=_positive),
-            "attitude_gain_1_s": _Num(default=default_of(LoopSpec, "stab_attitude_gain_1_s"), check=_positive),
+            "mode": Choice(values(Stabilisation), default_of(LoopSpec, "stabilisation").value),
+            "time_constant_s": Num(default=default_of(LoopSpec, "stab_time_constant_s"), check=_positive),
+            "attitude_gain_1_s": Num(default=default_of(LoopSpec, "stab_attitude_gain_1_s"), check=_positive),
         },
     },
     "errors": {
         "ehs": {
-            "mount_roll": _Quantity(_ANGLE),
-            "mount_yaw": _Quantity(_ANGLE),
-            "mount_pitch": _Quantity(_ANGLE),
-            "bias_roll": _Quantity(_ANGLE),
-            "bias_pitch": _Quantity(_ANGLE),
+            "mount_roll": Quantity(_ANGLE),
+            "mount_yaw": Quantity(_ANGLE),
+            "mount_pitch": Quantity(_ANGLE),
+            "bias_roll": Quantity(_ANGLE),
+            "bias_pitch": Quantity(_ANGLE),
         },
         "gyro": {
-            **{f"misalignment_{a}": _Quantity(_ANGLE) for a in "xyz"},
-            **{f"drift_{a}": _Quantity(_RATE) for a in "xyz"},
-            **{f"scale_factor_{a}_ppm": _Num(default=0.0) for a in "xyz"},
+            **{f"misalignment_{a}": Quantity(_ANGLE) for a in "xyz"},
+            **{f"drift_{a}": Quantity(_RATE) for a in "xyz"},
+            **{f"scale_factor_{a}_ppm": Num(default=0.0) for a in "xyz"},
         },
-        "initial_attitude": {a: _Quantity(_ANGLE) for a in ("roll", "yaw", "pitch")},
+        "initial_attitude": {a: Quantity(_ANGLE) for a in ("roll", "yaw", "pitch")},
     },
     "noise": {
-        "ehs_sample_period_s": _Num(check=_positive),
-        "ehs_white": _Quantity(_ANGLE, check=_positive),
-        "ehs_markov": _Quantity(_ANGLE, check=_positive),
-        "ehs_markov_time_s": _Num(check=_positive),
+        "ehs_sample_period_s": Num(check=_positive),
+        "ehs_white": Quantity(_ANGLE, check=_positive),
+        "ehs_markov": Quantity(_ANGLE, check=_positive),
+        "ehs_markov_time_s": Num(check=_positive),
         "ehs_periodic": {
-            "roll": _Quantity(_ANGLE, check=_non_negative),
-            "pitch": _Quantity(_ANGLE, check=_non_negative),
-            "roll_phase": _Quantity(_ANGLE),
-            "pitch_phase": _Quantity(_ANGLE),
-            "harmonic": _Num(default=1, integer=True, check=_positive),
-            "arg_latitude_at_t0": _Quantity(_ANGLE),
+            "roll": Quantity(_ANGLE, check=_non_negative),
+            "pitch": Quantity(_ANGLE, check=_non_negative),
+            "roll_phase": Quantity(_ANGLE),
+            "pitch_phase": Quantity(_ANGLE),
+            "harmonic": Num(default=1, integer=True, check=_positive),
+            "arg_latitude_at_t0": Quantity(_ANGLE),
         },
-        "gyro_white": _Quantity(_RATE, check=_positive),
-        "gyro_arw": _Quantity(ARW_UNITS, check=_positive),
-        "gyro_bias_markov": _Quantity(_RATE, check=_positive),
-        "gyro_bias_markov_time_s": _Num(check=_positive),
-        "gyro_bias_random_walk": _Quantity(RRW_UNITS, check=_positive),
+        "gyro_white": Quantity(_RATE, check=_positive),
+        "gyro_arw": Quantity(ARW_UNITS, check=_positive),
+        "gyro_bias_markov": Quantity(_RATE, check=_positive),
+        "gyro_bias_markov_time_s": Num(check=_positive),
+        "gyro_bias_random_walk": Quantity(RRW_UNITS, check=_positive),
     },
     "estimation": {
-        "loss": _Choice(values(Loss), _D(EstimationOptions, "loss")),
-        "huber_threshold_sigma": _Num(default=_D(EstimationOptions, "huber_threshold_sigma"), check=_positive),
-        "max_iterations": _Num(default=_D(EstimationOptions, "max_iterations"), integer=True, check=_positive),
-        "scale_factor_prior_ppm": _Num(check=_positive),
-        "slews": _Choice(values(SlewHandling), _D(EstimationOptions, "slews")),
+        "loss": Choice(values(Loss), _D(EstimationOptions, "loss")),
+        "huber_threshold_sigma": Num(default=_D(EstimationOptions, "huber_threshold_sigma"), check=_positive),
+        "max_iterations": Num(default=_D(EstimationOptions, "max_iterations"), integer=True, check=_positive),
+        "scale_factor_prior_ppm": Num(check=_positive),
+        "slews": Choice(values(SlewHandling), _D(EstimationOptions, "slews")),
         "bounds": {
-            "ehs_roll": _Quantity(_ANGLE, default=None, check=_positive),
-            "ehs_pitch": _Quantity(_ANGLE, default=None, check=_positive),
-            **{f"gyro_drift_{a}": _Quantity(_RATE, default=None, check=_positive) for a in "xyz"},
+            "ehs_roll": Quantity(_ANGLE, default=None, check=_positive),
+            "ehs_pitch": Quantity(_ANGLE, default=None, check=_positive),
+            **{f"gyro_drift_{a}": Quantity(_RATE, default=None, check=_positive) for a in "xyz"},
         },
     },
     "maneuver": {
-        "stops": _Quantity(_ANGLE, default=None, many=True, records={
-            "yaw": _Quantity(_ANGLE, default=None, required=True),
-            "dwell_s": _Num(required=True, check=_positive),
-            "gains": {k: _Num(check=_positive) for k in ("k1", "k2", "k3")},
+        "stops": Quantity(_ANGLE, default=None, many=True, records={
+            "yaw": Quantity(_ANGLE, default=None, required=True),
+            "dwell_s": Num(required=True, check=_positive),
+            "gains": {k: Num(check=_positive) for k in ("k1", "k2", "k3")},
         }),
-        "dwell_s": _Num(check=_positive),
-        "slew_rate": _Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
+        "dwell_s": Num(check=_positive),
+        "slew_rate": Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
                                check=_positive),
     },
     "calibration": {
-        "method": _Choice(values(Method), _D(CalibrationOptions, "method")),
-        "passes": _Num(default=_D(CalibrationOptions, "passes"), integer=True, check=_at_least(1)),
-        "window_s": _Num(check=_positive),
-        "verify_s": _Num(default=_D(CalibrationOptions, "verify_s"), check=_positive),
+        "method": Choice(values(Method), _D(CalibrationOptions, "method")),
+        "passes": Num(default=_D(CalibrationOptions, "passes"), integer=True, check=_at_least(1)),
+        "window_s": Num(check=_positive),
+        "verify_s": Num(default=_D(CalibrationOptions, "verify_s"), check=_positive),
     },
     "priors": {
-        "ehs_bias": _Quantity(_ANGLE, check=_non_negative),
-        "ehs_mount": _Quantity(_ANGLE, check=_non_negative),
-        "gyro_misalignment": _Quantity(_ANGLE, check=_non_negative),
-        "gyro_drift": _Quantity(_RATE, check=_non_negative),
-        "initial_attitude": _Quantity(_ANGLE, check=_non_negative),
+        "ehs_bias": Quantity(_ANGLE, check=_non_negative),
+        "ehs_mount": Quantity(_ANGLE, check=_non_negative),
+        "gyro_misalignment": Quantity(_ANGLE, check=_non_negative),
+        "gyro_drift": Quantity(_RATE, check=_non_negative),
+        "initial_attitude": Quantity(_ANGLE, check=_non_negative),
     },
     "design": {
-        "t_max_s": _Num(check=_positive),
-        "min_dwell_s": _Num(default=_D(DesignOptions, "min_dwell_s"), check=_positive),
-        "n_stops_min": _Num(default=_D(DesignOptions, "n_stops_min"), integer=True, check=_at_least(2)),
-        "n_stops_max": _Num(default=_D(DesignOptions, "n_stops_max"), integer=True, check=_at_least(2, 12)),
-        "criterion": _Choice(("expected_error", "A", "D", "E", "modified_E"), _D(DesignOptions, "criterion")),
-        "axis_weights": {ax: _Num(default=w, check=_non_negative)
+        "t_max_s": Num(check=_positive),
+        "min_dwell_s": Num(default=_D(DesignOptions, "min_dwell_s"), check=_positive),
+        "n_stops_min": Num(default=_D(DesignOptions, "n_stops_min"), integer=True, check=_at_least(2)),
+        "n_stops_max": Num(default=_D(DesignOptions, "n_stops_max"), integer=True, check=_at_least(2, 12)),
+        "criterion": Choice(("expected_error", "A", "D", "E", "modified_E"), _D(DesignOptions, "criterion")),
+        "axis_weights": {ax: Num(default=w, check=_non_negative)
                          for ax, w in zip(AXES, _D(DesignOptions, "axis_weights"))},
-        "starts_per_n": _Num(default=_D(DesignOptions, "starts_per_n"), integer=True, check=_positive),
-        "optimise_gains": _Choice(values(OptimiseGains), _D(DesignOptions, "optimise_gains")),
-        "zeta_min": _Num(default=_D(DesignOptions, "zeta_min"), check=_positive),
-        "pareto_t_max": _Quantity({"s": 1.0}, default=None, many=True, check=_positive),
-        "robust_noise_scales": _NumList(check=_positive),
-        "robust_mode": _Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
+        "starts_per_n": Num(default=_D(DesignOptions, "starts_per_n"), integer=True, check=_positive),
+        "optimise_gains": Choice(values(OptimiseGains), _D(DesignOptions, "optimise_gains")),
+        "zeta_min": Num(default=_D(DesignOptions, "zeta_min"), check=_positive),
+        "pareto_t_max": Quantity({"s": 1.0}, default=None, many=True, check=_positive),
+        "robust_noise_scales": NumList(check=_positive),
+        "robust_mode": Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
     },
     "monte_carlo": {
-        "draws": _Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),
-        "seed": _Num(integer=True, check=_non_negative),
-        "chunk": _Num(default=_D(MonteCarloOptions, "chunk"), integer=True, check=_positive),
+        "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),
+        "seed": Num(integer=True, check=_non_negative),
+        "chunk": Num(default=_D(MonteCarloOptions, "chunk"), integer=True, check=_positive),
     },
     "simulation": {
-        "dt_s": _Num(default=_D(SimulationOptions, "dt_s"), check=_positive),
-        "telemetry_every": _Num(default=_D(SimulationOptions, "telemetry_every"), integer=True, check=_at_least(1)),
-        "backend": _Choice(values(Backend), _D(SimulationOptions, "backend")),
-        "record_every": _Num(default=_D(SimulationOptions, "record_every"), integer=True, check=_at_least(1)),
+        "dt_s": Num(default=_D(SimulationOptions, "dt_s"), check=_positive),
+        "telemetry_every": Num(default=_D(SimulationOptions, "telemetry_every"), integer=True, check=_at_least(1)),
+        "backend": Choice(values(Backend), _D(SimulationOptions, "backend")),
+        "record_every": Num(default=_D(SimulationOptions, "record_every"), integer=True, check=_at_least(1)),
     },
 }
 
@@ -258,7 +258,7 @@ def _number(value: Any, path: str, integer: bool) -> float:
 
 def _match_quantity(key: str, spec: dict[str, Any]) -> tuple[str, float] | None:
     for base, kind in spec.items():
-        if isinstance(kind, _Quantity) and key.startswith(base + "_"):
+        if isinstance(kind, Quantity) and key.startswith(base + "_"):
             factor = kind.units.get(key[len(base) + 1:])
             if factor is not None:
                 return base, factor
@@ -276,7 +276,7 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
     for key, value in data.items():
         p = f"{path}.{key}" if path else str(key)
         kind = spec.get(key)
-        if isinstance(kind, _Quantity) and kind.records is not None:
+        if isinstance(kind, Quantity) and kind.records is not None:
             if not isinstance(value, list) or not value or not all(isinstance(r, dict) for r in value):
                 raise ConfigError(p, f"expected a list of stops, got {_short(value)}",
                                   f"write {key}: [{{yaw_deg: 0, dwell_s: 600}}, {{yaw_deg: 90, dwell_s: 600}}] "
@@ -287,11 +287,11 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             out[key] = [_parse(r, kind.records, f"{p}[{i}]") for i, r in enumerate(value)]
         elif isinstance(kind, dict):
             out[key] = _parse(value, kind, p)
-        elif isinstance(kind, _Num):
+        elif isinstance(kind, Num):
             out[key] = None if value is None else _number(value, p, kind.integer)
             if out[key] is not None and kind.check and (msg := kind.check(out[key])):
                 raise ConfigError(p, f"{msg}, got {_short(value)}", "see docs/study-format.md")
-        elif isinstance(kind, _NumList):
+        elif isinstance(kind, NumList):
             if not isinstance(value, list) or not value:
                 raise ConfigError(p, f"expected a non-empty list of numbers, got {_short(value)}",
                                   f"write {key}: [0.5, 1, 2]")
@@ -299,11 +299,11 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             for x in out[key]:
                 if kind.check and (msg := kind.check(x)):
                     raise ConfigError(p, f"{msg}, got {_short(x)}")
-        elif isinstance(kind, _Choice):
+        elif isinstance(kind, Choice):
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
             out[key] = value
-        elif isinstance(kind, _Text):
+        elif isinstance(kind, Text):
             if not isinstance(value, str):
                 raise ConfigError(p, f"expected text, got {_short(value)}", "quote the value")
             if any(ord(c) < 32 and c not in "\n\t" for c in value):
@@ -311,7 +311,7 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             out[key] = value
         elif (m := _match_quantity(str(key), spec)) is not None:
             base, factor = m
-            q: _Quantity = spec[base]
+            q: Quantity = spec[base]
             if base in seen_units:
                 raise ConfigError(p, f"{base} is given twice ({seen_units[base]} and {key})", "keep one unit")
             seen_units[base] = str(key)
@@ -332,7 +332,7 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
         if isinstance(kind, dict):
             out[key] = _parse({}, kind, p)
         elif getattr(kind, "required", False):
-            unit_hint = f"_<unit> with unit one of {', '.join(kind.units)}" if isinstance(kind, _Quantity) else ""
+            unit_hint = f"_<unit> with unit one of {', '.join(kind.units)}" if isinstance(kind, Quantity) else ""
             raise ConfigError(p, "is required", f"add {key}{unit_hint}")
         else:
             out[key] = getattr(kind, "default", None)
@@ -342,7 +342,7 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
 def _suggest(key: str, spec: dict[str, Any]) -> str:
     names = []
     for k, v in spec.items():
-        names.append(f"{k}_<{'|'.join(v.units)}>" if isinstance(v, _Quantity) else k)
+        names.append(f"{k}_<{'|'.join(v.units)}>" if isinstance(v, Quantity) else k)
     return "known keys here: " + ", ".join(names)
 
 
@@ -366,10 +366,11 @@ def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:
             raise ConfigError(f"noise.{tau}", f"is required with noise.{sigma}_<unit>",
                               f"add {tau}: <correlation time in seconds>")
     ts = n["ehs_sample_period_s"]
-    m = round(ts / dt_s) if ts is not None else 1
-    if ts is not None and (m < 1 or abs(m * dt_s - ts) > 1e-9 * ts):
+    try:
+        NoiseModel(ehs_sample_period_s=ts).steps_per_sample(dt_s)  # the one check of the sample period
+    except ValueError:
         raise ConfigError("noise.ehs_sample_period_s", f"{ts} s is not a whole multiple of simulation.dt_s = {dt_s} s",
-                          "make the EHS sample period a multiple of the integration step")
+                          "make the EHS sample period a multiple of the integration step") from None
     per = n["ehs_periodic"]
     periodic = None
     if per["roll"] or per["pitch"]:

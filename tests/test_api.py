@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import calibopt
-from calibopt.config import SCHEMA, _Quantity
+from calibopt.config import SCHEMA, Quantity
 from calibopt.design import problem_from_study
 
 DESIGN_STUDY = {
@@ -62,9 +62,9 @@ def test_study_format_documents_every_key_and_only_keys_that_exist(repo):
 
     def matches(token: str, path: str, kind) -> bool:
         if token == path:
-            return not isinstance(kind, _Quantity) or kind.records is not None
+            return not isinstance(kind, Quantity) or kind.records is not None
         rest = token[len(path) + 1:] if token.startswith(path + "_") else None
-        return isinstance(kind, _Quantity) and rest is not None and (rest.startswith("<") or rest in kind.units)
+        return isinstance(kind, Quantity) and rest is not None and (rest.startswith("<") or rest in kind.units)
 
     undocumented = [p for p, k in leaves.items() if not any(matches(t, p, k) for t in tokens)]
     unknown = [t for t in tokens if not any(matches(t, p, k) for p, k in leaves.items())]

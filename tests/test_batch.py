@@ -118,12 +118,12 @@ def test_without_a_compiler_the_vm_gives_the_same_statistics(case, monkeypatch):
     prog, p, x0 = case
     fast = batch.run_monte_carlo(prog, p[:2], x0, NOISE, 5, W0, windows=[(10, 200)], tail_steps=50, trace_every=9)
     monkeypatch.setenv("CALIBOPT_NO_COMPILER", "1")
-    batch._library.cache_clear()
+    batch.forget_libraries()
     try:
         slow = batch.run_monte_carlo(prog, p[:2], x0, NOISE, 5, W0, windows=[(10, 200)], tail_steps=50,
                                      trace_every=9)
     finally:
-        batch._library.cache_clear()
+        batch.forget_libraries()
     np.testing.assert_allclose(slow.trace, fast.trace, atol=1e-13)
     np.testing.assert_allclose(slow.window_mean, fast.window_mean, atol=1e-13)
     np.testing.assert_allclose(slow.tail_mean, fast.tail_mean, atol=1e-13)

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from calibopt.cli import _finite_json, main
+from calibopt.cli import finite_json, main
 from calibopt.errors import ResultError
 
 BASE = {"name": "e", "orbit": {"w0_rad_s": 1.1068e-3}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
@@ -135,7 +135,7 @@ def test_residuals_that_contradict_the_noise_model_are_warned(tmp_path, capsys, 
 
 def test_a_non_finite_result_is_never_written():
     with pytest.raises(ResultError, match=r"non-finite value at passes\[0\]\.corrections\.ehs_roll_rad") as exc:
-        _finite_json({"passes": [{"corrections": {"ehs_roll_rad": float("nan")}}]}, "results.json")
+        finite_json({"passes": [{"corrections": {"ehs_roll_rad": float("nan")}}]}, "results.json")
     assert exc.value.exit_code == 4
 
 

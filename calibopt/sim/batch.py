@@ -317,6 +317,11 @@ def _library(stabilisation: Stabilisation, lanes: int, vector_math: bool):
                                    libs=("-lmvec",) if mvec else ())
 
 
+def forget_libraries() -> None:
+    """Forget the Monte Carlo libraries this process loaded (the next run builds or finds them again)."""
+    _library.cache_clear()
+
+
 @dataclass(frozen=True)
 class MonteCarloResult:
     """Per-sample statistics: ``window_mean (n, n_win, 3)`` of (eps, mu, lam), ``tail_mean (n, 6)``
