@@ -47,17 +47,34 @@ def corrections_table(results: dict[str, Any]) -> list[dict[str, str]]:
     return rows
 
 
+#: The estimators compared in the run report, lsq last.
+METHODS_SHOWN = ("four-position", "stop-average", "lsq")
+
+
+def _why_not(error: str) -> str:
+    """A short reason why an estimator gave nothing on a pass's telemetry."""
+    if not error:
+        return "–"
+    if "0, 90, 180, 270" in error and "needs stops" in error:
+        return "needs 0/90/180/270°"
+    if "one set of gains" in error:
+        return "needs one set of gains"
+    if "cannot estimate" in error:
+        return "not identifiable"
+    return "not computed"
+
+
 def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
     """Rows: error of each estimator against the truth on the same telemetry, per pass (lsq with 1 sigma)."""
     rows = []
     for key in _LABELS:
         row = {"quantity": _LABELS[key]}
         for p in results["passes"]:
-            for method in ("four-position", "lsq"):
+            for method in METHODS_SHOWN:
                 e = p.get("estimates", {}).get(method, {})
                 label = f"{method} error, pass {p['pass']}"
                 if "error_vs_truth" not in e:
-                    row[label] = "not identifiable" if "error" in e else "–"
+                    row[label] = _why_not(e.get("error", ""))
                     continue
                 text = _fmt(key, e["error_vs_truth"][key])
                 if "sigma" in e:
@@ -67,7 +84,8 @@ def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
     row = {"quantity": "lsq: slews"}
     for p in results["passes"]:
         e = p.get("estimates", {}).get("lsq", {})
-        row[f"four-position error, pass {p['pass']}"] = ""
+        for method in METHODS_SHOWN[:-1]:
+            row[f"{method} error, pass {p['pass']}"] = ""
         sl = e.get("slews")
         text = "–"
         if sl:
@@ -252,11 +270,12 @@ def _text_page(results, ctab, etab):
 
 
 def _methods_page(results, mtab):
-    fig = plt.figure(figsize=(8.27, 11.69))
-    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    fig = plt.figure(figsize=(11.69, 8.27))  # landscape: a column per estimator and pass
+    ax = fig.add_axes([0.04, 0.04, 0.92, 0.92])
     ax.axis("off")
-    _table(ax, mtab, 0.98, "Least squares (lsq) against the four-position method (eq. 14), same telemetry", 0.25)
-    ax.text(0, 0.68, f"Corrections applied after each pass: {results.get('calibration_method', 'four-position')}.\n"
+    _table(ax, mtab, 0.98, "Every estimator on the same telemetry: four-position (eq. 14), stop-average (eq. 14 at "
+           "any stops), lsq", 0.35)
+    ax.text(0, 0.58, f"Corrections applied after each pass: {results.get('calibration_method', 'four-position')}.\n"
             "Errors are against the combinations still in the instruments at the start of the pass; lsq uses every\n"
             "sample (transients and slews included; the stops only where 'lsq: slews' says reset) with the noise\n"
             "model as weights, 1 sigma from its covariance.",
