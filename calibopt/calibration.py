@@ -15,7 +15,7 @@ import pandas as pd
 
 from calibopt import __version__
 from calibopt.choices import Method
-from calibopt.errors import IdentifiabilityError, SolverError, TelemetryError
+from calibopt.errors import IdentifiabilityError, ResultError, TelemetryError
 from calibopt.estimation import estimate
 from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX
 from calibopt.model.names import AXES, COMBO_KEYS
@@ -242,8 +242,8 @@ def run_study(study: Study) -> dict:
         if "error" in chosen:
             raise IdentifiabilityError(chosen["error"], [])
         if not chosen.success:
-            raise SolverError(f"pass {k}: {study.calibration.method.value}: {chosen['message']} (check the study's "
-                              "noise model and errors; nothing was applied)")
+            raise ResultError(f"pass {k}: {study.calibration.method.value}: {chosen['message']}; nothing was "
+                              "applied or written")
         averages = ests["four-position"].get("stops", [])
         increment = chosen["corrections"]
         cumulative = {key: cumulative[key] + increment[key] for key in cumulative}

@@ -159,10 +159,16 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     study = load_study(args.config, need_maneuver=False)
     tel = read_telemetry(args.telemetry)
     result = estimate(tel, study.estimation_spec(), args.method)
-    if not result.success:
-        print(f"calibopt: warning: {result['message']}", file=sys.stderr)
     for w in result.get("warnings", []):
         print(f"calibopt: warning: {w}", file=sys.stderr)
+    if not result.success:
+        if not args.keep_failed:
+            raise ResultError(f"{args.method}: {result['message']}; nothing written (--keep-failed writes the "
+                              "failed fit with status: failed)")
+        _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
+        print(f"calibopt: error: {args.method}: {result['message']}; wrote the failed fit (status: failed)",
+              file=sys.stderr)
+        return ResultError.exit_code
     _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
     if args.json:
         corr = result["corrections"]
@@ -378,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--method", default=Method.LSQ.value, choices=values(Method),
                      help="lsq: least squares on every sample (default); four-position: the paper's eq. (14)")
     est.add_argument("--json", help="write the result here (default: print it)")
+    est.add_argument("--keep-failed", action="store_true",
+                     help="write a fit that failed too (status: failed, no sigmas); the exit code stays 4")
     est.set_defaults(func=cmd_estimate)
     des = sub.add_parser("design", help="optimise the calibration maneuver and validate it by Monte Carlo")
     des.add_argument("study", help="study YAML with design, priors and noise sections")

@@ -154,3 +154,34 @@ def test_the_d_criterion_design_writes_its_report(tmp_path):
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(d))
     assert main(["design", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"), "--no-gm-variant"]) == 0
     assert (tmp_path / "o" / "report.pdf").stat().st_size > 0
+
+
+def _noisy_telemetry(tmp_path) -> tuple:
+    from calibopt import simulate_telemetry, study_from_dict
+    from calibopt.telemetry import write_telemetry
+
+    noise = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02}
+    st = study_from_dict({**BASE, "noise": noise, "errors": {"ehs": {"bias_roll_deg": 0.1}}})
+    tel = simulate_telemetry(st)[0]
+    csv = tmp_path / "tel.csv"
+    write_telemetry(csv, tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad)
+    return csv, {**CONFIG, "orbit": {"w0_rad_s": 1.1068e-3}, "noise": noise}
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"estimation": {"max_iterations": 1}}, "did not converge"),
+    ({"noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.002}}, "the data reject the model"),
+], ids=["not-converged", "noise-10x-too-small"])
+def test_a_failed_fit_exits_4_and_writes_nothing_unless_kept(tmp_path, capsys, change, match):
+    csv, cfg = _noisy_telemetry(tmp_path)
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump({**cfg, **change}))
+    out = tmp_path / "est.json"
+    args = ["estimate", str(csv), "--config", str(tmp_path / "c.yaml"), "--json", str(out)]
+    assert main(args) == 4
+    err = capsys.readouterr().err
+    assert match in err and "nothing written" in err and not out.exists() and "Traceback" not in err
+    assert main([*args, "--keep-failed"]) == 4
+    kept = json.loads(out.read_text())
+    assert kept["status"] == "failed" and "sigma" not in kept and match in kept["message"]
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))  # the right config: a trustworthy answer, exit 0
+    assert main(["estimate", str(csv), "--config", str(tmp_path / "c.yaml"), "--json", str(tmp_path / "ok.json")]) == 0

@@ -232,9 +232,12 @@ def test_bounds_and_huber_loss():
     l2 = estimate(glitchy, study, "lsq")
     hub = estimate(glitchy, replace(study, estimation=replace(study.estimation, loss="huber")), "lsq")
     assert hub["n_outliers"] >= 15
+    assert hub.success
     for k in KEYS:
         assert abs(hub["corrections"][k] - truth[k]) < 4 * hub["sigma"][k]
-    assert max(abs(l2["corrections"][k] - truth[k]) / l2["sigma"][k] for k in KEYS) > 5
+    # the l2 fit is pulled off by the glitches, and its residuals say so: a failed fit, no sigmas
+    assert not l2.success and "the data reject the model" in l2["message"] and "sigma" not in l2
+    assert max(abs(l2["corrections"][k] - truth[k]) / hub["sigma"][k] for k in KEYS) > 5
     # a fit never changes the problem it is given: the rejected samples live in the fit's own copy
     from calibopt.estimation.gauss_newton import gauss_newton
 

@@ -83,6 +83,7 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
         mode = "model"  # one stop: no slew between stops to doubt
     bounded = any(v is not None for v in opts.bounds.values()) or opts.scale_factor_prior is not None
     slews: dict[str, Any] = {"mode": opts.slews}
+    rejected = None
     if mode == "reset":
         chosen = gauss_newton(reset_problem(tel, spec, sf_keys + COMBO_KEYS), spec)
         slews["used"] = "reset"
@@ -125,7 +126,22 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                     slews["note"] = ("the telemetry contradicts the model of the slews (p = "
                                      f"{p_value:.2g}); the estimate uses the stops only, with the loop "
                                      "state free at the start of every stop")
+                elif p_value < SLEW_TEST_ALPHA and apart:
+                    rejected = (f"the telemetry contradicts the model of the slews (p = {p_value:.2g}) and the fit "
+                                "of the stops alone did not converge: no consistent estimate (check the "
+                                "stabilisation mode and the gyro scale factors, or use estimation.slews: reset)")
     out = _report(chosen, tel)
+    if rejected:
+        out["status"], out["message"] = STATUS_FAILED, rejected
+    elif (out["status"] == STATUS_OK and chosen.prob.weights_known
+          and out["residuals"]["chi2_per_sample"] > CHI2_REJECT):
+        out["status"] = STATUS_FAILED
+        out["message"] = (f"the data reject the model: the residuals are {out['residuals']['chi2_per_sample']:.3g} "
+                          "times the variance the noise model predicts (check the noise section, the stabilisation "
+                          "mode and the gains of the config against the spacecraft that flew)")
+    if out["status"] != STATUS_OK:
+        out.pop("sigma", None)  # a failed fit has no uncertainty to report
+        out.pop("covariance", None)
     out["slews"] = slews
     out["run_time_s"] = time.perf_counter() - t_start
     return out
@@ -190,6 +206,8 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
 
 
 
+#: With the noise model known, a fit whose residuals exceed this many times the predicted variance is rejected.
+CHI2_REJECT = 4.0
 #: Residual diagnostics that contradict the noise model (warned, with the fix).
 CHI2_WARN = 2.0  #: chi2 per sample with the noise known
 LAG1_WARN = 0.5  #: lag-1 autocorrelation of the whitened innovations

@@ -1,0 +1,7 @@
+"""``python -m calibopt``: the command line (:mod:`calibopt.cli`)."""
+
+import sys
+
+from calibopt.cli import main
+
+sys.exit(main())
