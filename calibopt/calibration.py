@@ -91,13 +91,17 @@ def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int
     return Telemetry(res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k], 0, True)
 
 
-def design_telemetry(study: Study) -> Telemetry:
-    """Time grid and program yaw of the study's maneuver as telemetry (signals zero), for analyses."""
-    prog, _ = _program(study, study.maneuver.stops(), None)
+def grid_telemetry(study: Study, prog: YawProgram) -> Telemetry:
+    """The telemetry grid of ``prog`` (every telemetry sample, program yaw, signals zero), for analyses."""
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
     return Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
+
+
+def design_telemetry(study: Study) -> Telemetry:
+    """Time grid and program yaw of the study's maneuver as telemetry (signals zero), for analyses."""
+    return grid_telemetry(study, maneuver_program(study))
 
 
 def maneuver_program(study: Study) -> YawProgram:

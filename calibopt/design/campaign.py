@@ -29,7 +29,7 @@ import pandas as pd
 from calibopt.calibration import true_corrections
 from calibopt.choices import Method, SlewHandling
 from calibopt.design.information import steady_error_map
-from calibopt.design.optimise import Design
+from calibopt.design.optimise import Design, flown_program
 from calibopt.errors import CalibOptError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages
@@ -37,7 +37,7 @@ from calibopt.model.gyrocompass import PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.sections import Study
 from calibopt.sim import batch
-from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.program import YawProgram
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
 
@@ -77,12 +77,6 @@ def _truth(p: np.ndarray) -> dict[str, float]:
     return true_corrections({n: p[PARAM_INDEX[n]] for n in names})
 
 
-def _program(study: Study, design: Design) -> YawProgram:
-    m = study.noise.steps_per_sample(study.simulation.dt_s)
-    return YawProgram.build([Stop(y, d) for y, d in zip(design.yaw_rad, design.dwell_s)], design.slew_rate_rad_s,
-                            study.simulation.dt_s, align_steps=m)
-
-
 def _windows(prog: YawProgram) -> tuple[list[tuple[int, int]], list[tuple[int, float]]]:
     """Step windows at the end of every stop for each trial length; and (stop, length) labels."""
     wins, labels = [], []
@@ -108,7 +102,7 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
     every = m * study.simulation.telemetry_every
     rows: list[dict[str, Any]] = []
     for arm in arms:
-        prog = _program(study, arm.design)
+        prog = flown_program(arm.design, study)
         gains = arm.design.gains
         p = params.copy()
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains

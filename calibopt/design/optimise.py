@@ -371,13 +371,9 @@ def exact_information(design: Design, study) -> np.ndarray:
 
 def design_grid_telemetry(design: Design, study):
     """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses)."""
-    from calibopt.telemetry import Telemetry
+    from calibopt.calibration import grid_telemetry
 
-    prog = flown_program(design, study)
-    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
-    k = np.arange(0, prog.n_steps, every)
-    z = np.zeros(k.size)
-    return Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
+    return grid_telemetry(study, flown_program(design, study))
 
 
 @dataclass
