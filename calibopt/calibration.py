@@ -208,6 +208,33 @@ def _steady(result: SimResult) -> dict[str, float]:
     return {ax: float(np.mean(result.output(ax)[-n:])) for ax in AXES}
 
 
+def _worse_warning(study: Study, k: int, before: dict[str, float], after: dict[str, float]) -> str | None:
+    """The one line that says a pass left the attitude error at yaw 0 larger than before it, or None."""
+    if _rss(after) <= _rss(before):
+        return None
+    fix = ("compare with the predicted accuracy (calibopt identify) and check the noise model"
+           if study.calibration.method is Method.LSQ else
+           "the stop averages need long, settled stops; use calibration.method: lsq")
+    return (f"pass {k} ({study.calibration.method.value}) left the attitude error at yaw 0 larger than "
+            f"before it: {_rss(after) / ARCMIN:.3f}' against {_rss(before) / ARCMIN:.3f}' (root sum "
+            f"square of roll, yaw, pitch); {fix}")
+
+
+def _maneuver_record(study: Study, duration_s: float) -> dict:
+    """The maneuver as ``results.json`` records it."""
+    stops = study.maneuver.stops()
+    dwells = study.maneuver.dwells_s
+    return {
+        "stops_deg": [float(np.rad2deg(s.yaw_rad)) for s in stops],
+        "dwell_s": dwells[0] if len(set(dwells)) == 1 else list(dwells),
+        "stops": [{"yaw_deg": float(np.rad2deg(s.yaw_rad)), "dwell_s": s.dwell_s} for s in stops],
+        "window_s": study.calibration.window_s,
+        "slew_rate_deg_s": float(np.rad2deg(study.maneuver.slew_rate_rad_s)),
+        "duration_per_pass_s": duration_s,
+        "dt_s": study.simulation.dt_s,
+    }
+
+
 def run_study(study: Study) -> dict:
     """Fly ``study.calibration.passes`` calibration passes and a verification at yaw 0; return results."""
     t_start = time.perf_counter()
@@ -235,7 +262,7 @@ def run_study(study: Study) -> dict:
         # the maneuver flies its stops' gains (a schedule when they differ); verification flies the loop's own
         p_start, schedule = _gain_schedule(study, prog, n_prefix)
         res = sim.run(prog, _with_corrections(p_start, cumulative), x, _noise(study, prog.n_steps, next(flight), t_now),
-                      schedule=[(k, _with_corrections(q, cumulative)) for k, q in schedule])
+                      schedule=[(step, _with_corrections(q, cumulative)) for step, q in schedule])
         psi = prog.step_inputs()[:, 0]
         # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
         first = prog.stop_segments()[n_prefix].first_step
@@ -257,14 +284,6 @@ def run_study(study: Study) -> dict:
         vprog, vres = verify(x, yaw_now, cumulative)
         before = passes[-1]["post_calibration_error_rad"] if passes else _steady(uncal)
         after = _steady(vres)
-        warning = None
-        if _rss(after) > _rss(before):
-            fix = ("compare with the predicted accuracy (calibopt identify) and check the noise model"
-                   if study.calibration.method is Method.LSQ else
-                   "the stop averages need long, settled stops; use calibration.method: lsq")
-            warning = (f"pass {k} ({study.calibration.method.value}) left the attitude error at yaw 0 larger than "
-                       f"before it: {_rss(after) / ARCMIN:.3f}' against {_rss(before) / ARCMIN:.3f}' (root sum "
-                       f"square of roll, yaw, pitch); {fix}")
         passes.append({
             "pass": k,
             "stop_averages": averages,
@@ -273,7 +292,7 @@ def run_study(study: Study) -> dict:
             "corrections": dict(cumulative),
             "correction_error": {key: cumulative[key] - truth[key] for key in truth},
             "post_calibration_error_rad": after,
-            "warning": warning,
+            "warning": _worse_warning(study, k, before, after),
             "_telemetry": {"t_s": tel.t_s, "psi_p_rad": tel.psi_p_rad, "eps_rad": tel.eps_rad,
                            "mu_rad": tel.mu_rad, "lam_rad": tel.lam_rad},
         })
@@ -289,16 +308,7 @@ def run_study(study: Study) -> dict:
         "gains_1_s": study.loop.gains.as_dict(),
         "calibration_method": study.calibration.method.value,
         "noise": study.noise.describe() if study.noise_given else None,
-        "maneuver": {
-            "stops_deg": [float(np.rad2deg(s.yaw_rad)) for s in stops],
-            "dwell_s": (study.maneuver.dwells_s[0] if len(set(study.maneuver.dwells_s)) == 1
-                        else list(study.maneuver.dwells_s)),
-            "stops": [{"yaw_deg": float(np.rad2deg(s.yaw_rad)), "dwell_s": s.dwell_s} for s in stops],
-            "window_s": study.calibration.window_s,
-            "slew_rate_deg_s": float(np.rad2deg(study.maneuver.slew_rate_rad_s)),
-            "duration_per_pass_s": flights[0].program.duration_s,
-            "dt_s": study.simulation.dt_s,
-        },
+        "maneuver": _maneuver_record(study, flights[0].program.duration_s),
         "passes": passes,
         "corrections": dict(cumulative),
         "truth": truth,
