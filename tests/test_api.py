@@ -1,5 +1,7 @@
 """The public facade, the docs that describe it, and the structure's own guarantees."""
 
+import contextlib
+import io
 import os
 import re
 import subprocess
@@ -107,15 +109,17 @@ def test_estimator_without_a_compiler_warns_once_and_gives_the_same_answer(tmp_p
             "tel = calibopt.simulate_telemetry(st)[0]\n"
             "e = calibopt.estimate(tel, st)\n"
             "print(json.dumps([e.success, e.corrections]))\n")
-    outs = {}
-    for label, extra in (("compiled", {}), ("vm", {"CALIBOPT_NO_COMPILER": "1"})):
-        env = {**os.environ, "CALIBOPT_CACHE_DIR": str(tmp_path / label), **extra}
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
-        assert r.returncode == 0, r.stderr
-        outs[label] = (r.stdout, r.stderr)
+    env = {**os.environ, "CALIBOPT_CACHE_DIR": str(tmp_path / "vm"), "CALIBOPT_NO_COMPILER": "1"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    outs = {"vm": (r.stdout, r.stderr)}
+    compiled_out, compiled_err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(compiled_out), contextlib.redirect_stderr(compiled_err):
+        exec(compile(code, "compiled", "exec"), {})  # this process has a compiler
+    assert "warning" not in compiled_err.getvalue()
     import json
 
-    ok_c, corr_c = json.loads(outs["compiled"][0])
+    ok_c, corr_c = json.loads(compiled_out.getvalue())
     ok_v, corr_v = json.loads(outs["vm"][0])
     assert ok_c and ok_v
     for k in corr_c:
@@ -123,7 +127,7 @@ def test_estimator_without_a_compiler_warns_once_and_gives_the_same_answer(tmp_p
     warnings = [ln for ln in outs["vm"][1].splitlines() if "warning" in ln]
     assert len(warnings) == len(set(warnings)) >= 2  # each fallback (model, filter) says so, once
     assert all("virtual machine" in w or "numpy" in w for w in warnings)
-    assert not [ln for ln in outs["compiled"][1].splitlines() if "warning" in ln]
+
 
 
 def test_code_and_docs_point_only_inside_the_repository(repo):

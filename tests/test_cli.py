@@ -35,7 +35,13 @@ def test_embedded_default_study_and_rerun_into_own_folder(tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path)
     assert main(["run"]) == 0
     assert (tmp_path / "reports" / "paper_fig3" / "results.json").exists()
-    assert main(["run"]) == 0  # its own output folder may be written again
+    # a folder calibopt wrote may be written again (a light study, to keep the suite short)
+    light = {"orbit": {"altitude_km": 500.0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+             "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 100},
+             "calibration": {"method": "four-position", "passes": 1, "verify_s": 200}}
+    (tmp_path / "light.yaml").write_text(yaml.safe_dump(light))
+    assert main(["run", "light.yaml", "--out", "reports/paper_fig3"]) == 0
+    assert json.loads((tmp_path / "reports" / "paper_fig3" / "results.json").read_text())["study"] == "light"
 
 
 def _write_config(tmp_path: Path, cfg=None) -> Path:
