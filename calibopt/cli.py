@@ -78,11 +78,21 @@ def _check_output_dir(out: Path, inputs: list[Path]) -> None:
 
 
 def _publish(tmp: Path, out: Path) -> None:
-    """Move the finished files from ``tmp`` into ``out`` (created if needed)."""
+    """Move the finished files from ``tmp`` into ``out`` (created if needed), replacing the previous output set.
+
+    The marker file lists what calibopt wrote; files of an earlier run that this one does not write again (a
+    2-pass run's ``telemetry_pass2.csv`` under a 1-pass rerun) are removed, anything else in the folder is kept.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    (tmp / OUTPUT_MARKER).write_text(f"written by calibopt {__version__}\n")
+    new = sorted(f.name for f in tmp.iterdir())
+    marker = out / OUTPUT_MARKER
+    old = marker.read_text().splitlines()[1:] if marker.exists() else []
+    (tmp / OUTPUT_MARKER).write_text(f"written by calibopt {__version__}\n" + "".join(f"{n}\n" for n in new))
     for f in tmp.iterdir():
         os.replace(f, out / f.name)
+    for name in set(old) - set(new) - {OUTPUT_MARKER}:
+        if "/" not in name and name not in ("", ".", ".."):
+            (out / name).unlink(missing_ok=True)
 
 
 def _staging(out: Path) -> tempfile.TemporaryDirectory:
@@ -417,8 +427,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum, frame):  # SIGTERM: unwind like Ctrl-C, so staging folders and pools are cleaned up
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")

@@ -185,3 +185,35 @@ def test_a_failed_fit_exits_4_and_writes_nothing_unless_kept(tmp_path, capsys, c
     assert kept["status"] == "failed" and "sigma" not in kept and match in kept["message"]
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))  # the right config: a trustworthy answer, exit 0
     assert main(["estimate", str(csv), "--config", str(tmp_path / "c.yaml"), "--json", str(tmp_path / "ok.json")]) == 0
+
+
+def test_a_rerun_replaces_the_previous_output_set_and_keeps_the_users_files(tmp_path, capsys):
+    out = tmp_path / "out"
+    two = _with(calibration={"passes": 2, "verify_s": 300})
+    (tmp_path / "s.yaml").write_text(two)
+    assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 0
+    assert (out / "telemetry_pass2.csv").exists()
+    (out / "my_notes.txt").write_text("the user's own file")
+    (tmp_path / "s.yaml").write_text(_with(calibration={"passes": 1, "verify_s": 300}))
+    assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 0
+    assert not (out / "telemetry_pass2.csv").exists()  # the earlier run's file is gone
+    assert (out / "telemetry_pass1.csv").exists() and (out / "my_notes.txt").exists()
+    assert len(json.loads((out / "results.json").read_text())["passes"]) == 1
+    assert not list(tmp_path.glob(".calibopt-tmp-*"))
+
+
+def test_sigterm_unwinds_like_an_interrupt(tmp_path):
+    import os
+    import signal
+    import time
+
+    (tmp_path / "s.yaml").write_text(_with(maneuver={"stops_deg": [0, 90, 180, 270], "dwell_s": 3000},
+                                           calibration={"passes": 3, "verify_s": 3000}))
+    proc = subprocess.Popen([sys.executable, "-m", "calibopt", "run", str(tmp_path / "s.yaml"), "--out",
+                             str(tmp_path / "out")], stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode in (0, 128 + signal.SIGTERM), err  # 0 if it finished first
+    assert "Traceback" not in err
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".calibopt-tmp-")]

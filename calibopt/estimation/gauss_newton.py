@@ -16,6 +16,8 @@ from calibopt.estimation.problem import Problem, initial_guess, natural_scale, r
 from calibopt.model.names import COMBO_KEYS
 from calibopt.sections import EstimationSpec
 
+#: Gauss-Newton steps below this (angle-equivalent, rad) are converged whatever the sigmas.
+STEP_FLOOR_RAD = 1e-12
 #: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
 OUTLIER_FACTOR = 2.0
 
@@ -102,7 +104,9 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
         history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_step)),
                         "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
                         "solver_status": fit.solver_status, "solve_time_s": fit.solve_time_s})
-        tiny = np.abs(step) <= 1e-10 * (np.abs(theta) + nat * 1e-6)
+        # a step below 1e-10 of the estimate, or below 1e-12 rad angle-equivalent (2e-7 arcsec: rounding, as on
+        # noise-free telemetry with no errors left, where the residual-scaled sigmas are rounding too)
+        tiny = np.abs(step) <= 1e-10 * np.abs(theta) + STEP_FLOOR_RAD * nat
         if n_sf:
             tiny &= np.all(np.abs(fit.theta[n_front:n_nuis]) <= 1e-3 * np.sqrt(np.diag(fit.cov)[n_front:n_nuis]))
         new_outliers = 0
