@@ -20,7 +20,7 @@ import pandas as pd
 
 from calibopt.errors import ConfigError
 from calibopt.sections import Gains, Maneuver, Study
-from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.program import YawProgram
 
 _FIX = "give the design.json that calibopt design wrote"
 #: Columns of ``maneuver.csv`` (the contract).
@@ -106,8 +106,7 @@ def with_design(study: Study, design: DesignFile) -> Study:
 
 def flown_program(maneuver: Maneuver, dt_s: float, steps_per_sample: int) -> YawProgram:
     """The yaw program that flies ``maneuver`` (segments on the sample grid)."""
-    return YawProgram.build([Stop(y, d) for y, d in zip(maneuver.stops_rad, maneuver.dwells_s)],
-                            maneuver.slew_rate_rad_s, dt_s, align_steps=steps_per_sample)
+    return YawProgram.build(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, align_steps=steps_per_sample)
 
 
 def maneuver_table(program: YawProgram) -> pd.DataFrame:

@@ -323,11 +323,12 @@ def _scaled(study, k: float):
 
 def flown_program(design: Design, study):
     """The yaw program that flies ``design`` (segments aligned to the EHS samples)."""
-    from calibopt.sim.program import Stop, YawProgram
+    from calibopt.design import export
+    from calibopt.sections import Maneuver
 
     m = study.noise.steps_per_sample(study.simulation.dt_s)
-    return YawProgram.build([Stop(y, d) for y, d in zip(design.yaw_rad, design.dwell_s)], design.slew_rate_rad_s,
-                            study.simulation.dt_s, align_steps=m)
+    man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
+    return export.flown_program(man, study.simulation.dt_s, m)
 
 
 def finalise(design: Design, problem: DesignProblem, study) -> Design:
