@@ -12,6 +12,8 @@ The public API (documented in ``docs/api.md``)::
 
 from __future__ import annotations
 
+import os
+
 __version__ = "0.1.0"
 
 from calibopt.choices import Backend, Loss, Method, SlewHandling  # noqa: E402
@@ -42,11 +44,20 @@ def study_from_dict(data, name: str = "study", need_maneuver: bool = True) -> St
     return _from(data, default_name=name, need_maneuver=need_maneuver)
 
 
-def read_telemetry(path):
-    """Read and check a telemetry CSV (raises :class:`TelemetryError` naming the row, column and fix)."""
+def read_telemetry(path, columns=None, units=None, time_tolerance_s=None, sample_period_s=None):
+    """Read and check a telemetry CSV (raises :class:`TelemetryError` naming the row, column and fix).
+
+    ``columns``: calibopt's signal -> the file's column (``{"t_s": "time_utc", "eps": "roll_arcsec"}`` or
+    ``"t_s=time_utc,eps=roll_arcsec"``); ``units``: angle unit of columns without a suffix (``"deg"`` or
+    per signal); ``time_tolerance_s``: snap jittered time stamps onto the sample grid (of
+    ``sample_period_s`` when given); ISO-8601 UTC times and empty cells (missing samples) are read as they come.
+    """
     from calibopt.telemetry import read_telemetry as _read
 
-    return _read(path)
+    if not isinstance(path, (str, os.PathLike)):
+        raise TelemetryError(f"path: expected a file path, got {type(path).__name__}")
+    return _read(path, columns=columns, units=units, time_tolerance_s=time_tolerance_s,
+                 sample_period_s=sample_period_s)
 
 
 def estimate(telemetry, study_or_spec, method: Method | str = Method.LSQ):
@@ -79,25 +90,34 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
     return _sim(study, n_draws=n_draws, seed=seed)
 
 
-def run_calibration(study: Study) -> dict:
-    """Fly the study's calibration passes and verification flights; plain data (see ``results.json``)."""
+def run_calibration(study: Study):
+    """Fly the study's calibration passes and verification flights; a :class:`calibopt.results.RunResult`
+    (the ``results.json`` mapping; ``.to_frame()`` per-pass corrections, ``.attitude_frame()``,
+    ``.stop_averages_frame()``, ``.timeseries()``)."""
     from calibopt.calibration import run_study
+    from calibopt.results import RunResult
 
     _check_study(study)
     if not study.maneuver.defined:
         raise ConfigError("maneuver", "a calibration run needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
-    return run_study(study)
+    return RunResult(run_study(study))
 
 
 def run_design(study: Study, draws: int | None = None, executor: str = "local", progress: bool = False):
-    """Optimise the study's maneuver and validate it by Monte Carlo; returns ``(results, mc_frame)``."""
+    """Optimise the study's maneuver and validate it by Monte Carlo; a :class:`calibopt.results.DesignResult`
+    (the ``results.json`` mapping; ``.to_frame()`` the compared designs, ``.monte_carlo`` every draw,
+    ``.stops_frame()`` the chosen maneuver)."""
     from calibopt.design.run import run_design as _run
+    from calibopt.results import DesignResult
 
     _check_study(study)
     if draws is not None and (not isinstance(draws, int) or isinstance(draws, bool) or draws < 2):
         raise CalibOptError(f"draws must be an integer >= 2, got {draws!r}")
-    return _run(study, draws, executor, progress=progress)
+    if not isinstance(progress, bool):
+        raise CalibOptError(f"progress must be True or False, got {progress!r}")
+    results, mc = _run(study, draws, executor, progress=progress)
+    return DesignResult({**results, "_mc": mc})
 
 
 def _check_study(study) -> None:

@@ -164,10 +164,9 @@ def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
 def cmd_estimate(args: argparse.Namespace) -> int:
     from calibopt.config import load_study
     from calibopt.estimation import estimate
-    from calibopt.telemetry import read_telemetry
 
     study = load_study(args.config, need_maneuver=False)
-    tel = read_telemetry(args.telemetry)
+    tel = _read_telemetry(args, study)
     result = estimate(tel, study.estimation_spec(), args.method)
     for w in result.get("warnings", []):
         print(f"calibopt: warning: {w}", file=sys.stderr)
@@ -189,6 +188,37 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_telemetry(args: argparse.Namespace, study):
+    """The telemetry file with the study's ``telemetry`` options, overridden by the command line's."""
+    tel = study.telemetry.read(args.telemetry, study.noise.ehs_sample_period_s, columns=args.columns,
+                               units=args.units, time_tolerance_s=args.time_tolerance)
+    if tel.n_dropped_nan:
+        print(f"calibopt: {args.telemetry}: {tel.n_dropped_nan} row(s) with empty or nan cells read as missing "
+              "samples", file=sys.stderr)
+    if tel.time_snapped_max_s:
+        print(f"calibopt: {args.telemetry}: time stamps snapped onto the sample grid (largest shift "
+              f"{tel.time_snapped_max_s:.3g} s)", file=sys.stderr)
+    return tel
+
+
+def _telemetry_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--columns", help="map calibopt's signals to the file's columns, e.g. t_s=time_s,psi_p=yaw_deg,"
+                                     "eps=roll_arcsec,mu=pitch_arcsec (units from the column suffix)")
+    p.add_argument("--units", help="angle unit of columns without a unit suffix: deg, or per signal eps=arcsec,...")
+    p.add_argument("--time-tolerance", type=_seconds, metavar="S",
+                   help="snap time stamps within S seconds of the sample grid onto it (refuses rows further off)")
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
+    return v
+
+
 def _fmt(key: str, value: float) -> str:
     """A correction in the engineer's units: arcsec for angles, deg/h for rates."""
     if key.endswith("_rad_s"):
@@ -199,7 +229,6 @@ def _fmt(key: str, value: float) -> str:
 def cmd_identify(args: argparse.Namespace) -> int:
     from calibopt.config import load_study
     from calibopt.estimation import identifiability as ident
-    from calibopt.telemetry import read_telemetry
 
     if args.telemetry is not None and args.design is not None:
         raise CalibOptError("give --telemetry or --design, not both")
@@ -212,7 +241,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         study = with_design(study, read_design(args.design))
         inputs.append(Path(args.design))
     if args.telemetry is not None:
-        tel = read_telemetry(args.telemetry)
+        tel = _read_telemetry(args, study)
         inputs.append(Path(args.telemetry))
     else:
         from calibopt.calibration import design_telemetry
@@ -396,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--json", help="write the result here (default: print it)")
     est.add_argument("--keep-failed", action="store_true",
                      help="write a fit that failed too (status: failed, no sigmas); the exit code stays 4")
+    _telemetry_options(est)
     est.set_defaults(func=cmd_estimate)
     des = sub.add_parser("design", help="optimise the calibration maneuver and validate it by Monte Carlo")
     des.add_argument("study", help="study YAML with design, priors and noise sections")
@@ -412,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     idn.add_argument("--telemetry", help="analyse this telemetry CSV's yaw program instead")
     idn.add_argument("--design", help="analyse this design.json's maneuver (and predict its accuracy)")
     idn.add_argument("--json", help="write the analysis here (default: print it)")
+    _telemetry_options(idn)
     idn.set_defaults(func=cmd_identify)
     man = sub.add_parser("maneuver", help="the time-tagged command table of a design.json")
     man.add_argument("design", help="design.json (written by calibopt design, or by hand)")

@@ -33,6 +33,7 @@ from calibopt.sections import (
     Priors,
     SimulationOptions,
     Study,
+    TelemetryOptions,
     default_of,
 )
 from calibopt.sim.noise import NoiseModel, PeriodicError
@@ -81,6 +82,13 @@ class Choice:
 @dataclass(frozen=True)
 class Text:
     default: str | None = None
+
+
+@dataclass(frozen=True)
+class TextMap:
+    """A mapping of names to text (``telemetry.columns``); ``or_text``: a single text is accepted too."""
+
+    or_text: bool = False
 
 
 def _positive(v: float) -> str | None:
@@ -163,6 +171,22 @@ SCHEMA: dict[str, Any] = {
         "gyro_bias_markov": Quantity(_RATE, check=_positive),
         "gyro_bias_markov_time_s": Num(check=_positive),
         "gyro_bias_random_walk": Quantity(RRW_UNITS, check=_positive),
+        # datasheet terms (converted to the model terms above; see docs/study-format.md)
+        "gyro_bias_instability": Quantity(_RATE, check=_positive),
+        "gyro_bias_instability_averaging_time_s": Num(check=_positive),
+        "ehs_accuracy": Quantity(_ANGLE, check=_positive),
+        "ehs_accuracy_sigma_level": Num(default=1.0, check=_positive),
+        "ehs_sample_rate_hz": Num(check=_positive),
+        "gyro": {
+            "arw": Quantity(ARW_UNITS, check=_positive),
+            "bias_instability": Quantity(_RATE, check=_positive),
+            "bias_instability_averaging_time_s": Num(check=_positive),
+        },
+        "ehs": {
+            "accuracy": Quantity(_ANGLE, check=_positive),
+            "accuracy_sigma_level": Num(check=_positive),
+            "sample_rate_hz": Num(check=_positive),
+        },
     },
     "estimation": {
         "loss": Choice(values(Loss), _D(EstimationOptions, "loss")),
@@ -218,6 +242,11 @@ SCHEMA: dict[str, Any] = {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),
         "seed": Num(integer=True, check=_non_negative),
         "chunk": Num(default=_D(MonteCarloOptions, "chunk"), integer=True, check=_positive),
+    },
+    "telemetry": {
+        "columns": TextMap(),
+        "units": TextMap(or_text=True),
+        "time_tolerance_s": Num(check=_non_negative),
     },
     "simulation": {
         "dt_s": Num(default=_D(SimulationOptions, "dt_s"), check=_positive),
@@ -303,6 +332,16 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
             out[key] = value
+        elif isinstance(kind, TextMap):
+            if kind.or_text and isinstance(value, str):
+                out[key] = value
+            elif isinstance(value, dict) and value and all(isinstance(k, str) and isinstance(x, str)
+                                                           for k, x in value.items()):
+                out[key] = dict(value)
+            else:
+                example = "{t_s: time_s, psi_p: yaw_deg, eps: roll_arcsec}" if key == "columns" else "deg"
+                raise ConfigError(p, f"expected a mapping of names to text, got {_short(value)}",
+                                  f"write {key}: {example}")
         elif isinstance(kind, Text):
             if not isinstance(value, str):
                 raise ConfigError(p, f"expected text, got {_short(value)}", "quote the value")
@@ -359,8 +398,65 @@ def _estimation(e: dict[str, Any]) -> EstimationOptions:
                              scale_factor_prior=None if sf is None else sf * 1e-6)
 
 
+#: Peak of the Allan deviation of a first-order Gauss-Markov process, as a fraction of its sigma, and the
+#: averaging time of the peak in correlation times: adev^2(tau) = (2 s^2 T / tau) [1 - T/(2 tau) (3 - 4 e^{-tau/T}
+#: + e^{-2 tau/T})] (IEEE Std 952-1997, annex C) is largest at tau = 1.8926 T, where adev = 0.61736 s.
+GM_ADEV_PEAK_RATIO = 0.6173642831444408
+GM_ADEV_PEAK_TAU_RATIO = 1.8926177072461015
+#: Averaging time of the Allan-deviation floor when a datasheet's bias instability comes without one [s].
+DEFAULT_BIAS_INSTABILITY_AVERAGING_TIME_S = 300.0
+
+
+def _datasheet(n: dict[str, Any]) -> dict[str, Any]:
+    """The datasheet terms of the ``noise`` section (flat ``gyro_bias_instability_<rate>`` or nested
+    ``gyro: {bias_instability_<rate>}``, ``ehs: {accuracy_<angle>, sample_rate_hz}``) as model terms.
+
+    * gyro ARW: the model's angle random walk as it is;
+    * gyro bias instability ``B`` (the floor of the Allan deviation, as datasheets state it) at averaging time
+      ``tau_B``: a Gauss-Markov rate error whose Allan deviation peaks there with that value,
+      ``sigma = B / 0.61736``, ``T = tau_B / 1.8926``;
+    * EHS accuracy ``A`` at ``accuracy_sigma_level`` sigma: white noise ``A / level`` per sample, one sample
+      every ``1 / sample_rate_hz`` seconds.
+    """
+    out = dict(n)
+
+    def one(flat: str, group: str, key: str, zero: Any) -> Any:
+        a, b = n.get(flat, zero), n[group][key]
+        if a not in (zero, None) and b not in (zero, None):
+            raise ConfigError(f"noise.{group}.{key}", f"is given twice (also as noise.{flat})", "keep one")
+        return b if b not in (zero, None) else a
+
+    arw = one("gyro_arw", "gyro", "arw", 0.0)
+    bi = one("gyro_bias_instability", "gyro", "bias_instability", 0.0)
+    bi_tau = one("gyro_bias_instability_averaging_time_s", "gyro", "bias_instability_averaging_time_s", None)
+    acc = one("ehs_accuracy", "ehs", "accuracy", 0.0)
+    level = n["ehs"]["accuracy_sigma_level"] or n["ehs_accuracy_sigma_level"]
+    rate = one("ehs_sample_rate_hz", "ehs", "sample_rate_hz", None)
+    out["gyro_arw"] = arw
+    if bi:
+        if n["gyro_bias_markov"] or n["gyro_bias_random_walk"]:
+            raise ConfigError("noise.gyro_bias_instability", "is given beside gyro_bias_markov / "
+                              "gyro_bias_random_walk", "give the bias term once: the datasheet value or the model")
+        tau_b = bi_tau if bi_tau is not None else DEFAULT_BIAS_INSTABILITY_AVERAGING_TIME_S
+        out["gyro_bias_markov"] = bi / GM_ADEV_PEAK_RATIO
+        out["gyro_bias_markov_time_s"] = tau_b / GM_ADEV_PEAK_TAU_RATIO
+    elif bi_tau is not None:
+        raise ConfigError("noise.gyro_bias_instability_averaging_time_s", "is given without a bias instability",
+                          "add gyro_bias_instability_deg_h, or remove the averaging time")
+    if acc:
+        if n["ehs_white"]:
+            raise ConfigError("noise.ehs_accuracy", "is given beside ehs_white", "give the white noise once")
+        out["ehs_white"] = acc / level
+    if rate is not None:
+        if n["ehs_sample_period_s"] is not None:
+            raise ConfigError("noise.ehs_sample_rate_hz", "is given beside ehs_sample_period_s", "keep one")
+        out["ehs_sample_period_s"] = 1.0 / rate
+    return out
+
+
 def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:
     """The ``noise`` section as a :class:`NoiseModel`; correlated terms need their time constants."""
+    n = _datasheet(n)
     for sigma, tau in (("ehs_markov", "ehs_markov_time_s"), ("gyro_bias_markov", "gyro_bias_markov_time_s")):
         if n[sigma] and n[tau] is None:
             raise ConfigError(f"noise.{tau}", f"is required with noise.{sigma}_<unit>",
@@ -546,6 +642,8 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
             robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"])),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
+        telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
+                                   v["telemetry"]["time_tolerance_s"]),
         raw=data if isinstance(data, dict) else {},
     )
 

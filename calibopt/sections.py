@@ -181,6 +181,23 @@ class Priors:
 
 
 @dataclass(frozen=True)
+class TelemetryOptions:
+    """How telemetry files are read (``telemetry`` section; ``calibopt estimate`` options override it)."""
+
+    columns: dict[str, str] = field(default_factory=dict)  #: calibopt signal -> the file's column name
+    units: str | dict[str, str] | None = None  #: angle unit of columns without a suffix (one, or per signal)
+    time_tolerance_s: float | None = None  #: snap time stamps within this of the sample grid onto it [s]
+
+    def read(self, path, sample_period_s: float | None = None, **override):
+        """:func:`calibopt.telemetry.read_telemetry` with these options (``override``: CLI values, None = keep)."""
+        from calibopt.telemetry import read_telemetry
+
+        opts = {"columns": self.columns or None, "units": self.units, "time_tolerance_s": self.time_tolerance_s}
+        opts.update({k: v for k, v in override.items() if v is not None})
+        return read_telemetry(path, sample_period_s=sample_period_s, **opts)
+
+
+@dataclass(frozen=True)
 class SimulationOptions:
     """The simulator (``simulation`` section)."""
 
@@ -244,6 +261,7 @@ class Study:
     priors: Priors = Priors()
     design: DesignOptions = DesignOptions()
     monte_carlo: MonteCarloOptions = MonteCarloOptions()
+    telemetry: TelemetryOptions = TelemetryOptions()
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
 
     def params(self) -> np.ndarray:

@@ -1,10 +1,18 @@
 """Telemetry CSV files: columns ``t_s``, ``psi_p_<unit>``, ``eps_<unit>``, ``mu_<unit>``, optional ``lam_<unit>``.
 
 ``<unit>`` is one of rad, deg, arcmin, arcsec. Times must be strictly increasing
-(gaps are allowed). Cells reading ``nan`` are missing samples: those rows are
-dropped and counted. Anything else that is not a number is an error naming the
-row (the file's line number) and column. Stops are found from ``psi_p``: runs of
-at least two consecutive samples with the same program yaw.
+(gaps are allowed); they are seconds, or ISO-8601 UTC time stamps (``2026-12-14T10:00:00.25Z``;
+read as seconds since the first row). Empty cells and cells reading ``nan`` are missing
+samples: those rows are dropped and counted. Anything else that is not a number is an
+error naming the row (the file's line number) and column. Stops are found from ``psi_p``:
+runs of at least two consecutive samples with the same program yaw.
+
+Telemetry as a ground segment writes it: ``columns`` maps calibopt's signals to the file's
+column names (``{"t_s": "time_s", "psi_p": "yaw_deg", "eps": "roll_arcsec"}``; the unit comes
+from the file column's suffix, from a suffix on the signal (``eps_arcsec: roll``), or from
+``units`` (one angle unit for every column without a suffix, or one per signal)), and
+``time_tolerance_s`` snaps time stamps jittered around the loop's sample grid onto it
+(beyond the tolerance the worst row is named).
 """
 
 from __future__ import annotations
@@ -35,6 +43,8 @@ class Telemetry:
     lam_rad: np.ndarray
     n_dropped_nan: int
     lam_recorded: bool
+    #: largest shift [s] of a time stamp snapped onto the sample grid (``time_tolerance_s``)
+    time_snapped_max_s: float = 0.0
 
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""
@@ -48,19 +58,205 @@ class Telemetry:
         return out
 
 
-def _column(df: pd.DataFrame, base: str, required: bool) -> tuple[str, float] | None:
-    found = [(c, ANGLE_UNITS[c[len(base) + 1:]]) for c in df.columns
-             if c.startswith(base + "_") and c[len(base) + 1:] in ANGLE_UNITS]
-    if len(found) > 1:
-        raise TelemetryError(f"column {base}: given in several units ({', '.join(c for c, _ in found)}); keep one")
-    if not found and required:
-        raise TelemetryError(f"missing column {base}_<unit> (unit one of {', '.join(ANGLE_UNITS)}); "
-                             f"columns found: {', '.join(df.columns)}")
-    return found[0] if found else None
+#: Units of the time column, as factors to s.
+TIME_UNITS: dict[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "min": 60.0}
+_MISSING_TOKENS = _NAN_TOKENS | {"", "NA", "N/A", "null", "NULL", "None"}
 
 
-def read_telemetry(path: str | Path) -> Telemetry:
-    """Read and check a telemetry CSV (raises :class:`TelemetryError` with the row and fix)."""
+def _split_unit(name: str, units: dict[str, float]) -> tuple[str, str | None]:
+    """``("eps", "arcsec")`` for ``eps_arcsec``; ``(name, None)`` without a known unit suffix."""
+    for u in sorted(units, key=len, reverse=True):
+        if name.endswith("_" + u) and len(name) > len(u) + 1:
+            return name[: -len(u) - 1], u
+    return name, None
+
+
+def parse_mapping(text: str | dict | None, what: str) -> dict[str, str]:
+    """``a=b,c=d`` (or a mapping) as a dict of text; errors name ``what``."""
+    if text is None:
+        return {}
+    if isinstance(text, dict):
+        items = list(text.items())
+    else:
+        items = []
+        for part in str(text).split(","):
+            if not part.strip():
+                continue
+            if "=" not in part:
+                raise TelemetryError(f"{what}: {part.strip()!r} is not NAME=VALUE (write e.g. "
+                                     "t_s=time_s,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec)")
+            k, v = part.split("=", 1)
+            items.append((k, v))
+    out = {}
+    for k, v in items:
+        k, v = str(k).strip(), str(v).strip()
+        if not k or not v:
+            raise TelemetryError(f"{what}: empty name in {k!r}={v!r}")
+        out[k] = v
+    return out
+
+
+def _signal_of(name: str) -> tuple[str, str | None] | None:
+    """The calibopt signal a mapping key names (with its unit suffix, if any), or None."""
+    if name in ("t", "t_s", "time"):
+        return "t_s", None
+    base, unit = _split_unit(name, {**ANGLE_UNITS, **TIME_UNITS})
+    if base == "t":
+        return ("t_s", unit) if unit in TIME_UNITS else None
+    if base in SIGNALS and (unit is None or unit in ANGLE_UNITS):
+        return base, unit
+    return None
+
+
+def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[str, str], p: Path
+                     ) -> dict[str, tuple[str, str | None]]:
+    """``signal -> (file column, unit or None)`` for every signal found."""
+    found: dict[str, tuple[str, str | None]] = {}
+    for key, col in columns.items():
+        sig = _signal_of(key)
+        if sig is None and _signal_of(col) is not None:  # written the other way round: file_column=signal
+            key, col = col, key
+            sig = _signal_of(key)
+        if sig is None:
+            raise TelemetryError(f"--columns / telemetry.columns: {key!r} is not a calibopt signal "
+                                 "(map t_s, psi_p, eps, mu or lam to the file's column names)")
+        if col not in df_cols:
+            raise TelemetryError(f"{p}: --columns / telemetry.columns maps {key} to column {col!r}, which the file "
+                                 f"does not have; columns found: {', '.join(df_cols)}")
+        base, unit = sig
+        if base in found:
+            raise TelemetryError(f"--columns / telemetry.columns: {base} is mapped twice; keep one")
+        if unit is None:
+            _, unit = _split_unit(col, TIME_UNITS if base == "t_s" else ANGLE_UNITS)
+        found[base] = (col, unit)
+    mapped = {c for c, _ in found.values()}
+    for base in ("t_s", *SIGNALS):
+        if base in found:
+            continue
+        if base == "t_s":
+            for c in ("t_s", "t_utc", "time_utc", "utc"):
+                if c in df_cols and c not in mapped:
+                    found["t_s"] = (c, "s" if c == "t_s" else None)
+                    break
+            continue
+        hits = [c for c in df_cols if c not in mapped and _split_unit(c, ANGLE_UNITS)[0] == base
+                and _split_unit(c, ANGLE_UNITS)[1] is not None]
+        if not hits and base in df_cols and base not in mapped:
+            hits = [base]
+        if len(hits) > 1:
+            raise TelemetryError(f"column {base}: given in several units ({', '.join(hits)}); keep one")
+        if hits:
+            found[base] = (hits[0], _split_unit(hits[0], ANGLE_UNITS)[1])
+    if "t_s" not in found:
+        raise TelemetryError(f"{p}: missing column t_s (time in seconds, or ISO-8601 UTC in t_utc); columns found: "
+                             f"{', '.join(df_cols)} (map another name with --columns t_s=<column>)")
+    for base in ("psi_p", "eps", "mu"):
+        if base not in found:
+            raise TelemetryError(f"{p}: missing column {base}_<unit> (unit one of {', '.join(ANGLE_UNITS)}); "
+                                 f"columns found: {', '.join(df_cols)} (map another name with --columns "
+                                 f"{base}=<column>)")
+    default_unit = units.get("*")
+    for base, (col, unit) in list(found.items()):
+        if base == "t_s":
+            continue
+        u = unit or units.get(base) or default_unit
+        if u is None:
+            raise TelemetryError(f"{p}: column {col} ({base}) has no unit suffix; name it {base}_<unit> or give "
+                                 f"--units {base}=<unit> (one of {', '.join(ANGLE_UNITS)})")
+        if u not in ANGLE_UNITS:
+            raise TelemetryError(f"--units: {u!r} is not an angle unit for {base} (one of {', '.join(ANGLE_UNITS)})")
+        found[base] = (col, u)
+    return found
+
+
+def _units(units: str | dict | None) -> dict[str, str]:
+    """``--units deg`` (every angle column without a suffix) or ``eps=arcsec,mu=arcsec``."""
+    if units is None:
+        return {}
+    if isinstance(units, str) and "=" not in units:
+        u = units.strip()
+        if u not in ANGLE_UNITS:
+            raise TelemetryError(f"--units / telemetry.units: {u!r} is not an angle unit "
+                                 f"(one of {', '.join(ANGLE_UNITS)}, or eps=arcsec,mu=arcsec)")
+        return {"*": u}
+    out = parse_mapping(units, "--units / telemetry.units")
+    for k, u in out.items():
+        if k not in SIGNALS:
+            raise TelemetryError(f"--units / telemetry.units: {k!r} is not an angle signal (one of {', '.join(SIGNALS)})")
+        if u not in ANGLE_UNITS:
+            raise TelemetryError(f"--units / telemetry.units: {k}={u!r} is not an angle unit "
+                                 f"(one of {', '.join(ANGLE_UNITS)})")
+    return out
+
+
+def _iso_seconds(raw: pd.Series, col: str, p: Path) -> np.ndarray:
+    """ISO-8601 UTC time stamps as seconds since the first one (missing cells NaN)."""
+    missing = raw.isin(_MISSING_TOKENS)
+    try:
+        ts = pd.to_datetime(raw.where(~missing, None), utc=True, format="ISO8601")
+    except (ValueError, TypeError) as exc:
+        bad = next((i for i, v in enumerate(raw) if v not in _MISSING_TOKENS and not _is_iso(v)), 0)
+        raise TelemetryError(f"{p}: row {bad + 2}, column {col}: {raw.iloc[bad]!r} is neither seconds nor an "
+                             f"ISO-8601 UTC time ({str(exc).splitlines()[0][:80]})") from None
+    first = ts[~missing].iloc[0] if (~missing).any() else None
+    if first is None:
+        return np.full(len(raw), np.nan)
+    sec = np.array((ts - first).dt.total_seconds(), dtype=float)
+    sec[missing.to_numpy()] = np.nan
+    return sec
+
+
+def _is_iso(v: str) -> bool:
+    try:
+        pd.Timestamp(v)
+    except (ValueError, TypeError):
+        return False
+    return True
+
+
+def snap_to_grid(t_s: np.ndarray, tolerance_s: float, sample_period_s: float | None, where: str
+                 ) -> tuple[np.ndarray, float]:
+    """Time stamps jittered around a regular grid put on it: ``(snapped, largest shift [s])``.
+
+    The grid is ``t0 + k T``: ``T`` the sample period (given, or the median spacing refined by
+    least squares over the rows), ``t0`` the median phase of the rows. A row further than
+    ``tolerance_s`` from the grid is an error naming it.
+    """
+    if t_s.size < 2:
+        return t_s, 0.0
+    T = float(sample_period_s) if sample_period_s else float(np.median(np.diff(t_s)))
+    if not T > 0:
+        raise TelemetryError(f"{where}: cannot find the sample grid (median time step {T:g} s)")
+    if tolerance_s >= T / 2:
+        raise TelemetryError(f"--time-tolerance {tolerance_s:g} s is not below half the sample period "
+                             f"({T:g} s): rows could snap to the wrong sample; give a smaller tolerance")
+    k = np.rint((t_s - t_s[0]) / T)
+    if not sample_period_s and k[-1] > 0:  # refine the period over the whole record
+        T = float(np.polyfit(k, t_s, 1)[0])
+        k = np.rint((t_s - t_s[0]) / T)
+    t0 = float(np.median(t_s - k * T))
+    snapped = t0 + k * T
+    off = np.abs(t_s - snapped)
+    i = int(np.argmax(off))
+    if off[i] > tolerance_s:
+        n_bad = int((off > tolerance_s).sum())
+        raise TelemetryError(f"{where}: {n_bad} row(s) are more than --time-tolerance {tolerance_s:g} s from the "
+                             f"{T:.6g} s sample grid; the worst, t_s = {t_s[i]:.6f}, is {off[i]:.3g} s off "
+                             "(raise the tolerance if that is jitter, or resample the telemetry)")
+    if np.any(np.diff(k) <= 0):
+        j = int(np.flatnonzero(np.diff(k) <= 0)[0]) + 1
+        raise TelemetryError(f"{where}: t_s = {t_s[j]:.6f} snaps onto the same sample as the row before "
+                             "(two rows within one sample period; remove the repeated sample)")
+    return snapped, float(off.max())
+
+
+def read_telemetry(path: str | Path, columns: str | dict | None = None, units: str | dict | None = None,
+                   time_tolerance_s: float | None = None, sample_period_s: float | None = None) -> Telemetry:
+    """Read and check a telemetry CSV (raises :class:`TelemetryError` with the row and fix).
+
+    ``columns``, ``units``: see the module docstring; ``time_tolerance_s``: snap jittered time
+    stamps onto the sample grid (of ``sample_period_s`` when given, else found from the rows).
+    """
     p = Path(path)
     if not p.is_file():
         raise TelemetryError(f"{p}: file not found (check the path)")
@@ -69,34 +265,32 @@ def read_telemetry(path: str | Path) -> Telemetry:
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise TelemetryError(f"{p}: not a readable CSV ({str(exc).splitlines()[0]})") from None
     df.columns = [c.strip() for c in df.columns]
-    if "phase" in df.columns or any(c.startswith(("roll_", "yaw_", "pitch_")) for c in df.columns):
+    if "phase" in df.columns or any(c.startswith(("roll_", "yaw_", "pitch_")) for c in df.columns) and not columns:
         raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
                              "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
-    if "t_s" not in df.columns:
-        raise TelemetryError(f"{p}: missing column t_s (time in seconds); columns found: {', '.join(df.columns)}")
-    cols = {"t_s": ("t_s", 1.0)}
-    for base in SIGNALS:
-        c = _column(df, base, required=base != "lam")
-        if c is not None:
-            cols[base] = c
+    cols = _resolve_columns(list(df.columns), parse_mapping(columns, "--columns / telemetry.columns"),
+                            _units(units), p)
     values: dict[str, np.ndarray] = {}
     nan_rows = np.zeros(len(df), dtype=bool)
-    for key, (col, factor) in cols.items():
+    for key, (col, unit) in cols.items():
         raw = df[col].str.strip()
-        is_nan = raw.isin(_NAN_TOKENS).to_numpy()
+        is_nan = raw.isin(_MISSING_TOKENS).to_numpy()
         num = pd.to_numeric(raw.where(~is_nan, "nan"), errors="coerce").to_numpy(dtype=float)
         bad = np.flatnonzero(np.isnan(num) & ~is_nan)
+        if key == "t_s" and bad.size and _is_iso(raw.iloc[bad[0]]):
+            num, bad = _iso_seconds(raw, col, p), np.array([], dtype=int)
+            unit = "s"
         if bad.size:
             r = bad[0]
             raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]!r} is not a number "
-                                 "(write a number, or nan for a missing sample)")
+                                 "(write a number, or leave the cell empty for a missing sample)")
         inf = np.flatnonzero(np.isinf(num))
         if inf.size:
             r = inf[0]
             raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]!r} is not finite "
-                                 "(write a number, or nan for a missing sample)")
+                                 "(write a number, or leave the cell empty for a missing sample)")
         nan_rows |= is_nan
-        values[key] = num * factor
+        values[key] = num * (TIME_UNITS[unit] if key == "t_s" else ANGLE_UNITS[unit]) if unit else num
         if key in ("eps", "mu", "lam"):
             big = np.flatnonzero(np.abs(values[key]) > np.pi / 2)
             if big.size:
@@ -114,10 +308,15 @@ def read_telemetry(path: str | Path) -> Telemetry:
         what = "duplicated" if dt[i - 1] == 0 else "earlier than the row before"
         raise TelemetryError(f"{p}: row {row}: time t_s = {t[i]:g} is {what} (times must be strictly increasing; "
                              "sort the file and remove repeated samples)")
+    snapped = 0.0
+    if time_tolerance_s is not None:
+        if not (isinstance(time_tolerance_s, (int, float)) and time_tolerance_s >= 0):
+            raise TelemetryError(f"--time-tolerance must be a number of seconds >= 0, got {time_tolerance_s!r}")
+        t, snapped = snap_to_grid(t, float(time_tolerance_s), sample_period_s, str(p))
     psi, eps, mu = (values[k][keep] for k in ("psi_p", "eps", "mu"))
     lam_recorded = "lam" in values
     lam = values["lam"][keep] if lam_recorded else eps * np.cos(psi) + mu * np.sin(psi)  # eq. (9)
-    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded)
+    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded, snapped)
 
 
 def write_telemetry(path: Path, t_s: np.ndarray, psi_p_rad: np.ndarray, eps_rad: np.ndarray,

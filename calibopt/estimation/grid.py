@@ -71,7 +71,8 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float) -> Grid:
         raise TelemetryError(
             f"{bad.size} row(s) are not on the loop's sample grid of {ts:g} s from t_s = {tel.t_s[0]:g}; the worst, "
             f"t_s = {tel.t_s[i]:.6g}, is {off[i] * ts:.3g} s off (set noise.ehs_sample_period_s to the on-board "
-            "sample period, or resample the telemetry onto the grid)")
+            "sample period; if the time stamps are jittered, --time-tolerance / telemetry.time_tolerance_s snaps them "
+            "onto the grid)")
     n = int(k[-1]) + 1
     if n > 20 * tel.t_s.size + 1000:
         raise TelemetryError(f"telemetry spans {n} loop samples of {ts:g} s but has only {tel.t_s.size} rows "

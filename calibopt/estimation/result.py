@@ -7,7 +7,7 @@ before they use ``corrections``.
 
 from __future__ import annotations
 
-from typing import Any
+from calibopt.results import ResultMapping
 
 #: ``status`` of a usable result.
 STATUS_OK = "ok"
@@ -15,22 +15,12 @@ STATUS_OK = "ok"
 STATUS_FAILED = "failed"
 
 
-class EstimateResult(dict):
+class EstimateResult(ResultMapping):
     """Plain data of one estimate (``method``, ``corrections``, ``sigma``, ...), keys readable as attributes."""
-
-    def __getattr__(self, name: str) -> Any:
-        try:
-            return self[name]
-        except KeyError:
-            raise AttributeError(name) from None
 
     @property
     def success(self) -> bool:
         return self.get("status", STATUS_OK) == STATUS_OK
-
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON contract: a plain dict (private ``_`` keys dropped)."""
-        return {k: v for k, v in self.items() if not str(k).startswith("_")}
 
     def to_frame(self):
         """The corrections (and 1 sigma where known) as a pandas DataFrame, one row per combination."""
@@ -40,6 +30,14 @@ class EstimateResult(dict):
         return pd.DataFrame({"combination": list(self["corrections"]),
                              "estimate": list(self["corrections"].values()),
                              "sigma": [sig.get(k) for k in self["corrections"]]}).set_index("combination")
+
+    to_dataframe = to_frame
+
+    def stop_averages_frame(self):
+        """The averages of the correction signals at each stop (four-position / stop-average; eq. 13) [rad]."""
+        import pandas as pd
+
+        return pd.DataFrame(self.get("stops", []))
 
 
 class LsqResult(EstimateResult):

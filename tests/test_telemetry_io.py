@@ -1,0 +1,111 @@
+"""Telemetry as a ground segment writes it: other column names, units, ISO-8601 times, empty cells, jitter."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from calibopt import TelemetryError, estimate, read_telemetry, simulate_telemetry, study_from_dict
+from calibopt.cli import main
+from calibopt.telemetry import write_telemetry
+from calibopt.units import ARCSEC, DEG
+
+STUDY = {"name": "tel", "seed": 7, "orbit": {"w0_rad_s": 1.1068e-3},
+         "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+         "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                    "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": -0.03, "drift_z_deg_h": 0.02,
+                             "misalignment_z_arcmin": 1.0}},
+         "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+         "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 400, "slew_rate_deg_s": 1.0},
+         "calibration": {"passes": 1, "verify_s": 300}}
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tel")
+    study = study_from_dict(STUDY)
+    tel = simulate_telemetry(study)[0]
+    canonical = d / "canonical.csv"
+    write_telemetry(canonical, tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad)
+    (d / "study.yaml").write_text(yaml.safe_dump(STUDY))
+    return d, study, tel, estimate(read_telemetry(canonical), study)
+
+
+def _ground_segment(tel, jitter_s=0.0, empty_every=0, iso=False, seed=1):
+    rng = np.random.default_rng(seed)
+    t = tel.t_s + rng.uniform(-jitter_s, jitter_s, tel.t_s.size)
+    df = pd.DataFrame({"yaw_deg": tel.psi_p_rad / DEG, "roll_arcsec": tel.eps_rad / ARCSEC,
+                       "pitch_arcsec": tel.mu_rad / ARCSEC})
+    if iso:
+        t0 = pd.Timestamp("2026-12-14T10:00:00Z")
+        df.insert(0, "time_utc", [(t0 + pd.Timedelta(seconds=float(x))).strftime("%Y-%m-%dT%H:%M:%S.%fZ") for x in t])
+    else:
+        df.insert(0, "time_s", t)
+    if empty_every:
+        df.loc[df.index[5::empty_every], "roll_arcsec"] = np.nan  # pandas writes NaN as an empty cell
+    return df
+
+
+def test_mapped_columns_iso_times_and_jitter_give_the_canonical_answer(flown, tmp_path):
+    d, study, tel, ref = flown
+    df = _ground_segment(tel, jitter_s=0.01, iso=True)
+    path = tmp_path / "gs.csv"
+    df.to_csv(path, index=False)
+    with pytest.raises(TelemetryError, match=r"not on the loop's sample grid.*--time-tolerance"):
+        estimate(read_telemetry(path, columns="t_s=time_utc,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec"), study)
+    g = read_telemetry(path, columns={"t_s": "time_utc", "psi_p": "yaw_deg", "eps": "roll_arcsec",
+                                      "mu": "pitch_arcsec"}, time_tolerance_s=0.02, sample_period_s=1.0)
+    assert 0.005 < g.time_snapped_max_s <= 0.0101
+    np.testing.assert_allclose(np.diff(g.t_s), np.diff(tel.t_s), atol=1e-9)
+    np.testing.assert_allclose(g.eps_rad, tel.eps_rad, rtol=1e-12)
+    est = estimate(g, study)
+    for k, v in ref.corrections.items():
+        assert est.corrections[k] == pytest.approx(v, rel=1e-6, abs=1e-12 if k.endswith("_rad_s") else 1e-9), k
+
+
+def test_cli_estimate_empty_cells_other_names_jitter(flown, tmp_path, capsys):
+    d, study, tel, ref = flown
+    path = tmp_path / "gs.csv"
+    _ground_segment(tel, jitter_s=0.01, empty_every=50).to_csv(path, index=False)
+    out = tmp_path / "est.json"
+    code = main(["estimate", str(path), "--config", str(d / "study.yaml"), "--json", str(out),
+                 "--columns", "t_s=time_s,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec", "--time-tolerance", "0.02"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "row(s) with empty or nan cells read as missing samples" in err and "snapped" in err
+    res = json.loads(out.read_text())
+    assert res["status"] == "ok"
+    for k in ("ehs_roll_rad", "ehs_pitch_rad"):  # the same data less 2 % of the rows: within a sigma
+        assert abs(res["corrections"][k] - ref.corrections[k]) < ref.sigma[k], k
+    # beyond the tolerance: one line naming the worst row, nothing written
+    out2 = tmp_path / "est2.json"
+    code = main(["estimate", str(path), "--config", str(d / "study.yaml"), "--json", str(out2),
+                 "--columns", "t_s=time_s,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec", "--time-tolerance", "0.002"])
+    err = capsys.readouterr().err
+    assert code == 2 and not out2.exists()
+    assert "more than --time-tolerance 0.002 s" in err and "the worst, t_s =" in err
+
+
+def test_units_option_and_study_section(flown, tmp_path):
+    d, study, tel, ref = flown
+    df = pd.DataFrame({"t_s": tel.t_s, "yaw": tel.psi_p_rad / DEG, "roll": tel.eps_rad / DEG,
+                       "pitch": tel.mu_rad / DEG})
+    path = tmp_path / "u.csv"
+    df.to_csv(path, index=False, float_format="%.17g")
+    cols = {"psi_p": "yaw", "eps": "roll", "mu": "pitch"}
+    with pytest.raises(TelemetryError, match="has no unit suffix.*--units"):
+        read_telemetry(path, columns=cols)
+    g = read_telemetry(path, columns=cols, units="deg")
+    np.testing.assert_allclose(g.mu_rad, tel.mu_rad, rtol=1e-12)
+    g2 = read_telemetry(path, columns="yaw=psi_p,roll=eps,pitch=mu", units="psi_p=deg,eps=deg,mu=deg")
+    np.testing.assert_array_equal(g2.eps_rad, g.eps_rad)
+    s = study_from_dict({**STUDY, "telemetry": {"columns": cols, "units": "deg"}})
+    np.testing.assert_array_equal(s.telemetry.read(path).eps_rad, g.eps_rad)
+    with pytest.raises(TelemetryError, match="not an angle unit"):
+        read_telemetry(path, columns=cols, units="furlong")
+    with pytest.raises(TelemetryError, match="does not have"):
+        read_telemetry(path, columns={"eps": "roll_deg"})
+    with pytest.raises(Exception, match="telemetry.columns"):
+        study_from_dict({**STUDY, "telemetry": {"columns": ["t_s"]}})
