@@ -1,4 +1,5 @@
-"""Command line: ``calibopt run``, ``estimate``, ``identify``, ``design``, ``cache``.
+"""Command line: ``calibopt run``, ``estimate``, ``identify``, ``design``, ``maneuver``, ``init``, ``noise-fit``,
+``cache``.
 
 The CLI parses arguments, calls the library and writes files; a failure prints
 one line ``calibopt: error: ...`` and exits with code 2 (bad input) or 3 (the
@@ -352,6 +353,82 @@ def cmd_maneuver(args: argparse.Namespace) -> int:
     return 0
 
 
+def _own_output(target: Path, inputs: list[Path], header: str, flag: str) -> None:
+    """Refuse to write over an input, a folder, or a file calibopt did not write (its first line is ``header``)."""
+    for p in inputs:
+        if p.resolve() == target.resolve():
+            raise OutputError(f"{flag} {target} is an input file; choose another name")
+    if target.is_dir():
+        raise OutputError(f"{flag} {target} is a folder; give a file name")
+    if target.exists():
+        try:
+            first = target.read_text(errors="replace").splitlines()[:1]
+        except OSError:
+            first = []
+        if not first or not first[0].startswith(header):
+            raise OutputError(f"{flag} {target} exists and was not written by calibopt; choose a new name "
+                              "(calibopt never overwrites your files)")
+
+
+def _write_text(target: Path, text: str) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, target)
+
+
+def cmd_noise_fit(args: argparse.Namespace) -> int:
+    from calibopt import noise_fit as nf
+
+    log = nf.read_log(args.log, args.sensor)
+    target = Path(args.yaml)
+    _own_output(target, [Path(args.log)], nf.HEADER, "--yaml")
+    if args.plot:
+        if Path(args.plot).suffix.lower() != ".png":
+            raise OutputError(f"--plot {args.plot}: give a .png file name")
+        if Path(args.plot).resolve() in (Path(args.log).resolve(), target.resolve()):
+            raise OutputError(f"--plot {args.plot} is the log or the YAML; choose another name")
+    fit = nf.fit_log(log)
+    text = nf.yaml_text(fit, log)
+    if args.plot:
+        plot = Path(args.plot)
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        tmp = plot.with_name(f".{plot.stem}.tmp.png")
+        nf.plot(fit, tmp)
+        os.replace(tmp, plot)
+    _write_text(target, text)
+    sec = nf.noise_section(fit)
+    print(f"calibopt: {args.sensor} noise from {log.data.shape[0]} samples every {log.sample_period_s:g} s: "
+          + ", ".join(f"{k} {v:.4g}" for k, v in sec.items()) + f"; wrote {target}"
+          + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
+INIT_HEADER = "# calibopt study"
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from calibopt import examples
+
+    if args.list:
+        for name, desc in examples.list_examples().items():
+            print(f"{name:16s} {desc}")
+        print(f"{'(default)':16s} a commented template of every section (calibopt init FILE)")
+        return 0
+    if args.file is None:
+        raise CalibOptError("init needs a FILE to write (or --list to see the examples)")
+    target = Path(args.file)
+    if target.suffix.lower() not in (".yaml", ".yml"):
+        raise OutputError(f"{target}: give a .yaml file name")
+    if target.exists():
+        raise OutputError(f"{target} exists; calibopt init never overwrites a file (choose a new name)")
+    text = examples.example_text(args.example) if args.example else examples.template_text(target.stem)
+    _write_text(target, text)
+    what = f"the example {args.example}" if args.example else "a commented template study"
+    print(f"calibopt: wrote {what} to {target}; run it with: calibopt run {target}")
+    return 0
+
+
 def cmd_cache(args: argparse.Namespace) -> int:
     from calibopt.codegen import default_cache
 
@@ -409,7 +486,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="calibopt", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="calibopt", description="Design and run the in-flight calibration of a 3D orbital "
+                                                  "gyrocompass (Earth horizon sensor + rate gyros).")
     parser.add_argument("--version", action="version", version=f"calibopt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", help="run a calibration study (default: the embedded paper_fig3)")
@@ -451,6 +529,18 @@ def build_parser() -> argparse.ArgumentParser:
     man.add_argument("--sample-period", type=float, default=1.0,
                      help="Earth-sensor sample period: segments start on it [s] (default 1.0)")
     man.set_defaults(func=cmd_maneuver)
+    nfit = sub.add_parser("noise-fit", help="fit noise terms to the Allan deviation of a static sensor log")
+    nfit.add_argument("log", help="static log CSV: t_s, wx_<rate>, wy_<rate>, wz_<rate> (gyro) or t_s, "
+                                  "eps_<angle>, mu_<angle> (ehs)")
+    nfit.add_argument("--sensor", required=True, choices=["gyro", "ehs"], help="which sensor the log is from")
+    nfit.add_argument("--yaml", required=True, help="write the fitted noise: section here")
+    nfit.add_argument("--plot", help="write a PNG of the Allan deviation and the fit here")
+    nfit.set_defaults(func=cmd_noise_fit)
+    ini = sub.add_parser("init", help="write a commented template study (or an example) to start from")
+    ini.add_argument("file", nargs="?", help="the study YAML to write (never overwritten)")
+    ini.add_argument("--example", help="write this example study instead of the template (see --list)")
+    ini.add_argument("--list", action="store_true", help="list the example studies shipped with calibopt")
+    ini.set_defaults(func=cmd_init)
     cache = sub.add_parser("cache", help="inspect or clear the compiled-code cache")
     cache.add_argument("action", choices=["info", "clear"])
     cache.add_argument("--yes", action="store_true", help="clear without asking")

@@ -182,7 +182,8 @@ def _units(units: str | dict | None) -> dict[str, str]:
     out = parse_mapping(units, "--units / telemetry.units")
     for k, u in out.items():
         if k not in SIGNALS:
-            raise TelemetryError(f"--units / telemetry.units: {k!r} is not an angle signal (one of {', '.join(SIGNALS)})")
+            raise TelemetryError(f"--units / telemetry.units: {k!r} is not an angle signal "
+                                 f"(one of {', '.join(SIGNALS)})")
         if u not in ANGLE_UNITS:
             raise TelemetryError(f"--units / telemetry.units: {k}={u!r} is not an angle unit "
                                  f"(one of {', '.join(ANGLE_UNITS)})")

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -234,17 +233,8 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
 
 
 def terminal_progress(label: str) -> Callable[[int, int], None]:
-    """A tqdm progress bar on stderr (quiet when stderr is not a terminal)."""
-    from tqdm import tqdm
+    """Progress of a stage on stderr: a tqdm bar on a terminal; elsewhere (CI, nohup, a notebook) one log line
+    when the stage starts and one every 10 % with the time left (:func:`calibopt.progress.reporter`)."""
+    from calibopt.progress import reporter
 
-    bar = {"b": None}
-
-    def update(done: int, total: int) -> None:
-        if bar["b"] is None:
-            bar["b"] = tqdm(total=total, desc=label, file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
-        bar["b"].n = done
-        bar["b"].refresh()
-        if done >= total:
-            bar["b"].close()
-
-    return update
+    return reporter(label)

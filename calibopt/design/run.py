@@ -34,6 +34,7 @@ from calibopt.design.optimise import (
 )
 from calibopt.errors import ConfigError, DesignError
 from calibopt.model.names import COMBO_KEYS
+from calibopt.progress import stage
 from calibopt.sections import Study
 
 
@@ -187,6 +188,9 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
     frames = []
     for label, st in variants:
         prob = problem_from_study(st)
+        if progress:
+            stage(f"design ({label} noise): optimising {prob.criterion.value} over "
+                  f"{min(prob.n_stops)}-{max(prob.n_stops)} stops, then {n_draws} Monte Carlo draws of 4 arms")
         block = _design_block(prob, st, progress)
         best: Design = block["best"]
         fpd = four_position_fitted(prob, st)

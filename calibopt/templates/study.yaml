@@ -1,0 +1,122 @@
+# calibopt study: a commented template of every section (written by calibopt init).
+# Units are in the keys: angles _rad/_deg/_arcmin/_arcsec, rates _rad_s/_deg_s/_deg_h/_arcsec_s,
+# times _s. Values shown are the defaults unless marked "example"; commented keys are optional.
+# Every field: docs/study-format.md. Run: calibopt run THIS_FILE; design: calibopt design THIS_FILE.
+name: my_study
+description: A low Earth orbit calibration with realistic sensor noise (edit me).
+seed: 1                      # example; every random draw comes from it (0 by default)
+
+orbit:                       # give exactly one of w0_rad_s or altitude_km (circular orbit)
+  altitude_km: 500.0         # example; w0 = sqrt(mu / (R_E + h)^3)
+  # w0_rad_s: 1.1068e-3
+
+gyrocompass:
+  gains: {k1: 0.03, k2: 0.2, k3: 0.03}   # required [1/s]; the paper's operational gains (eq. 9)
+  # onboard_orbital_rate_rad_s: 1.1068e-3  # the on-board algorithm's w0; default: the true orbital rate
+  stabilisation:
+    mode: ideal              # ideal | finite (the body follows the gyrocompass frame through a rate loop)
+    time_constant_s: 2.0     # finite: rate-loop time constant
+    attitude_gain_1_s: 0.2   # finite: attitude gain on the gyrocompass error
+
+errors:                      # the true instrument errors of the simulated spacecraft (all 0 by default)
+  ehs:
+    mount_roll_deg: 0.0
+    mount_yaw_deg: 0.0
+    mount_pitch_deg: 0.0
+    bias_roll_deg: 0.1       # example
+    bias_pitch_deg: -0.08    # example
+  gyro:
+    misalignment_x_arcsec: 20.0   # example
+    misalignment_y_arcsec: -15.0  # example
+    misalignment_z_arcsec: 25.0   # example
+    drift_x_deg_h: 0.05      # example
+    drift_y_deg_h: -0.04     # example
+    drift_z_deg_h: 0.03      # example
+    scale_factor_x_ppm: 0.0
+    scale_factor_y_ppm: 0.0
+    scale_factor_z_ppm: 0.0
+  initial_attitude:
+    roll_deg: 0.0
+    yaw_deg: 0.0
+    pitch_deg: 0.0
+
+noise:                       # leave a term out for no such noise (calibopt noise-fit writes this section)
+  ehs_sample_period_s: 1.0   # example; a multiple of simulation.dt_s (default: dt_s)
+  ehs_white_deg: 0.02        # example; 1 sigma per sample
+  ehs_markov_deg: 0.01       # example; first-order Gauss-Markov, 1 sigma ...
+  ehs_markov_time_s: 300.0   # ... and its correlation time
+  gyro_arw_deg_sqrt_h: 0.002 # example; angle random walk
+  # gyro_white_rad_s: 1.0e-6           # white rate noise per RK4 step
+  # gyro_bias_markov_deg_h: 0.005      # bias instability as a Gauss-Markov rate error ...
+  # gyro_bias_markov_time_s: 600.0     # ... and its correlation time
+  # gyro_bias_random_walk_deg_h_sqrt_h: 0.001
+  # ehs_periodic: {roll_deg: 0.01, pitch_deg: 0.01, roll_phase_deg: 0, pitch_phase_deg: 0, harmonic: 1,
+  #                arg_latitude_at_t0_deg: 0}   # A cos(n u + phase) in the argument of latitude u
+  # Datasheet terms instead of the model terms (converted as docs/study-format.md says):
+  # gyro: {arw_deg_sqrt_h: 0.002, bias_instability_deg_h: 0.003, bias_instability_averaging_time_s: 300}
+  # ehs: {accuracy_deg: 0.06, accuracy_sigma_level: 3, sample_rate_hz: 1}
+  # or the same as flat keys:
+  # gyro_bias_instability_deg_h: 0.003
+  # gyro_bias_instability_averaging_time_s: 300
+  # ehs_accuracy_deg: 0.06
+  # ehs_accuracy_sigma_level: 3
+  # ehs_sample_rate_hz: 1
+
+maneuver:                    # the calibration maneuver: yaw stops, their dwell, the slew rate
+  stops_deg: [0, 90, 180, 270]
+  dwell_s: 600.0             # example; per stop
+  slew_rate_deg_s: 1.0
+  # per-stop records instead of stops_deg + dwell_s (calibopt design writes these):
+  # stops: [{yaw_deg: 0, dwell_s: 600}, {yaw_deg: 120, dwell_s: 600, gains: {k1: 0.03, k2: 0.2, k3: 0.03}}]
+
+calibration:
+  method: lsq                # lsq | four-position (the paper's eq. 14) | stop-average
+  passes: 2
+  verify_s: 3000.0           # verification flight at yaw 0 after each pass
+  # window_s: 300.0          # averaging window at the end of each stop (default: the second half)
+
+estimation:
+  loss: l2                   # l2 | huber
+  huber_threshold_sigma: 3.0
+  max_iterations: 10
+  slews: auto                # auto | model | reset
+  # scale_factor_prior_ppm: 200   # estimate gyro scale factors as nuisance with this 1 sigma prior
+  # bounds: {ehs_roll_deg: 1.0, ehs_pitch_deg: 1.0, gyro_drift_x_deg_h: 1.0, gyro_drift_y_deg_h: 1.0,
+  #          gyro_drift_z_deg_h: 1.0}    # instrument-spec bounds |c| <= value
+
+priors:                      # 1 sigma of the errors drawn per Monte Carlo draw (calibopt design); 0 by default
+  ehs_bias_deg: 0.1          # example
+  ehs_mount_deg: 0.0
+  gyro_misalignment_arcsec: 30.0  # example
+  gyro_drift_deg_h: 0.05     # example
+  initial_attitude_deg: 0.0
+
+design:                      # calibopt design: the optimal maneuver against the four-position method
+  t_max_s: 3300.0            # example; required for calibopt design (slews included)
+  min_dwell_s: 60.0
+  n_stops_min: 2
+  n_stops_max: 8
+  criterion: expected_error  # expected_error | A | D | E | modified_E
+  axis_weights: {roll: 1.0, yaw: 1.0, pitch: 1.0}
+  starts_per_n: 3
+  optimise_gains: auto       # auto | yes | no
+  zeta_min: 0.5
+  robust_mode: average       # average | worst (with robust_noise_scales)
+  # pareto_t_max_s: [1200, 3300, 8000]   # time budgets of a Pareto sweep
+  # robust_noise_scales: [0.5, 1, 2]     # design robust to these noise multipliers
+
+monte_carlo:
+  draws: 200
+  chunk: 25
+  # seed: 1                  # default: the study's seed
+
+telemetry:                   # how calibopt estimate reads telemetry files (the command line overrides)
+  # columns: {t_s: time_s, psi_p: yaw_deg, eps: roll_arcsec, mu: pitch_arcsec}
+  # units: deg               # angle unit of columns without a unit suffix
+  # time_tolerance_s: 0.02   # snap jittered time stamps onto the sample grid
+
+simulation:
+  dt_s: 0.2                  # RK4 step
+  telemetry_every: 1
+  backend: auto              # auto | compiled | vm
+  record_every: 5
