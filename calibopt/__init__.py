@@ -37,6 +37,13 @@ def load_study(path, need_maneuver: bool = True) -> Study:
     return _load(path, need_maneuver=need_maneuver)
 
 
+def load_example(name: str, need_maneuver: bool = True) -> Study:
+    """An example study shipped with calibopt (``calibopt init --list``: paper_fig3, realistic_leo)."""
+    from calibopt.examples import load_example as _load
+
+    return _load(name, need_maneuver)
+
+
 def study_from_dict(data, name: str = "study", need_maneuver: bool = True) -> Study:
     """Check a study given as a mapping (the parsed YAML) and return a :class:`Study`."""
     from calibopt.config import study_from_dict as _from
@@ -104,7 +111,8 @@ def run_calibration(study: Study):
     return RunResult(run_study(study))
 
 
-def run_design(study: Study, draws: int | None = None, executor: str = "local", progress: bool = False):
+def run_design(study: Study, draws: int | None = None, executor: str = "local", progress: bool = False,
+               gm_variant: bool = True):
     """Optimise the study's maneuver and validate it by Monte Carlo; a :class:`calibopt.results.DesignResult`
     (the ``results.json`` mapping; ``.to_frame()`` the compared designs, ``.monte_carlo`` every draw,
     ``.stops_frame()`` the chosen maneuver)."""
@@ -116,8 +124,27 @@ def run_design(study: Study, draws: int | None = None, executor: str = "local", 
         raise CalibOptError(f"draws must be an integer >= 2, got {draws!r}")
     if not isinstance(progress, bool):
         raise CalibOptError(f"progress must be True or False, got {progress!r}")
-    results, mc = _run(study, draws, executor, progress=progress)
+    if not isinstance(gm_variant, bool):
+        raise CalibOptError(f"gm_variant must be True or False, got {gm_variant!r}")
+    results, mc = _run(study, draws, executor, progress=progress, gm_variant=gm_variant)
     return DesignResult({**results, "_mc": mc})
+
+
+def with_design(study: Study, design) -> Study:
+    """``study`` flying a design's maneuver (stops, dwells, gains, slew rate); ``design`` is a
+    :class:`calibopt.results.DesignResult`, the mapping of a ``design.json``, or the path of one."""
+    from calibopt.design.export import design_from_mapping, read_design
+    from calibopt.design.export import with_design as _with
+
+    _check_study(study)
+    if isinstance(design, (str, os.PathLike)):
+        d = read_design(design)
+    elif isinstance(design, dict):
+        d = design_from_mapping(design)
+    else:
+        raise CalibOptError(f"design: expected a DesignResult, a design.json mapping or a path, got "
+                            f"{type(design).__name__}")
+    return _with(study, d)
 
 
 def _check_study(study) -> None:
@@ -128,6 +155,6 @@ def _check_study(study) -> None:
 __all__ = [
     "Backend", "CalibOptError", "CompileError", "ConfigError", "DesignError", "EstimationSpec", "IdentifiabilityError",
     "Loss", "Method", "OutputError", "SlewHandling", "SolverError", "Study", "TelemetryError", "__version__",
-    "estimate", "identify", "load_study", "read_telemetry", "run_calibration", "run_design", "simulate_telemetry",
-    "study_from_dict",
+    "estimate", "identify", "load_example", "load_study", "read_telemetry", "run_calibration", "run_design",
+    "simulate_telemetry", "study_from_dict", "with_design",
 ]

@@ -308,14 +308,12 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def _design_maneuver(dj: dict):
-    """The maneuver of a ``design.json`` mapping (SI units)."""
-    import math
+    """The maneuver of a ``design.json`` mapping (SI units; the one reader of design files checks it)."""
+    from calibopt.design.export import design_from_mapping
+    from calibopt.sections import Maneuver
 
-    from calibopt.sections import Gains, Maneuver
-
-    g = Gains(*(dj["gains"][k] for k in ("k1", "k2", "k3")))
-    return Maneuver(tuple(math.radians(s["yaw_deg"]) for s in dj["stops"]), tuple(s["dwell_s"] for s in dj["stops"]),
-                    math.radians(dj["slew_rate_deg_s"]), (g,) * len(dj["stops"]))
+    d = design_from_mapping(dj, "design.json")
+    return Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s, (d.gains,) * len(d.stops_rad))
 
 
 def _without_gains(man):

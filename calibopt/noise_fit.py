@@ -133,7 +133,8 @@ PER_DECADE = 4
 
 
 def allan(data: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Overlapping Allan variance of each column at ~PER_DECADE averaging times per decade: ``(taus, avar (k, axes), edf)``."""
+    """Overlapping Allan variance of each column at ~PER_DECADE averaging times per decade:
+    ``(taus, avar (k, axes), edf)``."""
     import allantools
 
     n = data.shape[0]

@@ -163,6 +163,7 @@ def test_run_results_convert_to_frames(paper_results):
     for k, v in r["corrections"].items():
         assert last.loc[k, "correction"] == v
     a = r.attitude_frame()
-    assert list(a.index) == ["roll", "yaw", "pitch"] and a["eq15_prediction"]["roll"] == r["eq15_prediction_rad"]["roll"]
+    assert list(a.index) == ["roll", "yaw", "pitch"]
+    assert a["eq15_prediction"]["roll"] == r["eq15_prediction_rad"]["roll"]
     s = r.stop_averages_frame()
     assert len(s) == 4 * len(r["passes"])

@@ -67,8 +67,20 @@ def read_design(path: str | Path) -> DesignFile:
         d = json.loads(raw)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(str(p), f"not valid JSON ({exc})", _FIX) from None
+    return design_from_mapping(d, str(p), hashlib.sha256(raw).hexdigest())
+
+
+def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None) -> DesignFile:
+    """Check a design given as a mapping (``design.json``'s content, or a :class:`DesignResult`)."""
     if not isinstance(d, dict):
-        raise ConfigError(str(p), "expected a JSON object with stops", _FIX)
+        raise ConfigError(where, "expected a JSON object with stops", _FIX)
+    if "stops" not in d and isinstance(d.get("design"), dict):  # the results of calibopt design
+        from calibopt.design.run import design_json
+
+        d = design_json(d)
+    if sha256 is None:
+        sha256 = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+    p = where
     stops = d.get("stops")
     if not isinstance(stops, list) or len(stops) < 1:
         raise ConfigError(f"{p}: stops", "expected a non-empty list of {yaw_deg, dwell_s}", "fix the design file")
@@ -88,7 +100,7 @@ def read_design(path: str | Path) -> DesignFile:
     rate = None if rate is None else math.radians(_num(rate, f"{p}: slew_rate_deg_s", positive=True))
     total = d.get("total_time_s")
     total = None if total is None else _num(total, f"{p}: total_time_s", positive=True)
-    return DesignFile(str(p), hashlib.sha256(raw).hexdigest(), tuple(yaws), tuple(dwells), gains, rate, total)
+    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total)
 
 
 def with_design(study: Study, design: DesignFile) -> Study:
