@@ -257,3 +257,21 @@ def test_gains_that_change_from_stop_to_stop_are_flown_and_estimated(tmp_path):
     (tmp_path / "c2.yaml").write_text(yaml.safe_dump({**LOOP, "maneuver": {"stops": PER_STOP[:3]}}))
     assert main(["estimate", str(tmp_path / "out" / "telemetry_pass1.csv"), "--config", str(tmp_path / "c2.yaml"),
                  "--json", str(tmp_path / "e2.json")]) == 2 and not (tmp_path / "e2.json").exists()
+
+
+def test_design_results_convert_to_frames(designed):
+    from calibopt.results import DesignResult
+
+    out, _ = designed
+    r = DesignResult({**json.loads((out / "results.json").read_text()), "_mc": pd.read_csv(out / "mc.csv")})
+    f = r.to_frame()
+    arms = r["variants"]["realistic"]["monte_carlo"]
+    assert list(f.loc["realistic"].index) == list(arms)
+    for arm, m in arms.items():
+        for ax in ("roll", "yaw", "pitch"):
+            assert f.loc[("realistic", arm), f"rms_{ax}_rad"] == m["rms_rad"][ax]
+            assert f.loc[("realistic", arm), f"rms_{ax}_ci95_lo_rad"] < m["rms_rad"][ax]
+    mc = r.monte_carlo  # every draw (the averaging arms once per window tried)
+    assert {a: g.draw.nunique() for a, g in mc.groupby("arm")} == {a: m["n_draws"] for a, m in arms.items()}
+    assert list(r.stops_frame()["dwell_s"]) == [s["dwell_s"] for s in r["design"]["stops"]]
+    assert "_mc" not in r.to_dict()
