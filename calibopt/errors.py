@@ -20,6 +20,9 @@ class ConfigError(CalibOptError):
         self.path, self.problem, self.fix = path, problem, fix
         super().__init__(f"{path}: {problem}" + (f" ({fix})" if fix else ""))
 
+    def __reduce__(self):  # picklable: errors raised in pool workers reach the parent as themselves
+        return (type(self), (self.path, self.problem, self.fix))
+
 
 class TelemetryError(CalibOptError):
     """A telemetry CSV cannot be used; names the column or row and the fix."""
@@ -37,6 +40,9 @@ class IdentifiabilityError(CalibOptError):
     def __init__(self, message: str, names: list[str]):
         self.names = names
         super().__init__(message)
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.names))
 
 
 class SolverError(CalibOptError):

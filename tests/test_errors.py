@@ -217,3 +217,16 @@ def test_sigterm_unwinds_like_an_interrupt(tmp_path):
     assert proc.returncode in (0, 128 + signal.SIGTERM), err  # 0 if it finished first
     assert "Traceback" not in err
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".calibopt-tmp-")]
+
+
+def test_every_error_survives_a_process_pool():
+    """Errors raised in Monte Carlo workers reach the parent as themselves (not a BrokenProcessPool)."""
+    import pickle
+
+    from calibopt.errors import ConfigError, DesignError, IdentifiabilityError, TelemetryError
+
+    for e in (ConfigError("a.b", "is wrong", "fix it"), IdentifiabilityError("cannot", ["ehs_roll_rad"]),
+              TelemetryError("row 3"), ResultError("nan"), DesignError("infeasible")):
+        back = pickle.loads(pickle.dumps(e))
+        assert type(back) is type(e) and str(back) == str(e) and back.exit_code == e.exit_code
+    assert pickle.loads(pickle.dumps(IdentifiabilityError("m", ["x"]))).names == ["x"]
