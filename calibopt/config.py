@@ -85,6 +85,13 @@ class Text:
 
 
 @dataclass(frozen=True)
+class Flag:
+    """true or false."""
+
+    default: bool = False
+
+
+@dataclass(frozen=True)
 class TextMap:
     """A mapping of names to text (``telemetry.columns``); ``or_text``: a single text is accepted too."""
 
@@ -237,6 +244,7 @@ SCHEMA: dict[str, Any] = {
         "pareto_t_max": Quantity({"s": 1.0}, default=None, many=True, check=_positive),
         "robust_noise_scales": NumList(check=_positive),
         "robust_mode": Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
+        "slew_robust": Flag(default=_D(DesignOptions, "slew_robust")),
     },
     "monte_carlo": {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),
@@ -331,6 +339,10 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
         elif isinstance(kind, Choice):
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
+            out[key] = value
+        elif isinstance(kind, Flag):
+            if not isinstance(value, bool):
+                raise ConfigError(p, f"expected true or false, got {_short(value)}", f"write {key}: true")
             out[key] = value
         elif isinstance(kind, TextMap):
             if kind.or_text and isinstance(value, str):
@@ -640,7 +652,8 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             n_stops_max=d["n_stops_max"], criterion=d["criterion"], axis_weights=(w["roll"], w["yaw"], w["pitch"]),
             starts_per_n=d["starts_per_n"], optimise_gains=OptimiseGains(d["optimise_gains"]),
             zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
-            robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"])),
+            robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
+            slew_robust=d["slew_robust"]),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
                                    v["telemetry"]["time_tolerance_s"]),

@@ -155,6 +155,8 @@ class DesignOptions:
     pareto_t_max_s: tuple[float, ...] = ()
     robust_noise_scales: tuple[float, ...] = ()
     robust_mode: RobustMode = RobustMode.AVERAGE
+    #: keep the stops-only (``reset``) expected error no worse than the four-position maneuver's on every axis
+    slew_robust: bool = True
 
     def __post_init__(self):
         _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode)

@@ -206,7 +206,7 @@ def test_design_cli_contract(tmp_path):
 
     mc = pd.read_csv(out / "mc.csv")
     assert set(mc["arm"]) == {"four-position closed form", "four-position lsq", "optimised lsq",
-                              "optimised stop-average"}
+                              "optimised stop-average", "four-position lsq, stops only", "optimised lsq, stops only"}
     assert mc[mc.arm == "optimised lsq"].draw.nunique() == 4
 
 
@@ -238,3 +238,37 @@ def test_every_criterion_and_the_robust_option_optimise(study, kw):
 
     eq = fitted(next(d for d in symmetric_designs(prob) if d.label == "in sequence n=4"), prob, study)
     assert prob.score(best, study) <= prob.score(eq, study) * (1 + 1e-6)
+
+
+def test_stops_only_information_model_matches_the_reset_estimators_information(study):
+    """The design's stops-only model (slews unused, loop state free at every stop, the Gauss-Markov error one
+    process) against the exact Fisher information of the estimator's ``reset`` problem: within 15 % per axis in
+    variance (the continuous model's 20-30 s sub-steps resolve each stop's opening transient coarsely)."""
+    from calibopt.design.optimise import exact_stops_excess
+
+    prob = problem_from_study(study)
+    for yaw, dwell in (((0, 90, 180, 270), (300.0,) * 4), ((-80, 50, 140, 280), (90.0, 560.0, 480.0, 100.0)),
+                       ((0, 120, 240), (400.0,) * 3)):
+        d = Design(tuple(np.radians(yaw)), dwell, prob.operational_gains, prob.slew_rate_rad_s)
+        np.testing.assert_allclose(prob.stops_excess_model(d), exact_stops_excess(d, study, prob.S), rtol=0.15)
+    # stops alone tell less than stops and slews
+    fp = four_position_fitted(prob, study)
+    with_slews = np.diag(prob.S @ np.linalg.inv(exact_information(fp, study)) @ prob.S.T)
+    assert np.all(exact_stops_excess(fp, study, prob.S) > 10 * with_slews)
+
+
+def test_slew_robust_design_keeps_the_stops_only_error_of_four_position(study):
+    from calibopt.design.optimise import SLEW_ROBUST_TOL, exact_stops_excess
+
+    prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1)
+    assert prob.slew_robust  # the study's default
+    ref = exact_stops_excess(four_position_fitted(prob, study), study, prob.S)
+    robust, starts = optimise(prob, study)
+    ratio = exact_stops_excess(robust, study, prob.S) / ref
+    assert np.all(ratio <= SLEW_ROBUST_TOL), ratio
+    assert starts[0].stops_only_ratio == pytest.approx(list(ratio))
+    free, _ = optimise(replace(prob, slew_robust=False), study)
+    assert prob.value(exact_information(free, study)) <= prob.value(exact_information(robust, study)) * (1 + 1e-6)
+    assert np.max(exact_stops_excess(free, study, prob.S) / ref) > np.max(ratio)  # what the bound buys
+    with pytest.raises(Exception, match="slew_robust needs at least 3 stops"):
+        optimise(replace(prob, n_stops=(2,)), study)

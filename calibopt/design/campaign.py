@@ -51,6 +51,8 @@ class Arm:
     name: str
     design: Design
     method: Method
+    #: how lsq treats the slews (None: the study's option, ``auto`` flown as ``model``); ``reset``: stops only
+    slews: SlewHandling | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "method", Method(self.method))
@@ -114,8 +116,8 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         # The telemetry is flown by the estimator's own model, slews included, so the slew model is
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
         opts = study.estimation
-        spec = replace(study.estimation_spec().with_gains(gains), options=replace(
-            opts, slews=SlewHandling.MODEL if opts.slews is SlewHandling.AUTO else opts.slews))
+        slews = arm.slews or (SlewHandling.MODEL if opts.slews is SlewHandling.AUTO else opts.slews)
+        spec = replace(study.estimation_spec().with_gains(gains), options=replace(opts, slews=slews))
         psi = prog.step_inputs()[::every, 0]
         for j in range(last - first):
             truth = _truth(params[j])

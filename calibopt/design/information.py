@@ -170,6 +170,84 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     return 0.5 * (I + I.T)
 
 
+def _propagate(P, duration, n, noise: NoiseDensities):
+    """Time update of the Gauss-Markov block over a slew whose samples are not used (stops-only problem)."""
+    if noise.markov_rad <= 0:
+        return P
+    a = ca.exp(-duration / noise.markov_time_s)
+    out = ca.MX(P)
+    out[3:, 3:] = a**2 * P[3:, 3:] + (1 - a**2) * noise.markov_rad**2 * ca.DM.eye(2)
+    return out
+
+
+def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
+                                 n_rk_stop: int = 32, slew_signs=None):
+    """Information (5 x 5, every nuisance marginalised) of the stops alone: the ``reset`` problem.
+
+    As :func:`calibopt.estimation.problem.reset_problem` poses it: the slews' samples are not used
+    and the loop state at the start of every stop is a new nuisance unknown (3 per stop); the
+    Earth-sensor Gauss-Markov error is one process through the whole maneuver (a slew only lets it
+    decorrelate). What the design keeps when the estimator has to fall back to the stops.
+    """
+    n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
+    gm = noise.markov_rad > 0
+    nz = 3 + (2 if gm else 0)
+    n_th = N_NUIS * n + N_PAR
+    P = ca.MX.zeros(nz, nz)
+    if gm:
+        P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
+    M = ca.MX.zeros(nz, n_th)
+    I = ca.MX.zeros(n_th, n_th)
+    for i in range(n):
+        if i > 0:
+            sign = 1.0 if slew_signs is None else slew_signs[i - 1]
+            P = _propagate(P, sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s, 1, noise)
+        # the loop state at the stop's start is the stop's own nuisance: known given it, no cross terms
+        M = ca.vertcat(ca.horzcat(ca.DM.zeros(3, N_NUIS * i), ca.DM.eye(3), ca.DM.zeros(3, n_th - N_NUIS * (i + 1))),
+                       M[3:, :])
+        if gm:
+            P = ca.blockcat([[ca.DM.zeros(3, 3), ca.DM.zeros(3, 2)], [ca.DM.zeros(2, 3), P[3:, 3:]]])
+        else:
+            P = ca.MX.zeros(3, 3)
+        P, M, I = _kf_segment_theta(P, M, I, psi[i], dwell[i], n_rk_stop, w0_rad_s, gains, noise, n)
+    I = 0.5 * (I + I.T)
+    k = N_NUIS * n
+    inn = I[:k, :k] + 1e-30 * ca.DM.eye(k)
+    return I[k:, k:] - I[k:, :k] @ ca.solve(inn, I[:k, k:])
+
+
+def _kf_segment_theta(P, M, I, psi0, duration, n_sub, w0, gains, noise, n_stops):
+    """:func:`_kf_segment` of a stop with the parameter vector of the stops-only problem
+    (3 nuisance per stop, then the five combinations)."""
+    h = duration / n_sub
+    for _ in range(n_sub):
+        A, gam, Q, H, Pi, R = _model(psi0, 0.0, w0, gains, noise)
+        # the model's Gamma, Pi act on (3 nuisance, 5 combinations); the combinations' columns are the last five
+        gam_t = ca.horzcat(ca.MX.zeros(gam.shape[0], N_NUIS * n_stops), gam[:, N_NUIS:])
+        pi_t = ca.horzcat(ca.MX.zeros(2, N_NUIS * n_stops), Pi[:, N_NUIS:])
+        E = H @ M + pi_t
+        S = H @ P @ H.T + R / h * ca.DM.eye(2)
+        K = P @ H.T @ ca.inv(S)
+        I = I + E.T @ ca.solve(S, E)
+        M = M - K @ E
+        IKH = ca.DM.eye(P.shape[0]) - K @ H
+        P = IKH @ P @ IKH.T + K @ (R / h * ca.DM.eye(2)) @ K.T
+        phi, phi_int = _expm_taylor(A * h)
+        M = phi @ M + h * phi_int @ gam_t
+        P = phi @ P @ phi.T + h * Q
+        P = 0.5 * (P + P.T)
+    return P, M, I
+
+
+def stops_only_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
+                                    noise: NoiseDensities, n_rk_stop: int = 32) -> ca.Function:
+    """``F(psi[n], dwell[n]) -> stops-only information (5 x 5)`` as a CasADi Function."""
+    psi = ca.MX.sym("psi", n_stops)
+    dwell = ca.MX.sym("dwell", n_stops)
+    info = stops_only_information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop=n_rk_stop)
+    return ca.Function(f"stops_only_info_{n_stops}", [psi, dwell], [info], ["psi", "dwell"], ["info"])
+
+
 def marginal(info, ridge: float = 0.0):
     """Information of the five combinations with the initial attitude marginalised (Schur complement)."""
     inn = info[:N_NUIS, :N_NUIS] + ridge * ca.DM.eye(N_NUIS)

@@ -21,7 +21,12 @@ import casadi as ca
 import numpy as np
 
 from calibopt.choices import RobustMode
-from calibopt.design.information import NoiseDensities, information_function, steady_error_map
+from calibopt.design.information import (
+    NoiseDensities,
+    information_function,
+    steady_error_map,
+    stops_only_information_function,
+)
 from calibopt.errors import DesignError
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS
@@ -121,6 +126,9 @@ class DesignProblem:
     #: ``(n, gains_free) -> casadi.Function(psi, dwell, gains) -> 5 x 5 information``; replaces the
     #: gyrocompass model (analytic test cases)
     info_override: Any = None
+    #: keep the stops-only expected error per axis no worse than the four-position maneuver's (design.slew_robust;
+    #: a study's default is true, :func:`calibopt.design.run.problem_from_study`)
+    slew_robust: bool = False
 
     @property
     def S(self) -> np.ndarray:
@@ -143,12 +151,31 @@ class DesignProblem:
         if self.info_override is not None:
             return _override_function(self.info_override, n, gains_free)
         # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
-        n_rk = int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
+        n_rk = self.n_rk(n)
         noise = replace(self.noise, ehs_white_rad=self.noise.ehs_white_rad * scale,
                         markov_rad=self.noise.markov_rad * scale,
                         gyro_arw_rad_sqrt_s=self.noise.gyro_arw_rad_sqrt_s * scale)
         return _info_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), noise,
                               gains_free, n_rk)
+
+    def n_rk(self, n: int) -> int:
+        """Sub-steps per stop of the continuous model: at most about 30 s each."""
+        return int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
+
+    def stops_fn(self, n: int) -> ca.Function:
+        """The stops-only information model of ``n`` stops (:func:`stops_only_information_function`)."""
+        return _stops_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), self.noise,
+                               self.n_rk(n))
+
+    def stops_excess_model(self, design: Design) -> np.ndarray:
+        """Per-axis expected squared error [rad^2] of the stops alone, by the design model."""
+        info = np.array(self.stops_fn(len(design.yaw_rad))(design.yaw_rad, design.dwell_s))
+        return _axis_excess(info, self.S)
+
+    @functools.cached_property
+    def stops_reference(self) -> np.ndarray:
+        """The four-position maneuver's stops-only per-axis expected squared error [rad^2] (design model)."""
+        return self.stops_excess_model(four_position_design(self))
 
     def combine(self, values: list[float]) -> float:
         """Nominal, average or worst case over the noise scales."""
@@ -181,6 +208,42 @@ def _info_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple
     """:func:`information_function`, cached on every input it depends on."""
     return information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, gains_free=gains_free,
                                 n_rk_stop=n_rk_stop)
+
+
+@functools.lru_cache(maxsize=64)
+def _stops_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
+                    noise: NoiseDensities, n_rk_stop: int) -> ca.Function:
+    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop)
+
+
+def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """``diag(S info^-1 S^T)``; infinite where the information is singular."""
+    try:
+        cov = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return np.full(S.shape[0], math.inf)
+    v = np.diag(S @ cov @ S.T)
+    return np.where(np.isfinite(v) & (v > 0), v, math.inf)
+
+
+def exact_stops_excess(design: Design, study, S: np.ndarray) -> np.ndarray:
+    """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
+    from calibopt.estimation import identifiability as ident
+    from calibopt.estimation.problem import natural_scale
+
+    spec = study.estimation_spec().with_gains(design.gains)
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
+    info = ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
+                                    stops_only=True) / np.outer(nat, nat)
+    return _axis_excess(info, S)
+
+
+#: The stops-only error of an optimised design may exceed the four-position maneuver's by this factor when checked
+#: with the exact information (the design model agrees with it to about 5 %).
+SLEW_ROBUST_TOL = 1.05
+#: The bound the optimiser keeps on the design model's ratio (the equally spaced start, the four-position maneuver
+#: with its dwells shortened by 0.1 %, lies just inside it).
+SLEW_ROBUST_MODEL_BOUND = 1.02
 
 
 @functools.lru_cache(maxsize=64)
@@ -217,6 +280,10 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     crit = problem.criterion
     smooth = crit in (Criterion.EXPECTED_ERROR, Criterion.A, Criterion.D)
     scales = problem.scales if smooth else (1.0,)
+    if smooth and problem.robust_mode == "worst":
+        # every noise sigma times k scales the information by 1 / k^2 (all covariances of the linear Gaussian model
+        # scale by k^2), and each criterion is increasing in k: the worst case is the largest multiplier, exactly
+        scales = (max(scales),)
     fs = []
     for k in scales:
         info = problem.info_fn(n, gains_free, k)(psi, frac * T, g)
@@ -257,6 +324,17 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     cons = [psi[1:] - psi[:-1], psi[-1] - psi[0], ca.sum1(frac) * T + (psi[-1] - psi[0]) / problem.slew_rate_rad_s]
     lb = [0.0] * (n - 1) + [0.0, 0.0]
     ub = [math.pi] * (n - 1) + [2 * math.pi, T]  # a gap over 180 deg would be flown the short way
+    if problem.slew_robust and problem.info_override is None:
+        # stops alone (the estimator's fallback when the telemetry rejects the slew model): per-axis expected
+        # error no worse than the four-position maneuver's, as ratios of order 1
+        # in angle-equivalent units (rates times 1/w0) with a small ridge: merged stops stay finite
+        fn_s = problem.stops_fn(n)(psi, frac * T) * (nat @ nat.T)
+        fn_s = fn_s + 1e-9 * ca.trace(fn_s) / 5 * ca.DM.eye(5)
+        Sn = ca.DM(problem.S) * ca.repmat(nat.T, 3, 1)  # S F^-1 S^T = (S N) Fn^-1 (S N)^T, Fn = N F N
+        v = ca.diag(Sn @ ca.solve(fn_s, Sn.T))
+        cons.append(v / ca.DM(problem.stops_reference))
+        lb += [0.0] * 3
+        ub += [SLEW_ROBUST_MODEL_BOUND] * 3
     if gains_free:
         wn = ca.sqrt(problem.w0_rad_s * (problem.w0_rad_s + g[1]))
         cons += [g[0] / (2 * wn), g[2] / (2 * wn)]
@@ -389,6 +467,8 @@ class StartResult:
     active_constraints: list[str]
     iterations: int
     time_s: float
+    #: exact stops-only expected error per axis over the four-position maneuver's (slew_robust), or None
+    stops_only_ratio: list[float] | None = None
 
 
 def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> list[str]:
@@ -418,7 +498,14 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
     rng = np.random.default_rng(problem.seed)
     results: list[StartResult] = []
     T = problem.t_max_s
-    for n in problem.n_stops:
+    robust = problem.slew_robust and problem.info_override is None
+    ref_exact = exact_stops_excess(four_position_fitted(problem, study), study, problem.S) if robust else None
+    n_values = [n for n in problem.n_stops if not robust or n >= 3]  # 2 stops alone cannot give 5 combinations
+    if not n_values:
+        raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "
+                          "combinations): raise design.n_stops_max, or set design.slew_robust: false")
+    n_total = len(n_values) * problem.starts_per_n
+    for n in n_values:
         solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
         starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]
         for k in range(problem.starts_per_n - 1):
@@ -464,11 +551,23 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                          and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
             if gains_free:
                 feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
+            stops_ratio = None
+            if robust and feasible:
+                stops_ratio = exact_stops_excess(design, study, problem.S) / ref_exact
+                feasible &= bool(np.all(stops_ratio <= SLEW_ROBUST_TOL))
             results.append(StartResult(n, label, status, success and feasible, crit_model, crit_exact, design,
-                                       _active(problem, n, x, gains_free), iters, time.perf_counter() - t0))
+                                       _active(problem, n, x, gains_free), iters, time.perf_counter() - t0,
+                                       None if stops_ratio is None else [float(r) for r in stops_ratio]))
             if progress:
-                progress(len(results), len(problem.n_stops) * problem.starts_per_n)
+                progress(len(results), n_total)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
+    if not ok and robust:  # the four-position maneuver meets the stops-only bound by definition
+        fpd = four_position_fitted(problem, study)
+        results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
+                                   problem.value(np.array(problem.info_fn(4, gains_free)(fpd.yaw_rad, fpd.dwell_s,
+                                                                                       fpd.gains))),
+                                   problem.score(fpd, study), fpd, [], 0, 0.0, [1.0, 1.0, 1.0]))
+        ok = results[-1:]
     if not ok:
         raise DesignError(f"no optimiser start converged to a feasible design within design.t_max_s = {T:g} s "
                           f"({len(results)} start(s); raise t_max_s, lower min_dwell_s or add starts_per_n)")
@@ -520,3 +619,16 @@ def fitted(design: Design, problem: DesignProblem, study) -> Design:
     while flown_program(d, study).duration_s > problem.t_max_s + 1e-9:
         d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))
     return d
+
+
+def four_position_design(problem: DesignProblem) -> Design:
+    """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
+    psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
+    d = Design(psi, (1.0,) * 4, problem.operational_gains, problem.slew_rate_rad_s, "four-position")
+    return Design(psi, ((problem.t_max_s - d.slew_s) / 4,) * 4, problem.operational_gains,
+                  problem.slew_rate_rad_s, "four-position")
+
+
+def four_position_fitted(problem: DesignProblem, study) -> Design:
+    """:func:`four_position_design` with dwells in whole samples, fitting ``T_max`` as flown."""
+    return fitted(four_position_design(problem), problem, study)

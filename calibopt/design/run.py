@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from calibopt import __version__
-from calibopt.choices import Method, OptimiseGains, RobustMode
+from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.optimise import (
@@ -26,8 +26,10 @@ from calibopt.design.optimise import (
     damping,
     design_grid_telemetry,
     exact_information,
+    exact_stops_excess,
     fitted,
     flown_program,
+    four_position_fitted,
     optimise,
     stability_margin,
     symmetric_designs,
@@ -63,6 +65,7 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
         optimise_gains=None if og is OptimiseGains.AUTO else og is OptimiseGains.YES,
         robust_scales=tuple(d.robust_noise_scales),
         robust_mode=RobustMode(d.robust_mode),
+        slew_robust=bool(d.slew_robust),
     )
 
 
@@ -71,17 +74,8 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def four_position_design(problem: DesignProblem) -> Design:
-    """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
-    psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
-    d = Design(psi, (1.0,) * 4, problem.operational_gains, problem.slew_rate_rad_s, "four-position")
-    return Design(psi, ((problem.t_max_s - d.slew_s) / 4,) * 4, problem.operational_gains,
-                  problem.slew_rate_rad_s, "four-position")
-
-
-def four_position_fitted(problem: DesignProblem, study: Study) -> Design:
-    """:func:`four_position_design` with dwells in whole samples, fitting ``T_max`` as flown."""
-    return fitted(four_position_design(problem), problem, study)
+def _rms(v: np.ndarray) -> dict[str, float | None]:
+    return {ax: float(math.sqrt(x)) if math.isfinite(x) else None for ax, x in zip(AXES, v)}
 
 
 def predicted_rms(design: Design, study: Study, S: np.ndarray) -> dict[str, float]:
@@ -121,6 +115,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
                     "criterion_model": _finite_or_none(r.criterion_model),
                     "criterion_exact": _finite_or_none(r.criterion_exact),
                     "active_constraints": r.active_constraints, "iterations": r.iterations, "time_s": r.time_s,
+                    "stops_only_ratio_to_four_position": r.stops_only_ratio,
                     "design": r.design.as_dict()} for r in starts],
         "time_s": time.perf_counter() - t0,
     }
@@ -195,13 +190,18 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
         best: Design = block["best"]
         fpd = four_position_fitted(prob, st)
         arms = [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
-                Arm("optimised lsq", best, Method.LSQ), Arm("optimised stop-average", best, Method.STOP_AVERAGE)]
+                Arm("optimised lsq", best, Method.LSQ), Arm("optimised stop-average", best, Method.STOP_AVERAGE),
+                # the regime where the telemetry rejects the slew model: lsq on the stops alone
+                Arm("four-position lsq, stops only", fpd, Method.LSQ, SlewHandling.RESET),
+                Arm("optimised lsq, stops only", best, Method.LSQ, SlewHandling.RESET)]
         df = run_campaign(st, arms, n_draws, executor, scheduler,
                           progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
         df.insert(0, "variant", label)
         frames.append(df)
         mc = summarise(df)
-        pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S)}
+        pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S),
+                "four-position lsq, stops only": _rms(exact_stops_excess(fpd, st, S)),
+                "optimised lsq, stops only": _rms(exact_stops_excess(best, st, S))}
         cf = mc["four-position closed form"]["rms_rad"]
         opt = mc["optimised lsq"]["rms_rad"]
         v = {
@@ -211,12 +211,14 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
                           "best_symmetric": block["best_sweep"]["label"],
                           "best_symmetric_value": block["best_sweep"]["criterion"],
                           "four_position_lsq_value": prob.score(fpd, st),
-                          "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode},
+                          "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode,
+                          "slew_robust": prob.slew_robust},
             "predicted_rms_rad": pred["optimised lsq"],
             "predicted": pred,
             "monte_carlo": mc,
             "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
-            "ratio_monte_carlo_to_predicted": {arm: {ax: mc[arm]["rms_rad"][ax] / pred[arm][ax] for ax in AXES}
+            "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm]["rms_rad"][ax] / pred[arm][ax]
+                                                          if pred[arm][ax] else None) for ax in AXES}
                                                for arm in pred},
             "stability": {"damping_roll_yaw_pitch_yaw": damping(best.gains, prob.w0_rad_s),
                           **stability_margin(best.gains, prob.w0_rad_s)},

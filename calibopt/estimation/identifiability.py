@@ -28,7 +28,7 @@ import numpy as np
 
 from calibopt.errors import IdentifiabilityError
 from calibopt.estimation.nullspace import name_directions, unobservable
-from calibopt.estimation.problem import make_problem, natural_scale, param_map
+from calibopt.estimation.problem import make_problem, natural_scale, param_map, reset_problem
 from calibopt.model.gyrocompass import build_model
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS, FULL_KEYS
@@ -96,13 +96,16 @@ def _directions(J: np.ndarray, keys: tuple[str, ...]) -> Directions:
     return Directions(keys, rel, null)
 
 
-def fisher_information(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS) -> np.ndarray:
-    """Fisher information of ``keys`` (initial state marginalised) along the telemetry's yaw program."""
-    r22 = _information_factor(tel, as_spec(spec), keys)
+def fisher_information(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS,
+                       stops_only: bool = False) -> np.ndarray:
+    """Fisher information of ``keys`` (initial state marginalised) along the telemetry's yaw program;
+    ``stops_only``: of the ``reset`` problem (slews unused, the loop state free at every stop)."""
+    r22 = _information_factor(tel, as_spec(spec), keys, stops_only)
     return r22.T @ r22
 
 
-def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...]) -> np.ndarray:
+def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...],
+                        stops_only: bool = False) -> np.ndarray:
     """Triangular ``R`` with ``R^T R`` the marginal Fisher information of ``keys``.
 
     The loop is linearised about the nominal trajectory (zero instrument errors, the body on
@@ -111,9 +114,10 @@ def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, .
     """
     nominal = replace(tel, eps_rad=np.zeros_like(tel.eps_rad), mu_rad=np.zeros_like(tel.mu_rad),
                       lam_rad=np.zeros_like(tel.lam_rad))
-    prob = make_problem(nominal, spec, keys)
-    x0 = initial_state(build_model(spec.loop.stabilisation), float(prob.grid.psi_rad[0]))
-    w_e0, w_E, _ = prob.rows(np.zeros(len(keys)), x0)
+    prob = reset_problem(nominal, spec, keys) if stops_only else make_problem(nominal, spec, keys)
+    model = build_model(spec.loop.stabilisation)
+    starts = [initial_state(model, float(prob.grid.psi_rad[j])) for j in (0, *prob.reset_nodes)]
+    w_e0, w_E, _ = prob.rows(np.zeros(len(keys)), starts)
     n_nuis = w_E.shape[2] - len(keys)
     A = w_E.reshape(-1, w_E.shape[2])
     col = np.linalg.norm(A, axis=0)

@@ -71,7 +71,7 @@ def figure_rms(results):
             ax.bar(x + off, mc, w * 0.92, label=f"{arm} (Monte Carlo)", yerr=[mc - ci[0], ci[1] - mc], capsize=2,
                    error_kw={"lw": 0.8})
             if arm in v["predicted"]:
-                pr = [v["predicted"][arm][a] / ARCSEC for a in AXES]
+                pr = [np.nan if v["predicted"][arm][a] is None else v["predicted"][arm][a] / ARCSEC for a in AXES]
                 ax.plot(x + off, pr, "k_", ms=12, mew=2)
         ax.set_xticks(x, AXES)
         ax.set_yscale("log")
@@ -133,7 +133,8 @@ def _rows(results):
                          "draws": str(mc["n_draws"]) + (f" ({mc['n_failed_fits']} failed)" if mc.get("n_failed_fits")
                                                         else ""),
                          **{f"MC {a} [″] (95 %)": _with_interval(mc, a) for a in AXES},
-                         **{f"pred. {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr else "–") for a in AXES}})
+                         **{f"pred. {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr and pr[a] is not None else "–")
+                            for a in AXES}})
     return rows
 
 
