@@ -39,6 +39,9 @@ from calibopt.sections import (
 from calibopt.sim.noise import NoiseModel, PeriodicError
 from calibopt.units import ANGLE_UNITS, ARW_UNITS, RATE_UNITS, RRW_UNITS, circular_orbit_rate_rad_s
 
+#: ``stabilisation.mode`` of a loop given by its natural frequency and damping (mapped onto ``finite``).
+SECOND_ORDER = "second_order"
+
 # --------------------------------------------------------------------------- field kinds
 
 
@@ -68,9 +71,11 @@ class Quantity:
 
 @dataclass(frozen=True)
 class NumList:
-    """A list of plain numbers, each checked."""
+    """A list of plain numbers, each checked; ``or_scalar``: one number stands for all ``length`` of them."""
 
     check: Callable[[float], str | None] | None = None
+    or_scalar: bool = False
+    length: int | None = None
 
 
 @dataclass(frozen=True)
@@ -140,9 +145,12 @@ SCHEMA: dict[str, Any] = {
         },
         "onboard_orbital_rate": Quantity(_RATE, default=None, check=_positive),
         "stabilisation": {
-            "mode": Choice(values(Stabilisation), default_of(LoopSpec, "stabilisation").value),
-            "time_constant_s": Num(default=default_of(LoopSpec, "stab_time_constant_s"), check=_positive),
-            "attitude_gain_1_s": Num(default=default_of(LoopSpec, "stab_attitude_gain_1_s"), check=_positive),
+            "mode": Choice((*values(Stabilisation), SECOND_ORDER), default_of(LoopSpec, "stabilisation").value),
+            # finite: defaults from LoopSpec (2 s, 0.2 1/s); second_order: both required
+            "time_constant_s": Num(check=_positive),
+            "attitude_gain_1_s": Num(check=_positive),
+            "natural_frequency_rad_s": Num(check=_positive),
+            "damping": Num(check=_positive),
         },
     },
     "errors": {
@@ -200,6 +208,7 @@ SCHEMA: dict[str, Any] = {
         "huber_threshold_sigma": Num(default=_D(EstimationOptions, "huber_threshold_sigma"), check=_positive),
         "max_iterations": Num(default=_D(EstimationOptions, "max_iterations"), integer=True, check=_positive),
         "scale_factor_prior_ppm": Num(check=_positive),
+        "gyro_scale_factor_ppm": NumList(check=_positive, or_scalar=True, length=3),
         "slews": Choice(values(SlewHandling), _D(EstimationOptions, "slews")),
         "bounds": {
             "ehs_roll": Quantity(_ANGLE, default=None, check=_positive),
@@ -329,6 +338,11 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             if out[key] is not None and kind.check and (msg := kind.check(out[key])):
                 raise ConfigError(p, f"{msg}, got {_short(value)}", "see docs/study-format.md")
         elif isinstance(kind, NumList):
+            if kind.or_scalar and not isinstance(value, list):
+                value = [value] * (kind.length or 1)
+            if kind.length is not None and isinstance(value, list) and len(value) != kind.length:
+                raise ConfigError(p, f"expected one number or {kind.length} (x, y, z), got {_short(value)}",
+                                  f"write {key}: 200 or {key}: [200, 150, 250]")
             if not isinstance(value, list) or not value:
                 raise ConfigError(p, f"expected a non-empty list of numbers, got {_short(value)}",
                                   f"write {key}: [0.5, 1, 2]")
@@ -405,9 +419,16 @@ def _estimation(e: dict[str, Any]) -> EstimationOptions:
     bounds = {"ehs_roll_rad": b["ehs_roll"], "ehs_pitch_rad": b["ehs_pitch"],
               **{f"gyro_drift_{a}_rad_s": b[f"gyro_drift_{a}"] for a in "xyz"}}
     sf = e["scale_factor_prior_ppm"]
+    if e["gyro_scale_factor_ppm"] is not None:
+        if sf is not None:
+            raise ConfigError("estimation.gyro_scale_factor_ppm", "is given beside scale_factor_prior_ppm",
+                              "keep gyro_scale_factor_ppm (one value, or [x, y, z])")
+        sf = tuple(e["gyro_scale_factor_ppm"])
+        sf = sf[0] if len(set(sf)) == 1 else sf
     return EstimationOptions(loss=Loss(e["loss"]), huber_threshold_sigma=e["huber_threshold_sigma"],
                              max_iterations=e["max_iterations"], bounds=bounds, slews=SlewHandling(e["slews"]),
-                             scale_factor_prior=None if sf is None else sf * 1e-6)
+                             scale_factor_prior=None if sf is None else (
+                                 tuple(x * 1e-6 for x in sf) if isinstance(sf, tuple) else sf * 1e-6))
 
 
 #: Peak of the Allan deviation of a first-order Gauss-Markov process, as a fraction of its sigma, and the
@@ -588,6 +609,37 @@ def _check_physics(loop: LoopSpec, errors: dict[str, float], attitude: tuple[flo
                               f"noise (at most {MAX_EHS_NOISE_DEG:g} deg)", "check the unit")
 
 
+def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:
+    """``(mode, time constant [s], attitude gain [1/s])`` of the ``gyrocompass.stabilisation`` section.
+
+    ``second_order`` is the ``finite`` loop written as engineers specify it. The finite loop is a rate
+    loop of time constant ``tau`` toward ``w_p - c - K Delta`` (docs/physics.md); with ``Delta' = w - w_cmd``
+    its error obeys ``tau Delta'' + Delta' + K Delta = -tau w_cmd'``, i.e.
+    ``Delta'' + 2 zeta wn Delta' + wn^2 Delta = -w_cmd'`` with ``wn^2 = K / tau`` and ``2 zeta wn = 1 / tau``:
+    ``tau = 1 / (2 zeta wn)``, ``K = wn / (2 zeta)`` (wn 0.2 rad/s, zeta 0.7: tau 3.571 s, K 0.1429 1/s).
+    """
+    mode = st["mode"]
+    finite_keys = [k for k in ("time_constant_s", "attitude_gain_1_s") if st[k] is not None]
+    order_keys = [k for k in ("natural_frequency_rad_s", "damping") if st[k] is not None]
+    if mode == SECOND_ORDER:
+        if finite_keys:
+            raise ConfigError(f"gyrocompass.stabilisation.{finite_keys[0]}", "is a finite-mode key",
+                              "second_order takes natural_frequency_rad_s and damping")
+        for k in ("natural_frequency_rad_s", "damping"):
+            if st[k] is None:
+                raise ConfigError(f"gyrocompass.stabilisation.{k}", "is required with mode: second_order",
+                                  "e.g. natural_frequency_rad_s: 0.2, damping: 0.7")
+        wn, zeta = st["natural_frequency_rad_s"], st["damping"]
+        return Stabilisation.FINITE, 1.0 / (2.0 * zeta * wn), wn / (2.0 * zeta)
+    if order_keys:
+        raise ConfigError(f"gyrocompass.stabilisation.{order_keys[0]}", f"is not used with mode: {mode}",
+                          "use mode: second_order, or time_constant_s and attitude_gain_1_s with mode: finite")
+    tau = st["time_constant_s"] if st["time_constant_s"] is not None else default_of(LoopSpec, "stab_time_constant_s")
+    gain = (st["attitude_gain_1_s"] if st["attitude_gain_1_s"] is not None
+            else default_of(LoopSpec, "stab_attitude_gain_1_s"))
+    return Stabilisation(mode), tau, gain
+
+
 def _orbit_rate(orbit: dict[str, Any]) -> float:
     w0, alt = orbit["w0_rad_s"], orbit["altitude_km"]
     if (w0 is None) == (alt is None):
@@ -615,14 +667,14 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
     maneuver = _maneuver(man, sim["dt_s"], cal["window_s"], need_maneuver)
     ia = v["errors"]["initial_attitude"]
     noise = _noise(v["noise"], sim["dt_s"])
-    st = gc["stabilisation"]
+    mode, tau, gain = _stabilisation(gc["stabilisation"])
     loop = LoopSpec(
         gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
         w0_rad_s=w0,
         w0_onboard_rad_s=gc["onboard_orbital_rate"] if gc["onboard_orbital_rate"] is not None else w0,
-        stabilisation=Stabilisation(st["mode"]),
-        stab_time_constant_s=st["time_constant_s"],
-        stab_attitude_gain_1_s=st["attitude_gain_1_s"],
+        stabilisation=mode,
+        stab_time_constant_s=tau,
+        stab_attitude_gain_1_s=gain,
     )
     for g in {loop.gains, *(maneuver.stop_gains or ())} - {None}:  # every set of gains the maneuver flies
         _check_physics(loop.with_gains(g), errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])

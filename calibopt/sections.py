@@ -129,7 +129,7 @@ class EstimationOptions:
     huber_threshold_sigma: float = 3.0
     max_iterations: int = 10
     #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
-    scale_factor_prior: float | None = None
+    scale_factor_prior: float | tuple[float, float, float] | None = None
     #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
     bounds: dict[str, float | None] = field(default_factory=lambda: dict.fromkeys(COMBO_KEYS))
     #: How slews enter (:class:`calibopt.choices.SlewHandling`).

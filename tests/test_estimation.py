@@ -377,3 +377,68 @@ def test_auto_keeps_the_slew_model_on_telemetry_it_explains():
                              replace(study, estimation=replace(study.estimation, slews="reset")))
     assert reset["slews"]["used"] == "reset"
     assert reset["sigma"]["ehs_roll_rad"] > 3 * est["sigma"]["ehs_roll_rad"]  # the price of ignoring slews
+
+
+@pytest.mark.parametrize("stabilisation", [{"mode": "ideal"},
+                                           {"mode": "finite", "time_constant_s": 3.571, "attitude_gain_1_s": 0.1429},
+                                           {"mode": "second_order", "natural_frequency_rad_s": 0.2, "damping": 0.7}],
+                         ids=["ideal", "finite", "second_order"])
+def test_every_stabilisation_mode_flies_and_estimates_honestly(stabilisation):
+    """Telemetry flown in each attitude-loop mode, estimated with the matching config (default slews: auto):
+    every fit converges (the finite loop used to diverge after its first step, issue 11) and the errors are
+    consistent with the sigmas over 8 draws."""
+    from calibopt import estimate, simulate_telemetry, study_from_dict
+    from calibopt.calibration import true_corrections
+
+    study = study_from_dict({
+        "name": "stab", "seed": 3, "orbit": {"w0_rad_s": 1.1068e-3},
+        "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}, "stabilisation": stabilisation},
+        "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                   "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": -0.03, "drift_z_deg_h": 0.02,
+                            "misalignment_z_arcmin": 1.0}},
+        "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+        "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 600, "slew_rate_deg_s": 1.0}})
+    if stabilisation["mode"] == "second_order":  # the mapping of docs/physics.md
+        assert study.loop.stab_time_constant_s == pytest.approx(1 / (2 * 0.7 * 0.2))
+        assert study.loop.stab_attitude_gain_1_s == pytest.approx(0.2 / (2 * 0.7))
+    truth = true_corrections(study.errors)
+    z = []
+    for tel in simulate_telemetry(study, n_draws=8):
+        est = estimate(tel, study)
+        assert est.success, est.message
+        z.append([(est.corrections[k] - truth[k]) / est.sigma[k] for k in truth])
+    z = np.array(z)
+    assert np.all(np.abs(z) < 4.5), z
+    assert np.all(np.abs(z.mean(axis=0)) < 3 / np.sqrt(8)), z.mean(axis=0)  # no bias beyond 3 standard errors
+    assert np.all(np.sqrt((z**2).mean(axis=0)) < 1.7), np.sqrt((z**2).mean(axis=0))
+
+
+def test_scale_factor_prior_keeps_the_slews_and_stays_honest():
+    """200 ppm gyro scale factors in the telemetry: with estimation.gyro_scale_factor_ppm the slews keep their
+    information (EHS sigmas within 2x of telemetry without scale factors) and the errors match the sigmas."""
+    from calibopt import estimate, simulate_telemetry, study_from_dict
+    from calibopt.calibration import true_corrections
+
+    base = {"name": "sf", "seed": 5, "orbit": {"w0_rad_s": 1.1068e-3},
+            "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+            "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                       "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": -0.03, "drift_z_deg_h": 0.02}},
+            "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+            "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 600, "slew_rate_deg_s": 1.0}}
+    plain = study_from_dict(base)
+    sigma_plain = estimate(simulate_telemetry(plain)[0], plain).sigma
+    sf = {**base, "errors": {**base["errors"], "gyro": {**base["errors"]["gyro"], "scale_factor_x_ppm": 200,
+                                                         "scale_factor_y_ppm": -200, "scale_factor_z_ppm": 200}}}
+    flown = study_from_dict(sf)
+    matching = study_from_dict({**sf, "estimation": {"gyro_scale_factor_ppm": [200, 200, 200]}})
+    assert matching.estimation.scale_factor_prior == pytest.approx(200e-6)
+    truth = true_corrections(flown.errors)
+    z = []
+    for tel in simulate_telemetry(flown, n_draws=6):
+        est = estimate(tel, matching)
+        assert est.success and est.slews["used"] == "model", est.message
+        for k in ("ehs_roll_rad", "ehs_pitch_rad"):
+            assert est.sigma[k] < 2 * sigma_plain[k]
+        z.append([(est.corrections[k] - truth[k]) / est.sigma[k] for k in truth])
+    z = np.array(z)
+    assert np.all(np.abs(z) < 4) and np.all(np.abs(z.mean(axis=0)) < 3 / np.sqrt(6)), z

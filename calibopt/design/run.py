@@ -20,6 +20,7 @@ from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.optimise import (
+    SLEW_ROBUST_TOL,
     Criterion,
     Design,
     DesignProblem,
@@ -99,14 +100,21 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     if identifiable:
         best = min(identifiable, key=lambda r: r.criterion_exact).design
     sweep = []
+    ref = exact_stops_excess(four_position_fitted(problem, study), study, problem.S) if problem.slew_robust else None
     for d in symmetric_designs(problem):
         d = fitted(d, problem, study)
         angles = list(d.yaw_rad)
         sd = ident.steady_state_directions(angles, spec)
         crit = _finite_or_none(problem.score(d, study)) if sd.n_unobservable == 0 else None
-        sweep.append({"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0,
-                      "design": d.as_dict()})
-    best_sweep = min((s for s in sweep if s["criterion"] is not None), key=lambda s: s["criterion"])
+        row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict()}
+        if ref is not None:
+            ratio = exact_stops_excess(d, study, problem.S) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
+            row["stops_only_ratio_to_four_position"] = [_finite_or_none(r) for r in ratio]
+            row["slew_robust"] = bool(np.all(ratio <= SLEW_ROBUST_TOL))
+        sweep.append(row)
+    # the best symmetric design the optimum is compared with meets the same bound
+    eligible = [s for s in sweep if s["criterion"] is not None and s.get("slew_robust", True)]
+    best_sweep = min(eligible or [s for s in sweep if s["criterion"] is not None], key=lambda s: s["criterion"])
     crit_best = problem.score(best, study)
     return {
         "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
@@ -184,8 +192,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
     for label, st in variants:
         prob = problem_from_study(st)
         if progress:
-            stage(f"design ({label} noise): optimising {prob.criterion.value} over "
-                  f"{min(prob.n_stops)}-{max(prob.n_stops)} stops, then {n_draws} Monte Carlo draws of 4 arms")
+            stage(f"design ({label} noise): optimising {prob.criterion.value} over {min(prob.n_stops)}-"
+                  f"{max(prob.n_stops)} stops, then {n_draws} Monte Carlo draws of every compared design")
         block = _design_block(prob, st, progress)
         best: Design = block["best"]
         fpd = four_position_fitted(prob, st)

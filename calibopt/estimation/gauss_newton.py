@@ -18,6 +18,11 @@ from calibopt.sections import EstimationSpec
 
 #: Gauss-Newton steps below this (angle-equivalent, rad) are converged whatever the sigmas.
 STEP_FLOOR_RAD = 1e-12
+#: A fit whose last three steps are below this many sigmas has settled (when the 1e-3 test is not met).
+SETTLED_STEP_OVER_SIGMA = 0.1
+#: 1 sigma of the prior on the loop states beyond the attitude at every start (finite stabilisation: the
+#: gyrocompass error Delta [rad], then the body rate [rad/s]).
+_EXTRA_STATE_SIGMA = np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01])
 #: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
 OUTLIER_FACTOR = 2.0
 
@@ -82,15 +87,30 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     outliers: list[float] = []
     converged = False
     fit = None
+    guesses = [x.copy() for x in starts]
     for it in range(1, opts.max_iterations + 1):
         w_e0, w_E, _ = prob.rows(theta_all, starts)
-        prior = None
+        rows_A, rows_b = [], []
         if n_sf:
             # Gaussian prior on the gyro scale factors (instrument spec), as whitened pseudo-measurements
-            sig_p = opts.scale_factor_prior
+            sig_p = np.broadcast_to(np.asarray(opts.scale_factor_prior, dtype=float), (n_sf,))
             A_p = np.zeros((n_sf, w_E.shape[2]))
             A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
-            prior = (A_p, -theta_all[:n_sf] / sig_p)
+            rows_A.append(A_p)
+            rows_b.append(-theta_all[:n_sf] / sig_p)
+        if n_t0 > 3:
+            # finite stabilisation: a common rotation of the body and of the gyrocompass's own error Delta leaves
+            # eps, mu nearly unchanged (only the slow orbital dynamics see it), so the initial state has a nearly
+            # unobservable direction that a free Gauss-Newton step takes by radians (issue 11). A weak prior
+            # on the loop's states beyond the attitude (Delta 0.1 rad, body rate 0.01 rad/s, 1 sigma, about the
+            # initial guess) bounds it and costs the data's information nothing measurable.
+            sig_x = _EXTRA_STATE_SIGMA[: n_t0 - 3]
+            for i, (x, g) in enumerate(zip(starts, guesses)):
+                A_x = np.zeros((n_t0 - 3, w_E.shape[2]))
+                A_x[np.arange(n_t0 - 3), n_t0 * i + 3 + np.arange(n_t0 - 3)] = 1.0 / sig_x
+                rows_A.append(A_x)
+                rows_b.append(-(x[4:] - g[4:]) / sig_x)
+        prior = (np.vstack(rows_A), np.concatenate(rows_b)) if rows_A else None
         theta = theta_all[n_sf:]
         fit = solve_step(w_e0, w_E, n_nuis, nat, -bound - theta, bound - theta, opts.loss,
                      opts.huber_threshold_sigma, prior)
@@ -126,6 +146,11 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
             converged = True
             break
     assert fit is not None
+    if not converged and len(history) >= 4 and all(h["max_step_over_sigma"] <= SETTLED_STEP_OVER_SIGMA
+                                                   for h in history[-3:]):
+        # the last three steps move the estimate by under 10 % of its sigma and no longer shrink (a nearly flat
+        # direction of the loop's initial state, finite stabilisation, the stops-only problem): settled
+        converged = True
     rel_sv, null = unobservable(fit.r22_nat, keys)
     if null.size:
         names = sorted({keys[i] for v in null.T for i in np.flatnonzero(np.abs(v) > 0.2 * np.max(np.abs(v)))})

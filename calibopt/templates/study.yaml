@@ -80,7 +80,8 @@ estimation:
   huber_threshold_sigma: 3.0
   max_iterations: 10
   slews: auto                # auto | model | reset
-  # scale_factor_prior_ppm: 200   # estimate gyro scale factors as nuisance with this 1 sigma prior
+  # gyro_scale_factor_ppm: 200    # gyro scale factors as nuisance with this 1 sigma prior (or [x, y, z])
+  # scale_factor_prior_ppm: 200   # the older spelling of the same (one value)
   # bounds: {ehs_roll_deg: 1.0, ehs_pitch_deg: 1.0, gyro_drift_x_deg_h: 1.0, gyro_drift_y_deg_h: 1.0,
   #          gyro_drift_z_deg_h: 1.0}    # instrument-spec bounds |c| <= value
 
