@@ -14,9 +14,11 @@ gyrocompass:
   gains: {k1: 0.03, k2: 0.2, k3: 0.03}   # required [1/s]; the paper's operational gains (eq. 9)
   # onboard_orbital_rate_rad_s: 1.1068e-3  # the on-board algorithm's w0; default: the true orbital rate
   stabilisation:
-    mode: ideal              # ideal | finite (the body follows the gyrocompass frame through a rate loop)
-    time_constant_s: 2.0     # finite: rate-loop time constant
-    attitude_gain_1_s: 0.2   # finite: attitude gain on the gyrocompass error
+    mode: ideal              # ideal | finite | second_order (the body tracks the commanded frame)
+    # time_constant_s: 2.0   # finite: rate-loop time constant (default 2 s) ...
+    # attitude_gain_1_s: 0.2 # ... and attitude gain on the gyrocompass error (default 0.2 1/s)
+    # natural_frequency_rad_s: 0.2   # second_order: natural frequency ...
+    # damping: 0.7                   # ... and damping ratio (tau = 1/(2 zeta wn), K = wn/(2 zeta))
 
 errors:                      # the true instrument errors of the simulated spacecraft (all 0 by default)
   ehs:
@@ -103,6 +105,7 @@ design:                      # calibopt design: the optimal maneuver against the
   optimise_gains: auto       # auto | yes | no
   zeta_min: 0.5
   robust_mode: average       # average | worst (with robust_noise_scales)
+  slew_robust: true          # stops-only error no worse than four-position's (if the slew model is rejected)
   # pareto_t_max_s: [1200, 3300, 8000]   # time budgets of a Pareto sweep
   # robust_noise_scales: [0.5, 1, 2]     # design robust to these noise multipliers
 
