@@ -165,7 +165,7 @@ class DesignProblem:
     def stops_fn(self, n: int) -> ca.Function:
         """The stops-only information model of ``n`` stops (:func:`stops_only_information_function`)."""
         return _stops_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), self.noise,
-                               self.n_rk(n))
+                               min(self.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS))
 
     def stops_excess_model(self, design: Design) -> np.ndarray:
         """Per-axis expected squared error [rad^2] of the stops alone, by the design model."""
@@ -238,6 +238,9 @@ def exact_stops_excess(design: Design, study, S: np.ndarray) -> np.ndarray:
     return _axis_excess(info, S)
 
 
+#: Sub-steps per stop of the stops-only model at most (it carries 3 nuisance states per stop; long budgets with
+#: the slew model's 200 sub-steps made IPOPT 7x slower and stall).
+STOPS_ONLY_MAX_SUBSTEPS = 32
 #: The stops-only error of an optimised design may exceed the four-position maneuver's by this factor when checked
 #: with the exact information (the design model agrees with it to about 5 %).
 SLEW_ROBUST_TOL = 1.05
@@ -533,6 +536,9 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
                 x = np.array(sol["x"]).ravel()
                 x[:lbx.size] = np.clip(x[:lbx.size], lbx, ubx)
                 status, success, iters = stats["return_status"], bool(stats["success"]), stats["iter_count"]
+                # out of iterations: the last iterate is a maneuver like any other; it is kept when it passes
+                # every check below on the maneuver as flown (status says it is not proven optimal)
+                success |= status == "Maximum_Iterations_Exceeded"
             except RuntimeError as exc:  # pragma: no cover - IPOPT evaluation failure
                 x, status, success, iters = x0, f"failed: {exc}"[:80], False, 0
             psi, frac = x[:n], x[n:2 * n]

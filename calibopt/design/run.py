@@ -145,13 +145,18 @@ def gauss_markov_floor(problem: DesignProblem, study: Study, t_max_s: float) -> 
     return float(np.trace(problem.W @ Se @ (v * np.eye(2)) @ Se.T))
 
 
+#: IPOPT iterations per Pareto point (one start per number of stops; a point is a what-if of the budget, and an
+#: unfinished start is kept only when its maneuver passes every check as flown).
+PARETO_MAX_ITER = 60
+
+
 def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress: bool) -> list[dict[str, Any]]:
     """Best criterion against the time budget (fewer starts), with the four-position reference."""
     out = []
     bar = terminal_progress("design: Pareto sweep") if progress else None
     for k, t in enumerate(t_values):
         p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
-                    starts_per_n=1)
+                    starts_per_n=1, max_iter=PARETO_MAX_ITER)
         try:
             best, _ = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))))
             crit = p.score(best, study)
