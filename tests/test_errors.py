@@ -230,3 +230,45 @@ def test_every_error_survives_a_process_pool():
         back = pickle.loads(pickle.dumps(e))
         assert type(back) is type(e) and str(back) == str(e) and back.exit_code == e.exit_code
     assert pickle.loads(pickle.dumps(IdentifiabilityError("m", ["x"]))).names == ["x"]
+
+
+def test_design_workers_die_with_a_killed_parent(tmp_path):
+    """SIGKILL to calibopt design (no chance to clean up): its pool workers go too, none is orphaned."""
+    import os
+    import signal
+    import time
+
+    study = {**BASE, "name": "orphans", "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+             "priors": {"ehs_bias_deg": 0.1, "gyro_drift_deg_h": 0.05}, "maneuver": {"slew_rate_deg_s": 1.0},
+             "design": {"t_max_s": 1500.0, "n_stops_min": 3, "n_stops_max": 3, "starts_per_n": 1},
+             "monte_carlo": {"draws": 400, "chunk": 2}}
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(study))
+    proc = subprocess.Popen([sys.executable, "-m", "calibopt", "design", str(p), "--out", str(tmp_path / "o"),
+                             "--no-gm-variant"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def children() -> list[int]:
+        out = []
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                try:
+                    stat = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                if int(stat[1]) == proc.pid and b"calibopt" in open(f"/proc/{d}/cmdline", "rb").read() + b"calibopt" \
+                        and open(f"/proc/{d}/comm").read().strip().startswith("python"):
+                    out.append(int(d))
+        return out
+
+    deadline = time.time() + 120
+    kids: list[int] = []
+    while time.time() < deadline and len(kids) < 2 and proc.poll() is None:
+        time.sleep(0.5)
+        kids = children()
+    assert len(kids) >= 2, "the Monte Carlo pool did not start"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(3)
+    alive = [k for k in kids if os.path.exists(f"/proc/{k}") and open(f"/proc/{k}/stat").read().rsplit(")", 1)[1]
+             .split()[0] != "Z"]
+    assert not alive, f"orphaned workers: {[open(f'/proc/{k}/cmdline', 'rb').read()[:80] for k in alive]}"

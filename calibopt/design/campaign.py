@@ -162,6 +162,8 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
     bounds = [(i, min(i + chunk, n_draws)) for i in range(0, n_draws, chunk)]
     rows: list[dict[str, Any]] = []
     done = 0
+    if progress:
+        progress(0, len(bounds))  # the clock of the time-left estimate starts now
     if executor == "dask":
         try:
             from dask.distributed import Client, LocalCluster, as_completed
@@ -187,16 +189,40 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
                 if progress:
                     progress(done, len(bounds))
         else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                for out in pool.map(run_chunk, *zip(*[(study, arms, a, b) for a, b in bounds])):
-                    rows.extend(out)
-                    done += 1
-                    if progress:
-                        progress(done, len(bounds))
+            with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent) as pool:
+                try:
+                    for out in pool.map(run_chunk, *zip(*[(study, arms, a, b) for a, b in bounds])):
+                        rows.extend(out)
+                        done += 1
+                        if progress:
+                            progress(done, len(bounds))
+                except BaseException:  # Ctrl-C, SIGTERM (SystemExit), a failed chunk: stop the workers now
+                    for proc in list(getattr(pool, "_processes", {}).values()):
+                        proc.terminate()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
     else:
         raise CalibOptError(f"unknown executor {executor!r} (use local or dask)")
     df = pd.DataFrame(rows)
     return df.sort_values(["draw", "arm", "window_s"], na_position="first", kind="stable").reset_index(drop=True)
+
+
+def _die_with_parent() -> None:
+    """Pool worker initialiser: the kernel sends SIGTERM to the worker when calibopt dies (Linux
+    ``PR_SET_PDEATHSIG``), so a killed ``calibopt design`` leaves no orphaned workers; elsewhere a no-op."""
+    import ctypes
+    import signal
+
+    # the CLI's SIGTERM handler (raise SystemExit) is inherited by forked workers, where the pool would catch it
+    # as a task's exception and carry on; a worker just ends on SIGTERM
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() == 1:  # the parent died before prctl took effect
+        os._exit(1)
 
 
 def rms_interval(rms: float, n: int, level: float = 0.95) -> list[float]:

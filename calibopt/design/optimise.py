@@ -508,6 +508,8 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
         raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "
                           "combinations): raise design.n_stops_max, or set design.slew_robust: false")
     n_total = len(n_values) * problem.starts_per_n
+    if progress:
+        progress(0, n_total)
     for n in n_values:
         solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
         starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]

@@ -154,6 +154,8 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
     """Best criterion against the time budget (fewer starts), with the four-position reference."""
     out = []
     bar = terminal_progress("design: Pareto sweep") if progress else None
+    if bar:
+        bar(0, len(t_values))
     for k, t in enumerate(t_values):
         p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
                     starts_per_n=1, max_iter=PARETO_MAX_ITER)
