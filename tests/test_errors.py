@@ -272,3 +272,35 @@ def test_design_workers_die_with_a_killed_parent(tmp_path):
     alive = [k for k in kids if os.path.exists(f"/proc/{k}") and open(f"/proc/{k}/stat").read().rsplit(")", 1)[1]
              .split()[0] != "Z"]
     assert not alive, f"orphaned workers: {[open(f'/proc/{k}/cmdline', 'rb').read()[:80] for k in alive]}"
+
+
+DESIGN = {**BASE, "name": "infeasible", "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+          "priors": {"ehs_bias_deg": 0.1}, "maneuver": {"slew_rate_deg_s": 1.0},
+          "design": {"t_max_s": 100.0, "n_stops_min": 3, "n_stops_max": 3, "starts_per_n": 1},
+          "monte_carlo": {"draws": 2}}
+
+
+@pytest.mark.parametrize("design, match", [
+    ({"t_max_s": 250.0}, "four-position maneuver, which does not fit in design.t_max_s = 250 s"),
+    ({"slew_robust": False}, "t_max_s"),
+    ({"t_max_s": 1500.0, "min_dwell_s": 2000.0}, "design.min_dwell_s: 3 stops of at least 2000 s"),
+], ids=["slew-robust-reference", "pure-optimum", "min-dwell"])
+def test_infeasible_designs_are_one_line_exit_2(tmp_path, capsys, design, match):
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump({**DESIGN, "design": {**DESIGN["design"], **design}}))
+    code = main(["design", str(p), "--out", str(tmp_path / "o"), "--no-gm-variant"])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "o").exists() and "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]  # off a terminal the stages print a line each before it
+    assert last.startswith("calibopt: error:") and match in last, err
+    assert all(ln.startswith("calibopt: ") for ln in err.strip().splitlines())
+
+
+def test_an_infeasible_pareto_budget_is_reported_infeasible():
+    from calibopt import study_from_dict
+    from calibopt.design.run import pareto, problem_from_study
+
+    study = study_from_dict({**DESIGN, "design": {**DESIGN["design"], "t_max_s": 1500.0}}, need_maneuver=False)
+    (point,) = pareto(problem_from_study(study), study, [100.0], progress=False)
+    assert point == {**point, "t_max_s": 100.0, "feasible": False, "criterion": None, "design": None,
+                     "criterion_four_position_lsq": None}

@@ -502,7 +502,14 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
     results: list[StartResult] = []
     T = problem.t_max_s
     robust = problem.slew_robust and problem.info_override is None
-    ref_exact = exact_stops_excess(four_position_fitted(problem, study), study, problem.S) if robust else None
+    ref_exact = None
+    if robust:
+        try:
+            ref_exact = exact_stops_excess(four_position_fitted(problem, study), study, problem.S)
+        except DesignError:
+            raise DesignError(f"design.slew_robust compares every design with the four-position maneuver, which "
+                              f"does not fit in design.t_max_s = {problem.t_max_s:g} s; raise t_max_s, or set "
+                              "design.slew_robust: false") from None
     n_values = [n for n in problem.n_stops if not robust or n >= 3]  # 2 stops alone cannot give 5 combinations
     if not n_values:
         raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "
@@ -569,8 +576,8 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
             if progress:
                 progress(len(results), n_total)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
-    if not ok and robust:  # the four-position maneuver meets the stops-only bound by definition
-        fpd = four_position_fitted(problem, study)
+    fpd = four_position_fitted(problem, study) if robust and not ok else None
+    if fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s:  # it meets the stops-only bound by definition
         results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
                                    problem.value(np.array(problem.info_fn(4, gains_free)(fpd.yaw_rad, fpd.dwell_s,
                                                                                        fpd.gains))),
@@ -624,8 +631,11 @@ def fitted(design: Design, problem: DesignProblem, study) -> Design:
     """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
     ts = study.noise.ehs_sample_period_s or study.simulation.dt_s
     d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
-    while flown_program(d, study).duration_s > problem.t_max_s + 1e-9:
+    while min(d.dwell_s) >= ts and flown_program(d, study).duration_s > problem.t_max_s + 1e-9:
         d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))
+    if min(d.dwell_s) < ts:
+        raise DesignError(f"{design.label or 'the design'} does not fit in design.t_max_s = {problem.t_max_s:g} s "
+                          f"(its slews alone take {design.slew_s:g} s); raise t_max_s")
     return d
 
 

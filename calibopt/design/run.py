@@ -46,6 +46,10 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     d = study.design
     if d.t_max_s is None and t_max_s is None:
         raise ConfigError("design.t_max_s", "is required for calibopt design", "add t_max_s: <seconds incl. slews>")
+    t_max = float(t_max_s or d.t_max_s)
+    if d.min_dwell_s * d.n_stops_min > t_max:
+        raise ConfigError("design.min_dwell_s", f"{d.n_stops_min} stops of at least {d.min_dwell_s:g} s do not fit in "
+                          f"t_max_s = {t_max:g} s", "lower min_dwell_s or n_stops_min, or raise t_max_s")
     if not study.noise_given or not study.noise.ehs_white_rad:
         raise ConfigError("noise.ehs_white_<unit>", "a design needs the Earth-sensor noise",
                           "give noise.ehs_white_deg (1 sigma per sample)")
@@ -114,7 +118,9 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         sweep.append(row)
     # the best symmetric design the optimum is compared with meets the same bound
     eligible = [s for s in sweep if s["criterion"] is not None and s.get("slew_robust", True)]
-    best_sweep = min(eligible or [s for s in sweep if s["criterion"] is not None], key=lambda s: s["criterion"])
+    candidates = eligible or [s for s in sweep if s["criterion"] is not None]
+    # none when no symmetric design fits the budget with its dwells
+    best_sweep = min(candidates, key=lambda s: s["criterion"]) if candidates else {"label": None, "criterion": None}
     crit_best = problem.score(best, study)
     return {
         "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
@@ -164,9 +170,13 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
             crit = p.score(best, study)
         except DesignError:
             best, crit = None, None
-        fpd = four_position_fitted(p, study)
-        crit_fp = _finite_or_none(p.score(fpd, study)) if min(fpd.dwell_s) > 0 else None
-        out.append({"t_max_s": float(t), "criterion": crit, "criterion_four_position_lsq": crit_fp,
+        try:
+            fpd = four_position_fitted(p, study)
+            crit_fp = _finite_or_none(p.score(fpd, study)) if min(fpd.dwell_s) > 0 else None
+        except DesignError:  # the budget is shorter than the four-position maneuver's slews: infeasible
+            crit_fp = None
+        out.append({"t_max_s": float(t), "feasible": best is not None,
+                    "criterion": crit, "criterion_four_position_lsq": crit_fp,
                     "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
                     "design": best.as_dict() if best else None})
         if bar:

@@ -189,8 +189,9 @@ def _summary_page(results):
         lines.append("   optimised lsq / four-position closed form (MC RMS): "
                      + ", ".join(f"{a} {r[a]:.3f}" for a in AXES))
         lines.append("   Monte Carlo / predicted (optimised lsq): " + ", ".join(f"{a} {m[a]:.2f}" for a in AXES))
+        bsv = vv["criterion"]["best_symmetric_value"]
         lines.append(f"   criterion {vv['criterion']['value']:.4g} rad^2; best symmetric "
-                     f"{vv['criterion']['best_symmetric_value']:.4g} ({vv['criterion']['best_symmetric']})")
+                     + (f"{bsv:.4g} ({vv['criterion']['best_symmetric']})" if bsv is not None else "none fits"))
     ax.text(0, 1, "\n".join(lines), va="top", family="monospace", fontsize=7, transform=ax.transAxes)
     return fig
 
