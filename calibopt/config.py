@@ -334,6 +334,9 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
         elif isinstance(kind, dict):
             out[key] = _parse(value, kind, p)
         elif isinstance(kind, Num):
+            if value is None and (kind.default is not None or kind.required):
+                raise ConfigError(p, "is empty (null)", f"give a value, or remove {key} for its default"
+                                  + (f" ({kind.default:g})" if kind.default is not None else ""))
             out[key] = None if value is None else _number(value, p, kind.integer)
             if out[key] is not None and kind.check and (msg := kind.check(out[key])):
                 raise ConfigError(p, f"{msg}, got {_short(value)}", "see docs/study-format.md")
