@@ -34,6 +34,8 @@ def load_study(path, need_maneuver: bool = True) -> Study:
     """Load and check a study YAML file (raises :class:`ConfigError` naming the field and the fix)."""
     from calibopt.config import load_study as _load
 
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError("path", f"expected a file path, got {type(path).__name__}", "give the study's YAML path")
     return _load(path, need_maneuver=need_maneuver)
 
 
@@ -48,6 +50,8 @@ def study_from_dict(data, name: str = "study", need_maneuver: bool = True) -> St
     """Check a study given as a mapping (the parsed YAML) and return a :class:`Study`."""
     from calibopt.config import study_from_dict as _from
 
+    if not isinstance(name, str):
+        raise ConfigError("name", f"expected text, got {type(name).__name__}", "give the study's name as text")
     return _from(data, default_name=name, need_maneuver=need_maneuver)
 
 
@@ -79,6 +83,7 @@ def identify(study: Study, telemetry=None) -> dict:
     from calibopt.estimation import identifiability as ident
 
     _check_study(study)
+    _check_telemetry(telemetry, optional=True)
     if telemetry is None:
         from calibopt.calibration import design_telemetry
 
@@ -91,6 +96,9 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
     from calibopt.calibration import simulate_telemetry as _sim
 
     _check_study(study)
+    _check_int("n_draws", n_draws, 1)
+    if seed is not None:
+        _check_int("seed", seed, 0)
     if not study.maneuver.defined:
         raise ConfigError("maneuver", "simulating telemetry needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
@@ -122,6 +130,10 @@ def run_design(study: Study, draws: int | None = None, executor: str = "local", 
     _check_study(study)
     if draws is not None and (not isinstance(draws, int) or isinstance(draws, bool) or draws < 2):
         raise CalibOptError(f"draws must be an integer >= 2, got {draws!r}")
+    from calibopt.choices import Executor, values
+
+    if executor not in values(Executor):
+        raise CalibOptError(f"executor must be one of {', '.join(values(Executor))}, got {executor!r}")
     if not isinstance(progress, bool):
         raise CalibOptError(f"progress must be True or False, got {progress!r}")
     if not isinstance(gm_variant, bool):
@@ -145,6 +157,21 @@ def with_design(study: Study, design) -> Study:
         raise CalibOptError(f"design: expected a DesignResult, a design.json mapping or a path, got "
                             f"{type(design).__name__}")
     return _with(study, d)
+
+
+def _check_int(name: str, value, lowest: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+        raise CalibOptError(f"{name} must be an integer >= {lowest}, got {value!r}")
+
+
+def _check_telemetry(telemetry, optional: bool = False) -> None:
+    from calibopt.telemetry import Telemetry
+
+    if telemetry is None and optional:
+        return
+    if not isinstance(telemetry, Telemetry):
+        raise CalibOptError(f"telemetry: expected Telemetry, got {type(telemetry).__name__} "
+                            "(read a file with calibopt.read_telemetry)")
 
 
 def _check_study(study) -> None:

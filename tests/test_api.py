@@ -47,6 +47,31 @@ def test_facade_refuses_wrong_types_with_a_calibopt_error(call):
         call()
 
 
+@pytest.fixture(scope="module")
+def small():
+    study = calibopt.load_example("paper_fig3")
+    return study, calibopt.simulate_telemetry(study)[0]
+
+
+@pytest.mark.parametrize("name, call, match", [
+    ("n_draws str", lambda s, t: calibopt.simulate_telemetry(s, n_draws="3"), "n_draws must be an integer"),
+    ("n_draws 0", lambda s, t: calibopt.simulate_telemetry(s, n_draws=0), "n_draws must be an integer >= 1"),
+    ("seed text", lambda s, t: calibopt.simulate_telemetry(s, seed="a"), "seed must be an integer"),
+    ("seed < 0", lambda s, t: calibopt.simulate_telemetry(s, seed=-1), "seed must be an integer >= 0"),
+    ("telemetry path", lambda s, t: calibopt.identify(s, telemetry="x.csv"), "telemetry: expected Telemetry"),
+    ("study path int", lambda s, t: calibopt.load_study(5), "path: expected a file path"),
+    ("name int", lambda s, t: calibopt.study_from_dict({}, name=5), "name: expected text"),
+    ("method", lambda s, t: calibopt.estimate(t, s, "bogus"), "unknown method 'bogus'"),
+    ("executor", lambda s, t: calibopt.run_design(s, executor="gpu"), "executor must be one of"),
+    ("draws float", lambda s, t: calibopt.run_design(s, draws=2.5), "draws must be an integer"),
+    ("design type", lambda s, t: calibopt.with_design(s, 5), "design: expected a DesignResult"),
+    ("telemetry file int", lambda s, t: calibopt.read_telemetry(3), "path: expected a file path"),
+], ids=lambda x: x if isinstance(x, str) else "")
+def test_api_names_the_wrong_argument(small, name, call, match):
+    with pytest.raises(calibopt.CalibOptError, match=match):
+        call(*small)
+
+
 def _schema_leaves(spec, prefix=""):
     for k, v in spec.items():
         p = f"{prefix}.{k}" if prefix else k
