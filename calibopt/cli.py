@@ -126,6 +126,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / _safe_name(study.name)
     _check_output_dir(out, inputs)
+    from calibopt import resources as guards
+
+    guards.check(guards.run_estimate(study), args.max_memory, "this run",
+                    "shorten maneuver.dwell_s or calibration.verify_s, raise simulation.dt_s, or fly fewer stops")
     results = run_study(study)
     if design is not None:
         results = {**results, "design_file": design.record()}
@@ -168,6 +172,11 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     study = load_study(args.config, need_maneuver=False)
     tel = _read_telemetry(args, study)
+    if args.method == Method.LSQ.value:
+        from calibopt import resources as guards
+
+        guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
+                        "least squares on this telemetry", "estimate a shorter span of telemetry at a time")
     result = estimate(tel, study.estimation_spec(), args.method)
     for w in result.get("warnings", []):
         print(f"calibopt: warning: {w}", file=sys.stderr)
@@ -208,6 +217,22 @@ def _telemetry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", help="angle unit of columns without a unit suffix: deg, or per signal eps=arcsec,...")
     p.add_argument("--time-tolerance", type=_seconds, metavar="S",
                    help="snap time stamps within S seconds of the sample grid onto it (refuses rows further off)")
+
+
+def _memory_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--max-memory", type=_gigabytes, metavar="GB",
+                   help="refuse a run whose estimated peak memory exceeds this (default: 80 %% of the memory "
+                        "available now)")
+
+
+def _gigabytes(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected gigabytes, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected gigabytes > 0, got {text!r}")
+    return v
 
 
 def _seconds(text: str) -> float:
@@ -492,6 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("study", nargs="?", help="study YAML (default: embedded paper_fig3)")
     run.add_argument("--out", help="output folder (default: reports/<study name>/)")
     run.add_argument("--design", help="fly this design.json's maneuver (stops, dwells, gains, slew rate)")
+    _memory_option(run)
     run.set_defaults(func=cmd_run)
     est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
     est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
@@ -502,6 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--keep-failed", action="store_true",
                      help="write a fit that failed too (status: failed, no sigmas); the exit code stays 4")
     _telemetry_options(est)
+    _memory_option(est)
     est.set_defaults(func=cmd_estimate)
     des = sub.add_parser("design", help="optimise the calibration maneuver and validate it by Monte Carlo")
     des.add_argument("study", help="study YAML with design, priors and noise sections")

@@ -304,3 +304,26 @@ def test_an_infeasible_pareto_budget_is_reported_infeasible():
     (point,) = pareto(problem_from_study(study), study, [100.0], progress=False)
     assert point == {**point, "t_max_s": 100.0, "feasible": False, "criterion": None, "design": None,
                      "criterion_four_position_lsq": None}
+
+
+def test_resource_guard_refuses_before_allocating(tmp_path, capsys, repo):
+    """The memory a run needs is estimated from the study and checked against --max-memory first."""
+    import time
+
+    from calibopt import load_study
+    from calibopt.resources import run_estimate
+
+    big = yaml.safe_load((repo / "studies" / "paper_fig3.yaml").read_text())
+    big["maneuver"]["dwell_s"] = 100000
+    p = tmp_path / "big.yaml"
+    p.write_text(yaml.safe_dump(big))
+    est = run_estimate(load_study(p))
+    assert est.bytes > 5e9 and est.sim_steps > 4_000_000  # 4 x 100000 s per pass at dt 0.2 s, twice
+    t0 = time.perf_counter()
+    code = main(["run", str(p), "--out", str(tmp_path / "o"), "--max-memory", "2"])
+    err = capsys.readouterr().err
+    assert code == 2 and time.perf_counter() - t0 < 5 and not (tmp_path / "o").exists()
+    assert "this run would need about" in err and "more than the limit of 2.00 GB (--max-memory 2 GB)" in err
+    # a normal study passes the default limit, and the estimate is on the safe side of what it uses
+    small = run_estimate(load_study(repo / "studies" / "paper_fig3.yaml"))
+    assert 0.25e9 < small.bytes < 1.5e9

@@ -1,0 +1,120 @@
+"""Resource guards: the memory a run or a fit will need, estimated from the study before anything is allocated.
+
+The estimates are linear models of the peak resident memory measured on this machine (2026-12-14,
+``/usr/bin/time`` of ``calibopt run`` / ``calibopt estimate`` at two sizes each):
+
+* simulation: about 0.3 kB per RK4 step of every flight the run keeps (states, outputs, the record);
+* least squares: about 3.5 kB per node of the loop's sample grid plus 0.3 kB per RK4 sub-step of a
+  node (Jacobians along the trajectory), plus the innovation rows: 2 signals x 8 bytes per unknown
+  per node, three times (rows, QR copy, scaled copy); the stops-only fit (``slews: auto|reset``)
+  has 3 (ideal) or 9 (finite) loop-state unknowns per stop, so its rows grow with the number of stops;
+* the interpreter, CasADi, cvxpy and the libraries: about 250 MB.
+
+A run whose estimate exceeds the limit (``--max-memory``, default 80 % of the memory available
+now) is refused with the numbers before it starts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from calibopt.errors import CalibOptError
+
+BASE_BYTES = 250e6
+SIM_BYTES_PER_STEP = 300.0
+LSQ_BYTES_PER_NODE = 3500.0
+LSQ_BYTES_PER_SUBSTEP = 300.0
+#: share of the memory available now that a run may plan to use by default
+DEFAULT_SHARE = 0.8
+
+
+class ResourceError(CalibOptError):
+    """A run would need more memory than the limit: refused before it starts."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Predicted peak memory [bytes] and what it is made of."""
+
+    bytes: float
+    sim_steps: int
+    lsq_nodes: int
+    lsq_unknowns: int
+
+    def describe(self) -> str:
+        parts = []
+        if self.sim_steps:
+            parts.append(f"{self.sim_steps:,} simulation steps")
+        if self.lsq_nodes:
+            parts.append(f"a least-squares fit over {self.lsq_nodes:,} loop samples with {self.lsq_unknowns} unknowns")
+        return f"about {self.bytes / 1e9:.2f} GB ({', '.join(parts)})"
+
+
+def lsq_bytes(n_nodes: int, n_sub: int, n_stops: int, finite: bool, n_extra: int = 0) -> tuple[float, int]:
+    """Peak bytes of one least-squares fit and its number of unknowns (the stops-only problem, the larger)."""
+    n_t0 = 9 if finite else 3
+    unknowns = 5 + n_extra + n_t0 * max(1, n_stops)
+    per_node = LSQ_BYTES_PER_NODE + LSQ_BYTES_PER_SUBSTEP * n_sub + 3 * 2 * 8 * unknowns
+    return n_nodes * per_node, unknowns
+
+
+def available_bytes() -> float | None:
+    """``MemAvailable`` of ``/proc/meminfo`` (None where there is none)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:  # pragma: no cover - not Linux
+        return None
+    return None
+
+
+def limit_bytes(max_memory_gb: float | None) -> float | None:
+    """The limit: ``--max-memory`` [GB], else 80 % of the memory available now."""
+    if max_memory_gb is not None:
+        return max_memory_gb * 1e9
+    avail = available_bytes()
+    return None if avail is None else DEFAULT_SHARE * avail
+
+
+def run_estimate(study) -> Estimate:
+    """Peak memory of ``calibopt run`` on ``study`` (every pass's flight kept, one fit at a time)."""
+    dt = study.simulation.dt_s
+    man = study.maneuver
+    slew = sum(abs(math.remainder(b - a, 2 * math.pi)) for a, b in zip(man.stops_rad, man.stops_rad[1:]))
+    maneuver_s = sum(man.dwells_s) + slew / man.slew_rate_rad_s
+    passes = study.calibration.passes
+    steps = int((passes * maneuver_s + (passes + 1) * study.calibration.verify_s) / dt)
+    ts = study.noise.ehs_sample_period_s or dt
+    nodes = int(maneuver_s / (ts * study.simulation.telemetry_every))
+    n_sub = max(1, math.ceil(ts / dt - 1e-9))
+    fit, unknowns = lsq_bytes(nodes, n_sub, len(man.stops_rad), study.loop.stabilisation.value == "finite",
+                              3 if study.estimation.scale_factor_prior is not None else 0)
+    return Estimate(BASE_BYTES + SIM_BYTES_PER_STEP * steps + fit, steps, nodes, unknowns)
+
+
+def telemetry_estimate(tel, spec) -> Estimate:
+    """Peak memory of ``calibopt estimate`` (lsq) on telemetry ``tel``."""
+    ts = spec.noise.ehs_sample_period_s
+    if ts is None:
+        import numpy as np
+
+        d = np.diff(tel.t_s)
+        ts = float(np.median(d)) if d.size else 1.0
+    nodes = int((tel.t_s[-1] - tel.t_s[0]) / ts) + 1 if tel.t_s.size else 0
+    n_sub = max(1, math.ceil(ts / spec.dt_s - 1e-9))
+    fit, unknowns = lsq_bytes(nodes, n_sub, len(tel.stop_segments()), spec.loop.stabilisation.value == "finite",
+                              3 if spec.options.scale_factor_prior is not None else 0)
+    return Estimate(BASE_BYTES + fit, 0, nodes, unknowns)
+
+
+def check(estimate: Estimate, max_memory_gb: float | None, what: str, fix: str) -> None:
+    """Refuse ``what`` when its estimate exceeds the limit (ResourceError naming both and the fix)."""
+    limit = limit_bytes(max_memory_gb)
+    if limit is not None and estimate.bytes > limit:
+        source = f"--max-memory {max_memory_gb:g} GB" if max_memory_gb is not None else \
+            f"{DEFAULT_SHARE:.0%} of the {available_bytes() / 1e9:.1f} GB available now; --max-memory sets it"
+        raise ResourceError(f"{what} would need {estimate.describe()}, more than the limit of {limit / 1e9:.2f} GB "
+                            f"({source}); {fix}")
