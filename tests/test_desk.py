@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 import yaml
 from scipy.signal import lfilter
+from test_api import _schema_leaves
 
 from calibopt import ConfigError, study_from_dict
 from calibopt.cli import main
@@ -19,15 +20,6 @@ from calibopt.results import RunResult
 from calibopt.units import ANGLE_UNITS, ARW_UNITS, RATE_UNITS
 
 
-def _leaves(spec, path=""):
-    for k, v in spec.items():
-        p = f"{path}.{k}" if path else k
-        if isinstance(v, dict):
-            yield from _leaves(v, p)
-        else:
-            yield p, v
-
-
 def test_template_shows_every_key_of_the_schema_and_is_a_valid_study():
     text = template_text("desk")
     data = parse_yaml(text)
@@ -35,7 +27,7 @@ def test_template_shows_every_key_of_the_schema_and_is_a_valid_study():
     assert study.name == "desk" and study.maneuver.defined and study.design.t_max_s
     uncommented = "\n".join(ln.split("#", 1)[1] if ln.lstrip().startswith("#") else ln for ln in text.splitlines())
     missing = []
-    for path, kind in _leaves(SCHEMA):
+    for path, kind in _schema_leaves(SCHEMA):
         key = path.rsplit(".", 1)[-1]
         pat = rf"\b{re.escape(key)}" + (r"_[a-z_]+\s*:" if isinstance(kind, Quantity) and kind.records is None
                                          else r"\s*:")

@@ -31,6 +31,7 @@ against which designs are finally compared.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -117,17 +118,21 @@ def _expm_taylor(Ah, order: int = 6):
     return phi, psi_int
 
 
-def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise):
+def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise, embed=None):
     """``n`` sub-steps of a Kalman filter whose measurements over a sub-step are lumped.
 
     Over a sub-step of ``h`` the ``h / T_s`` samples are one measurement of covariance
     ``R / h`` (exact for what changes slowly over ``h``; stable for any ``h``, unlike an
     explicit Riccati integration), then the exact time update of the linear model.
+    ``embed(gam, Pi)``: the model's columns (3 nuisance, 5 combinations) placed in a longer parameter
+    vector (the stops-only problem, :func:`_stops_only_columns`).
     """
     h = duration / n
     for i in range(n):
         psi = psi0 + rate * (i + 0.5) * h
         A, gam, Q, H, Pi, R = _model(psi, rate, w0, gains, noise)
+        if embed is not None:
+            gam, Pi = embed(gam, Pi)
         E = H @ M + Pi
         S = H @ P @ H.T + R / h * ca.DM.eye(2)
         K = P @ H.T @ ca.inv(S)
@@ -209,34 +214,19 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
             P = ca.blockcat([[ca.DM.zeros(3, 3), ca.DM.zeros(3, 2)], [ca.DM.zeros(2, 3), P[3:, 3:]]])
         else:
             P = ca.MX.zeros(3, 3)
-        P, M, I = _kf_segment_theta(P, M, I, psi[i], dwell[i], n_rk_stop, w0_rad_s, gains, noise, n)
+        P, M, I = _kf_segment(P, M, I, psi[i], 0.0, dwell[i], n_rk_stop, w0_rad_s, gains, noise,
+                              embed=functools.partial(_stops_only_columns, n_stops=n))
     I = 0.5 * (I + I.T)
     k = N_NUIS * n
     inn = I[:k, :k] + 1e-30 * ca.DM.eye(k)
     return I[k:, k:] - I[k:, :k] @ ca.solve(inn, I[:k, k:])
 
 
-def _kf_segment_theta(P, M, I, psi0, duration, n_sub, w0, gains, noise, n_stops):
-    """:func:`_kf_segment` of a stop with the parameter vector of the stops-only problem
-    (3 nuisance per stop, then the five combinations)."""
-    h = duration / n_sub
-    for _ in range(n_sub):
-        A, gam, Q, H, Pi, R = _model(psi0, 0.0, w0, gains, noise)
-        # the model's Gamma, Pi act on (3 nuisance, 5 combinations); the combinations' columns are the last five
-        gam_t = ca.horzcat(ca.MX.zeros(gam.shape[0], N_NUIS * n_stops), gam[:, N_NUIS:])
-        pi_t = ca.horzcat(ca.MX.zeros(2, N_NUIS * n_stops), Pi[:, N_NUIS:])
-        E = H @ M + pi_t
-        S = H @ P @ H.T + R / h * ca.DM.eye(2)
-        K = P @ H.T @ ca.inv(S)
-        I = I + E.T @ ca.solve(S, E)
-        M = M - K @ E
-        IKH = ca.DM.eye(P.shape[0]) - K @ H
-        P = IKH @ P @ IKH.T + K @ (R / h * ca.DM.eye(2)) @ K.T
-        phi, phi_int = _expm_taylor(A * h)
-        M = phi @ M + h * phi_int @ gam_t
-        P = phi @ P @ phi.T + h * Q
-        P = 0.5 * (P + P.T)
-    return P, M, I
+def _stops_only_columns(gam, Pi, n_stops: int):
+    """The combinations' columns of ``Gamma``, ``Pi`` in the stops-only parameter vector (3 nuisance per stop,
+    then the five combinations): the initial-state columns are the stops' own, set at each reset."""
+    return (ca.horzcat(ca.MX.zeros(gam.shape[0], N_NUIS * n_stops), gam[:, N_NUIS:]),
+            ca.horzcat(ca.MX.zeros(2, N_NUIS * n_stops), Pi[:, N_NUIS:]))
 
 
 def stops_only_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
