@@ -92,6 +92,7 @@ def predicted_rms(design: Design, study: Study, S: np.ndarray) -> dict[str, floa
 def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     best, starts = optimise(problem, study, terminal_progress("design: IPOPT starts") if progress else None)
+    t_opt = time.perf_counter() - t0
     from calibopt.estimation import identifiability as ident
 
     spec = study.estimation_spec()
@@ -131,7 +132,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
                     "active_constraints": r.active_constraints, "iterations": r.iterations, "time_s": r.time_s,
                     "stops_only_ratio_to_four_position": r.stops_only_ratio,
                     "design": r.design.as_dict()} for r in starts],
-        "time_s": time.perf_counter() - t0,
+        "time_s": time.perf_counter() - t0, "optimise_time_s": t_opt,
     }
 
 
@@ -219,8 +220,10 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
                 # the regime where the telemetry rejects the slew model: lsq on the stops alone
                 Arm("four-position lsq, stops only", fpd, Method.LSQ, SlewHandling.RESET),
                 Arm("optimised lsq, stops only", best, Method.LSQ, SlewHandling.RESET)]
+        t_mc = time.perf_counter()
         df = run_campaign(st, arms, n_draws, executor, scheduler,
                           progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
+        t_mc = time.perf_counter() - t_mc
         df.insert(0, "variant", label)
         frames.append(df)
         mc = summarise(df)
@@ -250,12 +253,17 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
             "starts": block["starts"],
             "sweep": block["sweep"],
             "design_time_s": block["time_s"],
+            "optimise_time_s": block["optimise_time_s"],
+            "monte_carlo_time_s": t_mc,
+            "n_lsq_fits": int((df["method"] == Method.LSQ.value).sum()),
         }
         v["identifiability"] = _identify(best, st.with_gains(best.gains))
         if label == "realistic":
             tv = list(study.design.pareto_t_max_s)
             if tv:
+                t_p = time.perf_counter()
                 v["pareto"] = pareto(prob, st, tv, progress)
+                v["pareto_time_s"] = time.perf_counter() - t_p
         results["variants"][label] = v
     main = results["variants"]["realistic"]
     results.update({k: main[k] for k in ("design", "criterion", "predicted_rms_rad")})
