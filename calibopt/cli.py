@@ -462,6 +462,10 @@ def cmd_cache(args: argparse.Namespace) -> int:
         if not entries and not list(cache.directory.glob(".build-*")):
             print(f"calibopt: nothing to remove in {cache.directory}")
             return 0
+        builds = sorted(d.name for d in cache.directory.glob(".build-*"))
+        names = [e.path.name for e in entries] + builds
+        print(f"calibopt: cache clear removes from {cache.directory}: " + ", ".join(names[:20])
+              + (f", ... ({len(names) - 20} more)" if len(names) > 20 else ""))
         if not args.yes:
             if not sys.stdin.isatty():
                 raise CalibOptError(f"cache clear would remove {len(entries)} file(s) ({size:.1f} KiB) from "

@@ -250,3 +250,29 @@ def test_noise_sigma_must_be_positive(tmp_path):
     r = _run_cli("estimate", str(csv), "--config", str(cfg), "--json", str(tmp_path / "o.json"))
     assert r.returncode == 2 and "noise.ehs_white_deg" in r.stderr and "> 0" in r.stderr
     assert not (tmp_path / "o.json").exists()
+
+
+def test_cache_clear_names_what_it_removes_and_asks(tmp_path, monkeypatch, capsys):
+    """`cache clear` lists the files, refuses without --yes when it cannot ask, removes only with consent."""
+    from calibopt.codegen import cache as cache_mod
+    from calibopt.model.gyrocompass import build_model
+    from calibopt.sim.simulator import generate_source
+
+    d = tmp_path / "cache"
+    monkeypatch.setenv("CALIBOPT_CACHE_DIR", str(d))
+    cache = cache_mod.default_cache()
+    cache.build(generate_source(build_model("ideal").step))
+    names = sorted(e.path.name for e in cache.entries())
+    assert names
+    monkeypatch.setattr("sys.stdin", type("NoTty", (), {"isatty": staticmethod(lambda: False)})())
+    assert main(["cache", "clear"]) == 2
+    out, err = capsys.readouterr()
+    assert all(n in out for n in names) and "add --yes to confirm" in err
+    assert sorted(e.path.name for e in cache.entries()) == names  # nothing removed
+    answers = iter(["n"])
+    monkeypatch.setattr("sys.stdin", type("Tty", (), {"isatty": staticmethod(lambda: True)})())
+    monkeypatch.setattr("builtins.input", lambda prompt: next(answers))
+    assert main(["cache", "clear"]) == 0 and "nothing removed" in capsys.readouterr().out
+    assert cache.entries()
+    assert main(["cache", "clear", "--yes"]) == 0
+    assert cache.entries() == [] and "removed" in capsys.readouterr().out
