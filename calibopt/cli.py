@@ -160,10 +160,7 @@ def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
     for p in inputs:
         if p.resolve() == out.resolve():
             raise OutputError(f"--json {out} is an input file; choose another name")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, out)
+    _write_text(out, text)
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
@@ -368,10 +365,7 @@ def cmd_maneuver(args: argparse.Namespace) -> int:
     target = Path(args.csv)
     if target.resolve() == Path(args.design).resolve():
         raise OutputError(f"--csv {target} is the design file; choose another name")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.tmp")
-    table.to_csv(tmp, index=False, float_format="%.15g")
-    os.replace(tmp, target)
+    _write_text(target, table.to_csv(index=False, float_format="%.15g"))
     print(f"calibopt: {len(table)} segments, {total:g} s; wrote {target}")
     return 0
 
@@ -394,6 +388,7 @@ def _own_output(target: Path, inputs: list[Path], header: str, flag: str) -> Non
 
 
 def _write_text(target: Path, text: str) -> None:
+    """Write ``text`` to ``target`` atomically (a hidden temporary file beside it, then a rename)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_name(f".{target.name}.tmp")
     tmp.write_text(text)
@@ -427,9 +422,6 @@ def cmd_noise_fit(args: argparse.Namespace) -> int:
     return 0
 
 
-INIT_HEADER = "# calibopt study"
-
-
 def cmd_init(args: argparse.Namespace) -> int:
     from calibopt import examples
 
@@ -459,10 +451,10 @@ def cmd_cache(args: argparse.Namespace) -> int:
     entries = cache.entries()
     if args.action == "clear":
         size = sum(e.size_bytes for e in entries) / 1024
-        if not entries and not list(cache.directory.glob(".build-*")):
+        builds = sorted(d.name for d in cache.directory.glob(".build-*"))
+        if not entries and not builds:
             print(f"calibopt: nothing to remove in {cache.directory}")
             return 0
-        builds = sorted(d.name for d in cache.directory.glob(".build-*"))
         names = [e.path.name for e in entries] + builds
         print(f"calibopt: cache clear removes from {cache.directory}: " + ", ".join(names[:20])
               + (f", ... ({len(names) - 20} more)" if len(names) > 20 else ""))

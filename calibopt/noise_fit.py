@@ -195,7 +195,8 @@ def _fit_subset(taus, avar, rel, ts, subset, per_sample):
 
 
 def fit_avar(taus: np.ndarray, avar: np.ndarray, edf: np.ndarray, ts: float, sensor: str) -> tuple[dict, float]:
-    """The best subset of terms (lowest BIC) and its BIC."""
+    """The chosen subset of terms and its BIC: the fewest parameters among the visible fits within BIC_MARGIN
+    of the lowest BIC."""
     rel = np.sqrt(2.0 / edf)
     per_sample = sensor == "ehs"
     extra = TERMS[sensor][1:]

@@ -130,6 +130,7 @@ def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[st
             _, unit = _split_unit(col, TIME_UNITS if base == "t_s" else ANGLE_UNITS)
         found[base] = (col, unit)
     mapped = {c for c, _ in found.values()}
+    split = {c: _split_unit(c, ANGLE_UNITS) for c in df_cols}
     for base in ("t_s", *SIGNALS):
         if base in found:
             continue
@@ -139,14 +140,13 @@ def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[st
                     found["t_s"] = (c, "s" if c == "t_s" else None)
                     break
             continue
-        hits = [c for c in df_cols if c not in mapped and _split_unit(c, ANGLE_UNITS)[0] == base
-                and _split_unit(c, ANGLE_UNITS)[1] is not None]
+        hits = [c for c in df_cols if c not in mapped and split[c][0] == base and split[c][1] is not None]
         if not hits and base in df_cols and base not in mapped:
             hits = [base]
         if len(hits) > 1:
             raise TelemetryError(f"column {base}: given in several units ({', '.join(hits)}); keep one")
         if hits:
-            found[base] = (hits[0], _split_unit(hits[0], ANGLE_UNITS)[1])
+            found[base] = (hits[0], split[hits[0]][1])
     if "t_s" not in found:
         raise TelemetryError(f"{p}: missing column t_s (time in seconds, or ISO-8601 UTC in t_utc); columns found: "
                              f"{', '.join(df_cols)} (map another name with --columns t_s=<column>)")
@@ -163,9 +163,7 @@ def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[st
         if u is None:
             raise TelemetryError(f"{p}: column {col} ({base}) has no unit suffix; name it {base}_<unit> or give "
                                  f"--units {base}=<unit> (one of {', '.join(ANGLE_UNITS)})")
-        if u not in ANGLE_UNITS:
-            raise TelemetryError(f"--units: {u!r} is not an angle unit for {base} (one of {', '.join(ANGLE_UNITS)})")
-        found[base] = (col, u)
+        found[base] = (col, u)  # a suffix is an angle unit by construction, and _units checked the rest
     return found
 
 
@@ -266,7 +264,7 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise TelemetryError(f"{p}: not a readable CSV ({str(exc).splitlines()[0]})") from None
     df.columns = [c.strip() for c in df.columns]
-    if "phase" in df.columns or any(c.startswith(("roll_", "yaw_", "pitch_")) for c in df.columns) and not columns:
+    if "phase" in df.columns or (any(c.startswith(("roll_", "yaw_", "pitch_")) for c in df.columns) and not columns):
         raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
                              "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
     cols = _resolve_columns(list(df.columns), parse_mapping(columns, "--columns / telemetry.columns"),

@@ -175,7 +175,7 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     return 0.5 * (I + I.T)
 
 
-def _propagate(P, duration, n, noise: NoiseDensities):
+def _propagate(P, duration, noise: NoiseDensities):
     """Time update of the Gauss-Markov block over a slew whose samples are not used (stops-only problem)."""
     if noise.markov_rad <= 0:
         return P
@@ -206,7 +206,7 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
     for i in range(n):
         if i > 0:
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            P = _propagate(P, sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s, 1, noise)
+            P = _propagate(P, sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s, noise)
         # the loop state at the stop's start is the stop's own nuisance: known given it, no cross terms
         M = ca.vertcat(ca.horzcat(ca.DM.zeros(3, N_NUIS * i), ca.DM.eye(3), ca.DM.zeros(3, n_th - N_NUIS * (i + 1))),
                        M[3:, :])

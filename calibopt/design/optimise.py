@@ -495,8 +495,23 @@ def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> 
     return out
 
 
-def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list[StartResult]]:
-    """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion."""
+def stops_reference(problem: DesignProblem, study) -> np.ndarray:
+    """The four-position maneuver's exact stops-only per-axis expected squared error [rad^2] at ``T_max``: the
+    bound of ``design.slew_robust`` (DesignError when that maneuver does not fit in the budget)."""
+    try:
+        return exact_stops_excess(four_position_fitted(problem, study), study, problem.S)
+    except DesignError:
+        raise DesignError(f"design.slew_robust compares every design with the four-position maneuver, which "
+                          f"does not fit in design.t_max_s = {problem.t_max_s:g} s; raise t_max_s, or set "
+                          "design.slew_robust: false") from None
+
+
+def optimise(problem: DesignProblem, study, progress=None,
+             reference: np.ndarray | None = None) -> tuple[Design, list[StartResult]]:
+    """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion.
+
+    ``reference``: :func:`stops_reference` when the caller has it already (computed here otherwise).
+    """
     gains_free = problem.gains_matter if problem.optimise_gains is None else problem.optimise_gains
     rng = np.random.default_rng(problem.seed)
     results: list[StartResult] = []
@@ -504,12 +519,7 @@ def optimise(problem: DesignProblem, study, progress=None) -> tuple[Design, list
     robust = problem.slew_robust and problem.info_override is None
     ref_exact = None
     if robust:
-        try:
-            ref_exact = exact_stops_excess(four_position_fitted(problem, study), study, problem.S)
-        except DesignError:
-            raise DesignError(f"design.slew_robust compares every design with the four-position maneuver, which "
-                              f"does not fit in design.t_max_s = {problem.t_max_s:g} s; raise t_max_s, or set "
-                              "design.slew_robust: false") from None
+        ref_exact = reference if reference is not None else stops_reference(problem, study)
     n_values = [n for n in problem.n_stops if not robust or n >= 3]  # 2 stops alone cannot give 5 combinations
     if not n_values:
         raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "

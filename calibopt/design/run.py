@@ -33,6 +33,7 @@ from calibopt.design.optimise import (
     four_position_fitted,
     optimise,
     stability_margin,
+    stops_reference,
     symmetric_designs,
 )
 from calibopt.errors import ConfigError, DesignError
@@ -91,7 +92,8 @@ def predicted_rms(design: Design, study: Study, S: np.ndarray) -> dict[str, floa
 
 def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
-    best, starts = optimise(problem, study, terminal_progress("design: IPOPT starts") if progress else None)
+    ref = stops_reference(problem, study) if problem.slew_robust else None
+    best, starts = optimise(problem, study, terminal_progress("design: IPOPT starts") if progress else None, ref)
     t_opt = time.perf_counter() - t0
     from calibopt.estimation import identifiability as ident
 
@@ -105,7 +107,6 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     if identifiable:
         best = min(identifiable, key=lambda r: r.criterion_exact).design
     sweep = []
-    ref = exact_stops_excess(four_position_fitted(problem, study), study, problem.S) if problem.slew_robust else None
     for d in symmetric_designs(problem):
         d = fitted(d, problem, study)
         angles = list(d.yaw_rad)
@@ -132,7 +133,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
                     "active_constraints": r.active_constraints, "iterations": r.iterations, "time_s": r.time_s,
                     "stops_only_ratio_to_four_position": r.stops_only_ratio,
                     "design": r.design.as_dict()} for r in starts],
-        "time_s": time.perf_counter() - t0, "optimise_time_s": t_opt,
+        "time_s": time.perf_counter() - t0, "optimise_time_s": t_opt, "stops_reference": ref,
     }
 
 
@@ -228,7 +229,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
         frames.append(df)
         mc = summarise(df)
         pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S),
-                "four-position lsq, stops only": _rms(exact_stops_excess(fpd, st, S)),
+                "four-position lsq, stops only": _rms(block["stops_reference"] if block["stops_reference"] is not None
+                                                      else exact_stops_excess(fpd, st, S)),
                 "optimised lsq, stops only": _rms(exact_stops_excess(best, st, S))}
         cf = mc["four-position closed form"]["rms_rad"]
         opt = mc["optimised lsq"]["rms_rad"]
