@@ -71,15 +71,16 @@ def _noise(study: Study, n_steps: int, flight: int, t0_s: float) -> np.ndarray |
     return study.noise.generate(study.seed, flight, n_steps, study.simulation.dt_s, study.loop.w0_rad_s, t0_s)
 
 
-def _program(study: Study, stops: list[Stop], from_yaw: float | None) -> tuple[YawProgram, int]:
-    """Program of ``stops``, prefixed by a one-sample stop at ``from_yaw`` (then a slew) if given.
+def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: float = 0.0) -> tuple[YawProgram, int]:
+    """Program of ``stops``, prefixed by a one-sample stop at ``from_yaw`` (then a slew) if given, flown from
+    ``t0_s`` on the orbit's clock (the time-varying orbital rates of an eccentric orbit).
 
     Segments are aligned to the EHS sample period, so every stop and slew starts on a sample.
     """
     m = study.noise.steps_per_sample(study.simulation.dt_s)
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
     prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m)
-    return prog, len(prefix)
+    return prog.on_orbit(study.loop.orbit_rates, t0_s), len(prefix)
 
 
 def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:
@@ -88,7 +89,8 @@ def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(first_step, prog.n_steps, every)
     psi = prog.step_inputs()[k, 0]
-    return Telemetry(res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k], 0, True)
+    return Telemetry(prog.t0_s + res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k],
+                     0, True)
 
 
 def grid_telemetry(study: Study, prog: YawProgram) -> Telemetry:
@@ -96,7 +98,7 @@ def grid_telemetry(study: Study, prog: YawProgram) -> Telemetry:
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
-    return Telemetry(prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
+    return Telemetry(prog.t0_s + prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
 
 
 def design_telemetry(study: Study) -> Telemetry:
@@ -251,14 +253,14 @@ def run_study(study: Study) -> dict:
     t_now = 0.0
 
     def verify(x_start: np.ndarray, yaw_start: float, corr: dict[str, float]) -> tuple[YawProgram, SimResult]:
-        prog, _ = _program(study, [Stop(0.0, study.calibration.verify_s)], yaw_start)
+        prog, _ = _program(study, [Stop(0.0, study.calibration.verify_s)], yaw_start, t_now)
         noise = _noise(study, prog.n_steps, next(flight), t_now)
         return prog, sim.run(prog, _with_corrections(p0, corr), x_start, noise)
 
     # Before calibration: the steady errors the instrument errors cause at yaw 0.
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
     for k in range(1, study.calibration.passes + 1):
-        prog, n_prefix = _program(study, stops, yaw_now)
+        prog, n_prefix = _program(study, stops, yaw_now, t_now)
         # the maneuver flies its stops' gains (a schedule when they differ); verification flies the loop's own
         p_start, schedule = _gain_schedule(study, prog, n_prefix)
         res = sim.run(prog, _with_corrections(p_start, cumulative), x, _noise(study, prog.n_steps, next(flight), t_now),
@@ -305,6 +307,7 @@ def run_study(study: Study) -> dict:
         "seed": study.seed,
         "backend": sim.backend,
         "w0_rad_s": study.loop.w0_rad_s,
+        "orbit": study.loop.orbit_record(),
         "gains_1_s": study.loop.gains.as_dict(),
         "calibration_method": study.calibration.method.value,
         "noise": study.noise.describe() if study.noise_given else None,

@@ -22,6 +22,7 @@ from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, S
 from calibopt.errors import ConfigError
 from calibopt.model.gyrocompass import Stabilisation
 from calibopt.model.names import AXES
+from calibopt.model.orbit import MIN_PERIGEE_ALTITUDE_KM, OnboardRateMode, Orbit, orbit_from_tle
 from calibopt.sections import (
     CalibrationOptions,
     DesignOptions,
@@ -90,6 +91,14 @@ class Text:
 
 
 @dataclass(frozen=True)
+class TextList:
+    """A list of ``length`` texts (``orbit.tle``: the two lines of a two-line element set)."""
+
+    length: int
+    example: str = ""
+
+
+@dataclass(frozen=True)
 class Flag:
     """true or false."""
 
@@ -134,8 +143,12 @@ SCHEMA: dict[str, Any] = {
     "description": Text(""),
     "seed": Num(default=0, integer=True, check=_non_negative),
     "orbit": {
-        "w0_rad_s": Num(check=_positive, doc="orbital rate"),
-        "altitude_km": Num(check=_positive, doc="circular orbit altitude"),
+        "w0_rad_s": Num(check=_positive, doc="orbital rate (the mean motion of an eccentric orbit)"),
+        "altitude_km": Num(check=_positive, doc="circular orbit altitude (semi-major axis less R_E if eccentric)"),
+        "eccentricity": Num(check=_at_least(0.0, 0.5)),
+        "argument_of_perigee": Quantity(_ANGLE, default=None),
+        "mean_anomaly_at_t0": Quantity(_ANGLE, default=None),
+        "tle": TextList(2, "tle: ['1 25544U ...', '2 25544 ...']"),
     },
     "gyrocompass": {
         "gains": {
@@ -144,6 +157,7 @@ SCHEMA: dict[str, Any] = {
             "k3": Num(required=True, check=_positive),
         },
         "onboard_orbital_rate": Quantity(_RATE, default=None, check=_positive),
+        "onboard_orbital_rate_mode": Choice(values(OnboardRateMode), default_of(LoopSpec, "onboard_rate_mode").value),
         "stabilisation": {
             "mode": Choice((*values(Stabilisation), SECOND_ORDER), default_of(LoopSpec, "stabilisation").value),
             # finite: defaults from LoopSpec (2 s, 0.2 1/s); second_order: both required
@@ -357,6 +371,11 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
             out[key] = value
+        elif isinstance(kind, TextList):
+            if not (isinstance(value, list) and len(value) == kind.length and all(isinstance(x, str) for x in value)):
+                raise ConfigError(p, f"expected a list of {kind.length} texts, got {_short(value)}",
+                                  f"write {kind.example}" if kind.example else "quote each line")
+            out[key] = list(value)
         elif isinstance(kind, Flag):
             if not isinstance(value, bool):
                 raise ConfigError(p, f"expected true or false, got {_short(value)}", f"write {key}: true")
@@ -643,19 +662,58 @@ def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:
     return Stabilisation(mode), tau, gain
 
 
-def _orbit_rate(orbit: dict[str, Any]) -> float:
-    w0, alt = orbit["w0_rad_s"], orbit["altitude_km"]
-    if (w0 is None) == (alt is None):
-        raise ConfigError("orbit", "give exactly one of w0_rad_s or altitude_km",
-                          "e.g. orbit: {altitude_km: 500}")
-    return w0 if w0 is not None else circular_orbit_rate_rad_s(alt)
+def _orbit(orbit: dict[str, Any]) -> Orbit:
+    """The orbit section: a circular orbit (w0_rad_s or altitude_km), Keplerian elements, or a TLE."""
+    w0, alt, tle = orbit["w0_rad_s"], orbit["altitude_km"], orbit["tle"]
+    elements = [k for k in ("eccentricity", "argument_of_perigee", "mean_anomaly_at_t0") if orbit[k] is not None]
+    if tle is not None:
+        given = [k for k in ("w0_rad_s", "altitude_km", *elements) if orbit[k] is not None]
+        if given:
+            raise ConfigError(f"orbit.{given[0]}", "is given beside orbit.tle (the TLE gives the orbit)",
+                              f"remove {given[0]}, or remove tle")
+        try:
+            orb = orbit_from_tle(*tle)
+        except ValueError as exc:
+            raise ConfigError("orbit.tle", f"not a valid two-line element set: {str(exc).splitlines()[0]}",
+                              "paste both lines exactly as published (69 characters each, with the checksum)") from None
+    else:
+        if (w0 is None) == (alt is None):
+            raise ConfigError("orbit", "give exactly one of w0_rad_s or altitude_km (or tle)",
+                              "e.g. orbit: {altitude_km: 500}")
+        e = orbit["eccentricity"] or 0.0
+        if e == 0.0 and [k for k in elements if k != "eccentricity"]:
+            k = next(k for k in elements if k != "eccentricity")
+            raise ConfigError(f"orbit.{k}", "is given for a circular orbit", "give orbit.eccentricity, or remove it")
+        n = w0 if w0 is not None else circular_orbit_rate_rad_s(alt)
+        orb = Orbit(n, e, orbit["argument_of_perigee"] or 0.0, orbit["mean_anomaly_at_t0"] or 0.0)
+    if orb.perigee_altitude_km < MIN_PERIGEE_ALTITUDE_KM:
+        raise ConfigError("orbit.tle" if tle is not None else "orbit.eccentricity",
+                          f"the perigee is {orb.perigee_altitude_km:.0f} km above the Earth's equatorial radius "
+                          f"(a = {orb.semi_major_axis_km:.0f} km, e = {orb.eccentricity:g})",
+                          f"an orbit's perigee must be above {MIN_PERIGEE_ALTITUDE_KM:g} km: check the eccentricity "
+                          "and altitude_km / w0_rad_s")
+    return orb
+
+
+def _onboard_rate(gc: dict[str, Any], orb: Orbit) -> tuple[float, OnboardRateMode]:
+    mode = OnboardRateMode(gc["onboard_orbital_rate_mode"])
+    if mode is OnboardRateMode.NAVIGATION:
+        if gc["onboard_orbital_rate"] is not None:
+            raise ConfigError("gyrocompass.onboard_orbital_rate", "is a constant; onboard_orbital_rate_mode: "
+                              "navigation takes the instantaneous rate from navigation",
+                              "remove onboard_orbital_rate, or use onboard_orbital_rate_mode: constant")
+        return orb.mean_motion_rad_s, mode
+    w = gc["onboard_orbital_rate"]
+    return (w if w is not None else orb.mean_motion_rad_s), mode
 
 
 def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool = True) -> Study:
     """Check a parsed YAML mapping and return a :class:`Study` (raises ConfigError)."""
     v = _parse(data, SCHEMA, "")
-    w0 = _orbit_rate(v["orbit"])
+    orb = _orbit(v["orbit"])
+    w0 = orb.mean_motion_rad_s
     gc = v["gyrocompass"]
+    w0_onboard, rate_mode = _onboard_rate(gc, orb)
     ehs, gyro = v["errors"]["ehs"], v["errors"]["gyro"]
     errors = {
         "ehs_mount_x_rad": ehs["mount_roll"], "ehs_mount_y_rad": ehs["mount_yaw"],
@@ -674,10 +732,12 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
     loop = LoopSpec(
         gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
         w0_rad_s=w0,
-        w0_onboard_rad_s=gc["onboard_orbital_rate"] if gc["onboard_orbital_rate"] is not None else w0,
+        w0_onboard_rad_s=w0_onboard,
         stabilisation=mode,
         stab_time_constant_s=tau,
         stab_attitude_gain_1_s=gain,
+        orbit=orb,
+        onboard_rate_mode=rate_mode,
     )
     for g in {loop.gains, *(maneuver.stop_gains or ())} - {None}:  # every set of gains the maneuver flies
         _check_physics(loop.with_gains(g), errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])

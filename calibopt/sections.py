@@ -15,6 +15,7 @@ import numpy as np
 from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Stabilisation
 from calibopt.model.names import COMBO_KEYS
+from calibopt.model.orbit import OnboardRateMode, Orbit, OrbitRates
 from calibopt.sim.noise import NoiseModel
 from calibopt.sim.program import Stop
 from calibopt.units import DEG
@@ -58,7 +59,12 @@ class Gains:
 
 @dataclass(frozen=True)
 class LoopSpec:
-    """The on-board loop: gains, true and on-board orbital rate, stabilisation (eq. 9)."""
+    """The on-board loop: gains, true and on-board orbital rate, stabilisation (eq. 9).
+
+    ``w0_rad_s`` is the orbital rate of a circular orbit, the mean motion of an eccentric one
+    (``orbit``: its elements; the true rate then varies, :mod:`calibopt.model.orbit`);
+    ``w0_onboard_rad_s`` is the constant on-board rate, or the mean motion in ``navigation`` mode.
+    """
 
     gains: Gains
     w0_rad_s: float
@@ -67,12 +73,31 @@ class LoopSpec:
     #: finite stabilisation: time constant of the rate loop [s] and attitude gain on Delta [1/s]
     stab_time_constant_s: float = 2.0
     stab_attitude_gain_1_s: float = 0.2
+    #: the orbit's elements (None: circular at ``w0_rad_s``)
+    orbit: Orbit | None = None
+    #: how the on-board gyrocompass knows the orbital rate
+    onboard_rate_mode: OnboardRateMode = OnboardRateMode.CONSTANT
 
     def __post_init__(self):
-        _coerce(self, stabilisation=Stabilisation)
+        _coerce(self, stabilisation=Stabilisation, onboard_rate_mode=OnboardRateMode)
+
+    @property
+    def orbit_rates(self) -> OrbitRates | None:
+        """The time-varying orbital rates the loop flies (None when they are constant: a circular orbit)."""
+        if self.orbit is None or self.orbit.circular:
+            return None
+        return OrbitRates(self.orbit, self.onboard_rate_mode is OnboardRateMode.NAVIGATION)
 
     def with_gains(self, gains: Gains | tuple[float, float, float]) -> LoopSpec:
         return replace(self, gains=gains if isinstance(gains, Gains) else Gains(*map(float, gains)))
+
+    def orbit_record(self) -> dict[str, Any]:
+        """The orbit and the on-board orbital rate as the JSON results and the reports state them."""
+        orb = self.orbit or Orbit(self.w0_rad_s)
+        nav = self.onboard_rate_mode is OnboardRateMode.NAVIGATION
+        return {**orb.as_dict(), "description": orb.describe(),
+                "onboard_orbital_rate_mode": self.onboard_rate_mode.value,
+                "onboard_orbital_rate_rad_s": None if nav else self.w0_onboard_rad_s}
 
     def params(self, errors: dict[str, float] | None = None) -> np.ndarray:
         """The simulator parameter vector (:data:`PARAM_NAMES`) with ``errors``, zero corrections."""

@@ -58,10 +58,10 @@ def test_linearisation_equals_eq12(yaw_deg, gains):
 def test_ode_jacobian_matches_finite_differences(mode):
     """Exact CasADi Jacobians of the nonlinear ODE against central differences."""
     model = build_model(mode)
-    x, p, psi, psid, n = (ca.SX.sym(s, k) for s, k in (("x", model.nx), ("p", len(PARAM_NAMES)), ("psi", 1),
-                                                       ("psid", 1), ("n", 5)))
-    xdot = model.ode(x, p, psi, psid, n)
-    jac = ca.Function("j", [x, p, psi, psid, n], [ca.jacobian(xdot, x), ca.jacobian(xdot, p)])
+    x, p, psi, psid, n, w = (ca.SX.sym(s, k) for s, k in (("x", model.nx), ("p", len(PARAM_NAMES)), ("psi", 1),
+                                                          ("psid", 1), ("n", 5), ("w", 2)))
+    xdot = model.ode(x, p, psi, psid, n, w)
+    jac = ca.Function("j", [x, p, psi, psid, n, w], [ca.jacobian(xdot, x), ca.jacobian(xdot, p)])
     rng = np.random.default_rng(7)
     x0 = np.zeros(model.nx)
     x0[:4] = [np.cos(0.6), 0.01, np.sin(0.6), -0.02]
@@ -71,7 +71,7 @@ def test_ode_jacobian_matches_finite_differences(mode):
     p0 = nominal_params(K1, K2, K3, W0_LEO_RAD_S)
     p0[:14] = rng.normal(size=14) * 1e-3
     p0[PARAM_INDEX["stab_gain_1_s"]], p0[PARAM_INDEX["stab_inv_tau_1_s"]] = 0.2, 0.5
-    args = (0.4, 0.01, np.zeros(5))
+    args = (0.4, 0.01, np.zeros(5), np.array([2e-6, -1e-6]))  # an eccentric orbit's rate offsets
     jx, jp = (np.array(m) for m in jac(x0, p0, *args))
     f = lambda xx, pp: np.array(model.ode(xx, pp, *args)).ravel()  # noqa: E731
     for J, base, which in ((jx, x0, 0), (jp, p0, 1)):

@@ -141,7 +141,7 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
                     rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
             else:
                 y = res.trace[j]
-                tel = Telemetry(prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
+                tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
                 fit = estimate_lsq(tel, spec, analysis=False)
                 rows.append(_row(base, fit["corrections"], truth, S, None, fit.success))
     return rows

@@ -403,13 +403,13 @@ def _scaled(study, k: float):
 
 
 def flown_program(design: Design, study):
-    """The yaw program that flies ``design`` (segments aligned to the EHS samples)."""
+    """The yaw program that flies ``design`` (segments aligned to the EHS samples) from the orbit's t = 0."""
     from calibopt.design import export
     from calibopt.sections import Maneuver
 
     m = study.noise.steps_per_sample(study.simulation.dt_s)
     man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
-    return export.flown_program(man, study.simulation.dt_s, m)
+    return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
 
 
 def finalise(design: Design, problem: DesignProblem, study) -> Design:

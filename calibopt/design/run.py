@@ -201,6 +201,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
                                "criterion_name": problem.criterion.value, "t_max_s": problem.t_max_s,
                                "n_draws": n_draws, "executor": executor,
                                "dt_s": study.simulation.dt_s,
+                               "orbit": study.loop.orbit_record(),
                                "sample_period_s": study.noise.ehs_sample_period_s or study.simulation.dt_s,
                                "ehs_markov_time_s": (None if math.isinf(study.noise.ehs_markov_time_s)
                                                      else study.noise.ehs_markov_time_s),

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibopt.errors import TelemetryError
+from calibopt.model.gyrocompass import N_PROGRAM_INPUTS
 from calibopt.telemetry import Telemetry
 
 #: Relative tolerance of a time step against a whole number of sample periods.
@@ -23,7 +24,9 @@ GRID_TOL = 1e-3
 @dataclass(frozen=True)
 class Grid:
     """Nodes ``t_s`` (N,), program yaw ``psi_rad`` (N,, unwrapped), signals ``y`` (N, 2: eps, mu),
-    ``rec`` (recorded flags), RK4 program input ``U`` (N, 6 n_sub), RK4 step ``h_s``."""
+    ``rec`` (recorded flags), RK4 program input ``U`` (N, 12 n_sub: yaw, rate and the orbital-rate offsets at
+    the three RK4 instants of every step, :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), RK4 step
+    ``h_s``."""
 
     t_s: np.ndarray
     psi_rad: np.ndarray
@@ -59,8 +62,12 @@ def sample_period_from(tel: Telemetry) -> float:
     return period
 
 
-def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float) -> Grid:
-    """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``."""
+def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=None) -> Grid:
+    """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``.
+
+    ``orbit_rates`` (:class:`~calibopt.model.orbit.OrbitRates`, None on a circular orbit): the
+    orbital-rate offsets at the telemetry's times (``t_s`` counts from the orbit's t = 0).
+    """
     ts = float(sample_period_s)
     rel = (tel.t_s - tel.t_s[0]) / ts
     k = np.rint(rel).astype(np.int64)
@@ -88,9 +95,12 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float) -> Grid:
     h = ts / n_sub
     psi_next = np.append(psi[1:], psi[-1])
     rate = (psi_next - psi) / ts
-    U = np.empty((n, 6 * n_sub))
+    nu = N_PROGRAM_INPUTS
+    U = np.zeros((n, nu * n_sub))
     for s in range(n_sub):
         for c, frac in enumerate((0.0, 0.5, 1.0)):
-            U[:, 6 * s + 2 * c] = psi + rate * (s + frac) * h
-            U[:, 6 * s + 2 * c + 1] = rate
+            U[:, nu * s + 2 * c] = psi + rate * (s + frac) * h
+            U[:, nu * s + 2 * c + 1] = rate
+            if orbit_rates is not None:
+                U[:, nu * s + 6 + 2 * c: nu * s + 8 + 2 * c] = orbit_rates.offsets_rad_s(t + (s + frac) * h)
     return Grid(t, psi, y, rec, ts, n_sub, h, U)

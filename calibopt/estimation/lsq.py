@@ -131,6 +131,8 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                                 "of the stops alone did not converge: no consistent estimate (check the "
                                 "stabilisation mode and the gyro scale factors, or use estimation.slews: reset)")
     out = _report(chosen, tel)
+    if not rejected and slews.get("used") == "reset" and mode == "auto" and chosen.prob.weights_known:
+        rejected = _fallback_inconsistent(out["residuals"], slews["test"]["p_value"])
     if rejected:
         out["status"], out["message"] = STATUS_FAILED, rejected
     elif (out["status"] == STATUS_OK and chosen.prob.weights_known
@@ -201,6 +203,7 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
                     np.diag(fit.cov)[fit_.n_front:fit_.n_nuis] * scale2))))} if n_sf else {}),
         },
         "w0_rad_s": spec.loop.w0_rad_s,
+        "orbit": spec.loop.orbit_record(),
         "gains_1_s": spec.loop.gains.as_dict(),
     })
 
@@ -208,6 +211,24 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
 
 #: With the noise model known, a fit whose residuals exceed this many times the predicted variance is rejected.
 CHI2_REJECT = 4.0
+#: ``slews: auto`` falls back to the stops-only fit only when that fit is consistent with the noise model: its
+#: whitened innovations no more than this chi2 per sample and lag-1 autocorrelation (a right model gives about
+#: 1.0 and |0.03| on an hour of 1 Hz telemetry; a wrong orbit, loop or noise model leaves both far above).
+FALLBACK_CHI2_MAX = 1.5
+FALLBACK_LAG1_MAX = 0.2
+
+
+def _fallback_inconsistent(diag: dict[str, Any], p_slews: float) -> str | None:
+    """Why the stops-only fallback is no consistent alternative either (None when it is)."""
+    lag = max(diag["eps"]["lag1_autocorrelation"], diag["mu"]["lag1_autocorrelation"])
+    chi2 = diag["chi2_per_sample"]
+    if chi2 <= FALLBACK_CHI2_MAX and lag <= FALLBACK_LAG1_MAX:
+        return None
+    return (f"the telemetry contradicts the model of the slews (p = {p_slews:.2g}) and the stops alone do not fit "
+            f"either (residuals {chi2:.3g} times the predicted variance, lag-1 autocorrelation {lag:.2f}; a right "
+            f"model gives about 1 and 0): no consistent estimate (check the orbit: eccentricity and "
+            "gyrocompass.onboard_orbital_rate_mode, the stabilisation mode, the gyro scale factors and the noise "
+            "section against the spacecraft that flew)")
 #: Residual diagnostics that contradict the noise model (warned, with the fix).
 CHI2_WARN = 2.0  #: chi2 per sample with the noise known
 LAG1_WARN = 0.5  #: lag-1 autocorrelation of the whitened innovations

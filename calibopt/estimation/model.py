@@ -29,7 +29,14 @@ import numpy as np
 
 from calibopt.codegen import CompilerUnavailable, as_ptr, default_cache, ptr_array, warn_once
 from calibopt.errors import SolverError
-from calibopt.model.gyrocompass import ERROR_NAMES, OUTPUT_NAMES, PARAM_NAMES, Stabilisation, build_model
+from calibopt.model.gyrocompass import (
+    ERROR_NAMES,
+    N_PROGRAM_INPUTS,
+    OUTPUT_NAMES,
+    PARAM_NAMES,
+    Stabilisation,
+    build_model,
+)
 
 _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
 
@@ -38,7 +45,7 @@ _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
 class SampleFunctions:
     """``ref(x, p, U, y, r, h) -> (x_next, h0)`` and ``jac(x, p, U, y, r, h) -> (...)`` for one sample.
 
-    ``U`` holds the RK4 program input of the ``n_sub`` steps (6 per step), ``h`` is the
+    ``U`` holds the RK4 program input of the ``n_sub`` steps (:data:`PROGRAM_INPUT_NAMES` per step), ``h`` is the
     RK4 step [s], ``r`` = 1 for a recorded sample (input-driven), 0 for a missing one.
     ``jac`` returns ``x_next, h0, Hx, Hp, Gx, Gp, Gn, Qg`` (``Hp``/``Gp`` over
     :data:`ERROR_NAMES`; ``Gn`` over the two EHS noise inputs; ``Qg`` for unit per-step
@@ -59,7 +66,7 @@ def _step_jacobian(stabilisation: Stabilisation) -> ca.Function:
     model = build_model(stabilisation)
     x = ca.SX.sym("x", model.nx)
     p = ca.SX.sym("p", len(PARAM_NAMES))
-    u = ca.SX.sym("u", 6)
+    u = ca.SX.sym("u", N_PROGRAM_INPUTS)
     h = ca.SX.sym("h")
     n_ehs = ca.SX.sym("n_ehs", 2)
     n_gyro = ca.SX.sym("n_gyro", 3)
@@ -95,7 +102,8 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     nx = build_model(stab).nx
     x = ca.MX.sym("x", nx)
     p = ca.MX.sym("p", len(PARAM_NAMES))
-    u = ca.MX.sym("U", 6 * n_sub)
+    nu = N_PROGRAM_INPUTS
+    u = ca.MX.sym("U", nu * n_sub)
     h = ca.MX.sym("h")
     y = ca.MX.sym("y", 2)
     r = ca.MX.sym("r")
@@ -108,7 +116,7 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     gn = ca.MX.zeros(nx, 2)
     qg = ca.MX.zeros(nx, nx)
     for i in range(n_sub):
-        xk, jx, jp, jn, jg = step(xk, p, u[6 * i: 6 * i + 6], n_in, zero3, h)
+        xk, jx, jp, jn, jg = step(xk, p, u[nu * i: nu * i + nu], n_in, zero3, h)
         gx = jx @ gx
         gp = jx @ gp + jp
         gn = jx @ gn + jn
@@ -117,7 +125,7 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     # ref: the state only (no Jacobians), for the sequential reference trajectory
     xr = x
     for i in range(n_sub):
-        xr = step(xr, p, u[6 * i: 6 * i + 6], n_in, zero3, h)[0]
+        xr = step(xr, p, u[nu * i: nu * i + nu], n_in, zero3, h)[0]
     ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}", [x, p, u, y, r, h],
                       [ca.densify(xr), ca.densify(h0)], names_in, ["x_next", "h0"])
     jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}", [x, p, u, y, r, h],

@@ -85,7 +85,11 @@ NOISE_NAMES: tuple[str, ...] = (
     "gyro_y_noise_rad_s",
     "gyro_z_noise_rad_s",
 )
-#: Program input of one RK4 step: yaw and yaw rate at t, t + h/2, t + h.
+#: Orbital-rate input at one instant: offsets [rad/s] of the true and on-board orbital rate from the
+#: parameters ``w0_rad_s`` and ``w0_onboard_rad_s`` (zero on a circular orbit; :mod:`calibopt.model.orbit`).
+ORBIT_INPUT_NAMES: tuple[str, ...] = ("w0_offset_rad_s", "w0_onboard_offset_rad_s")
+#: Program input of one RK4 step: yaw and yaw rate at t, t + h/2, t + h, then the orbital-rate
+#: offsets at the same three instants.
 PROGRAM_INPUT_NAMES: tuple[str, ...] = (
     "psi_p_rad@t",
     "psi_p_dot_rad_s@t",
@@ -93,7 +97,10 @@ PROGRAM_INPUT_NAMES: tuple[str, ...] = (
     "psi_p_dot_rad_s@t+h/2",
     "psi_p_rad@t+h",
     "psi_p_dot_rad_s@t+h",
+    *(f"{name}@{at}" for at in ("t", "t+h/2", "t+h") for name in ORBIT_INPUT_NAMES),
 )
+#: Columns of the program input per RK4 step.
+N_PROGRAM_INPUTS = len(PROGRAM_INPUT_NAMES)
 #: Outputs recorded at every step (rad): attitude error of the body relative to
 #: the ideal program attitude R_y(psi_p) (yaw -> pitch -> roll angles), and the
 #: on-board correction signals of eq. (9).
@@ -113,10 +120,11 @@ class Stabilisation(str, Enum):
 class GyrocompassModel:
     """Frozen CasADi functions of the closed loop; see the module docstring.
 
-    ``ode(x, p, psi_p, psi_p_dot, noise) -> xdot``;
+    ``ode(x, p, psi_p, psi_p_dot, noise, w_orb) -> xdot`` (``w_orb``: :data:`ORBIT_INPUT_NAMES`);
     ``outputs(x, p, psi_p, noise) -> y`` (:data:`OUTPUT_NAMES`);
     ``step(x, p, u, noise, dt) -> (x_next, y_at_t)``: one classical RK4 step, where
-    ``u`` holds the program yaw and rate at t, t + dt/2 and t + dt.
+    ``u`` holds the program yaw and rate at t, t + dt/2 and t + dt, then the orbital-rate
+    offsets at the same instants (:data:`PROGRAM_INPUT_NAMES`).
     """
 
     stabilisation: Stabilisation
@@ -226,7 +234,11 @@ def _build(stabilisation: Stabilisation) -> GyrocompassModel:
     psi = ca.SX.sym("psi_p")
     psi_dot = ca.SX.sym("psi_p_dot")
     noise = ca.SX.sym("noise", len(NOISE_NAMES))
+    w_orb = ca.SX.sym("w_orb", len(ORBIT_INPUT_NAMES))
     prm = _params(p)
+    # eccentric orbit: the true and on-board orbital rates at this instant (orbit.py); + 0 on a circular one
+    prm["w0_rad_s"] = prm["w0_rad_s"] + w_orb[0]
+    prm["w0_onboard_rad_s"] = prm["w0_onboard_rad_s"] + w_orb[1]
     if stabilisation is Stabilisation.IDEAL:
         state_names = ("q0", "q1", "q2", "q3")
         x = ca.SX.sym("x", 4)
@@ -248,8 +260,8 @@ def _build(stabilisation: Stabilisation) -> GyrocompassModel:
         xdot = ca.vertcat(frames.quat_rate(x[0:4], _rel_rate(c_bo, w_body, prm)), d_delta, d_w)
     y = ca.vertcat(_attitude_error(c_bo, psi), sig["eps"], sig["mu"], sig["lam"])
 
-    ode = ca.Function("gyrocompass_ode", [x, p, psi, psi_dot, noise], [xdot],
-                      ["x", "p", "psi_p", "psi_p_dot", "noise"], ["xdot"])
+    ode = ca.Function("gyrocompass_ode", [x, p, psi, psi_dot, noise, w_orb], [xdot],
+                      ["x", "p", "psi_p", "psi_p_dot", "noise", "w_orb"], ["xdot"])
     outputs = ca.Function("gyrocompass_outputs", [x, p, psi, noise], [y],
                           ["x", "p", "psi_p", "noise"], ["y"])
 
@@ -258,10 +270,10 @@ def _build(stabilisation: Stabilisation) -> GyrocompassModel:
     # as smooth as the program is inside the step.
     u = ca.SX.sym("u", len(PROGRAM_INPUT_NAMES))
     dt = ca.SX.sym("dt")
-    k1 = ode(x, p, u[0], u[1], noise)
-    k2 = ode(x + 0.5 * dt * k1, p, u[2], u[3], noise)
-    k3 = ode(x + 0.5 * dt * k2, p, u[2], u[3], noise)
-    k4 = ode(x + dt * k3, p, u[4], u[5], noise)
+    k1 = ode(x, p, u[0], u[1], noise, u[6:8])
+    k2 = ode(x + 0.5 * dt * k1, p, u[2], u[3], noise, u[8:10])
+    k3 = ode(x + 0.5 * dt * k2, p, u[2], u[3], noise, u[8:10])
+    k4 = ode(x + dt * k3, p, u[4], u[5], noise, u[10:12])
     x_next = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     step = ca.Function("gyrocompass_rk4_step", [x, p, u, noise, dt], [x_next, outputs(x, p, u[0], noise)],
                        ["x", "p", "u", "noise", "dt"], ["x_next", "y"])

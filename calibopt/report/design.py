@@ -175,6 +175,11 @@ def _summary_page(results):
     lines = [f"calibopt design: {results['study']}", "",
              f"Monte Carlo: {results['n_draws']} draws flown per design (--draws overrides monte_carlo.draws)",
              f"criterion: {results['criterion_name']}; T_max = {results['t_max_s']:.0f} s including slews",
+             *([f"orbit: {results['orbit']['description']}",
+                "   on-board orbital rate: " + results["orbit"]["onboard_orbital_rate_mode"]
+                + ("" if results["orbit"]["eccentricity"] == 0 else
+                   " (the information model uses the mean motion; the Monte Carlo flies the true rate)")]
+               if "orbit" in results else []),
              "gains: " + ("optimised (telemetry decimated below the loop rate)" if results["gains_matter"] else
                           "not a design variable: every loop sample is recorded,"),
              "" if results["gains_matter"] else "       so the lsq information does not depend on them",

@@ -196,6 +196,14 @@ def _png(fig) -> str:
     return base64.b64encode(buf.getvalue()).decode()
 
 
+def _onboard(results: dict[str, Any]) -> str:
+    o = results.get("orbit", {})
+    if o.get("onboard_orbital_rate_mode") == "navigation":
+        return "navigation (the instantaneous orbital rate)"
+    w = o.get("onboard_orbital_rate_rad_s", results["w0_rad_s"])
+    return f"constant {w:.6e} rad/s"
+
+
 def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
     m = results["maneuver"]
     g = results["gains_1_s"]
@@ -204,7 +212,8 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
         ("calibopt version", results["calibopt_version"]),
         ("seed", str(results["seed"])),
         ("simulator backend", results["backend"]),
-        ("orbital rate w0", f"{results['w0_rad_s']:.6e} rad/s"),
+        ("orbit", results["orbit"]["description"] if "orbit" in results else f"w0 = {results['w0_rad_s']:.6e} rad/s"),
+        ("on-board orbital rate", _onboard(results)),
         ("gains k1, k2, k3", f"{g['k1']}, {g['k2']}, {g['k3']} 1/s"),
         ("stops", ", ".join(f"{a:.4g}°" for a in m["stops_deg"])),
         ("dwell per stop / averaging window", (f"{m['dwell_s']:g} s" if not isinstance(m["dwell_s"], list)

@@ -105,6 +105,7 @@ _DRIVER = r"""
 #endif
 #define CO_NX {nx}
 #define CO_NP {np}
+#define CO_NU {nu}
 #define CO_NY {ny}
 #define CO_MAX_WIN {max_win}
 #define CO_SZ_ARG {sz_arg}
@@ -146,7 +147,7 @@ static int co_group(long s0, long n_samples, long sample_offset, uint64_t seed, 
                     const double* x0, const double* p, const double* u, const co_noise* nz,
                     long n_win, const long* win, long tail_steps, long trace_every,
                     double* win_mean, double* tail_mean, double* x_final, double* trace) {{
-  co_vec x[CO_NX], xn[CO_NX], pv[CO_NP], uv[6], nv[5], y[CO_NY], dtv, wsum[CO_MAX_WIN * 3], tsum[CO_NY];
+  co_vec x[CO_NX], xn[CO_NX], pv[CO_NP], uv[CO_NU], nv[5], y[CO_NY], dtv, wsum[CO_MAX_WIN * 3], tsum[CO_NY];
   co_vec g0, g1, b0, b1, b2;
   const co_vec* arg[CO_SZ_ARG + 1];
   co_vec* res[CO_SZ_RES + 1];
@@ -167,7 +168,7 @@ static int co_group(long s0, long n_samples, long sample_offset, uint64_t seed, 
   for (i = 0; i < CO_NY; ++i) tsum[i] = CO_B(0.0);
   for (i = 0; i < 5; ++i) nv[i] = CO_B(0.0);
   for (k = 0; k < n_steps; ++k) {{
-    for (i = 0; i < 6; ++i) uv[i] = CO_B(u[6 * k + i]);
+    for (i = 0; i < CO_NU; ++i) uv[i] = CO_B(u[CO_NU * k + i]);
     if (nz) {{
       co_vec z0, z1, z2, z3;
       if (k % nz->m == 0) {{
@@ -286,7 +287,8 @@ def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
     if "?" in body:
         raise CompilerUnavailable("the generated step has conditionals; no vector build")
     nx, np_ = step.size1_in(0), step.size1_in(1)
-    return src + _DRIVER.format(nx=nx, np=np_, ny=step.size1_out(1), fname=step.name(), sz_arg=step.sz_arg(),
+    return src + _DRIVER.format(nx=nx, np=np_, nu=step.size1_in(2),
+                                ny=step.size1_out(1), fname=step.name(), sz_arg=step.sz_arg(),
                                 sz_res=step.sz_res(), sz_iw=step.sz_iw(), sz_w=step.sz_w(),
                                 max_win=MAX_WINDOWS)
 

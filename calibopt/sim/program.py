@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
+
+from calibopt.model.gyrocompass import N_PROGRAM_INPUTS
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,14 @@ class YawProgram:
     slew_rate_rad_s: float
     dt_s: float
     segments: tuple[Segment, ...]
+    #: the orbit's time-varying rates (:class:`calibopt.model.orbit.OrbitRates`), None on a circular orbit
+    orbit_rates: Any = None
+    #: time of the program's first step on the orbit's clock [s] (the orbit's t = 0 is its epoch)
+    t0_s: float = 0.0
+
+    def on_orbit(self, orbit_rates: Any, t0_s: float = 0.0) -> YawProgram:
+        """The same program flown from ``t0_s`` [s] on an orbit with time-varying rates (None: circular)."""
+        return replace(self, orbit_rates=orbit_rates, t0_s=float(t0_s))
 
     @classmethod
     def build(cls, stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float,
@@ -88,9 +99,14 @@ class YawProgram:
         return [s for s in self.segments if s.kind == "stop"]
 
     def step_inputs(self) -> np.ndarray:
-        """RK4 program input per step, ``(n_steps, 6)``: yaw [rad] and rate [rad/s] at t, t+h/2, t+h."""
-        u = np.empty((self.n_steps, 6))
+        """RK4 program input per step, ``(n_steps, 12)`` (:data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`):
+        yaw [rad] and rate [rad/s] at t, t+h/2, t+h, then the orbital-rate offsets [rad/s] at the same instants."""
+        u = np.zeros((self.n_steps, N_PROGRAM_INPUTS))
         h = self.dt_s
+        if self.orbit_rates is not None:
+            t = self.t0_s + np.arange(self.n_steps) * h
+            for col, frac in enumerate((0.0, 0.5, 1.0)):
+                u[:, 6 + 2 * col: 8 + 2 * col] = self.orbit_rates.offsets_rad_s(t + frac * h)
         for seg in self.segments:
             n = seg.last_step - seg.first_step
             rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (n * h)

@@ -19,13 +19,15 @@ def solve_ivp_segments(model: GyrocompassModel, program: YawProgram, params: np.
     """Noise-free states at the end of every segment of ``program`` (one per segment)."""
     x = np.asarray(x0, dtype=float)
     zero = np.zeros(5)
+    rates = program.orbit_rates
     states = []
     for seg in program.segments:
         t0, t1 = seg.first_step * program.dt_s, seg.last_step * program.dt_s
         rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (t1 - t0)
 
         def rhs(t, xx, yaw0=seg.yaw_start_rad, rate=rate, t0=t0):
-            return np.array(model.ode(xx, params, yaw0 + rate * (t - t0), rate, zero)).ravel()
+            w_orb = np.zeros(2) if rates is None else rates.offsets_rad_s(program.t0_s + t)
+            return np.array(model.ode(xx, params, yaw0 + rate * (t - t0), rate, zero, w_orb)).ravel()
 
         x = solve_ivp(rhs, (t0, t1), x, method=method, rtol=rtol, atol=atol).y[:, -1]
         states.append(x)

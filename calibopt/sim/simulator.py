@@ -148,6 +148,7 @@ class _Piece:
 
     u: np.ndarray
     dt_s: float
+    t0_s: float = 0.0
 
     @property
     def n_steps(self) -> int:
@@ -251,7 +252,7 @@ class Simulator:
         for a, b, p in zip(starts[:-1], starts[1:], plist):
             if b <= a:
                 continue
-            piece = _Piece(u[a:b], program.dt_s)
+            piece = _Piece(u[a:b], program.dt_s, program.t0_s + a * program.dt_s)
             r = self.run(piece, p, x, None if noise is None else noise[a:b])
             ys.append(r.y)
             x = r.x_final

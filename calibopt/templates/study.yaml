@@ -6,13 +6,23 @@ name: my_study
 description: A low Earth orbit calibration with realistic sensor noise (edit me).
 seed: 1                      # example; every random draw comes from it (0 by default)
 
-orbit:                       # give exactly one of w0_rad_s or altitude_km (circular orbit)
+orbit:                       # give exactly one of w0_rad_s or altitude_km (or tle)
   altitude_km: 500.0         # example; w0 = sqrt(mu / (R_E + h)^3)
   # w0_rad_s: 1.1068e-3
+  # eccentricity: 0.001      # eccentric orbit (default 0, circular): w0_rad_s is then the mean motion and
+                             # altitude_km the semi-major axis less R_E; the orbital frame turns at the
+                             # true-anomaly rate (time t = 0 of the telemetry is the epoch of these elements)
+  # argument_of_perigee_deg: 0.0
+  # mean_anomaly_at_t0_deg: 0.0
+  # tle: ["1 25544U 98067A   19343.69339541  .00001764  00000-0  38792-4 0  9991",
+  #       "2 25544  51.6439 211.2001 0007417  17.6667  85.6398 15.50103472202482"]
+  #                          # or a two-line element set (instead of all of the above; t = 0 at its epoch)
 
 gyrocompass:
   gains: {k1: 0.03, k2: 0.2, k3: 0.03}   # required [1/s]; the paper's operational gains (eq. 9)
-  # onboard_orbital_rate_rad_s: 1.1068e-3  # the on-board algorithm's w0; default: the true orbital rate
+  # onboard_orbital_rate_rad_s: 1.1068e-3  # the on-board algorithm's w0; default: the (mean) orbital rate
+  # onboard_orbital_rate_mode: constant    # constant | navigation (the instantaneous rate an on-board orbit
+                                           # propagator supplies; for eccentric orbits)
   stabilisation:
     mode: ideal              # ideal | finite | second_order (the body tracks the commanded frame)
     # time_constant_s: 2.0   # finite: rate-loop time constant (default 2 s) ...
