@@ -223,6 +223,9 @@ SCHEMA: dict[str, Any] = {
         "max_iterations": Num(default=_D(EstimationOptions, "max_iterations"), integer=True, check=_positive),
         "scale_factor_prior_ppm": Num(check=_positive),
         "gyro_scale_factor_ppm": NumList(check=_positive, or_scalar=True, length=3),
+        "fit_stabilisation": Flag(_D(EstimationOptions, "fit_stabilisation")),
+        "stabilisation_prior_percent": Num(default=100 * _D(EstimationOptions, "stabilisation_prior"),
+                                           check=_at_least(0.1, 100.0)),
         "slews": Choice(values(SlewHandling), _D(EstimationOptions, "slews")),
         "bounds": {
             "ehs_roll": Quantity(_ANGLE, default=None, check=_positive),
@@ -252,6 +255,7 @@ SCHEMA: dict[str, Any] = {
         "gyro_misalignment": Quantity(_ANGLE, check=_non_negative),
         "gyro_drift": Quantity(_RATE, check=_non_negative),
         "initial_attitude": Quantity(_ANGLE, check=_non_negative),
+        "gyro_scale_factor_ppm": Num(default=0.0, check=_non_negative),
     },
     "design": {
         "t_max_s": Num(check=_positive),
@@ -447,7 +451,9 @@ def _estimation(e: dict[str, Any]) -> EstimationOptions:
                               "keep gyro_scale_factor_ppm (one value, or [x, y, z])")
         sf = tuple(e["gyro_scale_factor_ppm"])
         sf = sf[0] if len(set(sf)) == 1 else sf
-    return EstimationOptions(loss=Loss(e["loss"]), huber_threshold_sigma=e["huber_threshold_sigma"],
+    return EstimationOptions(fit_stabilisation=e["fit_stabilisation"],
+                             stabilisation_prior=e["stabilisation_prior_percent"] / 100.0,
+                             loss=Loss(e["loss"]), huber_threshold_sigma=e["huber_threshold_sigma"],
                              max_iterations=e["max_iterations"], bounds=bounds, slews=SlewHandling(e["slews"]),
                              scale_factor_prior=None if sf is None else (
                                  tuple(x * 1e-6 for x in sf) if isinstance(sf, tuple) else sf * 1e-6))
@@ -738,7 +744,14 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stab_attitude_gain_1_s=gain,
         orbit=orb,
         onboard_rate_mode=rate_mode,
+        stab_spec_second_order=gc["stabilisation"]["mode"] == SECOND_ORDER,
     )
+    estimation = _estimation(v["estimation"])
+    if estimation.fit_stabilisation and mode is not Stabilisation.FINITE:
+        raise ConfigError("estimation.fit_stabilisation",
+                          f"needs an attitude loop to fit (stabilisation is {mode.value})",
+                          "give gyrocompass.stabilisation.mode: second_order with natural_frequency_rad_s and damping "
+                          "(the spec is the prior), or remove fit_stabilisation")
     for g in {loop.gains, *(maneuver.stop_gains or ())} - {None}:  # every set of gains the maneuver flies
         _check_physics(loop.with_gains(g), errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])
     d, mc, pr = v["design"], v["monte_carlo"], v["priors"]
@@ -755,13 +768,13 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         initial_attitude_rad=(ia["roll"], ia["yaw"], ia["pitch"]),
         noise=noise,
         noise_given=not noise.is_zero,
-        estimation=_estimation(v["estimation"]),
+        estimation=estimation,
         maneuver=maneuver,
         calibration=CalibrationOptions(Method(cal["method"]), cal["passes"], cal["window_s"], cal["verify_s"]),
         simulation=SimulationOptions(sim["dt_s"], sim["telemetry_every"], Backend(sim["backend"]),
                                      sim["record_every"]),
         priors=Priors(pr["ehs_bias"], pr["ehs_mount"], pr["gyro_misalignment"], pr["gyro_drift"],
-                      pr["initial_attitude"]),
+                      pr["initial_attitude"], pr["gyro_scale_factor_ppm"] * 1e-6),
         design=DesignOptions(
             t_max_s=d["t_max_s"], min_dwell_s=d["min_dwell_s"], n_stops_min=d["n_stops_min"],
             n_stops_max=d["n_stops_max"], criterion=d["criterion"], axis_weights=(w["roll"], w["yaw"], w["pitch"]),

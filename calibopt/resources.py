@@ -91,7 +91,8 @@ def run_estimate(study) -> Estimate:
     nodes = int(maneuver_s / (ts * study.simulation.telemetry_every))
     n_sub = max(1, math.ceil(ts / dt - 1e-9))
     fit, unknowns = lsq_bytes(nodes, n_sub, len(man.stops_rad), study.loop.stabilisation.value == "finite",
-                              3 if study.estimation.scale_factor_prior is not None else 0)
+                              (3 if study.estimation.scale_factor_prior is not None else 0)
+                              + (2 if study.estimation.fit_stabilisation else 0))
     return Estimate(BASE_BYTES + SIM_BYTES_PER_STEP * steps + fit, steps, nodes, unknowns)
 
 
@@ -106,7 +107,8 @@ def telemetry_estimate(tel, spec) -> Estimate:
     nodes = int((tel.t_s[-1] - tel.t_s[0]) / ts) + 1 if tel.t_s.size else 0
     n_sub = max(1, math.ceil(ts / spec.dt_s - 1e-9))
     fit, unknowns = lsq_bytes(nodes, n_sub, len(tel.stop_segments()), spec.loop.stabilisation.value == "finite",
-                              3 if spec.options.scale_factor_prior is not None else 0)
+                              (3 if spec.options.scale_factor_prior is not None else 0)
+                              + (2 if spec.options.fit_stabilisation else 0))
     return Estimate(BASE_BYTES + fit, 0, nodes, unknowns)
 
 

@@ -73,6 +73,8 @@ class LoopSpec:
     #: finite stabilisation: time constant of the rate loop [s] and attitude gain on Delta [1/s]
     stab_time_constant_s: float = 2.0
     stab_attitude_gain_1_s: float = 0.2
+    #: the finite loop was specified by natural frequency and damping (``mode: second_order``)
+    stab_spec_second_order: bool = False
     #: the orbit's elements (None: circular at ``w0_rad_s``)
     orbit: Orbit | None = None
     #: how the on-board gyrocompass knows the orbital rate
@@ -155,6 +157,10 @@ class EstimationOptions:
     max_iterations: int = 10
     #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
     scale_factor_prior: float | tuple[float, float, float] | None = None
+    #: estimate the finite attitude loop's gain and time constant as nuisance, the spec as prior
+    fit_stabilisation: bool = False
+    #: relative 1 sigma of the loop's spec (natural frequency and damping, or tau and K) when fitted
+    stabilisation_prior: float = 0.2
     #: Bounds |c| <= value on the five combinations (rad, rad/s), from instrument specs; None = free.
     bounds: dict[str, float | None] = field(default_factory=lambda: dict.fromkeys(COMBO_KEYS))
     #: How slews enter (:class:`calibopt.choices.SlewHandling`).
@@ -205,6 +211,8 @@ class Priors:
     gyro_misalignment_rad: float = 0.0
     gyro_drift_rad_s: float = 0.0
     initial_attitude_rad: float = 0.0
+    #: gyro scale factors (dimensionless), drawn per axis; the design carries them as nuisance (issue 11)
+    gyro_scale_factor: float = 0.0
 
 
 @dataclass(frozen=True)

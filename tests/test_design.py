@@ -66,17 +66,26 @@ def test_input_driven_model_is_the_casadi_linearisation():
         np.testing.assert_allclose(A_in + B_u @ H, A, atol=1e-15)
 
 
-def test_design_information_matches_the_estimators_exact_information(study):
+@pytest.mark.parametrize("sf_ppm", [0.0, 200.0])
+def test_design_information_matches_the_estimators_exact_information(study, sf_ppm):
+    """The design's continuous model against the estimator's own discrete information, also with 200 ppm gyro
+    scale factors as nuisance (priors.gyro_scale_factor_ppm: the estimator's scale-factor prior)."""
+    study = replace(study, priors=replace(study.priors, gyro_scale_factor=sf_ppm * 1e-6))
     d = Design(tuple(np.radians([10, 100, 200, 300])), (300.0,) * 4, (0.03, 0.2, 0.03), math.radians(1.0))
     nd = NoiseDensities.from_study(study)
     info = np.array(ca.Function("f", [], [information_graph(d.yaw_rad, d.dwell_s, d.slew_rate_rad_s,
-                                                            study.loop.w0_rad_s, d.gains, nd)])()["o0"])
+                                                            study.loop.w0_rad_s, d.gains, nd,
+                                                            scale_factor_prior=sf_ppm * 1e-6)])()["o0"])
     from calibopt.design.information import marginal
 
     m = np.array(ca.DM(marginal(ca.DM(info))))
     exact = exact_information(d, study)
     ratio = np.sqrt(np.diag(np.linalg.inv(m)) / np.diag(np.linalg.inv(exact)))
     assert np.all(np.abs(ratio - 1) < 0.05), ratio
+    if sf_ppm:  # the scale factors cost information: the sigmas grow
+        plain = exact_information(d, replace(study, priors=replace(study.priors, gyro_scale_factor=0.0)))
+        growth = np.sqrt(np.diag(np.linalg.inv(exact)) / np.diag(np.linalg.inv(plain)))
+        assert np.all(growth > 1.0) and growth.max() > 1.1, growth
 
 
 def test_information_is_symmetric_psd_and_adds_up_over_stops(study):
@@ -272,3 +281,22 @@ def test_slew_robust_design_keeps_the_stops_only_error_of_four_position(study):
     assert np.max(exact_stops_excess(free, study, prob.S) / ref) > np.max(ratio)  # what the bound buys
     with pytest.raises(Exception, match="slew_robust needs at least 3 stops"):
         optimise(replace(prob, n_stops=(2,)), study)
+
+
+def test_scale_factor_priors_are_drawn_and_carried_by_the_design_estimator(study):
+    """priors.gyro_scale_factor_ppm: every Monte Carlo draw flies scale factors of that sigma (the other errors
+    of the draw unchanged), and the design plans for an estimator with them as nuisance."""
+    from calibopt.design.campaign import draw_params
+    from calibopt.design.optimise import design_spec
+    from calibopt.model.gyrocompass import PARAM_INDEX
+
+    sf = study_from_dict({**STUDY, "priors": {**STUDY["priors"], "gyro_scale_factor_ppm": 200}}, need_maneuver=False)
+    assert sf.priors.gyro_scale_factor == pytest.approx(2e-4) and problem_from_study(sf).scale_factor_prior == pytest.approx(2e-4)
+    cols = [PARAM_INDEX[f"gyro_scale_factor_{a}"] for a in "xyz"]
+    draws = np.array([draw_params(sf, i) for i in range(200)])
+    plain = np.array([draw_params(study, i) for i in range(200)])
+    assert np.all(plain[:, cols] == 0) and 150e-6 < draws[:, cols].std() < 250e-6
+    other = [i for i in range(draws.shape[1]) if i not in cols]
+    np.testing.assert_array_equal(draws[:, other], plain[:, other])
+    assert design_spec(sf).options.scale_factor_prior == pytest.approx(2e-4)
+    assert design_spec(study).options.scale_factor_prior is None

@@ -413,6 +413,40 @@ def test_every_stabilisation_mode_flies_and_estimates_honestly(stabilisation):
     assert np.all(np.sqrt((z**2).mean(axis=0)) < 1.7), np.sqrt((z**2).mean(axis=0))
 
 
+def test_fit_stabilisation_recovers_the_loop_from_a_rough_spec_and_stays_honest():
+    """The loop flies wn 0.2 rad/s, zeta 0.7; the config says wn 0.3, zeta 0.5 (prior 20 %) and fits them:
+    the fitted wn lies within 3 sigma of the truth and far from the spec, the estimates are consistent."""
+    from calibopt import ConfigError, estimate, simulate_telemetry, study_from_dict
+    from calibopt.calibration import true_corrections
+
+    def make(wn, zeta, **est):
+        return study_from_dict({
+            "name": "fit", "seed": 8, "orbit": {"w0_rad_s": 1.1068e-3},
+            "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03},
+                            "stabilisation": {"mode": "second_order", "natural_frequency_rad_s": wn, "damping": zeta}},
+            "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                       "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": -0.03, "drift_z_deg_h": 0.02}},
+            "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.005},
+            "estimation": est, "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 600, "slew_rate_deg_s": 1.0}})
+
+    fly = make(0.2, 0.7)
+    cfg = make(0.3, 0.5, fit_stabilisation=True, stabilisation_prior_percent=20)
+    assert cfg.estimation.fit_stabilisation and cfg.estimation.stabilisation_prior == 0.2
+    truth = true_corrections(fly.errors)
+    for tel in simulate_telemetry(fly, n_draws=2, seed=21):
+        est = estimate(tel, cfg)
+        assert est.success, est.message
+        loop = est["nuisance"]["stabilisation"]
+        assert abs(loop["natural_frequency_rad_s"] - 0.2) < 3 * loop["natural_frequency_sigma_rad_s"], loop
+        assert abs(loop["natural_frequency_rad_s"] - 0.3) > 3 * loop["natural_frequency_sigma_rad_s"], loop
+        assert abs(loop["damping"] - 0.7) < 3 * loop["damping_sigma"] + 0.05, loop
+        z = [(est.corrections[k] - truth[k]) / est.sigma[k] for k in truth]
+        assert np.all(np.abs(z) < 4), z
+    with pytest.raises(ConfigError, match="estimation.fit_stabilisation"):
+        study_from_dict({"orbit": {"w0_rad_s": 1.1068e-3}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+                         "estimation": {"fit_stabilisation": True}, "maneuver": {"stops_deg": [0, 90], "dwell_s": 60}})
+
+
 def test_scale_factor_prior_keeps_the_slews_and_stays_honest():
     """200 ppm gyro scale factors in the telemetry: with estimation.gyro_scale_factor_ppm the slews keep their
     information (EHS sigmas within 2x of telemetry without scale factors) and the errors match the sigmas."""

@@ -28,7 +28,7 @@ import pandas as pd
 from calibopt.calibration import true_corrections
 from calibopt.choices import Method, SlewHandling
 from calibopt.design.information import steady_error_map
-from calibopt.design.optimise import Design, flown_program
+from calibopt.design.optimise import Design, design_spec, flown_program
 from calibopt.errors import CalibOptError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages
@@ -64,6 +64,9 @@ def draw_params(study: Study, i: int) -> np.ndarray:
     p = np.array(study.params())
     pr = study.priors
     z = rng.standard_normal(12)
+    if pr.gyro_scale_factor > 0:  # drawn after the others: a study without scale factors keeps its draws
+        for a in "xyz":
+            p[PARAM_INDEX[f"gyro_scale_factor_{a}"]] = pr.gyro_scale_factor * rng.standard_normal()
     p[PARAM_INDEX["ehs_bias_roll_rad"]], p[PARAM_INDEX["ehs_bias_pitch_rad"]] = pr.ehs_bias_rad * z[:2]
     p[PARAM_INDEX["ehs_mount_x_rad"]], p[PARAM_INDEX["ehs_mount_z_rad"]] = pr.ehs_mount_rad * z[2:4]
     for j, a in enumerate("xyz"):
@@ -117,7 +120,8 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
         opts = study.estimation
         slews = arm.slews or (SlewHandling.MODEL if opts.slews is SlewHandling.AUTO else opts.slews)
-        spec = replace(study.estimation_spec().with_gains(gains), options=replace(opts, slews=slews))
+        base_spec = design_spec(study)
+        spec = replace(base_spec.with_gains(gains), options=replace(base_spec.options, slews=slews))
         psi = prog.step_inputs()[::every, 0]
         for j in range(last - first):
             truth = _truth(params[j])

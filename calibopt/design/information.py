@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from calibopt.estimation.problem import param_map
-from calibopt.model.linear import input_driven_model, linearise
+from calibopt.model.linear import input_driven_model, linearise, scale_factor_columns
 from calibopt.model.names import COMBO_KEYS
 
 N_NUIS = 3  #: initial attitude error (roll, yaw, pitch), nuisance
@@ -75,13 +75,18 @@ def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> 
     return np.linalg.solve(lin.A, lin.B @ param_map(COMBO_KEYS))  # -A^-1 B (-dc)
 
 
-def _model(psi, psi_dot, w0, gains, noise: NoiseDensities):
+def _model(psi, psi_dot, w0, gains, noise: NoiseDensities, n_sf: int = 0):
     """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (MX or float).
 
     The loop's matrices come from the one model (:func:`calibopt.model.linear.input_driven_model`,
-    CasADi's Jacobians of the exact error ODE with the recorded signals as its input).
+    CasADi's Jacobians of the exact error ODE with the recorded signals as its input). ``n_sf = 3``
+    adds the gyro scale factors as nuisance columns after the initial attitude (``B_s``,
+    :func:`calibopt.model.linear.scale_factor_columns`).
     """
     a_in, b_u, b_c, h_a, d_c = input_driven_model(psi, psi_dot, gains, w0)
+    if n_sf:
+        b_c = ca.horzcat(scale_factor_columns(psi, psi_dot, gains, w0), b_c)
+        d_c = ca.horzcat(ca.DM.zeros(2, n_sf), d_c)
     gm = noise.markov_rad > 0
     closed = noise.telemetry_every > 1
     r_white = noise.ehs_white_rad**2 * noise.sample_period_s
@@ -98,7 +103,7 @@ def _model(psi, psi_dot, w0, gains, noise: NoiseDensities):
     if gm:
         A = ca.blockcat([[a_aa, b_u if closed else ca.DM.zeros(3, 2)],
                          [ca.DM.zeros(2, 3), -1.0 / noise.markov_time_s * ca.DM.eye(2)]])
-        gam = ca.vertcat(gam_a, ca.DM.zeros(2, N_NUIS + N_PAR))
+        gam = ca.vertcat(gam_a, ca.DM.zeros(2, N_NUIS + n_sf + N_PAR))
         Q = ca.diagcat(q_a, 2 * noise.markov_rad**2 / noise.markov_time_s * ca.DM.eye(2))
         H = ca.horzcat(h_a, ca.DM.eye(2))
     else:
@@ -118,7 +123,7 @@ def _expm_taylor(Ah, order: int = 6):
     return phi, psi_int
 
 
-def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise, embed=None):
+def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise, embed=None, n_sf: int = 0):
     """``n`` sub-steps of a Kalman filter whose measurements over a sub-step are lumped.
 
     Over a sub-step of ``h`` the ``h / T_s`` samples are one measurement of covariance
@@ -130,7 +135,7 @@ def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise, embed=None):
     h = duration / n
     for i in range(n):
         psi = psi0 + rate * (i + 0.5) * h
-        A, gam, Q, H, Pi, R = _model(psi, rate, w0, gains, noise)
+        A, gam, Q, H, Pi, R = _model(psi, rate, w0, gains, noise, n_sf)
         if embed is not None:
             gam, Pi = embed(gam, Pi)
         E = H @ M + Pi
@@ -148,31 +153,44 @@ def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise, embed=None):
 
 
 def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
-                      n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None):
+                      n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None, scale_factor_prior: float = 0.0):
     """Information (8 x 8: nuisance then the five combinations) of stops ``psi`` held ``dwell``.
 
     ``psi``, ``dwell``, ``gains`` may be CasADi MX (design variables). Slews go from stop to
     stop at ``slew_rate_rad_s``, upwards unless ``slew_signs[i] = -1``; their duration is
     ``|psi[i+1] - psi[i]| / rate`` (the optimiser keeps the yaws increasing, so it is smooth).
+    ``scale_factor_prior > 0``: the gyro scale factors are nuisance unknowns with that 1-sigma prior
+    (dimensionless), as the estimator takes them (``estimation.gyro_scale_factor_ppm``); they are
+    marginalised and the information is that of the initial attitude and the combinations (8 x 8).
     """
     n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
+    n_sf = 3 if scale_factor_prior > 0 else 0
+    n_th = N_NUIS + n_sf + N_PAR
     gm = noise.markov_rad > 0
     nz = 3 + (2 if gm else 0)
     P = ca.MX.zeros(nz, nz)
     if gm:
         P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
-    M = ca.MX.zeros(nz, N_NUIS + N_PAR)
+    M = ca.MX.zeros(nz, n_th)
     M[:3, :N_NUIS] = ca.DM.eye(3)
-    I = ca.MX.zeros(N_NUIS + N_PAR, N_NUIS + N_PAR)
+    I = ca.MX.zeros(n_th, n_th)
     for i in range(n):
         if i > 0:
             d = psi[i] - psi[i - 1]
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
             dur = sign * d / slew_rate_rad_s
             P, M, I = _kf_segment(P, M, I, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, w0_rad_s, gains,
-                                  noise)
-        P, M, I = _kf_segment(P, M, I, psi[i], 0.0, dwell[i], n_rk_stop, w0_rad_s, gains, noise)
-    return 0.5 * (I + I.T)
+                                  noise, n_sf=n_sf)
+        P, M, I = _kf_segment(P, M, I, psi[i], 0.0, dwell[i], n_rk_stop, w0_rad_s, gains, noise, n_sf=n_sf)
+    I = 0.5 * (I + I.T)
+    if n_sf:
+        # the prior on the scale factors, then marginalised (Schur complement): what the combinations keep
+        sl = slice(N_NUIS, N_NUIS + n_sf)
+        keep = list(range(N_NUIS)) + list(range(N_NUIS + n_sf, n_th))
+        i_ss = I[sl, sl] + ca.DM.eye(n_sf) / scale_factor_prior**2
+        I = I[keep, keep] - I[keep, sl] @ ca.solve(i_ss, I[sl, keep])
+        I = 0.5 * (I + I.T)
+    return I
 
 
 def _propagate(P, duration, noise: NoiseDensities):
@@ -246,7 +264,8 @@ def marginal(info, ridge: float = 0.0):
 
 def information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
                          gains_free: bool = False, **kw) -> ca.Function:
-    """``F(psi[n], dwell[n], gains[3]) -> marginal information (5 x 5)`` as a CasADi Function."""
+    """``F(psi[n], dwell[n], gains[3]) -> marginal information (5 x 5)`` as a CasADi Function (``kw``: of
+    :func:`information_graph`, e.g. ``scale_factor_prior``)."""
     psi = ca.MX.sym("psi", n_stops)
     dwell = ca.MX.sym("dwell", n_stops)
     g = ca.MX.sym("gains", 3)

@@ -129,6 +129,9 @@ class DesignProblem:
     #: keep the stops-only expected error per axis no worse than the four-position maneuver's (design.slew_robust;
     #: a study's default is true, :func:`calibopt.design.run.problem_from_study`)
     slew_robust: bool = False
+    #: 1-sigma gyro scale factors (dimensionless) of the spacecraft (priors.gyro_scale_factor_ppm): nuisance
+    #: unknowns of the design's information, as the estimator takes them; 0 = none
+    scale_factor_prior: float = 0.0
 
     @property
     def S(self) -> np.ndarray:
@@ -156,7 +159,7 @@ class DesignProblem:
                         markov_rad=self.noise.markov_rad * scale,
                         gyro_arw_rad_sqrt_s=self.noise.gyro_arw_rad_sqrt_s * scale)
         return _info_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), noise,
-                              gains_free, n_rk)
+                              gains_free, n_rk, self.scale_factor_prior)
 
     def n_rk(self, n: int) -> int:
         """Sub-steps per stop of the continuous model: at most about 30 s each."""
@@ -204,10 +207,11 @@ class DesignProblem:
 
 @functools.lru_cache(maxsize=64)
 def _info_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
-                   noise: NoiseDensities, gains_free: bool, n_rk_stop: int) -> ca.Function:
+                   noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factor_prior: float = 0.0
+                   ) -> ca.Function:
     """:func:`information_function`, cached on every input it depends on."""
     return information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, gains_free=gains_free,
-                                n_rk_stop=n_rk_stop)
+                                n_rk_stop=n_rk_stop, scale_factor_prior=scale_factor_prior)
 
 
 @functools.lru_cache(maxsize=64)
@@ -231,7 +235,7 @@ def exact_stops_excess(design: Design, study, S: np.ndarray) -> np.ndarray:
     from calibopt.estimation import identifiability as ident
     from calibopt.estimation.problem import natural_scale
 
-    spec = study.estimation_spec().with_gains(design.gains)
+    spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
     info = ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
                                     stops_only=True) / np.outer(nat, nat)
@@ -440,13 +444,23 @@ def finalise(design: Design, problem: DesignProblem, study) -> Design:
     raise DesignError("could not fit the design into design.t_max_s")  # pragma: no cover
 
 
+def design_spec(study):
+    """The estimator the design plans for: the study's, with the gyro scale factors as nuisance at the priors'
+    sigma (``priors.gyro_scale_factor_ppm``) unless ``estimation.gyro_scale_factor_ppm`` says otherwise."""
+    spec = study.estimation_spec()
+    sf = study.priors.gyro_scale_factor
+    if sf > 0 and spec.options.scale_factor_prior is None:
+        spec = replace(spec, options=replace(spec.options, scale_factor_prior=sf))
+    return spec
+
+
 def exact_information(design: Design, study) -> np.ndarray:
     """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
 
     from calibopt.estimation import identifiability as ident
     from calibopt.estimation.problem import natural_scale
 
-    spec = study.estimation_spec().with_gains(design.gains)
+    spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
     return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
 

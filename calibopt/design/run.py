@@ -26,6 +26,7 @@ from calibopt.design.optimise import (
     DesignProblem,
     damping,
     design_grid_telemetry,
+    design_spec,
     exact_information,
     exact_stops_excess,
     fitted,
@@ -72,6 +73,7 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
         robust_scales=tuple(d.robust_noise_scales),
         robust_mode=RobustMode(d.robust_mode),
         slew_robust=bool(d.slew_robust),
+        scale_factor_prior=study.priors.gyro_scale_factor,
     )
 
 
@@ -280,7 +282,7 @@ def _identify(design: Design, study: Study) -> dict[str, Any]:
     """Identifiability of ``design`` as flown (its noise-free telemetry grid)."""
     from calibopt.estimation import identifiability as ident
 
-    return ident.analyse(design_grid_telemetry(design, study), study.estimation_spec())
+    return ident.analyse(design_grid_telemetry(design, study), design_spec(study))
 
 
 def design_json(results: dict[str, Any]) -> dict[str, Any]:

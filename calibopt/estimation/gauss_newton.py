@@ -92,8 +92,9 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
         w_e0, w_E, _ = prob.rows(theta_all, starts)
         rows_A, rows_b = [], []
         if n_sf:
-            # Gaussian prior on the gyro scale factors (instrument spec), as whitened pseudo-measurements
-            sig_p = np.broadcast_to(np.asarray(opts.scale_factor_prior, dtype=float), (n_sf,))
+            # Gaussian priors on the nuisance parameters (gyro scale factors from the instrument spec, the loop's
+            # gain and time constant from the stabilisation spec), as whitened pseudo-measurements
+            sig_p = np.asarray(prob.prior_sigma, dtype=float)
             A_p = np.zeros((n_sf, w_E.shape[2]))
             A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
             rows_A.append(A_p)

@@ -28,7 +28,7 @@ import numpy as np
 
 from calibopt.errors import IdentifiabilityError
 from calibopt.estimation.nullspace import name_directions, unobservable
-from calibopt.estimation.problem import make_problem, natural_scale, param_map, reset_problem
+from calibopt.estimation.problem import make_problem, natural_scale, nuisance_keys, param_map, reset_problem
 from calibopt.model.gyrocompass import build_model
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS, FULL_KEYS
@@ -114,12 +114,18 @@ def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, .
     """
     nominal = replace(tel, eps_rad=np.zeros_like(tel.eps_rad), mu_rad=np.zeros_like(tel.mu_rad),
                       lam_rad=np.zeros_like(tel.lam_rad))
-    prob = reset_problem(nominal, spec, keys) if stops_only else make_problem(nominal, spec, keys)
+    # the nuisance parameters the estimator carries (scale factors, the loop) with their priors, marginalised
+    nuis = tuple(k for k in nuisance_keys(spec) if k not in keys)
+    prob = (reset_problem if stops_only else make_problem)(nominal, spec, nuis + keys)
     model = build_model(spec.loop.stabilisation)
     starts = [initial_state(model, float(prob.grid.psi_rad[j])) for j in (0, *prob.reset_nodes)]
-    w_e0, w_E, _ = prob.rows(np.zeros(len(keys)), starts)
+    w_e0, w_E, _ = prob.rows(np.zeros(len(prob.keys)), starts)
     n_nuis = w_E.shape[2] - len(keys)
     A = w_E.reshape(-1, w_E.shape[2])
+    if nuis:
+        A_p = np.zeros((len(nuis), A.shape[1]))
+        A_p[np.arange(len(nuis)), n_nuis - len(nuis) + np.arange(len(nuis))] = 1.0 / np.asarray(prob.prior_sigma)
+        A = np.vstack([A, A_p])
     col = np.linalg.norm(A, axis=0)
     col[col == 0] = 1.0
     R = np.linalg.qr(A / col, mode="r")

@@ -33,7 +33,14 @@ import numpy as np
 from calibopt.errors import CalibOptError, IdentifiabilityError
 from calibopt.estimation.gauss_newton import Fit, gauss_newton
 from calibopt.estimation.nullspace import unobservable
-from calibopt.estimation.problem import UNIT_SIGMA_RAD, Problem, check_stops, make_problem, reset_problem
+from calibopt.estimation.problem import (
+    UNIT_SIGMA_RAD,
+    Problem,
+    check_stops,
+    make_problem,
+    nuisance_keys,
+    reset_problem,
+)
 from calibopt.estimation.result import STATUS_FAILED, STATUS_OK, LsqResult
 from calibopt.estimation.slew_tests import (
     SLEW_TEST_ALPHA,
@@ -76,27 +83,33 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     """
     t_start = time.perf_counter()
     opts = spec.options
-    sf_keys = SCALE_FACTOR_KEYS if opts.scale_factor_prior is not None else ()
+    nuis_keys = nuisance_keys(spec)
     mode = opts.slews
     n_stops = len(tel.stop_segments())
     if n_stops < 2:
         mode = "model"  # one stop: no slew between stops to doubt
-    bounded = any(v is not None for v in opts.bounds.values()) or opts.scale_factor_prior is not None
+    bounded = any(v is not None for v in opts.bounds.values()) or bool(nuis_keys)
     slews: dict[str, Any] = {"mode": opts.slews}
     rejected = None
     if mode == "reset":
-        chosen = gauss_newton(reset_problem(tel, spec, sf_keys + COMBO_KEYS), spec)
+        chosen = gauss_newton(reset_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = "reset"
     else:
-        chosen = gauss_newton(make_problem(tel, spec, sf_keys + COMBO_KEYS), spec)
+        chosen = gauss_newton(make_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = "model"
+        if mode == "auto" and not bounded and chosen.converged:
+            # do the slews show gyro scale factors the config does not declare? then keep the slews with them
+            sf_spec, sf_fit, sf_test = _scale_factor_probe(tel, spec, chosen)
+            slews["scale_factor_test"] = sf_test
+            if sf_fit is not None:
+                spec, chosen, nuis_keys = sf_spec, sf_fit, SCALE_FACTOR_KEYS
         if mode == "auto" and bounded:
             slews["test"] = None
-            slews["note"] = ("with bounds or a scale-factor prior the estimates are not unbiased: "
-                             "the slew model is not tested")
+            slews["note"] = ("with bounds or priors on nuisance parameters (scale factors, the attitude loop) the "
+                             "estimates are not unbiased: the slew model is not tested")
         elif mode == "auto":
             try:
-                stops_only = reset_problem(tel, spec, sf_keys + COMBO_KEYS)
+                stops_only = reset_problem(tel, spec, nuis_keys + COMBO_KEYS)
                 carried_problem = replace(stops_only, reset_nodes=())  # the same samples, state carried
                 robust = gauss_newton(stops_only, spec, warm=chosen)
             except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
@@ -131,7 +144,14 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                                 "of the stops alone did not converge: no consistent estimate (check the "
                                 "stabilisation mode and the gyro scale factors, or use estimation.slews: reset)")
     out = _report(chosen, tel)
-    if not rejected and slews.get("used") == "reset" and mode == "auto" and chosen.prob.weights_known:
+    sft = slews.get("scale_factor_test") or {}
+    if sft.get("used"):
+        ppm = ", ".join(f"{a} {v:+.0f}" for a, v in sft["scale_factors_ppm"].items())
+        out["warnings"].append(f"the slews show gyro scale factors the config does not declare ({ppm} ppm, p = "
+                               f"{sft['p_value']:.2g}): the estimate carries them as nuisance (declare "
+                               "estimation.gyro_scale_factor_ppm with the gyros' spec)")
+    if (not rejected and slews.get("used") == "reset" and mode == "auto" and chosen.prob.weights_known
+            and out["residuals"]["chi2_per_sample"] <= CHI2_REJECT):  # (beyond it, the plainer message below)
         rejected = _fallback_inconsistent(out["residuals"], slews["test"]["p_value"])
     if rejected:
         out["status"], out["message"] = STATUS_FAILED, rejected
@@ -149,13 +169,34 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     return out
 
 
+def _loop_report(loop, d: np.ndarray, cov: np.ndarray) -> dict[str, Any]:
+    """The fitted finite loop (``estimation.fit_stabilisation``): gain K, time constant tau, and as engineers
+    specify it, natural frequency ``wn = sqrt(K / tau)`` and damping ``zeta = 1 / (2 tau wn)`` (docs/physics.md)."""
+    k = loop.stab_attitude_gain_1_s + float(d[0])
+    inv_tau = 1.0 / loop.stab_time_constant_s + float(d[1])
+    wn = math.sqrt(max(k * inv_tau, 0.0))
+    zeta = inv_tau / (2.0 * wn) if wn > 0 else float("nan")
+    # first-order propagation: dwn/wn = (dK/K + d(1/tau)/(1/tau)) / 2, dzeta/zeta = (d(1/tau)/(1/tau) - dK/K) / 2
+    rel = cov / np.outer([k, inv_tau], [k, inv_tau])
+    g_wn, g_zeta = np.array([0.5, 0.5]), np.array([-0.5, 0.5])
+    sig = np.sqrt(np.diag(cov))
+    return {"attitude_gain_1_s": k, "attitude_gain_sigma_1_s": float(sig[0]),
+            "time_constant_s": 1.0 / inv_tau, "time_constant_sigma_s": float(sig[1]) / inv_tau**2,
+            "natural_frequency_rad_s": wn, "natural_frequency_sigma_rad_s": float(math.sqrt(g_wn @ rel @ g_wn)) * wn,
+            "damping": zeta, "damping_sigma": float(math.sqrt(g_zeta @ rel @ g_zeta)) * zeta,
+            "prior": {"attitude_gain_1_s": loop.stab_attitude_gain_1_s, "time_constant_s": loop.stab_time_constant_s}}
+
+
 def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
     prob, keys, fit = fit_.prob, fit_.keys, fit_.fit
     spec = prob.spec
-    sf_keys = prob.keys[: len(prob.keys) - len(keys)]
+    nuis = prob.keys[: len(prob.keys) - len(keys)]
+    sf_keys = [k for k in nuis if k in SCALE_FACTOR_KEYS]
     n_sf = len(sf_keys)
     rel_sv, _ = unobservable(fit.r22_nat, keys)
     scale2 = fit_.scale2
+    nuis_cov = fit.cov[fit_.n_front:fit_.n_nuis, fit_.n_front:fit_.n_nuis] * scale2
+    nuis_sigma = np.sqrt(np.diag(nuis_cov))
     cov = fit_.cov
     sigma = np.sqrt(np.diag(cov))
     info_nat = fit.r22_nat.T @ fit.r22_nat
@@ -199,8 +240,9 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
             **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}
                if prob.periodic_keys else {}),
             **({"gyro_scale_factor": dict(zip(sf_keys, map(float, fit_.theta_all[:n_sf]))),
-                "gyro_scale_factor_sigma": dict(zip(sf_keys, map(float, np.sqrt(
-                    np.diag(fit.cov)[fit_.n_front:fit_.n_nuis] * scale2))))} if n_sf else {}),
+                "gyro_scale_factor_sigma": dict(zip(sf_keys, map(float, nuis_sigma[:n_sf])))} if n_sf else {}),
+            **({"stabilisation": _loop_report(spec.loop, fit_.theta_all[n_sf:len(nuis)], nuis_cov[n_sf:, n_sf:])}
+               if len(nuis) > n_sf else {}),
         },
         "w0_rad_s": spec.loop.w0_rad_s,
         "orbit": spec.loop.orbit_record(),
@@ -216,6 +258,47 @@ CHI2_REJECT = 4.0
 #: 1.0 and |0.03| on an hour of 1 Hz telemetry; a wrong orbit, loop or noise model leaves both far above).
 FALLBACK_CHI2_MAX = 1.5
 FALLBACK_LAG1_MAX = 0.2
+
+
+#: The scale-factor probe of ``slews: auto``: the 1-sigma prior of the alternative fit (nearly free: 2000 ppm)
+SCALE_FACTOR_PROBE_PRIOR = 2e-3
+
+
+def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tuple[EstimationSpec, Fit | None, dict]:
+    """Test the slew model without scale factors against the same model with the three gyro scale factors as
+    nearly free nuisance (:data:`SCALE_FACTOR_PROBE_PRIOR`): likelihood ratio on all samples (chi2, 3 dof) and
+    Hausman on the estimates, the smaller p decides, and the estimates must differ beyond the floor.
+
+    Scale factors act on the slews at full size (200 ppm of a 90 deg slew is 65 arcsec of yaw), which a
+    drift cannot absorb everywhere: without them the slew fit is biased (measured, 200 ppm on an independent
+    simulator: Dy 5 sigma off with RMS z 5.1), often without the slew test rejecting it. Returns the spec and
+    fit to keep (the fit is None when the plain model stands) and the test's record.
+    """
+    sf_spec = replace(spec, options=replace(spec.options, scale_factor_prior=SCALE_FACTOR_PROBE_PRIOR))
+    try:
+        alt = gauss_newton(make_problem(tel, sf_spec, SCALE_FACTOR_KEYS + COMBO_KEYS), sf_spec)
+    except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
+        return spec, None, {"note": f"not computed: {exc}"}
+    if not alt.converged:
+        return spec, None, {"note": "not computed: the fit with scale factors did not converge"}
+    from scipy.stats import chi2
+
+    lr_stat = float(plain.fit.rss - alt.fit.rss)
+    if not plain.prob.weights_known:
+        lr_stat /= max(alt.scale2, 1e-300)
+    lr = {"statistic": lr_stat, "dof": 3, "p_value": float(chi2.sf(max(lr_stat, 0.0), 3))}
+    hs = hausman(plain, alt)
+    shift = estimate_shift(plain, alt)
+    p_value = min(v if math.isfinite(v) else 1.0 for v in (lr["p_value"], hs["p_value"]))
+    sf = alt.theta_all[:3]
+    sf_sig = np.sqrt(np.diag(alt.fit.cov)[alt.n_front:alt.n_nuis] * alt.scale2)
+    used = p_value < SLEW_TEST_ALPHA and shift["max_shift_angle_equivalent_rad"] > shift["floor_angle_equivalent_rad"]
+    test = {"name": "slew model without vs with gyro scale factors (nearly free, 2000 ppm prior): likelihood ratio "
+                    "and Hausman (the smallest p decides)", "alpha": SLEW_TEST_ALPHA, "p_value": p_value,
+            "likelihood_ratio": lr, "hausman": hs, **shift,
+            "scale_factors_ppm": dict(zip("xyz", (sf * 1e6).tolist())),
+            "scale_factors_sigma_ppm": dict(zip("xyz", (sf_sig * 1e6).tolist())), "used": bool(used)}
+    return (sf_spec, alt, test) if used else (spec, None, test)
 
 
 def _fallback_inconsistent(diag: dict[str, Any], p_slews: float) -> str | None:

@@ -14,7 +14,8 @@ to rounding). Two forms of the same sample map are used:
 
 ``sample_jacobians`` gives, at a point of the reference trajectory, the value and
 CasADi's exact Jacobians of the sample map and of ``h0`` with respect to state,
-the 14 instrument errors (:data:`ERROR_NAMES`) and the EHS noise, and the gyro-noise
+the 14 instrument errors (:data:`ERROR_NAMES`; with finite stabilisation also the loop's two parameters,
+:func:`~calibopt.model.gyrocompass.estimable_names`) and the EHS noise, and the gyro-noise
 covariance ``sum_i J_i J_i^T`` for unit white rate noise per RK4 step.
 """
 
@@ -30,12 +31,12 @@ import numpy as np
 from calibopt.codegen import CompilerUnavailable, as_ptr, default_cache, ptr_array, warn_once
 from calibopt.errors import SolverError
 from calibopt.model.gyrocompass import (
-    ERROR_NAMES,
     N_PROGRAM_INPUTS,
     OUTPUT_NAMES,
     PARAM_NAMES,
     Stabilisation,
     build_model,
+    estimable_index,
 )
 
 _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
@@ -71,7 +72,7 @@ def _step_jacobian(stabilisation: Stabilisation) -> ca.Function:
     n_ehs = ca.SX.sym("n_ehs", 2)
     n_gyro = ca.SX.sym("n_gyro", 3)
     xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
-    errs = p[: len(ERROR_NAMES)]
+    errs = ca.vertcat(*(p[i] for i in estimable_index(stabilisation)))
     return ca.Function(f"co_step_jac_{stabilisation.value}", [x, p, u, n_ehs, n_gyro, h],
                        [xn, ca.jacobian(xn, x), ca.jacobian(xn, errs), ca.jacobian(xn, n_ehs),
                         ca.jacobian(xn, n_gyro)])
@@ -86,8 +87,9 @@ def _signals(stabilisation: Stabilisation) -> ca.Function:
     psi = ca.SX.sym("psi")
     y = model.outputs(x, p, psi, ca.SX.zeros(5))
     h0 = ca.vertcat(y[_EPS], y[_MU])
+    errs = ca.vertcat(*(p[i] for i in estimable_index(stabilisation)))
     return ca.Function(f"co_signals_{stabilisation.value}", [x, p, psi],
-                       [h0, ca.jacobian(h0, x), ca.jacobian(h0, p[: len(ERROR_NAMES)])])
+                       [h0, ca.jacobian(h0, x), ca.jacobian(h0, errs)])
 
 
 @cache
@@ -112,7 +114,7 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     zero3 = ca.MX.zeros(3)
     xk = x
     gx = ca.MX.eye(nx)
-    gp = ca.MX.zeros(nx, len(ERROR_NAMES))
+    gp = ca.MX.zeros(nx, len(estimable_index(stab)))
     gn = ca.MX.zeros(nx, 2)
     qg = ca.MX.zeros(nx, nx)
     for i in range(n_sub):
@@ -253,7 +255,7 @@ def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.nd
     """Jacobians of every sample at states ``x[:N]`` (arrays with the sample index first)."""
     n = U.shape[0]
     nx = fns.nx
-    ne = len(ERROR_NAMES)
+    ne = len(estimable_index(fns.stabilisation))
     shapes = {"x_next": (nx, 1), "h0": (2, 1), "Hx": (2, nx), "Hp": (2, ne), "Gx": (nx, nx), "Gp": (nx, ne),
               "Gn": (nx, 2), "Qg": (nx, nx)}
     recf = np.ascontiguousarray(rec, dtype=float)

@@ -7,6 +7,7 @@ works on its own copy when it drops outliers).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -16,8 +17,16 @@ from calibopt.estimation import kalman
 from calibopt.estimation.grid import Grid, build_grid, sample_period_from
 from calibopt.estimation.model import jacobians_along, reference_trajectory, sample_functions
 from calibopt.model.frames import quat_left_jacobian, quat_retract
-from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
-from calibopt.model.names import COMBO_KEYS
+from calibopt.model.gyrocompass import (
+    ERROR_NAMES,
+    LOOP_PARAM_NAMES,
+    PARAM_INDEX,
+    Stabilisation,
+    build_model,
+    estimable_index,
+    estimable_names,
+)
+from calibopt.model.names import COMBO_KEYS, SCALE_FACTOR_KEYS
 from calibopt.sections import EstimationSpec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
@@ -33,11 +42,13 @@ MIN_STOP_SAMPLES = 3
 UNIT_SIGMA_RAD = ARCSEC
 
 
-def param_map(keys: tuple[str, ...]) -> np.ndarray:
-    """``(14, len(keys))``: instrument-error increments of the model per estimated parameter."""
-    T = np.zeros((len(ERROR_NAMES), len(keys)))
+def param_map(keys: tuple[str, ...], stabilisation: Stabilisation | str = Stabilisation.IDEAL) -> np.ndarray:
+    """``(n_est, len(keys))``: increments of the estimable model parameters (:func:`estimable_names`: the 14
+    instrument errors, and the loop's two with finite stabilisation) per estimated parameter."""
+    names = estimable_names(stabilisation)
+    T = np.zeros((len(names), len(keys)))
     for j, key in enumerate(keys):
-        T[ERROR_NAMES.index(_MODEL_COLUMN.get(key, key)), j] = 1.0
+        T[names.index(_MODEL_COLUMN.get(key, key)), j] = 1.0
     return T
 
 
@@ -103,6 +114,9 @@ class Problem:
     #: Nodes where the loop state is free again (first node of every stop after the first, slews
     #: not modelled; see :func:`reset_problem`); empty when the slews are modelled.
     reset_nodes: tuple[int, ...] = ()
+    #: 1-sigma Gaussian prior of each nuisance parameter (the keys before the five combinations: gyro scale
+    #: factors, the loop's gain and inverse time constant), in their units
+    prior_sigma: tuple[float, ...] = ()
 
     @property
     def fns(self):
@@ -111,7 +125,8 @@ class Problem:
     def params_with(self, theta_par: np.ndarray) -> np.ndarray:
         """Model parameters at ``theta_par``: one vector, or one per node when the gains change by stop."""
         p = self.base_params.copy()
-        p[..., : len(ERROR_NAMES)] += param_map(self.keys) @ theta_par
+        stab = self.spec.loop.stabilisation
+        p[..., estimable_index(stab)] += param_map(self.keys, stab) @ theta_par
         return p
 
     def trajectory(self, theta_par: np.ndarray, starts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -139,7 +154,8 @@ class Problem:
         jac = jacobians_along(self.fns, x, p, g.U, g.y, g.rec, g.h_s)
         e0 = (g.y - h0)[g.rec]
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
-        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys), x0_tangent(starts[0]), self.periodic,
+        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys, self.spec.loop.stabilisation),
+                                      x0_tangent(starts[0]), self.periodic,
                                       self.noise, resets=resets)
 
 
@@ -175,7 +191,48 @@ def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = C
     if spec.stop_gains is not None:
         base = _per_node_gains(base, tel, grid, spec)
     periodic, pkeys = periodic_regressors(grid, spec)
-    return Problem(spec, grid, keys, noise, weights_known, base, periodic, pkeys)
+    return Problem(spec, grid, keys, noise, weights_known, base, periodic, pkeys,
+                   prior_sigma=nuisance_prior_sigma(_leading_nuisance(keys), spec))
+
+
+def _leading_nuisance(keys: tuple[str, ...]) -> tuple[str, ...]:
+    """The nuisance keys that lead ``keys`` (they come before the parameters of interest)."""
+    n = 0
+    while n < len(keys) and (keys[n] in SCALE_FACTOR_KEYS or keys[n] in LOOP_PARAM_NAMES):
+        n += 1
+    return keys[:n]
+
+
+def nuisance_keys(spec: EstimationSpec) -> tuple[str, ...]:
+    """The nuisance parameters the options ask for, before the five combinations (each with a prior)."""
+    opts = spec.options
+    out = SCALE_FACTOR_KEYS if opts.scale_factor_prior is not None else ()
+    if opts.fit_stabilisation:
+        out += LOOP_PARAM_NAMES
+    return out
+
+
+def nuisance_prior_sigma(keys: tuple[str, ...], spec: EstimationSpec) -> tuple[float, ...]:
+    """1-sigma priors of the nuisance ``keys``: the scale factors' spec; the loop's from the stabilisation spec.
+
+    The loop is specified by natural frequency and damping (or tau and K); ``estimation.stabilisation_prior``
+    is the relative 1 sigma of each. With ``K = wn / (2 zeta)`` and ``1/tau = 2 zeta wn`` (docs/physics.md) the
+    relative errors of K and 1/tau are ``dwn/wn -+ dzeta/zeta``: independent, each ``sqrt(2)`` times that
+    (for a loop given by tau and K, the relative 1 sigma of each directly).
+    """
+    opts, loop = spec.options, spec.loop
+    out = []
+    for k in keys:
+        if k in SCALE_FACTOR_KEYS:
+            sf = opts.scale_factor_prior
+            out.append(float(sf[SCALE_FACTOR_KEYS.index(k)] if isinstance(sf, tuple) else sf))
+        elif k in LOOP_PARAM_NAMES:
+            rel = opts.stabilisation_prior * (math.sqrt(2.0) if loop.stab_spec_second_order else 1.0)
+            value = loop.stab_attitude_gain_1_s if k == "stab_gain_1_s" else 1.0 / loop.stab_time_constant_s
+            out.append(rel * value)
+        else:
+            raise KeyError(f"no prior for nuisance parameter {k}")
+    return tuple(out)
 
 
 def _per_node_gains(base: np.ndarray, tel: Telemetry, grid: Grid, spec: EstimationSpec) -> np.ndarray:

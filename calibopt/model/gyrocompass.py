@@ -69,6 +69,8 @@ PARAM_NAMES: tuple[str, ...] = (
 )
 #: The instrument errors (a prefix of :data:`PARAM_NAMES`).
 ERROR_NAMES: tuple[str, ...] = PARAM_NAMES[:14]
+#: The finite attitude loop's parameters, estimable as nuisance (``estimation.fit_stabilisation``).
+LOOP_PARAM_NAMES: tuple[str, ...] = ("stab_gain_1_s", "stab_inv_tau_1_s")
 #: The five calibration corrections (eq. 14), in the order of ``corr_*``.
 CORRECTION_NAMES: tuple[str, ...] = (
     "ehs_roll_rad",
@@ -278,6 +280,17 @@ def _build(stabilisation: Stabilisation) -> GyrocompassModel:
     step = ca.Function("gyrocompass_rk4_step", [x, p, u, noise, dt], [x_next, outputs(x, p, u[0], noise)],
                        ["x", "p", "u", "noise", "dt"], ["x_next", "y"])
     return GyrocompassModel(stabilisation, state_names, ode, outputs, step)
+
+
+def estimable_names(stabilisation: Stabilisation | str) -> tuple[str, ...]:
+    """The parameters the estimator has Jacobians for: the instrument errors, and the loop's with finite
+    stabilisation (in this order; a prefix of them is :data:`ERROR_NAMES`)."""
+    return ERROR_NAMES + (LOOP_PARAM_NAMES if Stabilisation(stabilisation) is Stabilisation.FINITE else ())
+
+
+def estimable_index(stabilisation: Stabilisation | str) -> list[int]:
+    """Positions of :func:`estimable_names` in :data:`PARAM_NAMES`."""
+    return [PARAM_INDEX[n] for n in estimable_names(stabilisation)]
 
 
 @cache

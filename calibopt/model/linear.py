@@ -170,6 +170,9 @@ def _input_driven_function() -> ca.Function:
     c = ca.SX.sym("c", len(_COMBO_ERROR_COLUMNS))
     for j, name in enumerate(_COMBO_ERROR_COLUMNS):
         p[PARAM_INDEX[name]] = c[j]
+    sf = ca.SX.sym("sf", 3)  # gyro scale factors (eq. 11, S)
+    for j, a_ in enumerate("xyz"):
+        p[PARAM_INDEX[f"gyro_scale_factor_{a_}"]] = sf[j]
     prm = _params(p)
     e_dcm = frames.dcm_from_ypr(a[0], a[1], a[2])
     c_bo = e_dcm @ frames.rot_y(psi)
@@ -178,11 +181,12 @@ def _input_driven_function() -> ca.Function:
     a_dot = ca.solve(frames.euler_rate_matrix(a[0], a[2]), w_e)
     _, sig = body_rate_ideal(c_bo, prm, psi, psi_dot, ca.SX.zeros(5))
     h = ca.vertcat(sig["eps"], sig["mu"])
-    point = ca.vertcat(a, u, c)
-    outs = [ca.jacobian(a_dot, a), ca.jacobian(a_dot, u), ca.jacobian(a_dot, c), ca.jacobian(h, a), ca.jacobian(h, c)]
+    point = ca.vertcat(a, u, c, sf)
+    outs = [ca.jacobian(a_dot, a), ca.jacobian(a_dot, u), ca.jacobian(a_dot, c), ca.jacobian(h, a), ca.jacobian(h, c),
+            ca.jacobian(a_dot, sf)]
     outs = [ca.substitute(o, point, ca.SX.zeros(point.shape[0])) for o in outs]
     return ca.Function("input_driven_model", [psi, psi_dot, k, w0], outs,
-                       ["psi_p", "psi_p_dot", "gains", "w0"], ["A_in", "B_u", "B_c", "H", "D_c"])
+                       ["psi_p", "psi_p_dot", "gains", "w0"], ["A_in", "B_u", "B_c", "H", "D_c", "B_s"])
 
 
 def input_driven_model(psi, psi_dot, gains, w0_rad_s):
@@ -191,4 +195,10 @@ def input_driven_model(psi, psi_dot, gains, w0_rad_s):
     Arguments may be numbers or CasADi MX (the design's variables); the matrices come back as
     the same kind.
     """
-    return _input_driven_function()(psi, psi_dot, ca.vertcat(*gains), w0_rad_s)
+    return _input_driven_function()(psi, psi_dot, ca.vertcat(*gains), w0_rad_s)[:5]
+
+
+def scale_factor_columns(psi, psi_dot, gains, w0_rad_s):
+    """``B_s``: the attitude-error rate per unit gyro scale factor (x, y, z) in the input-driven model at zero
+    error; about ``-diag(w_p)``, ``w_p`` the program frame's rate (eq. 9): the slews' yaw rate acts at full size."""
+    return _input_driven_function()(psi, psi_dot, ca.vertcat(*gains), w0_rad_s)[5]

@@ -93,6 +93,8 @@ estimation:
   max_iterations: 10
   slews: auto                # auto | model | reset
   # gyro_scale_factor_ppm: 200    # gyro scale factors as nuisance with this 1 sigma prior (or [x, y, z])
+  # fit_stabilisation: false      # true: fit the attitude loop's frequency and damping (the spec as prior) ...
+  # stabilisation_prior_percent: 20   # ... known to this relative 1 sigma
   # scale_factor_prior_ppm: 200   # the older spelling of the same (one value)
   # bounds: {ehs_roll_deg: 1.0, ehs_pitch_deg: 1.0, gyro_drift_x_deg_h: 1.0, gyro_drift_y_deg_h: 1.0,
   #          gyro_drift_z_deg_h: 1.0}    # instrument-spec bounds |c| <= value
@@ -102,6 +104,7 @@ priors:                      # 1 sigma of the errors drawn per Monte Carlo draw 
   ehs_mount_deg: 0.0
   gyro_misalignment_arcsec: 30.0  # example
   gyro_drift_deg_h: 0.05     # example
+  # gyro_scale_factor_ppm: 200 # scale factors: drawn, and the design plans for an estimator that fits them
   initial_attitude_deg: 0.0
 
 design:                      # calibopt design: the optimal maneuver against the four-position method

@@ -1,0 +1,233 @@
+"""An independent simulator of the gyrocompass in flight, for checking calibopt's estimator from outside.
+
+Nothing here comes from calibopt's model: the spacecraft's orbit is integrated as a two-body
+problem in inertial axes (RK4 on position and velocity, started from the Keplerian elements), the
+orbital frame is built from the position and velocity at every instant (Y0 = r/|r|, Z0 = -h/|h|,
+X0 = Y0 x Z0), the body attitude is a direction-cosine matrix relative to inertial axes, and the
+attitude loop is a rigid body with an angular-acceleration command (a PD law on the gyrocompass
+error, natural frequency wn and damping zeta) or ideal rate following. The instruments are those
+of the paper: the Earth sensor reads roll ``atan2(-v_z, v_y)`` and pitch ``asin(v_x)`` of the local
+vertical in its axes plus biases and noise (eq. 10); the gyros ``(I + S)(I - [delta x]) w + D + n``
+(eq. 11); the on-board gyrocompass is eq. (9), its orbital rate a constant or the instantaneous one
+(``|r x v| / |r|^2``, what navigation would supply).
+
+Vectorised over draws; telemetry rows are the signals at every Earth-sensor sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MU_KM3_S2 = 398600.4418
+
+
+def _skew(v):
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def _ry(a):
+    """Passive rotation about Y by ``a`` (components in the rotated frame)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])
+
+
+def _rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class Spacecraft:
+    """Errors are per draw arrays ``(n,)`` or ``(n, 3)``; SI units."""
+
+    n: int
+    mean_motion_rad_s: float
+    eccentricity: float = 0.0
+    argument_of_perigee_rad: float = 0.0
+    mean_anomaly_rad: float = 0.0
+    gains: tuple[float, float, float] = (0.03, 0.2, 0.03)
+    onboard_navigation: bool = False
+    loop: str = "ideal"  # ideal | second_order
+    wn_rad_s: float = 0.2
+    zeta: float = 0.7
+    ehs_bias: np.ndarray = None  # (n, 2) roll, pitch
+    mount: np.ndarray = None  # (n, 3) rho_x, rho_y, rho_z
+    misalignment: np.ndarray = None  # (n, 3)
+    drift: np.ndarray = None  # (n, 3)
+    scale: np.ndarray = None  # (n, 3)
+    ehs_white_rad: float = 0.0
+    ehs_gm_rad: float = 0.0
+    ehs_gm_time_s: float = 300.0
+    arw_rad_sqrt_s: float = 0.0
+    seed: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        z = np.zeros
+        self.ehs_bias = z((self.n, 2)) if self.ehs_bias is None else np.asarray(self.ehs_bias, float)
+        self.mount = z((self.n, 3)) if self.mount is None else np.asarray(self.mount, float)
+        self.misalignment = z((self.n, 3)) if self.misalignment is None else np.asarray(self.misalignment, float)
+        self.drift = z((self.n, 3)) if self.drift is None else np.asarray(self.drift, float)
+        self.scale = z((self.n, 3)) if self.scale is None else np.asarray(self.scale, float)
+
+
+def _kepler_state(n_rad_s, e, argp, m0):
+    """Position and velocity [km, km/s] in the orbit plane (x toward the node line, z the orbit normal)."""
+    a = (MU_KM3_S2 / n_rad_s**2) ** (1 / 3)
+    big_e = m0
+    for _ in range(50):
+        big_e -= (big_e - e * math.sin(big_e) - m0) / (1 - e * math.cos(big_e))
+    nu = 2 * math.atan2(math.sqrt(1 + e) * math.sin(big_e / 2), math.sqrt(1 - e) * math.cos(big_e / 2))
+    p = a * (1 - e * e)
+    r = p / (1 + e * math.cos(nu))
+    u = argp + nu
+    pos = r * np.array([math.cos(u), math.sin(u), 0.0])
+    vr, vt = math.sqrt(MU_KM3_S2 / p) * e * math.sin(nu), math.sqrt(MU_KM3_S2 / p) * (1 + e * math.cos(nu))
+    vel = vr * np.array([math.cos(u), math.sin(u), 0.0]) + vt * np.array([-math.sin(u), math.cos(u), 0.0])
+    return pos, vel
+
+
+def _orbital_frame(r, v):
+    """Rows X0, Y0, Z0 in inertial components (a passive DCM inertial -> orbital) and the frame's rate."""
+    y0 = r / np.linalg.norm(r)
+    h = np.cross(r, v)
+    z0 = -h / np.linalg.norm(h)
+    x0 = np.cross(y0, z0)
+    return np.stack([x0, y0, z0]), np.linalg.norm(h) / (r @ r)
+
+
+def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s=1.0):
+    """Fly the stops; return telemetry (t_s, psi_p_rad, eps_rad (n, N), mu_rad, lam_rad) per EHS sample."""
+    rng = np.random.default_rng(sc.seed)
+    n = sc.n
+    # the yaw program: stops and constant-rate slews, every boundary on a sample instant
+    m = round(sample_s / dt_s)
+    seg = []  # (n_steps, yaw0, rate)
+    yaw = stops_rad[0]
+    for i, (s, d) in enumerate(zip(stops_rad, dwells_s)):
+        if i:
+            delta = math.remainder(s - yaw, 2 * math.pi)
+            ns = m * math.ceil(abs(delta) / (slew_rate_rad_s * dt_s * m) - 1e-9)
+            if ns:
+                seg.append((ns, yaw, delta / (ns * dt_s)))
+                yaw += delta
+        seg.append((m * max(1, round(d / (dt_s * m))), yaw, 0.0))
+    n_steps = sum(s[0] for s in seg)
+    psi = np.empty(n_steps + 1)
+    rate = np.empty(n_steps + 1)
+    k = 0
+    for ns, y0, r in seg:
+        psi[k:k + ns] = y0 + r * dt_s * np.arange(ns)
+        rate[k:k + ns] = r
+        k += ns
+    psi[-1], rate[-1] = psi[-2] + rate[-2] * dt_s, 0.0
+
+    k1, k2, k3 = sc.gains
+    G = (1 + sc.scale)[:, :, None] * (np.eye(3) - _skew(sc.misalignment))
+    Ginv = np.linalg.inv(G)
+    c_sb = np.stack([_rx(a) @ _rz(c) @ _ry(b) for a, b, c in sc.mount])
+    w0_const = sc.mean_motion_rad_s
+
+    pos, vel = _kepler_state(sc.mean_motion_rad_s, sc.eccentricity, sc.argument_of_perigee_rad, sc.mean_anomaly_rad)
+
+    def accel(r):
+        return -MU_KM3_S2 * r / np.linalg.norm(r) ** 3
+
+    # initial attitude: the body on the program frame R_y(psi0) of the orbital frame
+    c_oi, _ = _orbital_frame(pos, vel)
+    c_bi = np.tile(_ry(psi[0]) @ c_oi, (n, 1, 1))
+    delta = np.zeros((n, 3))  # gyrocompass error Delta (second-order loop)
+    w = None
+    gm = sc.ehs_gm_rad * rng.standard_normal((n, 2))
+    a_gm = math.exp(-sample_s / sc.ehs_gm_time_s) if sc.ehs_gm_rad else 0.0
+    t_rows, psi_rows, eps_rows, mu_rows = [], [], [], []
+    ehs_noise = np.zeros((n, 2))
+
+    def signals(c_bi_, r_, d_):
+        v = np.einsum("nij,nj->ni", c_sb, np.einsum("nij,j->ni", c_bi_, r_ / np.linalg.norm(r_)))
+        gam = np.arctan2(-v[:, 2], v[:, 1]) + sc.ehs_bias[:, 0] + ehs_noise[:, 0]
+        th = np.arcsin(v[:, 0]) + sc.ehs_bias[:, 1] + ehs_noise[:, 1]
+        return gam - d_[:, 0], th - d_[:, 2]
+
+    def command(eps, mu, ps, pd, r_, v_):
+        lam = eps * math.cos(ps) + mu * math.sin(ps)
+        corr = np.stack([k1 * eps, -k2 * lam, k3 * mu], -1)
+        w0h = _orbital_frame(r_, v_)[1] if sc.onboard_navigation else w0_const
+        w_p = _ry(ps) @ np.array([0.0, 0.0, -w0h]) + np.array([0.0, pd, 0.0])
+        return corr, w_p, lam
+
+    def body_rate_ideal(eps, mu, ps, pd, r_, v_, gyro_n):
+        corr, w_p, _ = command(eps, mu, ps, pd, r_, v_)
+        return np.einsum("nij,nj->ni", Ginv, w_p - corr - sc.drift - gyro_n)
+
+    def deriv(c_bi_, d_, w_, r_, v_, ps, pd, gyro_n):
+        eps, mu = signals(c_bi_, r_, d_)
+        corr, w_p, _ = command(eps, mu, ps, pd, r_, v_)
+        if sc.loop == "ideal":
+            w_b = np.einsum("nij,nj->ni", Ginv, w_p - corr - sc.drift - gyro_n)
+            dw, dd = np.zeros_like(w_), np.zeros_like(d_)
+        else:
+            w_b = w_
+            meas = np.einsum("nij,nj->ni", G, w_b) + sc.drift + gyro_n
+            dd = np.cross(d_, w_p) + corr + meas - w_p  # eq. (9)
+            # PD on the gyrocompass error: the measured rate tracks w_p - c, the angle Delta -> 0
+            dw = -sc.wn_rad_s**2 * d_ - 2 * sc.zeta * sc.wn_rad_s * (meas - (w_p - corr))
+        dc = -np.einsum("nij,njk->nik", _skew(w_b), c_bi_)
+        return dc, dd, dw
+
+    if sc.loop != "ideal" and not sc.extra.get("start_at_rest"):
+        eps, mu = signals(c_bi, pos, delta)
+        w = body_rate_ideal(eps, mu, psi[0], rate[0], pos, vel, np.zeros((n, 3)))
+    else:
+        w = np.zeros((n, 3))
+    gyro_n = np.zeros((n, 3))
+    h = dt_s
+    for k in range(n_steps):
+        if k % m == 0:  # a new Earth-sensor sample: its error is held over the sample
+            if k:
+                gm = a_gm * gm + sc.ehs_gm_rad * math.sqrt(1 - a_gm * a_gm) * rng.standard_normal((n, 2))
+            ehs_noise = sc.ehs_white_rad * rng.standard_normal((n, 2)) + gm
+            eps, mu = signals(c_bi, pos, delta)
+            t_rows.append(k * h)
+            psi_rows.append(psi[k])
+            eps_rows.append(eps)
+            mu_rows.append(mu)
+        gyro_n = sc.arw_rad_sqrt_s / math.sqrt(h) * rng.standard_normal((n, 3))
+        ps0, pd0 = psi[k], rate[k]
+        psm, pdm = psi[k] + 0.5 * h * rate[k], rate[k]
+        ps1, pd1 = psi[k] + h * rate[k], rate[k]
+        # RK4 on (attitude, Delta, body rate) with the orbit's own RK4 states at the nodes
+        r1, v1 = pos, vel
+        ar1 = accel(r1)
+        r2, v2 = pos + 0.5 * h * v1, vel + 0.5 * h * ar1
+        ar2 = accel(r2)
+        r3, v3 = pos + 0.5 * h * v2, vel + 0.5 * h * ar2
+        ar3 = accel(r3)
+        r4, v4 = pos + h * v3, vel + h * ar3
+        ar4 = accel(r4)
+        a1 = deriv(c_bi, delta, w, r1, v1, ps0, pd0, gyro_n)
+        a2 = deriv(c_bi + 0.5 * h * a1[0], delta + 0.5 * h * a1[1], w + 0.5 * h * a1[2], r2, v2, psm, pdm, gyro_n)
+        a3 = deriv(c_bi + 0.5 * h * a2[0], delta + 0.5 * h * a2[1], w + 0.5 * h * a2[2], r3, v3, psm, pdm, gyro_n)
+        a4 = deriv(c_bi + h * a3[0], delta + h * a3[1], w + h * a3[2], r4, v4, ps1, pd1, gyro_n)
+        c_bi = c_bi + h / 6 * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0])
+        delta = delta + h / 6 * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1])
+        w = w + h / 6 * (a1[2] + 2 * a2[2] + 2 * a3[2] + a4[2])
+        pos = pos + h / 6 * (v1 + 2 * v2 + 2 * v3 + v4)
+        vel = vel + h / 6 * (ar1 + 2 * ar2 + 2 * ar3 + ar4)
+        if k % 50 == 49:  # keep the DCM orthonormal
+            u, _, vt = np.linalg.svd(c_bi)
+            c_bi = u @ vt
+    eps = np.array(eps_rows).T
+    mu = np.array(mu_rows).T
+    psi_r = np.array(psi_rows)
+    return np.array(t_rows), psi_r, eps, mu, eps * np.cos(psi_r) + mu * np.sin(psi_r)
