@@ -40,13 +40,19 @@ NOISE = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.
          "gyro_arw_deg_sqrt_h": 0.002}
 ECC_ELEMENTS = {"argument_of_perigee_deg": 30.0, "mean_anomaly_at_t0_deg": 45.0}
 SO = {"mode": "second_order", "natural_frequency_rad_s": 0.2, "damping": 0.7}
+SO_ROUGH = {"mode": "second_order", "natural_frequency_rad_s": 0.3, "damping": 0.5}
 SF_PPM = (200.0, -200.0, 200.0)
 
 #: key: (label, spacecraft options, config changes, expected outcome)
 CASES = {
     "ideal": ("ideal", {}, {}, "ok"),
     "so-known": ("second-order loop, known", {"loop": "second_order"}, {"stabilisation": SO}, "ok"),
-    "sf-prior": ("scale factors 200 ppm, prior given", {"scale_ppm": SF_PPM}, {"scale_prior_ppm": 200.0}, "ok"),
+    "so-fitted": ("second-order loop, spec 50 % off (wn 0.3, zeta 0.5), fitted",
+                  {"loop": "second_order"}, {"stabilisation": SO_ROUGH, "fit_stabilisation": True}, "ok"),
+    "sf-prior": ("scale factors +-200 ppm (fixed), prior given", {"scale_ppm": SF_PPM}, {"scale_prior_ppm": 200.0},
+                 "ok"),
+    "sf-random": ("scale factors drawn from the prior (200 ppm), prior given", {"scale_random_ppm": 200.0},
+                  {"scale_prior_ppm": 200.0}, "ok"),
     "sf-none": ("scale factors 200 ppm, no prior", {"scale_ppm": SF_PPM}, {}, "ok"),
     "e001-const": ("e = 0.001, constant on-board rate", {"e": 0.001}, {"e": 0.001}, "ok"),
     "e001-nav": ("e = 0.001, navigation rate", {"e": 0.001, "nav": True}, {"e": 0.001, "nav": True}, "ok"),
@@ -68,8 +74,11 @@ def _config(c: dict) -> dict:
     d = {"orbit": orbit, "gyrocompass": gc, "noise": dict(NOISE),
          "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 757.5, "slew_rate_deg_s": 1.0},
          "calibration": {"window_s": 300.0}}
+    d["estimation"] = {}
     if "scale_prior_ppm" in c:
-        d["estimation"] = {"gyro_scale_factor_ppm": c["scale_prior_ppm"]}
+        d["estimation"]["gyro_scale_factor_ppm"] = c["scale_prior_ppm"]
+    if c.get("fit_stabilisation"):
+        d["estimation"]["fit_stabilisation"] = True
     return d
 
 
@@ -83,11 +92,15 @@ def run_case(name: str, n: int, seed: int) -> dict:
     label, sc_opts, cfg, expect = CASES[name]
     t0 = time.perf_counter()
     errs = _draws(n, seed)
+    if "scale_random_ppm" in sc_opts:
+        scale = np.random.default_rng(seed + 7).normal(0, sc_opts["scale_random_ppm"] * 1e-6, (n, 3))
+    else:
+        scale = np.tile(np.array(sc_opts.get("scale_ppm", (0, 0, 0))) * 1e-6, (n, 1))
     sc = ind.Spacecraft(
         n=n, mean_motion_rad_s=W0, eccentricity=sc_opts.get("e", 0.0),
         argument_of_perigee_rad=math.radians(30.0), mean_anomaly_rad=math.radians(45.0),
         onboard_navigation=sc_opts.get("nav", False), loop=sc_opts.get("loop", "ideal"),
-        scale=np.tile(np.array(sc_opts.get("scale_ppm", (0, 0, 0))) * 1e-6, (n, 1)),
+        scale=scale,
         ehs_white_rad=0.02 * DEG, ehs_gm_rad=0.01 * DEG, ehs_gm_time_s=300.0,
         arw_rad_sqrt_s=0.002 * DEG / 60.0, seed=seed + 1, **errs)
     t, psi, eps, mu, lam = ind.fly(sc, [0, math.pi / 2, math.pi, 1.5 * math.pi], [757.5] * 4, DEG)
@@ -112,7 +125,8 @@ def run_case(name: str, n: int, seed: int) -> dict:
         f = co.estimate(tel, st, "four-position")
         rows["four-position"].append([f["corrections"][k] - truth[k] for k in COMBO_KEYS])
     unit = np.array([ARCSEC, ARCSEC, DEG_H, DEG_H, DEG_H])
-    out = {"case": name, "label": label, "draws": n, "expected": expect, "failed_fits": failed, "failure_messages": messages,
+    out = {"case": name, "label": label, "draws": n, "expected": expect, "failed_fits": failed,
+           "failure_messages": messages,
            "simulate_s": t_sim, "total_s": time.perf_counter() - t0}
     for m, v in rows.items():
         if v:

@@ -291,7 +291,8 @@ def test_scale_factor_priors_are_drawn_and_carried_by_the_design_estimator(study
     from calibopt.model.gyrocompass import PARAM_INDEX
 
     sf = study_from_dict({**STUDY, "priors": {**STUDY["priors"], "gyro_scale_factor_ppm": 200}}, need_maneuver=False)
-    assert sf.priors.gyro_scale_factor == pytest.approx(2e-4) and problem_from_study(sf).scale_factor_prior == pytest.approx(2e-4)
+    assert sf.priors.gyro_scale_factor == pytest.approx(2e-4)
+    assert problem_from_study(sf).scale_factor_prior == pytest.approx(2e-4)
     cols = [PARAM_INDEX[f"gyro_scale_factor_{a}"] for a in "xyz"]
     draws = np.array([draw_params(sf, i) for i in range(200)])
     plain = np.array([draw_params(study, i) for i in range(200)])

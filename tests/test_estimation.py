@@ -443,7 +443,8 @@ def test_fit_stabilisation_recovers_the_loop_from_a_rough_spec_and_stays_honest(
         z = [(est.corrections[k] - truth[k]) / est.sigma[k] for k in truth]
         assert np.all(np.abs(z) < 4), z
     with pytest.raises(ConfigError, match="estimation.fit_stabilisation"):
-        study_from_dict({"orbit": {"w0_rad_s": 1.1068e-3}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+        study_from_dict({"orbit": {"w0_rad_s": 1.1068e-3},
+                         "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
                          "estimation": {"fit_stabilisation": True}, "maneuver": {"stops_deg": [0, 90], "dwell_s": 60}})
 
 
