@@ -120,6 +120,67 @@ def timing_10hz_hour() -> dict:
     return out
 
 
+def _best_ms(fn, repeat: int) -> float:
+    """The fastest of ``repeat`` runs [ms] (after one warm-up run: compiled code loaded)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
+def fit_times_ms(repeat: int = 3) -> dict:
+    """Issue 12's fit times [ms]: one hour of 10 Hz telemetry, slews modelled and the default ``auto``; the
+    realistic_leo maneuver (3300 s, 1 Hz), slews modelled. Targets (2 cores): 150, 400 and 30 ms."""
+    noise10 = {**NOISE, "ehs_sample_period_s": 0.1}
+    st10 = study(noise10, dwell_s=(3600.0 - 270.0) / 4, dt_s=0.1)
+    tel10 = simulate_telemetry(st10, params=draw_params(st10, 1, 5))[0]
+    model10 = replace(st10, estimation=replace(st10.estimation, slews="model"))
+    st1 = study(NOISE)
+    tel1 = simulate_telemetry(st1, params=draw_params(st1, 1, 6))[0]
+    model1 = replace(st1, estimation=replace(st1.estimation, slews="model"))
+    return {
+        "hour_10hz_model": _best_ms(lambda: estimate_lsq(tel10, model10, analysis=False), repeat),
+        "hour_10hz_auto": _best_ms(lambda: estimate_lsq(tel10, st10, analysis=False), repeat),
+        "leo_1hz_model": _best_ms(lambda: estimate_lsq(tel1, model1, analysis=False), repeat),
+    }
+
+
+def peak_rss_mb(n_rows: int) -> dict:
+    """Peak resident memory [MB] of ``calibopt estimate`` (a fresh process, default options) on ``n_rows`` rows of
+    10 Hz telemetry of the four-position maneuver, and its run time. Target for 1e6 rows: 600 MB."""
+    import resource
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import pandas as pd
+    import yaml
+
+    dwell = (n_rows / 10.0 - 270.0) / 4
+    noise10 = {**NOISE, "ehs_sample_period_s": 0.1}
+    st = study(noise10, dwell_s=dwell, dt_s=0.1)
+    tel = simulate_telemetry(st, params=draw_params(st, 1, 7))[0]
+    with tempfile.TemporaryDirectory() as d:
+        csv = Path(d) / "tel.csv"
+        pd.DataFrame({"t_s": tel.t_s, "psi_p_rad": tel.psi_p_rad, "eps_rad": tel.eps_rad, "mu_rad": tel.mu_rad,
+                      "lam_rad": tel.lam_rad}).to_csv(csv, index=False, float_format="%.17g")
+        cfg = Path(d) / "cfg.yaml"
+        cfg.write_text(yaml.safe_dump({"orbit": {"w0_rad_s": 1.1068e-3},
+                                       "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+                                       "noise": noise10, "simulation": {"dt_s": 0.1}}))
+        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "calibopt", "estimate", str(csv), "--config", str(cfg),
+                               "--json", str(Path(d) / "est.json")], capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return {"n_rows": int(tel.t_s.size), "peak_rss_mb": max(after, before) / 1024.0, "estimate_s": wall,
+            "exit_code": proc.returncode, "stderr_last": (proc.stderr.strip().splitlines() or [""])[-1][:200]}
+
+
 def _fmt(key: str, v: float) -> str:
     return f"{v / DEG_PER_H:9.5f} deg/h" if key.endswith("_rad_s") else f"{v / ARCSEC:9.3f} arcsec"
 
@@ -129,6 +190,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="40 draws, for CI")
     ap.add_argument("--draws", type=int, default=None)
     ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument("--rss-rows", type=int, default=None,
+                    help="rows of the peak-memory run of calibopt estimate (default 1e6; 1e5 with --quick)")
     a = ap.parse_args(argv)
     n = a.draws or (40 if a.quick else 200)
     result = {"machine": {"python": sys.version.split()[0], "platform": platform.platform(),
@@ -147,6 +210,18 @@ def main(argv=None) -> int:
               f"per flight; auto kept the slew model in {r['n_slew_model_kept']}/{n} (else the stops only)")
     t = timing_10hz_hour()
     result["timing_10hz_1h"] = t
+    fm = fit_times_ms()
+    result["fit_ms"] = fm
+    targets = {"hour_10hz_model": 150.0, "hour_10hz_auto": 400.0, "leo_1hz_model": 30.0}
+    print("\nfit times (best of 3): " + ", ".join(f"{k} {v:.0f} ms (target {targets[k]:.0f}, x{v / targets[k]:.1f})"
+                                                for k, v in fm.items()))
+    rows = a.rss_rows or (100_000 if a.quick else 1_000_000)
+    rss = peak_rss_mb(rows)
+    key = "peak_rss_mb_1e6_rows" if rows == 1_000_000 else f"peak_rss_mb_{rows}_rows"
+    result[key] = rss["peak_rss_mb"]
+    result["peak_rss_run"] = rss
+    print(f"calibopt estimate on {rss['n_rows']} rows: peak RSS {rss['peak_rss_mb']:.0f} MB (target 600 MB for 1e6 "
+          f"rows), {rss['estimate_s']:.1f} s, exit {rss['exit_code']} {rss['stderr_last']}")
     print(f"\none hour of 10 Hz telemetry ({t['n_rows']} rows): lsq {t['lsq_s']:.2f} s "
           f"({t['gauss_newton_iterations']} Gauss-Newton iterations), with identifiability "
           f"{t['with_identifiability_s']:.2f} s; slews {t['slews_used']} (auto: three fits); the modelled fit "

@@ -116,9 +116,9 @@ def test_compiled_filter_equals_the_numpy_reference():
     p = prob.params_with(np.zeros(5))
     x, h0 = model.reference_trajectory(prob.fns, x0, p, g.U, g.y, g.rec, g.h_s)
     jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.rec, g.h_s)
-    args = (jac, g.rec, (g.y - h0)[g.rec], problem.param_map(KEYS), problem.x0_tangent(x0), prob.periodic, prob.noise)
-    a = kalman.innovation_rows(*args)
-    b = kalman.innovation_rows(*args, compiled_filter=False)
+    args = (jac, g.rec, (g.y - h0)[g.rec], prob.T, problem.x0_tangent(x0), prob.periodic, prob.noise)
+    a = kalman.innovation_rows(*args, drift_cols=prob.drift_cols)
+    b = kalman.innovation_rows(*args, compiled_filter=False, drift_cols=prob.drift_cols)
     for u, v in zip(a, b):
         np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
 
@@ -291,14 +291,19 @@ def test_information_does_not_depend_on_the_gains_when_every_loop_sample_is_reco
 
 def test_gyro_scale_factors_as_nuisance():
     # Scale factors act during slews (the paper leaves them out). Noise-free, 100-300 ppm bias the
-    # default estimate by percent; estimated as nuisance with a spec prior they are recovered.
+    # slew-model estimate without them by percent; the default auto finds them (its scale-factor probe) and
+    # carries them, with a warning; estimated as nuisance with a spec prior they are recovered.
     errors = {"ehs": {"bias_roll_arcmin": 6.0, "bias_pitch_arcmin": -4.0},
               "gyro": {"drift_x_deg_h": 0.3, "drift_y_deg_h": -0.2, "drift_z_deg_h": 0.5,
                        "scale_factor_x_ppm": 300, "scale_factor_y_ppm": 200, "scale_factor_z_ppm": -100}}
     study = make_study(stops=(17, 133, 251, 305), dwell=300.0, errors=errors, noise={"ehs_sample_period_s": 1.0})
     tel = simulate_telemetry(study)[0]
-    plain = estimate(tel, study, "lsq")
-    assert max(rel_errors(plain, study).values()) > 0.1
+    forced = estimate(tel, replace(study, estimation=replace(study.estimation, slews="model")), "lsq")
+    assert max(rel_errors(forced, study).values()) > 0.1
+    auto = estimate(tel, study, "lsq")
+    assert auto["slews"]["scale_factor_test"]["used"] and max(rel_errors(auto, study).values()) < 1e-4
+    assert auto["slews"]["scale_factor_test"]["scale_factors_ppm"]["y"] == pytest.approx(200, rel=1e-2)
+    assert any("gyro scale factors the config does not declare" in w for w in auto["warnings"])
     with_sf = replace(study, estimation=replace(study.estimation, scale_factor_prior=1e-3))
     est = estimate(tel, with_sf, "lsq")
     assert max(rel_errors(est, study).values()) < 1e-4
@@ -477,3 +482,24 @@ def test_scale_factor_prior_keeps_the_slews_and_stays_honest():
         z.append([(est.corrections[k] - truth[k]) / est.sigma[k] for k in truth])
     z = np.array(z)
     assert np.all(np.abs(z) < 4) and np.all(np.abs(z.mean(axis=0)) < 3 / np.sqrt(6)), z
+
+
+def test_the_direct_l2_step_agrees_with_clarabel(monkeypatch):
+    """The unconstrained L2 step is solved directly (the triangular system of the QR); Clarabel on the same
+    scaled problem gives the same step (issue 12: Clarabel kept as a cross-check), and the bounded and Huber
+    steps still go through cvxpy + Clarabel."""
+    from calibopt.estimation import linear_solve
+
+    study = make_study(dwell=300.0, noise={"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.01})
+    tel = simulate_telemetry(study)[0]
+    direct = estimate(tel, study, "lsq")
+    assert all(it["solver_status"] == "optimal (direct solve)" for it in direct["iterations"])
+    monkeypatch.setattr(linear_solve, "CROSS_CHECK_CLARABEL", True)
+    checked = estimate(tel, study, "lsq")
+    assert all(it["solver_status"] == "optimal" for it in checked["iterations"])  # Clarabel agreed
+    for k in KEYS:
+        assert checked["corrections"][k] == pytest.approx(direct["corrections"][k], rel=1e-6,
+                                                          abs=1e-4 * direct["sigma"][k])
+        assert checked["sigma"][k] == pytest.approx(direct["sigma"][k], rel=1e-9)
+    hub = estimate(tel, replace(study, estimation=replace(study.estimation, loss="huber")), "lsq")
+    assert hub["iterations"][0]["solver_status"] in ("optimal", "optimal_inaccurate")

@@ -66,8 +66,10 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     x0 = initial_guess(prob)
     n_t0 = x0_tangent(x0).shape[1]
     if warm is not None:
-        # the other fit's loop state at this problem's nodes (same sample period, shifted grid)
-        theta_all = warm.theta_all.copy()
+        # the other fit's loop state at this problem's nodes (same sample period, shifted grid); its parameters
+        # by name (a problem with more nuisance parameters starts them from zero)
+        known = dict(zip(warm.prob.keys, warm.theta_all))
+        theta_all = np.array([known.get(k, 0.0) for k in prob.keys])
         xw, _ = warm.prob.trajectory(warm.theta_all, warm.starts)
         off = int(round((prob.grid.t_s[0] - warm.prob.grid.t_s[0]) / prob.grid.sample_period_s))
         x0 = xw[off].copy()

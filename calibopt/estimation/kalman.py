@@ -84,12 +84,14 @@ def innovation_rows(
     noise: FilterNoise,
     compiled_filter: bool = True,
     resets: tuple[tuple[int, np.ndarray], ...] = (),
+    drift_cols: list[int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened innovations of every recorded sample.
 
     ``jac``: Jacobians along the reference (:func:`model.jacobians_along`); ``rec``: recorded
-    flags; ``e0_meas = y - h0`` at recorded samples; ``param_map`` (14 x n_par) maps the
-    estimated parameters to instrument errors; ``x0_tangent`` (nx x n_t) the initial-state
+    flags; ``e0_meas = y - h0`` at recorded samples; ``param_map`` (n_cols x n_par) maps the
+    estimated parameters to the Jacobians' parameter columns (``drift_cols``: where the three drifts are among
+    them; default: the 14 instrument errors' positions); ``x0_tangent`` (nx x n_t) the initial-state
     nuisance directions; ``periodic`` ``(N, 2, n_per)`` regressors of the periodic EHS error;
     ``resets`` ``(j, T_j)``: at node ``j`` the loop state is free again (the start of a stop whose
     slew is not modelled), ``dx_j = T_j d_j`` with new nuisance ``d_j`` (the transition into ``j``
@@ -116,7 +118,7 @@ def innovation_rows(
     gx, gn, hx = jac["Gx"], jac["Gn"], jac["Hx"]
     gp_par = jac["Gp"] @ param_map  # (N, nx, n_par)
     hp_par = jac["Hp"] @ param_map
-    gd = jac["Gp"][:, :, _DRIFT_COLS]
+    gd = jac["Gp"][:, :, _DRIFT_COLS if drift_cols is None else drift_cols]
     r_w = noise.ehs_white_rad**2
     q_g = noise.gyro_step_sigma_rad_s**2 * jac["Qg"]
 

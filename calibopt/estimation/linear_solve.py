@@ -1,4 +1,10 @@
-"""One Gauss-Newton step: the whitened linear least-squares problem, reduced by QR, solved by cvxpy + Clarabel."""
+"""One Gauss-Newton step: the whitened linear least-squares problem, reduced by QR, then solved directly (L2
+without bounds: the triangular system) or by cvxpy + Clarabel (bounds, Huber loss).
+
+The direct solve and Clarabel agree on the unconstrained L2 step (``CROSS_CHECK_CLARABEL`` runs both and
+compares them; the tests do); Clarabel costs a new conic problem per step (about 40 ms on 2 cores for the
+realistic_leo fit), the triangular solve microseconds.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +13,12 @@ from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
+import scipy.linalg
 
 from calibopt.errors import SolverError
+
+#: Solve the unconstrained L2 step by Clarabel too and require agreement with the direct solution (tests).
+CROSS_CHECK_CLARABEL = False
 
 
 @dataclass
@@ -43,14 +53,18 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
     col = np.linalg.norm(A, axis=0)
     col[col == 0] = 1.0
     As = A / col
-    Q, R = np.linalg.qr(As)
-    z = Q.T @ b
+    # R and Q^T b at once: the R factor of [As | b] (Q is never formed)
+    r_aug = scipy.linalg.qr(np.column_stack([As, b]), mode="r", check_finite=False)[0]
+    R, z = r_aug[:n_th, :n_th], r_aug[:n_th, n_th]
     # Unconstrained solution, to scale the unknowns to order 1 (docs/physics.md, "Numerics": Clarabel misreports
     # badly scaled problems as optimal).
     with np.errstate(all="ignore"):
         x_ls = np.linalg.lstsq(R, z, rcond=None)[0]
         rinv = np.linalg.pinv(R)
     sd = np.linalg.norm(rinv, axis=1)
+    direct = loss != "huber" and not _bounded(lo) and not _bounded(hi)
+    if direct and not CROSS_CHECK_CLARABEL:
+        return _result(x_ls, rinv, R, col, nat, n_nuis, A, b, n_tel, "optimal (direct solve)", t0)
     s = np.maximum(np.abs(x_ls), sd)
     s[~np.isfinite(s) | (s == 0)] = 1.0
     v = cp.Variable(n_th)
@@ -87,9 +101,18 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
             status = prob.status
     else:
         status = prob.status
+    return _result(xs, rinv, R, col, nat, n_nuis, A, b, n_tel, status, t0)
+
+
+def _bounded(v: np.ndarray | None) -> bool:
+    return v is not None and bool(np.isfinite(v).any())
+
+
+def _result(xs, rinv, R, col, nat, n_nuis, A, b, n_tel, status, t0) -> LinearSolve:
+    """The step in the problem's units from the solution ``xs`` of the column-scaled problem."""
     theta = xs / col
     cov = (rinv @ rinv.T) / np.outer(col, col)
-    r22 = R[n_nuis:, n_nuis:] * col[par] * nat  # information of the parameters, nuisance marginalised
+    r22 = R[n_nuis:, n_nuis:] * col[n_nuis:] * nat  # information of the parameters, nuisance marginalised
     res = (b - A @ theta)[:n_tel].reshape(-1, 2)
     return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), n_tel, status,
                        time.perf_counter() - t0, res)

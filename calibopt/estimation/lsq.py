@@ -150,6 +150,12 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
         out["warnings"].append(f"the slews show gyro scale factors the config does not declare ({ppm} ppm, p = "
                                f"{sft['p_value']:.2g}): the estimate carries them as nuisance (declare "
                                "estimation.gyro_scale_factor_ppm with the gyros' spec)")
+    elif sft.get("shift_per_100ppm_over_sigma") and sft["p_value"] >= SLEW_TEST_ALPHA:
+        k, v = max(sft["shift_per_100ppm_over_sigma"].items(), key=lambda kv: kv[1])
+        if v > SCALE_FACTOR_WARN_SIGMA:
+            out["warnings"].append(f"the estimate leans on the gyro scale factors being zero: 100 ppm per axis, which "
+                                   f"the telemetry cannot tell from none, would move {k} by {v:.1f} sigma (declare "
+                                   "estimation.gyro_scale_factor_ppm with the gyros' spec)")
     if (not rejected and slews.get("used") == "reset" and mode == "auto" and chosen.prob.weights_known
             and out["residuals"]["chi2_per_sample"] <= CHI2_REJECT):  # (beyond it, the plainer message below)
         rejected = _fallback_inconsistent(out["residuals"], slews["test"]["p_value"])
@@ -260,8 +266,11 @@ FALLBACK_CHI2_MAX = 1.5
 FALLBACK_LAG1_MAX = 0.2
 
 
-#: The scale-factor probe of ``slews: auto``: the 1-sigma prior of the alternative fit (nearly free: 2000 ppm)
+#: The scale-factor probe of ``slews: auto``: the 1-sigma prior of the alternative fit (nearly free: 2000 ppm), and
+#: the largest scale factor it takes for one (larger ones are another model error in disguise)
 SCALE_FACTOR_PROBE_PRIOR = 2e-3
+#: Warn when 100 ppm of undeclared scale factors would move an estimate by more than this many sigma.
+SCALE_FACTOR_WARN_SIGMA = 1.0
 
 
 def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tuple[EstimationSpec, Fit | None, dict]:
@@ -276,7 +285,7 @@ def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tup
     """
     sf_spec = replace(spec, options=replace(spec.options, scale_factor_prior=SCALE_FACTOR_PROBE_PRIOR))
     try:
-        alt = gauss_newton(make_problem(tel, sf_spec, SCALE_FACTOR_KEYS + COMBO_KEYS), sf_spec)
+        alt = gauss_newton(make_problem(tel, sf_spec, SCALE_FACTOR_KEYS + COMBO_KEYS), sf_spec, warm=plain)
     except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
         return spec, None, {"note": f"not computed: {exc}"}
     if not alt.converged:
@@ -292,12 +301,27 @@ def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tup
     p_value = min(v if math.isfinite(v) else 1.0 for v in (lr["p_value"], hs["p_value"]))
     sf = alt.theta_all[:3]
     sf_sig = np.sqrt(np.diag(alt.fit.cov)[alt.n_front:alt.n_nuis] * alt.scale2)
-    used = p_value < SLEW_TEST_ALPHA and shift["max_shift_angle_equivalent_rad"] > shift["floor_angle_equivalent_rad"]
+    # how far scale factors the config leaves out would move the plain estimate: the regression of the estimates
+    # on the scale factors in the joint posterior, d theta / d S = C_tS C_SS^-1, for 100 ppm on every axis (RSS)
+    c = alt.fit.cov * alt.scale2
+    i_s, i_t = slice(alt.n_front, alt.n_nuis), slice(alt.n_nuis, None)
+    with np.errstate(all="ignore"):
+        sens = c[i_t, i_s] @ np.linalg.pinv(c[i_s, i_s])
+    move = np.sqrt(((sens * 1e-4) ** 2).sum(axis=1)) / np.sqrt(np.diag(plain.cov))
+    significant = (p_value < SLEW_TEST_ALPHA
+                   and shift["max_shift_angle_equivalent_rad"] > shift["floor_angle_equivalent_rad"])
+    # scale factors beyond what gyros have are another model error in disguise (an orbit, a loop): not taken
+    plausible = bool(np.all(np.abs(sf) <= SCALE_FACTOR_PROBE_PRIOR))
+    used = significant and plausible
     test = {"name": "slew model without vs with gyro scale factors (nearly free, 2000 ppm prior): likelihood ratio "
                     "and Hausman (the smallest p decides)", "alpha": SLEW_TEST_ALPHA, "p_value": p_value,
             "likelihood_ratio": lr, "hausman": hs, **shift,
             "scale_factors_ppm": dict(zip("xyz", (sf * 1e6).tolist())),
-            "scale_factors_sigma_ppm": dict(zip("xyz", (sf_sig * 1e6).tolist())), "used": bool(used)}
+            "scale_factors_sigma_ppm": dict(zip("xyz", (sf_sig * 1e6).tolist())), "used": bool(used),
+            "shift_per_100ppm_over_sigma": dict(zip(COMBO_KEYS, move.tolist()))}
+    if significant and not plausible:
+        test["note"] = (f"the fit would need scale factors beyond {SCALE_FACTOR_PROBE_PRIOR * 1e6:.0f} ppm: not "
+                        "gyro scale factors but another error of the model; not taken")
     return (sf_spec, alt, test) if used else (spec, None, test)
 
 

@@ -33,10 +33,11 @@ from calibopt.errors import SolverError
 from calibopt.model.gyrocompass import (
     N_PROGRAM_INPUTS,
     OUTPUT_NAMES,
+    PARAM_INDEX,
     PARAM_NAMES,
     Stabilisation,
     build_model,
-    estimable_index,
+    estimable_names,
 )
 
 _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
@@ -59,11 +60,23 @@ class SampleFunctions:
     ref: ca.Function
     jac: ca.Function
     lib: Any = None  # compiled loops (ctypes), or None: the CasADi virtual machine is used
+    #: the parameters (:data:`PARAM_NAMES`) the ``Hp``/``Gp`` columns are taken with respect to, in order
+    columns: tuple[str, ...] = ()
+
+
+def _tag(stabilisation: Stabilisation, columns: tuple[str, ...]) -> str:
+    """Function-name suffix of a column set ("" for all the estimable parameters)."""
+    if columns == estimable_names(stabilisation):
+        return ""
+    import hashlib
+
+    return "_" + hashlib.sha1(",".join(columns).encode()).hexdigest()[:8]
 
 
 @cache
-def _step_jacobian(stabilisation: Stabilisation) -> ca.Function:
-    """One RK4 step and its exact Jacobians: ``(x, p, u, n_ehs, n_gyro, h) -> (x+, Jx, Jp, Jn, Jg)``."""
+def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Function:
+    """One RK4 step and its exact Jacobians: ``(x, p, u, n_ehs, n_gyro, h) -> (x+, Jx, Jp, Jn, Jg)``, ``Jp`` with
+    respect to ``columns`` (only what the estimate needs: the fewer columns, the less work per sample)."""
     model = build_model(stabilisation)
     x = ca.SX.sym("x", model.nx)
     p = ca.SX.sym("p", len(PARAM_NAMES))
@@ -72,14 +85,15 @@ def _step_jacobian(stabilisation: Stabilisation) -> ca.Function:
     n_ehs = ca.SX.sym("n_ehs", 2)
     n_gyro = ca.SX.sym("n_gyro", 3)
     xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
-    errs = ca.vertcat(*(p[i] for i in estimable_index(stabilisation)))
-    return ca.Function(f"co_step_jac_{stabilisation.value}", [x, p, u, n_ehs, n_gyro, h],
+    errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
+    return ca.Function(f"co_step_jac_{stabilisation.value}{_tag(stabilisation, columns)}",
+                       [x, p, u, n_ehs, n_gyro, h],
                        [xn, ca.jacobian(xn, x), ca.jacobian(xn, errs), ca.jacobian(xn, n_ehs),
                         ca.jacobian(xn, n_gyro)])
 
 
 @cache
-def _signals(stabilisation: Stabilisation) -> ca.Function:
+def _signals(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Function:
     """Noise-free signals ``h0 = (eps, mu)`` and their Jacobians: ``(x, p, psi) -> (h0, Hx, Hp)``."""
     model = build_model(stabilisation)
     x = ca.SX.sym("x", model.nx)
@@ -87,20 +101,24 @@ def _signals(stabilisation: Stabilisation) -> ca.Function:
     psi = ca.SX.sym("psi")
     y = model.outputs(x, p, psi, ca.SX.zeros(5))
     h0 = ca.vertcat(y[_EPS], y[_MU])
-    errs = ca.vertcat(*(p[i] for i in estimable_index(stabilisation)))
-    return ca.Function(f"co_signals_{stabilisation.value}", [x, p, psi],
+    errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
+    return ca.Function(f"co_signals_{stabilisation.value}{_tag(stabilisation, columns)}", [x, p, psi],
                        [h0, ca.jacobian(h0, x), ca.jacobian(h0, errs)])
 
 
 @cache
-def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFunctions:
+def sample_functions(stabilisation: Stabilisation | str, n_sub: int,
+                     columns: tuple[str, ...] | None = None) -> SampleFunctions:
     """Build (once per process) and compile the sample map of ``n_sub`` RK4 steps.
 
     The Jacobians of the sample are chained from the exact one-step Jacobians
-    (``Gx = J_n ... J_1`` and so on), so the generated code stays one step long.
+    (``Gx = J_n ... J_1`` and so on), so the generated code stays one step long. ``columns``: the
+    parameters of ``Hp``/``Gp`` (default: every estimable one, :func:`estimable_names`).
     """
     stab = Stabilisation(stabilisation)
-    step, sig = _step_jacobian(stab), _signals(stab)
+    columns = tuple(columns) if columns else estimable_names(stab)
+    tag = _tag(stab, columns)
+    step, sig = _step_jacobian(stab, columns), _signals(stab, columns)
     nx = build_model(stab).nx
     x = ca.MX.sym("x", nx)
     p = ca.MX.sym("p", len(PARAM_NAMES))
@@ -114,7 +132,7 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     zero3 = ca.MX.zeros(3)
     xk = x
     gx = ca.MX.eye(nx)
-    gp = ca.MX.zeros(nx, len(estimable_index(stab)))
+    gp = ca.MX.zeros(nx, len(columns))
     gn = ca.MX.zeros(nx, 2)
     qg = ca.MX.zeros(nx, nx)
     for i in range(n_sub):
@@ -128,9 +146,9 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
     xr = x
     for i in range(n_sub):
         xr = step(xr, p, u[nu * i: nu * i + nu], n_in, zero3, h)[0]
-    ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}", [x, p, u, y, r, h],
+    ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
                       [ca.densify(xr), ca.densify(h0)], names_in, ["x_next", "h0"])
-    jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}", [x, p, u, y, r, h],
+    jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
                       [ca.densify(e) for e in (xk, h0, hx, hp, gx, gp, gn, qg)],
                       names_in, list(JAC_OUTPUTS))
     lib = None
@@ -138,7 +156,7 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int) -> SampleFu
         lib = _loop_library(ref, jac)
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's model runs on the CasADi virtual machine (slower)")
-    return SampleFunctions(stab, n_sub, nx, ref, jac, lib)
+    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns)
 
 
 #: Outputs of the sample Jacobian function, in order.
@@ -255,7 +273,7 @@ def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.nd
     """Jacobians of every sample at states ``x[:N]`` (arrays with the sample index first)."""
     n = U.shape[0]
     nx = fns.nx
-    ne = len(estimable_index(fns.stabilisation))
+    ne = len(fns.columns)
     shapes = {"x_next": (nx, 1), "h0": (2, 1), "Hx": (2, nx), "Hp": (2, ne), "Gx": (nx, nx), "Gp": (nx, ne),
               "Gn": (nx, 2), "Qg": (nx, nx)}
     recf = np.ascontiguousarray(rec, dtype=float)

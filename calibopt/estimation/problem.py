@@ -23,7 +23,6 @@ from calibopt.model.gyrocompass import (
     PARAM_INDEX,
     Stabilisation,
     build_model,
-    estimable_index,
     estimable_names,
 )
 from calibopt.model.names import COMBO_KEYS, SCALE_FACTOR_KEYS
@@ -42,14 +41,26 @@ MIN_STOP_SAMPLES = 3
 UNIT_SIGMA_RAD = ARCSEC
 
 
-def param_map(keys: tuple[str, ...], stabilisation: Stabilisation | str = Stabilisation.IDEAL) -> np.ndarray:
-    """``(n_est, len(keys))``: increments of the estimable model parameters (:func:`estimable_names`: the 14
-    instrument errors, and the loop's two with finite stabilisation) per estimated parameter."""
-    names = estimable_names(stabilisation)
+def param_map(keys: tuple[str, ...], stabilisation: Stabilisation | str = Stabilisation.IDEAL,
+              columns: tuple[str, ...] | None = None) -> np.ndarray:
+    """``(n_cols, len(keys))``: increments of the model parameters ``columns`` (default: every estimable one,
+    :func:`estimable_names`: the 14 instrument errors, and the loop's two with finite stabilisation) per
+    estimated parameter."""
+    names = columns or estimable_names(stabilisation)
     T = np.zeros((len(names), len(keys)))
     for j, key in enumerate(keys):
         T[names.index(_MODEL_COLUMN.get(key, key)), j] = 1.0
     return T
+
+
+_DRIFTS = tuple(f"gyro_drift_{a}_rad_s" for a in "xyz")
+
+
+def jacobian_columns(keys: tuple[str, ...], stabilisation: Stabilisation | str) -> tuple[str, ...]:
+    """The model parameters a problem of ``keys`` needs Jacobians for: those the keys move, and the drifts
+    (the gyro bias-instability states act through them, :func:`kalman.innovation_rows`), in estimable order."""
+    need = {_MODEL_COLUMN.get(k, k) for k in keys} | set(_DRIFTS)
+    return tuple(n for n in estimable_names(stabilisation) if n in need)
 
 
 def full_to_combos() -> np.ndarray:
@@ -119,14 +130,27 @@ class Problem:
     prior_sigma: tuple[float, ...] = ()
 
     @property
+    def columns(self) -> tuple[str, ...]:
+        """The model parameters of the Jacobians (:func:`jacobian_columns`)."""
+        return jacobian_columns(self.keys, self.spec.loop.stabilisation)
+
+    @property
     def fns(self):
-        return sample_functions(self.spec.loop.stabilisation, self.grid.n_sub)
+        return sample_functions(self.spec.loop.stabilisation, self.grid.n_sub, self.columns)
+
+    @property
+    def T(self) -> np.ndarray:
+        """``(n_columns, n_keys)``: the Jacobian columns each estimated parameter moves (:func:`param_map`)."""
+        return param_map(self.keys, self.spec.loop.stabilisation, self.columns)
+
+    @property
+    def drift_cols(self) -> list[int]:
+        return [self.columns.index(d) for d in _DRIFTS]
 
     def params_with(self, theta_par: np.ndarray) -> np.ndarray:
         """Model parameters at ``theta_par``: one vector, or one per node when the gains change by stop."""
         p = self.base_params.copy()
-        stab = self.spec.loop.stabilisation
-        p[..., estimable_index(stab)] += param_map(self.keys, stab) @ theta_par
+        p[..., [PARAM_INDEX[c] for c in self.columns]] += self.T @ theta_par
         return p
 
     def trajectory(self, theta_par: np.ndarray, starts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -154,9 +178,8 @@ class Problem:
         jac = jacobians_along(self.fns, x, p, g.U, g.y, g.rec, g.h_s)
         e0 = (g.y - h0)[g.rec]
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
-        return kalman.innovation_rows(jac, g.rec, e0, param_map(self.keys, self.spec.loop.stabilisation),
-                                      x0_tangent(starts[0]), self.periodic,
-                                      self.noise, resets=resets)
+        return kalman.innovation_rows(jac, g.rec, e0, self.T, x0_tangent(starts[0]), self.periodic,
+                                      self.noise, resets=resets, drift_cols=self.drift_cols)
 
 
 def check_stops(tel: Telemetry) -> None:
