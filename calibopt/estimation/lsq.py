@@ -284,12 +284,14 @@ def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tup
     fit to keep (the fit is None when the plain model stands) and the test's record.
     """
     sf_spec = replace(spec, options=replace(spec.options, scale_factor_prior=SCALE_FACTOR_PROBE_PRIOR))
+    # one Gauss-Newton step from the plain solution (the problem is nearly linear there): the test's statistics
+    # cost one linearisation; the full fit is run only when the scale factors are taken
+    one_step = replace(sf_spec, options=replace(sf_spec.options, max_iterations=1))
     try:
-        alt = gauss_newton(make_problem(tel, sf_spec, SCALE_FACTOR_KEYS + COMBO_KEYS), sf_spec, warm=plain)
+        sf_problem = make_problem(tel, sf_spec, SCALE_FACTOR_KEYS + COMBO_KEYS)
+        alt = gauss_newton(sf_problem, one_step, warm=plain)
     except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
         return spec, None, {"note": f"not computed: {exc}"}
-    if not alt.converged:
-        return spec, None, {"note": "not computed: the fit with scale factors did not converge"}
     from scipy.stats import chi2
 
     lr_stat = float(plain.fit.rss - alt.fit.rss)
@@ -322,6 +324,15 @@ def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tup
     if significant and not plausible:
         test["note"] = (f"the fit would need scale factors beyond {SCALE_FACTOR_PROBE_PRIOR * 1e6:.0f} ppm: not "
                         "gyro scale factors but another error of the model; not taken")
+    if used:
+        try:
+            alt = gauss_newton(sf_problem, sf_spec, warm=alt)
+        except (IdentifiabilityError, np.linalg.LinAlgError, CalibOptError) as exc:
+            test.update(used=False, note=f"the fit with the scale factors failed: {exc}")
+            return spec, None, test
+        if not alt.converged:
+            test.update(used=False, note="the fit with the scale factors did not converge")
+            return spec, None, test
     return (sf_spec, alt, test) if used else (spec, None, test)
 
 
