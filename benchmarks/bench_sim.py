@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import numpy_rk4  # noqa: E402
 
 from calibopt import codegen as compiled
-from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX, build_model  # noqa: E402
+from calibopt.model.gyrocompass import N_PROGRAM_INPUTS, OUTPUT_NAMES, PARAM_INDEX, build_model  # noqa: E402
 from calibopt.model.linear import nominal_params  # noqa: E402
 from calibopt.sim import batch  # noqa: E402
 from calibopt.sim.noise import NoiseModel  # noqa: E402
@@ -46,6 +46,7 @@ from calibopt.units import ARCMIN, ARCSEC, DEG  # noqa: E402
 
 W0 = 1.1068e-3
 SEED = 2026
+_CIRCULAR = np.zeros(2)  # orbital-rate offsets of a circular orbit (calibopt.model.orbit)
 NOISE = NoiseModel(ehs_sample_period_s=1.0, ehs_white_rad=0.02 * DEG, ehs_markov_rad=0.01 * DEG,
                    ehs_markov_time_s=300.0, gyro_arw_rad_sqrt_s=0.002 * DEG / 60.0)
 #: Agreement of the final attitude with the batched loop [rad]: RK4 methods / adaptive solvers.
@@ -83,7 +84,7 @@ def step_segments_ivp(prog, p, x0, noise, method):
     from scipy.integrate import solve_ivp
 
     model = build_model("ideal")
-    u = prog.step_inputs()
+    u = prog.step_inputs()  # circular orbit: the orbital-rate offsets (columns 6-11) are zero
     h = prog.dt_s
     x = np.array(x0, dtype=float)
     f = model.ode
@@ -91,7 +92,7 @@ def step_segments_ivp(prog, p, x0, noise, method):
         t0, yaw0, rate, nz = k * h, u[k, 0], u[k, 1], noise[k]
 
         def rhs(t, xx, t0=t0, yaw0=yaw0, rate=rate, nz=nz):
-            return np.array(f(xx, p, yaw0 + rate * (t - t0), rate, nz)).ravel()
+            return np.array(f(xx, p, yaw0 + rate * (t - t0), rate, nz, _CIRCULAR)).ravel()
 
         x = solve_ivp(rhs, (t0, t0 + h), x, method=method, rtol=1e-8, atol=1e-11).y[:, -1]
     return x
@@ -211,7 +212,8 @@ def main(argv=None) -> int:
     t_vm, r_vm = timed(lambda: vm.run(prog, p, x0, noise0, decim=50), 1)
     fold = build_model("ideal").step.mapaccum("fold", prog.n_steps)
     sx, sp, su, sn, sdt = (ca.MX.sym(n, *shape) for n, shape in (
-        ("x", (4, 1)), ("p", (len(p), 1)), ("U", (6, prog.n_steps)), ("N", (5, prog.n_steps)), ("dt", (1, 1))))
+        ("x", (4, 1)), ("p", (len(p), 1)), ("U", (N_PROGRAM_INPUTS, prog.n_steps)), ("N", (5, prog.n_steps)),
+        ("dt", (1, 1))))
     ext = compiled.external(ca.Function("co_bench_fold", [sx, sp, su, sn, sdt],
                                         [fold(sx, sp, su, sn, sdt)[0][:, -1]]))
     ext_in = [ca.DM(v) for v in (x0, p, prog.step_inputs().T, noise0.T, prog.dt_s)]  # converted once
