@@ -224,7 +224,8 @@ def main(argv=None) -> int:
           f"rows), {rss['estimate_s']:.1f} s, exit {rss['exit_code']} {rss['stderr_last']}")
     print(f"\none hour of 10 Hz telemetry ({t['n_rows']} rows): lsq {t['lsq_s']:.2f} s "
           f"({t['gauss_newton_iterations']} Gauss-Newton iterations), with identifiability "
-          f"{t['with_identifiability_s']:.2f} s; slews {t['slews_used']} (auto: the modelled fit, one scale-factor probe step, two stops-only fits); the modelled fit "
+          f"{t['with_identifiability_s']:.2f} s; slews {t['slews_used']} (auto: the modelled fit, one "
+          "scale-factor probe step, two stops-only fits); the modelled fit "
           f"alone {t['lsq_slews_model_s']:.2f} s")
     if a.json:
         with open(a.json, "w") as f:
