@@ -37,6 +37,7 @@ from calibopt.estimation.problem import (
     UNIT_SIGMA_RAD,
     Problem,
     check_stops,
+    leading_nuisance,
     make_problem,
     nuisance_keys,
     reset_problem,
@@ -196,7 +197,7 @@ def _loop_report(loop, d: np.ndarray, cov: np.ndarray) -> dict[str, Any]:
 def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
     prob, keys, fit = fit_.prob, fit_.keys, fit_.fit
     spec = prob.spec
-    nuis = prob.keys[: len(prob.keys) - len(keys)]
+    nuis = leading_nuisance(prob.keys)
     sf_keys = [k for k in nuis if k in SCALE_FACTOR_KEYS]
     n_sf = len(sf_keys)
     rel_sv, _ = unobservable(fit.r22_nat, keys)

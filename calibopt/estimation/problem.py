@@ -215,10 +215,10 @@ def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = C
         base = _per_node_gains(base, tel, grid, spec)
     periodic, pkeys = periodic_regressors(grid, spec)
     return Problem(spec, grid, keys, noise, weights_known, base, periodic, pkeys,
-                   prior_sigma=nuisance_prior_sigma(_leading_nuisance(keys), spec))
+                   prior_sigma=nuisance_prior_sigma(leading_nuisance(keys), spec))
 
 
-def _leading_nuisance(keys: tuple[str, ...]) -> tuple[str, ...]:
+def leading_nuisance(keys: tuple[str, ...]) -> tuple[str, ...]:
     """The nuisance keys that lead ``keys`` (they come before the parameters of interest)."""
     n = 0
     while n < len(keys) and (keys[n] in SCALE_FACTOR_KEYS or keys[n] in LOOP_PARAM_NAMES):
