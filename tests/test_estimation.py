@@ -123,6 +123,41 @@ def test_compiled_filter_equals_the_numpy_reference():
         np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
 
 
+@pytest.mark.parametrize("chunk", [37, 100000])
+def test_streamed_filter_equals_the_numpy_reference(chunk):
+    """The compiled filter that assembles every node's matrices from the sample Jacobians itself, chunk by chunk
+    (issue 12: memory and speed), is the numpy recursion to rounding: Gauss-Markov and bias states, the periodic
+    EHS error, missing samples and the stops-only problem's resets (a chunk of 37 nodes splits stops)."""
+    noise = {**REALISTIC_NOISE, "gyro_bias_markov_deg_h": 0.01, "gyro_bias_markov_time_s": 2000.0,
+             "ehs_periodic": {"roll_deg": 0.01, "pitch_deg": 0.005}}
+    study = make_study(stops=(0, 90, 180), dwell=150.0, noise=noise)
+    tel = simulate_telemetry(study)[0]
+    keep = np.ones(tel.t_s.size, bool)
+    keep[50:70] = False
+    tel = Telemetry(tel.t_s[keep], tel.psi_p_rad[keep], tel.eps_rad[keep], tel.mu_rad[keep], tel.lam_rad[keep],
+                    0, True)
+    prob = problem.reset_problem(tel, study.estimation_spec())
+    assert len(prob.reset_nodes) == 2
+    g = prob.grid
+    x0 = problem.initial_guess(prob)
+    theta = np.array([1e-3, -2e-3, 1e-6, 2e-6, -1e-6])
+    p = prob.params_with(theta)
+    x, h0 = model.reference_trajectory(prob.fns, x0, p, g.U, g.y, g.rec, g.h_s)
+    starts = [x0] + [x[j] * (1 + 1e-3) for j in prob.reset_nodes]
+    x, h0 = prob.trajectory(theta, starts)
+    resets = tuple((j, problem.x0_tangent(s)) for j, s in zip(prob.reset_nodes, starts[1:]))
+    e0 = (g.y - h0)[g.rec]
+    common = (e0, prob.T, problem.x0_tangent(x0), prob.periodic, prob.noise)
+    jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.rec, g.h_s)
+    ref = kalman.innovation_rows(jac, g.rec, *common, compiled_filter=False, resets=resets,
+                                 drift_cols=prob.drift_cols)
+    out = kalman.innovation_rows_streamed(prob.fns, x, p, g.U, g.y, g.rec, g.h_s, *common, resets=resets,
+                                          drift_cols=prob.drift_cols, chunk_nodes=chunk)
+    assert out is not None and ref[1].shape[2] == 3 * 3 + 4 + 5
+    for u, v in zip(out, ref):
+        np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
+
+
 def test_sample_jacobians_match_finite_differences():
     study = make_study(stops=(0, 90), dwell=50.0, noise={"ehs_sample_period_s": 1.0})
     fns = model.sample_functions("ideal", 5)

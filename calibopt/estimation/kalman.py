@@ -173,6 +173,85 @@ def innovation_rows(
     return _filter_py(*args, deterministic=not P.any() and not Q.any())
 
 
+#: Nodes per chunk of the streamed filter (:func:`innovation_rows_streamed`): the sample Jacobians of one chunk
+#: (about 700 bytes per node) are all that is held, whatever the length of the record.
+CHUNK_NODES = 32768
+
+
+def innovation_rows_streamed(fns, x: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray, rec: np.ndarray,
+                             h_s: float, e0_meas: np.ndarray, param_map: np.ndarray, x0_tangent: np.ndarray,
+                             periodic: np.ndarray | None, noise: FilterNoise,
+                             resets: tuple[tuple[int, np.ndarray], ...] = (), drift_cols: list[int] | None = None,
+                             chunk_nodes: int | None = None):
+    """:func:`innovation_rows` computed chunk by chunk from the reference trajectory ``x`` (issues 12, 14).
+
+    The sample Jacobians of ``CHUNK_NODES`` nodes at a time (:func:`~calibopt.estimation.model.jacobian_buffers`)
+    go straight into the compiled filter, which assembles every node's transition, input, process noise and
+    measurement matrices itself and carries the filter state ``(m, M, P)`` from chunk to chunk: the same
+    recursion as :func:`innovation_rows` (equal to rounding, tested) in a memory that does not grow with the
+    record beyond the whitened rows themselves. Returns None when the compiled filter or model is not available
+    (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
+    """
+    from calibopt.codegen import as_long_ptr, as_ptr
+    from calibopt.estimation.model import jacobian_buffers
+
+    lib = _kalman_library()
+    n = rec.size
+    nx = x0_tangent.shape[0]
+    n_t0 = x0_tangent.shape[1]
+    n_t = n_t0 * (1 + len(resets))
+    n_per = 0 if periodic is None else periodic.shape[2]
+    n_par = param_map.shape[1]
+    n_th = n_t + n_per + n_par
+    nz = nx + (2 if noise.has_markov else 0) + (3 if noise.has_bias else 0)
+    if lib is None or fns.lib is None or nz > _MAXZ or n_th > _MAXTH:
+        return None
+    for j, _ in resets:
+        if not 0 < j < n:
+            raise ValueError(f"reset node {j} outside 1..{n - 1}")
+    ne = param_map.shape[0]
+    dcols = np.ascontiguousarray(_DRIFT_COLS if drift_cols is None else drift_cols, dtype=np.int64)
+    cfg = np.array([noise.ehs_white_rad**2, noise.gyro_step_sigma_rad_s**2, noise.markov_a,
+                    noise.markov_sigma_rad**2 * (1 - noise.markov_a**2), noise.bias_a, noise.bias_q,
+                    float(noise.has_markov), float(noise.has_bias)])
+    res_node = np.ascontiguousarray([j for j, _ in resets], dtype=np.int64)
+    res_tan = np.ascontiguousarray(np.array([t for _, t in resets], dtype=float).reshape(len(resets), nx, n_t0))
+    Tm = np.ascontiguousarray(param_map, dtype=float)
+    per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
+    recf = np.ascontiguousarray(rec, dtype=float)
+    e0c = np.ascontiguousarray(e0_meas, dtype=float)
+    # initial filter state: the Gauss-Markov and bias states at their stationary / initial variances; the loop
+    # state's nuisance directions in M
+    P = np.zeros((nz, nz))
+    m = np.zeros(nz)
+    M = np.zeros((nz, n_th))
+    if noise.has_markov:
+        P[nx:nx + 2, nx:nx + 2] = noise.markov_sigma_rad**2 * np.eye(2)
+    if noise.has_bias:
+        ib = nx + (2 if noise.has_markov else 0)
+        P[ib:ib + 3, ib:ib + 3] = noise.bias_p0 * np.eye(3)
+    M[:nx, :n_t0] = x0_tangent
+    n_rec = int(np.count_nonzero(rec))
+    w_e0 = np.empty((n_rec, 2))
+    w_E = np.empty((n_rec, 2, n_th))
+    S = np.empty((n_rec, 2, 2))
+    step = int(chunk_nodes or CHUNK_NODES)
+    k = 0
+    for a in range(0, n, step):
+        b = min(a + step, n)
+        pa = p[a:b] if p.ndim == 2 else p
+        jb = jacobian_buffers(fns, x[a:b], pa, U[a:b], y[a:b], rec[a:b], h_s)
+        rows = lib.co_kalman_fused(
+            b - a, a, nx, ne, n_par, n_per, n_t0, nz, n_th,
+            *(as_ptr(jb[key]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")),
+            as_ptr(recf[a:b]), as_ptr(e0c[k:]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per), as_ptr(cfg),
+            len(resets), as_long_ptr(res_node), as_ptr(res_tan), as_ptr(m), as_ptr(M), as_ptr(P),
+            as_ptr(w_e0[k:]), as_ptr(w_E[k:]), as_ptr(S[k:]))
+        k += int(rows)
+    assert k == n_rec
+    return w_e0, w_E, S
+
+
 def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
     """The filter recursion in numpy (reference implementation; used without a C compiler)."""
     n, nz, n_th = Gam.shape
@@ -231,98 +310,206 @@ _KALMAN_C = r"""
 #include <string.h>
 #define MZ @MAXZ@
 #define MT @MAXTH@
+
+/* One node: measurement update (when recorded; writes the whitened row k) and time update of (m, M, P).
+   Row-major F (nz x nz), G (nz x nt), Q (nz x nz), H (2 x nz), Pi (2 x nt). */
+static void co_node(int nz, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
+                    const double* Pij, int recj, const double* e0k, double rw, double* P, double* m, double* M,
+                    double* we0k, double* wEk, double* Sk) {
+  double Pn[MZ * MZ], T[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], K[MZ * 2], E[2 * MT];
+  int a, b, c;
+  if (recj) {
+    double S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < 2; ++b) {
+        double s = 0.0;
+        for (c = 0; c < nz; ++c) s += P[a * nz + c] * Hj[b * nz + c];
+        PHt[a * 2 + b] = s;
+      }
+    S00 = rw; S01 = 0.0; S11 = rw;
+    for (c = 0; c < nz; ++c) {
+      S00 += Hj[c] * PHt[c * 2];
+      S01 += Hj[c] * PHt[c * 2 + 1];
+      S11 += Hj[nz + c] * PHt[c * 2 + 1];
+    }
+    l11 = sqrt(S00); l21 = S01 / l11; l22 = sqrt(S11 - l21 * l21);
+    v0 = e0k[0]; v1 = e0k[1];
+    for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
+    for (b = 0; b < nt; ++b) {
+      double s0 = Pij[b], s1 = Pij[nt + b];
+      for (c = 0; c < nz; ++c) { s0 += Hj[c] * M[c * nt + b]; s1 += Hj[nz + c] * M[c * nt + b]; }
+      E[b] = s0; E[nt + b] = s1;
+      w0 = s0 / l11; w1 = (s1 - l21 * w0) / l22;
+      wEk[b] = w0; wEk[nt + b] = w1;
+    }
+    w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
+    we0k[0] = w0; we0k[1] = w1;
+    Sk[0] = S00; Sk[1] = S01; Sk[2] = S01; Sk[3] = S11;
+    d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
+    for (a = 0; a < nz; ++a) {
+      K[a * 2] = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01;
+      K[a * 2 + 1] = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
+      m[a] += K[a * 2] * v0 + K[a * 2 + 1] * v1;
+      for (b = 0; b < nt; ++b) M[a * nt + b] -= K[a * 2] * E[b] + K[a * 2 + 1] * E[nt + b];
+    }
+    /* Joseph form: P = (I - K H) P (I - K H)^T + rw K K^T */
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < nz; ++b) T[a * nz + b] = (a == b) - K[a * 2] * Hj[b] - K[a * 2 + 1] * Hj[nz + b];
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < nz; ++b) {
+        double s = 0.0;
+        for (c = 0; c < nz; ++c) s += T[a * nz + c] * P[c * nz + b];
+        Pn[a * nz + b] = s;
+      }
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < nz; ++b) {
+        double s = rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
+        for (c = 0; c < nz; ++c) s += Pn[a * nz + c] * T[b * nz + c];
+        P[a * nz + b] = s;
+      }
+  }
+  /* time update: m = F m; M = F M + Gam; P = F P F^T + Q */
+  for (a = 0; a < nz; ++a) {
+    double s = 0.0;
+    for (c = 0; c < nz; ++c) s += Fj[a * nz + c] * m[c];
+    mn[a] = s;
+    for (b = 0; b < nt; ++b) {
+      double t = Gj[a * nt + b];
+      for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * M[c * nt + b];
+      Mn[a * nt + b] = t;
+    }
+    for (b = 0; b < nz; ++b) {
+      double t = 0.0;
+      for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * P[c * nz + b];
+      T[a * nz + b] = t;
+    }
+  }
+  for (a = 0; a < nz; ++a)
+    for (b = 0; b < nz; ++b) {
+      double t = Qj[a * nz + b];
+      for (c = 0; c < nz; ++c) t += T[a * nz + c] * Fj[b * nz + c];
+      Pn[a * nz + b] = t;
+    }
+  memcpy(m, mn, sizeof(double) * nz);
+  memcpy(M, Mn, sizeof(double) * nz * nt);
+  memcpy(P, Pn, sizeof(double) * nz * nz);
+}
+
+/* The filter over pre-assembled matrices (kalman.py assembles them in numpy). */
 int co_kalman(long n, int nz, int nt, const double* F, const double* G, const double* Q, const double* H,
               const double* Pi, const double* e0, const double* rec, double rw, const double* P0,
               const double* M0, double* we0, double* wE, double* Sout) {
-  double P[MZ * MZ], Pn[MZ * MZ], T[MZ * MZ], m[MZ], mn[MZ], M[MZ * MT], Mn[MZ * MT];
-  double PHt[MZ * 2], K[MZ * 2], E[2 * MT];
+  double P[MZ * MZ], m[MZ], M[MZ * MT];
   long j, k = 0;
-  int a, b, c;
+  int a;
   memcpy(P, P0, sizeof(double) * nz * nz);
   memcpy(M, M0, sizeof(double) * nz * nt);
   for (a = 0; a < nz; ++a) m[a] = 0.0;
   for (j = 0; j < n; ++j) {
-    const double* Fj = F + j * nz * nz;
-    if (rec[j] != 0.0) {
-      const double* Hj = H + j * 2 * nz;
-      const double* Pij = Pi + j * 2 * nt;
-      double S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
-      for (a = 0; a < nz; ++a)
-        for (b = 0; b < 2; ++b) {
-          double s = 0.0;
-          for (c = 0; c < nz; ++c) s += P[a * nz + c] * Hj[b * nz + c];
-          PHt[a * 2 + b] = s;
-        }
-      S00 = rw; S01 = 0.0; S11 = rw;
-      for (c = 0; c < nz; ++c) {
-        S00 += Hj[c] * PHt[c * 2];
-        S01 += Hj[c] * PHt[c * 2 + 1];
-        S11 += Hj[nz + c] * PHt[c * 2 + 1];
-      }
-      l11 = sqrt(S00); l21 = S01 / l11; l22 = sqrt(S11 - l21 * l21);
-      v0 = e0[2 * k]; v1 = e0[2 * k + 1];
-      for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
-      for (b = 0; b < nt; ++b) {
-        double s0 = Pij[b], s1 = Pij[nt + b];
-        for (c = 0; c < nz; ++c) { s0 += Hj[c] * M[c * nt + b]; s1 += Hj[nz + c] * M[c * nt + b]; }
-        E[b] = s0; E[nt + b] = s1;
-        w0 = s0 / l11; w1 = (s1 - l21 * w0) / l22;
-        wE[(k * 2) * nt + b] = w0; wE[(k * 2 + 1) * nt + b] = w1;
-      }
-      w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
-      we0[2 * k] = w0; we0[2 * k + 1] = w1;
-      Sout[4 * k] = S00; Sout[4 * k + 1] = S01; Sout[4 * k + 2] = S01; Sout[4 * k + 3] = S11;
-      d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
-      for (a = 0; a < nz; ++a) {
-        K[a * 2] = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01;
-        K[a * 2 + 1] = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
-        m[a] += K[a * 2] * v0 + K[a * 2 + 1] * v1;
-        for (b = 0; b < nt; ++b) M[a * nt + b] -= K[a * 2] * E[b] + K[a * 2 + 1] * E[nt + b];
-      }
-      /* Joseph form: P = (I - K H) P (I - K H)^T + rw K K^T */
-      for (a = 0; a < nz; ++a)
-        for (b = 0; b < nz; ++b) T[a * nz + b] = (a == b) - K[a * 2] * Hj[b] - K[a * 2 + 1] * Hj[nz + b];
-      for (a = 0; a < nz; ++a)
-        for (b = 0; b < nz; ++b) {
-          double s = 0.0;
-          for (c = 0; c < nz; ++c) s += T[a * nz + c] * P[c * nz + b];
-          Pn[a * nz + b] = s;
-        }
-      for (a = 0; a < nz; ++a)
-        for (b = 0; b < nz; ++b) {
-          double s = rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
-          for (c = 0; c < nz; ++c) s += Pn[a * nz + c] * T[b * nz + c];
-          P[a * nz + b] = s;
-        }
-      ++k;
-    }
-    /* time update: m = F m; M = F M + Gam; P = F P F^T + Q */
-    for (a = 0; a < nz; ++a) {
-      double s = 0.0;
-      for (c = 0; c < nz; ++c) s += Fj[a * nz + c] * m[c];
-      mn[a] = s;
-      for (b = 0; b < nt; ++b) {
-        double t = G[(j * nz + a) * nt + b];
-        for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * M[c * nt + b];
-        Mn[a * nt + b] = t;
-      }
-      for (b = 0; b < nz; ++b) {
-        double t = 0.0;
-        for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * P[c * nz + b];
-        T[a * nz + b] = t;
-      }
-    }
-    for (a = 0; a < nz; ++a)
-      for (b = 0; b < nz; ++b) {
-        double t = Q[(j * nz + a) * nz + b];
-        for (c = 0; c < nz; ++c) t += T[a * nz + c] * Fj[b * nz + c];
-        Pn[a * nz + b] = t;
-      }
-    memcpy(m, mn, sizeof(double) * nz);
-    memcpy(M, Mn, sizeof(double) * nz * nt);
-    memcpy(P, Pn, sizeof(double) * nz * nz);
+    int r = rec[j] != 0.0;
+    co_node(nz, nt, F + j * nz * nz, G + j * nz * nt, Q + j * nz * nz, H + j * 2 * nz, Pi + j * 2 * nt, r,
+            e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt, Sout + 4 * k);
+    k += r;
   }
   return 0;
+}
+
+/* The filter straight from the sample Jacobians of nodes j0 .. j0 + n - 1 (column-major per node, as the
+   generated code writes them): F, Gam, Q, H, Pi of every node are assembled here as innovation_rows does in
+   numpy (same formulas), so no per-node matrix is stored. (m, M, P) are carried in and out: a long record is
+   filtered chunk by chunk. cfg = (rw, gyro variance scale, markov a, markov q, bias a, bias q, has markov,
+   has bias). Resets: absolute nodes (sorted) and tangents (nres x nx x nt0). Returns the recorded rows written. */
+long co_kalman_fused(long n, long j0, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
+                     const double* Gx, const double* Gp, const double* Gn, const double* Hx, const double* Hp,
+                     const double* Qg, const double* rec, const double* e0, const double* Tm, const long* dcols,
+                     const double* per, const double* cfg, long nres, const long* res_node,
+                     const double* res_tan, double* m, double* M, double* P, double* we0, double* wE,
+                     double* Sout) {
+  double F[MZ * MZ], G[MZ * MT], Q[MZ * MZ], H[2 * MZ], Pi[2 * MT], gpp[MZ * MT], hpp[2 * MT];
+  const double rw = cfg[0], qs = cfg[1], ma = cfg[2], mq = cfg[3], ba = cfg[4], bq = cfg[5];
+  const int has_m = cfg[6] != 0.0, has_b = cfg[7] != 0.0;
+  const int ig = nx, ib = nx + 2 * has_m;
+  const int n_t = nt - nper - npar, sper = n_t, spar = n_t + nper;
+  long j, k = 0, rr = 0;
+  int a, b, c, i;
+  while (rr < nres && res_node[rr] <= j0) ++rr;
+  for (j = 0; j < n; ++j) {
+    const double* gx = Gx + j * nx * nx;
+    const double* gp = Gp + j * nx * ne;
+    const double* gn = Gn + j * nx * 2;
+    const double* hx = Hx + j * 2 * nx;
+    const double* hp = Hp + j * 2 * ne;
+    const double* qg = Qg + j * nx * nx;
+    const int r = rec[j] != 0.0;
+    memset(F, 0, sizeof(double) * nz * nz);
+    memset(G, 0, sizeof(double) * nz * nt);
+    memset(Q, 0, sizeof(double) * nz * nz);
+    memset(H, 0, sizeof(double) * 2 * nz);
+    memset(Pi, 0, sizeof(double) * 2 * nt);
+    for (i = 0; i < 2; ++i)
+      for (b = 0; b < npar; ++b) {
+        double s = 0.0;
+        for (c = 0; c < ne; ++c) s += hp[c * 2 + i] * Tm[c * npar + b];
+        hpp[i * npar + b] = s;
+      }
+    for (a = 0; a < nx; ++a)
+      for (b = 0; b < npar; ++b) {
+        double s = 0.0;
+        for (c = 0; c < ne; ++c) s += gp[c * nx + a] * Tm[c * npar + b];
+        gpp[a * npar + b] = s;
+      }
+    for (a = 0; a < nx; ++a) {
+      for (c = 0; c < nx; ++c) {
+        F[a * nz + c] = r ? gx[c * nx + a] - (gn[a] * hx[c * 2] + gn[nx + a] * hx[c * 2 + 1]) : gx[c * nx + a];
+        Q[a * nz + c] = qs * qg[c * nx + a] + (r ? 0.0 : rw * (gn[a] * gn[c] + gn[nx + a] * gn[nx + c]));
+      }
+      for (b = 0; b < npar; ++b)
+        G[a * nt + spar + b] = r ? gpp[a * npar + b] - (gn[a] * hpp[b] + gn[nx + a] * hpp[npar + b])
+                                 : gpp[a * npar + b];
+    }
+    if (nper) {
+      const double* pj = per + (j0 + j) * 2 * nper;
+      for (b = 0; b < nper; ++b) {
+        if (!r)
+          for (a = 0; a < nx; ++a) G[a * nt + sper + b] = gn[a] * pj[b] + gn[nx + a] * pj[nper + b];
+        Pi[sper + b] = pj[b];
+        Pi[nt + sper + b] = pj[nper + b];
+      }
+    }
+    if (has_m) {
+      for (i = 0; i < 2; ++i) {
+        if (!r)
+          for (a = 0; a < nx; ++a) F[a * nz + ig + i] = gn[i * nx + a];
+        F[(ig + i) * nz + ig + i] = ma;
+        Q[(ig + i) * nz + ig + i] = mq;
+        H[i * nz + ig + i] = 1.0;
+      }
+    }
+    if (has_b) {
+      for (i = 0; i < 3; ++i) {
+        for (a = 0; a < nx; ++a) F[a * nz + ib + i] = gp[dcols[i] * nx + a];
+        F[(ib + i) * nz + ib + i] = ba;
+        Q[(ib + i) * nz + ib + i] = bq;
+      }
+    }
+    for (i = 0; i < 2; ++i) {
+      for (c = 0; c < nx; ++c) H[i * nz + c] = hx[c * 2 + i];
+      for (b = 0; b < npar; ++b) Pi[i * nt + spar + b] = hpp[i * npar + b];
+    }
+    if (rr < nres && res_node[rr] == j0 + j + 1) {
+      /* the transition into a reset node: the loop state is free again (new nuisance columns) */
+      const double* tan = res_tan + rr * nx * nt0;
+      for (a = 0; a < nx; ++a) {
+        for (c = 0; c < nz; ++c) { F[a * nz + c] = 0.0; Q[a * nz + c] = 0.0; Q[c * nz + a] = 0.0; }
+        for (b = 0; b < nt; ++b) G[a * nt + b] = 0.0;
+        for (c = 0; c < nt0; ++c) G[a * nt + nt0 * (rr + 1) + c] = tan[a * nt0 + c];
+      }
+      ++rr;
+    }
+    co_node(nz, nt, F, G, Q, H, Pi, r, e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt, Sout + 4 * k);
+    k += r;
+  }
+  return k;
 }
 """
 
@@ -334,7 +521,8 @@ def _kalman_library():
 
     src = _KALMAN_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
     try:
-        return default_cache().library(src, {"co_kalman": ("liipppppppdppppp", "i")})
+        return default_cache().library(src, {"co_kalman": ("liipppppppdppppp", "i"),
+                                             "co_kalman_fused": ("lliiiiiiipppppppppLpplLppppppp", "l")})
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's Kalman filter runs in numpy (slower)")
         return None

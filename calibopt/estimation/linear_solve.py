@@ -43,19 +43,17 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
     ``prior_rows = (A_p, b_p)`` are extra whitened rows (Gaussian priors on nuisance).
     """
     t0 = time.perf_counter()
-    A = w_E.reshape(-1, w_E.shape[-1])
+    A = w_E.reshape(-1, w_E.shape[-1])  # views: the rows are never copied whole (issue 12: memory)
     b = w_e0.reshape(-1)
-    n_tel = b.size
-    if prior_rows is not None and prior_rows[0].size:
-        A = np.vstack([A, prior_rows[0]])
-        b = np.concatenate([b, prior_rows[1]])
+    if prior_rows is not None and not prior_rows[0].size:
+        prior_rows = None
     n_th = A.shape[1]
-    col = np.linalg.norm(A, axis=0)
+    col2 = np.einsum("ij,ij->j", A, A)
+    if prior_rows is not None:
+        col2 = col2 + np.einsum("ij,ij->j", prior_rows[0], prior_rows[0])
+    col = np.sqrt(col2)
     col[col == 0] = 1.0
-    As = A / col
-    # R and Q^T b at once: the R factor of [As | b] (Q is never formed)
-    r_aug = scipy.linalg.qr(np.column_stack([As, b]), mode="r", check_finite=False)[0]
-    R, z = r_aug[:n_th, :n_th], r_aug[:n_th, n_th]
+    R, z = _r_factor(A, b, col, prior_rows)
     # Unconstrained solution, to scale the unknowns to order 1 (docs/physics.md, "Numerics": Clarabel misreports
     # badly scaled problems as optimal).
     with np.errstate(all="ignore"):
@@ -64,7 +62,7 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
     sd = np.linalg.norm(rinv, axis=1)
     direct = loss != "huber" and not _bounded(lo) and not _bounded(hi)
     if direct and not CROSS_CHECK_CLARABEL:
-        return _result(x_ls, rinv, R, col, nat, n_nuis, A, b, n_tel, "optimal (direct solve)", t0)
+        return _result(x_ls, rinv, R, col, nat, n_nuis, A, b, "optimal (direct solve)", t0)
     s = np.maximum(np.abs(x_ls), sd)
     s[~np.isfinite(s) | (s == 0)] = 1.0
     v = cp.Variable(n_th)
@@ -80,7 +78,8 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
         if keep.any():
             cons.append(cp.multiply(1.0 / col[par][keep], x[par][keep]) <= hi[keep])
     if loss == "huber":
-        obj = cp.sum(cp.huber(As @ x - b, huber_m))
+        As, bs = (A, b) if prior_rows is None else (np.vstack([A, prior_rows[0]]), np.concatenate([b, prior_rows[1]]))
+        obj = cp.sum(cp.huber((As / col) @ x - bs, huber_m))
     else:
         obj = cp.sum_squares(R @ x - z)
     prob = cp.Problem(cp.Minimize(obj), cons)
@@ -101,19 +100,46 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
             status = prob.status
     else:
         status = prob.status
-    return _result(xs, rinv, R, col, nat, n_nuis, A, b, n_tel, status, t0)
+    return _result(xs, rinv, R, col, nat, n_nuis, A, b, status, t0)
 
 
 def _bounded(v: np.ndarray | None) -> bool:
     return v is not None and bool(np.isfinite(v).any())
 
 
-def _result(xs, rinv, R, col, nat, n_nuis, A, b, n_tel, status, t0) -> LinearSolve:
-    """The step in the problem's units from the solution ``xs`` of the column-scaled problem."""
+#: Rows per block of the incremental QR (:func:`_r_factor`).
+QR_BLOCK_ROWS = 131072
+
+
+def _r_factor(A: np.ndarray, b: np.ndarray, col: np.ndarray,
+              prior_rows: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+    """``R`` and ``Q^T b`` of the column-scaled ``[A / col | b]`` (with the prior rows below), Q never formed.
+
+    Blocks of :data:`QR_BLOCK_ROWS` rows are folded in one at a time (the R factor of ``[R_prev; block]``),
+    so only one scaled block is held: a long record costs no copy of its rows.
+    """
+    n_th = A.shape[1]
+    blocks = [(A[i:i + QR_BLOCK_ROWS], b[i:i + QR_BLOCK_ROWS]) for i in range(0, A.shape[0], QR_BLOCK_ROWS)]
+    if prior_rows is not None:
+        blocks.append(prior_rows)
+    acc = np.zeros((0, n_th + 1))
+    for Ab, bb in blocks:
+        blk = np.empty((acc.shape[0] + Ab.shape[0], n_th + 1))
+        blk[:acc.shape[0]] = acc
+        np.divide(Ab, col, out=blk[acc.shape[0]:, :n_th])
+        blk[acc.shape[0]:, n_th] = bb
+        acc = scipy.linalg.qr(blk, mode="r", check_finite=False, overwrite_a=True)[0][:n_th + 1]
+    if acc.shape[0] < n_th + 1:  # fewer rows than unknowns + 1
+        acc = np.vstack([acc, np.zeros((n_th + 1 - acc.shape[0], n_th + 1))])
+    return acc[:n_th, :n_th], acc[:n_th, n_th]
+
+
+def _result(xs, rinv, R, col, nat, n_nuis, A, b, status, t0) -> LinearSolve:
+    """The step in the problem's units from the solution ``xs`` of the column-scaled problem (``A``, ``b``: the
+    telemetry's rows; the residuals are theirs)."""
     theta = xs / col
     cov = (rinv @ rinv.T) / np.outer(col, col)
     r22 = R[n_nuis:, n_nuis:] * col[n_nuis:] * nat  # information of the parameters, nuisance marginalised
-    res = (b - A @ theta)[:n_tel].reshape(-1, 2)
-    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), n_tel, status,
+    res = (b - A @ theta).reshape(-1, 2)
+    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), b.size, status,
                        time.perf_counter() - t0, res)
-

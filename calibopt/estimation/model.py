@@ -86,10 +86,32 @@ def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca
     n_gyro = ca.SX.sym("n_gyro", 3)
     xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
     errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
+    # one Jacobian with respect to everything, split afterwards: the four blocks share their sweeps (3,500
+    # instructions per step for the combination keys against 9,000 as four separate Jacobians, issue 12)
+    J = ca.jacobian(xn, ca.vertcat(x, errs, n_ehs, n_gyro))
+    nx, ne = x.numel(), errs.numel()
+    blocks = ca.horzsplit(J, [0, nx, nx + ne, nx + ne + 2, nx + ne + 5])
     return ca.Function(f"co_step_jac_{stabilisation.value}{_tag(stabilisation, columns)}",
-                       [x, p, u, n_ehs, n_gyro, h],
-                       [xn, ca.jacobian(xn, x), ca.jacobian(xn, errs), ca.jacobian(xn, n_ehs),
-                        ca.jacobian(xn, n_gyro)])
+                       [x, p, u, n_ehs, n_gyro, h], [xn, *blocks], {"cse": True})
+
+
+@cache
+def _plain(stabilisation: Stabilisation) -> tuple[ca.Function, ca.Function]:
+    """One RK4 step ``(x, p, u, n_ehs, n_gyro, h) -> x+`` and the signals ``(x, p, psi) -> h0``, without
+    Jacobians: the reference trajectory's (a CasADi call node evaluates every output of the function it calls,
+    so the reference must not call the Jacobian functions)."""
+    model = build_model(stabilisation)
+    x = ca.SX.sym("x", model.nx)
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    u = ca.SX.sym("u", N_PROGRAM_INPUTS)
+    h = ca.SX.sym("h")
+    n_ehs = ca.SX.sym("n_ehs", 2)
+    n_gyro = ca.SX.sym("n_gyro", 3)
+    psi = ca.SX.sym("psi")
+    xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
+    y = model.outputs(x, p, psi, ca.SX.zeros(5))
+    return (ca.Function(f"co_step_{stabilisation.value}", [x, p, u, n_ehs, n_gyro, h], [xn]),
+            ca.Function(f"co_signals0_{stabilisation.value}", [x, p, psi], [ca.vertcat(y[_EPS], y[_MU])]))
 
 
 @cache
@@ -102,8 +124,10 @@ def _signals(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Funct
     y = model.outputs(x, p, psi, ca.SX.zeros(5))
     h0 = ca.vertcat(y[_EPS], y[_MU])
     errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
+    J = ca.jacobian(h0, ca.vertcat(x, errs))  # one Jacobian, split (shared sweeps)
+    hx, hp = ca.horzsplit(J, [0, x.numel(), x.numel() + errs.numel()])
     return ca.Function(f"co_signals_{stabilisation.value}{_tag(stabilisation, columns)}", [x, p, psi],
-                       [h0, ca.jacobian(h0, x), ca.jacobian(h0, errs)])
+                       [h0, hx, hp], {"cse": True})
 
 
 @cache
@@ -143,11 +167,14 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int,
         qg = jx @ qg @ jx.T + jg @ jg.T
     names_in = ["x", "p", "U", "y", "r", "h"]
     # ref: the state only (no Jacobians), for the sequential reference trajectory
+    step0, sig0 = _plain(stab)
+    h00 = sig0(x, p, u[0])
+    n_in0 = r * (y - h00)
     xr = x
     for i in range(n_sub):
-        xr = step(xr, p, u[nu * i: nu * i + nu], n_in, zero3, h)[0]
+        xr = step0(xr, p, u[nu * i: nu * i + nu], n_in0, zero3, h)
     ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
-                      [ca.densify(xr), ca.densify(h0)], names_in, ["x_next", "h0"])
+                      [ca.densify(xr), ca.densify(h00)], names_in, ["x_next", "h0"])
     jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
                       [ca.densify(e) for e in (xk, h0, hx, hp, gx, gp, gn, qg)],
                       names_in, list(JAC_OUTPUTS))
@@ -165,9 +192,6 @@ JAC_OUTPUTS = ("x_next", "h0", "Hx", "Hp", "Gx", "Gp", "Gn", "Qg")
 _LOOP_DRIVER = r"""
 /* ---- calibopt estimation driver: the reference trajectory and the Jacobians along it ---- */
 #include <string.h>
-#ifdef _OPENMP
-#include <omp.h>
-#endif
 #define CO_NX {nx}
 #define CO_NU {nu}
 
@@ -194,9 +218,8 @@ int co_jac_loop(long n, const double* x, const double* p, long p_stride, const d
   long k;
   int status = 0;
   static const long sz[8] = {{{sizes}}};
-#ifdef _OPENMP
-#pragma omp parallel for schedule(static) reduction(|:status)
-#endif
+  /* serial: measured on 2 cores, OpenMP threads here made the fits slower (10 Hz hour 0.68 s against 0.60 s;
+     the threads' spin-waits compete with the filter and LAPACK that follow; issue 12) */
   for (k = 0; k < n; ++k) {{
     const casadi_real* arg[{jac_arg} + 1];
     casadi_real* res[{jac_res} + 1];
@@ -268,24 +291,37 @@ def _fold(fns: SampleFunctions, n: int) -> ca.Function:
     return _FOLDS[key]
 
 
+def jacobian_buffers(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
+                     rec: np.ndarray, h: float) -> dict[str, np.ndarray]:
+    """The compiled Jacobians of samples ``0 .. N-1`` at states ``x[:N]`` as the generated code writes them:
+    ``(N, cols, rows)`` (column-major per sample). Needs the compiled library (``fns.lib``)."""
+    n = U.shape[0]
+    bufs = {k: np.empty((n, c, r)) for k, (r, c) in _jac_shapes(fns).items()}
+    ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
+    recf = np.ascontiguousarray(rec, dtype=float)
+    xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y))
+    status = fns.lib.co_jac_loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h,
+                                 ptrs)
+    if status:
+        raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
+    return bufs
+
+
+def _jac_shapes(fns: SampleFunctions) -> dict[str, tuple[int, int]]:
+    nx, ne = fns.nx, len(fns.columns)
+    return {"x_next": (nx, 1), "h0": (2, 1), "Hx": (2, nx), "Hp": (2, ne), "Gx": (nx, nx), "Gp": (nx, ne),
+            "Gn": (nx, 2), "Qg": (nx, nx)}
+
+
 def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
                     rec: np.ndarray, h: float) -> dict[str, np.ndarray]:
     """Jacobians of every sample at states ``x[:N]`` (arrays with the sample index first)."""
     n = U.shape[0]
     nx = fns.nx
     ne = len(fns.columns)
-    shapes = {"x_next": (nx, 1), "h0": (2, 1), "Hx": (2, nx), "Hp": (2, ne), "Gx": (nx, nx), "Gp": (nx, ne),
-              "Gn": (nx, 2), "Qg": (nx, nx)}
     recf = np.ascontiguousarray(rec, dtype=float)
     if fns.lib is not None:
-        bufs = {k: np.empty((n, c, r)) for k, (r, c) in shapes.items()}  # column-major per sample
-        ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
-        xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y))
-        status = fns.lib.co_jac_loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h,
-                                     ptrs)
-        if status:
-            raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
-        out_c = {k: v.transpose(0, 2, 1) for k, v in bufs.items()}
+        out_c = {k: v.transpose(0, 2, 1) for k, v in jacobian_buffers(fns, x, p, U, y, rec, h).items()}
         out_c["x_next"], out_c["h0"] = out_c["x_next"][:, :, 0], out_c["h0"][:, :, 0]
         return out_c
     out = fns.jac.map(n)(x[:n].T, p.T if p.ndim == 2 else p, U.T, y.T, recf[None, :], h)

@@ -175,11 +175,16 @@ class Problem:
         starts = [starts] if isinstance(starts, np.ndarray) and starts.ndim == 1 else list(starts)
         p = self.params_with(theta_par)
         x, h0 = self.trajectory(theta_par, starts)
-        jac = jacobians_along(self.fns, x, p, g.U, g.y, g.rec, g.h_s)
         e0 = (g.y - h0)[g.rec]
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
-        return kalman.innovation_rows(jac, g.rec, e0, self.T, x0_tangent(starts[0]), self.periodic,
-                                      self.noise, resets=resets, drift_cols=self.drift_cols)
+        fns, T, t0 = self.fns, self.T, x0_tangent(starts[0])
+        out = kalman.innovation_rows_streamed(fns, x, p, g.U, g.y, g.rec, g.h_s, e0, T, t0, self.periodic,
+                                              self.noise, resets=resets, drift_cols=self.drift_cols)
+        if out is not None:
+            return out
+        jac = jacobians_along(fns, x, p, g.U, g.y, g.rec, g.h_s)
+        return kalman.innovation_rows(jac, g.rec, e0, T, t0, self.periodic, self.noise, resets=resets,
+                                      drift_cols=self.drift_cols)
 
 
 def check_stops(tel: Telemetry) -> None:
