@@ -249,26 +249,48 @@ def snap_to_grid(t_s: np.ndarray, tolerance_s: float, sample_period_s: float | N
     return snapped, float(off.max())
 
 
-def read_telemetry(path: str | Path, columns: str | dict | None = None, units: str | dict | None = None,
-                   time_tolerance_s: float | None = None, sample_period_s: float | None = None) -> Telemetry:
-    """Read and check a telemetry CSV (raises :class:`TelemetryError` with the row and fix).
+def _scaled(key: str, num: np.ndarray, unit: str | None) -> np.ndarray:
+    return num * (TIME_UNITS[unit] if key == "t_s" else ANGLE_UNITS[unit]) if unit else num
 
-    ``columns``, ``units``: see the module docstring; ``time_tolerance_s``: snap jittered time
-    stamps onto the sample grid (of ``sample_period_s`` when given, else found from the rows).
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise TelemetryError(f"{p}: file not found (check the path)")
+
+#: pandas 3 parses floats exactly by default; pandas 2 does with the round-trip parser
+_EXACT_FLOATS = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+
+
+def _read_numeric(p: Path, cols: dict[str, tuple[str, str | None]]):
+    """The signals' columns read straight as numbers (pandas' C parser; pandas 3 converts exactly, tested): a
+    1,000,000-row file costs its arrays, not a Python string per cell. None when any cell is unusual (not a
+    number, not finite, an ISO time, a signal out of range): :func:`_read_checked` then reads the file again
+    cell by cell and names the row and the fix."""
+    wanted = {col for col, _ in cols.values()}
+    try:
+        df = pd.read_csv(p, usecols=lambda c: c.strip() in wanted, dtype=float, na_values=sorted(_MISSING_TOKENS),
+                         keep_default_na=False, skipinitialspace=True, **_EXACT_FLOATS)
+    except (ValueError, TypeError, OverflowError, pd.errors.ParserError, UnicodeDecodeError):
+        return None
+    df.columns = [c.strip() for c in df.columns]
+    if sorted(df.columns) != sorted(wanted) or df.columns.duplicated().any():
+        return None
+    values: dict[str, np.ndarray] = {}
+    nan_rows = np.zeros(len(df), dtype=bool)
+    for key, (col, unit) in cols.items():
+        num = df[col].to_numpy(dtype=float)
+        if np.isinf(num).any():
+            return None
+        nan_rows |= np.isnan(num)
+        values[key] = _scaled(key, num, unit)
+        if key in ("eps", "mu", "lam") and np.any(np.abs(values[key]) > np.pi / 2):
+            return None
+    return values, nan_rows
+
+
+def _read_checked(p: Path, cols: dict[str, tuple[str, str | None]]):
+    """Every cell as text, checked one by one (the reader behind the errors of :func:`read_telemetry`)."""
     try:
         df = pd.read_csv(p, dtype=str, keep_default_na=False, skipinitialspace=True)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise TelemetryError(f"{p}: not a readable CSV ({str(exc).splitlines()[0]})") from None
     df.columns = [c.strip() for c in df.columns]
-    if "phase" in df.columns or (any(c.startswith(("roll_", "yaw_", "pitch_")) for c in df.columns) and not columns):
-        raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
-                             "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
-    cols = _resolve_columns(list(df.columns), parse_mapping(columns, "--columns / telemetry.columns"),
-                            _units(units), p)
     values: dict[str, np.ndarray] = {}
     nan_rows = np.zeros(len(df), dtype=bool)
     for key, (col, unit) in cols.items():
@@ -289,13 +311,36 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
             raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]!r} is not finite "
                                  "(write a number, or leave the cell empty for a missing sample)")
         nan_rows |= is_nan
-        values[key] = num * (TIME_UNITS[unit] if key == "t_s" else ANGLE_UNITS[unit]) if unit else num
+        values[key] = _scaled(key, num, unit)
         if key in ("eps", "mu", "lam"):
             big = np.flatnonzero(np.abs(values[key]) > np.pi / 2)
             if big.size:
                 r = big[0]
                 raise TelemetryError(f"{p}: row {r + 2}, column {col}: {df[col].iloc[r]} is not a correction signal "
                                      "of the gyrocompass (|value| > 90 deg; check the unit suffix of the column)")
+    return values, nan_rows
+
+
+def read_telemetry(path: str | Path, columns: str | dict | None = None, units: str | dict | None = None,
+                   time_tolerance_s: float | None = None, sample_period_s: float | None = None) -> Telemetry:
+    """Read and check a telemetry CSV (raises :class:`TelemetryError` with the row and fix).
+
+    ``columns``, ``units``: see the module docstring; ``time_tolerance_s``: snap jittered time
+    stamps onto the sample grid (of ``sample_period_s`` when given, else found from the rows).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise TelemetryError(f"{p}: file not found (check the path)")
+    try:
+        header = [c.strip() for c in pd.read_csv(p, nrows=0, dtype=str, skipinitialspace=True).columns]
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise TelemetryError(f"{p}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+    if "phase" in header or (any(c.startswith(("roll_", "yaw_", "pitch_")) for c in header) and not columns):
+        raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
+                             "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
+    cols = _resolve_columns(header, parse_mapping(columns, "--columns / telemetry.columns"), _units(units), p)
+    fast = _read_numeric(p, cols)
+    values, nan_rows = fast if fast is not None else _read_checked(p, cols)
     keep = ~nan_rows
     t = values["t_s"][keep]
     if t.size < 2:

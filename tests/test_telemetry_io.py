@@ -109,3 +109,34 @@ def test_units_option_and_study_section(flown, tmp_path):
         read_telemetry(path, columns={"eps": "roll_deg"})
     with pytest.raises(Exception, match="telemetry.columns"):
         study_from_dict({**STUDY, "telemetry": {"columns": ["t_s"]}})
+
+
+def test_the_numeric_reader_equals_the_cell_by_cell_reader(tmp_path):
+    """A long file is read by pandas' numeric parser (issue 12: 1,000,000 rows without a string per cell); it
+    must give the cell-by-cell reader's values bit for bit, missing cells included, and hand unusual files to it."""
+    from calibopt import telemetry as tm
+
+    rng = np.random.default_rng(3)
+    n = 5000
+    x = rng.standard_normal((n, 4)) * 10.0 ** rng.integers(-9, -1, (n, 4))
+    lines = ["t_s,psi_p_deg,eps_arcsec,mu_rad,extra"]
+    for i in range(n):
+        cells = [f"{0.1 * i:.17g}", f"{x[i, 0]:.17g}", f"{x[i, 1]:.9g}", f"{x[i, 2]:.17g}", "text"]
+        if i % 97 == 5:
+            cells[2] = ["", "nan", "NA", "null"][i % 4]
+        lines.append(",".join(cells))
+    path = tmp_path / "tel.csv"
+    path.write_text("\n".join(lines) + "\n")
+    cols = tm._resolve_columns(["t_s", "psi_p_deg", "eps_arcsec", "mu_rad", "extra"], {}, {}, path)
+    fast = tm._read_numeric(path, cols)
+    checked = tm._read_checked(path, cols)
+    assert fast is not None
+    np.testing.assert_array_equal(fast[1], checked[1])
+    assert fast[1].sum() == len(range(5, n, 97))
+    for k in checked[0]:
+        np.testing.assert_array_equal(fast[0][k], checked[0][k])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines[:10] + ["1.0,0,abc,0,text"]) + "\n")
+    assert tm._read_numeric(bad, cols) is None
+    with pytest.raises(TelemetryError, match="row 11, column eps_arcsec: 'abc' is not a number"):
+        tm.read_telemetry(bad)
