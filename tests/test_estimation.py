@@ -124,7 +124,7 @@ def test_compiled_filter_equals_the_numpy_reference():
 
 
 @pytest.mark.parametrize("chunk", [37, 100000])
-def test_streamed_filter_equals_the_numpy_reference(chunk):
+def test_streamed_filter_equals_the_numpy_reference(chunk, monkeypatch):
     """The compiled filter that assembles every node's matrices from the sample Jacobians itself, chunk by chunk
     (issue 12: memory and speed), is the numpy recursion to rounding: Gauss-Markov and bias states, the periodic
     EHS error, missing samples and the stops-only problem's resets (a chunk of 37 nodes splits stops)."""
@@ -138,6 +138,7 @@ def test_streamed_filter_equals_the_numpy_reference(chunk):
                     0, True)
     prob = problem.reset_problem(tel, study.estimation_spec())
     assert len(prob.reset_nodes) == 2
+    monkeypatch.setattr(kalman, "CHUNK_NODES", chunk)  # the trajectory in chunks too
     g = prob.grid
     x0 = problem.initial_guess(prob)
     theta = np.array([1e-3, -2e-3, 1e-6, 2e-6, -1e-6])
@@ -151,11 +152,15 @@ def test_streamed_filter_equals_the_numpy_reference(chunk):
     jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.rec, g.h_s)
     ref = kalman.innovation_rows(jac, g.rec, *common, compiled_filter=False, resets=resets,
                                  drift_cols=prob.drift_cols)
-    out = kalman.innovation_rows_streamed(prob.fns, x, p, g.U, g.y, g.rec, g.h_s, *common, resets=resets,
-                                          drift_cols=prob.drift_cols, chunk_nodes=chunk)
+    out = kalman.innovation_rows_streamed(prob.fns, g, x, p, *common, resets=resets, drift_cols=prob.drift_cols,
+                                          chunk_nodes=chunk, keep_covariances=True)
     assert out is not None and ref[1].shape[2] == 3 * 3 + 4 + 5
     for u, v in zip(out, ref):
         np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
+    # the chunked trajectory of the problem is the one-piece reference trajectory
+    xs = [model.reference_trajectory(prob.fns, s, p, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
+          for s, (a, b) in zip(starts, zip((0, *prob.reset_nodes), (*prob.reset_nodes, g.t_s.size)))]
+    np.testing.assert_array_equal(x, np.concatenate([xs[0][0][:-1], xs[1][0][:-1], xs[2][0]]))
 
 
 def test_sample_jacobians_match_finite_differences():

@@ -9,8 +9,7 @@ from typing import Any
 import numpy as np
 
 from calibopt.errors import IdentifiabilityError
-from calibopt.estimation.linear_solve import LinearSolve, solve_step
-from calibopt.estimation.model import reference_trajectory
+from calibopt.estimation.linear_solve import LinearSolve, ReducedRows, solve_step
 from calibopt.estimation.nullspace import name_directions, unobservable
 from calibopt.estimation.problem import Problem, initial_guess, natural_scale, retract, x0_tangent
 from calibopt.model.names import COMBO_KEYS
@@ -76,8 +75,7 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
         starts = [x0] + [xw[off + j].copy() for j in prob.reset_nodes]
     elif prob.reset_nodes:
         # start every stop where the loop, flown through the slews, would be
-        x_cont, _ = reference_trajectory(prob.fns, x0, prob.params_with(theta_all), prob.grid.U, prob.grid.y,
-                                         prob.grid.rec, prob.grid.h_s)
+        x_cont, _ = replace(prob, reset_nodes=()).trajectory(theta_all, [x0])
         starts = [x0] + [x_cont[j].copy() for j in prob.reset_nodes]
     else:
         starts = [x0]
@@ -90,14 +88,18 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     converged = False
     fit = None
     guesses = [x.copy() for x in starts]
+    rows = None
     for it in range(1, opts.max_iterations + 1):
-        w_e0, w_E, _ = prob.rows(theta_all, starts)
+        rows = None  # the previous linearisation's rows go before the next are made (memory)
+        # the L2 loss needs only the rows' R factor (folded as they are made) and the residuals; Huber every row
+        rows = prob.rows(theta_all, starts, reduce=opts.loss != "huber")
+        n_cols = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
         rows_A, rows_b = [], []
         if n_sf:
             # Gaussian priors on the nuisance parameters (gyro scale factors from the instrument spec, the loop's
             # gain and time constant from the stabilisation spec), as whitened pseudo-measurements
             sig_p = np.asarray(prob.prior_sigma, dtype=float)
-            A_p = np.zeros((n_sf, w_E.shape[2]))
+            A_p = np.zeros((n_sf, n_cols))
             A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
             rows_A.append(A_p)
             rows_b.append(-theta_all[:n_sf] / sig_p)
@@ -109,14 +111,14 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
             # initial guess) bounds it and costs the data's information nothing measurable.
             sig_x = _EXTRA_STATE_SIGMA[: n_t0 - 3]
             for i, (x, g) in enumerate(zip(starts, guesses)):
-                A_x = np.zeros((n_t0 - 3, w_E.shape[2]))
+                A_x = np.zeros((n_t0 - 3, n_cols))
                 A_x[np.arange(n_t0 - 3), n_t0 * i + 3 + np.arange(n_t0 - 3)] = 1.0 / sig_x
                 rows_A.append(A_x)
                 rows_b.append(-(x[4:] - g[4:]) / sig_x)
         prior = (np.vstack(rows_A), np.concatenate(rows_b)) if rows_A else None
         theta = theta_all[n_sf:]
-        fit = solve_step(w_e0, w_E, n_nuis, nat, -bound - theta, bound - theta, opts.loss,
-                     opts.huber_threshold_sigma, prior)
+        fit = solve_step(rows if isinstance(rows, ReducedRows) else rows[:2], n_nuis, nat, -bound - theta,
+                         bound - theta, opts.loss, opts.huber_threshold_sigma, prior)
         step = fit.theta[n_nuis:]
         scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
         sig = np.sqrt(np.diag(fit.cov)[n_nuis:] * scale2)

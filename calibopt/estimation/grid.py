@@ -24,9 +24,10 @@ GRID_TOL = 1e-3
 @dataclass(frozen=True)
 class Grid:
     """Nodes ``t_s`` (N,), program yaw ``psi_rad`` (N,, unwrapped), signals ``y`` (N, 2: eps, mu),
-    ``rec`` (recorded flags), RK4 program input ``U`` (N, 12 n_sub: yaw, rate and the orbital-rate offsets at
-    the three RK4 instants of every step, :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), RK4 step
-    ``h_s``."""
+    ``rec`` (recorded flags), RK4 step ``h_s`` (``n_sub`` steps per sample), and the RK4 program input
+    :meth:`program_input` (yaw, rate and the orbital-rate offsets at the three RK4 instants of every step,
+    :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), computed on demand for a range of nodes: a long
+    record never holds all of it (12 ``n_sub`` numbers per node; issue 12)."""
 
     t_s: np.ndarray
     psi_rad: np.ndarray
@@ -35,11 +36,33 @@ class Grid:
     sample_period_s: float
     n_sub: int
     h_s: float
-    U: np.ndarray
+    orbit_rates: object = None  # OrbitRates, or None on a circular orbit
 
     @property
     def n_recorded(self) -> int:
         return int(self.rec.sum())
+
+    @property
+    def U(self) -> np.ndarray:
+        """The program input of every node ``(N, 12 n_sub)`` (:meth:`program_input`)."""
+        return self.program_input(0, self.t_s.size)
+
+    def program_input(self, a: int, b: int) -> np.ndarray:
+        """``(b - a, 12 n_sub)``: the RK4 program input of nodes ``a .. b-1`` (the yaw is linear between nodes)."""
+        n = self.t_s.size
+        psi = self.psi_rad[a:b]
+        psi_next = self.psi_rad[a + 1:b + 1] if b < n else np.append(self.psi_rad[a + 1:], self.psi_rad[-1])
+        rate = (psi_next - psi) / self.sample_period_s
+        t = self.t_s[a:b]
+        nu, h = N_PROGRAM_INPUTS, self.h_s
+        U = np.zeros((b - a, nu * self.n_sub))
+        for s in range(self.n_sub):
+            for c, frac in enumerate((0.0, 0.5, 1.0)):
+                U[:, nu * s + 2 * c] = psi + rate * (s + frac) * h
+                U[:, nu * s + 2 * c + 1] = rate
+                if self.orbit_rates is not None:
+                    U[:, nu * s + 6 + 2 * c: nu * s + 8 + 2 * c] = self.orbit_rates.offsets_rad_s(t + (s + frac) * h)
+        return U
 
 
 #: Longest loop sample period calibopt accepts [s]: longer ones are times in the wrong unit.
@@ -92,15 +115,4 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
     rec = np.zeros(n, dtype=bool)
     rec[k] = True
     n_sub = max(1, math.ceil(ts / dt_s - 1e-9))
-    h = ts / n_sub
-    psi_next = np.append(psi[1:], psi[-1])
-    rate = (psi_next - psi) / ts
-    nu = N_PROGRAM_INPUTS
-    U = np.zeros((n, nu * n_sub))
-    for s in range(n_sub):
-        for c, frac in enumerate((0.0, 0.5, 1.0)):
-            U[:, nu * s + 2 * c] = psi + rate * (s + frac) * h
-            U[:, nu * s + 2 * c + 1] = rate
-            if orbit_rates is not None:
-                U[:, nu * s + 6 + 2 * c: nu * s + 8 + 2 * c] = orbit_rates.offsets_rad_s(t + (s + frac) * h)
-    return Grid(t, psi, y, rec, ts, n_sub, h, U)
+    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates)

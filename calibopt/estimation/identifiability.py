@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from calibopt.errors import IdentifiabilityError
+from calibopt.estimation.linear_solve import ReducedRows, solve_step
 from calibopt.estimation.nullspace import name_directions, unobservable
 from calibopt.estimation.problem import make_problem, natural_scale, nuisance_keys, param_map, reset_problem
 from calibopt.model.gyrocompass import build_model
@@ -119,17 +120,17 @@ def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, .
     prob = (reset_problem if stops_only else make_problem)(nominal, spec, nuis + keys)
     model = build_model(spec.loop.stabilisation)
     starts = [initial_state(model, float(prob.grid.psi_rad[j])) for j in (0, *prob.reset_nodes)]
-    w_e0, w_E, _ = prob.rows(np.zeros(len(prob.keys)), starts)
-    n_nuis = w_E.shape[2] - len(keys)
-    A = w_E.reshape(-1, w_E.shape[2])
+    rows = prob.rows(np.zeros(len(prob.keys)), starts, reduce=True, keep_rows=False)
+    n_th = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
+    n_nuis = n_th - len(keys)
+    prior = None
     if nuis:
-        A_p = np.zeros((len(nuis), A.shape[1]))
+        A_p = np.zeros((len(nuis), n_th))
         A_p[np.arange(len(nuis)), n_nuis - len(nuis) + np.arange(len(nuis))] = 1.0 / np.asarray(prob.prior_sigma)
-        A = np.vstack([A, A_p])
-    col = np.linalg.norm(A, axis=0)
-    col[col == 0] = 1.0
-    R = np.linalg.qr(A / col, mode="r")
-    return R[n_nuis:, n_nuis:] * col[n_nuis:] * natural_scale(keys, spec.loop.w0_rad_s)
+        prior = (A_p, np.zeros(len(nuis)))
+    # the parameters' block of the R factor of the column-scaled rows and priors, nuisance marginalised: the
+    # solver's own reduction (no copy of the rows)
+    return solve_step(rows, n_nuis, natural_scale(keys, spec.loop.w0_rad_s), None, None, "l2", 1.0, prior).r22_nat
 
 
 def dynamic_directions(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = FULL_KEYS) -> Directions:

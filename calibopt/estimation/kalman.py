@@ -175,27 +175,35 @@ def innovation_rows(
 
 #: Nodes per chunk of the streamed filter (:func:`innovation_rows_streamed`): the sample Jacobians of one chunk
 #: (about 700 bytes per node) are all that is held, whatever the length of the record.
-CHUNK_NODES = 32768
+CHUNK_NODES = 8192
 
 
-def innovation_rows_streamed(fns, x: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray, rec: np.ndarray,
-                             h_s: float, e0_meas: np.ndarray, param_map: np.ndarray, x0_tangent: np.ndarray,
-                             periodic: np.ndarray | None, noise: FilterNoise,
+def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: np.ndarray, param_map: np.ndarray,
+                             x0_tangent: np.ndarray, periodic: np.ndarray | None, noise: FilterNoise,
                              resets: tuple[tuple[int, np.ndarray], ...] = (), drift_cols: list[int] | None = None,
-                             chunk_nodes: int | None = None):
-    """:func:`innovation_rows` computed chunk by chunk from the reference trajectory ``x`` (issues 12, 14).
+                             chunk_nodes: int | None = None, keep_covariances: bool = False,
+                             reduce: bool = False, keep_rows: bool = True):
+    """:func:`innovation_rows` computed chunk by chunk along the reference trajectory ``x`` on ``grid``
+    (:class:`~calibopt.estimation.grid.Grid`; issues 12, 14).
 
     The sample Jacobians of ``CHUNK_NODES`` nodes at a time (:func:`~calibopt.estimation.model.jacobian_buffers`)
     go straight into the compiled filter, which assembles every node's transition, input, process noise and
     measurement matrices itself and carries the filter state ``(m, M, P)`` from chunk to chunk: the same
     recursion as :func:`innovation_rows` (equal to rounding, tested) in a memory that does not grow with the
-    record beyond the whitened rows themselves. Returns None when the compiled filter or model is not available
+    record beyond the whitened rows themselves (the innovation covariances ``S`` only with ``keep_covariances``,
+    else None).
+
+    ``reduce``: the rows are folded chunk by chunk into the R factor of ``[A | b]`` (float64, exact: every row
+    enters it) and kept only in float32 for the residual products (:class:`~calibopt.estimation.linear_solve.
+    ReducedRows`; none with ``keep_rows=False``): half the memory of the rows, the least-squares step unchanged.
+    Returns None when the compiled filter or model is not available
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
     from calibopt.codegen import as_long_ptr, as_ptr
     from calibopt.estimation.model import jacobian_buffers
 
     lib = _kalman_library()
+    rec = grid.rec
     n = rec.size
     nx = x0_tangent.shape[0]
     n_t0 = x0_tangent.shape[1]
@@ -232,23 +240,42 @@ def innovation_rows_streamed(fns, x: np.ndarray, p: np.ndarray, U: np.ndarray, y
         P[ib:ib + 3, ib:ib + 3] = noise.bias_p0 * np.eye(3)
     M[:nx, :n_t0] = x0_tangent
     n_rec = int(np.count_nonzero(rec))
-    w_e0 = np.empty((n_rec, 2))
-    w_E = np.empty((n_rec, 2, n_th))
-    S = np.empty((n_rec, 2, 2))
     step = int(chunk_nodes or CHUNK_NODES)
+    w_e0 = np.empty((n_rec, 2))
+    if reduce:
+        from calibopt.estimation.linear_solve import ReducedRows, fold_rows
+
+        w_E = np.empty((n_rec, 2, n_th), dtype=np.float32) if keep_rows else None
+        w_E_c = np.empty((step, 2, n_th))  # one chunk's rows in float64, folded into the R factor
+        acc = np.zeros((0, n_th + 1))
+        col2 = np.zeros(n_th)
+    else:
+        w_E = np.empty((n_rec, 2, n_th))
+    S = np.empty((n_rec, 2, 2)) if keep_covariances else None
     k = 0
+    jb = None
     for a in range(0, n, step):
         b = min(a + step, n)
         pa = p[a:b] if p.ndim == 2 else p
-        jb = jacobian_buffers(fns, x[a:b], pa, U[a:b], y[a:b], rec[a:b], h_s)
-        rows = lib.co_kalman_fused(
+        jb = None  # the previous chunk's buffers go before the next are made
+        jb = jacobian_buffers(fns, x[a:b], pa, grid.program_input(a, b), grid.y[a:b], rec[a:b], grid.h_s)
+        out_E = w_E_c if reduce else w_E[k:]
+        rows = int(lib.co_kalman_fused(
             b - a, a, nx, ne, n_par, n_per, n_t0, nz, n_th,
             *(as_ptr(jb[key]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")),
             as_ptr(recf[a:b]), as_ptr(e0c[k:]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per), as_ptr(cfg),
             len(resets), as_long_ptr(res_node), as_ptr(res_tan), as_ptr(m), as_ptr(M), as_ptr(P),
-            as_ptr(w_e0[k:]), as_ptr(w_E[k:]), as_ptr(S[k:]))
-        k += int(rows)
+            as_ptr(w_e0[k:]), as_ptr(out_E), None if S is None else as_ptr(S[k:])))
+        if reduce and rows:
+            A_c = w_E_c[:rows].reshape(-1, n_th)
+            col2 += np.einsum("ij,ij->j", A_c, A_c)
+            acc = fold_rows(acc, A_c, w_e0[k:k + rows].reshape(-1))
+            if w_E is not None:
+                w_E[k:k + rows] = w_E_c[:rows]
+        k += rows
     assert k == n_rec
+    if reduce:
+        return ReducedRows(w_e0, w_E, acc, col2), S
     return w_e0, w_E, S
 
 
@@ -344,7 +371,7 @@ static void co_node(int nz, int nt, const double* Fj, const double* Gj, const do
     }
     w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
     we0k[0] = w0; we0k[1] = w1;
-    Sk[0] = S00; Sk[1] = S01; Sk[2] = S01; Sk[3] = S11;
+    if (Sk) { Sk[0] = S00; Sk[1] = S01; Sk[2] = S01; Sk[3] = S11; }
     d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
     for (a = 0; a < nz; ++a) {
       K[a * 2] = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01;
@@ -506,7 +533,8 @@ long co_kalman_fused(long n, long j0, int nx, int ne, int npar, int nper, int nt
       }
       ++rr;
     }
-    co_node(nz, nt, F, G, Q, H, Pi, r, e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt, Sout + 4 * k);
+    co_node(nz, nt, F, G, Q, H, Pi, r, e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
+            Sout ? Sout + 4 * k : 0);
     k += r;
   }
   return k;

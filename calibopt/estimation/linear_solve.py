@@ -35,25 +35,71 @@ class LinearSolve:
     residuals: np.ndarray  # whitened innovations at the solution, (n_rec, 2)
 
 
-def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
-           lo: np.ndarray | None, hi: np.ndarray | None, loss: str, huber_m: float,
-           prior_rows: tuple[np.ndarray, np.ndarray] | None = None) -> LinearSolve:
+@dataclass
+class ReducedRows:
+    """The whitened rows of one linearisation folded into the R factor as they were made (issue 12: memory).
+
+    ``r_aug``: the R factor of the unscaled ``[A | b]`` (telemetry rows), so ``||A theta - b||^2 =
+    ||R theta - z||^2 + rho^2`` exactly; ``col2``: the column sums of squares of ``A``; ``w_E32``: the rows in
+    float32 for the residuals (they multiply the step, which is small where residuals are reported), or None.
+    """
+
+    w_e0: np.ndarray
+    w_E32: np.ndarray | None
+    r_aug: np.ndarray
+    col2: np.ndarray
+
+    @property
+    def n_theta(self) -> int:
+        return self.col2.size
+
+
+def fold_rows(acc: np.ndarray, A: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    """The R factor of ``[acc; [A | b]]`` (``acc``: an R factor so far, ``(m, n + 1)`` with ``m <= n + 1``)."""
+    blk = np.empty((acc.shape[0] + A.shape[0], acc.shape[1]))
+    blk[:acc.shape[0]] = acc
+    blk[acc.shape[0]:, :-1] = A
+    blk[acc.shape[0]:, -1] = 0.0 if b is None else b
+    return scipy.linalg.qr(blk, mode="r", check_finite=False, overwrite_a=True)[0][:acc.shape[1]]
+
+
+def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, nat: np.ndarray,
+               lo: np.ndarray | None, hi: np.ndarray | None, loss: str, huber_m: float,
+               prior_rows: tuple[np.ndarray, np.ndarray] | None = None) -> LinearSolve:
     """Minimise the whitened innovations over ``theta`` (nuisance first, then parameters).
 
-    ``prior_rows = (A_p, b_p)`` are extra whitened rows (Gaussian priors on nuisance).
+    ``rows``: ``(w_e0, w_E)`` (the whitened rows, :func:`kalman.innovation_rows`) or :class:`ReducedRows`
+    (not for the Huber loss, which needs every row); ``prior_rows = (A_p, b_p)`` are extra whitened rows
+    (Gaussian priors on nuisance).
     """
     t0 = time.perf_counter()
-    A = w_E.reshape(-1, w_E.shape[-1])  # views: the rows are never copied whole (issue 12: memory)
-    b = w_e0.reshape(-1)
     if prior_rows is not None and not prior_rows[0].size:
         prior_rows = None
-    n_th = A.shape[1]
-    col2 = np.einsum("ij,ij->j", A, A)
+    reduced = isinstance(rows, ReducedRows)
+    if reduced:
+        if loss == "huber":
+            raise ValueError("the Huber loss needs the rows themselves, not their R factor")
+        A, b = rows.w_E32, rows.w_e0.reshape(-1)
+        n_th = rows.n_theta
+        col2 = rows.col2.copy()
+    else:
+        A = rows[1].reshape(-1, rows[1].shape[-1])  # views: the rows are never copied whole (issue 12: memory)
+        b = rows[0].reshape(-1)
+        n_th = A.shape[1]
+        col2 = np.einsum("ij,ij->j", A, A)
     if prior_rows is not None:
         col2 = col2 + np.einsum("ij,ij->j", prior_rows[0], prior_rows[0])
     col = np.sqrt(col2)
     col[col == 0] = 1.0
-    R, z = _r_factor(A, b, col, prior_rows)
+    if reduced:
+        acc = rows.r_aug.copy()
+        acc[:, :n_th] /= col
+        if prior_rows is not None:
+            acc = fold_rows(acc, prior_rows[0] / col, prior_rows[1])
+        acc = _square(acc, n_th)
+        R, z = acc[:n_th, :n_th], acc[:n_th, n_th]
+    else:
+        R, z = r_factor(A, b, col, prior_rows)
     # Unconstrained solution, to scale the unknowns to order 1 (docs/physics.md, "Numerics": Clarabel misreports
     # badly scaled problems as optimal).
     with np.errstate(all="ignore"):
@@ -62,7 +108,7 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
     sd = np.linalg.norm(rinv, axis=1)
     direct = loss != "huber" and not _bounded(lo) and not _bounded(hi)
     if direct and not CROSS_CHECK_CLARABEL:
-        return _result(x_ls, rinv, R, col, nat, n_nuis, A, b, "optimal (direct solve)", t0)
+        return _result(x_ls, rinv, R, col, nat, n_nuis, rows, "optimal (direct solve)", t0)
     s = np.maximum(np.abs(x_ls), sd)
     s[~np.isfinite(s) | (s == 0)] = 1.0
     v = cp.Variable(n_th)
@@ -100,46 +146,61 @@ def solve_step(w_e0: np.ndarray, w_E: np.ndarray, n_nuis: int, nat: np.ndarray,
             status = prob.status
     else:
         status = prob.status
-    return _result(xs, rinv, R, col, nat, n_nuis, A, b, status, t0)
+    return _result(xs, rinv, R, col, nat, n_nuis, rows, status, t0)
 
 
 def _bounded(v: np.ndarray | None) -> bool:
     return v is not None and bool(np.isfinite(v).any())
 
 
-#: Rows per block of the incremental QR (:func:`_r_factor`).
-QR_BLOCK_ROWS = 131072
+#: Rows per block of the incremental QR (:func:`r_factor`).
+QR_BLOCK_ROWS = 32768
 
 
-def _r_factor(A: np.ndarray, b: np.ndarray, col: np.ndarray,
-              prior_rows: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+def r_factor(A: np.ndarray, b: np.ndarray, col: np.ndarray,
+             prior_rows: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
     """``R`` and ``Q^T b`` of the column-scaled ``[A / col | b]`` (with the prior rows below), Q never formed.
 
-    Blocks of :data:`QR_BLOCK_ROWS` rows are folded in one at a time (the R factor of ``[R_prev; block]``),
-    so only one scaled block is held: a long record costs no copy of its rows.
+    Blocks of :data:`QR_BLOCK_ROWS` rows are folded in one at a time (:func:`fold_rows`), so only one scaled
+    block is held: a long record costs no copy of its rows.
     """
     n_th = A.shape[1]
-    blocks = [(A[i:i + QR_BLOCK_ROWS], b[i:i + QR_BLOCK_ROWS]) for i in range(0, A.shape[0], QR_BLOCK_ROWS)]
-    if prior_rows is not None:
-        blocks.append(prior_rows)
     acc = np.zeros((0, n_th + 1))
-    for Ab, bb in blocks:
-        blk = np.empty((acc.shape[0] + Ab.shape[0], n_th + 1))
-        blk[:acc.shape[0]] = acc
-        np.divide(Ab, col, out=blk[acc.shape[0]:, :n_th])
-        blk[acc.shape[0]:, n_th] = bb
-        acc = scipy.linalg.qr(blk, mode="r", check_finite=False, overwrite_a=True)[0][:n_th + 1]
-    if acc.shape[0] < n_th + 1:  # fewer rows than unknowns + 1
-        acc = np.vstack([acc, np.zeros((n_th + 1 - acc.shape[0], n_th + 1))])
+    for i in range(0, A.shape[0], QR_BLOCK_ROWS):
+        acc = fold_rows(acc, A[i:i + QR_BLOCK_ROWS] / col, b[i:i + QR_BLOCK_ROWS])
+    if prior_rows is not None:
+        acc = fold_rows(acc, prior_rows[0] / col, prior_rows[1])
+    acc = _square(acc, n_th)
     return acc[:n_th, :n_th], acc[:n_th, n_th]
 
 
-def _result(xs, rinv, R, col, nat, n_nuis, A, b, status, t0) -> LinearSolve:
-    """The step in the problem's units from the solution ``xs`` of the column-scaled problem (``A``, ``b``: the
-    telemetry's rows; the residuals are theirs)."""
+def _square(acc: np.ndarray, n_th: int) -> np.ndarray:
+    """Pad an R factor of fewer rows than unknowns + 1 with zero rows."""
+    if acc.shape[0] < n_th + 1:
+        acc = np.vstack([acc, np.zeros((n_th + 1 - acc.shape[0], n_th + 1))])
+    return acc
+
+
+def _result(xs, rinv, R, col, nat, n_nuis, rows, status, t0) -> LinearSolve:
+    """The step in the problem's units from the solution ``xs`` of the column-scaled problem (the residuals and
+    their sum of squares are the telemetry rows')."""
     theta = xs / col
     cov = (rinv @ rinv.T) / np.outer(col, col)
     r22 = R[n_nuis:, n_nuis:] * col[n_nuis:] * nat  # information of the parameters, nuisance marginalised
-    res = (b - A @ theta).reshape(-1, 2)
-    return LinearSolve(theta, cov, r22, float(res.ravel() @ res.ravel()), b.size, status,
-                       time.perf_counter() - t0, res)
+    if isinstance(rows, ReducedRows):
+        n_th = rows.n_theta
+        ra = rows.r_aug
+        # ||A theta - b||^2 = ||R theta - z||^2 + rho^2, R factor of the unscaled [A | b] (exact, every row)
+        d = ra[:n_th, :n_th] @ theta - ra[:n_th, n_th]
+        rss = float(d @ d + (ra[n_th, n_th] ** 2 if ra.shape[0] > n_th else 0.0))
+        res = rows.w_e0.copy()
+        if rows.w_E32 is not None:
+            for i in range(0, res.shape[0], QR_BLOCK_ROWS):
+                res[i:i + QR_BLOCK_ROWS] -= rows.w_E32[i:i + QR_BLOCK_ROWS] @ theta
+        n_rows = rows.w_e0.size
+    else:
+        A, b = rows[1].reshape(-1, rows[1].shape[-1]), rows[0].reshape(-1)
+        res = (b - A @ theta).reshape(-1, 2)
+        rss = float(res.ravel() @ res.ravel())
+        n_rows = b.size
+    return LinearSolve(theta, cov, r22, rss, n_rows, status, time.perf_counter() - t0, res)

@@ -154,37 +154,50 @@ class Problem:
         return p
 
     def trajectory(self, theta_par: np.ndarray, starts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Reference states ``(N+1, nx)`` and signals ``(N, 2)``, restarted at every reset node."""
+        """Reference states ``(N+1, nx)`` and signals ``(N, 2)``, restarted at every reset node (computed in chunks
+        of :data:`kalman.CHUNK_NODES` nodes: the program input of one chunk at a time)."""
         g = self.grid
+        n = g.t_s.size
         p = self.params_with(theta_par)
-        bounds = (0, *self.reset_nodes, g.t_s.size)
-        xs, hs = [], []
+        fns = self.fns
+        x = np.empty((n + 1, fns.nx))
+        h0 = np.empty((n, 2))
+        bounds = (0, *self.reset_nodes, n)
         for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-            pp = p[a:b] if p.ndim == 2 else p
-            x, h0 = reference_trajectory(self.fns, starts[s], pp, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
-            xs.append(x[:-1] if b < g.t_s.size else x)
-            hs.append(h0)
-        return np.concatenate(xs), np.concatenate(hs)
+            xc = starts[s]
+            for c in range(a, b, kalman.CHUNK_NODES):
+                d = min(c + kalman.CHUNK_NODES, b)
+                pp = p[c:d] if p.ndim == 2 else p
+                xs, hs = reference_trajectory(fns, xc, pp, g.program_input(c, d), g.y[c:d], g.rec[c:d], g.h_s)
+                x[c:d + 1], h0[c:d] = xs, hs  # x[d] is overwritten by the next segment's start at a reset
+                xc = xs[-1]
+        return x, h0
 
-    def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray]):
+    def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray], reduce: bool = False,
+             keep_rows: bool = True):
         """Reference trajectory at ``(theta_par, starts)`` and the whitened innovation rows about it.
 
         ``starts``: the loop state at the first node and at every reset node (a single state
-        array when there are no resets)."""
+        array when there are no resets). Returns ``(w_e0, w_E, S)`` (:func:`kalman.innovation_rows`; ``S`` is
+        None from the streamed filter, which does not keep it); with ``reduce`` what
+        :func:`~calibopt.estimation.linear_solve.solve_step` takes: a
+        :class:`~calibopt.estimation.linear_solve.ReducedRows` (the streamed filter) or ``(w_e0, w_E)``."""
         g = self.grid
         starts = [starts] if isinstance(starts, np.ndarray) and starts.ndim == 1 else list(starts)
         p = self.params_with(theta_par)
         x, h0 = self.trajectory(theta_par, starts)
         e0 = (g.y - h0)[g.rec]
+        del h0
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
         fns, T, t0 = self.fns, self.T, x0_tangent(starts[0])
-        out = kalman.innovation_rows_streamed(fns, x, p, g.U, g.y, g.rec, g.h_s, e0, T, t0, self.periodic,
-                                              self.noise, resets=resets, drift_cols=self.drift_cols)
+        out = kalman.innovation_rows_streamed(fns, g, x, p, e0, T, t0, self.periodic, self.noise, resets=resets,
+                                              drift_cols=self.drift_cols, reduce=reduce, keep_rows=keep_rows)
         if out is not None:
-            return out
+            return out[0] if reduce else out
         jac = jacobians_along(fns, x, p, g.U, g.y, g.rec, g.h_s)
-        return kalman.innovation_rows(jac, g.rec, e0, T, t0, self.periodic, self.noise, resets=resets,
-                                      drift_cols=self.drift_cols)
+        out = kalman.innovation_rows(jac, g.rec, e0, T, t0, self.periodic, self.noise, resets=resets,
+                                     drift_cols=self.drift_cols)
+        return out[:2] if reduce else out
 
 
 def check_stops(tel: Telemetry) -> None:
