@@ -1,14 +1,19 @@
 """Resource guards: the memory a run or a fit will need, estimated from the study before anything is allocated.
 
-The estimates are linear models of the peak resident memory measured on this machine (2026-12-14,
-``/usr/bin/time`` of ``calibopt run`` / ``calibopt estimate`` at two sizes each):
+The estimates are linear models of the peak resident memory measured on this machine (``calibopt run`` /
+``calibopt estimate`` at several sizes; the estimator's terms re-measured 2026-12-15 after it was made to stream,
+issue 12):
 
 * simulation: about 0.3 kB per RK4 step of every flight the run keeps (states, outputs, the record);
-* least squares: about 3.5 kB per node of the loop's sample grid plus 0.3 kB per RK4 sub-step of a
-  node (Jacobians along the trajectory), plus the innovation rows: 2 signals x 8 bytes per unknown
-  per node, three times (rows, QR copy, scaled copy); the stops-only fit (``slews: auto|reset``)
-  has 3 (ideal) or 9 (finite) loop-state unknowns per stop, so its rows grow with the number of stops;
+* least squares (L2, the default): about 0.24 kB per node of the loop's sample grid (grid, reference trajectory,
+  innovations), plus its whitened rows in float32 (2 signals x 4 bytes per unknown per node) up to
+  :data:`~calibopt.estimation.gauss_newton.ROWS_BUDGET_BYTES` (beyond it they are made again for the residuals
+  instead of kept). The sample Jacobians, the program input and the QR work one chunk of nodes at a time; the
+  stops-only fit (``slews: auto|reset``) has 3 (ideal) or 9 (finite) loop-state unknowns per stop. With the Huber
+  loss every row is kept in float64 and copied by the conic solver: 2 x 8 bytes per unknown per node, three times;
 * the interpreter, CasADi, cvxpy and the libraries: about 250 MB.
+
+Measured: 1,000,000 rows of 10 Hz telemetry, four stops (17 unknowns in the stops-only fit): 575 MB.
 
 A run whose estimate exceeds the limit (``--max-memory``, default 80 % of the memory available
 now) is refused with the numbers before it starts.
@@ -23,8 +28,7 @@ from calibopt.errors import CalibOptError
 
 BASE_BYTES = 250e6
 SIM_BYTES_PER_STEP = 300.0
-LSQ_BYTES_PER_NODE = 3500.0
-LSQ_BYTES_PER_SUBSTEP = 300.0
+LSQ_BYTES_PER_NODE = 240.0
 #: share of the memory available now that a run may plan to use by default
 DEFAULT_SHARE = 0.8
 
@@ -51,12 +55,18 @@ class Estimate:
         return f"about {self.bytes / 1e9:.2f} GB ({', '.join(parts)})"
 
 
-def lsq_bytes(n_nodes: int, n_sub: int, n_stops: int, finite: bool, n_extra: int = 0) -> tuple[float, int]:
+def lsq_bytes(n_nodes: int, n_stops: int, finite: bool, n_extra: int = 0, huber: bool = False
+              ) -> tuple[float, int]:
     """Peak bytes of one least-squares fit and its number of unknowns (the stops-only problem, the larger)."""
+    from calibopt.estimation.gauss_newton import ROWS_BUDGET_BYTES
+
     n_t0 = 9 if finite else 3
     unknowns = 5 + n_extra + n_t0 * max(1, n_stops)
-    per_node = LSQ_BYTES_PER_NODE + LSQ_BYTES_PER_SUBSTEP * n_sub + 3 * 2 * 8 * unknowns
-    return n_nodes * per_node, unknowns
+    if huber:
+        rows = 3 * 2 * 8 * unknowns * n_nodes
+    else:
+        rows = min(2 * 4 * unknowns * n_nodes, ROWS_BUDGET_BYTES)
+    return n_nodes * LSQ_BYTES_PER_NODE + rows, unknowns
 
 
 def available_bytes() -> float | None:
@@ -89,10 +99,9 @@ def run_estimate(study) -> Estimate:
     steps = int((passes * maneuver_s + (passes + 1) * study.calibration.verify_s) / dt)
     ts = study.noise.ehs_sample_period_s or dt
     nodes = int(maneuver_s / (ts * study.simulation.telemetry_every))
-    n_sub = max(1, math.ceil(ts / dt - 1e-9))
-    fit, unknowns = lsq_bytes(nodes, n_sub, len(man.stops_rad), study.loop.stabilisation.value == "finite",
+    fit, unknowns = lsq_bytes(nodes, len(man.stops_rad), study.loop.stabilisation.value == "finite",
                               (3 if study.estimation.scale_factor_prior is not None else 0)
-                              + (2 if study.estimation.fit_stabilisation else 0))
+                              + (2 if study.estimation.fit_stabilisation else 0), study.estimation.loss == "huber")
     return Estimate(BASE_BYTES + SIM_BYTES_PER_STEP * steps + fit, steps, nodes, unknowns)
 
 
@@ -105,10 +114,9 @@ def telemetry_estimate(tel, spec) -> Estimate:
         d = np.diff(tel.t_s)
         ts = float(np.median(d)) if d.size else 1.0
     nodes = int((tel.t_s[-1] - tel.t_s[0]) / ts) + 1 if tel.t_s.size else 0
-    n_sub = max(1, math.ceil(ts / spec.dt_s - 1e-9))
-    fit, unknowns = lsq_bytes(nodes, n_sub, len(tel.stop_segments()), spec.loop.stabilisation.value == "finite",
+    fit, unknowns = lsq_bytes(nodes, len(tel.stop_segments()), spec.loop.stabilisation.value == "finite",
                               (3 if spec.options.scale_factor_prior is not None else 0)
-                              + (2 if spec.options.fit_stabilisation else 0))
+                              + (2 if spec.options.fit_stabilisation else 0), spec.options.loss == "huber")
     return Estimate(BASE_BYTES + fit, 0, nodes, unknowns)
 
 

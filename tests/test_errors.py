@@ -318,12 +318,12 @@ def test_resource_guard_refuses_before_allocating(tmp_path, capsys, repo):
     p = tmp_path / "big.yaml"
     p.write_text(yaml.safe_dump(big))
     est = run_estimate(load_study(p))
-    assert est.bytes > 5e9 and est.sim_steps > 4_000_000  # 4 x 100000 s per pass at dt 0.2 s, twice
+    assert est.bytes > 1.5e9 and est.sim_steps > 4_000_000  # 4 x 100000 s per pass at dt 0.2 s, twice
     t0 = time.perf_counter()
-    code = main(["run", str(p), "--out", str(tmp_path / "o"), "--max-memory", "2"])
+    code = main(["run", str(p), "--out", str(tmp_path / "o"), "--max-memory", "1"])
     err = capsys.readouterr().err
     assert code == 2 and time.perf_counter() - t0 < 5 and not (tmp_path / "o").exists()
-    assert "this run would need about" in err and "more than the limit of 2.00 GB (--max-memory 2 GB)" in err
+    assert "this run would need about" in err and "more than the limit of 1.00 GB (--max-memory 1 GB)" in err
     # a normal study passes the default limit, and the estimate is on the safe side of what it uses
     small = run_estimate(load_study(repo / "studies" / "paper_fig3.yaml"))
     assert 0.25e9 < small.bytes < 1.5e9

@@ -163,6 +163,27 @@ def test_streamed_filter_equals_the_numpy_reference(chunk, monkeypatch):
     np.testing.assert_array_equal(x, np.concatenate([xs[0][0][:-1], xs[1][0][:-1], xs[2][0]]))
 
 
+def test_a_fit_whose_rows_are_not_kept_gives_the_same_answer(monkeypatch):
+    """Beyond ROWS_BUDGET_BYTES (long records, many stops) the L2 fit keeps only the R factor of its rows and makes
+    them again once for the residuals (issue 14: memory independent of the number of stops): the estimate, its
+    sigmas, the stops-only test and the residual diagnostics are those of the fit that keeps them."""
+    from calibopt.estimation import gauss_newton as gn
+
+    study = make_study(stops=(0, 90, 180, 270), dwell=300.0, noise=REALISTIC_NOISE)
+    tel = simulate_telemetry(study)[0]
+    kept = estimate_lsq(tel, study, analysis=False)
+    monkeypatch.setattr(gn, "ROWS_BUDGET_BYTES", 0)
+    remade = estimate_lsq(tel, study, analysis=False)
+    for k in KEYS:
+        assert remade["corrections"][k] == pytest.approx(kept["corrections"][k], rel=1e-9, abs=1e-12 * kept["sigma"][k])
+        assert remade["sigma"][k] == pytest.approx(kept["sigma"][k], rel=1e-9)
+    assert remade["slews"]["used"] == kept["slews"]["used"]
+    for axis in ("eps", "mu"):
+        for q in ("mean", "std", "lag1_autocorrelation", "max_abs"):
+            assert remade["residuals"][axis][q] == pytest.approx(kept["residuals"][axis][q], rel=1e-6, abs=1e-9)
+    assert remade["residuals"]["chi2_per_sample"] == pytest.approx(kept["residuals"]["chi2_per_sample"], rel=1e-9)
+
+
 def test_sample_jacobians_match_finite_differences():
     study = make_study(stops=(0, 90), dwell=50.0, noise={"ehs_sample_period_s": 1.0})
     fns = model.sample_functions("ideal", 5)

@@ -22,6 +22,10 @@ SETTLED_STEP_OVER_SIGMA = 0.1
 #: 1 sigma of the prior on the loop states beyond the attitude at every start (finite stabilisation: the
 #: gyrocompass error Delta [rad], then the body rate [rad/s]).
 _EXTRA_STATE_SIGMA = np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01])
+#: The L2 fit keeps its whitened rows (float32) for the residuals up to this size; beyond it (long records with many
+#: stops: the stops-only problem has 3 or 9 unknowns per stop) they are made again once for the final residuals,
+#: so the memory of a fit does not grow with the number of stops (issue 14).
+ROWS_BUDGET_BYTES = 256e6
 #: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
 OUTLIER_FACTOR = 2.0
 
@@ -89,10 +93,14 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     fit = None
     guesses = [x.copy() for x in starts]
     rows = None
+    # the L2 loss needs only the rows' R factor (folded as they are made) and the residuals, from the rows kept in
+    # float32 when they fit ROWS_BUDGET_BYTES, else made again once at the end; the Huber loss needs every row
+    reduce = opts.loss != "huber"
+    keep_rows = prob.grid.n_recorded * 2 * (n_nuis + len(keys)) * 4 <= ROWS_BUDGET_BYTES
     for it in range(1, opts.max_iterations + 1):
         rows = None  # the previous linearisation's rows go before the next are made (memory)
-        # the L2 loss needs only the rows' R factor (folded as they are made) and the residuals; Huber every row
-        rows = prob.rows(theta_all, starts, reduce=opts.loss != "huber")
+        lin_point = (theta_all.copy(), [x.copy() for x in starts])
+        rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows)
         n_cols = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
         rows_A, rows_b = [], []
         if n_sf:
@@ -151,6 +159,9 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
             converged = True
             break
     assert fit is not None
+    rows = None
+    if fit.residuals is None:
+        fit = replace(fit, residuals=prob.residuals(*lin_point, fit.theta))
     if not converged and len(history) >= 4 and all(h["max_step_over_sigma"] <= SETTLED_STEP_OVER_SIGMA
                                                    for h in history[-3:]):
         # the last three steps move the estimate by under 10 % of its sigma and no longer shrink (a nearly flat

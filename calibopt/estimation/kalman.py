@@ -182,7 +182,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
                              x0_tangent: np.ndarray, periodic: np.ndarray | None, noise: FilterNoise,
                              resets: tuple[tuple[int, np.ndarray], ...] = (), drift_cols: list[int] | None = None,
                              chunk_nodes: int | None = None, keep_covariances: bool = False,
-                             reduce: bool = False, keep_rows: bool = True):
+                             reduce: bool = False, keep_rows: bool = True,
+                             residuals_of: np.ndarray | None = None):
     """:func:`innovation_rows` computed chunk by chunk along the reference trajectory ``x`` on ``grid``
     (:class:`~calibopt.estimation.grid.Grid`; issues 12, 14).
 
@@ -196,6 +197,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     ``reduce``: the rows are folded chunk by chunk into the R factor of ``[A | b]`` (float64, exact: every row
     enters it) and kept only in float32 for the residual products (:class:`~calibopt.estimation.linear_solve.
     ReducedRows`; none with ``keep_rows=False``): half the memory of the rows, the least-squares step unchanged.
+    ``residuals_of``: a step ``theta``; returns only the whitened residuals ``w_e0 - w_E theta`` ``(n_rec, 2)``
+    of these rows (made again chunk by chunk: nothing of size rows x unknowns is held).
     Returns None when the compiled filter or model is not available
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
@@ -242,6 +245,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     n_rec = int(np.count_nonzero(rec))
     step = int(chunk_nodes or CHUNK_NODES)
     w_e0 = np.empty((n_rec, 2))
+    if residuals_of is not None:
+        reduce, keep_rows = True, False
     if reduce:
         from calibopt.estimation.linear_solve import ReducedRows, fold_rows
 
@@ -266,7 +271,9 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
             as_ptr(recf[a:b]), as_ptr(e0c[k:]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per), as_ptr(cfg),
             len(resets), as_long_ptr(res_node), as_ptr(res_tan), as_ptr(m), as_ptr(M), as_ptr(P),
             as_ptr(w_e0[k:]), as_ptr(out_E), None if S is None else as_ptr(S[k:])))
-        if reduce and rows:
+        if residuals_of is not None:
+            w_e0[k:k + rows] -= w_E_c[:rows] @ residuals_of
+        elif reduce and rows:
             A_c = w_E_c[:rows].reshape(-1, n_th)
             col2 += np.einsum("ij,ij->j", A_c, A_c)
             acc = fold_rows(acc, A_c, w_e0[k:k + rows].reshape(-1))
@@ -274,6 +281,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
                 w_E[k:k + rows] = w_E_c[:rows]
         k += rows
     assert k == n_rec
+    if residuals_of is not None:
+        return w_e0
     if reduce:
         return ReducedRows(w_e0, w_E, acc, col2), S
     return w_e0, w_E, S
@@ -329,7 +338,7 @@ def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
     return w_e0, w_E, S_all
 
 
-_MAXZ, _MAXTH = 16, 128
+_MAXZ, _MAXTH = 16, 512
 
 _KALMAN_C = r"""
 /* calibopt: Kalman filter with unknowns entering affinely; whitened innovations (see kalman.py). */

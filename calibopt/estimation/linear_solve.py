@@ -32,7 +32,7 @@ class LinearSolve:
     n_rows: int
     solver_status: str
     solve_time_s: float
-    residuals: np.ndarray  # whitened innovations at the solution, (n_rec, 2)
+    residuals: np.ndarray | None  # whitened innovations at the solution, (n_rec, 2); None: not made
 
 
 @dataclass
@@ -193,8 +193,9 @@ def _result(xs, rinv, R, col, nat, n_nuis, rows, status, t0) -> LinearSolve:
         # ||A theta - b||^2 = ||R theta - z||^2 + rho^2, R factor of the unscaled [A | b] (exact, every row)
         d = ra[:n_th, :n_th] @ theta - ra[:n_th, n_th]
         rss = float(d @ d + (ra[n_th, n_th] ** 2 if ra.shape[0] > n_th else 0.0))
-        res = rows.w_e0.copy()
+        res = None  # rows not kept (too many unknowns x rows): the caller makes them again for the residuals
         if rows.w_E32 is not None:
+            res = rows.w_e0.copy()
             for i in range(0, res.shape[0], QR_BLOCK_ROWS):
                 res[i:i + QR_BLOCK_ROWS] -= rows.w_E32[i:i + QR_BLOCK_ROWS] @ theta
         n_rows = rows.w_e0.size

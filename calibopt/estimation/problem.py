@@ -173,6 +173,18 @@ class Problem:
                 xc = xs[-1]
         return x, h0
 
+    def residuals(self, theta_par: np.ndarray, starts: list[np.ndarray], step: np.ndarray) -> np.ndarray | None:
+        """Whitened residuals ``(n_rec, 2)`` of the rows linearised at ``(theta_par, starts)`` after ``step`` (the
+        unknowns of :meth:`rows`), the rows made again chunk by chunk; None without the streamed filter."""
+        g = self.grid
+        p = self.params_with(theta_par)
+        x, h0 = self.trajectory(theta_par, starts)
+        e0 = (g.y - h0)[g.rec]
+        resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
+        return kalman.innovation_rows_streamed(self.fns, g, x, p, e0, self.T, x0_tangent(starts[0]), self.periodic,
+                                               self.noise, resets=resets, drift_cols=self.drift_cols,
+                                               residuals_of=step)
+
     def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray], reduce: bool = False,
              keep_rows: bool = True):
         """Reference trajectory at ``(theta_par, starts)`` and the whitened innovation rows about it.
