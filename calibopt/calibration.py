@@ -320,8 +320,8 @@ def run_study(study: Study) -> dict:
         "eq15_prediction_rad": eq15,
         "eq15_relative_deviation": {ax: (post[ax] - eq15[ax]) / eq15[ax] if eq15[ax] else None for ax in AXES},
         "warnings": [p["warning"] for p in passes if p["warning"]]
-        + [f"pass {p['pass']}: {study.calibration.method.value}: {w}" for p in passes
-           for w in p["estimates"][study.calibration.method.value].get("warnings", [])],
+        + [f"pass {p['pass']}: {m}{'' if m == study.calibration.method.value else ' (compared, not applied)'}: {w}"
+           for p in passes for m, est in p["estimates"].items() for w in est.get("warnings", [])],
         "run_time_s": time.perf_counter() - t_start,
         "_flights": flights,
     }

@@ -120,3 +120,25 @@ def test_paper_example_second_pass_removes_the_linear_formulas_error(paper_run):
     err1 = abs(p1["correction_error"]["ehs_roll_rad"])
     err2 = abs(p2["correction_error"]["ehs_roll_rad"])
     assert err2 < err1 / 100
+
+
+def test_stop_averages_of_an_unsettled_loop_are_warned():
+    """Issue 14: 300 s dwells averaged over their second half start 150 s (2 time constants of the slowest mode,
+    74 s at k = 0.03 / 0.2 / 0.03) after each slew; eq. (14) then carries the transient (tens of arcmin of roll
+    here) and says so, applied or only compared; 1800 s dwells with the last 600 s averaged do not warn."""
+    base = {"name": "w", "orbit": {"w0_rad_s": W0_LEO_RAD_S}, "gyrocompass": {"gains": {"k1": K1, "k2": K2, "k3": K3}},
+            "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                       "gyro": {"drift_x_deg_h": 1.0, "drift_y_deg_h": 1.0, "drift_z_deg_h": 1.0}},
+            "calibration": {"passes": 1, "verify_s": 300}}
+    short = run_study(study_from_dict({**base, "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 300}}))
+    fp_short = short["passes"][0]["estimates"]["four-position"]
+    assert abs(fp_short["corrections"]["ehs_roll_rad"] - short["truth"]["ehs_roll_rad"]) > 10 * ARCMIN
+    (w,) = fp_short["warnings"]
+    assert "starts 150 s after the stop begins, 2.0 time constants" in w and "(74 s)" in w
+    assert any(x.startswith("pass 1: four-position (compared, not applied): the averaging window") for x in
+               short["warnings"])
+    long = run_study(study_from_dict({**base, "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 1800},
+                                      "calibration": {"passes": 1, "verify_s": 300, "window_s": 600}}))
+    assert long["passes"][0]["estimates"]["four-position"]["warnings"] == []
+    assert abs(long["passes"][0]["estimates"]["four-position"]["corrections"]["ehs_roll_rad"]
+               - long["truth"]["ehs_roll_rad"]) < 0.1 * ARCMIN

@@ -139,6 +139,35 @@ def by_position(averages: list[StopAverage]) -> dict[int, StopAverage]:
     return out
 
 
+#: Eq. (14) (and the stop-average fit) assume the loop has settled at every stop: the averaging window should start
+#: this many time constants of the loop's slowest mode after the stop begins (e^-5: 0.7 % of a slew's transient
+#: left; issue 14: 300 s dwells averaged over their second half turned roll -6.35' into -102.4' without a word).
+SETTLE_TIME_CONSTANTS = 5.0
+
+
+def settling_warnings(tel: Telemetry, segments: list[tuple[int, int]], averages: list[StopAverage], gains,
+                      w0_rad_s: float) -> list[str]:
+    """A warning when an averaging window starts before the loop has settled (the slowest eigenvalue of the
+    linearised loop, eqs. 11-12, at the stop's yaw and gains); none when every stop is settled."""
+    from calibopt.model.linear import linearise
+
+    worst = None
+    for (first, _), avg, g in zip(segments, averages, gains):
+        lam = np.linalg.eigvals(linearise(np.deg2rad(avg.yaw_deg), g.k1, g.k2, g.k3, w0_rad_s).A)
+        tau = 1.0 / max(-float(np.max(lam.real)), 1e-300)
+        lead = avg.t_start_s - float(tel.t_s[first])
+        if lead < SETTLE_TIME_CONSTANTS * tau and (worst is None or lead / tau < worst[0]):
+            worst = (lead / tau, avg.yaw_deg, lead, tau)
+    if worst is None:
+        return []
+    ratio, yaw, lead, tau = worst
+    return [f"the averaging window of the stop at yaw {yaw:g} deg starts {lead:.0f} s after the stop begins, "
+            f"{ratio:.1f} time constants of the loop's slowest mode ({tau:.0f} s): the stop averages assume a "
+            f"settled loop ({SETTLE_TIME_CONSTANTS:g} time constants, {SETTLE_TIME_CONSTANTS * tau:.0f} s), so these "
+            "corrections carry the slews' transient (fly longer dwells or a shorter calibration.window_s, or use "
+            "lsq, which models the transient)"]
+
+
 def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPositionResult:
     """Eq. (14) on stop averages of recorded signals (``calibration.window_s`` or half of each stop)."""
     segments = tel.stop_segments()
@@ -163,4 +192,5 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
         "w0_rad_s": spec.loop.w0_rad_s,
         "gains_1_s": g.as_dict(),
         "window_s": spec.window_s,
+        "warnings": settling_warnings(tel, segments, averages, flown, spec.loop.w0_rad_s),
     })

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from calibopt.errors import TelemetryError
-from calibopt.estimation.four_position import average_stops
+from calibopt.estimation.four_position import average_stops, settling_warnings
 from calibopt.estimation.problem import natural_scale, param_map
 from calibopt.estimation.result import EstimateResult
 from calibopt.model.linear import linearise
@@ -78,4 +78,6 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
         "w0_rad_s": spec.loop.w0_rad_s,
         "gains_1_s": spec.loop.gains.as_dict(),
         "window_s": spec.window_s,
+        "warnings": settling_warnings(tel, segments, averages, spec.gains_of_stops(len(segments)),
+                                      spec.loop.w0_rad_s),
     })
