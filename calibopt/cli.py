@@ -143,11 +143,29 @@ def cmd_run(args: argparse.Namespace) -> int:
         write_reports(results, ts, study.raw, tmp)
         _publish(tmp, out)
     for w in results["warnings"]:
-        print(f"calibopt: warning: {w}")
+        print(f"calibopt: warning: {w}", file=sys.stderr)
     post = results["post_calibration_error_rad"]
     print(f"calibopt: {study.name}: post-calibration errors at yaw 0 [arcmin]: "
           + ", ".join(f"{k} {np.rad2deg(v) * 60:+.4f}" for k, v in post.items()) + f"; wrote {out}/")
     return 0
+
+
+def _check_json_target(target: str | None, inputs: list[Path]) -> None:
+    """Refuse a ``--json`` target that cannot be written, before any computation: an input file, a folder, a
+    path whose folder does not exist or cannot be written."""
+    if not target:
+        return
+    out = Path(target)
+    for p in inputs:
+        if p.resolve() == out.resolve():
+            raise OutputError(f"--json {out} is an input file; choose another name")
+    if out.is_dir():
+        raise OutputError(f"--json {out} is a folder; give a file name, e.g. {out / 'result.json'}")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise OutputError(f"--json {out}: the folder {parent} does not exist; create it or choose another path")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"--json {out}: the folder {parent} is not writable; choose another path")
 
 
 def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
@@ -156,11 +174,8 @@ def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
     if not target:
         print(text)
         return
-    out = Path(target)
-    for p in inputs:
-        if p.resolve() == out.resolve():
-            raise OutputError(f"--json {out} is an input file; choose another name")
-    _write_text(out, text)
+    _check_json_target(target, inputs)
+    _write_text(Path(target), text)
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
@@ -168,6 +183,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from calibopt.estimation import estimate
 
     study = load_study(args.config, need_maneuver=False)
+    _check_json_target(args.json, [Path(args.telemetry), Path(args.config)])
     tel = _read_telemetry(args, study)
     if args.method == Method.LSQ.value:
         from calibopt import resources as guards
@@ -257,6 +273,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise CalibOptError("give --telemetry or --design, not both")
     need = args.telemetry is None and args.design is None
     study = load_study(args.study, need_maneuver=need)
+    inputs = [Path(args.study)] + [Path(a) for a in (args.design, args.telemetry) if a is not None]
+    _check_json_target(args.json, inputs)
     inputs = [Path(args.study)]
     if args.design is not None:
         from calibopt.design.export import read_design, with_design
@@ -299,6 +317,10 @@ def cmd_design(args: argparse.Namespace) -> int:
             import dask.distributed  # noqa: F401
         except ImportError:
             raise CalibOptError("--executor dask needs Dask distributed (pip install 'calibopt[dask]')") from None
+        if args.scheduler:
+            from calibopt.design.campaign import check_scheduler
+
+            check_scheduler(args.scheduler)  # before the optimisation, not after it
     results, mc = run_design(study, args.draws, args.executor, args.scheduler, gm_variant=not args.no_gm_variant)
     from calibopt.design.export import designed_study, flown_program, maneuver_table
 

@@ -327,3 +327,34 @@ def test_resource_guard_refuses_before_allocating(tmp_path, capsys, repo):
     # a normal study passes the default limit, and the estimate is on the safe side of what it uses
     small = run_estimate(load_study(repo / "studies" / "paper_fig3.yaml"))
     assert 0.25e9 < small.bytes < 1.5e9
+
+
+def test_a_json_target_that_cannot_be_written_is_refused_before_the_fit(tmp_path, capsys, telemetry):
+    """`--json` onto a folder was an IsADirectoryError after the whole computation (exit 1); now a one-line exit 2
+    before anything runs, naming the fix."""
+    import time
+
+    csv, cfg = tmp_path / "t.csv", tmp_path / "c.yaml"
+    telemetry.to_csv(csv, index=False, float_format="%.17g")
+    cfg.write_text(yaml.safe_dump(CONFIG))
+    (tmp_path / "adir").mkdir()
+    for target, match in ((tmp_path / "adir", "is a folder; give a file name"),
+                          (tmp_path / "missing" / "e.json", "does not exist")):
+        t0 = time.perf_counter()
+        code = main(["estimate", str(csv), "--config", str(cfg), "--json", str(target)])
+        err = capsys.readouterr().err
+        assert code == 2 and match in err and err.strip().startswith("calibopt: error:") and "Traceback" not in err
+        assert time.perf_counter() - t0 < 5  # refused before the fit
+    assert sorted(p.name for p in (tmp_path / "adir").iterdir()) == []
+
+
+def test_an_unreachable_dask_scheduler_is_one_line_before_the_design(tmp_path, capsys, repo):
+    pytest.importorskip("dask.distributed")
+    import time
+
+    t0 = time.perf_counter()
+    code = main(["design", str(repo / "studies" / "realistic_leo.yaml"), "--executor", "dask", "--scheduler",
+                 "tcp://127.0.0.1:9", "--draws", "2", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "no Dask scheduler answered" in err and "Traceback" not in err
+    assert time.perf_counter() - t0 < 30 and not (tmp_path / "o").exists()

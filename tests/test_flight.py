@@ -202,10 +202,10 @@ def test_a_pass_that_makes_the_attitude_worse_says_so(tmp_path, capsys):
              "calibration": {"method": "four-position", "passes": 1, "verify_s": 1500.0}}
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(study))
     assert main(["run", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "out")]) == 0
-    out = capsys.readouterr().out
+    err = capsys.readouterr().err
     r = json.loads((tmp_path / "out" / "results.json").read_text())
     assert r["warnings"] and "larger than before" in r["warnings"][0]
-    assert "calibopt: warning: pass 1 (four-position) left the attitude error" in out
+    assert "calibopt: warning: pass 1 (four-position) left the attitude error" in err
     assert "larger than before" in (tmp_path / "out" / "report.html").read_text()
     worse = math.dist([r["passes"][0]["post_calibration_error_rad"][a] for a in AXES], [0, 0, 0])
     assert worse > math.dist([r["uncalibrated_error_rad"][a] for a in AXES], [0, 0, 0])

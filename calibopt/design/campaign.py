@@ -158,6 +158,23 @@ def _row(base, est, truth, S, window, success: bool) -> dict[str, Any]:
             **{f"excess_{ax}_rad": float(v) for ax, v in zip(AXES, excess)}}
 
 
+#: Seconds to wait for a Dask scheduler to answer before the design study gives up on it.
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+def check_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> None:
+    """A one-line :class:`CalibOptError` when no Dask scheduler answers at ``address`` within ``timeout_s``."""
+    from dask.distributed import Client
+
+    try:
+        with Client(address, timeout=f"{timeout_s:g}s"):
+            pass
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise CalibOptError(f"--scheduler {address}: no Dask scheduler answered within {timeout_s:g} s "
+                            f"({str(exc).splitlines()[0][:120]}); start one (dask scheduler) and give its address, "
+                            "or leave out --scheduler for a local cluster") from None
+
+
 def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "local",
                  scheduler: str | None = None, chunk: int | None = None,
                  progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
@@ -175,7 +192,12 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
             raise CalibOptError("--executor dask needs Dask distributed (pip install 'calibopt[dask]')") from None
         cluster = None if scheduler else LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1,
                                                        processes=True, dashboard_address=None)
-        with Client(scheduler or cluster) as client:
+        try:
+            client_cm = Client(scheduler or cluster, timeout=f"{SCHEDULER_TIMEOUT_S:g}s")
+        except (OSError, TimeoutError) as exc:
+            raise CalibOptError(f"--scheduler {scheduler}: no Dask scheduler answered ({str(exc).splitlines()[0]})"
+                                ) from None
+        with client_cm as client:
             futures = [client.submit(run_chunk, study, arms, a, b, pure=False) for a, b in bounds]
             for fut in as_completed(futures):
                 rows.extend(fut.result())
