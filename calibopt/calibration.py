@@ -19,6 +19,7 @@ from calibopt.errors import IdentifiabilityError, ResultError, TelemetryError
 from calibopt.estimation import estimate
 from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX
 from calibopt.model.names import AXES, COMBO_KEYS
+from calibopt.resources import ResourceError
 from calibopt.sections import Study
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
@@ -191,7 +192,9 @@ def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[st
         except IdentifiabilityError as exc:
             out[method.value] = {"error": str(exc)}
             continue
-        except TelemetryError as exc:
+        except (TelemetryError, ResourceError) as exc:
+            # a compared method that cannot run on this telemetry (too few samples per stop, too many stops for
+            # the least squares' memory) is reported; the applied one's error stops the run
             if method == study.calibration.method:
                 raise
             out[method.value] = {"error": str(exc)}

@@ -358,3 +358,21 @@ def test_an_unreachable_dask_scheduler_is_one_line_before_the_design(tmp_path, c
     err = capsys.readouterr().err
     assert code == 2 and "no Dask scheduler answered" in err and "Traceback" not in err
     assert time.perf_counter() - t0 < 30 and not (tmp_path / "o").exists()
+
+
+def test_a_stops_only_problem_beyond_the_compiled_filter_is_a_clear_error(monkeypatch):
+    """1000 stops made a 135 GiB allocation (MemoryError) in the stops-only fit, even with four-position applied;
+    beyond the compiled filter's size the fit is a ResourceError naming the fix, and a compared lsq notes it."""
+    from calibopt import study_from_dict
+    from calibopt.calibration import simulate_telemetry
+    from calibopt.estimation import kalman
+    from calibopt.estimation.lsq import estimate_lsq
+    from calibopt.resources import ResourceError
+
+    study = study_from_dict({**BASE, "estimation": {"slews": "reset"}})
+    tel = simulate_telemetry(study)[0]
+    monkeypatch.setattr(kalman, "_MAXTH", 12)  # 4 stops x 3 + 5 = 17 unknowns
+    with pytest.raises(ResourceError, match=r"17 unknowns \(4 stops with 3 loop-state unknowns each.*slews: model"):
+        estimate_lsq(tel, study, analysis=False)
+    auto = estimate_lsq(tel, study_from_dict(BASE), analysis=False)
+    assert auto["slews"]["used"] == "model" and "the stops alone give no estimate" in auto["slews"]["note"]

@@ -215,7 +215,9 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     n_par = param_map.shape[1]
     n_th = n_t + n_per + n_par
     nz = nx + (2 if noise.has_markov else 0) + (3 if noise.has_bias else 0)
-    if lib is None or fns.lib is None or nz > _MAXZ or n_th > _MAXTH:
+    if lib is not None and fns.lib is not None and (nz > _MAXZ or n_th > _MAXTH):
+        raise _too_large(n_th, n_t0, len(resets))
+    if lib is None or fns.lib is None:
         return None
     for j, _ in resets:
         if not 0 < j < n:
@@ -286,6 +288,30 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     if reduce:
         return ReducedRows(w_e0, w_E, acc, col2), S
     return w_e0, w_E, S
+
+
+def _too_large(n_th: int, n_t0: int, n_resets: int):
+    from calibopt.resources import ResourceError
+
+    per_stop = (f" ({n_resets + 1} stops with {n_t0} loop-state unknowns each: the stops-only problem)"
+                if n_resets else "")
+    return ResourceError(f"least squares with {n_th} unknowns{per_stop} is more than the {_MAXTH} the compiled filter "
+                         "takes; fly fewer stops, or set estimation.slews: model (no unknowns per stop)")
+
+
+def check_reference_size(n: int, nz: int, n_th: int, n_t0: int, n_resets: int) -> None:
+    """The numpy filter (no C compiler) holds every sample's matrices: refuse before allocating more than the
+    memory limit (:func:`calibopt.resources.limit_bytes`)."""
+    from calibopt.resources import ResourceError, limit_bytes
+
+    need = 8.0 * n * (3 * nz * nz + 2 * nz * n_th + 4 * n_th)
+    limit = limit_bytes(None)
+    if limit is not None and need > limit:
+        raise ResourceError(f"least squares without a C compiler (the numpy filter) would need {need / 1e9:.1f} GB for "
+                            f"{n:,} samples and {n_th} unknowns, more than the limit of {limit / 1e9:.1f} GB; install "
+                            "gcc (the compiled filter streams), or estimate a shorter span of telemetry at a time")
+    if n_th > 4 * _MAXTH:
+        raise _too_large(n_th, n_t0, n_resets)
 
 
 def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
