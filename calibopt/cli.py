@@ -76,6 +76,25 @@ def _check_output_dir(out: Path, inputs: list[Path]) -> None:
     if out.is_dir() and any(out.iterdir()) and not (out / OUTPUT_MARKER).exists():
         raise OutputError(f"--out {out} is a non-empty folder that calibopt did not create; "
                           "give a new or empty folder")
+    _probe_writable(out.resolve().parent, f"--out {out}")
+
+
+def _probe_writable(folder: Path, what: str) -> None:
+    """Refuse, before any computation, an output location that cannot be written: create and remove a hidden
+    file in ``folder`` (or in its nearest existing ancestor when it is still to be made). A permission bit can
+    say yes where the file system says no (read-only mounts, root on sysfs), so this writes."""
+    probe_dir = folder
+    while not probe_dir.exists() and probe_dir != probe_dir.parent:
+        probe_dir = probe_dir.parent
+    try:
+        if not probe_dir.is_dir():
+            raise NotADirectoryError(f"{probe_dir} is not a folder")
+        fd, name = tempfile.mkstemp(dir=probe_dir, prefix=".calibopt-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise OutputError(f"{what}: cannot write in {probe_dir} ({exc.strerror or exc}); choose a writable "
+                          "location") from None
 
 
 def _publish(tmp: Path, out: Path) -> None:
@@ -164,8 +183,7 @@ def _check_json_target(target: str | None, inputs: list[Path]) -> None:
     parent = out.resolve().parent
     if not parent.is_dir():
         raise OutputError(f"--json {out}: the folder {parent} does not exist; create it or choose another path")
-    if not os.access(parent, os.W_OK):
-        raise OutputError(f"--json {out}: the folder {parent} is not writable; choose another path")
+    _probe_writable(parent, f"--json {out}")
 
 
 def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
@@ -613,6 +631,14 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    except OSError as exc:
+        # writing the results failed after the checks passed (the disk filled up, the folder went away): one line;
+        # the staging folder has been removed by its context manager, the previous output set is untouched
+        if exc.filename is None:
+            raise
+        print(f"calibopt: error: {exc.filename}: {exc.strerror or exc} (check the path, its permissions and the "
+              "free space)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -376,3 +377,23 @@ def test_a_stops_only_problem_beyond_the_compiled_filter_is_a_clear_error(monkey
         estimate_lsq(tel, study, analysis=False)
     auto = estimate_lsq(tel, study_from_dict(BASE), analysis=False)
     assert auto["slews"]["used"] == "model" and "the stops alone give no estimate" in auto["slews"]["note"]
+
+
+@pytest.mark.skipif(not Path("/proc/self").exists(), reason="needs /proc (Linux)")
+def test_an_unwritable_output_location_is_refused_before_the_computation(tmp_path, capsys, telemetry):
+    """Read-only locations were PermissionError tracebacks after the whole run; /proc refuses new files for root
+    too (a permission bit is not enough: the check writes a probe file)."""
+    import time
+
+    csv, cfg = tmp_path / "t.csv", tmp_path / "c.yaml"
+    telemetry.to_csv(csv, index=False, float_format="%.17g")
+    cfg.write_text(yaml.safe_dump(CONFIG))
+    st = tmp_path / "s.yaml"
+    st.write_text(yaml.safe_dump(BASE))
+    for argv in (["estimate", str(csv), "--config", str(cfg), "--json", "/proc/calibopt-test.json"],
+                 ["run", str(st), "--out", "/proc/calibopt-test-out"]):
+        t0 = time.perf_counter()
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2 and "cannot write in /proc" in err and "Traceback" not in err, err
+        assert time.perf_counter() - t0 < 5
