@@ -157,6 +157,12 @@ def test_streamed_filter_equals_the_numpy_reference(chunk, monkeypatch):
     assert out is not None and ref[1].shape[2] == 3 * 3 + 4 + 5
     for u, v in zip(out, ref):
         np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
+    # the trajectory made in the same pass as its Jacobians (what the estimator runs) is the same to rounding
+    along = kalman.innovation_rows_streamed(prob.fns, g, None, p, None, *common[1:], resets=resets,
+                                            drift_cols=prob.drift_cols, chunk_nodes=chunk, keep_covariances=True,
+                                            starts=starts)
+    for u, v in zip(along, ref):
+        np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-11 * np.max(np.abs(v)))
     # the chunked trajectory of the problem is the one-piece reference trajectory
     xs = [model.reference_trajectory(prob.fns, s, p, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
           for s, (a, b) in zip(starts, zip((0, *prob.reset_nodes), (*prob.reset_nodes, g.t_s.size)))]

@@ -178,14 +178,16 @@ def innovation_rows(
 CHUNK_NODES = 8192
 
 
-def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: np.ndarray, param_map: np.ndarray,
-                             x0_tangent: np.ndarray, periodic: np.ndarray | None, noise: FilterNoise,
-                             resets: tuple[tuple[int, np.ndarray], ...] = (), drift_cols: list[int] | None = None,
-                             chunk_nodes: int | None = None, keep_covariances: bool = False,
-                             reduce: bool = False, keep_rows: bool = True,
-                             residuals_of: np.ndarray | None = None):
+def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_meas: np.ndarray | None,
+                             param_map: np.ndarray, x0_tangent: np.ndarray, periodic: np.ndarray | None,
+                             noise: FilterNoise, resets: tuple[tuple[int, np.ndarray], ...] = (),
+                             drift_cols: list[int] | None = None, chunk_nodes: int | None = None,
+                             keep_covariances: bool = False, reduce: bool = False, keep_rows: bool = True,
+                             residuals_of: np.ndarray | None = None, starts: list[np.ndarray] | None = None):
     """:func:`innovation_rows` computed chunk by chunk along the reference trajectory ``x`` on ``grid``
-    (:class:`~calibopt.estimation.grid.Grid`; issues 12, 14).
+    (:class:`~calibopt.estimation.grid.Grid`; issues 12, 14), or, with ``x`` and ``e0_meas`` None, along the
+    trajectory made in the same pass from ``starts`` (the loop state at the first node and at every reset node):
+    the Jacobian of each sample gives the next sample's state, so no separate reference pass.
 
     The sample Jacobians of ``CHUNK_NODES`` nodes at a time (:func:`~calibopt.estimation.model.jacobian_buffers`)
     go straight into the compiled filter, which assembles every node's transition, input, process noise and
@@ -203,7 +205,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
     from calibopt.codegen import as_long_ptr, as_ptr
-    from calibopt.estimation.model import jacobian_buffers
+    from calibopt.estimation.model import jacobian_buffers, jacobian_buffers_along
 
     lib = _kalman_library()
     rec = grid.rec
@@ -232,7 +234,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     Tm = np.ascontiguousarray(param_map, dtype=float)
     per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
     recf = np.ascontiguousarray(rec, dtype=float)
-    e0c = np.ascontiguousarray(e0_meas, dtype=float)
+    e0c = None if e0_meas is None else np.ascontiguousarray(e0_meas, dtype=float)
     # initial filter state: the Gauss-Markov and bias states at their stationary / initial variances; the loop
     # state's nuisance directions in M
     P = np.zeros((nz, nz))
@@ -261,16 +263,27 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray, p: np.ndarray, e0_meas: n
     S = np.empty((n_rec, 2, 2)) if keep_covariances else None
     k = 0
     jb = None
-    for a in range(0, n, step):
-        b = min(a + step, n)
+    # chunks of `step` nodes, cut at the reset nodes too (the trajectory restarts there)
+    bounds = sorted(set(range(0, n, step)) | {j for j, _ in resets}) + [n]
+    restart = dict(zip((j for j, _ in resets), starts[1:])) if starts is not None else {}
+    x_next = None
+    for a, b in zip(bounds[:-1], bounds[1:]):
         pa = p[a:b] if p.ndim == 2 else p
         jb = None  # the previous chunk's buffers go before the next are made
-        jb = jacobian_buffers(fns, x[a:b], pa, grid.program_input(a, b), grid.y[a:b], rec[a:b], grid.h_s)
+        U = grid.program_input(a, b)
+        if x is not None:
+            jb = jacobian_buffers(fns, x[a:b], pa, U, grid.y[a:b], rec[a:b], grid.h_s)
+            e0_c = e0c[k:]
+        else:
+            x_start = starts[0] if a == 0 else restart.get(a, x_next)
+            jb = jacobian_buffers_along(fns, x_start, pa, U, grid.y[a:b], rec[a:b], grid.h_s)
+            x_next = jb["x_next"][-1, 0, :].copy()
+            e0_c = np.ascontiguousarray((grid.y[a:b] - jb["h0"][:, 0, :])[rec[a:b]])
         out_E = w_E_c if reduce else w_E[k:]
         rows = int(lib.co_kalman_fused(
             b - a, a, nx, ne, n_par, n_per, n_t0, nz, n_th,
             *(as_ptr(jb[key]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")),
-            as_ptr(recf[a:b]), as_ptr(e0c[k:]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per), as_ptr(cfg),
+            as_ptr(recf[a:b]), as_ptr(e0_c), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per), as_ptr(cfg),
             len(resets), as_long_ptr(res_node), as_ptr(res_tan), as_ptr(m), as_ptr(M), as_ptr(P),
             as_ptr(w_e0[k:]), as_ptr(out_E), None if S is None else as_ptr(S[k:])))
         if residuals_of is not None:

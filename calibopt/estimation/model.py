@@ -234,6 +234,27 @@ int co_jac_loop(long n, const double* x, const double* p, long p_stride, const d
   }}
   return status;
 }}
+
+/* The same along the trajectory it makes: the state of sample k + 1 is the x_next of sample k (one pass gives
+   the reference trajectory and its Jacobians; x0 the state of sample 0). */
+int co_jac_seq(long n, const double* x0, const double* p, long p_stride, const double* U, const double* y,
+               const double* r, double h, double** out) {{
+  static const long sz[8] = {{{sizes}}};
+  const casadi_real* arg[{jac_arg} + 1];
+  casadi_real* res[{jac_res} + 1];
+  casadi_int iw[{jac_iw} + 1];
+  casadi_real w[{jac_w} + 1];
+  long k;
+  int i;
+  for (k = 0; k < n; ++k) {{
+    arg[0] = k == 0 ? x0 : out[0] + (k - 1) * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU;
+    arg[3] = y + 2 * k; arg[4] = r + k;
+    arg[5] = &h;
+    for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
+    if ({jac}(arg, res, iw, w, 0)) return 1;
+  }}
+  return 0;
+}}
 """
 
 
@@ -247,7 +268,8 @@ def _loop_library(ref: ca.Function, jac: ca.Function):
         nx=ref.size1_in(0), nu=ref.size1_in(2), ref=ref.name(), jac=jac.name(), sizes=sizes,
         ref_arg=ref.sz_arg(), ref_res=ref.sz_res(), ref_iw=ref.sz_iw(), ref_w=ref.sz_w(),
         jac_arg=jac.sz_arg(), jac_res=jac.sz_res(), jac_iw=jac.sz_iw(), jac_w=jac.sz_w())
-    return default_cache().library(src, {"co_ref_loop": ("lpplpppdpp", "i"), "co_jac_loop": ("lpplpppdP", "i")})
+    return default_cache().library(src, {"co_ref_loop": ("lpplpppdpp", "i"), "co_jac_loop": ("lpplpppdP", "i"),
+                                         "co_jac_seq": ("lpplpppdP", "i")})
 
 
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
@@ -303,6 +325,20 @@ def jacobian_buffers(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.n
     status = fns.lib.co_jac_loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h,
                                  ptrs)
     if status:
+        raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
+    return bufs
+
+
+def jacobian_buffers_along(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
+                           rec: np.ndarray, h: float) -> dict[str, np.ndarray]:
+    """:func:`jacobian_buffers` along the trajectory they make from ``x0`` (``x_next`` of each sample is the next
+    one's state): the reference trajectory and its Jacobians in one pass."""
+    n = U.shape[0]
+    bufs = {k: np.empty((n, c, r)) for k, (r, c) in _jac_shapes(fns).items()}
+    ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
+    recf = np.ascontiguousarray(rec, dtype=float)
+    xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y))
+    if fns.lib.co_jac_seq(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h, ptrs):
         raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
     return bufs
 

@@ -178,12 +178,10 @@ class Problem:
         unknowns of :meth:`rows`), the rows made again chunk by chunk; None without the streamed filter."""
         g = self.grid
         p = self.params_with(theta_par)
-        x, h0 = self.trajectory(theta_par, starts)
-        e0 = (g.y - h0)[g.rec]
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
-        return kalman.innovation_rows_streamed(self.fns, g, x, p, e0, self.T, x0_tangent(starts[0]), self.periodic,
-                                               self.noise, resets=resets, drift_cols=self.drift_cols,
-                                               residuals_of=step)
+        return kalman.innovation_rows_streamed(self.fns, g, None, p, None, self.T, x0_tangent(starts[0]),
+                                               self.periodic, self.noise, resets=resets, drift_cols=self.drift_cols,
+                                               residuals_of=step, starts=list(starts))
 
     def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray], reduce: bool = False,
              keep_rows: bool = True):
@@ -197,15 +195,16 @@ class Problem:
         g = self.grid
         starts = [starts] if isinstance(starts, np.ndarray) and starts.ndim == 1 else list(starts)
         p = self.params_with(theta_par)
-        x, h0 = self.trajectory(theta_par, starts)
-        e0 = (g.y - h0)[g.rec]
-        del h0
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
         fns, T, t0 = self.fns, self.T, x0_tangent(starts[0])
-        out = kalman.innovation_rows_streamed(fns, g, x, p, e0, T, t0, self.periodic, self.noise, resets=resets,
-                                              drift_cols=self.drift_cols, reduce=reduce, keep_rows=keep_rows)
+        # the reference trajectory is made in the same pass as its Jacobians
+        out = kalman.innovation_rows_streamed(fns, g, None, p, None, T, t0, self.periodic, self.noise, resets=resets,
+                                              drift_cols=self.drift_cols, reduce=reduce, keep_rows=keep_rows,
+                                              starts=starts)
         if out is not None:
             return out[0] if reduce else out
+        x, h0 = self.trajectory(theta_par, starts)
+        e0 = (g.y - h0)[g.rec]
         n_th = t0.shape[1] * (1 + len(resets)) + (0 if self.periodic is None else self.periodic.shape[2]) + T.shape[1]
         nz = t0.shape[0] + (2 if self.noise.has_markov else 0) + (3 if self.noise.has_bias else 0)
         kalman.check_reference_size(g.t_s.size, nz, n_th, t0.shape[1], len(resets))
