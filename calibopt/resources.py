@@ -13,7 +13,7 @@ issue 12):
   loss every row is kept in float64 and copied by the conic solver: 2 x 8 bytes per unknown per node, three times;
 * the interpreter, CasADi, cvxpy and the libraries: about 250 MB.
 
-Measured: 1,000,000 rows of 10 Hz telemetry, four stops (17 unknowns in the stops-only fit): 575 MB.
+Measured: 1,000,000 rows of 10 Hz telemetry, four stops (17 unknowns in the stops-only fit): 538 MB.
 
 A run whose estimate exceeds the limit (``--max-memory``, default 80 % of the memory available
 now) is refused with the numbers before it starts.
