@@ -74,6 +74,44 @@ class FilterNoise:
                    noise.ehs_markov_rad, ba, bq, bp0)
 
 
+@dataclass(frozen=True)
+class FilterDims:
+    """Sizes of one filter problem: loop state ``nx``, initial-state nuisance per start ``n_t0``, all starts'
+    ``n_t``, periodic ``n_per`` and parameter ``n_par`` unknowns (``n_th`` in all), filter state ``nz``."""
+
+    nx: int
+    n_t0: int
+    n_t: int
+    n_per: int
+    n_par: int
+    nz: int
+
+    @property
+    def n_th(self) -> int:
+        return self.n_t + self.n_per + self.n_par
+
+    @classmethod
+    def of(cls, x0_tangent: np.ndarray, n_resets: int, periodic: np.ndarray | None, n_par: int,
+           noise: FilterNoise) -> FilterDims:
+        nx, n_t0 = x0_tangent.shape
+        return cls(nx, n_t0, n_t0 * (1 + n_resets), 0 if periodic is None else periodic.shape[2], n_par,
+                   nx + (2 if noise.has_markov else 0) + (3 if noise.has_bias else 0))
+
+
+def _initial_state(d: FilterDims, noise: FilterNoise, x0_tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, M)`` at the first node: the Gauss-Markov and bias states at their stationary / initial variances,
+    the loop state's nuisance directions in ``M``."""
+    P = np.zeros((d.nz, d.nz))
+    if noise.has_markov:
+        P[d.nx:d.nx + 2, d.nx:d.nx + 2] = noise.markov_sigma_rad**2 * np.eye(2)
+    if noise.has_bias:
+        ib = d.nx + (2 if noise.has_markov else 0)
+        P[ib:ib + 3, ib:ib + 3] = noise.bias_p0 * np.eye(3)
+    M = np.zeros((d.nz, d.n_th))
+    M[:d.nx, :d.n_t0] = x0_tangent
+    return P, M
+
+
 def innovation_rows(
     jac: dict[str, np.ndarray],
     rec: np.ndarray,
@@ -102,16 +140,11 @@ def innovation_rows(
     is no compiler; the numpy implementation is the reference.
     """
     n = rec.size
-    nx = x0_tangent.shape[0]
-    n_t0 = x0_tangent.shape[1]
-    n_t = n_t0 * (1 + len(resets))
-    n_per = 0 if periodic is None else periodic.shape[2]
-    n_par = param_map.shape[1]
-    n_th = n_t + n_per + n_par
+    d = FilterDims.of(x0_tangent, len(resets), periodic, param_map.shape[1], noise)
+    nx, n_t0, n_t, n_per, n_th, nz = d.nx, d.n_t0, d.n_t, d.n_per, d.n_th, d.nz
     ig = slice(nx, nx + 2) if noise.has_markov else None
     off = nx + (2 if noise.has_markov else 0)
     ib = slice(off, off + 3) if noise.has_bias else None
-    nz = off + (3 if noise.has_bias else 0)
     sl_per = slice(n_t, n_t + n_per)
     sl_par = slice(n_t + n_per, n_th)
 
@@ -158,14 +191,7 @@ def innovation_rows(
         Gam[j - 1, :nx, :] = 0.0
         Gam[j - 1, :nx, n_t0 * (r + 1):n_t0 * (r + 2)] = tan
 
-    P = np.zeros((nz, nz))
-    if ig is not None:
-        P[ig, ig] = noise.markov_sigma_rad**2 * np.eye(2)
-    if ib is not None:
-        P[ib, ib] = noise.bias_p0 * np.eye(3)
-    M = np.zeros((nz, n_th))
-    M[:nx, :n_t0] = x0_tangent
-
+    P, M = _initial_state(d, noise, x0_tangent)
     args = (F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M)
     lib = _kalman_library() if compiled_filter else None
     if lib is not None and nz <= _MAXZ and n_th <= _MAXTH:
@@ -210,13 +236,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     lib = _kalman_library()
     rec = grid.rec
     n = rec.size
-    nx = x0_tangent.shape[0]
-    n_t0 = x0_tangent.shape[1]
-    n_t = n_t0 * (1 + len(resets))
-    n_per = 0 if periodic is None else periodic.shape[2]
-    n_par = param_map.shape[1]
-    n_th = n_t + n_per + n_par
-    nz = nx + (2 if noise.has_markov else 0) + (3 if noise.has_bias else 0)
+    d = FilterDims.of(x0_tangent, len(resets), periodic, param_map.shape[1], noise)
+    nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
     if lib is not None and fns.lib is not None and (nz > _MAXZ or n_th > _MAXTH):
         raise _too_large(n_th, n_t0, len(resets))
     if lib is None or fns.lib is None:
@@ -235,17 +256,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
     recf = np.ascontiguousarray(rec, dtype=float)
     e0c = None if e0_meas is None else np.ascontiguousarray(e0_meas, dtype=float)
-    # initial filter state: the Gauss-Markov and bias states at their stationary / initial variances; the loop
-    # state's nuisance directions in M
-    P = np.zeros((nz, nz))
+    P, M = _initial_state(d, noise, x0_tangent)
     m = np.zeros(nz)
-    M = np.zeros((nz, n_th))
-    if noise.has_markov:
-        P[nx:nx + 2, nx:nx + 2] = noise.markov_sigma_rad**2 * np.eye(2)
-    if noise.has_bias:
-        ib = nx + (2 if noise.has_markov else 0)
-        P[ib:ib + 3, ib:ib + 3] = noise.bias_p0 * np.eye(3)
-    M[:nx, :n_t0] = x0_tangent
     n_rec = int(np.count_nonzero(rec))
     step = int(chunk_nodes or CHUNK_NODES)
     w_e0 = np.empty((n_rec, 2))
@@ -312,11 +324,12 @@ def _too_large(n_th: int, n_t0: int, n_resets: int):
                          "takes; fly fewer stops, or set estimation.slews: model (no unknowns per stop)")
 
 
-def check_reference_size(n: int, nz: int, n_th: int, n_t0: int, n_resets: int) -> None:
+def check_reference_size(n: int, d: FilterDims, n_resets: int) -> None:
     """The numpy filter (no C compiler) holds every sample's matrices: refuse before allocating more than the
     memory limit (:func:`calibopt.resources.limit_bytes`)."""
     from calibopt.resources import ResourceError, limit_bytes
 
+    nz, n_th, n_t0 = d.nz, d.n_th, d.n_t0
     need = 8.0 * n * (3 * nz * nz + 2 * nz * n_th + 4 * n_th)
     limit = limit_bytes(None)
     if limit is not None and need > limit:

@@ -73,10 +73,8 @@ def _tag(stabilisation: Stabilisation, columns: tuple[str, ...]) -> str:
     return "_" + hashlib.sha1(",".join(columns).encode()).hexdigest()[:8]
 
 
-@cache
-def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Function:
-    """One RK4 step and its exact Jacobians: ``(x, p, u, n_ehs, n_gyro, h) -> (x+, Jx, Jp, Jn, Jg)``, ``Jp`` with
-    respect to ``columns`` (only what the estimate needs: the fewer columns, the less work per sample)."""
+def _step_symbols(stabilisation: Stabilisation):
+    """The symbols of one RK4 step and the step itself: ``(model, x, p, u, h, n_ehs, n_gyro, x+)``."""
     model = build_model(stabilisation)
     x = ca.SX.sym("x", model.nx)
     p = ca.SX.sym("p", len(PARAM_NAMES))
@@ -85,6 +83,14 @@ def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca
     n_ehs = ca.SX.sym("n_ehs", 2)
     n_gyro = ca.SX.sym("n_gyro", 3)
     xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
+    return model, x, p, u, h, n_ehs, n_gyro, xn
+
+
+@cache
+def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Function:
+    """One RK4 step and its exact Jacobians: ``(x, p, u, n_ehs, n_gyro, h) -> (x+, Jx, Jp, Jn, Jg)``, ``Jp`` with
+    respect to ``columns`` (only what the estimate needs: the fewer columns, the less work per sample)."""
+    model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation)
     errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
     # one Jacobian with respect to everything, split afterwards: the four blocks share their sweeps (3,500
     # instructions per step for the combination keys against 9,000 as four separate Jacobians, issue 12)
@@ -100,15 +106,8 @@ def _plain(stabilisation: Stabilisation) -> tuple[ca.Function, ca.Function]:
     """One RK4 step ``(x, p, u, n_ehs, n_gyro, h) -> x+`` and the signals ``(x, p, psi) -> h0``, without
     Jacobians: the reference trajectory's (a CasADi call node evaluates every output of the function it calls,
     so the reference must not call the Jacobian functions)."""
-    model = build_model(stabilisation)
-    x = ca.SX.sym("x", model.nx)
-    p = ca.SX.sym("p", len(PARAM_NAMES))
-    u = ca.SX.sym("u", N_PROGRAM_INPUTS)
-    h = ca.SX.sym("h")
-    n_ehs = ca.SX.sym("n_ehs", 2)
-    n_gyro = ca.SX.sym("n_gyro", 3)
+    model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation)
     psi = ca.SX.sym("psi")
-    xn, _ = model.step(x, p, u, ca.vertcat(n_ehs, n_gyro), h)
     y = model.outputs(x, p, psi, ca.SX.zeros(5))
     return (ca.Function(f"co_step_{stabilisation.value}", [x, p, u, n_ehs, n_gyro, h], [xn]),
             ca.Function(f"co_signals0_{stabilisation.value}", [x, p, psi], [ca.vertcat(y[_EPS], y[_MU])]))

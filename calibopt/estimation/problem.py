@@ -205,9 +205,8 @@ class Problem:
             return out[0] if reduce else out
         x, h0 = self.trajectory(theta_par, starts)
         e0 = (g.y - h0)[g.rec]
-        n_th = t0.shape[1] * (1 + len(resets)) + (0 if self.periodic is None else self.periodic.shape[2]) + T.shape[1]
-        nz = t0.shape[0] + (2 if self.noise.has_markov else 0) + (3 if self.noise.has_bias else 0)
-        kalman.check_reference_size(g.t_s.size, nz, n_th, t0.shape[1], len(resets))
+        dims = kalman.FilterDims.of(t0, len(resets), self.periodic, T.shape[1], self.noise)
+        kalman.check_reference_size(g.t_s.size, dims, len(resets))
         jac = jacobians_along(fns, x, p, g.U, g.y, g.rec, g.h_s)
         out = kalman.innovation_rows(jac, g.rec, e0, T, t0, self.periodic, self.noise, resets=resets,
                                      drift_cols=self.drift_cols)
