@@ -301,3 +301,67 @@ def test_scale_factor_priors_are_drawn_and_carried_by_the_design_estimator(study
     np.testing.assert_array_equal(draws[:, other], plain[:, other])
     assert design_spec(sf).options.scale_factor_prior == pytest.approx(2e-4)
     assert design_spec(study).options.scale_factor_prior is None
+
+
+@pytest.mark.parametrize("markov_deg", [0.01, 0.0])
+def test_stops_only_superposition_equals_the_filter_over_every_stops_unknowns(study, markov_deg):
+    """The stops-only model's ten local columns per stop (``M = U T_i``, information. stops_only_information_graph)
+    against the same filter carrying one column per unknown of the whole maneuver (3 per stop + 5, the
+    formulation it replaces): the same information to 1e-10."""
+    from calibopt.design import information as inf
+
+    nd = replace(NoiseDensities.from_study(study), markov_rad=math.radians(markov_deg))
+    if not markov_deg:
+        nd = replace(nd, markov_time_s=math.inf)
+    psi, dwell, rate, w0, gains = np.radians([-20.0, 70.0, 150.0]), (300.0, 200.0, 420.0), math.radians(1), \
+        study.loop.w0_rad_s, (0.03, 0.2, 0.03)
+    fast = np.array(ca.Function("f", [], [inf.stops_only_information_graph(psi, dwell, rate, w0, gains, nd, 12)])()
+                    ["o0"])
+    n, gm = len(psi), nd.markov_rad > 0
+    lay = inf._Layout(gm, False, 3 * n)  # every stop's loop state a column of M
+    par = inf._sub_parameters(w0, gains, nd)
+    P = ca.DM.zeros(lay.nz, lay.nz)
+    if gm:
+        P[3:, 3:] = nd.markov_rad**2 * ca.DM.eye(2)
+    M, info = ca.DM.zeros(lay.nz, lay.n_th), ca.DM.zeros(lay.n_th, lay.n_th)
+    for i in range(n):
+        if i and gm:
+            a = math.exp(-(psi[i] - psi[i - 1]) / rate / nd.markov_time_s)
+            P[3:, 3:] = a**2 * P[3:, 3:] + (1 - a**2) * nd.markov_rad**2 * ca.DM.eye(2)
+        M[:3, :] = 0
+        M[:3, 3 * i:3 * i + 3] = ca.DM.eye(3)
+        P[:3, :] = 0
+        P[:, :3] = 0
+        P, M, info = lay.unpack(inf._segment(lay.pack(P, M, info), psi[i], 0.0, dwell[i], 12, par, lay))
+    info = np.array(info)
+    info = 0.5 * (info + info.T)
+    k = 3 * n
+    direct = info[k:, k:] - info[k:, :k] @ np.linalg.solve(info[:k, :k], info[:k, k:])
+    np.testing.assert_allclose(fast, direct, rtol=1e-10, atol=1e-10 * np.abs(direct).max())
+
+
+def test_compiled_design_substep_equals_the_virtual_machine_with_its_derivatives():
+    """The design's sub-step as gcc-compiled CasADi C (with its forward and reverse derivatives in the library)
+    gives the virtual machine's numbers, and a gradient through a segment of them the VM's."""
+    from calibopt.design import information as inf
+
+    nd = NoiseDensities(3.5e-4, 1.0, 1.7e-4, 300.0, 5.8e-7)
+    lay = inf._Layout(True, False, 3, 3)
+    z, s, par = ca.SX.sym("z", lay.size), ca.SX.sym("s", 3), ca.SX.sym("par", inf.N_SUB_PAR)
+    vm = ca.Function("vm", [z, s, par], [inf._substep_expr(z, s, par, lay)])
+    compiled = inf._substep(lay)
+    assert compiled.is_a("External")  # gcc is on this machine; the VM fallback is tested elsewhere
+    rng = np.random.default_rng(3)
+    z0 = rng.normal(size=lay.size) * 1e-3
+    pv = np.array(inf._sub_parameters(1.1e-3, (0.03, 0.2, 0.03), nd)).ravel()
+    for sv in ([0.3, 0.0, 25.0], [1.2, 0.0174, 11.0]):
+        np.testing.assert_allclose(np.array(compiled(z0, sv, pv)), np.array(vm(z0, sv, pv)), rtol=1e-13, atol=1e-18)
+    x = ca.MX.sym("x", 2)  # yaw and dwell of one stop: the design variables' path through a segment
+    for fn in (compiled, vm):
+        lay_fn = ca.Function("seg", [x], [fn.mapaccum(5)(z0, ca.vertcat(ca.repmat(x[0], 1, 5), ca.DM.zeros(1, 5),
+                                                                          ca.repmat(x[1] / 5, 1, 5)),
+                                                          ca.repmat(ca.DM(pv), 1, 5))[-3:, -1]])
+        jac = np.array(ca.Function("j", [x], [ca.jacobian(lay_fn(x), x)])([0.4, 300.0]))
+        if fn is compiled:
+            jac_c = jac
+    np.testing.assert_allclose(jac_c, jac, rtol=1e-11, atol=1e-12 * np.abs(jac).max())

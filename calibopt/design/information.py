@@ -75,40 +75,89 @@ def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> 
     return np.linalg.solve(lin.A, lin.B @ param_map(COMBO_KEYS))  # -A^-1 B (-dc)
 
 
-def _model(psi, psi_dot, w0, gains, noise: NoiseDensities, n_sf: int = 0):
-    """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (MX or float).
+@dataclass(frozen=True)
+class _Layout:
+    """Structure of the design filter's state ``(P, M, I)``: what the compiled sub-step is specialised on.
+
+    ``M`` (sensitivity of the filtered state to the unknowns) has ``n_free`` columns without forcing (initial-state
+    directions), then ``n_sf`` gyro scale-factor columns and the five combinations, both forced by the model.
+    """
+
+    gm: bool  # Earth-sensor Gauss-Markov error as two filter states
+    closed: bool  # telemetry decimated below the loop rate: the closed-loop matrix, the inputs unrecorded
+    n_free: int
+    n_sf: int = 0
+
+    @property
+    def nz(self) -> int:
+        return 3 + (2 if self.gm else 0)
+
+    @property
+    def n_th(self) -> int:
+        return self.n_free + self.n_sf + N_PAR
+
+    @property
+    def size(self) -> int:
+        return self.nz * self.nz + self.nz * self.n_th + self.n_th * self.n_th
+
+    @property
+    def tag(self) -> str:
+        return f"{'gm' if self.gm else 'w'}{'c' if self.closed else 'o'}{self.n_free}s{self.n_sf}"
+
+    def unpack(self, z):
+        """``P, M, I`` from the packed state (column-major, any CasADi type)."""
+        nz, nt = self.nz, self.n_th
+        a, b = nz * nz, nz * nz + nz * nt
+        return ca.reshape(z[:a], nz, nz), ca.reshape(z[a:b], nz, nt), ca.reshape(z[b:], nt, nt)
+
+    def pack(self, P, M, I):
+        return ca.vertcat(ca.vec(P), ca.vec(M), ca.vec(I))
+
+
+#: The sub-step's parameters: w0 [rad/s], gains k1..k3 [1/s], white EHS density sigma^2 T_s [rad^2 s], gyro angle
+#: random walk density [rad^2/s], Gauss-Markov sigma [rad] and time [s], telemetry decimation (samples).
+N_SUB_PAR = 9
+
+
+def _sub_parameters(w0, gains, noise: NoiseDensities):
+    """The sub-step's parameter vector (:data:`N_SUB_PAR`; MX where the gains are design variables)."""
+    tau = noise.markov_time_s if noise.markov_rad > 0 else 1.0
+    return ca.vertcat(w0, gains[0], gains[1], gains[2], noise.ehs_white_rad**2 * noise.sample_period_s,
+                      noise.gyro_arw_rad_sqrt_s**2, noise.markov_rad, tau, float(noise.telemetry_every))
+
+
+def _model(psi, psi_dot, par, lay: _Layout):
+    """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (SX), columns as ``lay``.
 
     The loop's matrices come from the one model (:func:`calibopt.model.linear.input_driven_model`,
-    CasADi's Jacobians of the exact error ODE with the recorded signals as its input). ``n_sf = 3``
-    adds the gyro scale factors as nuisance columns after the initial attitude (``B_s``,
-    :func:`calibopt.model.linear.scale_factor_columns`).
+    CasADi's Jacobians of the exact error ODE with the recorded signals as its input); the gyro scale
+    factors' columns are ``B_s`` (:func:`calibopt.model.linear.scale_factor_columns`).
     """
+    w0, gains = par[0], (par[1], par[2], par[3])
+    r_white, q_arw, sig_m, tau, every = par[4], par[5], par[6], par[7], par[8]
     a_in, b_u, b_c, h_a, d_c = input_driven_model(psi, psi_dot, gains, w0)
-    if n_sf:
+    if lay.n_sf:
         b_c = ca.horzcat(scale_factor_columns(psi, psi_dot, gains, w0), b_c)
-        d_c = ca.horzcat(ca.DM.zeros(2, n_sf), d_c)
-    gm = noise.markov_rad > 0
-    closed = noise.telemetry_every > 1
-    r_white = noise.ehs_white_rad**2 * noise.sample_period_s
-    q_a = noise.gyro_arw_rad_sqrt_s**2 * ca.DM.eye(3)
-    if closed:
+        d_c = ca.horzcat(ca.SX.zeros(2, lay.n_sf), d_c)
+    q_a = q_arw * ca.SX.eye(3)
+    if lay.closed:
         a_aa = a_in + b_u @ h_a
-        q_a = q_a + b_u @ b_u.T * (r_white * (1 - 1 / noise.telemetry_every))
+        q_a = q_a + b_u @ b_u.T * (r_white * (1 - 1 / every))
     else:
         a_aa = a_in
-    # the five combinations: the drifts act on the attitude (B_c), the EHS biases on the signals (D_c),
+    # the forced columns: the drifts act on the attitude (B_c), the EHS biases on the signals (D_c),
     # which drive the loop through B_u where the loop's inputs are not recorded
-    gam_a = ca.horzcat(ca.DM.zeros(3, N_NUIS), b_c + (b_u @ d_c if closed else 0))
-    pi_ = ca.horzcat(ca.DM.zeros(2, N_NUIS), d_c)
-    if gm:
-        A = ca.blockcat([[a_aa, b_u if closed else ca.DM.zeros(3, 2)],
-                         [ca.DM.zeros(2, 3), -1.0 / noise.markov_time_s * ca.DM.eye(2)]])
-        gam = ca.vertcat(gam_a, ca.DM.zeros(2, N_NUIS + n_sf + N_PAR))
-        Q = ca.diagcat(q_a, 2 * noise.markov_rad**2 / noise.markov_time_s * ca.DM.eye(2))
-        H = ca.horzcat(h_a, ca.DM.eye(2))
+    gam_a = ca.horzcat(ca.SX.zeros(3, lay.n_free), b_c + (b_u @ d_c if lay.closed else 0))
+    pi_ = ca.horzcat(ca.SX.zeros(2, lay.n_free), d_c)
+    if lay.gm:
+        A = ca.blockcat([[a_aa, b_u if lay.closed else ca.SX.zeros(3, 2)],
+                         [ca.SX.zeros(2, 3), -1.0 / tau * ca.SX.eye(2)]])
+        gam = ca.vertcat(gam_a, ca.SX.zeros(2, lay.n_th))
+        Q = ca.diagcat(q_a, 2 * sig_m**2 / tau * ca.SX.eye(2))
+        H = ca.horzcat(h_a, ca.SX.eye(2))
     else:
         A, gam, Q, H = a_aa, gam_a, q_a, h_a
-    return A, gam, Q, H, pi_, r_white * noise.telemetry_every
+    return A, gam, Q, H, pi_, r_white * every
 
 
 def _expm_taylor(Ah, order: int = 6):
@@ -123,33 +172,59 @@ def _expm_taylor(Ah, order: int = 6):
     return phi, psi_int
 
 
-def _kf_segment(P, M, I, psi0, rate, duration, n, w0, gains, noise, embed=None, n_sf: int = 0):
-    """``n`` sub-steps of a Kalman filter whose measurements over a sub-step are lumped.
+def _substep_expr(z, s, par, lay: _Layout):
+    """One sub-step of a Kalman filter whose measurements over the sub-step are lumped (SX).
 
-    Over a sub-step of ``h`` the ``h / T_s`` samples are one measurement of covariance
-    ``R / h`` (exact for what changes slowly over ``h``; stable for any ``h``, unlike an
-    explicit Riccati integration), then the exact time update of the linear model.
-    ``embed(gam, Pi)``: the model's columns (3 nuisance, 5 combinations) placed in a longer parameter
-    vector (the stops-only problem, :func:`_stops_only_columns`).
+    ``s = (psi, psi_dot, h)``: program yaw at the sub-step's middle [rad], yaw rate [rad/s], length [s]. Over
+    ``h`` the ``h / T_s`` samples are one measurement of covariance ``R / h`` (exact for what changes slowly over
+    ``h``; stable for any ``h``, unlike an explicit Riccati integration), then the exact time update of the
+    linear model (Taylor series of the matrix exponential).
     """
+    P, M, I = lay.unpack(z)
+    psi, rate, h = s[0], s[1], s[2]
+    A, gam, Q, H, Pi, R = _model(psi, rate, par, lay)
+    Rh = R / h * ca.SX.eye(2)
+    E = H @ M + Pi
+    S = H @ P @ H.T + Rh
+    K = P @ H.T @ ca.inv(S)
+    I = I + E.T @ ca.solve(S, E)
+    M = M - K @ E
+    IKH = ca.SX.eye(lay.nz) - K @ H
+    P = IKH @ P @ IKH.T + K @ Rh @ K.T
+    phi, phi_int = _expm_taylor(A * h)
+    M = phi @ M + h * phi_int @ gam
+    P = phi @ P @ phi.T + h * Q
+    P = 0.5 * (P + P.T)
+    return lay.pack(P, M, I)
+
+
+@functools.cache
+def _substep(lay: _Layout) -> ca.Function:
+    """``(z, s, par) -> z``: :func:`_substep_expr` as CasADi-generated C with its forward and reverse derivatives
+    (compiled once into the cache, :func:`calibopt.codegen.cache.external_with_derivatives`); the CasADi virtual
+    machine where there is no compiler."""
+    from calibopt.codegen.cache import external_with_derivatives
+
+    z = ca.SX.sym("z", lay.size)
+    s = ca.SX.sym("s", 3)
+    par = ca.SX.sym("par", N_SUB_PAR)
+    fn = ca.Function(f"co_design_substep_{lay.tag}", [z, s, par], [_substep_expr(z, s, par, lay)],
+                     ["z", "s", "par"], ["z_next"], {"cse": True})
+    return external_with_derivatives(fn)
+
+
+@functools.cache
+def _segment_function(lay: _Layout, n: int) -> ca.Function:
+    return _substep(lay).mapaccum(n)
+
+
+def _segment(z, psi0, rate, duration, n: int, par, lay: _Layout):
+    """``n`` sub-steps of :func:`_substep_expr` over ``duration`` from yaw ``psi0`` at ``rate`` (a stop: 0)."""
     h = duration / n
-    for i in range(n):
-        psi = psi0 + rate * (i + 0.5) * h
-        A, gam, Q, H, Pi, R = _model(psi, rate, w0, gains, noise, n_sf)
-        if embed is not None:
-            gam, Pi = embed(gam, Pi)
-        E = H @ M + Pi
-        S = H @ P @ H.T + R / h * ca.DM.eye(2)
-        K = P @ H.T @ ca.inv(S)
-        I = I + E.T @ ca.solve(S, E)
-        M = M - K @ E
-        IKH = ca.DM.eye(P.shape[0]) - K @ H
-        P = IKH @ P @ IKH.T + K @ (R / h * ca.DM.eye(2)) @ K.T
-        phi, phi_int = _expm_taylor(A * h)
-        M = phi @ M + h * phi_int @ gam
-        P = phi @ P @ phi.T + h * Q
-        P = 0.5 * (P + P.T)
-    return P, M, I
+    mid = ca.DM(np.arange(n) + 0.5).T
+    s = ca.vertcat(psi0 + rate * h * mid, ca.repmat(rate, 1, n), ca.repmat(h, 1, n))
+    # every non-accumulated input repeated explicitly, once per sub-step
+    return _segment_function(lay, n)(z, s, ca.repmat(par, 1, n))[:, -1]
 
 
 def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
@@ -162,26 +237,26 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     ``scale_factor_prior > 0``: the gyro scale factors are nuisance unknowns with that 1-sigma prior
     (dimensionless), as the estimator takes them (``estimation.gyro_scale_factor_ppm``); they are
     marginalised and the information is that of the initial attitude and the combinations (8 x 8).
+    Each stop is ``n_rk_stop`` sub-steps, each slew ``n_rk_slew`` (:func:`_substep_expr`).
     """
     n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
     n_sf = 3 if scale_factor_prior > 0 else 0
-    n_th = N_NUIS + n_sf + N_PAR
-    gm = noise.markov_rad > 0
-    nz = 3 + (2 if gm else 0)
-    P = ca.MX.zeros(nz, nz)
-    if gm:
+    lay = _Layout(noise.markov_rad > 0, noise.telemetry_every > 1, N_NUIS, n_sf)
+    n_th = lay.n_th
+    par = _sub_parameters(w0_rad_s, gains, noise)
+    P = ca.DM.zeros(lay.nz, lay.nz)
+    if lay.gm:
         P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
-    M = ca.MX.zeros(nz, n_th)
+    M = ca.DM.zeros(lay.nz, n_th)
     M[:3, :N_NUIS] = ca.DM.eye(3)
-    I = ca.MX.zeros(n_th, n_th)
+    z = lay.pack(P, M, ca.DM.zeros(n_th, n_th))
     for i in range(n):
         if i > 0:
-            d = psi[i] - psi[i - 1]
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            dur = sign * d / slew_rate_rad_s
-            P, M, I = _kf_segment(P, M, I, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, w0_rad_s, gains,
-                                  noise, n_sf=n_sf)
-        P, M, I = _kf_segment(P, M, I, psi[i], 0.0, dwell[i], n_rk_stop, w0_rad_s, gains, noise, n_sf=n_sf)
+            dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
+            z = _segment(z, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, par, lay)
+        z = _segment(z, psi[i], 0.0, dwell[i], n_rk_stop, par, lay)
+    I = lay.unpack(z)[2]
     I = 0.5 * (I + I.T)
     if n_sf:
         # the prior on the scale factors, then marginalised (Schur complement): what the combinations keep
@@ -193,16 +268,6 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     return I
 
 
-def _propagate(P, duration, noise: NoiseDensities):
-    """Time update of the Gauss-Markov block over a slew whose samples are not used (stops-only problem)."""
-    if noise.markov_rad <= 0:
-        return P
-    a = ca.exp(-duration / noise.markov_time_s)
-    out = ca.MX(P)
-    out[3:, 3:] = a**2 * P[3:, 3:] + (1 - a**2) * noise.markov_rad**2 * ca.DM.eye(2)
-    return out
-
-
 def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
                                  n_rk_stop: int = 32, slew_signs=None):
     """Information (5 x 5, every nuisance marginalised) of the stops alone: the ``reset`` problem.
@@ -211,40 +276,50 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
     and the loop state at the start of every stop is a new nuisance unknown (3 per stop); the
     Earth-sensor Gauss-Markov error is one process through the whole maneuver (a slew only lets it
     decorrelate). What the design keeps when the estimator has to fall back to the stops.
+
+    The unknowns are ``theta = (loop state at each stop's start (3 per stop), the five combinations)``. Within
+    stop ``i`` the filter's sensitivity is ``M(t) = U(t) T_i`` (superposition: ``M`` and ``E = H M + Pi`` are
+    affine in the initial ``M``): ``U`` has ten local columns - the three loop-state directions (the stop's own
+    nuisance), the two Gauss-Markov directions (``T_i``'s rows there are the Gauss-Markov rows of ``M`` at the
+    stop's start, which carry every earlier stop's nuisance and the combinations) and the five forced
+    combinations - so one compiled sub-step of fixed size serves any number of stops, and
+    ``I += T_i^T I_local T_i``.
     """
     n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
     gm = noise.markov_rad > 0
-    nz = 3 + (2 if gm else 0)
+    n_gm = 2 if gm else 0
+    lay = _Layout(gm, noise.telemetry_every > 1, N_NUIS + n_gm)
+    par = _sub_parameters(w0_rad_s, gains, noise)
     n_th = N_NUIS * n + N_PAR
-    P = ca.MX.zeros(nz, nz)
-    if gm:
-        P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
-    M = ca.MX.zeros(nz, n_th)
-    I = ca.MX.zeros(n_th, n_th)
+    p_gm = noise.markov_rad**2 * ca.DM.eye(2) if gm else None  # covariance of the Gauss-Markov states
+    m_gm = ca.DM.zeros(2, n_th) if gm else None  # their rows of M in the global unknowns
+    I = ca.DM.zeros(n_th, n_th)
+    M0 = ca.DM.zeros(lay.nz, lay.n_th)
+    M0[:, :lay.nz] = ca.DM.eye(lay.nz)
     for i in range(n):
-        if i > 0:
+        if i > 0 and gm:
+            # the slew: the Gauss-Markov states decorrelate, their samples unused
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            P = _propagate(P, sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s, noise)
-        # the loop state at the stop's start is the stop's own nuisance: known given it, no cross terms
-        M = ca.vertcat(ca.horzcat(ca.DM.zeros(3, N_NUIS * i), ca.DM.eye(3), ca.DM.zeros(3, n_th - N_NUIS * (i + 1))),
-                       M[3:, :])
+            a = ca.exp(-sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s / noise.markov_time_s)
+            p_gm = a**2 * p_gm + (1 - a**2) * noise.markov_rad**2 * ca.DM.eye(2)
+        T = ca.DM.zeros(lay.n_th, n_th)
+        T[:N_NUIS, N_NUIS * i:N_NUIS * (i + 1)] = ca.DM.eye(3)
+        T[lay.n_free:, N_NUIS * n:] = ca.DM.eye(N_PAR)
         if gm:
-            P = ca.blockcat([[ca.DM.zeros(3, 3), ca.DM.zeros(3, 2)], [ca.DM.zeros(2, 3), P[3:, 3:]]])
+            T = ca.vertcat(T[:N_NUIS, :], m_gm, T[lay.n_free:, :])
+            P0 = ca.blockcat([[ca.DM.zeros(3, 3), ca.DM.zeros(3, 2)], [ca.DM.zeros(2, 3), p_gm]])
         else:
-            P = ca.MX.zeros(3, 3)
-        P, M, I = _kf_segment(P, M, I, psi[i], 0.0, dwell[i], n_rk_stop, w0_rad_s, gains, noise,
-                              embed=functools.partial(_stops_only_columns, n_stops=n))
+            P0 = ca.DM.zeros(3, 3)
+        z = _segment(lay.pack(P0, M0, ca.DM.zeros(lay.n_th, lay.n_th)), psi[i], 0.0, dwell[i], n_rk_stop, par, lay)
+        P, U, I_loc = lay.unpack(z)
+        I = I + T.T @ I_loc @ T
+        if gm:
+            p_gm = P[3:, 3:]
+            m_gm = U[3:, :] @ T
     I = 0.5 * (I + I.T)
     k = N_NUIS * n
     inn = I[:k, :k] + 1e-30 * ca.DM.eye(k)
     return I[k:, k:] - I[k:, :k] @ ca.solve(inn, I[:k, k:])
-
-
-def _stops_only_columns(gam, Pi, n_stops: int):
-    """The combinations' columns of ``Gamma``, ``Pi`` in the stops-only parameter vector (3 nuisance per stop,
-    then the five combinations): the initial-state columns are the stops' own, set at each reset."""
-    return (ca.horzcat(ca.MX.zeros(gam.shape[0], N_NUIS * n_stops), gam[:, N_NUIS:]),
-            ca.horzcat(ca.MX.zeros(2, N_NUIS * n_stops), Pi[:, N_NUIS:]))
 
 
 def stops_only_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
