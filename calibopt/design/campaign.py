@@ -94,7 +94,19 @@ def _windows(prog: YawProgram) -> tuple[list[tuple[int, int]], list[tuple[int, f
 
 
 def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int = 1) -> list[dict[str, Any]]:
-    """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window)."""
+    """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window).
+
+    A chunk is one core's work (the campaign runs chunks in parallel): the BLAS under numpy and scipy is held to
+    one thread meanwhile. Left at its default (a thread per core in every worker), the idle BLAS threads spin
+    against the other workers: 50 draws of realistic_leo took 25.7 s on 2 cores instead of 9.5 s.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _run_chunk(study, arms, first, last, n_threads)
+
+
+def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int) -> list[dict[str, Any]]:
     from calibopt.estimation.lsq import estimate_lsq
 
     seed = int(study.mc_seed)

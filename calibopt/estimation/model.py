@@ -60,6 +60,8 @@ class SampleFunctions:
     ref: ca.Function
     jac: ca.Function
     lib: Any = None  # compiled loops (ctypes), or None: the CasADi virtual machine is used
+    #: the Jacobians of several samples at once, one per SIMD lane (ctypes, :func:`_vector_library`), or None
+    vlib: Any = None
     #: the parameters (:data:`PARAM_NAMES`) the ``Hp``/``Gp`` columns are taken with respect to, in order
     columns: tuple[str, ...] = ()
 
@@ -177,12 +179,17 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int,
     jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
                       [ca.densify(e) for e in (xk, h0, hx, hp, gx, gp, gn, qg)],
                       names_in, list(JAC_OUTPUTS))
-    lib = None
+    lib = vlib = None
     try:
         lib = _loop_library(ref, jac)
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's model runs on the CasADi virtual machine (slower)")
-    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns)
+    if lib is not None:
+        try:
+            vlib = _vector_library(jac)
+        except CompilerUnavailable:  # no lane-wise form of this model: the scalar loops serve
+            vlib = None
+    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns=columns, vlib=vlib)
 
 
 #: Outputs of the sample Jacobian function, in order.
@@ -271,6 +278,64 @@ def _loop_library(ref: ca.Function, jac: ca.Function):
                                          "co_jac_seq": ("lpplpppdP", "i")})
 
 
+_VECTOR_DRIVER = r"""
+/* ---- calibopt estimation driver: the sample Jacobians of CO_W samples at once, one per lane ---- */
+#include <string.h>
+int co_jac_vec(long n, const double* x, const double* p, long p_stride, const double* U, const double* y,
+               const double* r, double h, double** out) {{
+  static const long sz[8] = {{{sizes}}};
+  co_vec ax[{nx}], ap[{np}], au[{nu}], ay[2], ar[1], ah[1];
+  co_vec o0[{s0}], o1[{s1}], o2[{s2}], o3[{s3}], o4[{s4}], o5[{s5}], o6[{s6}], o7[{s7}];
+  co_vec* res[{sz_res} + 8] = {{o0, o1, o2, o3, o4, o5, o6, o7}};
+  const co_vec* arg[{sz_arg} + 6] = {{ax, ap, au, ay, ar, ah}};
+  casadi_int iw[{sz_iw} + 1];
+  co_vec w[{sz_w} + 1];
+  long k, j, l, s;
+  int i;
+  ah[0] = CO_B(h);
+  for (k = 0; k < n; k += CO_W) {{
+    for (l = 0; l < CO_W; ++l) {{  /* gather: lane l is sample k + l (the last sample again past the end) */
+      s = k + l < n ? k + l : n - 1;
+      for (j = 0; j < {nx}; ++j) ax[j][l] = x[s * {nx} + j];
+      for (j = 0; j < {np}; ++j) ap[j][l] = p[s * p_stride + j];
+      for (j = 0; j < {nu}; ++j) au[j][l] = U[s * {nu} + j];
+      ay[0][l] = y[2 * s]; ay[1][l] = y[2 * s + 1]; ar[0][l] = r[s];
+    }}
+    if ({fname}(arg, res, iw, w, 0)) return 1;
+    for (l = 0; l < CO_W && k + l < n; ++l)  /* scatter, in the layout of the scalar loops */
+      for (i = 0; i < 8; ++i) {{
+        double* d = out[i] + (k + l) * sz[i];
+        for (j = 0; j < sz[i]; ++j) d[j] = res[i][j][l];
+      }}
+  }}
+  return 0;
+}}
+"""
+
+
+def _vector_library(jac: ca.Function):
+    """The sample Jacobians (``jac``, expanded to scalar operations) compiled with ``casadi_real`` a vector of
+    doubles, one sample per lane (:func:`calibopt.sim.batch.vector_code`; glibc's vector math for sin and cos
+    where the CPU has it, built for this CPU). :class:`CompilerUnavailable` where there is no lane-wise form.
+
+    Measured on the realistic_leo fit (3298 samples of 5 RK4 steps, AVX-512): 2.9 ms for the Jacobians against
+    18.2 ms for the scalar loop, which made the trajectory too; with the trajectory (5.6 ms) 2.2x per pass.
+    """
+    from calibopt.sim.batch import cpu_vector_width, vector_code, vector_math_lanes
+
+    lanes = cpu_vector_width()
+    mvec = vector_math_lanes(lanes)
+    je = jac.expand()
+    fn = ca.Function(f"{jac.name()}_vec", je.sx_in(), je.call(je.sx_in()), {"cse": True})
+    sizes = [fn.nnz_out(i) for i in range(fn.n_out())]
+    src = vector_code(fn, lanes, mvec) + _VECTOR_DRIVER.format(
+        sizes=", ".join(map(str, sizes)), nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2),
+        **{f"s{i}": v for i, v in enumerate(sizes)}, fname=fn.name(), sz_arg=fn.sz_arg(), sz_res=fn.sz_res(),
+        sz_iw=fn.sz_iw(), sz_w=fn.sz_w())
+    return default_cache().library(src, {"co_jac_vec": ("lpplpppdP", "i")}, native=True,
+                                   libs=("-lmvec",) if mvec else ())
+
+
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
                          rec: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Propagate the sample map from ``x0``: states ``(N+1, nx)`` and noise-free signals ``(N, 2)``.
@@ -321,8 +386,8 @@ def jacobian_buffers(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.n
     ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
     recf = np.ascontiguousarray(rec, dtype=float)
     xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y))
-    status = fns.lib.co_jac_loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h,
-                                 ptrs)
+    loop = fns.vlib.co_jac_vec if fns.vlib is not None else fns.lib.co_jac_loop
+    status = loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h, ptrs)
     if status:
         raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
     return bufs
@@ -331,8 +396,15 @@ def jacobian_buffers(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.n
 def jacobian_buffers_along(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
                            rec: np.ndarray, h: float) -> dict[str, np.ndarray]:
     """:func:`jacobian_buffers` along the trajectory they make from ``x0`` (``x_next`` of each sample is the next
-    one's state): the reference trajectory and its Jacobians in one pass."""
+    one's state): the reference trajectory and its Jacobians in one pass. With the lane-wise library the trajectory
+    is made first (:func:`reference_trajectory`), then its Jacobians several samples at a time; ``x_next`` is the
+    trajectory's."""
     n = U.shape[0]
+    if fns.vlib is not None:
+        xs, _ = reference_trajectory(fns, x0, p, U, y, rec, h)
+        bufs = jacobian_buffers(fns, xs, p, U, y, rec, h)
+        bufs["x_next"][:, 0, :] = xs[1:]
+        return bufs
     bufs = {k: np.empty((n, c, r)) for k, (r, c) in _jac_shapes(fns).items()}
     ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
     recf = np.ascontiguousarray(rec, dtype=float)

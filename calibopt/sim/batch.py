@@ -267,16 +267,14 @@ def _c_noise(noise: NoiseModel, dt_s: float, w0_rad_s: float, t0_s: float = 0.0)
     return _CoNoise(*(getattr(d, name) for name, _ in _CoNoise._fields_))
 
 
-def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
-    """C source: CasADi's code for ``step`` with ``casadi_real`` a vector of ``lanes`` doubles, and the driver.
-
-    ``mvec`` = 8 or 4 calls glibc's vector math library (libmvec, AVX-512 or AVX2) for the
-    transcendental functions; 0 applies libm per lane (portable, bitwise equal to the scalar code).
-    """
+def vector_code(fn: ca.Function, lanes: int, mvec: int = 0) -> str:
+    """C source of CasADi's code for the SX function ``fn`` with ``casadi_real`` a vector of ``lanes`` doubles (one
+    evaluation per lane; ``mvec`` as :func:`vector_source`). :class:`CompilerUnavailable` when the code has
+    conditionals (no lane-wise form)."""
     # casadi_real is the code generator's own option; what C cannot do with a vector type (broadcast a
     # scalar constant on assignment, a ternary on a NULL input, a scalar default) is rewritten below.
-    cg = ca.CodeGenerator("calibopt_mc.c", {"with_header": False, "verbose": False, "casadi_real": "co_vec"})
-    cg.add(step)
+    cg = ca.CodeGenerator("calibopt_vec.c", {"with_header": False, "verbose": False, "casadi_real": "co_vec"})
+    cg.add(fn)
     src = cg.dump()
     src = src.replace("#include <math.h>\n", "#include <math.h>\n" + _VEC_HEADER.format(w=lanes, mvec=mvec), 1)
     src = re.sub(r"arg\[(\d+)\]\? (arg\[\1\]\[\d+\]) : 0", r"\2", src)  # inputs are never NULL here
@@ -285,7 +283,22 @@ def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
     src = re.sub(r"(_default_in\(casadi_int i\) \{\s*switch \(i\) \{\s*default: return )0;", r"\1CO_B(0.0);", src)
     body = src.split("static int casadi_f0(", 1)[1].split("\n}\n", 1)[0]
     if "?" in body:
-        raise CompilerUnavailable("the generated step has conditionals; no vector build")
+        raise CompilerUnavailable(f"the generated {fn.name()} has conditionals; no vector build")
+    return src
+
+
+def vector_math_lanes(lanes: int) -> int:
+    """The ``mvec`` argument of :func:`vector_code` for ``lanes``: glibc's vector math where it fits the CPU."""
+    return lanes if lanes == cpu_vector_width() and lanes in (4, 8) and _has_libmvec() else 0
+
+
+def vector_source(step: ca.Function, lanes: int, mvec: int = 0) -> str:
+    """C source: CasADi's code for ``step`` with ``casadi_real`` a vector of ``lanes`` doubles, and the driver.
+
+    ``mvec`` = 8 or 4 calls glibc's vector math library (libmvec, AVX-512 or AVX2) for the
+    transcendental functions; 0 applies libm per lane (portable, bitwise equal to the scalar code).
+    """
+    src = vector_code(step, lanes, mvec)
     nx, np_ = step.size1_in(0), step.size1_in(1)
     return src + _DRIVER.format(nx=nx, np=np_, nu=step.size1_in(2),
                                 ny=step.size1_out(1), fname=step.name(), sz_arg=step.sz_arg(),
@@ -313,7 +326,7 @@ def _has_libmvec() -> bool:
 
 @cache
 def _library(stabilisation: Stabilisation, lanes: int, vector_math: bool):
-    mvec = lanes if vector_math and lanes == cpu_vector_width() and lanes in (4, 8) and _has_libmvec() else 0
+    mvec = vector_math_lanes(lanes) if vector_math else 0
     src = vector_source(build_model(stabilisation).step, lanes, mvec)
     return default_cache().library(src, {"calibopt_mc": ("lluldpppslLllppppi", "i")}, native=True,
                                    libs=("-lmvec",) if mvec else ())
