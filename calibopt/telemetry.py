@@ -49,13 +49,9 @@ class Telemetry:
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""
         same = np.abs(np.diff(self.psi_p_rad)) <= STOP_YAW_TOL_RAD
-        out, start = [], 0
-        for i, s in enumerate(np.append(same, False)):
-            if not s:
-                if i + 1 - start >= 2:
-                    out.append((start, i + 1))
-                start = i + 1
-        return out
+        # a run of equal neighbours same[a:b] is the samples [a, b + 1)
+        edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+        return [(int(a), int(b) + 1) for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
 
 
 #: Units of the time column, as factors to s.

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from calibopt.blas import one_blas_thread
 from calibopt.calibration import true_corrections
 from calibopt.choices import Method, SlewHandling
 from calibopt.design.information import steady_error_map
@@ -97,12 +98,11 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
     """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window).
 
     A chunk is one core's work (the campaign runs chunks in parallel): the BLAS under numpy and scipy is held to
-    one thread meanwhile. Left at its default (a thread per core in every worker), the idle BLAS threads spin
-    against the other workers: 50 draws of realistic_leo took 25.7 s on 2 cores instead of 9.5 s.
+    one thread meanwhile (:func:`calibopt.blas.one_blas_thread`). Left at its default (a thread per core in every
+    worker), the idle BLAS threads spin against the other workers: 50 draws of realistic_leo took 25.7 s on 2 cores
+    instead of 9.5 s.
     """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1):
+    with one_blas_thread():
         return _run_chunk(study, arms, first, last, n_threads)
 
 

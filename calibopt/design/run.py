@@ -9,13 +9,16 @@ the optimised design (lsq) on the same draws. Plain data out; the CLI writes the
 from __future__ import annotations
 
 import math
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from calibopt import __version__
+from calibopt.blas import one_blas_thread
 from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
@@ -160,32 +163,68 @@ def gauss_markov_floor(problem: DesignProblem, study: Study, t_max_s: float) -> 
 PARETO_MAX_ITER = 60
 
 
+def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, Any]:
+    """One point of :func:`pareto`: the best design within budget ``t`` [s] and the four-position reference."""
+    p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
+                starts_per_n=1, max_iter=PARETO_MAX_ITER)
+    try:
+        best, starts = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))))
+        # the optimiser's own exact score of the design it chose (it chose by that score)
+        crit = next(r.criterion_exact for r in starts if r.design is best)
+    except DesignError:
+        best, crit = None, None
+    try:
+        fpd = four_position_fitted(p, study)
+        crit_fp = _finite_or_none(p.score(fpd, study)) if min(fpd.dwell_s) > 0 else None
+    except DesignError:  # the budget is shorter than the four-position maneuver's slews: infeasible
+        crit_fp = None
+    return {"t_max_s": float(t), "feasible": best is not None,
+            "criterion": crit, "criterion_four_position_lsq": crit_fp,
+            "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
+            "design": best.as_dict() if best else None}
+
+
+def _pareto_point_one_core(problem: DesignProblem, study: Study, t: float) -> dict[str, Any]:
+    """:func:`_pareto_point` in a pool worker, its BLAS held to one thread (the other cores run other points)."""
+    with one_blas_thread():
+        return _pareto_point(problem, study, t)
+
+
 def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress: bool) -> list[dict[str, Any]]:
-    """Best criterion against the time budget (fewer starts), with the four-position reference."""
-    out = []
+    """Best criterion against the time budget (fewer starts), with the four-position reference.
+
+    The points are independent: they are computed on every core (one process each, as the Monte Carlo's chunks),
+    serially on one core or for an analytic information model (``info_override``, which need not pickle).
+    """
+    from calibopt.design.campaign import _die_with_parent
+
+    out: list[dict[str, Any]] = []
     bar = terminal_progress("design: Pareto sweep") if progress else None
     if bar:
         bar(0, len(t_values))
-    for k, t in enumerate(t_values):
-        p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
-                    starts_per_n=1, max_iter=PARETO_MAX_ITER)
+    workers = min(os.cpu_count() or 1, len(t_values))
+    if workers <= 1 or problem.info_override is not None:
+        for t in t_values:
+            out.append(_pareto_point(problem, study, t))
+            if bar:
+                bar(len(out), len(t_values))
+        return out
+    # the longest budgets first (they take longest), results put back in the order asked
+    order = sorted(range(len(t_values)), key=lambda i: -t_values[i])
+    with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent) as pool:
         try:
-            best, _ = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))))
-            crit = p.score(best, study)
-        except DesignError:
-            best, crit = None, None
-        try:
-            fpd = four_position_fitted(p, study)
-            crit_fp = _finite_or_none(p.score(fpd, study)) if min(fpd.dwell_s) > 0 else None
-        except DesignError:  # the budget is shorter than the four-position maneuver's slews: infeasible
-            crit_fp = None
-        out.append({"t_max_s": float(t), "feasible": best is not None,
-                    "criterion": crit, "criterion_four_position_lsq": crit_fp,
-                    "gauss_markov_floor": gauss_markov_floor(p, study, float(t)),
-                    "design": best.as_dict() if best else None})
-        if bar:
-            bar(k + 1, len(t_values))
-    return out
+            futures = {i: pool.submit(_pareto_point_one_core, problem, study, t_values[i]) for i in order}
+            done = {}
+            for i in order:
+                done[i] = futures[i].result()
+                if bar:
+                    bar(len(done), len(t_values))
+        except BaseException:  # Ctrl-C, SIGTERM, a failed point: stop the workers now
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+    return [done[i] for i in range(len(t_values))]
 
 
 def run_design(study: Study, n_draws: int | None = None, executor: str = "local", scheduler: str | None = None,

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from calibopt.blas import one_blas_thread
 from calibopt.errors import IdentifiabilityError
 from calibopt.estimation.linear_solve import ReducedRows, solve_step
 from calibopt.estimation.nullspace import name_directions, unobservable
@@ -105,6 +106,7 @@ def fisher_information(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ..
     return r22.T @ r22
 
 
+@one_blas_thread()
 def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...],
                         stops_only: bool = False) -> np.ndarray:
     """Triangular ``R`` with ``R^T R`` the marginal Fisher information of ``keys``.

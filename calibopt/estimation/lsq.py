@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from calibopt.blas import one_blas_thread
 from calibopt.errors import CalibOptError, IdentifiabilityError
 from calibopt.estimation.gauss_newton import Fit, gauss_newton
 from calibopt.estimation.nullspace import unobservable
@@ -56,6 +57,7 @@ from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 
 
+@one_blas_thread()
 def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = True) -> LsqResult:
     """Least squares on every sample, with the identifiability checks first (the one lsq entry point).
 

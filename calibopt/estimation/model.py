@@ -265,7 +265,14 @@ int co_jac_seq(long n, const double* x0, const double* p, long p_stride, const d
 
 
 def _loop_library(ref: ca.Function, jac: ca.Function):
-    """Compile ``ref`` and ``jac`` with C loops over the samples (cached); ctypes handle."""
+    """Compile ``ref`` and ``jac`` with C loops over the samples (cached); ctypes handle.
+
+    ``ref`` is compiled expanded to scalar operations with common subexpressions merged across its RK4 steps
+    (what depends on the parameters only is computed once per sample: 2,954 instructions per realistic_leo
+    sample against 3,750 as five calls of the step).
+    """
+    re_ = ref.expand()
+    ref = ca.Function(ref.name(), re_.sx_in(), re_.call(re_.sx_in()), {"cse": True})
     cg = ca.CodeGenerator("co_estimation.c", {"with_header": False, "verbose": False})
     cg.add(ref)
     cg.add(jac)
