@@ -320,6 +320,12 @@ int co_jac_vec(long n, const double* x, const double* p, long p_stride, const do
 """
 
 
+#: Largest expanded sample Jacobian built lane-wise: gcc's time grows faster than the code (measured with -O3
+#: -march=native: 19,000 instructions 3.3 s, 27,000 5.9 s, 99,000 (the finite loop, 5 RK4 steps per sample) 75 s);
+#: beyond it the scalar loop serves.
+VECTOR_MAX_INSTRUCTIONS = 32000
+
+
 def _vector_library(jac: ca.Function):
     """The sample Jacobians (``jac``, expanded to scalar operations) compiled with ``casadi_real`` a vector of
     doubles, one sample per lane (:func:`calibopt.sim.batch.vector_code`; glibc's vector math for sin and cos
@@ -333,6 +339,8 @@ def _vector_library(jac: ca.Function):
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
     je = jac.expand()
+    if je.n_instructions() > VECTOR_MAX_INSTRUCTIONS:
+        raise CompilerUnavailable(f"{jac.name()} has {je.n_instructions()} instructions expanded; no vector build")
     fn = ca.Function(f"{jac.name()}_vec", je.sx_in(), je.call(je.sx_in()), {"cse": True})
     sizes = [fn.nnz_out(i) for i in range(fn.n_out())]
     src = vector_code(fn, lanes, mvec) + _VECTOR_DRIVER.format(
