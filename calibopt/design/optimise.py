@@ -520,11 +520,109 @@ def stops_reference(problem: DesignProblem, study) -> np.ndarray:
                           "design.slew_robust: false") from None
 
 
+def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, starts: list[tuple[str, np.ndarray]],
+                      robust: bool, ref_exact: np.ndarray | None) -> list[StartResult]:
+    """IPOPT from each of ``starts`` (label, initial yaws) with ``n`` stops, each result checked on the maneuver as
+    flown and scored by the exact criterion (the NLP built once for them all)."""
+    T = problem.t_max_s
+    results: list[StartResult] = []
+    solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
+    for label, psi0 in starts:
+        t0 = time.perf_counter()
+        slew = (psi0[-1] - psi0[0]) / problem.slew_rate_rad_s
+        frac0 = np.full(n, max((T - slew) / n, problem.min_dwell_s) / T * 0.999)
+        g0 = np.array(problem.operational_gains)
+        x0 = np.concatenate([psi0, frac0, g0])
+        lbx = np.concatenate([np.full(n, -math.pi), np.full(n, problem.min_dwell_s / T),
+                              [b[0] for b in problem.gain_bounds] if gains_free else g0])
+        ubx = np.concatenate([np.full(n, 3 * math.pi), np.ones(n),
+                              [b[1] for b in problem.gain_bounds] if gains_free else g0])
+        if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
+            x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
+        elif n_extra:  # worst case over the noise scales: the epigraph variable starts just above all
+            x0 = np.concatenate([x0, [1.01 * float(np.max(np.array(parts(x0))))]])
+        if n_extra:
+            lbx = np.concatenate([lbx, np.full(x0.size - lbx.size, -np.inf)])
+            ubx = np.concatenate([ubx, np.full(x0.size - ubx.size, np.inf)])
+        try:
+            sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            stats = solver.stats()
+            x = np.array(sol["x"]).ravel()
+            x[:lbx.size] = np.clip(x[:lbx.size], lbx, ubx)
+            status, success, iters = stats["return_status"], bool(stats["success"]), stats["iter_count"]
+            # out of iterations: the last iterate is a maneuver like any other; it is kept when it passes
+            # every check below on the maneuver as flown (status says it is not proven optimal)
+            success |= status == "Maximum_Iterations_Exceeded"
+        except RuntimeError as exc:  # pragma: no cover - IPOPT evaluation failure
+            x, status, success, iters = x0, f"failed: {exc}"[:80], False, 0
+        psi, frac = x[:n], x[n:2 * n]
+        gains = tuple(map(float, x[2 * n:2 * n + 3]))
+        raw = Design(tuple(map(float, psi)), tuple(map(float, frac * T)), gains, problem.slew_rate_rad_s,
+                     f"optimised n={n}")
+        info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
+        crit_model = problem.value(info_model)
+        try:
+            design = problem.finalised(raw, study)
+            feasible = True
+        except DesignError:
+            design, feasible = raw, False
+        crit_exact = problem.score(design, study) if np.isfinite(crit_model) else math.inf
+        feasible &= (problem.duration_s(design, study) <= T * (1 + 1e-9)
+                     and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
+        if gains_free:
+            feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
+        stops_ratio = None
+        if robust and feasible:
+            stops_ratio = exact_stops_excess(design, study, problem.S) / ref_exact
+            feasible &= bool(np.all(stops_ratio <= SLEW_ROBUST_TOL))
+        results.append(StartResult(n, label, status, success and feasible, crit_model, crit_exact, design,
+                                   _active(problem, n, x, gains_free), iters, time.perf_counter() - t0,
+                                   None if stops_ratio is None else [float(r) for r in stops_ratio]))
+    return results
+
+
+def _solve_stop_count_one_core(*args) -> list[StartResult]:
+    """:func:`_solve_stop_count` in a pool worker, its BLAS held to one thread."""
+    from calibopt.blas import one_blas_thread
+
+    with one_blas_thread():
+        return _solve_stop_count(*args)
+
+
+def _map_stop_counts(problem: DesignProblem, study, gains_free: bool, tasks, robust: bool, ref_exact,
+                     parallel: bool = True):
+    """The results of :func:`_solve_stop_count` for each ``(n, starts)`` of ``tasks``, in order: on every core (one
+    process per stop count at a time, the largest first), serially on one core or for an analytic information model
+    (``info_override``, which need not pickle)."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from calibopt.design.campaign import _die_with_parent
+
+    workers = min(os.cpu_count() or 1, len(tasks))
+    if workers <= 1 or not parallel or problem.info_override is not None:
+        for n, starts in tasks:
+            yield _solve_stop_count(problem, study, n, gains_free, starts, robust, ref_exact)
+        return
+    with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent) as pool:
+        try:
+            futures = {n: pool.submit(_solve_stop_count_one_core, problem, study, n, gains_free, starts, robust,
+                                      ref_exact) for n, starts in sorted(tasks, key=lambda t: -t[0])}
+            for n, _ in tasks:
+                yield futures[n].result()
+        except BaseException:  # Ctrl-C, SIGTERM, a failed start: stop the workers now
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
 def optimise(problem: DesignProblem, study, progress=None,
-             reference: np.ndarray | None = None) -> tuple[Design, list[StartResult]]:
+             reference: np.ndarray | None = None, parallel: bool = True) -> tuple[Design, list[StartResult]]:
     """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion.
 
     ``reference``: :func:`stops_reference` when the caller has it already (computed here otherwise).
+    ``parallel``: the stop counts on every core (:func:`_map_stop_counts`; the same results as serially).
     """
     gains_free = problem.gains_matter if problem.optimise_gains is None else problem.optimise_gains
     rng = np.random.default_rng(problem.seed)
@@ -541,64 +639,16 @@ def optimise(problem: DesignProblem, study, progress=None,
     n_total = len(n_values) * problem.starts_per_n
     if progress:
         progress(0, n_total)
-    for n in n_values:
-        solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
+    tasks = []
+    for n in n_values:  # every start drawn here, in this order, so the starts do not depend on the parallelism
         starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
-        for label, psi0 in starts:
-            t0 = time.perf_counter()
-            slew = (psi0[-1] - psi0[0]) / problem.slew_rate_rad_s
-            frac0 = np.full(n, max((T - slew) / n, problem.min_dwell_s) / T * 0.999)
-            g0 = np.array(problem.operational_gains)
-            x0 = np.concatenate([psi0, frac0, g0])
-            lbx = np.concatenate([np.full(n, -math.pi), np.full(n, problem.min_dwell_s / T),
-                                  [b[0] for b in problem.gain_bounds] if gains_free else g0])
-            ubx = np.concatenate([np.full(n, 3 * math.pi), np.ones(n),
-                                  [b[1] for b in problem.gain_bounds] if gains_free else g0])
-            if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
-                x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
-            elif n_extra:  # worst case over the noise scales: the epigraph variable starts just above all
-                x0 = np.concatenate([x0, [1.01 * float(np.max(np.array(parts(x0))))]])
-            if n_extra:
-                lbx = np.concatenate([lbx, np.full(x0.size - lbx.size, -np.inf)])
-                ubx = np.concatenate([ubx, np.full(x0.size - ubx.size, np.inf)])
-            try:
-                sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = solver.stats()
-                x = np.array(sol["x"]).ravel()
-                x[:lbx.size] = np.clip(x[:lbx.size], lbx, ubx)
-                status, success, iters = stats["return_status"], bool(stats["success"]), stats["iter_count"]
-                # out of iterations: the last iterate is a maneuver like any other; it is kept when it passes
-                # every check below on the maneuver as flown (status says it is not proven optimal)
-                success |= status == "Maximum_Iterations_Exceeded"
-            except RuntimeError as exc:  # pragma: no cover - IPOPT evaluation failure
-                x, status, success, iters = x0, f"failed: {exc}"[:80], False, 0
-            psi, frac = x[:n], x[n:2 * n]
-            gains = tuple(map(float, x[2 * n:2 * n + 3]))
-            raw = Design(tuple(map(float, psi)), tuple(map(float, frac * T)), gains, problem.slew_rate_rad_s,
-                         f"optimised n={n}")
-            info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
-            crit_model = problem.value(info_model)
-            try:
-                design = problem.finalised(raw, study)
-                feasible = True
-            except DesignError:
-                design, feasible = raw, False
-            crit_exact = problem.score(design, study) if np.isfinite(crit_model) else math.inf
-            feasible &= (problem.duration_s(design, study) <= T * (1 + 1e-9)
-                         and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
-            if gains_free:
-                feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
-            stops_ratio = None
-            if robust and feasible:
-                stops_ratio = exact_stops_excess(design, study, problem.S) / ref_exact
-                feasible &= bool(np.all(stops_ratio <= SLEW_ROBUST_TOL))
-            results.append(StartResult(n, label, status, success and feasible, crit_model, crit_exact, design,
-                                       _active(problem, n, x, gains_free), iters, time.perf_counter() - t0,
-                                       None if stops_ratio is None else [float(r) for r in stops_ratio]))
-            if progress:
-                progress(len(results), n_total)
+        tasks.append((n, starts))
+    for out in _map_stop_counts(problem, study, gains_free, tasks, robust, ref_exact, parallel):
+        results.extend(out)
+        if progress:
+            progress(len(results), n_total)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
     fpd = four_position_fitted(problem, study) if robust and not ok else None
     if fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s:  # it meets the stops-only bound by definition

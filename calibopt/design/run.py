@@ -168,7 +168,8 @@ def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, A
     p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
                 starts_per_n=1, max_iter=PARETO_MAX_ITER)
     try:
-        best, starts = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))))
+        # serially: the points themselves run on every core
+        best, starts = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))), parallel=False)
         # the optimiser's own exact score of the design it chose (it chose by that score)
         crit = next(r.criterion_exact for r in starts if r.design is best)
     except DesignError:
