@@ -233,11 +233,12 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     from calibopt.codegen import as_long_ptr, as_ptr
     from calibopt.estimation.model import jacobian_buffers, jacobian_buffers_along
 
-    lib = _kalman_library()
     rec = grid.rec
     n = rec.size
     d = FilterDims.of(x0_tangent, len(resets), periodic, param_map.shape[1], noise)
     nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
+    fits = nz <= _MAXZ and n_th <= _MAXTH
+    lib = _kalman_library((nx, param_map.shape[0], n_par, nz, n_th) if fits else None)
     if lib is not None and fns.lib is not None and (nz > _MAXZ or n_th > _MAXTH):
         raise _too_large(n_th, n_t0, len(resets))
     if lib is None or fns.lib is None:
@@ -401,7 +402,8 @@ _KALMAN_C = r"""
 
 /* One node: measurement update (when recorded; writes the whitened row k) and time update of (m, M, P).
    Row-major F (nz x nz), G (nz x nt), Q (nz x nz), H (2 x nz), Pi (2 x nt). */
-static void co_node(int nz, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
+static inline __attribute__((always_inline))
+void co_node(int nz, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
                     const double* Pij, int recj, const double* e0k, double rw, double* P, double* m, double* M,
                     double* we0k, double* wEk, double* Sk) {
   double Pn[MZ * MZ], T[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], K[MZ * 2], E[2 * MT];
@@ -507,12 +509,13 @@ int co_kalman(long n, int nz, int nt, const double* F, const double* G, const do
    numpy (same formulas), so no per-node matrix is stored. (m, M, P) are carried in and out: a long record is
    filtered chunk by chunk. cfg = (rw, gyro variance scale, markov a, markov q, bias a, bias q, has markov,
    has bias). Resets: absolute nodes (sorted) and tangents (nres x nx x nt0). Returns the recorded rows written. */
-long co_kalman_fused(long n, long j0, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
-                     const double* Gx, const double* Gp, const double* Gn, const double* Hx, const double* Hp,
-                     const double* Qg, const double* rec, const double* e0, const double* Tm, const long* dcols,
-                     const double* per, const double* cfg, long nres, const long* res_node,
-                     const double* res_tan, double* m, double* M, double* P, double* we0, double* wE,
-                     double* Sout) {
+static inline __attribute__((always_inline)) long co_fused_impl(
+    long n, long j0, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
+    const double* Gx, const double* Gp, const double* Gn, const double* Hx, const double* Hp,
+    const double* Qg, const double* rec, const double* e0, const double* Tm, const long* dcols,
+    const double* per, const double* cfg, long nres, const long* res_node,
+    const double* res_tan, double* m, double* M, double* P, double* we0, double* wE,
+    double* Sout) {
   double F[MZ * MZ], G[MZ * MT], Q[MZ * MZ], H[2 * MZ], Pi[2 * MT], gpp[MZ * MT], hpp[2 * MT];
   const double rw = cfg[0], qs = cfg[1], ma = cfg[2], mq = cfg[3], ba = cfg[4], bq = cfg[5];
   const int has_m = cfg[6] != 0.0, has_b = cfg[7] != 0.0;
@@ -600,15 +603,37 @@ long co_kalman_fused(long n, long j0, int nx, int ne, int npar, int nper, int nt
   }
   return k;
 }
+
+long co_kalman_fused(long n, long j0, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
+                     const double* Gx, const double* Gp, const double* Gn, const double* Hx, const double* Hp,
+                     const double* Qg, const double* rec, const double* e0, const double* Tm, const long* dcols,
+                     const double* per, const double* cfg, long nres, const long* res_node,
+                     const double* res_tan, double* m, double* M, double* P, double* we0, double* wE,
+                     double* Sout) {
+#ifdef CO_FIX_NZ
+  /* the sizes this library was built for are constants of the loops (unrolled, vectorised) */
+  if (nx == CO_FIX_NX && ne == CO_FIX_NE && npar == CO_FIX_NPAR && nz == CO_FIX_NZ && nt == CO_FIX_NT)
+    return co_fused_impl(n, j0, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn,
+                         Hx, Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE, Sout);
+#endif
+  return co_fused_impl(n, j0, nx, ne, npar, nper, nt0, nz, nt, Gx, Gp, Gn, Hx, Hp, Qg, rec, e0, Tm, dcols, per,
+                       cfg, nres, res_node, res_tan, m, M, P, we0, wE, Sout);
+}
 """
 
 
 @functools.cache
-def _kalman_library():
-    """The compiled filter (cached like the simulator), or None without a C compiler (warned once)."""
+def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
+    """The compiled filter (cached like the simulator), or None without a C compiler (warned once).
+
+    ``sizes = (nx, ne, npar, nz, nt)``: ``co_kalman_fused`` is also compiled with them as constants (any other sizes
+    take the general loops): measured on the 10 Hz hour (nz 6, nt 8), 1.6x on the filter (23 ms per pass to 14).
+    """
     from calibopt.codegen import CompilerUnavailable, default_cache, warn_once
 
     src = _KALMAN_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
+    if sizes is not None:
+        src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes)) + src
     try:
         return default_cache().library(src, {"co_kalman": ("liipppppppdppppp", "i"),
                                              "co_kalman_fused": ("lliiiiiiipppppppppLpplLppppppp", "l")})
