@@ -35,6 +35,7 @@ from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
+from calibopt.parallel import die_with_parent, stop_workers, workers_for
 from calibopt.sections import Study
 from calibopt.sim import batch
 from calibopt.sim.program import YawProgram
@@ -219,7 +220,7 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
         if cluster is not None:
             cluster.close()
     elif executor == "local":
-        workers = min(os.cpu_count() or 1, len(bounds))
+        workers = workers_for(len(bounds))
         if workers <= 1:
             for a, b in bounds:
                 rows.extend(run_chunk(study, arms, a, b, n_threads=0))
@@ -227,7 +228,7 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
                 if progress:
                     progress(done, len(bounds))
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent) as pool:
+            with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
                 try:
                     for out in pool.map(run_chunk, *zip(*[(study, arms, a, b) for a, b in bounds])):
                         rows.extend(out)
@@ -235,32 +236,12 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
                         if progress:
                             progress(done, len(bounds))
                 except BaseException:  # Ctrl-C, SIGTERM (SystemExit), a failed chunk: stop the workers now
-                    for proc in list(getattr(pool, "_processes", {}).values()):
-                        proc.terminate()
-                    pool.shutdown(wait=False, cancel_futures=True)
+                    stop_workers(pool)
                     raise
     else:
         raise CalibOptError(f"unknown executor {executor!r} (use local or dask)")
     df = pd.DataFrame(rows)
     return df.sort_values(["draw", "arm", "window_s"], na_position="first", kind="stable").reset_index(drop=True)
-
-
-def _die_with_parent() -> None:
-    """Pool worker initialiser: the kernel sends SIGTERM to the worker when calibopt dies (Linux
-    ``PR_SET_PDEATHSIG``), so a killed ``calibopt design`` leaves no orphaned workers; elsewhere a no-op."""
-    import ctypes
-    import signal
-
-    # the CLI's SIGTERM handler (raise SystemExit) is inherited by forked workers, where the pool would catch it
-    # as a task's exception and carry on; a worker just ends on SIGTERM
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        return
-    if os.getppid() == 1:  # the parent died before prctl took effect
-        os._exit(1)
 
 
 def rms_interval(rms: float, n: int, level: float = 0.95) -> list[float]:

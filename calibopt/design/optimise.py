@@ -589,40 +589,13 @@ def _solve_stop_count_one_core(*args) -> list[StartResult]:
         return _solve_stop_count(*args)
 
 
-def _map_stop_counts(problem: DesignProblem, study, gains_free: bool, tasks, robust: bool, ref_exact,
-                     parallel: bool = True):
-    """The results of :func:`_solve_stop_count` for each ``(n, starts)`` of ``tasks``, in order: on every core (one
-    process per stop count at a time, the largest first), serially on one core or for an analytic information model
-    (``info_override``, which need not pickle)."""
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    from calibopt.design.campaign import _die_with_parent
-
-    workers = min(os.cpu_count() or 1, len(tasks))
-    if workers <= 1 or not parallel or problem.info_override is not None:
-        for n, starts in tasks:
-            yield _solve_stop_count(problem, study, n, gains_free, starts, robust, ref_exact)
-        return
-    with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent) as pool:
-        try:
-            futures = {n: pool.submit(_solve_stop_count_one_core, problem, study, n, gains_free, starts, robust,
-                                      ref_exact) for n, starts in sorted(tasks, key=lambda t: -t[0])}
-            for n, _ in tasks:
-                yield futures[n].result()
-        except BaseException:  # Ctrl-C, SIGTERM, a failed start: stop the workers now
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-
-
 def optimise(problem: DesignProblem, study, progress=None,
              reference: np.ndarray | None = None, parallel: bool = True) -> tuple[Design, list[StartResult]]:
     """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion.
 
     ``reference``: :func:`stops_reference` when the caller has it already (computed here otherwise).
-    ``parallel``: the stop counts on every core (:func:`_map_stop_counts`; the same results as serially).
+    ``parallel``: the stop counts on every core (:func:`calibopt.parallel.map_on_cores`; the same results as
+    serially).
     """
     gains_free = problem.gains_matter if problem.optimise_gains is None else problem.optimise_gains
     rng = np.random.default_rng(problem.seed)
@@ -645,7 +618,12 @@ def optimise(problem: DesignProblem, study, progress=None,
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
         tasks.append((n, starts))
-    for out in _map_stop_counts(problem, study, gains_free, tasks, robust, ref_exact, parallel):
+    from calibopt.parallel import map_on_cores
+
+    # the largest stop counts (the longest) first; an analytic information model (info_override) need not pickle
+    jobs = [(problem, study, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
+    for out in map_on_cores(_solve_stop_count_one_core, jobs, serial=not parallel or problem.info_override is not None,
+                            first=sorted(range(len(jobs)), key=lambda i: -tasks[i][0])):
         results.extend(out)
         if progress:
             progress(len(results), n_total)

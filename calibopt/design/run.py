@@ -9,9 +9,7 @@ the optimised design (lsq) on the same draws. Plain data out; the CLI writes the
 from __future__ import annotations
 
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
 
@@ -197,35 +195,20 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
     The points are independent: they are computed on every core (one process each, as the Monte Carlo's chunks),
     serially on one core or for an analytic information model (``info_override``, which need not pickle).
     """
-    from calibopt.design.campaign import _die_with_parent
+    from calibopt.parallel import map_on_cores
 
     out: list[dict[str, Any]] = []
     bar = terminal_progress("design: Pareto sweep") if progress else None
     if bar:
         bar(0, len(t_values))
-    workers = min(os.cpu_count() or 1, len(t_values))
-    if workers <= 1 or problem.info_override is not None:
-        for t in t_values:
-            out.append(_pareto_point(problem, study, t))
-            if bar:
-                bar(len(out), len(t_values))
-        return out
-    # the longest budgets first (they take longest), results put back in the order asked
-    order = sorted(range(len(t_values)), key=lambda i: -t_values[i])
-    with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent) as pool:
-        try:
-            futures = {i: pool.submit(_pareto_point_one_core, problem, study, t_values[i]) for i in order}
-            done = {}
-            for i in order:
-                done[i] = futures[i].result()
-                if bar:
-                    bar(len(done), len(t_values))
-        except BaseException:  # Ctrl-C, SIGTERM, a failed point: stop the workers now
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-    return [done[i] for i in range(len(t_values))]
+    # the longest budgets first (they take longest); an analytic information model (info_override) need not pickle
+    for point in map_on_cores(_pareto_point_one_core, [(problem, study, t) for t in t_values],
+                              serial=problem.info_override is not None,
+                              first=sorted(range(len(t_values)), key=lambda i: -t_values[i])):
+        out.append(point)
+        if bar:
+            bar(len(out), len(t_values))
+    return out
 
 
 def run_design(study: Study, n_draws: int | None = None, executor: str = "local", scheduler: str | None = None,
