@@ -8,6 +8,7 @@ piece stops every worker at once; a killed calibopt leaves none behind.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -62,3 +63,20 @@ def map_on_cores(fn: Callable[..., Any], tasks: Sequence[tuple], serial: bool = 
         except BaseException:  # Ctrl-C, SIGTERM (SystemExit), a failed task, the caller stopping: end the workers
             stop_workers(pool)
             raise
+
+
+@contextlib.contextmanager
+def single_core() -> Iterator[None]:
+    """Within the block calibopt's numerics use one core: the BLAS one thread (:func:`calibopt.blas.one_blas_thread`)
+    and the estimator no second thread for the trajectory (:func:`calibopt.estimation.kalman.pipeline_threads`).
+    For the work of a worker process while the other cores run the other workers."""
+    from calibopt.blas import one_blas_thread
+    from calibopt.estimation import kalman
+
+    before = kalman._PIPELINE["threads"]
+    kalman.set_pipeline_threads(0)
+    try:
+        with one_blas_thread():
+            yield
+    finally:
+        kalman.set_pipeline_threads(before)

@@ -190,6 +190,35 @@ def test_a_fit_whose_rows_are_not_kept_gives_the_same_answer(monkeypatch):
     assert remade["residuals"]["chi2_per_sample"] == pytest.approx(kept["residuals"]["chi2_per_sample"], rel=1e-9)
 
 
+@pytest.mark.skipif(not model.sample_functions("ideal", 5).vlib, reason="no lane-wise Jacobians on this machine")
+def test_the_pipelined_pass_gives_the_answer_of_one_core(monkeypatch):
+    """With a second core the next chunk's trajectory is made beside this chunk's Jacobians and filter
+    (kalman.PIPELINE_CHUNK_NODES); inside a worker (calibopt.parallel.single_core) it is not. Both give one estimate:
+    the stops-only (reset, a chunk cut at every stop) and the slew-modelled fits, in chunks of 600 nodes."""
+    from calibopt.parallel import single_core
+
+    monkeypatch.setattr(kalman, "PIPELINE_CHUNK_NODES", 600)
+    monkeypatch.setattr(kalman, "PIPELINE_MIN_NODES", 100)
+    study = make_study(stops=(0, 90, 180, 270), dwell=600.0, noise=REALISTIC_NOISE)
+    tel = simulate_telemetry(study)[0]
+    monkeypatch.setattr(kalman.os, "cpu_count", lambda: 2)
+    kalman.set_pipeline_threads(1)
+    assert kalman.pipeline_threads() == 1
+    for slews in ("model", "reset"):
+        st = replace(study, estimation=replace(study.estimation, slews=slews))
+        piped = estimate_lsq(tel, st, analysis=False)
+        with single_core():
+            assert kalman.pipeline_threads() == 0
+            one = estimate_lsq(tel, st, analysis=False)
+        assert kalman.pipeline_threads() == 1  # restored
+        assert piped.success and one.success
+        for k in KEYS:
+            assert piped["corrections"][k] == pytest.approx(one["corrections"][k], rel=1e-10,
+                                                            abs=1e-10 * one["sigma"][k])
+            assert piped["sigma"][k] == pytest.approx(one["sigma"][k], rel=1e-10)
+        assert piped["residuals"]["chi2_per_sample"] == pytest.approx(one["residuals"]["chi2_per_sample"], rel=1e-9)
+
+
 def test_sample_jacobians_match_finite_differences():
     study = make_study(stops=(0, 90), dwell=50.0, noise={"ehs_sample_period_s": 1.0})
     fns = model.sample_functions("ideal", 5)

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from calibopt.blas import one_blas_thread
 from calibopt.calibration import true_corrections
 from calibopt.choices import Method, SlewHandling
 from calibopt.design.information import steady_error_map
@@ -35,7 +34,7 @@ from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
-from calibopt.parallel import die_with_parent, stop_workers, workers_for
+from calibopt.parallel import die_with_parent, single_core, stop_workers, workers_for
 from calibopt.sections import Study
 from calibopt.sim import batch
 from calibopt.sim.program import YawProgram
@@ -99,11 +98,11 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
     """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window).
 
     A chunk is one core's work (the campaign runs chunks in parallel): the BLAS under numpy and scipy is held to
-    one thread meanwhile (:func:`calibopt.blas.one_blas_thread`). Left at its default (a thread per core in every
+    one thread meanwhile (:func:`calibopt.parallel.single_core`). Left at its default (a thread per core in every
     worker), the idle BLAS threads spin against the other workers: 50 draws of realistic_leo took 25.7 s on 2 cores
     instead of 9.5 s.
     """
-    with one_blas_thread():
+    with single_core():
         return _run_chunk(study, arms, first, last, n_threads)
 
 

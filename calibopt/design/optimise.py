@@ -582,10 +582,10 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
 
 
 def _solve_stop_count_one_core(*args) -> list[StartResult]:
-    """:func:`_solve_stop_count` in a pool worker, its BLAS held to one thread."""
-    from calibopt.blas import one_blas_thread
+    """:func:`_solve_stop_count` on one core (:func:`calibopt.parallel.single_core`)."""
+    from calibopt.parallel import single_core
 
-    with one_blas_thread():
+    with single_core():
         return _solve_stop_count(*args)
 
 

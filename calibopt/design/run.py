@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 
 from calibopt import __version__
-from calibopt.blas import one_blas_thread
 from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
@@ -184,8 +183,10 @@ def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, A
 
 
 def _pareto_point_one_core(problem: DesignProblem, study: Study, t: float) -> dict[str, Any]:
-    """:func:`_pareto_point` in a pool worker, its BLAS held to one thread (the other cores run other points)."""
-    with one_blas_thread():
+    """:func:`_pareto_point` on one core (:func:`calibopt.parallel.single_core`; the other cores run other points)."""
+    from calibopt.parallel import single_core
+
+    with single_core():
         return _pareto_point(problem, study, t)
 
 

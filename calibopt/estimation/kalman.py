@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,7 +232,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
     from calibopt.codegen import as_long_ptr, as_ptr
-    from calibopt.estimation.model import jacobian_buffers, jacobian_buffers_along
+    from calibopt.estimation.model import jacobian_buffers, jacobian_buffers_along, reference_trajectory
 
     rec = grid.rec
     n = rec.size
@@ -276,18 +277,43 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     S = np.empty((n_rec, 2, 2)) if keep_covariances else None
     k = 0
     jb = None
+    # the trajectory of the next chunk made on a second core while this chunk's Jacobians and filter run (chunks
+    # of PIPELINE_CHUNK_NODES, an eighth of a short record, so there is something to overlap)
+    pipe = x is None and fns.vlib is not None and pipeline_threads() > 0
+    if pipe:
+        step = min(step, max(PIPELINE_MIN_NODES, min(PIPELINE_CHUNK_NODES, -(-n // 8))))
+        if reduce:
+            w_E_c = np.empty((step, 2, n_th))
     # chunks of `step` nodes, cut at the reset nodes too (the trajectory restarts there)
     bounds = sorted(set(range(0, n, step)) | {j for j, _ in resets}) + [n]
     restart = dict(zip((j for j, _ in resets), starts[1:])) if starts is not None else {}
     x_next = None
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    chunks = list(zip(bounds[:-1], bounds[1:]))
+
+    def trajectory(c: int, x_start: np.ndarray):
+        a_, b_ = chunks[c]
+        U_ = grid.program_input(a_, b_)
+        return U_, reference_trajectory(fns, x_start, p[a_:b_] if p.ndim == 2 else p, U_, grid.y[a_:b_], rec[a_:b_],
+                                        grid.h_s)[0]
+
+    worker = _pipeline_pool() if pipe else None
+    ahead = worker.submit(trajectory, 0, starts[0]) if pipe else None
+    for c, (a, b) in enumerate(chunks):
         pa = p[a:b] if p.ndim == 2 else p
         jb = None  # the previous chunk's buffers go before the next are made
-        U = grid.program_input(a, b)
-        if x is not None:
+        if pipe:
+            U, xs = ahead.result()
+            if c + 1 < len(chunks):
+                ahead = worker.submit(trajectory, c + 1, restart.get(chunks[c + 1][0], xs[-1]))
+            jb = jacobian_buffers(fns, xs, pa, U, grid.y[a:b], rec[a:b], grid.h_s)
+            jb["x_next"][:, 0, :] = xs[1:]
+            e0_c = np.ascontiguousarray((grid.y[a:b] - jb["h0"][:, 0, :])[rec[a:b]])
+        elif x is not None:
+            U = grid.program_input(a, b)
             jb = jacobian_buffers(fns, x[a:b], pa, U, grid.y[a:b], rec[a:b], grid.h_s)
             e0_c = e0c[k:]
         else:
+            U = grid.program_input(a, b)
             x_start = starts[0] if a == 0 else restart.get(a, x_next)
             jb = jacobian_buffers_along(fns, x_start, pa, U, grid.y[a:b], rec[a:b], grid.h_s)
             x_next = jb["x_next"][-1, 0, :].copy()
@@ -314,6 +340,34 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     if reduce:
         return ReducedRows(w_e0, w_E, acc, col2), S
     return w_e0, w_E, S
+
+
+#: Chunk of a pipelined pass [nodes]: the trajectory of chunk k + 1 is made on a second core while chunk k's
+#: Jacobians and filter run. Measured on 2 cores (best of 5): the 10 Hz hour modelled 130-162 ms without, 92-98 ms
+#: with chunks of 2048 (99-105 with 4096; 148-169 with 8192, whose buffers outgrow the caches); auto 462-485 ms
+#: against 354-395; realistic_leo (chunks of an eighth of its 3298 samples) 31-39 ms against 25-30.
+PIPELINE_CHUNK_NODES = 2048
+#: Smallest chunk of a pipelined pass [nodes] (below it the per-chunk calls cost more than the overlap gives).
+PIPELINE_MIN_NODES = 256
+_PIPELINE = {"threads": 1}
+
+
+def pipeline_threads() -> int:
+    """Threads that make the next chunk's trajectory beside the filter (0: one core; :func:`single_core`)."""
+    return _PIPELINE["threads"] if (os.cpu_count() or 1) > 1 else 0
+
+
+def set_pipeline_threads(n: int) -> None:
+    """0 where every core already runs a fit (the Monte Carlo's and the design's worker processes)."""
+    _PIPELINE["threads"] = int(n)
+
+
+@functools.cache
+def _pipeline_pool():
+    from concurrent.futures import ThreadPoolExecutor
+
+    # the compiled calls (ctypes) release the GIL, so the trajectory runs beside the Jacobians and the filter
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="calibopt-trajectory")
 
 
 def _too_large(n_th: int, n_t0: int, n_resets: int):
