@@ -219,6 +219,34 @@ def test_the_pipelined_pass_gives_the_answer_of_one_core(monkeypatch):
         assert piped["residuals"]["chi2_per_sample"] == pytest.approx(one["residuals"]["chi2_per_sample"], rel=1e-9)
 
 
+def _fit_in_child(tel, study, queue):
+    queue.put(estimate_lsq(tel, study, analysis=False)["corrections"])
+
+
+@pytest.mark.skipif(not model.sample_functions("ideal", 5).vlib, reason="no lane-wise Jacobians on this machine")
+def test_a_process_forked_after_a_pipelined_fit_fits_too(monkeypatch):
+    """The trajectory thread belongs to the process that started it: a child forked after a pipelined fit (a worker
+    pool, a user's multiprocessing) starts its own instead of waiting forever on its parent's."""
+    import multiprocessing as mp
+
+    monkeypatch.setattr(kalman.os, "cpu_count", lambda: 2)
+    kalman.set_pipeline_threads(1)
+    study = make_study(stops=(0, 90, 180, 270), dwell=300.0, noise=REALISTIC_NOISE)
+    tel = simulate_telemetry(study)[0]
+    here = estimate_lsq(tel, study, analysis=False)["corrections"]  # the parent's thread exists now
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_fit_in_child, args=(tel, study, queue))
+    child.start()
+    try:
+        there = queue.get(timeout=60)
+    finally:
+        child.join(10)
+        if child.is_alive():
+            child.kill()
+    assert there == pytest.approx(here, rel=1e-12)
+
+
 def test_sample_jacobians_match_finite_differences():
     study = make_study(stops=(0, 90), dwell=50.0, noise={"ehs_sample_period_s": 1.0})
     fns = model.sample_functions("ideal", 5)

@@ -362,12 +362,21 @@ def set_pipeline_threads(n: int) -> None:
     _PIPELINE["threads"] = int(n)
 
 
-@functools.cache
+_POOLS: dict[int, object] = {}
+
+
 def _pipeline_pool():
+    """The thread that makes the trajectories, one per process: a child forked after a pipelined fit (a worker pool,
+    a user's multiprocessing) has none of its parent's threads, so it starts its own rather than wait on a dead one
+    (it waited forever: tested)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    # the compiled calls (ctypes) release the GIL, so the trajectory runs beside the Jacobians and the filter
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="calibopt-trajectory")
+    pid = os.getpid()
+    if pid not in _POOLS:
+        _POOLS.clear()
+        # the compiled calls (ctypes) release the GIL, so the trajectory runs beside the Jacobians and the filter
+        _POOLS[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="calibopt-trajectory")
+    return _POOLS[pid]
 
 
 def _too_large(n_th: int, n_t0: int, n_resets: int):
