@@ -48,7 +48,8 @@ def workers_for(n_tasks: int) -> int:
 def map_on_cores(fn: Callable[..., Any], tasks: Sequence[tuple], serial: bool = False,
                  first: Sequence[int] | None = None) -> Iterator[Any]:
     """``fn(*task)`` for every task, yielded in the order of ``tasks``: on every core, or in this process when
-    ``serial`` or there is one core. ``first``: the task indices to start first (the longest), default in order."""
+    ``serial`` or there is one core. ``first``: the task indices to start first (the longest), default in order.
+    In a worker a task runs on one core (:func:`single_core`): the other cores run the other tasks."""
     workers = workers_for(len(tasks))
     if serial or workers <= 1:
         for task in tasks:
@@ -57,7 +58,7 @@ def map_on_cores(fn: Callable[..., Any], tasks: Sequence[tuple], serial: bool = 
     order = list(first) if first is not None else list(range(len(tasks)))
     with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
         try:
-            futures = {i: pool.submit(fn, *tasks[i]) for i in order}
+            futures = {i: pool.submit(_on_one_core, fn, *tasks[i]) for i in order}
             for i in range(len(tasks)):
                 yield futures[i].result()
         except BaseException:  # Ctrl-C, SIGTERM (SystemExit), a failed task, the caller stopping: end the workers
@@ -73,10 +74,15 @@ def single_core() -> Iterator[None]:
     from calibopt.blas import one_blas_thread
     from calibopt.estimation import kalman
 
-    before = kalman._PIPELINE["threads"]
-    kalman.set_pipeline_threads(0)
+    before = kalman.set_pipeline_threads(0)
     try:
         with one_blas_thread():
             yield
     finally:
         kalman.set_pipeline_threads(before)
+
+
+def _on_one_core(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` within :func:`single_core` (a task of :func:`map_on_cores` in a worker process)."""
+    with single_core():
+        return fn(*args)

@@ -271,37 +271,20 @@ def _external_cached(fn_name: str, source: str) -> ca.Function:
     return ca.external(fn_name, str(default_cache().build(source)))
 
 
-def external(fn: ca.Function) -> ca.Function:
+def external(fn: ca.Function, derivatives: bool = False) -> ca.Function:
     """``fn`` as CasADi-generated C compiled by gcc (cached on disk), loaded with ``casadi.external``.
 
+    ``derivatives``: its forward and reverse derivatives in the same library (``fwd1_<name>``, ``adj1_<name>``,
+    which ``casadi.external`` finds by name), so graphs built on it differentiate in C too.
     Falls back to ``fn`` itself (the virtual machine, with a warning) when there is no C compiler.
     """
     cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False, "verbose": False})
     cg.add(fn)
+    if derivatives:
+        cg.add(fn.forward(1))
+        cg.add(fn.reverse(1))
     try:
         return _external_cached(fn.name(), cg.dump())
-    except CompilerUnavailable as exc:
-        warn_once(f"calibopt: warning: {exc}; {fn.name()} runs on the CasADi virtual machine (slower)")
-        return fn
-
-
-@functools.cache
-def _external_derivatives_cached(fn_name: str, source: str) -> ca.Function:
-    return ca.external(fn_name, str(default_cache().build(source)))
-
-
-def external_with_derivatives(fn: ca.Function) -> ca.Function:
-    """:func:`external` with the forward and reverse derivatives in the same library (``fwd1_<name>``,
-    ``adj1_<name>``, which ``casadi.external`` finds by name), so graphs built on it differentiate in C.
-
-    Falls back to ``fn`` itself (the virtual machine, with a warning) when there is no C compiler.
-    """
-    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False, "verbose": False})
-    cg.add(fn)
-    cg.add(fn.forward(1))
-    cg.add(fn.reverse(1))
-    try:
-        return _external_derivatives_cached(fn.name(), cg.dump())
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; {fn.name()} runs on the CasADi virtual machine (slower)")
         return fn

@@ -201,16 +201,16 @@ def _substep_expr(z, s, par, lay: _Layout):
 @functools.cache
 def _substep(lay: _Layout) -> ca.Function:
     """``(z, s, par) -> z``: :func:`_substep_expr` as CasADi-generated C with its forward and reverse derivatives
-    (compiled once into the cache, :func:`calibopt.codegen.cache.external_with_derivatives`); the CasADi virtual
-    machine where there is no compiler."""
-    from calibopt.codegen.cache import external_with_derivatives
+    (compiled once into the cache, :func:`calibopt.codegen.cache.external`); the CasADi virtual machine where there
+    is no compiler."""
+    from calibopt.codegen.cache import external
 
     z = ca.SX.sym("z", lay.size)
     s = ca.SX.sym("s", 3)
     par = ca.SX.sym("par", N_SUB_PAR)
     fn = ca.Function(f"co_design_substep_{lay.tag}", [z, s, par], [_substep_expr(z, s, par, lay)],
                      ["z", "s", "par"], ["z_next"], {"cse": True})
-    return external_with_derivatives(fn)
+    return external(fn, derivatives=True)
 
 
 @functools.cache

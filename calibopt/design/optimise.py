@@ -30,6 +30,7 @@ from calibopt.design.information import (
 from calibopt.errors import DesignError
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS
+from calibopt.parallel import map_on_cores
 from calibopt.sections import DesignOptions, default_of
 from calibopt.units import ARCSEC
 
@@ -581,14 +582,6 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
     return results
 
 
-def _solve_stop_count_one_core(*args) -> list[StartResult]:
-    """:func:`_solve_stop_count` on one core (:func:`calibopt.parallel.single_core`)."""
-    from calibopt.parallel import single_core
-
-    with single_core():
-        return _solve_stop_count(*args)
-
-
 def optimise(problem: DesignProblem, study, progress=None,
              reference: np.ndarray | None = None, parallel: bool = True) -> tuple[Design, list[StartResult]]:
     """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion.
@@ -618,11 +611,9 @@ def optimise(problem: DesignProblem, study, progress=None,
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
         tasks.append((n, starts))
-    from calibopt.parallel import map_on_cores
-
     # the largest stop counts (the longest) first; an analytic information model (info_override) need not pickle
     jobs = [(problem, study, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
-    for out in map_on_cores(_solve_stop_count_one_core, jobs, serial=not parallel or problem.info_override is not None,
+    for out in map_on_cores(_solve_stop_count, jobs, serial=not parallel or problem.info_override is not None,
                             first=sorted(range(len(jobs)), key=lambda i: -tasks[i][0])):
         results.extend(out)
         if progress:

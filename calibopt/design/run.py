@@ -39,6 +39,7 @@ from calibopt.design.optimise import (
 )
 from calibopt.errors import ConfigError, DesignError
 from calibopt.model.names import COMBO_KEYS
+from calibopt.parallel import map_on_cores
 from calibopt.progress import stage
 from calibopt.sections import Study
 
@@ -182,28 +183,18 @@ def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, A
             "design": best.as_dict() if best else None}
 
 
-def _pareto_point_one_core(problem: DesignProblem, study: Study, t: float) -> dict[str, Any]:
-    """:func:`_pareto_point` on one core (:func:`calibopt.parallel.single_core`; the other cores run other points)."""
-    from calibopt.parallel import single_core
-
-    with single_core():
-        return _pareto_point(problem, study, t)
-
-
 def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress: bool) -> list[dict[str, Any]]:
     """Best criterion against the time budget (fewer starts), with the four-position reference.
 
     The points are independent: they are computed on every core (one process each, as the Monte Carlo's chunks),
     serially on one core or for an analytic information model (``info_override``, which need not pickle).
     """
-    from calibopt.parallel import map_on_cores
-
     out: list[dict[str, Any]] = []
     bar = terminal_progress("design: Pareto sweep") if progress else None
     if bar:
         bar(0, len(t_values))
     # the longest budgets first (they take longest); an analytic information model (info_override) need not pickle
-    for point in map_on_cores(_pareto_point_one_core, [(problem, study, t) for t in t_values],
+    for point in map_on_cores(_pareto_point, [(problem, study, t) for t in t_values],
                               serial=problem.info_override is not None,
                               first=sorted(range(len(t_values)), key=lambda i: -t_values[i])):
         out.append(point)

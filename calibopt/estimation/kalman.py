@@ -240,7 +240,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
     fits = nz <= _MAXZ and n_th <= _MAXTH
     lib = _kalman_library((nx, param_map.shape[0], n_par, nz, n_th) if fits else None)
-    if lib is not None and fns.lib is not None and (nz > _MAXZ or n_th > _MAXTH):
+    if lib is not None and fns.lib is not None and not fits:
         raise _too_large(n_th, n_t0, len(resets))
     if lib is None or fns.lib is None:
         return None
@@ -262,6 +262,11 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     m = np.zeros(nz)
     n_rec = int(np.count_nonzero(rec))
     step = int(chunk_nodes or CHUNK_NODES)
+    # the trajectory of the next chunk made on a second core while this chunk's Jacobians and filter run (chunks
+    # of PIPELINE_CHUNK_NODES, an eighth of a short record, so there is something to overlap)
+    pipe = x is None and fns.vlib is not None and pipeline_threads() > 0
+    if pipe:
+        step = min(step, max(PIPELINE_MIN_NODES, min(PIPELINE_CHUNK_NODES, -(-n // 8))))
     w_e0 = np.empty((n_rec, 2))
     if residuals_of is not None:
         reduce, keep_rows = True, False
@@ -277,13 +282,6 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     S = np.empty((n_rec, 2, 2)) if keep_covariances else None
     k = 0
     jb = None
-    # the trajectory of the next chunk made on a second core while this chunk's Jacobians and filter run (chunks
-    # of PIPELINE_CHUNK_NODES, an eighth of a short record, so there is something to overlap)
-    pipe = x is None and fns.vlib is not None and pipeline_threads() > 0
-    if pipe:
-        step = min(step, max(PIPELINE_MIN_NODES, min(PIPELINE_CHUNK_NODES, -(-n // 8))))
-        if reduce:
-            w_E_c = np.empty((step, 2, n_th))
     # chunks of `step` nodes, cut at the reset nodes too (the trajectory restarts there)
     bounds = sorted(set(range(0, n, step)) | {j for j, _ in resets}) + [n]
     restart = dict(zip((j for j, _ in resets), starts[1:])) if starts is not None else {}
@@ -306,18 +304,14 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
             if c + 1 < len(chunks):
                 ahead = worker.submit(trajectory, c + 1, restart.get(chunks[c + 1][0], xs[-1]))
             jb = jacobian_buffers(fns, xs, pa, U, grid.y[a:b], rec[a:b], grid.h_s)
-            jb["x_next"][:, 0, :] = xs[1:]
-            e0_c = np.ascontiguousarray((grid.y[a:b] - jb["h0"][:, 0, :])[rec[a:b]])
         elif x is not None:
-            U = grid.program_input(a, b)
-            jb = jacobian_buffers(fns, x[a:b], pa, U, grid.y[a:b], rec[a:b], grid.h_s)
-            e0_c = e0c[k:]
+            jb = jacobian_buffers(fns, x[a:b], pa, grid.program_input(a, b), grid.y[a:b], rec[a:b], grid.h_s)
         else:
-            U = grid.program_input(a, b)
             x_start = starts[0] if a == 0 else restart.get(a, x_next)
-            jb = jacobian_buffers_along(fns, x_start, pa, U, grid.y[a:b], rec[a:b], grid.h_s)
+            jb = jacobian_buffers_along(fns, x_start, pa, grid.program_input(a, b), grid.y[a:b], rec[a:b], grid.h_s)
             x_next = jb["x_next"][-1, 0, :].copy()
-            e0_c = np.ascontiguousarray((grid.y[a:b] - jb["h0"][:, 0, :])[rec[a:b]])
+        # the measured innovations: given, or of the trajectory just made
+        e0_c = e0c[k:] if x is not None else np.ascontiguousarray((grid.y[a:b] - jb["h0"][:, 0, :])[rec[a:b]])
         out_E = w_E_c if reduce else w_E[k:]
         rows = int(lib.co_kalman_fused(
             b - a, a, nx, ne, n_par, n_per, n_t0, nz, n_th,
@@ -357,9 +351,11 @@ def pipeline_threads() -> int:
     return _PIPELINE["threads"] if (os.cpu_count() or 1) > 1 else 0
 
 
-def set_pipeline_threads(n: int) -> None:
-    """0 where every core already runs a fit (the Monte Carlo's and the design's worker processes)."""
-    _PIPELINE["threads"] = int(n)
+def set_pipeline_threads(n: int) -> int:
+    """0 where every core already runs a fit (the Monte Carlo's and the design's worker processes); returns the
+    setting it replaces."""
+    before, _PIPELINE["threads"] = _PIPELINE["threads"], int(n)
+    return before
 
 
 _POOLS: dict[int, object] = {}

@@ -264,6 +264,12 @@ int co_jac_seq(long n, const double* x0, const double* p, long p_stride, const d
 """
 
 
+def _with_cse(fx: ca.Function, name: str) -> ca.Function:
+    """The SX function ``fx`` (an expanded one) with its common subexpressions merged (across the RK4 steps it
+    chains)."""
+    return ca.Function(name, fx.sx_in(), fx.call(fx.sx_in()), {"cse": True})
+
+
 def _loop_library(ref: ca.Function, jac: ca.Function):
     """Compile ``ref`` and ``jac`` with C loops over the samples (cached); ctypes handle.
 
@@ -271,8 +277,7 @@ def _loop_library(ref: ca.Function, jac: ca.Function):
     (what depends on the parameters only is computed once per sample: 2,954 instructions per realistic_leo
     sample against 3,750 as five calls of the step).
     """
-    re_ = ref.expand()
-    ref = ca.Function(ref.name(), re_.sx_in(), re_.call(re_.sx_in()), {"cse": True})
+    ref = _with_cse(ref.expand(), ref.name())
     cg = ca.CodeGenerator("co_estimation.c", {"with_header": False, "verbose": False})
     cg.add(ref)
     cg.add(jac)
@@ -338,10 +343,10 @@ def _vector_library(jac: ca.Function):
 
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
-    je = jac.expand()
-    if je.n_instructions() > VECTOR_MAX_INSTRUCTIONS:
-        raise CompilerUnavailable(f"{jac.name()} has {je.n_instructions()} instructions expanded; no vector build")
-    fn = ca.Function(f"{jac.name()}_vec", je.sx_in(), je.call(je.sx_in()), {"cse": True})
+    fx = jac.expand()
+    if fx.n_instructions() > VECTOR_MAX_INSTRUCTIONS:
+        raise CompilerUnavailable(f"{jac.name()} has {fx.n_instructions()} instructions expanded; no vector build")
+    fn = _with_cse(fx, f"{jac.name()}_vec")
     sizes = [fn.nnz_out(i) for i in range(fn.n_out())]
     src = vector_code(fn, lanes, mvec) + _VECTOR_DRIVER.format(
         sizes=", ".join(map(str, sizes)), nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2),
