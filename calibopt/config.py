@@ -692,6 +692,14 @@ def _orbit(orbit: dict[str, Any]) -> Orbit:
             raise ConfigError(f"orbit.{k}", "is given for a circular orbit", "give orbit.eccentricity, or remove it")
         n = w0 if w0 is not None else circular_orbit_rate_rad_s(alt)
         orb = Orbit(n, e, orbit["argument_of_perigee"] or 0.0, orbit["mean_anomaly_at_t0"] or 0.0)
+    try:
+        a_km = orb.semi_major_axis_km
+    except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows
+        a_km = math.inf
+    if not math.isfinite(a_km):
+        field = "orbit.tle" if tle is not None else "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
+        raise ConfigError(field, f"gives no orbit of the Earth (mean motion {orb.mean_motion_rad_s:.3g} rad/s)",
+                          "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
     if orb.perigee_altitude_km < MIN_PERIGEE_ALTITUDE_KM:
         raise ConfigError("orbit.tle" if tle is not None else "orbit.eccentricity",
                           f"the perigee is {orb.perigee_altitude_km:.0f} km above the Earth's equatorial radius "

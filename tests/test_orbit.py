@@ -76,6 +76,8 @@ def test_a_tle_gives_its_two_body_elements():
     ({"altitude_km": 500, "eccentricity": 0.001},
      {"onboard_orbital_rate_mode": "navigation", "onboard_orbital_rate_rad_s": W0}, "gyrocompass.onboard_orbital_rate"),
     ({"altitude_km": 500}, {"onboard_orbital_rate_mode": "kalman"}, "gyrocompass.onboard_orbital_rate_mode"),
+    # a rate whose square underflows (found by the property test: a ZeroDivisionError traceback)
+    ({"w0_rad_s": 1.4603839585973035e-201}, {}, "orbit.w0_rad_s"),
 ])
 def test_bad_orbits_are_refused_naming_the_field(orbit, gc, path):
     with pytest.raises(ConfigError, match=path.replace(".", r"\.")):
