@@ -76,11 +76,13 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
     """Program of ``stops``, prefixed by a one-sample stop at ``from_yaw`` (then a slew) if given, flown from
     ``t0_s`` on the orbit's clock (the time-varying orbital rates of an eccentric orbit).
 
-    Segments are aligned to the EHS sample period, so every stop and slew starts on a sample.
+    The commands are flown as a spacecraft flies them (:meth:`YawProgram.build` ``exact``): a slew lasts
+    ``|delta| / rate`` and a stop its dwell, so boundaries may fall between samples; the program ends on a sample.
     """
     m = study.noise.steps_per_sample(study.simulation.dt_s)
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
-    prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m)
+    prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m,
+                          exact=True)
     return prog.on_orbit(study.loop.orbit_rates, t0_s), len(prefix)
 
 
@@ -89,7 +91,7 @@ def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int
     from ``first_step`` on, with the signals the loop used over that sample."""
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(first_step, prog.n_steps, every)
-    psi = prog.step_inputs()[k, 0]
+    psi = prog.yaw_at_steps()[k]
     return Telemetry(prog.t0_s + res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k],
                      0, True)
 
@@ -99,7 +101,7 @@ def grid_telemetry(study: Study, prog: YawProgram) -> Telemetry:
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
-    return Telemetry(prog.t0_s + prog.times_s()[k], prog.step_inputs()[k, 0], z, z, z, 0, True)
+    return Telemetry(prog.t0_s + prog.times_s()[k], prog.yaw_at_steps()[k], z, z, z, 0, True)
 
 
 def design_telemetry(study: Study) -> Telemetry:
@@ -134,7 +136,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
         noise = np.stack([study.noise.generate(seed, i, prog.n_steps, study.simulation.dt_s,
                                                study.loop.w0_rad_s) for i in range(n_draws)])
     every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
-    psi = prog.step_inputs()[::every, 0]
+    psi = prog.yaw_at_steps()[::every]
     if study.stop_gains() is not None:  # gains that change from stop to stop: each draw flown in pieces
         p_start, schedule = _gain_schedule(study, prog, 0)
         gains_cols = [PARAM_INDEX[k] for k in ("k1_1_s", "k2_1_s", "k3_1_s")]
@@ -268,7 +270,7 @@ def run_study(study: Study) -> dict:
         p_start, schedule = _gain_schedule(study, prog, n_prefix)
         res = sim.run(prog, _with_corrections(p_start, cumulative), x, _noise(study, prog.n_steps, next(flight), t_now),
                       schedule=[(step, _with_corrections(q, cumulative)) for step, q in schedule])
-        psi = prog.step_inputs()[:, 0]
+        psi = prog.yaw_at_steps()
         # Ground processing sees the telemetry from the first stop on, exactly as `calibopt estimate` does.
         first = prog.stop_segments()[n_prefix].first_step
         tel = telemetry_of(study, prog, res, first)
@@ -339,7 +341,7 @@ def timeseries_frame(results: dict, every: int) -> pd.DataFrame:
         frames.append(pd.DataFrame({
             "t_s": f.t0_s + r.t_s[sl],
             "phase": f.phase,
-            "psi_p_deg": np.mod(np.rad2deg(f.program.step_inputs()[:, 0]), 360.0)[sl],
+            "psi_p_deg": np.mod(np.rad2deg(f.program.yaw_at_steps()), 360.0)[sl],
             **{f"{ax}_arcmin": np.rad2deg(r.output(ax)[sl]) * 60 for ax in AXES},
             **{f"{s}_arcsec": np.rad2deg(r.output(s)[sl]) * 3600 for s in ("eps", "mu", "lam")},
         }))

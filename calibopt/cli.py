@@ -239,6 +239,11 @@ def _read_telemetry(args: argparse.Namespace, study):
     if tel.time_snapped_max_s:
         print(f"calibopt: {args.telemetry}: time stamps snapped onto the sample grid (largest shift "
               f"{tel.time_snapped_max_s:.3g} s)", file=sys.stderr)
+    if getattr(args, "maneuver", None):
+        from calibopt.design.export import read_maneuver_table
+        from calibopt.estimation.grid import with_program
+
+        tel = with_program(tel, read_maneuver_table(args.maneuver), args.maneuver)
     return tel
 
 
@@ -563,6 +568,9 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--json", help="write the result here (default: print it)")
     est.add_argument("--keep-failed", action="store_true",
                      help="write a fit that failed too (status: failed, no sigmas); the exit code stays 4")
+    est.add_argument("--maneuver", metavar="CSV",
+                     help="the flown command table (maneuver.csv: exact slew times, on the telemetry's clock); "
+                          "default: the slews' start and end found from the psi_p samples")
     _telemetry_options(est)
     _memory_option(est)
     est.set_defaults(func=cmd_estimate)

@@ -260,6 +260,8 @@ class EstimationSpec:
     #: the gains flown at each stop of the telemetry, in order (each from the end of the stop before); None: the
     #: loop's gains throughout
     stop_gains: tuple[Gains, ...] | None = None
+    #: the commanded slew rate [rad/s] (``maneuver.slew_rate_deg_s``): places a slew with one sample inside it
+    slew_rate_rad_s: float | None = None
 
     def with_gains(self, gains) -> EstimationSpec:
         """The spec with one set of gains for the whole telemetry."""
@@ -306,7 +308,7 @@ class Study:
     def estimation_spec(self) -> EstimationSpec:
         """The estimator's view of this study (with the maneuver's per-stop gains when it has them)."""
         return EstimationSpec(self.loop, self.noise, self.noise_given, self.estimation, self.simulation.dt_s,
-                              self.calibration.window_s, self.stop_gains())
+                              self.calibration.window_s, self.stop_gains(), self.maneuver.slew_rate_rad_s)
 
     def stop_gains(self) -> tuple[Gains, ...] | None:
         """The gains of every stop of the maneuver when any stop has its own; None when all fly the loop's."""

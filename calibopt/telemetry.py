@@ -45,6 +45,9 @@ class Telemetry:
     lam_recorded: bool
     #: largest shift [s] of a time stamp snapped onto the sample grid (``time_tolerance_s``)
     time_snapped_max_s: float = 0.0
+    #: the flown program from a command table (``--maneuver``): knot times [s, on ``t_s``'s clock] and yaws
+    #: [rad, unwrapped]; None: the program is found from ``psi_p`` (:func:`calibopt.estimation.grid.program_knots`)
+    program_knots: tuple[np.ndarray, np.ndarray] | None = None
 
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""

@@ -106,31 +106,45 @@ def _orbital_frame(r, v):
     return np.stack([x0, y0, z0]), np.linalg.norm(h) / (r @ r)
 
 
-def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s=1.0):
-    """Fly the stops; return telemetry (t_s, psi_p_rad, eps_rad (n, N), mu_rad, lam_rad) per EHS sample."""
+def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s=1.0, exact_slews=False):
+    """Fly the stops; return telemetry (t_s, psi_p_rad, eps_rad (n, N), mu_rad, lam_rad) per EHS sample.
+
+    ``exact_slews``: the slews last exactly ``|delta| / rate`` and the stops their dwell, so the boundaries fall
+    between samples and steps, as a spacecraft's commands do; a step that holds a boundary is integrated as two
+    RK4 sub-steps split there (the program is smooth inside each). Otherwise every boundary is on a sample.
+    """
     rng = np.random.default_rng(sc.seed)
     n = sc.n
-    # the yaw program: stops and constant-rate slews, every boundary on a sample instant
     m = round(sample_s / dt_s)
-    seg = []  # (n_steps, yaw0, rate)
-    yaw = stops_rad[0]
+    # the yaw program as knots (times, yaws) of a piecewise-linear function
+    kt, ky = [0.0], [float(stops_rad[0])]
+    yaw, t = float(stops_rad[0]), 0.0
     for i, (s, d) in enumerate(zip(stops_rad, dwells_s)):
         if i:
             delta = math.remainder(s - yaw, 2 * math.pi)
-            ns = m * math.ceil(abs(delta) / (slew_rate_rad_s * dt_s * m) - 1e-9)
-            if ns:
-                seg.append((ns, yaw, delta / (ns * dt_s)))
-                yaw += delta
-        seg.append((m * max(1, round(d / (dt_s * m))), yaw, 0.0))
-    n_steps = sum(s[0] for s in seg)
-    psi = np.empty(n_steps + 1)
-    rate = np.empty(n_steps + 1)
-    k = 0
-    for ns, y0, r in seg:
-        psi[k:k + ns] = y0 + r * dt_s * np.arange(ns)
-        rate[k:k + ns] = r
-        k += ns
-    psi[-1], rate[-1] = psi[-2] + rate[-2] * dt_s, 0.0
+            if exact_slews:
+                dur = abs(delta) / slew_rate_rad_s
+            else:
+                dur = dt_s * m * math.ceil(abs(delta) / (slew_rate_rad_s * dt_s * m) - 1e-9)
+            if dur:
+                t, yaw = t + dur, yaw + delta
+                kt.append(t)
+                ky.append(yaw)
+        t += d if exact_slews else dt_s * m * max(1, round(d / (dt_s * m)))
+        kt.append(t)
+        ky.append(yaw)
+    n_steps = m * math.ceil(t / (dt_s * m) - 1e-9)
+    kt[-1] = n_steps * dt_s
+    kt, ky = np.array(kt), np.array(ky)
+    slopes = np.diff(ky) / np.diff(kt)
+
+    def psi_at(tt):
+        return float(np.interp(tt, kt, ky))
+
+    def rate_in(ta, tb):
+        """The program's rate on [ta, tb] (no knot inside)."""
+        i = int(np.clip(np.searchsorted(kt, 0.5 * (ta + tb)) - 1, 0, slopes.size - 1))
+        return float(slopes[i])
 
     k1, k2, k3 = sc.gains
     G = (1 + sc.scale)[:, :, None] * (np.eye(3) - _skew(sc.misalignment))
@@ -145,7 +159,7 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
 
     # initial attitude: the body on the program frame R_y(psi0) of the orbital frame
     c_oi, _ = _orbital_frame(pos, vel)
-    c_bi = np.tile(_ry(psi[0]) @ c_oi, (n, 1, 1))
+    c_bi = np.tile(_ry(ky[0]) @ c_oi, (n, 1, 1))
     delta = np.zeros((n, 3))  # gyrocompass error Delta (second-order loop)
     w = None
     gm = sc.ehs_gm_rad * rng.standard_normal((n, 2))
@@ -187,7 +201,7 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
 
     if sc.loop != "ideal" and not sc.extra.get("start_at_rest"):
         eps, mu = signals(c_bi, pos, delta)
-        w = body_rate_ideal(eps, mu, psi[0], rate[0], pos, vel, np.zeros((n, 3)))
+        w = body_rate_ideal(eps, mu, ky[0], rate_in(0.0, dt_s), pos, vel, np.zeros((n, 3)))
     else:
         w = np.zeros((n, 3))
     gyro_n = np.zeros((n, 3))
@@ -199,31 +213,15 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
             ehs_noise = sc.ehs_white_rad * rng.standard_normal((n, 2)) + gm
             eps, mu = signals(c_bi, pos, delta)
             t_rows.append(k * h)
-            psi_rows.append(psi[k])
+            psi_rows.append(psi_at(k * h))
             eps_rows.append(eps)
             mu_rows.append(mu)
         gyro_n = sc.arw_rad_sqrt_s / math.sqrt(h) * rng.standard_normal((n, 3))
-        ps0, pd0 = psi[k], rate[k]
-        psm, pdm = psi[k] + 0.5 * h * rate[k], rate[k]
-        ps1, pd1 = psi[k] + h * rate[k], rate[k]
-        # RK4 on (attitude, Delta, body rate) with the orbit's own RK4 states at the nodes
-        r1, v1 = pos, vel
-        ar1 = accel(r1)
-        r2, v2 = pos + 0.5 * h * v1, vel + 0.5 * h * ar1
-        ar2 = accel(r2)
-        r3, v3 = pos + 0.5 * h * v2, vel + 0.5 * h * ar2
-        ar3 = accel(r3)
-        r4, v4 = pos + h * v3, vel + h * ar3
-        ar4 = accel(r4)
-        a1 = deriv(c_bi, delta, w, r1, v1, ps0, pd0, gyro_n)
-        a2 = deriv(c_bi + 0.5 * h * a1[0], delta + 0.5 * h * a1[1], w + 0.5 * h * a1[2], r2, v2, psm, pdm, gyro_n)
-        a3 = deriv(c_bi + 0.5 * h * a2[0], delta + 0.5 * h * a2[1], w + 0.5 * h * a2[2], r3, v3, psm, pdm, gyro_n)
-        a4 = deriv(c_bi + h * a3[0], delta + h * a3[1], w + h * a3[2], r4, v4, ps1, pd1, gyro_n)
-        c_bi = c_bi + h / 6 * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0])
-        delta = delta + h / 6 * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1])
-        w = w + h / 6 * (a1[2] + 2 * a2[2] + 2 * a3[2] + a4[2])
-        pos = pos + h / 6 * (v1 + 2 * v2 + 2 * v3 + v4)
-        vel = vel + h / 6 * (ar1 + 2 * ar2 + 2 * ar3 + ar4)
+        ta = k * h
+        cuts = [ta] + [float(x) for x in kt if ta + 1e-9 < x < ta + h - 1e-9] + [ta + h]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            c_bi, delta, w, pos, vel = _rk4(deriv, accel, c_bi, delta, w, pos, vel, psi_at(a), rate_in(a, b),
+                                            b - a, gyro_n)
         if k % 50 == 49:  # keep the DCM orthonormal
             u, _, vt = np.linalg.svd(c_bi)
             c_bi = u @ vt
@@ -231,3 +229,26 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
     mu = np.array(mu_rows).T
     psi_r = np.array(psi_rows)
     return np.array(t_rows), psi_r, eps, mu, eps * np.cos(psi_r) + mu * np.sin(psi_r)
+
+
+def _rk4(deriv, accel, c_bi, delta, w, pos, vel, ps0, rate, h, gyro_n):
+    """One RK4 step of (attitude, Delta, body rate) with the orbit's own RK4 states at the nodes; the program
+    yaw ``ps0 + rate t`` is linear over the step."""
+    r1, v1 = pos, vel
+    ar1 = accel(r1)
+    r2, v2 = pos + 0.5 * h * v1, vel + 0.5 * h * ar1
+    ar2 = accel(r2)
+    r3, v3 = pos + 0.5 * h * v2, vel + 0.5 * h * ar2
+    ar3 = accel(r3)
+    r4, v4 = pos + h * v3, vel + h * ar3
+    ar4 = accel(r4)
+    psm, ps1 = ps0 + 0.5 * h * rate, ps0 + h * rate
+    a1 = deriv(c_bi, delta, w, r1, v1, ps0, rate, gyro_n)
+    a2 = deriv(c_bi + 0.5 * h * a1[0], delta + 0.5 * h * a1[1], w + 0.5 * h * a1[2], r2, v2, psm, rate, gyro_n)
+    a3 = deriv(c_bi + 0.5 * h * a2[0], delta + 0.5 * h * a2[1], w + 0.5 * h * a2[2], r3, v3, psm, rate, gyro_n)
+    a4 = deriv(c_bi + h * a3[0], delta + h * a3[1], w + h * a3[2], r4, v4, ps1, rate, gyro_n)
+    return (c_bi + h / 6 * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0]),
+            delta + h / 6 * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1]),
+            w + h / 6 * (a1[2] + 2 * a2[2] + 2 * a3[2] + a4[2]),
+            pos + h / 6 * (v1 + 2 * v2 + 2 * v3 + v4),
+            vel + h / 6 * (ar1 + 2 * ar2 + 2 * ar3 + ar4))

@@ -69,13 +69,17 @@ def test_the_command_table_is_the_design_as_flown(designed, tmp_path):
     assert t.t_start_s.iloc[0] == 0 and (t.t_start_s.iloc[1:].to_numpy() == t.t_end_s.iloc[:-1].to_numpy()).all()
     assert t.t_end_s.iloc[-1] == pytest.approx(dj["total_time_s"], abs=1e-9)
     grid = dj["ehs_sample_period_s"]
-    assert np.allclose(np.round(t.t_end_s / grid) * grid, t.t_end_s, atol=1e-9)  # on the sample grid
+    assert t.t_end_s.iloc[-1] / grid == pytest.approx(round(t.t_end_s.iloc[-1] / grid), abs=1e-9)  # ends on a sample
     stops = t[t.kind == "stop"]
-    for (_, row), s in zip(stops.iterrows(), dj["stops"]):
-        assert row.t_end_s - row.t_start_s == pytest.approx(s["dwell_s"], abs=1e-9)
+    for i, ((_, row), s) in enumerate(zip(stops.iterrows(), dj["stops"])):
+        if i < len(dj["stops"]) - 1:  # the last stop runs on to a whole sample
+            assert row.t_end_s - row.t_start_s == pytest.approx(s["dwell_s"], abs=1e-9)
         assert math.remainder(row.yaw_start_deg - s["yaw_deg"], 360) == pytest.approx(0, abs=1e-9)
+    # the slews as a spacecraft flies them: at the rate limit, |delta| / rate long, their ends between samples
     slews = t[t.kind == "slew"]
-    assert (slews.rate_deg_s.abs() <= dj["slew_rate_deg_s"] + 1e-12).all()
+    assert np.allclose(slews.rate_deg_s.abs(), dj["slew_rate_deg_s"], rtol=1e-12)
+    assert np.allclose((slews.yaw_end_deg - slews.yaw_start_deg).abs() / dj["slew_rate_deg_s"],
+                       slews.t_end_s - slews.t_start_s, rtol=1e-12)
     assert (slews.yaw_end_deg.to_numpy() == stops.yaw_start_deg.iloc[1:].to_numpy()).all()
     # the same table from the design file alone
     assert main(["maneuver", str(out / "design.json"), "--csv", str(tmp_path / "m.csv")]) == 0

@@ -134,7 +134,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         slews = arm.slews or (SlewHandling.MODEL if opts.slews is SlewHandling.AUTO else opts.slews)
         base_spec = design_spec(study)
         spec = replace(base_spec.with_gains(gains), options=replace(base_spec.options, slews=slews))
-        psi = prog.step_inputs()[::every, 0]
+        psi = prog.yaw_at_steps()[::every]
         for j in range(last - first):
             truth = _truth(params[j])
             base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,

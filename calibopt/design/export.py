@@ -1,10 +1,11 @@
 """From design to flight: read a ``design.json``, fly it, export it as a command table and a study.
 
 A design file (written by ``calibopt design`` or by hand) gives the stops (``yaw_deg``, ``dwell_s``),
-the calibration ``gains`` (k1, k2, k3 [1/s]) and ``slew_rate_deg_s``. It is flown as
-:class:`calibopt.sim.program.YawProgram` flies any maneuver: every segment on the Earth-sensor
-sample grid (dwells rounded to whole samples, slews lasting the smallest whole number of samples
-within the rate limit, the short way round), from the first stop's yaw.
+the calibration ``gains`` (k1, k2, k3 [1/s]) and ``slew_rate_deg_s``. It is flown as a spacecraft
+flies its commands (:meth:`calibopt.sim.program.YawProgram.build` with ``exact``): each slew at the rate
+limit for ``|delta| / rate`` seconds the short way round, each stop for its dwell, from the first stop's
+yaw, wherever that puts the boundaries; the table ``maneuver.csv`` gives their exact times, and
+``calibopt estimate --maneuver maneuver.csv`` reads them back (:func:`read_maneuver_table`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from calibopt.errors import ConfigError
@@ -117,20 +119,67 @@ def with_design(study: Study, design: DesignFile) -> Study:
 
 
 def flown_program(maneuver: Maneuver, dt_s: float, steps_per_sample: int) -> YawProgram:
-    """The yaw program that flies ``maneuver`` (segments on the sample grid)."""
-    return YawProgram.build(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, align_steps=steps_per_sample)
+    """The yaw program that flies ``maneuver`` as commanded (slews of ``|delta| / rate``, boundaries anywhere; the
+    program ends on a sample)."""
+    return YawProgram.build(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, align_steps=steps_per_sample,
+                            exact=True)
 
 
 def maneuver_table(program: YawProgram) -> pd.DataFrame:
     """The time-tagged command table: one row per segment (``maneuver.csv``, :data:`MANEUVER_COLUMNS`)."""
     rows = []
-    h = program.dt_s
     for seg in program.segments:
-        t0, t1 = seg.first_step * h, seg.last_step * h
+        t0, t1 = seg.t_start_s, seg.t_end_s
         y0, y1 = math.degrees(seg.yaw_start_rad), math.degrees(seg.yaw_end_rad)
         rows.append({"t_start_s": t0, "t_end_s": t1, "kind": seg.kind, "yaw_start_deg": y0, "yaw_end_deg": y1,
                      "rate_deg_s": 0.0 if seg.kind == "stop" else (y1 - y0) / (t1 - t0)})
     return pd.DataFrame(rows, columns=list(MANEUVER_COLUMNS))
+
+
+def read_maneuver_table(path) -> tuple[np.ndarray, np.ndarray]:
+    """The program of a command table (``maneuver.csv``, :data:`MANEUVER_COLUMNS`) as knots: times [s] from
+    the maneuver's start and yaws [rad, unwrapped]. Rows must be contiguous in time and in yaw."""
+    where = str(path)
+    try:
+        df = pd.read_csv(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(where, f"cannot read the command table: {exc}", "give the maneuver.csv that calibopt wrote")
+    missing = [c for c in ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg") if c not in df.columns]
+    if missing or df.empty:
+        raise ConfigError(where, f"the command table lacks the column(s) {', '.join(missing) or '(no rows)'}",
+                          f"a maneuver.csv has the columns {', '.join(MANEUVER_COLUMNS)}")
+    cols = {}
+    for c in ("t_start_s", "t_end_s", "yaw_start_deg", "yaw_end_deg"):
+        v = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise ConfigError(f"{where}: row {bad[0] + 1}, {c}", "is not a finite number", "fix the command table")
+        cols[c] = v
+    t0, t1, y0, y1 = cols["t_start_s"], cols["t_end_s"], np.deg2rad(cols["yaw_start_deg"]), np.deg2rad(cols["yaw_end_deg"])
+    kinds = df["kind"].astype(str).str.strip().to_numpy()
+    for i, k in enumerate(kinds):
+        if k not in ("stop", "slew"):
+            raise ConfigError(f"{where}: row {i + 1}, kind", f"is {k!r}", "each row is a stop or a slew")
+    if np.any(t1 <= t0):
+        i = int(np.flatnonzero(t1 <= t0)[0])
+        raise ConfigError(f"{where}: row {i + 1}", "ends before it starts", "t_end_s must exceed t_start_s")
+    if np.any(np.abs(t0[1:] - t1[:-1]) > 1e-6):
+        i = int(np.flatnonzero(np.abs(t0[1:] - t1[:-1]) > 1e-6)[0]) + 1
+        raise ConfigError(f"{where}: row {i + 1}, t_start_s", "does not start where the row before ends",
+                          "the rows of a command table follow each other")
+    dy = np.abs(np.remainder(y0[1:] - y1[:-1] + np.pi, 2 * np.pi) - np.pi)
+    if np.any(dy > 1e-6):
+        i = int(np.flatnonzero(dy > 1e-6)[0]) + 1
+        raise ConfigError(f"{where}: row {i + 1}, yaw_start_deg", "is not where the row before ends",
+                          "the rows of a command table follow each other")
+    stop = kinds == "stop"
+    if np.any(stop & (np.abs(y1 - y0) > 1e-9)):
+        i = int(np.flatnonzero(stop & (np.abs(y1 - y0) > 1e-9))[0])
+        raise ConfigError(f"{where}: row {i + 1}", "is a stop whose yaw changes", "a stop holds one yaw")
+    kt = np.concatenate([[t0[0]], t1])
+    ky = np.unwrap(np.concatenate([[y0[0]], y1]))
+    # a slew's yaw change as flown (the short way, unwrapped) from its start to its end
+    return kt, ky
 
 
 def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = None) -> dict[str, Any]:

@@ -2,8 +2,14 @@
 
 Telemetry rows sit on this grid; samples the telemetry lacks (gaps in time, NaN rows
 dropped, telemetry decimated below the loop rate) are nodes marked *missing*, where the
-loop's input is unknown and the filter models it as noise. The program yaw between
-nodes is linear (it is, for slews that start and end on sample instants).
+loop's input is unknown and the filter models it as noise.
+
+The program yaw is piecewise linear. A spacecraft's slews start and end between samples (a
+148.3 deg slew at 1 deg/s lasts 148.3 s): :func:`program_knots` finds each boundary from the
+recorded ``psi_p`` samples (the samples inside a constant-rate slew lie on one line; where it
+meets the stop's yaw is the boundary, far below a sample's length), or a command table gives them
+(``Telemetry.program_knots``). The RK4 steps that hold a boundary get moment-matched inputs
+(:func:`calibopt.sim.program.rk4_yaw_input`), the others the program's point values.
 """
 
 from __future__ import annotations
@@ -15,7 +21,8 @@ import numpy as np
 
 from calibopt.errors import TelemetryError
 from calibopt.model.gyrocompass import N_PROGRAM_INPUTS
-from calibopt.telemetry import Telemetry
+from calibopt.sim.program import rk4_yaw_input
+from calibopt.telemetry import STOP_YAW_TOL_RAD, Telemetry
 
 #: Relative tolerance of a time step against a whole number of sample periods.
 GRID_TOL = 1e-3
@@ -37,6 +44,9 @@ class Grid:
     n_sub: int
     h_s: float
     orbit_rates: object = None  # OrbitRates, or None on a circular orbit
+    #: ``(times [s], yaws [rad])`` of the program when a boundary lies between samples (:func:`program_knots`);
+    #: None when the program is linear between nodes
+    knots: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def n_recorded(self) -> int:
@@ -50,6 +60,8 @@ class Grid:
     def program_input(self, a: int, b: int) -> np.ndarray:
         """``(b - a, 12 n_sub)``: the RK4 program input of nodes ``a .. b-1`` (the yaw is linear between nodes)."""
         n = self.t_s.size
+        if self.knots is not None:
+            return self._program_input_knots(a, b)
         psi = self.psi_rad[a:b]
         psi_next = self.psi_rad[a + 1:b + 1] if b < n else np.append(self.psi_rad[a + 1:], self.psi_rad[-1])
         rate = (psi_next - psi) / self.sample_period_s
@@ -63,6 +75,121 @@ class Grid:
                 if self.orbit_rates is not None:
                     U[:, nu * s + 6 + 2 * c: nu * s + 8 + 2 * c] = self.orbit_rates.offsets_rad_s(t + (s + frac) * h)
         return U
+
+    def _program_input_knots(self, a: int, b: int) -> np.ndarray:
+        nu, h, ns = N_PROGRAM_INPUTS, self.h_s, self.n_sub
+        t = (self.t_s[a:b, None] + h * np.arange(ns)[None, :]).ravel()
+        U = np.zeros((b - a, ns, nu))
+        U[:, :, :6] = rk4_yaw_input(*self.knots, t, h).reshape(b - a, ns, 6)
+        if self.orbit_rates is not None:
+            for c, frac in enumerate((0.0, 0.5, 1.0)):
+                U[:, :, 6 + 2 * c: 8 + 2 * c] = self.orbit_rates.offsets_rad_s(t + frac * h).reshape(b - a, ns, 2)
+        return U.reshape(b - a, ns * nu)
+
+
+#: A slew boundary closer than this to a sample [s] is taken as on it.
+KNOT_SNAP_S = 1e-6
+#: Largest deviation [rad] of a slew's samples from one line for it to be taken as a constant-rate slew
+#: (4"; samples printed to 0.001 deg are within 0.0005 deg = 1.8").
+SLEW_LINE_TOL_RAD = 2e-5
+
+
+@dataclass(frozen=True)
+class Knots:
+    """A piecewise-linear program found from the samples: knot times [s] and yaws [rad], and what was found."""
+
+    t_s: np.ndarray
+    psi_rad: np.ndarray
+    #: boundaries placed between samples
+    n_placed: int
+    #: slews whose boundaries could not be placed (left linear between their outer samples)
+    unplaced: tuple[str, ...]
+
+
+def program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float | None = None) -> Knots:
+    """The program through the recorded samples ``(t_s, psi_rad)`` (yaw unwrapped), with every slew's start and
+    end placed where they are, between samples.
+
+    Between the last sample of a stop (yaw ``a``) and the first of the next (yaw ``b``) the samples inside
+    the slew lie on the line of its constant rate: the line's times at ``a`` and ``b`` are the slew's ends.
+    With one sample inside, the commanded rate ``slew_rate_rad_s`` gives the line. A slew whose samples are
+    not on one line (an acceleration-limited profile), or with no sample inside, stays linear between its
+    outer samples (as it was flown if its ends are on samples) and is named in ``unplaced``.
+    """
+    t = np.asarray(t_s, float)
+    psi = np.asarray(psi_rad, float)
+    same = np.abs(np.diff(psi)) <= STOP_YAW_TOL_RAD
+    edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+    runs = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) + 1))  # [first, last) samples
+    extra_t: list[float] = []
+    extra_psi: list[float] = []
+    unplaced = []
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    for (f0, l0), (f1, _) in zip(runs[:-1], runs[1:]):
+        ia, ib = l0 - 1, f1  # last sample of the stop before, first of the stop after
+        ya, yb = psi[ia], psi[ib]
+        inside = np.arange(ia + 1, ib)
+        where = f"the slew at t = {t[ia]:g}-{t[ib]:g} s"
+        if inside.size >= 2:
+            ti, yi = t[inside], psi[inside]
+            A = np.column_stack([np.ones_like(ti), ti - ti.mean()])
+            c, *_ = np.linalg.lstsq(A, yi, rcond=None)
+            if c[1] == 0.0 or np.abs(A @ c - yi).max() > SLEW_LINE_TOL_RAD:
+                unplaced.append(f"{where} (its samples are not on one line: not a constant-rate slew)")
+                continue
+            rate, c0, tm = c[1], c[0], ti.mean()
+        elif inside.size == 1 and slew_rate_rad_s:
+            rate = math.copysign(slew_rate_rad_s, yb - ya)
+            tm, c0 = t[inside[0]], psi[inside[0]]
+        else:
+            if inside.size:
+                unplaced.append(f"{where} (one sample inside it and no slew rate given)")
+            elif t[ib] - t[ia] > 1.5 * dt:
+                unplaced.append(f"{where} (no sample inside it)")
+            continue
+        t_on, t_off = tm + (ya - c0) / rate, tm + (yb - c0) / rate
+        lo_ok = t[ia] - 1e-3 * dt <= t_on <= t[ia + 1] + 1e-3 * dt
+        hi_ok = t[ib - 1] - 1e-3 * dt <= t_off <= t[ib] + 1e-3 * dt
+        if not (lo_ok and hi_ok):
+            unplaced.append(f"{where} (its line meets the stops' yaws outside the samples around it)")
+            continue
+        for tk, yk, lo, hi in ((t_on, ya, t[ia], t[ia + 1]), (t_off, yb, t[ib - 1], t[ib])):
+            tk = min(max(tk, lo), hi)
+            if min(tk - lo, hi - tk) > KNOT_SNAP_S:
+                extra_t.append(tk)
+                extra_psi.append(yk)
+    kt = np.concatenate([t, extra_t])
+    ky = np.concatenate([psi, extra_psi])
+    order = np.argsort(kt, kind="stable")
+    kt, ky = kt[order], ky[order]
+    if kt.size > 2:  # only the knots where the rate changes
+        slope = np.diff(ky) / np.maximum(np.diff(kt), 1e-300)
+        keep = np.concatenate([[True], np.abs(np.diff(slope)) > 1e-9 * np.abs(slope[1:]) + 1e-15, [True]])
+        kt, ky = kt[keep], ky[keep]
+    return Knots(kt, ky, len(extra_t), tuple(unplaced))
+
+
+def with_program(tel: Telemetry, knots: tuple[np.ndarray, np.ndarray], source: str = "the command table") -> Telemetry:
+    """``tel`` with its program from a command table (knot times [s] on ``t_s``'s clock, yaws [rad]), checked
+    against the recorded ``psi_p`` samples (a TelemetryError naming the worst sample when they disagree)."""
+    from dataclasses import replace
+
+    kt, ky = (np.asarray(k, float) for k in knots)
+    if tel.t_s[0] < kt[0] - 1e-6 or tel.t_s[-1] > kt[-1] + 1e-6:
+        raise TelemetryError(f"{source} covers t = {kt[0]:g}-{kt[-1]:g} s, the telemetry t_s = {tel.t_s[0]:g}-"
+                             f"{tel.t_s[-1]:g} s (the table's times count from the maneuver's start, as the "
+                             "telemetry's t_s does when calibopt wrote it)")
+    psi = np.unwrap(tel.psi_p_rad)
+    model = np.interp(tel.t_s, kt, ky)
+    shift = np.round((model[0] - psi[0]) / (2 * np.pi)) * 2 * np.pi
+    ky = ky - shift
+    dev = np.abs(np.interp(tel.t_s, kt, ky) - psi)
+    worst = int(np.argmax(dev))
+    if dev[worst] > 1e-4:
+        raise TelemetryError(f"{source} does not match the telemetry's psi_p: at t_s = {tel.t_s[worst]:g} s it "
+                             f"gives {np.rad2deg(np.interp(tel.t_s[worst], kt, ky)):.4f} deg, the telemetry "
+                             f"{np.rad2deg(psi[worst]):.4f} deg (give the table of the maneuver that was flown)")
+    return replace(tel, psi_p_rad=psi, program_knots=(kt, ky))
 
 
 #: Longest loop sample period calibopt accepts [s]: longer ones are times in the wrong unit.
@@ -85,8 +212,11 @@ def sample_period_from(tel: Telemetry) -> float:
     return period
 
 
-def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=None) -> Grid:
-    """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``.
+def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=None,
+               slew_rate_rad_s: float | None = None) -> Grid:
+    """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``; the program's boundaries
+    between samples from the samples (:func:`program_knots`, ``slew_rate_rad_s`` the commanded rate) or from
+    the telemetry's command table.
 
     ``orbit_rates`` (:class:`~calibopt.model.orbit.OrbitRates`, None on a circular orbit): the
     orbital-rate offsets at the telemetry's times (``t_s`` counts from the orbit's t = 0).
@@ -109,10 +239,15 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
                              "(check noise.ehs_sample_period_s and the time column)")
     t = tel.t_s[0] + np.arange(n) * ts
     psi_rec = np.unwrap(tel.psi_p_rad)
-    psi = np.interp(t, tel.t_s, psi_rec)
+    if tel.program_knots is not None:  # a command table's program (checked against the samples)
+        knots = tel.program_knots
+    else:
+        found = program_knots(tel.t_s, psi_rec, slew_rate_rad_s)
+        knots = (found.t_s, found.psi_rad) if found.n_placed else None
+    psi = np.interp(t, tel.t_s, psi_rec) if knots is None else np.interp(t, *knots)
     y = np.zeros((n, 2))
     y[k, 0], y[k, 1] = tel.eps_rad, tel.mu_rad
     rec = np.zeros(n, dtype=bool)
     rec[k] = True
     n_sub = max(1, math.ceil(ts / dt_s - 1e-9))
-    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates)
+    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates, knots)

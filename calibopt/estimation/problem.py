@@ -231,7 +231,7 @@ def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = C
     """Check the telemetry for least squares and set up the grid and noise statistics."""
     check_stops(tel)
     ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
-    grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates)
+    grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
     weights_known = spec.noise_known
     if weights_known:
         noise = kalman.FilterNoise.from_model(spec.noise, ts, grid.h_s, white_floor_rad=1e-9)

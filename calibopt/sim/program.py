@@ -1,4 +1,10 @@
-"""Program yaw ``psi_p(t)``: stops joined by rate-limited slews on a fixed time grid."""
+"""Program yaw ``psi_p(t)``: stops joined by rate-limited slews, flown with fixed-step RK4.
+
+A program is piecewise linear in time. Its boundaries (knots) either lie on the RK4 step grid (the
+aligned programs calibopt used to fly only) or anywhere (the commands a spacecraft flies: a 148.3 deg
+slew at 1 deg/s lasts 148.3 s). Inside a step that holds a knot the program input of the step is
+*moment matched* (:func:`rk4_yaw_input`), so that RK4 integrates the kinked input as exactly as a smooth one.
+"""
 
 from __future__ import annotations
 
@@ -29,17 +35,89 @@ class Segment:
     yaw_start_rad: float
     yaw_end_rad: float
     stop_index: int  # index into the stop list for a stop, -1 for a slew
+    #: exact start and end [s] from the program's first step (on the step grid for an aligned program;
+    #: a stop's steps ``[first_step, last_step)`` are then the whole steps inside ``[t_start_s, t_end_s]``)
+    t_start_s: float = math.nan
+    t_end_s: float = math.nan
+
+
+#: Knots closer than this to a step boundary [s] are taken as on it (round-off of the times).
+KNOT_TOL_S = 1e-9
+
+
+def _moments_to_rk4(m0: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Values at t, t + h/2, t + h whose RK4 quadrature matches three moments of an input over one step.
+
+    For ``x' = A x + B u(t)`` one RK4 step adds ``h B (u0 + 4 um + u1) / 6 + h^2 A B (u0 + 2 um) / 6
+    + h^3 A^2 B (u0 + um) / 12 + O(h^4)``; the exact solution adds ``h B m0 + h^2 A B m1 + h^3 A^2 B m2 + ...``
+    with ``m0 = int u``, ``m1 = int (1 - s) u``, ``m2 = int (1 - s)^2 u / 2`` over ``s = (t' - t) / h`` in [0, 1].
+    Equating the three terms gives the values returned; for an input linear in time they are its point values.
+    """
+    um = 6.0 * m1 - 12.0 * m2
+    u0 = 24.0 * m2 - 6.0 * m1
+    u1 = 6.0 * m0 - 18.0 * m1 + 24.0 * m2
+    return u0, um, u1
+
+
+def rk4_yaw_input(knot_t_s: np.ndarray, knot_yaw_rad: np.ndarray, t_start_s: np.ndarray, h_s: float) -> np.ndarray:
+    """``(n, 6)``: yaw [rad] and yaw rate [rad/s] at t, t + h/2, t + h for RK4 steps starting at ``t_start_s``.
+
+    The program is the piecewise-linear function through the knots (constant outside them). A step
+    without a knot strictly inside gets the program's point values (the rate of the piece the step lies
+    in); a step with one gets the moment-matched values of :func:`_moments_to_rk4`, computed from the
+    exact integrals of the pieces (Simpson's rule is exact for the cubic integrands). The yaw and the rate
+    are matched separately: both enter the loop (eq. 9) as given functions of time.
+    """
+    kt = np.asarray(knot_t_s, float)
+    ky = np.asarray(knot_yaw_rad, float)
+    t = np.asarray(t_start_s, float)
+    slope = np.diff(ky) / np.diff(kt)
+
+    def rate_of(tt, side):
+        i = np.searchsorted(kt, tt, side=side) - 1
+        return np.where((i >= 0) & (i < slope.size), slope[np.clip(i, 0, slope.size - 1)], 0.0)
+
+    out = np.empty((t.size, 6))
+    rate_mid = rate_of(t + 0.5 * h_s, "right")  # a step without a knot inside has one rate throughout
+    for c, frac in enumerate((0.0, 0.5, 1.0)):
+        out[:, 2 * c] = np.interp(t + frac * h_s, kt, ky)
+        out[:, 2 * c + 1] = rate_mid
+    # steps holding a knot strictly inside
+    inner = kt[1:-1] if kt.size > 2 else kt[:0]
+    if inner.size and t.size:
+        inner = inner[(inner > t.min()) & (inner < t.max() + h_s)]
+    if inner.size:
+        j = np.searchsorted(t, inner, side="right") - 1  # the step each inner knot falls in
+        ok = (j >= 0) & (inner > t[np.clip(j, 0, None)] + KNOT_TOL_S) & (inner < t[np.clip(j, 0, None)] + h_s - KNOT_TOL_S)
+        for k in np.unique(j[ok]):
+            a = t[k]
+            cuts = np.concatenate(([0.0], np.sort((inner[(inner > a) & (inner < a + h_s)] - a) / h_s), [1.0]))
+            m = np.zeros((2, 3))
+            for s0, s1 in zip(cuts[:-1], cuts[1:]):
+                sm = 0.5 * (s0 + s1)
+                for w, sv in ((1.0, s0), (4.0, sm), (1.0, s1)):
+                    ts_ = a + sv * h_s
+                    yaw = np.interp(ts_, kt, ky)
+                    rate = float(rate_of(np.array([a + sm * h_s]), "right")[0])  # constant on the piece
+                    wts = np.array([1.0, 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * w * (s1 - s0) / 6.0
+                    m[0] += wts * yaw
+                    m[1] += wts * rate
+            for r in range(2):
+                u0, um, u1 = _moments_to_rk4(*m[r])
+                out[k, r], out[k, 2 + r], out[k, 4 + r] = u0, um, u1
+    return out
 
 
 @dataclass(frozen=True)
 class YawProgram:
     """A yaw program sampled for fixed-step RK4.
 
-    Every segment starts and ends on a step boundary: dwell times are rounded to
-    whole steps and a slew lasts the smallest whole number of steps that keeps its
-    rate at or below ``slew_rate_rad_s``. Inside a step the program is therefore a
-    polynomial of degree <= 1 and RK4 integrates it without a kink. A slew goes the
-    short way round (``+`` at exactly 180 deg); the yaw is kept unwrapped.
+    Aligned (the default of :meth:`build`): every segment starts and ends on a step boundary, dwell
+    times are rounded to whole steps and a slew lasts the smallest whole number of steps that keeps its
+    rate at or below ``slew_rate_rad_s``; inside a step the program is then a polynomial of degree <= 1.
+    Exact (``exact=True``): the commands as a spacecraft flies them, a slew lasts ``|delta| / rate`` and
+    a stop its dwell, boundaries anywhere (the program's ``knots``; the last stop runs on to a whole
+    sample). A slew goes the short way round (``+`` at exactly 180 deg); the yaw is kept unwrapped.
     """
 
     stops: tuple[Stop, ...]
@@ -50,6 +128,9 @@ class YawProgram:
     orbit_rates: Any = None
     #: time of the program's first step on the orbit's clock [s] (the orbit's t = 0 is its epoch)
     t0_s: float = 0.0
+    #: ``(times [s] from the first step, yaws [rad])`` of an exact program whose boundaries are not all on the
+    #: step grid; None when they are (the program is then linear inside every step)
+    knots: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
     def on_orbit(self, orbit_rates: Any, t0_s: float = 0.0) -> YawProgram:
         """The same program flown from ``t0_s`` [s] on an orbit with time-varying rates (None: circular)."""
@@ -57,35 +138,77 @@ class YawProgram:
 
     @classmethod
     def build(cls, stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float,
-              align_steps: int = 1) -> YawProgram:
+              align_steps: int = 1, exact: bool = False) -> YawProgram:
         """Program of ``stops``; with ``align_steps = m`` every segment spans a multiple of m steps.
 
         Aligning to the steps of one Earth-sensor sample keeps every stop and slew
         boundary on a sample instant, so telemetry sampled per EHS reading sees the
-        program exactly (it is linear between samples).
+        program exactly (it is linear between samples). With ``exact`` the slews last
+        ``|delta| / slew_rate_rad_s`` and the stops ``dwell_s``, wherever that puts the
+        boundaries; the program ends on a whole multiple of ``align_steps`` steps.
         """
         if not stops:
             raise ValueError("a yaw program needs at least one stop")
         if slew_rate_rad_s <= 0 or dt_s <= 0:
             raise ValueError("slew rate and time step must be positive")
+        if exact:
+            return cls._build_exact(tuple(stops), float(slew_rate_rad_s), float(dt_s), align_steps)
         segments: list[Segment] = []
         step = 0
         yaw = float(stops[0].yaw_rad)
         for i, stop in enumerate(stops):
             if i > 0:
-                delta = math.remainder(stop.yaw_rad - yaw, 2 * math.pi)
-                if math.isclose(abs(delta), math.pi):
-                    delta = math.pi
+                delta = _slew_delta(stop.yaw_rad, yaw)
                 n_slew = math.ceil(abs(delta) / (slew_rate_rad_s * dt_s) - 1e-9)
                 n_slew = -(-n_slew // align_steps) * align_steps
                 if n_slew > 0:
-                    segments.append(Segment("slew", step, step + n_slew, yaw, yaw + delta, -1))
+                    segments.append(Segment("slew", step, step + n_slew, yaw, yaw + delta, -1,
+                                            step * dt_s, (step + n_slew) * dt_s))
                     step += n_slew
                     yaw += delta
             n_dwell = max(1, round(stop.dwell_s / (dt_s * align_steps))) * align_steps
-            segments.append(Segment("stop", step, step + n_dwell, yaw, yaw, i))
+            segments.append(Segment("stop", step, step + n_dwell, yaw, yaw, i, step * dt_s, (step + n_dwell) * dt_s))
             step += n_dwell
         return cls(tuple(stops), float(slew_rate_rad_s), float(dt_s), tuple(segments))
+
+    @classmethod
+    def _build_exact(cls, stops: tuple[Stop, ...], rate: float, h: float, align_steps: int) -> YawProgram:
+        # (kind, t_start, t_end, yaw_start, yaw_end, stop index) with exact times
+        pieces: list[tuple[str, float, float, float, float, int]] = []
+        t, yaw = 0.0, float(stops[0].yaw_rad)
+        for i, stop in enumerate(stops):
+            if i > 0:
+                delta = _slew_delta(stop.yaw_rad, yaw)
+                if delta != 0.0:
+                    pieces.append(("slew", t, t + abs(delta) / rate, yaw, yaw + delta, -1))
+                    t, yaw = t + abs(delta) / rate, yaw + delta
+            pieces.append(("stop", t, t + float(stop.dwell_s), yaw, yaw, i))
+            t += float(stop.dwell_s)
+        n_steps = math.ceil(t / (h * align_steps) - 1e-9) * align_steps
+        kind, t0, _, y0, y1, i = pieces[-1]
+        pieces[-1] = (kind, t0, n_steps * h, y0, y1, i)  # the last stop runs on to a whole sample
+
+        def on_grid(x: float) -> bool:
+            return abs(x / h - round(x / h)) * h <= KNOT_TOL_S
+
+        # a stop holds the whole steps inside it; a slew the steps between its two stops (a step that
+        # holds a boundary belongs to the slew), so the segments' steps are contiguous
+        stop_steps = {j: (math.ceil(p[1] / h - 1e-9), math.floor(p[2] / h + 1e-9))
+                      for j, p in enumerate(pieces) if p[0] == "stop"}
+        for j, (first, last) in stop_steps.items():
+            if last <= first:
+                raise ValueError(f"stop {pieces[j][5] + 1}: a dwell of {pieces[j][2] - pieces[j][1]:g} s holds no "
+                                 f"whole time step of {h:g} s")
+        fixed = []
+        for j, (kind, a, b, y0, y1, i) in enumerate(pieces):
+            first, last = stop_steps[j] if kind == "stop" else (stop_steps[j - 1][1], stop_steps[j + 1][0])
+            fixed.append(Segment(kind, first, last, y0, y1, i, a, b))
+        knots = None
+        if not all(on_grid(p[1]) and on_grid(p[2]) for p in pieces):
+            kt = [pieces[0][1]] + [p[2] for p in pieces]
+            ky = [pieces[0][3]] + [p[4] for p in pieces]
+            knots = (tuple(kt), tuple(ky))
+        return cls(stops, rate, h, tuple(fixed), knots=knots)
 
     @property
     def n_steps(self) -> int:
@@ -100,13 +223,17 @@ class YawProgram:
 
     def step_inputs(self) -> np.ndarray:
         """RK4 program input per step, ``(n_steps, 12)`` (:data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`):
-        yaw [rad] and rate [rad/s] at t, t+h/2, t+h, then the orbital-rate offsets [rad/s] at the same instants."""
+        yaw [rad] and rate [rad/s] at t, t+h/2, t+h (moment matched in a step that holds a boundary of an exact
+        program, :func:`rk4_yaw_input`), then the orbital-rate offsets [rad/s] at the same instants."""
         u = np.zeros((self.n_steps, N_PROGRAM_INPUTS))
         h = self.dt_s
         if self.orbit_rates is not None:
             t = self.t0_s + np.arange(self.n_steps) * h
             for col, frac in enumerate((0.0, 0.5, 1.0)):
                 u[:, 6 + 2 * col: 8 + 2 * col] = self.orbit_rates.offsets_rad_s(t + frac * h)
+        if self.knots is not None:
+            u[:, :6] = rk4_yaw_input(*self.knots, np.arange(self.n_steps) * h, h)
+            return u
         for seg in self.segments:
             n = seg.last_step - seg.first_step
             rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (n * h)
@@ -116,6 +243,18 @@ class YawProgram:
                 u[seg.first_step : seg.last_step, 2 * col + 1] = rate
         return u
 
+    def yaw_at_steps(self) -> np.ndarray:
+        """The program yaw [rad] at the start of every step (what the telemetry's ``psi_p`` records)."""
+        if self.knots is not None:
+            return np.interp(np.arange(self.n_steps) * self.dt_s, *self.knots)
+        return self.step_inputs()[:, 0]
+
     def times_s(self) -> np.ndarray:
         """Start time [s] of every step."""
         return np.arange(self.n_steps) * self.dt_s
+
+
+def _slew_delta(target_rad: float, yaw_rad: float) -> float:
+    """The slew from ``yaw_rad`` to ``target_rad`` the short way round (``+pi`` at exactly 180 deg)."""
+    delta = math.remainder(target_rad - yaw_rad, 2 * math.pi)
+    return math.pi if math.isclose(abs(delta), math.pi) else delta

@@ -22,7 +22,7 @@ def solve_ivp_segments(model: GyrocompassModel, program: YawProgram, params: np.
     rates = program.orbit_rates
     states = []
     for seg in program.segments:
-        t0, t1 = seg.first_step * program.dt_s, seg.last_step * program.dt_s
+        t0, t1 = seg.t_start_s, seg.t_end_s
         rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (t1 - t0)
 
         def rhs(t, xx, yaw0=seg.yaw_start_rad, rate=rate, t0=t0):
