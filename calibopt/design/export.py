@@ -143,7 +143,8 @@ def read_maneuver_table(path) -> tuple[np.ndarray, np.ndarray]:
     try:
         df = pd.read_csv(path)
     except (OSError, ValueError) as exc:
-        raise ConfigError(where, f"cannot read the command table: {exc}", "give the maneuver.csv that calibopt wrote")
+        raise ConfigError(where, f"cannot read the command table: {exc}",
+                          "give the maneuver.csv that calibopt wrote") from None
     missing = [c for c in ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg") if c not in df.columns]
     if missing or df.empty:
         raise ConfigError(where, f"the command table lacks the column(s) {', '.join(missing) or '(no rows)'}",
@@ -155,7 +156,8 @@ def read_maneuver_table(path) -> tuple[np.ndarray, np.ndarray]:
         if bad.size:
             raise ConfigError(f"{where}: row {bad[0] + 1}, {c}", "is not a finite number", "fix the command table")
         cols[c] = v
-    t0, t1, y0, y1 = cols["t_start_s"], cols["t_end_s"], np.deg2rad(cols["yaw_start_deg"]), np.deg2rad(cols["yaw_end_deg"])
+    t0, t1 = cols["t_start_s"], cols["t_end_s"]
+    y0, y1 = np.deg2rad(cols["yaw_start_deg"]), np.deg2rad(cols["yaw_end_deg"])
     kinds = df["kind"].astype(str).str.strip().to_numpy()
     for i, k in enumerate(kinds):
         if k not in ("stop", "slew"):

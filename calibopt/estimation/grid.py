@@ -125,7 +125,7 @@ def program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float |
     extra_psi: list[float] = []
     unplaced = []
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    for (f0, l0), (f1, _) in zip(runs[:-1], runs[1:]):
+    for (_, l0), (f1, _) in zip(runs[:-1], runs[1:]):
         ia, ib = l0 - 1, f1  # last sample of the stop before, first of the stop after
         ya, yb = psi[ia], psi[ib]
         inside = np.arange(ia + 1, ib)

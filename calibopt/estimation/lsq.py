@@ -272,6 +272,8 @@ FALLBACK_LAG1_MAX = 0.2
 #: The scale-factor probe of ``slews: auto``: the 1-sigma prior of the alternative fit (nearly free: 2000 ppm), and
 #: the largest scale factor it takes for one (larger ones are another model error in disguise)
 SCALE_FACTOR_PROBE_PRIOR = 2e-3
+#: Smallest scale factor [ppm] on some axis for the probe's detection to count (a smaller one prints as 0 ppm).
+SCALE_FACTOR_MIN_PPM = 0.5
 #: Warn when 100 ppm of undeclared scale factors would move an estimate by more than this many sigma.
 SCALE_FACTOR_WARN_SIGMA = 1.0
 
@@ -317,13 +319,18 @@ def _scale_factor_probe(tel: Telemetry, spec: EstimationSpec, plain: Fit) -> tup
                    and shift["max_shift_angle_equivalent_rad"] > shift["floor_angle_equivalent_rad"])
     # scale factors beyond what gyros have are another model error in disguise (an orbit, a loop): not taken
     plausible = bool(np.all(np.abs(sf) <= SCALE_FACTOR_PROBE_PRIOR))
-    used = significant and plausible
+    # a detection whose size rounds to nothing (under half a ppm on every axis, as the warning prints it) is none
+    material = bool(np.max(np.abs(sf)) >= SCALE_FACTOR_MIN_PPM * 1e-6)
+    used = significant and plausible and material
     test = {"name": "slew model without vs with gyro scale factors (nearly free, 2000 ppm prior): likelihood ratio "
                     "and Hausman (the smallest p decides)", "alpha": SLEW_TEST_ALPHA, "p_value": p_value,
             "likelihood_ratio": lr, "hausman": hs, **shift,
             "scale_factors_ppm": dict(zip("xyz", (sf * 1e6).tolist())),
             "scale_factors_sigma_ppm": dict(zip("xyz", (sf_sig * 1e6).tolist())), "used": bool(used),
             "shift_per_100ppm_over_sigma": dict(zip(COMBO_KEYS, move.tolist()))}
+    if significant and plausible and not material:
+        test["note"] = (f"the scale factors the slews show are below {SCALE_FACTOR_MIN_PPM:g} ppm on every axis: "
+                        "no detection")
     if significant and not plausible:
         test["note"] = (f"the fit would need scale factors beyond {SCALE_FACTOR_PROBE_PRIOR * 1e6:.0f} ppm: not "
                         "gyro scale factors but another error of the model; not taken")

@@ -88,7 +88,8 @@ def rk4_yaw_input(knot_t_s: np.ndarray, knot_yaw_rad: np.ndarray, t_start_s: np.
         inner = inner[(inner > t.min()) & (inner < t.max() + h_s)]
     if inner.size:
         j = np.searchsorted(t, inner, side="right") - 1  # the step each inner knot falls in
-        ok = (j >= 0) & (inner > t[np.clip(j, 0, None)] + KNOT_TOL_S) & (inner < t[np.clip(j, 0, None)] + h_s - KNOT_TOL_S)
+        tj = t[np.clip(j, 0, None)]
+        ok = (j >= 0) & (inner > tj + KNOT_TOL_S) & (inner < tj + h_s - KNOT_TOL_S)
         for k in np.unique(j[ok]):
             a = t[k]
             cuts = np.concatenate(([0.0], np.sort((inner[(inner > a) & (inner < a + h_s)] - a) / h_s), [1.0]))
