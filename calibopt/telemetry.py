@@ -51,10 +51,16 @@ class Telemetry:
 
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""
-        same = np.abs(np.diff(self.psi_p_rad)) <= STOP_YAW_TOL_RAD
-        # a run of equal neighbours same[a:b] is the samples [a, b + 1)
-        edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
-        return [(int(a), int(b) + 1) for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
+        return stop_runs(self.psi_p_rad)
+
+
+def stop_runs(psi_rad: np.ndarray) -> list[tuple[int, int]]:
+    """``[first, last)`` ranges of consecutive samples of ``psi_rad`` at one yaw (>= 2 samples, within
+    :data:`STOP_YAW_TOL_RAD` of their neighbours)."""
+    same = np.abs(np.diff(psi_rad)) <= STOP_YAW_TOL_RAD
+    # a run of equal neighbours same[a:b] is the samples [a, b + 1)
+    edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+    return [(int(a), int(b) + 1) for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
 
 
 #: Units of the time column, as factors to s.

@@ -124,6 +124,10 @@ def test_program_knots_place_every_boundary_between_samples():
                                             + 0.3 * np.clip(tq - 25, 0, None), 0.0))
     prof = np.where(tq >= 40, prof.max(), prof) * DEG
     assert program_knots(tq, prof).unplaced
+    # ... and the estimator's grid keeps the reason, which the fit reports as a warning
+    z = np.zeros_like(tq)
+    g = grid_mod.build_grid(Telemetry(tq, prof, z, z, z, 0, True), 1.0, 0.2)
+    assert g.knots is None and "not a constant-rate slew" in g.program_notes[0]
 
 
 def _fly_independent(loop, n=1, white_deg=0.0, arw=0.0, seed=11):

@@ -179,9 +179,7 @@ def read_maneuver_table(path) -> tuple[np.ndarray, np.ndarray]:
         i = int(np.flatnonzero(stop & (np.abs(y1 - y0) > 1e-9))[0])
         raise ConfigError(f"{where}: row {i + 1}", "is a stop whose yaw changes", "a stop holds one yaw")
     kt = np.concatenate([[t0[0]], t1])
-    ky = np.unwrap(np.concatenate([[y0[0]], y1]))
-    # a slew's yaw change as flown (the short way, unwrapped) from its start to its end
-    return kt, ky
+    return kt, np.unwrap(np.concatenate([[y0[0]], y1]))
 
 
 def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = None) -> dict[str, Any]:

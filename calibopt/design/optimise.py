@@ -408,7 +408,8 @@ def _scaled(study, k: float):
 
 
 def flown_program(design: Design, study):
-    """The yaw program that flies ``design`` (segments aligned to the EHS samples) from the orbit's t = 0."""
+    """The yaw program that flies ``design`` as commanded (:func:`calibopt.design.export.flown_program`: slews of
+    ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
     from calibopt.design import export
     from calibopt.sections import Maneuver
 
@@ -419,7 +420,8 @@ def flown_program(design: Design, study):
 
 def finalise(design: Design, problem: DesignProblem, study) -> Design:
     """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
-    (slews rounded up to whole samples) fits ``T_max`` and every dwell is at least ``min_dwell``."""
+    (slews of ``|delta| / rate``, the program ending on a sample) fits ``T_max`` and every dwell is at least
+    ``min_dwell``."""
     ts = (study.noise.ehs_sample_period_s or study.simulation.dt_s)
     yaws, dwells = [design.yaw_rad[0]], [design.dwell_s[0]]
     for y, d in zip(design.yaw_rad[1:], design.dwell_s[1:]):

@@ -15,14 +15,14 @@ meets the stop's yaw is the boundary, far below a sample's length), or a command
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from calibopt.errors import TelemetryError
 from calibopt.model.gyrocompass import N_PROGRAM_INPUTS
 from calibopt.sim.program import rk4_yaw_input
-from calibopt.telemetry import STOP_YAW_TOL_RAD, Telemetry
+from calibopt.telemetry import Telemetry, stop_runs
 
 #: Relative tolerance of a time step against a whole number of sample periods.
 GRID_TOL = 1e-3
@@ -47,6 +47,8 @@ class Grid:
     #: ``(times [s], yaws [rad])`` of the program when a boundary lies between samples (:func:`program_knots`);
     #: None when the program is linear between nodes
     knots: tuple[np.ndarray, np.ndarray] | None = None
+    #: slews whose ends :func:`program_knots` could not place (left linear between their outer samples)
+    program_notes: tuple[str, ...] = ()
 
     @property
     def n_recorded(self) -> int:
@@ -58,7 +60,8 @@ class Grid:
         return self.program_input(0, self.t_s.size)
 
     def program_input(self, a: int, b: int) -> np.ndarray:
-        """``(b - a, 12 n_sub)``: the RK4 program input of nodes ``a .. b-1`` (the yaw is linear between nodes)."""
+        """``(b - a, 12 n_sub)``: the RK4 program input of nodes ``a .. b-1`` (the yaw linear between nodes, or the
+        program's knots with the steps that hold one moment matched)."""
         n = self.t_s.size
         if self.knots is not None:
             return self._program_input_knots(a, b)
@@ -118,9 +121,7 @@ def program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float |
     """
     t = np.asarray(t_s, float)
     psi = np.asarray(psi_rad, float)
-    same = np.abs(np.diff(psi)) <= STOP_YAW_TOL_RAD
-    edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
-    runs = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) + 1))  # [first, last) samples
+    runs = stop_runs(psi)
     extra_t: list[float] = []
     extra_psi: list[float] = []
     unplaced = []
@@ -172,8 +173,6 @@ def program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float |
 def with_program(tel: Telemetry, knots: tuple[np.ndarray, np.ndarray], source: str = "the command table") -> Telemetry:
     """``tel`` with its program from a command table (knot times [s] on ``t_s``'s clock, yaws [rad]), checked
     against the recorded ``psi_p`` samples (a TelemetryError naming the worst sample when they disagree)."""
-    from dataclasses import replace
-
     kt, ky = (np.asarray(k, float) for k in knots)
     if tel.t_s[0] < kt[0] - 1e-6 or tel.t_s[-1] > kt[-1] + 1e-6:
         raise TelemetryError(f"{source} covers t = {kt[0]:g}-{kt[-1]:g} s, the telemetry t_s = {tel.t_s[0]:g}-"
@@ -181,13 +180,13 @@ def with_program(tel: Telemetry, knots: tuple[np.ndarray, np.ndarray], source: s
                              "telemetry's t_s does when calibopt wrote it)")
     psi = np.unwrap(tel.psi_p_rad)
     model = np.interp(tel.t_s, kt, ky)
-    shift = np.round((model[0] - psi[0]) / (2 * np.pi)) * 2 * np.pi
-    ky = ky - shift
-    dev = np.abs(np.interp(tel.t_s, kt, ky) - psi)
+    turns = np.round((model[0] - psi[0]) / (2 * np.pi)) * 2 * np.pi  # the table's yaw may start a turn away
+    ky, model = ky - turns, model - turns
+    dev = np.abs(model - psi)
     worst = int(np.argmax(dev))
     if dev[worst] > 1e-4:
         raise TelemetryError(f"{source} does not match the telemetry's psi_p: at t_s = {tel.t_s[worst]:g} s it "
-                             f"gives {np.rad2deg(np.interp(tel.t_s[worst], kt, ky)):.4f} deg, the telemetry "
+                             f"gives {np.rad2deg(model[worst]):.4f} deg, the telemetry "
                              f"{np.rad2deg(psi[worst]):.4f} deg (give the table of the maneuver that was flown)")
     return replace(tel, psi_p_rad=psi, program_knots=(kt, ky))
 
@@ -239,15 +238,17 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
                              "(check noise.ehs_sample_period_s and the time column)")
     t = tel.t_s[0] + np.arange(n) * ts
     psi_rec = np.unwrap(tel.psi_p_rad)
+    notes: tuple[str, ...] = ()
     if tel.program_knots is not None:  # a command table's program (checked against the samples)
         knots = tel.program_knots
     else:
         found = program_knots(tel.t_s, psi_rec, slew_rate_rad_s)
         knots = (found.t_s, found.psi_rad) if found.n_placed else None
+        notes = found.unplaced
     psi = np.interp(t, tel.t_s, psi_rec) if knots is None else np.interp(t, *knots)
     y = np.zeros((n, 2))
     y[k, 0], y[k, 1] = tel.eps_rad, tel.mu_rad
     rec = np.zeros(n, dtype=bool)
     rec[k] = True
     n_sub = max(1, math.ceil(ts / dt_s - 1e-9))
-    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates, knots)
+    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates, knots, notes)

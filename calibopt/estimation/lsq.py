@@ -243,7 +243,9 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "converged": fit_.converged,
         "iterations": fit_.history,
         "residuals": diag,
-        "warnings": residual_warnings(diag, prob, res),
+        "warnings": [*(f"the program's yaw between samples: {n}; it is taken as linear between the samples around it "
+                       "(give the command table with --maneuver)" for n in prob.grid.program_notes),
+                     *residual_warnings(diag, prob, res)],
         "nuisance": {
             "initial_attitude_rad": att,
             **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}

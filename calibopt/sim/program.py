@@ -37,8 +37,8 @@ class Segment:
     stop_index: int  # index into the stop list for a stop, -1 for a slew
     #: exact start and end [s] from the program's first step (on the step grid for an aligned program;
     #: a stop's steps ``[first_step, last_step)`` are then the whole steps inside ``[t_start_s, t_end_s]``)
-    t_start_s: float = math.nan
-    t_end_s: float = math.nan
+    t_start_s: float
+    t_end_s: float
 
 
 #: Knots closer than this to a step boundary [s] are taken as on it (round-off of the times).
@@ -96,12 +96,10 @@ def rk4_yaw_input(knot_t_s: np.ndarray, knot_yaw_rad: np.ndarray, t_start_s: np.
             m = np.zeros((2, 3))
             for s0, s1 in zip(cuts[:-1], cuts[1:]):
                 sm = 0.5 * (s0 + s1)
+                rate = float(rate_of(np.array([a + sm * h_s]), "right")[0])  # constant on the piece
                 for w, sv in ((1.0, s0), (4.0, sm), (1.0, s1)):
-                    ts_ = a + sv * h_s
-                    yaw = np.interp(ts_, kt, ky)
-                    rate = float(rate_of(np.array([a + sm * h_s]), "right")[0])  # constant on the piece
                     wts = np.array([1.0, 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * w * (s1 - s0) / 6.0
-                    m[0] += wts * yaw
+                    m[0] += wts * np.interp(a + sv * h_s, kt, ky)
                     m[1] += wts * rate
             for r in range(2):
                 u0, um, u1 = _moments_to_rk4(*m[r])
