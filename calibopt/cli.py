@@ -368,6 +368,9 @@ def cmd_design(args: argparse.Namespace) -> int:
         _publish(tmp, out)
     r = results["variants"]["realistic"]["ratio_optimised_lsq_to_closed_form"]
     d = results["design"]
+    for name, v in results["variants"].items():
+        for flag in v["monte_carlo_flags"]:
+            print(f"calibopt: warning: Monte Carlo ({name}): {flag}", file=sys.stderr)
     print(f"calibopt: {study.name}: {len(d['stops'])} stops, {d['total_time_s']:.0f} s; "
           "optimised lsq / four-position closed form (Monte Carlo RMS): "
           + ", ".join(f"{k} {v:.3f}" for k, v in r.items()) + f"; wrote {out}/")

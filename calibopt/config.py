@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -223,6 +223,7 @@ SCHEMA: dict[str, Any] = {
         "max_iterations": Num(default=_D(EstimationOptions, "max_iterations"), integer=True, check=_positive),
         "scale_factor_prior_ppm": Num(check=_positive),
         "gyro_scale_factor_ppm": NumList(check=_positive, or_scalar=True, length=3),
+        "gyro_misalignment": Quantity(_ANGLE, default=None, check=_non_negative),
         "fit_stabilisation": Flag(_D(EstimationOptions, "fit_stabilisation")),
         "stabilisation_prior_percent": Num(default=100 * _D(EstimationOptions, "stabilisation_prior"),
                                            check=_at_least(0.1, 100.0)),
@@ -755,6 +756,8 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stab_spec_second_order=gc["stabilisation"]["mode"] == SECOND_ORDER,
     )
     estimation = _estimation(v["estimation"])
+    if v["estimation"]["gyro_misalignment"] is not None:
+        estimation = replace(estimation, misalignment_prior_rad=float(v["estimation"]["gyro_misalignment"]))
     if estimation.fit_stabilisation and mode is not Stabilisation.FINITE:
         raise ConfigError("estimation.fit_stabilisation",
                           f"needs an attitude loop to fit (stabilisation is {mode.value})",

@@ -154,9 +154,12 @@ class EstimationOptions:
 
     loss: Loss = Loss.L2
     huber_threshold_sigma: float = 3.0
-    max_iterations: int = 10
+    max_iterations: int = 50  #: a guard only: convergence is judged on the steps and the cost (issue 22)
     #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
     scale_factor_prior: float | tuple[float, float, float] | None = None
+    #: 1 sigma prior [rad] of the gyro-axis misalignments estimated as nuisance (estimation.gyro_misalignment_<unit>):
+    #: seen only through their second-order terms (misalignment times EHS biases of a degree); 0 = not estimated
+    misalignment_prior_rad: float = 0.0
     #: estimate the finite attitude loop's gain and time constant as nuisance, the spec as prior
     fit_stabilisation: bool = False
     #: relative 1 sigma of the loop's spec (natural frequency and damping, or tau and K) when fitted

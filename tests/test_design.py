@@ -365,3 +365,35 @@ def test_compiled_design_substep_equals_the_virtual_machine_with_its_derivatives
         if fn is compiled:
             jac_c = jac
     np.testing.assert_allclose(jac_c, jac, rtol=1e-11, atol=1e-12 * np.abs(jac).max())
+
+
+def test_a_monte_carlo_counts_and_flags_the_draws_whose_fit_failed(study):
+    """Issue 22: every RMS is over the draws that gave an answer, and the failures are counted beside it with their
+    reason (mc.csv's ``failure``), an arm with more than 1 % failed draws flagged in one line."""
+    from calibopt.design.campaign import failure_flags
+    from calibopt.errors import CalibOptError
+
+    prob = problem_from_study(study)
+    fpd = four_position_fitted(prob, study)
+    arms = [Arm("four-position closed form", fpd, "four-position"), Arm("four-position lsq", fpd, "lsq")]
+    # a fit allowed one Gauss-Newton iteration cannot converge from zero errors: every lsq draw fails, for real
+    one = replace(study, estimation=replace(study.estimation, max_iterations=1))
+    df = run_campaign(one, arms, 4, "local", chunk=2)
+    lsq = df[df["arm"] == "four-position lsq"]
+    assert not lsq["success"].any()
+    assert lsq["failure"].str.contains("did not converge in 1 iteration").all()
+    assert (df.loc[df["arm"] == "four-position closed form", "failure"] == "").all()
+    with pytest.raises(CalibOptError, match="four-position lsq.*every one of its 4 draws failed"):
+        summarise(df)
+    # one failed draw of six: counted, the RMS over the other five, flagged (17 % > 1 %)
+    ok = run_campaign(study, arms, 6, "local", chunk=3)
+    i = ok.index[ok["arm"] == "four-position lsq"][2]
+    ok.loc[i, ["success", "failure"]] = [False, "Gauss-Newton did not converge in 50 iteration(s)"]
+    s = summarise(ok)
+    m = s["four-position lsq"]
+    assert (m["n_failed_fits"], m["n_draws"], m["n_draws_attempted"]) == (1, 5, 6)
+    assert m["failure_reasons"] == {"Gauss-Newton did not converge in 50 iteration(s)": 1}
+    good = ok[(ok["arm"] == "four-position lsq") & ok["success"].astype(bool)]
+    assert m["rms_rad"]["roll"] == pytest.approx(float(np.sqrt((good["excess_roll_rad"] ** 2).mean())))
+    flags = failure_flags(s)
+    assert len(flags) == 1 and flags[0].startswith("four-position lsq: 1 of 6 draws failed (16.7 %")

@@ -375,7 +375,8 @@ def test_a_stops_only_problem_beyond_the_compiled_filter_is_a_clear_error(monkey
     monkeypatch.setattr(kalman, "_MAXTH", 12)  # 4 stops x 3 + 5 = 17 unknowns
     with pytest.raises(ResourceError, match=r"17 unknowns \(4 stops with 3 loop-state unknowns each.*slews: model"):
         estimate_lsq(tel, study, analysis=False)
-    auto = estimate_lsq(tel, study_from_dict(BASE), analysis=False)
+    noisy = study_from_dict({**BASE, "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.01}})
+    auto = estimate_lsq(simulate_telemetry(noisy)[0], noisy, analysis=False)  # noise-free, no test is tried
     assert auto["slews"]["used"] == "model" and "the stops alone give no estimate" in auto["slews"]["note"]
 
 

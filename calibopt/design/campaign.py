@@ -158,16 +158,40 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
             else:
                 y = res.trace[j]
                 tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
-                fit = estimate_lsq(tel, spec, analysis=False)
-                rows.append(_row(base, fit["corrections"], truth, S, None, fit.success))
+                try:
+                    fit = estimate_lsq(tel, spec, analysis=False)
+                except (CalibOptError, np.linalg.LinAlgError) as exc:  # a draw the fit refuses is a failed draw
+                    nan = dict.fromkeys(COMBO_KEYS, math.nan)
+                    rows.append(_row(base, nan, truth, S, None, False, str(exc).splitlines()[0][:200]))
+                    continue
+                rows.append(_row(base, fit["corrections"], truth, S, None, fit.success,
+                                 "" if fit.success else str(fit["message"])[:200]))
     return rows
 
 
-def _row(base, est, truth, S, window, success: bool) -> dict[str, Any]:
+def _row(base, est, truth, S, window, success: bool, failure: str = "") -> dict[str, Any]:
+    """One draw of one arm (``failure``: why the fit gave no answer, empty when it did: mc.csv's reason column)."""
     dc = np.array([est[k] - truth[k] for k in COMBO_KEYS])
     excess = S @ dc
-    return {**base, "window_s": window, "success": bool(success), **{f"est_{k}": est[k] for k in COMBO_KEYS},
+    return {**base, "window_s": window, "success": bool(success), "failure": failure,
+            **{f"est_{k}": est[k] for k in COMBO_KEYS},
             **{f"excess_{ax}_rad": float(v) for ax, v in zip(AXES, excess)}}
+
+
+#: An arm whose fits fail in more than this fraction of the draws is flagged (its RMS is over the rest).
+FAILED_FRACTION_FLAG = 0.01
+
+
+def failure_flags(mc: dict[str, dict[str, Any]]) -> list[str]:
+    """One line per arm of :func:`summarise` with more than :data:`FAILED_FRACTION_FLAG` failed draws."""
+    out = []
+    for arm, m in mc.items():
+        if m["failed_fraction"] > FAILED_FRACTION_FLAG:
+            why = "; ".join(f"{n} x {r}" for r, n in list(m["failure_reasons"].items())[:2])
+            out.append(f"{arm}: {m['n_failed_fits']} of {m['n_draws_attempted']} draws failed "
+                       f"({100 * m['failed_fraction']:.1f} %, more than {100 * FAILED_FRACTION_FLAG:g} %); its RMS "
+                       f"is over the {m['n_draws']} that gave an answer ({why})")
+    return out
 
 
 #: Seconds to wait for a Dask scheduler to answer before the design study gives up on it.
@@ -256,8 +280,15 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
     """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window)."""
     out = {}
     for arm, g in df.groupby("arm", sort=False):
-        n_failed = int((~g["success"].astype(bool)).sum())
-        g = g[g["success"].astype(bool)]  # a fit that did not converge is not an estimate
+        ok = g["success"].astype(bool)
+        n_failed = int((~ok).sum())
+        reasons = (g.loc[~ok, "failure"].fillna("").astype(str).value_counts().to_dict()
+                   if "failure" in g and n_failed else {})
+        n_attempted = int(len(g))
+        g = g[ok]  # a fit that did not converge is not an estimate
+        if g.empty:
+            raise CalibOptError(f"Monte Carlo arm {arm!r}: every one of its {n_attempted} draws failed "
+                                f"({next(iter(reasons), 'no reason recorded')}); no RMS to report")
         if g["method"].iloc[0] in (Method.FOUR_POSITION.value, Method.STOP_AVERAGE.value):
             best, best_tot = None, math.inf
             for w, gw in g.groupby(g["window_s"].astype(str)):
@@ -270,7 +301,9 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
             window = None
         rms = {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES}
         out[arm] = {"method": g["method"].iloc[0], "window_s": window, "n_draws": int(len(g)),
-                    "n_failed_fits": n_failed,
+                    "n_failed_fits": n_failed, "n_draws_attempted": n_attempted,
+                    "failed_fraction": n_failed / max(n_attempted, 1),
+                    "failure_reasons": {str(k): int(v) for k, v in reasons.items()},
                     "rms_rad": rms,
                     "rms_ci95_rad": {ax: rms_interval(rms[ax], len(g)) for ax in AXES},
                     "rms_combination": {k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean()))

@@ -17,7 +17,7 @@ import numpy as np
 
 from calibopt import __version__
 from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
-from calibopt.design.campaign import AXES, Arm, run_campaign, summarise, terminal_progress
+from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.optimise import (
     SLEW_ROBUST_TOL,
@@ -264,6 +264,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
             "predicted_rms_rad": pred["optimised lsq"],
             "predicted": pred,
             "monte_carlo": mc,
+            "monte_carlo_flags": failure_flags(mc),
             "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
             "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm]["rms_rad"][ax] / pred[arm][ax]
                                                           if pred[arm][ax] else None) for ax in AXES}
@@ -311,6 +312,12 @@ def design_json(results: dict[str, Any]) -> dict[str, Any]:
             "variants": {k: {"design": v["design"], "criterion": v["criterion"],
                              "predicted_rms_rad": v["predicted_rms_rad"],
                              "monte_carlo_rms_rad": {a: m["rms_rad"] for a, m in v["monte_carlo"].items()},
+                             # every RMS is over the draws that gave an answer: the failed ones beside it
+                             "monte_carlo_failed_draws": {
+                                 a: {"n_failed": m["n_failed_fits"], "n_draws": m["n_draws_attempted"],
+                                     "failed_fraction": m["failed_fraction"], "reasons": m["failure_reasons"]}
+                                 for a, m in v["monte_carlo"].items()},
+                             "monte_carlo_flags": v["monte_carlo_flags"],
                              "ratio_optimised_lsq_to_closed_form": v["ratio_optimised_lsq_to_closed_form"],
                              "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
                          for k, v in results["variants"].items()},

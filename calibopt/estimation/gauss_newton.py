@@ -17,7 +17,15 @@ from calibopt.sections import EstimationSpec
 
 #: Gauss-Newton steps below this (angle-equivalent, rad) are converged whatever the sigmas.
 STEP_FLOOR_RAD = 1e-12
-#: A fit whose last three steps are below this many sigmas has settled (when the 1e-3 test is not met).
+#: Converged: every step (the combinations and the nuisance parameters) below this many of its sigmas ...
+STEP_TOL_SIGMA = 1e-3
+#: ... and the decrease of the cost the step promises below this (chi2 units: the log-likelihood by half of it).
+COST_TOL_CHI2 = 1e-2
+#: A step whose cost is above the last point's by more than this (relative: rounding of the sum) is halved ...
+COST_RTOL = 1e-12
+#: ... at most this many times (1/256 of the Gauss-Newton step); then the last point is the minimum along it.
+MAX_HALVINGS = 8
+#: At such a minimum the fit has converged when the step it could not take is below this many sigmas.
 SETTLED_STEP_OVER_SIGMA = 0.1
 #: 1 sigma of the prior on the loop states beyond the attitude at every start (finite stabilisation: the
 #: gyrocompass error Delta [rad], then the body rate [rad/s]).
@@ -52,6 +60,44 @@ class Fit:
     @property
     def cov(self) -> np.ndarray:
         return self.cov_unscaled * self.scale2
+
+
+@dataclass
+class _Point:
+    """A linearisation point that was accepted, its cost and the full Gauss-Newton step taken from it."""
+
+    theta_all: np.ndarray
+    starts: list[np.ndarray]
+    cost: float
+    d_theta: np.ndarray
+    d_starts: list[np.ndarray]
+
+
+def _prior_rows(prob: Problem, theta_all: np.ndarray, starts: list[np.ndarray], guesses: list[np.ndarray],
+                n_sf: int, n_front: int, n_t0: int, n_cols: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The whitened pseudo-measurements of the priors at the point ``(theta_all, starts)`` (or None)."""
+    rows_A, rows_b = [], []
+    if n_sf:
+        # Gaussian priors on the nuisance parameters (gyro scale factors from the instrument spec, the misalignments,
+        # the loop's gain and time constant from the stabilisation spec), as whitened pseudo-measurements
+        sig_p = np.asarray(prob.prior_sigma, dtype=float)
+        A_p = np.zeros((n_sf, n_cols))
+        A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
+        rows_A.append(A_p)
+        rows_b.append(-theta_all[:n_sf] / sig_p)
+    if n_t0 > 3:
+        # finite stabilisation: a common rotation of the body and of the gyrocompass's own error Delta leaves
+        # eps, mu nearly unchanged (only the slow orbital dynamics see it), so the initial state has a nearly
+        # unobservable direction that a free Gauss-Newton step takes by radians (issue 11). A weak prior
+        # on the loop's states beyond the attitude (Delta 0.1 rad, body rate 0.01 rad/s, 1 sigma, about the
+        # initial guess) bounds it and costs the data's information nothing measurable.
+        sig_x = _EXTRA_STATE_SIGMA[: n_t0 - 3]
+        for i, (x, g) in enumerate(zip(starts, guesses)):
+            A_x = np.zeros((n_t0 - 3, n_cols))
+            A_x[np.arange(n_t0 - 3), n_t0 * i + 3 + np.arange(n_t0 - 3)] = 1.0 / sig_x
+            rows_A.append(A_x)
+            rows_b.append(-(x[4:] - g[4:]) / sig_x)
+    return (np.vstack(rows_A), np.concatenate(rows_b)) if rows_A else None
 
 
 def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -> Fit:
@@ -97,51 +143,60 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     # float32 when they fit ROWS_BUDGET_BYTES, else made again once at the end; the Huber loss needs every row
     reduce = opts.loss != "huber"
     keep_rows = prob.grid.n_recorded * 2 * (n_nuis + len(keys)) * 4 <= ROWS_BUDGET_BYTES
+    l2 = opts.loss != "huber"
+    last: _Point | None = None  # the last accepted linearisation point and the step taken from it
+    halvings = 0
+    stalled = False
     for it in range(1, opts.max_iterations + 1):
         rows = None  # the previous linearisation's rows go before the next are made (memory)
-        lin_point = (theta_all.copy(), [x.copy() for x in starts])
         rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows)
         n_cols = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
-        rows_A, rows_b = [], []
-        if n_sf:
-            # Gaussian priors on the nuisance parameters (gyro scale factors from the instrument spec, the loop's
-            # gain and time constant from the stabilisation spec), as whitened pseudo-measurements
-            sig_p = np.asarray(prob.prior_sigma, dtype=float)
-            A_p = np.zeros((n_sf, n_cols))
-            A_p[np.arange(n_sf), n_front + np.arange(n_sf)] = 1.0 / sig_p
-            rows_A.append(A_p)
-            rows_b.append(-theta_all[:n_sf] / sig_p)
-        if n_t0 > 3:
-            # finite stabilisation: a common rotation of the body and of the gyrocompass's own error Delta leaves
-            # eps, mu nearly unchanged (only the slow orbital dynamics see it), so the initial state has a nearly
-            # unobservable direction that a free Gauss-Newton step takes by radians (issue 11). A weak prior
-            # on the loop's states beyond the attitude (Delta 0.1 rad, body rate 0.01 rad/s, 1 sigma, about the
-            # initial guess) bounds it and costs the data's information nothing measurable.
-            sig_x = _EXTRA_STATE_SIGMA[: n_t0 - 3]
-            for i, (x, g) in enumerate(zip(starts, guesses)):
-                A_x = np.zeros((n_t0 - 3, n_cols))
-                A_x[np.arange(n_t0 - 3), n_t0 * i + 3 + np.arange(n_t0 - 3)] = 1.0 / sig_x
-                rows_A.append(A_x)
-                rows_b.append(-(x[4:] - g[4:]) / sig_x)
-        prior = (np.vstack(rows_A), np.concatenate(rows_b)) if rows_A else None
+        prior = _prior_rows(prob, theta_all, starts, guesses, n_sf, n_front, n_t0, n_cols)
+        b_tel = rows.w_e0 if isinstance(rows, ReducedRows) else rows[0]
+        cost = float(np.sum(b_tel**2)) + (float(prior[1] @ prior[1]) if prior is not None else 0.0)
+        # the cost's rounding: residuals of STEP_FLOOR_RAD on every row (noise-free telemetry with no error left)
+        cost_floor = b_tel.size * (STEP_FLOOR_RAD / prob.noise.ehs_white_rad) ** 2
+        if l2 and last is not None and cost > last.cost * (1.0 + COST_RTOL) + cost_floor and not stalled:
+            # the full Gauss-Newton step went uphill (the loop is nonlinear over the step): halve it from the last
+            # point (a backtracking line search on the same rows); the cost must fall, the guard is the halvings
+            halvings += 1
+            history.append({"iteration": it, "rejected_step": True, "chi2": cost, "step_fraction": 0.5**halvings})
+            if halvings > MAX_HALVINGS:
+                # no fraction of the step lowers the cost: the last point is the minimum along it
+                stalled = True
+                theta_all, starts = last.theta_all.copy(), [x.copy() for x in last.starts]
+            else:
+                f = 0.5**halvings
+                theta_all = last.theta_all + f * last.d_theta
+                starts = [retract(x, f * d) for x, d in zip(last.starts, last.d_starts)]
+            continue
+        halvings = 0
+        lin_point = (theta_all.copy(), [x.copy() for x in starts])
         theta = theta_all[n_sf:]
         fit = solve_step(rows if isinstance(rows, ReducedRows) else rows[:2], n_nuis, nat, -bound - theta,
                          bound - theta, opts.loss, opts.huber_threshold_sigma, prior)
         step = fit.theta[n_nuis:]
         scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
-        sig = np.sqrt(np.diag(fit.cov)[n_nuis:] * scale2)
-        theta_all = theta_all + fit.theta[n_front:]
+        sig_all = np.sqrt(np.maximum(np.diag(fit.cov)[n_front:], 0.0) * scale2)
+        d_theta = fit.theta[n_front:].copy()
+        d_starts = [fit.theta[n_t0 * i:n_t0 * (i + 1)].copy() for i in range(len(starts))]
+        # the decrease of the cost the linearised step promises, in units of the noise variance
+        after = fit.rss + (float(np.sum((prior[0] @ fit.theta - prior[1]) ** 2)) if prior is not None else 0.0)
+        promised = max(cost - after, 0.0) / max(scale2, 1e-300)
+        last = _Point(theta_all.copy(), [x.copy() for x in starts], cost, d_theta, d_starts)
+        theta_all = theta_all + d_theta
         theta = theta_all[n_sf:]
-        starts = [retract(x, fit.theta[n_t0 * i:n_t0 * (i + 1)]) for i, x in enumerate(starts)]
-        rel_step = np.abs(step) / np.maximum(sig, 1e-300)
-        history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_step)),
-                        "step": dict(zip(keys, map(float, step))), "chi2": fit.rss,
+        starts = [retract(x, d) for x, d in zip(starts, d_starts)]
+        rel_all = np.abs(d_theta) / np.maximum(sig_all, 1e-300)
+        rel_step = rel_all[n_sf:]
+        history.append({"iteration": it, "max_step_over_sigma": float(np.max(rel_all)),
+                        "step": dict(zip(keys, map(float, step))), "chi2": cost,
+                        "chi2_decrease_promised": promised,
                         "solver_status": fit.solver_status, "solve_time_s": fit.solve_time_s})
         # a step below 1e-10 of the estimate, or below 1e-12 rad angle-equivalent (2e-7 arcsec: rounding, as on
         # noise-free telemetry with no errors left, where the residual-scaled sigmas are rounding too)
         tiny = np.abs(step) <= 1e-10 * np.abs(theta) + STEP_FLOOR_RAD * nat
-        if n_sf:
-            tiny &= np.all(np.abs(fit.theta[n_front:n_nuis]) <= 1e-3 * np.sqrt(np.diag(fit.cov)[n_front:n_nuis]))
+        small = np.all((rel_step <= STEP_TOL_SIGMA) | tiny) and np.all(rel_all[:n_sf] <= STEP_TOL_SIGMA)
         new_outliers = 0
         if opts.loss == "huber":
             # A sample far outside the noise is a telemetry glitch, not what the loop used: from now
@@ -155,18 +210,25 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
                 prob.grid = replace(prob.grid, rec=rec)
                 outliers.extend(float(t) for t in prob.grid.t_s[nodes])
                 new_outliers = int(bad.sum())
-        if new_outliers == 0 and np.all((rel_step <= 1e-3) | tiny):
+                last = None  # another set of samples: another cost
+        settled_cost = promised <= COST_TOL_CHI2 or cost - after <= cost_floor
+        if new_outliers == 0 and small and (not l2 or settled_cost or bool(np.all(tiny))):
             converged = True
             break
+        if stalled:
+            # at the minimum along the Gauss-Newton direction: converged when what is left of the step is below
+            # SETTLED_STEP_OVER_SIGMA of every sigma (rounding of the cost), else not
+            converged = bool(new_outliers == 0 and np.max(rel_all) <= SETTLED_STEP_OVER_SIGMA)
+            theta_all, starts = last.theta_all, last.starts  # the step the cost does not confirm is not taken
+            break
     assert fit is not None
+    if last is not None and history[-1].get("rejected_step") and not stalled:
+        # out of iterations in a line search: the last solved point and its full step, as reported
+        theta_all = last.theta_all + last.d_theta
+        starts = [retract(x, d) for x, d in zip(last.starts, last.d_starts)]
     rows = None
     if fit.residuals is None:
         fit = replace(fit, residuals=prob.residuals(*lin_point, fit.theta))
-    if not converged and len(history) >= 4 and all(h["max_step_over_sigma"] <= SETTLED_STEP_OVER_SIGMA
-                                                   for h in history[-3:]):
-        # the last three steps move the estimate by under 10 % of its sigma and no longer shrink (a nearly flat
-        # direction of the loop's initial state, finite stabilisation, the stops-only problem): settled
-        converged = True
     rel_sv, null = unobservable(fit.r22_nat, keys)
     if null.size:
         names = sorted({keys[i] for v in null.T for i in np.flatnonzero(np.abs(v) > 0.2 * np.max(np.abs(v)))})

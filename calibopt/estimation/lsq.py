@@ -45,14 +45,18 @@ from calibopt.estimation.problem import (
 )
 from calibopt.estimation.result import STATUS_FAILED, STATUS_OK, LsqResult
 from calibopt.estimation.slew_tests import (
+    NOISE_FREE_RMS_RAD,
     SLEW_TEST_ALPHA,
     estimate_shift,
     hausman,
     likelihood_ratio,
+    noise_free,
+    residual_rms_rad,
     slew_window_test,
 )
 from calibopt.model.frames import attitude_of
-from calibopt.model.names import COMBO_KEYS, SCALE_FACTOR_KEYS
+from calibopt.model.gyrocompass import LOOP_PARAM_NAMES
+from calibopt.model.names import COMBO_KEYS, MISALIGNMENT_KEYS, SCALE_FACTOR_KEYS
 from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 
@@ -91,7 +95,8 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     n_stops = len(tel.stop_segments())
     if n_stops < 2:
         mode = "model"  # one stop: no slew between stops to doubt
-    bounded = any(v is not None for v in opts.bounds.values()) or bool(nuis_keys)
+    bounded = (any(v is not None for v in opts.bounds.values())
+               or any(k not in MISALIGNMENT_KEYS for k in nuis_keys))
     slews: dict[str, Any] = {"mode": opts.slews}
     rejected = None
     if mode == "reset":
@@ -100,13 +105,27 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     else:
         chosen = gauss_newton(make_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = "model"
-        if mode == "auto" and not bounded and chosen.converged:
+        quiet = mode == "auto" and chosen.converged and noise_free(chosen)
+        if quiet:
+            slews["test"] = None
+            slews["note"] = (f"the telemetry is noise-free to the model's accuracy (residual RMS "
+                             f"{residual_rms_rad(chosen):.2g} rad, below {NOISE_FREE_RMS_RAD:g} rad): the model of the "
+                             "slews is kept untested (any test is 'significant' on the model's second-order terms)")
+        elif mode == "auto" and not bounded and chosen.converged:
             # do the slews show gyro scale factors the config does not declare? then keep the slews with them
             sf_spec, sf_fit, sf_test = _scale_factor_probe(tel, spec, chosen)
             slews["scale_factor_test"] = sf_test
             if sf_fit is not None:
                 spec, chosen, nuis_keys = sf_spec, sf_fit, SCALE_FACTOR_KEYS
-        if mode == "auto" and bounded:
+            if sf_fit is not None and noise_free(chosen):
+                quiet = True  # noise-free once the scale factors are carried: nothing left for a test to see
+                slews["test"] = None
+                slews["note"] = (f"with the gyro scale factors carried the telemetry is noise-free to the model's "
+                                 f"accuracy (residual RMS {residual_rms_rad(chosen):.2g} rad, below "
+                                 f"{NOISE_FREE_RMS_RAD:g} rad): the model of the slews is kept untested")
+        if quiet:
+            pass
+        elif mode == "auto" and bounded:
             slews["test"] = None
             slews["note"] = ("with bounds or priors on nuisance parameters (scale factors, the attitude loop) the "
                              "estimates are not unbiased: the slew model is not tested")
@@ -202,6 +221,8 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
     nuis = leading_nuisance(prob.keys)
     sf_keys = [k for k in nuis if k in SCALE_FACTOR_KEYS]
     n_sf = len(sf_keys)
+    mis_keys = [k for k in nuis if k in MISALIGNMENT_KEYS]
+    loop_keys = [k for k in nuis if k in LOOP_PARAM_NAMES]
     rel_sv, _ = unobservable(fit.r22_nat, keys)
     scale2 = fit_.scale2
     nuis_cov = fit.cov[fit_.n_front:fit_.n_nuis, fit_.n_front:fit_.n_nuis] * scale2
@@ -245,15 +266,20 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "residuals": diag,
         "warnings": [*(f"the program's yaw between samples: {n}; it is taken as linear between the samples around it "
                        "(give the command table with --maneuver)" for n in prob.grid.program_notes),
-                     *residual_warnings(diag, prob, res)],
+                     *([NOISE_FREE_NOTE.format(rms=residual_rms_rad(fit_))] if noise_free(fit_) else
+                       residual_warnings(diag, prob, res))],
         "nuisance": {
             "initial_attitude_rad": att,
             **({"periodic_ehs_error_rad": dict(zip(prob.periodic_keys, map(float, per)))}
                if prob.periodic_keys else {}),
-            **({"gyro_scale_factor": dict(zip(sf_keys, map(float, fit_.theta_all[:n_sf]))),
-                "gyro_scale_factor_sigma": dict(zip(sf_keys, map(float, nuis_sigma[:n_sf])))} if n_sf else {}),
-            **({"stabilisation": _loop_report(spec.loop, fit_.theta_all[n_sf:len(nuis)], nuis_cov[n_sf:, n_sf:])}
-               if len(nuis) > n_sf else {}),
+            **({"gyro_scale_factor": {k: float(fit_.theta_all[nuis.index(k)]) for k in sf_keys},
+                "gyro_scale_factor_sigma": {k: float(nuis_sigma[nuis.index(k)]) for k in sf_keys}} if n_sf else {}),
+            **({"gyro_misalignment_rad": {k.split("_")[2]: float(fit_.theta_all[nuis.index(k)]) for k in mis_keys},
+                "gyro_misalignment_sigma_rad": {k.split("_")[2]: float(nuis_sigma[nuis.index(k)]) for k in mis_keys}}
+               if mis_keys else {}),
+            **({"stabilisation": _loop_report(spec.loop, fit_.theta_all[[nuis.index(k) for k in loop_keys]],
+                                              nuis_cov[np.ix_(*[[nuis.index(k) for k in loop_keys]] * 2)])}
+               if loop_keys else {}),
         },
         "w0_rad_s": spec.loop.w0_rad_s,
         "orbit": spec.loop.orbit_record(),
@@ -359,6 +385,9 @@ def _fallback_inconsistent(diag: dict[str, Any], p_slews: float) -> str | None:
             f"model gives about 1 and 0): no consistent estimate (check the orbit: eccentricity and "
             "gyrocompass.onboard_orbital_rate_mode, the stabilisation mode, the gyro scale factors and the noise "
             "section against the spacecraft that flew)")
+#: Said once, instead of the residual warnings, when the residuals are at the model's numerical floor.
+NOISE_FREE_NOTE = ("the telemetry looks noise-free (residual RMS {rms:.2g} rad): the reported sigmas are the model's "
+                   "numerical floor (its second-order terms and the RK4 step), not a noise level")
 #: Residual diagnostics that contradict the noise model (warned, with the fix).
 CHI2_WARN = 2.0  #: chi2 per sample with the noise known
 LAG1_WARN = 0.5  #: lag-1 autocorrelation of the whitened innovations

@@ -25,7 +25,7 @@ from calibopt.model.gyrocompass import (
     build_model,
     estimable_names,
 )
-from calibopt.model.names import COMBO_KEYS, SCALE_FACTOR_KEYS
+from calibopt.model.names import COMBO_KEYS, MISALIGNMENT_KEYS, SCALE_FACTOR_KEYS
 from calibopt.sections import EstimationSpec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
@@ -35,6 +35,13 @@ _MODEL_COLUMN = {
     "ehs_roll_rad": "ehs_bias_roll_rad", "ehs_pitch_rad": "ehs_bias_pitch_rad",
     "phi_gamma_rad": "ehs_bias_roll_rad", "phi_theta_rad": "ehs_bias_pitch_rad",
 }
+#: A gyro-axis misalignment estimated as nuisance moves the EHS bias of its combination with it (eq. 15:
+#: ``ehs_roll = phi_gamma - delta_x``, ``ehs_pitch = phi_theta - delta_z``), so that the five combinations keep
+#: their meaning: the nuisance direction is the one that is unobservable to first order, seen only through the
+#: second-order terms (misalignment times the EHS biases, the attitude and the slew rate).
+MISALIGNMENT_NUISANCE = {"misalignment_nuisance_x_rad": ("gyro_misalignment_x_rad", "ehs_bias_roll_rad"),
+                         "misalignment_nuisance_y_rad": ("gyro_misalignment_y_rad",),
+                         "misalignment_nuisance_z_rad": ("gyro_misalignment_z_rad", "ehs_bias_pitch_rad")}
 #: Minimum samples per stop for least squares.
 MIN_STOP_SAMPLES = 3
 #: Weight unit when the spec gives no noise model (the variance is then estimated from residuals).
@@ -49,7 +56,8 @@ def param_map(keys: tuple[str, ...], stabilisation: Stabilisation | str = Stabil
     names = columns or estimable_names(stabilisation)
     T = np.zeros((len(names), len(keys)))
     for j, key in enumerate(keys):
-        T[names.index(_MODEL_COLUMN.get(key, key)), j] = 1.0
+        for col in MISALIGNMENT_NUISANCE.get(key, (_MODEL_COLUMN.get(key, key),)):
+            T[names.index(col), j] = 1.0
     return T
 
 
@@ -59,7 +67,7 @@ _DRIFTS = tuple(f"gyro_drift_{a}_rad_s" for a in "xyz")
 def jacobian_columns(keys: tuple[str, ...], stabilisation: Stabilisation | str) -> tuple[str, ...]:
     """The model parameters a problem of ``keys`` needs Jacobians for: those the keys move, and the drifts
     (the gyro bias-instability states act through them, :func:`kalman.innovation_rows`), in estimable order."""
-    need = {_MODEL_COLUMN.get(k, k) for k in keys} | set(_DRIFTS)
+    need = {c for k in keys for c in MISALIGNMENT_NUISANCE.get(k, (_MODEL_COLUMN.get(k, k),))} | set(_DRIFTS)
     return tuple(n for n in estimable_names(stabilisation) if n in need)
 
 
@@ -252,7 +260,8 @@ def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = C
 def leading_nuisance(keys: tuple[str, ...]) -> tuple[str, ...]:
     """The nuisance keys that lead ``keys`` (they come before the parameters of interest)."""
     n = 0
-    while n < len(keys) and (keys[n] in SCALE_FACTOR_KEYS or keys[n] in LOOP_PARAM_NAMES):
+    while n < len(keys) and (keys[n] in SCALE_FACTOR_KEYS or keys[n] in LOOP_PARAM_NAMES
+                             or keys[n] in MISALIGNMENT_KEYS):
         n += 1
     return keys[:n]
 
@@ -263,6 +272,8 @@ def nuisance_keys(spec: EstimationSpec) -> tuple[str, ...]:
     out = SCALE_FACTOR_KEYS if opts.scale_factor_prior is not None else ()
     if opts.fit_stabilisation:
         out += LOOP_PARAM_NAMES
+    if opts.misalignment_prior_rad > 0:
+        out = MISALIGNMENT_KEYS + out
     return out
 
 
@@ -280,6 +291,8 @@ def nuisance_prior_sigma(keys: tuple[str, ...], spec: EstimationSpec) -> tuple[f
         if k in SCALE_FACTOR_KEYS:
             sf = opts.scale_factor_prior
             out.append(float(sf[SCALE_FACTOR_KEYS.index(k)] if isinstance(sf, tuple) else sf))
+        elif k in MISALIGNMENT_KEYS:
+            out.append(opts.misalignment_prior_rad)
         elif k in LOOP_PARAM_NAMES:
             rel = opts.stabilisation_prior * (math.sqrt(2.0) if loop.stab_spec_second_order else 1.0)
             value = loop.stab_attitude_gain_1_s if k == "stab_gain_1_s" else 1.0 / loop.stab_time_constant_s

@@ -13,10 +13,29 @@ from calibopt.units import ARCSEC
 #: Significance level of the test of the slew model (``estimation.slews: auto``).
 SLEW_TEST_ALPHA = 1e-3
 #: ... and the smallest shift between the two estimates that matters (angle-equivalent: drifts
-#: divided by w0): 0.01 arcsec, or 1 % of the largest estimate. Below it the difference is rounding
-#: or second-order (noise-free telemetry, where any difference is "significant"), not evidence.
+#: divided by w0): 0.01 arcsec, absolute (a floor relative to the estimates fell with them: in a second pass,
+#: whose corrections are small, it let the test fire on round-off, issue 22).
 SLEW_TEST_FLOOR_RAD = 0.01 * ARCSEC
-SLEW_TEST_FLOOR_REL = 0.01
+#: Residual RMS [rad] below which the telemetry is noise-free to the model's own accuracy: 1e-5 rad (2 arcsec).
+#: The model's floor on noise-free telemetry is its second-order terms (the gyro-axis misalignment, unobservable to
+#: first order, times the EHS biases and the attitude; measured: 2e-8 to 4e-8 rad for misalignments of 20-35 arcsec
+#: with biases of 0.1 deg, 4.7e-6 rad for the paper's 3-7 arcmin with 1-1.5 deg) and the RK4 step; the finest EHS
+#: is noisier (0.002 deg is 3.5e-5 rad). Below it every test of the model is "significant" on those terms, which no
+#: noise hides: the tests are not made (estimation.gyro_misalignment_<unit> models the terms instead).
+NOISE_FREE_RMS_RAD = 1e-5
+
+
+def residual_rms_rad(fit_: Fit) -> float:
+    """RMS of the fit's residuals in rad (the whitening unit times the residual scale, without the noise model's
+    verdict: with the noise known the scale is measured too)."""
+    f = fit_.fit
+    s2 = f.rss / max(f.n_rows - f.theta.size, 1)
+    return float(fit_.prob.noise.ehs_white_rad * np.sqrt(s2))
+
+
+def noise_free(fit_: Fit) -> bool:
+    """Whether the residuals are at the model's numerical floor (:data:`NOISE_FREE_RMS_RAD`)."""
+    return residual_rms_rad(fit_) < NOISE_FREE_RMS_RAD
 
 
 def hausman(efficient: Fit, robust: Fit) -> dict[str, float]:
@@ -42,13 +61,12 @@ def hausman(efficient: Fit, robust: Fit) -> dict[str, float]:
 
 def estimate_shift(efficient: Fit, robust: Fit) -> dict[str, float]:
     """How far apart the two estimates are, against the floor below which a difference does not
-    count (:data:`SLEW_TEST_FLOOR_RAD`, :data:`SLEW_TEST_FLOOR_REL`; angle-equivalent units)."""
+    count (:data:`SLEW_TEST_FLOOR_RAD`; angle-equivalent units)."""
     d = robust.theta - efficient.theta
     nat = natural_scale(COMBO_KEYS, efficient.prob.spec.loop.w0_rad_s)
     return {"max_shift_over_sigma": float(np.max(np.abs(d) / np.sqrt(np.diag(robust.cov)))),
             "max_shift_angle_equivalent_rad": float(np.max(np.abs(d) / nat)),
-            "floor_angle_equivalent_rad": float(max(SLEW_TEST_FLOOR_RAD,
-                                                    SLEW_TEST_FLOOR_REL * np.max(np.abs(robust.theta) / nat)))}
+            "floor_angle_equivalent_rad": float(SLEW_TEST_FLOOR_RAD)}
 
 
 def likelihood_ratio(carried: Fit, robust: Fit) -> dict[str, float]:

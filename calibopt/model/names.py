@@ -30,6 +30,11 @@ FULL_KEYS: tuple[str, ...] = (
 )
 #: Gyro scale-factor errors (eq. 11 with S; dimensionless), optional nuisance of the estimator.
 SCALE_FACTOR_KEYS: tuple[str, ...] = ("gyro_scale_factor_x", "gyro_scale_factor_y", "gyro_scale_factor_z")
+#: Gyro-axis misalignments (eq. 11; rad) as optional nuisance of the estimator: each moves its model parameter
+#: ``gyro_misalignment_<axis>_rad`` together with the EHS bias it is indistinguishable from to first order
+#: (:data:`calibopt.estimation.problem.MISALIGNMENT_NUISANCE`), so the five combinations keep their meaning.
+MISALIGNMENT_KEYS: tuple[str, ...] = ("misalignment_nuisance_x_rad", "misalignment_nuisance_y_rad",
+                                      "misalignment_nuisance_z_rad")
 #: Readable labels of the combinations (reports).
 COMBO_LABELS: dict[str, str] = {
     "ehs_roll_rad": "EHS roll  φγ − δx",

@@ -130,8 +130,7 @@ def _rows(results):
             mc = v["monte_carlo"][arm]
             pr = v["predicted"].get(arm)
             rows.append({"variant": name, "design / estimator": arm, "window [s]": mc["window_s"] or "–",
-                         "draws": str(mc["n_draws"]) + (f" ({mc['n_failed_fits']} failed)" if mc.get("n_failed_fits")
-                                                        else ""),
+                         "draws": str(mc["n_draws"]) + f" ({mc.get('n_failed_fits', 0)} failed)",
                          **{f"MC {a} [″] (95 %)": _with_interval(mc, a) for a in AXES},
                          **{f"pred. {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr and pr[a] is not None else "–")
                             for a in AXES}})
@@ -194,6 +193,10 @@ def _summary_page(results):
         lines.append("   optimised lsq / four-position closed form (MC RMS): "
                      + ", ".join(f"{a} {r[a]:.3f}" for a in AXES))
         lines.append("   Monte Carlo / predicted (optimised lsq): " + ", ".join(f"{a} {m[a]:.2f}" for a in AXES))
+        failed = {a: mc["n_failed_fits"] for a, mc in vv["monte_carlo"].items() if mc.get("n_failed_fits")}
+        lines.append("   failed draws (every RMS is over the rest): "
+                     + (", ".join(f"{a} {n}" for a, n in failed.items()) if failed else "none"))
+        lines += [f"   FLAG: {f}" for f in vv.get("monte_carlo_flags", [])]
         bsv = vv["criterion"]["best_symmetric_value"]
         lines.append(f"   criterion {vv['criterion']['value']:.4g} rad^2; best symmetric "
                      + (f"{bsv:.4g} ({vv['criterion']['best_symmetric']})" if bsv is not None else "none fits"))
