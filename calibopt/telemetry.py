@@ -3,8 +3,9 @@
 ``<unit>`` is one of rad, deg, arcmin, arcsec. Times must be strictly increasing
 (gaps are allowed); they are seconds, or ISO-8601 UTC time stamps (``2026-12-14T10:00:00.25Z``;
 read as seconds since the first row). Empty cells and cells reading ``nan`` are missing
-samples: those rows are dropped and counted. Anything else that is not a number is an
-error naming the row (the file's line number) and column. Stops are found from ``psi_p``:
+samples: those rows are dropped and counted, except that a row missing one of ``eps``, ``mu`` with ``lam`` recorded
+is completed by eq. (9) (the loop used those very signals; :func:`recover_from_lam`). Anything else that is not
+a number is an error naming the row (the file's line number) and column. Stops are found from ``psi_p``:
 runs of at least two consecutive samples with the same program yaw.
 
 Telemetry as a ground segment writes it: ``columns`` maps calibopt's signals to the file's
@@ -48,6 +49,8 @@ class Telemetry:
     #: the flown program from a command table (``--maneuver``): knot times [s, on ``t_s``'s clock] and yaws
     #: [rad, unwrapped]; None: the program is found from ``psi_p`` (:func:`calibopt.estimation.grid.program_knots`)
     program_knots: tuple[np.ndarray, np.ndarray] | None = None
+    #: rows whose one missing signal (eps, mu or lam) was filled from the other two, eq. (9) (:func:`recover_from_lam`)
+    n_recovered: int = 0
 
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""
@@ -326,6 +329,29 @@ def _read_checked(p: Path, cols: dict[str, tuple[str, str | None]]):
     return values, nan_rows
 
 
+#: A missing ``eps`` (``mu``) is recovered from ``lam`` only where ``|cos psi_p|`` (``|sin psi_p|``) is at least this:
+#: the rounding of the file's digits grows by its inverse.
+RECOVER_MIN_FACTOR = 0.1
+
+
+def recover_from_lam(values: dict[str, np.ndarray]) -> int:
+    """Fill, in place, the one missing signal of a row from the two others by eq. (9), ``lam = eps cos psi_p +
+    mu sin psi_p``: the loop was driven by the very ``eps``, ``mu`` the recorded ``lam`` was made of, so the filled
+    value is the one the loop used (exact to the file's rounding), and the row counts as a whole sample (its loop input
+    known) instead of a gap. Returns the number of rows filled."""
+    psi, eps, mu, lam = (values[k] for k in ("psi_p", "eps", "mu", "lam"))
+    ok = ~np.isnan(values["t_s"]) & ~np.isnan(psi)
+    c, s_ = np.cos(psi), np.sin(psi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = ok & np.isnan(eps) & ~np.isnan(mu) & ~np.isnan(lam) & (np.abs(c) >= RECOVER_MIN_FACTOR)
+        eps[e] = (lam[e] - mu[e] * s_[e]) / c[e]
+        m = ok & np.isnan(mu) & ~np.isnan(eps) & ~np.isnan(lam) & (np.abs(s_) >= RECOVER_MIN_FACTOR)
+        mu[m] = (lam[m] - eps[m] * c[m]) / s_[m]
+        lm = ok & np.isnan(lam) & ~np.isnan(eps) & ~np.isnan(mu)
+        lam[lm] = eps[lm] * c[lm] + mu[lm] * s_[lm]
+    return int(e.sum() + m.sum() + lm.sum())
+
+
 def read_telemetry(path: str | Path, columns: str | dict | None = None, units: str | dict | None = None,
                    time_tolerance_s: float | None = None, sample_period_s: float | None = None) -> Telemetry:
     """Read and check a telemetry CSV (raises :class:`TelemetryError` with the row and fix).
@@ -346,6 +372,10 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     cols = _resolve_columns(header, parse_mapping(columns, "--columns / telemetry.columns"), _units(units), p)
     fast = _read_numeric(p, cols)
     values, nan_rows = fast if fast is not None else _read_checked(p, cols)
+    n_recovered = 0
+    if "lam" in values:
+        n_recovered = recover_from_lam(values)
+        nan_rows = np.any([np.isnan(v) for v in values.values()], axis=0)
     keep = ~nan_rows
     t = values["t_s"][keep]
     if t.size < 2:
@@ -365,7 +395,7 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     psi, eps, mu = (values[k][keep] for k in ("psi_p", "eps", "mu"))
     lam_recorded = "lam" in values
     lam = values["lam"][keep] if lam_recorded else eps * np.cos(psi) + mu * np.sin(psi)  # eq. (9)
-    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded, snapped)
+    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded, snapped, n_recovered=n_recovered)
 
 
 def write_telemetry(path: Path, t_s: np.ndarray, psi_p_rad: np.ndarray, eps_rad: np.ndarray,

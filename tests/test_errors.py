@@ -126,8 +126,9 @@ def test_the_runs_own_timeseries_is_not_telemetry(tmp_path, capsys, paper_out):
 
 
 def test_residuals_that_contradict_the_noise_model_are_warned(tmp_path, capsys, telemetry):
-    code, err = _estimate(tmp_path, capsys, telemetry)  # noise free: the residuals are correlated rounding
-    assert code == 0 and "lag-1 autocorrelation" in err
+    # noise free: the residuals are the model's floor, said once (not "correlated", not "glitches"; issue 22)
+    code, err = _estimate(tmp_path, capsys, telemetry)
+    assert code == 0 and "looks noise-free" in err and "lag-1 autocorrelation" not in err and "glitch" not in err
     df = telemetry.copy()
     df.loc[5000, "eps_rad"] += 0.5  # one glitch
     code, err = _estimate(tmp_path, capsys, df)

@@ -189,6 +189,7 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
         "stops": [s.__dict__ for s in averages],
         "n_samples": int(tel.t_s.size),
         "n_dropped_nan": tel.n_dropped_nan,
+        "n_recovered_from_lam": tel.n_recovered,
         "w0_rad_s": spec.loop.w0_rad_s,
         "gains_1_s": g.as_dict(),
         "window_s": spec.window_s,

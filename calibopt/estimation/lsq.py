@@ -253,6 +253,7 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "n_samples": int(tel.t_s.size),
         "n_samples_used": int(prob.grid.n_recorded),
         "n_dropped_nan": tel.n_dropped_nan,
+        "n_recovered_from_lam": tel.n_recovered,
         "n_missing_samples": int(prob.grid.rec.size - prob.grid.n_recorded),
         "sample_period_s": prob.grid.sample_period_s,
         "rk4_step_s": prob.grid.h_s,

@@ -75,6 +75,7 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
         "dof": int(dof),
         "n_samples": int(tel.t_s.size),
         "n_dropped_nan": tel.n_dropped_nan,
+        "n_recovered_from_lam": tel.n_recovered,
         "w0_rad_s": spec.loop.w0_rad_s,
         "gains_1_s": spec.loop.gains.as_dict(),
         "window_s": spec.window_s,

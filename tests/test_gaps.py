@@ -1,0 +1,117 @@
+"""Issue 22, part 1: missing samples on independent telemetry (tests/independent_sim.py), test (a).
+
+What a gap costs depends on what it takes away. The input-driven estimator knows the EHS reading that drove the loop
+at every recorded sample (:mod:`calibopt.estimation.model`). A row missing one of eps / mu with lam recorded still
+fixes that reading (eq. 9: lam = eps cos psi_p + mu sin psi_p, the very signals the loop used): it is completed and
+costs nothing. A whole missing row takes the reading away: the loop's response to that sample's sensor noise
+(k2 lam T = 7 arcsec of yaw per sample for 0.01 deg at 1 Hz, k2 = 0.2 1/s) is then a random kick that the later
+samples see only through the slow gyrocompass coupling. The filter carries it as process noise (the exact
+likelihood), so the sigmas stay honest; the information lost is real: with the inputs known, deleting the same
+measurements costs 0.04 % in sigma (measured on the issue's file).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import calibopt as co
+from calibopt.calibration import true_corrections
+from calibopt.model.names import COMBO_KEYS
+from calibopt.telemetry import Telemetry, read_telemetry
+
+sys.path.insert(0, str(Path(__file__).parent))
+import independent_sim as ind  # noqa: E402
+
+W0 = 1.1068e-3
+DEG = math.pi / 180
+STOPS_DEG, DWELL_S = (0, 90, 180, 270), 400.0
+N_DRAWS = 8
+CONFIG = {"orbit": {"w0_rad_s": W0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+          "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.01},
+          "maneuver": {"stops_deg": list(STOPS_DEG), "dwell_s": DWELL_S, "slew_rate_deg_s": 1.0}}
+
+
+@pytest.fixture(scope="module")
+def flights():
+    errs = {"ehs_bias": np.array([[0.1, -0.05]] * N_DRAWS) * DEG,
+            "misalignment": np.array([[30, 0, 0]] * N_DRAWS) * DEG / 3600,
+            "drift": np.array([[0.0, 0.01, 0.0]] * N_DRAWS) * DEG / 3600}  # Dy 0.01 arcsec/s
+    sc = ind.Spacecraft(n=N_DRAWS, mean_motion_rad_s=W0, ehs_white_rad=0.01 * DEG, seed=5, **errs)
+    t, psi, eps, mu, lam = ind.fly(sc, [math.radians(s) for s in STOPS_DEG], [DWELL_S] * 4, DEG)
+    truth = true_corrections({
+        "ehs_mount_x_rad": 0.0, "ehs_mount_z_rad": 0.0, "ehs_bias_roll_rad": errs["ehs_bias"][0, 0],
+        "ehs_bias_pitch_rad": errs["ehs_bias"][0, 1],
+        **{f"gyro_misalignment_{a}_rad": errs["misalignment"][0, j] for j, a in enumerate("xyz")},
+        **{f"gyro_drift_{a}_rad_s": errs["drift"][0, j] for j, a in enumerate("xyz")}})
+    return (t, psi, eps, mu, lam), truth
+
+
+def _fit(path: Path):
+    st = co.study_from_dict(CONFIG)
+    r = co.estimate(read_telemetry(path), st, "lsq")
+    assert r.success, r.message
+    return np.array([r.corrections[k] for k in COMBO_KEYS]), np.array([r.sigma[k] for k in COMBO_KEYS]), r
+
+
+def _write(tmp: Path, name: str, t, psi, eps, mu, lam, blank: dict[str, np.ndarray] | None = None) -> Path:
+    df = pd.DataFrame({"t_s": t, "psi_p_rad": psi, "eps_rad": eps, "mu_rad": mu, "lam_rad": lam})
+    for col, rows in (blank or {}).items():
+        df.loc[rows, col] = np.nan
+    p = tmp / f"{name}.csv"
+    df.to_csv(p, index=False, float_format="%.17g")
+    return p
+
+
+def _stop_rows(t, psi, k, rng):
+    """``k`` random rows inside stops (not their first or last 5 samples)."""
+    runs = Telemetry(t, psi, t * 0, t * 0, t * 0, 0, True).stop_segments()
+    inside = np.concatenate([np.arange(a + 5, b - 5) for a, b in runs])
+    return np.sort(rng.choice(inside, size=k, replace=False))
+
+
+@pytest.mark.parametrize("k", [1, 3, 30])
+def test_a_row_missing_eps_or_mu_with_lam_recorded_costs_nothing(flights, tmp_path, k):
+    (t, psi, eps, mu, lam), _ = flights
+    rng = np.random.default_rng(k)
+    for d in range(2):
+        c0, s0, _ = _fit(_write(tmp_path, f"full{d}", t, psi, eps[d], mu[d], lam[d]))
+        rows = _stop_rows(t, psi, k, rng)
+        # eps where cos psi_p is large, mu where sin psi_p is: each recovered from lam (at 0 / 180 deg lam = +-eps,
+        # so a missing eps there is found from lam, a missing mu is not and the row is a gap)
+        col = np.where(np.abs(np.cos(psi[rows])) > 0.5, "eps_rad", "mu_rad")
+        blank = {c: rows[col == c] for c in ("eps_rad", "mu_rad")}
+        c1, s1, r = _fit(_write(tmp_path, f"gap{d}", t, psi, eps[d], mu[d], lam[d], blank))
+        assert r["n_recovered_from_lam"] == k and r["n_dropped_nan"] == 0 and r["n_missing_samples"] == 0
+        assert np.all(s1 / s0 <= 1.01), s1 / s0
+        assert np.all(np.abs(c1 - c0) / s0 <= 0.3), (c1 - c0) / s0
+
+
+def test_whole_rows_missing_cost_the_loop_input_and_the_sigmas_stay_honest(flights, tmp_path):
+    """Three whole rows deleted in stops (the issue's t = 500-like placement): the filter propagates the loop through
+    each gap with the reading replaced by its prediction and its noise; the lost loop input costs precision (Dy
+    2.6x on the issue's 757.5 s stops, measured) and the sigmas say so: over the draws the errors against the truth
+    are within their sigmas (RMS z about 1)."""
+    (t, psi, eps, mu, lam), truth = flights
+    true = np.array([truth[k] for k in COMBO_KEYS])
+    rng = np.random.default_rng(3)
+    z_full, z_gap, ratio = [], [], []
+    for d in range(N_DRAWS):
+        c0, s0, _ = _fit(_write(tmp_path, f"full{d}", t, psi, eps[d], mu[d], lam[d]))
+        keep = np.ones(t.size, bool)
+        keep[_stop_rows(t, psi, 3, rng)] = False
+        c1, s1, r = _fit(_write(tmp_path, f"gap{d}", t[keep], psi[keep], eps[d][keep], mu[d][keep], lam[d][keep]))
+        assert r["n_missing_samples"] == 3
+        z_full.append((c0 - true) / s0)
+        z_gap.append((c1 - true) / s1)
+        ratio.append(s1 / s0)
+    ratio = np.array(ratio)
+    assert np.all(ratio >= 1.0 - 1e-3)  # a gap never adds information
+    for z in (np.array(z_full), np.array(z_gap)):
+        rms = np.sqrt(np.mean(z**2))
+        assert 0.6 < rms < 1.5, (rms, z)
