@@ -55,3 +55,53 @@ def test_noisy_telemetry_is_not_taken_for_noise_free():
     assert not any("noise-free" in w for w in est["warnings"])
     assert est["slews"]["test"] is not None  # the slew model is tested
     assert est["noise"]["ehs_white_rad"] == pytest.approx(np.deg2rad(0.002), rel=0.1)
+
+
+def _second_order_study(slews: str):
+    """The issue's study of a new user: 550 km, a second-order attitude loop (0.15 rad/s, damping 0.8), EHS 0.03 deg
+    at 2 Hz with a Gauss-Markov part, gyro ARW, four-position over an hour."""
+    return study_from_dict({
+        "name": "so", "seed": 11, "orbit": {"altitude_km": 550},
+        "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03},
+                        "stabilisation": {"mode": "second_order", "natural_frequency_rad_s": 0.15, "damping": 0.8}},
+        "noise": {"ehs_sample_period_s": 0.5, "ehs_white_deg": 0.03, "ehs_markov_deg": 0.01, "ehs_markov_time_s": 300,
+                  "gyro_arw_deg_sqrt_h": 0.002},
+        "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                   "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": -0.03, "drift_z_deg_h": 0.02,
+                            "misalignment_z_arcsec": 30}},
+        "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 832.5, "slew_rate_deg_s": 1.0},
+        "estimation": {"slews": slews}, "simulation": {"dt_s": 0.1}})
+
+
+def _converge_all(slews: str, n: int) -> np.ndarray:
+    from calibopt import estimate, simulate_telemetry
+    from calibopt.calibration import true_corrections
+
+    st = _second_order_study(slews)
+    truth = true_corrections(st.errors)
+    z = []
+    for tel in simulate_telemetry(st, n_draws=n):
+        est = estimate(tel, st, "lsq")
+        assert est.success, est.message
+        assert len(est["iterations"]) < st.estimation.max_iterations
+        # the cost fell to its minimum: no accepted step raised it
+        costs = [h["chi2"] for h in est["iterations"] if not h.get("rejected_step")]
+        assert all(b <= a * (1 + 1e-9) for a, b in zip(costs, costs[1:])), costs
+        z.append([(est.corrections[k] - truth[k]) / est.sigma[k] for k in truth])
+    return np.array(z)
+
+
+def test_second_order_stops_only_fits_converge():
+    """Test (c), short: 6 draws of the stops-only fit (the one that failed 3 in 24, issue 22) all converge."""
+    z = _converge_all("reset", 6)
+    assert np.all(np.abs(z) < 4.5), z
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("slews", ["model", "reset"])
+def test_forty_second_order_draws_all_converge_and_are_honest(slews):
+    """Test (c): 40 draws, modelled and stops-only: every fit converges (damped Gauss-Newton judged on the steps
+    and the cost) and the errors are within their sigmas (RMS z within 0.7-1.4 per combination)."""
+    z = _converge_all(slews, 40)
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    assert np.all((rms > 0.7) & (rms < 1.4)), rms

@@ -17,8 +17,10 @@ from calibopt.sections import EstimationSpec
 
 #: Gauss-Newton steps below this (angle-equivalent, rad) are converged whatever the sigmas.
 STEP_FLOOR_RAD = 1e-12
-#: Converged: every step (the combinations and the nuisance parameters) below this many of its sigmas ...
-STEP_TOL_SIGMA = 1e-3
+#: Converged: every step (the combinations and the nuisance parameters) below this many of its sigmas (an
+#: estimate that moves by 1 % of its sigma has arrived; a flat direction of the loop's initial state, as in the
+#: stops-only fit of a second-order loop, converges linearly at 2 % per step below it: measured) ...
+STEP_TOL_SIGMA = 1e-2
 #: ... and the decrease of the cost the step promises below this (chi2 units: the log-likelihood by half of it).
 COST_TOL_CHI2 = 1e-2
 #: A step whose cost is above the last point's by more than this (relative: rounding of the sum) is halved ...
