@@ -21,8 +21,10 @@ STEP_FLOOR_RAD = 1e-12
 #: estimate that moves by 1 % of its sigma has arrived; a flat direction of the loop's initial state, as in the
 #: stops-only fit of a second-order loop, converges linearly at 2 % per step below it: measured) ...
 STEP_TOL_SIGMA = 1e-2
-#: ... and the decrease of the cost the step promises below this (chi2 units: the log-likelihood by half of it).
-COST_TOL_CHI2 = 1e-2
+#: ... and the decrease of the cost the step promises below this (chi2 units: the log-likelihood by half of it; 5 %
+#: of what one sigma of one unknown is worth. A flat direction of the loop's initial state, with the attitude loop
+#: fitted, gives up its last hundredths of chi2 at 3 % per step while the unknowns move by 0.001 sigma: measured).
+COST_TOL_CHI2 = 5e-2
 #: A step whose cost is above the last point's by more than this (relative: rounding of the sum) is halved ...
 COST_RTOL = 1e-12
 #: ... at most this many times (1/256 of the Gauss-Newton step); then the last point is the minimum along it.
