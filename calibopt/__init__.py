@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import os
 
-__version__ = "0.1.0"
-
+from calibopt._version import __version__
 from calibopt.choices import Backend, Loss, Method, SlewHandling  # noqa: E402
 from calibopt.errors import (  # noqa: E402
     CalibOptError,
@@ -24,6 +23,8 @@ from calibopt.errors import (  # noqa: E402
     DesignError,
     IdentifiabilityError,
     OutputError,
+    ResourceError,
+    ResultError,
     SolverError,
     TelemetryError,
 )
@@ -181,7 +182,8 @@ def _check_study(study) -> None:
 
 __all__ = [
     "Backend", "CalibOptError", "CompileError", "ConfigError", "DesignError", "EstimationSpec", "IdentifiabilityError",
-    "Loss", "Method", "OutputError", "SlewHandling", "SolverError", "Study", "TelemetryError", "__version__",
+    "Loss", "Method", "OutputError", "ResourceError", "ResultError", "SlewHandling", "SolverError", "Study",
+    "TelemetryError", "__version__",
     "estimate", "identify", "load_example", "load_study", "read_telemetry", "run_calibration", "run_design",
     "simulate_telemetry", "study_from_dict", "with_design",
 ]

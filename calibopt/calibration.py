@@ -11,15 +11,13 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
-from calibopt import __version__
+from calibopt._version import __version__
 from calibopt.choices import Method
-from calibopt.errors import IdentifiabilityError, ResultError, TelemetryError
+from calibopt.errors import IdentifiabilityError, ResourceError, ResultError, TelemetryError
 from calibopt.estimation import estimate
 from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX
 from calibopt.model.names import AXES, COMBO_KEYS
-from calibopt.resources import ResourceError
 from calibopt.sections import Study
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
@@ -330,19 +328,3 @@ def run_study(study: Study) -> dict:
         "run_time_s": time.perf_counter() - t_start,
         "_flights": flights,
     }
-
-
-def timeseries_frame(results: dict, every: int) -> pd.DataFrame:
-    """Decimated time series of all flights (calibration passes, then verification)."""
-    frames = []
-    for f in results["_flights"]:
-        r = f.result
-        sl = slice(None, None, every)
-        frames.append(pd.DataFrame({
-            "t_s": f.t0_s + r.t_s[sl],
-            "phase": f.phase,
-            "psi_p_deg": np.mod(np.rad2deg(f.program.yaw_at_steps()), 360.0)[sl],
-            **{f"{ax}_arcmin": np.rad2deg(r.output(ax)[sl]) * 60 for ax in AXES},
-            **{f"{s}_arcsec": np.rad2deg(r.output(s)[sl]) * 3600 for s in ("eps", "mu", "lam")},
-        }))
-    return pd.concat(frames, ignore_index=True)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from calibopt import __version__
+from calibopt._version import __version__
 from calibopt.choices import Executor, Method, values
 from calibopt.errors import CalibOptError, OutputError, ResultError
 
@@ -122,9 +122,10 @@ def _staging(out: Path) -> tempfile.TemporaryDirectory:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from calibopt.calibration import run_study, timeseries_frame
+    from calibopt.calibration import run_study
     from calibopt.config import load_study, study_from_dict
     from calibopt.report import write_reports
+    from calibopt.results import timeseries_frame
     from calibopt.telemetry import write_telemetry
 
     if args.study is None:

@@ -57,6 +57,11 @@ class CompileError(CalibOptError):
     """gcc rejected code calibopt generated: a bug in calibopt, never a reason to fall back silently."""
 
 
+class ResourceError(CalibOptError):
+    """A run would need more memory than the limit (or a problem is larger than a compiled solver's sizes): refused
+    before it starts."""
+
+
 class ResultError(CalibOptError):
     """A computation ended but its result is not trustworthy (non-finite values, a fit that failed); exit 4."""
 

@@ -7,7 +7,7 @@ issue 12):
 * simulation: about 0.3 kB per RK4 step of every flight the run keeps (states, outputs, the record);
 * least squares (L2, the default): about 0.24 kB per node of the loop's sample grid (grid, reference trajectory,
   innovations), plus its whitened rows in float32 (2 signals x 4 bytes per unknown per node) up to
-  :data:`~calibopt.estimation.gauss_newton.ROWS_BUDGET_BYTES` (beyond it they are made again for the residuals
+  :data:`ROWS_BUDGET_BYTES` (beyond it they are made again for the residuals
   instead of kept). The sample Jacobians, the program input and the QR work one chunk of nodes at a time; the
   stops-only fit (``slews: auto|reset``) has 3 (ideal) or 9 (finite) loop-state unknowns per stop. With the Huber
   loss every row is kept in float64 and copied by the conic solver: 2 x 8 bytes per unknown per node, three times;
@@ -24,17 +24,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from calibopt.errors import CalibOptError
+from calibopt.errors import ResourceError
 
 BASE_BYTES = 250e6
 SIM_BYTES_PER_STEP = 300.0
 LSQ_BYTES_PER_NODE = 240.0
+#: The L2 fit keeps its whitened rows (float32) for the residuals up to this size; beyond it (long records with many
+#: stops: the stops-only problem has 3 or 9 unknowns per stop) they are made again once for the final residuals,
+#: so the memory of a fit does not grow with the number of stops (used by :mod:`calibopt.estimation.gauss_newton`).
+ROWS_BUDGET_BYTES = 256e6
 #: share of the memory available now that a run may plan to use by default
 DEFAULT_SHARE = 0.8
-
-
-class ResourceError(CalibOptError):
-    """A run would need more memory than the limit: refused before it starts."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,6 @@ class Estimate:
 def lsq_bytes(n_nodes: int, n_stops: int, finite: bool, n_extra: int = 0, huber: bool = False
               ) -> tuple[float, int]:
     """Peak bytes of one least-squares fit and its number of unknowns (the stops-only problem, the larger)."""
-    from calibopt.estimation.gauss_newton import ROWS_BUDGET_BYTES
 
     n_t0 = 9 if finite else 3
     unknowns = 5 + n_extra + n_t0 * max(1, n_stops)

@@ -66,8 +66,6 @@ class RunResult(ResultMapping):
 
     def timeseries(self, every: int = 5):
         """The decimated flight record (``timeseries.csv``) as a DataFrame."""
-        from calibopt.calibration import timeseries_frame
-
         if "_flights" not in self:
             raise AttributeError("this result holds no flight record (it was read back from JSON)")
         return timeseries_frame(self, every)
@@ -105,3 +103,22 @@ class DesignResult(ResultMapping):
         import pandas as pd
 
         return pd.DataFrame(self["design"]["stops"])
+
+
+def timeseries_frame(results: dict, every: int):
+    """Decimated time series of all flights (calibration passes, then verification): ``timeseries.csv``."""
+    import numpy as np
+    import pandas as pd
+
+    frames = []
+    for f in results["_flights"]:
+        r = f.result
+        sl = slice(None, None, every)
+        frames.append(pd.DataFrame({
+            "t_s": f.t0_s + r.t_s[sl],
+            "phase": f.phase,
+            "psi_p_deg": np.mod(np.rad2deg(f.program.yaw_at_steps()), 360.0)[sl],
+            **{f"{ax}_arcmin": np.rad2deg(r.output(ax)[sl]) * 60 for ax in AXES},
+            **{f"{s}_arcsec": np.rad2deg(r.output(s)[sl]) * 3600 for s in ("eps", "mu", "lam")},
+        }))
+    return pd.concat(frames, ignore_index=True)

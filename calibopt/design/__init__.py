@@ -1,5 +1,6 @@
 """Optimal design of the calibration maneuver (:mod:`.run` runs a design study)."""
 
-from calibopt.design.run import design_json, four_position_fitted, problem_from_study, run_design
+from calibopt.design.export import design_json
+from calibopt.design.run import four_position_fitted, problem_from_study, run_design
 
 __all__ = ["design_json", "four_position_fitted", "problem_from_study", "run_design"]

@@ -77,7 +77,6 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     if not isinstance(d, dict):
         raise ConfigError(where, "expected a JSON object with stops", _FIX)
     if "stops" not in d and isinstance(d.get("design"), dict):  # the results of calibopt design
-        from calibopt.design.run import design_json
 
         d = design_json(d)
     if sha256 is None:
@@ -200,3 +199,26 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
     if name:
         out["name"] = name
     return out
+
+
+def design_json(results: dict[str, Any]) -> dict[str, Any]:
+    """The ``design.json`` contract."""
+    d = results["design"]
+    return {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
+            "total_time_s": d["total_time_s"], "dt_s": results["dt_s"],
+            "ehs_sample_period_s": results["sample_period_s"], "criterion": results["criterion"],
+            "predicted_rms_rad": results["predicted_rms_rad"],
+            "gains_matter": results["gains_matter"],
+            "variants": {k: {"design": v["design"], "criterion": v["criterion"],
+                             "predicted_rms_rad": v["predicted_rms_rad"],
+                             "monte_carlo_rms_rad": {a: m["rms_rad"] for a, m in v["monte_carlo"].items()},
+                             # every RMS is over the draws that gave an answer: the failed ones beside it
+                             "monte_carlo_failed_draws": {
+                                 a: {"n_failed": m["n_failed_fits"], "n_draws": m["n_draws_attempted"],
+                                     "failed_fraction": m["failed_fraction"], "reasons": m["failure_reasons"]}
+                                 for a, m in v["monte_carlo"].items()},
+                             "monte_carlo_flags": v["monte_carlo_flags"],
+                             "ratio_optimised_lsq_to_closed_form": v["ratio_optimised_lsq_to_closed_form"],
+                             "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
+                         for k, v in results["variants"].items()},
+            "seed": results["seed"], "calibopt_version": results["calibopt_version"]}

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from calibopt import __version__
+from calibopt._version import __version__
 from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
@@ -299,29 +299,6 @@ def _identify(design: Design, study: Study) -> dict[str, Any]:
     from calibopt.estimation import identifiability as ident
 
     return ident.analyse(design_grid_telemetry(design, study), design_spec(study))
-
-
-def design_json(results: dict[str, Any]) -> dict[str, Any]:
-    """The ``design.json`` contract."""
-    d = results["design"]
-    return {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
-            "total_time_s": d["total_time_s"], "dt_s": results["dt_s"],
-            "ehs_sample_period_s": results["sample_period_s"], "criterion": results["criterion"],
-            "predicted_rms_rad": results["predicted_rms_rad"],
-            "gains_matter": results["gains_matter"],
-            "variants": {k: {"design": v["design"], "criterion": v["criterion"],
-                             "predicted_rms_rad": v["predicted_rms_rad"],
-                             "monte_carlo_rms_rad": {a: m["rms_rad"] for a, m in v["monte_carlo"].items()},
-                             # every RMS is over the draws that gave an answer: the failed ones beside it
-                             "monte_carlo_failed_draws": {
-                                 a: {"n_failed": m["n_failed_fits"], "n_draws": m["n_draws_attempted"],
-                                     "failed_fraction": m["failed_fraction"], "reasons": m["failure_reasons"]}
-                                 for a, m in v["monte_carlo"].items()},
-                             "monte_carlo_flags": v["monte_carlo_flags"],
-                             "ratio_optimised_lsq_to_closed_form": v["ratio_optimised_lsq_to_closed_form"],
-                             "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
-                         for k, v in results["variants"].items()},
-            "seed": results["seed"], "calibopt_version": results["calibopt_version"]}
 
 
 def predict(study: Study) -> dict[str, Any]:

@@ -13,6 +13,7 @@ from calibopt.estimation.linear_solve import LinearSolve, ReducedRows, solve_ste
 from calibopt.estimation.nullspace import name_directions, unobservable
 from calibopt.estimation.problem import Problem, initial_guess, natural_scale, retract, x0_tangent
 from calibopt.model.names import COMBO_KEYS
+from calibopt.resources import ROWS_BUDGET_BYTES
 from calibopt.sections import EstimationSpec
 
 #: Gauss-Newton steps below this (angle-equivalent, rad) are converged whatever the sigmas.
@@ -32,10 +33,6 @@ SETTLED_STEP_OVER_SIGMA = 0.1
 #: 1 sigma of the prior on the loop states beyond the attitude at every start (finite stabilisation: the
 #: gyrocompass error Delta [rad], then the body rate [rad/s]).
 _EXTRA_STATE_SIGMA = np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01])
-#: The L2 fit keeps its whitened rows (float32) for the residuals up to this size; beyond it (long records with many
-#: stops: the stops-only problem has 3 or 9 unknowns per stop) they are made again once for the final residuals,
-#: so the memory of a fit does not grow with the number of stops (issue 14).
-ROWS_BUDGET_BYTES = 256e6
 #: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
 OUTLIER_FACTOR = 2.0
 
