@@ -58,6 +58,24 @@ class Executor(str, Enum):
     DASK = "dask"  #: Dask distributed
 
 
+class Criterion(str, Enum):
+    """Design criteria on the five combinations' information ``F`` (initial state marginalised).
+
+    * ``expected_error``: ``trace(W S F^-1 S^T)`` [rad^2], the expected squared post-calibration
+      attitude error beyond the misalignment floor (``S``: steady error map at the operational
+      gains, :func:`calibopt.design.information.steady_error_map`; ``W``: axis weights);
+    * ``A``: ``trace(Fn^-1)``; ``D``: ``-log det Fn``; ``E``: ``-lambda_min(Fn)``;
+      ``modified_E``: ``lambda_max(Fn) / lambda_min(Fn)`` - with ``Fn`` the information in
+      angle-equivalent units (rates divided by ``w0``). All are minimised.
+    """
+
+    EXPECTED_ERROR = "expected_error"
+    A = "A"
+    D = "D"
+    E = "E"
+    MODIFIED_E = "modified_E"
+
+
 def values(enum: type[Enum]) -> tuple[str, ...]:
     """The spelled values of an Enum, in declaration order."""
     return tuple(m.value for m in enum)

@@ -339,7 +339,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     study = load_study(args.study, need_maneuver=False)
     out = Path(args.out) if args.out else Path("reports") / f"{_safe_name(study.name)}_design"
     _check_output_dir(out, [Path(args.study)])
-    if args.executor == "dask":
+    if Executor(args.executor) is Executor.DASK:
         try:
             import dask.distributed  # noqa: F401
         except ImportError:

@@ -24,7 +24,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from calibopt.choices import Loss
 from calibopt.errors import ResourceError
+from calibopt.model.gyrocompass import Stabilisation
 
 BASE_BYTES = 250e6
 SIM_BYTES_PER_STEP = 300.0
@@ -98,9 +100,9 @@ def run_estimate(study) -> Estimate:
     steps = int((passes * maneuver_s + (passes + 1) * study.calibration.verify_s) / dt)
     ts = study.noise.ehs_sample_period_s or dt
     nodes = int(maneuver_s / (ts * study.simulation.telemetry_every))
-    fit, unknowns = lsq_bytes(nodes, len(man.stops_rad), study.loop.stabilisation.value == "finite",
+    fit, unknowns = lsq_bytes(nodes, len(man.stops_rad), study.loop.stabilisation is Stabilisation.FINITE,
                               (3 if study.estimation.scale_factor_prior is not None else 0)
-                              + (2 if study.estimation.fit_stabilisation else 0), study.estimation.loss == "huber")
+                              + (2 if study.estimation.fit_stabilisation else 0), study.estimation.loss is Loss.HUBER)
     return Estimate(BASE_BYTES + SIM_BYTES_PER_STEP * steps + fit, steps, nodes, unknowns)
 
 
@@ -113,9 +115,9 @@ def telemetry_estimate(tel, spec) -> Estimate:
         d = np.diff(tel.t_s)
         ts = float(np.median(d)) if d.size else 1.0
     nodes = int((tel.t_s[-1] - tel.t_s[0]) / ts) + 1 if tel.t_s.size else 0
-    fit, unknowns = lsq_bytes(nodes, len(tel.stop_segments()), spec.loop.stabilisation.value == "finite",
+    fit, unknowns = lsq_bytes(nodes, len(tel.stop_segments()), spec.loop.stabilisation is Stabilisation.FINITE,
                               (3 if spec.options.scale_factor_prior is not None else 0)
-                              + (2 if spec.options.fit_stabilisation else 0), spec.options.loss == "huber")
+                              + (2 if spec.options.fit_stabilisation else 0), spec.options.loss is Loss.HUBER)
     return Estimate(BASE_BYTES + fit, 0, nodes, unknowns)
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.choices import Backend, Criterion, Loss, Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Stabilisation
 from calibopt.model.names import COMBO_KEYS
 from calibopt.model.orbit import OnboardRateMode, Orbit, OrbitRates
@@ -181,7 +181,7 @@ class DesignOptions:
     min_dwell_s: float = 60.0
     n_stops_min: int = 2
     n_stops_max: int = 8
-    criterion: str = "expected_error"  #: :class:`calibopt.design.optimise.Criterion` value
+    criterion: Criterion = Criterion.EXPECTED_ERROR
     axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     starts_per_n: int = 3
     optimise_gains: OptimiseGains = OptimiseGains.AUTO
@@ -193,7 +193,7 @@ class DesignOptions:
     slew_robust: bool = True
 
     def __post_init__(self):
-        _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode)
+        _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode, criterion=Criterion)
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,11 @@ import pytest
 import yaml
 
 from calibopt import study_from_dict
+from calibopt.choices import Criterion
 from calibopt.design import four_position_fitted, problem_from_study
 from calibopt.design.campaign import Arm, run_campaign, summarise
 from calibopt.design.information import NoiseDensities, information_graph, steady_error_map
 from calibopt.design.optimise import (
-    Criterion,
     Design,
     DesignProblem,
     damping,

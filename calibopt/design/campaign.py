@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from calibopt.calibration import true_corrections
-from calibopt.choices import Method, SlewHandling
+from calibopt.choices import Executor, Method, SlewHandling, values
 from calibopt.design.information import steady_error_map
 from calibopt.design.optimise import Design, design_spec, flown_program
 from calibopt.errors import CalibOptError
@@ -211,17 +211,21 @@ def check_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> Non
                             "or leave out --scheduler for a local cluster") from None
 
 
-def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "local",
+def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: Executor | str = Executor.LOCAL,
                  scheduler: str | None = None, chunk: int | None = None,
                  progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
     """All draws for all arms, in chunks on local processes (default) or Dask; rows in draw order."""
+    try:
+        executor = Executor(executor)
+    except ValueError:
+        raise CalibOptError(f"unknown executor {executor!r} (use {' or '.join(values(Executor))})") from None
     chunk = chunk or int(study.monte_carlo.chunk)
     bounds = [(i, min(i + chunk, n_draws)) for i in range(0, n_draws, chunk)]
     rows: list[dict[str, Any]] = []
     done = 0
     if progress:
         progress(0, len(bounds))  # the clock of the time-left estimate starts now
-    if executor == "dask":
+    if executor is Executor.DASK:
         try:
             from dask.distributed import Client, LocalCluster, as_completed
         except ImportError:
@@ -242,7 +246,7 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
                     progress(done, len(bounds))
         if cluster is not None:
             cluster.close()
-    elif executor == "local":
+    else:
         workers = workers_for(len(bounds))
         if workers <= 1:
             for a, b in bounds:
@@ -261,8 +265,6 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: str = "l
                 except BaseException:  # Ctrl-C, SIGTERM (SystemExit), a failed chunk: stop the workers now
                     stop_workers(pool)
                     raise
-    else:
-        raise CalibOptError(f"unknown executor {executor!r} (use local or dask)")
     df = pd.DataFrame(rows)
     return df.sort_values(["draw", "arm", "window_s"], na_position="first", kind="stable").reset_index(drop=True)
 

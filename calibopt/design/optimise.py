@@ -14,13 +14,12 @@ import functools
 import math
 import time
 from dataclasses import dataclass, replace
-from enum import Enum
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from calibopt.choices import RobustMode
+from calibopt.choices import Criterion, RobustMode
 from calibopt.design.information import (
     NoiseDensities,
     information_function,
@@ -33,24 +32,6 @@ from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
 from calibopt.sections import DesignOptions, default_of
 from calibopt.units import ARCSEC
-
-
-class Criterion(str, Enum):
-    """Design criteria on the five combinations' information ``F`` (initial state marginalised).
-
-    * ``expected_error``: ``trace(W S F^-1 S^T)`` [rad^2], the expected squared post-calibration
-      attitude error beyond the misalignment floor (``S``: steady error map at the operational
-      gains, :func:`steady_error_map`; ``W``: axis weights);
-    * ``A``: ``trace(Fn^-1)``; ``D``: ``-log det Fn``; ``E``: ``-lambda_min(Fn)``;
-      ``modified_E``: ``lambda_max(Fn) / lambda_min(Fn)`` - with ``Fn`` the information in
-      angle-equivalent units (rates divided by ``w0``). All are minimised.
-    """
-
-    EXPECTED_ERROR = "expected_error"
-    A = "A"
-    D = "D"
-    E = "E"
-    MODIFIED_E = "modified_E"
 
 
 def criterion_value(info: np.ndarray, criterion: Criterion, S: np.ndarray, W: np.ndarray, w0: float) -> float:
@@ -183,7 +164,7 @@ class DesignProblem:
 
     def combine(self, values: list[float]) -> float:
         """Nominal, average or worst case over the noise scales."""
-        return float(max(values) if self.robust_mode == "worst" else np.mean(values))
+        return float(max(values) if self.robust_mode is RobustMode.WORST else np.mean(values))
 
     def score(self, design: Design, study) -> float:
         """The exact criterion of ``design`` (robust over the noise scales when asked)."""
@@ -288,7 +269,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     crit = problem.criterion
     smooth = crit in (Criterion.EXPECTED_ERROR, Criterion.A, Criterion.D)
     scales = problem.scales if smooth else (1.0,)
-    if smooth and problem.robust_mode == "worst":
+    if smooth and problem.robust_mode is RobustMode.WORST:
         # every noise sigma times k scales the information by 1 / k^2 (all covariances of the linear Gaussian model
         # scale by k^2), and each criterion is increasing in k: the worst case is the largest multiplier, exactly
         scales = (max(scales),)
@@ -298,7 +279,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
         info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
         if smooth:
             fs.append(_smooth_criterion(info, crit, problem, nat))
-    if smooth and len(fs) > 1 and problem.robust_mode == "worst":
+    if smooth and len(fs) > 1 and problem.robust_mode is RobustMode.WORST:
         t_w = ca.MX.sym("t_worst")
         extra_x.append(t_w)
         extra_g.append(ca.vertcat(*[t_w - fk for fk in fs]))

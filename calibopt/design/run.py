@@ -16,12 +16,11 @@ from typing import Any
 import numpy as np
 
 from calibopt._version import __version__
-from calibopt.choices import Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.choices import Criterion, Executor, Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.optimise import (
     SLEW_ROBUST_TOL,
-    Criterion,
     Design,
     DesignProblem,
     damping,
@@ -203,7 +202,8 @@ def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress
     return out
 
 
-def run_design(study: Study, n_draws: int | None = None, executor: str = "local", scheduler: str | None = None,
+def run_design(study: Study, n_draws: int | None = None, executor: Executor | str = Executor.LOCAL,
+               scheduler: str | None = None,
                gm_variant: bool = True, progress: bool = True) -> tuple[dict[str, Any], Any]:
     """The whole design study; returns ``(results, mc_frame)``."""
     t_start = time.perf_counter()
@@ -216,7 +216,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: str = "local"
                                                                          ehs_markov_time_s=math.inf))))
     results: dict[str, Any] = {"study": study.name, "calibopt_version": __version__, "seed": study.seed,
                                "criterion_name": problem.criterion.value, "t_max_s": problem.t_max_s,
-                               "n_draws": n_draws, "executor": executor,
+                               "n_draws": n_draws, "executor": Executor(executor).value,
                                "dt_s": study.simulation.dt_s,
                                "orbit": study.loop.orbit_record(),
                                "sample_period_s": study.noise.ehs_sample_period_s or study.simulation.dt_s,

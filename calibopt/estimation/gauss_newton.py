@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from calibopt.choices import Loss
 from calibopt.errors import IdentifiabilityError
 from calibopt.estimation.linear_solve import LinearSolve, ReducedRows, solve_step
 from calibopt.estimation.nullspace import name_directions, unobservable
@@ -140,9 +141,9 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     rows = None
     # the L2 loss needs only the rows' R factor (folded as they are made) and the residuals, from the rows kept in
     # float32 when they fit ROWS_BUDGET_BYTES, else made again once at the end; the Huber loss needs every row
-    reduce = opts.loss != "huber"
+    reduce = opts.loss is not Loss.HUBER
     keep_rows = prob.grid.n_recorded * 2 * (n_nuis + len(keys)) * 4 <= ROWS_BUDGET_BYTES
-    l2 = opts.loss != "huber"
+    l2 = opts.loss is not Loss.HUBER
     last: _Point | None = None  # the last accepted linearisation point and the step taken from it
     halvings = 0
     stalled = False
@@ -197,7 +198,7 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
         tiny = np.abs(step) <= 1e-10 * np.abs(theta) + STEP_FLOOR_RAD * nat
         small = np.all((rel_step <= STEP_TOL_SIGMA) | tiny) and np.all(rel_all[:n_sf] <= STEP_TOL_SIGMA)
         new_outliers = 0
-        if opts.loss == "huber":
+        if opts.loss is Loss.HUBER:
             # A sample far outside the noise is a telemetry glitch, not what the loop used: from now
             # on it is a missing loop sample (its input unknown), not a recorded one.
             bad = np.any(np.abs(fit.residuals / math.sqrt(scale2)) > OUTLIER_FACTOR * opts.huber_threshold_sigma,

@@ -15,6 +15,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
+from calibopt.choices import Loss
 from calibopt.errors import SolverError
 
 #: Solve the unconstrained L2 step by Clarabel too and require agreement with the direct solution (tests).
@@ -78,7 +79,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         prior_rows = None
     reduced = isinstance(rows, ReducedRows)
     if reduced:
-        if loss == "huber":
+        if Loss(loss) is Loss.HUBER:
             raise ValueError("the Huber loss needs the rows themselves, not their R factor")
         A, b = rows.w_E32, rows.w_e0.reshape(-1)
         n_th = rows.n_theta
@@ -107,7 +108,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         x_ls = np.linalg.lstsq(R, z, rcond=None)[0]
         rinv = np.linalg.pinv(R)
     sd = np.linalg.norm(rinv, axis=1)
-    direct = loss != "huber" and not _bounded(lo) and not _bounded(hi)
+    direct = Loss(loss) is not Loss.HUBER and not _bounded(lo) and not _bounded(hi)
     if direct and not CROSS_CHECK_CLARABEL:
         return _result(x_ls, rinv, R, col, nat, n_nuis, rows, "optimal (direct solve)", t0)
     s = np.maximum(np.abs(x_ls), sd)
@@ -124,7 +125,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         keep = np.isfinite(hi)
         if keep.any():
             cons.append(cp.multiply(1.0 / col[par][keep], x[par][keep]) <= hi[keep])
-    if loss == "huber":
+    if Loss(loss) is Loss.HUBER:
         As, bs = (A, b) if prior_rows is None else (np.vstack([A, prior_rows[0]]), np.concatenate([b, prior_rows[1]]))
         obj = cp.sum(cp.huber((As / col) @ x - bs, huber_m))
     else:
@@ -138,7 +139,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         raise SolverError(f"least-squares solver ended with status {prob.status} (check the bounds in "
                             "estimation.bounds and the telemetry)")
     xs = s * v.value
-    if loss != "huber" and not cons:
+    if Loss(loss) is not Loss.HUBER and not cons:
         # Clarabel on the scaled reduced problem must agree with the direct solution.
         if not np.allclose(xs, x_ls, rtol=1e-5, atol=1e-7 * np.max(np.abs(x_ls) + sd)):
             xs = x_ls  # pragma: no cover - defensive, reported through solver_status

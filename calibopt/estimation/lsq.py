@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from calibopt.blas import one_blas_thread
+from calibopt.choices import Loss, SlewHandling
 from calibopt.errors import CalibOptError, IdentifiabilityError
 from calibopt.estimation.gauss_newton import Fit, gauss_newton
 from calibopt.estimation.nullspace import unobservable
@@ -94,24 +95,24 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     mode = opts.slews
     n_stops = len(tel.stop_segments())
     if n_stops < 2:
-        mode = "model"  # one stop: no slew between stops to doubt
+        mode = SlewHandling.MODEL  # one stop: no slew between stops to doubt
     bounded = (any(v is not None for v in opts.bounds.values())
                or any(k not in MISALIGNMENT_KEYS for k in nuis_keys))
     slews: dict[str, Any] = {"mode": opts.slews}
     rejected = None
-    if mode == "reset":
+    if mode is SlewHandling.RESET:
         chosen = gauss_newton(reset_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = "reset"
     else:
         chosen = gauss_newton(make_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = "model"
-        quiet = mode == "auto" and chosen.converged and noise_free(chosen)
+        quiet = mode is SlewHandling.AUTO and chosen.converged and noise_free(chosen)
         if quiet:
             slews["test"] = None
             slews["note"] = (f"the telemetry is noise-free to the model's accuracy (residual RMS "
                              f"{residual_rms_rad(chosen):.2g} rad, below {NOISE_FREE_RMS_RAD:g} rad): the model of the "
                              "slews is kept untested (any test is 'significant' on the model's second-order terms)")
-        elif mode == "auto" and not bounded and chosen.converged:
+        elif mode is SlewHandling.AUTO and not bounded and chosen.converged:
             # do the slews show gyro scale factors the config does not declare? then keep the slews with them
             sf_spec, sf_fit, sf_test = _scale_factor_probe(tel, spec, chosen)
             slews["scale_factor_test"] = sf_test
@@ -125,11 +126,11 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                                  f"{NOISE_FREE_RMS_RAD:g} rad): the model of the slews is kept untested")
         if quiet:
             pass
-        elif mode == "auto" and bounded:
+        elif mode is SlewHandling.AUTO and bounded:
             slews["test"] = None
             slews["note"] = ("with bounds or priors on nuisance parameters (scale factors, the attitude loop) the "
                              "estimates are not unbiased: the slew model is not tested")
-        elif mode == "auto":
+        elif mode is SlewHandling.AUTO:
             try:
                 stops_only = reset_problem(tel, spec, nuis_keys + COMBO_KEYS)
                 carried_problem = replace(stops_only, reset_nodes=())  # the same samples, state carried
@@ -178,7 +179,7 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
             out["warnings"].append(f"the estimate leans on the gyro scale factors being zero: 100 ppm per axis, which "
                                    f"the telemetry cannot tell from none, would move {k} by {v:.1f} sigma (declare "
                                    "estimation.gyro_scale_factor_ppm with the gyros' spec)")
-    if (not rejected and slews.get("used") == "reset" and mode == "auto" and chosen.prob.weights_known
+    if (not rejected and slews.get("used") == "reset" and mode is SlewHandling.AUTO and chosen.prob.weights_known
             and out["residuals"]["chi2_per_sample"] <= CHI2_REJECT):  # (beyond it, the plainer message below)
         rejected = _fallback_inconsistent(out["residuals"], slews["test"]["p_value"])
     if rejected:
@@ -408,7 +409,7 @@ def residual_warnings(diag: dict[str, Any], prob: Problem, res: np.ndarray) -> l
         out.append(f"the residuals are correlated from sample to sample (lag-1 autocorrelation {lag:.3f}): the "
                    "reported sigmas are too small (declare the correlated noise, noise.ehs_markov_<unit> and "
                    "_time_s, or the telemetry has dynamics the model lacks)")
-    if prob.spec.options.loss != "huber":
+    if prob.spec.options.loss is not Loss.HUBER:
         big = np.max(np.abs(res), axis=1)
         limit = OUTLIER_WARN_SIGMA if prob.weights_known else OUTLIER_WARN_SIGMA_ESTIMATED
         if big.size and big.max() > limit:

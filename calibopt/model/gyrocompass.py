@@ -71,14 +71,6 @@ PARAM_NAMES: tuple[str, ...] = (
 ERROR_NAMES: tuple[str, ...] = PARAM_NAMES[:14]
 #: The finite attitude loop's parameters, estimable as nuisance (``estimation.fit_stabilisation``).
 LOOP_PARAM_NAMES: tuple[str, ...] = ("stab_gain_1_s", "stab_inv_tau_1_s")
-#: The five calibration corrections (eq. 14), in the order of ``corr_*``.
-CORRECTION_NAMES: tuple[str, ...] = (
-    "ehs_roll_rad",
-    "ehs_pitch_rad",
-    "gyro_drift_x_rad_s",
-    "gyro_drift_y_rad_s",
-    "gyro_drift_z_rad_s",
-)
 #: Noise inputs, held constant over one integration step.
 NOISE_NAMES: tuple[str, ...] = (
     "ehs_roll_noise_rad",

@@ -1,0 +1,341 @@
+"""The typed study from a checked mapping: one builder per section (noise with its datasheet terms, maneuver,
+stabilisation, orbit) and :func:`study_from_dict`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.config.checks import _check_physics
+from calibopt.config.fields import (
+    _parse,
+)
+from calibopt.config.schema import SCHEMA, SECOND_ORDER
+from calibopt.errors import ConfigError
+from calibopt.model.gyrocompass import Stabilisation
+from calibopt.model.orbit import MIN_PERIGEE_ALTITUDE_KM, OnboardRateMode, Orbit, orbit_from_tle
+from calibopt.sections import (
+    CalibrationOptions,
+    DesignOptions,
+    EstimationOptions,
+    Gains,
+    LoopSpec,
+    Maneuver,
+    MonteCarloOptions,
+    Priors,
+    SimulationOptions,
+    Study,
+    TelemetryOptions,
+    default_of,
+)
+from calibopt.sim.noise import NoiseModel, PeriodicError
+from calibopt.units import circular_orbit_rate_rad_s
+
+# --------------------------------------------------------------------------- typed study
+
+
+def _estimation(e: dict[str, Any]) -> EstimationOptions:
+    b = e["bounds"]
+    bounds = {"ehs_roll_rad": b["ehs_roll"], "ehs_pitch_rad": b["ehs_pitch"],
+              **{f"gyro_drift_{a}_rad_s": b[f"gyro_drift_{a}"] for a in "xyz"}}
+    sf = e["scale_factor_prior_ppm"]
+    if e["gyro_scale_factor_ppm"] is not None:
+        if sf is not None:
+            raise ConfigError("estimation.gyro_scale_factor_ppm", "is given beside scale_factor_prior_ppm",
+                              "keep gyro_scale_factor_ppm (one value, or [x, y, z])")
+        sf = tuple(e["gyro_scale_factor_ppm"])
+        sf = sf[0] if len(set(sf)) == 1 else sf
+    return EstimationOptions(fit_stabilisation=e["fit_stabilisation"],
+                             stabilisation_prior=e["stabilisation_prior_percent"] / 100.0,
+                             loss=Loss(e["loss"]), huber_threshold_sigma=e["huber_threshold_sigma"],
+                             max_iterations=e["max_iterations"], bounds=bounds, slews=SlewHandling(e["slews"]),
+                             scale_factor_prior=None if sf is None else (
+                                 tuple(x * 1e-6 for x in sf) if isinstance(sf, tuple) else sf * 1e-6))
+
+
+#: Peak of the Allan deviation of a first-order Gauss-Markov process, as a fraction of its sigma, and the
+#: averaging time of the peak in correlation times: adev^2(tau) = (2 s^2 T / tau) [1 - T/(2 tau) (3 - 4 e^{-tau/T}
+#: + e^{-2 tau/T})] (IEEE Std 952-1997, annex C) is largest at tau = 1.8926 T, where adev = 0.61736 s.
+GM_ADEV_PEAK_RATIO = 0.6173642831444408
+GM_ADEV_PEAK_TAU_RATIO = 1.8926177072461015
+#: Averaging time of the Allan-deviation floor when a datasheet's bias instability comes without one [s].
+DEFAULT_BIAS_INSTABILITY_AVERAGING_TIME_S = 300.0
+
+
+def _datasheet(n: dict[str, Any]) -> dict[str, Any]:
+    """The datasheet terms of the ``noise`` section (flat ``gyro_bias_instability_<rate>`` or nested
+    ``gyro: {bias_instability_<rate>}``, ``ehs: {accuracy_<angle>, sample_rate_hz}``) as model terms.
+
+    * gyro ARW: the model's angle random walk as it is;
+    * gyro bias instability ``B`` (the floor of the Allan deviation, as datasheets state it) at averaging time
+      ``tau_B``: a Gauss-Markov rate error whose Allan deviation peaks there with that value,
+      ``sigma = B / 0.61736``, ``T = tau_B / 1.8926``;
+    * EHS accuracy ``A`` at ``accuracy_sigma_level`` sigma: white noise ``A / level`` per sample, one sample
+      every ``1 / sample_rate_hz`` seconds.
+    """
+    out = dict(n)
+
+    def one(flat: str, group: str, key: str, zero: Any) -> Any:
+        a, b = n.get(flat, zero), n[group][key]
+        if a not in (zero, None) and b not in (zero, None):
+            raise ConfigError(f"noise.{group}.{key}", f"is given twice (also as noise.{flat})", "keep one")
+        return b if b not in (zero, None) else a
+
+    arw = one("gyro_arw", "gyro", "arw", 0.0)
+    bi = one("gyro_bias_instability", "gyro", "bias_instability", 0.0)
+    bi_tau = one("gyro_bias_instability_averaging_time_s", "gyro", "bias_instability_averaging_time_s", None)
+    acc = one("ehs_accuracy", "ehs", "accuracy", 0.0)
+    level = n["ehs"]["accuracy_sigma_level"] or n["ehs_accuracy_sigma_level"]
+    rate = one("ehs_sample_rate_hz", "ehs", "sample_rate_hz", None)
+    out["gyro_arw"] = arw
+    if bi:
+        if n["gyro_bias_markov"] or n["gyro_bias_random_walk"]:
+            raise ConfigError("noise.gyro_bias_instability", "is given beside gyro_bias_markov / "
+                              "gyro_bias_random_walk", "give the bias term once: the datasheet value or the model")
+        tau_b = bi_tau if bi_tau is not None else DEFAULT_BIAS_INSTABILITY_AVERAGING_TIME_S
+        out["gyro_bias_markov"] = bi / GM_ADEV_PEAK_RATIO
+        out["gyro_bias_markov_time_s"] = tau_b / GM_ADEV_PEAK_TAU_RATIO
+    elif bi_tau is not None:
+        raise ConfigError("noise.gyro_bias_instability_averaging_time_s", "is given without a bias instability",
+                          "add gyro_bias_instability_deg_h, or remove the averaging time")
+    if acc:
+        if n["ehs_white"]:
+            raise ConfigError("noise.ehs_accuracy", "is given beside ehs_white", "give the white noise once")
+        out["ehs_white"] = acc / level
+    if rate is not None:
+        if n["ehs_sample_period_s"] is not None:
+            raise ConfigError("noise.ehs_sample_rate_hz", "is given beside ehs_sample_period_s", "keep one")
+        out["ehs_sample_period_s"] = 1.0 / rate
+    return out
+
+
+def _noise(n: dict[str, Any], dt_s: float) -> NoiseModel:
+    """The ``noise`` section as a :class:`NoiseModel`; correlated terms need their time constants."""
+    n = _datasheet(n)
+    for sigma, tau in (("ehs_markov", "ehs_markov_time_s"), ("gyro_bias_markov", "gyro_bias_markov_time_s")):
+        if n[sigma] and n[tau] is None:
+            raise ConfigError(f"noise.{tau}", f"is required with noise.{sigma}_<unit>",
+                              f"add {tau}: <correlation time in seconds>")
+    ts = n["ehs_sample_period_s"]
+    try:
+        NoiseModel(ehs_sample_period_s=ts).steps_per_sample(dt_s)  # the one check of the sample period
+    except ValueError:
+        raise ConfigError("noise.ehs_sample_period_s", f"{ts} s is not a whole multiple of simulation.dt_s = {dt_s} s",
+                          "make the EHS sample period a multiple of the integration step") from None
+    per = n["ehs_periodic"]
+    periodic = None
+    if per["roll"] or per["pitch"]:
+        periodic = PeriodicError(per["roll"], per["pitch"], per["roll_phase"], per["pitch_phase"],
+                                 per["harmonic"], per["arg_latitude_at_t0"])
+    return NoiseModel(
+        ehs_sample_period_s=ts,
+        ehs_white_rad=n["ehs_white"],
+        ehs_markov_rad=n["ehs_markov"],
+        ehs_markov_time_s=n["ehs_markov_time_s"] or math.inf,
+        periodic=periodic,
+        gyro_white_rad_s=n["gyro_white"],
+        gyro_arw_rad_sqrt_s=n["gyro_arw"],
+        gyro_bias_markov_rad_s=n["gyro_bias_markov"],
+        gyro_bias_markov_time_s=n["gyro_bias_markov_time_s"] or math.inf,
+        gyro_bias_random_walk_rad_s_sqrt_s=n["gyro_bias_random_walk"],
+    )
+
+
+def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bool) -> Maneuver:
+    """The ``maneuver`` section: ``stops_<angle>`` + ``dwell_s``, or records ``stops: [{yaw_<angle>, dwell_s}]``."""
+    stops = man["stops"]
+    gains = None
+    if stops and isinstance(stops[0], dict):
+        if man["dwell_s"] is not None:
+            raise ConfigError("maneuver.dwell_s", "is not used with per-stop records",
+                              "give dwell_s in every stop of maneuver.stops, or use stops_deg with dwell_s")
+        yaws = tuple(r["yaw"] for r in stops)
+        dwells = tuple(r["dwell_s"] for r in stops)
+        given = [r["gains"] for r in stops]
+        for i, g in enumerate(given):
+            if any(g[k] is not None for k in g) and not all(g[k] is not None for k in g):
+                raise ConfigError(f"maneuver.stops[{i}].gains", "give all three of k1, k2, k3", "or leave gains out")
+        if any(g["k1"] is not None for g in given):
+            gains = tuple(Gains(g["k1"], g["k2"], g["k3"]) if g["k1"] is not None else None for g in given)
+        paths = [f"maneuver.stops[{i}].dwell_s" for i in range(len(stops))]
+    else:
+        yaws = tuple(stops) if stops else None
+        dwells = (man["dwell_s"],) * len(yaws) if yaws and man["dwell_s"] is not None else None
+        paths = ["maneuver.dwell_s"] * (len(yaws) if yaws else 0)
+    if need:
+        if not yaws:
+            raise ConfigError("maneuver.stops_deg", "no stops given",
+                              "list the yaw stops, e.g. stops_deg: [0, 90, 180, 270], or maneuver.stops records")
+        if dwells is None:
+            raise ConfigError("maneuver.dwell_s", "is required", "add dwell_s: <seconds per stop>")
+    for d, path in zip(dwells or (), paths):
+        if d < 2 * dt_s:
+            raise ConfigError(path, "is shorter than two time steps", "raise the dwell or lower simulation.dt_s")
+        if need and window_s is not None and window_s > d:
+            raise ConfigError("calibration.window_s", f"{window_s} s is longer than the dwell {d} s ({path})",
+                              "use a window no longer than the shortest dwell")
+    return Maneuver(yaws, dwells, man["slew_rate"], gains)
+
+
+def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:
+    """``(mode, time constant [s], attitude gain [1/s])`` of the ``gyrocompass.stabilisation`` section.
+
+    ``second_order`` is the ``finite`` loop written as engineers specify it. The finite loop is a rate
+    loop of time constant ``tau`` toward ``w_p - c - K Delta`` (docs/physics.md); with ``Delta' = w - w_cmd``
+    its error obeys ``tau Delta'' + Delta' + K Delta = -tau w_cmd'``, i.e.
+    ``Delta'' + 2 zeta wn Delta' + wn^2 Delta = -w_cmd'`` with ``wn^2 = K / tau`` and ``2 zeta wn = 1 / tau``:
+    ``tau = 1 / (2 zeta wn)``, ``K = wn / (2 zeta)`` (wn 0.2 rad/s, zeta 0.7: tau 3.571 s, K 0.1429 1/s).
+    """
+    mode = st["mode"]
+    finite_keys = [k for k in ("time_constant_s", "attitude_gain_1_s") if st[k] is not None]
+    order_keys = [k for k in ("natural_frequency_rad_s", "damping") if st[k] is not None]
+    if mode == SECOND_ORDER:
+        if finite_keys:
+            raise ConfigError(f"gyrocompass.stabilisation.{finite_keys[0]}", "is a finite-mode key",
+                              "second_order takes natural_frequency_rad_s and damping")
+        for k in ("natural_frequency_rad_s", "damping"):
+            if st[k] is None:
+                raise ConfigError(f"gyrocompass.stabilisation.{k}", "is required with mode: second_order",
+                                  "e.g. natural_frequency_rad_s: 0.2, damping: 0.7")
+        wn, zeta = st["natural_frequency_rad_s"], st["damping"]
+        return Stabilisation.FINITE, 1.0 / (2.0 * zeta * wn), wn / (2.0 * zeta)
+    if order_keys:
+        raise ConfigError(f"gyrocompass.stabilisation.{order_keys[0]}", f"is not used with mode: {mode}",
+                          "use mode: second_order, or time_constant_s and attitude_gain_1_s with mode: finite")
+    tau = st["time_constant_s"] if st["time_constant_s"] is not None else default_of(LoopSpec, "stab_time_constant_s")
+    gain = (st["attitude_gain_1_s"] if st["attitude_gain_1_s"] is not None
+            else default_of(LoopSpec, "stab_attitude_gain_1_s"))
+    return Stabilisation(mode), tau, gain
+
+
+def _orbit(orbit: dict[str, Any]) -> Orbit:
+    """The orbit section: a circular orbit (w0_rad_s or altitude_km), Keplerian elements, or a TLE."""
+    w0, alt, tle = orbit["w0_rad_s"], orbit["altitude_km"], orbit["tle"]
+    elements = [k for k in ("eccentricity", "argument_of_perigee", "mean_anomaly_at_t0") if orbit[k] is not None]
+    if tle is not None:
+        given = [k for k in ("w0_rad_s", "altitude_km", *elements) if orbit[k] is not None]
+        if given:
+            raise ConfigError(f"orbit.{given[0]}", "is given beside orbit.tle (the TLE gives the orbit)",
+                              f"remove {given[0]}, or remove tle")
+        try:
+            orb = orbit_from_tle(*tle)
+        except ValueError as exc:
+            raise ConfigError("orbit.tle", f"not a valid two-line element set: {str(exc).splitlines()[0]}",
+                              "paste both lines exactly as published (69 characters each, with the checksum)") from None
+    else:
+        if (w0 is None) == (alt is None):
+            raise ConfigError("orbit", "give exactly one of w0_rad_s or altitude_km (or tle)",
+                              "e.g. orbit: {altitude_km: 500}")
+        e = orbit["eccentricity"] or 0.0
+        if e == 0.0 and [k for k in elements if k != "eccentricity"]:
+            k = next(k for k in elements if k != "eccentricity")
+            raise ConfigError(f"orbit.{k}", "is given for a circular orbit", "give orbit.eccentricity, or remove it")
+        n = w0 if w0 is not None else circular_orbit_rate_rad_s(alt)
+        orb = Orbit(n, e, orbit["argument_of_perigee"] or 0.0, orbit["mean_anomaly_at_t0"] or 0.0)
+    try:
+        a_km = orb.semi_major_axis_km
+    except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows
+        a_km = math.inf
+    if not math.isfinite(a_km):
+        field = "orbit.tle" if tle is not None else "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
+        raise ConfigError(field, f"gives no orbit of the Earth (mean motion {orb.mean_motion_rad_s:.3g} rad/s)",
+                          "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
+    if orb.perigee_altitude_km < MIN_PERIGEE_ALTITUDE_KM:
+        raise ConfigError("orbit.tle" if tle is not None else "orbit.eccentricity",
+                          f"the perigee is {orb.perigee_altitude_km:.0f} km above the Earth's equatorial radius "
+                          f"(a = {orb.semi_major_axis_km:.0f} km, e = {orb.eccentricity:g})",
+                          f"an orbit's perigee must be above {MIN_PERIGEE_ALTITUDE_KM:g} km: check the eccentricity "
+                          "and altitude_km / w0_rad_s")
+    return orb
+
+
+def _onboard_rate(gc: dict[str, Any], orb: Orbit) -> tuple[float, OnboardRateMode]:
+    mode = OnboardRateMode(gc["onboard_orbital_rate_mode"])
+    if mode is OnboardRateMode.NAVIGATION:
+        if gc["onboard_orbital_rate"] is not None:
+            raise ConfigError("gyrocompass.onboard_orbital_rate", "is a constant; onboard_orbital_rate_mode: "
+                              "navigation takes the instantaneous rate from navigation",
+                              "remove onboard_orbital_rate, or use onboard_orbital_rate_mode: constant")
+        return orb.mean_motion_rad_s, mode
+    w = gc["onboard_orbital_rate"]
+    return (w if w is not None else orb.mean_motion_rad_s), mode
+
+
+def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool = True) -> Study:
+    """Check a parsed YAML mapping and return a :class:`Study` (raises ConfigError)."""
+    v = _parse(data, SCHEMA, "")
+    orb = _orbit(v["orbit"])
+    w0 = orb.mean_motion_rad_s
+    gc = v["gyrocompass"]
+    w0_onboard, rate_mode = _onboard_rate(gc, orb)
+    ehs, gyro = v["errors"]["ehs"], v["errors"]["gyro"]
+    errors = {
+        "ehs_mount_x_rad": ehs["mount_roll"], "ehs_mount_y_rad": ehs["mount_yaw"],
+        "ehs_mount_z_rad": ehs["mount_pitch"], "ehs_bias_roll_rad": ehs["bias_roll"],
+        "ehs_bias_pitch_rad": ehs["bias_pitch"],
+        **{f"gyro_misalignment_{a}_rad": gyro[f"misalignment_{a}"] for a in "xyz"},
+        **{f"gyro_drift_{a}_rad_s": gyro[f"drift_{a}"] for a in "xyz"},
+        **{f"gyro_scale_factor_{a}": gyro[f"scale_factor_{a}_ppm"] * 1e-6 for a in "xyz"},
+    }
+    man, cal = v["maneuver"], v["calibration"]
+    sim = v["simulation"]
+    maneuver = _maneuver(man, sim["dt_s"], cal["window_s"], need_maneuver)
+    ia = v["errors"]["initial_attitude"]
+    noise = _noise(v["noise"], sim["dt_s"])
+    mode, tau, gain = _stabilisation(gc["stabilisation"])
+    loop = LoopSpec(
+        gains=Gains(gc["gains"]["k1"], gc["gains"]["k2"], gc["gains"]["k3"]),
+        w0_rad_s=w0,
+        w0_onboard_rad_s=w0_onboard,
+        stabilisation=mode,
+        stab_time_constant_s=tau,
+        stab_attitude_gain_1_s=gain,
+        orbit=orb,
+        onboard_rate_mode=rate_mode,
+        stab_spec_second_order=gc["stabilisation"]["mode"] == SECOND_ORDER,
+    )
+    estimation = _estimation(v["estimation"])
+    if v["estimation"]["gyro_misalignment"] is not None:
+        estimation = replace(estimation, misalignment_prior_rad=float(v["estimation"]["gyro_misalignment"]))
+    if estimation.fit_stabilisation and mode is not Stabilisation.FINITE:
+        raise ConfigError("estimation.fit_stabilisation",
+                          f"needs an attitude loop to fit (stabilisation is {mode.value})",
+                          "give gyrocompass.stabilisation.mode: second_order with natural_frequency_rad_s and damping "
+                          "(the spec is the prior), or remove fit_stabilisation")
+    for g in {loop.gains, *(maneuver.stop_gains or ())} - {None}:  # every set of gains the maneuver flies
+        _check_physics(loop.with_gains(g), errors, (ia["roll"], ia["yaw"], ia["pitch"]), noise, sim["dt_s"])
+    d, mc, pr = v["design"], v["monte_carlo"], v["priors"]
+    if d["n_stops_max"] < d["n_stops_min"]:
+        raise ConfigError("design.n_stops_max", f"{d['n_stops_max']} is below n_stops_min {d['n_stops_min']}",
+                          "raise n_stops_max")
+    w = d["axis_weights"]
+    return Study(
+        name=v["name"] or default_name,
+        description=v["description"],
+        seed=v["seed"],
+        loop=loop,
+        errors=errors,
+        initial_attitude_rad=(ia["roll"], ia["yaw"], ia["pitch"]),
+        noise=noise,
+        noise_given=not noise.is_zero,
+        estimation=estimation,
+        maneuver=maneuver,
+        calibration=CalibrationOptions(Method(cal["method"]), cal["passes"], cal["window_s"], cal["verify_s"]),
+        simulation=SimulationOptions(sim["dt_s"], sim["telemetry_every"], Backend(sim["backend"]),
+                                     sim["record_every"]),
+        priors=Priors(pr["ehs_bias"], pr["ehs_mount"], pr["gyro_misalignment"], pr["gyro_drift"],
+                      pr["initial_attitude"], pr["gyro_scale_factor_ppm"] * 1e-6),
+        design=DesignOptions(
+            t_max_s=d["t_max_s"], min_dwell_s=d["min_dwell_s"], n_stops_min=d["n_stops_min"],
+            n_stops_max=d["n_stops_max"], criterion=d["criterion"], axis_weights=(w["roll"], w["yaw"], w["pitch"]),
+            starts_per_n=d["starts_per_n"], optimise_gains=OptimiseGains(d["optimise_gains"]),
+            zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
+            robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
+            slew_robust=d["slew_robust"]),
+        monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
+        telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
+                                   v["telemetry"]["time_tolerance_s"]),
+        raw=data if isinstance(data, dict) else {},
+    )

@@ -1,0 +1,256 @@
+"""The study file's schema language: field kinds (a number, a quantity with its unit in the key, a choice, ...)
+and the generic parser that checks a parsed YAML mapping against a schema, naming the path and the fix."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+from calibopt.errors import ConfigError
+from calibopt.sections import (
+    default_of,
+)
+from calibopt.units import ANGLE_UNITS, RATE_UNITS
+
+# --------------------------------------------------------------------------- field kinds
+
+
+@dataclass(frozen=True)
+class Num:
+    """A plain number; ``check`` returns an error text or None."""
+
+    default: Any = None
+    required: bool = False
+    check: Callable[[float], str | None] | None = None
+    integer: bool = False
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """A number whose key ends in a unit suffix of ``units`` (converted to SI)."""
+
+    units: dict[str, float]
+    default: float | None = 0.0
+    required: bool = False
+    check: Callable[[float], str | None] | None = None
+    many: bool = False  # a list of values
+    #: the key without a unit suffix takes a list of mappings of this schema instead (per-stop records)
+    records: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class NumList:
+    """A list of plain numbers, each checked; ``or_scalar``: one number stands for all ``length`` of them."""
+
+    check: Callable[[float], str | None] | None = None
+    or_scalar: bool = False
+    length: int | None = None
+
+
+@dataclass(frozen=True)
+class Choice:
+    options: tuple[str, ...]
+    default: str
+
+
+@dataclass(frozen=True)
+class Text:
+    default: str | None = None
+
+
+@dataclass(frozen=True)
+class TextList:
+    """A list of ``length`` texts (``orbit.tle``: the two lines of a two-line element set)."""
+
+    length: int
+    example: str = ""
+
+
+@dataclass(frozen=True)
+class Flag:
+    """true or false."""
+
+    default: bool = False
+
+
+@dataclass(frozen=True)
+class TextMap:
+    """A mapping of names to text (``telemetry.columns``); ``or_text``: a single text is accepted too."""
+
+    or_text: bool = False
+
+
+def _positive(v: float) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v: float) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+def _at_least(lo: float, hi: float | None = None) -> Callable[[float], str | None]:
+    """A check ``lo <= v`` (``<= hi`` when given)."""
+    def check(v: float) -> str | None:
+        if hi is None:
+            return None if v >= lo else f"must be >= {lo:g}"
+        return None if lo <= v <= hi else f"must be {lo:g}..{hi:g}"
+    return check
+
+
+_ANGLE, _RATE = ANGLE_UNITS, RATE_UNITS
+
+
+def _D(cls: type, name: str) -> Any:
+    """A section default as the YAML spells it (an Enum by its value)."""
+    v = default_of(cls, name)
+    return v.value if isinstance(v, Enum) else v
+
+
+
+def _short(value: Any) -> str:
+    """A value for an error message: its repr, cut to a readable length (a YAML alias bomb stays one line)."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxstring, r.maxother, r.maxlist, r.maxdict, r.maxlevel = 60, 60, 6, 6, 3
+    return r.repr(value)
+
+
+def _number(value: Any, path: str, integer: bool) -> float:
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            pass
+        else:  # YAML 1.1 reads 1e-3 or 1.0e6 (no sign in the exponent) as text
+            raise ConfigError(path, f"expected a number, got the text {value!r}",
+                              "YAML reads exponents without a sign as text: write 1.0e+6, 1.0e-3 or 0.001")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        kind = "an integer" if integer else "a number"
+        raise ConfigError(path, f"expected {kind}, got {_short(value)}", f"write {path.rsplit('.', 1)[-1]}: <{kind}>")
+    if integer and (isinstance(value, float) and not value.is_integer()):
+        raise ConfigError(path, f"expected an integer, got {_short(value)}", "use a whole number")
+    if not math.isfinite(value):
+        raise ConfigError(path, f"must be finite, got {_short(value)}", "use a finite number")
+    return int(value) if integer else float(value)
+
+
+def _match_quantity(key: str, spec: dict[str, Any]) -> tuple[str, float] | None:
+    for base, kind in spec.items():
+        if isinstance(kind, Quantity) and key.startswith(base + "_"):
+            factor = kind.units.get(key[len(base) + 1:])
+            if factor is not None:
+                return base, factor
+    return None
+
+
+def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(path or "<top>", f"expected a mapping of keys, got {type(data).__name__}",
+                          "indent the fields under this key")
+    out: dict[str, Any] = {}
+    seen_units: dict[str, str] = {}
+    for key, value in data.items():
+        p = f"{path}.{key}" if path else str(key)
+        kind = spec.get(key)
+        if isinstance(kind, Quantity) and kind.records is not None:
+            if not isinstance(value, list) or not value or not all(isinstance(r, dict) for r in value):
+                raise ConfigError(p, f"expected a list of stops, got {_short(value)}",
+                                  f"write {key}: [{{yaw_deg: 0, dwell_s: 600}}, {{yaw_deg: 90, dwell_s: 600}}] "
+                                  f"or {key}_deg: [0, 90] with dwell_s")
+            if key in seen_units:
+                raise ConfigError(p, f"{key} is given twice ({seen_units[key]} and {key})", "keep one form")
+            seen_units[key] = str(key)
+            out[key] = [_parse(r, kind.records, f"{p}[{i}]") for i, r in enumerate(value)]
+        elif isinstance(kind, dict):
+            out[key] = _parse(value, kind, p)
+        elif isinstance(kind, Num):
+            if value is None and (kind.default is not None or kind.required):
+                raise ConfigError(p, "is empty (null)", f"give a value, or remove {key} for its default"
+                                  + (f" ({kind.default:g})" if kind.default is not None else ""))
+            out[key] = None if value is None else _number(value, p, kind.integer)
+            if out[key] is not None and kind.check and (msg := kind.check(out[key])):
+                raise ConfigError(p, f"{msg}, got {_short(value)}", "see docs/study-format.md")
+        elif isinstance(kind, NumList):
+            if kind.or_scalar and not isinstance(value, list):
+                value = [value] * (kind.length or 1)
+            if kind.length is not None and isinstance(value, list) and len(value) != kind.length:
+                raise ConfigError(p, f"expected one number or {kind.length} (x, y, z), got {_short(value)}",
+                                  f"write {key}: 200 or {key}: [200, 150, 250]")
+            if not isinstance(value, list) or not value:
+                raise ConfigError(p, f"expected a non-empty list of numbers, got {_short(value)}",
+                                  f"write {key}: [0.5, 1, 2]")
+            out[key] = [_number(x, f"{p}[{i}]", False) for i, x in enumerate(value)]
+            for x in out[key]:
+                if kind.check and (msg := kind.check(x)):
+                    raise ConfigError(p, f"{msg}, got {_short(x)}")
+        elif isinstance(kind, Choice):
+            if value not in kind.options:
+                raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
+            out[key] = value
+        elif isinstance(kind, TextList):
+            if not (isinstance(value, list) and len(value) == kind.length and all(isinstance(x, str) for x in value)):
+                raise ConfigError(p, f"expected a list of {kind.length} texts, got {_short(value)}",
+                                  f"write {kind.example}" if kind.example else "quote each line")
+            out[key] = list(value)
+        elif isinstance(kind, Flag):
+            if not isinstance(value, bool):
+                raise ConfigError(p, f"expected true or false, got {_short(value)}", f"write {key}: true")
+            out[key] = value
+        elif isinstance(kind, TextMap):
+            if kind.or_text and isinstance(value, str):
+                out[key] = value
+            elif isinstance(value, dict) and value and all(isinstance(k, str) and isinstance(x, str)
+                                                           for k, x in value.items()):
+                out[key] = dict(value)
+            else:
+                example = "{t_s: time_s, psi_p: yaw_deg, eps: roll_arcsec}" if key == "columns" else "deg"
+                raise ConfigError(p, f"expected a mapping of names to text, got {_short(value)}",
+                                  f"write {key}: {example}")
+        elif isinstance(kind, Text):
+            if not isinstance(value, str):
+                raise ConfigError(p, f"expected text, got {_short(value)}", "quote the value")
+            if any(ord(c) < 32 and c not in "\n\t" for c in value):
+                raise ConfigError(p, f"contains control characters: {_short(value)}", "use printable text")
+            out[key] = value
+        elif (m := _match_quantity(str(key), spec)) is not None:
+            base, factor = m
+            q: Quantity = spec[base]
+            if base in seen_units:
+                raise ConfigError(p, f"{base} is given twice ({seen_units[base]} and {key})", "keep one unit")
+            seen_units[base] = str(key)
+            values = value if q.many else [value]
+            if q.many and not isinstance(value, list):
+                raise ConfigError(p, f"expected a list, got {_short(value)}", f"write {key}: [0, 90, 180, 270]")
+            conv = [_number(v, f"{p}[{i}]" if q.many else p, False) * factor for i, v in enumerate(values)]
+            for v in conv:
+                if q.check and (msg := q.check(v)):
+                    raise ConfigError(p, f"{msg}, got {_short(value)}")
+            out[base] = conv if q.many else conv[0]
+        else:
+            raise ConfigError(p, "unknown key", _suggest(str(key), spec))
+    for key, kind in spec.items():
+        p = f"{path}.{key}" if path else key
+        if key in out:
+            continue
+        if isinstance(kind, dict):
+            out[key] = _parse({}, kind, p)
+        elif getattr(kind, "required", False):
+            unit_hint = f"_<unit> with unit one of {', '.join(kind.units)}" if isinstance(kind, Quantity) else ""
+            raise ConfigError(p, "is required", f"add {key}{unit_hint}")
+        else:
+            out[key] = getattr(kind, "default", None)
+    return out
+
+
+def _suggest(key: str, spec: dict[str, Any]) -> str:
+    names = []
+    for k, v in spec.items():
+        names.append(f"{k}_<{'|'.join(v.units)}>" if isinstance(v, Quantity) else k)
+    return "known keys here: " + ", ".join(names)
