@@ -7,7 +7,7 @@ issue 12):
 * simulation: about 0.3 kB per RK4 step of every flight the run keeps (states, outputs, the record);
 * least squares (L2, the default): about 0.24 kB per node of the loop's sample grid (grid, reference trajectory,
   innovations), plus its whitened rows in float32 (2 signals x 4 bytes per unknown per node) up to
-  :data:`~calibopt.estimation.gauss_newton.ROWS_BUDGET_BYTES` (beyond it they are made again for the residuals
+  :data:`ROWS_BUDGET_BYTES` (beyond it they are made again for the residuals
   instead of kept). The sample Jacobians, the program input and the QR work one chunk of nodes at a time; the
   stops-only fit (``slews: auto|reset``) has 3 (ideal) or 9 (finite) loop-state unknowns per stop. With the Huber
   loss every row is kept in float64 and copied by the conic solver: 2 x 8 bytes per unknown per node, three times;
@@ -24,17 +24,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from calibopt.errors import CalibOptError
+from calibopt.choices import Loss
+from calibopt.errors import ResourceError
+from calibopt.model.gyrocompass import Stabilisation
 
 BASE_BYTES = 250e6
 SIM_BYTES_PER_STEP = 300.0
 LSQ_BYTES_PER_NODE = 240.0
+#: The L2 fit keeps its whitened rows (float32) for the residuals up to this size; beyond it (long records with many
+#: stops: the stops-only problem has 3 or 9 unknowns per stop) they are made again once for the final residuals,
+#: so the memory of a fit does not grow with the number of stops (used by :mod:`calibopt.estimation.gauss_newton`).
+ROWS_BUDGET_BYTES = 256e6
 #: share of the memory available now that a run may plan to use by default
 DEFAULT_SHARE = 0.8
-
-
-class ResourceError(CalibOptError):
-    """A run would need more memory than the limit: refused before it starts."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,6 @@ class Estimate:
 def lsq_bytes(n_nodes: int, n_stops: int, finite: bool, n_extra: int = 0, huber: bool = False
               ) -> tuple[float, int]:
     """Peak bytes of one least-squares fit and its number of unknowns (the stops-only problem, the larger)."""
-    from calibopt.estimation.gauss_newton import ROWS_BUDGET_BYTES
 
     n_t0 = 9 if finite else 3
     unknowns = 5 + n_extra + n_t0 * max(1, n_stops)
@@ -99,9 +100,9 @@ def run_estimate(study) -> Estimate:
     steps = int((passes * maneuver_s + (passes + 1) * study.calibration.verify_s) / dt)
     ts = study.noise.ehs_sample_period_s or dt
     nodes = int(maneuver_s / (ts * study.simulation.telemetry_every))
-    fit, unknowns = lsq_bytes(nodes, len(man.stops_rad), study.loop.stabilisation.value == "finite",
+    fit, unknowns = lsq_bytes(nodes, len(man.stops_rad), study.loop.stabilisation is Stabilisation.FINITE,
                               (3 if study.estimation.scale_factor_prior is not None else 0)
-                              + (2 if study.estimation.fit_stabilisation else 0), study.estimation.loss == "huber")
+                              + (2 if study.estimation.fit_stabilisation else 0), study.estimation.loss is Loss.HUBER)
     return Estimate(BASE_BYTES + SIM_BYTES_PER_STEP * steps + fit, steps, nodes, unknowns)
 
 
@@ -114,9 +115,9 @@ def telemetry_estimate(tel, spec) -> Estimate:
         d = np.diff(tel.t_s)
         ts = float(np.median(d)) if d.size else 1.0
     nodes = int((tel.t_s[-1] - tel.t_s[0]) / ts) + 1 if tel.t_s.size else 0
-    fit, unknowns = lsq_bytes(nodes, len(tel.stop_segments()), spec.loop.stabilisation.value == "finite",
+    fit, unknowns = lsq_bytes(nodes, len(tel.stop_segments()), spec.loop.stabilisation is Stabilisation.FINITE,
                               (3 if spec.options.scale_factor_prior is not None else 0)
-                              + (2 if spec.options.fit_stabilisation else 0), spec.options.loss == "huber")
+                              + (2 if spec.options.fit_stabilisation else 0), spec.options.loss is Loss.HUBER)
     return Estimate(BASE_BYTES + fit, 0, nodes, unknowns)
 
 
