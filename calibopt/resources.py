@@ -1,8 +1,7 @@
 """Resource guards: the memory a run or a fit will need, estimated from the study before anything is allocated.
 
 The estimates are linear models of the peak resident memory measured on this machine (``calibopt run`` /
-``calibopt estimate`` at several sizes; the estimator's terms re-measured 2026-12-15 after it was made to stream,
-issue 12):
+``calibopt estimate`` at several sizes; the estimator's terms re-measured 2026-12-15 after it was made to stream):
 
 * simulation: about 0.3 kB per RK4 step of every flight the run keeps (states, outputs, the record);
 * least squares (L2, the default): about 0.24 kB per node of the loop's sample grid (grid, reference trajectory,

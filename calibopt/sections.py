@@ -154,7 +154,7 @@ class EstimationOptions:
 
     loss: Loss = Loss.L2
     huber_threshold_sigma: float = 3.0
-    max_iterations: int = 50  #: a guard only: convergence is judged on the steps and the cost (issue 22)
+    max_iterations: int = 50  #: a guard only: convergence is judged on the steps and the cost
     #: 1 sigma prior of the gyro scale factors (dimensionless) estimated as nuisance; None = not estimated
     scale_factor_prior: float | tuple[float, float, float] | None = None
     #: 1 sigma prior [rad] of the gyro-axis misalignments estimated as nuisance (estimation.gyro_misalignment_<unit>):
@@ -214,7 +214,7 @@ class Priors:
     gyro_misalignment_rad: float = 0.0
     gyro_drift_rad_s: float = 0.0
     initial_attitude_rad: float = 0.0
-    #: gyro scale factors (dimensionless), drawn per axis; the design carries them as nuisance (issue 11)
+    #: gyro scale factors (dimensionless), drawn per axis; the design carries them as nuisance
     gyro_scale_factor: float = 0.0
 
 

@@ -141,7 +141,7 @@ def by_position(averages: list[StopAverage]) -> dict[int, StopAverage]:
 
 #: Eq. (14) (and the stop-average fit) assume the loop has settled at every stop: the averaging window should start
 #: this many time constants of the loop's slowest mode after the stop begins (e^-5: 0.7 % of a slew's transient
-#: left; issue 14: 300 s dwells averaged over their second half turned roll -6.35' into -102.4' without a word).
+#: left; measured: 300 s dwells averaged over their second half turned roll -6.35' into -102.4' without a word).
 SETTLE_TIME_CONSTANTS = 5.0
 
 

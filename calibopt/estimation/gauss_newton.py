@@ -90,7 +90,7 @@ def _prior_rows(prob: Problem, theta_all: np.ndarray, starts: list[np.ndarray], 
     if n_t0 > 3:
         # finite stabilisation: a common rotation of the body and of the gyrocompass's own error Delta leaves
         # eps, mu nearly unchanged (only the slow orbital dynamics see it), so the initial state has a nearly
-        # unobservable direction that a free Gauss-Newton step takes by radians (issue 11). A weak prior
+        # unobservable direction that a free Gauss-Newton step takes by radians. A weak prior
         # on the loop's states beyond the attitude (Delta 0.1 rad, body rate 0.01 rad/s, 1 sigma, about the
         # initial guess) bounds it and costs the data's information nothing measurable.
         sig_x = _EXTRA_STATE_SIGMA[: n_t0 - 3]

@@ -34,7 +34,7 @@ class Grid:
     ``rec`` (recorded flags), RK4 step ``h_s`` (``n_sub`` steps per sample), and the RK4 program input
     :meth:`program_input` (yaw, rate and the orbital-rate offsets at the three RK4 instants of every step,
     :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), computed on demand for a range of nodes: a long
-    record never holds all of it (12 ``n_sub`` numbers per node; issue 12)."""
+    record never holds all of it (12 ``n_sub`` numbers per node)."""
 
     t_s: np.ndarray
     psi_rad: np.ndarray

@@ -212,7 +212,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
                              keep_covariances: bool = False, reduce: bool = False, keep_rows: bool = True,
                              residuals_of: np.ndarray | None = None, starts: list[np.ndarray] | None = None):
     """:func:`innovation_rows` computed chunk by chunk along the reference trajectory ``x`` on ``grid``
-    (:class:`~calibopt.estimation.grid.Grid`; issues 12, 14), or, with ``x`` and ``e0_meas`` None, along the
+    (:class:`~calibopt.estimation.grid.Grid`), or, with ``x`` and ``e0_meas`` None, along the
     trajectory made in the same pass from ``starts`` (the loop state at the first node and at every reset node):
     the Jacobian of each sample gives the next sample's state, so no separate reference pass.
 

@@ -38,7 +38,7 @@ class LinearSolve:
 
 @dataclass
 class ReducedRows:
-    """The whitened rows of one linearisation folded into the R factor as they were made (issue 12: memory).
+    """The whitened rows of one linearisation folded into the R factor as they were made (memory).
 
     ``r_aug``: the R factor of the unscaled ``[A | b]`` (telemetry rows), so ``||A theta - b||^2 =
     ||R theta - z||^2 + rho^2`` exactly; ``col2``: the column sums of squares of ``A``; ``w_E32``: the rows in
@@ -85,7 +85,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         n_th = rows.n_theta
         col2 = rows.col2.copy()
     else:
-        A = rows[1].reshape(-1, rows[1].shape[-1])  # views: the rows are never copied whole (issue 12: memory)
+        A = rows[1].reshape(-1, rows[1].shape[-1])  # views: the rows are never copied whole (memory)
         b = rows[0].reshape(-1)
         n_th = A.shape[1]
         col2 = np.einsum("ij,ij->j", A, A)

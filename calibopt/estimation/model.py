@@ -95,7 +95,7 @@ def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca
     model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation)
     errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
     # one Jacobian with respect to everything, split afterwards: the four blocks share their sweeps (3,500
-    # instructions per step for the combination keys against 9,000 as four separate Jacobians, issue 12)
+    # instructions per step for the combination keys against 9,000 as four separate Jacobians, measured)
     J = ca.jacobian(xn, ca.vertcat(x, errs, n_ehs, n_gyro))
     nx, ne = x.numel(), errs.numel()
     blocks = ca.horzsplit(J, [0, nx, nx + ne, nx + ne + 2, nx + ne + 5])
@@ -225,7 +225,7 @@ int co_jac_loop(long n, const double* x, const double* p, long p_stride, const d
   int status = 0;
   static const long sz[8] = {{{sizes}}};
   /* serial: measured on 2 cores, OpenMP threads here made the fits slower (10 Hz hour 0.68 s against 0.60 s;
-     the threads' spin-waits compete with the filter and LAPACK that follow; issue 12) */
+     the threads' spin-waits compete with the filter and LAPACK that follow) */
   for (k = 0; k < n; ++k) {{
     const casadi_real* arg[{jac_arg} + 1];
     casadi_real* res[{jac_res} + 1];

@@ -14,7 +14,7 @@ from calibopt.units import ARCSEC
 SLEW_TEST_ALPHA = 1e-3
 #: ... and the smallest shift between the two estimates that matters (angle-equivalent: drifts
 #: divided by w0): 0.01 arcsec, absolute (a floor relative to the estimates fell with them: in a second pass,
-#: whose corrections are small, it let the test fire on round-off, issue 22).
+#: whose corrections are small, it let the test fire on round-off).
 SLEW_TEST_FLOOR_RAD = 0.01 * ARCSEC
 #: Residual RMS [rad] below which the telemetry is noise-free to the model's own accuracy: 1e-5 rad (2 arcsec).
 #: The model's floor on noise-free telemetry is its second-order terms (the gyro-axis misalignment, unobservable to
