@@ -146,7 +146,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / _safe_name(study.name)
     _check_output_dir(out, inputs)
-    from calibopt import resources as guards
+    from calibopt import guards
 
     guards.check(guards.run_estimate(study), args.max_memory, "this run",
                     "shorten maneuver.dwell_s or calibration.verify_s, raise simulation.dt_s, or fly fewer stops")
@@ -205,7 +205,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     _check_json_target(args.json, [Path(args.telemetry), Path(args.config)])
     tel = _read_telemetry(args, study)
     if args.method == Method.LSQ.value:
-        from calibopt import resources as guards
+        from calibopt import guards
 
         guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
                         "least squares on this telemetry", "estimate a shorter span of telemetry at a time")

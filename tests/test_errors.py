@@ -313,7 +313,7 @@ def test_resource_guard_refuses_before_allocating(tmp_path, capsys, repo):
     import time
 
     from calibopt import load_study
-    from calibopt.resources import run_estimate
+    from calibopt.guards import run_estimate
 
     big = yaml.safe_load((repo / "studies" / "paper_fig3.yaml").read_text())
     big["maneuver"]["dwell_s"] = 100000
@@ -369,7 +369,7 @@ def test_a_stops_only_problem_beyond_the_compiled_filter_is_a_clear_error(monkey
     from calibopt.calibration import simulate_telemetry
     from calibopt.estimation import kalman
     from calibopt.estimation.lsq import estimate_lsq
-    from calibopt.resources import ResourceError
+    from calibopt.guards import ResourceError
 
     study = study_from_dict({**BASE, "estimation": {"slews": "reset"}})
     tel = simulate_telemetry(study)[0]

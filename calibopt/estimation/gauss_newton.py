@@ -13,8 +13,8 @@ from calibopt.errors import IdentifiabilityError
 from calibopt.estimation.linear_solve import LinearSolve, ReducedRows, solve_step
 from calibopt.estimation.nullspace import name_directions, unobservable
 from calibopt.estimation.problem import Problem, initial_guess, natural_scale, retract, x0_tangent
+from calibopt.guards import ROWS_BUDGET_BYTES
 from calibopt.model.names import COMBO_KEYS
-from calibopt.resources import ROWS_BUDGET_BYTES
 from calibopt.sections import EstimationSpec
 
 #: Gauss-Newton steps below this (angle-equivalent, rad) are converged whatever the sigmas.

@@ -386,9 +386,9 @@ def _too_large(n_th: int, n_t0: int, n_resets: int):
 
 def check_reference_size(n: int, d: FilterDims, n_resets: int) -> None:
     """The numpy filter (no C compiler) holds every sample's matrices: refuse before allocating more than the
-    memory limit (:func:`calibopt.resources.limit_bytes`)."""
+    memory limit (:func:`calibopt.guards.limit_bytes`)."""
     from calibopt.errors import ResourceError
-    from calibopt.resources import limit_bytes
+    from calibopt.guards import limit_bytes
 
     nz, n_th, n_t0 = d.nz, d.n_th, d.n_t0
     need = 8.0 * n * (3 * nz * nz + 2 * nz * n_th + 4 * n_th)
