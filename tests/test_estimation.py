@@ -8,8 +8,9 @@ import pytest
 from calibopt import study_from_dict
 from calibopt.calibration import design_telemetry, simulate_telemetry, true_corrections
 from calibopt.errors import ConfigError, IdentifiabilityError, TelemetryError
-from calibopt.estimation import estimate, kalman, lsq, model, problem
+from calibopt.estimation import estimate, kalman, lsq, problem
 from calibopt.estimation import identifiability as ident
+from calibopt.estimation import sample_map as model
 from calibopt.estimation.lsq import estimate_lsq
 from calibopt.model.names import COMBO_KEYS, FULL_KEYS
 from calibopt.telemetry import Telemetry

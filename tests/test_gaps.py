@@ -1,7 +1,7 @@
 """Issue 22, part 1: missing samples on independent telemetry (tests/independent_sim.py), test (a).
 
 What a gap costs depends on what it takes away. The input-driven estimator knows the EHS reading that drove the loop
-at every recorded sample (:mod:`calibopt.estimation.model`). A row missing one of eps / mu with lam recorded still
+at every recorded sample (:mod:`calibopt.estimation.sample_map`). A row missing one of eps / mu with lam recorded still
 fixes that reading (eq. 9: lam = eps cos psi_p + mu sin psi_p, the very signals the loop used): it is completed and
 costs nothing. A whole missing row takes the reading away: the loop's response to that sample's sensor noise
 (k2 lam T = 7 arcsec of yaw per sample for 0.01 deg at 1 Hz, k2 = 0.2 1/s) is then a random kick that the later

@@ -1,7 +1,7 @@
 """Innovations of a Kalman filter, affine in the unknowns: the exact Gaussian likelihood as least squares.
 
 Along a reference trajectory the loop is linear (CasADi's Jacobians of the sample
-map, :mod:`calibopt.estimation.model`). With the unknowns ``theta`` (instrument-error
+map, :mod:`calibopt.estimation.sample_map`). With the unknowns ``theta`` (instrument-error
 combinations and nuisance: initial state, periodic EHS error coefficients) entering
 affinely and the noise covariances known, the filter's predicted state is
 ``m_j + M_j theta`` and its innovation ``e_j(theta) = e0_j - E_j theta`` has a covariance
@@ -216,7 +216,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     trajectory made in the same pass from ``starts`` (the loop state at the first node and at every reset node):
     the Jacobian of each sample gives the next sample's state, so no separate reference pass.
 
-    The sample Jacobians of ``CHUNK_NODES`` nodes at a time (:func:`~calibopt.estimation.model.jacobian_buffers`)
+    The sample Jacobians of ``CHUNK_NODES`` nodes at a time (:func:`~calibopt.estimation.sample_map.jacobian_buffers`)
     go straight into the compiled filter, which assembles every node's transition, input, process noise and
     measurement matrices itself and carries the filter state ``(m, M, P)`` from chunk to chunk: the same
     recursion as :func:`innovation_rows` (equal to rounding, tested) in a memory that does not grow with the
@@ -232,7 +232,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
     from calibopt.codegen import as_long_ptr, as_ptr
-    from calibopt.estimation.model import jacobian_buffers, jacobian_buffers_along, reference_trajectory
+    from calibopt.estimation.sample_map import jacobian_buffers, jacobian_buffers_along, reference_trajectory
 
     rec = grid.rec
     n = rec.size

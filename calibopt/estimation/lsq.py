@@ -6,7 +6,7 @@ initial loop state and, when the spec has one, the coefficients of the EHS error
 periodic in the argument of latitude. The model is the simulator's nonlinear closed
 loop along the telemetry's own yaw program (any stops, any dwell, slews and
 transients included), driven by the recorded correction signals
-(:mod:`calibopt.estimation.model`), weighted by the noise statistics through the
+(:mod:`calibopt.estimation.sample_map`), weighted by the noise statistics through the
 Kalman-filter innovations (:mod:`calibopt.estimation.kalman`).
 
 Each Gauss-Newton iteration linearises about the current estimate and solves one

@@ -15,7 +15,7 @@ import numpy as np
 from calibopt.errors import TelemetryError
 from calibopt.estimation import kalman
 from calibopt.estimation.grid import Grid, build_grid, sample_period_from
-from calibopt.estimation.model import jacobians_along, reference_trajectory, sample_functions
+from calibopt.estimation.sample_map import jacobians_along, reference_trajectory, sample_functions
 from calibopt.model.frames import quat_left_jacobian, quat_retract
 from calibopt.model.gyrocompass import (
     ERROR_NAMES,
