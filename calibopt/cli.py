@@ -170,30 +170,41 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_json_target(target: str | None, inputs: list[Path]) -> None:
-    """Refuse a ``--json`` target that cannot be written, before any computation: an input file, a folder, a
-    path whose folder does not exist or cannot be written."""
+def _check_user_file(target: str | Path | None, inputs: list[Path], flag: str, force: bool,
+                     example: str = "result.json") -> None:
+    """The one rule for a file the user names (``--json``, ``--csv``, ``--yaml``, ``--plot``), checked before any
+    computation: never an input file or a folder; its folder must exist and be writable; an existing file is
+    replaced only with ``--force`` (calibopt's own output folders are replaced whole, atomically)."""
     if not target:
         return
     out = Path(target)
     for p in inputs:
         if p.resolve() == out.resolve():
-            raise OutputError(f"--json {out} is an input file; choose another name")
+            raise OutputError(f"{flag} {out} is an input file; choose another name")
     if out.is_dir():
-        raise OutputError(f"--json {out} is a folder; give a file name, e.g. {out / 'result.json'}")
+        raise OutputError(f"{flag} {out} is a folder; give a file name, e.g. {out / example}")
+    if out.exists() and not force:
+        raise OutputError(f"{flag} {out} exists; calibopt never overwrites a file you name (choose a new name, or "
+                          "add --force to replace it)")
     parent = out.resolve().parent
     if not parent.is_dir():
-        raise OutputError(f"--json {out}: the folder {parent} does not exist; create it or choose another path")
-    _probe_writable(parent, f"--json {out}")
+        raise OutputError(f"{flag} {out}: the folder {parent} does not exist; create it or choose another path")
+    _probe_writable(parent, f"{flag} {out}")
 
 
-def _write_json(result: dict, target: str | None, inputs: list[Path]) -> None:
-    """Write ``result`` to ``target`` atomically (or print it); never over an input file."""
+def _check_json_target(target: str | None, inputs: list[Path], force: bool = False) -> None:
+    """:func:`_check_user_file` for ``--json``."""
+    _check_user_file(target, inputs, "--json", force)
+
+
+def _write_json(result: dict, target: str | None, inputs: list[Path], force: bool = False) -> None:
+    """Write ``result`` to ``target`` atomically (or print it); never over an input file, nor over any file
+    without ``--force``."""
     text = finite_json(result, target or "the result")
     if not target:
         print(text)
         return
-    _check_json_target(target, inputs)
+    _check_json_target(target, inputs, force)
     _write_text(Path(target), text)
 
 
@@ -202,7 +213,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from calibopt.estimation import estimate
 
     study = load_study(args.config, need_maneuver=False)
-    _check_json_target(args.json, [Path(args.telemetry), Path(args.config)])
+    _check_json_target(args.json, [Path(args.telemetry), Path(args.config)], args.force)
     tel = _read_telemetry(args, study)
     if args.method == Method.LSQ.value:
         from calibopt import guards
@@ -216,11 +227,11 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         if not args.keep_failed:
             raise ResultError(f"{args.method}: {result['message']}; nothing written (--keep-failed writes the "
                               "failed fit with status: failed)")
-        _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
+        _write_json(result, args.json, [Path(args.telemetry), Path(args.config)], args.force)
         print(f"calibopt: error: {args.method}: {result['message']}; wrote the failed fit (status: failed)",
               file=sys.stderr)
         return ResultError.exit_code
-    _write_json(result, args.json, [Path(args.telemetry), Path(args.config)])
+    _write_json(result, args.json, [Path(args.telemetry), Path(args.config)], args.force)
     if args.json:
         corr = result["corrections"]
         sig = result.get("sigma", {})
@@ -301,7 +312,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     need = args.telemetry is None and args.design is None
     study = load_study(args.study, need_maneuver=need)
     inputs = [Path(args.study)] + [Path(a) for a in (args.design, args.telemetry) if a is not None]
-    _check_json_target(args.json, inputs)
+    _check_json_target(args.json, inputs, args.force)
     inputs = [Path(args.study)]
     if args.design is not None:
         from calibopt.design.export import read_design, with_design
@@ -322,7 +333,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         stops_ok = not result["stops_combinations"]["n_unobservable"]
         result.update(predict(study) if stops_ok else {"predicted_note": "not predicted: the stops cannot determine "
                                                                           "the five combinations"})
-    _write_json(result, args.json, inputs)
+    _write_json(result, args.json, inputs, args.force)
     stops, full = result["stops_combinations"], result["full_set"]
     print(f"calibopt: stops at {', '.join(f'{a:.1f}' for a in result['stop_angles_deg'])} deg; "
           f"full set: {full['n_unobservable']} unobservable direction(s): {'; '.join(full['unobservable_directions'])}"
@@ -400,6 +411,7 @@ def cmd_maneuver(args: argparse.Namespace) -> int:
     from calibopt.design.export import flown_program, maneuver_table, read_design
     from calibopt.sections import Maneuver
 
+    _check_user_file(args.csv, [Path(args.design)], "--csv", args.force, "maneuver.csv")
     d = read_design(args.design)
     if d.slew_rate_rad_s is None:
         from calibopt.errors import ConfigError
@@ -415,28 +427,9 @@ def cmd_maneuver(args: argparse.Namespace) -> int:
         print(f"calibopt: warning: the maneuver as flown on the {args.sample_period:g} s sample grid lasts "
               f"{total:g} s, the design file says total_time_s {d.total_time_s:g} s", file=sys.stderr)
     target = Path(args.csv)
-    if target.resolve() == Path(args.design).resolve():
-        raise OutputError(f"--csv {target} is the design file; choose another name")
     _write_text(target, table.to_csv(index=False, float_format="%.15g"))
     print(f"calibopt: {len(table)} segments, {total:g} s; wrote {target}")
     return 0
-
-
-def _own_output(target: Path, inputs: list[Path], header: str, flag: str) -> None:
-    """Refuse to write over an input, a folder, or a file calibopt did not write (its first line is ``header``)."""
-    for p in inputs:
-        if p.resolve() == target.resolve():
-            raise OutputError(f"{flag} {target} is an input file; choose another name")
-    if target.is_dir():
-        raise OutputError(f"{flag} {target} is a folder; give a file name")
-    if target.exists():
-        try:
-            first = target.read_text(errors="replace").splitlines()[:1]
-        except OSError:
-            first = []
-        if not first or not first[0].startswith(header):
-            raise OutputError(f"{flag} {target} exists and was not written by calibopt; choose a new name "
-                              "(calibopt never overwrites your files)")
 
 
 def _write_text(target: Path, text: str) -> None:
@@ -452,12 +445,11 @@ def cmd_noise_fit(args: argparse.Namespace) -> int:
 
     log = nf.read_log(args.log, args.sensor)
     target = Path(args.yaml)
-    _own_output(target, [Path(args.log)], nf.HEADER, "--yaml")
+    _check_user_file(target, [Path(args.log)], "--yaml", args.force, "noise.yaml")
     if args.plot:
         if Path(args.plot).suffix.lower() != ".png":
             raise OutputError(f"--plot {args.plot}: give a .png file name")
-        if Path(args.plot).resolve() in (Path(args.log).resolve(), target.resolve()):
-            raise OutputError(f"--plot {args.plot} is the log or the YAML; choose another name")
+        _check_user_file(args.plot, [Path(args.log), target], "--plot", args.force, "allan.png")
     fit = nf.fit_log(log)
     text = nf.yaml_text(fit, log)
     if args.plot:
@@ -568,6 +560,9 @@ def build_parser() -> argparse.ArgumentParser:
     _memory_option(run)
     run.set_defaults(func=cmd_run)
     est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
+    est.add_argument("--force", action="store_true",
+                     help="replace a file named by --json that exists "
+                          "(without it calibopt never overwrites a file you name)")
     est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
     est.add_argument("--config", required=True, help="study-style YAML (orbit, gyrocompass.gains)")
     est.add_argument("--method", default=Method.LSQ.value, choices=values(Method),
@@ -592,6 +587,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="skip the comparison with the Earth-sensor Gauss-Markov term off")
     des.set_defaults(func=cmd_design)
     idn = sub.add_parser("identify", help="which errors a maneuver (study) or a telemetry file can determine")
+    idn.add_argument("--force", action="store_true",
+                     help="replace a file named by --json that exists "
+                          "(without it calibopt never overwrites a file you name)")
     idn.add_argument("study", help="study YAML (its maneuver is analysed unless --telemetry is given)")
     idn.add_argument("--telemetry", help="analyse this telemetry CSV's yaw program instead")
     idn.add_argument("--design", help="analyse this design.json's maneuver (and predict its accuracy)")
@@ -599,6 +597,9 @@ def build_parser() -> argparse.ArgumentParser:
     _telemetry_options(idn)
     idn.set_defaults(func=cmd_identify)
     man = sub.add_parser("maneuver", help="the time-tagged command table of a design.json")
+    man.add_argument("--force", action="store_true",
+                     help="replace a file named by --csv that exists "
+                          "(without it calibopt never overwrites a file you name)")
     man.add_argument("design", help="design.json (written by calibopt design, or by hand)")
     man.add_argument("--csv", required=True, help="write the table here (t_start_s,t_end_s,kind,yaw_start_deg,...)")
     man.add_argument("--dt", type=float, default=0.2, help="RK4 step of the program grid [s] (default 0.2)")
@@ -606,6 +607,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Earth-sensor sample period: segments start on it [s] (default 1.0)")
     man.set_defaults(func=cmd_maneuver)
     nfit = sub.add_parser("noise-fit", help="fit noise terms to the Allan deviation of a static sensor log")
+    nfit.add_argument("--force", action="store_true",
+                     help="replace a file named by --yaml / --plot that exists "
+                          "(without it calibopt never overwrites a file you name)")
     nfit.add_argument("log", help="static log CSV: t_s, wx_<rate>, wy_<rate>, wz_<rate> (gyro) or t_s, "
                                   "eps_<angle>, mu_<angle> (ehs)")
     nfit.add_argument("--sensor", required=True, choices=["gyro", "ehs"], help="which sensor the log is from")

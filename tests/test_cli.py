@@ -77,8 +77,13 @@ def test_estimate_accepts_other_units_without_lam(paper_out, tmp_path):
     assert est["n_dropped_nan"] == 1
     for k in CORRECTION_KEYS:
         assert est["corrections"][k] == pytest.approx(run["passes"][0]["increment"][k], rel=1e-9)
+    # a file the user named is not overwritten without --force (and is left as it was)
+    before = out.read_text()
+    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out)]) == 2
+    assert out.read_text() == before
     # lsq (the default) on the same file: the dropped sample becomes a missing loop sample
-    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out)]) == 0
+    assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out),
+                 "--force"]) == 0
     est = json.loads(out.read_text())
     ref = run["passes"][0]["estimates"]["lsq"]
     assert est["method"] == "lsq" and est["n_dropped_nan"] == 1 and est["n_missing_samples"] == 1

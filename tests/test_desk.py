@@ -126,12 +126,14 @@ def test_noise_fit_recovers_the_terms_of_a_synthetic_log_within_10_percent(logs,
     w, (s, T) = fit.terms["white"], fit.terms["markov"]
     assert w / ANGLE_UNITS["deg"] == pytest.approx(0.02, rel=0.02)
     assert s / ANGLE_UNITS["deg"] == pytest.approx(0.01, rel=0.10) and T == pytest.approx(300, rel=0.20)
-    # never over a file it did not write; a bad log is one line
+    # never over a file the user names, unless --force; a bad log is one line
     mine = tmp_path / "mine.yaml"
     mine.write_text("noise: {}\n")
     capsys.readouterr()
     assert main(["noise-fit", str(logs / "ehs.csv"), "--sensor", "ehs", "--yaml", str(mine)]) == 2
-    assert mine.read_text() == "noise: {}\n" and "not written by calibopt" in capsys.readouterr().err
+    assert mine.read_text() == "noise: {}\n" and "never overwrites a file you name" in capsys.readouterr().err
+    assert main(["noise-fit", str(logs / "ehs.csv"), "--sensor", "ehs", "--yaml", str(mine), "--force"]) == 0
+    assert mine.read_text().startswith("# noise: fitted by calibopt noise-fit")
     assert main(["noise-fit", str(logs / "ehs.csv"), "--sensor", "gyro", "--yaml", str(tmp_path / "x.yaml")]) == 2
     assert "column wx_<unit> missing" in capsys.readouterr().err and not (tmp_path / "x.yaml").exists()
 

@@ -91,6 +91,7 @@ def _estimate(tmp_path, capsys, df: pd.DataFrame, *extra) -> tuple[int, str]:
     csv, cfg, out = tmp_path / "t.csv", tmp_path / "c.yaml", tmp_path / "est.json"
     df.to_csv(csv, index=False, float_format="%.17g")
     cfg.write_text(yaml.safe_dump(CONFIG))
+    out.unlink(missing_ok=True)  # each call's own result (calibopt never overwrites a file the user names)
     code = main(["estimate", str(csv), "--config", str(cfg), "--json", str(out), *extra])
     err = capsys.readouterr().err
     if code:
