@@ -432,12 +432,29 @@ def cmd_maneuver(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_text(target: Path, text: str) -> None:
-    """Write ``text`` to ``target`` atomically (a hidden temporary file beside it, then a rename)."""
+def _temporary_beside(target: Path, suffix: str = ".tmp") -> Path:
+    """A new, empty file in ``target``'s folder with an unpredictable name, created exclusively (``mkstemp``:
+    ``O_EXCL``, so a planted file or symlink at a guessable name is never written through), with the permissions a
+    new file gets (mkstemp's are 0600)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, target)
+    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=suffix)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)
+    return Path(name)
+
+
+def _write_text(target: Path, text: str) -> None:
+    """Write ``text`` to ``target`` atomically: a temporary file beside it (:func:`_temporary_beside`), then a
+    rename over the target (which replaces a symlink there, never what it points to)."""
+    tmp = _temporary_beside(target)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def cmd_noise_fit(args: argparse.Namespace) -> int:
@@ -452,13 +469,22 @@ def cmd_noise_fit(args: argparse.Namespace) -> int:
         _check_user_file(args.plot, [Path(args.log), target], "--plot", args.force, "allan.png")
     fit = nf.fit_log(log)
     text = nf.yaml_text(fit, log)
-    if args.plot:
-        plot = Path(args.plot)
-        plot.parent.mkdir(parents=True, exist_ok=True)
-        tmp = plot.with_name(f".{plot.stem}.tmp.png")
-        nf.plot(fit, tmp)
-        os.replace(tmp, plot)
-    _write_text(target, text)
+    # both outputs made beside their targets first, then renamed: they appear together or not at all
+    made: list[tuple[Path, Path]] = []
+    try:
+        if args.plot:
+            tmp_png = _temporary_beside(Path(args.plot), ".png")
+            made.append((tmp_png, Path(args.plot)))
+            nf.plot(fit, tmp_png)
+        tmp_yaml = _temporary_beside(target)
+        made.append((tmp_yaml, target))
+        tmp_yaml.write_text(text)
+        for tmp, dest in made:
+            os.replace(tmp, dest)
+    except BaseException:
+        for tmp, _ in made:
+            tmp.unlink(missing_ok=True)
+        raise
     sec = nf.noise_section(fit)
     print(f"calibopt: {args.sensor} noise from {log.data.shape[0]} samples every {log.sample_period_s:g} s: "
           + ", ".join(f"{k} {v:.4g}" for k, v in sec.items()) + f"; wrote {target}"

@@ -100,6 +100,8 @@ def parse_mapping(text: str | dict | None, what: str) -> dict[str, str]:
         k, v = str(k).strip(), str(v).strip()
         if not k or not v:
             raise TelemetryError(f"{what}: empty name in {k!r}={v!r}")
+        if k in out:
+            raise TelemetryError(f"{what}: {k} is given twice ({k}={out[k]} and {k}={v}); keep one")
         out[k] = v
     return out
 
@@ -134,6 +136,10 @@ def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[st
         base, unit = sig
         if base in found:
             raise TelemetryError(f"--columns / telemetry.columns: {base} is mapped twice; keep one")
+        taken = [b for b, (c, _) in found.items() if c == col]
+        if taken:
+            raise TelemetryError(f"--columns / telemetry.columns: column {col!r} is mapped to both {taken[0]} and "
+                                 f"{base}; one file column is one signal (map {base} to its own column)")
         if unit is None:
             _, unit = _split_unit(col, TIME_UNITS if base == "t_s" else ANGLE_UNITS)
         found[base] = (col, unit)

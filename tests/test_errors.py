@@ -400,3 +400,42 @@ def test_an_unwritable_output_location_is_refused_before_the_computation(tmp_pat
         err = capsys.readouterr().err
         assert code == 2 and "cannot write in /proc" in err and "Traceback" not in err, err
         assert time.perf_counter() - t0 < 5
+
+
+def test_one_file_column_is_one_signal_and_a_signal_is_mapped_once(tmp_path, capsys, telemetry):
+    """Two signals from one column (or one signal twice on the command line) ended 12-42 sigma off with exit 0."""
+    df = telemetry.rename(columns={"eps_rad": "roll_rad", "mu_rad": "pitch_rad"})
+    code, err = _estimate(tmp_path, capsys, df, "--columns", "eps=roll_rad,mu=roll_rad")
+    assert code == 2 and "column 'roll_rad' is mapped to both eps and mu" in err
+    code, err = _estimate(tmp_path, capsys, df, "--columns", "eps=roll_rad,eps=pitch_rad")
+    assert code == 2 and "eps is given twice" in err
+
+
+def test_a_planted_symlink_at_a_temporary_name_is_never_written_through(tmp_path, capsys, telemetry):
+    """Every single-file writer made its temporary file at a guessable name and followed a link planted there."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine\n")
+    for name in (".est.json.tmp", ".est.json.tmp.json"):
+        (tmp_path / name).symlink_to(victim)
+    code, _ = _estimate(tmp_path, capsys, telemetry)
+    out = tmp_path / "est.json"
+    assert code == 0 and victim.read_text() == "mine\n"
+    assert out.is_file() and not out.is_symlink() and json.loads(out.read_text())["method"] == "lsq"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".est.json.") and not p.is_symlink()]
+
+
+
+@pytest.mark.parametrize("section,match", [
+    ({"maneuver": {"stops_deg": [0, 90, 1.0e+300, 270], "dwell_s": 300}},
+     r"maneuver\.stops_deg\[2\]: 1e\+300 is more than 10 turns"),
+    ({"orbit": {"w0_rad_s": 1.1068e-3, "eccentricity": 0.01, "mean_anomaly_at_t0_deg": 1.0e+20}},
+     r"orbit\.mean_anomaly_at_t0_deg: 1e\+20 is more than 10 turns"),
+    ({"gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}, "onboard_orbital_rate_rad_s": 0.1}},
+     r"gyrocompass\.onboard_orbital_rate: 0\.1 rad/s against the orbit's .* outside the gyrocompass's domain"),
+], ids=["stop-1e300", "anomaly-1e20", "onboard-rate-0.1"])
+def test_an_angle_or_rate_that_can_only_be_a_mistake_is_refused_before_flying(tmp_path, capsys, section, match):
+    """1e300 deg of yaw flew garbage with exit 0; 1e20 deg of mean anomaly froze the Kepler solver; an on-board rate
+    of 0.1 rad/s flew to a 37 deg attitude error with exit 0."""
+    code, err = _run(tmp_path, capsys, _with(**section))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and __import__("re").search(match, err), err
+    assert not (tmp_path / "out").exists()

@@ -475,6 +475,7 @@ def test_telemetry_whose_slews_the_model_contradicts_is_estimated_from_the_stops
     assert max(abs(modelled["corrections"][k] - truth[k]) / abs(truth[k]) for k in KEYS) > 0.2
     est = estimate(tel, study, "lsq")
     assert est["slews"]["used"] == "reset" and est["slews"]["test"]["p_value"] < lsq.SLEW_TEST_ALPHA
+    assert est["warnings"][0].startswith("the slew model was rejected (p = ")  # a fallback is never silent
     rel = {k: abs(est["corrections"][k] - truth[k]) / abs(truth[k]) for k in KEYS}
     # what is left is second order: eq. (12) is linear, calibopt's model is not (errors ~ 100 arcsec)
     assert max(rel.values()) < 0.01, rel

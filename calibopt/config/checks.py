@@ -33,6 +33,10 @@ def _check_physics(loop: LoopSpec, errors: dict[str, float], attitude: tuple[flo
                               "of a working gyro", "give it in ppm (200 ppm = 0.02 %)")
     g = loop.gains
     e = np.array([errors.get(n, 0.0) for n in ERROR_NAMES])
+    # the on-board orbital rate's error turns the program frame against the orbital frame about the orbit normal,
+    # as a drift of that size would (eq. 9): the same domain check holds it (0.1 rad/s for 1.1e-3 flew to 37 deg)
+    rate_error = loop.w0_onboard_rad_s - loop.w0_rad_s
+    e[ERROR_NAMES.index("gyro_drift_z_rad_s")] += rate_error
     for psi in np.linspace(0.0, math.pi, 7):
         lin = linearise(float(psi), g.k1, g.k2, g.k3, loop.w0_rad_s)
         lam = np.linalg.eigvals(lin.A)
@@ -47,6 +51,11 @@ def _check_physics(loop: LoopSpec, errors: dict[str, float], attitude: tuple[flo
         a_ss = lin.steady_state(e)[0]
         if np.abs(a_ss).max() > math.radians(MAX_ATTITUDE_ERROR_DEG):
             off = math.degrees(np.abs(a_ss).max())
+            if abs(rate_error) * 10 > np.max(np.abs(e)) * 9:  # the rate error is the most of it
+                raise ConfigError("gyrocompass.onboard_orbital_rate", f"{loop.w0_onboard_rad_s:.4g} rad/s against the "
+                                  f"orbit's {loop.w0_rad_s:.4g} rad/s holds the attitude {off:.3g} deg off, outside "
+                                  f"the gyrocompass's domain ({MAX_ATTITUDE_ERROR_DEG:g} deg)",
+                                  "give the orbit's rate (or leave onboard_orbital_rate out: the mean motion)")
             raise ConfigError("errors", f"the instrument errors hold the attitude {off:.3g} deg off at yaw "
                               f"{math.degrees(psi):.0f} deg, outside the gyrocompass's domain "
                               f"({MAX_ATTITUDE_ERROR_DEG:g} deg)", "check the units of the errors (arcsec, deg/h)")

@@ -102,6 +102,12 @@ def _at_least(lo: float, hi: float | None = None) -> Callable[[float], str | Non
 
 
 _ANGLE, _RATE = ANGLE_UNITS, RATE_UNITS
+#: No angle in a study exceeds this many turns (stops, anomalies and phases wrap; biases and noise are small): a
+#: larger value (1e300 deg) flew garbage or froze the orbit's Kepler solver.
+MAX_ANGLE_TURNS = 10
+MAX_ANGLE_RAD = MAX_ANGLE_TURNS * 2.0 * math.pi
+#: The sections whose angles wrap (yaws, orbit elements, phases); the sizes of errors and noise are physics checks.
+WRAPPING_SECTIONS = ("maneuver.", "orbit.", "noise.ehs_periodic.")
 
 
 def _D(cls: type, name: str) -> Any:
@@ -229,6 +235,13 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             if q.many and not isinstance(value, list):
                 raise ConfigError(p, f"expected a list, got {_short(value)}", f"write {key}: [0, 90, 180, 270]")
             conv = [_number(v, f"{p}[{i}]" if q.many else p, False) * factor for i, v in enumerate(values)]
+            if q.units is _ANGLE and p.startswith(WRAPPING_SECTIONS):  # (sizes elsewhere: the physics checks)
+                for i, v in enumerate(conv):
+                    if abs(v) > MAX_ANGLE_RAD:
+                        where = f"{p}[{i}]" if q.many else p
+                        raise ConfigError(where, f"{_short(values[i])} is more than {MAX_ANGLE_TURNS} turns",
+                                          f"give an angle within +-{360 * MAX_ANGLE_TURNS} deg (a yaw, an anomaly "
+                                          "or a phase wraps; a larger value can only be a mistake)")
             for v in conv:
                 if q.check and (msg := q.check(v)):
                     raise ConfigError(p, f"{msg}, got {_short(value)}")

@@ -167,6 +167,13 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                                 "of the stops alone did not converge: no consistent estimate (check the "
                                 "stabilisation mode and the gyro scale factors, or use estimation.slews: reset)")
     out = _report(chosen, tel)
+    if mode is SlewHandling.AUTO and slews.get("used") == "reset":
+        # a fallback is never silent: one line wherever warnings go (stderr, the reports, the summary)
+        out["warnings"].insert(0, f"the slew model was rejected (p = {slews['test']['p_value']:.2g} < "
+                               f"{SLEW_TEST_ALPHA:g}): the estimate uses the stops only, with larger sigmas; check "
+                               "the config against the spacecraft that flew (the gains of every stop, the "
+                               "stabilisation mode, the gyro scale factors, the orbit) and the slews' timing "
+                               "(--maneuver maneuver.csv)")
     sft = slews.get("scale_factor_test") or {}
     if sft.get("used"):
         ppm = ", ".join(f"{a} {v:+.0f}" for a, v in sft["scale_factors_ppm"].items())
