@@ -551,6 +551,17 @@ def cmd_cache(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_seconds(text: str) -> float:
+    """A time step or period on the command line: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
+    return v
+
+
 def _draws(text: str) -> int:
     try:
         n = int(text)
@@ -628,8 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "(without it calibopt never overwrites a file you name)")
     man.add_argument("design", help="design.json (written by calibopt design, or by hand)")
     man.add_argument("--csv", required=True, help="write the table here (t_start_s,t_end_s,kind,yaw_start_deg,...)")
-    man.add_argument("--dt", type=float, default=0.2, help="RK4 step of the program grid [s] (default 0.2)")
-    man.add_argument("--sample-period", type=float, default=1.0,
+    man.add_argument("--dt", type=_positive_seconds, default=0.2, help="RK4 step of the program grid [s] (default 0.2)")
+    man.add_argument("--sample-period", type=_positive_seconds, default=1.0,
                      help="Earth-sensor sample period: segments start on it [s] (default 1.0)")
     man.set_defaults(func=cmd_maneuver)
     nfit = sub.add_parser("noise-fit", help="fit noise terms to the Allan deviation of a static sensor log")

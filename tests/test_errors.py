@@ -439,3 +439,34 @@ def test_an_angle_or_rate_that_can_only_be_a_mistake_is_refused_before_flying(tm
     code, err = _run(tmp_path, capsys, _with(**section))
     assert code == 2 and len(err.strip().splitlines()) == 1 and __import__("re").search(match, err), err
     assert not (tmp_path / "out").exists()
+
+
+def _tle_checksum(line: str) -> str:
+    body = line[:68]
+    return body + str(sum(int(c) if c.isdigit() else (1 if c == "-" else 0) for c in body) % 10)
+
+
+def test_range_guards_name_the_field(tmp_path, capsys):
+    """maneuver --dt 0 was a ZeroDivisionError, a seed of 2^64 an OverflowError, a TLE with mean motion 0 a
+    ZeroDivisionError in sgp4, a deeply nested design.json a RecursionError: each is one line, exit 2."""
+    from calibopt import ConfigError, study_from_dict
+
+    design = tmp_path / "design.json"
+    design.write_text(json.dumps({"stops": [{"yaw_deg": 0, "dwell_s": 100}, {"yaw_deg": 90, "dwell_s": 100}],
+                                  "slew_rate_deg_s": 1.0}))
+    for bad in ("0", "nan", "-1"):
+        with pytest.raises(SystemExit) as exc:
+            main(["maneuver", str(design), "--csv", str(tmp_path / "m.csv"), "--dt", bad])
+        assert exc.value.code == 2 and "finite number of seconds > 0" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match=r"^seed: must be a whole number from 0 to 2\^63 - 1"):
+        study_from_dict({**BASE, "seed": 2**64})
+    line1 = "1 25544U 98067A   19343.69339541  .00001764  00000-0  38792-4 0  9991"
+    line2 = _tle_checksum("2 25544  51.6439 211.2001 0007417  17.6667  85.6398  0.00000000202482")
+    with pytest.raises(ConfigError, match=r"^orbit.tle: .*(mean motion|sgp4 rejects)"):
+        study_from_dict({**{k: v for k, v in BASE.items() if k != "orbit"}, "orbit": {"tle": [line1, line2]}})
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100000 + "]" * 100000)
+    from calibopt.design.export import read_design
+
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        read_design(deep)

@@ -38,13 +38,19 @@ from calibopt.sections import (
 )
 from calibopt.units import ARW_UNITS, RRW_UNITS
 
+
+def _seed(v: float) -> str | None:
+    """A seed of the counter-based generators: a whole number in [0, 2^63) (they take a signed 64-bit key)."""
+    return None if 0 <= v < 2**63 else "must be a whole number from 0 to 2^63 - 1"
+
+
 #: ``stabilisation.mode`` of a loop given by its natural frequency and damping (mapped onto ``finite``).
 SECOND_ORDER = "second_order"
 
 SCHEMA: dict[str, Any] = {
     "name": Text(),
     "description": Text(""),
-    "seed": Num(default=0, integer=True, check=_non_negative),
+    "seed": Num(default=0, integer=True, check=_seed),
     "orbit": {
         "w0_rad_s": Num(check=_positive, doc="orbital rate (the mean motion of an eccentric orbit)"),
         "altitude_km": Num(check=_positive, doc="circular orbit altitude (semi-major axis less R_E if eccentric)"),
@@ -179,7 +185,7 @@ SCHEMA: dict[str, Any] = {
     },
     "monte_carlo": {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),
-        "seed": Num(integer=True, check=_non_negative),
+        "seed": Num(integer=True, check=_seed),
         "chunk": Num(default=_D(MonteCarloOptions, "chunk"), integer=True, check=_positive),
     },
     "telemetry": {

@@ -69,6 +69,8 @@ def read_design(path: str | Path) -> DesignFile:
         d = json.loads(raw)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(str(p), f"not valid JSON ({exc})", _FIX) from None
+    except RecursionError:
+        raise ConfigError(str(p), "nested too deeply to be a design file", _FIX) from None
     return design_from_mapping(d, str(p), hashlib.sha256(raw).hexdigest())
 
 

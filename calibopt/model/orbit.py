@@ -137,10 +137,21 @@ def orbit_from_tle(line1: str, line2: str) -> Orbit:
 
     line1, line2 = line1.rstrip(), line2.rstrip()
     io.verify_checksum(line1, line2)
-    io.twoline2rv(line1, line2, wgs72)  # format checks with sgp4's own messages
-    sat = Satrec.twoline2rv(line1, line2)
+    try:
+        rev_per_day = float(line2[52:63])
+    except ValueError:
+        rev_per_day = math.nan  # sgp4's format check below names the field
+    if rev_per_day == rev_per_day and not rev_per_day > 0:
+        raise ValueError(f"the mean motion is {rev_per_day:g} rev/day (not an orbit)")
+    try:
+        io.twoline2rv(line1, line2, wgs72)  # format checks with sgp4's own messages
+        sat = Satrec.twoline2rv(line1, line2)
+    except ArithmeticError as exc:
+        raise ValueError(f"sgp4 cannot initialise the elements ({type(exc).__name__}: {exc})") from None
     if sat.error:
         raise ValueError(f"sgp4 rejects the elements (error code {sat.error})")
+    if not (math.isfinite(sat.no_kozai) and sat.no_kozai > 0):
+        raise ValueError(f"the mean motion is {sat.no_kozai * 1440 / (2 * math.pi):g} rev/day (not an orbit)")
     from datetime import datetime, timedelta, timezone
 
     jd = sat.jdsatepoch + sat.jdsatepochF
