@@ -276,24 +276,25 @@ def _memory_option(p: argparse.ArgumentParser) -> None:
                         "available now)")
 
 
-def _gigabytes(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected gigabytes, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected gigabytes > 0, got {text!r}")
-    return v
+def _number_type(unit: str, allow_zero: bool):
+    """An argparse type: a finite number of ``unit`` > 0 (``>= 0`` with ``allow_zero``), else a one-line error."""
+    bound = ">= 0" if allow_zero else "> 0"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {unit}, got {text!r}") from None
+        if not (math.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
+            raise argparse.ArgumentTypeError(f"expected a finite number of {unit} {bound}, got {text!r}")
+        return v
+
+    return parse
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
-    return v
+_gigabytes = _number_type("gigabytes", allow_zero=False)
+_seconds = _number_type("seconds", allow_zero=True)
+_positive_seconds = _number_type("seconds", allow_zero=False)
 
 
 def _fmt(key: str, value: float) -> str:
@@ -549,17 +550,6 @@ def cmd_cache(args: argparse.Namespace) -> int:
         note = f"  (damaged: {bad[e.path]}; rebuilt on next use)" if e.path in bad else ""
         print(f"  {e.path.name}  {e.size_bytes / 1024:.1f} KiB{note}")
     return 0
-
-
-def _positive_seconds(text: str) -> float:
-    """A time step or period on the command line: a finite number of seconds > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
-    return v
 
 
 def _draws(text: str) -> int:
