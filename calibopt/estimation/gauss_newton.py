@@ -143,9 +143,9 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     rows = None
     # the L2 loss needs only the rows' R factor (folded as they are made) and the residuals, from the rows kept in
     # float32 when they fit ROWS_BUDGET_BYTES, else made again once at the end; the Huber loss needs every row
-    reduce = opts.loss is not Loss.HUBER
-    keep_rows = prob.grid.n_recorded * 2 * (n_nuis + len(keys)) * 4 <= ROWS_BUDGET_BYTES
     l2 = opts.loss is not Loss.HUBER
+    reduce = l2
+    keep_rows = prob.grid.n_recorded * 2 * (n_nuis + len(keys)) * 4 <= ROWS_BUDGET_BYTES
     last: _Point | None = None  # the last accepted linearisation point and the step taken from it
     halvings = 0
     stalled = False
