@@ -46,7 +46,7 @@ from calibopt.units import ARCMIN, ARCSEC, DEG  # noqa: E402
 
 W0 = 1.1068e-3
 SEED = 2026
-_CIRCULAR = np.zeros(2)  # orbital-rate offsets of a circular orbit (calibopt.model.orbit)
+_CIRCULAR = np.zeros(6)  # orbital-frame rate offsets of a circular orbit (calibopt.model.orbit)
 NOISE = NoiseModel(ehs_sample_period_s=1.0, ehs_white_rad=0.02 * DEG, ehs_markov_rad=0.01 * DEG,
                    ehs_markov_time_s=300.0, gyro_arw_rad_sqrt_s=0.002 * DEG / 60.0)
 #: Agreement of the final attitude with the batched loop [rad]: RK4 methods / adaptive solvers.

@@ -47,13 +47,14 @@ def load_example(name: str, need_maneuver: bool = True) -> Study:
     return _load(name, need_maneuver)
 
 
-def study_from_dict(data, name: str = "study", need_maneuver: bool = True) -> Study:
-    """Check a study given as a mapping (the parsed YAML) and return a :class:`Study`."""
+def study_from_dict(data, name: str = "study", need_maneuver: bool = True, base_dir=None) -> Study:
+    """Check a study given as a mapping (the parsed YAML) and return a :class:`Study`; files it names
+    (``orbit.omm``, ``orbit.ephemeris``) are relative to ``base_dir`` (default: the working directory)."""
     from calibopt.config import study_from_dict as _from
 
     if not isinstance(name, str):
         raise ConfigError("name", f"expected text, got {type(name).__name__}", "give the study's name as text")
-    return _from(data, default_name=name, need_maneuver=need_maneuver)
+    return _from(data, default_name=name, need_maneuver=need_maneuver, base_dir=base_dir)
 
 
 def read_telemetry(path, columns=None, units=None, time_tolerance_s=None, sample_period_s=None):

@@ -81,6 +81,8 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
     prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m,
                           exact=True)
+    if study.loop.orbit is not None:
+        study.loop.orbit.check_span(t0_s, t0_s + prog.duration_s)
     return prog.on_orbit(study.loop.orbit_rates, t0_s), len(prefix)
 
 
@@ -121,7 +123,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
     the study's), so a draw does not depend on the batch size or thread count. ``params``
     ``(n_draws, 26)`` defaults to the study's errors; ``x0`` to the study's initial attitude.
     """
-    sim = Simulator(study.loop.stabilisation, study.simulation.backend)
+    sim = Simulator(study.loop.stabilisation, study.simulation.backend, study.loop.onboard_kinematics)
     prog = maneuver_program(study)
     seed = study.seed if seed is None else seed
     if params is None:
@@ -243,7 +245,7 @@ def _maneuver_record(study: Study, duration_s: float) -> dict:
 def run_study(study: Study) -> dict:
     """Fly ``study.calibration.passes`` calibration passes and a verification at yaw 0; return results."""
     t_start = time.perf_counter()
-    sim = Simulator(study.loop.stabilisation, study.simulation.backend)
+    sim = Simulator(study.loop.stabilisation, study.simulation.backend, study.loop.onboard_kinematics)
     p0 = np.array(study.params())
     truth = true_corrections(study.errors)
     flight = itertools.count()  # noise draw of each flight: uncalibrated verify, pass 1, verify 1, ...
@@ -310,7 +312,7 @@ def run_study(study: Study) -> dict:
         "seed": study.seed,
         "backend": sim.backend,
         "w0_rad_s": study.loop.w0_rad_s,
-        "orbit": study.loop.orbit_record(),
+        "orbit": study.loop.orbit_record((0.0, float(t_now))),
         "gains_1_s": study.loop.gains.as_dict(),
         "calibration_method": study.calibration.method.value,
         "noise": study.noise.describe() if study.noise_given else None,

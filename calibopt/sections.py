@@ -7,13 +7,14 @@ values are in SI units (rad, rad/s, s, 1/s; scale factors dimensionless).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
 from calibopt.choices import Backend, Criterion, Loss, Method, OptimiseGains, RobustMode, SlewHandling
-from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Stabilisation
+from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Kinematics, Stabilisation
 from calibopt.model.names import COMBO_KEYS
 from calibopt.model.orbit import OnboardRateMode, Orbit, OrbitRates
 from calibopt.sim.noise import NoiseModel
@@ -79,27 +80,34 @@ class LoopSpec:
     orbit: Orbit | None = None
     #: how the on-board gyrocompass knows the orbital rate
     onboard_rate_mode: OnboardRateMode = OnboardRateMode.CONSTANT
+    #: how the on-board software propagates its frame (finite loop; ideal stabilisation has none)
+    onboard_kinematics: Kinematics = Kinematics.SMALL_ANGLE
 
     def __post_init__(self):
-        _coerce(self, stabilisation=Stabilisation, onboard_rate_mode=OnboardRateMode)
+        _coerce(self, stabilisation=Stabilisation, onboard_rate_mode=OnboardRateMode, onboard_kinematics=Kinematics)
 
     @property
     def orbit_rates(self) -> OrbitRates | None:
         """The time-varying orbital rates the loop flies (None when they are constant: a circular orbit)."""
-        if self.orbit is None or self.orbit.circular:
-            return None
-        return OrbitRates(self.orbit, self.onboard_rate_mode is OnboardRateMode.NAVIGATION)
+        return None if self.orbit is None else self.orbit.rates(self.onboard_rate_mode)
 
     def with_gains(self, gains: Gains | tuple[float, float, float]) -> LoopSpec:
         return replace(self, gains=gains if isinstance(gains, Gains) else Gains(*map(float, gains)))
 
-    def orbit_record(self) -> dict[str, Any]:
-        """The orbit and the on-board orbital rate as the JSON results and the reports state them."""
+    def orbit_record(self, span_s: tuple[float, float] | None = None) -> dict[str, Any]:
+        """The orbit and what the on-board software knows of it, as the JSON results and the reports state them;
+        with ``span_s`` (the record's first and last time [s]) the largest rate of the orbital frame about the
+        local vertical over it [deg/h]."""
         orb = self.orbit or Orbit(self.w0_rad_s)
-        nav = self.onboard_rate_mode is OnboardRateMode.NAVIGATION
-        return {**orb.as_dict(), "description": orb.describe(),
-                "onboard_orbital_rate_mode": self.onboard_rate_mode.value,
-                "onboard_orbital_rate_rad_s": None if nav else self.w0_onboard_rad_s}
+        nav = self.onboard_rate_mode is not OnboardRateMode.CONSTANT
+        rec = {**orb.as_dict(), "description": orb.describe(),
+               "onboard_orbital_rate_mode": self.onboard_rate_mode.value,
+               "onboard_orbital_rate_rad_s": None if nav else self.w0_onboard_rad_s,
+               "onboard_kinematics": self.onboard_kinematics.value}
+        if span_s is not None:
+            rec["max_out_of_plane_rate_deg_h"] = math.degrees(
+                orb.max_out_of_plane_rate_rad_s(*map(float, span_s))) * 3600.0
+        return rec
 
     def params(self, errors: dict[str, float] | None = None) -> np.ndarray:
         """The simulator parameter vector (:data:`PARAM_NAMES`) with ``errors``, zero corrections."""

@@ -1,15 +1,20 @@
 """An independent simulator of the gyrocompass in flight, for checking calibopt's estimator from outside.
 
-Nothing here comes from calibopt's model: the spacecraft's orbit is integrated as a two-body
-problem in inertial axes (RK4 on position and velocity, started from the Keplerian elements), the
+Nothing here comes from calibopt's model: the spacecraft's orbit is integrated in inertial axes (RK4 on
+position and velocity, started from the Keplerian elements; two-body, or with the Earth's J2 from the gradient
+of its potential, z along the Earth's axis, ``j2=True`` with an inclination and RAAN), the
 orbital frame is built from the position and velocity at every instant (Y0 = r/|r|, Z0 = -h/|h|,
 X0 = Y0 x Z0), the body attitude is a direction-cosine matrix relative to inertial axes, and the
 attitude loop is a rigid body with an angular-acceleration command (a PD law on the gyrocompass
 error, natural frequency wn and damping zeta) or ideal rate following. The instruments are those
 of the paper: the Earth sensor reads roll ``atan2(-v_z, v_y)`` and pitch ``asin(v_x)`` of the local
 vertical in its axes plus biases and noise (eq. 10); the gyros ``(I + S)(I - [delta x]) w + D + n``
-(eq. 11); the on-board gyrocompass is eq. (9), its orbital rate a constant or the instantaneous one
-(``|r x v| / |r|^2``, what navigation would supply).
+(eq. 11); the on-board gyrocompass is eq. (9), its orbital rate a constant, the instantaneous one
+(``|r x v| / |r|^2``, what navigation would supply) or the orbital frame's whole angular velocity from navigation
+(``onboard_rate="navigation_vector"``: from the time derivative of the frame's DCM built from r, v and the
+acceleration). The flight software propagates its frame as eq. (9)'s small-angle vector Delta or as a rotation
+(``kinematics="rotation"``: the DCM of the body relative to its frame, ``C' = -[w_m x] C + C [(w_p - c) x]``,
+Delta its yaw -> pitch -> roll angles, the loop commanding the frame's rate in body axes).
 
 Vectorised over draws; telemetry rows are the signals at every Earth-sensor sample.
 """
@@ -58,6 +63,11 @@ class Spacecraft:
     gains: tuple[float, float, float] = (0.03, 0.2, 0.03)
     onboard_navigation: bool = False
     loop: str = "ideal"  # ideal | second_order
+    inclination_rad: float = 0.0
+    raan_rad: float = 0.0
+    j2: bool = False
+    onboard_rate: str = ""  # constant | navigation | navigation_vector ("": from onboard_navigation)
+    kinematics: str = "small_angle"  # small_angle | rotation
     wn_rad_s: float = 0.2
     zeta: float = 0.7
     ehs_bias: np.ndarray = None  # (n, 2) roll, pitch
@@ -79,6 +89,50 @@ class Spacecraft:
         self.misalignment = z((self.n, 3)) if self.misalignment is None else np.asarray(self.misalignment, float)
         self.drift = z((self.n, 3)) if self.drift is None else np.asarray(self.drift, float)
         self.scale = z((self.n, 3)) if self.scale is None else np.asarray(self.scale, float)
+        if not self.onboard_rate:
+            self.onboard_rate = "navigation" if self.onboard_navigation else "constant"
+
+
+J2 = 1.08263e-3
+R_KM = 6378.137
+
+
+def _gravity(r, j2):
+    """Two-body + J2: the gradient of ``U = mu/r (1 - J2 (R/r)^2 (3 sin^2(lat) - 1) / 2)`` (z: the Earth's axis),
+    written out: ``dU/dr_i`` with ``s = z/r``."""
+    rn = np.linalg.norm(r)
+    a = -MU_KM3_S2 * r / rn**3
+    if j2:
+        x, y, z = r
+        s2 = (z / rn) ** 2
+        f = 1.5 * J2 * MU_KM3_S2 * R_KM**2 / rn**5
+        a = a + f * np.array([x * (5 * s2 - 1), y * (5 * s2 - 1), z * (5 * s2 - 3)])
+    return a
+
+
+def _frame_rate(r, v, a):
+    """The orbital frame's angular velocity in its own axes from the derivative of its DCM: ``C' = -[w x] C``
+    with the rows of C (X0, Y0, Z0) differentiated from r, v, a."""
+    rn = np.linalg.norm(r)
+    y0 = r / rn
+    dy0 = (v - (v @ y0) * y0) / rn
+    h = np.cross(r, v)
+    hn = np.linalg.norm(h)
+    dh = np.cross(r, a)
+    z0 = -h / hn
+    dz0 = -(dh - (dh @ (h / hn)) * (h / hn)) / hn
+    x0 = np.cross(y0, z0)
+    dx0 = np.cross(dy0, z0) + np.cross(y0, dz0)
+    c = np.stack([x0, y0, z0])
+    dc = np.stack([dx0, dy0, dz0])
+    wx = -dc @ c.T  # [w x]
+    return np.array([wx[2, 1], wx[0, 2], wx[1, 0]])
+
+
+def _angles(c):
+    """(roll, yaw, pitch) of ``C = R_x(roll) R_z(pitch) R_y(yaw)`` for a stack of DCMs."""
+    return np.stack([np.arctan2(-c[:, 2, 1], c[:, 1, 1]), np.arctan2(-c[:, 0, 2], c[:, 0, 0]),
+                     np.arcsin(np.clip(c[:, 0, 1], -1, 1))], -1)
 
 
 def _kepler_state(n_rad_s, e, argp, m0):
@@ -153,14 +207,22 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
     w0_const = sc.mean_motion_rad_s
 
     pos, vel = _kepler_state(sc.mean_motion_rad_s, sc.eccentricity, sc.argument_of_perigee_rad, sc.mean_anomaly_rad)
+    # the orbit plane into inertial axes: node line at RAAN, tilted by the inclination (active rotations)
+    ci, si, co, so = math.cos(sc.inclination_rad), math.sin(sc.inclination_rad), math.cos(sc.raan_rad), \
+        math.sin(sc.raan_rad)
+    rot = np.array([[co, -so, 0.0], [so, co, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0.0, 0.0], [0.0, ci, -si],
+                                                                                 [0.0, si, ci]])
+    pos, vel = rot @ pos, rot @ vel
+    rotation = sc.kinematics == "rotation"
 
     def accel(r):
-        return -MU_KM3_S2 * r / np.linalg.norm(r) ** 3
+        return _gravity(r, sc.j2)
 
     # initial attitude: the body on the program frame R_y(psi0) of the orbital frame
     c_oi, _ = _orbital_frame(pos, vel)
     c_bi = np.tile(_ry(ky[0]) @ c_oi, (n, 1, 1))
-    delta = np.zeros((n, 3))  # gyrocompass error Delta (second-order loop)
+    # gyrocompass error: Delta (second-order loop, small angles) or the DCM of the body relative to the frame
+    delta = np.tile(np.eye(3), (n, 1, 1)) if rotation else np.zeros((n, 3))
     w = None
     gm = sc.ehs_gm_rad * rng.standard_normal((n, 2))
     a_gm = math.exp(-sample_s / sc.ehs_gm_time_s) if sc.ehs_gm_rad else 0.0
@@ -171,13 +233,18 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
         v = np.einsum("nij,nj->ni", c_sb, np.einsum("nij,j->ni", c_bi_, r_ / np.linalg.norm(r_)))
         gam = np.arctan2(-v[:, 2], v[:, 1]) + sc.ehs_bias[:, 0] + ehs_noise[:, 0]
         th = np.arcsin(v[:, 0]) + sc.ehs_bias[:, 1] + ehs_noise[:, 1]
+        d_ = _angles(d_) if rotation else d_
         return gam - d_[:, 0], th - d_[:, 2]
 
     def command(eps, mu, ps, pd, r_, v_):
         lam = eps * math.cos(ps) + mu * math.sin(ps)
         corr = np.stack([k1 * eps, -k2 * lam, k3 * mu], -1)
-        w0h = _orbital_frame(r_, v_)[1] if sc.onboard_navigation else w0_const
-        w_p = _ry(ps) @ np.array([0.0, 0.0, -w0h]) + np.array([0.0, pd, 0.0])
+        if sc.onboard_rate == "navigation_vector":
+            w_o = _frame_rate(r_, v_, accel(r_))
+        else:
+            w0h = _orbital_frame(r_, v_)[1] if sc.onboard_rate == "navigation" else w0_const
+            w_o = np.array([0.0, 0.0, -w0h])
+        w_p = _ry(ps) @ w_o + np.array([0.0, pd, 0.0])
         return corr, w_p, lam
 
     def body_rate_ideal(eps, mu, ps, pd, r_, v_, gyro_n):
@@ -193,9 +260,16 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
         else:
             w_b = w_
             meas = np.einsum("nij,nj->ni", G, w_b) + sc.drift + gyro_n
-            dd = np.cross(d_, w_p) + corr + meas - w_p  # eq. (9)
-            # PD on the gyrocompass error: the measured rate tracks w_p - c, the angle Delta -> 0
-            dw = -sc.wn_rad_s**2 * d_ - 2 * sc.zeta * sc.wn_rad_s * (meas - (w_p - corr))
+            if rotation:
+                w_frame = w_p - corr  # the on-board frame's rate in its own axes
+                dd = -np.einsum("nij,njk->nik", _skew(meas), d_) + np.einsum("nij,njk->nik", d_, _skew(w_frame))
+                err = _angles(d_)
+                w_cmd = np.einsum("nij,nj->ni", d_, w_frame)  # in body axes
+            else:
+                dd = np.cross(d_, w_p) + corr + meas - w_p  # eq. (9)
+                err, w_cmd = d_, w_p - corr
+            # PD on the gyrocompass error: the measured rate tracks the frame's, the angle Delta -> 0
+            dw = -sc.wn_rad_s**2 * err - 2 * sc.zeta * sc.wn_rad_s * (meas - w_cmd)
         dc = -np.einsum("nij,njk->nik", _skew(w_b), c_bi_)
         return dc, dd, dw
 
@@ -222,9 +296,12 @@ def fly(sc: Spacecraft, stops_rad, dwells_s, slew_rate_rad_s, dt_s=0.2, sample_s
         for a, b in zip(cuts[:-1], cuts[1:]):
             c_bi, delta, w, pos, vel = _rk4(deriv, accel, c_bi, delta, w, pos, vel, psi_at(a), rate_in(a, b),
                                             b - a, gyro_n)
-        if k % 50 == 49:  # keep the DCM orthonormal
+        if k % 50 == 49:  # keep the DCMs orthonormal
             u, _, vt = np.linalg.svd(c_bi)
             c_bi = u @ vt
+            if rotation:
+                u, _, vt = np.linalg.svd(delta)
+                delta = u @ vt
     eps = np.array(eps_rows).T
     mu = np.array(mu_rows).T
     psi_r = np.array(psi_rows)

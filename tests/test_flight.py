@@ -147,7 +147,7 @@ def test_a_hand_written_design_is_flown_as_commanded_and_reaches_eq15(tmp_path):
     x0 = initial_state(model, math.radians(design["stops"][0]["yaw_deg"]))
     tel = pd.read_csv(tmp_path / "run" / "telemetry_pass1.csv")
     ends = table.t_end_s.to_numpy()[:-1]
-    sol = solve_ivp(lambda t, x: np.array(model.ode(x, p, *prog(t), np.zeros(5), np.zeros(2))).ravel(),
+    sol = solve_ivp(lambda t, x: np.array(model.ode(x, p, *prog(t), np.zeros(5), np.zeros(6))).ravel(),
                     (0, ends[-1]), x0,
                     t_eval=ends, rtol=1e-11, atol=1e-13, max_step=2.0)
     for k, t in enumerate(ends):

@@ -54,12 +54,13 @@ def test_linearisation_equals_eq12(yaw_deg, gains):
                                rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("mode", ["ideal", "finite"])
-def test_ode_jacobian_matches_finite_differences(mode):
-    """Exact CasADi Jacobians of the nonlinear ODE against central differences."""
-    model = build_model(mode)
+@pytest.mark.parametrize("mode, kinematics", [("ideal", None), ("finite", "small_angle"), ("finite", "rotation")])
+def test_ode_jacobian_matches_finite_differences(mode, kinematics):
+    """Exact CasADi Jacobians of the nonlinear ODE against central differences (on a J2-like orbit: every
+    orbital-frame rate offset non-zero)."""
+    model = build_model(mode, kinematics)
     x, p, psi, psid, n, w = (ca.SX.sym(s, k) for s, k in (("x", model.nx), ("p", len(PARAM_NAMES)), ("psi", 1),
-                                                          ("psid", 1), ("n", 5), ("w", 2)))
+                                                          ("psid", 1), ("n", 5), ("w", 6)))
     xdot = model.ode(x, p, psi, psid, n, w)
     jac = ca.Function("j", [x, p, psi, psid, n, w], [ca.jacobian(xdot, x), ca.jacobian(xdot, p)])
     rng = np.random.default_rng(7)
@@ -67,11 +68,11 @@ def test_ode_jacobian_matches_finite_differences(mode):
     x0[:4] = [np.cos(0.6), 0.01, np.sin(0.6), -0.02]
     x0[:4] /= np.linalg.norm(x0[:4])
     if mode == "finite":
-        x0[4:] = rng.normal(size=6) * 1e-3
+        x0[4:] = rng.normal(size=6) * 1e-2  # large enough for the rotation's second-order terms
     p0 = nominal_params(K1, K2, K3, W0_LEO_RAD_S)
     p0[:14] = rng.normal(size=14) * 1e-3
     p0[PARAM_INDEX["stab_gain_1_s"]], p0[PARAM_INDEX["stab_inv_tau_1_s"]] = 0.2, 0.5
-    args = (0.4, 0.01, np.zeros(5), np.array([2e-6, -1e-6]))  # an eccentric orbit's rate offsets
+    args = (0.4, 0.01, np.zeros(5), np.array([1e-8, 1.5e-6, 2e-6, 0.0, 1.2e-6, -1e-6]))  # orbital-frame offsets
     jx, jp = (np.array(m) for m in jac(x0, p0, *args))
     f = lambda xx, pp: np.array(model.ode(xx, pp, *args)).ravel()  # noqa: E731
     for J, base, which in ((jx, x0, 0), (jp, p0, 1)):

@@ -48,7 +48,7 @@ def test_kepler_rate_is_the_derivative_of_the_true_anomaly(e):
 
 def test_a_circular_orbit_has_no_offsets_and_flies_as_before():
     orb = Orbit(W0)
-    assert OrbitRates(orb, True).offsets_rad_s(np.arange(5.0)).tolist() == [[0.0, 0.0]] * 5
+    assert OrbitRates(orb, "navigation").offsets_rad_s(np.arange(5.0)).tolist() == [[0.0] * 6] * 5
     st = study_from_dict({**LOOP, "orbit": {"w0_rad_s": W0}})
     assert st.loop.orbit_rates is None and st.loop.orbit.circular
 
@@ -94,7 +94,9 @@ def test_the_compiled_rk4_flies_the_true_anomaly_rate(navigation):
     prog = YawProgram.build([Stop(0.0, 400.0), Stop(math.pi / 2, 400.0)], math.radians(1.0), 0.5)
     prog = prog.on_orbit(st.loop.orbit_rates, 1234.0)
     u = prog.step_inputs()
-    assert np.abs(u[:, 6:]).max() > 1e-5 and (np.array_equal(u[:, 7::2], u[:, 6::2]) == navigation)
+    w = u[:, 6:].reshape(-1, 3, 6)  # three RK4 nodes x (true xyz, on-board xyz) offsets
+    assert np.abs(w[..., 2]).max() > 1e-5 and not w[..., [0, 1, 3, 4]].any()
+    assert np.array_equal(w[..., 5], w[..., 2]) == navigation and (navigation or not w[..., 5].any())
     model = build_model("ideal")
     p = np.array(st.params())
     x0 = initial_state(model, 0.0)

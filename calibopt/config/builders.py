@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
@@ -14,8 +15,8 @@ from calibopt.config.fields import (
 )
 from calibopt.config.schema import SCHEMA, SECOND_ORDER
 from calibopt.errors import ConfigError
-from calibopt.model.gyrocompass import Stabilisation
-from calibopt.model.orbit import MIN_PERIGEE_ALTITUDE_KM, OnboardRateMode, Orbit, orbit_from_tle
+from calibopt.model.gyrocompass import Kinematics, Stabilisation
+from calibopt.model.orbit import MIN_PERIGEE_ALTITUDE_KM, Gravity, OnboardRateMode, Orbit, orbit_from_tle
 from calibopt.sections import (
     CalibrationOptions,
     DesignOptions,
@@ -210,40 +211,125 @@ def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:
     return Stabilisation(mode), tau, gain
 
 
-def _orbit(orbit: dict[str, Any]) -> Orbit:
-    """The orbit section: a circular orbit (w0_rad_s or altitude_km), Keplerian elements, or a TLE."""
+#: The keys of the orbit's real-Earth elements (with orbit.inclination).
+_REAL_EARTH_KEYS = ("raan", "argument_of_latitude_at_t0")
+
+
+def _resolve(path: str, base_dir: Path | None) -> str:
+    p = Path(path).expanduser()
+    return str(p if p.is_absolute() or base_dir is None else base_dir / p)
+
+
+def _t0_utc(orbit: dict[str, Any]):
+    if orbit["t0_utc"] is None:
+        return None
+    from calibopt.model.ephemeris import parse_utc
+
+    try:
+        return parse_utc(orbit["t0_utc"], "")
+    except ValueError:
+        raise ConfigError("orbit.t0_utc", f"{orbit['t0_utc']!r} is not an ISO 8601 UTC time",
+                          "write e.g. t0_utc: '2026-12-18T09:30:00Z'") from None
+
+
+def _orbit_from_file(orbit: dict[str, Any], base_dir: Path | None) -> Orbit:
+    """``orbit.omm`` (SGP4) or ``orbit.ephemeris`` (CSV or CCSDS OEM)."""
+    from calibopt.model import ephemeris
+    from calibopt.model.orbit import orbit_from_omm, orbit_from_path
+
+    key = "omm" if orbit["omm"] is not None else "ephemeris"
+    path = _resolve(orbit[key], base_dir)
+    if not Path(path).is_file():
+        raise ConfigError(f"orbit.{key}", f"file {path} not found", "check the path (relative to the study file)")
+    t0 = _t0_utc(orbit)
+    try:
+        if key == "omm":
+            return orbit_from_omm(path, t0)
+        with open(path, encoding="utf-8", errors="replace") as f:
+            head = f.read(4096).lstrip()
+        if head.startswith(("CCSDS_OEM_VERS", "<")) or "CCSDS_OEM_VERS" in head[:1000] or "<oem" in head[:1000]:
+            trajectory, t0 = ephemeris.read_oem(path, t0)
+        else:
+            if t0 is not None:
+                raise ConfigError("orbit.t0_utc", "is given with an ephemeris CSV (its t_s is already the record's "
+                                  "time)", "remove t0_utc, or give the ephemeris as a CCSDS OEM")
+            trajectory = ephemeris.read_ephemeris_csv(path)
+        return orbit_from_path(trajectory, trajectory.source)
+    except ValueError as exc:
+        what = "an OMM (JSON, XML, CSV or KVN)" if key == "omm" else (
+            f"an ephemeris (CSV {','.join(ephemeris.EPHEMERIS_COLUMNS)} or a CCSDS OEM)")
+        raise ConfigError(f"orbit.{key}", f"{path}: {str(exc).splitlines()[0]}", f"give {what}") from None
+
+
+def _orbit(orbit: dict[str, Any], base_dir: Path | None = None) -> Orbit:
+    """The orbit section: a circular orbit (w0_rad_s or altitude_km), Keplerian elements (osculating at t = 0, with
+    J2 when an inclination is given), a TLE or an OMM (SGP4), or an ephemeris."""
     w0, alt, tle = orbit["w0_rad_s"], orbit["altitude_km"], orbit["tle"]
     elements = [k for k in ("eccentricity", "argument_of_perigee", "mean_anomaly_at_t0") if orbit[k] is not None]
-    if tle is not None:
-        given = [k for k in ("w0_rad_s", "altitude_km", *elements) if orbit[k] is not None]
+    earth = [k for k in ("inclination", *_REAL_EARTH_KEYS) if orbit[k] is not None]
+    files = [k for k in ("tle", "omm", "ephemeris") if orbit[k] is not None]
+    if len(files) > 1:
+        raise ConfigError(f"orbit.{files[1]}", f"is given beside orbit.{files[0]}",
+                          f"keep one of {' and '.join(files)}")
+    if files:
+        given = [k for k in ("w0_rad_s", "altitude_km", *elements, *earth) if orbit[k] is not None]
         if given:
-            raise ConfigError(f"orbit.{given[0]}", "is given beside orbit.tle (the TLE gives the orbit)",
-                              f"remove {given[0]}, or remove tle")
+            raise ConfigError(f"orbit.{given[0]}", f"is given beside orbit.{files[0]} (the {files[0]} gives the orbit)",
+                              f"remove {given[0]}, or remove {files[0]}")
+        if orbit["gravity"] is not None and files[0] != "tle":
+            raise ConfigError("orbit.gravity", f"is given with orbit.{files[0]} (the trajectory is the file's)",
+                              "remove gravity")
+    if tle is not None:
         try:
-            orb = orbit_from_tle(*tle)
+            orb = orbit_from_tle(*tle, t0_utc=_t0_utc(orbit), sgp4=orbit["gravity"] != Gravity.POINT_MASS.value)
         except ValueError as exc:
             raise ConfigError("orbit.tle", f"not a valid two-line element set: {str(exc).splitlines()[0]}",
                               "paste both lines exactly as published (69 characters each, with the checksum)") from None
+    elif files:
+        orb = _orbit_from_file(orbit, base_dir)
     else:
         if (w0 is None) == (alt is None):
-            raise ConfigError("orbit", "give exactly one of w0_rad_s or altitude_km (or tle)",
-                              "e.g. orbit: {altitude_km: 500}")
+            raise ConfigError("orbit", "give exactly one of w0_rad_s or altitude_km (or tle, omm, ephemeris)",
+                              "e.g. orbit: {altitude_km: 500, inclination_deg: 51.6}")
+        if orbit["t0_utc"] is not None:
+            _t0_utc(orbit)  # checked; elements are osculating at t = 0 whatever its date
         e = orbit["eccentricity"] or 0.0
         if e == 0.0 and [k for k in elements if k != "eccentricity"]:
             k = next(k for k in elements if k != "eccentricity")
-            raise ConfigError(f"orbit.{k}", "is given for a circular orbit", "give orbit.eccentricity, or remove it")
+            raise ConfigError(f"orbit.{k}", "is given for a circular orbit",
+                              "give orbit.eccentricity, or argument_of_latitude_at_t0 for a circular orbit")
+        u0 = orbit["argument_of_latitude_at_t0"]
+        if u0 is not None and e != 0.0:
+            raise ConfigError("orbit.argument_of_latitude_at_t0", "is for a circular orbit",
+                              "give argument_of_perigee and mean_anomaly_at_t0 with an eccentricity")
+        incl = orbit["inclination"]
+        if incl is None and [k for k in _REAL_EARTH_KEYS if orbit[k] is not None]:
+            k = next(k for k in _REAL_EARTH_KEYS if orbit[k] is not None)
+            raise ConfigError(f"orbit.{k}", "is given without orbit.inclination (the orbit would be the paper's "
+                              "Keplerian one, where it does not enter)", "give inclination_deg, or remove it")
+        gravity = Gravity(orbit["gravity"]) if orbit["gravity"] is not None else (
+            Gravity.J2 if incl is not None else Gravity.POINT_MASS)
+        if gravity is Gravity.J2 and incl is None:
+            raise ConfigError("orbit.gravity", "j2 needs the orbit's inclination", "give orbit.inclination_deg")
         n = w0 if w0 is not None else circular_orbit_rate_rad_s(alt)
-        orb = Orbit(n, e, orbit["argument_of_perigee"] or 0.0, orbit["mean_anomaly_at_t0"] or 0.0)
-    try:
-        a_km = orb.semi_major_axis_km
-    except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows
-        a_km = math.inf
-    if not math.isfinite(a_km):
+        argp, m0 = orbit["argument_of_perigee"] or 0.0, orbit["mean_anomaly_at_t0"] or 0.0
+        if u0 is not None:
+            argp, m0 = 0.0, u0  # circular: the argument of latitude is the anomaly counted from the node
+        try:
+            orb = Orbit(n, e, argp, m0, gravity=gravity, inclination_rad=incl, raan_rad=orbit["raan"] or 0.0)
+        except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows
+            orb = None
+        if orb is None or not math.isfinite(_semi_major_axis(orb)):
+            field = "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
+            raise ConfigError(field, f"gives no orbit of the Earth (mean motion {n:.3g} rad/s)",
+                              "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
+    if not math.isfinite(_semi_major_axis(orb)):
         field = "orbit.tle" if tle is not None else "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
         raise ConfigError(field, f"gives no orbit of the Earth (mean motion {orb.mean_motion_rad_s:.3g} rad/s)",
                           "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
     if orb.perigee_altitude_km < MIN_PERIGEE_ALTITUDE_KM:
-        raise ConfigError("orbit.tle" if tle is not None else "orbit.eccentricity",
+        field = f"orbit.{files[0]}" if files else "orbit.eccentricity"
+        raise ConfigError(field,
                           f"the perigee is {orb.perigee_altitude_km:.0f} km above the Earth's equatorial radius "
                           f"(a = {orb.semi_major_axis_km:.0f} km, e = {orb.eccentricity:g})",
                           f"an orbit's perigee must be above {MIN_PERIGEE_ALTITUDE_KM:g} km: check the eccentricity "
@@ -251,22 +337,32 @@ def _orbit(orbit: dict[str, Any]) -> Orbit:
     return orb
 
 
+def _semi_major_axis(orb: Orbit) -> float:
+    try:
+        return orb.semi_major_axis_km
+    except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows
+        return math.inf
+
+
 def _onboard_rate(gc: dict[str, Any], orb: Orbit) -> tuple[float, OnboardRateMode]:
     mode = OnboardRateMode(gc["onboard_orbital_rate_mode"])
-    if mode is OnboardRateMode.NAVIGATION:
+    if mode is not OnboardRateMode.CONSTANT:
         if gc["onboard_orbital_rate"] is not None:
-            raise ConfigError("gyrocompass.onboard_orbital_rate", "is a constant; onboard_orbital_rate_mode: "
-                              "navigation takes the instantaneous rate from navigation",
+            raise ConfigError("gyrocompass.onboard_orbital_rate", f"is a constant; onboard_orbital_rate_mode: "
+                              f"{mode.value} takes the instantaneous rate from navigation",
                               "remove onboard_orbital_rate, or use onboard_orbital_rate_mode: constant")
         return orb.mean_motion_rad_s, mode
     w = gc["onboard_orbital_rate"]
     return (w if w is not None else orb.mean_motion_rad_s), mode
 
 
-def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool = True) -> Study:
-    """Check a parsed YAML mapping and return a :class:`Study` (raises ConfigError)."""
+def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool = True,
+                    base_dir: str | Path | None = None) -> Study:
+    """Check a parsed YAML mapping and return a :class:`Study` (raises ConfigError). Files the study names
+    (``orbit.omm``, ``orbit.ephemeris``) are relative to ``base_dir`` (the study file's folder; default the
+    working directory)."""
     v = _parse(data, SCHEMA, "")
-    orb = _orbit(v["orbit"])
+    orb = _orbit(v["orbit"], Path(base_dir) if base_dir is not None else None)
     w0 = orb.mean_motion_rad_s
     gc = v["gyrocompass"]
     w0_onboard, rate_mode = _onboard_rate(gc, orb)
@@ -294,6 +390,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         stab_attitude_gain_1_s=gain,
         orbit=orb,
         onboard_rate_mode=rate_mode,
+        onboard_kinematics=Kinematics(gc["onboard_kinematics"]),
         stab_spec_second_order=gc["stabilisation"]["mode"] == SECOND_ORDER,
     )
     estimation = _estimation(v["estimation"])

@@ -61,4 +61,5 @@ def load_yaml(path: str | Path) -> Any:
 
 def load_study(path: str | Path, need_maneuver: bool = True) -> Study:
     """Load and check a study file."""
-    return study_from_dict(load_yaml(path), default_name=Path(path).stem, need_maneuver=need_maneuver)
+    return study_from_dict(load_yaml(path), default_name=Path(path).stem, need_maneuver=need_maneuver,
+                           base_dir=Path(path).resolve().parent)

@@ -23,9 +23,9 @@ from calibopt.config.fields import (
     _non_negative,
     _positive,
 )
-from calibopt.model.gyrocompass import Stabilisation
+from calibopt.model.gyrocompass import Kinematics, Stabilisation
 from calibopt.model.names import AXES
-from calibopt.model.orbit import OnboardRateMode
+from calibopt.model.orbit import Gravity, OnboardRateMode
 from calibopt.sections import (
     CalibrationOptions,
     DesignOptions,
@@ -44,6 +44,10 @@ def _seed(v: float) -> str | None:
     return None if 0 <= v < 2**63 else "must be a whole number from 0 to 2^63 - 1"
 
 
+def _inclination(v: float) -> str | None:
+    return None if 0.0 <= v <= math.pi else "must be from 0 to 180 deg"
+
+
 #: ``stabilisation.mode`` of a loop given by its natural frequency and damping (mapped onto ``finite``).
 SECOND_ORDER = "second_order"
 
@@ -58,6 +62,15 @@ SCHEMA: dict[str, Any] = {
         "argument_of_perigee": Quantity(_ANGLE, default=None),
         "mean_anomaly_at_t0": Quantity(_ANGLE, default=None),
         "tle": TextList(2, "tle: ['1 25544U ...', '2 25544 ...']"),
+        # the real Earth (docs/physics.md, "The real Earth"): J2 from osculating elements at t = 0, an OMM by SGP4,
+        # or the spacecraft's own ephemeris
+        "gravity": Choice(values(Gravity), None),
+        "inclination": Quantity(_ANGLE, default=None, check=_inclination),
+        "raan": Quantity(_ANGLE, default=None),
+        "argument_of_latitude_at_t0": Quantity(_ANGLE, default=None),
+        "omm": Text(None),
+        "ephemeris": Text(None),
+        "t0_utc": Text(None),
     },
     "gyrocompass": {
         "gains": {
@@ -67,6 +80,7 @@ SCHEMA: dict[str, Any] = {
         },
         "onboard_orbital_rate": Quantity(_RATE, default=None, check=_positive),
         "onboard_orbital_rate_mode": Choice(values(OnboardRateMode), default_of(LoopSpec, "onboard_rate_mode").value),
+        "onboard_kinematics": Choice(values(Kinematics), default_of(LoopSpec, "onboard_kinematics").value),
         "stabilisation": {
             "mode": Choice((*values(Stabilisation), SECOND_ORDER), default_of(LoopSpec, "stabilisation").value),
             # finite: defaults from LoopSpec (2 s, 0.2 1/s); second_order: both required

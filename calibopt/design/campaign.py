@@ -112,7 +112,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
     seed = int(study.mc_seed)
     draws = np.array([draw_params(study, i) for i in range(first, last)])
     params, att = draws[:, :-2], draws[:, -2:]
-    model = build_model(study.loop.stabilisation)
+    model = build_model(study.loop.stabilisation, study.loop.onboard_kinematics)
     S = steady_error_map(study.loop.gains.as_tuple(), study.loop.w0_rad_s)
     m = study.noise.steps_per_sample(study.simulation.dt_s)
     every = m * study.simulation.telemetry_every
@@ -127,7 +127,8 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         wins, labels = _windows(prog) if averaged else ([], [])
         res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
-                                    n_threads=n_threads, sample_offset=first)
+                                    n_threads=n_threads, sample_offset=first,
+                                    kinematics=study.loop.onboard_kinematics)
         # The telemetry is flown by the estimator's own model, slews included, so the slew model is
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
         opts = study.estimation

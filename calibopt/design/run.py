@@ -218,7 +218,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                                "criterion_name": problem.criterion.value, "t_max_s": problem.t_max_s,
                                "n_draws": n_draws, "executor": Executor(executor).value,
                                "dt_s": study.simulation.dt_s,
-                               "orbit": study.loop.orbit_record(),
+                               "orbit": study.loop.orbit_record((0.0, float(problem.t_max_s))),
                                "sample_period_s": study.noise.ehs_sample_period_s or study.simulation.dt_s,
                                "ehs_markov_time_s": (None if math.isinf(study.noise.ehs_markov_time_s)
                                                      else study.noise.ehs_markov_time_s),

@@ -123,6 +123,25 @@ def average_stops(t_s: np.ndarray, psi_rad: np.ndarray, eps: np.ndarray, mu: np.
     return out
 
 
+def less_orbit(averages: list[StopAverage], orbit: list[StopAverage] | None) -> list[StopAverage]:
+    """The stop averages less the orbit's own (:mod:`calibopt.estimation.orbit_signal`; None: unchanged)."""
+    if orbit is None:
+        return averages
+    return [StopAverage(a.yaw_deg, a.eps_rad - o.eps_rad, a.mu_rad - o.mu_rad, a.lam_rad - o.lam_rad, a.n_samples,
+                        a.t_start_s, a.t_end_s) for a, o in zip(averages, orbit)]
+
+
+def orbit_averages(tel: Telemetry, spec: EstimationSpec, segments: list[tuple[int, int]]
+                   ) -> list[StopAverage] | None:
+    """The orbit's own signal averaged over the same windows (None on the paper's orbit)."""
+    from calibopt.estimation.orbit_signal import orbit_signals
+
+    sig = orbit_signals(tel, spec)
+    if sig is None:
+        return None
+    return average_stops(tel.t_s, tel.psi_p_rad, sig[:, 0], sig[:, 1], sig[:, 2], segments, spec.window_s)
+
+
 def by_position(averages: list[StopAverage]) -> dict[int, StopAverage]:
     """Group stop averages by four-position angle; repeated stops at one angle are averaged."""
     groups: dict[int, list[StopAverage]] = {}
@@ -180,12 +199,21 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
         raise TelemetryError("eq. (14) takes one set of gains, but the stops fly different ones (maneuver.stops "
                              "gains); use --method stop-average or lsq")
     g = flown[0]
-    corr = corrections(by_position(averages), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
+    orbit = orbit_averages(tel, spec, segments)
+    corr = corrections(by_position(less_orbit(averages, orbit)), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
+    extra = {}
+    if orbit is not None:
+        from calibopt.estimation.orbit_signal import orbit_signal_record
+
+        raw = corrections(by_position(averages), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
+        extra["orbit_signal"] = orbit_signal_record([(o.eps_rad, o.mu_rad, o.lam_rad) for o in orbit],
+                                                    {k: raw[k] - corr[k] for k in corr})
     return FourPositionResult({
         "method": "four-position",
         "status": "ok",
-        "message": "eq. (14) on the stop averages",
+        "message": "eq. (14) on the stop averages" + (" less the orbit's own signal" if orbit else ""),
         "corrections": corr,
+        **extra,
         "stops": [s.__dict__ for s in averages],
         "n_samples": int(tel.t_s.size),
         "n_dropped_nan": tel.n_dropped_nan,

@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from calibopt.errors import TelemetryError
-from calibopt.model.gyrocompass import N_PROGRAM_INPUTS
+from calibopt.model.gyrocompass import N_ORBIT_INPUTS, N_PROGRAM_INPUTS, ORBIT_INPUT_COLUMNS
 from calibopt.sim.program import rk4_yaw_input
 from calibopt.telemetry import Telemetry, stop_runs
 
@@ -60,7 +60,7 @@ class Grid:
         return self.program_input(0, self.t_s.size)
 
     def program_input(self, a: int, b: int) -> np.ndarray:
-        """``(b - a, 12 n_sub)``: the RK4 program input of nodes ``a .. b-1`` (the yaw linear between nodes, or the
+        """``(b - a, 24 n_sub)``: the RK4 program input of nodes ``a .. b-1`` (the yaw linear between nodes, or the
         program's knots with the steps that hold one moment matched)."""
         n = self.t_s.size
         if self.knots is not None:
@@ -71,12 +71,13 @@ class Grid:
         t = self.t_s[a:b]
         nu, h = N_PROGRAM_INPUTS, self.h_s
         U = np.zeros((b - a, nu * self.n_sub))
+        no = N_ORBIT_INPUTS
         for s in range(self.n_sub):
-            for c, frac in enumerate((0.0, 0.5, 1.0)):
+            for c, (c0, frac) in enumerate(zip(ORBIT_INPUT_COLUMNS, (0.0, 0.5, 1.0))):
                 U[:, nu * s + 2 * c] = psi + rate * (s + frac) * h
                 U[:, nu * s + 2 * c + 1] = rate
                 if self.orbit_rates is not None:
-                    U[:, nu * s + 6 + 2 * c: nu * s + 8 + 2 * c] = self.orbit_rates.offsets_rad_s(t + (s + frac) * h)
+                    U[:, nu * s + c0: nu * s + c0 + no] = self.orbit_rates.offsets_rad_s(t + (s + frac) * h)
         return U
 
     def _program_input_knots(self, a: int, b: int) -> np.ndarray:
@@ -85,8 +86,9 @@ class Grid:
         U = np.zeros((b - a, ns, nu))
         U[:, :, :6] = rk4_yaw_input(*self.knots, t, h).reshape(b - a, ns, 6)
         if self.orbit_rates is not None:
-            for c, frac in enumerate((0.0, 0.5, 1.0)):
-                U[:, :, 6 + 2 * c: 8 + 2 * c] = self.orbit_rates.offsets_rad_s(t + frac * h).reshape(b - a, ns, 2)
+            no = N_ORBIT_INPUTS
+            for c0, frac in zip(ORBIT_INPUT_COLUMNS, (0.0, 0.5, 1.0)):
+                U[:, :, c0: c0 + no] = self.orbit_rates.offsets_rad_s(t + frac * h).reshape(b - a, ns, no)
         return U.reshape(b - a, ns * nu)
 
 

@@ -120,7 +120,7 @@ def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, .
     # the nuisance parameters the estimator carries (scale factors, the loop) with their priors, marginalised
     nuis = tuple(k for k in nuisance_keys(spec) if k not in keys)
     prob = (reset_problem if stops_only else make_problem)(nominal, spec, nuis + keys)
-    model = build_model(spec.loop.stabilisation)
+    model = build_model(spec.loop.stabilisation, spec.loop.onboard_kinematics)
     starts = [initial_state(model, float(prob.grid.psi_rad[j])) for j in (0, *prob.reset_nodes)]
     rows = prob.rows(np.zeros(len(prob.keys)), starts, reduce=True, keep_rows=False)
     n_th = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]

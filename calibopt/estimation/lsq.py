@@ -291,7 +291,7 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
                if loop_keys else {}),
         },
         "w0_rad_s": spec.loop.w0_rad_s,
-        "orbit": spec.loop.orbit_record(),
+        "orbit": spec.loop.orbit_record((float(prob.grid.t_s[0]), float(prob.grid.t_s[-1]))),
         "gains_1_s": spec.loop.gains.as_dict(),
     })
 

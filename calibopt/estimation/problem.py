@@ -144,7 +144,8 @@ class Problem:
 
     @property
     def fns(self):
-        return sample_functions(self.spec.loop.stabilisation, self.grid.n_sub, self.columns)
+        return sample_functions(self.spec.loop.stabilisation, self.grid.n_sub, self.columns,
+                                self.spec.loop.onboard_kinematics)
 
     @property
     def T(self) -> np.ndarray:
@@ -238,6 +239,8 @@ def check_stops(tel: Telemetry) -> None:
 def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
     """Check the telemetry for least squares and set up the grid and noise statistics."""
     check_stops(tel)
+    if spec.loop.orbit is not None:
+        spec.loop.orbit.check_span(float(tel.t_s[0]), float(tel.t_s[-1]))
     ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
     grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
     weights_known = spec.noise_known
@@ -319,7 +322,7 @@ def _per_node_gains(base: np.ndarray, tel: Telemetry, grid: Grid, spec: Estimati
 def initial_guess(problem: Problem) -> np.ndarray:
     """Loop state at the first sample: attitude error from the first recorded signals."""
     g = problem.grid
-    model = build_model(problem.spec.loop.stabilisation)
+    model = build_model(problem.spec.loop.stabilisation, problem.spec.loop.onboard_kinematics)
     eps, mu = g.y[int(np.flatnonzero(g.rec)[0])]
     return initial_state(model, float(g.psi_rad[0]), (float(eps), 0.0, float(mu)))
 

@@ -35,9 +35,12 @@ from calibopt.model.gyrocompass import (
     OUTPUT_NAMES,
     PARAM_INDEX,
     PARAM_NAMES,
+    Kinematics,
     Stabilisation,
     build_model,
     estimable_names,
+    model_kinematics,
+    model_tag,
 )
 
 _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
@@ -75,9 +78,9 @@ def _tag(stabilisation: Stabilisation, columns: tuple[str, ...]) -> str:
     return "_" + hashlib.sha1(",".join(columns).encode()).hexdigest()[:8]
 
 
-def _step_symbols(stabilisation: Stabilisation):
+def _step_symbols(stabilisation: Stabilisation, kinematics: Kinematics):
     """The symbols of one RK4 step and the step itself: ``(model, x, p, u, h, n_ehs, n_gyro, x+)``."""
-    model = build_model(stabilisation)
+    model = build_model(stabilisation, kinematics)
     x = ca.SX.sym("x", model.nx)
     p = ca.SX.sym("p", len(PARAM_NAMES))
     u = ca.SX.sym("u", N_PROGRAM_INPUTS)
@@ -89,36 +92,37 @@ def _step_symbols(stabilisation: Stabilisation):
 
 
 @cache
-def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Function:
+def _step_jacobian(stabilisation: Stabilisation, columns: tuple[str, ...], kinematics: Kinematics) -> ca.Function:
     """One RK4 step and its exact Jacobians: ``(x, p, u, n_ehs, n_gyro, h) -> (x+, Jx, Jp, Jn, Jg)``, ``Jp`` with
     respect to ``columns`` (only what the estimate needs: the fewer columns, the less work per sample)."""
-    model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation)
+    model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation, kinematics)
     errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
     # one Jacobian with respect to everything, split afterwards: the four blocks share their sweeps (3,500
     # instructions per step for the combination keys against 9,000 as four separate Jacobians, measured)
     J = ca.jacobian(xn, ca.vertcat(x, errs, n_ehs, n_gyro))
     nx, ne = x.numel(), errs.numel()
     blocks = ca.horzsplit(J, [0, nx, nx + ne, nx + ne + 2, nx + ne + 5])
-    return ca.Function(f"co_step_jac_{stabilisation.value}{_tag(stabilisation, columns)}",
+    return ca.Function(f"co_step_jac_{model_tag(stabilisation, kinematics)}{_tag(stabilisation, columns)}",
                        [x, p, u, n_ehs, n_gyro, h], [xn, *blocks], {"cse": True})
 
 
 @cache
-def _plain(stabilisation: Stabilisation) -> tuple[ca.Function, ca.Function]:
+def _plain(stabilisation: Stabilisation, kinematics: Kinematics) -> tuple[ca.Function, ca.Function]:
     """One RK4 step ``(x, p, u, n_ehs, n_gyro, h) -> x+`` and the signals ``(x, p, psi) -> h0``, without
     Jacobians: the reference trajectory's (a CasADi call node evaluates every output of the function it calls,
     so the reference must not call the Jacobian functions)."""
-    model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation)
+    model, x, p, u, h, n_ehs, n_gyro, xn = _step_symbols(stabilisation, kinematics)
     psi = ca.SX.sym("psi")
     y = model.outputs(x, p, psi, ca.SX.zeros(5))
-    return (ca.Function(f"co_step_{stabilisation.value}", [x, p, u, n_ehs, n_gyro, h], [xn]),
-            ca.Function(f"co_signals0_{stabilisation.value}", [x, p, psi], [ca.vertcat(y[_EPS], y[_MU])]))
+    tag = model_tag(stabilisation, kinematics)
+    return (ca.Function(f"co_step_{tag}", [x, p, u, n_ehs, n_gyro, h], [xn]),
+            ca.Function(f"co_signals0_{tag}", [x, p, psi], [ca.vertcat(y[_EPS], y[_MU])]))
 
 
 @cache
-def _signals(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Function:
+def _signals(stabilisation: Stabilisation, columns: tuple[str, ...], kinematics: Kinematics) -> ca.Function:
     """Noise-free signals ``h0 = (eps, mu)`` and their Jacobians: ``(x, p, psi) -> (h0, Hx, Hp)``."""
-    model = build_model(stabilisation)
+    model = build_model(stabilisation, kinematics)
     x = ca.SX.sym("x", model.nx)
     p = ca.SX.sym("p", len(PARAM_NAMES))
     psi = ca.SX.sym("psi")
@@ -127,24 +131,31 @@ def _signals(stabilisation: Stabilisation, columns: tuple[str, ...]) -> ca.Funct
     errs = ca.vertcat(*(p[PARAM_INDEX[c]] for c in columns))
     J = ca.jacobian(h0, ca.vertcat(x, errs))  # one Jacobian, split (shared sweeps)
     hx, hp = ca.horzsplit(J, [0, x.numel(), x.numel() + errs.numel()])
-    return ca.Function(f"co_signals_{stabilisation.value}{_tag(stabilisation, columns)}", [x, p, psi],
+    return ca.Function(f"co_signals_{model_tag(stabilisation, kinematics)}{_tag(stabilisation, columns)}", [x, p, psi],
                        [h0, hx, hp], {"cse": True})
 
 
-@cache
 def sample_functions(stabilisation: Stabilisation | str, n_sub: int,
-                     columns: tuple[str, ...] | None = None) -> SampleFunctions:
+                     columns: tuple[str, ...] | None = None,
+                     kinematics: Kinematics | str | None = None) -> SampleFunctions:
     """Build (once per process) and compile the sample map of ``n_sub`` RK4 steps.
 
     The Jacobians of the sample are chained from the exact one-step Jacobians
     (``Gx = J_n ... J_1`` and so on), so the generated code stays one step long. ``columns``: the
-    parameters of ``Hp``/``Gp`` (default: every estimable one, :func:`estimable_names`).
+    parameters of ``Hp``/``Gp`` (default: every estimable one, :func:`estimable_names`); ``kinematics``: the
+    on-board frame's (finite stabilisation).
     """
     stab = Stabilisation(stabilisation)
-    columns = tuple(columns) if columns else estimable_names(stab)
+    kin = model_kinematics(stab, kinematics)
+    return _sample_functions(stab, n_sub, tuple(columns) if columns else estimable_names(stab), kin)
+
+
+@cache
+def _sample_functions(stab: Stabilisation, n_sub: int, columns: tuple[str, ...], kin: Kinematics) -> SampleFunctions:
     tag = _tag(stab, columns)
-    step, sig = _step_jacobian(stab, columns), _signals(stab, columns)
-    nx = build_model(stab).nx
+    step, sig = _step_jacobian(stab, columns, kin), _signals(stab, columns, kin)
+    mtag = model_tag(stab, kin)
+    nx = build_model(stab, kin).nx
     x = ca.MX.sym("x", nx)
     p = ca.MX.sym("p", len(PARAM_NAMES))
     nu = N_PROGRAM_INPUTS
@@ -168,15 +179,15 @@ def sample_functions(stabilisation: Stabilisation | str, n_sub: int,
         qg = jx @ qg @ jx.T + jg @ jg.T
     names_in = ["x", "p", "U", "y", "r", "h"]
     # ref: the state only (no Jacobians), for the sequential reference trajectory
-    step0, sig0 = _plain(stab)
+    step0, sig0 = _plain(stab, kin)
     h00 = sig0(x, p, u[0])
     n_in0 = r * (y - h00)
     xr = x
     for i in range(n_sub):
         xr = step0(xr, p, u[nu * i: nu * i + nu], n_in0, zero3, h)
-    ref = ca.Function(f"co_sample_ref_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
+    ref = ca.Function(f"co_sample_ref_{mtag}_{n_sub}{tag}", [x, p, u, y, r, h],
                       [ca.densify(xr), ca.densify(h00)], names_in, ["x_next", "h0"])
-    jac = ca.Function(f"co_sample_jac_{stab.value}_{n_sub}{tag}", [x, p, u, y, r, h],
+    jac = ca.Function(f"co_sample_jac_{mtag}_{n_sub}{tag}", [x, p, u, y, r, h],
                       [ca.densify(e) for e in (xk, h0, hx, hp, gx, gp, gn, qg)],
                       names_in, list(JAC_OUTPUTS))
     lib = vlib = None

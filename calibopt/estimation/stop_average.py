@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from calibopt.errors import TelemetryError
-from calibopt.estimation.four_position import average_stops, settling_warnings
+from calibopt.estimation.four_position import average_stops, less_orbit, orbit_averages, settling_warnings
 from calibopt.estimation.problem import natural_scale, param_map
 from calibopt.estimation.result import EstimateResult
 from calibopt.model.linear import linearise
@@ -61,15 +61,26 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
                              "record the stops of the maneuver")
     require_stop_identifiable(tel, spec)
     averages = average_stops(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, segments, spec.window_s)
-    corr, res = fit_stop_averages([np.deg2rad(s.yaw_deg) for s in averages],
-                                  np.array([[s.eps_rad, s.mu_rad] for s in averages]), spec,
-                                  spec.gains_of_stops(len(segments)))
+    orbit = orbit_averages(tel, spec, segments)
+    net = less_orbit(averages, orbit)
+    psi = [np.deg2rad(s.yaw_deg) for s in averages]
+    gains = spec.gains_of_stops(len(segments))
+    corr, res = fit_stop_averages(psi, np.array([[s.eps_rad, s.mu_rad] for s in net]), spec, gains)
+    extra = {}
+    if orbit is not None:
+        from calibopt.estimation.orbit_signal import orbit_signal_record
+
+        raw, _ = fit_stop_averages(psi, np.array([[s.eps_rad, s.mu_rad] for s in averages]), spec, gains)
+        extra["orbit_signal"] = orbit_signal_record([(o.eps_rad, o.mu_rad, o.lam_rad) for o in orbit],
+                                                    {k: raw[k] - corr[k] for k in corr})
     dof = res.size - len(COMBO_KEYS)
     return StopAverageResult({
         "method": "stop-average",
         "status": "ok",
-        "message": f"least squares of the generalised Table 1 on {len(averages)} stop averages",
+        "message": f"least squares of the generalised Table 1 on {len(averages)} stop averages"
+                   + (" less the orbit's own signal" if orbit else ""),
         "corrections": corr,
+        **extra,
         "stops": [s.__dict__ for s in averages],
         "residual_rms_rad": float(np.sqrt(res @ res / res.size)),
         "dof": int(dof),

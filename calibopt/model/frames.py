@@ -102,6 +102,22 @@ def euler_rate_matrix(roll_rad: ca.SX, pitch_rad: ca.SX) -> ca.SX:
     return ca.horzcat(col_roll, col_yaw, col_pitch)
 
 
+def dcm_from_mrp(sigma: ca.SX) -> ca.SX:
+    """Passive DCM of modified Rodrigues parameters ``sigma`` (Schaub & Junkins, *Analytical Mechanics of Space
+    Systems*, eq. 3.152): ``C = I + (8 [s x]^2 - 4 (1 - s.s) [s x]) / (1 + s.s)^2``; ``I - 4 [sigma x]`` to first
+    order, so ``4 sigma`` are the small rotation angles of ``I - [a x]``."""
+    s2 = ca.dot(sigma, sigma)
+    sk = skew(sigma)
+    return ca.SX.eye(3) + (8 * sk @ sk - 4 * (1 - s2) * sk) / (1 + s2) ** 2
+
+
+def mrp_rate_matrix(sigma: ca.SX) -> ca.SX:
+    """``B`` of ``sigma' = B w / 4`` for the passive DCM of :func:`dcm_from_mrp` and the rate ``w`` of the rotated
+    frame relative to the reference in its own axes (Schaub & Junkins, eq. 3.163):
+    ``B = (1 - s.s) I + 2 [s x] + 2 s s^T``."""
+    return (1 - ca.dot(sigma, sigma)) * ca.SX.eye(3) + 2 * skew(sigma) + 2 * sigma @ sigma.T
+
+
 def quat_mul_left(dq: ca.SX, q: ca.SX) -> ca.SX:
     """Hamilton product ``dq (x) q`` (scalar first)."""
     w1, v1, w2, v2 = dq[0], dq[1:4], q[0], q[1:4]

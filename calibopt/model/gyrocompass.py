@@ -79,10 +79,18 @@ NOISE_NAMES: tuple[str, ...] = (
     "gyro_y_noise_rad_s",
     "gyro_z_noise_rad_s",
 )
-#: Orbital-rate input at one instant: offsets [rad/s] of the true and on-board orbital rate from the
-#: parameters ``w0_rad_s`` and ``w0_onboard_rad_s`` (zero on a circular orbit; :mod:`calibopt.model.orbit`).
-ORBIT_INPUT_NAMES: tuple[str, ...] = ("w0_offset_rad_s", "w0_onboard_offset_rad_s")
-#: Program input of one RK4 step: yaw and yaw rate at t, t + h/2, t + h, then the orbital-rate
+#: Orbital-frame input at one instant [rad/s]: the offsets of the orbital frame's angular velocity relative to
+#: inertial space (in its own axes X0, Y0, Z0) from the paper's ``(0, 0, -w0)``, then of the on-board
+#: gyrocompass's orbital-frame rate from ``(0, 0, -w0_hat)`` (:mod:`calibopt.model.orbit`). All zero on a
+#: point-mass circular orbit; an eccentric one moves the Z components; J2 adds the Y component (the frame turning
+#: about the local vertical, ``r a_h / h``, :mod:`calibopt.model.j2`).
+ORBIT_INPUT_NAMES: tuple[str, ...] = (
+    *(f"w_orbit_{a}_offset_rad_s" for a in "xyz"),
+    *(f"w_orbit_onboard_{a}_offset_rad_s" for a in "xyz"),
+)
+#: Columns of the orbital-frame input at one instant.
+N_ORBIT_INPUTS = len(ORBIT_INPUT_NAMES)
+#: Program input of one RK4 step: yaw and yaw rate at t, t + h/2, t + h, then the orbital-frame
 #: offsets at the same three instants.
 PROGRAM_INPUT_NAMES: tuple[str, ...] = (
     "psi_p_rad@t",
@@ -93,6 +101,8 @@ PROGRAM_INPUT_NAMES: tuple[str, ...] = (
     "psi_p_dot_rad_s@t+h",
     *(f"{name}@{at}" for at in ("t", "t+h/2", "t+h") for name in ORBIT_INPUT_NAMES),
 )
+#: First column of the orbital-frame input of each RK4 node (t, t + h/2, t + h) in the program input.
+ORBIT_INPUT_COLUMNS: tuple[int, int, int] = (6, 6 + N_ORBIT_INPUTS, 6 + 2 * N_ORBIT_INPUTS)
 #: Columns of the program input per RK4 step.
 N_PROGRAM_INPUTS = len(PROGRAM_INPUT_NAMES)
 #: Outputs recorded at every step (rad): attitude error of the body relative to
@@ -101,6 +111,15 @@ N_PROGRAM_INPUTS = len(PROGRAM_INPUT_NAMES)
 OUTPUT_NAMES: tuple[str, ...] = ("roll", "yaw", "pitch", "eps", "mu", "lam")
 
 PARAM_INDEX = {name: i for i, name in enumerate(PARAM_NAMES)}
+
+
+class Kinematics(str, Enum):
+    """How the on-board software propagates its frame against the body (``Delta`` of eq. 9; finite loop only)."""
+
+    SMALL_ANGLE = "small_angle"  #: eq. (9) as printed: ``Delta' = Delta x w_p + c + (p, q, r) - w_p``
+    #: the on-board frame kept as a rotation (flight software's DCM or quaternion) with the same corrections;
+    #: ``Delta`` are the yaw -> pitch -> roll angles of the body relative to it
+    ROTATION = "rotation"
 
 
 class Stabilisation(str, Enum):
@@ -126,6 +145,7 @@ class GyrocompassModel:
     ode: ca.Function
     outputs: ca.Function
     step: ca.Function
+    kinematics: Kinematics = Kinematics.SMALL_ANGLE
 
     @property
     def nx(self) -> int:
@@ -181,7 +201,7 @@ def loop_command(eps: ca.SX, mu: ca.SX, prm: dict[str, ca.SX], psi: ca.SX, psi_d
     """Eq. (9) from the correction signals ``eps``, ``mu``: ``lam``, the correction vector ``c`` and ``w_p``."""
     lam = eps * ca.cos(psi) + mu * ca.sin(psi)
     corr = ca.vertcat(prm["k1_1_s"] * eps, -prm["k2_1_s"] * lam, prm["k3_1_s"] * mu)
-    w_o_hat = ca.vertcat(0, 0, -prm["w0_onboard_rad_s"])
+    w_o_hat = prm.get("w_orbit_onboard", ca.vertcat(0, 0, -prm["w0_onboard_rad_s"]))
     w_p = frames.rot_y(psi) @ w_o_hat + ca.vertcat(0, psi_dot, 0)
     return {"lam": lam, "corr": corr, "w_p": w_p}
 
@@ -214,8 +234,9 @@ def body_rate_from_signals(prm: dict[str, ca.SX], eps: ca.SX, mu: ca.SX, psi: ca
 
 
 def _rel_rate(c_bo: ca.SX, w_body: ca.SX, prm: dict[str, ca.SX]) -> ca.SX:
-    """Body rate relative to the orbital frame, in body axes."""
-    return w_body - c_bo @ ca.vertcat(0, 0, -prm["w0_rad_s"])
+    """Body rate relative to the orbital frame, in body axes (the frame turns at ``prm["w_orbit"]`` in its own axes,
+    ``(0, 0, -w0)`` on the paper's orbit)."""
+    return w_body - c_bo @ prm.get("w_orbit", ca.vertcat(0, 0, -prm["w0_rad_s"]))
 
 
 def _attitude_error(c_bo: ca.SX, psi: ca.SX) -> ca.SX:
@@ -223,16 +244,17 @@ def _attitude_error(c_bo: ca.SX, psi: ca.SX) -> ca.SX:
     return frames.ypr_from_dcm(c_bo @ frames.rot_y(psi).T)
 
 
-def _build(stabilisation: Stabilisation) -> GyrocompassModel:
+def _build(stabilisation: Stabilisation, kinematics: Kinematics) -> GyrocompassModel:
     p = ca.SX.sym("p", len(PARAM_NAMES))
     psi = ca.SX.sym("psi_p")
     psi_dot = ca.SX.sym("psi_p_dot")
     noise = ca.SX.sym("noise", len(NOISE_NAMES))
-    w_orb = ca.SX.sym("w_orb", len(ORBIT_INPUT_NAMES))
+    w_orb = ca.SX.sym("w_orb", N_ORBIT_INPUTS)
     prm = _params(p)
-    # eccentric orbit: the true and on-board orbital rates at this instant (orbit.py); + 0 on a circular one
-    prm["w0_rad_s"] = prm["w0_rad_s"] + w_orb[0]
-    prm["w0_onboard_rad_s"] = prm["w0_onboard_rad_s"] + w_orb[1]
+    # the orbital frame's rate and the on-board one at this instant (orbit.py): the paper's (0, 0, -w0) + 0 on a
+    # point-mass circular orbit
+    prm["w_orbit"] = ca.vertcat(0, 0, -prm["w0_rad_s"]) + w_orb[0:3]
+    prm["w_orbit_onboard"] = ca.vertcat(0, 0, -prm["w0_onboard_rad_s"]) + w_orb[3:6]
     if stabilisation is Stabilisation.IDEAL:
         state_names = ("q0", "q1", "q2", "q3")
         x = ca.SX.sym("x", 4)
@@ -240,18 +262,35 @@ def _build(stabilisation: Stabilisation) -> GyrocompassModel:
         w_body, sig = body_rate_ideal(c_bo, prm, psi, psi_dot, noise)
         xdot = frames.quat_rate(x, _rel_rate(c_bo, w_body, prm))
     else:
-        state_names = ("q0", "q1", "q2", "q3", "d_gamma", "d_psi", "d_theta", "wx", "wy", "wz")
+        rotation = kinematics is Kinematics.ROTATION
+        # small_angle: Delta itself; rotation: 4 x the modified Rodrigues parameters of the body relative to the
+        # on-board frame (equal to Delta to first order)
+        frame_names = ("s_gamma", "s_psi", "s_theta") if rotation else ("d_gamma", "d_psi", "d_theta")
+        state_names = ("q0", "q1", "q2", "q3", *frame_names, "wx", "wy", "wz")
         x = ca.SX.sym("x", 10)
         c_bo = frames.dcm_from_quat(x[0:4])
-        delta_stab, w_body = x[4:7], x[7:10]
+        w_body = x[7:10]
+        if rotation:
+            sigma = x[4:7] / 4
+            c_bp = frames.dcm_from_mrp(sigma)  # the body relative to the on-board frame
+            delta_stab = frames.ypr_from_dcm(c_bp)
+        else:
+            delta_stab = x[4:7]
         sig = onboard(c_bo, delta_stab, prm, psi, psi_dot, noise)
         gyro = _gyro_matrix(prm)
         measured = gyro @ w_body + _drift(prm) + noise[2:5] - _drift(prm, "corr_")
-        command = sig["w_p"] - sig["corr"] - prm["stab_gain_1_s"] * delta_stab
+        # the rate the loop commands: the on-board frame's (w_p - c), in body axes with the rotation kept on board
+        frame_rate = c_bp @ (sig["w_p"] - sig["corr"]) if rotation else sig["w_p"] - sig["corr"]
+        command = frame_rate - prm["stab_gain_1_s"] * delta_stab
         w_target = ca.solve(gyro, command + _drift(prm, "corr_") - _drift(prm) - noise[2:5])
-        d_delta = ca.cross(delta_stab, sig["w_p"]) + sig["corr"] + measured - sig["w_p"]  # eq. (9)
+        if rotation:
+            # the on-board frame turns at w_p - c in its own axes, the body at the measured rate: the body's rate
+            # relative to it in body axes, and the MRP kinematics (eq. 9 is its first order in Delta)
+            d_frame = frames.mrp_rate_matrix(sigma) @ (measured - frame_rate)
+        else:
+            d_frame = ca.cross(delta_stab, sig["w_p"]) + sig["corr"] + measured - sig["w_p"]  # eq. (9)
         d_w = prm["stab_inv_tau_1_s"] * (w_target - w_body)
-        xdot = ca.vertcat(frames.quat_rate(x[0:4], _rel_rate(c_bo, w_body, prm)), d_delta, d_w)
+        xdot = ca.vertcat(frames.quat_rate(x[0:4], _rel_rate(c_bo, w_body, prm)), d_frame, d_w)
     y = ca.vertcat(_attitude_error(c_bo, psi), sig["eps"], sig["mu"], sig["lam"])
 
     ode = ca.Function("gyrocompass_ode", [x, p, psi, psi_dot, noise, w_orb], [xdot],
@@ -264,14 +303,15 @@ def _build(stabilisation: Stabilisation) -> GyrocompassModel:
     # as smooth as the program is inside the step.
     u = ca.SX.sym("u", len(PROGRAM_INPUT_NAMES))
     dt = ca.SX.sym("dt")
-    k1 = ode(x, p, u[0], u[1], noise, u[6:8])
-    k2 = ode(x + 0.5 * dt * k1, p, u[2], u[3], noise, u[8:10])
-    k3 = ode(x + 0.5 * dt * k2, p, u[2], u[3], noise, u[8:10])
-    k4 = ode(x + dt * k3, p, u[4], u[5], noise, u[10:12])
+    o_t, o_mid, o_end = (u[c: c + N_ORBIT_INPUTS] for c in ORBIT_INPUT_COLUMNS)
+    k1 = ode(x, p, u[0], u[1], noise, o_t)
+    k2 = ode(x + 0.5 * dt * k1, p, u[2], u[3], noise, o_mid)
+    k3 = ode(x + 0.5 * dt * k2, p, u[2], u[3], noise, o_mid)
+    k4 = ode(x + dt * k3, p, u[4], u[5], noise, o_end)
     x_next = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     step = ca.Function("gyrocompass_rk4_step", [x, p, u, noise, dt], [x_next, outputs(x, p, u[0], noise)],
                        ["x", "p", "u", "noise", "dt"], ["x_next", "y"])
-    return GyrocompassModel(stabilisation, state_names, ode, outputs, step)
+    return GyrocompassModel(stabilisation, state_names, ode, outputs, step, kinematics)
 
 
 def estimable_names(stabilisation: Stabilisation | str) -> tuple[str, ...]:
@@ -285,7 +325,28 @@ def estimable_index(stabilisation: Stabilisation | str) -> list[int]:
     return [PARAM_INDEX[n] for n in estimable_names(stabilisation)]
 
 
+def model_kinematics(stabilisation: Stabilisation | str, kinematics: Kinematics | str | None) -> Kinematics:
+    """The kinematics a model is built with: ideal stabilisation has no on-board frame state (Delta = 0), so both
+    forms are the same model there and share it."""
+    if Stabilisation(stabilisation) is Stabilisation.IDEAL or kinematics is None:
+        return Kinematics.SMALL_ANGLE
+    return Kinematics(kinematics)
+
+
+def model_tag(stabilisation: Stabilisation | str, kinematics: Kinematics | str | None = None) -> str:
+    """A model's name in generated code and caches: ``ideal``, ``finite``, ``finite_rotation``."""
+    kin = model_kinematics(stabilisation, kinematics)
+    return Stabilisation(stabilisation).value + ("_rotation" if kin is Kinematics.ROTATION else "")
+
+
 @cache
-def build_model(stabilisation: Stabilisation | str = Stabilisation.IDEAL) -> GyrocompassModel:
-    """Return the frozen closed-loop model for a stabilisation mode (built once per process)."""
-    return _build(Stabilisation(stabilisation))
+def _cached_model(stabilisation: Stabilisation, kinematics: Kinematics) -> GyrocompassModel:
+    return _build(stabilisation, kinematics)
+
+
+def build_model(stabilisation: Stabilisation | str = Stabilisation.IDEAL,
+                kinematics: Kinematics | str | None = None) -> GyrocompassModel:
+    """Return the frozen closed-loop model for a stabilisation mode and on-board kinematics (built once per
+    process)."""
+    stab = Stabilisation(stabilisation)
+    return _cached_model(stab, model_kinematics(stab, kinematics))

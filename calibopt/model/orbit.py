@@ -16,21 +16,32 @@ The on-board gyrocompass uses either a constant rate (the mean motion, or a give
 in ``navigation`` mode, the instantaneous rate that an on-board orbit propagator supplies
 (modelled as exact).
 
-The simulator and the estimator carry the time-varying rates as *offsets* from the parameter
-vector's ``w0_rad_s`` (the mean motion) and ``w0_onboard_rad_s``, one pair per RK4 node
-(:data:`calibopt.model.gyrocompass.ORBIT_INPUT_NAMES`); a circular orbit has zero offsets and
-reproduces the circular model bit for bit. J2 and drag (nodal precession, apsidal motion)
-are not modelled; a TLE gives the two-body elements at its epoch (t = 0).
+The real Earth (``gravity: j2``, a TLE/OMM by SGP4, an ephemeris): the orbital frame built from the
+position and velocity turns relative to inertial space at ``(0, r a_h / h, -h / r^2)`` in its own axes
+(:mod:`calibopt.model.j2`): about the normal at ``|r x v| / r^2`` and about the local vertical at ``r a_h / h``
+(``a_h`` the out-of-plane acceleration, J2's), from the trajectory of :mod:`calibopt.model.ephemeris`.
+
+On board (``OnboardRateMode``): a constant rate about the normal (the mean motion, or a given value);
+``navigation``: ``|r x v| / r^2`` about the normal from on-board navigation (exact); ``navigation_vector``: the
+frame's full angular velocity from navigation.
+
+The simulator and the estimator carry the orbital frame's rate and the on-board one as *offsets* (3-vectors in
+the frame's axes) from the parameter vector's ``(0, 0, -w0_rad_s)`` (``w0_rad_s`` the mean motion) and
+``(0, 0, -w0_onboard_rad_s)``, at the three RK4 nodes of every step
+(:data:`calibopt.model.gyrocompass.ORBIT_INPUT_NAMES`); a point-mass circular orbit has zero offsets and
+reproduces the paper's model bit for bit.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
+from calibopt.model import j2 as j2_model
 from calibopt.units import MU_EARTH_KM3_S2, R_EARTH_KM
 
 #: Lowest perigee altitude calibopt accepts [km] (below it the orbit is not one a spacecraft flies).
@@ -41,14 +52,29 @@ class OnboardRateMode(str, Enum):
     """How the on-board gyrocompass knows the orbital rate ``w0_hat`` of eq. (9)."""
 
     CONSTANT = "constant"  #: a constant: the mean motion, or ``onboard_orbital_rate`` when given
-    NAVIGATION = "navigation"  #: the instantaneous true-anomaly rate from on-board navigation
+    NAVIGATION = "navigation"  #: ``|r x v| / r^2`` about the normal from on-board navigation
+    NAVIGATION_VECTOR = "navigation_vector"  #: the orbital frame's full angular velocity from navigation
+
+
+class Gravity(str, Enum):
+    """The force model of an orbit given by elements."""
+
+    POINT_MASS = "point_mass"  #: the paper's Keplerian orbit
+    J2 = "j2"  #: point mass + the Earth's J2 (:mod:`calibopt.model.j2`)
+
+
+#: Time step of the scan for the largest out-of-plane rate of the orbital frame over a record [s].
+OUT_OF_PLANE_SCAN_S = 10.0
 
 
 @dataclass(frozen=True)
 class Orbit:
-    """A Keplerian orbit: mean motion [rad/s], eccentricity, argument of perigee [rad], mean anomaly at t = 0 [rad].
+    """An orbit: mean motion [rad/s], eccentricity, argument of perigee [rad], mean anomaly at t = 0 [rad], and
+    for the real Earth the inclination and RAAN [rad] and the gravity model, or a trajectory (``path``: SGP4, an
+    ephemeris; :mod:`calibopt.model.ephemeris`).
 
-    ``source``: where the elements came from (``"elements"`` or ``"tle <satnum> epoch <ISO>"``).
+    ``source``: where the orbit came from (``"elements"``, ``"TLE <satnum> epoch <ISO>"``, ...). Elements are
+    osculating at t = 0; with ``gravity = j2`` they are propagated (:class:`~calibopt.model.ephemeris.J2Path`).
     """
 
     mean_motion_rad_s: float
@@ -56,6 +82,32 @@ class Orbit:
     argument_of_perigee_rad: float = 0.0
     mean_anomaly_at_t0_rad: float = 0.0
     source: str = "elements"
+    gravity: Gravity = Gravity.POINT_MASS
+    inclination_rad: float | None = None
+    raan_rad: float = 0.0
+    path: Any = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "gravity", Gravity(self.gravity))
+        if self.path is None and self.gravity is Gravity.J2:
+            from calibopt.model.ephemeris import J2Path
+
+            if self.inclination_rad is None:
+                raise ValueError("a J2 orbit needs its inclination")
+            r0, v0 = j2_model.state_from_elements(
+                self.semi_major_axis_km, self.eccentricity, self.inclination_rad, self.raan_rad,
+                self.argument_of_perigee_rad, float(self.true_anomaly_rad(0.0)))
+            object.__setattr__(self, "path", J2Path(r0, v0))
+
+    @property
+    def keplerian(self) -> bool:
+        """The paper's orbit: point-mass gravity, the frame turns about the orbit normal only."""
+        return self.path is None
+
+    @property
+    def constant_rate(self) -> bool:
+        """The orbital frame turns at the constant ``w0`` (point mass, circular): the paper's orbit."""
+        return self.keplerian and self.circular
 
     @property
     def semi_major_axis_km(self) -> float:
@@ -109,10 +161,18 @@ class Orbit:
         return self.argument_of_perigee_rad + self.true_anomaly_rad(t_s)
 
     def describe(self) -> str:
+        if not self.keplerian:
+            incl = "" if self.inclination_rad is None else (f", inclination {math.degrees(self.inclination_rad):.4g}"
+                                                             f" deg, RAAN {math.degrees(self.raan_rad):.4g} deg")
+            kind = f"e = {self.eccentricity:.6g}" if self.eccentricity else "circular"
+            what = (self.path.describe() if hasattr(self.path, "describe") else "trajectory")
+            return (f"{kind}, a = {self.semi_major_axis_km:.1f} km{incl}, mean motion {self.mean_motion_rad_s:.6e} "
+                    f"rad/s; {what} ({self.source})")
         if self.circular:
-            return (f"circular, a = {self.semi_major_axis_km:.1f} km (altitude {self.perigee_altitude_km:.1f} km), "
+            return (f"point mass (Kepler), circular, a = {self.semi_major_axis_km:.1f} km "
+                    f"(altitude {self.perigee_altitude_km:.1f} km), "
                     f"w0 = {self.mean_motion_rad_s:.6e} rad/s ({self.source})")
-        return (f"e = {self.eccentricity:.6g}, a = {self.semi_major_axis_km:.1f} km (perigee "
+        return (f"point mass (Kepler), e = {self.eccentricity:.6g}, a = {self.semi_major_axis_km:.1f} km (perigee "
                 f"{self.perigee_altitude_km:.1f} km, apogee {self.apogee_altitude_km:.1f} km), mean motion "
                 f"{self.mean_motion_rad_s:.6e} rad/s, argument of perigee "
                 f"{math.degrees(self.argument_of_perigee_rad):.4g} deg, mean anomaly at t = 0 "
@@ -123,64 +183,154 @@ class Orbit:
                 "argument_of_perigee_rad": self.argument_of_perigee_rad,
                 "mean_anomaly_at_t0_rad": self.mean_anomaly_at_t0_rad,
                 "semi_major_axis_km": self.semi_major_axis_km, "perigee_altitude_km": self.perigee_altitude_km,
-                "source": self.source}
+                "source": self.source, "gravity": self.gravity_label,
+                "inclination_deg": None if self.inclination_rad is None else math.degrees(self.inclination_rad),
+                "raan_deg": None if self.inclination_rad is None else math.degrees(self.raan_rad)}
+
+    @property
+    def gravity_label(self) -> str:
+        """``point_mass``, ``j2``, or the propagator of a trajectory (``sgp4``, ``ephemeris``)."""
+        if self.path is None or self.source == "elements":
+            return self.gravity.value
+        return "sgp4" if self.source.startswith(("TLE", "OMM")) else "ephemeris"
+
+    def frame_rate_rad_s(self, t_s: np.ndarray | float) -> np.ndarray:
+        """``(..., 3)``: the orbital frame's angular velocity relative to inertial space in its own axes [rad/s]
+        (module docstring): ``(0, 0, -nu')`` on a Keplerian orbit."""
+        t = np.asarray(t_s, dtype=float)
+        if self.keplerian:
+            out = np.zeros((*t.shape, 3))
+            out[..., 2] = -self.rate_rad_s(t)
+            return out
+        r, v, a = self.path.state_km(t)
+        return j2_model.frame_rate_rad_s(r, v, a)
+
+    def max_out_of_plane_rate_rad_s(self, t_lo_s: float, t_hi_s: float) -> float:
+        """The largest rate of the orbital frame about the local vertical over ``[t_lo, t_hi]`` [rad/s] (scanned
+        every :data:`OUT_OF_PLANE_SCAN_S`)."""
+        if self.keplerian:
+            return 0.0
+        n = max(2, math.ceil((t_hi_s - t_lo_s) / OUT_OF_PLANE_SCAN_S) + 1)
+        return float(np.max(np.abs(self.frame_rate_rad_s(np.linspace(t_lo_s, t_hi_s, n))[:, 1])))
+
+    @property
+    def field(self) -> str:
+        """The study field the orbit came from (for errors)."""
+        if self.source.startswith("TLE"):
+            return "orbit.tle"
+        if self.source.startswith("OMM"):
+            return "orbit.omm"
+        return "orbit.ephemeris" if self.gravity_label == "ephemeris" else "orbit"
+
+    def check_span(self, t_lo_s: float, t_hi_s: float) -> None:
+        """Raise ``ConfigError`` (naming the orbit's field) unless the orbit is known over ``[t_lo, t_hi]``: an
+        ephemeris must cover it, SGP4 must hold over it (checked every :data:`OUT_OF_PLANE_SCAN_S` s)."""
+        if self.keplerian:
+            return
+        from calibopt.errors import ConfigError
+
+        try:
+            if hasattr(self.path, "check_covers"):
+                self.path.check_covers(t_lo_s, t_hi_s)
+            else:
+                n = max(2, math.ceil((t_hi_s - t_lo_s) / OUT_OF_PLANE_SCAN_S) + 1)
+                self.path.state_km(np.linspace(t_lo_s, t_hi_s, n))
+        except ValueError as exc:
+            raise ConfigError(self.field, str(exc).splitlines()[0],
+                              "give an orbit that holds over the whole record (t counts from the orbit's t = 0)"
+                              ) from None
+
+    def rates(self, mode: OnboardRateMode) -> OrbitRates | None:
+        """The time-varying orbital-frame rates the loop flies, None on the paper's constant-rate orbit."""
+        return None if self.constant_rate else OrbitRates(self, OnboardRateMode(mode))
 
 
-def orbit_from_tle(line1: str, line2: str) -> Orbit:
-    """The two-body elements of a NORAD two-line element set at its epoch (parsed by ``sgp4``).
+def orbit_from_tle(line1: str, line2: str, t0_utc: Any = None, sgp4: bool = True) -> Orbit:
+    """The orbit of a NORAD two-line element set (parsed by ``sgp4``): propagated by SGP4 with t = 0 at ``t0_utc``
+    (a ``datetime``; default the epoch), or with ``sgp4=False`` its two-body elements at the epoch.
 
     Raises ``ValueError`` with sgp4's explanation for a malformed set or a wrong checksum.
     """
-    from sgp4 import io
-    from sgp4.api import Satrec
-    from sgp4.earth_gravity import wgs72
+    from calibopt.model.ephemeris import satrec_from_tle
 
-    line1, line2 = line1.rstrip(), line2.rstrip()
-    io.verify_checksum(line1, line2)
-    try:
-        rev_per_day = float(line2[52:63])
-    except ValueError:
-        rev_per_day = math.nan  # sgp4's format check below names the field
-    if rev_per_day == rev_per_day and not rev_per_day > 0:
-        raise ValueError(f"the mean motion is {rev_per_day:g} rev/day (not an orbit)")
-    try:
-        io.twoline2rv(line1, line2, wgs72)  # format checks with sgp4's own messages
-        sat = Satrec.twoline2rv(line1, line2)
-    except ArithmeticError as exc:
-        raise ValueError(f"sgp4 cannot initialise the elements ({type(exc).__name__}: {exc})") from None
-    if sat.error:
-        raise ValueError(f"sgp4 rejects the elements (error code {sat.error})")
-    if not (math.isfinite(sat.no_kozai) and sat.no_kozai > 0):
-        raise ValueError(f"the mean motion is {sat.no_kozai * 1440 / (2 * math.pi):g} rev/day (not an orbit)")
+    return orbit_from_satrec(satrec_from_tle(line1, line2), "TLE", t0_utc, sgp4)
+
+
+def orbit_from_omm(path: str, t0_utc: Any = None) -> Orbit:
+    """The orbit of an OMM file (JSON, XML, CSV or KVN; :func:`calibopt.model.ephemeris.read_omm`) by SGP4."""
+    from calibopt.model.ephemeris import read_omm, satrec_from_omm
+
+    return orbit_from_satrec(satrec_from_omm(read_omm(path)), "OMM", t0_utc, True)
+
+
+def orbit_from_satrec(sat: Any, kind: str, t0_utc: Any = None, sgp4: bool = True) -> Orbit:
     from datetime import datetime, timedelta, timezone
+
+    from calibopt.model.ephemeris import Sgp4Path
 
     jd = sat.jdsatepoch + sat.jdsatepochF
     epoch = datetime(2000, 1, 1, 12, tzinfo=timezone.utc) + timedelta(days=jd - 2451545.0)
-    return Orbit(mean_motion_rad_s=sat.no_kozai / 60.0, eccentricity=float(sat.ecco),
-                 argument_of_perigee_rad=float(sat.argpo), mean_anomaly_at_t0_rad=float(sat.mo),
-                 source=f"TLE {sat.satnum_str if hasattr(sat, 'satnum_str') else sat.satnum} epoch "
-                        f"{epoch.isoformat(timespec='seconds').replace('+00:00', 'Z')}")
+    label = (f"{kind} {sat.satnum_str if hasattr(sat, 'satnum_str') else sat.satnum} epoch "
+             f"{epoch.isoformat(timespec='seconds').replace('+00:00', 'Z')}")
+    elements = dict(mean_motion_rad_s=sat.no_kozai / 60.0, eccentricity=float(sat.ecco),
+                    argument_of_perigee_rad=float(sat.argpo), mean_anomaly_at_t0_rad=float(sat.mo))
+    if not sgp4:
+        return Orbit(**elements, source=label)
+    path = Sgp4Path(sat, t0_utc or epoch, label)
+    return Orbit(**elements, source=label, gravity=Gravity.J2, inclination_rad=float(sat.inclo),
+                 raan_rad=float(sat.nodeo), path=path)
+
+
+def orbit_from_path(path: Any, source: str, t0_s: float = 0.0) -> Orbit:
+    """The orbit of an ephemeris path; its mean motion from the osculating semi-major axis at ``t0_s``
+    (vis-viva)."""
+    r, v, _ = path.state_km(np.array([t0_s]))
+    rn, vn = float(np.linalg.norm(r)), float(np.linalg.norm(v))
+    energy = vn * vn / 2 - MU_EARTH_KM3_S2 / rn
+    if not energy < 0:
+        raise ValueError(f"the state at t = {t0_s:g} s is not on a closed orbit (speed {vn:.4g} km/s at {rn:.6g} km)")
+    a = -MU_EARTH_KM3_S2 / (2 * energy)
+    h = np.cross(r[0], v[0])
+    e_vec = np.cross(v[0], h) / MU_EARTH_KM3_S2 - r[0] / rn
+    incl = math.acos(max(-1.0, min(1.0, h[2] / np.linalg.norm(h))))
+    return Orbit(math.sqrt(MU_EARTH_KM3_S2 / a**3), float(np.linalg.norm(e_vec)), source=source,
+                 gravity=Gravity.J2, inclination_rad=incl, raan_rad=math.atan2(h[0], -h[1]), path=path)
 
 
 @dataclass(frozen=True)
 class OrbitRates:
-    """The time-varying orbital rates the loop flies, as offsets from the parameter vector's rates.
+    """The time-varying orbital-frame rates the loop flies, as offsets from the parameter vector's rates.
 
-    ``w0_true(t) = w0_rad_s + offsets[0]``, ``w0_hat(t) = w0_onboard_rad_s + offsets[1]``; with
-    ``w0_rad_s`` the mean motion. In ``navigation`` mode ``w0_onboard_rad_s`` is the mean motion too
-    and the on-board offset equals the true one.
+    True: ``w_O(t) = (0, 0, -w0_rad_s) + offsets[:3]`` (the frame's angular velocity in its own axes, ``w0_rad_s``
+    the mean motion); on board: ``(0, 0, -w0_onboard_rad_s) + offsets[3:]`` (zero in ``constant`` mode; in the
+    navigation modes ``w0_onboard_rad_s`` is the mean motion too, and the offsets are the normal part or the whole
+    of the true ones).
     """
 
     orbit: Orbit
-    navigation: bool
+    mode: OnboardRateMode
+
+    def __post_init__(self):
+        object.__setattr__(self, "mode", OnboardRateMode(self.mode))
+
+    @property
+    def navigation(self) -> bool:
+        return self.mode is not OnboardRateMode.CONSTANT
 
     def offsets_rad_s(self, t_s: np.ndarray) -> np.ndarray:
-        """``(..., 2)``: true and on-board rate offsets [rad/s] at ``t_s`` [s from the orbit's t = 0]."""
+        """``(..., 6)``: true and on-board orbital-frame rate offsets [rad/s] at ``t_s`` [s from the orbit's t = 0]."""
         t = np.asarray(t_s, dtype=float)
-        out = np.zeros((*t.shape, 2))
-        if not self.orbit.circular:
-            d = self.orbit.rate_rad_s(t) - self.orbit.mean_motion_rad_s
-            out[..., 0] = d
-            if self.navigation:
-                out[..., 1] = d
+        out = np.zeros((*t.shape, 6))
+        n = self.orbit.mean_motion_rad_s
+        if self.orbit.keplerian:
+            if self.orbit.circular:
+                return out
+            out[..., 2] = -(self.orbit.rate_rad_s(t) - n)
+        else:
+            out[..., :3] = self.orbit.frame_rate_rad_s(t)
+            out[..., 2] += n
+        if self.mode is OnboardRateMode.NAVIGATION:
+            out[..., 5] = out[..., 2]
+        elif self.mode is OnboardRateMode.NAVIGATION_VECTOR:
+            out[..., 3:] = out[..., :3]
         return out

@@ -16,6 +16,7 @@ from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E40
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from calibopt.model.names import AXES  # noqa: E402
+from calibopt.report import orbit_text  # noqa: E402
 from calibopt.report.study import _png  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
@@ -149,6 +150,13 @@ def _stability_text(st: dict[str, Any]) -> str:
             f"{st['min_damping']:.3f}")
 
 
+def _wrapped(texts: list[str], width: int = 95) -> list[str]:
+    """Lines of at most ``width`` characters for the PDF's text pages (continuations indented)."""
+    import textwrap
+
+    return [line for t in texts for line in textwrap.wrap(t, width, subsequent_indent="   ")]
+
+
 def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out: Path) -> None:
     figs = [figure_maneuver(results), figure_rms(results), figure_pareto(results)]
     env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
@@ -156,7 +164,9 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
     html = env.get_template("design.html").render(
         r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs],
         stability=_stability_text(results["variants"]["realistic"]["stability"]),
-        inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES)
+        inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES,
+        orbit_model=orbit_text.orbit_model(results.get("orbit", {})),
+        onboard=orbit_text.onboard(results.get("orbit", {}), results.get("orbit", {}).get("mean_motion_rad_s", 0.0)))
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt design: {results['study']}"}) as pdf:
         pdf.savefig(_summary_page(results))
@@ -174,10 +184,9 @@ def _summary_page(results):
     lines = [f"calibopt design: {results['study']}", "",
              f"Monte Carlo: {results['n_draws']} draws flown per design (--draws overrides monte_carlo.draws)",
              f"criterion: {results['criterion_name']}; T_max = {results['t_max_s']:.0f} s including slews",
-             *([f"orbit: {results['orbit']['description']}",
-                "   on-board orbital rate: " + results["orbit"]["onboard_orbital_rate_mode"]
-                + ("" if results["orbit"]["eccentricity"] == 0 else
-                   " (the information model uses the mean motion; the Monte Carlo flies the true rate)")]
+             *(_wrapped([f"orbit: {results['orbit']['description']}", orbit_text.orbit_model(results["orbit"]),
+                         "on-board orbital rate: " + orbit_text.onboard(results["orbit"],
+                                                                        results["orbit"]["mean_motion_rad_s"])])
                if "orbit" in results else []),
              "gains: " + ("optimised (telemetry decimated below the loop rate)" if results["gains_matter"] else
                           "not a design variable: every loop sample is recorded,"),

@@ -18,6 +18,7 @@ from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E40
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from calibopt.model.names import AXES, COMBO_LABELS  # noqa: E402
+from calibopt.report import orbit_text  # noqa: E402
 from calibopt.units import ARCMIN, ARCSEC  # noqa: E402
 
 _PHASE_COLOURS = {"verify": "#e8f4e8"}
@@ -197,11 +198,7 @@ def _png(fig) -> str:
 
 
 def _onboard(results: dict[str, Any]) -> str:
-    o = results.get("orbit", {})
-    if o.get("onboard_orbital_rate_mode") == "navigation":
-        return "navigation (the instantaneous orbital rate)"
-    w = o.get("onboard_orbital_rate_rad_s", results["w0_rad_s"])
-    return f"constant {w:.6e} rad/s"
+    return orbit_text.onboard(results.get("orbit", {}), results["w0_rad_s"])
 
 
 def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
@@ -213,6 +210,7 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
         ("seed", str(results["seed"])),
         ("simulator backend", results["backend"]),
         ("orbit", results["orbit"]["description"] if "orbit" in results else f"w0 = {results['w0_rad_s']:.6e} rad/s"),
+        ("orbit model", orbit_text.orbit_model(results.get("orbit", {}))),
         ("on-board orbital rate", _onboard(results)),
         ("gains k1, k2, k3", f"{g['k1']}, {g['k2']}, {g['k3']} 1/s"),
         ("stops", ", ".join(f"{a:.4g}°" for a in m["stops_deg"])),

@@ -32,7 +32,14 @@ import numpy as np
 
 from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, warn_once
 from calibopt.errors import SolverError
-from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_NAMES, Stabilisation, build_model
+from calibopt.model.gyrocompass import (
+    OUTPUT_NAMES,
+    PARAM_NAMES,
+    Kinematics,
+    Stabilisation,
+    build_model,
+    model_kinematics,
+)
 from calibopt.sim.noise import NoiseModel
 from calibopt.sim.program import YawProgram
 
@@ -325,9 +332,10 @@ def _has_libmvec() -> bool:
 
 
 @cache
-def _library(stabilisation: Stabilisation, lanes: int, vector_math: bool):
+def _library(stabilisation: Stabilisation, lanes: int, vector_math: bool,
+             kinematics: Kinematics = Kinematics.SMALL_ANGLE):
     mvec = vector_math_lanes(lanes) if vector_math else 0
-    src = vector_source(build_model(stabilisation).step, lanes, mvec)
+    src = vector_source(build_model(stabilisation, kinematics).step, lanes, mvec)
     return default_cache().library(src, {"calibopt_mc": ("lluldpppslLllppppi", "i")}, native=True,
                                    libs=("-lmvec",) if mvec else ())
 
@@ -367,6 +375,7 @@ def run_monte_carlo(
     sample_offset: int = 0,
     lanes: int | None = None,
     vector_math: bool = True,
+    kinematics: Kinematics | str | None = None,
 ) -> MonteCarloResult:
     """Fly ``n = len(params)`` samples of one yaw program with noise drawn in compiled code.
 
@@ -374,11 +383,13 @@ def run_monte_carlo(
     ``tail_steps``: the mean of all outputs over the last steps; ``trace_every > 0`` keeps the
     outputs every that many steps (from step 0). Sample ``i`` draws its noise as campaign sample
     ``sample_offset + i`` of ``seed``. ``lanes`` defaults to the CPU's SIMD width (at least 4);
-    ``vector_math=False`` uses libm per lane (bitwise equal to :class:`Simulator`, slower).
+    ``vector_math=False`` uses libm per lane (bitwise equal to :class:`Simulator`, slower). ``kinematics``: the
+    on-board frame's (:class:`~calibopt.model.gyrocompass.Kinematics`; finite stabilisation).
     """
     lanes = lanes or max(4, cpu_vector_width())
+    kin = model_kinematics(stabilisation, kinematics)
     try:
-        lib = _library(Stabilisation(stabilisation), lanes, vector_math)
+        lib = _library(Stabilisation(stabilisation), lanes, vector_math, kin)
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; Monte Carlo on the CasADi virtual machine (much slower)")
         lib = None
@@ -403,7 +414,7 @@ def run_monte_carlo(
     cn = _c_noise(noise, program.dt_s, w0_rad_s) if noise is not None and not noise.is_zero else None
     if lib is None:
         return _run_vm(program, params, x0, noise if cn is not None else None, seed, w0_rad_s, stabilisation, win,
-                       tail_steps, trace_every, sample_offset)
+                       tail_steps, trace_every, sample_offset, kin)
     status = lib.calibopt_mc(
         n, sample_offset, seed & 0xFFFFFFFFFFFFFFFF, program.n_steps, program.dt_s,
         as_ptr(x0), as_ptr(params), as_ptr(u), ctypes.byref(cn) if cn is not None else None, len(windows),
@@ -413,11 +424,12 @@ def run_monte_carlo(
     return MonteCarloResult(wm, tm, xf, trace, trace_every)
 
 
-def _run_vm(program, params, x0, noise, seed, w0_rad_s, stabilisation, win, tail_steps, trace_every, offset):
+def _run_vm(program, params, x0, noise, seed, w0_rad_s, stabilisation, win, tail_steps, trace_every, offset,
+            kinematics=None):
     """The same statistics from the CasADi virtual machine and the numpy generator (no C compiler)."""
     from calibopt.sim.simulator import Simulator
 
-    sim = Simulator(stabilisation, backend="vm")
+    sim = Simulator(stabilisation, backend="vm", kinematics=kinematics)
     n = params.shape[0]
     wm, tm, xf, traces = np.zeros((n, len(win), 3)), np.zeros((n, len(OUTPUT_NAMES))), [], []
     for i in range(n):

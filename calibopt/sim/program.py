@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from calibopt.model.gyrocompass import N_PROGRAM_INPUTS
+from calibopt.model.gyrocompass import N_ORBIT_INPUTS, N_PROGRAM_INPUTS, ORBIT_INPUT_COLUMNS
 
 
 @dataclass(frozen=True)
@@ -221,15 +221,15 @@ class YawProgram:
         return [s for s in self.segments if s.kind == "stop"]
 
     def step_inputs(self) -> np.ndarray:
-        """RK4 program input per step, ``(n_steps, 12)`` (:data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`):
+        """RK4 program input per step, ``(n_steps, 24)`` (:data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`):
         yaw [rad] and rate [rad/s] at t, t+h/2, t+h (moment matched in a step that holds a boundary of an exact
-        program, :func:`rk4_yaw_input`), then the orbital-rate offsets [rad/s] at the same instants."""
+        program, :func:`rk4_yaw_input`), then the orbital-frame rate offsets [rad/s] at the same instants."""
         u = np.zeros((self.n_steps, N_PROGRAM_INPUTS))
         h = self.dt_s
         if self.orbit_rates is not None:
             t = self.t0_s + np.arange(self.n_steps) * h
-            for col, frac in enumerate((0.0, 0.5, 1.0)):
-                u[:, 6 + 2 * col: 8 + 2 * col] = self.orbit_rates.offsets_rad_s(t + frac * h)
+            for c0, frac in zip(ORBIT_INPUT_COLUMNS, (0.0, 0.5, 1.0)):
+                u[:, c0: c0 + N_ORBIT_INPUTS] = self.orbit_rates.offsets_rad_s(t + frac * h)
         if self.knots is not None:
             u[:, :6] = rk4_yaw_input(*self.knots, np.arange(self.n_steps) * h, h)
             return u

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from calibopt.model.gyrocompass import GyrocompassModel
+from calibopt.model.gyrocompass import N_ORBIT_INPUTS, GyrocompassModel
 from calibopt.sim.program import YawProgram
 
 
@@ -26,7 +26,7 @@ def solve_ivp_segments(model: GyrocompassModel, program: YawProgram, params: np.
         rate = (seg.yaw_end_rad - seg.yaw_start_rad) / (t1 - t0)
 
         def rhs(t, xx, yaw0=seg.yaw_start_rad, rate=rate, t0=t0):
-            w_orb = np.zeros(2) if rates is None else rates.offsets_rad_s(program.t0_s + t)
+            w_orb = np.zeros(N_ORBIT_INPUTS) if rates is None else rates.offsets_rad_s(program.t0_s + t)
             return np.array(model.ode(xx, params, yaw0 + rate * (t - t0), rate, zero, w_orb)).ravel()
 
         x = solve_ivp(rhs, (t0, t1), x, method=method, rtol=rtol, atol=atol).y[:, -1]

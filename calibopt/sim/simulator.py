@@ -23,6 +23,7 @@ from calibopt.model.gyrocompass import (
     OUTPUT_NAMES,
     PARAM_NAMES,
     GyrocompassModel,
+    Kinematics,
     Stabilisation,
     build_model,
 )
@@ -133,13 +134,14 @@ _SIGNATURES = {"calibopt_run": ("lldpppppp", "i"), "calibopt_run_batch": ("llldp
 
 
 @cache
-def _library_for(stabilisation: Stabilisation):
-    return default_cache().library(generate_source(build_model(stabilisation).step), _SIGNATURES)
+def _library_for(stabilisation: Stabilisation, kinematics: Kinematics = Kinematics.SMALL_ANGLE):
+    return default_cache().library(generate_source(build_model(stabilisation, kinematics).step), _SIGNATURES)
 
 
 @cache
-def _vm_loop(stabilisation: Stabilisation, n_steps: int) -> ca.Function:
-    return build_model(stabilisation).step.mapaccum("rk4_loop", n_steps)
+def _vm_loop(stabilisation: Stabilisation, n_steps: int,
+             kinematics: Kinematics = Kinematics.SMALL_ANGLE) -> ca.Function:
+    return build_model(stabilisation, kinematics).step.mapaccum("rk4_loop", n_steps)
 
 
 @dataclass(frozen=True)
@@ -183,13 +185,14 @@ class Simulator:
     warning when no C compiler works).
     """
 
-    def __init__(self, stabilisation: Stabilisation | str = Stabilisation.IDEAL, backend: Backend | str = Backend.AUTO):
+    def __init__(self, stabilisation: Stabilisation | str = Stabilisation.IDEAL, backend: Backend | str = Backend.AUTO,
+                 kinematics: Kinematics | str | None = None):
         backend = Backend(backend)
-        self.model = build_model(stabilisation)
+        self.model = build_model(stabilisation, kinematics)
         self._lib = None
         if backend in (Backend.AUTO, Backend.COMPILED):
             try:
-                self._lib = _library_for(self.model.stabilisation)
+                self._lib = _library_for(self.model.stabilisation, self.model.kinematics)
             except CompilerUnavailable as exc:
                 if backend is Backend.COMPILED:
                     raise
@@ -237,7 +240,7 @@ class Simulator:
                 raise SolverError("the compiled RK4 step reported an evaluation error (a non-finite state)")
             return _finite(SimResult(t, y, xf, "compiled"))
         nz = np.zeros((n, len(NOISE_NAMES))) if noise is None else noise
-        xs, ys = _vm_loop(self.model.stabilisation, n)(x0, params, u.T, nz.T, program.dt_s)
+        xs, ys = _vm_loop(self.model.stabilisation, n, self.model.kinematics)(x0, params, u.T, nz.T, program.dt_s)
         return _finite(SimResult(t, np.array(ys).T[::decim].copy(), np.array(xs)[:, -1].copy(), "vm"))
 
     def _run_scheduled(self, program, params, x0, noise, decim, schedule) -> SimResult:

@@ -6,7 +6,7 @@ name: my_study
 description: A low Earth orbit calibration with realistic sensor noise (edit me).
 seed: 1                      # example; every random draw comes from it (0 by default)
 
-orbit:                       # give exactly one of w0_rad_s or altitude_km (or tle)
+orbit:                       # give exactly one of w0_rad_s or altitude_km (or tle, omm, ephemeris)
   altitude_km: 500.0         # example; w0 = sqrt(mu / (R_E + h)^3)
   # w0_rad_s: 1.1068e-3
   # eccentricity: 0.001      # eccentric orbit (default 0, circular): w0_rad_s is then the mean motion and
@@ -16,13 +16,25 @@ orbit:                       # give exactly one of w0_rad_s or altitude_km (or t
   # mean_anomaly_at_t0_deg: 0.0
   # tle: ["1 25544U 98067A   19343.69339541  .00001764  00000-0  38792-4 0  9991",
   #       "2 25544  51.6439 211.2001 0007417  17.6667  85.6398 15.50103472202482"]
-  #                          # or a two-line element set (instead of all of the above; t = 0 at its epoch)
+  #                          # or a two-line element set (instead of all of the above), propagated by SGP4
+  # inclination_deg: 51.6    # the real Earth: with an inclination the elements are osculating at t = 0 and
+                             # flown with J2 (the orbital frame also turns about the local vertical)
+  # raan_deg: 0.0            # right ascension of the ascending node (with inclination)
+  # argument_of_latitude_at_t0_deg: 0.0  # where a circular orbit starts (with inclination)
+  # gravity: j2              # point_mass | j2 (default: j2 with an inclination, else the paper's point mass)
+  # omm: iss_omm.json        # or an OMM (JSON, XML, CSV or KVN; file relative to this study), by SGP4
+  # ephemeris: orbit.csv     # or the spacecraft's own ephemeris: CSV t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s
+                             # (inertial, SI) or a CCSDS OEM; it must cover the record
+  # t0_utc: "2019-12-09T16:38:29Z"  # t = 0 of a TLE/OMM (default its epoch) or an OEM (default its first state)
 
 gyrocompass:
   gains: {k1: 0.03, k2: 0.2, k3: 0.03}   # required [1/s]; the paper's operational gains (eq. 9)
   # onboard_orbital_rate_rad_s: 1.1068e-3  # the on-board algorithm's w0; default: the (mean) orbital rate
-  # onboard_orbital_rate_mode: constant    # constant | navigation (the instantaneous rate an on-board orbit
-                                           # propagator supplies; for eccentric orbits)
+  # onboard_orbital_rate_mode: constant    # constant | navigation (|r x v| / r^2 about the normal, from
+                                           # on-board navigation) | navigation_vector (the orbital frame's whole
+                                           # angular velocity, its turning about the vertical included)
+  # onboard_kinematics: small_angle        # small_angle (eq. 9 as printed) | rotation (the flight software keeps
+                                           # its frame as a DCM/quaternion; finite or second_order loops)
   stabilisation:
     mode: ideal              # ideal | finite | second_order (the body tracks the commanded frame)
     # time_constant_s: 2.0   # finite: rate-loop time constant (default 2 s) ...
