@@ -37,9 +37,14 @@ DWELL_S = (3300.0 - 3 * 90.0) / 4  # four stops and three 90 deg slews at 1 deg/
 WINDOWS_S = (150.0, 300.0, 450.0, 600.0, DWELL_S)
 
 
-def study(noise: dict, dwell_s: float = DWELL_S, stops=(0, 90, 180, 270), dt_s: float = 0.2):
+#: The real-Earth variant of the fit times: circular 500 km at 51.6 deg with J2 (the orbital frame also turns about
+#: the local vertical, up to 0.31 deg/h)
+J2_ORBIT = {"altitude_km": 500.0, "inclination_deg": 51.6, "raan_deg": 30.0, "argument_of_latitude_at_t0_deg": 40.0}
+
+
+def study(noise: dict, dwell_s: float = DWELL_S, stops=(0, 90, 180, 270), dt_s: float = 0.2, orbit=None):
     return study_from_dict({
-        "name": "bench", "seed": 2026, "orbit": {"w0_rad_s": 1.1068e-3},
+        "name": "bench", "seed": 2026, "orbit": orbit or {"w0_rad_s": 1.1068e-3},
         "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
         "maneuver": {"stops_deg": list(stops), "dwell_s": dwell_s, "slew_rate_deg_s": 1.0},
         "noise": noise, "simulation": {"dt_s": dt_s},
@@ -141,11 +146,22 @@ def fit_times_ms(repeat: int = 3) -> dict:
     st1 = study(NOISE)
     tel1 = simulate_telemetry(st1, params=draw_params(st1, 1, 6))[0]
     model1 = replace(st1, estimation=replace(st1.estimation, slews="model"))
-    return {
+    out = {
         "hour_10hz_model": _best_ms(lambda: estimate_lsq(tel10, model10, analysis=False), repeat),
         "hour_10hz_auto": _best_ms(lambda: estimate_lsq(tel10, st10, analysis=False), repeat),
         "leo_1hz_model": _best_ms(lambda: estimate_lsq(tel1, model1, analysis=False), repeat),
     }
+    if J2_FIT_TIMES:
+        stj = study(NOISE, orbit=J2_ORBIT)
+        telj = simulate_telemetry(stj, params=draw_params(stj, 1, 6))[0]
+        modelj = replace(stj, estimation=replace(stj.estimation, slews="model"))
+        out["leo_1hz_model_j2"] = _best_ms(lambda: estimate_lsq(telj, modelj, analysis=False), repeat)
+        out["leo_1hz_model_j2_over_point_mass"] = out["leo_1hz_model_j2"] / out["leo_1hz_model"]
+    return out
+
+
+#: Time the J2 orbit too (off only to time a release without it against this one: the same call)
+J2_FIT_TIMES = True
 
 
 def peak_rss_mb(n_rows: int) -> dict:
@@ -214,7 +230,10 @@ def main(argv=None) -> int:
     result["fit_ms"] = fm
     targets = {"hour_10hz_model": 150.0, "hour_10hz_auto": 400.0, "leo_1hz_model": 30.0}
     print("\nfit times (best of 3): " + ", ".join(f"{k} {v:.0f} ms (target {targets[k]:.0f}, x{v / targets[k]:.1f})"
-                                                for k, v in fm.items()))
+                                                for k, v in fm.items() if k in targets))
+    if "leo_1hz_model_j2" in fm:
+        print(f"J2 orbit (500 km, 51.6 deg): leo_1hz_model {fm['leo_1hz_model_j2']:.0f} ms, "
+              f"x{fm['leo_1hz_model_j2_over_point_mass']:.2f} the point-mass orbit's")
     rows = a.rss_rows or (100_000 if a.quick else 1_000_000)
     rss = peak_rss_mb(rows)
     key = "peak_rss_mb_1e6_rows" if rows == 1_000_000 else f"peak_rss_mb_{rows}_rows"

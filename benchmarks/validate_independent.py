@@ -42,6 +42,9 @@ ECC_ELEMENTS = {"argument_of_perigee_deg": 30.0, "mean_anomaly_at_t0_deg": 45.0}
 SO = {"mode": "second_order", "natural_frequency_rad_s": 0.2, "damping": 0.7}
 SO_ROUGH = {"mode": "second_order", "natural_frequency_rad_s": 0.3, "damping": 0.5}
 SF_PPM = (200.0, -200.0, 200.0)
+#: The J2 cases' orbit: circular 500 km, 51.6 deg, RAAN 0.3 rad, argument of latitude 0.7 rad at t = 0
+J2_ORBIT = {"altitude_km": 500.0, "inclination_deg": 51.6, "raan_rad": 0.3, "argument_of_latitude_at_t0_rad": 0.7}
+N_500 = math.sqrt(398600.4418 / (6378.137 + 500.0) ** 3)
 
 #: key: (label, spacecraft options, config changes, expected outcome)
 CASES = {
@@ -59,6 +62,21 @@ CASES = {
     "e01-const": ("e = 0.01, constant on-board rate", {"e": 0.01}, {"e": 0.01}, "ok"),
     "e01-nav": ("e = 0.01, navigation rate", {"e": 0.01, "nav": True}, {"e": 0.01, "nav": True}, "ok"),
     "wrong-ecc": ("wrong config: e = 0.01 flown, circular config", {"e": 0.01}, {}, "failed"),
+    # the real Earth: 500 km, 51.6 deg, J2 in inertial axes; what the flight software knows and how it keeps its frame
+    "j2-const": ("J2, on-board rate constant (mean motion)", {"j2": True}, {"j2": True}, "ok"),
+    "j2-nav": ("J2, on-board navigation rate |r x v|/r^2", {"j2": True, "rate": "navigation"},
+               {"j2": True, "rate": "navigation"}, "ok"),
+    "j2-navvec": ("J2, on-board navigation_vector", {"j2": True, "rate": "navigation_vector"},
+                  {"j2": True, "rate": "navigation_vector"}, "ok"),
+    "j2-so-small": ("J2, second-order loop, small-angle kinematics, constant rate",
+                    {"j2": True, "loop": "second_order"}, {"j2": True, "stabilisation": SO}, "ok"),
+    "j2-so-rot": ("J2, second-order loop, rotation kinematics, constant rate",
+                  {"j2": True, "loop": "second_order", "kin": "rotation"},
+                  {"j2": True, "stabilisation": SO, "kin": "rotation"}, "ok"),
+    "j2-so-rot-navvec": ("J2, second-order loop, rotation kinematics, navigation_vector",
+                         {"j2": True, "loop": "second_order", "kin": "rotation", "rate": "navigation_vector"},
+                         {"j2": True, "stabilisation": SO, "kin": "rotation", "rate": "navigation_vector"}, "ok"),
+    "wrong-j2": ("wrong config: J2 flown, point-mass config", {"j2": True}, {"pm500": True}, "either"),
     "wrong-so": ("wrong config: second-order loop flown, ideal config", {"loop": "second_order"}, {}, "either"),
 }
 
@@ -67,8 +85,13 @@ def _config(c: dict) -> dict:
     orbit = {"w0_rad_s": W0}
     if c.get("e"):
         orbit.update(eccentricity=c["e"], **ECC_ELEMENTS)
+    if c.get("j2"):
+        orbit = dict(J2_ORBIT)
+    if c.get("pm500"):
+        orbit = {"altitude_km": 500.0}
     gc = {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03},
-          "onboard_orbital_rate_mode": "navigation" if c.get("nav") else "constant"}
+          "onboard_orbital_rate_mode": c.get("rate", "navigation" if c.get("nav") else "constant"),
+          "onboard_kinematics": c.get("kin", "small_angle")}
     if "stabilisation" in c:
         gc["stabilisation"] = c["stabilisation"]
     d = {"orbit": orbit, "gyrocompass": gc, "noise": dict(NOISE),
@@ -96,9 +119,13 @@ def run_case(name: str, n: int, seed: int) -> dict:
         scale = np.random.default_rng(seed + 7).normal(0, sc_opts["scale_random_ppm"] * 1e-6, (n, 3))
     else:
         scale = np.tile(np.array(sc_opts.get("scale_ppm", (0, 0, 0))) * 1e-6, (n, 1))
+    j2_orbit = sc_opts.get("j2", False)
     sc = ind.Spacecraft(
-        n=n, mean_motion_rad_s=W0, eccentricity=sc_opts.get("e", 0.0),
-        argument_of_perigee_rad=math.radians(30.0), mean_anomaly_rad=math.radians(45.0),
+        n=n, mean_motion_rad_s=N_500 if j2_orbit else W0, eccentricity=sc_opts.get("e", 0.0),
+        argument_of_perigee_rad=0.0 if j2_orbit else math.radians(30.0),
+        mean_anomaly_rad=0.7 if j2_orbit else math.radians(45.0),
+        j2=j2_orbit, inclination_rad=math.radians(51.6) if j2_orbit else 0.0, raan_rad=0.3 if j2_orbit else 0.0,
+        onboard_rate=sc_opts.get("rate", ""), kinematics=sc_opts.get("kin", "small_angle"),
         onboard_navigation=sc_opts.get("nav", False), loop=sc_opts.get("loop", "ideal"),
         scale=scale,
         ehs_white_rad=0.02 * DEG, ehs_gm_rad=0.01 * DEG, ehs_gm_time_s=300.0,

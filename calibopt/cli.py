@@ -221,6 +221,10 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
                         "least squares on this telemetry", "estimate a shorter span of telemetry at a time")
     result = estimate(tel, study.estimation_spec(), args.method)
+    if "orbit" in result:
+        from calibopt.report.orbit_text import orbit_model
+
+        print(f"calibopt: orbit: {orbit_model(result['orbit'])}", file=sys.stderr)
     for w in result.get("warnings", []):
         print(f"calibopt: warning: {w}", file=sys.stderr)
     if not result.success:

@@ -34,7 +34,9 @@ class Grid:
     ``rec`` (recorded flags), RK4 step ``h_s`` (``n_sub`` steps per sample), and the RK4 program input
     :meth:`program_input` (yaw, rate and the orbital-rate offsets at the three RK4 instants of every step,
     :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), computed on demand for a range of nodes: a long
-    record never holds all of it (12 ``n_sub`` numbers per node)."""
+    record never holds all of it (24 ``n_sub`` numbers per node). The orbital-frame offsets of a time-varying orbit
+    are computed once per grid when they fit in :data:`ORBIT_CACHE_BYTES` (each Gauss-Newton iteration asks for
+    the program input again)."""
 
     t_s: np.ndarray
     psi_rad: np.ndarray
@@ -50,9 +52,27 @@ class Grid:
     #: slews whose ends :func:`program_knots` could not place (left linear between their outer samples)
     program_notes: tuple[str, ...] = ()
 
+    def __post_init__(self):
+        object.__setattr__(self, "_orbit_cache", None)
+
     @property
     def n_recorded(self) -> int:
         return int(self.rec.sum())
+
+    def _orbit_offsets(self, a: int, b: int) -> np.ndarray:
+        """``(b - a, n_sub, 3, N_ORBIT_INPUTS)``: the orbital-frame offsets at every sub-step's three RK4 nodes."""
+        n, ns = self.t_s.size, self.n_sub
+        if self._orbit_cache is None and n * ns * 3 * N_ORBIT_INPUTS * 8 <= ORBIT_CACHE_BYTES:
+            object.__setattr__(self, "_orbit_cache", self._orbit_offsets_of(0, n))
+        if self._orbit_cache is not None:
+            return self._orbit_cache[a:b]
+        return self._orbit_offsets_of(a, b)
+
+    def _orbit_offsets_of(self, a: int, b: int) -> np.ndarray:
+        h, ns = self.h_s, self.n_sub
+        frac = (np.arange(ns)[:, None] + np.array([0.0, 0.5, 1.0])[None, :]) * h  # (n_sub, 3)
+        t = self.t_s[a:b, None, None] + frac[None]
+        return self.orbit_rates.offsets_rad_s(t)
 
     @property
     def U(self) -> np.ndarray:
@@ -68,16 +88,16 @@ class Grid:
         psi = self.psi_rad[a:b]
         psi_next = self.psi_rad[a + 1:b + 1] if b < n else np.append(self.psi_rad[a + 1:], self.psi_rad[-1])
         rate = (psi_next - psi) / self.sample_period_s
-        t = self.t_s[a:b]
         nu, h = N_PROGRAM_INPUTS, self.h_s
         U = np.zeros((b - a, nu * self.n_sub))
         no = N_ORBIT_INPUTS
+        orb = self._orbit_offsets(a, b) if self.orbit_rates is not None else None
         for s in range(self.n_sub):
             for c, (c0, frac) in enumerate(zip(ORBIT_INPUT_COLUMNS, (0.0, 0.5, 1.0))):
                 U[:, nu * s + 2 * c] = psi + rate * (s + frac) * h
                 U[:, nu * s + 2 * c + 1] = rate
-                if self.orbit_rates is not None:
-                    U[:, nu * s + c0: nu * s + c0 + no] = self.orbit_rates.offsets_rad_s(t + (s + frac) * h)
+                if orb is not None:
+                    U[:, nu * s + c0: nu * s + c0 + no] = orb[:, s, c]
         return U
 
     def _program_input_knots(self, a: int, b: int) -> np.ndarray:
@@ -87,11 +107,14 @@ class Grid:
         U[:, :, :6] = rk4_yaw_input(*self.knots, t, h).reshape(b - a, ns, 6)
         if self.orbit_rates is not None:
             no = N_ORBIT_INPUTS
-            for c0, frac in zip(ORBIT_INPUT_COLUMNS, (0.0, 0.5, 1.0)):
-                U[:, :, c0: c0 + no] = self.orbit_rates.offsets_rad_s(t + frac * h).reshape(b - a, ns, no)
+            orb = self._orbit_offsets(a, b)
+            for c, c0 in enumerate(ORBIT_INPUT_COLUMNS):
+                U[:, :, c0: c0 + no] = orb[:, :, c]
         return U.reshape(b - a, ns * nu)
 
 
+#: Largest memory [bytes] a grid keeps the orbital-frame offsets of all its nodes in (beyond it: per chunk).
+ORBIT_CACHE_BYTES = 64 * 2**20
 #: A slew boundary closer than this to a sample [s] is taken as on it.
 KNOT_SNAP_S = 1e-6
 #: Largest deviation [rad] of a slew's samples from one line for it to be taken as a constant-rate slew

@@ -88,6 +88,7 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
         "n_dropped_nan": tel.n_dropped_nan,
         "n_recovered_from_lam": tel.n_recovered,
         "w0_rad_s": spec.loop.w0_rad_s,
+        "orbit": spec.loop.orbit_record((float(tel.t_s[0]), float(tel.t_s[-1]))),
         "gains_1_s": spec.loop.gains.as_dict(),
         "window_s": spec.window_s,
         "warnings": settling_warnings(tel, segments, averages, spec.gains_of_stops(len(segments)),

@@ -111,6 +111,7 @@ class J2Path:
         y0 = np.concatenate([self.r0_km, self.v0_km_s])
         self._fwd = [y0]  # knots at 0, +K, +2K, ...
         self._bwd = [y0]  # knots at 0, -K, -2K, ...
+        self._arrays = None  # (n_lo, n_hi, tk, ys, ak) of the knots made so far
 
     def _f(self, y):
         return np.concatenate([y[3:], acceleration(y[:3], self.j2)])
@@ -128,17 +129,24 @@ class J2Path:
                 y = y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
             knots.append(y)
 
+    def _knots(self, lo: float, hi: float):
+        """The knot arrays covering ``[lo, hi]`` (made once, extended when a later call reaches further)."""
+        n_hi, n_lo = max(1, math.ceil(hi / self.KNOT_S) + 1), max(1, math.ceil(-lo / self.KNOT_S) + 1)
+        arr = self._arrays
+        if arr is None or n_lo > arr[0] or n_hi > arr[1]:
+            n_lo, n_hi = max(n_lo, arr[0] if arr else 0), max(n_hi, arr[1] if arr else 0)
+            self._extend(self._fwd, n_hi, 1.0)
+            self._extend(self._bwd, n_lo, -1.0)
+            ys = np.array(self._bwd[n_lo:0:-1] + self._fwd[: n_hi + 1])
+            tk = self.KNOT_S * np.arange(-n_lo, n_hi + 1, dtype=float)
+            self._arrays = arr = (n_lo, n_hi, tk, ys, acceleration(ys[:, :3], self.j2))
+        return arr[2:]
+
     def state_km(self, t_s: np.ndarray | float):
         t = np.asarray(t_s, dtype=float)
         if not np.isfinite(t).all():
             raise ValueError("the orbit is asked for at a time that is not a finite number")
-        lo, hi = float(np.min(t, initial=0.0)), float(np.max(t, initial=0.0))
-        n_hi, n_lo = math.ceil(hi / self.KNOT_S) + 1, math.ceil(-lo / self.KNOT_S) + 1
-        self._extend(self._fwd, n_hi, 1.0)
-        self._extend(self._bwd, n_lo, -1.0)
-        ys = np.array(self._bwd[n_lo:0:-1] + self._fwd[: n_hi + 1])
-        tk = self.KNOT_S * np.arange(-n_lo, n_hi + 1, dtype=float)
-        ak = acceleration(ys[:, :3], self.j2)
+        tk, ys, ak = self._knots(float(np.min(t, initial=0.0)), float(np.max(t, initial=0.0)))
         r = _hermite(t, tk, ys[:, :3], ys[:, 3:])
         v = _hermite(t, tk, ys[:, 3:], ak)
         return r, v, acceleration(r, self.j2)

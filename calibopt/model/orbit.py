@@ -63,6 +63,8 @@ class Gravity(str, Enum):
     J2 = "j2"  #: point mass + the Earth's J2 (:mod:`calibopt.model.j2`)
 
 
+#: Knot spacing [s] of the cubic spline through the exact frame rates of a trajectory (:class:`OrbitRates`).
+RATE_KNOT_S = 10.0
 #: Time step of the scan for the largest out-of-plane rate of the orbital frame over a record [s].
 OUT_OF_PLANE_SCAN_S = 10.0
 
@@ -317,6 +319,19 @@ class OrbitRates:
     def navigation(self) -> bool:
         return self.mode is not OnboardRateMode.CONSTANT
 
+    def _frame_rate(self, t: np.ndarray) -> np.ndarray:
+        """The frame rate of a trajectory at many times: exact at knots every :data:`RATE_KNOT_S` over their span and
+        a cubic spline between (the rate varies over the orbit's period: 1e-14 rad/s from the exact, measured in
+        ``tests/test_real_earth.py``), where the times are denser than the knots; exact otherwise."""
+        lo, hi = float(np.min(t, initial=0.0)), float(np.max(t, initial=0.0))
+        n_knots = math.ceil((hi - lo) / RATE_KNOT_S) + 1
+        if t.size < 4 * n_knots or n_knots < 4:
+            return self.orbit.frame_rate_rad_s(t)
+        from scipy.interpolate import CubicSpline
+
+        knots = np.linspace(lo, hi, n_knots)
+        return CubicSpline(knots, self.orbit.frame_rate_rad_s(knots), axis=0)(t)
+
     def offsets_rad_s(self, t_s: np.ndarray) -> np.ndarray:
         """``(..., 6)``: true and on-board orbital-frame rate offsets [rad/s] at ``t_s`` [s from the orbit's t = 0]."""
         t = np.asarray(t_s, dtype=float)
@@ -327,7 +342,7 @@ class OrbitRates:
                 return out
             out[..., 2] = -(self.orbit.rate_rad_s(t) - n)
         else:
-            out[..., :3] = self.orbit.frame_rate_rad_s(t)
+            out[..., :3] = self._frame_rate(t)
             out[..., 2] += n
         if self.mode is OnboardRateMode.NAVIGATION:
             out[..., 5] = out[..., 2]

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-_GRAVITY = {"point_mass": "point mass (the paper's Keplerian orbit)", "j2": "point mass + J2",
-            "sgp4": "SGP4 (TLE/OMM)", "ephemeris": "the spacecraft's ephemeris"}
+_GRAVITY = {"point_mass": "point mass, the paper's Keplerian orbit (no J2: give orbit.inclination_deg for the real "
+                          "Earth)",
+            "j2": "point mass + J2", "sgp4": "SGP4 (TLE/OMM)", "ephemeris": "the spacecraft's ephemeris"}
 _MODES = {"constant": "constant", "navigation": "navigation (|r x v| / r^2 about the normal)",
           "navigation_vector": "navigation_vector (the orbital frame's whole angular velocity)"}
 
