@@ -98,9 +98,9 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
     from calibopt.calibration import simulate_telemetry as _sim
 
     _check_study(study)
-    _check_int("n_draws", n_draws, 1)
+    n_draws = _check_int("n_draws", n_draws, 1)
     if seed is not None:
-        _check_int("seed", seed, 0)
+        seed = _check_int("seed", seed, 0)
     if not study.maneuver.defined:
         raise ConfigError("maneuver", "simulating telemetry needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
@@ -161,9 +161,15 @@ def with_design(study: Study, design) -> Study:
     return _with(study, d)
 
 
-def _check_int(name: str, value, lowest: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+def _check_int(name: str, value, lowest: int) -> int:
+    """``value`` as a Python int (numpy integers too), or a one-line error."""
+    import numbers
+
+    import numpy as np
+
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < lowest:
         raise CalibOptError(f"{name} must be an integer >= {lowest}, got {value!r}")
+    return int(value)
 
 
 def _check_telemetry(telemetry, optional: bool = False) -> None:

@@ -677,6 +677,9 @@ def main(argv: list[str] | None = None) -> int:
     except CalibOptError as exc:
         print(f"calibopt: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except KeyboardInterrupt:  # Ctrl-C: one line, the shell's code for SIGINT (staging folders already removed)
+        print("calibopt: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # e.g. `calibopt cache info | head -1`: the reader has gone, so has our output
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -470,3 +470,41 @@ def test_range_guards_name_the_field(tmp_path, capsys):
 
     with pytest.raises(ConfigError, match="nested too deeply"):
         read_design(deep)
+
+
+def test_an_orbit_of_the_wrong_size_names_its_size(tmp_path):
+    """altitude_km: 1e-3 was blamed on orbit.eccentricity ("the perigee is 0 km"), 1e9 on the instrument errors."""
+    from calibopt import ConfigError, study_from_dict
+
+    rest = {k: v for k, v in BASE.items() if k != "orbit"}
+    for alt, says in ((1.0e-3, "perigee is 0 km"), (1.0e9, "apogee 1e\\+09 km")):
+        with pytest.raises(ConfigError, match=rf"^orbit\.altitude_km: .*{says}"):
+            study_from_dict({**rest, "orbit": {"altitude_km": alt}})
+    with pytest.raises(ConfigError, match=r"^orbit\.w0_rad_s: .*apogee"):
+        study_from_dict({**rest, "orbit": {"w0_rad_s": 1e-9}})
+
+
+def test_numpy_integers_are_integers():
+    """seed: np.int64(3) and simulate_telemetry(study, np.int64(1)) were "expected an integer" (np.float64 passed)."""
+    import numpy as np
+
+    import calibopt as co
+
+    st = co.study_from_dict({**BASE, "seed": np.int64(3), "simulation": {"dt_s": np.float32(0.5)}})
+    assert st.seed == 3 and type(st.seed) is int and st.simulation.dt_s == 0.5
+    tel = co.simulate_telemetry(st, np.int64(1), seed=np.uint32(4))
+    assert len(tel) == 1
+    with pytest.raises(co.CalibOptError, match="n_draws must be an integer"):
+        co.simulate_telemetry(st, np.float64(1.5))
+
+
+def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
+    from calibopt import cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "cmd_estimate", interrupted)
+    assert cli.main(["estimate", "t.csv", "--config", "c.yaml"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "calibopt: interrupted"

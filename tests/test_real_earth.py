@@ -86,24 +86,28 @@ def test_a_point_mass_circular_orbit_is_flown_bit_for_bit_as_the_paper_s():
     assert np.abs(c.eps_rad - a.eps_rad).max() > 1 * ARCSEC  # J2 moves the signals
 
 
-def _fly_independent(rate, kinematics, loop, noise=False, n=1, seed=5, dwell=300.0):
+def _fly_independent(rate, kinematics, loop, noise=False, n=1, seed=5, dwell=250.0, dt_s=0.2):
     errs = IND_ERRORS if n == 1 else {k: np.repeat(v, n, axis=0) for k, v in IND_ERRORS.items()}
     sc = ind.Spacecraft(n=n, mean_motion_rad_s=N_500, loop=loop, inclination_rad=51.6 * DEG, raan_rad=0.3, j2=True,
                         onboard_rate=rate, kinematics=kinematics, mean_anomaly_rad=0.7,
                         extra={"start_at_rest": True}, seed=seed,
                         ehs_white_rad=0.02 * DEG if noise else 0.0, arw_rad_sqrt_s=0.002 * DEG / 60 if noise else 0.0,
                         **errs)
-    return ind.fly(sc, [0, math.pi / 2, math.pi, 1.5 * math.pi], [dwell] * 4, DEG, exact_slews=True)
+    return ind.fly(sc, [0, math.pi / 2, math.pi, 1.5 * math.pi], [dwell] * 4, DEG, dt_s=dt_s, exact_slews=True)
 
 
 @pytest.mark.parametrize("rate, kinematics, loop", [
-    ("constant", "small_angle", "ideal"), ("navigation_vector", "small_angle", "ideal"),
-    ("constant", "small_angle", "second_order"), ("navigation", "rotation", "second_order")])
+    ("constant", "small_angle", "ideal"),
+    pytest.param("navigation_vector", "small_angle", "ideal", marks=pytest.mark.slow),
+    pytest.param("constant", "small_angle", "second_order", marks=pytest.mark.slow),
+    ("navigation", "rotation", "second_order")])
 def test_an_independent_j2_flight_is_reproduced_within_0_05_arcsec(rate, kinematics, loop):
     """J2 integrated in inertial axes, the orbital frame from r and v at every instant, the flight software's frame
     as a DCM: calibopt's simulator reproduces the correction signals noise-free to 0.05"."""
-    t, psi, eps, mu, _ = _fly_independent(rate, kinematics, loop)
-    tel = co.simulate_telemetry(study_from_dict(_config(rate=rate, kinematics=kinematics, loop=loop)))[0]
+    t, psi, eps, mu, _ = _fly_independent(rate, kinematics, loop, dt_s=0.5)
+    cfg = _config(rate=rate, kinematics=kinematics, loop=loop, dwell=250.0)
+    cfg["simulation"] = {"dt_s": 0.5, "telemetry_every": 2}
+    tel = co.simulate_telemetry(study_from_dict(cfg))[0]
     m = min(t.size, tel.t_s.size)
     assert np.allclose(tel.psi_p_rad[:m], psi[:m])
     assert np.abs(tel.eps_rad[:m] - eps[0, :m]).max() < 0.05 * ARCSEC

@@ -16,7 +16,14 @@ from calibopt.config.fields import (
 from calibopt.config.schema import SCHEMA, SECOND_ORDER
 from calibopt.errors import ConfigError
 from calibopt.model.gyrocompass import Kinematics, Stabilisation
-from calibopt.model.orbit import MIN_PERIGEE_ALTITUDE_KM, Gravity, OnboardRateMode, Orbit, orbit_from_tle
+from calibopt.model.orbit import (
+    MAX_APOGEE_ALTITUDE_KM,
+    MIN_PERIGEE_ALTITUDE_KM,
+    Gravity,
+    OnboardRateMode,
+    Orbit,
+    orbit_from_tle,
+)
 from calibopt.sections import (
     CalibrationOptions,
     DesignOptions,
@@ -327,8 +334,14 @@ def _orbit(orbit: dict[str, Any], base_dir: Path | None = None) -> Orbit:
         field = "orbit.tle" if tle is not None else "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
         raise ConfigError(field, f"gives no orbit of the Earth (mean motion {orb.mean_motion_rad_s:.3g} rad/s)",
                           "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
+    size_field = "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
+    if orb.apogee_altitude_km > MAX_APOGEE_ALTITUDE_KM:
+        raise ConfigError(f"orbit.{files[0]}" if files else size_field,
+                          f"gives an apogee {orb.apogee_altitude_km:.4g} km above the Earth (a = "
+                          f"{orb.semi_major_axis_km:.4g} km): not an orbit an Earth horizon sensor works in",
+                          f"give an orbit below {MAX_APOGEE_ALTITUDE_KM:g} km (geostationary is 35786 km)")
     if orb.perigee_altitude_km < MIN_PERIGEE_ALTITUDE_KM:
-        field = f"orbit.{files[0]}" if files else "orbit.eccentricity"
+        field = f"orbit.{files[0]}" if files else "orbit.eccentricity" if orb.eccentricity else size_field
         raise ConfigError(field,
                           f"the perigee is {orb.perigee_altitude_km:.0f} km above the Earth's equatorial radius "
                           f"(a = {orb.semi_major_axis_km:.0f} km, e = {orb.eccentricity:g})",

@@ -4,10 +4,13 @@ and the generic parser that checks a parsed YAML mapping against a schema, namin
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
+
+import numpy as np
 
 from calibopt.errors import ConfigError
 from calibopt.sections import (
@@ -135,9 +138,11 @@ def _number(value: Any, path: str, integer: bool) -> float:
         else:  # YAML 1.1 reads 1e-3 or 1.0e6 (no sign in the exponent) as text
             raise ConfigError(path, f"expected a number, got the text {value!r}",
                               "YAML reads exponents without a sign as text: write 1.0e+6, 1.0e-3 or 0.001")
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, numbers.Real)):
         kind = "an integer" if integer else "a number"
         raise ConfigError(path, f"expected {kind}, got {_short(value)}", f"write {path.rsplit('.', 1)[-1]}: <{kind}>")
+    if not isinstance(value, numbers.Integral):  # numpy scalars as Python's (np.int64, np.float32)
+        value = float(value)
     if integer and (isinstance(value, float) and not value.is_integer()):
         raise ConfigError(path, f"expected an integer, got {_short(value)}", "use a whole number")
     if not math.isfinite(value):

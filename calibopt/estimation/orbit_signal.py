@@ -20,6 +20,7 @@ from calibopt.estimation import kalman
 from calibopt.estimation.grid import build_grid, sample_period_from
 from calibopt.estimation.sample_map import reference_trajectory, sample_functions
 from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
+from calibopt.model.names import COMBO_KEYS
 from calibopt.sections import EstimationSpec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
@@ -39,7 +40,7 @@ def orbit_signals(tel: Telemetry, spec: EstimationSpec) -> np.ndarray | None:
     (module docstring), or None on the paper's orbit (where it is zero)."""
     if not orbit_drives_the_loop(spec):
         return None
-    from calibopt.estimation.problem import _per_node_gains  # the estimator's own gains per node
+    from calibopt.estimation.problem import _per_node_gains, jacobian_columns  # the estimator's own
 
     if spec.loop.orbit is not None:
         spec.loop.orbit.check_span(float(tel.t_s[0]), float(tel.t_s[-1]))
@@ -52,7 +53,9 @@ def orbit_signals(tel: Telemetry, spec: EstimationSpec) -> np.ndarray | None:
         base[PARAM_INDEX[k]] = 0.0
     p = _per_node_gains(base, tel, grid, spec) if spec.stop_gains is not None else base
     loop = spec.loop
-    fns = sample_functions(loop.stabilisation, grid.n_sub, None, loop.onboard_kinematics)
+    # the sample map the estimator compiles for the five combinations (its reference pass, no Jacobians)
+    fns = sample_functions(loop.stabilisation, grid.n_sub, jacobian_columns(COMBO_KEYS, loop.stabilisation),
+                           loop.onboard_kinematics)
     x = initial_state(build_model(loop.stabilisation, loop.onboard_kinematics), float(grid.psi_rad[0]))
     n = grid.t_s.size
     h0 = np.empty((n, 2))

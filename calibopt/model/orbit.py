@@ -46,6 +46,8 @@ from calibopt.units import MU_EARTH_KM3_S2, R_EARTH_KM
 
 #: Lowest perigee altitude calibopt accepts [km] (below it the orbit is not one a spacecraft flies).
 MIN_PERIGEE_ALTITUDE_KM = 100.0
+#: Highest apogee altitude calibopt accepts [km] (beyond it the Earth is too small for a horizon sensor's model).
+MAX_APOGEE_ALTITUDE_KM = 100_000.0
 
 
 class OnboardRateMode(str, Enum):
