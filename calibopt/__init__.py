@@ -158,6 +158,10 @@ def with_design(study: Study, design) -> Study:
     else:
         raise CalibOptError(f"design: expected a DesignResult, a design.json mapping or a path, got "
                             f"{type(design).__name__}")
+    if d.edited:
+        import warnings
+
+        warnings.warn(d.edited_note, stacklevel=2)
     return _with(study, d)
 
 

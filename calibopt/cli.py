@@ -139,9 +139,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         inputs = [Path(args.study)]
     design = None
     if args.design:
-        from calibopt.design.export import read_design, with_design
+        from calibopt.design.export import with_design
 
-        design = read_design(args.design)
+        design = _read_design_said(args.design)
         study = with_design(study, design)
         inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / _safe_name(study.name)
@@ -206,6 +206,16 @@ def _write_json(result: dict, target: str | None, inputs: list[Path], force: boo
         return
     _check_json_target(target, inputs, force)
     _write_text(Path(target), text)
+
+
+def _read_design_said(path):
+    """:func:`~calibopt.design.export.read_design`, with a warning line when its maneuver was edited by hand."""
+    from calibopt.design.export import read_design
+
+    d = read_design(path)
+    if d.edited:
+        print(f"calibopt: warning: {d.edited_note}", file=sys.stderr)
+    return d
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
@@ -320,9 +330,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     _check_json_target(args.json, inputs, args.force)
     inputs = [Path(args.study)]
     if args.design is not None:
-        from calibopt.design.export import read_design, with_design
+        from calibopt.design.export import with_design
 
-        study = with_design(study, read_design(args.design))
+        study = with_design(study, _read_design_said(args.design))
         inputs.append(Path(args.design))
     if args.telemetry is not None:
         tel = _read_telemetry(args, study)
@@ -413,11 +423,11 @@ def _without_gains(man):
 
 
 def cmd_maneuver(args: argparse.Namespace) -> int:
-    from calibopt.design.export import flown_program, maneuver_table, read_design
+    from calibopt.design.export import flown_program, maneuver_table
     from calibopt.sections import Maneuver
 
     _check_user_file(args.csv, [Path(args.design)], "--csv", args.force, "maneuver.csv")
-    d = read_design(args.design)
+    d = _read_design_said(args.design)
     if d.slew_rate_rad_s is None:
         from calibopt.errors import ConfigError
 

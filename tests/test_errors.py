@@ -508,3 +508,54 @@ def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
     assert cli.main(["estimate", "t.csv", "--config", "c.yaml"]) == 130
     err = capsys.readouterr().err
     assert err.strip() == "calibopt: interrupted"
+
+
+def _design_file(tmp_path, **change):
+    d = {"stops": [{"yaw_deg": 0.0, "dwell_s": 300.0}, {"yaw_deg": 90.0, "dwell_s": 300.0}],
+         "gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}, "slew_rate_deg_s": 1.0, "total_time_s": 690.0}
+    from calibopt.design.export import maneuver_sha256
+
+    d["maneuver_sha256"] = maneuver_sha256(d)
+    d.update(change)
+    p = tmp_path / "design.json"
+    p.write_text(json.dumps(d))
+    return p
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"slew_rate_deg_sec": 0.1}, "slew_rate_deg_sec"), ({"slew_rate_rad_s": 0.1}, "slew_rate_rad_s"),
+    ({"stops": [{"yaw_deg": 0, "dwell_s": 300, "gains": {"k1": 1, "k2": 1, "k3": 1}}]}, r"stops\[0\]\.gains"),
+    ({"stops": [{"yaw_deg": 0, "dwell_s": 300, "dwel_s": 3}]}, r"stops\[0\]: dwel_s"),
+])
+def test_design_files_are_read_as_strictly_as_studies(tmp_path, change, field):
+    """Keys calibopt would ignore were dropped in silence (run --design then flew the study's 1 deg/s)."""
+    from calibopt import ConfigError
+    from calibopt.design.export import read_design
+
+    with pytest.raises(ConfigError, match=rf"design\.json: {field}"):
+        read_design(_design_file(tmp_path, **change))
+
+
+def test_a_duplicated_design_key_and_a_hand_edit_are_noticed(tmp_path, capsys):
+    from calibopt import ConfigError
+    from calibopt.design.export import read_design
+
+    p = tmp_path / "dup.json"
+    p.write_text('{"stops": [{"yaw_deg": 0, "dwell_s": 300}], "slew_rate_deg_s": 1.0, "slew_rate_deg_s": 0.1}')
+    with pytest.raises(ConfigError, match="slew_rate_deg_s: is given twice"):
+        read_design(p)
+    assert not read_design(_design_file(tmp_path)).edited
+    edited = _design_file(tmp_path, slew_rate_deg_s=0.5)
+    assert read_design(edited).edited
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump({**BASE, "maneuver": {"stops_deg": [0, 90], "dwell_s": 300}}))
+    assert main(["maneuver", str(edited), "--csv", str(tmp_path / "m.csv")]) == 0
+    assert "the maneuver was edited after calibopt design wrote it" in capsys.readouterr().err
+
+
+def test_design_gains_get_the_study_s_checks(tmp_path, capsys):
+    """k1 = k3 = 14.5 from a design.json skipped the RK4 stability check (a LinAlgError traceback in run)."""
+    p = _design_file(tmp_path, gains={"k1": 14.5, "k2": 0.2, "k3": 14.5})
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump({**BASE, "maneuver": {"stops_deg": [0, 90], "dwell_s": 300}}))
+    code = main(["run", str(tmp_path / "s.yaml"), "--design", str(p), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and "design.json: gains" in err and "RK4" in err and not (tmp_path / "out").exists()

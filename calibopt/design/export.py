@@ -25,6 +25,14 @@ from calibopt.sections import Gains, Maneuver, Study
 from calibopt.sim.program import YawProgram
 
 _FIX = "give the design.json that calibopt design wrote"
+#: The keys of a design file (``design_json``; the maneuver is ``stops``, ``gains``, ``slew_rate_deg_s``,
+#: ``total_time_s``, the rest is the record of the design study that made it).
+DESIGN_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "dt_s", "ehs_sample_period_s", "criterion",
+               "predicted_rms_rad", "gains_matter", "variants", "seed", "calibopt_version", "maneuver_sha256")
+#: The keys of one stop of a design file.
+STOP_KEYS = ("yaw_deg", "dwell_s")
+#: The keys whose content ``maneuver_sha256`` covers (a hand edit of the maneuver is noticed).
+MANEUVER_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s")
 #: Columns of ``maneuver.csv`` (the contract).
 MANEUVER_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s")
 
@@ -40,6 +48,14 @@ class DesignFile:
     gains: Gains | None
     slew_rate_rad_s: float | None
     total_time_s: float | None
+    #: the maneuver was changed after ``calibopt design`` wrote the file (its ``maneuver_sha256`` does not match)
+    edited: bool = False
+
+    @property
+    def edited_note(self) -> str:
+        return (f"{self.path}: the maneuver was edited after calibopt design wrote it (its maneuver_sha256 does not "
+                "match): the design's recorded predictions and Monte Carlo do not apply to it (calibopt identify "
+                "--design recomputes the prediction for the maneuver as it is now)")
 
     def maneuver(self, study: Study) -> Maneuver:
         """The design's maneuver; what the design leaves out (slew rate) comes from ``study``."""
@@ -66,7 +82,7 @@ def read_design(path: str | Path) -> DesignFile:
         raise ConfigError(str(p), "design file not found", _FIX)
     raw = p.read_bytes()
     try:
-        d = json.loads(raw)
+        d = json.loads(raw, object_pairs_hook=_no_duplicates(str(p)))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(str(p), f"not valid JSON ({exc})", _FIX) from None
     except RecursionError:
@@ -74,8 +90,38 @@ def read_design(path: str | Path) -> DesignFile:
     return design_from_mapping(d, str(p), hashlib.sha256(raw).hexdigest())
 
 
+def _no_duplicates(where: str):
+    def hook(pairs):
+        seen = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise ConfigError(f"{where}: {k}", "is given twice in one object (JSON keeps the last silently)",
+                                  "keep one of them")
+            seen.add(k)
+        return dict(pairs)
+
+    return hook
+
+
+def _unknown(key: str, known: tuple[str, ...], where: str) -> ConfigError:
+    import difflib
+
+    near = difflib.get_close_matches(key, known, 1, 0.6)
+    hint = f"did you mean {near[0]}?" if near else f"a design file has {', '.join(known)}"
+    if key.startswith("slew_rate"):
+        hint = "the design file's slew rate is slew_rate_deg_s (deg/s)"
+    return ConfigError(f"{where}: {key}", "unknown key (calibopt would ignore it)", hint)
+
+
+def maneuver_sha256(d: dict[str, Any]) -> str:
+    """The checksum of a design file's maneuver (:data:`MANEUVER_KEYS`, canonical JSON)."""
+    body = {k: d.get(k) for k in MANEUVER_KEYS}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
 def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None) -> DesignFile:
-    """Check a design given as a mapping (``design.json``'s content, or a :class:`DesignResult`)."""
+    """Check a design given as a mapping (``design.json``'s content, or a :class:`DesignResult`): as strict as a
+    study (an unknown or duplicated key, a stop with more than yaw and dwell: one line naming it)."""
     if not isinstance(d, dict):
         raise ConfigError(where, "expected a JSON object with stops", _FIX)
     if "stops" not in d and isinstance(d.get("design"), dict):  # the results of calibopt design
@@ -84,6 +130,9 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     if sha256 is None:
         sha256 = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
     p = where
+    for k in d:
+        if k not in DESIGN_KEYS:
+            raise _unknown(str(k), DESIGN_KEYS, p)
     stops = d.get("stops")
     if not isinstance(stops, list) or len(stops) < 1:
         raise ConfigError(f"{p}: stops", "expected a non-empty list of {yaw_deg, dwell_s}", "fix the design file")
@@ -91,6 +140,13 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     for i, s in enumerate(stops):
         if not isinstance(s, dict) or "yaw_deg" not in s or "dwell_s" not in s:
             raise ConfigError(f"{p}: stops[{i}]", f"expected {{yaw_deg, dwell_s}}, got {s!r}", "fix the design file")
+        for k in s:
+            if k not in STOP_KEYS:
+                if k == "gains":
+                    raise ConfigError(f"{p}: stops[{i}].gains", "per-stop gains are not part of a design file "
+                                      "(calibopt would fly the design's gains)", "give the per-stop gains in the "
+                                      "study's maneuver.stops records, or one set as the design's gains")
+                raise _unknown(str(k), STOP_KEYS, f"{p}: stops[{i}]")
         yaws.append(math.radians(_num(s["yaw_deg"], f"{p}: stops[{i}].yaw_deg")))
         dwells.append(_num(s["dwell_s"], f"{p}: stops[{i}].dwell_s", positive=True))
     gains = None
@@ -103,7 +159,8 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     rate = None if rate is None else math.radians(_num(rate, f"{p}: slew_rate_deg_s", positive=True))
     total = d.get("total_time_s")
     total = None if total is None else _num(total, f"{p}: total_time_s", positive=True)
-    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total)
+    edited = "maneuver_sha256" in d and d["maneuver_sha256"] != maneuver_sha256(d)
+    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total, edited)
 
 
 def with_design(study: Study, design: DesignFile) -> Study:
@@ -113,6 +170,14 @@ def with_design(study: Study, design: DesignFile) -> Study:
     if shortest < 2 * study.simulation.dt_s:
         raise ConfigError(f"{design.path}: stops", f"a dwell of {shortest:g} s is shorter than two time steps",
                           "fix the design file or lower simulation.dt_s")
+    from calibopt.config.checks import _check_physics
+
+    for g in {study.loop.gains, *(man.stop_gains or ())} - {None}:  # the design's gains get the study's checks
+        try:
+            _check_physics(study.loop.with_gains(g), study.errors, study.initial_attitude_rad, study.noise,
+                           study.simulation.dt_s)
+        except ConfigError as exc:
+            raise ConfigError(f"{design.path}: gains", f"{g.as_tuple()} 1/s: {exc.problem}", exc.fix) from None
     cal = study.calibration
     if cal.window_s is not None and cal.window_s > shortest:
         cal = replace(cal, window_s=None)  # the averaging window cannot be longer than a stop
@@ -206,8 +271,9 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
 def design_json(results: dict[str, Any]) -> dict[str, Any]:
     """The ``design.json`` contract."""
     d = results["design"]
-    return {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
-            "total_time_s": d["total_time_s"], "dt_s": results["dt_s"],
+    man = {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
+           "total_time_s": d["total_time_s"]}
+    return {**man, "maneuver_sha256": maneuver_sha256(man), "dt_s": results["dt_s"],
             "ehs_sample_period_s": results["sample_period_s"], "criterion": results["criterion"],
             "predicted_rms_rad": results["predicted_rms_rad"],
             "gains_matter": results["gains_matter"],
