@@ -559,3 +559,18 @@ def test_design_gains_get_the_study_s_checks(tmp_path, capsys):
     code = main(["run", str(tmp_path / "s.yaml"), "--design", str(p), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 2 and "design.json: gains" in err and "RK4" in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("man, field", [
+    ({"stops_deg": [0, 90, 90, 180], "dwell_s": 200}, r"maneuver\.stops_deg\[2\]"),
+    ({"stops_deg": [0, 360], "dwell_s": 200}, r"maneuver\.stops_deg\[1\]"),
+    ({"stops": [{"yaw_deg": 0, "dwell_s": 200}, {"yaw_deg": 0, "dwell_s": 100, "gains": {"k1": 0.05, "k2": 0.2,
+                                                                                       "k3": 0.05}}]},
+     r"maneuver\.stops\[1\]\.yaw"),
+])
+def test_two_stops_at_one_yaw_are_refused_before_flying(man, field):
+    """They merged into one stop in the telemetry, and with per-stop gains the run failed after flying."""
+    from calibopt import ConfigError, study_from_dict
+
+    with pytest.raises(ConfigError, match=rf"^{field}: is the yaw of the stop before it"):
+        study_from_dict({**BASE, "maneuver": man})

@@ -178,6 +178,11 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
                               "list the yaw stops, e.g. stops_deg: [0, 90, 180, 270], or maneuver.stops records")
         if dwells is None:
             raise ConfigError("maneuver.dwell_s", "is required", "add dwell_s: <seconds per stop>")
+    for i in range(1, len(yaws or ())):
+        if abs(math.remainder(yaws[i] - yaws[i - 1], 2 * math.pi)) < 1e-9:
+            where = f"maneuver.stops[{i}].yaw" if stops and isinstance(stops[0], dict) else f"maneuver.stops_deg[{i}]"
+            raise ConfigError(where, f"is the yaw of the stop before it ({math.degrees(yaws[i]):g} deg): the telemetry "
+                              "shows one stop, not two", "merge the two stops into one (their dwells added)")
     for d, path in zip(dwells or (), paths):
         if d < 2 * dt_s:
             raise ConfigError(path, "is shorter than two time steps", "raise the dwell or lower simulation.dt_s")
