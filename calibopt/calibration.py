@@ -16,7 +16,7 @@ from calibopt._version import __version__
 from calibopt.choices import Method
 from calibopt.errors import IdentifiabilityError, ResourceError, ResultError, TelemetryError
 from calibopt.estimation import estimate
-from calibopt.model.gyrocompass import OUTPUT_NAMES, PARAM_INDEX
+from calibopt.model.gyrocompass import ERROR_NAMES, OUTPUT_NAMES, PARAM_INDEX
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.sections import Study
 from calibopt.sim.program import Stop, YawProgram
@@ -306,6 +306,14 @@ def run_study(study: Study) -> dict:
     flights.append(Flight("verify", vprog, vres, t_now))
     eq15 = eq15_prediction(study.errors)
     post = passes[-1]["post_calibration_error_rad"]
+    orbit_error = None
+    if study.loop.orbit_rates is not None or study.loop.w0_onboard_rad_s != study.loop.w0_rad_s:
+        # what the orbit alone holds the attitude at over the last verification: the same flight, every instrument
+        # error zero, no noise (J2's vertical rate or a rate the flight software does not know, read as drift)
+        p_zero = p0.copy()
+        p_zero[: len(ERROR_NAMES)] = 0.0
+        x_zero = initial_state(sim.model, yaw_now)  # from the program attitude: the orbit's drive alone
+        orbit_error = _steady(sim.run(vprog, _with_corrections(p_zero, dict.fromkeys(COMBO_KEYS, 0.0)), x_zero, None))
     return {
         "study": study.name,
         "calibopt_version": __version__,
@@ -323,6 +331,8 @@ def run_study(study: Study) -> dict:
         "uncalibrated_error_rad": _steady(uncal),
         "post_calibration_error_rad": post,
         "eq15_prediction_rad": eq15,
+        # the orbit's own share of the post-calibration error (None on the paper's orbit): no correction removes it
+        "orbit_attitude_error_rad": orbit_error,
         "eq15_relative_deviation": {ax: (post[ax] - eq15[ax]) / eq15[ax] if eq15[ax] else None for ax in AXES},
         "warnings": [p["warning"] for p in passes if p["warning"]]
         + [f"pass {p['pass']}: {m}{'' if m == study.calibration.method.value else ' (compared, not applied)'}: {w}"

@@ -24,6 +24,7 @@ import numpy as np
 from calibopt._version import __version__
 from calibopt.choices import Executor, Method, values
 from calibopt.errors import CalibOptError, OutputError, ResultError
+from calibopt.units import ARCMIN
 
 DEFAULT_STUDY = "paper_fig3"
 OUTPUT_MARKER = ".calibopt-output"
@@ -167,6 +168,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     post = results["post_calibration_error_rad"]
     print(f"calibopt: {study.name}: post-calibration errors at yaw 0 [arcmin]: "
           + ", ".join(f"{k} {np.rad2deg(v) * 60:+.4f}" for k, v in post.items()) + f"; wrote {out}/")
+    orbit_part = results.get("orbit_attitude_error_rad") or {}
+    if max(map(abs, orbit_part.values()), default=0.0) > 1e-3 * ARCMIN:
+        print("calibopt: of these, the orbit alone holds [arcmin]: " + ", ".join(
+            f"{k} {np.rad2deg(v) * 60:+.4f}" for k, v in results["orbit_attitude_error_rad"].items())
+            + " (no calibration removes it: the frame's rates the flight software does not know, e.g. J2's turning "
+              "about the vertical; gyrocompass.onboard_orbital_rate_mode: navigation_vector knows them)")
     return 0
 
 

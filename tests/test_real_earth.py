@@ -332,3 +332,23 @@ def test_the_estimator_is_honest_on_an_independent_j2_orbit(rate, kinematics, lo
     bias_se = z.mean(0) / (z.std(0, ddof=1) / math.sqrt(len(z)))
     assert np.all((rms > 0.6) & (rms < 1.45)), rms
     assert np.all(np.abs(bias_se) < 3.0), bias_se
+
+
+def test_a_run_on_a_j2_orbit_says_what_the_orbit_alone_holds(tmp_path, capsys):
+    """A constant on-board rate cannot know J2's turning about the vertical: the loop holds a yaw error no
+    correction removes (up to r a_h / h / w0 over the orbit); with navigation_vector the flight software knows it."""
+    from calibopt.cli import main
+
+    cfg = _config(dwell=400.0)
+    cfg["calibration"] = {"passes": 1, "verify_s": 600.0}
+    held = {}
+    for mode in ("constant", "navigation_vector"):
+        cfg["gyrocompass"]["onboard_orbital_rate_mode"] = mode
+        (tmp_path / f"{mode}.yaml").write_text(json.dumps(cfg))
+        assert main(["run", str(tmp_path / f"{mode}.yaml"), "--out", str(tmp_path / mode)]) == 0
+        res = json.loads((tmp_path / mode / "results.json").read_text())
+        held[mode] = res["orbit_attitude_error_rad"]
+        assert res["orbit"]["max_out_of_plane_rate_deg_h"] > 0.05
+    assert capsys.readouterr().out.count("the orbit alone holds") == 1
+    assert abs(held["constant"]["yaw"]) > 5 * ARCSEC  # 0.1-0.3 deg/h read as yaw drift: arcminutes of yaw
+    assert max(map(abs, held["navigation_vector"].values())) < 0.01 * ARCSEC

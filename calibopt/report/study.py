@@ -211,6 +211,11 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
         ("simulator backend", results["backend"]),
         ("orbit", results["orbit"]["description"] if "orbit" in results else f"w0 = {results['w0_rad_s']:.6e} rad/s"),
         ("orbit model", orbit_text.orbit_model(results.get("orbit", {}))),
+        *([("the orbit's own attitude error at yaw 0", ", ".join(
+            f"{k} {v / ARCMIN:+.3f}'" for k, v in results["orbit_attitude_error_rad"].items())
+            + " (in the post-calibration error; no correction removes it)")]
+          if max(map(abs, (results.get("orbit_attitude_error_rad") or {}).values()), default=0.0) > 1e-3 * ARCMIN
+          else []),
         ("on-board orbital rate", _onboard(results)),
         ("gains k1, k2, k3", f"{g['k1']}, {g['k2']}, {g['k3']} 1/s"),
         ("stops", ", ".join(f"{a:.4g}°" for a in m["stops_deg"])),
