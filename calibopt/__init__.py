@@ -158,11 +158,16 @@ def with_design(study: Study, design) -> Study:
     else:
         raise CalibOptError(f"design: expected a DesignResult, a design.json mapping or a path, got "
                             f"{type(design).__name__}")
-    if d.edited:
-        import warnings
+    import warnings
 
+    from calibopt.design.export import window_note
+
+    if d.edited:
         warnings.warn(d.edited_note, stacklevel=2)
-    return _with(study, d)
+    flown = _with(study, d)
+    if (note := window_note(study, flown)) is not None:
+        warnings.warn(note, stacklevel=2)
+    return flown
 
 
 def _check_int(name: str, value, lowest: int) -> int:

@@ -139,11 +139,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         study = load_study(args.study, need_maneuver=not args.design)
         inputs = [Path(args.study)]
     design = None
+    note = None
     if args.design:
-        from calibopt.design.export import with_design
+        from calibopt.design.export import window_note, with_design
 
         design = _read_design_said(args.design)
-        study = with_design(study, design)
+        study, before = with_design(study, design), study
+        note = window_note(before, study)
         inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / _safe_name(study.name)
     _check_output_dir(out, inputs)
@@ -154,6 +156,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     results = run_study(study)
     if design is not None:
         results = {**results, "design_file": design.record()}
+    if note is not None:  # said with the run's other warnings: on stderr, in results.json and the report
+        results = {**results, "warnings": [note, *results["warnings"]]}
     ts = timeseries_frame(results, study.simulation.record_every)
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)

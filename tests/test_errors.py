@@ -574,3 +574,18 @@ def test_two_stops_at_one_yaw_are_refused_before_flying(man, field):
 
     with pytest.raises(ConfigError, match=rf"^{field}: is the yaw of the stop before it"):
         study_from_dict({**BASE, "maneuver": man})
+
+
+def test_a_design_shorter_than_the_window_says_the_window_is_set_aside(tmp_path, capsys):
+    """run --design dropped calibration.window_s in silence (results.json window_s: null)."""
+    stops = [{"yaw_deg": 0.0, "dwell_s": 300.0}, {"yaw_deg": 90.0, "dwell_s": 200.0},
+             {"yaw_deg": 180.0, "dwell_s": 300.0}, {"yaw_deg": 270.0, "dwell_s": 300.0}]
+    p = _design_file(tmp_path, stops=stops)
+    study = {**BASE, "calibration": {**BASE["calibration"], "window_s": 250.0, "method": "four-position"},
+             "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 300}}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(study))
+    assert main(["run", str(tmp_path / "s.yaml"), "--design", str(p), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "calibration.window_s 250 s is longer than the design's shortest dwell (200 s)" in err
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert any("window_s 250 s" in w for w in res["warnings"])

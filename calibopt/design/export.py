@@ -180,8 +180,19 @@ def with_design(study: Study, design: DesignFile) -> Study:
             raise ConfigError(f"{design.path}: gains", f"{g.as_tuple()} 1/s: {exc.problem}", exc.fix) from None
     cal = study.calibration
     if cal.window_s is not None and cal.window_s > shortest:
-        cal = replace(cal, window_s=None)  # the averaging window cannot be longer than a stop
+        cal = replace(cal, window_s=None)  # the averaging window cannot be longer than a stop (window_note says so)
     return replace(study, maneuver=man, calibration=cal)
+
+
+def window_note(study: Study, flown: Study) -> str | None:
+    """The line that says :func:`with_design` set the study's averaging window aside (None when it did not)."""
+    before, after = study.calibration.window_s, flown.calibration.window_s
+    if before is None or after is not None:
+        return None
+    return (f"calibration.window_s {before:g} s is longer than the design's shortest dwell "
+            f"({min(flown.maneuver.dwells_s):g} s): the stop averages (four-position, stop-average) use the second "
+            "half of each stop instead (results.json window_s: null); give a window no longer than the shortest "
+            "dwell to average over it")
 
 
 def flown_program(maneuver: Maneuver, dt_s: float, steps_per_sample: int) -> YawProgram:
