@@ -345,12 +345,19 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
         study = with_design(study, _read_design_said(args.design))
         inputs.append(Path(args.design))
+    from calibopt import guards
+
     if args.telemetry is not None:
         tel = _read_telemetry(args, study)
         inputs.append(Path(args.telemetry))
+        guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
+                     "the analysis of this telemetry", "analyse a shorter span of telemetry at a time")
     else:
         from calibopt.calibration import design_telemetry
 
+        guards.check(guards.run_estimate(study), args.max_memory, "the analysis of this maneuver",
+                     "check the maneuver's dwells and slew rate (its flight and its fit must fit in memory), or "
+                     "raise simulation.dt_s")
         tel = design_telemetry(study)
     result = ident.analyse(tel, study.estimation_spec())
     if args.telemetry is None:
@@ -647,6 +654,7 @@ def build_parser() -> argparse.ArgumentParser:
     idn.add_argument("--design", help="analyse this design.json's maneuver (and predict its accuracy)")
     idn.add_argument("--json", help="write the analysis here (default: print it)")
     _telemetry_options(idn)
+    _memory_option(idn)
     idn.set_defaults(func=cmd_identify)
     man = sub.add_parser("maneuver", help="the time-tagged command table of a design.json")
     man.add_argument("--force", action="store_true",

@@ -589,3 +589,15 @@ def test_a_design_shorter_than_the_window_says_the_window_is_set_aside(tmp_path,
     assert "calibration.window_s 250 s is longer than the design's shortest dwell (200 s)" in err
     res = json.loads((tmp_path / "out" / "results.json").read_text())
     assert any("window_s 250 s" in w for w in res["warnings"])
+
+
+def test_identify_has_the_memory_guard_of_run_and_estimate(tmp_path, capsys):
+    """A design slewing at 1e-6 deg/s ended in a 111 GiB _ArrayMemoryError traceback."""
+    p = _design_file(tmp_path, slew_rate_deg_s=1e-6)
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump({**BASE, "maneuver": {"stops_deg": [0, 90], "dwell_s": 300}}))
+    code = main(["identify", str(tmp_path / "s.yaml"), "--design", str(p), "--json", str(tmp_path / "i.json")])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    from calibopt.errors import ResourceError
+
+    assert code == ResourceError.exit_code and "the analysis of this maneuver would need" in err
+    assert not (tmp_path / "i.json").exists()
