@@ -501,6 +501,8 @@ def cmd_noise_fit(args: argparse.Namespace) -> int:
             raise OutputError(f"--plot {args.plot}: give a .png file name")
         _check_user_file(args.plot, [Path(args.log), target], "--plot", args.force, "allan.png")
     fit = nf.fit_log(log)
+    for w in fit.warnings:
+        print(f"calibopt: warning: {log.path}: {w}", file=sys.stderr)
     text = nf.yaml_text(fit, log)
     # both outputs made beside their targets first, then renamed: they appear together or not at all
     made: list[tuple[Path, Path]] = []

@@ -63,6 +63,40 @@ class Fit:
     adev_model: np.ndarray
     bic: float
     per_axis: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: axes whose noise disagrees with the others' beyond the statistical spread (one line each)
+    warnings: list[str] = field(default_factory=list)
+
+
+#: Sample-to-sample changes [SI: rad/s for a gyro, rad for the EHS] outside this range are not a sensor's noise in
+#: the log's declared unit (a unit suffix wrong by many orders of magnitude, or values scaled to under/overflow).
+NOISE_STEP_RANGE = (1e-15, 1e3)
+#: An axis whose samples repeat the previous one more often than this holds no resolvable noise.
+MAX_REPEATED_FRACTION = 0.5
+#: Axes disagree when their Allan variance at the shortest averaging time differs by more than this many standard
+#: deviations of its estimate (chi-square with the Allan variance's equivalent degrees of freedom).
+AXIS_SPREAD_SIGMAS = 4.0
+
+
+def check_axes(log: Log) -> None:
+    """Refuse an axis with no noise (stuck, dead, or noise below the file's printed resolution) or with values no
+    sensor's noise has in the declared unit: one error naming the axis."""
+    for j, ax in enumerate(log.axes):
+        col = log.data[:, j]
+        d = np.diff(col)
+        repeated = float(np.mean(d == 0.0))
+        if repeated > MAX_REPEATED_FRACTION:
+            what = "is constant" if repeated == 1.0 else (
+                f"repeats its previous value in {100 * repeated:.0f} % of the samples (its noise is below the "
+                "file's printed resolution)")
+            raise TelemetryError(f"{log.path}: axis {ax} {what}: there is no noise to fit (a stuck or dead "
+                                 "sensor, or too few printed digits); remove the axis or log more digits")
+        big = float(np.max(np.abs(d)))
+        step = big * float(np.std(d / big)) if 0 < big < math.inf else big  # scaled: no overflow at 1e300
+        lo, hi = NOISE_STEP_RANGE
+        if not (lo <= step <= hi):
+            raise TelemetryError(f"{log.path}: axis {ax} changes by {step:.3g} (SI) from sample to sample: not a "
+                                 f"sensor's noise in the declared unit (expected {lo:g} to {hi:g}); check the "
+                                 "column's unit suffix")
 
 
 def read_log(path: str | Path, sensor: str) -> Log:
@@ -240,7 +274,9 @@ def _visible(terms: dict, taus: np.ndarray, ts: float) -> bool:
 
 
 def fit_log(log: Log) -> Fit:
-    """Fit the pooled Allan variance of the log's axes (and each axis alone, for the record)."""
+    """Fit the pooled Allan variance of the log's axes (and each axis alone, for the record); axes without noise
+    are refused (:func:`check_axes`), axes that disagree are said."""
+    check_axes(log)
     taus, avar, edf = allan(log.data, log.sample_period_s)
     if taus.size < 6:
         raise TelemetryError(f"{log.path}: too short for an Allan-deviation fit ({taus.size} averaging times)")
@@ -251,7 +287,25 @@ def fit_log(log: Log) -> Fit:
         t_ax, _ = fit_avar(taus, avar[:, j], edf, log.sample_period_s, log.sensor)
         per_axis[ax] = t_ax
     model = _avar_terms(taus, log.sample_period_s, terms)
-    return Fit(log.sensor, log.sample_period_s, terms, taus, np.sqrt(pooled), np.sqrt(model), bic, per_axis)
+    return Fit(log.sensor, log.sample_period_s, terms, taus, np.sqrt(pooled), np.sqrt(model), bic, per_axis,
+               _disagreeing_axes(log, avar, edf, per_axis))
+
+
+def _disagreeing_axes(log: Log, avar: np.ndarray, edf: np.ndarray, per_axis: dict) -> list[str]:
+    """One line per axis whose Allan variance at the shortest averaging time is off the axes' median by more than
+    :data:`AXIS_SPREAD_SIGMAS` standard deviations of the estimate (``sqrt(2 / edf)`` relative)."""
+    if avar.shape[1] < 2:
+        return []
+    out = []
+    a0, rel = avar[0], math.sqrt(2.0 / float(edf[0]))
+    for j, ax in enumerate(log.axes):
+        others = float(np.median(a0))
+        z = (a0[j] / others - 1.0) / (rel * math.sqrt(2.0))
+        if abs(z) > AXIS_SPREAD_SIGMAS:
+            out.append(f"axis {ax}'s noise at {np.sqrt(a0[j] / others):.3g}x the axes' median (Allan deviation at "
+                       f"the shortest averaging time; {abs(z):.0f} standard deviations of the estimate): the pooled "
+                       f"value describes none of them well; its own fit: {_describe(per_axis[ax], log.sensor)}")
+    return out
 
 
 def noise_section(fit: Fit) -> dict[str, float]:

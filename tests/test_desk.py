@@ -161,3 +161,35 @@ def test_run_results_convert_to_frames(paper_results):
     assert a["eq15_prediction"]["roll"] == r["eq15_prediction_rad"]["roll"]
     s = r.stop_averages_frame()
     assert len(s) == 4 * len(r["passes"])
+
+
+def _gyro_log(path, n=20000, ts=0.1, scale=(1.0, 1.0, 1.0), stuck=None, factor=1.0, seed=3):
+    rng = np.random.default_rng(seed)
+    cols = {"t_s": np.arange(n) * ts}
+    for a, s in zip(("wx", "wy", "wz"), scale):
+        w = rng.standard_normal(n) * s * 0.002 * ARW_UNITS["deg_sqrt_h"] / math.sqrt(ts) + 4e-5
+        cols[f"{a}_deg_s"] = (np.full(n, 1e-3) if a == stuck else w / RATE_UNITS["deg_s"]) * factor
+    pd.DataFrame(cols).to_csv(path, index=False, float_format="%.12g")
+    return path
+
+
+@pytest.mark.parametrize("kind, says", [("stuck", "axis wy is constant"), ("tiny", "axis wx changes by"),
+                                        ("huge", "axis wx changes by")])
+def test_noise_fit_refuses_an_axis_without_noise(tmp_path, capsys, kind, says):
+    """A stuck gyro gave gyro_arw 4.2e-31, exit 0; values scaled by 1e-300 or 1e300 ended in tracebacks."""
+    log = _gyro_log(tmp_path / "g.csv", stuck="wy" if kind == "stuck" else None,
+                    factor={"stuck": 1.0, "tiny": 1e-300, "huge": 1e300}[kind])
+    code = main(["noise-fit", str(log), "--sensor", "gyro", "--yaml", str(tmp_path / "n.yaml")])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and says in err and not (tmp_path / "n.yaml").exists()
+
+
+def test_noise_fit_says_which_axis_disagrees(tmp_path, capsys):
+    """One axis 3x noisier was pooled in silence (the others' ARW then off by tens of percent)."""
+    log = _gyro_log(tmp_path / "g.csv", scale=(1.0, 3.0, 1.0))
+    assert main(["noise-fit", str(log), "--sensor", "gyro", "--yaml", str(tmp_path / "n.yaml")]) == 0
+    err = capsys.readouterr().err
+    assert "axis wy's noise at 3" in err and "axis wx" not in err.split("axis wy")[0]
+    ok = _gyro_log(tmp_path / "ok.csv")
+    assert main(["noise-fit", str(ok), "--sensor", "gyro", "--yaml", str(tmp_path / "m.yaml")]) == 0
+    assert "warning" not in capsys.readouterr().err
