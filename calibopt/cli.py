@@ -74,7 +74,8 @@ def _check_output_dir(out: Path, inputs: list[Path]) -> None:
             raise OutputError(f"--out {out} holds the input {p}; choose a separate output folder")
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out} is a file; give a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / OUTPUT_MARKER).exists():
+    marker = out / OUTPUT_MARKER
+    if out.is_dir() and any(out.iterdir()) and not (marker.is_file() and not marker.is_symlink()):
         raise OutputError(f"--out {out} is a non-empty folder that calibopt did not create; "
                           "give a new or empty folder")
     _probe_writable(out.resolve().parent, f"--out {out}")
@@ -106,14 +107,41 @@ def _publish(tmp: Path, out: Path) -> None:
     """
     out.mkdir(parents=True, exist_ok=True)
     new = sorted(f.name for f in tmp.iterdir())
-    marker = out / OUTPUT_MARKER
-    old = marker.read_text().splitlines()[1:] if marker.exists() else []
-    (tmp / OUTPUT_MARKER).write_text(f"written by calibopt {__version__}\n" + "".join(f"{n}\n" for n in new))
+    old = _manifest(out)
+    (tmp / OUTPUT_MARKER).write_text(f"written by calibopt {__version__}\n"
+                                     + "".join(f"{n} {_sha256(tmp / n)}\n" for n in new))
     for f in tmp.iterdir():
         os.replace(f, out / f.name)
-    for name in set(old) - set(new) - {OUTPUT_MARKER}:
-        if "/" not in name and name not in ("", ".", ".."):
-            (out / name).unlink(missing_ok=True)
+    for name, digest in old.items():  # only what it can prove it wrote: a regular file with the recorded content
+        p = out / name
+        if name in new or name == OUTPUT_MARKER or "/" in name or name in ("", ".", ".."):
+            continue
+        if p.is_file() and not p.is_symlink() and _sha256(p) == digest:
+            p.unlink()
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _manifest(out: Path) -> dict[str, str]:
+    """``{name: sha256}`` of the files the previous run wrote into ``out`` (its marker: a regular file, not a
+    link; an old marker without hashes proves nothing, so nothing of it is deleted)."""
+    marker = out / OUTPUT_MARKER
+    if not marker.is_file() or marker.is_symlink():
+        return {}
+    found = {}
+    for line in marker.read_text(errors="replace").splitlines()[1:]:
+        name, _, digest = line.rpartition(" ")
+        if name and len(digest) == 64:
+            found[name] = digest
+    return found
 
 
 def _staging(out: Path) -> tempfile.TemporaryDirectory:

@@ -601,3 +601,30 @@ def test_identify_has_the_memory_guard_of_run_and_estimate(tmp_path, capsys):
 
     assert code == ResourceError.exit_code and "the analysis of this maneuver would need" in err
     assert not (tmp_path / "i.json").exists()
+
+
+def test_a_run_deletes_only_what_it_can_prove_it_wrote(tmp_path, capsys):
+    """A symlinked .calibopt-output marker made a run delete every name it listed from --out; an old output file
+    the user edited is kept (its content is not what calibopt wrote)."""
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump({**BASE, "calibration": {"passes": 2, "verify_s": 300}}))
+    out = tmp_path / "out"
+    assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 0
+    assert (out / "telemetry_pass2.csv").exists()
+    manifest = (out / ".calibopt-output").read_text().splitlines()
+    assert all(len(line.rsplit(" ", 1)[1]) == 64 for line in manifest[1:])  # name and sha256
+    # one pass now: telemetry_pass2.csv (untouched) goes; an edited one would stay
+    (tmp_path / "s1.yaml").write_text(yaml.safe_dump({**BASE, "calibration": {"passes": 1, "verify_s": 300}}))
+    assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 0
+    (out / "telemetry_pass2.csv").write_text("my notes\n")
+    assert main(["run", str(tmp_path / "s1.yaml"), "--out", str(out)]) == 0
+    assert (out / "telemetry_pass2.csv").read_text() == "my notes\n"
+    # a planted marker that is a link to a list of the user's files deletes nothing
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("mine")
+    (victim / "list").write_text("written by calibopt\nkeep.txt " + "0" * 64 + "\n")
+    (victim / ".calibopt-output").symlink_to(victim / "list")
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "s1.yaml"), "--out", str(victim)]) == 2
+    assert (victim / "keep.txt").read_text() == "mine"
+    assert "did not create" in capsys.readouterr().err

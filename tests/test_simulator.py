@@ -93,10 +93,14 @@ def test_cache_hit_and_clear(tmp_path):
     assert cache_key(src, "gcc", ("-O2",)) != cache_key(src, "gcc", ("-O3",))
     assert len(cache.entries()) == 6  # two libraries, their sources and their build records
     (tmp_path / "c" / "calibopt_notes.txt").write_text("a user's file")
-    (tmp_path / "c" / ".build-killed").mkdir()  # a build killed half way
+    (tmp_path / "c" / ".build-killed").mkdir()  # a build killed half way: its marker inside
+    (tmp_path / "c" / ".build-killed" / ".calibopt-build").write_text("")
+    (tmp_path / "c" / ".build-notes").mkdir()  # a user's folder of the same pattern
+    (tmp_path / "c" / ".build-notes" / "mine.txt").write_text("a user's file")
     assert cache.clear() == 7 and cache.entries() == []
     assert (tmp_path / "c" / "calibopt_notes.txt").exists()  # only what calibopt wrote is removed
     assert not (tmp_path / "c" / ".build-killed").exists()
+    assert (tmp_path / "c" / ".build-notes" / "mine.txt").exists()
 
 
 def test_a_damaged_library_is_rebuilt_not_loaded(tmp_path):

@@ -37,6 +37,9 @@ from calibopt.errors import CompileError
 BASE_FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
 _LOCK = threading.Lock()
 
+#: The file inside every build folder calibopt makes (``.build-*``): what ``cache clear`` may remove.
+BUILD_MARKER = ".calibopt-build"
+
 
 class CompilerUnavailable(RuntimeError):
     """No working C compiler (or no vector build possible); callers fall back to the CasADi VM."""
@@ -164,6 +167,7 @@ class CompiledCache:
         self._ensure_writable()
         lib = self.directory / lib.name  # the directory may have fallen back to a temporary one
         with tempfile.TemporaryDirectory(dir=self.directory, prefix=".build-") as tmp:
+            Path(tmp, BUILD_MARKER).write_text("a calibopt build (cache clear removes it when a build was killed)\n")
             src = Path(tmp, f"calibopt_{key}.c")
             src.write_text(source)
             tmp_lib = Path(tmp, lib.name)
@@ -248,7 +252,10 @@ class CompiledCache:
         entries = self.entries()
         for e in entries:
             e.path.unlink(missing_ok=True)
-        builds = [d for d in self.directory.glob(".build-*") if d.is_dir()] if self.directory.is_dir() else []
+        # only a folder calibopt's build made (its marker inside, not through a link): a user's .build-notes/ stays
+        builds = [d for d in self.directory.glob(".build-*")
+                  if d.is_dir() and not d.is_symlink() and (d / BUILD_MARKER).is_file()
+                  and not (d / BUILD_MARKER).is_symlink()] if self.directory.is_dir() else []
         for d in builds:
             shutil.rmtree(d, ignore_errors=True)
         self._verified.clear()
