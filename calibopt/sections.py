@@ -22,6 +22,41 @@ from calibopt.sim.program import Stop
 from calibopt.units import DEG
 
 
+def _require(field_path: str, ok: bool, problem: str, fix: str) -> None:
+    """A section built through the API (``dataclasses.replace``) gets the YAML path's message for a bad value."""
+    if not ok:
+        from calibopt.errors import ConfigError
+
+        raise ConfigError(field_path, problem, fix)
+
+
+def _whole(v: Any, lowest: int) -> bool:
+    import numbers
+
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= lowest
+
+
+def _positive_finite(v: Any) -> bool:
+    import numbers
+
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+class FrozenMapping(dict):
+    """A dict that cannot be changed after it is made (``Study.errors``); picklable for the process pools."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("a study's mapping is read-only: make a new study (dataclasses.replace) instead")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = __ior__ = _refuse
+
+    def __reduce__(self):
+        return (FrozenMapping, (dict(self),))
+
+    def copy(self) -> dict:
+        return dict(self)
+
+
 def _coerce(obj: Any, **enums: type) -> None:
     """Turn the named fields of a frozen dataclass into their Enum (a value spelled as text is accepted)."""
     from calibopt.errors import CalibOptError
@@ -154,6 +189,12 @@ class CalibrationOptions:
 
     def __post_init__(self):
         _coerce(self, method=Method)
+        _require("calibration.passes", _whole(self.passes, 1), f"must be a whole number >= 1, got {self.passes!r}",
+                 "fly at least one pass")
+        _require("calibration.verify_s", _positive_finite(self.verify_s), f"must be > 0 s, got {self.verify_s!r}",
+                 "give the verification flight's length in seconds")
+        _require("calibration.window_s", self.window_s is None or _positive_finite(self.window_s),
+                 f"must be > 0 s, got {self.window_s!r}", "give a window in seconds, or none (half of each stop)")
 
 
 @dataclass(frozen=True)
@@ -212,6 +253,14 @@ class MonteCarloOptions:
     seed: int | None = None  #: None: the study's seed
     chunk: int = 25  #: draws per task
 
+    def __post_init__(self):
+        _require("monte_carlo.draws", _whole(self.draws, 2), f"must be a whole number >= 2, got {self.draws!r}",
+                 "draw at least 2 spacecraft")
+        _require("monte_carlo.seed", self.seed is None or (_whole(self.seed, 0) and self.seed < 2**63),
+                 f"must be a whole number from 0 to 2^63 - 1, got {self.seed!r}", "give a seed, or none")
+        _require("monte_carlo.chunk", _whole(self.chunk, 1), f"must be a whole number >= 1, got {self.chunk!r}",
+                 "give the draws per task")
+
 
 @dataclass(frozen=True)
 class Priors:
@@ -254,6 +303,12 @@ class SimulationOptions:
 
     def __post_init__(self):
         _coerce(self, backend=Backend)
+        _require("simulation.dt_s", _positive_finite(self.dt_s), f"must be > 0 s, got {self.dt_s!r}",
+                 "give the RK4 step in seconds, e.g. dt_s: 0.2")
+        _require("simulation.telemetry_every", _whole(self.telemetry_every, 1),
+                 f"must be a whole number >= 1, got {self.telemetry_every!r}", "keep every n-th sample, n >= 1")
+        _require("simulation.record_every", _whole(self.record_every, 1),
+                 f"must be a whole number >= 1, got {self.record_every!r}", "keep every n-th step, n >= 1")
 
 
 @dataclass(frozen=True)
@@ -311,6 +366,19 @@ class Study:
     monte_carlo: MonteCarloOptions = MonteCarloOptions()
     telemetry: TelemetryOptions = TelemetryOptions()
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    def __post_init__(self):
+        _require("seed", _whole(self.seed, 0) and self.seed < 2**63,
+                 f"must be a whole number from 0 to 2^63 - 1, got {self.seed!r}", "give a seed")
+        object.__setattr__(self, "seed", int(self.seed))
+        bad = [k for k in self.errors if k not in PARAM_INDEX]
+        _require(f"errors.{bad[0] if bad else ''}", not bad, "is not an instrument error of the model",
+                 "use the names of calibopt.model.gyrocompass.ERROR_NAMES")
+        vals = [v for v in self.errors.values()]
+        _require("errors", all(isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) for v in vals),
+                 "holds a value that is not a finite number", "give every error as a number (SI units)")
+        if not isinstance(self.errors, FrozenMapping):
+            object.__setattr__(self, "errors", FrozenMapping({k: float(v) for k, v in self.errors.items()}))
 
     def params(self) -> np.ndarray:
         """The simulator parameter vector (:data:`PARAM_NAMES`) with the study's errors, zero corrections."""

@@ -52,6 +52,36 @@ class Telemetry:
     #: rows whose one missing signal (eps, mu or lam) was filled from the other two, eq. (9) (:func:`recover_from_lam`)
     n_recovered: int = 0
 
+    def __post_init__(self):
+        """Telemetry made through the API is checked as a file is (the same messages), and its arrays are read-only
+        copies: a result cannot be changed behind the estimator's back."""
+        arrays = {}
+        for name in ("t_s", "psi_p_rad", "eps_rad", "mu_rad", "lam_rad"):
+            try:
+                a = np.array(getattr(self, name), dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise TelemetryError(f"Telemetry.{name}: not an array of numbers") from None
+            if not np.isfinite(a).all():
+                k = int(np.argmax(~np.isfinite(a)))
+                raise TelemetryError(f"Telemetry.{name}: sample {k} is not a finite number (drop missing samples, "
+                                     "as calibopt.read_telemetry does)")
+            a.flags.writeable = False
+            arrays[name] = a
+        n = arrays["t_s"].size
+        unequal = [k for k, a in arrays.items() if a.size != n]
+        if unequal:
+            raise TelemetryError(f"Telemetry.{unequal[0]}: {arrays[unequal[0]].size} samples against {n} times "
+                                 "(every signal has one value per time)")
+        if n < 2:
+            raise TelemetryError(f"Telemetry: {n} sample(s); an estimate needs a record")
+        d = np.diff(arrays["t_s"])
+        if np.any(d <= 0):
+            k = int(np.argmax(d <= 0)) + 1
+            raise TelemetryError(f"Telemetry.t_s: sample {k} (t = {arrays['t_s'][k]:g} s) is not after the one "
+                                 "before it (times must increase)")
+        for name, a in arrays.items():
+            object.__setattr__(self, name, a)
+
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""
         return stop_runs(self.psi_p_rad)

@@ -628,3 +628,40 @@ def test_a_run_deletes_only_what_it_can_prove_it_wrote(tmp_path, capsys):
     assert main(["run", str(tmp_path / "s1.yaml"), "--out", str(victim)]) == 2
     assert (victim / "keep.txt").read_text() == "mine"
     assert "did not create" in capsys.readouterr().err
+
+
+def test_the_api_checks_the_objects_it_is_given():
+    """A Telemetry with a NaN, unequal lengths or decreasing times, and a Study from dataclasses.replace with a bad
+    seed / dt_s / passes ended in LinAlgError, ValueError, ZeroDivisionError ...: each is the YAML path's message."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    import calibopt as co
+    from calibopt.telemetry import Telemetry
+
+    t = np.arange(10.0)
+    z = np.zeros(10)
+    for args, says in (((t, z, z.copy(), z, z), None), ((t, z, np.r_[z[:9], np.nan], z, z), "eps_rad: sample 9"),
+                       ((t, z, z[:9], z, z), "eps_rad: 9 samples against 10"),
+                       ((t[::-1], z, z, z, z), "t_s: sample 1")):
+        if says is None:
+            tel = Telemetry(*args, 0, True)
+            with pytest.raises(ValueError):
+                tel.eps_rad[0] = 1.0  # read-only: a result cannot be changed behind the estimator's back
+            continue
+        with pytest.raises(co.TelemetryError, match=says):
+            Telemetry(*args, 0, True)
+    st = co.study_from_dict(BASE)
+    for change, field in (({"seed": -1}, "seed"),):
+        with pytest.raises(co.ConfigError, match=f"^{field}:"):
+            replace(st, **change)
+    with pytest.raises(co.ConfigError, match=r"^simulation\.dt_s:"):
+        replace(st, simulation=replace(st.simulation, dt_s=0.0))
+    with pytest.raises(co.ConfigError, match=r"^calibration\.passes:"):
+        replace(st, calibration=replace(st.calibration, passes=0))
+    with pytest.raises(TypeError, match="read-only"):
+        st.errors["gyro_drift_x_rad_s"] = 1.0  # frozen in fact, not in name only
+    import pickle
+
+    assert pickle.loads(pickle.dumps(st)).errors == st.errors
