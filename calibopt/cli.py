@@ -66,8 +66,46 @@ def _first_non_finite(obj: Any, path: str = "") -> str:
     return ""
 
 
+#: Output-folder locks this process holds (released when its command ends: :func:`main`).
+_HELD_LOCKS: list[Any] = []
+
+
+def _lock_output(out: Path) -> None:
+    """Take the lock of ``out`` for this command (a file beside it, ``flock``): a second calibopt writing into the
+    same folder at once is refused, naming the holder, instead of the last to publish winning."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock (the staging folder still keeps each output set whole)
+        return
+    parent = out.resolve().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    path = parent / f".{out.resolve().name}.calibopt-lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 64).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise OutputError(f"--out {out}: another calibopt ({holder}) is writing into this folder now; wait for it "
+                          "to finish, or give another --out") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"pid {os.getpid()}".encode())
+    _HELD_LOCKS.append((fd, path))
+
+
+def _release_locks() -> None:
+    while _HELD_LOCKS:
+        fd, path = _HELD_LOCKS.pop()
+        try:
+            path.unlink(missing_ok=True)  # nothing left beside the folder
+            os.close(fd)  # closing releases the flock
+        except OSError:
+            pass
+
+
 def _check_output_dir(out: Path, inputs: list[Path]) -> None:
-    """Refuse a folder that holds the user's inputs or files calibopt did not write."""
+    """Refuse a folder that holds the user's inputs or files calibopt did not write, or that another calibopt is
+    writing into now (:func:`_lock_output`)."""
     out_r = out.resolve()
     for p in inputs:
         if p.resolve().parent == out_r or p.resolve() == out_r:
@@ -79,6 +117,7 @@ def _check_output_dir(out: Path, inputs: list[Path]) -> None:
         raise OutputError(f"--out {out} is a non-empty folder that calibopt did not create; "
                           "give a new or empty folder")
     _probe_writable(out.resolve().parent, f"--out {out}")
+    _lock_output(out)
 
 
 def _probe_writable(folder: Path, what: str) -> None:
@@ -732,7 +771,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
-            return args.func(args)
+            try:
+                return args.func(args)
+            finally:
+                _release_locks()
     except CalibOptError as exc:
         print(f"calibopt: error: {exc}", file=sys.stderr)
         return exc.exit_code
