@@ -115,6 +115,10 @@ def parse_mapping(text: str | dict | None, what: str) -> dict[str, str]:
         return {}
     if isinstance(text, dict):
         items = list(text.items())
+        for k, v in items:
+            if not isinstance(k, str) or not isinstance(v, str):
+                raise TelemetryError(f"{what}: {k!r}: {v!r} is not a name mapped to a name (both text, e.g. "
+                                     "{'eps': 'roll_arcsec'})")
     else:
         items = []
         for part in str(text).split(","):

@@ -124,3 +124,59 @@ def test_the_property_suites_can_fail():
     with pytest.raises(CalibOptError):
         study_from_dict(bad)
     assert study_from_dict(yaml.safe_load(yaml.safe_dump(BASE))).name == "p"
+
+
+JSONISH = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                                 st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8)),
+                       lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                               st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+                       max_leaves=12)
+DESIGN_KEYS = st.sampled_from(["stops", "gains", "slew_rate_deg_s", "total_time_s", "slew_rate_rad_s", "x"])
+
+
+@given(st.dictionaries(DESIGN_KEYS, JSONISH, max_size=5),
+       st.lists(st.dictionaries(st.sampled_from(["yaw_deg", "dwell_s", "gains", "dwel_s"]), JSONISH, max_size=3),
+                max_size=4))
+@settings(max_examples=150, deadline=None)
+def test_any_design_mapping_is_a_design_or_one_config_error(d, stops):
+    from calibopt.design.export import design_from_mapping
+
+    if stops:
+        d = {**d, "stops": stops}
+    try:
+        f = design_from_mapping(d, "design.json")
+    except CalibOptError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert all(math.isfinite(x) for x in (*f.stops_rad, *f.dwells_s)) and all(x > 0 for x in f.dwells_s)
+
+
+@given(st.one_of(st.none(), st.text(max_size=40), st.dictionaries(st.text(max_size=6), JSONISH, max_size=4)))
+@settings(max_examples=200, deadline=None)
+def test_any_column_mapping_is_a_mapping_or_one_error(text):
+    from calibopt.telemetry import parse_mapping
+
+    try:
+        m = parse_mapping(text, "--columns")
+    except CalibOptError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert isinstance(m, dict) and all(isinstance(k, str) and isinstance(v, str) and k and v for k, v in m.items())
+    if isinstance(text, dict):
+        assert all(isinstance(v, str) for v in text.values())  # nothing but text is taken for a name
+
+
+ARRAYS = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=0, max_size=8)
+
+
+@given(ARRAYS, ARRAYS, ARRAYS)
+@settings(max_examples=150, deadline=None)
+def test_any_telemetry_object_is_checked_or_one_error(t, eps, mu):
+    from calibopt.telemetry import Telemetry
+
+    try:
+        tel = Telemetry(np.array(t), np.zeros(len(t)), np.array(eps), np.array(mu), np.zeros(len(t)), 0, True)
+    except CalibOptError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert np.isfinite(tel.eps_rad).all() and np.all(np.diff(tel.t_s) > 0) and tel.eps_rad.size == tel.t_s.size
