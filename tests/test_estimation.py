@@ -511,7 +511,8 @@ def test_auto_keeps_the_slew_model_on_telemetry_it_explains():
 
 
 @pytest.mark.parametrize("stabilisation", [{"mode": "ideal"},
-                                           {"mode": "finite", "time_constant_s": 3.571, "attitude_gain_1_s": 0.1429},
+                                           pytest.param({"mode": "finite", "time_constant_s": 3.571,
+                                                         "attitude_gain_1_s": 0.1429}, marks=pytest.mark.slow),
                                            {"mode": "second_order", "natural_frequency_rad_s": 0.2, "damping": 0.7}],
                          ids=["ideal", "finite", "second_order"])
 def test_every_stabilisation_mode_flies_and_estimates_honestly(stabilisation):
