@@ -160,13 +160,9 @@ def _publish(tmp: Path, out: Path) -> None:
 
 
 def _sha256(path: Path) -> str:
-    import hashlib
+    from calibopt.codegen.cache import file_sha256
 
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 def _manifest(out: Path) -> dict[str, str]:

@@ -110,7 +110,8 @@ class CacheEntry:
     size_bytes: int
 
 
-def _digest(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MB blocks (the cache's records, calibopt's output manifests)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -179,7 +180,7 @@ class CompiledCache:
                                    "calibopt, please report it with the output of 'calibopt cache info'")
             os.replace(src, self.directory / src.name)  # keep the source next to the library
             record = Path(tmp, lib.name + SUM_SUFFIX)
-            record.write_text(f"{tmp_lib.stat().st_size} {_digest(tmp_lib)}\n")
+            record.write_text(f"{tmp_lib.stat().st_size} {file_sha256(tmp_lib)}\n")
             os.replace(record, self.directory / record.name)  # the record first: a library never lacks one
             os.replace(tmp_lib, lib)  # atomic: readers see no file or a complete one
         self._verified.add(str(lib))
@@ -195,7 +196,7 @@ class CompiledCache:
         try:
             if lib.stat().st_size != int(size):
                 return f"is {lib.stat().st_size} bytes, {size} when it was built (damaged)"
-            if _digest(lib) != digest:
+            if file_sha256(lib) != digest:
                 return "does not match its build record (damaged or replaced)"
         except OSError as exc:
             return f"cannot be read ({exc.strerror})"
