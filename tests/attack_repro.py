@@ -24,8 +24,9 @@ LIGHT = {"name": "light", "orbit": {"w0_rad_s": 1.1068e-3},
          "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
          "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "gyro_arw_deg_sqrt_h": 0.002},
          "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 300}, "calibration": {"passes": 1, "verify_s": 300}}
-DESIGN = {"stops": [{"yaw_deg": 0.0, "dwell_s": 300.0}, {"yaw_deg": 90.0, "dwell_s": 300.0}],
-          "gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}, "slew_rate_deg_s": 1.0, "total_time_s": 690.0}
+#: a design that flies and estimates (four stops), so that a case holds only by the check it is about
+DESIGN = {"stops": [{"yaw_deg": float(a), "dwell_s": 300.0} for a in (0, 90, 180, 270)],
+          "gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}, "slew_rate_deg_s": 1.0, "total_time_s": 1470.0}
 
 
 def _yaml(d: dict) -> str:
@@ -141,11 +142,11 @@ CASES = [
          ["run", "light.yaml", "--design", "design.json", "--out", "o"], expect=_e(absent=["o"])),
     Case("design files", "per-stop gains",
          lambda w: _design(w, stops=[{"yaw_deg": 0, "dwell_s": 300, "gains": {"k1": 0.1, "k2": 0.2, "k3": 0.1}},
-                                     {"yaw_deg": 90, "dwell_s": 300}]),
+                                     *DESIGN["stops"][1:]]),
          ["run", "light.yaml", "--design", "design.json", "--out", "o"], expect=_e(absent=["o"])),
     Case("design files", "a duplicated key",
-         lambda w: (_light(w), _write(w, "design.json", '{"stops": [{"yaw_deg": 0, "dwell_s": 300}, {"yaw_deg": 90, '
-                                      '"dwell_s": 300}], "slew_rate_deg_s": 1.0, "slew_rate_deg_s": 0.1}')),
+         lambda w: (_light(w), _write(w, "design.json", json.dumps({"stops": DESIGN["stops"]})[:-1]
+                                      + ', "slew_rate_deg_s": 1.0, "slew_rate_deg_s": 0.1}')),
          ["run", "light.yaml", "--design", "design.json", "--out", "o"], expect=_e(absent=["o"])),
     Case("design files", "gains k1 = k3 = 14.5", lambda w: _design(w, gains={"k1": 14.5, "k2": 0.2, "k3": 14.5}),
          ["run", "light.yaml", "--design", "design.json", "--out", "o"], expect=_e(absent=["o"])),
@@ -248,11 +249,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--python", default=sys.executable)
     ap.add_argument("--root", default=str(Path(__file__).resolve().parents[1]))
+    ap.add_argument("--area", default="", help="run only the cases of this area")
     a = ap.parse_args(argv)
     global ROOT
     ROOT = a.root
     areas: dict[str, list[int]] = {}
-    for c in CASES:
+    cases = [c for c in CASES if not a.area or c.area == a.area]
+    for c in cases:
         try:
             ok, why = run_case(c, a.python, Path(a.root))
         except Exception as exc:  # noqa: BLE001 - a harness failure is a broken case
@@ -260,7 +263,7 @@ def main(argv=None) -> int:
         areas.setdefault(c.area, [0, 0])[0 if ok else 1] += 1
         print(f"{'held  ' if ok else 'BROKEN'} {c.area}: {c.name}: {why}", flush=True)
     held = sum(v[0] for v in areas.values())
-    print(f"\n{held} of {len(CASES)} held; " + "; ".join(f"{k} {v[0]}/{sum(v)}" for k, v in areas.items()))
+    print(f"\n{held} of {len(cases)} held; " + "; ".join(f"{k} {v[0]}/{sum(v)}" for k, v in areas.items()))
     return 0
 
 
