@@ -669,13 +669,13 @@ def test_the_api_checks_the_objects_it_is_given():
 
 def test_two_runs_into_one_folder_at_once_the_second_is_refused(tmp_path, capsys):
     """The last to publish won; now the folder is locked while a command writes into it, and the lock is gone after."""
-    from calibopt import cli
+    from calibopt import outputs
 
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(BASE))
     out = tmp_path / "out"
-    cli._lock_output(out)  # as if another calibopt were writing there
+    outputs.lock_output(out)  # as if another calibopt were writing there
     assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 2
     assert "is writing into this folder now" in capsys.readouterr().err and not out.exists()
-    cli._release_locks()
+    outputs.release_locks()
     assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "s.yaml"]  # no lock file left
