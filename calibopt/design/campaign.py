@@ -32,7 +32,7 @@ from calibopt.design.optimise import Design, design_spec, flown_program
 from calibopt.errors import CalibOptError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages
-from calibopt.model.gyrocompass import PARAM_INDEX, build_model
+from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.parallel import die_with_parent, single_core, stop_workers, workers_for
 from calibopt.sections import Study
@@ -129,6 +129,15 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first,
                                     kinematics=study.loop.onboard_kinematics)
+        if wins and (study.loop.orbit_rates is not None or study.loop.w0_onboard_rad_s != study.loop.w0_rad_s):
+            # the closed forms read the stop averages less the orbit's own signal, as `calibopt estimate` does
+            # (calibopt/estimation/orbit_signal.py): the same program flown with every instrument error zero, no noise
+            p0 = p[:1].copy()
+            p0[:, : len(ERROR_NAMES)] = 0.0
+            x00 = initial_state(model, prog.segments[0].yaw_start_rad)[None]
+            own = batch.run_monte_carlo(prog, p0, x00, None, seed, study.loop.w0_rad_s, study.loop.stabilisation,
+                                        windows=wins, n_threads=1, kinematics=study.loop.onboard_kinematics)
+            res = replace(res, window_mean=res.window_mean - own.window_mean[:1])
         # The telemetry is flown by the estimator's own model, slews included, so the slew model is
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
         opts = study.estimation
