@@ -213,6 +213,7 @@ def test_command_table_gives_the_program_and_is_checked(noise_free_second_order,
     assert main(["estimate", str(tel_csv), "--config", str(cfg), "--maneuver", str(bad)]) == 2
 
 
+@pytest.mark.slow  # 26-28 s: with the long studies (CI runs them), the default run stays under 10 min
 def test_noisy_off_grid_flight_keeps_its_slews_and_its_predicted_sigma():
     """The report's case (the optimised maneuver flown with exact slews, EHS 0.02 deg white at 1 Hz, ARW 0.002
     deg/sqrt(h), a stiff loop): `slews: auto` keeps the slew model and the sigmas are the prediction's within 5 %."""

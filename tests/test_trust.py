@@ -91,6 +91,7 @@ def _converge_all(slews: str, n: int) -> np.ndarray:
     return np.array(z)
 
 
+@pytest.mark.slow  # 26-28 s: with the long studies (CI runs them), the default run stays under 10 min
 def test_second_order_stops_only_fits_converge():
     """Test (c), short: 6 draws of the stops-only fit (the one that failed 3 in 24, issue 22) all converge."""
     z = _converge_all("reset", 6)
