@@ -81,8 +81,6 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
     prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m,
                           exact=True)
-    if study.loop.orbit is not None:
-        study.loop.orbit.check_span(t0_s, t0_s + prog.duration_s)
     return prog.on_orbit(study.loop.orbit_rates, t0_s), len(prefix)
 
 

@@ -237,6 +237,17 @@ def test_an_ephemeris_csv_and_an_oem_give_the_j2_orbit_they_sample(tmp_path):
     assert so.loop.orbit.gravity_label == "ephemeris" and so.loop.orbit.field == "orbit.ephemeris"
 
 
+def test_an_ephemeris_ending_at_the_last_sample_is_enough(tmp_path):
+    """It was a ValueError from deep inside: the step after the last sample asked for the orbit beyond it."""
+    tel = co.simulate_telemetry(study_from_dict(_config()))[0]
+    _ephemeris_csv(tmp_path / "exact.csv", (0.0, float(tel.t_s[-1])), every=1.0)
+    r = co.estimate(tel, study_from_dict(_config({"ephemeris": str(tmp_path / "exact.csv")})), "lsq")
+    ref = co.estimate(tel, study_from_dict(_config()), "lsq")
+    unit = {k: ARCSEC if k.endswith("_rad") else DEG_PER_H for k in COMBO_KEYS}
+    diff = {k: abs(r["corrections"][k] - ref["corrections"][k]) / unit[k] for k in COMBO_KEYS}
+    assert r.success and max(diff.values()) < 1e-3, diff  # 0.001" and 0.001 deg/h: the same orbit (1e-5 measured)
+
+
 def test_an_ephemeris_that_does_not_cover_the_record_is_a_one_line_error(tmp_path):
     _ephemeris_csv(tmp_path / "short.csv", (0.0, 600.0))
     st = study_from_dict(_config({"ephemeris": str(tmp_path / "short.csv")}))

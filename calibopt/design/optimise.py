@@ -396,10 +396,7 @@ def flown_program(design: Design, study):
 
     m = study.noise.steps_per_sample(study.simulation.dt_s)
     man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
-    prog = export.flown_program(man, study.simulation.dt_s, m)
-    if study.loop.orbit is not None:
-        study.loop.orbit.check_span(0.0, prog.duration_s)
-    return prog.on_orbit(study.loop.orbit_rates)
+    return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
 
 
 def finalise(design: Design, problem: DesignProblem, study) -> Design:

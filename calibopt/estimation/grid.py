@@ -71,7 +71,9 @@ class Grid:
     def _orbit_offsets_of(self, a: int, b: int) -> np.ndarray:
         h, ns = self.h_s, self.n_sub
         frac = (np.arange(ns)[:, None] + np.array([0.0, 0.5, 1.0])[None, :]) * h  # (n_sub, 3)
-        t = self.t_s[a:b, None, None] + frac[None]
+        # the steps after the last node lead to no sample (their state is never read): they take the last node's
+        # inputs, so the orbit need only be known over the record itself (an ephemeris ending at its last sample)
+        t = np.minimum(self.t_s[a:b, None, None] + frac[None], self.t_s[-1])
         return self.orbit_rates.offsets_rad_s(t)
 
     @property
@@ -262,6 +264,8 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
         raise TelemetryError(f"telemetry spans {n} loop samples of {ts:g} s but has only {tel.t_s.size} rows "
                              "(check noise.ehs_sample_period_s and the time column)")
     t = tel.t_s[0] + np.arange(n) * ts
+    if orbit_rates is not None:  # the orbit must be known over the record (ConfigError naming its field)
+        orbit_rates.orbit.check_span(float(t[0]), float(t[-1]))
     psi_rec = np.unwrap(tel.psi_p_rad)
     notes: tuple[str, ...] = ()
     if tel.program_knots is not None:  # a command table's program (checked against the samples)

@@ -42,8 +42,6 @@ def orbit_signals(tel: Telemetry, spec: EstimationSpec) -> np.ndarray | None:
         return None
     from calibopt.estimation.problem import _per_node_gains, jacobian_columns  # the estimator's own
 
-    if spec.loop.orbit is not None:
-        spec.loop.orbit.check_span(float(tel.t_s[0]), float(tel.t_s[-1]))
 
     ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
     grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)

@@ -239,8 +239,6 @@ def check_stops(tel: Telemetry) -> None:
 def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
     """Check the telemetry for least squares and set up the grid and noise statistics."""
     check_stops(tel)
-    if spec.loop.orbit is not None:
-        spec.loop.orbit.check_span(float(tel.t_s[0]), float(tel.t_s[-1]))
     ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
     grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
     weights_known = spec.noise_known

@@ -132,7 +132,10 @@ class YawProgram:
     knots: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
     def on_orbit(self, orbit_rates: Any, t0_s: float = 0.0) -> YawProgram:
-        """The same program flown from ``t0_s`` [s] on an orbit with time-varying rates (None: circular)."""
+        """The same program flown from ``t0_s`` [s] on an orbit with time-varying rates (None: circular); the orbit
+        must be known over the whole flight (a ``ConfigError`` naming the orbit's field otherwise)."""
+        if orbit_rates is not None:
+            orbit_rates.orbit.check_span(float(t0_s), float(t0_s) + self.duration_s)
         return replace(self, orbit_rates=orbit_rates, t0_s=float(t0_s))
 
     @classmethod
