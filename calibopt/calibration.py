@@ -305,7 +305,7 @@ def run_study(study: Study) -> dict:
     eq15 = eq15_prediction(study.errors)
     post = passes[-1]["post_calibration_error_rad"]
     orbit_error = None
-    if study.loop.orbit_rates is not None or study.loop.w0_onboard_rad_s != study.loop.w0_rad_s:
+    if study.loop.orbit_drives_loop:
         # what the orbit alone holds the attitude at over the last verification: the same flight, every instrument
         # error zero, no noise (J2's vertical rate or a rate the flight software does not know, read as drift)
         p_zero = p0.copy()

@@ -4,6 +4,7 @@ stale files removed only when provably calibopt's), files the user names (never 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -137,21 +138,25 @@ def publish(tmp: Path, out: Path) -> None:
     new = sorted(f.name for f in tmp.iterdir())
     old = manifest(out)
     (tmp / OUTPUT_MARKER).write_text(f"written by calibopt {__version__}\n"
-                                     + "".join(f"{n} {_sha256(tmp / n)}\n" for n in new))
+                                     + "".join(f"{n} {file_sha256(tmp / n)}\n" for n in new))
     for f in tmp.iterdir():
         os.replace(f, out / f.name)
     for name, digest in old.items():  # only what it can prove it wrote: a regular file with the recorded content
         p = out / name
         if name in new or name == OUTPUT_MARKER or "/" in name or name in ("", ".", ".."):
             continue
-        if p.is_file() and not p.is_symlink() and _sha256(p) == digest:
+        if p.is_file() and not p.is_symlink() and file_sha256(p) == digest:
             p.unlink()
 
 
-def _sha256(path: Path) -> str:
-    from calibopt.codegen.cache import file_sha256
-
-    return file_sha256(path)
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MB blocks (the output manifests, the compiled-code cache's
+    records)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def manifest(out: Path) -> dict[str, str]:

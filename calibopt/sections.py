@@ -8,12 +8,14 @@ values are in SI units (rad, rad/s, s, 1/s; scale factors dimensionless).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
 from calibopt.choices import Backend, Criterion, Loss, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.errors import CalibOptError, ConfigError, TelemetryError
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Kinematics, Stabilisation
 from calibopt.model.names import COMBO_KEYS
 from calibopt.model.orbit import OnboardRateMode, Orbit, OrbitRates
@@ -25,21 +27,23 @@ from calibopt.units import DEG
 def _require(field_path: str, ok: bool, problem: str, fix: str) -> None:
     """A section built through the API (``dataclasses.replace``) gets the YAML path's message for a bad value."""
     if not ok:
-        from calibopt.errors import ConfigError
-
         raise ConfigError(field_path, problem, fix)
 
 
 def _whole(v: Any, lowest: int) -> bool:
-    import numbers
-
     return isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= lowest
 
 
 def _positive_finite(v: Any) -> bool:
-    import numbers
-
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+#: What a seed of the counter-based generators must be: a whole number in [0, 2^63) (a signed 64-bit key).
+SEED_PROBLEM = "must be a whole number from 0 to 2^63 - 1"
+
+
+def seed_ok(v: Any) -> bool:
+    return _whole(v, 0) and v < 2**63
 
 
 class FrozenMapping(dict):
@@ -59,8 +63,6 @@ class FrozenMapping(dict):
 
 def _coerce(obj: Any, **enums: type) -> None:
     """Turn the named fields of a frozen dataclass into their Enum (a value spelled as text is accepted)."""
-    from calibopt.errors import CalibOptError
-
     for name, enum in enums.items():
         v = getattr(obj, name)
         try:
@@ -125,6 +127,12 @@ class LoopSpec:
     def orbit_rates(self) -> OrbitRates | None:
         """The time-varying orbital rates the loop flies (None when they are constant: a circular orbit)."""
         return None if self.orbit is None else self.orbit.rates(self.onboard_rate_mode)
+
+    @property
+    def orbit_drives_loop(self) -> bool:
+        """The orbit puts a signal of its own into the loop: its rates vary (eccentric, J2, a trajectory), or the
+        on-board rate is not the true one (calibopt/estimation/orbit_signal.py)."""
+        return self.orbit_rates is not None or self.w0_onboard_rad_s != self.w0_rad_s
 
     def with_gains(self, gains: Gains | tuple[float, float, float]) -> LoopSpec:
         return replace(self, gains=gains if isinstance(gains, Gains) else Gains(*map(float, gains)))
@@ -256,8 +264,8 @@ class MonteCarloOptions:
     def __post_init__(self):
         _require("monte_carlo.draws", _whole(self.draws, 2), f"must be a whole number >= 2, got {self.draws!r}",
                  "draw at least 2 spacecraft")
-        _require("monte_carlo.seed", self.seed is None or (_whole(self.seed, 0) and self.seed < 2**63),
-                 f"must be a whole number from 0 to 2^63 - 1, got {self.seed!r}", "give a seed, or none")
+        _require("monte_carlo.seed", self.seed is None or seed_ok(self.seed), f"{SEED_PROBLEM}, got {self.seed!r}",
+                 "give a seed, or none")
         _require("monte_carlo.chunk", _whole(self.chunk, 1), f"must be a whole number >= 1, got {self.chunk!r}",
                  "give the draws per task")
 
@@ -338,8 +346,6 @@ class EstimationSpec:
         if self.stop_gains is None:
             return [self.loop.gains] * n_stops
         if len(self.stop_gains) != n_stops:
-            from calibopt.errors import TelemetryError
-
             raise TelemetryError(f"the telemetry has {n_stops} stop(s) but maneuver.stops gives gains for "
                                  f"{len(self.stop_gains)}; give the config the maneuver that was flown")
         return list(self.stop_gains)
@@ -368,14 +374,13 @@ class Study:
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
 
     def __post_init__(self):
-        _require("seed", _whole(self.seed, 0) and self.seed < 2**63,
-                 f"must be a whole number from 0 to 2^63 - 1, got {self.seed!r}", "give a seed")
+        _require("seed", seed_ok(self.seed), f"{SEED_PROBLEM}, got {self.seed!r}", "give a seed")
         object.__setattr__(self, "seed", int(self.seed))
         bad = [k for k in self.errors if k not in PARAM_INDEX]
         _require(f"errors.{bad[0] if bad else ''}", not bad, "is not an instrument error of the model",
                  "use the names of calibopt.model.gyrocompass.ERROR_NAMES")
-        vals = [v for v in self.errors.values()]
-        _require("errors", all(isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) for v in vals),
+        _require("errors", all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                               for v in self.errors.values()),
                  "holds a value that is not a finite number", "give every error as a number (SI units)")
         if not isinstance(self.errors, FrozenMapping):
             object.__setattr__(self, "errors", FrozenMapping({k: float(v) for k, v in self.errors.items()}))
@@ -411,7 +416,5 @@ def as_spec(spec_or_study: EstimationSpec | Study) -> EstimationSpec:
         return spec_or_study
     if isinstance(spec_or_study, Study):
         return spec_or_study.estimation_spec()
-    from calibopt.errors import CalibOptError
-
     raise CalibOptError(f"expected a Study or an EstimationSpec, got {type(spec_or_study).__name__} "
                         "(load one with calibopt.load_study)")

@@ -363,3 +363,13 @@ def test_a_run_on_a_j2_orbit_says_what_the_orbit_alone_holds(tmp_path, capsys):
     assert capsys.readouterr().out.count("the orbit alone holds") == 1
     assert abs(held["constant"]["yaw"]) > 5 * ARCSEC  # 0.1-0.3 deg/h read as yaw drift: arcminutes of yaw
     assert max(map(abs, held["navigation_vector"].values())) < 0.01 * ARCSEC
+
+
+def test_the_frame_rates_of_a_dense_request_are_the_exact_ones():
+    """Many times at once are read from a cubic spline through exact rates every 10 s (OrbitRates._frame_rate):
+    against the exact rates one at a time, to 1e-13 rad/s (5e-15 measured; the vertical part is 1.5e-6 rad/s)."""
+    rates = study_from_dict(_config()).loop.orbit_rates
+    t = np.linspace(3.3, 7990.1, 40001)
+    dense = rates.offsets_rad_s(t)[::997]
+    exact = np.array([rates.offsets_rad_s(np.array([x]))[0] for x in t[::997]])
+    assert np.abs(dense - exact).max() < 1e-13 and np.abs(exact[:, 1]).max() > 1e-7

@@ -33,6 +33,7 @@ from pathlib import Path
 import casadi as ca
 
 from calibopt.errors import CompileError
+from calibopt.outputs import file_sha256
 
 BASE_FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
 _LOCK = threading.Lock()
@@ -108,15 +109,6 @@ def _supports_openmp(compiler: str) -> bool:
 class CacheEntry:
     path: Path
     size_bytes: int
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes (hex), read in 1 MB blocks (the cache's records, calibopt's output manifests)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 #: Suffix of the record written beside every library at build: ``<size> <sha256>`` (the cache's manifest).

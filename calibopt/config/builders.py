@@ -15,6 +15,7 @@ from calibopt.config.fields import (
 )
 from calibopt.config.schema import SCHEMA, SECOND_ORDER
 from calibopt.errors import ConfigError
+from calibopt.model import ephemeris
 from calibopt.model.gyrocompass import Kinematics, Stabilisation
 from calibopt.model.orbit import (
     MAX_APOGEE_ALTITUDE_KM,
@@ -22,6 +23,8 @@ from calibopt.model.orbit import (
     Gravity,
     OnboardRateMode,
     Orbit,
+    orbit_from_omm,
+    orbit_from_path,
     orbit_from_tle,
 )
 from calibopt.sections import (
@@ -235,10 +238,8 @@ def _resolve(path: str, base_dir: Path | None) -> str:
 def _t0_utc(orbit: dict[str, Any]):
     if orbit["t0_utc"] is None:
         return None
-    from calibopt.model.ephemeris import parse_utc
-
     try:
-        return parse_utc(orbit["t0_utc"], "")
+        return ephemeris.parse_utc(orbit["t0_utc"], "")
     except ValueError:
         raise ConfigError("orbit.t0_utc", f"{orbit['t0_utc']!r} is not an ISO 8601 UTC time",
                           "write e.g. t0_utc: '2026-12-18T09:30:00Z'") from None
@@ -246,9 +247,6 @@ def _t0_utc(orbit: dict[str, Any]):
 
 def _orbit_from_file(orbit: dict[str, Any], base_dir: Path | None) -> Orbit:
     """``orbit.omm`` (SGP4) or ``orbit.ephemeris`` (CSV or CCSDS OEM)."""
-    from calibopt.model import ephemeris
-    from calibopt.model.orbit import orbit_from_omm, orbit_from_path
-
     key = "omm" if orbit["omm"] is not None else "ephemeris"
     path = _resolve(orbit[key], base_dir)
     if not Path(path).is_file():
@@ -277,6 +275,7 @@ def _orbit(orbit: dict[str, Any], base_dir: Path | None = None) -> Orbit:
     """The orbit section: a circular orbit (w0_rad_s or altitude_km), Keplerian elements (osculating at t = 0, with
     J2 when an inclination is given), a TLE or an OMM (SGP4), or an ephemeris."""
     w0, alt, tle = orbit["w0_rad_s"], orbit["altitude_km"], orbit["tle"]
+    size_field = "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
     elements = [k for k in ("eccentricity", "argument_of_perigee", "mean_anomaly_at_t0") if orbit[k] is not None]
     earth = [k for k in ("inclination", *_REAL_EARTH_KEYS) if orbit[k] is not None]
     files = [k for k in ("tle", "omm", "ephemeris") if orbit[k] is not None]
@@ -329,17 +328,10 @@ def _orbit(orbit: dict[str, Any], base_dir: Path | None = None) -> Orbit:
             argp, m0 = 0.0, u0  # circular: the argument of latitude is the anomaly counted from the node
         try:
             orb = Orbit(n, e, argp, m0, gravity=gravity, inclination_rad=incl, raan_rad=orbit["raan"] or 0.0)
-        except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows
-            orb = None
-        if orb is None or not math.isfinite(_semi_major_axis(orb)):
-            field = "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
-            raise ConfigError(field, f"gives no orbit of the Earth (mean motion {n:.3g} rad/s)",
-                              "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
+        except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows (a J2 start)
+            raise _no_orbit(size_field, n) from None
     if not math.isfinite(_semi_major_axis(orb)):
-        field = "orbit.tle" if tle is not None else "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
-        raise ConfigError(field, f"gives no orbit of the Earth (mean motion {orb.mean_motion_rad_s:.3g} rad/s)",
-                          "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
-    size_field = "orbit.w0_rad_s" if w0 is not None else "orbit.altitude_km"
+        raise _no_orbit(f"orbit.{files[0]}" if files else size_field, orb.mean_motion_rad_s)
     if orb.apogee_altitude_km > MAX_APOGEE_ALTITUDE_KM:
         raise ConfigError(f"orbit.{files[0]}" if files else size_field,
                           f"gives an apogee {orb.apogee_altitude_km:.4g} km above the Earth (a = "
@@ -353,6 +345,11 @@ def _orbit(orbit: dict[str, Any], base_dir: Path | None = None) -> Orbit:
                           f"an orbit's perigee must be above {MIN_PERIGEE_ALTITUDE_KM:g} km: check the eccentricity "
                           "and altitude_km / w0_rad_s")
     return orb
+
+
+def _no_orbit(field: str, n_rad_s: float) -> ConfigError:
+    return ConfigError(field, f"gives no orbit of the Earth (mean motion {n_rad_s:.3g} rad/s)",
+                       "give the orbital rate in rad/s, e.g. w0_rad_s: 1.1068e-3 (about 500 km), or altitude_km")
 
 
 def _semi_major_axis(orb: Orbit) -> float:

@@ -27,6 +27,7 @@ from calibopt.model.gyrocompass import Kinematics, Stabilisation
 from calibopt.model.names import AXES
 from calibopt.model.orbit import Gravity, OnboardRateMode
 from calibopt.sections import (
+    SEED_PROBLEM,
     CalibrationOptions,
     DesignOptions,
     EstimationOptions,
@@ -35,13 +36,14 @@ from calibopt.sections import (
     MonteCarloOptions,
     SimulationOptions,
     default_of,
+    seed_ok,
 )
 from calibopt.units import ARW_UNITS, RRW_UNITS
 
 
 def _seed(v: float) -> str | None:
-    """A seed of the counter-based generators: a whole number in [0, 2^63) (they take a signed 64-bit key)."""
-    return None if 0 <= v < 2**63 else "must be a whole number from 0 to 2^63 - 1"
+    """A seed of the counter-based generators (:func:`calibopt.sections.seed_ok`)."""
+    return None if seed_ok(v) else SEED_PROBLEM
 
 
 def _inclination(v: float) -> str | None:

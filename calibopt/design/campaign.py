@@ -129,7 +129,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first,
                                     kinematics=study.loop.onboard_kinematics)
-        if wins and (study.loop.orbit_rates is not None or study.loop.w0_onboard_rad_s != study.loop.w0_rad_s):
+        if wins and study.loop.orbit_drives_loop:
             # the closed forms read the stop averages less the orbit's own signal, as `calibopt estimate` does
             # (calibopt/estimation/orbit_signal.py): the same program flown with every instrument error zero, no noise
             p0 = p[:1].copy()

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibopt.errors import TelemetryError
+from calibopt.estimation.orbit_signal import orbit_signal_record, orbit_signals
 from calibopt.estimation.result import FourPositionResult
 from calibopt.sections import EstimationSpec
 from calibopt.telemetry import Telemetry
@@ -134,8 +135,6 @@ def less_orbit(averages: list[StopAverage], orbit: list[StopAverage] | None) -> 
 def orbit_averages(tel: Telemetry, spec: EstimationSpec, segments: list[tuple[int, int]]
                    ) -> list[StopAverage] | None:
     """The orbit's own signal averaged over the same windows (None on the paper's orbit)."""
-    from calibopt.estimation.orbit_signal import orbit_signals
-
     sig = orbit_signals(tel, spec)
     if sig is None:
         return None
@@ -203,8 +202,6 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
     corr = corrections(by_position(less_orbit(averages, orbit)), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
     extra = {}
     if orbit is not None:
-        from calibopt.estimation.orbit_signal import orbit_signal_record
-
         raw = corrections(by_position(averages), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)
         extra["orbit_signal"] = orbit_signal_record([(o.eps_rad, o.mu_rad, o.lam_rad) for o in orbit],
                                                     {k: raw[k] - corr[k] for k in corr})

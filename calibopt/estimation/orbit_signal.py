@@ -17,39 +17,23 @@ from __future__ import annotations
 import numpy as np
 
 from calibopt.estimation import kalman
-from calibopt.estimation.grid import build_grid, sample_period_from
+from calibopt.estimation.problem import base_params, jacobian_columns, problem_grid
 from calibopt.estimation.sample_map import reference_trajectory, sample_functions
-from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
+from calibopt.model.gyrocompass import build_model
 from calibopt.model.names import COMBO_KEYS
 from calibopt.sections import EstimationSpec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
 
-_CORRECTIONS = ("corr_ehs_roll_rad", "corr_ehs_pitch_rad", "corr_gyro_drift_x_rad_s", "corr_gyro_drift_y_rad_s",
-                "corr_gyro_drift_z_rad_s")
-
-
-def orbit_drives_the_loop(spec: EstimationSpec) -> bool:
-    """The orbit puts a signal of its own into the record: its rates vary, or the on-board rate is not the true."""
-    loop = spec.loop
-    return loop.orbit_rates is not None or loop.w0_onboard_rad_s != loop.w0_rad_s
-
 
 def orbit_signals(tel: Telemetry, spec: EstimationSpec) -> np.ndarray | None:
     """``(N, 3)``: the noise-free ``eps, mu, lam`` [rad] of the declared orbit alone at the telemetry's samples
     (module docstring), or None on the paper's orbit (where it is zero)."""
-    if not orbit_drives_the_loop(spec):
+    if not spec.loop.orbit_drives_loop:
         return None
-    from calibopt.estimation.problem import _per_node_gains, jacobian_columns  # the estimator's own
 
-
-    ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
-    grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
-    base = np.array(spec.loop.params())
-    base[: len(ERROR_NAMES)] = 0.0
-    for k in _CORRECTIONS:
-        base[PARAM_INDEX[k]] = 0.0
-    p = _per_node_gains(base, tel, grid, spec) if spec.stop_gains is not None else base
+    grid = problem_grid(tel, spec)  # the estimator's own grid and parameters, every error zero
+    p = base_params(tel, grid, spec)
     loop = spec.loop
     # the sample map the estimator compiles for the five combinations (its reference pass, no Jacobians)
     fns = sample_functions(loop.stabilisation, grid.n_sub, jacobian_columns(COMBO_KEYS, loop.stabilisation),

@@ -239,23 +239,38 @@ def check_stops(tel: Telemetry) -> None:
 def make_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = COMBO_KEYS) -> Problem:
     """Check the telemetry for least squares and set up the grid and noise statistics."""
     check_stops(tel)
-    ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
-    grid = build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
+    grid = problem_grid(tel, spec)
     weights_known = spec.noise_known
     if weights_known:
-        noise = kalman.FilterNoise.from_model(spec.noise, ts, grid.h_s, white_floor_rad=1e-9)
+        noise = kalman.FilterNoise.from_model(spec.noise, grid.sample_period_s, grid.h_s, white_floor_rad=1e-9)
     else:
         noise = kalman.FilterNoise(UNIT_SIGMA_RAD, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-    base = np.array(spec.loop.params())
-    base[: len(ERROR_NAMES)] = 0.0  # the unknowns start from zero; the spec's errors are not known here
-    for k in ("corr_ehs_roll_rad", "corr_ehs_pitch_rad", "corr_gyro_drift_x_rad_s", "corr_gyro_drift_y_rad_s",
-              "corr_gyro_drift_z_rad_s"):
-        base[PARAM_INDEX[k]] = 0.0
-    if spec.stop_gains is not None:
-        base = _per_node_gains(base, tel, grid, spec)
+    base = base_params(tel, grid, spec)
     periodic, pkeys = periodic_regressors(grid, spec)
     return Problem(spec, grid, keys, noise, weights_known, base, periodic, pkeys,
                    prior_sigma=nuisance_prior_sigma(leading_nuisance(keys), spec))
+
+
+def problem_grid(tel: Telemetry, spec: EstimationSpec) -> Grid:
+    """The estimator's grid of ``tel``: the loop's sample period (``noise.ehs_sample_period_s``, else found from the
+    rows), RK4 steps of at most ``dt_s``, the declared orbit's rates, the commanded slew rate."""
+    ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
+    return build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
+
+
+#: The on-board calibration corrections of the parameter vector (zero in the estimator's model of a record).
+_CORRECTIONS = ("corr_ehs_roll_rad", "corr_ehs_pitch_rad", "corr_gyro_drift_x_rad_s", "corr_gyro_drift_y_rad_s",
+                "corr_gyro_drift_z_rad_s")
+
+
+def base_params(tel: Telemetry, grid: Grid, spec: EstimationSpec) -> np.ndarray:
+    """The model's parameters with every instrument error and on-board correction zero (the unknowns start from
+    zero; the spec's errors are not known here): one vector, or one per node with its stop's gains."""
+    base = np.array(spec.loop.params())
+    base[: len(ERROR_NAMES)] = 0.0
+    for k in _CORRECTIONS:
+        base[PARAM_INDEX[k]] = 0.0
+    return per_node_gains(base, tel, grid, spec) if spec.stop_gains is not None else base
 
 
 def leading_nuisance(keys: tuple[str, ...]) -> tuple[str, ...]:
@@ -303,7 +318,7 @@ def nuisance_prior_sigma(keys: tuple[str, ...], spec: EstimationSpec) -> tuple[f
     return tuple(out)
 
 
-def _per_node_gains(base: np.ndarray, tel: Telemetry, grid: Grid, spec: EstimationSpec) -> np.ndarray:
+def per_node_gains(base: np.ndarray, tel: Telemetry, grid: Grid, spec: EstimationSpec) -> np.ndarray:
     """``(N, n_par)``: the parameters at every node, each with the gains of its stop (a slew flies the gains of
     the stop it leads to: a node after the last sample of stop ``i`` belongs to stop ``i + 1``)."""
     segs = tel.stop_segments()

@@ -21,6 +21,7 @@ import numpy as np
 
 from calibopt.errors import TelemetryError
 from calibopt.estimation.four_position import average_stops, less_orbit, orbit_averages, settling_warnings
+from calibopt.estimation.orbit_signal import orbit_signal_record
 from calibopt.estimation.problem import natural_scale, param_map
 from calibopt.estimation.result import EstimateResult
 from calibopt.model.linear import linearise
@@ -68,8 +69,6 @@ def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageRe
     corr, res = fit_stop_averages(psi, np.array([[s.eps_rad, s.mu_rad] for s in net]), spec, gains)
     extra = {}
     if orbit is not None:
-        from calibopt.estimation.orbit_signal import orbit_signal_record
-
         raw, _ = fit_stop_averages(psi, np.array([[s.eps_rad, s.mu_rad] for s in averages]), spec, gains)
         extra["orbit_signal"] = orbit_signal_record([(o.eps_rad, o.mu_rad, o.lam_rad) for o in orbit],
                                                     {k: raw[k] - corr[k] for k in corr})

@@ -20,13 +20,16 @@ should be an Earth-centred one, GCRF/EME2000/TEME; their axes differ by well und
 
 from __future__ import annotations
 
+import csv
+import io
+import json
 import math
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 
 import numpy as np
 
-from calibopt.model.j2 import J2_EARTH, acceleration
+from calibopt.model.j2 import J2_EARTH, acceleration, rk4_step
 
 #: Columns of an ephemeris CSV (SI: s, m, m/s).
 EPHEMERIS_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s")
@@ -113,20 +116,13 @@ class J2Path:
         self._bwd = [y0]  # knots at 0, -K, -2K, ...
         self._arrays = None  # (n_lo, n_hi, tk, ys, ak) of the knots made so far
 
-    def _f(self, y):
-        return np.concatenate([y[3:], acceleration(y[:3], self.j2)])
-
     def _extend(self, knots: list, n: int, sign: float) -> None:
         h = sign * self.STEP_S
         y = knots[-1]
         steps = round(self.KNOT_S / self.STEP_S)
         while len(knots) <= n:
             for _ in range(steps):
-                k1 = self._f(y)
-                k2 = self._f(y + 0.5 * h * k1)
-                k3 = self._f(y + 0.5 * h * k2)
-                k4 = self._f(y + h * k3)
-                y = y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+                y = rk4_step(y, h, self.j2)
             knots.append(y)
 
     def _knots(self, lo: float, hi: float):
@@ -155,18 +151,13 @@ class J2Path:
         return "point-mass + J2 gravity, RK4 in inertial axes from the osculating elements at t = 0"
 
 
-def _utc(text: str, what: str) -> datetime:
+def parse_utc(text: str, what: str = "the time") -> datetime:
     """An ISO 8601 UTC time (``2026-12-18T09:30:00Z``; a time without a zone is UTC)."""
     try:
         d = datetime.fromisoformat(str(text).strip().replace("Z", "+00:00"))
     except ValueError:
         raise ValueError(f"{what} {text!r} is not an ISO 8601 time (e.g. 2026-12-18T09:30:00Z)") from None
     return d.replace(tzinfo=timezone.utc) if d.tzinfo is None else d.astimezone(timezone.utc)
-
-
-def parse_utc(text: str, what: str = "the time") -> datetime:
-    return _utc(text, what)
-
 
 class Sgp4Path:
     """A TLE or OMM propagated by SGP4 (``sgp4`` library, TEME axes; module docstring); t = 0 at ``t0_utc``."""
@@ -182,7 +173,7 @@ class Sgp4Path:
 
     @property
     def epoch_utc(self) -> datetime:
-        return _J2000 + timedelta(days=self.sat.jdsatepoch + self.sat.jdsatepochF - 2451545.0)
+        return satrec_epoch_utc(self.sat)
 
     def state_km(self, t_s: np.ndarray | float):
         t = np.asarray(t_s, dtype=float)
@@ -201,6 +192,11 @@ class Sgp4Path:
     def describe(self) -> str:
         return (f"SGP4 ({self.label}, epoch {self.epoch_utc.isoformat(timespec='seconds')}; t = 0 at "
                 f"{self.t0_utc.isoformat(timespec='seconds')})").replace("+00:00", "Z")
+
+
+def satrec_epoch_utc(sat) -> datetime:
+    """The epoch of a ``sgp4`` ``Satrec`` as a UTC ``datetime``."""
+    return _J2000 + timedelta(days=sat.jdsatepoch + sat.jdsatepochF - 2451545.0)
 
 
 def satrec_from_tle(line1: str, line2: str):
@@ -244,8 +240,6 @@ def read_omm(path: str) -> dict[str, str]:
     """The fields of the first element set of an OMM file: JSON (CelesTrak's, a record or a list of records),
     XML (CCSDS NDM/XML, read by ``sgp4.omm.parse_xml``), CSV (``sgp4.omm.parse_csv``) or KVN (``KEY = value``
     lines). Raises ``ValueError`` naming what is missing."""
-    import json
-
     from sgp4 import omm
 
     with open(path, encoding="utf-8") as f:
@@ -256,9 +250,7 @@ def read_omm(path: str) -> dict[str, str]:
             data = json.loads(text)
             records = data if isinstance(data, list) else [data]
         elif head == "<":
-            import io as _io
-
-            records = list(omm.parse_xml(_io.StringIO(text)))
+            records = list(omm.parse_xml(io.StringIO(text)))
         elif "=" in text.split("\n", 1)[0] or "CCSDS_OMM_VERS" in text:
             rec: dict[str, str] = {}
             for line in text.splitlines():
@@ -267,10 +259,7 @@ def read_omm(path: str) -> dict[str, str]:
                     rec[k.strip().upper()] = v.split("[")[0].strip()
             records = [rec]
         else:
-            import csv
-            import io as _io
-
-            records = list(csv.DictReader(_io.StringIO(text)))
+            records = list(csv.DictReader(io.StringIO(text)))
     except (ValueError, SyntaxError, AttributeError) as exc:  # JSON / XML syntax
         raise ValueError(f"not an OMM in JSON, XML, CSV or KVN ({type(exc).__name__}: {exc})") from None
     if not records or not isinstance(records[0], dict):

@@ -104,6 +104,18 @@ def orbital_frame(r_km: np.ndarray, v_km_s: np.ndarray) -> np.ndarray:
     return np.stack([x0, y0, z0], axis=-2)
 
 
+def rk4_step(y: np.ndarray, h_s: float, j2: float = J2_EARTH) -> np.ndarray:
+    """One classical RK4 step of the state ``y = (r [km], v [km/s])`` under :func:`acceleration`."""
+    def f(z):
+        return np.concatenate([z[3:], acceleration(z[:3], j2)])
+
+    k1 = f(y)
+    k2 = f(y + 0.5 * h_s * k1)
+    k3 = f(y + 0.5 * h_s * k2)
+    k4 = f(y + h_s * k3)
+    return y + (h_s / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def propagate(r0_km: np.ndarray, v0_km_s: np.ndarray, t_s: np.ndarray, j2: float = J2_EARTH,
               max_step_s: float = 10.0) -> Trajectory:
     """Integrate the orbit from ``(r0, v0)`` at ``t = 0`` to the times ``t_s`` (increasing, >= 0): classical RK4
@@ -112,9 +124,6 @@ def propagate(r0_km: np.ndarray, v0_km_s: np.ndarray, t_s: np.ndarray, j2: float
     t = np.asarray(t_s, dtype=float)
     if t.ndim != 1 or (t.size and (t[0] < 0 or np.any(np.diff(t) < 0))):
         raise ValueError("t_s must be non-negative and increasing")
-
-    def f(y):
-        return np.concatenate([y[3:], acceleration(y[:3], j2)])
 
     y = np.concatenate([np.asarray(r0_km, float), np.asarray(v0_km_s, float)])
     now = 0.0
@@ -125,11 +134,7 @@ def propagate(r0_km: np.ndarray, v0_km_s: np.ndarray, t_s: np.ndarray, j2: float
             n = max(1, math.ceil(span / max_step_s - 1e-12))
             h = span / n
             for _ in range(n):
-                k1 = f(y)
-                k2 = f(y + 0.5 * h * k1)
-                k3 = f(y + 0.5 * h * k2)
-                k4 = f(y + h * k3)
-                y = y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+                y = rk4_step(y, h, j2)
             now = tk
         out[k] = y
     r, v = out[:, :3], out[:, 3:]

@@ -41,7 +41,16 @@ from typing import Any
 
 import numpy as np
 
+from calibopt.errors import ConfigError
 from calibopt.model import j2 as j2_model
+from calibopt.model.ephemeris import (
+    J2Path,
+    Sgp4Path,
+    read_omm,
+    satrec_epoch_utc,
+    satrec_from_omm,
+    satrec_from_tle,
+)
 from calibopt.units import MU_EARTH_KM3_S2, R_EARTH_KM
 
 #: Lowest perigee altitude calibopt accepts [km] (below it the orbit is not one a spacecraft flies).
@@ -94,8 +103,6 @@ class Orbit:
     def __post_init__(self):
         object.__setattr__(self, "gravity", Gravity(self.gravity))
         if self.path is None and self.gravity is Gravity.J2:
-            from calibopt.model.ephemeris import J2Path
-
             if self.inclination_rad is None:
                 raise ValueError("a J2 orbit needs its inclination")
             r0, v0 = j2_model.state_from_elements(
@@ -214,8 +221,7 @@ class Orbit:
         every :data:`OUT_OF_PLANE_SCAN_S`)."""
         if self.keplerian:
             return 0.0
-        n = max(2, math.ceil((t_hi_s - t_lo_s) / OUT_OF_PLANE_SCAN_S) + 1)
-        return float(np.max(np.abs(self.frame_rate_rad_s(np.linspace(t_lo_s, t_hi_s, n))[:, 1])))
+        return float(np.max(np.abs(self.frame_rate_rad_s(_scan_times(t_lo_s, t_hi_s))[:, 1])))
 
     @property
     def field(self) -> str:
@@ -231,14 +237,11 @@ class Orbit:
         ephemeris must cover it, SGP4 must hold over it (checked every :data:`OUT_OF_PLANE_SCAN_S` s)."""
         if self.keplerian:
             return
-        from calibopt.errors import ConfigError
-
         try:
             if hasattr(self.path, "check_covers"):
                 self.path.check_covers(t_lo_s, t_hi_s)
             else:
-                n = max(2, math.ceil((t_hi_s - t_lo_s) / OUT_OF_PLANE_SCAN_S) + 1)
-                self.path.state_km(np.linspace(t_lo_s, t_hi_s, n))
+                self.path.state_km(_scan_times(t_lo_s, t_hi_s))
         except ValueError as exc:
             raise ConfigError(self.field, str(exc).splitlines()[0],
                               "give an orbit that holds over the whole record (t counts from the orbit's t = 0)"
@@ -249,31 +252,29 @@ class Orbit:
         return None if self.constant_rate else OrbitRates(self, OnboardRateMode(mode))
 
 
+def _scan_times(t_lo_s: float, t_hi_s: float) -> np.ndarray:
+    """Times every :data:`OUT_OF_PLANE_SCAN_S` (or closer) over ``[t_lo, t_hi]``, both ends included."""
+    return np.linspace(t_lo_s, t_hi_s, max(2, math.ceil((t_hi_s - t_lo_s) / OUT_OF_PLANE_SCAN_S) + 1))
+
+
 def orbit_from_tle(line1: str, line2: str, t0_utc: Any = None, sgp4: bool = True) -> Orbit:
     """The orbit of a NORAD two-line element set (parsed by ``sgp4``): propagated by SGP4 with t = 0 at ``t0_utc``
     (a ``datetime``; default the epoch), or with ``sgp4=False`` its two-body elements at the epoch.
 
     Raises ``ValueError`` with sgp4's explanation for a malformed set or a wrong checksum.
     """
-    from calibopt.model.ephemeris import satrec_from_tle
-
     return orbit_from_satrec(satrec_from_tle(line1, line2), "TLE", t0_utc, sgp4)
 
 
 def orbit_from_omm(path: str, t0_utc: Any = None) -> Orbit:
     """The orbit of an OMM file (JSON, XML, CSV or KVN; :func:`calibopt.model.ephemeris.read_omm`) by SGP4."""
-    from calibopt.model.ephemeris import read_omm, satrec_from_omm
-
     return orbit_from_satrec(satrec_from_omm(read_omm(path)), "OMM", t0_utc, True)
 
 
 def orbit_from_satrec(sat: Any, kind: str, t0_utc: Any = None, sgp4: bool = True) -> Orbit:
-    from datetime import datetime, timedelta, timezone
-
-    from calibopt.model.ephemeris import Sgp4Path
-
-    jd = sat.jdsatepoch + sat.jdsatepochF
-    epoch = datetime(2000, 1, 1, 12, tzinfo=timezone.utc) + timedelta(days=jd - 2451545.0)
+    """The orbit of a ``sgp4`` ``Satrec`` (``kind``: TLE or OMM, for its label): by SGP4 from ``t0_utc`` (default
+    its epoch), or its two-body elements at the epoch."""
+    epoch = satrec_epoch_utc(sat)
     label = (f"{kind} {sat.satnum_str if hasattr(sat, 'satnum_str') else sat.satnum} epoch "
              f"{epoch.isoformat(timespec='seconds').replace('+00:00', 'Z')}")
     elements = dict(mean_motion_rad_s=sat.no_kozai / 60.0, eccentricity=float(sat.ecco),
@@ -323,7 +324,7 @@ class OrbitRates:
 
     def _frame_rate(self, t: np.ndarray) -> np.ndarray:
         """The frame rate of a trajectory at many times: exact at knots every :data:`RATE_KNOT_S` over their span and
-        a cubic spline between (the rate varies over the orbit's period: 1e-14 rad/s from the exact, measured in
+        a cubic spline between (the rate varies over the orbit's period: 5e-15 rad/s from the exact, measured in
         ``tests/test_real_earth.py``), where the times are denser than the knots; exact otherwise."""
         lo, hi = float(np.min(t, initial=0.0)), float(np.max(t, initial=0.0))
         n_knots = math.ceil((hi - lo) / RATE_KNOT_S) + 1
