@@ -32,6 +32,7 @@ from calibopt.outputs import staging as _staging
 from calibopt.outputs import temporary_beside as _temporary_beside
 from calibopt.outputs import write_json as _write_json
 from calibopt.outputs import write_text as _write_text
+from calibopt.outputs import write_together as _write_together
 from calibopt.units import ARCMIN
 
 DEFAULT_STUDY = "paper_fig3"
@@ -157,10 +158,10 @@ def _read_telemetry(args: argparse.Namespace, study):
         print(f"calibopt: {args.telemetry}: time stamps snapped onto the sample grid (largest shift "
               f"{tel.time_snapped_max_s:.3g} s)", file=sys.stderr)
     if getattr(args, "maneuver", None):
-        from calibopt.design.export import read_maneuver_table
         from calibopt.estimation.grid import with_program
+        from calibopt.ops.commands import read_table
 
-        tel = with_program(tel, read_maneuver_table(args.maneuver), args.maneuver)
+        tel = with_program(tel, read_table(args.maneuver), args.maneuver)
     return tel
 
 
@@ -270,12 +271,13 @@ def cmd_design(args: argparse.Namespace) -> int:
 
             check_scheduler(args.scheduler)  # before the optimisation, not after it
     results, mc = run_design(study, args.draws, args.executor, args.scheduler, gm_variant=not args.no_gm_variant)
-    from calibopt.design.export import designed_study, flown_program, maneuver_table
+    from calibopt.design.export import design_from_mapping, designed_study
+    from calibopt.ops.maneuver import export_design
 
     dj = design_json(results)
     man = _design_maneuver(dj)
-    m = study.noise.steps_per_sample(study.simulation.dt_s)
-    table = maneuver_table(flown_program(man, study.simulation.dt_s, m))
+    # the design's own command table: the one `calibopt maneuver design.json --csv` writes
+    table = export_design(design_from_mapping(dj, "design.json"), study, args.study).table
     import yaml
 
     designed = designed_study(study.raw, man if results["gains_matter"] else _without_gains(man),
@@ -293,6 +295,9 @@ def cmd_design(args: argparse.Namespace) -> int:
         _publish(tmp, out)
     r = results["variants"]["realistic"]["ratio_optimised_lsq_to_closed_form"]
     d = results["design"]
+    rep = results["variants"]["realistic"].get("repeated_attitude")
+    if rep:
+        print(f"calibopt: note: {rep['note']}", file=sys.stderr)
     for name, v in results["variants"].items():
         for flag in v["monte_carlo_flags"]:
             print(f"calibopt: warning: Monte Carlo ({name}): {flag}", file=sys.stderr)
@@ -308,7 +313,8 @@ def _design_maneuver(dj: dict):
     from calibopt.sections import Maneuver
 
     d = design_from_mapping(dj, "design.json")
-    return Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s, (d.gains,) * len(d.stops_rad))
+    return Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s, (d.gains,) * len(d.stops_rad), d.start_yaw_rad,
+                    d.end_yaw_rad)
 
 
 def _without_gains(man):
@@ -318,27 +324,35 @@ def _without_gains(man):
 
 
 def cmd_maneuver(args: argparse.Namespace) -> int:
-    from calibopt.design.export import flown_program, maneuver_table
-    from calibopt.sections import Maneuver
+    from calibopt.ops.maneuver import export
 
-    _check_user_file(args.csv, [Path(args.design)], "--csv", args.force, "maneuver.csv")
-    d = _read_design_said(args.design)
-    if d.slew_rate_rad_s is None:
-        from calibopt.errors import ConfigError
-
-        raise ConfigError(f"{d.path}: slew_rate_deg_s", "is required to build the command table",
-                          "add slew_rate_deg_s to the design file")
-    m = round(args.sample_period / args.dt)
-    if m < 1 or abs(m * args.dt - args.sample_period) > 1e-9 * args.sample_period:
-        raise CalibOptError(f"--sample-period {args.sample_period:g} s is not a whole multiple of --dt {args.dt:g} s")
-    table = maneuver_table(flown_program(Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s), args.dt, m))
-    total = float(table["t_end_s"].iloc[-1])
-    if d.total_time_s is not None and abs(total - d.total_time_s) > args.sample_period / 2:
-        print(f"calibopt: warning: the maneuver as flown on the {args.sample_period:g} s sample grid lasts "
-              f"{total:g} s, the design file says total_time_s {d.total_time_s:g} s", file=sys.stderr)
-    target = Path(args.csv)
-    _write_text(target, table.to_csv(index=False, float_format="%.15g"))
-    print(f"calibopt: {len(table)} segments, {total:g} s; wrote {target}")
+    targets = [(flag, getattr(args, flag.strip("-").replace("-", "_"))) for flag in ("--csv", "--json", "--aem")]
+    targets = [(f, t) for f, t in targets if t]
+    if not targets:
+        raise CalibOptError("give at least one of --csv FILE, --json FILE, --aem FILE")
+    names = [Path(t).resolve() for _, t in targets]
+    if len(set(names)) < len(names):
+        raise CalibOptError("--csv, --json and --aem must name different files")
+    inputs = [Path(args.design)] + ([Path(args.study)] if args.study else [])
+    for flag, t in targets:
+        _check_user_file(t, inputs, flag, args.force, {"--csv": "maneuver.csv", "--json": "maneuver.json",
+                                                        "--aem": "maneuver.aem"}[flag])
+    out = export(args.design, args.study, args.start_utc, args.time_resolution, args.angle_resolution,
+                 args.aem_step, args.dt, args.sample_period, want_aem=bool(args.aem))
+    for note in out.notes:
+        print(f"calibopt: note: {note}", file=sys.stderr)
+    d_total = out.record["design_total_time_s"]
+    if d_total is not None and out.record["window_s"] > d_total + out.record["grid"]["ehs_sample_period_s"]:
+        print(f"calibopt: warning: the commands take {out.record['window_s']:.3f} s (entry and exit slews "
+              f"included), the design file says total_time_s {d_total:g} s", file=sys.stderr)
+    texts = {"--csv": lambda: out.table.to_csv(index=False, float_format="%.15g"),
+             "--json": lambda: finite_json(out.record, "maneuver.json"), "--aem": lambda: out.aem}
+    _write_together([(Path(t), texts[f]()) for f, t in targets])
+    rec = out.record
+    when = f", {rec['epoch']['first_command_utc']} to {rec['epoch']['last_command_end_utc']}" if rec["epoch"] else ""
+    print(f"calibopt: {len(out.table)} rows (entry slew {rec['entry_slew_s']:.1f} s, exit slew "
+          f"{rec['exit_slew_s']:.1f} s), window {rec['window_s']:.3f} s{when}; wrote "
+          + ", ".join(t for _, t in targets))
     return 0
 
 
@@ -502,15 +516,30 @@ def build_parser() -> argparse.ArgumentParser:
     _telemetry_options(idn)
     _memory_option(idn)
     idn.set_defaults(func=cmd_identify)
-    man = sub.add_parser("maneuver", help="the time-tagged command table of a design.json")
+    man = sub.add_parser("maneuver", help="the design as operations fly it: command table (CSV, JSON) and CCSDS AEM")
     man.add_argument("--force", action="store_true",
-                     help="replace a file named by --csv that exists "
+                     help="replace a file named by --csv / --json / --aem that exists "
                           "(without it calibopt never overwrites a file you name)")
     man.add_argument("design", help="design.json (written by calibopt design, or by hand)")
-    man.add_argument("--csv", required=True, help="write the table here (t_start_s,t_end_s,kind,yaw_start_deg,...)")
-    man.add_argument("--dt", type=_positive_seconds, default=0.2, help="RK4 step of the program grid [s] (default 0.2)")
-    man.add_argument("--sample-period", type=_positive_seconds, default=1.0,
-                     help="Earth-sensor sample period: segments start on it [s] (default 1.0)")
+    man.add_argument("--csv", help="write the command table here (t_start_s,t_end_s,kind,yaw_start_deg,yaw_end_deg,"
+                                   "rate_deg_s, then t_start_utc,t_end_utc and quaternions)")
+    man.add_argument("--json", help="write the table with its conventions, epoch and rounding here")
+    man.add_argument("--aem", help="write a CCSDS Attitude Ephemeris Message (KVN) of the planned attitude here")
+    man.add_argument("--study", help="the study the design belongs to (default: designed_study.yaml beside the "
+                                     "design file): entry/exit attitudes, epoch, orbit, prediction")
+    man.add_argument("--start-utc", metavar="ISO", help="UTC of the first command (the entry slew), e.g. "
+                                                        "2026-12-18T10:00:00Z")
+    man.add_argument("--time-resolution", type=_positive_seconds, metavar="S",
+                     help="round every command time to a multiple of S seconds (the prediction is recomputed)")
+    man.add_argument("--angle-resolution", type=_number_type("deg", False), metavar="DEG",
+                     help="round every stop yaw to a multiple of DEG degrees (the prediction is recomputed)")
+    man.add_argument("--aem-step", type=_positive_seconds, default=1.0, metavar="S",
+                     help="time step of the AEM's attitude lines [s] (default 1)")
+    man.add_argument("--dt", type=_positive_seconds, default=None,
+                     help="RK4 step [s], only for a design file without dt_s (default 0.2)")
+    man.add_argument("--sample-period", type=_positive_seconds, default=None,
+                     help="Earth-sensor sample period [s], only for a design file without ehs_sample_period_s "
+                          "(default 1.0)")
     man.set_defaults(func=cmd_maneuver)
     nfit = sub.add_parser("noise-fit", help="fit noise terms to the Allan deviation of a static sensor log")
     nfit.add_argument("--force", action="store_true",

@@ -242,6 +242,23 @@ def write_text(target: Path, text: str) -> None:
         raise
 
 
+def write_together(files: list[tuple[Path, str]]) -> None:
+    """Write several files the user named so that they appear together or not at all: each made beside its target
+    first (:func:`temporary_beside`), then all renamed."""
+    made: list[tuple[Path, Path]] = []
+    try:
+        for target, text in files:
+            tmp = temporary_beside(Path(target))
+            made.append((tmp, Path(target)))
+            tmp.write_text(text)
+        for tmp, dest in made:
+            os.replace(tmp, dest)
+    except BaseException:
+        for tmp, _ in made:
+            tmp.unlink(missing_ok=True)
+        raise
+
+
 def safe_name(name: str) -> str:
     """A study name as a folder name: no path separators, no leading dots, printable characters only."""
     import re

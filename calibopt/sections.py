@@ -176,6 +176,22 @@ class Maneuver:
     dwells_s: tuple[float, ...] | None = None
     slew_rate_rad_s: float = DEG
     stop_gains: tuple[Gains | None, ...] | None = None
+    #: the operational attitude [rad] the spacecraft slews from to the first stop and back to after the last
+    #: (``maneuver.start_yaw_<angle>`` / ``end_yaw_<angle>``); None = the operational yaw 0
+    start_yaw_rad: float | None = None
+    end_yaw_rad: float | None = None
+    #: when the maneuver's first command is flown (``maneuver.start_utc``, ISO 8601 UTC), or None
+    start_utc: Any = None
+
+    @property
+    def operational_start_yaw_rad(self) -> float:
+        """Where the entry slew starts [rad] (the operational yaw 0 unless given)."""
+        return 0.0 if self.start_yaw_rad is None else float(self.start_yaw_rad)
+
+    @property
+    def operational_end_yaw_rad(self) -> float:
+        """Where the exit slew ends [rad] (the operational yaw 0 unless given)."""
+        return 0.0 if self.end_yaw_rad is None else float(self.end_yaw_rad)
 
     @property
     def defined(self) -> bool:

@@ -21,6 +21,8 @@ from calibopt.design.optimise import (
     flown_program,
     optimise,
     stability_margin,
+    transition_s,
+    window_s,
 )
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
@@ -126,11 +128,19 @@ def test_exact_derivatives_of_the_criterion_match_finite_differences(study):
 def test_optimiser_respects_time_dwell_and_stability(study):
     prob = problem_from_study(study)
     best, starts = optimise(prob, study)
+    assert prob.start_yaw_rad == prob.end_yaw_rad == 0.0  # the operational attitude, by default
     for r in starts:
         if r.success:
-            assert flown_program(r.design, study).duration_s <= prob.t_max_s + 1e-9
+            # the budget holds the entry slew from yaw 0, the flight as flown and the exit slew back to 0
+            w = window_s(r.design, study)
+            assert w <= prob.t_max_s + 1e-9
+            assert w == pytest.approx(flown_program(r.design, study).duration_s + transition_s(
+                0.0, r.design.yaw_rad[0], prob.slew_rate_rad_s) + transition_s(r.design.yaw_rad[-1], 0.0,
+                                                                                 prob.slew_rate_rad_s))
             assert min(r.design.dwell_s) >= prob.min_dwell_s - 1e-9
-    assert flown_program(best, study).duration_s <= prob.t_max_s + 1e-9
+    assert window_s(best, study) <= prob.t_max_s + 1e-9
+    # the budget binds: the whole window is used to within a sample and the slews' rounding
+    assert window_s(best, study) > prob.t_max_s - 2 * study.noise.ehs_sample_period_s
     # where gains are design variables (decimated telemetry), the damping constraint holds
     dec = replace(study, simulation=replace(study.simulation, telemetry_every=5))
     pd_ = replace(problem_from_study(dec), n_stops=(4,), starts_per_n=1, zeta_min=0.7)
@@ -241,7 +251,7 @@ def test_realistic_leo_meets_the_design_targets(repo):
 def test_every_criterion_and_the_robust_option_optimise(study, kw):
     prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1, **kw)
     best, starts = optimise(prob, study)
-    assert starts[0].success and flown_program(best, study).duration_s <= prob.t_max_s + 1e-9
+    assert starts[0].success and window_s(best, study) <= prob.t_max_s + 1e-9
     # the optimiser improves on its equally spaced start (same criterion, exact information)
     from calibopt.design.optimise import fitted, symmetric_designs
 

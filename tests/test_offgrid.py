@@ -181,16 +181,34 @@ def test_command_table_gives_the_program_and_is_checked(noise_free_second_order,
     (t, psi, eps, mu, lam), truth = noise_free_second_order
     tel = Telemetry(t, psi, eps[0], mu[0], lam[0], 0, True)
     st = co.study_from_dict(_config("second_order"), need_maneuver=False)
-    from calibopt.design.export import maneuver_table, read_maneuver_table
+    from calibopt.ops import commands as oc
+    from calibopt.sections import Maneuver
 
-    prog = YawProgram.build([Stop(math.radians(y), d) for y, d in zip(STOPS_DEG, DWELLS_S)], DEG, 0.2, 5, exact=True)
+    man = Maneuver(tuple(math.radians(y) for y in STOPS_DEG), tuple(DWELLS_S), DEG)
+    prog = YawProgram.build(man.stops(), DEG, 0.2, 5, exact=True)
     path = tmp_path / "maneuver.csv"
-    maneuver_table(prog).to_csv(path, index=False)
-    knots = read_maneuver_table(path)
+    plan = oc.plan(man, 0.2, 5, None, None)
+    assert plan.program.segments == prog.segments  # the table flies what the simulator flew
+    oc.table(plan).to_csv(path, index=False)
+    knots = oc.read_table(path)
     a = co.estimate(with_program(tel, knots), st, "lsq").to_dict()
     b = co.estimate(tel, st, "lsq").to_dict()
     for k in COMBO_KEYS:
         assert a["corrections"][k] == pytest.approx(b["corrections"][k], rel=1e-6, abs=1e-12)
+    # the table operations get: entry and exit slews (negative times before the first stop), yaws wrapped to
+    # [-180, 180): the same program over the record
+    ops = tmp_path / "ops.csv"
+    full = oc.table(oc.plan(man, 0.2, 5, math.radians(-170.0), math.radians(170.0)))
+    assert full["kind"].iloc[0] == full["kind"].iloc[-1] == "slew" and full["t_start_s"].iloc[0] < 0
+    assert full["yaw_start_deg"].iloc[0] == pytest.approx(-170.0) and full["yaw_end_deg"].iloc[-1] == pytest.approx(170)
+    assert full[["yaw_start_deg", "yaw_end_deg"]].to_numpy().max() < 180.0
+    full.to_csv(ops, index=False)
+    kt, ky = oc.read_table(ops)
+    dev = np.interp(t, kt, ky) - np.interp(t, *knots)
+    assert np.abs(dev - dev[0]).max() < 1e-9 and abs(math.remainder(dev[0], 2 * math.pi)) < 1e-9  # up to turns
+    c = co.estimate(with_program(tel, (kt, ky)), st, "lsq").to_dict()
+    for k in COMBO_KEYS:
+        assert c["corrections"][k] == pytest.approx(b["corrections"][k], rel=1e-6, abs=1e-12)
     # a table of another maneuver (its boundaries 2 s later) is refused with the sample it contradicts
     late = knots[0].copy()
     late[1:-1] += 2.0

@@ -192,7 +192,14 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
         if need and window_s is not None and window_s > d:
             raise ConfigError("calibration.window_s", f"{window_s} s is longer than the dwell {d} s ({path})",
                               "use a window no longer than the shortest dwell")
-    return Maneuver(yaws, dwells, man["slew_rate"], gains)
+    start_utc = None
+    if man["start_utc"] is not None:
+        try:
+            start_utc = ephemeris.parse_utc(man["start_utc"], "")
+        except ValueError:
+            raise ConfigError("maneuver.start_utc", f"{man['start_utc']!r} is not an ISO 8601 UTC time",
+                              "write e.g. start_utc: '2026-12-18T09:30:00Z'") from None
+    return Maneuver(yaws, dwells, man["slew_rate"], gains, man["start_yaw"], man["end_yaw"], start_utc)
 
 
 def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:
@@ -259,6 +266,7 @@ def _orbit_from_file(orbit: dict[str, Any], base_dir: Path | None) -> Orbit:
             head = f.read(4096).lstrip()
         if head.startswith(("CCSDS_OEM_VERS", "<")) or "CCSDS_OEM_VERS" in head[:1000] or "<oem" in head[:1000]:
             trajectory, t0 = ephemeris.read_oem(path, t0)
+            return orbit_from_path(trajectory, trajectory.source, epoch_utc=t0, inertial_frame=trajectory.frame)
         else:
             if t0 is not None:
                 raise ConfigError("orbit.t0_utc", "is given with an ephemeris CSV (its t_s is already the record's "
@@ -327,7 +335,8 @@ def _orbit(orbit: dict[str, Any], base_dir: Path | None = None) -> Orbit:
         if u0 is not None:
             argp, m0 = 0.0, u0  # circular: the argument of latitude is the anomaly counted from the node
         try:
-            orb = Orbit(n, e, argp, m0, gravity=gravity, inclination_rad=incl, raan_rad=orbit["raan"] or 0.0)
+            orb = Orbit(n, e, argp, m0, gravity=gravity, inclination_rad=incl, raan_rad=orbit["raan"] or 0.0,
+                        epoch_utc=_t0_utc(orbit), inertial_frame=None if incl is None else "EME2000")
         except (ZeroDivisionError, OverflowError):  # a rate so small that its square underflows (a J2 start)
             raise _no_orbit(size_field, n) from None
     if not math.isfinite(_semi_major_axis(orb)):

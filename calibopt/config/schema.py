@@ -168,6 +168,9 @@ SCHEMA: dict[str, Any] = {
         "dwell_s": Num(check=_positive),
         "slew_rate": Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
                                check=_positive),
+        "start_yaw": Quantity(_ANGLE, default=None),
+        "end_yaw": Quantity(_ANGLE, default=None),
+        "start_utc": Text(None),
     },
     "calibration": {
         "method": Choice(values(Method), _D(CalibrationOptions, "method")),

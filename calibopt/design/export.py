@@ -5,7 +5,7 @@ the calibration ``gains`` (k1, k2, k3 [1/s]) and ``slew_rate_deg_s``. It is flow
 flies its commands (:meth:`calibopt.sim.program.YawProgram.build` with ``exact``): each slew at the rate
 limit for ``|delta| / rate`` seconds the short way round, each stop for its dwell, from the first stop's
 yaw, wherever that puts the boundaries; the table ``maneuver.csv`` gives their exact times, and
-``calibopt estimate --maneuver maneuver.csv`` reads them back (:func:`read_maneuver_table`).
+``calibopt estimate --maneuver maneuver.csv`` reads them back (:func:`calibopt.ops.commands.read_table`).
 """
 
 from __future__ import annotations
@@ -17,9 +17,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import pandas as pd
-
 from calibopt.errors import ConfigError
 from calibopt.sections import Gains, Maneuver, Study
 from calibopt.sim.program import YawProgram
@@ -27,14 +24,13 @@ from calibopt.sim.program import YawProgram
 _FIX = "give the design.json that calibopt design wrote"
 #: The keys of a design file (``design_json``; the maneuver is ``stops``, ``gains``, ``slew_rate_deg_s``,
 #: ``total_time_s``, the rest is the record of the design study that made it).
-DESIGN_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "dt_s", "ehs_sample_period_s", "criterion",
-               "predicted_rms_rad", "gains_matter", "variants", "seed", "calibopt_version", "maneuver_sha256")
+DESIGN_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg", "dt_s",
+               "ehs_sample_period_s", "criterion", "predicted_rms_rad", "gains_matter", "variants", "seed",
+               "calibopt_version", "maneuver_sha256")
 #: The keys of one stop of a design file.
 STOP_KEYS = ("yaw_deg", "dwell_s")
 #: The keys whose content ``maneuver_sha256`` covers (a hand edit of the maneuver is noticed).
-MANEUVER_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s")
-#: Columns of ``maneuver.csv`` (the contract).
-MANEUVER_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s")
+MANEUVER_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg")
 
 
 @dataclass(frozen=True)
@@ -50,6 +46,12 @@ class DesignFile:
     total_time_s: float | None
     #: the maneuver was changed after ``calibopt design`` wrote the file (its ``maneuver_sha256`` does not match)
     edited: bool = False
+    #: the attitudes [rad] of the entry and exit slews (``start_yaw_deg`` / ``end_yaw_deg``); None: not given
+    start_yaw_rad: float | None = None
+    end_yaw_rad: float | None = None
+    #: the design's sample grid: RK4 step and Earth-sensor sample period [s] (None: not given)
+    dt_s: float | None = None
+    sample_period_s: float | None = None
 
     @property
     def edited_note(self) -> str:
@@ -61,7 +63,10 @@ class DesignFile:
         """The design's maneuver; what the design leaves out (slew rate) comes from ``study``."""
         rate = self.slew_rate_rad_s if self.slew_rate_rad_s is not None else study.maneuver.slew_rate_rad_s
         gains = None if self.gains is None else (self.gains,) * len(self.stops_rad)
-        return Maneuver(self.stops_rad, self.dwells_s, rate, gains)
+        m = study.maneuver
+        return Maneuver(self.stops_rad, self.dwells_s, rate, gains,
+                        m.start_yaw_rad if self.start_yaw_rad is None else self.start_yaw_rad,
+                        m.end_yaw_rad if self.end_yaw_rad is None else self.end_yaw_rad, m.start_utc)
 
     def record(self) -> dict[str, str]:
         return {"file": self.path, "sha256": self.sha256}
@@ -115,7 +120,7 @@ def _unknown(key: str, known: tuple[str, ...], where: str) -> ConfigError:
 
 def maneuver_sha256(d: dict[str, Any]) -> str:
     """The checksum of a design file's maneuver (:data:`MANEUVER_KEYS`, canonical JSON)."""
-    body = {k: d.get(k) for k in MANEUVER_KEYS}
+    body = {k: d.get(k) for k in MANEUVER_KEYS if k in d or k in MANEUVER_KEYS[:4]}  # older files: no entry/exit
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
@@ -160,7 +165,11 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     total = d.get("total_time_s")
     total = None if total is None else _num(total, f"{p}: total_time_s", positive=True)
     edited = "maneuver_sha256" in d and d["maneuver_sha256"] != maneuver_sha256(d)
-    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total, edited)
+    ends = [None if d.get(k) is None else math.radians(_num(d[k], f"{p}: {k}")) for k in ("start_yaw_deg",
+                                                                                         "end_yaw_deg")]
+    grid = [None if d.get(k) is None else _num(d[k], f"{p}: {k}", positive=True) for k in ("dt_s",
+                                                                                          "ehs_sample_period_s")]
+    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total, edited, *ends, *grid)
 
 
 def with_design(study: Study, design: DesignFile) -> Study:
@@ -202,63 +211,6 @@ def flown_program(maneuver: Maneuver, dt_s: float, steps_per_sample: int) -> Yaw
                             exact=True)
 
 
-def maneuver_table(program: YawProgram) -> pd.DataFrame:
-    """The time-tagged command table: one row per segment (``maneuver.csv``, :data:`MANEUVER_COLUMNS`)."""
-    rows = []
-    for seg in program.segments:
-        t0, t1 = seg.t_start_s, seg.t_end_s
-        y0, y1 = math.degrees(seg.yaw_start_rad), math.degrees(seg.yaw_end_rad)
-        rows.append({"t_start_s": t0, "t_end_s": t1, "kind": seg.kind, "yaw_start_deg": y0, "yaw_end_deg": y1,
-                     "rate_deg_s": 0.0 if seg.kind == "stop" else (y1 - y0) / (t1 - t0)})
-    return pd.DataFrame(rows, columns=list(MANEUVER_COLUMNS))
-
-
-def read_maneuver_table(path) -> tuple[np.ndarray, np.ndarray]:
-    """The program of a command table (``maneuver.csv``, :data:`MANEUVER_COLUMNS`) as knots: times [s] from
-    the maneuver's start and yaws [rad, unwrapped]. Rows must be contiguous in time and in yaw."""
-    where = str(path)
-    try:
-        df = pd.read_csv(path)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(where, f"cannot read the command table: {exc}",
-                          "give the maneuver.csv that calibopt wrote") from None
-    missing = [c for c in ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg") if c not in df.columns]
-    if missing or df.empty:
-        raise ConfigError(where, f"the command table lacks the column(s) {', '.join(missing) or '(no rows)'}",
-                          f"a maneuver.csv has the columns {', '.join(MANEUVER_COLUMNS)}")
-    cols = {}
-    for c in ("t_start_s", "t_end_s", "yaw_start_deg", "yaw_end_deg"):
-        v = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
-        bad = np.flatnonzero(~np.isfinite(v))
-        if bad.size:
-            raise ConfigError(f"{where}: row {bad[0] + 1}, {c}", "is not a finite number", "fix the command table")
-        cols[c] = v
-    t0, t1 = cols["t_start_s"], cols["t_end_s"]
-    y0, y1 = np.deg2rad(cols["yaw_start_deg"]), np.deg2rad(cols["yaw_end_deg"])
-    kinds = df["kind"].astype(str).str.strip().to_numpy()
-    for i, k in enumerate(kinds):
-        if k not in ("stop", "slew"):
-            raise ConfigError(f"{where}: row {i + 1}, kind", f"is {k!r}", "each row is a stop or a slew")
-    if np.any(t1 <= t0):
-        i = int(np.flatnonzero(t1 <= t0)[0])
-        raise ConfigError(f"{where}: row {i + 1}", "ends before it starts", "t_end_s must exceed t_start_s")
-    if np.any(np.abs(t0[1:] - t1[:-1]) > 1e-6):
-        i = int(np.flatnonzero(np.abs(t0[1:] - t1[:-1]) > 1e-6)[0]) + 1
-        raise ConfigError(f"{where}: row {i + 1}, t_start_s", "does not start where the row before ends",
-                          "the rows of a command table follow each other")
-    dy = np.abs(np.remainder(y0[1:] - y1[:-1] + np.pi, 2 * np.pi) - np.pi)
-    if np.any(dy > 1e-6):
-        i = int(np.flatnonzero(dy > 1e-6)[0]) + 1
-        raise ConfigError(f"{where}: row {i + 1}, yaw_start_deg", "is not where the row before ends",
-                          "the rows of a command table follow each other")
-    stop = kinds == "stop"
-    if np.any(stop & (np.abs(y1 - y0) > 1e-9)):
-        i = int(np.flatnonzero(stop & (np.abs(y1 - y0) > 1e-9))[0])
-        raise ConfigError(f"{where}: row {i + 1}", "is a stop whose yaw changes", "a stop holds one yaw")
-    kt = np.concatenate([[t0[0]], t1])
-    return kt, np.unwrap(np.concatenate([[y0[0]], y1]))
-
-
 def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = None) -> dict[str, Any]:
     """The study file ``raw`` with ``maneuver`` written in (per-stop records), runnable by ``calibopt run``."""
     out = json.loads(json.dumps(raw))  # a deep copy of plain data
@@ -269,6 +221,12 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
             rec["gains"] = maneuver.stop_gains[i].as_dict()
         stops.append(rec)
     out["maneuver"] = {"stops": stops, "slew_rate_deg_s": float(math.degrees(maneuver.slew_rate_rad_s))}
+    for key, v in (("start_yaw_deg", maneuver.start_yaw_rad), ("end_yaw_deg", maneuver.end_yaw_rad)):
+        if v is not None:
+            out["maneuver"][key] = float(math.degrees(v))
+    start_utc = (raw.get("maneuver") or {}).get("start_utc")
+    if start_utc is not None:
+        out["maneuver"]["start_utc"] = start_utc
     cal = out.get("calibration") or {}
     if cal.get("window_s") is not None and cal["window_s"] > min(maneuver.dwells_s):
         cal = {k: v for k, v in cal.items() if k != "window_s"}  # second half of each stop
@@ -283,7 +241,8 @@ def design_json(results: dict[str, Any]) -> dict[str, Any]:
     """The ``design.json`` contract."""
     d = results["design"]
     man = {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
-           "total_time_s": d["total_time_s"]}
+           "total_time_s": d["total_time_s"],
+           **{k: d[k] for k in ("start_yaw_deg", "end_yaw_deg") if d.get(k) is not None}}
     return {**man, "maneuver_sha256": maneuver_sha256(man), "dt_s": results["dt_s"],
             "ehs_sample_period_s": results["sample_period_s"], "criterion": results["criterion"],
             "predicted_rms_rad": results["predicted_rms_rad"],
@@ -301,3 +260,14 @@ def design_json(results: dict[str, Any]) -> dict[str, Any]:
                              "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
                          for k, v in results["variants"].items()},
             "seed": results["seed"], "calibopt_version": results["calibopt_version"]}
+
+
+def repeated_attitude_note(stops_rad: tuple[float, ...]) -> str | None:
+    """Why a design may end at its first stop's attitude (+-360 deg): said, not hidden."""
+    if len(stops_rad) < 3 or abs(math.remainder(stops_rad[-1] - stops_rad[0], 2 * math.pi)) > math.radians(0.05):
+        return None
+    sweep = math.degrees(stops_rad[-1] - stops_rad[0])
+    return (f"the last stop is the first stop's attitude again ({math.degrees(stops_rad[0]):.1f} deg, {sweep:+.0f} deg "
+            "of yaw later). The slews between them sweep the whole circle, and a second visit "
+            "of one attitude after the others separates the drifts (a ramp of the yaw error) from the biases (a "
+            "constant): it is a stop like the others, flown, estimated and predicted as one")

@@ -64,6 +64,10 @@ class Design:
     gains: tuple[float, float, float]
     slew_rate_rad_s: float
     label: str = ""
+    #: the attitude [rad] the spacecraft comes from (the entry slew to the first stop) and returns to (the exit
+    #: slew from the last stop): the operational yaw 0 by default; None = no such slew
+    start_yaw_rad: float | None = None
+    end_yaw_rad: float | None = None
 
     @property
     def slew_s(self) -> float:
@@ -72,13 +76,35 @@ class Design:
                      / self.slew_rate_rad_s)
 
     @property
+    def entry_slew_s(self) -> float:
+        """The slew from ``start_yaw_rad`` to the first stop [s] (short way, at the rate limit)."""
+        return transition_s(self.start_yaw_rad, self.yaw_rad[0], self.slew_rate_rad_s)
+
+    @property
+    def exit_slew_s(self) -> float:
+        """The slew from the last stop back to ``end_yaw_rad`` [s]."""
+        return transition_s(self.yaw_rad[-1], self.end_yaw_rad, self.slew_rate_rad_s)
+
+    @property
     def total_time_s(self) -> float:
-        return float(sum(self.dwell_s)) + self.slew_s
+        """The whole window: entry slew, stops and slews between them, exit slew [s]."""
+        return float(sum(self.dwell_s)) + self.slew_s + self.entry_slew_s + self.exit_slew_s
 
     def as_dict(self) -> dict[str, Any]:
         stops = [{"yaw_deg": math.degrees(y), "dwell_s": d} for y, d in zip(self.yaw_rad, self.dwell_s)]
-        return {"stops": stops, "gains": dict(zip(("k1", "k2", "k3"), self.gains)),
-                "slew_rate_deg_s": math.degrees(self.slew_rate_rad_s), "total_time_s": self.total_time_s}
+        out = {"stops": stops, "gains": dict(zip(("k1", "k2", "k3"), self.gains)),
+               "slew_rate_deg_s": math.degrees(self.slew_rate_rad_s), "total_time_s": self.total_time_s}
+        for key, v in (("start_yaw_deg", self.start_yaw_rad), ("end_yaw_deg", self.end_yaw_rad)):
+            if v is not None:
+                out[key] = math.degrees(v)
+        return out
+
+
+def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float) -> float:
+    """Duration [s] of a slew the short way round at the rate limit; 0 when either end is None."""
+    if from_rad is None or to_rad is None:
+        return 0.0
+    return abs(math.remainder(to_rad - from_rad, 2 * math.pi)) / rate_rad_s
 
 
 @dataclass
@@ -114,6 +140,15 @@ class DesignProblem:
     #: 1-sigma gyro scale factors (dimensionless) of the spacecraft (priors.gyro_scale_factor_ppm): nuisance
     #: unknowns of the design's information, as the estimator takes them; 0 = none
     scale_factor_prior: float = 0.0
+    #: the operational attitude [rad] the maneuver starts from and returns to (maneuver.start_yaw / end_yaw): the
+    #: entry and exit slews count in ``t_max_s``; None = no such slew
+    start_yaw_rad: float | None = 0.0
+    end_yaw_rad: float | None = 0.0
+
+    def design(self, yaw_rad, dwell_s, gains, label: str = "") -> Design:
+        """A :class:`Design` of this problem (its slew rate, entry and exit attitudes)."""
+        return Design(tuple(map(float, yaw_rad)), tuple(map(float, dwell_s)), tuple(map(float, gains)),
+                      self.slew_rate_rad_s, label, self.start_yaw_rad, self.end_yaw_rad)
 
     @property
     def S(self) -> np.ndarray:
@@ -184,7 +219,7 @@ class DesignProblem:
         return design if self.info_override is not None else finalise(design, self, study)
 
     def duration_s(self, design: Design, study) -> float:
-        return design.total_time_s if self.info_override is not None else flown_program(design, study).duration_s
+        return design.total_time_s if self.info_override is not None else window_s(design, study)
 
 
 @functools.lru_cache(maxsize=64)
@@ -260,10 +295,15 @@ def stability_margin(gains: tuple[float, float, float], w0: float, n_psi: int = 
 
 
 def _nlp(problem: DesignProblem, n: int, gains_free: bool):
-    """IPOPT problem for ``n`` stops; variables ``(psi[n], dwell[n] / T_max, gains[3])``."""
+    """IPOPT problem for ``n`` stops; variables ``(psi[n], dwell[n] / T_max, gains[3], entry / T_max, exit / T_max)``
+    and parameters ``(a_in, a_out)``: the start and end yaws on the turn nearest the first and last stops.
+
+    The entry and exit slews are ``|psi_1 - a_in| / rate`` and ``|psi_n - a_out| / rate`` as epigraph variables
+    (``e >= +-(psi - a) / rate``; the budget pushes them down onto the absolute value), so the NLP stays smooth."""
     T = problem.t_max_s
-    x = ca.MX.sym("x", 2 * n + 3)
-    psi, frac, g = x[:n], x[n:2 * n], x[2 * n:]
+    x = ca.MX.sym("x", 2 * n + 5)
+    par = ca.MX.sym("p", 2)
+    psi, frac, g, e_io = x[:n], x[n:2 * n], x[2 * n:2 * n + 3], x[2 * n + 3:]
     nat = ca.DM([1.0, 1.0, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
     extra_x, extra_g, extra_lb, extra_ub = [], [], [], []
     crit = problem.criterion
@@ -310,9 +350,16 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
             extra_lb += [0.0] * 15
             extra_ub += [0.0] * 15
             f = s_ / t
-    cons = [psi[1:] - psi[:-1], psi[-1] - psi[0], ca.sum1(frac) * T + (psi[-1] - psi[0]) / problem.slew_rate_rad_s]
+    rate = problem.slew_rate_rad_s
+    cons = [psi[1:] - psi[:-1], psi[-1] - psi[0],
+            ca.sum1(frac) * T + (psi[-1] - psi[0]) / rate + ca.sum1(e_io) * T]
     lb = [0.0] * (n - 1) + [0.0, 0.0]
     ub = [math.pi] * (n - 1) + [2 * math.pi, T]  # a gap over 180 deg would be flown the short way
+    for j, (given, end) in enumerate(((problem.start_yaw_rad, psi[0]), (problem.end_yaw_rad, psi[-1]))):
+        if given is not None:  # e_j T rate >= |end - a_j|
+            cons += [e_io[j] * T * rate - (end - par[j]), e_io[j] * T * rate + (end - par[j])]
+            lb += [0.0, 0.0]
+            ub += [ca.inf, ca.inf]
     if problem.slew_robust and problem.info_override is None:
         # stops alone (the estimator's fallback when the telemetry rejects the slew model): per-axis expected
         # error no worse than the four-position maneuver's, as ratios of order 1
@@ -331,7 +378,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
         ub += [ca.inf] * 2
     xx = ca.vertcat(x, *extra_x)
     gg = ca.vertcat(*cons, *extra_g)
-    nlp = {"x": xx, "f": f, "g": gg}
+    nlp = {"x": xx, "f": f, "g": gg, "p": par}
     # the epigraph and slack forms (worst case, E, modified E) take more iterations than a smooth criterion
     max_iter = problem.max_iter * (3 if extra_x else 1)
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,
@@ -399,6 +446,12 @@ def flown_program(design: Design, study):
     return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
 
 
+def window_s(design: Design, study) -> float:
+    """The time the design takes from the window's start [s]: the entry slew, the calibration flight as flown (it
+    ends on a sample) and the exit slew (the budget ``design.t_max_s`` holds them all)."""
+    return flown_program(design, study).duration_s + design.entry_slew_s + design.exit_slew_s
+
+
 def finalise(design: Design, problem: DesignProblem, study) -> Design:
     """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
     (slews of ``|delta| / rate``, the program ending on a sample) fits ``T_max`` and every dwell is at least
@@ -415,7 +468,7 @@ def finalise(design: Design, problem: DesignProblem, study) -> Design:
     dwells = [max(min_d, math.floor(d / ts + 1e-9) * ts) for d in dwells]
     out = replace(design, yaw_rad=tuple(yaws), dwell_s=tuple(dwells))
     for _ in range(100):
-        excess = flown_program(out, study).duration_s - problem.t_max_s
+        excess = window_s(out, study) - problem.t_max_s
         if excess <= 1e-9:
             return out
         d = list(out.dwell_s)
@@ -475,7 +528,7 @@ class StartResult:
 def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> list[str]:
     psi, frac = x[:n], x[n:2 * n]
     out = []
-    total = frac.sum() * problem.t_max_s + (psi[-1] - psi[0]) / problem.slew_rate_rad_s
+    total = (frac.sum() + x[2 * n + 3:2 * n + 5].sum()) * problem.t_max_s + (psi[-1] - psi[0]) / problem.slew_rate_rad_s
     if total >= problem.t_max_s * (1 - 1e-6):
         out.append("total time = T_max")
     for i, d in enumerate(frac * problem.t_max_s):
@@ -513,14 +566,21 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
     solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
     for label, psi0 in starts:
         t0 = time.perf_counter()
-        slew = (psi0[-1] - psi0[0]) / problem.slew_rate_rad_s
-        frac0 = np.full(n, max((T - slew) / n, problem.min_dwell_s) / T * 0.999)
+        rate = problem.slew_rate_rad_s
+        slew = (psi0[-1] - psi0[0]) / rate
+        # the start and end yaws on the turn nearest the first and last stops of this start (the slews' branch)
+        par, e0, e_hi = np.zeros(2), np.zeros(2), np.zeros(2)
+        for j, (given, end) in enumerate(((problem.start_yaw_rad, psi0[0]), (problem.end_yaw_rad, psi0[-1]))):
+            if given is not None:
+                par[j] = end - math.remainder(end - given, 2 * math.pi)
+                e0[j], e_hi[j] = abs(end - par[j]) / rate / T, 1.0
+        frac0 = np.full(n, max((T - slew - e0.sum() * T) / n, problem.min_dwell_s) / T * 0.999)
         g0 = np.array(problem.operational_gains)
-        x0 = np.concatenate([psi0, frac0, g0])
+        x0 = np.concatenate([psi0, frac0, g0, e0 * 1.001])
         lbx = np.concatenate([np.full(n, -math.pi), np.full(n, problem.min_dwell_s / T),
-                              [b[0] for b in problem.gain_bounds] if gains_free else g0])
+                              [b[0] for b in problem.gain_bounds] if gains_free else g0, np.zeros(2)])
         ubx = np.concatenate([np.full(n, 3 * math.pi), np.ones(n),
-                              [b[1] for b in problem.gain_bounds] if gains_free else g0])
+                              [b[1] for b in problem.gain_bounds] if gains_free else g0, e_hi])
         if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
             x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
         elif n_extra:  # worst case over the noise scales: the epigraph variable starts just above all
@@ -529,7 +589,7 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
             lbx = np.concatenate([lbx, np.full(x0.size - lbx.size, -np.inf)])
             ubx = np.concatenate([ubx, np.full(x0.size - ubx.size, np.inf)])
         try:
-            sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=par)
             stats = solver.stats()
             x = np.array(sol["x"]).ravel()
             x[:lbx.size] = np.clip(x[:lbx.size], lbx, ubx)
@@ -541,8 +601,7 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
             x, status, success, iters = x0, f"failed: {exc}"[:80], False, 0
         psi, frac = x[:n], x[n:2 * n]
         gains = tuple(map(float, x[2 * n:2 * n + 3]))
-        raw = Design(tuple(map(float, psi)), tuple(map(float, frac * T)), gains, problem.slew_rate_rad_s,
-                     f"optimised n={n}")
+        raw = problem.design(psi, frac * T, gains, f"optimised n={n}")
         info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
         crit_model = problem.value(info_model)
         try:
@@ -646,10 +705,10 @@ def symmetric_designs(problem: DesignProblem) -> list[Design]:
             half = n // 2
             orders["alternating"] = [a for i in range(half) for a in (angles[i], angles[i + half])]
         for label, psi in orders.items():
-            d = Design(tuple(psi), tuple([1.0] * n), g, problem.slew_rate_rad_s, f"{label} n={n}")
-            dwell = (problem.t_max_s - d.slew_s) / n
+            d = problem.design(psi, [1.0] * n, g, f"{label} n={n}")
+            dwell = (problem.t_max_s - d.total_time_s + n) / n
             if dwell >= problem.min_dwell_s:
-                out.append(Design(tuple(psi), tuple([dwell] * n), g, problem.slew_rate_rad_s, f"{label} n={n}"))
+                out.append(problem.design(psi, [dwell] * n, g, f"{label} n={n}"))
     return out
 
 
@@ -657,20 +716,20 @@ def fitted(design: Design, problem: DesignProblem, study) -> Design:
     """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
     ts = study.noise.ehs_sample_period_s or study.simulation.dt_s
     d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
-    while min(d.dwell_s) >= ts and flown_program(d, study).duration_s > problem.t_max_s + 1e-9:
+    while min(d.dwell_s) >= ts and window_s(d, study) > problem.t_max_s + 1e-9:
         d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))
     if min(d.dwell_s) < ts:
         raise DesignError(f"{design.label or 'the design'} does not fit in design.t_max_s = {problem.t_max_s:g} s "
-                          f"(its slews alone take {design.slew_s:g} s); raise t_max_s")
+                          f"(its slews alone take {design.slew_s + design.entry_slew_s + design.exit_slew_s:g} s, "
+                          "the entry and exit slews included); raise t_max_s")
     return d
 
 
 def four_position_design(problem: DesignProblem) -> Design:
     """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
     psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
-    d = Design(psi, (1.0,) * 4, problem.operational_gains, problem.slew_rate_rad_s, "four-position")
-    return Design(psi, ((problem.t_max_s - d.slew_s) / 4,) * 4, problem.operational_gains,
-                  problem.slew_rate_rad_s, "four-position")
+    d = problem.design(psi, (0.0,) * 4, problem.operational_gains, "four-position")
+    return replace(d, dwell_s=((problem.t_max_s - d.total_time_s) / 4,) * 4)
 
 
 def four_position_fitted(problem: DesignProblem, study) -> Design:

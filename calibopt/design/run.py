@@ -18,6 +18,7 @@ import numpy as np
 from calibopt._version import __version__
 from calibopt.choices import Criterion, Executor, Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
+from calibopt.design.export import repeated_attitude_note
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.optimise import (
     SLEW_ROBUST_TOL,
@@ -28,13 +29,14 @@ from calibopt.design.optimise import (
     design_spec,
     exact_information,
     exact_stops_excess,
+    finalise,
     fitted,
-    flown_program,
     four_position_fitted,
     optimise,
     stability_margin,
     stops_reference,
     symmetric_designs,
+    window_s,
 )
 from calibopt.errors import ConfigError, DesignError
 from calibopt.model.names import COMBO_KEYS
@@ -74,6 +76,8 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
         robust_mode=RobustMode(d.robust_mode),
         slew_robust=bool(d.slew_robust),
         scale_factor_prior=study.priors.gyro_scale_factor,
+        start_yaw_rad=study.maneuver.operational_start_yaw_rad,
+        end_yaw_rad=study.maneuver.operational_end_yaw_rad,
     )
 
 
@@ -253,7 +257,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
         cf = mc["four-position closed form"]["rms_rad"]
         opt = mc["optimised lsq"]["rms_rad"]
         v = {
-            "design": {**best.as_dict(), "total_time_s": flown_program(best, st).duration_s},
+            "design": {**best.as_dict(), "total_time_s": window_s(best, st)},
             "criterion": {"name": prob.criterion.value, "value": block["criterion"],
                           "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
                           "best_symmetric": block["best_sweep"]["label"],
@@ -279,6 +283,9 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
             "n_lsq_fits": int((df["method"] == Method.LSQ.value).sum()),
         }
         v["identifiability"] = _identify(best, st.with_gains(best.gains))
+        rep = repeated_attitude(prob, st, best)
+        if rep is not None:
+            v["repeated_attitude"] = rep
         if label == "realistic":
             tv = list(study.design.pareto_t_max_s)
             if tv:
@@ -292,6 +299,27 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
     import pandas as pd
 
     return results, pd.concat(frames, ignore_index=True)
+
+
+def repeated_attitude(problem: DesignProblem, study: Study, design: Design) -> dict[str, Any] | None:
+    """When the design's last stop is its first stop's attitude again (a full turn later), what that revisit is
+    worth: the exact criterion with it and without it (its dwell given to the first stop, the design refitted
+    into the budget); None when there is no such stop."""
+    note = repeated_attitude_note(design.yaw_rad)
+    if note is None:
+        return None
+    w = list(design.dwell_s[:-1])
+    w[0] += design.dwell_s[-1]
+    with_it = problem.score(design, study)
+    try:
+        without = problem.score(finalise(replace(design, yaw_rad=design.yaw_rad[:-1], dwell_s=tuple(w)), problem,
+                                         study), study)
+    except DesignError:
+        without = math.inf
+    ratio = without / with_it if with_it > 0 else math.inf
+    return {"note": f"{note}; without it (its dwell added to stop 1) the criterion is x{ratio:.2f}",
+            "criterion_with": with_it, "criterion_without": _finite_or_none(without),
+            "ratio_without_to_with": _finite_or_none(ratio)}
 
 
 def _identify(design: Design, study: Study) -> dict[str, Any]:

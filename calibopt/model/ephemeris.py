@@ -59,6 +59,8 @@ class HermitePath:
     source: str = "ephemeris"
     j2: float = J2_EARTH
     a_km_s2: np.ndarray = field(init=False)
+    #: the inertial frame of the samples (an OEM's REF_FRAME), None when not known
+    frame: str | None = field(default=None, init=False)
 
     def __post_init__(self):
         self.t_s = np.asarray(self.t_s, dtype=float)
@@ -335,4 +337,7 @@ def read_oem(path: str, t0_utc: datetime | None = None) -> tuple[HermitePath, da
     t = np.array([(e - epochs[0]).sec for e in epochs]) + (start - t0).total_seconds()
     r = np.array([s.position for s in states], dtype=float)
     v = np.array([s.velocity for s in states], dtype=float)
-    return HermitePath(t, r, v, source=f"OEM {path}"), t0
+    frames = {str(s.frame).upper() for s in states}
+    out = HermitePath(t, r, v, source=f"OEM {path}")
+    out.frame = frames.pop() if len(frames) == 1 else None
+    return out, t0

@@ -99,6 +99,11 @@ class Orbit:
     inclination_rad: float | None = None
     raan_rad: float = 0.0
     path: Any = field(default=None, compare=False, repr=False)
+    #: the UTC instant of the orbit's t = 0 (``orbit.t0_utc``, the TLE/OMM epoch, the OEM's first state), or None
+    epoch_utc: Any = field(default=None, compare=False)
+    #: the inertial frame of the positions (CCSDS name: ``EME2000`` for elements, ``TEME`` for SGP4, an OEM's
+    #: ``REF_FRAME``), None when not known (an ephemeris CSV, or no inclination: the orbital plane only)
+    inertial_frame: str | None = field(default=None, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "gravity", Gravity(self.gravity))
@@ -109,6 +114,20 @@ class Orbit:
                 self.semi_major_axis_km, self.eccentricity, self.inclination_rad, self.raan_rad,
                 self.argument_of_perigee_rad, float(self.true_anomaly_rad(0.0)))
             object.__setattr__(self, "path", J2Path(r0, v0))
+
+    def inertial_state_km(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Position [km] and velocity [km/s] ``(N, 3)`` in :attr:`inertial_frame` at ``t_s`` [s from t = 0]; None
+        when the orbit's orientation is not known (no inclination)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if self.path is not None:
+            r, v, _ = self.path.state_km(t)
+            return np.asarray(r).reshape(-1, 3), np.asarray(v).reshape(-1, 3)
+        if self.inclination_rad is None:
+            return None
+        nu = np.atleast_1d(self.true_anomaly_rad(t))
+        rv = [j2_model.state_from_elements(self.semi_major_axis_km, self.eccentricity, self.inclination_rad,
+                                           self.raan_rad, self.argument_of_perigee_rad, float(x)) for x in nu]
+        return np.array([a for a, _ in rv]), np.array([b for _, b in rv])
 
     @property
     def keplerian(self) -> bool:
@@ -280,15 +299,16 @@ def orbit_from_satrec(sat: Any, kind: str, t0_utc: Any = None, sgp4: bool = True
     elements = dict(mean_motion_rad_s=sat.no_kozai / 60.0, eccentricity=float(sat.ecco),
                     argument_of_perigee_rad=float(sat.argpo), mean_anomaly_at_t0_rad=float(sat.mo))
     if not sgp4:
-        return Orbit(**elements, source=label)
+        return Orbit(**elements, source=label, epoch_utc=t0_utc or epoch)
     path = Sgp4Path(sat, t0_utc or epoch, label)
     return Orbit(**elements, source=label, gravity=Gravity.J2, inclination_rad=float(sat.inclo),
-                 raan_rad=float(sat.nodeo), path=path)
+                 raan_rad=float(sat.nodeo), path=path, epoch_utc=t0_utc or epoch, inertial_frame="TEME")
 
 
-def orbit_from_path(path: Any, source: str, t0_s: float = 0.0) -> Orbit:
+def orbit_from_path(path: Any, source: str, t0_s: float = 0.0, epoch_utc: Any = None,
+                    inertial_frame: str | None = None) -> Orbit:
     """The orbit of an ephemeris path; its mean motion from the osculating semi-major axis at ``t0_s``
-    (vis-viva)."""
+    (vis-viva); ``epoch_utc`` and ``inertial_frame`` as :class:`Orbit` has them (None: not known)."""
     r, v, _ = path.state_km(np.array([t0_s]))
     rn, vn = float(np.linalg.norm(r)), float(np.linalg.norm(v))
     energy = vn * vn / 2 - MU_EARTH_KM3_S2 / rn
@@ -299,7 +319,8 @@ def orbit_from_path(path: Any, source: str, t0_s: float = 0.0) -> Orbit:
     e_vec = np.cross(v[0], h) / MU_EARTH_KM3_S2 - r[0] / rn
     incl = math.acos(max(-1.0, min(1.0, h[2] / np.linalg.norm(h))))
     return Orbit(math.sqrt(MU_EARTH_KM3_S2 / a**3), float(np.linalg.norm(e_vec)), source=source,
-                 gravity=Gravity.J2, inclination_rad=incl, raan_rad=math.atan2(h[0], -h[1]), path=path)
+                 gravity=Gravity.J2, inclination_rad=incl, raan_rad=math.atan2(h[0], -h[1]), path=path,
+                 epoch_utc=epoch_utc, inertial_frame=inertial_frame)
 
 
 @dataclass(frozen=True)
