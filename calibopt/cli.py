@@ -75,12 +75,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     if note is not None:  # said with the run's other warnings: on stderr, in results.json and the report
         results = {**results, "warnings": [note, *results["warnings"]]}
     ts = timeseries_frame(results, study.simulation.record_every)
+    from calibopt.ops import corrections as oc
+
+    corrections = oc.from_run(results, study.raw)
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
         for p in results["passes"]:
             write_telemetry(tmp / f"telemetry_pass{p['pass']}.csv", **p["_telemetry"])
         ts.to_csv(tmp / "timeseries.csv", index=False, float_format="%.10g")
         (tmp / "results.json").write_text(finite_json(results, "results.json"))
+        (tmp / "corrections.json").write_text(finite_json(corrections, "corrections.json"))
+        (tmp / "corrections.csv").write_text(oc.csv_text(corrections))
         write_reports(results, ts, study.raw, tmp)
         _publish(tmp, out)
     for w in results["warnings"]:
@@ -88,6 +93,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     post = results["post_calibration_error_rad"]
     print(f"calibopt: {study.name}: post-calibration errors at yaw 0 [arcmin]: "
           + ", ".join(f"{k} {np.rad2deg(v) * 60:+.4f}" for k, v in post.items()) + f"; wrote {out}/")
+    print(f"calibopt: {oc.console_text(corrections)} ({out / 'corrections.csv'})")
     orbit_part = results.get("orbit_attitude_error_rad") or {}
     if max(map(abs, orbit_part.values()), default=0.0) > 1e-3 * ARCMIN:
         print("calibopt: of these, the orbit alone holds [arcmin]: " + ", ".join(
@@ -113,6 +119,15 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     study = load_study(args.config, need_maneuver=False)
     _check_json_target(args.json, [Path(args.telemetry), Path(args.config)], args.force)
+    if args.corrections:
+        folder = Path(args.corrections)
+        if folder.exists() and not folder.is_dir():
+            raise OutputError(f"--corrections {folder} is a file; give a folder (corrections.json and "
+                              "corrections.csv are written in it)")
+        if folder.is_dir():
+            for name in ("corrections.json", "corrections.csv"):
+                _check_user_file(folder / name, [Path(args.telemetry), Path(args.config)], "--corrections",
+                                 args.force, name)
     tel = _read_telemetry(args, study)
     if args.method == Method.LSQ.value:
         from calibopt import guards
@@ -134,13 +149,19 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         print(f"calibopt: error: {args.method}: {result['message']}; wrote the failed fit (status: failed)",
               file=sys.stderr)
         return ResultError.exit_code
+    from calibopt.ops import corrections as oc
+
+    rec = oc.from_estimate(result, study.raw, args.telemetry)
+    if args.corrections:
+        folder = Path(args.corrections)
+        folder.mkdir(parents=True, exist_ok=True)
+        _write_together([(folder / "corrections.json", finite_json(rec, "corrections.json")),
+                         (folder / "corrections.csv", oc.csv_text(rec))])
     _write_json(result, args.json, [Path(args.telemetry), Path(args.config)], args.force)
-    if args.json:
-        corr = result["corrections"]
-        sig = result.get("sigma", {})
-        print(f"calibopt: {args.method}: " + ", ".join(
-            f"{k} {_fmt(k, v)}" + (f" +- {_fmt(k, sig[k])}" if k in sig else "") for k, v in corr.items())
-            + f"; wrote {args.json}")
+    if args.json or args.corrections:
+        wrote = ", ".join(str(p) for p in (args.json, args.corrections and Path(args.corrections) / "corrections.csv")
+                          if p)
+        print(f"calibopt: {args.method}: {oc.console_text(rec)}; wrote {wrote}")
     return 0
 
 
@@ -487,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--method", default=Method.LSQ.value, choices=values(Method),
                      help="lsq: least squares on every sample (default); four-position: the paper's eq. (14)")
     est.add_argument("--json", help="write the result here (default: print it)")
+    est.add_argument("--corrections", metavar="DIR",
+                     help="write corrections.json and corrections.csv (the on-board parameters to upload, in the "
+                          "study's units, with 1 and 3 sigma) in this folder")
     est.add_argument("--keep-failed", action="store_true",
                      help="write a fit that failed too (status: failed, no sigmas); the exit code stays 4")
     est.add_argument("--maneuver", metavar="CSV",

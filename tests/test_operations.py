@@ -179,3 +179,66 @@ def test_cli_writes_csv_json_and_an_aem_an_independent_reader_reads(tmp_path):
     assert not (tmp_path / "x.aem").exists()
     assert main(["maneuver", str(tmp_path / "design.json"), "--csv", str(tmp_path / "x.csv")]) == 0
     assert "t_start_utc" not in pd.read_csv(tmp_path / "x.csv").columns
+
+
+def test_combined_estimate_is_the_information_weighted_mean():
+    from calibopt.model.names import COMBO_KEYS
+    from calibopt.ops.corrections import combine
+
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(5, 5))
+    c1, c2 = a @ a.T + np.eye(5), 4 * np.eye(5)
+    x1, x2 = dict(zip(COMBO_KEYS, rng.normal(size=5))), dict(zip(COMBO_KEYS, rng.normal(size=5)))
+    x, cov = combine([(x1, c1), (x2, c2)])
+    v1, v2 = np.array(list(x1.values())), np.array(list(x2.values()))
+    info = np.linalg.inv(c1) + np.linalg.inv(c2)
+    np.testing.assert_allclose(cov, np.linalg.inv(info), rtol=1e-12)
+    np.testing.assert_allclose(list(x.values()), np.linalg.solve(info, np.linalg.solve(c1, v1) + v2 / 4), rtol=1e-12)
+    assert combine([(x1, c1), (x2, None)]) == (x2, None)  # a pass without covariance: its value, no combination
+
+
+def test_run_and_estimate_write_corrections_to_upload(tmp_path):
+    """Two lsq passes on noisy telemetry: corrections.csv in the study's units (deg, deg/h), the combined estimate
+    more precise than either pass and within 3 sigma of the injected errors; estimate --corrections the same
+    contract."""
+    from calibopt.ops.corrections import CSV_COLUMNS, PARAMETERS
+
+    d = {"name": "noisy", "seed": 5, "orbit": {"w0_rad_s": 1.1068e-3},
+         "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+         "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                    "gyro": {"drift_x_deg_h": 0.05, "drift_y_deg_h": 0.03, "drift_z_deg_h": -0.04}},
+         "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
+         "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 300.0},
+         "calibration": {"method": "lsq", "passes": 2, "verify_s": 300.0}}
+    study = tmp_path / "s.yaml"
+    study.write_text(yaml.safe_dump(d))
+    out = tmp_path / "run"
+    assert main(["run", str(study), "--out", str(out)]) == 0
+    tab = pd.read_csv(out / "corrections.csv")
+    assert tuple(tab.columns) == CSV_COLUMNS and tuple(tab["parameter"]) == tuple(n for n, _ in PARAMETERS)
+    assert list(tab["unit"]) == ["deg", "deg", "deg/h", "deg/h", "deg/h"]
+    np.testing.assert_allclose(tab["three_sigma"], 3 * tab["sigma"])
+    rec = json.loads((out / "corrections.json").read_text())
+    res = json.loads((out / "results.json").read_text())
+    corr = np.array(rec["correlation"]["matrix"])
+    assert np.allclose(np.diag(corr), 1.0) and np.allclose(corr, corr.T) and np.all(np.abs(corr) <= 1 + 1e-9)
+    truth = res["truth"]
+    unit = {"deg": np.pi / 180, "deg/h": np.pi / 180 / 3600}
+    for row, (name, key) in zip(tab.itertuples(), PARAMETERS):
+        f = unit[row.unit]
+        assert abs(row.correction * f - truth[key]) < 3 * row.sigma * f, name  # the injected error recovered
+        for p in rec["passes"]:
+            assert row.sigma * f < p["sigma"][key]  # both passes' information: better than either alone
+    # estimate --corrections: the increment to add to what was on board while the telemetry was recorded
+    folder = tmp_path / "up"
+    assert main(["estimate", str(out / "telemetry_pass1.csv"), "--config", str(study), "--corrections",
+                 str(folder)]) == 0
+    e = pd.read_csv(folder / "corrections.csv")
+    p1 = res["passes"][0]["estimates"]["lsq"]
+    for row, (_, key) in zip(e.itertuples(), PARAMETERS):
+        assert row.correction * unit[row.unit] == pytest.approx(p1["corrections"][key], rel=1e-8)
+        assert row.sigma * unit[row.unit] == pytest.approx(p1["sigma"][key], rel=1e-8)
+    assert set(json.loads((folder / "corrections.json").read_text())) >= {"sign_convention", "correlation"}
+    assert main(["estimate", str(out / "telemetry_pass1.csv"), "--config", str(study), "--corrections",
+                 str(folder)]) == 2  # never over the user's files without --force
+
