@@ -57,20 +57,22 @@ def study_from_dict(data, name: str = "study", need_maneuver: bool = True, base_
     return _from(data, default_name=name, need_maneuver=need_maneuver, base_dir=base_dir)
 
 
-def read_telemetry(path, columns=None, units=None, time_tolerance_s=None, sample_period_s=None):
+def read_telemetry(path, columns=None, units=None, time_tolerance_s=None, sample_period_s=None, time_scale=None):
     """Read and check a telemetry CSV (raises :class:`TelemetryError` naming the row, column and fix).
 
     ``columns``: calibopt's signal -> the file's column (``{"t_s": "time_utc", "eps": "roll_arcsec"}`` or
     ``"t_s=time_utc,eps=roll_arcsec"``); ``units``: angle unit of columns without a suffix (``"deg"`` or
     per signal); ``time_tolerance_s``: snap jittered time stamps onto the sample grid (of
-    ``sample_period_s`` when given); ISO-8601 UTC times and empty cells (missing samples) are read as they come.
+    ``sample_period_s`` when given); ISO-8601 times and empty cells (missing samples) are read as they come:
+    ``time_scale`` ``utc`` / ``tai`` / ``gps`` (default from the time column's name: ``t_utc``, ``t_tai``, ``t_gps``,
+    ``t_gps_s`` for GPS seconds), the first row's instant kept as ``Telemetry.epoch_utc``.
     """
     from calibopt.telemetry import read_telemetry as _read
 
     if not isinstance(path, (str, os.PathLike)):
         raise TelemetryError(f"path: expected a file path, got {type(path).__name__}")
     return _read(path, columns=columns, units=units, time_tolerance_s=time_tolerance_s,
-                 sample_period_s=sample_period_s)
+                 sample_period_s=sample_period_s, time_scale=time_scale)
 
 
 def estimate(telemetry, study_or_spec, method: Method | str = Method.LSQ):

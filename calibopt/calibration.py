@@ -316,6 +316,9 @@ def run_study(study: Study) -> dict:
         "study": study.name,
         "calibopt_version": __version__,
         "seed": study.seed,
+        # the absolute time of t = 0 (the orbit's epoch), kept in every output; None when the study gives none
+        "epoch_utc": None if study.loop.orbit is None or study.loop.orbit.epoch_utc is None else
+        study.loop.orbit.epoch_utc.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z",
         "backend": sim.backend,
         "w0_rad_s": study.loop.w0_rad_s,
         "orbit": study.loop.orbit_record((0.0, float(t_now))),

@@ -135,6 +135,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
                         "least squares on this telemetry", "estimate a shorter span of telemetry at a time")
     result = estimate(tel, study.estimation_spec(), args.method)
+    if tel.epoch_utc is not None:  # the absolute time of the record's t = 0, kept in every output
+        result["telemetry_epoch_utc"] = tel.epoch_utc
+        result["telemetry_time_scale"] = tel.time_scale
     if "orbit" in result:
         from calibopt.report.orbit_text import orbit_model
 
@@ -168,7 +171,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 def _read_telemetry(args: argparse.Namespace, study):
     """The telemetry file with the study's ``telemetry`` options, overridden by the command line's."""
     tel = study.telemetry.read(args.telemetry, study.noise.ehs_sample_period_s, columns=args.columns,
-                               units=args.units, time_tolerance_s=args.time_tolerance)
+                               units=args.units, time_tolerance_s=args.time_tolerance,
+                               time_scale=args.time_scale)
     if tel.n_dropped_nan:
         print(f"calibopt: {args.telemetry}: {tel.n_dropped_nan} row(s) with empty or nan cells read as missing "
               "samples", file=sys.stderr)
@@ -192,6 +196,9 @@ def _telemetry_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", help="angle unit of columns without a unit suffix: deg, or per signal eps=arcsec,...")
     p.add_argument("--time-tolerance", type=_seconds, metavar="S",
                    help="snap time stamps within S seconds of the sample grid onto it (refuses rows further off)")
+    p.add_argument("--time-scale", choices=("utc", "tai", "gps"),
+                   help="the scale of absolute time stamps (default: from the time column's name, t_utc / t_tai / "
+                        "t_gps; ISO stamps are UTC otherwise); leap seconds from astropy.time")
 
 
 def _memory_option(p: argparse.ArgumentParser) -> None:

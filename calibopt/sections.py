@@ -306,12 +306,15 @@ class TelemetryOptions:
     columns: dict[str, str] = field(default_factory=dict)  #: calibopt signal -> the file's column name
     units: str | dict[str, str] | None = None  #: angle unit of columns without a suffix (one, or per signal)
     time_tolerance_s: float | None = None  #: snap time stamps within this of the sample grid onto it [s]
+    #: the time scale of absolute time stamps (utc, tai, gps); None: from the time column's name (UTC otherwise)
+    time_scale: str | None = None
 
     def read(self, path, sample_period_s: float | None = None, **override):
         """:func:`calibopt.telemetry.read_telemetry` with these options (``override``: CLI values, None = keep)."""
         from calibopt.telemetry import read_telemetry
 
-        opts = {"columns": self.columns or None, "units": self.units, "time_tolerance_s": self.time_tolerance_s}
+        opts = {"columns": self.columns or None, "units": self.units, "time_tolerance_s": self.time_tolerance_s,
+                "time_scale": self.time_scale}
         opts.update({k: v for k, v in override.items() if v is not None})
         return read_telemetry(path, sample_period_s=sample_period_s, **opts)
 

@@ -51,6 +51,11 @@ class Telemetry:
     program_knots: tuple[np.ndarray, np.ndarray] | None = None
     #: rows whose one missing signal (eps, mu or lam) was filled from the other two, eq. (9) (:func:`recover_from_lam`)
     n_recovered: int = 0
+    #: the first row's instant as ISO 8601 UTC (``...Z``) when the file's times are absolute (UTC, TAI or GPS
+    #: time stamps), else None; ``t_s`` counts SI seconds from it (a leap second inside a UTC span counts)
+    epoch_utc: str | None = None
+    #: the time scale of the file's time stamps (``utc``, ``tai``, ``gps``), None for relative seconds
+    time_scale: str | None = None
 
     def __post_init__(self):
         """Telemetry made through the API is checked as a file is (the same messages), and its arrays are read-only
@@ -183,9 +188,10 @@ def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[st
         if base in found:
             continue
         if base == "t_s":
-            for c in ("t_s", "t_utc", "time_utc", "utc"):
+            for c in ("t_s", "t_utc", "time_utc", "utc", "t_tai", "time_tai", "tai", "t_gps", "time_gps", "gps",
+                      "t_gps_s"):
                 if c in df_cols and c not in mapped:
-                    found["t_s"] = (c, "s" if c == "t_s" else None)
+                    found["t_s"] = (c, "s" if c in ("t_s", "t_gps_s") else None)
                     break
             continue
         hits = [c for c in df_cols if c not in mapped and split[c][0] == base and split[c][1] is not None]
@@ -236,21 +242,82 @@ def _units(units: str | dict | None) -> dict[str, str]:
     return out
 
 
-def _iso_seconds(raw: pd.Series, col: str, p: Path) -> np.ndarray:
-    """ISO-8601 UTC time stamps as seconds since the first one (missing cells NaN)."""
-    missing = raw.isin(_MISSING_TOKENS)
+#: Time scales of absolute time stamps (``--time-scale``, ``telemetry.time_scale``, or the column name's suffix).
+TIME_SCALES = ("utc", "tai", "gps")
+#: GPS time runs 19 s behind TAI (no leap seconds since 1980-01-06).
+GPS_BEHIND_TAI_S = 19.0
+
+
+def scale_of_column(name: str) -> str | None:
+    """``utc`` / ``tai`` / ``gps`` for a time column named ``t_utc``, ``time_tai``, ``gps``, ``t_gps_s``, ...; else
+    None."""
+    n = name.strip().lower()
+    for sc in TIME_SCALES:
+        if n in (sc, f"t_{sc}", f"time_{sc}", f"t_{sc}_s", f"time_{sc}_s") or n.endswith("_" + sc):
+            return sc
+    return None
+
+
+def _epoch_text(t) -> str:
+    return t.utc.isot + "Z"
+
+
+def absolute_seconds(raw: pd.Series, col: str, p: Path, scale: str) -> tuple[np.ndarray, str | None]:
+    """ISO-8601 time stamps in ``scale`` (UTC, TAI or GPS; or GPS seconds since 1980-01-06 as numbers) as SI
+    seconds since the first one (missing cells NaN) and the first one's instant in UTC. Leap seconds from
+    ``astropy.time`` (its bundled IERS table): a UTC span across one counts it, TAI and GPS have none."""
+    from astropy.time import Time, TimeDelta
+
+    missing = raw.isin(_MISSING_TOKENS).to_numpy()
+    if not (~missing).any():
+        return np.full(len(raw), np.nan), None
+    vals = raw[~missing]
+    numeric = pd.to_numeric(vals, errors="coerce")
+    if numeric.notna().all():
+        if scale != "gps":
+            raise TelemetryError(f"{p}: column {col}: numbers in the {scale.upper()} scale are ambiguous; give ISO "
+                                 "8601 time stamps, GPS seconds since 1980-01-06 (--time-scale gps), or relative "
+                                 "seconds (t_s)")
+        num = numeric.to_numpy(dtype=float)
+        sec = np.full(len(raw), np.nan)
+        sec[~missing] = num - num[0]
+        return sec, _epoch_text(Time(num[0], format="gps"))
+    text = vals.str.replace("Z", "", regex=False).str.replace("z", "", regex=False)
+    sec = np.full(len(raw), np.nan)
     try:
-        ts = pd.to_datetime(raw.where(~missing, None), utc=True, format="ISO8601")
-    except (ValueError, TypeError) as exc:
+        ts = pd.to_datetime(text, format="ISO8601")
+        if getattr(ts.dt, "tz", None) is not None:
+            ts = ts.dt.tz_convert("UTC").dt.tz_localize(None)
+        naive = (ts - ts.iloc[0]).dt.total_seconds().to_numpy(dtype=float)
+        first, last = ts.iloc[0].isoformat(), ts.iloc[-1].isoformat()
+    except (ValueError, TypeError, OverflowError):
+        naive = None  # e.g. a leap second 23:59:60, which pandas cannot hold: astropy reads every stamp
+        first = last = None
+    try:
+        if naive is None:
+            t_all = Time(list(text), format="isot", scale="utc" if scale == "utc" else "tai")
+            sec[~missing] = (t_all - t_all[0]).sec
+            t0 = t_all[0]
+        else:
+            t0 = Time(first, format="isot", scale="utc" if scale == "utc" else "tai")
+            sec[~missing] = naive
+            if scale == "utc":  # a leap second inside the span: the stamps' differences are short by it
+                t1 = Time(last, format="isot", scale="utc")
+                if abs((t1 - t0).sec - naive[-1]) > 1e-6:
+                    t_all = Time(list(ts.dt.strftime("%Y-%m-%dT%H:%M:%S.%f")), format="isot", scale="utc")
+                    sec[~missing] = (t_all - t_all[0]).sec
+    except ValueError as exc:
         bad = next((i for i, v in enumerate(raw) if v not in _MISSING_TOKENS and not _is_iso(v)), 0)
         raise TelemetryError(f"{p}: row {bad + 2}, column {col}: {raw.iloc[bad]!r} is neither seconds nor an "
-                             f"ISO-8601 UTC time ({str(exc).splitlines()[0][:80]})") from None
-    first = ts[~missing].iloc[0] if (~missing).any() else None
-    if first is None:
-        return np.full(len(raw), np.nan)
-    sec = np.array((ts - first).dt.total_seconds(), dtype=float)
-    sec[missing.to_numpy()] = np.nan
-    return sec
+                             f"ISO-8601 {scale.upper()} time ({str(exc).splitlines()[0][:80]})") from None
+    if scale == "gps":
+        t0 = t0 + TimeDelta(GPS_BEHIND_TAI_S, format="sec")
+    return sec, _epoch_text(t0)
+
+
+def _iso_seconds(raw: pd.Series, col: str, p: Path) -> np.ndarray:
+    """ISO-8601 UTC time stamps as seconds since the first one (missing cells NaN)."""
+    return absolute_seconds(raw, col, p, "utc")[0]
 
 
 def _is_iso(v: str) -> bool:
@@ -393,12 +460,18 @@ def recover_from_lam(values: dict[str, np.ndarray]) -> int:
 
 
 def read_telemetry(path: str | Path, columns: str | dict | None = None, units: str | dict | None = None,
-                   time_tolerance_s: float | None = None, sample_period_s: float | None = None) -> Telemetry:
+                   time_tolerance_s: float | None = None, sample_period_s: float | None = None,
+                   time_scale: str | None = None) -> Telemetry:
     """Read and check a telemetry CSV (raises :class:`TelemetryError` with the row and fix).
 
     ``columns``, ``units``: see the module docstring; ``time_tolerance_s``: snap jittered time
-    stamps onto the sample grid (of ``sample_period_s`` when given, else found from the rows).
+    stamps onto the sample grid (of ``sample_period_s`` when given, else found from the rows);
+    ``time_scale``: ``utc``, ``tai`` or ``gps`` for absolute time stamps (default: from the time column's name,
+    ``t_utc`` / ``t_tai`` / ``t_gps``; ISO stamps in a column of another name are UTC).
     """
+    if time_scale is not None and time_scale not in TIME_SCALES:
+        raise TelemetryError(f"--time-scale / telemetry.time_scale: {time_scale!r} is not one of "
+                             f"{', '.join(TIME_SCALES)}")
     p = Path(path)
     if not p.is_file():
         raise TelemetryError(f"{p}: file not found (check the path)")
@@ -410,8 +483,24 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
         raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
                              "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
     cols = _resolve_columns(header, parse_mapping(columns, "--columns / telemetry.columns"), _units(units), p)
-    fast = _read_numeric(p, cols)
-    values, nan_rows = fast if fast is not None else _read_checked(p, cols)
+    t_col = cols["t_s"][0]
+    scale = time_scale or scale_of_column(t_col)
+    epoch = None
+    if scale is None:  # ISO stamps in a column of another name are UTC (the first rows tell)
+        first = next((v for v in _text_column(p, t_col, nrows=50) if v not in _MISSING_TOKENS), None)
+        if first is not None and pd.isna(pd.to_numeric(first, errors="coerce")) and _is_iso(first):
+            scale = "utc"
+    if scale is not None:  # absolute time stamps: SI seconds from the first, and its instant
+        raw = _text_column(p, t_col)
+        t_abs, epoch = absolute_seconds(raw, t_col, p, scale)
+        rest = {k: v for k, v in cols.items() if k != "t_s"}
+        fast = _read_numeric(p, rest)
+        values, nan_rows = fast if fast is not None else _read_checked(p, rest)
+        values["t_s"] = t_abs
+        nan_rows = nan_rows | np.isnan(t_abs)
+    else:
+        fast = _read_numeric(p, cols)
+        values, nan_rows = fast if fast is not None else _read_checked(p, cols)
     n_recovered = 0
     if "lam" in values:
         n_recovered = recover_from_lam(values)
@@ -427,6 +516,8 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
         what = "duplicated" if dt[i - 1] == 0 else "earlier than the row before"
         raise TelemetryError(f"{p}: row {row}: time t_s = {t[i]:g} is {what} (times must be strictly increasing; "
                              "sort the file and remove repeated samples)")
+    if epoch is not None and t[0] != 0.0:  # the first row was dropped: the epoch is the first kept row's
+        epoch, t = _shift_epoch(epoch, float(t[0])), t - t[0]
     snapped = 0.0
     if time_tolerance_s is not None:
         if not (isinstance(time_tolerance_s, (int, float)) and time_tolerance_s >= 0):
@@ -435,7 +526,20 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     psi, eps, mu = (values[k][keep] for k in ("psi_p", "eps", "mu"))
     lam_recorded = "lam" in values
     lam = values["lam"][keep] if lam_recorded else eps * np.cos(psi) + mu * np.sin(psi)  # eq. (9)
-    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded, snapped, n_recovered=n_recovered)
+    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded, snapped, n_recovered=n_recovered,
+                     epoch_utc=epoch, time_scale=scale)
+
+
+def _text_column(p: Path, col: str, nrows: int | None = None) -> pd.Series:
+    return pd.read_csv(p, usecols=lambda c: c.strip() == col, dtype=str, keep_default_na=False,
+                       skipinitialspace=True, nrows=nrows).iloc[:, 0].str.strip()
+
+
+def _shift_epoch(epoch_utc: str, seconds: float) -> str:
+    """``epoch_utc`` plus ``seconds`` (SI), as ISO 8601 UTC."""
+    from astropy.time import Time, TimeDelta
+
+    return _epoch_text(Time(epoch_utc.rstrip("Z"), format="isot", scale="utc") + TimeDelta(seconds, format="sec"))
 
 
 def write_telemetry(path: Path, t_s: np.ndarray, psi_p_rad: np.ndarray, eps_rad: np.ndarray,

@@ -139,8 +139,8 @@ def test_optimiser_respects_time_dwell_and_stability(study):
                                                                                  prob.slew_rate_rad_s))
             assert min(r.design.dwell_s) >= prob.min_dwell_s - 1e-9
     assert window_s(best, study) <= prob.t_max_s + 1e-9
-    # the budget binds: the whole window is used to within a sample and the slews' rounding
-    assert window_s(best, study) > prob.t_max_s - 2 * study.noise.ehs_sample_period_s
+    # the budget binds: the whole window is used to within a sample per stop (dwells in whole samples)
+    assert window_s(best, study) > prob.t_max_s - (len(best.dwell_s) + 1) * study.noise.ehs_sample_period_s
     # where gains are design variables (decimated telemetry), the damping constraint holds
     dec = replace(study, simulation=replace(study.simulation, telemetry_every=5))
     pd_ = replace(problem_from_study(dec), n_stops=(4,), starts_per_n=1, zeta_min=0.7)

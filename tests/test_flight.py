@@ -64,12 +64,18 @@ def test_the_command_table_is_the_design_as_flown(designed, tmp_path):
     out, _ = designed
     dj = json.loads((out / "design.json").read_text())
     t = pd.read_csv(out / "maneuver.csv")
-    assert list(t.columns) == ["t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s"]
-    assert list(t.kind) == ["stop", "slew"] * (len(dj["stops"]) - 1) + ["stop"]
-    assert t.t_start_s.iloc[0] == 0 and (t.t_start_s.iloc[1:].to_numpy() == t.t_end_s.iloc[:-1].to_numpy()).all()
-    assert t.t_end_s.iloc[-1] == pytest.approx(dj["total_time_s"], abs=1e-9)
+    assert list(t.columns[:6]) == ["t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s"]
+    # the entry slew from the operational yaw 0 and the exit slew back to it are in the table and in the budget
+    assert dj["start_yaw_deg"] == dj["end_yaw_deg"] == 0.0
+    assert list(t.kind) == ["slew"] + ["stop", "slew"] * len(dj["stops"])
+    assert t.yaw_start_deg.iloc[0] == 0.0 and t.yaw_end_deg.iloc[-1] == pytest.approx(0.0, abs=1e-9)
+    assert (t.t_start_s.iloc[1:].to_numpy() == t.t_end_s.iloc[:-1].to_numpy()).all()
+    assert t.t_end_s.iloc[0] == 0.0  # the record's t = 0: the first stop's start
+    assert t.t_end_s.iloc[-1] - t.t_start_s.iloc[0] == pytest.approx(dj["total_time_s"], abs=1e-9)
+    assert dj["total_time_s"] <= 1500.0 + 1e-9  # design.t_max_s holds the whole window
     grid = dj["ehs_sample_period_s"]
-    assert t.t_end_s.iloc[-1] / grid == pytest.approx(round(t.t_end_s.iloc[-1] / grid), abs=1e-9)  # ends on a sample
+    end = t.t_end_s.iloc[-2]  # the calibration flight ends on a sample
+    assert end / grid == pytest.approx(round(end / grid), abs=1e-9)
     stops = t[t.kind == "stop"]
     for i, ((_, row), s) in enumerate(zip(stops.iterrows(), dj["stops"])):
         if i < len(dj["stops"]) - 1:  # the last stop runs on to a whole sample
@@ -78,9 +84,10 @@ def test_the_command_table_is_the_design_as_flown(designed, tmp_path):
     # the slews as a spacecraft flies them: at the rate limit, |delta| / rate long, their ends between samples
     slews = t[t.kind == "slew"]
     assert np.allclose(slews.rate_deg_s.abs(), dj["slew_rate_deg_s"], rtol=1e-12)
-    assert np.allclose((slews.yaw_end_deg - slews.yaw_start_deg).abs() / dj["slew_rate_deg_s"],
-                       slews.t_end_s - slews.t_start_s, rtol=1e-12)
-    assert (slews.yaw_end_deg.to_numpy() == stops.yaw_start_deg.iloc[1:].to_numpy()).all()
+    turn = np.remainder(slews.yaw_end_deg - slews.yaw_start_deg + 180, 360) - 180
+    assert np.allclose(turn.abs() / dj["slew_rate_deg_s"], slews.t_end_s - slews.t_start_s, rtol=1e-12)
+    assert np.allclose(np.sign(turn), np.sign(slews.rate_deg_s))
+    assert (slews.yaw_end_deg.to_numpy()[:-1] == stops.yaw_start_deg.to_numpy()).all()
     # the same table from the design file alone
     assert main(["maneuver", str(out / "design.json"), "--csv", str(tmp_path / "m.csv")]) == 0
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "m.csv"), t)
@@ -95,7 +102,8 @@ def test_designed_study_and_run_design_fly_the_same_maneuver(designed, tmp_path)
     dj = json.loads((out / "design.json").read_text())
     assert b["design_file"]["sha256"] == hashlib.sha256((out / "design.json").read_bytes()).hexdigest()
     assert [s["dwell_s"] for s in b["maneuver"]["stops"]] == [s["dwell_s"] for s in dj["stops"]]
-    assert b["maneuver"]["duration_per_pass_s"] == pytest.approx(dj["total_time_s"])
+    t = pd.read_csv(out / "maneuver.csv")  # the flight: the table without its entry and exit slews
+    assert b["maneuver"]["duration_per_pass_s"] == pytest.approx(t.t_end_s.iloc[-2])
     for ax in AXES:
         assert a["post_calibration_error_rad"][ax] == pytest.approx(b["post_calibration_error_rad"][ax], rel=1e-9)
     assert a["calibration_method"] == "lsq"  # the default
@@ -146,7 +154,8 @@ def test_a_hand_written_design_is_flown_as_commanded_and_reaches_eq15(tmp_path):
     p = st.params()
     x0 = initial_state(model, math.radians(design["stops"][0]["yaw_deg"]))
     tel = pd.read_csv(tmp_path / "run" / "telemetry_pass1.csv")
-    ends = table.t_end_s.to_numpy()[:-1]
+    assert table.kind.iloc[0] == table.kind.iloc[-1] == "slew"  # entry from yaw 0, exit back to it
+    ends = table.t_end_s.to_numpy()[1:-2]  # the calibration flight's boundaries (it ends on the last sample)
     sol = solve_ivp(lambda t, x: np.array(model.ode(x, p, *prog(t), np.zeros(5), np.zeros(6))).ravel(),
                     (0, ends[-1]), x0,
                     t_eval=ends, rtol=1e-11, atol=1e-13, max_step=2.0)

@@ -140,3 +140,41 @@ def test_the_numeric_reader_equals_the_cell_by_cell_reader(tmp_path):
     assert tm._read_numeric(bad, cols) is None
     with pytest.raises(TelemetryError, match="row 11, column eps_arcsec: 'abc' is not a number"):
         tm.read_telemetry(bad)
+
+
+def _time_file(tmp_path, name, stamps):
+    n = len(stamps)
+    df = pd.DataFrame({name: stamps, "psi_p_rad": np.zeros(n), "eps_rad": np.full(n, 1e-4), "mu_rad": np.zeros(n)})
+    path = tmp_path / f"{name}.csv"
+    df.to_csv(path, index=False)
+    return path
+
+
+def test_utc_tai_and_gps_time_stamps_keep_the_epoch_and_count_leap_seconds(tmp_path):
+    """Leap seconds from astropy.time: a UTC span across 2016-12-31T23:59:60 counts it (with the 23:59:60 row, or
+    without it); TAI and GPS stamps have none, and give the first row's instant in UTC (TAI - UTC = 37 s since
+    2017, GPS = TAI - 19 s)."""
+    leap = ["2016-12-31T23:59:58Z", "2016-12-31T23:59:59Z", "2016-12-31T23:59:60Z", "2017-01-01T00:00:00Z",
+            "2017-01-01T00:00:01Z"]
+    tel = read_telemetry(_time_file(tmp_path, "t_utc", leap))
+    np.testing.assert_allclose(tel.t_s, [0, 1, 2, 3, 4], atol=1e-6)
+    assert tel.epoch_utc == "2016-12-31T23:59:58.000Z" and tel.time_scale == "utc"
+    skip = [leap[0], leap[1], leap[3], leap[4]]  # the leap second itself not sampled: still a 2 s step
+    np.testing.assert_allclose(read_telemetry(_time_file(tmp_path, "time_utc", skip)).t_s, [0, 1, 3, 4], atol=1e-6)
+    tai = read_telemetry(_time_file(tmp_path, "t_tai", ["2026-12-18T10:00:37.000", "2026-12-18T10:00:38.000"]))
+    assert tai.epoch_utc == "2026-12-18T10:00:00.000Z" and list(tai.t_s) == [0.0, 1.0]
+    gps = read_telemetry(_time_file(tmp_path, "t_gps", ["2026-12-18T10:00:18.000", "2026-12-18T10:00:18.500"]))
+    assert gps.epoch_utc == "2026-12-18T10:00:00.000Z" and list(gps.t_s) == [0.0, 0.5]
+    from astropy.time import Time
+
+    g0 = float(Time("2026-12-18T10:00:00", scale="utc").gps)
+    sec = read_telemetry(_time_file(tmp_path, "t_gps_s", [g0, g0 + 1.0, g0 + 2.0]))
+    assert sec.epoch_utc == "2026-12-18T10:00:00.000Z" and sec.time_scale == "gps"
+    np.testing.assert_allclose(sec.t_s, [0, 1, 2], atol=1e-6)
+    # a mapped column of another name takes --time-scale; relative seconds have no epoch
+    other = _time_file(tmp_path, "clock", ["2026-12-18T10:00:37", "2026-12-18T10:00:38"])
+    assert read_telemetry(other, columns="t_s=clock", time_scale="tai").epoch_utc == "2026-12-18T10:00:00.000Z"
+    assert read_telemetry(other, columns="t_s=clock").epoch_utc == "2026-12-18T10:00:37.000Z"  # ISO: UTC
+    assert read_telemetry(_time_file(tmp_path, "t_s", [0.0, 1.0])).epoch_utc is None
+    with pytest.raises(TelemetryError, match="ambiguous"):
+        read_telemetry(_time_file(tmp_path, "t_tai", [100.0, 101.0]))

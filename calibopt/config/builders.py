@@ -457,6 +457,6 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             slew_robust=d["slew_robust"]),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
-                                   v["telemetry"]["time_tolerance_s"]),
+                                   v["telemetry"]["time_tolerance_s"], v["telemetry"]["time_scale"]),
         raw=data if isinstance(data, dict) else {},
     )

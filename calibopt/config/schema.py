@@ -211,6 +211,7 @@ SCHEMA: dict[str, Any] = {
         "columns": TextMap(),
         "units": TextMap(or_text=True),
         "time_tolerance_s": Num(check=_non_negative),
+        "time_scale": Choice(("utc", "tai", "gps"), None),
     },
     "simulation": {
         "dt_s": Num(default=_D(SimulationOptions, "dt_s"), check=_positive),

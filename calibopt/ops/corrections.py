@@ -160,6 +160,8 @@ def from_run(results: dict[str, Any], raw: dict[str, Any] | None) -> dict[str, A
 def from_estimate(result: dict[str, Any], raw: dict[str, Any] | None, telemetry: str) -> dict[str, Any]:
     """``corrections.json`` of ``calibopt estimate``: the increments to add to the on-board values active while
     ``telemetry`` was recorded."""
-    return record(dict(result["corrections"]), covariance_of(result), raw, result["method"],
-                  f"calibopt estimate {telemetry}", "the on-board correction parameters active while the telemetry "
-                  "was recorded: add each correction to its parameter")
+    rec = record(dict(result["corrections"]), covariance_of(result), raw, result["method"],
+                 f"calibopt estimate {telemetry}", "the on-board correction parameters active while the telemetry "
+                 "was recorded: add each correction to its parameter")
+    rec["telemetry_epoch_utc"] = result.get("telemetry_epoch_utc")
+    return rec

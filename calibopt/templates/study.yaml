@@ -90,6 +90,9 @@ maneuver:                    # the calibration maneuver: yaw stops, their dwell,
   stops_deg: [0, 90, 180, 270]
   dwell_s: 600.0             # example; per stop
   slew_rate_deg_s: 1.0
+  start_yaw_deg: 0.0         # the operational attitude before the maneuver (the entry slew; in the design's budget)
+  end_yaw_deg: 0.0           # and after it (the exit slew)
+  # start_utc: '2026-12-18T10:00:00Z'   # UTC of the first command (the command table's UTC times, the AEM)
   # per-stop records instead of stops_deg + dwell_s (calibopt design writes these):
   # stops: [{yaw_deg: 0, dwell_s: 600}, {yaw_deg: 120, dwell_s: 600, gains: {k1: 0.03, k2: 0.2, k3: 0.03}}]
 
@@ -143,6 +146,7 @@ telemetry:                   # how calibopt estimate reads telemetry files (the 
   # columns: {t_s: time_s, psi_p: yaw_deg, eps: roll_arcsec, mu: pitch_arcsec}
   # units: deg               # angle unit of columns without a unit suffix
   # time_tolerance_s: 0.02   # snap jittered time stamps onto the sample grid
+  # time_scale: utc          # utc | tai | gps: the scale of absolute time stamps (default: the column's name)
 
 simulation:
   dt_s: 0.2                  # RK4 step
