@@ -215,7 +215,8 @@ def _steady(result: SimResult) -> dict[str, float]:
 
 def _worse_warning(study: Study, k: int, before: dict[str, float], after: dict[str, float]) -> str | None:
     """The one line that says a pass left the attitude error at yaw 0 larger than before it, or None."""
-    if _rss(after) <= _rss(before):
+    # worse only where it shows: the printed digits differ (a second pass at eq. 15's floor moves the 4th digit)
+    if round(_rss(after) / ARCMIN, 3) <= round(_rss(before) / ARCMIN, 3):
         return None
     fix = ("compare with the predicted accuracy (calibopt identify) and check the noise model"
            if study.calibration.method is Method.LSQ else

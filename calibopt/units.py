@@ -36,6 +36,12 @@ ARCSEC = ANGLE_UNITS["arcsec"]
 DEG = ANGLE_UNITS["deg"]
 DEG_PER_H = RATE_UNITS["deg_h"]
 
+def yaw_deg_text(deg: float, digits: int = 2) -> str:
+    """A yaw [deg] for a message: wrapped to [0, 360) (a program's unwrapped 604 deg is the attitude 244 deg)."""
+    w = float(deg) % 360.0
+    return f"{0.0 if round(w, digits) == 360.0 else w:.{digits}f}"
+
+
 #: Earth's gravitational parameter [km^3/s^2] and equatorial radius [km] (WGS-84).
 MU_EARTH_KM3_S2 = 398600.4418
 R_EARTH_KM = 6378.137

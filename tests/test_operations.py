@@ -242,3 +242,39 @@ def test_run_and_estimate_write_corrections_to_upload(tmp_path):
     assert main(["estimate", str(out / "telemetry_pass1.csv"), "--config", str(study), "--corrections",
                  str(folder)]) == 2  # never over the user's files without --force
 
+
+
+def test_simulate_writes_what_the_readme_examples_read(tmp_path, monkeypatch):
+    """The README's ground-segment and noise-fit lines run as written in a fresh folder: calibopt init, simulate
+    (the ground segment's columns, a static gyro log), estimate with --columns, noise-fit recovering the ARW."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["init", "my_study.yaml"]) == 0
+    assert main(["simulate", "my_study.yaml", "--out", "gs.csv", "--ground-segment"]) == 0
+    gs = pd.read_csv("gs.csv")
+    assert tuple(gs.columns) == ("time_utc", "yaw_deg", "roll_arcsec", "pitch_arcsec")
+    assert gs["time_utc"].iloc[0].endswith("Z")
+    assert main(["estimate", "gs.csv", "--config", "my_study.yaml", "--columns",
+                 "t_s=time_utc,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec", "--time-tolerance", "0.02",
+                 "--corrections", "upload", "--json", "e.json"]) == 0
+    est = json.loads(open("e.json").read())
+    assert est["telemetry_epoch_utc"] == gs["time_utc"].iloc[0]  # the epoch kept
+    assert pd.read_csv("upload/corrections.csv").shape == (5, 5)
+    assert main(["simulate", "my_study.yaml", "--static-log", "gyro_log.csv", "--duration", "7200"]) == 0
+    assert main(["noise-fit", "gyro_log.csv", "--sensor", "gyro", "--yaml", "noise.yaml"]) == 0
+    fitted = yaml.safe_load(open("noise.yaml"))["noise"]
+    declared = yaml.safe_load(open("my_study.yaml"))["noise"]["gyro_arw_deg_sqrt_h"]
+    assert fitted["gyro_arw_deg_sqrt_h"] == pytest.approx(declared, rel=0.05)
+    assert main(["simulate", "my_study.yaml", "--out", "gs.csv"]) == 2  # never over a file without --force
+
+
+def test_the_rk4_step_follows_the_sensor_rate():
+    """Without simulation.dt_s the step is the largest <= 0.2 s that divides the sample period (a 2 Hz sensor:
+    0.1667 s, three steps per sample); a given one is kept and checked."""
+    base = {"orbit": {"altitude_km": 550.0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}}}
+    for period, dt in ((1.0, 0.2), (0.5, 0.5 / 3), (0.25, 0.125), (0.1, 0.1), (2.0, 0.2)):
+        st = study_from_dict({**base, "noise": {"ehs_sample_period_s": period, "ehs_white_deg": 0.02}},
+                             need_maneuver=False)
+        assert st.simulation.dt_s == pytest.approx(dt) and st.noise.steps_per_sample(st.simulation.dt_s) >= 1
+    st = study_from_dict({**base, "noise": {"ehs_sample_period_s": 0.5}, "simulation": {"dt_s": 0.25}},
+                         need_maneuver=False)
+    assert st.simulation.dt_s == 0.25

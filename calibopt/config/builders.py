@@ -400,7 +400,10 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
         **{f"gyro_scale_factor_{a}": gyro[f"scale_factor_{a}_ppm"] * 1e-6 for a in "xyz"},
     }
     man, cal = v["maneuver"], v["calibration"]
-    sim = v["simulation"]
+    sim = dict(v["simulation"])
+    if sim["dt_s"] is None:  # the RK4 step from the sensor: the largest step <= 0.2 s in whole steps per sample
+        ts = _datasheet(v["noise"])["ehs_sample_period_s"]
+        sim["dt_s"] = SimulationOptions.dt_s if not ts else ts / math.ceil(ts / SimulationOptions.dt_s - 1e-9)
     maneuver = _maneuver(man, sim["dt_s"], cal["window_s"], need_maneuver)
     ia = v["errors"]["initial_attitude"]
     noise = _noise(v["noise"], sim["dt_s"])

@@ -214,7 +214,7 @@ SCHEMA: dict[str, Any] = {
         "time_scale": Choice(("utc", "tai", "gps"), None),
     },
     "simulation": {
-        "dt_s": Num(default=_D(SimulationOptions, "dt_s"), check=_positive),
+        "dt_s": Num(default=None, check=_positive),  # None: from the sensor's sample period (builders)
         "telemetry_every": Num(default=_D(SimulationOptions, "telemetry_every"), integer=True, check=_at_least(1)),
         "backend": Choice(values(Backend), _D(SimulationOptions, "backend")),
         "record_every": Num(default=_D(SimulationOptions, "record_every"), integer=True, check=_at_least(1)),

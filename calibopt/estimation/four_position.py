@@ -26,6 +26,7 @@ from calibopt.estimation.orbit_signal import orbit_signal_record, orbit_signals
 from calibopt.estimation.result import FourPositionResult
 from calibopt.sections import EstimationSpec
 from calibopt.telemetry import Telemetry
+from calibopt.units import yaw_deg_text
 
 #: The four yaw stops of the method [deg].
 FOUR_POSITION_ANGLES_DEG = (0, 90, 180, 270)
@@ -115,7 +116,7 @@ def average_stops(t_s: np.ndarray, psi_rad: np.ndarray, eps: np.ndarray, mu: np.
         sel = np.arange(first, last)[t_s[first:last] >= t_from - 1e-9]
         if sel.size < 2:
             raise TelemetryError(
-                f"stop at yaw {np.rad2deg(psi_rad[first]):.2f} deg (t = {t_s[first]:g} s) has {sel.size} "
+                f"stop at yaw {yaw_deg_text(np.rad2deg(psi_rad[first]))} deg (t = {t_s[first]:g} s) has {sel.size} "
                 "sample(s) in its averaging window (record longer stops or set calibration.window_s)")
         z = np.column_stack([eps[sel], mu[sel], lam[sel]])
         m = recursive_mean(z)[-1]
@@ -179,7 +180,8 @@ def settling_warnings(tel: Telemetry, segments: list[tuple[int, int]], averages:
     if worst is None:
         return []
     ratio, yaw, lead, tau = worst
-    return [f"the averaging window of the stop at yaw {yaw:g} deg starts {lead:.0f} s after the stop begins, "
+    return [f"the averaging window of the stop at yaw {yaw_deg_text(yaw, 1)} deg starts {lead:.0f} s after the stop "
+            "begins, "
             f"{ratio:.1f} time constants of the loop's slowest mode ({tau:.0f} s): the stop averages assume a "
             f"settled loop ({SETTLE_TIME_CONSTANTS:g} time constants, {SETTLE_TIME_CONSTANTS * tau:.0f} s), so these "
             "corrections carry the slews' transient (fly longer dwells or a shorter calibration.window_s, or use "

@@ -37,6 +37,7 @@ from calibopt.model.names import COMBO_KEYS, FULL_KEYS
 from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
+from calibopt.units import yaw_deg_text
 
 #: Two stops are the same position if their yaw differs by less than this [deg].
 SAME_STOP_DEG = 0.01
@@ -156,7 +157,8 @@ def require_stop_identifiable(tel: Telemetry, spec: EstimationSpec) -> Direction
     if d.n_unobservable:
         names = d.involved()
         raise IdentifiabilityError(
-            f"the telemetry's stops (yaw {', '.join(f'{np.rad2deg(a):.1f}' for a in angles)} deg) cannot estimate "
+            f"the telemetry's stops (yaw {', '.join(yaw_deg_text(np.rad2deg(a), 1) for a in angles)} deg) cannot "
+            "estimate "
             + ", ".join(names) + " (unobservable: " + "; ".join(d.names()) + "); add stops at other yaw angles, "
             "e.g. 0, 90, 180, 270 deg", names)
     return d

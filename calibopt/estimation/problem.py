@@ -29,7 +29,7 @@ from calibopt.model.names import COMBO_KEYS, MISALIGNMENT_KEYS, SCALE_FACTOR_KEY
 from calibopt.sections import EstimationSpec
 from calibopt.sim.simulator import initial_state
 from calibopt.telemetry import Telemetry
-from calibopt.units import ARCSEC
+from calibopt.units import ARCSEC, yaw_deg_text
 
 _MODEL_COLUMN = {
     "ehs_roll_rad": "ehs_bias_roll_rad", "ehs_pitch_rad": "ehs_bias_pitch_rad",
@@ -231,7 +231,7 @@ def check_stops(tel: Telemetry) -> None:
     for first, last in segs:
         if last - first < MIN_STOP_SAMPLES:
             raise TelemetryError(
-                f"stop at yaw {np.rad2deg(tel.psi_p_rad[first]):.2f} deg (t = {tel.t_s[first]:g} s) has "
+                f"stop at yaw {yaw_deg_text(np.rad2deg(tel.psi_p_rad[first]))} deg (t = {tel.t_s[first]:g} s) has "
                 f"{last - first} samples; least squares needs at least {MIN_STOP_SAMPLES} per stop "
                 "(record the whole stop)")
 

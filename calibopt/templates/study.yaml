@@ -149,7 +149,7 @@ telemetry:                   # how calibopt estimate reads telemetry files (the 
   # time_scale: utc          # utc | tai | gps: the scale of absolute time stamps (default: the column's name)
 
 simulation:
-  dt_s: 0.2                  # RK4 step
+  # dt_s: 0.2                # RK4 step; default: the largest step <= 0.2 s that divides the EHS sample period
   telemetry_every: 1
   backend: auto              # auto | compiled | vm
   record_every: 5
