@@ -241,8 +241,19 @@ def _maneuver_record(study: Study, duration_s: float) -> dict:
     }
 
 
-def run_study(study: Study) -> dict:
-    """Fly ``study.calibration.passes`` calibration passes and a verification at yaw 0; return results."""
+#: Wall time of one pass per telemetry sample [s] (flight, verification and every method's estimate; measured on 2
+#: cores with the compiled models cached: the paper study's pass of 37,350 samples and its verification, 2 s).
+PASS_S_PER_SAMPLE = 5e-5
+#: and its fixed part [s] (loading the compiled models, the identifiability analysis, the estimators' set-up: a
+#: 2,670-sample lsq pass of the template study took 4 s)
+PASS_FIXED_S = 1.5
+
+
+def run_study(study: Study, progress=None) -> dict:
+    """Fly ``study.calibration.passes`` calibration passes and a verification at yaw 0; return results.
+
+    ``progress``: ``callback(text)`` for one line before the passes (what they are, an estimate of their time) and
+    one after each pass (elapsed, the time left at the pace so far)."""
     t_start = time.perf_counter()
     sim = Simulator(study.loop.stabilisation, study.simulation.backend, study.loop.onboard_kinematics)
     p0 = np.array(study.params())
@@ -263,7 +274,18 @@ def run_study(study: Study) -> dict:
 
     # Before calibration: the steady errors the instrument errors cause at yaw 0.
     _, uncal = verify(x, stops[0].yaw_rad, cumulative)
-    for k in range(1, study.calibration.passes + 1):
+    n_pass = study.calibration.passes
+    if progress:
+        prog1 = maneuver_program(study)
+        m = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
+        n_tel = prog1.n_steps // m
+        guess = n_pass * (PASS_FIXED_S + PASS_S_PER_SAMPLE * (n_tel + study.calibration.verify_s
+                                                              / (m * study.simulation.dt_s)))
+        progress(f"run: {n_pass} pass{'es' if n_pass > 1 else ''} of {prog1.duration_s:.0f} s ({n_tel} telemetry "
+                 f"samples), each estimated by every method, then verified for {study.calibration.verify_s:g} s: "
+                 f"about {guess:.0f} s "
+                 "(a model not in the compiled cache adds its compile once)")
+    for k in range(1, n_pass + 1):
         prog, n_prefix = _program(study, stops, yaw_now, t_now)
         # the maneuver flies its stops' gains (a schedule when they differ); verification flies the loop's own
         p_start, schedule = _gain_schedule(study, prog, n_prefix)
@@ -302,6 +324,10 @@ def run_study(study: Study) -> dict:
             "_telemetry": {"t_s": tel.t_s, "psi_p_rad": tel.psi_p_rad, "eps_rad": tel.eps_rad,
                            "mu_rad": tel.mu_rad, "lam_rad": tel.lam_rad},
         })
+        if progress:
+            el = time.perf_counter() - t_start
+            progress(f"run: pass {k}/{n_pass} done, {el:.0f} s elapsed"
+                     + (f", about {el * (n_pass - k) / k:.0f} s left" if k < n_pass else ""))
     flights.append(Flight("verify", vprog, vres, t_now))
     eq15 = eq15_prediction(study.errors)
     post = passes[-1]["post_calibration_error_rad"]

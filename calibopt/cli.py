@@ -12,6 +12,7 @@ import argparse
 import math
 import os
 import sys
+import time
 import warnings
 from importlib import resources
 from pathlib import Path
@@ -69,7 +70,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     guards.check(guards.run_estimate(study), args.max_memory, "this run",
                     "shorten maneuver.dwell_s or calibration.verify_s, raise simulation.dt_s, or fly fewer stops")
-    results = run_study(study)
+    from calibopt.progress import stage
+
+    results = run_study(study, progress=stage)
     if design is not None:
         results = {**results, "design_file": design.record()}
     if note is not None:  # said with the run's other warnings: on stderr, in results.json and the report
@@ -265,10 +268,18 @@ def cmd_identify(args: argparse.Namespace) -> int:
                      "check the maneuver's dwells and slew rate (its flight and its fit must fit in memory), or "
                      "raise simulation.dt_s")
         tel = design_telemetry(study)
+    from calibopt.progress import stage
+
+    stage(f"identify: the information of {tel.t_s.size} samples over {tel.t_s[-1] - tel.t_s[0]:.0f} s "
+          "(the estimator's filter at the zero-error point: a few seconds per 10,000 samples; a model not in the "
+          "compiled cache adds its compile once)")
+    t0 = time.perf_counter()
     result = ident.analyse(tel, study.estimation_spec())
+    stage(f"identify: analysed in {time.perf_counter() - t0:.1f} s")
     if args.telemetry is None:
         from calibopt.design.run import predict
 
+        stage("identify: the predicted accuracy (the same filter with the study's noise)")
         stops_ok = not result["stops_combinations"]["n_unobservable"]
         result.update(predict(study) if stops_ok else {"predicted_note": "not predicted: the stops cannot determine "
                                                                           "the five combinations"})
@@ -454,9 +465,21 @@ def cmd_init(args: argparse.Namespace) -> int:
         for name, desc in examples.list_examples().items():
             print(f"{name:16s} {desc}")
         print(f"{'(default)':16s} a commented template of every section (calibopt init FILE)")
+        print("write one with: calibopt init --example NAME FILE.yaml; the tutorial notebook with: calibopt init "
+              "--notebook FILE.ipynb")
+        return 0
+    if args.notebook:
+        target = Path(args.notebook)
+        if target.suffix.lower() != ".ipynb":
+            raise OutputError(f"{target}: give a .ipynb file name")
+        if target.exists():
+            raise OutputError(f"{target} exists; calibopt init never overwrites a file (choose a new name)")
+        _write_text(target, resources.files("calibopt").joinpath("notebooks/tutorial.ipynb").read_text())
+        print(f"calibopt: wrote the tutorial notebook to {target}; open it with: jupyter lab {target}")
         return 0
     if args.file is None:
-        raise CalibOptError("init needs a FILE to write (or --list to see the examples)")
+        raise CalibOptError("init needs a FILE to write (or --list to see the examples, --notebook FILE for the "
+                            "tutorial)")
     target = Path(args.file)
     if target.suffix.lower() not in (".yaml", ".yml"):
         raise OutputError(f"{target}: give a .yaml file name")
@@ -625,6 +648,8 @@ def build_parser() -> argparse.ArgumentParser:
     ini.add_argument("file", nargs="?", help="the study YAML to write (never overwritten)")
     ini.add_argument("--example", help="write this example study instead of the template (see --list)")
     ini.add_argument("--list", action="store_true", help="list the example studies shipped with calibopt")
+    ini.add_argument("--notebook", metavar="FILE", help="write the tutorial notebook (study to calibrated "
+                                                        "spacecraft) here instead")
     ini.set_defaults(func=cmd_init)
     cache = sub.add_parser("cache", help="inspect or clear the compiled-code cache")
     cache.add_argument("action", choices=["info", "clear"])

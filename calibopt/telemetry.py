@@ -206,9 +206,16 @@ def _resolve_columns(df_cols: list[str], columns: dict[str, str], units: dict[st
                              f"{', '.join(df_cols)} (map another name with --columns t_s=<column>)")
     for base in ("psi_p", "eps", "mu"):
         if base not in found:
-            raise TelemetryError(f"{p}: missing column {base}_<unit> (unit one of {', '.join(ANGLE_UNITS)}); "
-                                 f"columns found: {', '.join(df_cols)} (map another name with --columns "
-                                 f"{base}=<column>)")
+            # a ground segment's names (yaw / roll / pitch): say which mapping they most likely mean
+            guess = {b: next((c for c in df_cols if c.lower().startswith(w)), None)
+                     for b, w in (("psi_p", "yaw"), ("eps", "roll"), ("mu", "pitch"))}
+            hint = ("these look like a ground segment's columns: --columns "
+                    + ",".join(f"{b}={c}" for b, c in guess.items() if c and b not in found)
+                    if any(c and b not in found for b, c in guess.items()) else
+                    f"map another name with --columns {base}=<column>")
+            raise TelemetryError(f"{p}: missing column {base}_<unit> (calibopt expects t_s, psi_p_<angle>, "
+                                 f"eps_<angle>, mu_<angle> and optionally lam_<angle>, unit one of "
+                                 f"{', '.join(ANGLE_UNITS)}); columns found: {', '.join(df_cols)} ({hint})")
     default_unit = units.get("*")
     for base, (col, unit) in list(found.items()):
         if base == "t_s":
@@ -479,7 +486,7 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
         header = [c.strip() for c in pd.read_csv(p, nrows=0, dtype=str, skipinitialspace=True).columns]
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise TelemetryError(f"{p}: not a readable CSV ({str(exc).splitlines()[0]})") from None
-    if "phase" in header or (any(c.startswith(("roll_", "yaw_", "pitch_")) for c in header) and not columns):
+    if "phase" in header and any(c.startswith(("roll_", "yaw_", "pitch_")) for c in header):
         raise TelemetryError(f"{p}: this looks like calibopt's timeseries.csv (decimated flight record with "
                              "phase/attitude columns), not telemetry; give a telemetry_pass<k>.csv")
     cols = _resolve_columns(header, parse_mapping(columns, "--columns / telemetry.columns"), _units(units), p)
