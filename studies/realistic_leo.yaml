@@ -23,7 +23,8 @@ priors:
   gyro_misalignment_arcsec: 30.0
   gyro_drift_deg_h: 0.05
 maneuver:
-  # the four-position reference at the same total time: 4 x 757.5 s + 3 slews of 90 s = 3300 s
+  # the four-position maneuver calibopt run flies: 4 x 757.5 s + 3 slews of 90 s = 3300 s (the design's four-position
+  # reference keeps 4 x 735 s: its exit slew from 270 deg back to the operational yaw 0 is in the 3300 s budget)
   stops_deg: [0, 90, 180, 270]
   dwell_s: 757.5
   slew_rate_deg_s: 1.0
