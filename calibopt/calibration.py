@@ -213,6 +213,22 @@ def _steady(result: SimResult) -> dict[str, float]:
     return {ax: float(np.mean(result.output(ax)[-n:])) for ax in AXES}
 
 
+def _said_once(items: list[tuple[int, str, str]]) -> list[str]:
+    """Estimator warnings of every pass, each said once: the same warning of the same method on several passes (its
+    numbers aside) becomes one line naming the passes (the first pass's numbers kept)."""
+    import re
+
+    groups: dict[tuple[str, str], list[tuple[int, str]]] = {}
+    for k, method, text in items:
+        groups.setdefault((method, re.sub(r"[-+]?\d[\d.eE+-]*", "#", text)), []).append((k, text))
+    out = []
+    for (method, _), hits in groups.items():
+        ks = [k for k, _ in hits]
+        where = f"pass {ks[0]}" if len(ks) == 1 else "passes " + ", ".join(map(str, ks))
+        out.append(f"{where}: {method}: {hits[0][1]}")
+    return out
+
+
 def _worse_warning(study: Study, k: int, before: dict[str, float], after: dict[str, float]) -> str | None:
     """The one line that says a pass left the attitude error at yaw 0 larger than before it, or None."""
     # worse only where it shows: the printed digits differ (a second pass at eq. 15's floor moves the 4th digit)
@@ -363,8 +379,8 @@ def run_study(study: Study, progress=None) -> dict:
         "orbit_attitude_error_rad": orbit_error,
         "eq15_relative_deviation": {ax: (post[ax] - eq15[ax]) / eq15[ax] if eq15[ax] else None for ax in AXES},
         "warnings": [p["warning"] for p in passes if p["warning"]]
-        + [f"pass {p['pass']}: {m}{'' if m == study.calibration.method.value else ' (compared, not applied)'}: {w}"
-           for p in passes for m, est in p["estimates"].items() for w in est.get("warnings", [])],
+        + _said_once([(p["pass"], f"{m}{'' if m == study.calibration.method.value else ' (compared, not applied)'}",
+                       w) for p in passes for m, est in p["estimates"].items() for w in est.get("warnings", [])]),
         "run_time_s": time.perf_counter() - t_start,
         "_flights": flights,
     }

@@ -9,6 +9,7 @@ telemetry cannot determine some combinations), having written nothing.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import os
 import sys
@@ -122,6 +123,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     study = load_study(args.config, need_maneuver=False)
     _check_json_target(args.json, [Path(args.telemetry), Path(args.config)], args.force)
+    if args.report:
+        _check_output_dir(Path(args.report), [Path(args.telemetry), Path(args.config)])
     if args.corrections:
         folder = Path(args.corrections)
         if folder.exists() and not folder.is_dir():
@@ -158,15 +161,26 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from calibopt.ops import corrections as oc
 
     rec = oc.from_estimate(result, study.raw, args.telemetry)
+    if args.report:  # calibopt's own output folder: the report, the result and the corrections, together
+        from calibopt.report.estimate import write_estimate_report
+
+        with _staging(Path(args.report)) as tmp_name:
+            tmp = Path(tmp_name)
+            (tmp / "estimate.json").write_text(finite_json(result, "estimate.json"))
+            (tmp / "corrections.json").write_text(finite_json(rec, "corrections.json"))
+            (tmp / "corrections.csv").write_text(oc.csv_text(rec))
+            write_estimate_report(result, rec, tmp, f"calibopt estimate: {Path(args.telemetry).name}")
+            _publish(tmp, Path(args.report))
     if args.corrections:
         folder = Path(args.corrections)
         folder.mkdir(parents=True, exist_ok=True)
         _write_together([(folder / "corrections.json", finite_json(rec, "corrections.json")),
                          (folder / "corrections.csv", oc.csv_text(rec))])
-    _write_json(result, args.json, [Path(args.telemetry), Path(args.config)], args.force)
-    if args.json or args.corrections:
-        wrote = ", ".join(str(p) for p in (args.json, args.corrections and Path(args.corrections) / "corrections.csv")
-                          if p)
+    if args.json or not (args.report or args.corrections):  # printed when it goes nowhere else
+        _write_json(result, args.json, [Path(args.telemetry), Path(args.config)], args.force)
+    if args.json or args.corrections or args.report:
+        wrote = ", ".join(str(p) for p in (args.json, args.corrections and Path(args.corrections) / "corrections.csv",
+                                           args.report and f"{args.report}/") if p)
         print(f"calibopt: {args.method}: {oc.console_text(rec)}; wrote {wrote}")
     return 0
 
@@ -321,16 +335,17 @@ def cmd_design(args: argparse.Namespace) -> int:
 
     designed = designed_study(study.raw, man if results["gains_matter"] else _without_gains(man),
                               name=f"{study.name}_designed")
+    dj_text = finite_json(dj, "design.json")
     with _staging(out) as tmp_name:
         tmp = Path(tmp_name)
-        (tmp / "design.json").write_text(finite_json(dj, "design.json"))
+        (tmp / "design.json").write_text(dj_text)
         table.to_csv(tmp / "maneuver.csv", index=False, float_format="%.15g")
         (tmp / "designed_study.yaml").write_text(
             f"# {study.name} with the maneuver chosen by calibopt design (design.json); run: calibopt run <this file>\n"
             + yaml.safe_dump(designed, sort_keys=False))
         (tmp / "results.json").write_text(finite_json(results, "results.json"))
         mc.to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
-        write_design_report(results, study.raw, tmp)
+        write_design_report(results, study.raw, tmp, hashlib.sha256(dj_text.encode()).hexdigest())
         _publish(tmp, out)
     r = results["variants"]["realistic"]["ratio_optimised_lsq_to_closed_form"]
     d = results["design"]
@@ -564,6 +579,10 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--method", default=Method.LSQ.value, choices=values(Method),
                      help="lsq: least squares on every sample (default); four-position: the paper's eq. (14)")
     est.add_argument("--json", help="write the result here (default: print it)")
+    est.add_argument("--report", metavar="DIR",
+                     help="write report.html and report.pdf (residuals over time, their autocorrelation and "
+                          "histogram, the estimates' correlation, the slew test), estimate.json and the corrections "
+                          "into this output folder (replaced whole; never a folder calibopt did not write)")
     est.add_argument("--corrections", metavar="DIR",
                      help="write corrections.json and corrections.csv (the on-board parameters to upload, in the "
                           "study's units, with 1 and 3 sigma) in this folder")

@@ -264,6 +264,9 @@ class DesignOptions:
     robust_mode: RobustMode = RobustMode.AVERAGE
     #: keep the stops-only (``reset``) expected error no worse than the four-position maneuver's on every axis
     slew_robust: bool = True
+    #: the mission's requirement on the RMS post-calibration error beyond the misalignment floor, every axis [rad]
+    #: (``design.requirement_<angle>``): the review page's margin; None = not given
+    requirement_rad: float | None = None
 
     def __post_init__(self):
         _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode, criterion=Criterion)

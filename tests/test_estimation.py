@@ -388,8 +388,9 @@ def test_bad_estimation_input():
         make_study(noise={"ehs_white_deg": 0.0})
     with pytest.raises(ConfigError, match="noise.ehs_markov_time_s"):
         make_study(noise={"ehs_markov_deg": 0.01})
-    with pytest.raises(ConfigError, match="noise.ehs_sample_period_s"):
-        make_study(noise={"ehs_sample_period_s": 0.3})
+    with pytest.raises(ConfigError, match="noise.ehs_sample_period_s"):  # a step given that does not divide it
+        make_study(noise={"ehs_sample_period_s": 0.3}, simulation={"dt_s": 0.2})
+    assert make_study(noise={"ehs_sample_period_s": 0.3}).simulation.dt_s == pytest.approx(0.15)  # derived
     off_grid = Telemetry(tel.t_s + np.where(np.arange(tel.t_s.size) == 40, 0.07, 0.0), tel.psi_p_rad, tel.eps_rad,
                          tel.mu_rad, tel.lam_rad, 0, True)
     with pytest.raises(TelemetryError, match="sample grid"):

@@ -289,3 +289,43 @@ def test_design_results_convert_to_frames(designed):
     assert {a: g.draw.nunique() for a, g in mc.groupby("arm")} == {a: m["n_draws"] for a, m in arms.items()}
     assert list(r.stops_frame()["dwell_s"]) == [s["dwell_s"] for s in r["design"]["stops"]]
     assert "_mc" not in r.to_dict()
+
+
+def test_the_design_report_opens_with_the_review_page(designed):
+    """The review page first in the HTML and the PDF: the design file's hash, the version, requirement vs prediction
+    vs Monte Carlo vs four-position, the assumptions; read in a real browser and as PDF pages."""
+    import subprocess
+
+    from report_checks import CHROMIUM, POPPLER, browser_check, pdf_problems
+
+    from calibopt import __version__
+
+    out, _ = designed
+    sha = hashlib.sha256((out / "design.json").read_bytes()).hexdigest()
+    html = (out / "report.html").read_text()
+    assert html.index("Review summary") < html.index("The design study")
+    assert sha in html and __version__ in html and "four-position closed form" in html and "Assumptions" in html
+    assert "no requirement given" in html  # the light study states none: said, not invented
+    if not (CHROMIUM and POPPLER):
+        pytest.skip("chromium / poppler-utils not installed")
+    page1 = subprocess.run(["pdftotext", "-f", "1", "-l", "1", str(out / "report.pdf"), "-"], capture_output=True,
+                           text=True, check=True).stdout
+    assert "Review summary" in page1 and sha[:16] in page1.replace("\n", "")
+    r = browser_check(out / "report.html")
+    assert r["images"] == r["loaded"] >= 3 and not r["errors"] and not r["overflow"], r
+    assert pdf_problems(out / "report.pdf") == []
+
+
+def test_the_review_margin_is_the_requirement_over_the_worse_of_prediction_and_monte_carlo(designed):
+    from calibopt.report.review import review_data
+
+    out, _ = designed
+    res = json.loads((out / "results.json").read_text())
+    v = res["variants"]["realistic"]
+    worst = max(max(v["predicted"]["optimised lsq"][a], v["monte_carlo"]["optimised lsq"]["rms_ci95_rad"][a][1])
+                for a in AXES)
+    for factor, meets in ((1.5, True), (0.5, False)):
+        rv = review_data({**res, "requirement_rad": factor * worst}, "x")
+        assert rv["meets"] is meets
+        assert min(float(r["margin"]) for r in rv["rows"]) == pytest.approx(factor, abs=0.006)
+        assert ("MEETS" if meets else "DOES NOT MEET") in rv["verdict"]

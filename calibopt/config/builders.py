@@ -457,7 +457,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             starts_per_n=d["starts_per_n"], optimise_gains=OptimiseGains(d["optimise_gains"]),
             zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
             robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
-            slew_robust=d["slew_robust"]),
+            slew_robust=d["slew_robust"], requirement_rad=d["requirement"]),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
                                    v["telemetry"]["time_tolerance_s"], v["telemetry"]["time_scale"]),

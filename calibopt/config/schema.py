@@ -201,6 +201,7 @@ SCHEMA: dict[str, Any] = {
         "robust_noise_scales": NumList(check=_positive),
         "robust_mode": Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
         "slew_robust": Flag(default=_D(DesignOptions, "slew_robust")),
+        "requirement": Quantity(_ANGLE, default=None, check=_positive),
     },
     "monte_carlo": {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),

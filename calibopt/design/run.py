@@ -228,7 +228,11 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                                                      else study.noise.ehs_markov_time_s),
                                "operational_gains": dict(zip(("k1", "k2", "k3"), problem.operational_gains)),
                                "steady_error_map": {"rows": list(AXES), "cols": list(COMBO_KEYS), "S": S.tolist()},
-                               "gains_matter": problem.gains_matter, "variants": {}}
+                               "gains_matter": problem.gains_matter,
+                               "requirement_rad": study.design.requirement_rad,
+                               "start_yaw_deg": math.degrees(problem.start_yaw_rad or 0.0),
+                               "end_yaw_deg": math.degrees(problem.end_yaw_rad or 0.0),
+                               "noise_model": study.noise.describe(), "variants": {}}
     frames = []
     for label, st in variants:
         prob = problem_from_study(st)

@@ -242,6 +242,7 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
     cond = float(np.linalg.cond(info_nat / np.outer(d, d)))
     res = fit.residuals / math.sqrt(scale2)
     diag = residual_diagnostics(res)
+    t_rec = prob.grid.t_s[np.asarray(prob.grid.rec, dtype=bool)]
     att = attitude_of(fit_.starts[0], float(prob.grid.psi_rad[0]))
     per = fit.theta[fit_.n_front - len(prob.periodic_keys):fit_.n_front]
     n_it = len(fit_.history)
@@ -273,6 +274,10 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "converged": fit_.converged,
         "iterations": fit_.history,
         "residuals": diag,
+        # the whitened innovations over time, for the estimate's report (a private key: not in the JSON)
+        "_residuals": ({"t_s": t_rec, "eps": np.asarray(res[:, 0], dtype=float),
+                        "mu": np.asarray(res[:, 1], dtype=float)}
+                       if res.ndim == 2 and res.shape[0] == t_rec.size else None),
         "warnings": [*(f"the program's yaw between samples: {n}; it is taken as linear between the samples around it "
                        "(give the command table with --maneuver)" for n in prob.grid.program_notes),
                      *([NOISE_FREE_NOTE.format(rms=residual_rms_rad(fit_))] if noise_free(fit_) else

@@ -17,7 +17,8 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from calibopt.model.names import AXES  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
-from calibopt.report.study import _png  # noqa: E402
+from calibopt.report.review import review_data  # noqa: E402
+from calibopt.report.study import _png, text_lines  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
 
@@ -27,8 +28,14 @@ def _arms(v: dict[str, Any]) -> list[str]:
 
 
 def _program_curve(design: dict[str, Any]) -> tuple[list[float], list[float]]:
-    t, y = [0.0], [design["stops"][0]["yaw_deg"]]
+    """Time [s] and unwrapped yaw [deg] of a design as flown: the entry slew from ``start_yaw_deg``, the stops
+    and slews, the exit slew to ``end_yaw_deg`` (the whole window, t = 0 at the first command)."""
     rate = design["slew_rate_deg_s"]
+    first = design["stops"][0]["yaw_deg"]
+    t, y = [0.0], [first]
+    if design.get("start_yaw_deg") is not None:
+        d = (first - design["start_yaw_deg"] + 180) % 360 - 180
+        t, y = [0.0, abs(d) / rate], [first - d, first]
     for i, s in enumerate(design["stops"]):
         if i:
             d = (s["yaw_deg"] - y[-1] + 180) % 360 - 180
@@ -36,6 +43,10 @@ def _program_curve(design: dict[str, Any]) -> tuple[list[float], list[float]]:
             y.append(y[-1] + d)
         t.append(t[-1] + s["dwell_s"])
         y.append(y[-1])
+    if design.get("end_yaw_deg") is not None:
+        d = (design["end_yaw_deg"] - y[-1] + 180) % 360 - 180
+        t.append(t[-1] + abs(d) / rate)
+        y.append(y[-1] + d)
     return t, y
 
 
@@ -46,10 +57,10 @@ def figure_maneuver(results):
     for d, lab, st in ((v["design"], "optimised design", "-"), (fp, "four-position (same time)", "--")):
         t, y = _program_curve(d)
         ax.plot(t, y, st, lw=1.5, label=lab)
-    ax.set_xlabel("time [s]")
+    ax.set_xlabel("time from the first command [s]")
     ax.set_ylabel("program yaw ψp [deg]")
-    ax.set_title("Calibration maneuvers (stops joined by rate-limited slews), total time "
-                 f"{v['design']['total_time_s']:.0f} s")
+    ax.set_title("Calibration maneuvers (stops joined by rate-limited slews; entry and exit slews from and to the "
+                 f"operational yaw), window {v['design']['total_time_s']:.0f} s", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -76,12 +87,28 @@ def figure_rms(results):
                 ax.plot(x + off, pr, "k_", ms=12, mew=2)
         ax.set_xticks(x, AXES)
         ax.set_yscale("log")
+        _plain_ticks(ax, "y")
         ax.set_ylabel("RMS excess error [arcsec]")
         ax.set_title(f"{name.replace('_', ' ')}: bars 95 % intervals, black marks = predicted", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
-    axs[0][0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axs[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)  # below: hides no bar
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     return fig
+
+
+def _plain_ticks(ax, which: str = "both") -> None:
+    """Tick labels of a log axis as plain numbers (20, 30, 2000), not 2x10^1."""
+    from matplotlib.ticker import FuncFormatter
+
+    def label(val, _):
+        lead = f"{val:e}"[0]  # the first significant digit: 1, 2, 3 and 5 labelled, the rest left blank
+        return f"{val:g}" if lead in "1235" else ""
+
+    fmt = FuncFormatter(label)
+    for a in ((ax.xaxis, ax.yaxis) if which == "both" else (ax.yaxis,) if which == "y" else (ax.xaxis,)):
+        a.set_major_formatter(fmt)
+        a.set_minor_formatter(fmt)
 
 
 def figure_pareto(results):
@@ -108,6 +135,7 @@ def figure_pareto(results):
                              / (1 + x / (2 * _tau(results)))) / ARCSEC for x in tt]
             ax.loglog(tt, f_t, "k:", lw=1.2, label="Gauss-Markov floor: no design goes below (bound)")
     ax.axvline(results["t_max_s"], color="k", lw=0.8)
+    _plain_ticks(ax, "both" if expected else "x")
     ax.set_xlabel("time budget T_max incl. slews [s]")
     ax.set_ylabel("sqrt(criterion) [arcsec]" if expected else f"criterion {results['criterion_name']}")
     ax.set_title("Trade of the criterion against time (Pareto sweep over T_max)")
@@ -157,23 +185,71 @@ def _wrapped(texts: list[str], width: int = 95) -> list[str]:
     return [line for t in texts for line in textwrap.wrap(t, width, subsequent_indent="   ")]
 
 
-def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out: Path) -> None:
+def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out: Path,
+                        design_sha256: str | None = None) -> None:
+    """``report.html`` and ``report.pdf`` of a design study: the review board's page first (:mod:`review`)."""
     figs = [figure_maneuver(results), figure_rms(results), figure_pareto(results)]
+    rv = review_data(results, design_sha256)
     env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("design.html").render(
-        r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs],
+        r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs], rv=rv,
         stability=_stability_text(results["variants"]["realistic"]["stability"]),
         inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES,
         orbit_model=orbit_text.orbit_model(results.get("orbit", {})),
         onboard=orbit_text.onboard(results.get("orbit", {}), results.get("orbit", {}).get("mean_motion_rad_s", 0.0)))
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt design: {results['study']}"}) as pdf:
+        pdf.savefig(_review_page(rv))
         pdf.savefig(_summary_page(results))
         pdf.savefig(_table_page(results))
         for f in figs:
             pdf.savefig(f)
     plt.close("all")
+
+
+def _page_table(ax, rows: list[dict[str, str]], y: float, fontsize: float = 7.5) -> float:
+    """A table from ``y`` down (axes fraction), columns sized to their text; returns the next free ``y``."""
+    import textwrap
+
+    cols = list(rows[0])
+    labels = ["\n".join(textwrap.wrap(c.strip(), 16)) for c in cols]
+    n_head = max(lab.count("\n") + 1 for lab in labels)
+    row_h = 0.024
+    h = row_h * (len(rows) + n_head)
+    t = ax.table(cellText=[[r[c] for c in cols] for r in rows], colLabels=labels, cellLoc="center",
+                 bbox=[0.0, y - h, 1.0, h])
+    t.auto_set_font_size(False)
+    t.set_fontsize(fontsize)
+    for (r, _), cell in t.get_celld().items():  # the header row as tall as its wrapped lines
+        cell.set_height(row_h * n_head / h if r == 0 else row_h / h)
+    return y - h - 0.02
+
+
+def _review_page(rv: dict[str, Any]):
+    """Page 1 for a review board: what was required, predicted and flown, the margin, the assumptions."""
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    ax.axis("off")
+    ax.text(0, 1.0, "Review summary", fontsize=15, weight="bold", transform=ax.transAxes, va="top")
+    y = 0.955
+    for k, val in rv["header"]:
+        ax.text(0, y, k, fontsize=8.5, transform=ax.transAxes, va="top", weight="bold")
+        y = text_lines(ax, y, val, 85, 8.5, x=0.22)
+    y -= 0.01
+    colour = {True: "#006000", False: "#b00000", None: "#444444"}[rv["meets"]]
+    y = text_lines(ax, y, rv["verdict"], 88, 9.5, color=colour, weight="bold") - 0.01
+    ax.text(0, y, "RMS excess post-calibration error (beyond the misalignment floor), arcsec", fontsize=9,
+            transform=ax.transAxes, va="top")
+    y = _page_table(ax, rv["rows"], y - 0.022, 7)
+    ax.text(0, y, "Robustness: the stops alone (the estimator's fallback when the telemetry rejects the slew model)",
+            fontsize=9, transform=ax.transAxes, va="top")
+    y = _page_table(ax, rv["robust"], y - 0.022, 7)
+    ax.text(0, y, "Assumptions", fontsize=10, weight="bold", transform=ax.transAxes, va="top")
+    y -= 0.022
+    for a in rv["assumptions"]:
+        y = text_lines(ax, y, "• " + a, 110, 8, color="#b00000" if a.startswith("FLAG") else "#222222") - 0.004
+    return fig
 
 
 def _summary_page(results):
@@ -209,7 +285,10 @@ def _summary_page(results):
         bsv = vv["criterion"]["best_symmetric_value"]
         lines.append(f"   criterion {vv['criterion']['value']:.4g} rad^2; best symmetric "
                      + (f"{bsv:.4g} ({vv['criterion']['best_symmetric']})" if bsv is not None else "none fits"))
-    ax.text(0, 1, "\n".join(lines), va="top", family="monospace", fontsize=7, transform=ax.transAxes)
+    y = 1.0
+    for line in lines:
+        y = text_lines(ax, y, line.strip() if line.startswith("   ") else line, 110, 8,
+                       x=0.03 if line.startswith("   ") else 0.0)
     return fig
 
 

@@ -127,7 +127,7 @@ def _shade(ax, ts: pd.DataFrame) -> None:
 def figure_errors(ts: pd.DataFrame, results: dict[str, Any]):
     """Fig. 3 of the paper: attitude errors through the maneuver(s) and after calibration."""
     fig, axs = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
-    axs[0].plot(ts.t_s, ts.psi_p_deg, color="k", lw=1)
+    axs[0].plot(ts.t_s, unwrapped_deg(ts.psi_p_deg), color="k", lw=1)  # no vertical line where a slew crosses 360
     axs[0].set_ylabel("program yaw ψp [deg]")
     for ax_name, ax in zip(AXES, axs[1:]):
         _shade(ax, ts)
@@ -145,6 +145,16 @@ def figure_errors(ts: pd.DataFrame, results: dict[str, Any]):
     return fig
 
 
+def unwrapped_deg(deg) -> np.ndarray:
+    """A yaw record [deg] without its 360 deg jumps (a slew across 0 / 360 drawn as the turn it is)."""
+    return np.rad2deg(np.unwrap(np.deg2rad(np.asarray(deg, dtype=float))))
+
+
+def is_four_position(stops_deg) -> bool:
+    """The paper's four positions (0/90/180/270 deg in that order, modulo a turn)."""
+    return len(stops_deg) == 4 and all(abs(((a - 90 * i) + 180) % 360 - 180) < 1e-6 for i, a in enumerate(stops_deg))
+
+
 def figure_post(ts: pd.DataFrame, results: dict[str, Any]):
     """The verification flight at yaw 0 after the last pass, zoomed on eq. (15)."""
     v = ts[ts.phase == "verify"]
@@ -153,10 +163,9 @@ def figure_post(ts: pd.DataFrame, results: dict[str, Any]):
         pred = results["eq15_prediction_rad"][ax_name] / ARCMIN
         ax.plot(v.t_s - v.t_s.iloc[0], v[f"{ax_name}_arcmin"], lw=1)
         ax.axhline(pred, color="C3", ls="--", lw=1, label="−δ")
-        # scale to the data: the settled second half of the flight and -delta, with a margin
+        # scale to the whole trace and -delta, with a margin: nothing clipped
         y = v[f"{ax_name}_arcmin"].to_numpy()
-        y = y[len(y) // 2:]
-        lo, hi = min(pred, float(np.quantile(y, 0.01))), max(pred, float(np.quantile(y, 0.99)))
+        lo, hi = min(pred, float(np.min(y))), max(pred, float(np.max(y)))
         pad = max(0.15 * (hi - lo), 0.05 * max(abs(lo), abs(hi)), 0.05)
         ax.set_ylim(lo - pad, hi + pad)
         ax.set_title(f"{ax_name}: {results['post_calibration_error_rad'][ax_name] / ARCMIN:.3f}′ (−δ = {pred:.3f}′)",
@@ -179,12 +188,10 @@ def figure_signals(ts: pd.DataFrame, results: dict[str, Any]):
         ax.grid(alpha=0.3)
         lim = max(1.0, float(cal[f"{s}_arcsec"].abs().quantile(0.98)))
         ax.set_ylim(-1.2 * lim, 1.2 * lim)
-    offsets = {p: g.t_s.iloc[0] for p, g in cal.groupby("phase", sort=False)}
-    for p in results["passes"]:
-        t0 = offsets.get(f"pass{p['pass']}", 0.0)
+    for p in results["passes"]:  # the averages' windows are on the flight's clock already (as timeseries.csv)
         for stop in p["stop_averages"]:
             for ax, s in zip(axs, ("eps_rad", "mu_rad", "lam_rad")):
-                ax.hlines(stop[s] / ARCSEC, t0 + stop["t_start_s"], t0 + stop["t_end_s"], color="C3", lw=2)
+                ax.hlines(stop[s] / ARCSEC, stop["t_start_s"], stop["t_end_s"], color="C3", lw=2)
     axs[0].set_title("correction signals; red: recursive mean over each stop's averaging window", fontsize=9)
     axs[-1].set_xlabel("time [s]")
     fig.tight_layout()
@@ -218,7 +225,9 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
           else []),
         ("on-board orbital rate", _onboard(results)),
         ("gains k1, k2, k3", f"{g['k1']}, {g['k2']}, {g['k3']} 1/s"),
-        ("stops", ", ".join(f"{a:.4g}°" for a in m["stops_deg"])),
+        *([("design file", f"{results['design_file']['file']} (sha256 {results['design_file']['sha256'][:16]}...): "
+            "its maneuver is the one flown")] if results.get("design_file") else []),
+        ("stops", ", ".join(f"{a % 360:.4g}°" for a in m["stops_deg"])),
         ("dwell per stop / averaging window", (f"{m['dwell_s']:g} s" if not isinstance(m["dwell_s"], list)
                                                else ", ".join(f"{d:g}" for d in m["dwell_s"]) + " s") + " / "
          + (f"{m['window_s']:g} s" if m["window_s"] else "second half of each stop")),
@@ -233,13 +242,30 @@ def _summary(results: dict[str, Any]) -> list[tuple[str, str]]:
 def write_reports(results: dict[str, Any], ts: pd.DataFrame, study_raw: dict[str, Any], out: Path) -> None:
     """Write ``report.html`` (self-contained) and ``report.pdf`` into ``out``."""
     figs = [figure_errors(ts, results), figure_post(ts, results), figure_signals(ts, results)]
-    inputs_yaml = yaml.safe_dump(study_raw, sort_keys=False)
+    raw = dict(study_raw)
+    note = ""
+    if results.get("design_file"):  # the maneuver flown is the design's: show it, not the YAML's stops
+        m = results["maneuver"]
+        dwells = m["dwell_s"] if isinstance(m["dwell_s"], list) else [m["dwell_s"]] * len(m["stops_deg"])
+        raw["maneuver"] = {"stops": [{"yaw_deg": float(a), "dwell_s": float(d)}
+                                     for a, d in zip(m["stops_deg"], dwells)],
+                           "slew_rate_deg_s": m["slew_rate_deg_s"]}
+        note = (f"# maneuver: from the design file {results['design_file']['file']} "
+                f"(sha256 {results['design_file']['sha256']}), not this study's own stops\n")
+    inputs_yaml = note + yaml.safe_dump(raw, sort_keys=False)
+    stops = results["maneuver"]["stops_deg"]
+    if results.get("design_file"):
+        maneuver_label = f"designed maneuver ({results['design_file']['file']})"
+    elif is_four_position(stops):
+        maneuver_label = "four-position maneuver (paper, Fig. 3)"
+    else:
+        maneuver_label = f"maneuver ({len(stops)} stops)"
     ctab, etab, mtab = corrections_table(results), eq15_table(results), methods_table(results)
     env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("study.html").render(
         r=results, summary=_summary(results), ctab=ctab, etab=etab, mtab=mtab, images=[_png(f) for f in figs],
-        inputs_yaml=inputs_yaml,
+        inputs_yaml=inputs_yaml, maneuver_label=maneuver_label,
     )
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt: {results['study']}"}) as pdf:
@@ -260,19 +286,33 @@ def _table(ax, rows: list[dict[str, str]], y: float, title: str, height: float) 
     t.set_fontsize(7)
 
 
+def text_lines(ax, y: float, text: str, width: int | None, fontsize: float, x: float = 0.0, **kw) -> float:
+    """``text`` wrapped from ``(x, y)`` (axes fraction) down, at ``width`` characters or (None) at what fits between
+    ``x`` and the axes' right edge in this font size; returns the next free ``y``, so blocks never overlap."""
+    import textwrap
+
+    fig = ax.figure
+    box = ax.get_position()
+    height_pt = box.height * fig.get_figheight() * 72
+    step = fontsize * 1.4 / height_pt
+    fits = int((1.0 - x) * box.width * fig.get_figwidth() * 72 / (0.68 * fontsize))  # DejaVu Sans, with room
+    for line in textwrap.wrap(text, min(width or fits, fits)) or [""]:
+        ax.text(x, y, line, fontsize=fontsize, transform=ax.transAxes, va="top", **kw)
+        y -= step
+    return y
+
+
 def _text_page(results, ctab, etab):
     fig = plt.figure(figsize=(8.27, 11.69))
     ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
     ax.axis("off")
     ax.text(0, 1.0, f"calibopt report: {results['study']}", fontsize=15, weight="bold", transform=ax.transAxes)
-    y = 0.95
+    y = 0.96
     for w in results.get("warnings", []):
-        ax.text(0, y, "Warning: " + w, fontsize=8, color="#b00000", wrap=True, transform=ax.transAxes)
-        y -= 0.035
+        y = text_lines(ax, y, "Warning: " + w, 110, 8, color="#b00000") - 0.004
     for k, v in _summary(results):
-        ax.text(0, y, k, fontsize=9, transform=ax.transAxes)
-        ax.text(0.42, y, v, fontsize=9, transform=ax.transAxes)
-        y -= 0.022
+        ax.text(0, y, k, fontsize=9, transform=ax.transAxes, va="top")
+        y = text_lines(ax, y, v, 62, 9, x=0.42)
     _table(ax, ctab, y - 0.03, "Corrections (eq. 14): true, estimated (cumulative) and error per pass", 0.2)
     _table(ax, etab, y - 0.3, "Eq. (15) check: steady errors at yaw 0 after calibration", 0.12)
     ax.text(0, y - 0.48, "Eq. (15): with exact corrections the errors settle at roll = −δx, yaw = −δy, "

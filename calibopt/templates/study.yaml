@@ -123,7 +123,8 @@ priors:                      # 1 sigma of the errors drawn per Monte Carlo draw 
   initial_attitude_deg: 0.0
 
 design:                      # calibopt design: the optimal maneuver against the four-position method
-  t_max_s: 3300.0            # example; required for calibopt design (slews included)
+  t_max_s: 3300.0            # example; required for calibopt design (slews included, entry and exit too)
+  # requirement_arcsec: 30   # RMS post-calibration error allowed beyond the misalignment floor (the review page)
   min_dwell_s: 60.0
   n_stops_min: 2
   n_stops_max: 8
