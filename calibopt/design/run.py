@@ -81,6 +81,10 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     )
 
 
+def _utc(t) -> str | None:
+    return None if t is None else t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
 def _finite_or_none(x: float) -> float | None:
     """A criterion, or None where there is none (an unidentifiable or failed design): JSON has no infinity."""
     return float(x) if math.isfinite(x) else None
@@ -230,6 +234,9 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                                "steady_error_map": {"rows": list(AXES), "cols": list(COMBO_KEYS), "S": S.tolist()},
                                "gains_matter": problem.gains_matter,
                                "requirement_rad": study.design.requirement_rad,
+                               # the absolute time of the orbit's t = 0 and of the maneuver's first command, if known
+                               "epoch_utc": _utc(study.loop.orbit.epoch_utc if study.loop.orbit else None),
+                               "start_utc": _utc(study.maneuver.start_utc),
                                "start_yaw_deg": math.degrees(problem.start_yaw_rad or 0.0),
                                "end_yaw_deg": math.degrees(problem.end_yaw_rad or 0.0),
                                "noise_model": study.noise.describe(), "variants": {}}
