@@ -245,20 +245,17 @@ def test_run_and_estimate_write_corrections_to_upload(tmp_path):
 
 
 def test_simulate_writes_what_the_readme_examples_read(tmp_path, monkeypatch):
-    """The README's ground-segment and noise-fit lines run as written in a fresh folder: calibopt init, simulate
-    (the ground segment's columns, a static gyro log), estimate with --columns, noise-fit recovering the ARW."""
+    """calibopt simulate: the ground segment's columns and UTC stamps (read back with the epoch kept), and a static
+    gyro log from which noise-fit recovers the study's ARW (the README's lines themselves: tests/test_readme.py)."""
+    from calibopt.telemetry import read_telemetry
+
     monkeypatch.chdir(tmp_path)
     assert main(["init", "my_study.yaml"]) == 0
     assert main(["simulate", "my_study.yaml", "--out", "gs.csv", "--ground-segment"]) == 0
     gs = pd.read_csv("gs.csv")
     assert tuple(gs.columns) == ("time_utc", "yaw_deg", "roll_arcsec", "pitch_arcsec")
-    assert gs["time_utc"].iloc[0].endswith("Z")
-    assert main(["estimate", "gs.csv", "--config", "my_study.yaml", "--columns",
-                 "t_s=time_utc,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec", "--time-tolerance", "0.02",
-                 "--corrections", "upload", "--json", "e.json"]) == 0
-    est = json.loads(open("e.json").read())
-    assert est["telemetry_epoch_utc"] == gs["time_utc"].iloc[0]  # the epoch kept
-    assert pd.read_csv("upload/corrections.csv").shape == (5, 5)
+    tel = read_telemetry("gs.csv", columns="t_s=time_utc,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec")
+    assert tel.epoch_utc == gs["time_utc"].iloc[0] and tel.t_s[0] == 0.0
     assert main(["simulate", "my_study.yaml", "--static-log", "gyro_log.csv", "--duration", "7200"]) == 0
     assert main(["noise-fit", "gyro_log.csv", "--sensor", "gyro", "--yaml", "noise.yaml"]) == 0
     fitted = yaml.safe_load(open("noise.yaml"))["noise"]
