@@ -32,6 +32,7 @@ calibration:
   window_s: 300.0
 design:
   t_max_s: 3300.0
+  requirement_arcsec: 30.0   # RMS post-calibration error allowed beyond the misalignment floor (review page)
   min_dwell_s: 60.0
   n_stops_min: 2
   n_stops_max: 8
