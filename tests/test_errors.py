@@ -500,11 +500,12 @@ def test_numpy_integers_are_integers():
 
 def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
     from calibopt import cli
+    from calibopt.cli import estimate as estimate_command
 
     def interrupted(args):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "cmd_estimate", interrupted)
+    monkeypatch.setattr(estimate_command, "command", interrupted)
     assert cli.main(["estimate", "t.csv", "--config", "c.yaml"]) == 130
     err = capsys.readouterr().err
     assert err.strip() == "calibopt: interrupted"
