@@ -12,18 +12,11 @@ from calibopt import study_from_dict
 from calibopt.choices import Criterion
 from calibopt.design import four_position_fitted, problem_from_study
 from calibopt.design.campaign import Arm, run_campaign, summarise
+from calibopt.design.criteria import damping, stability_margin
 from calibopt.design.information import NoiseDensities, information_graph, steady_error_map
-from calibopt.design.optimise import (
-    Design,
-    DesignProblem,
-    damping,
-    exact_information,
-    flown_program,
-    optimise,
-    stability_margin,
-    transition_s,
-    window_s,
-)
+from calibopt.design.maneuvers import Design, exact_information, flown_program, transition_s, window_s
+from calibopt.design.optimise import optimise
+from calibopt.design.problem import DesignProblem
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
 from calibopt.model.linear import error_ode, linearise, nominal_params
@@ -253,7 +246,7 @@ def test_every_criterion_and_the_robust_option_optimise(study, kw):
     best, starts = optimise(prob, study)
     assert starts[0].success and window_s(best, study) <= prob.t_max_s + 1e-9
     # the optimiser improves on its equally spaced start (same criterion, exact information)
-    from calibopt.design.optimise import fitted, symmetric_designs
+    from calibopt.design.maneuvers import fitted, symmetric_designs
 
     eq = fitted(next(d for d in symmetric_designs(prob) if d.label == "in sequence n=4"), prob, study)
     assert prob.score(best, study) <= prob.score(eq, study) * (1 + 1e-6)
@@ -263,7 +256,7 @@ def test_stops_only_information_model_matches_the_reset_estimators_information(s
     """The design's stops-only model (slews unused, loop state free at every stop, the Gauss-Markov error one
     process) against the exact Fisher information of the estimator's ``reset`` problem: within 15 % per axis in
     variance (the continuous model's 20-30 s sub-steps resolve each stop's opening transient coarsely)."""
-    from calibopt.design.optimise import exact_stops_excess
+    from calibopt.design.maneuvers import exact_stops_excess
 
     prob = problem_from_study(study)
     for yaw, dwell in (((0, 90, 180, 270), (300.0,) * 4), ((-80, 50, 140, 280), (90.0, 560.0, 480.0, 100.0)),
@@ -277,7 +270,8 @@ def test_stops_only_information_model_matches_the_reset_estimators_information(s
 
 
 def test_slew_robust_design_keeps_the_stops_only_error_of_four_position(study):
-    from calibopt.design.optimise import SLEW_ROBUST_TOL, exact_stops_excess
+    from calibopt.design.maneuvers import exact_stops_excess
+    from calibopt.design.problem import SLEW_ROBUST_TOL
 
     prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1)
     assert prob.slew_robust  # the study's default
@@ -297,7 +291,7 @@ def test_scale_factor_priors_are_drawn_and_carried_by_the_design_estimator(study
     """priors.gyro_scale_factor_ppm: every Monte Carlo draw flies scale factors of that sigma (the other errors
     of the draw unchanged), and the design plans for an estimator with them as nuisance."""
     from calibopt.design.campaign import draw_params
-    from calibopt.design.optimise import design_spec
+    from calibopt.design.maneuvers import design_spec
     from calibopt.model.gyrocompass import PARAM_INDEX
 
     sf = study_from_dict({**STUDY, "priors": {**STUDY["priors"], "gyro_scale_factor_ppm": 200}}, need_maneuver=False)

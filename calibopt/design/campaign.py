@@ -28,7 +28,7 @@ import pandas as pd
 from calibopt.calibration import true_corrections
 from calibopt.choices import Executor, Method, SlewHandling, values
 from calibopt.design.information import steady_error_map
-from calibopt.design.optimise import Design, design_spec, flown_program
+from calibopt.design.maneuvers import Design, design_spec, flown_program
 from calibopt.errors import CalibOptError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages

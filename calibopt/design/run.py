@@ -18,13 +18,11 @@ import numpy as np
 from calibopt._version import __version__
 from calibopt.choices import Criterion, Executor, Method, OptimiseGains, RobustMode, SlewHandling
 from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
+from calibopt.design.criteria import damping, stability_margin
 from calibopt.design.export import repeated_attitude_note
 from calibopt.design.information import NoiseDensities, steady_error_map
-from calibopt.design.optimise import (
-    SLEW_ROBUST_TOL,
+from calibopt.design.maneuvers import (
     Design,
-    DesignProblem,
-    damping,
     design_grid_telemetry,
     design_spec,
     exact_information,
@@ -32,12 +30,11 @@ from calibopt.design.optimise import (
     finalise,
     fitted,
     four_position_fitted,
-    optimise,
-    stability_margin,
-    stops_reference,
     symmetric_designs,
     window_s,
 )
+from calibopt.design.optimise import optimise, stops_reference
+from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem
 from calibopt.errors import ConfigError, DesignError
 from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
@@ -343,7 +340,7 @@ def _identify(design: Design, study: Study) -> dict[str, Any]:
 def predict(study: Study) -> dict[str, Any]:
     """Predicted accuracy of lsq on the study's maneuver and noise, before flying it.
 
-    From the information the design uses (:func:`calibopt.design.optimise.exact_information`: the
+    From the information the design uses (:func:`calibopt.design.maneuvers.exact_information`: the
     estimator's own Kalman filter on the maneuver's sample grid, slews modelled): ``predicted_sigma``
     (1 sigma of the five combinations, the keys of ``calibopt estimate``) and
     ``predicted_excess_rms_rad`` (expected post-calibration attitude error at yaw 0 beyond the

@@ -4,7 +4,7 @@ The table holds the whole window: the **entry slew** from the operational attitu
 to the first stop, the calibration flight exactly as the design's Monte Carlo flies it
 (:func:`calibopt.design.export.flown_program`: slews of ``|delta| / rate`` the short way, stops of their dwells,
 the last stop running on to a whole sample), and the **exit slew** back to ``end_yaw``. Both transition slews count
-in the design's budget ``design.t_max_s`` (:func:`calibopt.design.optimise.window_s`).
+in the design's budget ``design.t_max_s`` (:func:`calibopt.design.maneuvers.window_s`).
 
 Times: ``t_start_s`` / ``t_end_s`` count from the start of the first stop, the calibration record's ``t = 0`` (the
 clock of the telemetry calibopt writes, of the orbit's ``t = 0`` and of ``calibopt estimate --maneuver``), so the

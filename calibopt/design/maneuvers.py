@@ -1,0 +1,217 @@
+"""A design as a maneuver and as flown: the :class:`Design` value (stops, dwells, gains, slew rate, the entry and
+exit attitudes), the program that flies it as commanded, the time it takes from the window's start, fitting it into
+the budget on the sample grid, the symmetric and four-position references, and its exact information (the
+estimator's own Kalman filter on the flown grid). The problem a function takes is a
+:class:`calibopt.design.problem.DesignProblem`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from calibopt.errors import DesignError
+from calibopt.model.names import COMBO_KEYS
+
+
+@dataclass(frozen=True)
+class Design:
+    """A maneuver: stop yaws [rad], dwells [s], calibration gains [1/s], slew rate [rad/s]."""
+
+    yaw_rad: tuple[float, ...]
+    dwell_s: tuple[float, ...]
+    gains: tuple[float, float, float]
+    slew_rate_rad_s: float
+    label: str = ""
+    #: the attitude [rad] the spacecraft comes from (the entry slew to the first stop) and returns to (the exit
+    #: slew from the last stop): the operational yaw 0 by default; None = no such slew
+    start_yaw_rad: float | None = None
+    end_yaw_rad: float | None = None
+
+    @property
+    def slew_s(self) -> float:
+        """Slew time: every slew takes the short way at the rate limit (as the yaw program flies it)."""
+        return float(sum(abs(math.remainder(b - a, 2 * math.pi)) for a, b in zip(self.yaw_rad, self.yaw_rad[1:]))
+                     / self.slew_rate_rad_s)
+
+    @property
+    def entry_slew_s(self) -> float:
+        """The slew from ``start_yaw_rad`` to the first stop [s] (short way, at the rate limit)."""
+        return transition_s(self.start_yaw_rad, self.yaw_rad[0], self.slew_rate_rad_s)
+
+    @property
+    def exit_slew_s(self) -> float:
+        """The slew from the last stop back to ``end_yaw_rad`` [s]."""
+        return transition_s(self.yaw_rad[-1], self.end_yaw_rad, self.slew_rate_rad_s)
+
+    @property
+    def total_time_s(self) -> float:
+        """The whole window: entry slew, stops and slews between them, exit slew [s]."""
+        return float(sum(self.dwell_s)) + self.slew_s + self.entry_slew_s + self.exit_slew_s
+
+    def as_dict(self) -> dict[str, Any]:
+        stops = [{"yaw_deg": math.degrees(y), "dwell_s": d} for y, d in zip(self.yaw_rad, self.dwell_s)]
+        out = {"stops": stops, "gains": dict(zip(("k1", "k2", "k3"), self.gains)),
+               "slew_rate_deg_s": math.degrees(self.slew_rate_rad_s), "total_time_s": self.total_time_s}
+        for key, v in (("start_yaw_deg", self.start_yaw_rad), ("end_yaw_deg", self.end_yaw_rad)):
+            if v is not None:
+                out[key] = math.degrees(v)
+        return out
+
+
+def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float) -> float:
+    """Duration [s] of a slew the short way round at the rate limit; 0 when either end is None."""
+    if from_rad is None or to_rad is None:
+        return 0.0
+    return abs(math.remainder(to_rad - from_rad, 2 * math.pi)) / rate_rad_s
+
+
+def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """``diag(S info^-1 S^T)``; infinite where the information is singular."""
+    try:
+        cov = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return np.full(S.shape[0], math.inf)
+    v = np.diag(S @ cov @ S.T)
+    return np.where(np.isfinite(v) & (v > 0), v, math.inf)
+
+
+def exact_stops_excess(design: Design, study, S: np.ndarray) -> np.ndarray:
+    """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
+    from calibopt.estimation import identifiability as ident
+    from calibopt.estimation.problem import natural_scale
+
+    spec = design_spec(study).with_gains(design.gains)
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
+    info = ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
+                                    stops_only=True) / np.outer(nat, nat)
+    return _axis_excess(info, S)
+
+
+def _scaled(study, k: float):
+    """``study`` with every noise sigma multiplied by ``k``."""
+    if study is None or k == 1.0:
+        return study
+    n = study.noise
+    return replace(study, noise=replace(n, ehs_white_rad=n.ehs_white_rad * k, ehs_markov_rad=n.ehs_markov_rad * k,
+                                        gyro_arw_rad_sqrt_s=n.gyro_arw_rad_sqrt_s * k,
+                                        gyro_white_rad_s=n.gyro_white_rad_s * k))
+
+
+def flown_program(design: Design, study):
+    """The yaw program that flies ``design`` as commanded (:func:`calibopt.design.export.flown_program`: slews of
+    ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
+    from calibopt.design import export
+    from calibopt.sections import Maneuver
+
+    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
+    return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
+
+
+def window_s(design: Design, study) -> float:
+    """The time the design takes from the window's start [s]: the entry slew, the calibration flight as flown (it
+    ends on a sample) and the exit slew (the budget ``design.t_max_s`` holds them all)."""
+    return flown_program(design, study).duration_s + design.entry_slew_s + design.exit_slew_s
+
+
+def finalise(design: Design, problem, study) -> Design:
+    """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
+    (slews of ``|delta| / rate``, the program ending on a sample) fits ``T_max`` and every dwell is at least
+    ``min_dwell``."""
+    ts = (study.noise.ehs_sample_period_s or study.simulation.dt_s)
+    yaws, dwells = [design.yaw_rad[0]], [design.dwell_s[0]]
+    for y, d in zip(design.yaw_rad[1:], design.dwell_s[1:]):
+        if abs(math.remainder(y - yaws[-1], 2 * math.pi)) < math.radians(0.05):
+            dwells[-1] += d
+        else:
+            yaws.append(y)
+            dwells.append(d)
+    min_d = math.ceil(problem.min_dwell_s / ts - 1e-9) * ts
+    dwells = [max(min_d, math.floor(d / ts + 1e-9) * ts) for d in dwells]
+    out = replace(design, yaw_rad=tuple(yaws), dwell_s=tuple(dwells))
+    for _ in range(100):
+        excess = window_s(out, study) - problem.t_max_s
+        if excess <= 1e-9:
+            return out
+        d = list(out.dwell_s)
+        i = int(np.argmax(d))
+        d[i] -= math.ceil(excess / ts - 1e-9) * ts
+        if d[i] < min_d:
+            raise DesignError(f"the design cannot be fitted into design.t_max_s = {problem.t_max_s:g} s with "
+                              f"min_dwell_s = {problem.min_dwell_s:g} s (raise t_max_s or lower min_dwell_s)")
+        out = replace(out, dwell_s=tuple(d))
+    raise DesignError("could not fit the design into design.t_max_s")  # pragma: no cover
+
+
+def design_spec(study):
+    """The estimator the design plans for: the study's, with the gyro scale factors as nuisance at the priors'
+    sigma (``priors.gyro_scale_factor_ppm``) unless ``estimation.gyro_scale_factor_ppm`` says otherwise."""
+    spec = study.estimation_spec()
+    sf = study.priors.gyro_scale_factor
+    if sf > 0 and spec.options.scale_factor_prior is None:
+        spec = replace(spec, options=replace(spec.options, scale_factor_prior=sf))
+    return spec
+
+
+def exact_information(design: Design, study) -> np.ndarray:
+    """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
+
+    from calibopt.estimation import identifiability as ident
+    from calibopt.estimation.problem import natural_scale
+
+    spec = design_spec(study).with_gains(design.gains)
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
+    return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
+
+
+def design_grid_telemetry(design: Design, study):
+    """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses)."""
+    from calibopt.calibration import grid_telemetry
+
+    return grid_telemetry(study, flown_program(design, study))
+
+
+def symmetric_designs(problem) -> list[Design]:
+    """The brute-force sweep: n = 2..8 equally spaced stops, in sequence and alternating, equal dwell."""
+    out = []
+    g = problem.operational_gains
+    for n in range(2, 9):
+        angles = [2 * math.pi * i / n for i in range(n)]
+        orders = {"in sequence": angles}
+        if n % 2 == 0 and n >= 4:
+            half = n // 2
+            orders["alternating"] = [a for i in range(half) for a in (angles[i], angles[i + half])]
+        for label, psi in orders.items():
+            d = problem.design(psi, [1.0] * n, g, f"{label} n={n}")
+            dwell = (problem.t_max_s - d.total_time_s + n) / n
+            if dwell >= problem.min_dwell_s:
+                out.append(problem.design(psi, [dwell] * n, g, f"{label} n={n}"))
+    return out
+
+
+def fitted(design: Design, problem, study) -> Design:
+    """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
+    ts = study.noise.ehs_sample_period_s or study.simulation.dt_s
+    d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
+    while min(d.dwell_s) >= ts and window_s(d, study) > problem.t_max_s + 1e-9:
+        d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))
+    if min(d.dwell_s) < ts:
+        raise DesignError(f"{design.label or 'the design'} does not fit in design.t_max_s = {problem.t_max_s:g} s "
+                          f"(its slews alone take {design.slew_s + design.entry_slew_s + design.exit_slew_s:g} s, "
+                          "the entry and exit slews included); raise t_max_s")
+    return d
+
+
+def four_position_design(problem) -> Design:
+    """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
+    psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
+    d = problem.design(psi, (0.0,) * 4, problem.operational_gains, "four-position")
+    return replace(d, dwell_s=((problem.t_max_s - d.total_time_s) / 4,) * 4)
+
+
+def four_position_fitted(problem, study) -> Design:
+    """:func:`four_position_design` with dwells in whole samples, fitting ``T_max`` as flown."""
+    return fitted(four_position_design(problem), problem, study)
