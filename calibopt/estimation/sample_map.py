@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from calibopt.codegen import CompilerUnavailable, as_ptr, default_cache, ptr_array, warn_once
+from calibopt.codegen.sources import c_source
 from calibopt.errors import SolverError
 from calibopt.model.gyrocompass import (
     N_PROGRAM_INPUTS,
@@ -206,73 +207,8 @@ def _sample_functions(stab: Stabilisation, n_sub: int, columns: tuple[str, ...],
 #: Outputs of the sample Jacobian function, in order.
 JAC_OUTPUTS = ("x_next", "h0", "Hx", "Hp", "Gx", "Gp", "Gn", "Qg")
 
-_LOOP_DRIVER = r"""
-/* ---- calibopt estimation driver: the reference trajectory and the Jacobians along it ---- */
-#include <string.h>
-#define CO_NX {nx}
-#define CO_NU {nu}
-
-int co_ref_loop(long n, const double* x0, const double* p, long p_stride, const double* U, const double* y,
-                const double* r, double h, double* x_out, double* h0_out) {{
-  const casadi_real* arg[{ref_arg} + 1];
-  casadi_real* res[{ref_res} + 1];
-  casadi_int iw[{ref_iw} + 1];
-  casadi_real w[{ref_w} + 1];
-  long k;
-  memcpy(x_out, x0, CO_NX * sizeof(double));
-  for (k = 0; k < n; ++k) {{
-    arg[0] = x_out + k * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k;
-    arg[4] = r + k;
-    arg[5] = &h;
-    res[0] = x_out + (k + 1) * CO_NX; res[1] = h0_out + 2 * k;
-    if ({ref}(arg, res, iw, w, 0)) return 1;
-  }}
-  return 0;
-}}
-
-int co_jac_loop(long n, const double* x, const double* p, long p_stride, const double* U, const double* y,
-                const double* r, double h, double** out) {{
-  long k;
-  int status = 0;
-  static const long sz[8] = {{{sizes}}};
-  /* serial: measured on 2 cores, OpenMP threads here made the fits slower (10 Hz hour 0.68 s against 0.60 s;
-     the threads' spin-waits compete with the filter and LAPACK that follow) */
-  for (k = 0; k < n; ++k) {{
-    const casadi_real* arg[{jac_arg} + 1];
-    casadi_real* res[{jac_res} + 1];
-    casadi_int iw[{jac_iw} + 1];
-    casadi_real w[{jac_w} + 1];
-    int i;
-    arg[0] = x + k * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k;
-    arg[4] = r + k;
-    arg[5] = &h;
-    for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
-    status |= {jac}(arg, res, iw, w, 0);
-  }}
-  return status;
-}}
-
-/* The same along the trajectory it makes: the state of sample k + 1 is the x_next of sample k (one pass gives
-   the reference trajectory and its Jacobians; x0 the state of sample 0). */
-int co_jac_seq(long n, const double* x0, const double* p, long p_stride, const double* U, const double* y,
-               const double* r, double h, double** out) {{
-  static const long sz[8] = {{{sizes}}};
-  const casadi_real* arg[{jac_arg} + 1];
-  casadi_real* res[{jac_res} + 1];
-  casadi_int iw[{jac_iw} + 1];
-  casadi_real w[{jac_w} + 1];
-  long k;
-  int i;
-  for (k = 0; k < n; ++k) {{
-    arg[0] = k == 0 ? x0 : out[0] + (k - 1) * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU;
-    arg[3] = y + 2 * k; arg[4] = r + k;
-    arg[5] = &h;
-    for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
-    if ({jac}(arg, res, iw, w, 0)) return 1;
-  }}
-  return 0;
-}}
-"""
+#: The sample map's loop driver (a str.format template): calibopt/codegen/c/sample_map_loop_driver.c.
+_LOOP_DRIVER = c_source("sample_map_loop_driver.c")
 
 
 def _with_cse(fx: ca.Function, name: str) -> ca.Function:
@@ -301,39 +237,8 @@ def _loop_library(ref: ca.Function, jac: ca.Function):
                                          "co_jac_seq": ("lpplpppdP", "i")})
 
 
-_VECTOR_DRIVER = r"""
-/* ---- calibopt estimation driver: the sample Jacobians of CO_W samples at once, one per lane ---- */
-#include <string.h>
-int co_jac_vec(long n, const double* x, const double* p, long p_stride, const double* U, const double* y,
-               const double* r, double h, double** out) {{
-  static const long sz[8] = {{{sizes}}};
-  co_vec ax[{nx}], ap[{np}], au[{nu}], ay[2], ar[1], ah[1];
-  co_vec o0[{s0}], o1[{s1}], o2[{s2}], o3[{s3}], o4[{s4}], o5[{s5}], o6[{s6}], o7[{s7}];
-  co_vec* res[{sz_res} + 8] = {{o0, o1, o2, o3, o4, o5, o6, o7}};
-  const co_vec* arg[{sz_arg} + 6] = {{ax, ap, au, ay, ar, ah}};
-  casadi_int iw[{sz_iw} + 1];
-  co_vec w[{sz_w} + 1];
-  long k, j, l, s;
-  int i;
-  ah[0] = CO_B(h);
-  for (k = 0; k < n; k += CO_W) {{
-    for (l = 0; l < CO_W; ++l) {{  /* gather: lane l is sample k + l (the last sample again past the end) */
-      s = k + l < n ? k + l : n - 1;
-      for (j = 0; j < {nx}; ++j) ax[j][l] = x[s * {nx} + j];
-      for (j = 0; j < {np}; ++j) ap[j][l] = p[s * p_stride + j];
-      for (j = 0; j < {nu}; ++j) au[j][l] = U[s * {nu} + j];
-      ay[0][l] = y[2 * s]; ay[1][l] = y[2 * s + 1]; ar[0][l] = r[s];
-    }}
-    if ({fname}(arg, res, iw, w, 0)) return 1;
-    for (l = 0; l < CO_W && k + l < n; ++l)  /* scatter, in the layout of the scalar loops */
-      for (i = 0; i < 8; ++i) {{
-        double* d = out[i] + (k + l) * sz[i];
-        for (j = 0; j < sz[i]; ++j) d[j] = res[i][j][l];
-      }}
-  }}
-  return 0;
-}}
-"""
+#: The lane-wise Jacobians' driver (a str.format template): calibopt/codegen/c/sample_map_vector_driver.c.
+_VECTOR_DRIVER = c_source("sample_map_vector_driver.c")
 
 
 #: Largest expanded sample Jacobian built lane-wise: gcc's time grows faster than the code (measured with -O3
