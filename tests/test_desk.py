@@ -39,7 +39,9 @@ def test_template_shows_every_key_of_the_schema_and_is_a_valid_study():
 def test_init_writes_the_template_and_every_example_never_overwrites(tmp_path, capsys, repo):
     shipped = sorted(p.stem for p in (repo / "calibopt" / "studies").glob("*.yaml"))
     assert sorted(list_examples()) == shipped and {"paper_fig3", "realistic_leo"} <= set(shipped)
-    for name in shipped:  # the checkout's studies/ and the wheel's copies are the same files
+    # the studies are stored once: the checkout's studies/ is a link to the wheel's copies
+    assert (repo / "studies").is_symlink() and (repo / "studies").resolve() == (repo / "calibopt" / "studies").resolve()
+    for name in shipped:
         assert (repo / "studies" / f"{name}.yaml").read_text() == example_text(name)
     assert main(["init", "--list"]) == 0
     out = capsys.readouterr().out
