@@ -77,7 +77,7 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
     The commands are flown as a spacecraft flies them (:meth:`YawProgram.build` ``exact``): a slew lasts
     ``|delta| / rate`` and a stop its dwell, so boundaries may fall between samples; the program ends on a sample.
     """
-    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    m = study.sample_grid.steps_per_sample
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
     prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m,
                           exact=True)
@@ -87,7 +87,7 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
 def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:
     """The telemetry the spacecraft sends: one row per EHS sample (every ``simulation.telemetry_every``-th)
     from ``first_step`` on, with the signals the loop used over that sample."""
-    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
+    every = study.sample_grid.telemetry_steps
     k = np.arange(first_step, prog.n_steps, every)
     psi = prog.yaw_at_steps()[k]
     return Telemetry(prog.t0_s + res.t_s[k], psi, res.output("eps")[k], res.output("mu")[k], res.output("lam")[k],
@@ -96,7 +96,7 @@ def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int
 
 def grid_telemetry(study: Study, prog: YawProgram) -> Telemetry:
     """The telemetry grid of ``prog`` (every telemetry sample, program yaw, signals zero), for analyses."""
-    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
+    every = study.sample_grid.telemetry_steps
     k = np.arange(0, prog.n_steps, every)
     z = np.zeros(k.size)
     return Telemetry(prog.t0_s + prog.times_s()[k], prog.yaw_at_steps()[k], z, z, z, 0, True)
@@ -133,7 +133,7 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None,
     if study.noise_given:
         noise = np.stack([study.noise.generate(seed, i, prog.n_steps, study.simulation.dt_s,
                                                study.loop.w0_rad_s) for i in range(n_draws)])
-    every = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
+    every = study.sample_grid.telemetry_steps
     psi = prog.yaw_at_steps()[::every]
     if study.stop_gains() is not None:  # gains that change from stop to stop: each draw flown in pieces
         p_start, schedule = _gain_schedule(study, prog, 0)
@@ -293,7 +293,7 @@ def run_study(study: Study, progress=None) -> dict:
     n_pass = study.calibration.passes
     if progress:
         prog1 = maneuver_program(study)
-        m = study.noise.steps_per_sample(study.simulation.dt_s) * study.simulation.telemetry_every
+        m = study.sample_grid.telemetry_steps
         n_tel = prog1.n_steps // m
         guess = n_pass * (PASS_FIXED_S + PASS_S_PER_SAMPLE * (n_tel + study.calibration.verify_s
                                                               / (m * study.simulation.dt_s)))

@@ -97,7 +97,7 @@ def run_estimate(study) -> Estimate:
     maneuver_s = sum(man.dwells_s) + slew / man.slew_rate_rad_s
     passes = study.calibration.passes
     steps = int((passes * maneuver_s + (passes + 1) * study.calibration.verify_s) / dt)
-    ts = study.noise.ehs_sample_period_s or dt
+    ts = study.sample_grid.sample_period_s
     nodes = int(maneuver_s / (ts * study.simulation.telemetry_every))
     fit, unknowns = lsq_bytes(nodes, len(man.stops_rad), study.loop.stabilisation is Stabilisation.FINITE,
                               (3 if study.estimation.scale_factor_prior is not None else 0)

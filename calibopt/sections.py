@@ -374,6 +374,21 @@ class EstimationSpec:
 
 
 @dataclass(frozen=True)
+class SampleGrid:
+    """The one home of the loop's time grid (:attr:`Study.sample_grid`)."""
+
+    sample_period_s: float  #: one Earth-sensor reading every this [s] (the RK4 step when the study gives none)
+    dt_s: float  #: RK4 step [s]
+    steps_per_sample: int  #: RK4 steps per sample (a whole number: the study is refused otherwise)
+    telemetry_every: int  #: the telemetry keeps every n-th sample
+
+    @property
+    def telemetry_steps(self) -> int:
+        """RK4 steps between two telemetry rows."""
+        return self.steps_per_sample * self.telemetry_every
+
+
+@dataclass(frozen=True)
 class Study:
     """A checked study in SI units; ``raw`` keeps the file's own values for the report."""
 
@@ -422,6 +437,13 @@ class Study:
         if g is None or all(x is None or x == self.loop.gains for x in g):
             return None
         return tuple(x if x is not None else self.loop.gains for x in g)
+
+    @property
+    def sample_grid(self) -> SampleGrid:
+        """The loop's time grid: Earth-sensor sample period, RK4 step, steps per sample, telemetry decimation."""
+        dt = self.simulation.dt_s
+        return SampleGrid(self.noise.ehs_sample_period_s or dt, dt, self.noise.steps_per_sample(dt),
+                          self.simulation.telemetry_every)
 
     @property
     def mc_seed(self) -> int:

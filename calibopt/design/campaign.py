@@ -114,7 +114,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
     params, att = draws[:, :-2], draws[:, -2:]
     model = build_model(study.loop.stabilisation, study.loop.onboard_kinematics)
     S = steady_error_map(study.loop.gains.as_tuple(), study.loop.w0_rad_s)
-    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    m = study.sample_grid.steps_per_sample
     every = m * study.simulation.telemetry_every
     rows: list[dict[str, Any]] = []
     for arm in arms:

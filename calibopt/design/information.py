@@ -59,7 +59,7 @@ class NoiseDensities:
     @classmethod
     def from_study(cls, study) -> NoiseDensities:
         n = study.noise
-        ts = n.ehs_sample_period_s or study.simulation.dt_s
+        ts = study.sample_grid.sample_period_s
         return cls(n.ehs_white_rad or 1e-9, ts, n.ehs_markov_rad, n.ehs_markov_time_s,
                    float(np.hypot(n.gyro_arw_rad_sqrt_s, n.gyro_white_rad_s * np.sqrt(study.simulation.dt_s))),
                    study.simulation.telemetry_every)

@@ -106,7 +106,7 @@ def flown_program(design: Design, study):
     from calibopt.design import export
     from calibopt.sections import Maneuver
 
-    m = study.noise.steps_per_sample(study.simulation.dt_s)
+    m = study.sample_grid.steps_per_sample
     man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
     return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
 
@@ -121,7 +121,7 @@ def finalise(design: Design, problem, study) -> Design:
     """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
     (slews of ``|delta| / rate``, the program ending on a sample) fits ``T_max`` and every dwell is at least
     ``min_dwell``."""
-    ts = (study.noise.ehs_sample_period_s or study.simulation.dt_s)
+    ts = study.sample_grid.sample_period_s
     yaws, dwells = [design.yaw_rad[0]], [design.dwell_s[0]]
     for y, d in zip(design.yaw_rad[1:], design.dwell_s[1:]):
         if abs(math.remainder(y - yaws[-1], 2 * math.pi)) < math.radians(0.05):
@@ -194,7 +194,7 @@ def symmetric_designs(problem) -> list[Design]:
 
 def fitted(design: Design, problem, study) -> Design:
     """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
-    ts = study.noise.ehs_sample_period_s or study.simulation.dt_s
+    ts = study.sample_grid.sample_period_s
     d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
     while min(d.dwell_s) >= ts and window_s(d, study) > problem.t_max_s + 1e-9:
         d = replace(d, dwell_s=tuple(x - ts for x in d.dwell_s))

@@ -224,7 +224,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                                "n_draws": n_draws, "executor": Executor(executor).value,
                                "dt_s": study.simulation.dt_s,
                                "orbit": study.loop.orbit_record((0.0, float(problem.t_max_s))),
-                               "sample_period_s": study.noise.ehs_sample_period_s or study.simulation.dt_s,
+                               "sample_period_s": study.sample_grid.sample_period_s,
                                "ehs_markov_time_s": (None if math.isinf(study.noise.ehs_markov_time_s)
                                                      else study.noise.ehs_markov_time_s),
                                "operational_gains": dict(zip(("k1", "k2", "k3"), problem.operational_gains)),

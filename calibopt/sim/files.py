@@ -74,7 +74,7 @@ def static_log_frame(study: Study, sensor: str, duration_s: float, seed: int | N
     if not n.ehs_white_rad:
         raise ConfigError("noise.ehs_white_<unit>", "an Earth-sensor static log needs the EHS noise",
                           "give noise.ehs_white_deg")
-    m = n.steps_per_sample(dt)
+    m = study.sample_grid.steps_per_sample
     samples = int(round(duration_s / (m * dt)))
     noise = n.generate(study.seed if seed is None else seed, 0, samples * m, dt, study.loop.w0_rad_s)[::m]
     bias = np.array([study.errors.get("ehs_bias_roll_rad", 0.0), study.errors.get("ehs_bias_pitch_rad", 0.0)])
