@@ -242,15 +242,19 @@ def write_text(target: Path, text: str) -> None:
         raise
 
 
-def write_together(files: list[tuple[Path, str]]) -> None:
+def write_together(files: list[tuple[Path, Any]]) -> None:
     """Write several files the user named so that they appear together or not at all: each made beside its target
-    first (:func:`temporary_beside`), then all renamed."""
+    first (:func:`temporary_beside`), then all renamed. A file's content is its text, or a ``writer(path)`` that
+    writes it (a plot)."""
     made: list[tuple[Path, Path]] = []
     try:
-        for target, text in files:
-            tmp = temporary_beside(Path(target))
+        for target, content in files:
+            tmp = temporary_beside(Path(target), Path(target).suffix or ".tmp")
             made.append((tmp, Path(target)))
-            tmp.write_text(text)
+            if callable(content):
+                content(tmp)
+            else:
+                tmp.write_text(content)
         for tmp, dest in made:
             os.replace(tmp, dest)
     except BaseException:

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 from calibopt.errors import OutputError
 from calibopt.outputs import check_user_file as _check_user_file
-from calibopt.outputs import temporary_beside as _temporary_beside
+from calibopt.outputs import write_together as _write_together
 
 
 def command(args: argparse.Namespace) -> int:
@@ -27,21 +26,7 @@ def command(args: argparse.Namespace) -> int:
         print(f"calibopt: warning: {log.path}: {w}", file=sys.stderr)
     text = nf.yaml_text(fit, log)
     # both outputs made beside their targets first, then renamed: they appear together or not at all
-    made: list[tuple[Path, Path]] = []
-    try:
-        if args.plot:
-            tmp_png = _temporary_beside(Path(args.plot), ".png")
-            made.append((tmp_png, Path(args.plot)))
-            nf.plot(fit, tmp_png)
-        tmp_yaml = _temporary_beside(target)
-        made.append((tmp_yaml, target))
-        tmp_yaml.write_text(text)
-        for tmp, dest in made:
-            os.replace(tmp, dest)
-    except BaseException:
-        for tmp, _ in made:
-            tmp.unlink(missing_ok=True)
-        raise
+    _write_together([*([(Path(args.plot), lambda tmp: nf.plot(fit, tmp))] if args.plot else []), (target, text)])
     sec = nf.noise_section(fit)
     print(f"calibopt: {args.sensor} noise from {log.data.shape[0]} samples every {log.sample_period_s:g} s: "
           + ", ".join(f"{k} {v:.4g}" for k, v in sec.items()) + f"; wrote {target}"
