@@ -134,7 +134,7 @@ def test_estimator_without_a_compiler_warns_once_and_gives_the_same_answer(tmp_p
             "tel = calibopt.simulate_telemetry(st)[0]\n"
             "e = calibopt.estimate(tel, st)\n"
             "print(json.dumps([e.success, e.corrections]))\n")
-    env = {**os.environ, "CALIBOPT_CACHE_DIR": str(tmp_path / "vm"), "CALIBOPT_NO_COMPILER": "1"}
+    env = {**os.environ, "CALIBOPT_CACHE_DIR": str(tmp_path / "vm"), "CC": "/nonexistent/cc"}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     outs = {"vm": (r.stdout, r.stderr)}

@@ -117,7 +117,7 @@ def test_bad_arguments(case):
 def test_without_a_compiler_the_vm_gives_the_same_statistics(case, monkeypatch):
     prog, p, x0 = case
     fast = batch.run_monte_carlo(prog, p[:2], x0, NOISE, 5, W0, windows=[(10, 200)], tail_steps=50, trace_every=9)
-    monkeypatch.setenv("CALIBOPT_NO_COMPILER", "1")
+    monkeypatch.setenv("CC", "/nonexistent/cc")  # the compiler named is not there: the VM
     batch.forget_libraries()
     try:
         slow = batch.run_monte_carlo(prog, p[:2], x0, NOISE, 5, W0, windows=[(10, 200)], tail_steps=50,

@@ -612,18 +612,16 @@ def test_scale_factor_prior_keeps_the_slews_and_stays_honest():
     assert np.all(np.abs(z) < 4) and np.all(np.abs(z.mean(axis=0)) < 3 / np.sqrt(6)), z
 
 
-def test_the_direct_l2_step_agrees_with_clarabel(monkeypatch):
-    """The unconstrained L2 step is solved directly (the triangular system of the QR); Clarabel on the same
-    scaled problem gives the same step (issue 12: Clarabel kept as a cross-check), and the bounded and Huber
-    steps still go through cvxpy + Clarabel."""
-    from calibopt.estimation import linear_solve
-
+def test_the_direct_l2_step_agrees_with_clarabel():
+    """The unconstrained L2 step is solved directly (the triangular system of the QR); with bounds that are not
+    active (an instrument spec 100 times the errors) every step is a cvxpy + Clarabel problem, and it gives the
+    same estimate and sigmas; the Huber steps go through Clarabel too."""
     study = make_study(dwell=300.0, noise={"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.01})
     tel = simulate_telemetry(study)[0]
     direct = estimate(tel, study, "lsq")
     assert all(it["solver_status"] == "optimal (direct solve)" for it in direct["iterations"])
-    monkeypatch.setattr(linear_solve, "CROSS_CHECK_CLARABEL", True)
-    checked = estimate(tel, study, "lsq")
+    loose = {k: 100 * abs(direct["corrections"][k]) + (1e-3 if k.endswith("_rad") else 1e-5) for k in KEYS}
+    checked = estimate(tel, replace(study, estimation=replace(study.estimation, bounds=loose)), "lsq")
     assert all(it["solver_status"] == "optimal" for it in checked["iterations"])  # Clarabel agreed
     for k in KEYS:
         assert checked["corrections"][k] == pytest.approx(direct["corrections"][k], rel=1e-6,

@@ -155,7 +155,7 @@ def test_no_compiler_falls_back_to_vm_with_one_warning(tmp_path):
     code = ("from calibopt.sim.simulator import Simulator\n"
             "from calibopt.sim.program import YawProgram, Stop\n"
             "s = Simulator(); s2 = Simulator(); print(s.backend)\n")
-    env = {**os.environ, "CALIBOPT_NO_COMPILER": "1", "CALIBOPT_CACHE_DIR": str(tmp_path)}
+    env = {**os.environ, "CC": "/nonexistent/cc", "CALIBOPT_CACHE_DIR": str(tmp_path)}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "vm"

@@ -62,14 +62,13 @@ def default_directory() -> Path:
 
 
 def find_compiler() -> str | None:
-    """The C compiler to use: ``$CC`` or ``gcc``/``cc`` on PATH; None if there is none.
-
-    ``CALIBOPT_NO_COMPILER=1`` pretends there is none (to exercise the fallback).
-    """
-    if os.environ.get("CALIBOPT_NO_COMPILER") == "1":
-        return None
-    for name in (os.environ.get("CC"), "gcc", "cc"):
-        if name and shutil.which(name):
+    """The C compiler to use: ``$CC`` when it is set (None when that compiler is not there: calibopt does not swap
+    the compiler a user named for another), else ``gcc`` or ``cc`` on PATH; None if there is none."""
+    named = os.environ.get("CC")
+    if named:
+        return shutil.which(named)
+    for name in ("gcc", "cc"):
+        if shutil.which(name):
             return shutil.which(name)
     return None
 
@@ -144,7 +143,9 @@ class CompiledCache:
         """Compile ``source`` into the cache (if not there yet) and return the library path."""
         compiler = self.compiler
         if compiler is None:
-            raise CompilerUnavailable("no C compiler found (set CC or install gcc)")
+            named = os.environ.get("CC")
+            raise CompilerUnavailable(f"the C compiler CC={named} is not there (fix CC, or unset it to use gcc)"
+                                      if named else "no C compiler found (set CC or install gcc)")
         flags = self.flags(native)
         key = cache_key(source, compiler, flags + libs)
         lib = self.directory / f"calibopt_{key}.so"

@@ -1,9 +1,9 @@
 """One Gauss-Newton step: the whitened linear least-squares problem, reduced by QR, then solved directly (L2
 without bounds: the triangular system) or by cvxpy + Clarabel (bounds, Huber loss).
 
-The direct solve and Clarabel agree on the unconstrained L2 step (``CROSS_CHECK_CLARABEL`` runs both and
-compares them; the tests do); Clarabel costs a new conic problem per step (about 40 ms on 2 cores for the
-realistic_leo fit), the triangular solve microseconds.
+The direct solve and Clarabel agree where the bounds are not active (the tests compare a fit with loose
+``estimation.bounds``, solved by Clarabel, with the same fit without them, solved directly); Clarabel costs a new
+conic problem per step (about 40 ms on 2 cores for the realistic_leo fit), the triangular solve microseconds.
 """
 
 from __future__ import annotations
@@ -17,9 +17,6 @@ import scipy.linalg
 
 from calibopt.choices import Loss
 from calibopt.errors import SolverError
-
-#: Solve the unconstrained L2 step by Clarabel too and require agreement with the direct solution (tests).
-CROSS_CHECK_CLARABEL = False
 
 
 @dataclass
@@ -109,7 +106,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         rinv = np.linalg.pinv(R)
     sd = np.linalg.norm(rinv, axis=1)
     direct = Loss(loss) is not Loss.HUBER and not _bounded(lo) and not _bounded(hi)
-    if direct and not CROSS_CHECK_CLARABEL:
+    if direct:
         return _result(x_ls, rinv, R, col, nat, n_nuis, rows, "optimal (direct solve)", t0)
     s = np.maximum(np.abs(x_ls), sd)
     s[~np.isfinite(s) | (s == 0)] = 1.0
