@@ -12,6 +12,13 @@ import numpy as np
 DEFAULT_STUDY = "paper_fig3"
 
 
+def _force_option(p: argparse.ArgumentParser, files: str) -> None:
+    """``--force``: replace the user-named ``files`` (e.g. ``--json``) when they exist; the one wording of the rule."""
+    p.add_argument("--force", action="store_true",
+                   help=f"replace a file named by {files} that exists (without it calibopt never overwrites a file "
+                        "you name)")
+
+
 def _read_design_said(path):
     """:func:`~calibopt.design.export.read_design`, with a warning line when its maneuver was edited by hand."""
     from calibopt.design.export import read_design

@@ -41,9 +41,10 @@ def command(args: argparse.Namespace) -> int:
     from calibopt.ops.maneuver import export_design
 
     dj = design_json(results)
-    man = _design_maneuver(dj)
+    design_file = design_from_mapping(dj, "design.json")
+    man = design_file.maneuver(study)
     # the design's own command table: the one `calibopt maneuver design.json --csv` writes
-    table = export_design(design_from_mapping(dj, "design.json"), study, args.study).table
+    table = export_design(design_file, study, args.study).table
     import yaml
 
     designed = designed_study(study.raw, man if results["gains_matter"] else _without_gains(man),
@@ -72,16 +73,6 @@ def command(args: argparse.Namespace) -> int:
           "optimised lsq / four-position closed form (Monte Carlo RMS): "
           + ", ".join(f"{k} {v:.3f}" for k, v in r.items()) + f"; wrote {out}/")
     return 0
-
-
-def _design_maneuver(dj: dict):
-    """The maneuver of a ``design.json`` mapping (SI units; the one reader of design files checks it)."""
-    from calibopt.design.export import design_from_mapping
-    from calibopt.sections import Maneuver
-
-    d = design_from_mapping(dj, "design.json")
-    return Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s, (d.gains,) * len(d.stops_rad), d.start_yaw_rad,
-                    d.end_yaw_rad)
 
 
 def _without_gains(man):

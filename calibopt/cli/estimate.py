@@ -8,6 +8,7 @@ from pathlib import Path
 
 from calibopt.choices import Method, values
 from calibopt.cli._common import (
+    _force_option,
     _memory_option,
     _read_telemetry,
     _telemetry_options,
@@ -94,9 +95,7 @@ def command(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     """Register the command and its options on the subcommand parser ``sub``."""
     est = sub.add_parser("estimate", help="estimate corrections from a telemetry CSV")
-    est.add_argument("--force", action="store_true",
-                     help="replace a file named by --json that exists "
-                          "(without it calibopt never overwrites a file you name)")
+    _force_option(est, "--json / --corrections")
     est.add_argument("telemetry", help="CSV with t_s, psi_p_<unit>, eps_<unit>, mu_<unit> [, lam_<unit>]")
     est.add_argument("--config", required=True, help="study-style YAML (orbit, gyrocompass.gains)")
     est.add_argument("--method", default=Method.LSQ.value, choices=values(Method),

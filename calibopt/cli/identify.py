@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from calibopt.cli._common import (
+    _force_option,
     _memory_option,
     _read_design_said,
     _read_telemetry,
@@ -74,9 +75,7 @@ def command(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     """Register the command and its options on the subcommand parser ``sub``."""
     idn = sub.add_parser("identify", help="which errors a maneuver (study) or a telemetry file can determine")
-    idn.add_argument("--force", action="store_true",
-                     help="replace a file named by --json that exists "
-                          "(without it calibopt never overwrites a file you name)")
+    _force_option(idn, "--json")
     idn.add_argument("study", help="study YAML (its maneuver is analysed unless --telemetry is given)")
     idn.add_argument("--telemetry", help="analyse this telemetry CSV's yaw program instead")
     idn.add_argument("--design", help="analyse this design.json's maneuver (and predict its accuracy)")

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from calibopt.cli._common import (
+    _force_option,
     _number_type,
     _positive_seconds,
 )
@@ -52,9 +53,7 @@ def command(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     """Register the command and its options on the subcommand parser ``sub``."""
     man = sub.add_parser("maneuver", help="the design as operations fly it: command table (CSV, JSON) and CCSDS AEM")
-    man.add_argument("--force", action="store_true",
-                     help="replace a file named by --csv / --json / --aem that exists "
-                          "(without it calibopt never overwrites a file you name)")
+    _force_option(man, "--csv / --json / --aem")
     man.add_argument("design", help="design.json (written by calibopt design, or by hand)")
     man.add_argument("--csv", help="write the command table here (t_start_s,t_end_s,kind,yaw_start_deg,yaw_end_deg,"
                                    "rate_deg_s, then t_start_utc,t_end_utc and quaternions)")

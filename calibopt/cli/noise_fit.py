@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from calibopt.cli._common import _force_option
 from calibopt.errors import OutputError
 from calibopt.outputs import check_user_file as _check_user_file
 from calibopt.outputs import write_together as _write_together
@@ -37,9 +38,7 @@ def command(args: argparse.Namespace) -> int:
 def add_parser(sub) -> None:
     """Register the command and its options on the subcommand parser ``sub``."""
     nfit = sub.add_parser("noise-fit", help="fit noise terms to the Allan deviation of a static sensor log")
-    nfit.add_argument("--force", action="store_true",
-                     help="replace a file named by --yaml / --plot that exists "
-                          "(without it calibopt never overwrites a file you name)")
+    _force_option(nfit, "--yaml / --plot")
     nfit.add_argument("log", help="static log CSV: t_s, wx_<rate>, wy_<rate>, wz_<rate> (gyro) or t_s, "
                                   "eps_<angle>, mu_<angle> (ehs)")
     nfit.add_argument("--sensor", required=True, choices=["gyro", "ehs"], help="which sensor the log is from")

@@ -8,7 +8,7 @@ from datetime import datetime, timezone
 from typing import Any
 
 from calibopt.model.names import AXES
-from calibopt.units import ARCSEC, DEG_PER_H
+from calibopt.units import ARCSEC, ARW_UNITS, DEG_PER_H
 
 
 def _arcsec(x: float | None) -> str:
@@ -29,7 +29,7 @@ def _noise_text(n: dict[str, Any] | None) -> str:
     if n.get("ehs_markov_rad"):
         parts.append(f"EHS Gauss-Markov {n['ehs_markov_rad'] / ARCSEC:.1f}″, {n.get('ehs_markov_time_s'):g} s")
     if n.get("gyro_arw_rad_sqrt_s"):
-        parts.append(f"gyro ARW {n['gyro_arw_rad_sqrt_s'] * 60 / (ARCSEC * 3600):.4g} deg/sqrt(h)")
+        parts.append(f"gyro ARW {n['gyro_arw_rad_sqrt_s'] / ARW_UNITS['deg_sqrt_h']:.4g} deg/sqrt(h)")
     if n.get("gyro_bias_markov_rad_s"):
         parts.append(f"gyro bias Gauss-Markov {n['gyro_bias_markov_rad_s'] / DEG_PER_H:.3g} deg/h")
     if n.get("gyro_bias_random_walk_rad_s_sqrt_s"):
