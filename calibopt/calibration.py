@@ -22,6 +22,7 @@ from calibopt.sections import Study
 from calibopt.sim.program import Stop, YawProgram
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
 from calibopt.telemetry import Telemetry
+from calibopt.timescales import utc_text
 from calibopt.units import ARCMIN
 
 #: Fraction of the verification flight, at its end, averaged for the steady errors.
@@ -361,7 +362,7 @@ def run_study(study: Study, progress=None) -> dict:
         "seed": study.seed,
         # the absolute time of t = 0 (the orbit's epoch), kept in every output; None when the study gives none
         "epoch_utc": None if study.loop.orbit is None or study.loop.orbit.epoch_utc is None else
-        study.loop.orbit.epoch_utc.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z",
+        utc_text(study.loop.orbit.epoch_utc),
         "backend": sim.backend,
         "w0_rad_s": study.loop.w0_rad_s,
         "orbit": study.loop.orbit_record((0.0, float(t_now))),

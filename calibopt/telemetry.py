@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from calibopt.errors import TelemetryError
+from calibopt.timescales import TIME_SCALES, absolute_seconds, is_iso, scale_of_column, shift_epoch
 from calibopt.units import ANGLE_UNITS
 
 #: Two consecutive samples belong to one stop if their program yaw differs by less [rad].
@@ -249,92 +250,6 @@ def _units(units: str | dict | None) -> dict[str, str]:
     return out
 
 
-#: Time scales of absolute time stamps (``--time-scale``, ``telemetry.time_scale``, or the column name's suffix).
-TIME_SCALES = ("utc", "tai", "gps")
-#: GPS time runs 19 s behind TAI (no leap seconds since 1980-01-06).
-GPS_BEHIND_TAI_S = 19.0
-
-
-def scale_of_column(name: str) -> str | None:
-    """``utc`` / ``tai`` / ``gps`` for a time column named ``t_utc``, ``time_tai``, ``gps``, ``t_gps_s``, ...; else
-    None."""
-    n = name.strip().lower()
-    for sc in TIME_SCALES:
-        if n in (sc, f"t_{sc}", f"time_{sc}", f"t_{sc}_s", f"time_{sc}_s") or n.endswith("_" + sc):
-            return sc
-    return None
-
-
-def _epoch_text(t) -> str:
-    return t.utc.isot + "Z"
-
-
-def absolute_seconds(raw: pd.Series, col: str, p: Path, scale: str) -> tuple[np.ndarray, str | None]:
-    """ISO-8601 time stamps in ``scale`` (UTC, TAI or GPS; or GPS seconds since 1980-01-06 as numbers) as SI
-    seconds since the first one (missing cells NaN) and the first one's instant in UTC. Leap seconds from
-    ``astropy.time`` (its bundled IERS table): a UTC span across one counts it, TAI and GPS have none."""
-    from astropy.time import Time, TimeDelta
-
-    missing = raw.isin(_MISSING_TOKENS).to_numpy()
-    if not (~missing).any():
-        return np.full(len(raw), np.nan), None
-    vals = raw[~missing]
-    numeric = pd.to_numeric(vals, errors="coerce")
-    if numeric.notna().all():
-        if scale != "gps":
-            raise TelemetryError(f"{p}: column {col}: numbers in the {scale.upper()} scale are ambiguous; give ISO "
-                                 "8601 time stamps, GPS seconds since 1980-01-06 (--time-scale gps), or relative "
-                                 "seconds (t_s)")
-        num = numeric.to_numpy(dtype=float)
-        sec = np.full(len(raw), np.nan)
-        sec[~missing] = num - num[0]
-        return sec, _epoch_text(Time(num[0], format="gps"))
-    text = vals.str.replace("Z", "", regex=False).str.replace("z", "", regex=False)
-    sec = np.full(len(raw), np.nan)
-    try:
-        ts = pd.to_datetime(text, format="ISO8601")
-        if getattr(ts.dt, "tz", None) is not None:
-            ts = ts.dt.tz_convert("UTC").dt.tz_localize(None)
-        naive = (ts - ts.iloc[0]).dt.total_seconds().to_numpy(dtype=float)
-        first, last = ts.iloc[0].isoformat(), ts.iloc[-1].isoformat()
-    except (ValueError, TypeError, OverflowError):
-        naive = None  # e.g. a leap second 23:59:60, which pandas cannot hold: astropy reads every stamp
-        first = last = None
-    try:
-        if naive is None:
-            t_all = Time(list(text), format="isot", scale="utc" if scale == "utc" else "tai")
-            sec[~missing] = (t_all - t_all[0]).sec
-            t0 = t_all[0]
-        else:
-            t0 = Time(first, format="isot", scale="utc" if scale == "utc" else "tai")
-            sec[~missing] = naive
-            if scale == "utc":  # a leap second inside the span: the stamps' differences are short by it
-                t1 = Time(last, format="isot", scale="utc")
-                if abs((t1 - t0).sec - naive[-1]) > 1e-6:
-                    t_all = Time(list(ts.dt.strftime("%Y-%m-%dT%H:%M:%S.%f")), format="isot", scale="utc")
-                    sec[~missing] = (t_all - t_all[0]).sec
-    except ValueError as exc:
-        bad = next((i for i, v in enumerate(raw) if v not in _MISSING_TOKENS and not _is_iso(v)), 0)
-        raise TelemetryError(f"{p}: row {bad + 2}, column {col}: {raw.iloc[bad]!r} is neither seconds nor an "
-                             f"ISO-8601 {scale.upper()} time ({str(exc).splitlines()[0][:80]})") from None
-    if scale == "gps":
-        t0 = t0 + TimeDelta(GPS_BEHIND_TAI_S, format="sec")
-    return sec, _epoch_text(t0)
-
-
-def _iso_seconds(raw: pd.Series, col: str, p: Path) -> np.ndarray:
-    """ISO-8601 UTC time stamps as seconds since the first one (missing cells NaN)."""
-    return absolute_seconds(raw, col, p, "utc")[0]
-
-
-def _is_iso(v: str) -> bool:
-    try:
-        pd.Timestamp(v)
-    except (ValueError, TypeError):
-        return False
-    return True
-
-
 def snap_to_grid(t_s: np.ndarray, tolerance_s: float, sample_period_s: float | None, where: str
                  ) -> tuple[np.ndarray, float]:
     """Time stamps jittered around a regular grid put on it: ``(snapped, largest shift [s])``.
@@ -420,8 +335,8 @@ def _read_checked(p: Path, cols: dict[str, tuple[str, str | None]]):
         is_nan = raw.isin(_MISSING_TOKENS).to_numpy()
         num = pd.to_numeric(raw.where(~is_nan, "nan"), errors="coerce").to_numpy(dtype=float)
         bad = np.flatnonzero(np.isnan(num) & ~is_nan)
-        if key == "t_s" and bad.size and _is_iso(raw.iloc[bad[0]]):
-            num, bad = _iso_seconds(raw, col, p), np.array([], dtype=int)
+        if key == "t_s" and bad.size and is_iso(raw.iloc[bad[0]]):
+            num, bad = absolute_seconds(raw, is_nan, col, p, "utc")[0], np.array([], dtype=int)
             unit = "s"
         if bad.size:
             r = bad[0]
@@ -495,11 +410,11 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     epoch = None
     if scale is None:  # ISO stamps in a column of another name are UTC (the first rows tell)
         first = next((v for v in _text_column(p, t_col, nrows=50) if v not in _MISSING_TOKENS), None)
-        if first is not None and pd.isna(pd.to_numeric(first, errors="coerce")) and _is_iso(first):
+        if first is not None and pd.isna(pd.to_numeric(first, errors="coerce")) and is_iso(first):
             scale = "utc"
     if scale is not None:  # absolute time stamps: SI seconds from the first, and its instant
         raw = _text_column(p, t_col)
-        t_abs, epoch = absolute_seconds(raw, t_col, p, scale)
+        t_abs, epoch = absolute_seconds(raw, raw.isin(_MISSING_TOKENS).to_numpy(), t_col, p, scale)
         rest = {k: v for k, v in cols.items() if k != "t_s"}
         fast = _read_numeric(p, rest)
         values, nan_rows = fast if fast is not None else _read_checked(p, rest)
@@ -524,7 +439,7 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
         raise TelemetryError(f"{p}: row {row}: time t_s = {t[i]:g} is {what} (times must be strictly increasing; "
                              "sort the file and remove repeated samples)")
     if epoch is not None and t[0] != 0.0:  # the first row was dropped: the epoch is the first kept row's
-        epoch, t = _shift_epoch(epoch, float(t[0])), t - t[0]
+        epoch, t = shift_epoch(epoch, float(t[0])), t - t[0]
     snapped = 0.0
     if time_tolerance_s is not None:
         if not (isinstance(time_tolerance_s, (int, float)) and time_tolerance_s >= 0):
@@ -540,13 +455,6 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
 def _text_column(p: Path, col: str, nrows: int | None = None) -> pd.Series:
     return pd.read_csv(p, usecols=lambda c: c.strip() == col, dtype=str, keep_default_na=False,
                        skipinitialspace=True, nrows=nrows).iloc[:, 0].str.strip()
-
-
-def _shift_epoch(epoch_utc: str, seconds: float) -> str:
-    """``epoch_utc`` plus ``seconds`` (SI), as ISO 8601 UTC."""
-    from astropy.time import Time, TimeDelta
-
-    return _epoch_text(Time(epoch_utc.rstrip("Z"), format="isot", scale="utc") + TimeDelta(seconds, format="sec"))
 
 
 def write_telemetry(path: Path, t_s: np.ndarray, psi_p_rad: np.ndarray, eps_rad: np.ndarray,

@@ -275,3 +275,18 @@ def test_the_rk4_step_follows_the_sensor_rate():
     st = study_from_dict({**base, "noise": {"ehs_sample_period_s": 0.5}, "simulation": {"dt_s": 0.25}},
                          need_maneuver=False)
     assert st.simulation.dt_s == 0.25
+
+
+def test_simulate_and_maneuver_agree_on_when_the_first_stop_starts():
+    """maneuver.start_utc is the entry slew's command: the record's t = 0 (the first stop) is one entry slew later,
+    for calibopt simulate as for calibopt maneuver (one rule: ops.commands.study_epoch)."""
+    from calibopt.sim.files import epoch_of
+
+    st = study_from_dict({**STUDY, "orbit": {"altitude_km": 550.0},
+                          "maneuver": {**STUDY["maneuver"], "stops_deg": [-115.7, 32.6], "dwell_s": 100.0,
+                                       "start_utc": "2026-12-18T09:58:00Z"}}, need_maneuver=True)
+    first_stop, source = epoch_of(st)
+    assert first_stop == datetime(2026, 12, 18, 9, 58, tzinfo=timezone.utc) + timedelta(seconds=115.7 / 0.5)
+    assert "start_utc" in source
+    out = export_design(design_from_mapping(DESIGN, "design.json"), st, "s.yaml")
+    assert out.record["epoch"]["first_stop_utc"] == first_stop.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"

@@ -42,6 +42,7 @@ from calibopt.sections import (
     default_of,
 )
 from calibopt.sim.noise import NoiseModel, PeriodicError
+from calibopt.timescales import parse_utc
 from calibopt.units import circular_orbit_rate_rad_s
 
 # --------------------------------------------------------------------------- typed study
@@ -195,7 +196,7 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
     start_utc = None
     if man["start_utc"] is not None:
         try:
-            start_utc = ephemeris.parse_utc(man["start_utc"], "")
+            start_utc = parse_utc(man["start_utc"], "")
         except ValueError:
             raise ConfigError("maneuver.start_utc", f"{man['start_utc']!r} is not an ISO 8601 UTC time",
                               "write e.g. start_utc: '2026-12-18T09:30:00Z'") from None
@@ -246,7 +247,7 @@ def _t0_utc(orbit: dict[str, Any]):
     if orbit["t0_utc"] is None:
         return None
     try:
-        return ephemeris.parse_utc(orbit["t0_utc"], "")
+        return parse_utc(orbit["t0_utc"], "")
     except ValueError:
         raise ConfigError("orbit.t0_utc", f"{orbit['t0_utc']!r} is not an ISO 8601 UTC time",
                           "write e.g. t0_utc: '2026-12-18T09:30:00Z'") from None

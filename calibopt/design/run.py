@@ -40,6 +40,7 @@ from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
 from calibopt.progress import stage
 from calibopt.sections import Study
+from calibopt.timescales import utc_text
 
 
 def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProblem:
@@ -79,7 +80,7 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
 
 
 def _utc(t) -> str | None:
-    return None if t is None else t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+    return None if t is None else utc_text(t)
 
 
 def _finite_or_none(x: float) -> float | None:

@@ -153,14 +153,6 @@ class J2Path:
         return "point-mass + J2 gravity, RK4 in inertial axes from the osculating elements at t = 0"
 
 
-def parse_utc(text: str, what: str = "the time") -> datetime:
-    """An ISO 8601 UTC time (``2026-12-18T09:30:00Z``; a time without a zone is UTC)."""
-    try:
-        d = datetime.fromisoformat(str(text).strip().replace("Z", "+00:00"))
-    except ValueError:
-        raise ValueError(f"{what} {text!r} is not an ISO 8601 time (e.g. 2026-12-18T09:30:00Z)") from None
-    return d.replace(tzinfo=timezone.utc) if d.tzinfo is None else d.astimezone(timezone.utc)
-
 class Sgp4Path:
     """A TLE or OMM propagated by SGP4 (``sgp4`` library, TEME axes; module docstring); t = 0 at ``t0_utc``."""
 

@@ -19,7 +19,8 @@ import numpy as np
 
 from calibopt._version import __version__
 from calibopt.ops.attitude import body_quaternions
-from calibopt.ops.commands import CommandPlan, Epoch, inertial_state, samples, utc_text
+from calibopt.ops.commands import CommandPlan, Epoch, inertial_state, samples
+from calibopt.timescales import utc_text
 
 
 def aem_text(p: CommandPlan, epoch: Epoch, step_s: float, object_name: str, orbit=None,

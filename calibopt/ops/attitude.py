@@ -56,7 +56,7 @@ def quat_from_dcm(C: np.ndarray) -> np.ndarray:
         else:
             q[m] = np.stack([s02[m] / r, s12[m] / r, r, d01[m] / r], axis=1) / 2
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return np.where(q[:, 3:4] < 0, -q, q)
+    return np.where(q[:, 3:4] < 0, -q, q) + 0.0  # + 0.0: no -0 in what is written
 
 
 def dcm_from_quat(q: np.ndarray) -> np.ndarray:
@@ -92,16 +92,16 @@ def rtn_from_inertial(r_km: np.ndarray, v_km_s: np.ndarray) -> np.ndarray:
     return np.stack([R, T, N], axis=1)
 
 
-def body_quaternions(psi_rad: np.ndarray, r_km: np.ndarray | None = None,
-                     v_km_s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def body_quaternions(psi_rad: np.ndarray, r_km: np.ndarray | None = None, v_km_s: np.ndarray | None = None,
+                     continuous_signs: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """At program yaws ``psi_rad``: the body's quaternion with respect to the orbital frame, to RTN, and (with the
     orbit's inertial position and velocity at the same instants) to the inertial frame; each ``(N, 4)``,
-    sign-continuous."""
+    sign-continuous along the samples (an ephemeris), or each with ``qc >= 0`` (``continuous_signs=False``: rows
+    of a table)."""
+    signs = continuous if continuous_signs else (lambda q: q)
     c_bo = dcm_yaw(psi_rad)
-    q_orb = continuous(quat_from_dcm(c_bo))
     c_b_rtn = c_bo @ C_ORBITAL_FROM_RTN
-    q_rtn = continuous(quat_from_dcm(c_b_rtn))
     q_in = None
     if r_km is not None:
-        q_in = continuous(quat_from_dcm(c_b_rtn @ rtn_from_inertial(r_km, v_km_s)))
-    return q_orb, q_rtn, q_in
+        q_in = signs(quat_from_dcm(c_b_rtn @ rtn_from_inertial(r_km, v_km_s)))
+    return signs(quat_from_dcm(c_bo)), signs(quat_from_dcm(c_b_rtn)), q_in

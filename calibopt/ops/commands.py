@@ -16,16 +16,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from datetime import datetime, timedelta, timezone
+from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from calibopt.design.export import flown_program
+from calibopt.design.maneuvers import transition_s
 from calibopt.errors import ConfigError
 from calibopt.ops.attitude import body_quaternions
 from calibopt.sections import Maneuver
 from calibopt.sim.program import YawProgram, _slew_delta
+from calibopt.timescales import utc_text
 
 #: The contract columns of ``maneuver.csv`` (always), then the UTC columns (when an epoch is known), then the
 #: commanded attitude at the row's end as quaternions (scalar last, passive; body w.r.t. the orbital frame, and
@@ -41,11 +44,6 @@ def wrap_deg(deg: np.ndarray | float) -> np.ndarray:
     return np.mod(np.asarray(deg, dtype=float) + 180.0, 360.0) - 180.0
 
 
-def utc_text(t: datetime) -> str:
-    """ISO 8601 UTC with milliseconds and a ``Z`` (``2026-12-18T10:00:00.250Z``)."""
-    return t.astimezone(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
-
-
 @dataclass(frozen=True)
 class Epoch:
     """The UTC time of the record's ``t = 0`` (the first stop's start) and where it came from."""
@@ -55,6 +53,22 @@ class Epoch:
 
     def at(self, t_s: float) -> datetime:
         return self.first_stop_utc + timedelta(seconds=float(t_s))
+
+
+def study_epoch(study, entry_s: float | None = None) -> Epoch | None:
+    """The UTC of a study's record ``t = 0`` (the first stop's start), or None when the study gives none:
+    ``maneuver.start_utc`` (the entry slew's command) plus the entry slew (``entry_s``; default the slew from the
+    operational start yaw to the first stop), else the orbit's epoch."""
+    man = study.maneuver
+    if man.start_utc is not None:
+        if entry_s is None:
+            entry_s = transition_s(man.operational_start_yaw_rad, man.stops_rad[0], man.slew_rate_rad_s) \
+                if man.stops_rad else 0.0
+        return Epoch(man.start_utc + timedelta(seconds=entry_s), "maneuver.start_utc (the entry slew's command)")
+    orbit = study.loop.orbit
+    if orbit is not None and orbit.epoch_utc is not None:
+        return Epoch(orbit.epoch_utc, "the orbit's epoch (t = 0 of the record: the first stop's start)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -71,16 +85,12 @@ class CommandPlan:
     @property
     def entry_s(self) -> float:
         """The entry slew's duration [s] (0 when there is none)."""
-        if self.start_yaw_rad is None:
-            return 0.0
-        return abs(_slew_delta(self.maneuver.stops_rad[0], self.start_yaw_rad)) / self.maneuver.slew_rate_rad_s
+        return transition_s(self.start_yaw_rad, self.maneuver.stops_rad[0], self.maneuver.slew_rate_rad_s)
 
     @property
     def exit_s(self) -> float:
-        if self.end_yaw_rad is None:
-            return 0.0
-        return abs(_slew_delta(self.end_yaw_rad, self.program.segments[-1].yaw_end_rad)) / \
-            self.maneuver.slew_rate_rad_s
+        """The exit slew's duration [s] (0 when there is none)."""
+        return transition_s(self.program.segments[-1].yaw_end_rad, self.end_yaw_rad, self.maneuver.slew_rate_rad_s)
 
     @property
     def t_first_s(self) -> float:
@@ -127,8 +137,6 @@ class CommandPlan:
 def plan(maneuver: Maneuver, dt_s: float, steps_per_sample: int, start_yaw_rad: float | None,
          end_yaw_rad: float | None, exit_start_s: float | None = None) -> CommandPlan:
     """The command plan of ``maneuver`` flown on the grid ``dt_s`` x ``steps_per_sample``."""
-    from calibopt.design.export import flown_program
-
     prog = flown_program(maneuver, dt_s, steps_per_sample)
     return CommandPlan(maneuver, prog, start_yaw_rad, end_yaw_rad,
                        prog.duration_s if exit_start_s is None else max(prog.duration_s, exit_start_s))
@@ -150,24 +158,23 @@ def rounded(p: CommandPlan, dt_s: float, steps_per_sample: int, time_resolution_
                 raise ConfigError("--angle-resolution", f"stops {i} and {i + 1} round to the same yaw "
                                   f"{math.degrees(yaws[i]):g} deg", "give a finer angle resolution")
     dwells = list(man.dwells_s)
-    exit_start = None
+    entry = transition_s(p.start_yaw_rad, yaws[0], rate)
     if time_resolution_s:
         res = time_resolution_s
-        start = p.start_yaw_rad
-        t = 0.0 if start is None else abs(_slew_delta(yaws[0], start)) / rate  # arrival at stop 1, from command 1
+        t = entry  # arrival at stop 1, from the first command
         for i in range(len(yaws)):
             end = round((t + dwells[i]) / res) * res
             if end - t < res:
                 end = math.ceil((t + res) / res - 1e-9) * res
             dwells[i] = end - t
             if i + 1 < len(yaws):
-                t = end + abs(_slew_delta(yaws[i + 1], yaws[i])) / rate
-        entry = 0.0 if start is None else abs(_slew_delta(yaws[0], start)) / rate
-        m2 = replace(man, stops_rad=tuple(yaws), dwells_s=tuple(dwells))
-        prog_end = plan(m2, dt_s, steps_per_sample, None, None).program.duration_s
-        exit_start = math.ceil((entry + prog_end) / res - 1e-9) * res - entry  # on the record's clock
-    m2 = replace(man, stops_rad=tuple(yaws), dwells_s=tuple(dwells))
-    return plan(m2, dt_s, steps_per_sample, p.start_yaw_rad, p.end_yaw_rad, exit_start)
+                t = end + transition_s(yaws[i], yaws[i + 1], rate)
+    out = plan(replace(man, stops_rad=tuple(yaws), dwells_s=tuple(dwells)), dt_s, steps_per_sample, p.start_yaw_rad,
+               p.end_yaw_rad)
+    if time_resolution_s:  # the exit command rounded up to the resolution (on the record's clock)
+        res = time_resolution_s
+        out = replace(out, exit_start_s=math.ceil((entry + out.program.duration_s) / res - 1e-9) * res - entry)
+    return out
 
 
 def table(p: CommandPlan, epoch: Epoch | None = None, orbit: Any = None) -> pd.DataFrame:
@@ -186,10 +193,7 @@ def table(p: CommandPlan, epoch: Epoch | None = None, orbit: Any = None) -> pd.D
         data["t_end_utc"] = [utc_text(epoch.at(r["t1"])) for r in rows]
     t1 = np.array([r["t1"] for r in rows])
     state = inertial_state(orbit, t1)
-    q_orb, _, q_in = body_quaternions(y1, *(state or (None, None)))
-    q_orb = np.where(q_orb[:, 3:4] < 0, -q_orb, q_orb) + 0.0  # one sign per row (qc >= 0; + 0.0: no -0)
-    if q_in is not None:
-        q_in = np.where(q_in[:, 3:4] < 0, -q_in, q_in) + 0.0
+    q_orb, _, q_in = body_quaternions(y1, *(state or (None, None)), continuous_signs=False)  # each row qc >= 0
     for j, c in enumerate(ORBITAL_Q_COLUMNS):
         data[c] = q_orb[:, j]
     if q_in is not None:

@@ -12,10 +12,15 @@ from typing import Any
 
 import numpy as np
 
+from calibopt.config import load_study
+from calibopt.design.export import read_design, repeated_attitude_note, with_design
+from calibopt.design.run import predict
 from calibopt.errors import CalibOptError, ConfigError
 from calibopt.ops import commands as oc
 from calibopt.ops.aem import aem_text
 from calibopt.sections import Maneuver
+from calibopt.sim.noise import NoiseModel
+from calibopt.timescales import parse_utc, utc_text
 from calibopt.units import ARCSEC
 
 #: How the table's times and quaternions are to be read (in the JSON and the docs).
@@ -44,13 +49,12 @@ def _study_for(design_path: str, study_path: str | None):
         if not beside.is_file():
             return None, None
         study_path = str(beside)
-    from calibopt.config import load_study
-
     return load_study(study_path, need_maneuver=False), study_path
 
 
-def _grid(d, dt_s: float | None, sample_period_s: float | None) -> tuple[float, float, str]:
-    """The RK4 step and sample period [s]: the design file's; the options only where the file has none."""
+def _grid(d, dt_s: float | None, sample_period_s: float | None) -> tuple[float, float, int, str]:
+    """The RK4 step and sample period [s], and the steps per sample: the design file's; the options only where the
+    file has none."""
     out, source = [], []
     for name, given, flag, default in (("dt_s", d.dt_s, "--dt", 0.2),
                                        ("ehs_sample_period_s", d.sample_period_s, "--sample-period", 1.0)):
@@ -65,28 +69,21 @@ def _grid(d, dt_s: float | None, sample_period_s: float | None) -> tuple[float, 
             out.append(default if opt is None else opt)
             source.append(f"{name} {'default' if opt is None else flag} (the design file gives none)")
     dt, ts = out
-    m = round(ts / dt)
-    if m < 1 or abs(m * dt - ts) > 1e-9 * ts:
-        raise CalibOptError(f"the sample period {ts:g} s is not a whole multiple of the RK4 step {dt:g} s")
-    return dt, ts, "; ".join(source)
+    try:
+        m = NoiseModel(ehs_sample_period_s=ts).steps_per_sample(dt)  # the one check of the sample grid
+    except ValueError:
+        raise CalibOptError(f"the sample period {ts:g} s is not a whole multiple of the RK4 step {dt:g} s") from None
+    return dt, ts, m, "; ".join(source)
 
 
 def _epoch(start_utc: str | None, study, entry_s: float) -> oc.Epoch | None:
-    from calibopt.model.ephemeris import parse_utc
-
     if start_utc is not None:
         try:
             t = parse_utc(start_utc, "--start-utc")
         except ValueError as exc:
             raise CalibOptError(f"{exc}; give e.g. --start-utc 2026-12-18T10:00:00Z") from None
         return oc.Epoch(t + timedelta(seconds=entry_s), "--start-utc (the entry slew's command)")
-    if study is not None and study.maneuver.start_utc is not None:
-        return oc.Epoch(study.maneuver.start_utc + timedelta(seconds=entry_s),
-                        "maneuver.start_utc (the entry slew's command)")
-    orbit = None if study is None else study.loop.orbit
-    if orbit is not None and orbit.epoch_utc is not None:
-        return oc.Epoch(orbit.epoch_utc, "the orbit's epoch (t = 0 of the record: the first stop's start)")
-    return None
+    return None if study is None else oc.study_epoch(study, entry_s)
 
 
 def export(design_path: str, study_path: str | None = None, start_utc: str | None = None,
@@ -94,8 +91,6 @@ def export(design_path: str, study_path: str | None = None, start_utc: str | Non
            aem_step_s: float = 1.0, dt_s: float | None = None, sample_period_s: float | None = None,
            want_aem: bool = False) -> ManeuverExport:
     """The command table, its JSON record and (``want_aem``) the AEM of the design file at ``design_path``."""
-    from calibopt.design.export import read_design
-
     study, study_file = _study_for(design_path, study_path)
     return export_design(read_design(design_path), study, study_file, start_utc, time_resolution_s,
                          angle_resolution_deg, aem_step_s, dt_s, sample_period_s, want_aem)
@@ -106,14 +101,11 @@ def export_design(d, study=None, study_file: str | None = None, start_utc: str |
                   aem_step_s: float = 1.0, dt_s: float | None = None, sample_period_s: float | None = None,
                   want_aem: bool = False) -> ManeuverExport:
     """:func:`export` of a checked design file ``d`` (:class:`~calibopt.design.export.DesignFile`) and its study."""
-    from calibopt.design.export import repeated_attitude_note
-
     notes = [d.edited_note] if d.edited else []
     if d.slew_rate_rad_s is None:
         raise ConfigError(f"{d.path}: slew_rate_deg_s", "is required to build the command table",
                           "add slew_rate_deg_s to the design file")
-    dt, ts, grid_source = _grid(d, dt_s, sample_period_s)
-    m = round(ts / dt)
+    dt, ts, m, grid_source = _grid(d, dt_s, sample_period_s)
     start, end = d.start_yaw_rad, d.end_yaw_rad
     for which, v in (("start", start), ("end", end)):
         if v is None:
@@ -147,9 +139,9 @@ def export_design(d, study=None, study_file: str | None = None, start_utc: str |
         "start_yaw_deg": math.degrees(start), "end_yaw_deg": math.degrees(end),
         "entry_slew_s": flown.entry_s, "exit_slew_s": flown.exit_s, "window_s": flown.window_s,
         "design_total_time_s": d.total_time_s,
-        "epoch": None if epoch is None else {"first_command_utc": oc.utc_text(epoch.at(flown.t_first_s)),
-                                             "first_stop_utc": oc.utc_text(epoch.first_stop_utc),
-                                             "last_command_end_utc": oc.utc_text(epoch.at(flown.t_last_s)),
+        "epoch": None if epoch is None else {"first_command_utc": utc_text(epoch.at(flown.t_first_s)),
+                                             "first_stop_utc": utc_text(epoch.first_stop_utc),
+                                             "last_command_end_utc": utc_text(epoch.at(flown.t_last_s)),
                                              "source": epoch.source},
         "time_origin": TIME_ORIGIN, "quaternion_convention": QUATERNION_CONVENTION,
         "inertial_frame": None if "inertial_frame" not in table else orbit.inertial_frame,
@@ -184,9 +176,6 @@ def _prediction(study, d, designed: Maneuver, rounded: Maneuver) -> dict[str, An
         raise CalibOptError("rounding the commands changes the maneuver, and its prediction needs the study: give "
                             "--study STUDY.yaml (calibopt uses designed_study.yaml beside the design file when it "
                             "is there)")
-    from calibopt.design.export import with_design
-    from calibopt.design.run import predict
-
     base = with_design(study, d)
     out: dict[str, Any] = {}
     for label, man in (("as_designed", designed), ("as_commanded", rounded)):

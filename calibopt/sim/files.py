@@ -17,8 +17,11 @@ from datetime import datetime, timedelta, timezone
 import numpy as np
 import pandas as pd
 
+from calibopt.calibration import simulate_telemetry
 from calibopt.errors import ConfigError
+from calibopt.ops.commands import study_epoch
 from calibopt.sections import Study
+from calibopt.timescales import utc_text
 from calibopt.units import ANGLE_UNITS, ARCSEC, RATE_UNITS
 
 #: The epoch of simulated ground-segment time stamps when the study gives none (maneuver.start_utc, orbit epoch).
@@ -28,19 +31,16 @@ GROUND_COLUMNS = ("time_utc", "yaw_deg", "roll_arcsec", "pitch_arcsec")
 
 
 def epoch_of(study: Study) -> tuple[datetime, str]:
-    """The UTC of the record's ``t = 0`` and where it came from."""
-    orbit = study.loop.orbit
-    if orbit is not None and orbit.epoch_utc is not None:
-        return orbit.epoch_utc, "the orbit's epoch"
-    if study.maneuver.start_utc is not None:
-        return study.maneuver.start_utc, "maneuver.start_utc"
-    return DEFAULT_EPOCH, f"no epoch in the study: {DEFAULT_EPOCH.isoformat().replace('+00:00', 'Z')} assumed"
+    """The UTC of the record's ``t = 0`` (the first stop's start) and where it came from: the study's, as
+    ``calibopt maneuver`` takes it (:func:`calibopt.ops.commands.study_epoch`), else :data:`DEFAULT_EPOCH`."""
+    epoch = study_epoch(study)
+    if epoch is not None:
+        return epoch.first_stop_utc, epoch.source
+    return DEFAULT_EPOCH, f"no epoch in the study: {utc_text(DEFAULT_EPOCH)} assumed"
 
 
 def telemetry_frame(study: Study, seed: int | None = None, ground_segment: bool = False) -> pd.DataFrame:
     """One flight of the study's maneuver (its errors, noise and seed) as a telemetry table."""
-    from calibopt.calibration import simulate_telemetry
-
     if not study.maneuver.defined:
         raise ConfigError("maneuver.stops_deg", "calibopt simulate flies the study's maneuver, which it does not give",
                           "give maneuver.stops_deg and dwell_s (or fly a design: calibopt run --design)")
@@ -49,7 +49,7 @@ def telemetry_frame(study: Study, seed: int | None = None, ground_segment: bool 
         return pd.DataFrame({"t_s": tel.t_s, "psi_p_rad": tel.psi_p_rad, "eps_rad": tel.eps_rad,
                              "mu_rad": tel.mu_rad, "lam_rad": tel.lam_rad})
     epoch, _ = epoch_of(study)
-    stamps = [(epoch + timedelta(seconds=float(t))).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z" for t in tel.t_s]
+    stamps = [utc_text(epoch + timedelta(seconds=float(t))) for t in tel.t_s]
     return pd.DataFrame({"time_utc": stamps, "yaw_deg": np.degrees(tel.psi_p_rad) % 360.0,
                          "roll_arcsec": tel.eps_rad / ARCSEC, "pitch_arcsec": tel.mu_rad / ARCSEC})
 
