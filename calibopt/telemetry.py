@@ -4,7 +4,8 @@
 (gaps are allowed); they are seconds, or ISO-8601 UTC time stamps (``2026-12-14T10:00:00.25Z``;
 read as seconds since the first row). Empty cells and cells reading ``nan`` are missing
 samples: those rows are dropped and counted, except that a row missing one of ``eps``, ``mu`` with ``lam`` recorded
-is completed by eq. (9) (the loop used those very signals; :func:`recover_from_lam`). Anything else that is not
+is completed by eq. (9) (the loop used those very signals; :func:`recover_from_lam`), and a row with one of ``eps``,
+``mu`` still missing keeps the other (:class:`PartialRows`: the lsq estimator uses it). Anything else that is not
 a number is an error naming the row (the file's line number) and column. Stops are found from ``psi_p``:
 runs of at least two consecutive samples with the same program yaw.
 
@@ -18,7 +19,7 @@ from the file column's suffix, from a suffix on the signal (``eps_arcsec: roll``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +36,43 @@ _NAN_TOKENS = {"nan", "NaN", "NAN"}
 
 
 @dataclass(frozen=True)
+class PartialRows:
+    """Rows with one of the two readings recorded: ``t_s``, ``psi_p_rad`` and ``eps_rad``, ``mu_rad`` (NaN where
+    missing, exactly one per row). The lsq estimator uses the recorded one as a measurement and as the loop's known
+    input, the missing one as a gap (:mod:`calibopt.estimation.kalman`); the stop averages do not use them."""
+
+    t_s: np.ndarray
+    psi_p_rad: np.ndarray
+    eps_rad: np.ndarray
+    mu_rad: np.ndarray
+
+    def __post_init__(self):
+        arrays = {}
+        for name in ("t_s", "psi_p_rad", "eps_rad", "mu_rad"):
+            try:
+                a = np.array(getattr(self, name), dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise TelemetryError(f"PartialRows.{name}: not an array of numbers") from None
+            a.flags.writeable = False
+            arrays[name] = a
+        n = arrays["t_s"].size
+        if any(a.size != n for a in arrays.values()):
+            raise TelemetryError("PartialRows: every signal needs one value per time")
+        if not (np.isfinite(arrays["t_s"]).all() and np.isfinite(arrays["psi_p_rad"]).all()):
+            raise TelemetryError("PartialRows: t_s and psi_p_rad must be finite")
+        if np.any(np.isnan(arrays["eps_rad"]) == np.isnan(arrays["mu_rad"])):
+            raise TelemetryError("PartialRows: every row has exactly one of eps_rad, mu_rad recorded (NaN the other)")
+        for name, a in arrays.items():
+            object.__setattr__(self, name, a)
+
+    @property
+    def size(self) -> int:
+        return int(self.t_s.size)
+
+
+@dataclass(frozen=True)
 class Telemetry:
-    """Telemetry in SI units (rad, s) after dropping missing samples."""
+    """Telemetry in SI units (rad, s) after dropping missing samples (``partial``: the rows that kept one reading)."""
 
     t_s: np.ndarray
     psi_p_rad: np.ndarray
@@ -57,6 +93,9 @@ class Telemetry:
     epoch_utc: str | None = None
     #: the time scale of the file's time stamps (``utc``, ``tai``, ``gps``), None for relative seconds
     time_scale: str | None = None
+    #: rows inside the record with one of eps, mu recorded (the other missing and not recoverable from lam);
+    #: None when there are none. They are not in the arrays above (whole samples only).
+    partial: PartialRows | None = None
 
     def __post_init__(self):
         """Telemetry made through the API is checked as a file is (the same messages), and its arrays are read-only
@@ -87,6 +126,39 @@ class Telemetry:
                                  "before it (times must increase)")
         for name, a in arrays.items():
             object.__setattr__(self, name, a)
+        if self.partial is not None:
+            if not isinstance(self.partial, PartialRows):
+                raise TelemetryError("Telemetry.partial: a PartialRows, or None")
+            tp = self.partial.t_s
+            if tp.size and (tp[0] <= arrays["t_s"][0] or tp[-1] >= arrays["t_s"][-1]
+                            or np.any(np.diff(tp) <= 0) or np.isin(tp, arrays["t_s"]).any()):
+                raise TelemetryError("Telemetry.partial: its times must increase, lie inside the record and differ "
+                                     "from every whole sample's")
+            if not tp.size:
+                object.__setattr__(self, "partial", None)
+
+    def rows(self, a: int, b: int) -> Telemetry:
+        """The whole rows ``a .. b-1`` and the partial rows between the first and the last of them."""
+        t = self.t_s[a:b]
+        part = self.partial
+        if part is not None:
+            inside = (part.t_s > t[0]) & (part.t_s < t[-1])
+            part = PartialRows(*(getattr(part, k)[inside] for k in ("t_s", "psi_p_rad", "eps_rad", "mu_rad")))
+        return replace(self, t_s=t, psi_p_rad=self.psi_p_rad[a:b], eps_rad=self.eps_rad[a:b],
+                       mu_rad=self.mu_rad[a:b], lam_rad=self.lam_rad[a:b], partial=part)
+
+    def nominal(self) -> Telemetry:
+        """The same rows with every recorded signal zero (the nominal trajectory's telemetry: information)."""
+        part = self.partial
+        if part is not None:
+            part = PartialRows(part.t_s, part.psi_p_rad, part.eps_rad * 0.0, part.mu_rad * 0.0)  # NaN stays NaN
+        z = np.zeros_like(self.t_s)
+        return replace(self, eps_rad=z, mu_rad=z, lam_rad=z, partial=part)
+
+    @property
+    def n_partial(self) -> int:
+        """Rows with one reading recorded (:class:`PartialRows`)."""
+        return 0 if self.partial is None else self.partial.size
 
     def stop_segments(self) -> list[tuple[int, int]]:
         """``[first, last)`` sample ranges where the program yaw is constant (>= 2 samples)."""
@@ -428,13 +500,19 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
         n_recovered = recover_from_lam(values)
         nan_rows = np.any([np.isnan(v) for v in values.values()], axis=0)
     keep = ~nan_rows
-    t = values["t_s"][keep]
-    if t.size < 2:
+    # rows that keep one reading: time and yaw known, one of eps / mu recorded, inside the whole samples' span
+    one = ~np.isnan(values["t_s"]) & ~np.isnan(values["psi_p"]) & (np.isnan(values["eps"]) != np.isnan(values["mu"]))
+    kept = np.flatnonzero(keep)
+    if kept.size:
+        one[:kept[0]] = one[kept[-1] + 1:] = False
+    used = keep | one
+    t = values["t_s"][used]
+    if int(keep.sum()) < 2:
         raise TelemetryError(f"{p}: fewer than 2 usable samples (record more telemetry)")
     dt = np.diff(t)
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
-        row = int(np.flatnonzero(keep)[i]) + 2
+        row = int(np.flatnonzero(used)[i]) + 2
         what = "duplicated" if dt[i - 1] == 0 else "earlier than the row before"
         raise TelemetryError(f"{p}: row {row}: time t_s = {t[i]:g} is {what} (times must be strictly increasing; "
                              "sort the file and remove repeated samples)")
@@ -445,11 +523,15 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
         if not (isinstance(time_tolerance_s, (int, float)) and time_tolerance_s >= 0):
             raise TelemetryError(f"--time-tolerance must be a number of seconds >= 0, got {time_tolerance_s!r}")
         t, snapped = snap_to_grid(t, float(time_tolerance_s), sample_period_s, str(p))
+    whole = keep[used]
     psi, eps, mu = (values[k][keep] for k in ("psi_p", "eps", "mu"))
     lam_recorded = "lam" in values
     lam = values["lam"][keep] if lam_recorded else eps * np.cos(psi) + mu * np.sin(psi)  # eq. (9)
-    return Telemetry(t, psi, eps, mu, lam, int(nan_rows.sum()), lam_recorded, snapped, n_recovered=n_recovered,
-                     epoch_utc=epoch, time_scale=scale)
+    partial = None
+    if one.any():
+        partial = PartialRows(t[~whole], *(values[k][one] for k in ("psi_p", "eps", "mu")))
+    return Telemetry(t[whole], psi, eps, mu, lam, int(nan_rows.sum() - one.sum()), lam_recorded, snapped,
+                     n_recovered=n_recovered, epoch_utc=epoch, time_scale=scale, partial=partial)
 
 
 def _text_column(p: Path, col: str, nrows: int | None = None) -> pd.Series:

@@ -81,13 +81,14 @@ def test_estimate_accepts_other_units_without_lam(paper_out, tmp_path):
     before = out.read_text()
     assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out)]) == 2
     assert out.read_text() == before
-    # lsq (the default) on the same file: the dropped sample becomes a missing loop sample
+    # lsq (the default) on the same file: the row keeps its mu (a measurement and the loop's known input), its eps
+    # is a gap in that channel
     assert main(["estimate", str(csv), "--config", str(_write_config(tmp_path)), "--json", str(out),
                  "--force"]) == 0
     est = json.loads(out.read_text())
     ref = run["passes"][0]["estimates"]["lsq"]
-    assert est["method"] == "lsq" and est["n_dropped_nan"] == 1 and est["n_missing_samples"] == 1
-    assert est["n_samples"] == ref["n_samples"] - 1
+    assert est["method"] == "lsq" and est["n_dropped_nan"] == 0 and est["n_partial_rows"] == 1
+    assert est["n_missing_samples"] == 0 and est["n_samples"] == est["n_samples_used"] == ref["n_samples"]
     for k in CORRECTION_KEYS:
         assert est["corrections"][k] == pytest.approx(ref["corrections"][k], rel=1e-6)
 

@@ -13,7 +13,7 @@ from calibopt.estimation import identifiability as ident
 from calibopt.estimation import sample_map as model
 from calibopt.estimation.lsq import estimate_lsq
 from calibopt.model.names import COMBO_KEYS, FULL_KEYS
-from calibopt.telemetry import Telemetry
+from calibopt.telemetry import PartialRows, Telemetry
 
 KEYS = COMBO_KEYS
 #: the Earth-sensor and gyro noise of the reference case (issue "optimal design", realistic_leo)
@@ -124,35 +124,47 @@ def test_compiled_filter_equals_the_numpy_reference():
         np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12 * np.max(np.abs(v)))
 
 
-@pytest.mark.parametrize("chunk", [37, 100000])
-def test_streamed_filter_equals_the_numpy_reference(chunk, monkeypatch):
+@pytest.mark.parametrize("chunk,partial", [(37, False), (100000, False), (37, True)])
+def test_streamed_filter_equals_the_numpy_reference(chunk, partial, monkeypatch):
     """The compiled filter that assembles every node's matrices from the sample Jacobians itself, chunk by chunk
     (issue 12: memory and speed), is the numpy recursion to rounding: Gauss-Markov and bias states, the periodic
-    EHS error, missing samples and the stops-only problem's resets (a chunk of 37 nodes splits stops)."""
+    EHS error, missing samples, rows with one reading and the stops-only problem's resets (a chunk of 37 nodes
+    splits stops)."""
     noise = {**REALISTIC_NOISE, "gyro_bias_markov_deg_h": 0.01, "gyro_bias_markov_time_s": 2000.0,
              "ehs_periodic": {"roll_deg": 0.01, "pitch_deg": 0.005}}
     study = make_study(stops=(0, 90, 180), dwell=150.0, noise=noise)
     tel = simulate_telemetry(study)[0]
     keep = np.ones(tel.t_s.size, bool)
     keep[50:70] = False
+    one = np.zeros(tel.t_s.size, bool)
+    if partial:  # rows keeping one reading: eps at some, mu at others, in stops and in slews
+        one[[80, 81, 140, 260, 300, 420]] = True
+        keep &= ~one
+    part = PartialRows(tel.t_s[one], tel.psi_p_rad[one], np.where(np.arange(one.sum()) % 2, tel.eps_rad[one], np.nan),
+                       np.where(np.arange(one.sum()) % 2, np.nan, tel.mu_rad[one]))
     tel = Telemetry(tel.t_s[keep], tel.psi_p_rad[keep], tel.eps_rad[keep], tel.mu_rad[keep], tel.lam_rad[keep],
-                    0, True)
+                    0, True, partial=part if partial else None)
     prob = problem.reset_problem(tel, study.estimation_spec())
+    assert prob.grid.n_partial == (5 if partial else 0)  # one of the six lies in a slew the stops-only fit skips
     assert len(prob.reset_nodes) == 2
     monkeypatch.setattr(kalman, "CHUNK_NODES", chunk)  # the trajectory in chunks too
     g = prob.grid
     x0 = problem.initial_guess(prob)
     theta = np.array([1e-3, -2e-3, 1e-6, 2e-6, -1e-6])
     p = prob.params_with(theta)
-    x, h0 = model.reference_trajectory(prob.fns, x0, p, g.U, g.y, g.rec, g.h_s)
+    x, h0 = model.reference_trajectory(prob.fns, x0, p, g.U, g.y, g.channels, g.h_s)
     starts = [x0] + [x[j] * (1 + 1e-3) for j in prob.reset_nodes]
     x, h0 = prob.trajectory(theta, starts)
     resets = tuple((j, problem.x0_tangent(s)) for j, s in zip(prob.reset_nodes, starts[1:]))
     e0 = (g.y - h0)[g.rec]
     common = (e0, prob.T, problem.x0_tangent(x0), prob.periodic, prob.noise)
-    jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.rec, g.h_s)
+    jac = model.jacobians_along(prob.fns, x, p, g.U, g.y, g.channels, g.h_s)
     ref = kalman.innovation_rows(jac, g.rec, *common, compiled_filter=False, resets=resets,
-                                 drift_cols=prob.drift_cols)
+                                 drift_cols=prob.drift_cols, channels=g.channels)
+    if partial:  # the missing readings' whitened rows are zero, the recorded ones' are not
+        miss = ~g.measured
+        assert miss.sum() == 5 and np.all(ref[0][miss] == 0) and np.all(ref[1][miss] == 0)
+        assert np.all(np.abs(ref[0][g.measured]) > 0)
     out = kalman.innovation_rows_streamed(prob.fns, g, x, p, *common, resets=resets, drift_cols=prob.drift_cols,
                                           chunk_nodes=chunk, keep_covariances=True)
     assert out is not None and ref[1].shape[2] == 3 * 3 + 4 + 5
@@ -165,7 +177,7 @@ def test_streamed_filter_equals_the_numpy_reference(chunk, monkeypatch):
     for u, v in zip(along, ref):
         np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-11 * np.max(np.abs(v)))
     # the chunked trajectory of the problem is the one-piece reference trajectory
-    xs = [model.reference_trajectory(prob.fns, s, p, g.U[a:b], g.y[a:b], g.rec[a:b], g.h_s)
+    xs = [model.reference_trajectory(prob.fns, s, p, g.U[a:b], g.y[a:b], g.channels[a:b], g.h_s)
           for s, (a, b) in zip(starts, zip((0, *prob.reset_nodes), (*prob.reset_nodes, g.t_s.size)))]
     np.testing.assert_array_equal(x, np.concatenate([xs[0][0][:-1], xs[1][0][:-1], xs[2][0]]))
 

@@ -115,3 +115,42 @@ def test_whole_rows_missing_cost_the_loop_input_and_the_sigmas_stay_honest(fligh
     for z in (np.array(z_full), np.array(z_gap)):
         rms = np.sqrt(np.mean(z**2))
         assert 0.6 < rms < 1.5, (rms, z)
+
+
+def test_a_row_with_one_reading_and_no_lam_uses_that_reading_and_stays_honest(flights, tmp_path, k=30):
+    """Without ``lam`` a row missing eps or mu cannot be completed: the recorded reading is a measurement and the
+    loop's known input, the missing one a gap in its channel (its loop kick carried as process noise). Measured on
+    these flights: one row's missing reading costs ``Dy`` 1.28-1.32x when it is the one in lam (eps at 0/180 deg),
+    1.06x when it is not; the whole row 1.31-1.36x. So: the reading that is there is used (never worse than
+    dropping the row, never better than the complete file), and over the draws the sigmas stay honest."""
+    (t, psi, eps, mu, _), truth = flights
+    true = np.array([truth[kk] for kk in COMBO_KEYS])
+    rng = np.random.default_rng(10 + k)
+    z = []
+    for d in range(N_DRAWS):
+        c0, s0, _ = _fit(_write_no_lam(tmp_path, f"full{d}", t, psi, eps[d], mu[d]))
+        rows = _stop_rows(t, psi, k, rng)
+        col = rng.choice(["eps_rad", "mu_rad"], size=k)
+        blank = {c: rows[col == c] for c in ("eps_rad", "mu_rad")}
+        c1, s1, r = _fit(_write_no_lam(tmp_path, f"one{d}", t, psi, eps[d], mu[d], blank))
+        assert r["n_partial_rows"] == k and r["n_missing_samples"] == 0 and r["n_dropped_nan"] == 0
+        assert r["n_samples_used"] == t.size
+        assert np.all(s1 >= s0 * (1 - 1e-3))  # a missing reading never adds information
+        if d < 3:  # the reading that is there is worth something: better than the whole row dropped
+            _, s2, r2 = _fit(_write_no_lam(tmp_path, f"row{d}", t, psi, eps[d], mu[d],
+                                           {"eps_rad": rows, "mu_rad": rows}))
+            assert r2["n_missing_samples"] == k
+            assert np.all(s1 <= s2 * (1 + 1e-3)), s1 / s2
+            assert np.any(s1 < s2 * (1 - 1e-3)), s1 / s2
+        z.append((c1 - true) / s1)
+    rms = np.sqrt(np.mean(np.array(z) ** 2))
+    assert 0.6 < rms < 1.5, (rms, z)
+
+
+def _write_no_lam(tmp: Path, name: str, t, psi, eps, mu, blank: dict[str, np.ndarray] | None = None) -> Path:
+    df = pd.DataFrame({"t_s": t, "psi_p_deg": np.rad2deg(psi), "eps_deg": np.rad2deg(eps), "mu_deg": np.rad2deg(mu)})
+    for col, rows in (blank or {}).items():
+        df.loc[rows, col.replace("_rad", "_deg")] = np.nan  # written as an empty cell
+    p = tmp / f"{name}.csv"
+    df.to_csv(p, index=False, float_format="%.17g")
+    return p

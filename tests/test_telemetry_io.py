@@ -74,7 +74,7 @@ def test_cli_estimate_empty_cells_other_names_jitter(flown, tmp_path, capsys):
                  "--columns", "t_s=time_s,psi_p=yaw_deg,eps=roll_arcsec,mu=pitch_arcsec", "--time-tolerance", "0.02"])
     err = capsys.readouterr().err
     assert code == 0, err
-    assert "row(s) with empty or nan cells read as missing samples" in err and "snapped" in err
+    assert "row(s) with one of eps, mu recorded: lsq uses that reading" in err and "snapped" in err
     res = json.loads(out.read_text())
     assert res["status"] == "ok"
     for k in ("ehs_roll_rad", "ehs_pitch_rad"):  # the same data less 2 % of the rows: within a sigma

@@ -40,6 +40,9 @@ def _read_telemetry(args: argparse.Namespace, study):
     if tel.n_recovered:
         print(f"calibopt: {args.telemetry}: {tel.n_recovered} row(s) missing one of eps, mu, lam completed from the "
               "other two by eq. (9) (the signals the loop used)", file=sys.stderr)
+    if tel.n_partial:
+        print(f"calibopt: {args.telemetry}: {tel.n_partial} row(s) with one of eps, mu recorded: lsq uses that reading "
+              "(the stop averages skip the rows)", file=sys.stderr)
     if tel.time_snapped_max_s:
         print(f"calibopt: {args.telemetry}: time stamps snapped onto the sample grid (largest shift "
               f"{tel.time_snapped_max_s:.3g} s)", file=sys.stderr)

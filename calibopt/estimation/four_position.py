@@ -215,7 +215,7 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
         **extra,
         "stops": [s.__dict__ for s in averages],
         "n_samples": int(tel.t_s.size),
-        "n_dropped_nan": tel.n_dropped_nan,
+        "n_dropped_nan": tel.n_dropped_nan + tel.n_partial,  # the stop averages take whole rows only
         "n_recovered_from_lam": tel.n_recovered,
         "w0_rad_s": spec.loop.w0_rad_s,
         "orbit": spec.loop.orbit_record((float(tel.t_s[0]), float(tel.t_s[-1]))),

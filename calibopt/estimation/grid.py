@@ -31,10 +31,11 @@ GRID_TOL = 1e-3
 @dataclass(frozen=True)
 class Grid:
     """Nodes ``t_s`` (N,), program yaw ``psi_rad`` (N,, unwrapped), signals ``y`` (N, 2: eps, mu),
-    ``rec`` (recorded flags), RK4 step ``h_s`` (``n_sub`` steps per sample), and the RK4 program input
-    :meth:`program_input` (yaw, rate and the orbital-rate offsets at the three RK4 instants of every step,
-    :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), computed on demand for a range of nodes: a long
-    record never holds all of it (24 ``n_sub`` numbers per node). The orbital-frame offsets of a time-varying orbit
+    ``rec`` (recorded flags: a node with at least one reading), ``partial`` (N, 2) the recorded readings of each node
+    (None: every recorded node has both; :attr:`channels`), RK4 step ``h_s`` (``n_sub`` steps per sample), and the
+    RK4 program input :meth:`program_input` (yaw, rate and the orbital-rate offsets at the three RK4 instants of
+    every step, :data:`~calibopt.model.gyrocompass.PROGRAM_INPUT_NAMES`), computed on demand for a range of nodes: a
+    long record never holds all of it (24 ``n_sub`` numbers per node). The orbital-frame offsets of a time-varying orbit
     are computed once per grid when they fit in :data:`ORBIT_CACHE_BYTES` (each Gauss-Newton iteration asks for
     the program input again)."""
 
@@ -51,6 +52,9 @@ class Grid:
     knots: tuple[np.ndarray, np.ndarray] | None = None
     #: slews whose ends :func:`program_knots` could not place (left linear between their outer samples)
     program_notes: tuple[str, ...] = ()
+    #: (N, 2) bool: which of eps, mu each node recorded (rows of :class:`~calibopt.telemetry.PartialRows` have one);
+    #: None when every recorded node has both. Read through :attr:`channels` (which also honours ``rec``).
+    partial: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "_orbit_cache", None)
@@ -58,6 +62,36 @@ class Grid:
     @property
     def n_recorded(self) -> int:
         return int(self.rec.sum())
+
+    @property
+    def channels(self) -> np.ndarray:
+        """``(N, 2)`` float flags of the readings (eps, mu) each node recorded: what drove the loop as recorded
+        (input-driven) and what is measured; 0 where the reading is missing (a gap in that channel)."""
+        ch = np.repeat(np.asarray(self.rec, dtype=float)[:, None], 2, axis=1)
+        if self.partial is not None:
+            ch *= self.partial
+        return ch
+
+    @property
+    def measured(self) -> np.ndarray:
+        """``(n_recorded, 2)`` bool: which reading of each recorded node is a measurement (the rows of the whitened
+        innovations that carry data; the others are zero)."""
+        return self.channels[np.asarray(self.rec, dtype=bool)] > 0
+
+    @property
+    def whole(self) -> np.ndarray:
+        """``(N,)`` bool: the nodes that recorded both readings (the telemetry's whole rows, where still used)."""
+        return self.channels.sum(axis=1) == 2
+
+    @property
+    def n_missing_readings(self) -> int:
+        """Readings missing at recorded nodes (their whitened innovation rows are zero)."""
+        return int(2 * self.n_recorded - np.count_nonzero(self.measured))
+
+    @property
+    def n_partial(self) -> int:
+        """Recorded nodes with one reading."""
+        return int(np.count_nonzero(self.rec & (self.channels.sum(axis=1) == 1)))
 
     def _orbit_offsets(self, a: int, b: int) -> np.ndarray:
         """``(b - a, n_sub, 3, N_ORBIT_INPUTS)``: the orbital-frame offsets at every sub-step's three RK4 nodes."""
@@ -248,17 +282,7 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
     orbital-rate offsets at the telemetry's times (``t_s`` counts from the orbit's t = 0).
     """
     ts = float(sample_period_s)
-    rel = (tel.t_s - tel.t_s[0]) / ts
-    k = np.rint(rel).astype(np.int64)
-    off = np.abs(rel - k)
-    bad = np.flatnonzero(off > GRID_TOL)
-    if bad.size:
-        i = int(bad[np.argmax(off[bad])])
-        raise TelemetryError(
-            f"{bad.size} row(s) are not on the loop's sample grid of {ts:g} s from t_s = {tel.t_s[0]:g}; the worst, "
-            f"t_s = {tel.t_s[i]:.6g}, is {off[i] * ts:.3g} s off (set noise.ehs_sample_period_s to the on-board "
-            "sample period; if the time stamps are jittered, --time-tolerance / telemetry.time_tolerance_s snaps them "
-            "onto the grid)")
+    k = _grid_index(tel.t_s, tel.t_s[0], ts)
     n = int(k[-1]) + 1
     if n > 20 * tel.t_s.size + 1000:
         raise TelemetryError(f"telemetry spans {n} loop samples of {ts:g} s but has only {tel.t_s.size} rows "
@@ -279,5 +303,34 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
     y[k, 0], y[k, 1] = tel.eps_rad, tel.mu_rad
     rec = np.zeros(n, dtype=bool)
     rec[k] = True
+    partial = None
+    if tel.partial is not None:  # rows with one reading: that channel recorded, the other a gap
+        pr = tel.partial
+        kp = _grid_index(pr.t_s, tel.t_s[0], ts)
+        if rec[kp].any():
+            i = int(np.flatnonzero(rec[kp])[0])
+            raise TelemetryError(f"the row at t_s = {pr.t_s[i]:.6g} (one reading) falls on the loop sample of a whole "
+                                 "row: two rows for one sample (check the time column)")
+        have = np.column_stack([~np.isnan(pr.eps_rad), ~np.isnan(pr.mu_rad)])
+        y[kp] = np.where(have, np.column_stack([pr.eps_rad, pr.mu_rad]), 0.0)
+        rec[kp] = True
+        partial = np.ones((n, 2), dtype=bool)
+        partial[kp] = have
     n_sub = max(1, math.ceil(ts / dt_s - 1e-9))
-    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates, knots, notes)
+    return Grid(t, psi, y, rec, ts, n_sub, ts / n_sub, orbit_rates, knots, notes, partial)
+
+
+def _grid_index(t_s: np.ndarray, t0_s: float, ts: float) -> np.ndarray:
+    """The loop sample of every row (``t0_s + k ts``); a TelemetryError naming the worst row off the grid."""
+    rel = (t_s - t0_s) / ts
+    k = np.rint(rel).astype(np.int64)
+    off = np.abs(rel - k)
+    bad = np.flatnonzero(off > GRID_TOL)
+    if bad.size:
+        i = int(bad[np.argmax(off[bad])])
+        raise TelemetryError(
+            f"{bad.size} row(s) are not on the loop's sample grid of {ts:g} s from t_s = {t0_s:g}; the worst, "
+            f"t_s = {t_s[i]:.6g}, is {off[i] * ts:.3g} s off (set noise.ehs_sample_period_s to the on-board "
+            "sample period; if the time stamps are jittered, --time-tolerance / telemetry.time_tolerance_s snaps them "
+            "onto the grid)")
+    return k

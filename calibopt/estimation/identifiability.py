@@ -21,7 +21,7 @@ Two analyses, both from CasADi's exact derivatives of the model:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -116,8 +116,7 @@ def _information_factor(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, .
     the program), so this is the information of the maneuver, not of one noise realisation.
     Units are angle-equivalent (:func:`natural_scale`); weights from the spec's noise.
     """
-    nominal = replace(tel, eps_rad=np.zeros_like(tel.eps_rad), mu_rad=np.zeros_like(tel.mu_rad),
-                      lam_rad=np.zeros_like(tel.lam_rad))
+    nominal = tel.nominal()
     # the nuisance parameters the estimator carries (scale factors, the loop) with their priors, marginalised
     nuis = tuple(k for k in nuisance_keys(spec) if k not in keys)
     prob = (reset_problem if stops_only else make_problem)(nominal, spec, nuis + keys)

@@ -19,6 +19,9 @@ rate error (x, y, z; when modelled). Per sample ``j`` (period ``T_s``):
 * recorded (input-driven): ``dx+ = (Gx - Gn Hx) dx + (Gp - Gn Hp) dp + Gd b + w_gyro``;
 * missing (closed loop):   ``dx+ = Gx dx + Gp dp + Gn (g + periodic + v) + Gd b + w_gyro``;
 * measurement of a recorded sample: ``y = h0 + Hx dx + Hp dp + g + periodic + v``,
+* a sample with one reading recorded (the other missing): that reading input-driven and measured, the other closed
+  loop (the ``Gn`` column of each reading takes the form of its own flag); the missing reading's measurement row is
+  zero, so its whitened row is 0 and the update is the recorded reading's alone,
 
 with ``v`` the white EHS noise (covariance ``R``), ``Gd`` the drift columns of ``Gp``
 (a gyro rate error acts like a drift over the sample), ``Cov(w_gyro) = sigma^2 Qg``.
@@ -34,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibopt.codegen.sources import c_source
+from calibopt.estimation.sample_map import channel_flags, jacobian_buffers, jacobian_buffers_along, reference_trajectory
 from calibopt.model.gyrocompass import ERROR_NAMES
 from calibopt.sim.noise import NoiseModel, gauss_markov
 
@@ -125,6 +129,7 @@ def innovation_rows(
     compiled_filter: bool = True,
     resets: tuple[tuple[int, np.ndarray], ...] = (),
     drift_cols: list[int] | None = None,
+    channels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened innovations of every recorded sample.
 
@@ -138,10 +143,13 @@ def innovation_rows(
     is replaced; the sensor and gyro error states carry on). Unknowns are ordered
     ``(x0 nuisance, reset nuisance in order, periodic, parameters)``. Returns ``(w_e0, w_E, S)``:
     ``(n_rec, 2)``, ``(n_rec, 2, n_theta)`` and the innovation covariances ``(n_rec, 2, 2)``.
+    ``channels`` ``(N, 2)``: the recorded flags of each node's two readings (:attr:`Grid.channels`; default: both
+    readings of every recorded node); the whitened row of a missing reading is 0.
     The recursion runs in compiled C (cached) unless ``compiled_filter`` is False or there
     is no compiler; the numpy implementation is the reference.
     """
     n = rec.size
+    ch = channel_flags(rec if channels is None else channels)
     d = FilterDims.of(x0_tangent, len(resets), periodic, param_map.shape[1], noise)
     nx, n_t0, n_t, n_per, n_th, nz = d.nx, d.n_t0, d.n_t, d.n_per, d.n_th, d.nz
     ig = slice(nx, nx + 2) if noise.has_markov else None
@@ -157,18 +165,20 @@ def innovation_rows(
     r_w = noise.ehs_white_rad**2
     q_g = noise.gyro_step_sigma_rad_s**2 * jac["Qg"]
 
-    # Transition F (N, nz, nz), input Gamma (N, nz, n_th), process noise Q (N, nz, nz).
-    recf = rec[:, None, None]
+    # Transition F (N, nz, nz), input Gamma (N, nz, n_th), process noise Q (N, nz, nz). Each reading's column of
+    # Gn: input-driven where recorded (gn_o), closed loop where missing (gn_m).
+    gn_o = gn * ch[:, None, :]
+    gn_m = gn * (1.0 - ch)[:, None, :]
     F = np.zeros((n, nz, nz))
-    F[:, :nx, :nx] = np.where(recf, gx - gn @ hx, gx)
+    F[:, :nx, :nx] = gx - gn_o @ hx
     Gam = np.zeros((n, nz, n_th))
-    Gam[:, :nx, sl_par] = np.where(recf, gp_par - gn @ hp_par, gp_par)
+    Gam[:, :nx, sl_par] = gp_par - gn_o @ hp_par
     Q = np.zeros((n, nz, nz))
-    Q[:, :nx, :nx] = q_g + np.where(recf, 0.0, r_w * gn @ gn.transpose(0, 2, 1))
+    Q[:, :nx, :nx] = q_g + r_w * gn_m @ gn_m.transpose(0, 2, 1)
     if periodic is not None:
-        Gam[:, :nx, sl_per] = np.where(recf, 0.0, gn @ periodic)
+        Gam[:, :nx, sl_per] = gn_m @ periodic
     if ig is not None:
-        F[:, :nx, ig] = np.where(recf, 0.0, gn)
+        F[:, :nx, ig] = gn_m
         F[:, ig, ig] = noise.markov_a * np.eye(2)
         Q[:, ig, ig] = noise.markov_sigma_rad**2 * (1 - noise.markov_a**2) * np.eye(2)
     if ib is not None:
@@ -183,6 +193,10 @@ def innovation_rows(
     Pi[:, :, sl_par] = hp_par
     if periodic is not None:
         Pi[:, :, sl_per] = periodic
+    if (ch != ch[:, :1]).any():  # a node with one reading: the missing one's measurement row is zero
+        H *= ch[:, :, None]
+        Pi *= ch[:, :, None]
+        e0_meas = e0_meas * ch[np.asarray(rec, dtype=bool)]
 
     for r, (j, tan) in enumerate(resets):
         if not 0 < j < n:
@@ -233,9 +247,9 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
     from calibopt.codegen import as_long_ptr, as_ptr
-    from calibopt.estimation.sample_map import jacobian_buffers, jacobian_buffers_along, reference_trajectory
 
     rec = grid.rec
+    chan = grid.channels  # (n, 2): the readings each node recorded
     n = rec.size
     d = FilterDims.of(x0_tangent, len(resets), periodic, param_map.shape[1], noise)
     nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
@@ -257,7 +271,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     res_tan = np.ascontiguousarray(np.array([t for _, t in resets], dtype=float).reshape(len(resets), nx, n_t0))
     Tm = np.ascontiguousarray(param_map, dtype=float)
     per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
-    recf = np.ascontiguousarray(rec, dtype=float)
+    recf = np.ascontiguousarray(chan, dtype=float)
     e0c = None if e0_meas is None else np.ascontiguousarray(e0_meas, dtype=float)
     P, M = _initial_state(d, noise, x0_tangent)
     m = np.zeros(nz)
@@ -292,8 +306,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     def trajectory(c: int, x_start: np.ndarray):
         a_, b_ = chunks[c]
         U_ = grid.program_input(a_, b_)
-        return U_, reference_trajectory(fns, x_start, p[a_:b_] if p.ndim == 2 else p, U_, grid.y[a_:b_], rec[a_:b_],
-                                        grid.h_s)[0]
+        return U_, reference_trajectory(fns, x_start, p[a_:b_] if p.ndim == 2 else p, U_, grid.y[a_:b_],
+                                        chan[a_:b_], grid.h_s)[0]
 
     worker = _pipeline_pool() if pipe else None
     ahead = worker.submit(trajectory, 0, starts[0]) if pipe else None
@@ -304,12 +318,13 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
             U, xs = ahead.result()
             if c + 1 < len(chunks):
                 ahead = worker.submit(trajectory, c + 1, restart.get(chunks[c + 1][0], xs[-1]))
-            jb = jacobian_buffers(fns, xs, pa, U, grid.y[a:b], rec[a:b], grid.h_s)
+            jb = jacobian_buffers(fns, xs, pa, U, grid.y[a:b], chan[a:b], grid.h_s)
         elif x is not None:
-            jb = jacobian_buffers(fns, x[a:b], pa, grid.program_input(a, b), grid.y[a:b], rec[a:b], grid.h_s)
+            jb = jacobian_buffers(fns, x[a:b], pa, grid.program_input(a, b), grid.y[a:b], chan[a:b], grid.h_s)
         else:
             x_start = starts[0] if a == 0 else restart.get(a, x_next)
-            jb = jacobian_buffers_along(fns, x_start, pa, grid.program_input(a, b), grid.y[a:b], rec[a:b], grid.h_s)
+            jb = jacobian_buffers_along(fns, x_start, pa, grid.program_input(a, b), grid.y[a:b], chan[a:b],
+                                        grid.h_s)
             x_next = jb["x_next"][-1, 0, :].copy()
         # the measured innovations: given, or of the trajectory just made
         e0_c = e0c[k:] if x is not None else np.ascontiguousarray((grid.y[a:b] - jb["h0"][:, 0, :])[rec[a:b]])

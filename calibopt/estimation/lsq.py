@@ -241,7 +241,8 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
     d = np.sqrt(np.diag(info_nat))
     cond = float(np.linalg.cond(info_nat / np.outer(d, d)))
     res = fit.residuals / math.sqrt(scale2)
-    diag = residual_diagnostics(res)
+    meas = prob.grid.measured
+    diag = residual_diagnostics(res, meas)
     t_rec = prob.grid.t_s[np.asarray(prob.grid.rec, dtype=bool)]
     att = attitude_of(fit_.starts[0], float(prob.grid.psi_rad[0]))
     per = fit.theta[fit_.n_front - len(prob.periodic_keys):fit_.n_front]
@@ -259,10 +260,11 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "condition_number_definition": "2-norm condition number of the five combinations' Fisher information "
                                        "(initial state and other nuisance marginalised), scaled to unit diagonal",
         "singular_values_relative": rel_sv.tolist(),
-        "n_samples": int(tel.t_s.size),
+        "n_samples": int(tel.t_s.size + tel.n_partial),
         "n_samples_used": int(prob.grid.n_recorded),
         "n_dropped_nan": tel.n_dropped_nan,
         "n_recovered_from_lam": tel.n_recovered,
+        "n_partial_rows": int(prob.grid.n_partial),
         "n_missing_samples": int(prob.grid.rec.size - prob.grid.n_recorded),
         "sample_period_s": prob.grid.sample_period_s,
         "rk4_step_s": prob.grid.h_s,
@@ -275,8 +277,8 @@ def _report(fit_: Fit, tel: Telemetry) -> LsqResult:
         "iterations": fit_.history,
         "residuals": diag,
         # the whitened innovations over time, for the estimate's report (a private key: not in the JSON)
-        "_residuals": ({"t_s": t_rec, "eps": np.asarray(res[:, 0], dtype=float),
-                        "mu": np.asarray(res[:, 1], dtype=float)}
+        "_residuals": ({"t_s": t_rec, "eps": np.where(meas[:, 0], res[:, 0], np.nan),
+                        "mu": np.where(meas[:, 1], res[:, 1], np.nan)}
                        if res.ndim == 2 and res.shape[0] == t_rec.size else None),
         "warnings": [*(f"the program's yaw between samples: {n}; it is taken as linear between the samples around it "
                        "(give the command table with --maneuver)" for n in prob.grid.program_notes),
@@ -433,16 +435,19 @@ def residual_warnings(diag: dict[str, Any], prob: Problem, res: np.ndarray) -> l
     return out
 
 
-def residual_diagnostics(res: np.ndarray) -> dict[str, Any]:
-    """Whitened innovations: should be zero-mean, unit-variance and white if the model is right."""
+def residual_diagnostics(res: np.ndarray, measured: np.ndarray | None = None) -> dict[str, Any]:
+    """Whitened innovations: should be zero-mean, unit-variance and white if the model is right (``measured``: the
+    readings each row measured, :attr:`Grid.measured`; the rows of missing readings are left out)."""
     out = {}
+    if measured is None or measured.shape != res.shape:
+        measured = np.ones(res.shape, dtype=bool)
     for i, axis in enumerate(("eps", "mu")):
-        r = res[:, i]
+        r = res[measured[:, i], i]
         rc = r - r.mean()
         lag1 = float(rc[1:] @ rc[:-1] / (rc @ rc)) if rc.size > 1 and rc @ rc > 0 else 0.0
         out[axis] = {"mean": float(r.mean()), "std": float(r.std()), "lag1_autocorrelation": lag1,
                      "max_abs": float(np.max(np.abs(r))), "n_beyond_3sigma": int(np.sum(np.abs(r) > 3))}
-    n = res.size
+    n = max(int(measured.sum()), 1)
     out["chi2_per_sample"] = float(res.ravel() @ res.ravel() / n)
     return out
 

@@ -47,7 +47,7 @@ def orbit_signals(tel: Telemetry, spec: EstimationSpec) -> np.ndarray | None:
         xs, hs = reference_trajectory(fns, x, p[c:d] if p.ndim == 2 else p, grid.program_input(c, d),
                                       np.zeros((d - c, 2)), free[c:d], grid.h_s)
         h0[c:d], x = hs, xs[-1]
-    rows = np.flatnonzero(grid.rec)
+    rows = np.flatnonzero(grid.whole)  # the telemetry's whole rows, in order
     eps, mu = h0[rows, 0], h0[rows, 1]
     return np.column_stack([eps, mu, eps * np.cos(tel.psi_p_rad) + mu * np.sin(tel.psi_p_rad)])
 

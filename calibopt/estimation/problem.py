@@ -177,7 +177,8 @@ class Problem:
             for c in range(a, b, kalman.CHUNK_NODES):
                 d = min(c + kalman.CHUNK_NODES, b)
                 pp = p[c:d] if p.ndim == 2 else p
-                xs, hs = reference_trajectory(fns, xc, pp, g.program_input(c, d), g.y[c:d], g.rec[c:d], g.h_s)
+                xs, hs = reference_trajectory(fns, xc, pp, g.program_input(c, d), g.y[c:d], g.channels[c:d],
+                                              g.h_s)
                 x[c:d + 1], h0[c:d] = xs, hs  # x[d] is overwritten by the next segment's start at a reset
                 xc = xs[-1]
         return x, h0
@@ -213,12 +214,12 @@ class Problem:
         if out is not None:
             return out[0] if reduce else out
         x, h0 = self.trajectory(theta_par, starts)
-        e0 = (g.y - h0)[g.rec]
+        e0 = (g.y - h0)[g.rec] * g.measured
         dims = kalman.FilterDims.of(t0, len(resets), self.periodic, T.shape[1], self.noise)
         kalman.check_reference_size(g.t_s.size, dims, len(resets))
-        jac = jacobians_along(fns, x, p, g.U, g.y, g.rec, g.h_s)
+        jac = jacobians_along(fns, x, p, g.U, g.y, g.channels, g.h_s)
         out = kalman.innovation_rows(jac, g.rec, e0, T, t0, self.periodic, self.noise, resets=resets,
-                                     drift_cols=self.drift_cols)
+                                     drift_cols=self.drift_cols, channels=g.channels)
         return out[:2] if reduce else out
 
 
@@ -336,7 +337,7 @@ def initial_guess(problem: Problem) -> np.ndarray:
     """Loop state at the first sample: attitude error from the first recorded signals."""
     g = problem.grid
     model = build_model(problem.spec.loop.stabilisation, problem.spec.loop.onboard_kinematics)
-    eps, mu = g.y[int(np.flatnonzero(g.rec)[0])]
+    eps, mu = g.y[int(np.flatnonzero(g.channels.all(axis=1))[0])]  # the first node with both readings
     return initial_state(model, float(g.psi_rad[0]), (float(eps), 0.0, float(mu)))
 
 
@@ -357,8 +358,7 @@ def reset_problem(tel: Telemetry, spec: EstimationSpec, keys: tuple[str, ...] = 
     segs = tel.stop_segments()
     check_stops(tel)
     a, b = segs[0][0], segs[-1][1]
-    cut = replace(tel, t_s=tel.t_s[a:b], psi_p_rad=tel.psi_p_rad[a:b], eps_rad=tel.eps_rad[a:b],
-                  mu_rad=tel.mu_rad[a:b], lam_rad=tel.lam_rad[a:b])
+    cut = tel.rows(a, b)
     prob = make_problem(cut, spec, keys)
     g = prob.grid
     k = np.rint((cut.t_s - cut.t_s[0]) / g.sample_period_s).astype(np.int64)

@@ -52,7 +52,8 @@ class SampleFunctions:
     """``ref(x, p, U, y, r, h) -> (x_next, h0)`` and ``jac(x, p, U, y, r, h) -> (...)`` for one sample.
 
     ``U`` holds the RK4 program input of the ``n_sub`` steps (:data:`PROGRAM_INPUT_NAMES` per step), ``h`` is the
-    RK4 step [s], ``r`` = 1 for a recorded sample (input-driven), 0 for a missing one.
+    RK4 step [s], ``r`` the recorded flags of the sample's two readings (eps, mu): 1 for a recorded one (it drove
+    the loop as recorded: input-driven), 0 for a missing one (its loop input is the model's noise-free reading).
     ``jac`` returns ``x_next, h0, Hx, Hp, Gx, Gp, Gn, Qg`` (``Hp``/``Gp`` over
     :data:`ERROR_NAMES`; ``Gn`` over the two EHS noise inputs; ``Qg`` for unit per-step
     gyro rate noise).
@@ -163,7 +164,7 @@ def _sample_functions(stab: Stabilisation, n_sub: int, columns: tuple[str, ...],
     u = ca.MX.sym("U", nu * n_sub)
     h = ca.MX.sym("h")
     y = ca.MX.sym("y", 2)
-    r = ca.MX.sym("r")
+    r = ca.MX.sym("r", 2)
     h0, hx, hp = sig(x, p, u[0])
     n_in = r * (y - h0)
     zero3 = ca.MX.zeros(3)
@@ -280,7 +281,7 @@ def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U:
     """
     n = U.shape[0]
     x = np.empty((n + 1, fns.nx))
-    recf = np.ascontiguousarray(rec, dtype=float)
+    recf = channel_flags(rec)
     if fns.lib is not None:
         h0 = np.empty((n, 2))
         x0c, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y))
@@ -290,9 +291,18 @@ def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U:
             raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
         return x, h0
     x[0] = x0
-    xs, hs = _fold(fns, n)(x0, p.T if p.ndim == 2 else p, U.T, y.T, recf[None, :], h)
+    xs, hs = _fold(fns, n)(x0, p.T if p.ndim == 2 else p, U.T, y.T, recf.T, h)
     x[1:] = np.array(xs).T
     return x, np.array(hs).T
+
+
+def channel_flags(rec: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` float flags of the recorded readings (eps, mu) per sample, C-contiguous, from per-sample flags
+    ``(N,)`` (both readings) or per-reading flags ``(N, 2)`` (a row with one of them recorded)."""
+    r = np.asarray(rec, dtype=float)
+    if r.ndim == 1:
+        r = np.repeat(r[:, None], 2, axis=1)
+    return np.ascontiguousarray(r)
 
 
 def _stride(p: np.ndarray) -> int:
@@ -320,7 +330,7 @@ def jacobian_buffers(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.n
     n = U.shape[0]
     bufs = {k: np.empty((n, c, r)) for k, (r, c) in _jac_shapes(fns).items()}
     ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
-    recf = np.ascontiguousarray(rec, dtype=float)
+    recf = channel_flags(rec)
     xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x[:n], p, U, y))
     loop = fns.vlib.co_jac_vec if fns.vlib is not None else fns.lib.co_jac_loop
     status = loop(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h, ptrs)
@@ -343,7 +353,7 @@ def jacobian_buffers_along(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, 
         return bufs
     bufs = {k: np.empty((n, c, r)) for k, (r, c) in _jac_shapes(fns).items()}
     ptrs = ptr_array([bufs[k] for k in JAC_OUTPUTS])
-    recf = np.ascontiguousarray(rec, dtype=float)
+    recf = channel_flags(rec)
     xc, pc, Uc, yc = (np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y))
     if fns.lib.co_jac_seq(n, as_ptr(xc), as_ptr(pc), _stride(pc), as_ptr(Uc), as_ptr(yc), as_ptr(recf), h, ptrs):
         raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
@@ -362,12 +372,12 @@ def jacobians_along(fns: SampleFunctions, x: np.ndarray, p: np.ndarray, U: np.nd
     n = U.shape[0]
     nx = fns.nx
     ne = len(fns.columns)
-    recf = np.ascontiguousarray(rec, dtype=float)
+    recf = channel_flags(rec)
     if fns.lib is not None:
         out_c = {k: v.transpose(0, 2, 1) for k, v in jacobian_buffers(fns, x, p, U, y, rec, h).items()}
         out_c["x_next"], out_c["h0"] = out_c["x_next"][:, :, 0], out_c["h0"][:, :, 0]
         return out_c
-    out = fns.jac.map(n)(x[:n].T, p.T if p.ndim == 2 else p, U.T, y.T, recf[None, :], h)
+    out = fns.jac.map(n)(x[:n].T, p.T if p.ndim == 2 else p, U.T, y.T, recf.T, h)
 
     def stack(m: ca.DM, rows: int, cols: int) -> np.ndarray:
         # map concatenates the per-sample results horizontally: (rows, n * cols)

@@ -113,14 +113,15 @@ def slew_window_test(fit_: Fit, tel: Telemetry) -> dict[str, float]:
         in_window &= ~((t >= start) & (t <= tel.t_s[last - 1]))
     in_window &= t >= tel.t_s[segs[0][0]]  # before the first stop: the initial transient, not a slew
     res = fit_.fit.residuals
+    meas = g.measured  # the readings each row measured (a partial row's missing one has a zero row)
     n_w = int(in_window.sum())
     if n_w == 0 or n_w == t.size:
         return {"statistic": 0.0, "n_samples": n_w, "p_value": 1.0}
     c_w = float(np.sum(res[in_window] ** 2))
+    d_w, d_r = int(meas[in_window].sum()), int(meas[~in_window].sum())
     if fit_.prob.weights_known:
-        return {"statistic": c_w, "dof": 2 * n_w, "n_samples": n_w, "p_value": float(chi2.sf(c_w, 2 * n_w))}
+        return {"statistic": c_w, "dof": d_w, "n_samples": n_w, "p_value": float(chi2.sf(c_w, d_w))}
     c_r = float(np.sum(res[~in_window] ** 2))
-    d_w, d_r = 2 * n_w, 2 * int((~in_window).sum())
     fstat = (c_w / d_w) / max(c_r / d_r, 1e-300)
     return {"statistic": fstat, "dof": d_w, "dof_residual": d_r, "n_samples": n_w,
             "p_value": float(f.sf(fstat, d_w, d_r))}

@@ -113,7 +113,11 @@ int co_kalman(long n, int nz, int nt, const double* F, const double* G, const do
    generated code writes them): F, Gam, Q, H, Pi of every node are assembled here as innovation_rows does in
    numpy (same formulas), so no per-node matrix is stored. (m, M, P) are carried in and out: a long record is
    filtered chunk by chunk. cfg = (rw, gyro variance scale, markov a, markov q, bias a, bias q, has markov,
-   has bias). Resets: absolute nodes (sorted) and tangents (nres x nx x nt0). Returns the recorded rows written. */
+   has bias). rec: the recorded flags of each node's two readings (n x 2): a recorded reading drove the loop as
+   recorded (input-driven) and is measured; a missing one drives it as its prediction and its noise (closed loop),
+   and its measurement row is zero (H, Pi and the innovation), which makes the update the scalar one of the other
+   reading exactly (S is diagonal there, the missing row's gain and whitened row are 0).
+   Resets: absolute nodes (sorted) and tangents (nres x nx x nt0). Returns the recorded rows written. */
 static inline __attribute__((always_inline)) long co_fused_impl(
     long n, long j0, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
     const double* Gx, const double* Gp, const double* Gn, const double* Hx, const double* Hp,
@@ -136,7 +140,10 @@ static inline __attribute__((always_inline)) long co_fused_impl(
     const double* hx = Hx + j * 2 * nx;
     const double* hp = Hp + j * 2 * ne;
     const double* qg = Qg + j * nx * nx;
-    const int r = rec[j] != 0.0;
+    const double o0 = rec[2 * j], o1 = rec[2 * j + 1];  /* 1: that reading recorded, 0: missing */
+    const double u0 = 1.0 - o0, u1 = 1.0 - o1;
+    const int r = o0 != 0.0 || o1 != 0.0;
+    double e0l[2] = {0.0, 0.0};
     memset(F, 0, sizeof(double) * nz * nz);
     memset(G, 0, sizeof(double) * nz * nt);
     memset(Q, 0, sizeof(double) * nz * nz);
@@ -156,26 +163,23 @@ static inline __attribute__((always_inline)) long co_fused_impl(
       }
     for (a = 0; a < nx; ++a) {
       for (c = 0; c < nx; ++c) {
-        F[a * nz + c] = r ? gx[c * nx + a] - (gn[a] * hx[c * 2] + gn[nx + a] * hx[c * 2 + 1]) : gx[c * nx + a];
-        Q[a * nz + c] = qs * qg[c * nx + a] + (r ? 0.0 : rw * (gn[a] * gn[c] + gn[nx + a] * gn[nx + c]));
+        F[a * nz + c] = gx[c * nx + a] - (o0 * gn[a] * hx[c * 2] + o1 * gn[nx + a] * hx[c * 2 + 1]);
+        Q[a * nz + c] = qs * qg[c * nx + a] + rw * (u0 * gn[a] * gn[c] + u1 * gn[nx + a] * gn[nx + c]);
       }
       for (b = 0; b < npar; ++b)
-        G[a * nt + spar + b] = r ? gpp[a * npar + b] - (gn[a] * hpp[b] + gn[nx + a] * hpp[npar + b])
-                                 : gpp[a * npar + b];
+        G[a * nt + spar + b] = gpp[a * npar + b] - (o0 * gn[a] * hpp[b] + o1 * gn[nx + a] * hpp[npar + b]);
     }
     if (nper) {
       const double* pj = per + (j0 + j) * 2 * nper;
       for (b = 0; b < nper; ++b) {
-        if (!r)
-          for (a = 0; a < nx; ++a) G[a * nt + sper + b] = gn[a] * pj[b] + gn[nx + a] * pj[nper + b];
+        for (a = 0; a < nx; ++a) G[a * nt + sper + b] = u0 * gn[a] * pj[b] + u1 * gn[nx + a] * pj[nper + b];
         Pi[sper + b] = pj[b];
         Pi[nt + sper + b] = pj[nper + b];
       }
     }
     if (has_m) {
       for (i = 0; i < 2; ++i) {
-        if (!r)
-          for (a = 0; a < nx; ++a) F[a * nz + ig + i] = gn[i * nx + a];
+        for (a = 0; a < nx; ++a) F[a * nz + ig + i] = (i ? u1 : u0) * gn[i * nx + a];
         F[(ig + i) * nz + ig + i] = ma;
         Q[(ig + i) * nz + ig + i] = mq;
         H[i * nz + ig + i] = 1.0;
@@ -192,6 +196,12 @@ static inline __attribute__((always_inline)) long co_fused_impl(
       for (c = 0; c < nx; ++c) H[i * nz + c] = hx[c * 2 + i];
       for (b = 0; b < npar; ++b) Pi[i * nt + spar + b] = hpp[i * npar + b];
     }
+    if (r && (o0 == 0.0 || o1 == 0.0)) {  /* one reading: the other's measurement row is zero */
+      i = o0 == 0.0 ? 0 : 1;
+      memset(H + i * nz, 0, sizeof(double) * nz);
+      memset(Pi + i * nt, 0, sizeof(double) * nt);
+    }
+    if (r) { e0l[0] = o0 != 0.0 ? e0[2 * k] : 0.0; e0l[1] = o1 != 0.0 ? e0[2 * k + 1] : 0.0; }
     if (rr < nres && res_node[rr] == j0 + j + 1) {
       /* the transition into a reset node: the loop state is free again (new nuisance columns) */
       const double* tan = res_tan + rr * nx * nt0;
@@ -202,7 +212,7 @@ static inline __attribute__((always_inline)) long co_fused_impl(
       }
       ++rr;
     }
-    co_node(nz, nt, F, G, Q, H, Pi, r, e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
+    co_node(nz, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
             Sout ? Sout + 4 * k : 0);
     k += r;
   }

@@ -14,7 +14,7 @@ int co_ref_loop(long n, const double* x0, const double* p, long p_stride, const 
   memcpy(x_out, x0, CO_NX * sizeof(double));
   for (k = 0; k < n; ++k) {{
     arg[0] = x_out + k * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k;
-    arg[4] = r + k;
+    arg[4] = r + 2 * k;
     arg[5] = &h;
     res[0] = x_out + (k + 1) * CO_NX; res[1] = h0_out + 2 * k;
     if ({ref}(arg, res, iw, w, 0)) return 1;
@@ -36,7 +36,7 @@ int co_jac_loop(long n, const double* x, const double* p, long p_stride, const d
     casadi_real w[{jac_w} + 1];
     int i;
     arg[0] = x + k * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU; arg[3] = y + 2 * k;
-    arg[4] = r + k;
+    arg[4] = r + 2 * k;
     arg[5] = &h;
     for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
     status |= {jac}(arg, res, iw, w, 0);
@@ -57,7 +57,7 @@ int co_jac_seq(long n, const double* x0, const double* p, long p_stride, const d
   int i;
   for (k = 0; k < n; ++k) {{
     arg[0] = k == 0 ? x0 : out[0] + (k - 1) * CO_NX; arg[1] = p + k * p_stride; arg[2] = U + k * CO_NU;
-    arg[3] = y + 2 * k; arg[4] = r + k;
+    arg[3] = y + 2 * k; arg[4] = r + 2 * k;
     arg[5] = &h;
     for (i = 0; i < 8; ++i) res[i] = out[i] + k * sz[i];
     if ({jac}(arg, res, iw, w, 0)) return 1;
