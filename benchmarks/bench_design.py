@@ -1,15 +1,23 @@
-"""Design benchmark: ``calibopt design studies/realistic_leo.yaml`` end to end, split by stage.
+"""Design benchmark: ``calibopt design studies/<study>.yaml`` end to end, split by stage.
 
-    python benchmarks/bench_design.py [--quick] [--json OUT]
+    python benchmarks/bench_design.py [--study realistic_leo|second_order_leo] [--quick] [--no-previous] [--json OUT]
 
 Runs the whole design study in process (both noise variants, the sweep of symmetric designs, the
 Pareto sweep, the Monte Carlo of every compared design with the real estimator) and reports the
-wall time of each stage. The peer measured in the same run: one lsq fit of the realistic 3300 s,
-1 Hz telemetry on one core, so ``fits_per_s`` of the Monte Carlo (lsq fits, both cores) reads as a
-multiple of the single-core fit rate. ``--quick``: 20 draws and no Pareto sweep.
+wall time of each stage. The peers measured in the same run:
 
-JSON keys: ``design_total_s``, ``optimise_s`` (IPOPT multistart, both variants), ``sweep_s``,
-``pareto_s``, ``monte_carlo_s``, ``draws``, ``fits_per_s``, ``single_fit_ms``, ``fits_per_s_ratio``.
+* one lsq fit of the study's four-position telemetry on one core (slews modelled, and stops only), so
+  ``fits_per_s`` of the Monte Carlo reads as a multiple of the single-core fit rate;
+* the Monte Carlo's parallel efficiency, measured on the work itself: the same draws of the same arms run one
+  chunk after another on one core, then as the campaign runs them (a chunk per core): ``parallel_efficiency`` =
+  serial time / (cores x parallel time) (1: every core does a core's work; the rest is the pool's own cost);
+* the previous release (:mod:`previous_release`) on the serial Monte Carlo chunk: ``mc_chunk_s_previous_release``
+  and the ratio.
+
+``--quick``: 20 draws and no Pareto sweep. JSON keys: ``design_total_s``, ``optimise_s`` (IPOPT multistart, both
+variants), ``sweep_s``, ``pareto_s``, ``monte_carlo_s``, ``draws``, ``fits_per_s``, ``single_fit_ms``,
+``single_fit_reset_ms``, ``fits_per_s_ratio``, ``parallel_efficiency``, ``mc_chunk_s``,
+``mc_chunk_s_previous_release``.
 """
 
 from __future__ import annotations
@@ -26,34 +34,93 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _study(name: str, need_maneuver: bool = True):
+    from calibopt import load_study
+
+    return load_study(REPO / "studies" / f"{name}.yaml", need_maneuver=need_maneuver)
+
+
+def _arms(study):
+    """The four-position maneuver's arms of the design's Monte Carlo (closed form, modelled, stops only): the
+    same on every release."""
+    from calibopt.choices import Method, SlewHandling
+    from calibopt.design.campaign import Arm
+    from calibopt.design.maneuvers import four_position_fitted
+    from calibopt.design.run import problem_from_study
+
+    fpd = four_position_fitted(problem_from_study(study), study)
+    return [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
+            Arm("four-position lsq, stops only", fpd, Method.LSQ, SlewHandling.RESET)]
+
+
+def mc_chunk_seconds(study: str = "realistic_leo", draws: int = 8) -> dict:
+    """One Monte Carlo chunk (``draws`` draws of :func:`_arms`) on one core, as a campaign's worker runs it [s]
+    (after a warm-up draw: compiled code loaded)."""
+    from calibopt.design.campaign import run_chunk
+
+    st = _study(study, need_maneuver=False)
+    arms = _arms(st)
+    run_chunk(st, arms, 0, 1)
+    t0 = time.perf_counter()
+    rows = run_chunk(st, arms, 0, draws)
+    return {"mc_chunk_s": time.perf_counter() - t0, "draws": draws, "rows": len(rows)}
+
+
+def parallel_efficiency(study, chunk: int) -> dict:
+    """The same draws one chunk after another on one core, then in the campaign's pool (a chunk per core)."""
+    from calibopt.design.campaign import run_campaign, run_chunk
+
+    arms = _arms(study)
+    cores = os.cpu_count() or 1
+    run_chunk(study, arms, 0, 1)  # compiled code loaded here (the workers fork with it)
+    t0 = time.perf_counter()
+    for c in range(cores):
+        run_chunk(study, arms, c * chunk, (c + 1) * chunk)
+    serial = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_campaign(study, arms, cores * chunk, chunk=chunk)
+    par = time.perf_counter() - t0
+    return {"serial_s": serial, "parallel_s": par, "cores": cores, "chunk": chunk,
+            "parallel_efficiency": serial / (cores * par)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--study", default="realistic_leo", help="an example study (studies/<name>.yaml)")
     ap.add_argument("--quick", action="store_true", help="20 draws, no Pareto sweep")
+    ap.add_argument("--no-previous", action="store_true", help="do not time the previous release in this run")
     ap.add_argument("--json", help="write the timings here")
     args = ap.parse_args(argv)
 
-    from calibopt import load_study
     from calibopt.calibration import simulate_telemetry
     from calibopt.choices import SlewHandling
     from calibopt.design.run import run_design
     from calibopt.estimation.lsq import estimate_lsq
+    from calibopt.parallel import single_core
 
-    study = load_study(REPO / "studies" / "realistic_leo.yaml", need_maneuver=False)
+    study = _study(args.study, need_maneuver=False)
     draws = 20 if args.quick else study.monte_carlo.draws
     if args.quick:
         study = replace(study, design=replace(study.design, pareto_t_max_s=()))
 
-    # the peer: one modelled lsq fit of the four-position maneuver's telemetry, this process, one core
-    flown = load_study(REPO / "studies" / "realistic_leo.yaml")
+    # the peer: one lsq fit of the four-position maneuver's telemetry, this process, one core
+    flown = _study(args.study)
     tel = simulate_telemetry(flown)[0]
     spec = flown.estimation_spec()
-    spec = replace(spec, options=replace(spec.options, slews=SlewHandling.MODEL))
-    estimate_lsq(tel, spec, analysis=False)  # compiled functions loaded
-    t0 = time.perf_counter()
-    n_fit = 5
-    for _ in range(n_fit):
-        estimate_lsq(tel, spec, analysis=False)
-    single_fit_s = (time.perf_counter() - t0) / n_fit
+    single = {}
+    with single_core():
+        for slews in (SlewHandling.MODEL, SlewHandling.RESET):
+            sp = replace(spec, options=replace(spec.options, slews=slews))
+            estimate_lsq(tel, sp, analysis=False)  # compiled functions loaded
+            t0 = time.perf_counter()
+            n_fit = 3
+            for _ in range(n_fit):
+                estimate_lsq(tel, sp, analysis=False)
+            single[slews] = (time.perf_counter() - t0) / n_fit
+
+    eff = parallel_efficiency(study, chunk=4 if args.quick else 8)
+    chunk_now = mc_chunk_seconds(args.study, 8)
+    prev = None if args.no_previous else _previous_chunk(args.study)
 
     t0 = time.perf_counter()
     results, _ = run_design(study, draws, progress=False)
@@ -64,18 +131,36 @@ def main(argv=None) -> int:
     mc = sum(v["monte_carlo_time_s"] for v in variants)
     pareto = sum(v.get("pareto_time_s", 0.0) for v in variants)
     fits = sum(v["n_lsq_fits"] for v in variants)
-    out = {"design_total_s": total, "optimise_s": optimise, "sweep_s": sweep, "pareto_s": pareto,
-           "monte_carlo_s": mc, "draws": draws, "fits_per_s": fits / mc, "single_fit_ms": 1e3 * single_fit_s,
-           "fits_per_s_ratio": fits / mc * single_fit_s, "variants": len(results["variants"]),
+    # the Monte Carlo's fits: half modelled, half stops only (four-position and optimised, each both ways)
+    single_mix = 0.5 * (single[SlewHandling.MODEL] + single[SlewHandling.RESET])
+    out = {"study": args.study, "design_total_s": total, "optimise_s": optimise, "sweep_s": sweep,
+           "pareto_s": pareto, "monte_carlo_s": mc, "draws": draws, "fits_per_s": fits / mc,
+           "single_fit_ms": 1e3 * single[SlewHandling.MODEL], "single_fit_reset_ms": 1e3 * single[SlewHandling.RESET],
+           "fits_per_s_ratio": fits / mc * single_mix, "variants": len(results["variants"]),
+           "parallel_efficiency": eff["parallel_efficiency"], "parallel": eff, "mc_chunk_s": chunk_now["mc_chunk_s"],
+           "mc_chunk_s_previous_release": None if prev is None else prev["mc_chunk_s"],
            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0]}}
-    print(f"calibopt design realistic_leo, {draws} draws, {out['variants']} noise variants: {total:.1f} s "
+    print(f"calibopt design {args.study}, {draws} draws, {out['variants']} noise variants: {total:.1f} s "
           f"(IPOPT {optimise:.1f} s, sweep {sweep:.1f} s, Pareto {pareto:.1f} s, Monte Carlo {mc:.1f} s)")
-    print(f"Monte Carlo lsq fits: {fits} in {mc:.1f} s = {out['fits_per_s']:.1f} fits/s; one fit alone "
-          f"{out['single_fit_ms']:.0f} ms on one core ({1 / single_fit_s:.1f} fits/s): ratio "
+    print(f"Monte Carlo lsq fits: {fits} in {mc:.1f} s = {out['fits_per_s']:.1f} fits/s; one fit alone on one core "
+          f"{out['single_fit_ms']:.0f} ms modelled, {out['single_fit_reset_ms']:.0f} ms stops only: ratio "
           f"{out['fits_per_s_ratio']:.2f} (cores x efficiency, the simulation and the other arms included)")
+    print(f"parallel efficiency on the work itself: {eff['cores']} chunks of {eff['chunk']} draws one after another "
+          f"{eff['serial_s']:.2f} s, on {eff['cores']} cores {eff['parallel_s']:.2f} s: "
+          f"{eff['parallel_efficiency']:.2f} (target >= 0.85)")
+    if prev is not None:
+        print(f"Monte Carlo chunk of 8 draws on one core: {chunk_now['mc_chunk_s']:.2f} s; previous release "
+              f"{prev['mc_chunk_s']:.2f} s (now x{chunk_now['mc_chunk_s'] / prev['mc_chunk_s']:.2f})")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
+
+
+def _previous_chunk(study: str):
+    sys.path.insert(0, str(Path(__file__).parent))
+    from previous_release import run_in_previous
+
+    return run_in_previous("bench_design", "mc_chunk_seconds", study=study, draws=8)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import platform
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -150,6 +151,7 @@ def fit_times_ms(repeat: int = 3) -> dict:
         "hour_10hz_model": _best_ms(lambda: estimate_lsq(tel10, model10, analysis=False), repeat),
         "hour_10hz_auto": _best_ms(lambda: estimate_lsq(tel10, st10, analysis=False), repeat),
         "leo_1hz_model": _best_ms(lambda: estimate_lsq(tel1, model1, analysis=False), repeat),
+        "leo_1hz_n_samples": int(tel1.t_s.size),
     }
     if J2_FIT_TIMES:
         stj = study(NOISE, orbit=J2_ORBIT)
@@ -162,6 +164,31 @@ def fit_times_ms(repeat: int = 3) -> dict:
 
 #: Time the J2 orbit too (off only to time a release without it against this one: the same call)
 J2_FIT_TIMES = True
+
+SECOND_ORDER_STUDY = Path(__file__).resolve().parents[1] / "studies" / "second_order_leo.yaml"
+
+
+def fit_times_second_order(repeat: int = 3) -> dict:
+    """One fit of the second_order_leo study's four-position telemetry (550 km, a second-order attitude loop 0.15
+    rad/s / 0.8, 2 Hz EHS with Gauss-Markov, ARW and bias instability: 7200 samples of the finite loop's 10 states),
+    slews modelled and stops only (``reset``) [ms, best of ``repeat``], with its Gauss-Newton iterations and the
+    samples per second. Issue 27: within 2x of the ideal loop's time per sample."""
+    import yaml
+
+    st = study_from_dict(yaml.safe_load(SECOND_ORDER_STUDY.read_text()))
+    tel = simulate_telemetry(st, params=draw_params(st, 1, 8))[0]
+    out = {}
+    for slews in ("model", "reset"):
+        sp = replace(st, estimation=replace(st.estimation, slews=slews))
+        out[f"second_order_2hz_{slews}"] = _best_ms(lambda sp=sp: estimate_lsq(tel, sp, analysis=False), repeat)
+        out[f"second_order_2hz_{slews}_iterations"] = len(estimate_lsq(tel, sp, analysis=False)["iterations"])
+    out["second_order_2hz_n_samples"] = int(tel.t_s.size)
+    return out
+
+
+def fit_times_all(repeat: int = 3) -> dict:
+    """:func:`fit_times_ms` and :func:`fit_times_second_order` (what the previous release is timed on too)."""
+    return {**fit_times_ms(repeat), **fit_times_second_order(repeat)}
 
 
 def peak_rss_mb(n_rows: int) -> dict:
@@ -206,6 +233,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="40 draws, for CI")
     ap.add_argument("--draws", type=int, default=None)
     ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument("--no-previous", action="store_true", help="do not time the previous release in this run")
     ap.add_argument("--rss-rows", type=int, default=None,
                     help="rows of the peak-memory run of calibopt estimate (default 1e6; 1e5 with --quick)")
     a = ap.parse_args(argv)
@@ -226,11 +254,27 @@ def main(argv=None) -> int:
               f"per flight; auto kept the slew model in {r['n_slew_model_kept']}/{n} (else the stops only)")
     t = timing_10hz_hour()
     result["timing_10hz_1h"] = t
-    fm = fit_times_ms()
+    fm = fit_times_all()
     result["fit_ms"] = fm
     targets = {"hour_10hz_model": 150.0, "hour_10hz_auto": 400.0, "leo_1hz_model": 30.0}
     print("\nfit times (best of 3): " + ", ".join(f"{k} {v:.0f} ms (target {targets[k]:.0f}, x{v / targets[k]:.1f})"
                                                 for k, v in fm.items() if k in targets))
+    per_sample = {k: fm[f"second_order_2hz_{k}"] / fm["second_order_2hz_n_samples"] for k in ("model", "reset")}
+    ideal = fm["leo_1hz_model"] / fm["leo_1hz_n_samples"]
+    print(f"second-order loop, 2 Hz ({fm['second_order_2hz_n_samples']} samples): slews modelled "
+          f"{fm['second_order_2hz_model']:.0f} ms ({fm['second_order_2hz_model_iterations']} iterations), stops only "
+          f"{fm['second_order_2hz_reset']:.0f} ms ({fm['second_order_2hz_reset_iterations']} iterations); per sample "
+          f"x{per_sample['model'] / ideal:.2f} the ideal loop's (target <= 2)")
+    result["fit_ms_second_order_per_sample_over_ideal"] = per_sample["model"] / ideal
+    if not a.no_previous:
+        from previous_release import PREVIOUS_RELEASE, run_in_previous
+
+        prev = run_in_previous("bench_estimate", "fit_times_all")
+        if prev is not None:
+            result["fit_ms_previous_release"] = {"revision": PREVIOUS_RELEASE, **prev}
+            print(f"previous release ({PREVIOUS_RELEASE}), same run: " + ", ".join(
+                f"{k} {prev[k]:.0f} ms (now x{fm[k] / prev[k]:.2f})" for k in fm
+                if k in prev and not k.endswith(("_iterations", "_n_samples", "_over_point_mass"))))
     if "leo_1hz_model_j2" in fm:
         print(f"J2 orbit (500 km, 51.6 deg): leo_1hz_model {fm['leo_1hz_model_j2']:.0f} ms, "
               f"x{fm['leo_1hz_model_j2_over_point_mass']:.2f} the point-mass orbit's")

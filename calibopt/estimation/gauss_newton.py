@@ -34,8 +34,13 @@ MAX_HALVINGS = 8
 #: At such a minimum the fit has converged when the step it could not take is below this many sigmas.
 SETTLED_STEP_OVER_SIGMA = 0.1
 #: 1 sigma of the prior on the loop states beyond the attitude at every start (finite stabilisation: the
-#: gyrocompass error Delta [rad], then the body rate [rad/s]).
-_EXTRA_STATE_SIGMA = np.array([0.1, 0.1, 0.1, 0.01, 0.01, 0.01])
+#: gyrocompass error Delta [rad], then the body rate [rad/s]), about the state the loop flown by the model has
+#: there: a settled attitude loop holds the body within a fraction of a degree of its command (0.01 rad = 0.57 deg)
+#: at rates below 1e-3 rad/s (K Delta for K = 0.1 1/s). Not wider: the data see a common rotation of the body and of
+#: Delta only through the loop's second-order terms (quadratic in Delta), so with 0.1 rad / 0.01 rad/s the cost
+#: along it was not convex and Gauss-Newton wandered (the second_order_leo fits: 11-17 iterations, 50 without
+#: converging on white noise; with these 2-5, the same estimates within 0.1 sigma, RMS z 0.9-1.3 over 12 draws).
+_EXTRA_STATE_SIGMA = np.array([0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3])
 #: With the Huber loss, a sample beyond this many Huber thresholds is treated as not recorded.
 OUTLIER_FACTOR = 2.0
 
@@ -90,9 +95,9 @@ def _prior_rows(prob: Problem, theta_all: np.ndarray, starts: list[np.ndarray], 
     if n_t0 > 3:
         # finite stabilisation: a common rotation of the body and of the gyrocompass's own error Delta leaves
         # eps, mu nearly unchanged (only the slow orbital dynamics see it), so the initial state has a nearly
-        # unobservable direction that a free Gauss-Newton step takes by radians. A weak prior
-        # on the loop's states beyond the attitude (Delta 0.1 rad, body rate 0.01 rad/s, 1 sigma, about the
-        # initial guess) bounds it and costs the data's information nothing measurable.
+        # unobservable direction that a free Gauss-Newton step takes by radians. A prior on the loop's states
+        # beyond the attitude (_EXTRA_STATE_SIGMA, about the initial guess) bounds it and costs the data's
+        # information nothing measurable.
         sig_x = _EXTRA_STATE_SIGMA[: n_t0 - 3]
         for i, (x, g) in enumerate(zip(starts, guesses)):
             A_x = np.zeros((n_t0 - 3, n_cols))

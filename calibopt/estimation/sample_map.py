@@ -200,8 +200,11 @@ def _sample_functions(stab: Stabilisation, n_sub: int, columns: tuple[str, ...],
     if lib is not None:
         try:
             vlib = _vector_library(jac)
-        except CompilerUnavailable:  # no lane-wise form of this model: the scalar loops serve
-            vlib = None
+        except CompilerUnavailable:  # too large to expand over the sample: lane-wise one RK4 step at a time
+            try:
+                vlib = _stepwise_vector_library(step, sig, n_sub, f"{mtag}{tag}")
+            except CompilerUnavailable:  # no lane-wise form of this model: the scalar loops serve
+                vlib = None
     return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns=columns, vlib=vlib)
 
 
@@ -269,6 +272,39 @@ def _vector_library(jac: ca.Function):
         sizes=", ".join(map(str, sizes)), nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2),
         **{f"s{i}": v for i, v in enumerate(sizes)}, fname=fn.name(), sz_arg=fn.sz_arg(), sz_res=fn.sz_res(),
         sz_iw=fn.sz_iw(), sz_w=fn.sz_w())
+    return default_cache().library(src, {"co_jac_vec": ("lpplpppdP", "i")}, native=True,
+                                   libs=("-lmvec",) if mvec else ())
+
+
+#: The stepwise lane-wise Jacobians' driver (a str.format template): calibopt/codegen/c/sample_map_stepwise_driver.c.
+_STEPWISE_DRIVER = c_source("sample_map_stepwise_driver.c")
+
+
+def _dense(fx: ca.Function, name: str) -> ca.Function:
+    """The SX function ``fx`` with dense outputs (the drivers index them as full column-major matrices) and its common
+    subexpressions merged."""
+    sx_in = fx.sx_in()
+    return ca.Function(name, sx_in, [ca.densify(o) for o in fx.call(sx_in)], {"cse": True})
+
+
+def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, tag: str):
+    """The sample Jacobians lane-wise (one sample per lane) with the RK4 steps chained in C: the model's one-step
+    Jacobians (``step``, :func:`_step_jacobian`) and its signals (``sig``) compiled with ``casadi_real`` a vector,
+    the products ``Gx = J_n ... J_1`` etc. written out in the driver. For models whose whole-sample expansion is
+    beyond :data:`VECTOR_MAX_INSTRUCTIONS` (the finite loop: 99,000 instructions, 75 s of gcc): one step of it
+    is 11,700 (a few seconds). :class:`CompilerUnavailable` where there is no lane-wise form."""
+    from calibopt.sim.batch import cpu_vector_width, vector_code, vector_math_lanes
+
+    lanes = cpu_vector_width()
+    mvec = vector_math_lanes(lanes)
+    fs = _dense(step.expand(), f"co_vstep_{tag}")
+    fg = _dense(sig.expand(), f"co_vsig_{tag}")
+    nx, ne = fs.nnz_in(0), fs.size2_out(2)
+    src = vector_code((fg, fs), lanes, mvec) + _STEPWISE_DRIVER.format(
+        nx=nx, ne=ne, np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=n_sub,
+        sizes=", ".join(map(str, (nx, 2, 2 * nx, 2 * ne, nx * nx, nx * ne, nx * 2, nx * nx))),
+        sig=fg.name(), step=fs.name(), sig_arg=fg.sz_arg(), sig_res=fg.sz_res(), step_arg=fs.sz_arg(),
+        step_res=fs.sz_res(), iw=max(fg.sz_iw(), fs.sz_iw()), w=max(fg.sz_w(), fs.sz_w()))
     return default_cache().library(src, {"co_jac_vec": ("lpplpppdP", "i")}, native=True,
                                    libs=("-lmvec",) if mvec else ())
 

@@ -69,23 +69,26 @@ def _c_noise(noise: NoiseModel, dt_s: float, w0_rad_s: float, t0_s: float = 0.0)
     return _CoNoise(*(getattr(d, name) for name, _ in _CoNoise._fields_))
 
 
-def vector_code(fn: ca.Function, lanes: int, mvec: int = 0) -> str:
-    """C source of CasADi's code for the SX function ``fn`` with ``casadi_real`` a vector of ``lanes`` doubles (one
-    evaluation per lane; ``mvec`` as :func:`vector_source`). :class:`CompilerUnavailable` when the code has
-    conditionals (no lane-wise form)."""
+def vector_code(fn: ca.Function | tuple[ca.Function, ...], lanes: int, mvec: int = 0) -> str:
+    """C source of CasADi's code for the SX function ``fn`` (or several, one source) with ``casadi_real`` a vector
+    of ``lanes`` doubles (one evaluation per lane; ``mvec`` as :func:`vector_source`). :class:`CompilerUnavailable`
+    when the code has conditionals (no lane-wise form)."""
     # casadi_real is the code generator's own option; what C cannot do with a vector type (broadcast a
     # scalar constant on assignment, a ternary on a NULL input, a scalar default) is rewritten below.
     cg = ca.CodeGenerator("calibopt_vec.c", {"with_header": False, "verbose": False, "casadi_real": "co_vec"})
-    cg.add(fn)
+    fns = fn if isinstance(fn, tuple) else (fn,)
+    for f in fns:
+        cg.add(f)
     src = cg.dump()
     src = src.replace("#include <math.h>\n", "#include <math.h>\n" + _VEC_HEADER.format(w=lanes, mvec=mvec), 1)
     src = re.sub(r"arg\[(\d+)\]\? (arg\[\1\]\[\d+\]) : 0", r"\2", src)  # inputs are never NULL here
     src = re.sub(r"(\ba\d+)=(-?\d[0-9.]*(?:e[-+]?\d+)?);", r"\1=CO_B(\2);", src)  # constants: broadcast
     # default_in() returns casadi_real
     src = re.sub(r"(_default_in\(casadi_int i\) \{\s*switch \(i\) \{\s*default: return )0;", r"\1CO_B(0.0);", src)
-    body = src.split("static int casadi_f0(", 1)[1].split("\n}\n", 1)[0]
-    if "?" in body:
-        raise CompilerUnavailable(f"the generated {fn.name()} has conditionals; no vector build")
+    for i, f in enumerate(fns):
+        body = src.split(f"static int casadi_f{i}(", 1)[1].split("\n}\n", 1)[0]
+        if "?" in body:
+            raise CompilerUnavailable(f"the generated {f.name()} has conditionals; no vector build")
     return src
 
 

@@ -6,12 +6,14 @@
 #define MT @MAXTH@
 
 /* One node: measurement update (when recorded; writes the whitened row k) and time update of (m, M, P).
-   Row-major F (nz x nz), G (nz x nt), Q (nz x nz), H (2 x nz), Pi (2 x nt). */
+   Row-major F (nz x nz), G (nz x nt), Q (nz x nz), H (2 x nz), Pi (2 x nt). Rows nd .. nz-1 of F are diagonal (the
+   sensor and gyro error states: F[a][a] their own decay, nothing else in the row): only the first nd rows are
+   multiplied out in full (nd = nz takes F as dense). */
 static inline __attribute__((always_inline))
-void co_node(int nz, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
+void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
                     const double* Pij, int recj, const double* e0k, double rw, double* P, double* m, double* M,
                     double* we0k, double* wEk, double* Sk) {
-  double Pn[MZ * MZ], T[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], K[MZ * 2], E[2 * MT];
+  double Pn[MZ * MZ], T[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], TH[MZ * 2], K[MZ * 2], E[2 * MT];
   int a, b, c;
   if (recj) {
     double S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
@@ -47,24 +49,23 @@ void co_node(int nz, int nt, const double* Fj, const double* Gj, const double* Q
       m[a] += K[a * 2] * v0 + K[a * 2 + 1] * v1;
       for (b = 0; b < nt; ++b) M[a * nt + b] -= K[a * 2] * E[b] + K[a * 2 + 1] * E[nt + b];
     }
-    /* Joseph form: P = (I - K H) P (I - K H)^T + rw K K^T */
+    /* Joseph form P = (I - K H) P (I - K H)^T + rw K K^T, by its rank-2 factors: T = P - K (H P) (H P = PHt^T, P
+       symmetric), then T (I - K H)^T = T - (T H^T) K^T */
     for (a = 0; a < nz; ++a)
-      for (b = 0; b < nz; ++b) T[a * nz + b] = (a == b) - K[a * 2] * Hj[b] - K[a * 2 + 1] * Hj[nz + b];
+      for (b = 0; b < nz; ++b) T[a * nz + b] = P[a * nz + b] - K[a * 2] * PHt[b * 2] - K[a * 2 + 1] * PHt[b * 2 + 1];
     for (a = 0; a < nz; ++a)
-      for (b = 0; b < nz; ++b) {
+      for (b = 0; b < 2; ++b) {
         double s = 0.0;
-        for (c = 0; c < nz; ++c) s += T[a * nz + c] * P[c * nz + b];
-        Pn[a * nz + b] = s;
+        for (c = 0; c < nz; ++c) s += T[a * nz + c] * Hj[b * nz + c];
+        TH[a * 2 + b] = s;
       }
     for (a = 0; a < nz; ++a)
-      for (b = 0; b < nz; ++b) {
-        double s = rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
-        for (c = 0; c < nz; ++c) s += Pn[a * nz + c] * T[b * nz + c];
-        P[a * nz + b] = s;
-      }
+      for (b = 0; b < nz; ++b)
+        P[a * nz + b] = T[a * nz + b] - TH[a * 2] * K[b * 2] - TH[a * 2 + 1] * K[b * 2 + 1]
+                        + rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
   }
-  /* time update: m = F m; M = F M + Gam; P = F P F^T + Q */
-  for (a = 0; a < nz; ++a) {
+  /* time update: m = F m; M = F M + Gam; P = F P F^T + Q (the diagonal rows of F by their diagonal) */
+  for (a = 0; a < nd; ++a) {
     double s = 0.0;
     for (c = 0; c < nz; ++c) s += Fj[a * nz + c] * m[c];
     mn[a] = s;
@@ -79,12 +80,20 @@ void co_node(int nz, int nt, const double* Fj, const double* Gj, const double* Q
       T[a * nz + b] = t;
     }
   }
-  for (a = 0; a < nz; ++a)
-    for (b = 0; b < nz; ++b) {
+  for (a = nd; a < nz; ++a) {
+    const double f = Fj[a * nz + a];
+    mn[a] = f * m[a];
+    for (b = 0; b < nt; ++b) Mn[a * nt + b] = Gj[a * nt + b] + f * M[a * nt + b];
+    for (b = 0; b < nz; ++b) T[a * nz + b] = f * P[a * nz + b];
+  }
+  for (a = 0; a < nz; ++a) {
+    for (b = 0; b < nd; ++b) {
       double t = Qj[a * nz + b];
       for (c = 0; c < nz; ++c) t += T[a * nz + c] * Fj[b * nz + c];
       Pn[a * nz + b] = t;
     }
+    for (b = nd; b < nz; ++b) Pn[a * nz + b] = Qj[a * nz + b] + T[a * nz + b] * Fj[b * nz + b];
+  }
   memcpy(m, mn, sizeof(double) * nz);
   memcpy(M, Mn, sizeof(double) * nz * nt);
   memcpy(P, Pn, sizeof(double) * nz * nz);
@@ -102,7 +111,7 @@ int co_kalman(long n, int nz, int nt, const double* F, const double* G, const do
   for (a = 0; a < nz; ++a) m[a] = 0.0;
   for (j = 0; j < n; ++j) {
     int r = rec[j] != 0.0;
-    co_node(nz, nt, F + j * nz * nz, G + j * nz * nt, Q + j * nz * nz, H + j * 2 * nz, Pi + j * 2 * nt, r,
+    co_node(nz, nz, nt, F + j * nz * nz, G + j * nz * nt, Q + j * nz * nz, H + j * 2 * nz, Pi + j * 2 * nt, r,
             e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt, Sout + 4 * k);
     k += r;
   }
@@ -212,7 +221,7 @@ static inline __attribute__((always_inline)) long co_fused_impl(
       }
       ++rr;
     }
-    co_node(nz, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
+    co_node(nz, nx, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
             Sout ? Sout + 4 * k : 0);
     k += r;
   }
