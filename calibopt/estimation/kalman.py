@@ -487,7 +487,8 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
         src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes)) + src
     try:
         return default_cache().library(src, {"co_kalman": ("liipppppppdppppp", "i"),
-                                             "co_kalman_fused": ("lliiiiiiipppppppppLpplLppppppp", "l")})
+                                             "co_kalman_fused": ("lliiiiiiipppppppppLpplLppppppp", "l")},
+                                    native=True)
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's Kalman filter runs in numpy (slower)")
         return None

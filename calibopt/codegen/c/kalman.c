@@ -8,12 +8,14 @@
 /* One node: measurement update (when recorded; writes the whitened row k) and time update of (m, M, P).
    Row-major F (nz x nz), G (nz x nt), Q (nz x nz), H (2 x nz), Pi (2 x nt). Rows nd .. nz-1 of F are diagonal (the
    sensor and gyro error states: F[a][a] their own decay, nothing else in the row): only the first nd rows are
-   multiplied out in full (nd = nz takes F as dense). */
+   multiplied out in full (nd = nz takes F as dense). The loops over the unknowns (nt) and over the filter states
+   run innermost over contiguous rows, element by element (each element summed in the order of the formula): the
+   compiler vectorises them. */
 static inline __attribute__((always_inline))
 void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
                     const double* Pij, int recj, const double* e0k, double rw, double* P, double* m, double* M,
                     double* we0k, double* wEk, double* Sk) {
-  double Pn[MZ * MZ], T[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], TH[MZ * 2], K[MZ * 2], E[2 * MT];
+  double Pn[MZ * MZ], T[MZ * MZ], Tt[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], TH[MZ * 2], K[MZ * 2], E[2 * MT];
   int a, b, c;
   if (recj) {
     double S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
@@ -32,22 +34,29 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
     l11 = sqrt(S00); l21 = S01 / l11; l22 = sqrt(S11 - l21 * l21);
     v0 = e0k[0]; v1 = e0k[1];
     for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
+    /* E = Pi + H M (2 x nt), whitened by L^-1 */
+    for (b = 0; b < nt; ++b) { E[b] = Pij[b]; E[nt + b] = Pij[nt + b]; }
+    for (c = 0; c < nz; ++c) {
+      const double h0 = Hj[c], h1 = Hj[nz + c];
+      const double* Mc = M + c * nt;
+      for (b = 0; b < nt; ++b) { E[b] += h0 * Mc[b]; E[nt + b] += h1 * Mc[b]; }
+    }
     for (b = 0; b < nt; ++b) {
-      double s0 = Pij[b], s1 = Pij[nt + b];
-      for (c = 0; c < nz; ++c) { s0 += Hj[c] * M[c * nt + b]; s1 += Hj[nz + c] * M[c * nt + b]; }
-      E[b] = s0; E[nt + b] = s1;
-      w0 = s0 / l11; w1 = (s1 - l21 * w0) / l22;
-      wEk[b] = w0; wEk[nt + b] = w1;
+      w0 = E[b] / l11;
+      wEk[b] = w0;
+      wEk[nt + b] = (E[nt + b] - l21 * w0) / l22;
     }
     w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
     we0k[0] = w0; we0k[1] = w1;
     if (Sk) { Sk[0] = S00; Sk[1] = S01; Sk[2] = S01; Sk[3] = S11; }
     d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
     for (a = 0; a < nz; ++a) {
-      K[a * 2] = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01;
-      K[a * 2 + 1] = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
-      m[a] += K[a * 2] * v0 + K[a * 2 + 1] * v1;
-      for (b = 0; b < nt; ++b) M[a * nt + b] -= K[a * 2] * E[b] + K[a * 2 + 1] * E[nt + b];
+      const double k0 = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01, k1 = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
+      double* Ma = M + a * nt;
+      K[a * 2] = k0;
+      K[a * 2 + 1] = k1;
+      m[a] += k0 * v0 + k1 * v1;
+      for (b = 0; b < nt; ++b) Ma[b] -= k0 * E[b] + k1 * E[nt + b];
     }
     /* Joseph form P = (I - K H) P (I - K H)^T + rw K K^T, by its rank-2 factors: T = P - K (H P) (H P = PHt^T, P
        symmetric), then T (I - K H)^T = T - (T H^T) K^T */
@@ -64,20 +73,24 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
         P[a * nz + b] = T[a * nz + b] - TH[a * 2] * K[b * 2] - TH[a * 2 + 1] * K[b * 2 + 1]
                         + rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
   }
-  /* time update: m = F m; M = F M + Gam; P = F P F^T + Q (the diagonal rows of F by their diagonal) */
+  /* time update: m = F m; M = F M + Gam; T = F P; P = F T^T + Q (= F P F^T, P symmetric); the diagonal rows of F
+     by their diagonal */
   for (a = 0; a < nd; ++a) {
+    const double* Fa = Fj + a * nz;
+    double* Mna = Mn + a * nt;
+    double* Ta = T + a * nz;
     double s = 0.0;
-    for (c = 0; c < nz; ++c) s += Fj[a * nz + c] * m[c];
+    for (c = 0; c < nz; ++c) s += Fa[c] * m[c];
     mn[a] = s;
-    for (b = 0; b < nt; ++b) {
-      double t = Gj[a * nt + b];
-      for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * M[c * nt + b];
-      Mn[a * nt + b] = t;
-    }
-    for (b = 0; b < nz; ++b) {
-      double t = 0.0;
-      for (c = 0; c < nz; ++c) t += Fj[a * nz + c] * P[c * nz + b];
-      T[a * nz + b] = t;
+    for (b = 0; b < nt; ++b) Mna[b] = Gj[a * nt + b];
+    for (b = 0; b < nz; ++b) Ta[b] = 0.0;
+    for (c = 0; c < nz; ++c) {
+      const double f = Fa[c];
+      const double* Mc = M + c * nt;
+      const double* Pc = P + c * nz;
+      if (f == 0.0) continue;
+      for (b = 0; b < nt; ++b) Mna[b] += f * Mc[b];
+      for (b = 0; b < nz; ++b) Ta[b] += f * Pc[b];
     }
   }
   for (a = nd; a < nz; ++a) {
@@ -86,13 +99,22 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
     for (b = 0; b < nt; ++b) Mn[a * nt + b] = Gj[a * nt + b] + f * M[a * nt + b];
     for (b = 0; b < nz; ++b) T[a * nz + b] = f * P[a * nz + b];
   }
-  for (a = 0; a < nz; ++a) {
-    for (b = 0; b < nd; ++b) {
-      double t = Qj[a * nz + b];
-      for (c = 0; c < nz; ++c) t += T[a * nz + c] * Fj[b * nz + c];
-      Pn[a * nz + b] = t;
+  for (a = 0; a < nz; ++a)
+    for (b = 0; b < nz; ++b) Tt[b * nz + a] = T[a * nz + b];
+  for (a = 0; a < nd; ++a) {
+    const double* Fa = Fj + a * nz;
+    double* Pna = Pn + a * nz;
+    for (b = 0; b < nz; ++b) Pna[b] = Qj[a * nz + b];
+    for (c = 0; c < nz; ++c) {
+      const double f = Fa[c];
+      const double* Tc = Tt + c * nz;
+      if (f == 0.0) continue;
+      for (b = 0; b < nz; ++b) Pna[b] += f * Tc[b];
     }
-    for (b = nd; b < nz; ++b) Pn[a * nz + b] = Qj[a * nz + b] + T[a * nz + b] * Fj[b * nz + b];
+  }
+  for (a = nd; a < nz; ++a) {
+    const double f = Fj[a * nz + a];
+    for (b = 0; b < nz; ++b) Pn[a * nz + b] = Qj[a * nz + b] + f * Tt[a * nz + b];
   }
   memcpy(m, mn, sizeof(double) * nz);
   memcpy(M, Mn, sizeof(double) * nz * nt);
