@@ -130,7 +130,8 @@ def test_estimator_without_a_compiler_warns_once_and_gives_the_same_answer(tmp_p
             "st = calibopt.study_from_dict({'orbit': {'w0_rad_s': 1.1e-3}, 'gyrocompass': {'gains': "
             "{'k1': 0.03, 'k2': 0.2, 'k3': 0.03}}, 'errors': {'ehs': {'bias_roll_deg': 0.05}, 'gyro': "
             "{'drift_y_deg_h': 0.1}}, 'maneuver': {'stops_deg': [0, 90, 180, 270], 'dwell_s': 120}, "
-            "'noise': {'ehs_sample_period_s': 1.0, 'ehs_white_deg': 0.01}, 'simulation': {'backend': 'vm'}})\n"
+            "'noise': {'ehs_sample_period_s': 1.0, 'ehs_white_deg': 0.01}, 'simulation': {'backend': 'vm'}, "
+            "'estimation': {'slews': 'model'}})\n"  # one fit (auto adds the slew tests' fits: 3x the time on the VM)
             "tel = calibopt.simulate_telemetry(st)[0]\n"
             "e = calibopt.estimate(tel, st)\n"
             "print(json.dumps([e.success, e.corrections]))\n")
