@@ -199,7 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown case(s) {unknown}; cases: {list(CASES)}")
     with ProcessPoolExecutor(a.workers) as ex:
-        results = list(ex.map(run_case, names, [a.draws] * len(names), [a.seed + 17 * i for i in range(len(names))]))
+        # a case's seeds by its place in CASES: the same draws whichever cases run with it
+        seeds = [a.seed + 17 * list(CASES).index(name) for name in names]
+        results = list(ex.map(run_case, names, [a.draws] * len(names), seeds))
     for r in results:
         _print(r)
     if a.json:
