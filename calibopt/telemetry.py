@@ -35,6 +35,20 @@ SIGNALS = ("psi_p", "eps", "mu", "lam")
 _NAN_TOKENS = {"nan", "NaN", "NAN"}
 
 
+def _read_only_copies(obj, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """``obj``'s fields ``names`` as read-only float vectors (copies); a TelemetryError naming a field that is not
+    numbers."""
+    arrays = {}
+    for name in names:
+        try:
+            a = np.array(getattr(obj, name), dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise TelemetryError(f"{type(obj).__name__}.{name}: not an array of numbers") from None
+        a.flags.writeable = False
+        arrays[name] = a
+    return arrays
+
+
 @dataclass(frozen=True)
 class PartialRows:
     """Rows with one of the two readings recorded: ``t_s``, ``psi_p_rad`` and ``eps_rad``, ``mu_rad`` (NaN where
@@ -47,14 +61,7 @@ class PartialRows:
     mu_rad: np.ndarray
 
     def __post_init__(self):
-        arrays = {}
-        for name in ("t_s", "psi_p_rad", "eps_rad", "mu_rad"):
-            try:
-                a = np.array(getattr(self, name), dtype=float).reshape(-1)
-            except (TypeError, ValueError):
-                raise TelemetryError(f"PartialRows.{name}: not an array of numbers") from None
-            a.flags.writeable = False
-            arrays[name] = a
+        arrays = _read_only_copies(self, ("t_s", "psi_p_rad", "eps_rad", "mu_rad"))
         n = arrays["t_s"].size
         if any(a.size != n for a in arrays.values()):
             raise TelemetryError("PartialRows: every signal needs one value per time")
@@ -100,18 +107,12 @@ class Telemetry:
     def __post_init__(self):
         """Telemetry made through the API is checked as a file is (the same messages), and its arrays are read-only
         copies: a result cannot be changed behind the estimator's back."""
-        arrays = {}
-        for name in ("t_s", "psi_p_rad", "eps_rad", "mu_rad", "lam_rad"):
-            try:
-                a = np.array(getattr(self, name), dtype=float).reshape(-1)
-            except (TypeError, ValueError):
-                raise TelemetryError(f"Telemetry.{name}: not an array of numbers") from None
+        arrays = _read_only_copies(self, ("t_s", "psi_p_rad", "eps_rad", "mu_rad", "lam_rad"))
+        for name, a in arrays.items():
             if not np.isfinite(a).all():
                 k = int(np.argmax(~np.isfinite(a)))
                 raise TelemetryError(f"Telemetry.{name}: sample {k} is not a finite number (drop missing samples, "
                                      "as calibopt.read_telemetry does)")
-            a.flags.writeable = False
-            arrays[name] = a
         n = arrays["t_s"].size
         unequal = [k for k, a in arrays.items() if a.size != n]
         if unequal:

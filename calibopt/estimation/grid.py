@@ -59,6 +59,11 @@ class Grid:
     def __post_init__(self):
         object.__setattr__(self, "_orbit_cache", None)
         object.__setattr__(self, "_input_cache", {})
+        ch = np.repeat(np.asarray(self.rec, dtype=float)[:, None], 2, axis=1)
+        if self.partial is not None:
+            ch *= self.partial
+        ch.flags.writeable = False
+        object.__setattr__(self, "_channels", ch)  # made once: every pass and chunk reads it
 
     @property
     def n_recorded(self) -> int:
@@ -67,11 +72,8 @@ class Grid:
     @property
     def channels(self) -> np.ndarray:
         """``(N, 2)`` float flags of the readings (eps, mu) each node recorded: what drove the loop as recorded
-        (input-driven) and what is measured; 0 where the reading is missing (a gap in that channel)."""
-        ch = np.repeat(np.asarray(self.rec, dtype=float)[:, None], 2, axis=1)
-        if self.partial is not None:
-            ch *= self.partial
-        return ch
+        (input-driven) and what is measured; 0 where the reading is missing (a gap in that channel). Read-only."""
+        return self._channels
 
     @property
     def measured(self) -> np.ndarray:
@@ -92,7 +94,7 @@ class Grid:
     @property
     def n_partial(self) -> int:
         """Recorded nodes with one reading."""
-        return int(np.count_nonzero(self.rec & (self.channels.sum(axis=1) == 1)))
+        return int(np.count_nonzero(self.channels.sum(axis=1) == 1))
 
     def _orbit_offsets(self, a: int, b: int) -> np.ndarray:
         """``(b - a, n_sub, 3, N_ORBIT_INPUTS)``: the orbital-frame offsets at every sub-step's three RK4 nodes."""

@@ -214,7 +214,7 @@ class Problem:
         if out is not None:
             return out[0] if reduce else out
         x, h0 = self.trajectory(theta_par, starts)
-        e0 = (g.y - h0)[g.rec] * g.measured
+        e0 = (g.y - h0)[g.rec]  # a missing reading's innovation: zeroed by innovation_rows (channels)
         dims = kalman.FilterDims.of(t0, len(resets), self.periodic, T.shape[1], self.noise)
         kalman.check_reference_size(g.t_s.size, dims, len(resets))
         jac = jacobians_along(fns, x, p, g.U, g.y, g.channels, g.h_s)
@@ -337,7 +337,7 @@ def initial_guess(problem: Problem) -> np.ndarray:
     """Loop state at the first sample: attitude error from the first recorded signals."""
     g = problem.grid
     model = build_model(problem.spec.loop.stabilisation, problem.spec.loop.onboard_kinematics)
-    eps, mu = g.y[int(np.flatnonzero(g.channels.all(axis=1))[0])]  # the first node with both readings
+    eps, mu = g.y[int(np.flatnonzero(g.whole)[0])]  # the first node with both readings
     return initial_state(model, float(g.psi_rad[0]), (float(eps), 0.0, float(mu)))
 
 

@@ -215,10 +215,12 @@ JAC_OUTPUTS = ("x_next", "h0", "Hx", "Hp", "Gx", "Gp", "Gn", "Qg")
 _LOOP_DRIVER = c_source("sample_map_loop_driver.c")
 
 
-def _with_cse(fx: ca.Function, name: str) -> ca.Function:
+def _with_cse(fx: ca.Function, name: str, dense: bool = False) -> ca.Function:
     """The SX function ``fx`` (an expanded one) with its common subexpressions merged (across the RK4 steps it
-    chains)."""
-    return ca.Function(name, fx.sx_in(), fx.call(fx.sx_in()), {"cse": True})
+    chains); ``dense``: its outputs full matrices (drivers that index them column-major)."""
+    sx_in = fx.sx_in()
+    out = fx.call(sx_in)
+    return ca.Function(name, sx_in, [ca.densify(o) for o in out] if dense else out, {"cse": True})
 
 
 def _loop_library(ref: ca.Function, jac: ca.Function):
@@ -280,13 +282,6 @@ def _vector_library(jac: ca.Function):
 _STEPWISE_DRIVER = c_source("sample_map_stepwise_driver.c")
 
 
-def _dense(fx: ca.Function, name: str) -> ca.Function:
-    """The SX function ``fx`` with dense outputs (the drivers index them as full column-major matrices) and its common
-    subexpressions merged."""
-    sx_in = fx.sx_in()
-    return ca.Function(name, sx_in, [ca.densify(o) for o in fx.call(sx_in)], {"cse": True})
-
-
 def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, tag: str):
     """The sample Jacobians lane-wise (one sample per lane) with the RK4 steps chained in C: the model's one-step
     Jacobians (``step``, :func:`_step_jacobian`) and its signals (``sig``) compiled with ``casadi_real`` a vector,
@@ -297,8 +292,8 @@ def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, ta
 
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
-    fs = _dense(step.expand(), f"co_vstep_{tag}")
-    fg = _dense(sig.expand(), f"co_vsig_{tag}")
+    fs = _with_cse(step.expand(), f"co_vstep_{tag}", dense=True)
+    fg = _with_cse(sig.expand(), f"co_vsig_{tag}", dense=True)
     nx, ne = fs.nnz_in(0), fs.size2_out(2)
     src = vector_code((fg, fs), lanes, mvec) + _STEPWISE_DRIVER.format(
         nx=nx, ne=ne, np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=n_sub,

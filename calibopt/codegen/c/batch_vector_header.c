@@ -6,30 +6,25 @@ typedef double co_vec __attribute__((vector_size(8 * CO_W)));
 #define CO_B(c) (((co_vec){{0}}) + (c))
 #define CO_LANEWISE1(name, f) static inline co_vec name(co_vec x) {{ co_vec r; int i; \
   for (i = 0; i < CO_W; ++i) r[i] = f(x[i]); return r; }}
-#if CO_MVEC == 8  /* glibc's libmvec, AVX-512: 8 lanes per call */
-extern co_vec _ZGVeN8v_sin(co_vec); extern co_vec _ZGVeN8v_cos(co_vec); extern co_vec _ZGVeN8v_asin(co_vec);
-extern co_vec _ZGVeN8v_acos(co_vec); extern co_vec _ZGVeN8v_tan(co_vec); extern co_vec _ZGVeN8v_exp(co_vec);
-extern co_vec _ZGVeN8v_log(co_vec); extern co_vec _ZGVeN8vv_atan2(co_vec, co_vec);
-#define co_vsin _ZGVeN8v_sin
-#define co_vcos _ZGVeN8v_cos
-#define co_vasin _ZGVeN8v_asin
-#define co_vacos _ZGVeN8v_acos
-#define co_vtan _ZGVeN8v_tan
-#define co_vexp _ZGVeN8v_exp
-#define co_vlog _ZGVeN8v_log
-#define co_vatan2 _ZGVeN8vv_atan2
+#if CO_MVEC == 8  /* glibc's libmvec, AVX-512: 8 lanes per call (its names: _ZGVeN8v_sin, _ZGVeN8vv_atan2) */
+#define CO_MV1(f) _ZGVeN8v_##f
+#define CO_MV2(f) _ZGVeN8vv_##f
 #elif CO_MVEC == 4  /* libmvec, AVX2: 4 lanes per call */
-extern co_vec _ZGVdN4v_sin(co_vec); extern co_vec _ZGVdN4v_cos(co_vec); extern co_vec _ZGVdN4v_asin(co_vec);
-extern co_vec _ZGVdN4v_acos(co_vec); extern co_vec _ZGVdN4v_tan(co_vec); extern co_vec _ZGVdN4v_exp(co_vec);
-extern co_vec _ZGVdN4v_log(co_vec); extern co_vec _ZGVdN4vv_atan2(co_vec, co_vec);
-#define co_vsin _ZGVdN4v_sin
-#define co_vcos _ZGVdN4v_cos
-#define co_vasin _ZGVdN4v_asin
-#define co_vacos _ZGVdN4v_acos
-#define co_vtan _ZGVdN4v_tan
-#define co_vexp _ZGVdN4v_exp
-#define co_vlog _ZGVdN4v_log
-#define co_vatan2 _ZGVdN4vv_atan2
+#define CO_MV1(f) _ZGVdN4v_##f
+#define CO_MV2(f) _ZGVdN4vv_##f
+#endif
+#ifdef CO_MV1
+extern co_vec CO_MV1(sin)(co_vec); extern co_vec CO_MV1(cos)(co_vec); extern co_vec CO_MV1(asin)(co_vec);
+extern co_vec CO_MV1(acos)(co_vec); extern co_vec CO_MV1(tan)(co_vec); extern co_vec CO_MV1(exp)(co_vec);
+extern co_vec CO_MV1(log)(co_vec); extern co_vec CO_MV2(atan2)(co_vec, co_vec);
+#define co_vsin CO_MV1(sin)
+#define co_vcos CO_MV1(cos)
+#define co_vasin CO_MV1(asin)
+#define co_vacos CO_MV1(acos)
+#define co_vtan CO_MV1(tan)
+#define co_vexp CO_MV1(exp)
+#define co_vlog CO_MV1(log)
+#define co_vatan2 CO_MV2(atan2)
 #else  /* portable: libm per lane */
 CO_LANEWISE1(co_vsin, __builtin_sin)
 CO_LANEWISE1(co_vcos, __builtin_cos)
