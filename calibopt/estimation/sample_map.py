@@ -43,6 +43,7 @@ from calibopt.model.gyrocompass import (
     model_kinematics,
     model_tag,
 )
+from calibopt.sim.batch import cpu_vector_width, vector_code, vector_math_lanes
 
 _EPS, _MU = OUTPUT_NAMES.index("eps"), OUTPUT_NAMES.index("mu")
 
@@ -261,8 +262,6 @@ def _vector_library(jac: ca.Function):
     Measured on the realistic_leo fit (3298 samples of 5 RK4 steps, AVX-512): 2.9 ms for the Jacobians against
     18.2 ms for the scalar loop, which made the trajectory too; with the trajectory (5.6 ms) 2.2x per pass.
     """
-    from calibopt.sim.batch import cpu_vector_width, vector_code, vector_math_lanes
-
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
     fx = jac.expand()
@@ -288,8 +287,6 @@ def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, ta
     the products ``Gx = J_n ... J_1`` etc. written out in the driver. For models whose whole-sample expansion is
     beyond :data:`VECTOR_MAX_INSTRUCTIONS` (the finite loop: 99,000 instructions, 75 s of gcc): one step of it
     is 11,700 (a few seconds). :class:`CompilerUnavailable` where there is no lane-wise form."""
-    from calibopt.sim.batch import cpu_vector_width, vector_code, vector_math_lanes
-
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
     fs = _with_cse(step.expand(), f"co_vstep_{tag}", dense=True)
