@@ -191,14 +191,14 @@ def _estimates(tel: Telemetry, study: Study, truth: dict[str, float]) -> dict[st
         try:
             est = estimate(tel, spec, method)
         except IdentifiabilityError as exc:
-            out[method.value] = {"error": str(exc)}
+            out[method.value] = {"error": str(exc), "reason": exc.reason}
             continue
         except (TelemetryError, ResourceError) as exc:
             # a compared method that cannot run on this telemetry (too few samples per stop, too many stops for
             # the least squares' memory) is reported; the applied one's error stops the run
             if method == study.calibration.method:
                 raise
-            out[method.value] = {"error": str(exc)}
+            out[method.value] = {"error": str(exc), "reason": exc.reason}
             continue
         est["error_vs_truth"] = {k: est["corrections"][k] - truth[k] for k in truth}
         out[method.value] = est

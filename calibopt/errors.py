@@ -11,6 +11,9 @@ class CalibOptError(Exception):
     """Base class: a failure the user can act on (the CLI prints it on one line)."""
 
     exit_code = 2
+    #: the cause in one word, where callers tell causes apart (the run report's "why not" column: the results
+    #: carry it beside the message, so nothing reads the message); None where there is no such distinction
+    reason: str | None = None
 
 
 class ConfigError(CalibOptError):
@@ -25,7 +28,23 @@ class ConfigError(CalibOptError):
 
 
 class TelemetryError(CalibOptError):
-    """A telemetry CSV cannot be used; names the column or row and the fix."""
+    """A telemetry CSV cannot be used; names the column or row and the fix. ``reason``: :data:`NEEDS_FOUR_POSITION`,
+    :data:`NEEDS_ONE_GAIN_SET` or None."""
+
+    def __init__(self, message: str = "", reason: str | None = None):
+        self.reason = reason
+        super().__init__(message)
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.reason))
+
+
+#: :attr:`TelemetryError.reason`: the paper's closed form needs stops at 0, 90, 180 and 270 deg.
+NEEDS_FOUR_POSITION = "needs_four_position"
+#: :attr:`TelemetryError.reason`: eq. (14) takes one set of gains for all its stops.
+NEEDS_ONE_GAIN_SET = "needs_one_gain_set"
+#: :attr:`IdentifiabilityError.reason`.
+UNIDENTIFIABLE = "unidentifiable"
 
 
 class OutputError(CalibOptError):
@@ -36,6 +55,7 @@ class IdentifiabilityError(CalibOptError):
     """The data cannot determine some of the five combinations; ``names`` lists them."""
 
     exit_code = 3
+    reason = UNIDENTIFIABLE
 
     def __init__(self, message: str, names: list[str]):
         self.names = names

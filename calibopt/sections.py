@@ -453,6 +453,10 @@ class Study:
     def with_gains(self, gains) -> Study:
         return replace(self, loop=self.loop.with_gains(gains))
 
+    def with_noise_scaled(self, k: float) -> Study:
+        """This study with every noise sigma times ``k`` (:meth:`calibopt.sim.noise.NoiseModel.scaled`)."""
+        return self if k == 1.0 else replace(self, noise=self.noise.scaled(k))
+
 
 def as_spec(spec_or_study: EstimationSpec | Study) -> EstimationSpec:
     """An :class:`EstimationSpec` from a spec or a whole study (the estimator's view of it)."""

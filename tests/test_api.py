@@ -114,7 +114,7 @@ def test_design_information_cache_is_keyed_on_all_its_inputs():
     # so a problem with 10x the noise and another budget got the first problem's information function.
     st = calibopt.study_from_dict(DESIGN_STUDY, need_maneuver=False)
     p1 = problem_from_study(st)
-    p2 = replace(p1, noise=replace(p1.noise, ehs_white_rad=10 * p1.noise.ehs_white_rad), t_max_s=6000.0)
+    p2 = replace(p1.with_options(t_max_s=6000.0), noise=replace(p1.noise, ehs_white_rad=10 * p1.noise.ehs_white_rad))
     assert p2.info_fn(4, False) is not p1.info_fn(4, False)
     assert replace(p1).info_fn(4, False) is p1.info_fn(4, False)  # same inputs: built once
     p3 = replace(p1, noise=p2.noise)  # the noise alone changed

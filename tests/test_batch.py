@@ -106,6 +106,23 @@ def test_generator_statistics():
     assert g[:, 2].std() == pytest.approx(1e-6 / np.sqrt(dt), rel=0.01)  # angle random walk per step
 
 
+def test_scaled_noise_is_the_same_draw_k_times_larger():
+    """``NoiseModel.scaled(k)`` (the robust design's "every sigma x k") scales every term: the EHS white, its
+    Gauss-Markov error, the periodic error, the gyro white, angle random walk, bias instability and bias random
+    walk. Every term is linear in its sigma, so draw i of a seed is exactly k times draw i of the declared noise
+    (a term left unscaled breaks this)."""
+    n = NoiseModel(ehs_sample_period_s=1.0, ehs_white_rad=2e-4, ehs_markov_rad=1e-4, ehs_markov_time_s=50.0,
+                   periodic=PeriodicError(roll_rad=3e-5, pitch_rad=-2e-5, harmonic=2), gyro_white_rad_s=1e-7,
+                   gyro_arw_rad_sqrt_s=1e-6, gyro_bias_markov_rad_s=5e-8, gyro_bias_markov_time_s=600.0,
+                   gyro_bias_random_walk_rad_s_sqrt_s=1e-9)
+    k = 2.5
+    s = n.scaled(k)
+    assert (s.ehs_markov_time_s, s.gyro_bias_markov_time_s, s.ehs_sample_period_s) == (50.0, 600.0, 1.0)
+    np.testing.assert_allclose(s.generate(7, 3, 5000, 0.2, W0), k * n.generate(7, 3, 5000, 0.2, W0),
+                               rtol=1e-12, atol=1e-24)
+    assert n.scaled(1.0) is n
+
+
 def test_bad_arguments(case):
     prog, p, x0 = case
     with pytest.raises(ValueError, match="params"):

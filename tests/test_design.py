@@ -21,6 +21,7 @@ from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
 from calibopt.model.linear import error_ode, linearise, nominal_params
 from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import DesignOptions
 
 STUDY = {
     "name": "d", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
@@ -120,7 +121,7 @@ def test_exact_derivatives_of_the_criterion_match_finite_differences(study):
 
 def test_optimiser_respects_time_dwell_and_stability(study):
     prob = problem_from_study(study)
-    best, starts = optimise(prob, study)
+    best, starts = optimise(prob)
     assert prob.start_yaw_rad == prob.end_yaw_rad == 0.0  # the operational attitude, by default
     for r in starts:
         if r.success:
@@ -136,8 +137,8 @@ def test_optimiser_respects_time_dwell_and_stability(study):
     assert window_s(best, study) > prob.t_max_s - (len(best.dwell_s) + 1) * study.noise.ehs_sample_period_s
     # where gains are design variables (decimated telemetry), the damping constraint holds
     dec = replace(study, simulation=replace(study.simulation, telemetry_every=5))
-    pd_ = replace(problem_from_study(dec), n_stops=(4,), starts_per_n=1, zeta_min=0.7)
-    best_d, _ = optimise(pd_, dec)
+    pd_ = problem_from_study(dec).with_options(n_stops_min=4, n_stops_max=4, starts_per_n=1, zeta_min=0.7)
+    best_d, _ = optimise(pd_)
     assert min(damping(best_d.gains, study.loop.w0_rad_s)) >= 0.7 - 1e-6
     assert stability_margin(best_d.gains, study.loop.w0_rad_s)["max_real_part_1_s"] < 0
     for (lo, hi), k in zip(pd_.gain_bounds, best_d.gains):
@@ -158,10 +159,27 @@ def test_optimiser_finds_the_analytic_d_optimum():
             info = info + dwell[i] / 100.0 * (f @ f.T)
         return ca.Function("info", [psi, dwell, g], [info])
 
-    prob = DesignProblem(w0_rad_s=1.0, operational_gains=(0.03, 0.2, 0.03), noise=NoiseDensities(1.0, 1.0),
-                         slew_rate_rad_s=1e6, t_max_s=1000.0, min_dwell_s=1.0, n_stops=(5,), criterion=Criterion.D,
-                         starts_per_n=4, seed=1, info_override=info_fn)
-    best, starts = optimise(prob, None)
+    class Analytic:
+        """An information model of its own (:class:`calibopt.design.problem.InformationModel`): the design model
+        is the exact one, a design is flown as given."""
+
+        def info_fn(self, problem, n, gains_free, scale=1.0):
+            return info_fn(n, gains_free)
+
+        def exact(self, problem, design, scale=1.0):
+            return np.array(info_fn(len(design.yaw_rad), False)(design.yaw_rad, design.dwell_s, design.gains))
+
+        def finalised(self, problem, design):
+            return design
+
+        def duration_s(self, problem, design):
+            return design.total_time_s
+
+    opts = DesignOptions(t_max_s=1000.0, min_dwell_s=1.0, n_stops_min=5, n_stops_max=5, criterion=Criterion.D,
+                         starts_per_n=4, slew_robust=False)
+    prob = DesignProblem(opts, w0_rad_s=1.0, operational_gains=(0.03, 0.2, 0.03), noise=NoiseDensities(1.0, 1.0),
+                         slew_rate_rad_s=1e6, model=Analytic(), seed=1)
+    best, starts = optimise(prob, parallel=False)  # the test's model is a local class: it does not pickle
     gaps = np.degrees(np.diff(best.yaw_rad))
     np.testing.assert_allclose(gaps, 72.0, atol=0.5)
     np.testing.assert_allclose(best.dwell_s, 200.0, rtol=1e-3)
@@ -239,17 +257,17 @@ def test_realistic_leo_meets_the_design_targets(repo):
 
 
 @pytest.mark.parametrize("kw", [{"criterion": Criterion.A}, {"criterion": Criterion.D}, {"criterion": Criterion.E},
-                                {"criterion": Criterion.MODIFIED_E}, {"robust_scales": (0.5, 1.0, 2.0)},
-                                {"robust_scales": (0.5, 1.0, 2.0), "robust_mode": "worst"}])
+                                {"criterion": Criterion.MODIFIED_E}, {"robust_noise_scales": (0.5, 1.0, 2.0)},
+                                {"robust_noise_scales": (0.5, 1.0, 2.0), "robust_mode": "worst"}])
 def test_every_criterion_and_the_robust_option_optimise(study, kw):
-    prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1, **kw)
-    best, starts = optimise(prob, study)
+    prob = problem_from_study(study).with_options(n_stops_min=4, n_stops_max=4, starts_per_n=1, **kw)
+    best, starts = optimise(prob)
     assert starts[0].success and window_s(best, study) <= prob.t_max_s + 1e-9
     # the optimiser improves on its equally spaced start (same criterion, exact information)
     from calibopt.design.maneuvers import fitted, symmetric_designs
 
     eq = fitted(next(d for d in symmetric_designs(prob) if d.label == "in sequence n=4"), prob, study)
-    assert prob.score(best, study) <= prob.score(eq, study) * (1 + 1e-6)
+    assert prob.score(best) <= prob.score(eq) * (1 + 1e-6)
 
 
 def test_stops_only_information_model_matches_the_reset_estimators_information(study):
@@ -273,18 +291,18 @@ def test_slew_robust_design_keeps_the_stops_only_error_of_four_position(study):
     from calibopt.design.maneuvers import exact_stops_excess
     from calibopt.design.problem import SLEW_ROBUST_TOL
 
-    prob = replace(problem_from_study(study), n_stops=(4,), starts_per_n=1)
+    prob = problem_from_study(study).with_options(n_stops_min=4, n_stops_max=4, starts_per_n=1)
     assert prob.slew_robust  # the study's default
     ref = exact_stops_excess(four_position_fitted(prob, study), study, prob.S)
-    robust, starts = optimise(prob, study)
+    robust, starts = optimise(prob)
     ratio = exact_stops_excess(robust, study, prob.S) / ref
     assert np.all(ratio <= SLEW_ROBUST_TOL), ratio
     assert starts[0].stops_only_ratio == pytest.approx(list(ratio))
-    free, _ = optimise(replace(prob, slew_robust=False), study)
+    free, _ = optimise(prob.with_options(slew_robust=False))
     assert prob.value(exact_information(free, study)) <= prob.value(exact_information(robust, study)) * (1 + 1e-6)
     assert np.max(exact_stops_excess(free, study, prob.S) / ref) > np.max(ratio)  # what the bound buys
     with pytest.raises(Exception, match="slew_robust needs at least 3 stops"):
-        optimise(replace(prob, n_stops=(2,)), study)
+        optimise(prob.with_options(n_stops_min=2, n_stops_max=2))
 
 
 def test_scale_factor_priors_are_drawn_and_carried_by_the_design_estimator(study):

@@ -94,3 +94,25 @@ def test_estimate_report(paper_out, tmp_path):
     for needle in ("Whitened innovations", "autocorrelation", "Correlation of the estimates", "slew"):
         assert needle in html, needle
     assert "_residuals" not in (out / "estimate.json").read_text()  # the series is the report's, not the JSON's
+
+
+def test_the_why_not_column_reads_the_errors_reason_not_its_message():
+    """An estimator that gave nothing on a pass is explained by the error's ``reason`` (carried in the results
+    beside the message): the message can be reworded without the report noticing."""
+    import pickle
+
+    from calibopt.errors import NEEDS_FOUR_POSITION, TelemetryError
+    from calibopt.estimation.four_position import corrections
+    from calibopt.report.study import methods_table
+
+    with pytest.raises(TelemetryError) as exc:
+        corrections({}, 0.03, 0.2, 0.03, 1e-3)
+    assert exc.value.reason == NEEDS_FOUR_POSITION
+    assert pickle.loads(pickle.dumps(exc.value)).reason == NEEDS_FOUR_POSITION  # from a pool worker as itself
+    est = {"four-position": {"error": "reworded", "reason": NEEDS_FOUR_POSITION},
+           "stop-average": {"error": "some other failure", "reason": None},
+           "lsq": {"error": "cannot estimate (old words)", "reason": "unidentifiable"}}
+    row = methods_table({"passes": [{"pass": 1, "estimates": est}]})[0]
+    assert row["four-position error, pass 1"] == "needs 0/90/180/270°"
+    assert row["stop-average error, pass 1"] == "not computed"
+    assert row["lsq error, pass 1"] == "not identifiable"

@@ -32,7 +32,7 @@ against which designs are finally compared.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -63,6 +63,12 @@ class NoiseDensities:
         return cls(n.ehs_white_rad or 1e-9, ts, n.ehs_markov_rad, n.ehs_markov_time_s,
                    float(np.hypot(n.gyro_arw_rad_sqrt_s, n.gyro_white_rad_s * np.sqrt(study.simulation.dt_s))),
                    study.simulation.telemetry_every)
+
+    def scaled(self, k: float) -> NoiseDensities:
+        """Every sigma of the design model times ``k`` (as :meth:`calibopt.sim.noise.NoiseModel.scaled` does for
+        the simulated noise; the design model has no bias-instability or periodic term to scale)."""
+        return replace(self, ehs_white_rad=self.ehs_white_rad * k, markov_rad=self.markov_rad * k,
+                       gyro_arw_rad_sqrt_s=self.gyro_arw_rad_sqrt_s * k)
 
 
 def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> np.ndarray:

@@ -1,19 +1,20 @@
 """A design as a maneuver and as flown: the :class:`Design` value (stops, dwells, gains, slew rate, the entry and
 exit attitudes), the program that flies it as commanded, the time it takes from the window's start, fitting it into
 the budget on the sample grid, the symmetric and four-position references, and its exact information (the
-estimator's own Kalman filter on the flown grid). The problem a function takes is a
-:class:`calibopt.design.problem.DesignProblem`."""
+estimator's own Kalman filter on the flown grid). The problem a function takes is a :class:`Budget` (a
+:class:`calibopt.design.problem.DesignProblem`, which builds on this module)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from calibopt.errors import DesignError
 from calibopt.model.names import COMBO_KEYS
+from calibopt.sections import Study
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,22 @@ class Design:
         return out
 
 
+class Budget(Protocol):
+    """What the maneuver helpers read of a design problem (:class:`calibopt.design.problem.DesignProblem`, which
+    builds on this module): the time budget, the shortest dwell, the operational gains, and its designs."""
+
+    @property
+    def t_max_s(self) -> float: ...
+
+    @property
+    def min_dwell_s(self) -> float: ...
+
+    @property
+    def operational_gains(self) -> tuple[float, float, float]: ...
+
+    def design(self, yaw_rad, dwell_s, gains, label: str = "") -> Design: ...
+
+
 def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float) -> float:
     """Duration [s] of a slew the short way round at the rate limit; 0 when either end is None."""
     if from_rad is None or to_rad is None:
@@ -78,7 +95,7 @@ def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(v) & (v > 0), v, math.inf)
 
 
-def exact_stops_excess(design: Design, study, S: np.ndarray) -> np.ndarray:
+def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarray:
     """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
     from calibopt.estimation import identifiability as ident
     from calibopt.estimation.problem import natural_scale
@@ -90,17 +107,7 @@ def exact_stops_excess(design: Design, study, S: np.ndarray) -> np.ndarray:
     return _axis_excess(info, S)
 
 
-def _scaled(study, k: float):
-    """``study`` with every noise sigma multiplied by ``k``."""
-    if study is None or k == 1.0:
-        return study
-    n = study.noise
-    return replace(study, noise=replace(n, ehs_white_rad=n.ehs_white_rad * k, ehs_markov_rad=n.ehs_markov_rad * k,
-                                        gyro_arw_rad_sqrt_s=n.gyro_arw_rad_sqrt_s * k,
-                                        gyro_white_rad_s=n.gyro_white_rad_s * k))
-
-
-def flown_program(design: Design, study):
+def flown_program(design: Design, study: Study):
     """The yaw program that flies ``design`` as commanded (:func:`calibopt.design.export.flown_program`: slews of
     ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
     from calibopt.design import export
@@ -111,13 +118,13 @@ def flown_program(design: Design, study):
     return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
 
 
-def window_s(design: Design, study) -> float:
+def window_s(design: Design, study: Study) -> float:
     """The time the design takes from the window's start [s]: the entry slew, the calibration flight as flown (it
     ends on a sample) and the exit slew (the budget ``design.t_max_s`` holds them all)."""
     return flown_program(design, study).duration_s + design.entry_slew_s + design.exit_slew_s
 
 
-def finalise(design: Design, problem, study) -> Design:
+def finalise(design: Design, problem: Budget, study: Study) -> Design:
     """Merge coincident stops and round dwells down to whole EHS samples, so that the program as flown
     (slews of ``|delta| / rate``, the program ending on a sample) fits ``T_max`` and every dwell is at least
     ``min_dwell``."""
@@ -146,7 +153,7 @@ def finalise(design: Design, problem, study) -> Design:
     raise DesignError("could not fit the design into design.t_max_s")  # pragma: no cover
 
 
-def design_spec(study):
+def design_spec(study: Study):
     """The estimator the design plans for: the study's, with the gyro scale factors as nuisance at the priors'
     sigma (``priors.gyro_scale_factor_ppm``) unless ``estimation.gyro_scale_factor_ppm`` says otherwise."""
     spec = study.estimation_spec()
@@ -156,7 +163,7 @@ def design_spec(study):
     return spec
 
 
-def exact_information(design: Design, study) -> np.ndarray:
+def exact_information(design: Design, study: Study) -> np.ndarray:
     """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
 
     from calibopt.estimation import identifiability as ident
@@ -167,14 +174,14 @@ def exact_information(design: Design, study) -> np.ndarray:
     return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
 
 
-def design_grid_telemetry(design: Design, study):
+def design_grid_telemetry(design: Design, study: Study):
     """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses)."""
     from calibopt.calibration import grid_telemetry
 
     return grid_telemetry(study, flown_program(design, study))
 
 
-def symmetric_designs(problem) -> list[Design]:
+def symmetric_designs(problem: Budget) -> list[Design]:
     """The brute-force sweep: n = 2..8 equally spaced stops, in sequence and alternating, equal dwell."""
     out = []
     g = problem.operational_gains
@@ -192,7 +199,7 @@ def symmetric_designs(problem) -> list[Design]:
     return out
 
 
-def fitted(design: Design, problem, study) -> Design:
+def fitted(design: Design, problem: Budget, study: Study) -> Design:
     """Equal dwells rounded down to whole samples so the flown program fits ``T_max``."""
     ts = study.sample_grid.sample_period_s
     d = replace(design, dwell_s=tuple(math.floor(x / ts + 1e-9) * ts for x in design.dwell_s))
@@ -205,13 +212,13 @@ def fitted(design: Design, problem, study) -> Design:
     return d
 
 
-def four_position_design(problem) -> Design:
+def four_position_design(problem: Budget) -> Design:
     """The paper's stops at 0/90/180/270 deg with equal dwell filling ``T_max``."""
     psi = tuple(math.radians(a) for a in (0, 90, 180, 270))
     d = problem.design(psi, (0.0,) * 4, problem.operational_gains, "four-position")
     return replace(d, dwell_s=((problem.t_max_s - d.total_time_s) / 4,) * 4)
 
 
-def four_position_fitted(problem, study) -> Design:
+def four_position_fitted(problem: Budget, study: Study) -> Design:
     """:func:`four_position_design` with dwells in whole samples, fitting ``T_max`` as flown."""
     return fitted(four_position_design(problem), problem, study)

@@ -79,7 +79,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
             cons += [e_io[j] * T * rate - (end - par[j]), e_io[j] * T * rate + (end - par[j])]
             lb += [0.0, 0.0]
             ub += [ca.inf, ca.inf]
-    if problem.slew_robust and problem.info_override is None:
+    if problem.slew_robust:
         # stops alone (the estimator's fallback when the telemetry rejects the slew model): per-axis expected
         # error no worse than the four-position maneuver's, as ratios of order 1
         # in angle-equivalent units (rates times 1/w0) with a small ridge: merged stops stay finite

@@ -18,11 +18,7 @@ import numpy as np
 
 from calibopt.choices import Criterion
 from calibopt.design.criteria import damping
-from calibopt.design.maneuvers import (
-    Design,
-    exact_stops_excess,
-    four_position_fitted,
-)
+from calibopt.design.maneuvers import Design
 from calibopt.design.nlp import _nlp, _slack_start
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem
 from calibopt.errors import DesignError
@@ -66,18 +62,18 @@ def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> 
     return out
 
 
-def stops_reference(problem: DesignProblem, study) -> np.ndarray:
+def stops_reference(problem: DesignProblem) -> np.ndarray:
     """The four-position maneuver's exact stops-only per-axis expected squared error [rad^2] at ``T_max``: the
     bound of ``design.slew_robust`` (DesignError when that maneuver does not fit in the budget)."""
     try:
-        return exact_stops_excess(four_position_fitted(problem, study), study, problem.S)
+        return problem.stops_excess(problem.four_position())
     except DesignError:
         raise DesignError(f"design.slew_robust compares every design with the four-position maneuver, which "
                           f"does not fit in design.t_max_s = {problem.t_max_s:g} s; raise t_max_s, or set "
                           "design.slew_robust: false") from None
 
 
-def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, starts: list[tuple[str, np.ndarray]],
+def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: list[tuple[str, np.ndarray]],
                       robust: bool, ref_exact: np.ndarray | None) -> list[StartResult]:
     """IPOPT from each of ``starts`` (label, initial yaws) with ``n`` stops, each result checked on the maneuver as
     flown and scored by the exact criterion (the NLP built once for them all)."""
@@ -125,18 +121,18 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
         info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
         crit_model = problem.value(info_model)
         try:
-            design = problem.finalised(raw, study)
+            design = problem.finalised(raw)
             feasible = True
         except DesignError:
             design, feasible = raw, False
-        crit_exact = problem.score(design, study) if np.isfinite(crit_model) else math.inf
-        feasible &= (problem.duration_s(design, study) <= T * (1 + 1e-9)
+        crit_exact = problem.score(design) if np.isfinite(crit_model) else math.inf
+        feasible &= (problem.duration_s(design) <= T * (1 + 1e-9)
                      and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
         if gains_free:
             feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
         stops_ratio = None
         if robust and feasible:
-            stops_ratio = exact_stops_excess(design, study, problem.S) / ref_exact
+            stops_ratio = problem.stops_excess(design) / ref_exact
             feasible &= bool(np.all(stops_ratio <= SLEW_ROBUST_TOL))
         results.append(StartResult(n, label, status, success and feasible, crit_model, crit_exact, design,
                                    _active(problem, n, x, gains_free), iters, time.perf_counter() - t0,
@@ -144,22 +140,22 @@ def _solve_stop_count(problem: DesignProblem, study, n: int, gains_free: bool, s
     return results
 
 
-def optimise(problem: DesignProblem, study, progress=None,
+def optimise(problem: DesignProblem, progress=None,
              reference: np.ndarray | None = None, parallel: bool = True) -> tuple[Design, list[StartResult]]:
     """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion.
 
     ``reference``: :func:`stops_reference` when the caller has it already (computed here otherwise).
     ``parallel``: the stop counts on every core (:func:`calibopt.parallel.map_on_cores`; the same results as
-    serially).
+    serially; the problem, its information model included, must pickle).
     """
     gains_free = problem.gains_matter if problem.optimise_gains is None else problem.optimise_gains
     rng = np.random.default_rng(problem.seed)
     results: list[StartResult] = []
     T = problem.t_max_s
-    robust = problem.slew_robust and problem.info_override is None
+    robust = problem.slew_robust
     ref_exact = None
     if robust:
-        ref_exact = reference if reference is not None else stops_reference(problem, study)
+        ref_exact = reference if reference is not None else stops_reference(problem)
     n_values = [n for n in problem.n_stops if not robust or n >= 3]  # 2 stops alone cannot give 5 combinations
     if not n_values:
         raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "
@@ -173,20 +169,20 @@ def optimise(problem: DesignProblem, study, progress=None,
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
         tasks.append((n, starts))
-    # the largest stop counts (the longest) first; an analytic information model (info_override) need not pickle
-    jobs = [(problem, study, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
-    for out in map_on_cores(_solve_stop_count, jobs, serial=not parallel or problem.info_override is not None,
+    # the largest stop counts (the longest) first
+    jobs = [(problem, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
+    for out in map_on_cores(_solve_stop_count, jobs, serial=not parallel,
                             first=sorted(range(len(jobs)), key=lambda i: -tasks[i][0])):
         results.extend(out)
         if progress:
             progress(len(results), n_total)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
-    fpd = four_position_fitted(problem, study) if robust and not ok else None
+    fpd = problem.four_position() if robust and not ok else None
     if fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s:  # it meets the stops-only bound by definition
         results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
                                    problem.value(np.array(problem.info_fn(4, gains_free)(fpd.yaw_rad, fpd.dwell_s,
                                                                                        fpd.gains))),
-                                   problem.score(fpd, study), fpd, [], 0, 0.0, [1.0, 1.0, 1.0]))
+                                   problem.score(fpd), fpd, [], 0, 0.0, [1.0, 1.0, 1.0]))
         ok = results[-1:]
     if not ok:
         raise DesignError(f"no optimiser start converged to a feasible design within design.t_max_s = {T:g} s "

@@ -1,17 +1,21 @@
-"""The optimal-design problem: :class:`DesignProblem` (everything the optimiser needs, SI units) and its cached
-information models (:mod:`calibopt.design.information`)."""
+"""The optimal-design problem: :class:`DesignProblem` (the study's ``design`` section and the loop's physics the
+optimiser needs, SI units) and the :class:`InformationModel` it asks for a design's information:
+:class:`GyrocompassModel` (the gyrocompass as flown, every study) or an analytic model (a test's).
+
+As scipy's ``solve_ivp`` takes a method class and Pyomo.DoE an experiment object, the problem takes its information
+model as an object: the optimiser, the Pareto sweep and the scores never ask which one it is."""
 
 from __future__ import annotations
 
 import functools
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
 
-from calibopt.choices import Criterion, RobustMode
+from calibopt.choices import Criterion, OptimiseGains, RobustMode
 from calibopt.design.criteria import criterion_value
 from calibopt.design.information import (
     NoiseDensities,
@@ -22,13 +26,14 @@ from calibopt.design.information import (
 from calibopt.design.maneuvers import (
     Design,
     _axis_excess,
-    _scaled,
     exact_information,
+    exact_stops_excess,
     finalise,
     four_position_design,
+    four_position_fitted,
     window_s,
 )
-from calibopt.sections import DesignOptions, default_of
+from calibopt.sections import DesignOptions, Study
 
 
 @functools.lru_cache(maxsize=64)
@@ -60,42 +65,86 @@ SLEW_ROBUST_TOL = 1.05
 #: with its dwells shortened by 0.1 %, lies just inside it).
 SLEW_ROBUST_MODEL_BOUND = 1.02
 
+#: The calibration gains' bounds [1/s] (k1, k2, k3) where the gains are design variables.
+GAIN_BOUNDS: tuple[tuple[float, float], ...] = ((0.005, 0.2), (0.02, 1.0), (0.005, 0.2))
 
-@functools.lru_cache(maxsize=64)
-def _override_function(override: Any, n: int, gains_free: bool) -> ca.Function:
-    return override(n, gains_free)
+
+class InformationModel(Protocol):
+    """Where a design's information comes from. The design model (``info_fn``, a CasADi function the NLP
+    differentiates) and the exact one (``exact``, the maneuver as flown); ``finalised`` and ``duration_s`` put a
+    design on the model's time grid; ``stops_fn``, ``stops_excess`` and ``four_position`` serve
+    ``design.slew_robust`` (the stops alone against the four-position maneuver)."""
+
+    def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
+        """``(psi [rad] (n), dwell [s] (n), gains [1/s] (3)) -> 5 x 5`` information of ``n`` stops, every noise
+        sigma times ``scale``."""
+
+    def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
+        """The exact 5 x 5 information of ``design``."""
+
+    def finalised(self, problem: DesignProblem, design: Design) -> Design:
+        """``design`` as it can be flown within the budget."""
+
+    def duration_s(self, problem: DesignProblem, design: Design) -> float:
+        """The time ``design`` takes from the window's start [s]."""
+
+    def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
+        """``(psi, dwell) -> 5 x 5`` information of the stops alone (design model)."""
+
+    def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
+        """Per-axis expected squared error [rad^2] of the stops alone, exact."""
+
+    def four_position(self, problem: DesignProblem) -> Design:
+        """The four-position maneuver filling the budget as flown."""
+
+
+@dataclass(frozen=True)
+class GyrocompassModel:
+    """The gyrocompass of a study as the design plans for it: the compiled continuous model of the stops and slews
+    (:func:`calibopt.design.information.information_function`) for the NLP, the estimator's own Kalman filter on
+    the flown sample grid (:func:`calibopt.design.maneuvers.exact_information`) for the scores."""
+
+    study: Study
+
+    def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
+        noise = problem.noise if scale == 1.0 else problem.noise.scaled(scale)
+        return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
+                              noise, gains_free, problem.n_rk(n), problem.scale_factor_prior)
+
+    def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
+        return exact_information(design, self.study if scale == 1.0 else self.study.with_noise_scaled(scale))
+
+    def finalised(self, problem: DesignProblem, design: Design) -> Design:
+        return finalise(design, problem, self.study)
+
+    def duration_s(self, problem: DesignProblem, design: Design) -> float:
+        return window_s(design, self.study)
+
+    def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
+        return _stops_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
+                               problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS))
+
+    def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
+        return exact_stops_excess(design, self.study, problem.S)
+
+    def four_position(self, problem: DesignProblem) -> Design:
+        return four_position_fitted(problem, self.study)
 
 
 @dataclass
 class DesignProblem:
-    """Everything the optimiser needs (SI units)."""
+    """Everything the optimiser needs (SI units): the study's ``design`` section as given (``options``, its budget
+    resolved), the loop's physics, and the information model."""
 
+    options: DesignOptions
     w0_rad_s: float
     operational_gains: tuple[float, float, float]
     noise: NoiseDensities
     slew_rate_rad_s: float
-    t_max_s: float
-    min_dwell_s: float = default_of(DesignOptions, "min_dwell_s")
-    n_stops: tuple[int, ...] = tuple(range(default_of(DesignOptions, "n_stops_min"),
-                                           default_of(DesignOptions, "n_stops_max") + 1))
-    criterion: Criterion = Criterion(default_of(DesignOptions, "criterion"))
-    axis_weights: tuple[float, float, float] = default_of(DesignOptions, "axis_weights")
-    gain_bounds: tuple[tuple[float, float], ...] = ((0.005, 0.2), (0.02, 1.0), (0.005, 0.2))
-    zeta_min: float = default_of(DesignOptions, "zeta_min")
-    starts_per_n: int = default_of(DesignOptions, "starts_per_n")
+    model: InformationModel
     seed: int = 0
-    optimise_gains: bool | None = None  # None: only where they matter (decimated telemetry)
+    gain_bounds: tuple[tuple[float, float], ...] = GAIN_BOUNDS
     max_iter: int = 150
-    #: robust design: the criterion averaged over (``average``) or maximised over (``worst``) these
-    #: multipliers of every noise sigma (a prior on the uncertain noise levels); empty = nominal only
-    robust_scales: tuple[float, ...] = ()
-    robust_mode: RobustMode = default_of(DesignOptions, "robust_mode")
-    #: ``(n, gains_free) -> casadi.Function(psi, dwell, gains) -> 5 x 5 information``; replaces the
-    #: gyrocompass model (analytic test cases)
-    info_override: Any = None
-    #: keep the stops-only expected error per axis no worse than the four-position maneuver's (design.slew_robust;
-    #: a study's default is true, :func:`calibopt.design.run.problem_from_study`)
-    slew_robust: bool = False
     #: 1-sigma gyro scale factors (dimensionless) of the spacecraft (priors.gyro_scale_factor_ppm): nuisance
     #: unknowns of the design's information, as the estimator takes them; 0 = none
     scale_factor_prior: float = 0.0
@@ -103,6 +152,63 @@ class DesignProblem:
     #: entry and exit slews count in ``t_max_s``; None = no such slew
     start_yaw_rad: float | None = 0.0
     end_yaw_rad: float | None = 0.0
+
+    def __post_init__(self):
+        if self.options.t_max_s is None:
+            raise ValueError("DesignProblem needs options.t_max_s (the time budget [s])")
+
+    def with_options(self, **changes) -> DesignProblem:
+        """This problem with fields of its ``design`` options changed (a what-if of the budget, fewer stops)."""
+        return replace(self, options=replace(self.options, **changes))
+
+    # the design section's settings, read where they live
+    @property
+    def t_max_s(self) -> float:
+        return float(self.options.t_max_s)
+
+    @property
+    def min_dwell_s(self) -> float:
+        return float(self.options.min_dwell_s)
+
+    @property
+    def n_stops(self) -> tuple[int, ...]:
+        return tuple(range(self.options.n_stops_min, self.options.n_stops_max + 1))
+
+    @property
+    def criterion(self) -> Criterion:
+        return self.options.criterion
+
+    @property
+    def axis_weights(self) -> tuple[float, float, float]:
+        return tuple(self.options.axis_weights)
+
+    @property
+    def zeta_min(self) -> float:
+        return float(self.options.zeta_min)
+
+    @property
+    def starts_per_n(self) -> int:
+        return int(self.options.starts_per_n)
+
+    @property
+    def optimise_gains(self) -> bool | None:
+        """True/False as the study says; None: only where they matter (decimated telemetry)."""
+        og = self.options.optimise_gains
+        return None if og is OptimiseGains.AUTO else og is OptimiseGains.YES
+
+    @property
+    def robust_scales(self) -> tuple[float, ...]:
+        """Multipliers of every noise sigma the criterion is averaged or maximised over (empty = nominal only)."""
+        return tuple(self.options.robust_noise_scales)
+
+    @property
+    def robust_mode(self) -> RobustMode:
+        return self.options.robust_mode
+
+    @property
+    def slew_robust(self) -> bool:
+        """Keep the stops-only expected error per axis no worse than the four-position maneuver's."""
+        return bool(self.options.slew_robust)
 
     def design(self, yaw_rad, dwell_s, gains, label: str = "") -> Design:
         """A :class:`Design` of this problem (its slew rate, entry and exit attitudes)."""
@@ -123,59 +229,56 @@ class DesignProblem:
 
     @property
     def scales(self) -> tuple[float, ...]:
-        return tuple(self.robust_scales) or (1.0,)
+        return self.robust_scales or (1.0,)
 
     def info_fn(self, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        """The information model of ``n`` stops (built once per full set of its inputs, :func:`_info_function`)."""
-        if self.info_override is not None:
-            return _override_function(self.info_override, n, gains_free)
-        # sub-steps of at most about 30 s, so the lumped measurement updates stay accurate
-        n_rk = self.n_rk(n)
-        noise = replace(self.noise, ehs_white_rad=self.noise.ehs_white_rad * scale,
-                        markov_rad=self.noise.markov_rad * scale,
-                        gyro_arw_rad_sqrt_s=self.noise.gyro_arw_rad_sqrt_s * scale)
-        return _info_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), noise,
-                              gains_free, n_rk, self.scale_factor_prior)
+        """The design model's information of ``n`` stops (built once per full set of its inputs)."""
+        return self.model.info_fn(self, n, gains_free, scale)
 
     def n_rk(self, n: int) -> int:
-        """Sub-steps per stop of the continuous model: at most about 30 s each."""
+        """Sub-steps per stop of the continuous model: at most about 30 s each, so the lumped measurement updates
+        stay accurate."""
         return int(min(200, max(16, math.ceil(self.t_max_s / n / 30.0))))
 
     def stops_fn(self, n: int) -> ca.Function:
-        """The stops-only information model of ``n`` stops (:func:`stops_only_information_function`)."""
-        return _stops_function(n, self.slew_rate_rad_s, self.w0_rad_s, tuple(self.operational_gains), self.noise,
-                               min(self.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS))
+        """The stops-only information model of ``n`` stops."""
+        return self.model.stops_fn(self, n)
 
     def stops_excess_model(self, design: Design) -> np.ndarray:
         """Per-axis expected squared error [rad^2] of the stops alone, by the design model."""
         info = np.array(self.stops_fn(len(design.yaw_rad))(design.yaw_rad, design.dwell_s))
         return _axis_excess(info, self.S)
 
+    def stops_excess(self, design: Design) -> np.ndarray:
+        """Per-axis expected squared error [rad^2] of the stops alone, exact."""
+        return self.model.stops_excess(self, design)
+
     @functools.cached_property
     def stops_reference(self) -> np.ndarray:
         """The four-position maneuver's stops-only per-axis expected squared error [rad^2] (design model)."""
         return self.stops_excess_model(four_position_design(self))
 
+    def four_position(self) -> Design:
+        """The four-position maneuver filling the budget as flown."""
+        return self.model.four_position(self)
+
     def combine(self, values: list[float]) -> float:
         """Nominal, average or worst case over the noise scales."""
         return float(max(values) if self.robust_mode is RobustMode.WORST else np.mean(values))
 
-    def score(self, design: Design, study) -> float:
+    def score(self, design: Design) -> float:
         """The exact criterion of ``design`` (robust over the noise scales when asked)."""
-        return self.combine([self.value(self.exact(design, _scaled(study, k))) for k in self.scales])
+        return self.combine([self.value(self.exact(design, k)) for k in self.scales])
 
     def value(self, info: np.ndarray) -> float:
         return criterion_value(info, self.criterion, self.S, self.W, self.w0_rad_s)
 
-    # The three places where a design meets the real maneuver; an analytic ``info_override``
-    # replaces them by the override itself.
-    def exact(self, design: Design, study) -> np.ndarray:
-        if self.info_override is not None:
-            return np.array(self.info_fn(len(design.yaw_rad), False)(design.yaw_rad, design.dwell_s, design.gains))
-        return exact_information(design, study)
+    def exact(self, design: Design, scale: float = 1.0) -> np.ndarray:
+        """The exact information of ``design``, every noise sigma times ``scale``."""
+        return self.model.exact(self, design, scale)
 
-    def finalised(self, design: Design, study) -> Design:
-        return design if self.info_override is not None else finalise(design, self, study)
+    def finalised(self, design: Design) -> Design:
+        return self.model.finalised(self, design)
 
-    def duration_s(self, design: Design, study) -> float:
-        return design.total_time_s if self.info_override is not None else window_s(design, study)
+    def duration_s(self, design: Design) -> float:
+        return self.model.duration_s(self, design)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from calibopt._version import __version__
-from calibopt.choices import Criterion, Executor, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.choices import Executor, Method, SlewHandling
 from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
 from calibopt.design.criteria import damping, stability_margin
 from calibopt.design.export import repeated_attitude_note
@@ -27,14 +27,13 @@ from calibopt.design.maneuvers import (
     design_spec,
     exact_information,
     exact_stops_excess,
-    finalise,
     fitted,
     four_position_fitted,
     symmetric_designs,
     window_s,
 )
 from calibopt.design.optimise import optimise, stops_reference
-from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem
+from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem, GyrocompassModel
 from calibopt.errors import ConfigError, DesignError
 from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
@@ -55,24 +54,14 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     if not study.noise_given or not study.noise.ehs_white_rad:
         raise ConfigError("noise.ehs_white_<unit>", "a design needs the Earth-sensor noise",
                           "give noise.ehs_white_deg (1 sigma per sample)")
-    og = OptimiseGains(d.optimise_gains)
     return DesignProblem(
+        options=replace(d, t_max_s=t_max),
         w0_rad_s=study.loop.w0_rad_s,
         operational_gains=study.loop.gains.as_tuple(),
         noise=NoiseDensities.from_study(study),
         slew_rate_rad_s=study.maneuver.slew_rate_rad_s,
-        t_max_s=float(t_max_s or d.t_max_s),
-        min_dwell_s=float(d.min_dwell_s),
-        n_stops=tuple(range(d.n_stops_min, d.n_stops_max + 1)),
-        criterion=Criterion(d.criterion),
-        axis_weights=tuple(d.axis_weights),
-        starts_per_n=int(d.starts_per_n),
+        model=GyrocompassModel(study),
         seed=study.seed,
-        zeta_min=float(d.zeta_min),
-        optimise_gains=None if og is OptimiseGains.AUTO else og is OptimiseGains.YES,
-        robust_scales=tuple(d.robust_noise_scales),
-        robust_mode=RobustMode(d.robust_mode),
-        slew_robust=bool(d.slew_robust),
         scale_factor_prior=study.priors.gyro_scale_factor,
         start_yaw_rad=study.maneuver.operational_start_yaw_rad,
         end_yaw_rad=study.maneuver.operational_end_yaw_rad,
@@ -100,8 +89,8 @@ def predicted_rms(design: Design, study: Study, S: np.ndarray) -> dict[str, floa
 
 def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
-    ref = stops_reference(problem, study) if problem.slew_robust else None
-    best, starts = optimise(problem, study, terminal_progress("design: IPOPT starts") if progress else None, ref)
+    ref = stops_reference(problem) if problem.slew_robust else None
+    best, starts = optimise(problem, terminal_progress("design: IPOPT starts") if progress else None, ref)
     t_opt = time.perf_counter() - t0
     from calibopt.estimation import identifiability as ident
 
@@ -119,7 +108,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         d = fitted(d, problem, study)
         angles = list(d.yaw_rad)
         sd = ident.steady_state_directions(angles, spec)
-        crit = _finite_or_none(problem.score(d, study)) if sd.n_unobservable == 0 else None
+        crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
         row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict()}
         if ref is not None:
             ratio = exact_stops_excess(d, study, problem.S) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
@@ -131,7 +120,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     candidates = eligible or [s for s in sweep if s["criterion"] is not None]
     # none when no symmetric design fits the budget with its dwells
     best_sweep = min(candidates, key=lambda s: s["criterion"]) if candidates else {"label": None, "criterion": None}
-    crit_best = problem.score(best, study)
+    crit_best = problem.score(best)
     return {
         "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
         "starts": [{"n_stops": r.n_stops, "start": r.start, "status": r.status, "success": r.success,
@@ -168,18 +157,20 @@ PARETO_MAX_ITER = 60
 
 def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, Any]:
     """One point of :func:`pareto`: the best design within budget ``t`` [s] and the four-position reference."""
-    p = replace(problem, t_max_s=float(t), n_stops=tuple(n for n in problem.n_stops if 3 <= n <= 6),
-                starts_per_n=1, max_iter=PARETO_MAX_ITER)
+    n_stops = [n for n in problem.n_stops if 3 <= n <= 6]
+    p = replace(problem.with_options(t_max_s=float(t), n_stops_min=min(n_stops, default=3),
+                                     n_stops_max=max(n_stops, default=2), starts_per_n=1),
+                max_iter=PARETO_MAX_ITER)
     try:
         # serially: the points themselves run on every core
-        best, starts = optimise(p, replace(study, design=replace(study.design, t_max_s=float(t))), parallel=False)
+        best, starts = optimise(p, parallel=False)
         # the optimiser's own exact score of the design it chose (it chose by that score)
         crit = next(r.criterion_exact for r in starts if r.design is best)
     except DesignError:
         best, crit = None, None
     try:
         fpd = four_position_fitted(p, study)
-        crit_fp = _finite_or_none(p.score(fpd, study)) if min(fpd.dwell_s) > 0 else None
+        crit_fp = _finite_or_none(p.score(fpd)) if min(fpd.dwell_s) > 0 else None
     except DesignError:  # the budget is shorter than the four-position maneuver's slews: infeasible
         crit_fp = None
     return {"t_max_s": float(t), "feasible": best is not None,
@@ -191,16 +182,14 @@ def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, A
 def pareto(problem: DesignProblem, study: Study, t_values: list[float], progress: bool) -> list[dict[str, Any]]:
     """Best criterion against the time budget (fewer starts), with the four-position reference.
 
-    The points are independent: they are computed on every core (one process each, as the Monte Carlo's chunks),
-    serially on one core or for an analytic information model (``info_override``, which need not pickle).
+    The points are independent: they are computed on every core (one process each, as the Monte Carlo's chunks).
     """
     out: list[dict[str, Any]] = []
     bar = terminal_progress("design: Pareto sweep") if progress else None
     if bar:
         bar(0, len(t_values))
-    # the longest budgets first (they take longest); an analytic information model (info_override) need not pickle
+    # the longest budgets first (they take longest)
     for point in map_on_cores(_pareto_point, [(problem, study, t) for t in t_values],
-                              serial=problem.info_override is not None,
                               first=sorted(range(len(t_values)), key=lambda i: -t_values[i])):
         out.append(point)
         if bar:
@@ -271,7 +260,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                           "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
                           "best_symmetric": block["best_sweep"]["label"],
                           "best_symmetric_value": block["best_sweep"]["criterion"],
-                          "four_position_lsq_value": prob.score(fpd, st),
+                          "four_position_lsq_value": prob.score(fpd),
                           "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode,
                           "slew_robust": prob.slew_robust},
             "predicted_rms_rad": pred["optimised lsq"],
@@ -319,10 +308,9 @@ def repeated_attitude(problem: DesignProblem, study: Study, design: Design) -> d
         return None
     w = list(design.dwell_s[:-1])
     w[0] += design.dwell_s[-1]
-    with_it = problem.score(design, study)
+    with_it = problem.score(design)
     try:
-        without = problem.score(finalise(replace(design, yaw_rad=design.yaw_rad[:-1], dwell_s=tuple(w)), problem,
-                                         study), study)
+        without = problem.score(problem.finalised(replace(design, yaw_rad=design.yaw_rad[:-1], dwell_s=tuple(w))))
     except DesignError:
         without = math.inf
     ratio = without / with_it if with_it > 0 else math.inf

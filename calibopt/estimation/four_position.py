@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibopt.errors import TelemetryError
+from calibopt.errors import NEEDS_FOUR_POSITION, NEEDS_ONE_GAIN_SET, TelemetryError
 from calibopt.estimation.orbit_signal import orbit_signal_record, orbit_signals
 from calibopt.estimation.result import FourPositionResult
 from calibopt.sections import EstimationSpec
@@ -73,7 +73,7 @@ def corrections(stops: dict[int, StopAverage], k1: float, k2: float, k3: float, 
     if missing:
         raise TelemetryError(
             f"four-position method needs stops at 0, 90, 180, 270 deg; none found at {missing} deg "
-            "(fly those stops or use another method)")
+            "(fly those stops or use another method)", reason=NEEDS_FOUR_POSITION)
     lam = {a: stops[a].lam_rad for a in FOUR_POSITION_ANGLES_DEG}
     eps = {a: stops[a].eps_rad for a in FOUR_POSITION_ANGLES_DEG}
     mu = {a: stops[a].mu_rad for a in FOUR_POSITION_ANGLES_DEG}
@@ -198,7 +198,7 @@ def estimate_four_position(tel: Telemetry, spec: EstimationSpec) -> FourPosition
     flown = spec.gains_of_stops(len(segments))
     if any(x != flown[0] for x in flown):
         raise TelemetryError("eq. (14) takes one set of gains, but the stops fly different ones (maneuver.stops "
-                             "gains); use --method stop-average or lsq")
+                             "gains); use --method stop-average or lsq", reason=NEEDS_ONE_GAIN_SET)
     g = flown[0]
     orbit = orbit_averages(tel, spec, segments)
     corr = corrections(by_position(less_orbit(averages, orbit)), g.k1, g.k2, g.k3, spec.loop.w0_rad_s)

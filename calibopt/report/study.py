@@ -17,6 +17,7 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
+from calibopt.errors import NEEDS_FOUR_POSITION, NEEDS_ONE_GAIN_SET, UNIDENTIFIABLE  # noqa: E402
 from calibopt.model.names import AXES, COMBO_LABELS  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
 from calibopt.units import ARCMIN, ARCSEC  # noqa: E402
@@ -52,17 +53,17 @@ def corrections_table(results: dict[str, Any]) -> list[dict[str, str]]:
 METHODS_SHOWN = ("four-position", "stop-average", "lsq")
 
 
-def _why_not(error: str) -> str:
+#: The run report's short "why not" of an estimator that gave nothing, by the error's ``reason``
+#: (:attr:`calibopt.errors.CalibOptError.reason`, carried in the results beside the message).
+WHY_NOT = {NEEDS_FOUR_POSITION: "needs 0/90/180/270°", NEEDS_ONE_GAIN_SET: "needs one set of gains",
+           UNIDENTIFIABLE: "not identifiable"}
+
+
+def _why_not(estimate: dict[str, Any]) -> str:
     """A short reason why an estimator gave nothing on a pass's telemetry."""
-    if not error:
+    if not estimate.get("error"):
         return "–"
-    if "0, 90, 180, 270" in error and "needs stops" in error:
-        return "needs 0/90/180/270°"
-    if "one set of gains" in error:
-        return "needs one set of gains"
-    if "cannot estimate" in error:
-        return "not identifiable"
-    return "not computed"
+    return WHY_NOT.get(estimate.get("reason"), "not computed")
 
 
 def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
@@ -75,7 +76,7 @@ def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
                 e = p.get("estimates", {}).get(method, {})
                 label = f"{method} error, pass {p['pass']}"
                 if "error_vs_truth" not in e:
-                    row[label] = _why_not(e.get("error", ""))
+                    row[label] = _why_not(e)
                     continue
                 text = _fmt(key, e["error_vs_truth"][key])
                 if "sigma" in e:

@@ -27,7 +27,7 @@ flight, in ``simulate_telemetry`` and in a Monte Carlo campaign, on every machin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -70,6 +70,20 @@ class NoiseModel:
         return not (self.ehs_white_rad or self.ehs_markov_rad or self.periodic or self.gyro_white_rad_s
                     or self.gyro_arw_rad_sqrt_s or self.gyro_bias_markov_rad_s
                     or self.gyro_bias_random_walk_rad_s_sqrt_s)
+
+    def scaled(self, k: float) -> NoiseModel:
+        """Every sigma times ``k`` (a robust design's "the noise is k times the declared"): the EHS white and
+        Gauss-Markov terms, the periodic amplitudes, the gyro white, angle random walk, bias instability and bias
+        random walk; the correlation times and the sample period unchanged."""
+        if k == 1.0:
+            return self
+        per = self.periodic
+        return replace(self, ehs_white_rad=self.ehs_white_rad * k, ehs_markov_rad=self.ehs_markov_rad * k,
+                       periodic=None if per is None else replace(per, roll_rad=per.roll_rad * k,
+                                                                 pitch_rad=per.pitch_rad * k),
+                       gyro_white_rad_s=self.gyro_white_rad_s * k, gyro_arw_rad_sqrt_s=self.gyro_arw_rad_sqrt_s * k,
+                       gyro_bias_markov_rad_s=self.gyro_bias_markov_rad_s * k,
+                       gyro_bias_random_walk_rad_s_sqrt_s=self.gyro_bias_random_walk_rad_s_sqrt_s * k)
 
     def steps_per_sample(self, dt_s: float) -> int:
         """RK4 steps per EHS sample (``ehs_sample_period_s`` is a multiple of ``dt_s``)."""
