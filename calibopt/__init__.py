@@ -109,22 +109,75 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
     return _sim(study, n_draws=n_draws, seed=seed)
 
 
-def run_calibration(study: Study):
+def run_calibration(study: Study, progress: bool = False):
     """Fly the study's calibration passes and verification flights; a :class:`calibopt.results.RunResult`
     (the ``results.json`` mapping; ``.to_frame()`` per-pass corrections, ``.attitude_frame()``,
-    ``.stop_averages_frame()``, ``.timeseries()``)."""
+    ``.stop_averages_frame()``, ``.timeseries()``). ``progress``: a line per pass on stderr."""
     from calibopt.calibration import run_study
+    from calibopt.progress import stage
     from calibopt.results import RunResult
 
     _check_study(study)
+    _check_bool("progress", progress)
     if not study.maneuver.defined:
         raise ConfigError("maneuver", "a calibration run needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
-    return RunResult(run_study(study))
+    return RunResult(run_study(study, progress=stage if progress else None))
+
+
+def corrections(result, study: Study, telemetry=None) -> dict:
+    """The corrections to upload (``corrections.json``: the on-board parameters in the study's units, with 1 and 3
+    sigma) of a :func:`run_calibration` result, or of an :func:`estimate` result (``telemetry``: the file it came
+    from, recorded)."""
+    from calibopt.ops import corrections as oc
+
+    _check_study(study)
+    if not isinstance(result, dict):
+        raise CalibOptError(f"result: expected a run or estimate result, got {type(result).__name__}")
+    if "passes" in result:
+        return oc.from_run(result, study.raw)
+    return oc.from_estimate(result, study.raw, "" if telemetry is None else str(telemetry))
+
+
+def write_run(result, study: Study, out) -> dict:
+    """Write a :func:`run_calibration` result's folder ``out`` (what ``calibopt run`` writes: each pass's telemetry,
+    ``timeseries.csv``, ``results.json``, the corrections, the reports), replaced whole; returns the corrections."""
+    from calibopt import folders
+
+    _check_study(study)
+    if not isinstance(result, dict) or "passes" not in result or not any("_telemetry" in p for p in result["passes"]):
+        raise CalibOptError("result: expected the result of calibopt.run_calibration in this session (it holds the "
+                            "flights; one read back from results.json does not)")
+    return folders.write_run(result, study, out)
+
+
+def write_design(result, study: Study, out) -> None:
+    """Write a :func:`run_design` result's folder ``out`` (what ``calibopt design`` writes: ``design.json``,
+    ``maneuver.csv``, ``designed_study.yaml``, ``results.json``, ``mc.csv``, the report), replaced whole."""
+    from calibopt import folders
+
+    _check_study(study)
+    if not isinstance(result, dict) or "_mc" not in result:
+        raise CalibOptError("result: expected the result of calibopt.run_design in this session (it holds the "
+                            "Monte Carlo draws)")
+    folders.write_design(result, study, out)
+
+
+def write_estimate(result, study: Study, out, telemetry=None) -> None:
+    """Write an :func:`estimate` result's folder ``out`` (what ``calibopt estimate --report`` writes:
+    ``estimate.json``, the corrections, the report), replaced whole; a failed fit is an error here."""
+    from calibopt import folders
+
+    if not isinstance(result, dict) or "corrections" not in result:
+        raise CalibOptError(f"result: expected the result of calibopt.estimate, got {type(result).__name__}")
+    if result.get("status", "ok") != "ok":
+        raise ResultError(f"{result.get('method', 'the fit')}: {result.get('message', 'failed')}; nothing written")
+    name = "telemetry" if telemetry is None else os.path.basename(str(telemetry))
+    folders.write_estimate(result, corrections(result, study, telemetry), out, f"calibopt estimate: {name}")
 
 
 def run_design(study: Study, draws: int | None = None, executor: str = "local", progress: bool = False,
-               gm_variant: bool = True):
+               gm_variant: bool = True, scheduler: str | None = None):
     """Optimise the study's maneuver and validate it by Monte Carlo; a :class:`calibopt.results.DesignResult`
     (the ``results.json`` mapping; ``.to_frame()`` the compared designs, ``.monte_carlo`` every draw,
     ``.stops_frame()`` the chosen maneuver)."""
@@ -138,11 +191,11 @@ def run_design(study: Study, draws: int | None = None, executor: str = "local", 
 
     if executor not in values(Executor):
         raise CalibOptError(f"executor must be one of {', '.join(values(Executor))}, got {executor!r}")
-    if not isinstance(progress, bool):
-        raise CalibOptError(f"progress must be True or False, got {progress!r}")
-    if not isinstance(gm_variant, bool):
-        raise CalibOptError(f"gm_variant must be True or False, got {gm_variant!r}")
-    results, mc = _run(study, draws, executor, progress=progress, gm_variant=gm_variant)
+    _check_bool("progress", progress)
+    _check_bool("gm_variant", gm_variant)
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise CalibOptError(f"scheduler must be a Dask scheduler address (text), got {type(scheduler).__name__}")
+    results, mc = _run(study, draws, executor, scheduler, progress=progress, gm_variant=gm_variant)
     return DesignResult({**results, "_mc": mc})
 
 
@@ -183,6 +236,11 @@ def _check_int(name: str, value, lowest: int) -> int:
     return int(value)
 
 
+def _check_bool(name: str, value) -> None:
+    if not isinstance(value, bool):
+        raise CalibOptError(f"{name} must be True or False, got {value!r}")
+
+
 def _check_telemetry(telemetry, optional: bool = False) -> None:
     from calibopt.telemetry import Telemetry
 
@@ -202,6 +260,7 @@ __all__ = [
     "Backend", "CalibOptError", "CompileError", "ConfigError", "DesignError", "EstimationSpec", "IdentifiabilityError",
     "Loss", "Method", "OutputError", "ResourceError", "ResultError", "SlewHandling", "SolverError", "Study",
     "TelemetryError", "__version__",
-    "estimate", "identify", "load_example", "load_study", "read_telemetry", "run_calibration", "run_design",
-    "simulate_telemetry", "study_from_dict", "with_design",
+    "corrections", "estimate", "identify", "load_example", "load_study", "read_telemetry", "run_calibration",
+    "run_design", "simulate_telemetry", "study_from_dict", "with_design", "write_design", "write_estimate",
+    "write_run",
 ]

@@ -60,16 +60,19 @@ def _first_non_finite(obj: Any, path: str = "") -> str:
 _HELD_LOCKS: list[Any] = []
 
 
-def lock_output(out: Path) -> None:
+def lock_output(out: Path) -> bool:
     """Take the lock of ``out`` for this command (a file beside it, ``flock``): a second calibopt writing into the
-    same folder at once is refused, naming the holder, instead of the last to publish winning."""
+    same folder at once is refused, naming the holder, instead of the last to publish winning. False when this
+    process holds it already (or there are no locks here), True when taken now."""
     try:
         import fcntl
     except ImportError:  # not POSIX: no lock (the staging folder still keeps each output set whole)
-        return
+        return False
     parent = out.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     path = parent / f".{out.resolve().name}.calibopt-lock"
+    if any(p == path for _, p in _HELD_LOCKS):
+        return False
     fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -81,21 +84,34 @@ def lock_output(out: Path) -> None:
     os.ftruncate(fd, 0)
     os.write(fd, f"pid {os.getpid()}".encode())
     _HELD_LOCKS.append((fd, path))
+    return True
+
+
+def _release(fd: int, path: Path) -> None:
+    try:
+        path.unlink(missing_ok=True)  # nothing left beside the folder
+        os.close(fd)  # closing releases the flock
+    except OSError:
+        pass
 
 
 def release_locks() -> None:
     while _HELD_LOCKS:
-        fd, path = _HELD_LOCKS.pop()
-        try:
-            path.unlink(missing_ok=True)  # nothing left beside the folder
-            os.close(fd)  # closing releases the flock
-        except OSError:
-            pass
+        _release(*_HELD_LOCKS.pop())
 
 
-def check_output_dir(out: Path, inputs: list[Path]) -> None:
+def release_lock(out: Path) -> None:
+    """Release this process's lock of ``out`` (a writer that took it, :func:`check_output_dir`)."""
+    path = out.resolve().parent / f".{out.resolve().name}.calibopt-lock"
+    for item in [h for h in _HELD_LOCKS if h[1] == path]:
+        _HELD_LOCKS.remove(item)
+        _release(*item)
+
+
+def check_output_dir(out: Path, inputs: list[Path]) -> bool:
     """Refuse a folder that holds the user's inputs or files calibopt did not write, or that another calibopt is
-    writing into now (:func:`_lock_output`)."""
+    writing into now (:func:`lock_output`). True when this call took the folder's lock (the caller releases it,
+    :func:`release_lock`), False when this process held it already."""
     out_r = out.resolve()
     for p in inputs:
         if p.resolve().parent == out_r or p.resolve() == out_r:
@@ -107,7 +123,7 @@ def check_output_dir(out: Path, inputs: list[Path]) -> None:
         raise OutputError(f"--out {out} is a non-empty folder that calibopt did not create; "
                           "give a new or empty folder")
     probe_writable(out.resolve().parent, f"--out {out}")
-    lock_output(out)
+    return lock_output(out)
 
 
 def probe_writable(folder: Path, what: str) -> None:

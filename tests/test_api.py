@@ -66,6 +66,10 @@ def small():
     ("draws float", lambda s, t: calibopt.run_design(s, draws=2.5), "draws must be an integer"),
     ("design type", lambda s, t: calibopt.with_design(s, 5), "design: expected a DesignResult"),
     ("telemetry file int", lambda s, t: calibopt.read_telemetry(3), "path: expected a file path"),
+    ("write_run of a dict", lambda s, t: calibopt.write_run({"passes": []}, s, "o"), "expected the result of"),
+    ("write_design of a run", lambda s, t: calibopt.write_design({}, s, "o"), "expected the result of"),
+    ("write_estimate of a str", lambda s, t: calibopt.write_estimate("x", s, "o"), "expected the result of"),
+    ("corrections of a list", lambda s, t: calibopt.corrections([], s), "result: expected a run or estimate"),
 ], ids=lambda x: x if isinstance(x, str) else "")
 def test_api_names_the_wrong_argument(small, name, call, match):
     with pytest.raises(calibopt.CalibOptError, match=match):
@@ -165,3 +169,33 @@ def test_code_and_docs_point_only_inside_the_repository(repo):
         text = path.read_text()
         for word in outside:
             assert word not in text, f"{path.relative_to(repo)} points at {word}"
+
+
+def test_the_api_writes_the_folders_the_commands_write(small, tmp_path, monkeypatch):
+    """``calibopt run`` and ``calibopt estimate --report`` are the API's ``run_calibration`` + ``write_run`` and
+    ``estimate`` + ``write_estimate``: the same files with the same numbers."""
+    import json
+
+    from calibopt.cli import main
+
+    study, tel = small
+    run = calibopt.run_calibration(study)
+    rec = calibopt.write_run(run, study, tmp_path / "api_run")
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--out", "cli_run"]) == 0  # the embedded default study: paper_fig3
+    names = sorted(p.name for p in (tmp_path / "api_run").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "cli_run").iterdir())
+    assert {"results.json", "corrections.csv", "report.pdf", "telemetry_pass1.csv"} <= set(names)
+    a, b = (json.loads((tmp_path / d / "corrections.json").read_text()) for d in ("api_run", "cli_run"))
+    assert a == b == json.loads(json.dumps(rec))
+    est = calibopt.estimate(tel, study, "lsq")
+    calibopt.write_estimate(est, study, tmp_path / "api_est", "pass1.csv")
+    assert {"estimate.json", "corrections.json", "corrections.csv", "report.html", "report.pdf"} <= {
+        p.name for p in (tmp_path / "api_est").iterdir()}
+    assert json.loads((tmp_path / "api_est" / "corrections.json").read_text()) == json.loads(json.dumps(
+        calibopt.corrections(est, study, "pass1.csv")))
+    with pytest.raises(calibopt.OutputError, match="calibopt did not create"):
+        (tmp_path / "mine").mkdir()
+        (tmp_path / "mine" / "notes.txt").write_text("the user's")
+        calibopt.write_run(run, study, tmp_path / "mine")
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "the user's"

@@ -670,13 +670,20 @@ def test_the_api_checks_the_objects_it_is_given():
 
 def test_two_runs_into_one_folder_at_once_the_second_is_refused(tmp_path, capsys):
     """The last to publish won; now the folder is locked while a command writes into it, and the lock is gone after."""
-    from calibopt import outputs
+    import fcntl
+    import os
 
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(BASE))
     out = tmp_path / "out"
-    outputs.lock_output(out)  # as if another calibopt were writing there
+    # as if another calibopt were writing there: its lock, taken through an open file of its own (flock locks
+    # conflict between open files, in one process too)
+    lock = tmp_path / ".out.calibopt-lock"
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    os.write(fd, b"pid 12345")
     assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 2
-    assert "is writing into this folder now" in capsys.readouterr().err and not out.exists()
-    outputs.release_locks()
+    assert "pid 12345" in capsys.readouterr().err and not out.exists()
+    os.close(fd)
+    lock.unlink()
     assert main(["run", str(tmp_path / "s.yaml"), "--out", str(out)]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "s.yaml"]  # no lock file left

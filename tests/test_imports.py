@@ -102,9 +102,14 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_no_module_imports_the_package_itself():
     """``calibopt/__init__`` is the public API over the modules; a module importing it (for ``__version__``, say)
-    runs back up and ties everything into one knot."""
+    runs back up and ties everything into one knot. The CLI is the one layer above the API (its commands call
+    ``calibopt.*``), and the API never imports the CLI."""
     graph = import_graph()
-    assert [m for m, deps in graph.items() if "calibopt" in deps and m != "calibopt"] == []
+    above = [m for m in graph if m in ("calibopt.cli", "calibopt.__main__") or m.startswith("calibopt.cli.")]
+    assert [m for m, deps in graph.items() if "calibopt" in deps and m != "calibopt" and m not in above] == []
+    assert [m for m in graph if m not in above and set(above) & graph[m]] == []  # nothing below imports the CLI
+    assert {"calibopt.cli.run", "calibopt.cli.design", "calibopt.cli.estimate"} <= {
+        m for m in above if "calibopt" in graph[m]}  # the commands over the API
 
 
 def test_every_module_imports_in_a_fresh_interpreter_leaves_first():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import hashlib
 import sys
 from pathlib import Path
 
@@ -12,21 +11,15 @@ from calibopt.cli._common import (
     _draws,
 )
 from calibopt.errors import CalibOptError
-from calibopt.outputs import check_output_dir as _check_output_dir
-from calibopt.outputs import finite_json
-from calibopt.outputs import publish as _publish
-from calibopt.outputs import safe_name as _safe_name
-from calibopt.outputs import staging as _staging
+from calibopt.outputs import check_output_dir, safe_name
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.config import load_study
-    from calibopt.design import design_json, run_design
-    from calibopt.report.design import write_design_report
+    import calibopt
 
-    study = load_study(args.study, need_maneuver=False)
-    out = Path(args.out) if args.out else Path("reports") / f"{_safe_name(study.name)}_design"
-    _check_output_dir(out, [Path(args.study)])
+    study = calibopt.load_study(args.study, need_maneuver=False)
+    out = Path(args.out) if args.out else Path("reports") / f"{safe_name(study.name)}_design"
+    check_output_dir(out, [Path(args.study)])  # before the optimisation: a design that cannot be written is not run
     if Executor(args.executor) is Executor.DASK:
         try:
             import dask.distributed  # noqa: F401
@@ -36,31 +29,9 @@ def command(args: argparse.Namespace) -> int:
             from calibopt.design.campaign import check_scheduler
 
             check_scheduler(args.scheduler)  # before the optimisation, not after it
-    results, mc = run_design(study, args.draws, args.executor, args.scheduler, gm_variant=not args.no_gm_variant)
-    from calibopt.design.export import design_from_mapping, designed_study
-    from calibopt.ops.maneuver import export_design
-
-    dj = design_json(results)
-    design_file = design_from_mapping(dj, "design.json")
-    man = design_file.maneuver(study)
-    # the design's own command table: the one `calibopt maneuver design.json --csv` writes
-    table = export_design(design_file, study, args.study).table
-    import yaml
-
-    designed = designed_study(study.raw, man if results["gains_matter"] else _without_gains(man),
-                              name=f"{study.name}_designed")
-    dj_text = finite_json(dj, "design.json")
-    with _staging(out) as tmp_name:
-        tmp = Path(tmp_name)
-        (tmp / "design.json").write_text(dj_text)
-        table.to_csv(tmp / "maneuver.csv", index=False, float_format="%.15g")
-        (tmp / "designed_study.yaml").write_text(
-            f"# {study.name} with the maneuver chosen by calibopt design (design.json); run: calibopt run <this file>\n"
-            + yaml.safe_dump(designed, sort_keys=False))
-        (tmp / "results.json").write_text(finite_json(results, "results.json"))
-        mc.to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
-        write_design_report(results, study.raw, tmp, hashlib.sha256(dj_text.encode()).hexdigest())
-        _publish(tmp, out)
+    results = calibopt.run_design(study, args.draws, args.executor, progress=True, gm_variant=not args.no_gm_variant,
+                                  scheduler=args.scheduler)
+    calibopt.write_design(results, study, out)
     r = results["variants"]["realistic"]["ratio_optimised_lsq_to_closed_form"]
     d = results["design"]
     rep = results["variants"]["realistic"].get("repeated_attitude")
@@ -73,12 +44,6 @@ def command(args: argparse.Namespace) -> int:
           "optimised lsq / four-position closed form (Monte Carlo RMS): "
           + ", ".join(f"{k} {v:.3f}" for k, v in r.items()) + f"; wrote {out}/")
     return 0
-
-
-def _without_gains(man):
-    from dataclasses import replace
-
-    return replace(man, stop_gains=None)
 
 
 def add_parser(sub) -> None:

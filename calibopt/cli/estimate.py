@@ -18,17 +18,14 @@ from calibopt.outputs import check_json_target as _check_json_target
 from calibopt.outputs import check_output_dir as _check_output_dir
 from calibopt.outputs import check_user_file as _check_user_file
 from calibopt.outputs import finite_json
-from calibopt.outputs import publish as _publish
-from calibopt.outputs import staging as _staging
 from calibopt.outputs import write_json as _write_json
 from calibopt.outputs import write_together as _write_together
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.config import load_study
-    from calibopt.estimation import estimate
+    import calibopt
 
-    study = load_study(args.config, need_maneuver=False)
+    study = calibopt.load_study(args.config, need_maneuver=False)
     _check_json_target(args.json, [Path(args.telemetry), Path(args.config)], args.force)
     if args.report:
         _check_output_dir(Path(args.report), [Path(args.telemetry), Path(args.config)])
@@ -47,7 +44,7 @@ def command(args: argparse.Namespace) -> int:
 
         guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
                         "least squares on this telemetry", "estimate a shorter span of telemetry at a time")
-    result = estimate(tel, study.estimation_spec(), args.method)
+    result = calibopt.estimate(tel, study.estimation_spec(), args.method)
     if tel.epoch_utc is not None:  # the absolute time of the record's t = 0, kept in every output
         result["telemetry_epoch_utc"] = tel.epoch_utc
         result["telemetry_time_scale"] = tel.time_scale
@@ -67,17 +64,9 @@ def command(args: argparse.Namespace) -> int:
         return ResultError.exit_code
     from calibopt.ops import corrections as oc
 
-    rec = oc.from_estimate(result, study.raw, args.telemetry)
+    rec = calibopt.corrections(result, study, args.telemetry)
     if args.report:  # calibopt's own output folder: the report, the result and the corrections, together
-        from calibopt.report.estimate import write_estimate_report
-
-        with _staging(Path(args.report)) as tmp_name:
-            tmp = Path(tmp_name)
-            (tmp / "estimate.json").write_text(finite_json(result, "estimate.json"))
-            (tmp / "corrections.json").write_text(finite_json(rec, "corrections.json"))
-            (tmp / "corrections.csv").write_text(oc.csv_text(rec))
-            write_estimate_report(result, rec, tmp, f"calibopt estimate: {Path(args.telemetry).name}")
-            _publish(tmp, Path(args.report))
+        calibopt.write_estimate(result, study, Path(args.report), args.telemetry)
     if args.corrections:
         folder = Path(args.corrections)
         folder.mkdir(parents=True, exist_ok=True)

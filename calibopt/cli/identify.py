@@ -19,13 +19,12 @@ from calibopt.outputs import write_json as _write_json
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.config import load_study
-    from calibopt.estimation import identifiability as ident
+    import calibopt
 
     if args.telemetry is not None and args.design is not None:
         raise CalibOptError("give --telemetry or --design, not both")
     need = args.telemetry is None and args.design is None
-    study = load_study(args.study, need_maneuver=need)
+    study = calibopt.load_study(args.study, need_maneuver=need)
     inputs = [Path(args.study)] + [Path(a) for a in (args.design, args.telemetry) if a is not None]
     _check_json_target(args.json, inputs, args.force)
     inputs = [Path(args.study)]
@@ -54,7 +53,7 @@ def command(args: argparse.Namespace) -> int:
           "(the estimator's filter at the zero-error point: a few seconds per 10,000 samples; a model not in the "
           "compiled cache adds its compile once)")
     t0 = time.perf_counter()
-    result = ident.analyse(tel, study.estimation_spec())
+    result = calibopt.identify(study, tel)
     stage(f"identify: analysed in {time.perf_counter() - t0:.1f} s")
     if args.telemetry is None:
         from calibopt.design.run import predict

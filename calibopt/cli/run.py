@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -14,29 +13,18 @@ from calibopt.cli._common import (
     _memory_option,
     _read_design_said,
 )
-from calibopt.outputs import check_output_dir as _check_output_dir
-from calibopt.outputs import finite_json
-from calibopt.outputs import publish as _publish
-from calibopt.outputs import safe_name as _safe_name
-from calibopt.outputs import staging as _staging
+from calibopt.outputs import check_output_dir, safe_name
 from calibopt.units import ARCMIN
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.calibration import run_study
-    from calibopt.config import load_study, study_from_dict
-    from calibopt.report import write_reports
-    from calibopt.results import timeseries_frame
-    from calibopt.telemetry import write_telemetry
+    import calibopt
 
     if args.study is None:
-        from calibopt.config import parse_yaml
-
-        text = resources.files("calibopt").joinpath(f"studies/{DEFAULT_STUDY}.yaml").read_text()
-        study = study_from_dict(parse_yaml(text, DEFAULT_STUDY), DEFAULT_STUDY)
+        study = calibopt.load_example(DEFAULT_STUDY)
         inputs: list[Path] = []
     else:
-        study = load_study(args.study, need_maneuver=not args.design)
+        study = calibopt.load_study(args.study, need_maneuver=not args.design)
         inputs = [Path(args.study)]
     design = None
     note = None
@@ -47,33 +35,20 @@ def command(args: argparse.Namespace) -> int:
         study, before = with_design(study, design), study
         note = window_note(before, study)
         inputs.append(Path(args.design))
-    out = Path(args.out) if args.out else Path("reports") / _safe_name(study.name)
-    _check_output_dir(out, inputs)
+    out = Path(args.out) if args.out else Path("reports") / safe_name(study.name)
+    check_output_dir(out, inputs)  # before the flight: a run that cannot write its folder does not fly
     from calibopt import guards
 
     guards.check(guards.run_estimate(study), args.max_memory, "this run",
-                    "shorten maneuver.dwell_s or calibration.verify_s, raise simulation.dt_s, or fly fewer stops")
-    from calibopt.progress import stage
-
-    results = run_study(study, progress=stage)
+                 "shorten maneuver.dwell_s or calibration.verify_s, raise simulation.dt_s, or fly fewer stops")
+    results = calibopt.run_calibration(study, progress=True)
     if design is not None:
-        results = {**results, "design_file": design.record()}
+        results["design_file"] = design.record()
     if note is not None:  # said with the run's other warnings: on stderr, in results.json and the report
-        results = {**results, "warnings": [note, *results["warnings"]]}
-    ts = timeseries_frame(results, study.simulation.record_every)
+        results["warnings"] = [note, *results["warnings"]]
+    corrections = calibopt.write_run(results, study, out)
     from calibopt.ops import corrections as oc
 
-    corrections = oc.from_run(results, study.raw)
-    with _staging(out) as tmp_name:
-        tmp = Path(tmp_name)
-        for p in results["passes"]:
-            write_telemetry(tmp / f"telemetry_pass{p['pass']}.csv", **p["_telemetry"])
-        ts.to_csv(tmp / "timeseries.csv", index=False, float_format="%.10g")
-        (tmp / "results.json").write_text(finite_json(results, "results.json"))
-        (tmp / "corrections.json").write_text(finite_json(corrections, "corrections.json"))
-        (tmp / "corrections.csv").write_text(oc.csv_text(corrections))
-        write_reports(results, ts, study.raw, tmp)
-        _publish(tmp, out)
     for w in results["warnings"]:
         print(f"calibopt: warning: {w}", file=sys.stderr)
     post = results["post_calibration_error_rad"]
