@@ -267,6 +267,10 @@ class DesignOptions:
     #: the mission's requirement on the RMS post-calibration error beyond the misalignment floor, every axis [rad]
     #: (``design.requirement_<angle>``): the review page's margin; None = not given
     requirement_rad: float | None = None
+    #: windows ``(start, end)`` [s] from the maneuver window's start (the entry slew's first command) where the Earth
+    #: sensor is known to be blind (sun or moon in its field of view): missing samples for the information model,
+    #: the Monte Carlo and the prediction; sorted, not overlapping
+    data_gaps_s: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
         _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode, criterion=Criterion)

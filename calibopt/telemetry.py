@@ -140,13 +140,21 @@ class Telemetry:
 
     def rows(self, a: int, b: int) -> Telemetry:
         """The whole rows ``a .. b-1`` and the partial rows between the first and the last of them."""
-        t = self.t_s[a:b]
+        mask = np.zeros(self.t_s.size, dtype=bool)
+        mask[a:b] = True
+        return self.keep(mask)
+
+    def keep(self, mask: np.ndarray) -> Telemetry:
+        """The whole rows where ``mask`` is true (the others become missing samples); partial rows kept as they
+        are between the first and last row kept."""
+        mask = np.asarray(mask, dtype=bool)
+        t = self.t_s[mask]
         part = self.partial
-        if part is not None:
+        if part is not None and t.size:
             inside = (part.t_s > t[0]) & (part.t_s < t[-1])
             part = PartialRows(*(getattr(part, k)[inside] for k in ("t_s", "psi_p_rad", "eps_rad", "mu_rad")))
-        return replace(self, t_s=t, psi_p_rad=self.psi_p_rad[a:b], eps_rad=self.eps_rad[a:b],
-                       mu_rad=self.mu_rad[a:b], lam_rad=self.lam_rad[a:b], partial=part)
+        return replace(self, t_s=t, psi_p_rad=self.psi_p_rad[mask], eps_rad=self.eps_rad[mask],
+                       mu_rad=self.mu_rad[mask], lam_rad=self.lam_rad[mask], partial=part)
 
     def nominal(self) -> Telemetry:
         """The same rows with every recorded signal zero (the nominal trajectory's telemetry: information)."""

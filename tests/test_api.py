@@ -124,8 +124,8 @@ def test_design_information_cache_is_keyed_on_all_its_inputs():
     p3 = replace(p1, noise=p2.noise)  # the noise alone changed
     assert p3.info_fn(4, False) is not p1.info_fn(4, False)
     psi, dwell = np.radians([0, 90, 180, 270]), np.full(4, 300.0)
-    i1 = np.array(p1.info_fn(4, False)(psi, dwell, p1.operational_gains))
-    i3 = np.array(p3.info_fn(4, False)(psi, dwell, p1.operational_gains))
+    i1 = np.array(p1.info_fn(4, False)(psi, dwell, p1.operational_gains, 0.0))
+    i3 = np.array(p3.info_fn(4, False)(psi, dwell, p1.operational_gains, 0.0))
     np.testing.assert_allclose(i3, i1 / 100, rtol=1e-9)  # white noise only: the information scales as 1 / sigma^2
 
 

@@ -106,7 +106,7 @@ def test_exact_derivatives_of_the_criterion_match_finite_differences(study):
     S = ca.DM(prob.S)
     f = prob.info_fn(4, False)
     x = ca.MX.sym("x", 8)
-    info = f(x[:4], x[4:], ca.DM([0.03, 0.2, 0.03]))
+    info = f(x[:4], x[4:], ca.DM([0.03, 0.2, 0.03]), 0.0)
     crit = ca.Function("c", [x], [ca.trace(S @ ca.solve(info, S.T)) * 1e8])
     grad = ca.Function("g", [x], [ca.gradient(crit(x), x)])
     x0 = np.concatenate([np.radians([5.0, 95.0, 185.0, 275.0]), [250.0, 300.0, 280.0, 320.0]])
@@ -152,12 +152,12 @@ def test_optimiser_finds_the_analytic_d_optimum():
     """Equal-weight stops with trigonometric regressors (1, cos, sin, cos 2, sin 2): equally spaced is D-optimal."""
 
     def info_fn(n, gains_free):
-        psi, dwell, g = ca.MX.sym("psi", n), ca.MX.sym("dwell", n), ca.MX.sym("g", 3)
+        psi, dwell, g, t0 = ca.MX.sym("psi", n), ca.MX.sym("dwell", n), ca.MX.sym("g", 3), ca.MX.sym("t0")
         info = 0
         for i in range(n):
             f = ca.vertcat(1, ca.cos(psi[i]), ca.sin(psi[i]), ca.cos(2 * psi[i]), ca.sin(2 * psi[i]))
             info = info + dwell[i] / 100.0 * (f @ f.T)
-        return ca.Function("info", [psi, dwell, g], [info])
+        return ca.Function("info", [psi, dwell, g, t0], [info])
 
     class Analytic:
         """An information model of its own (:class:`calibopt.design.problem.InformationModel`): the design model
@@ -167,7 +167,7 @@ def test_optimiser_finds_the_analytic_d_optimum():
             return info_fn(n, gains_free)
 
         def exact(self, problem, design, scale=1.0):
-            return np.array(info_fn(len(design.yaw_rad), False)(design.yaw_rad, design.dwell_s, design.gains))
+            return np.array(info_fn(len(design.yaw_rad), False)(design.yaw_rad, design.dwell_s, design.gains, 0.0))
 
         def finalised(self, problem, design):
             return design
@@ -369,19 +369,19 @@ def test_compiled_design_substep_equals_the_virtual_machine_with_its_derivatives
 
     nd = NoiseDensities(3.5e-4, 1.0, 1.7e-4, 300.0, 5.8e-7)
     lay = inf._Layout(True, False, 3, 3)
-    z, s, par = ca.SX.sym("z", lay.size), ca.SX.sym("s", 3), ca.SX.sym("par", inf.N_SUB_PAR)
+    z, s, par = ca.SX.sym("z", lay.size), ca.SX.sym("s", 4), ca.SX.sym("par", inf.N_SUB_PAR)
     vm = ca.Function("vm", [z, s, par], [inf._substep_expr(z, s, par, lay)])
     compiled = inf._substep(lay)
     assert compiled.is_a("External")  # gcc is on this machine; the VM fallback is tested elsewhere
     rng = np.random.default_rng(3)
     z0 = rng.normal(size=lay.size) * 1e-3
     pv = np.array(inf._sub_parameters(1.1e-3, (0.03, 0.2, 0.03), nd)).ravel()
-    for sv in ([0.3, 0.0, 25.0], [1.2, 0.0174, 11.0]):
+    for sv in ([0.3, 0.0, 25.0, 1.0], [1.2, 0.0174, 11.0, 1.0], [0.7, 0.0, 20.0, 0.35]):
         np.testing.assert_allclose(np.array(compiled(z0, sv, pv)), np.array(vm(z0, sv, pv)), rtol=1e-13, atol=1e-18)
     x = ca.MX.sym("x", 2)  # yaw and dwell of one stop: the design variables' path through a segment
     for fn in (compiled, vm):
         lay_fn = ca.Function("seg", [x], [fn.mapaccum(5)(z0, ca.vertcat(ca.repmat(x[0], 1, 5), ca.DM.zeros(1, 5),
-                                                                          ca.repmat(x[1] / 5, 1, 5)),
+                                                                          ca.repmat(x[1] / 5, 1, 5), ca.DM.ones(1, 5)),
                                                           ca.repmat(ca.DM(pv), 1, 5))[-3:, -1]])
         jac = np.array(ca.Function("j", [x], [ca.jacobian(lay_fn(x), x)])([0.4, 300.0]))
         if fn is compiled:

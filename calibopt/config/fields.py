@@ -55,6 +55,12 @@ class NumList:
 
 
 @dataclass(frozen=True)
+class Windows:
+    """A list of time windows ``[[start, end], ...]`` in seconds (``design.data_gaps_s``): each start >= 0 and
+    before its end; sorted, overlapping windows merged."""
+
+
+@dataclass(frozen=True)
 class Choice:
     options: tuple[str, ...]
     default: str
@@ -201,6 +207,8 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
             for x in out[key]:
                 if kind.check and (msg := kind.check(x)):
                     raise ConfigError(p, f"{msg}, got {_short(x)}")
+        elif isinstance(kind, Windows):
+            out[key] = _windows(value, p, key)
         elif isinstance(kind, Choice):
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
@@ -265,6 +273,28 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
         else:
             out[key] = getattr(kind, "default", None)
     return out
+
+
+def _windows(value: Any, p: str, key: str) -> list[tuple[float, float]]:
+    """:class:`Windows`: the checked, sorted, merged ``(start, end)`` pairs [s]."""
+    fix = f"write {key}: [[600, 780], [2000, 2150]] (start and end of each, seconds)"
+    if not isinstance(value, list):
+        raise ConfigError(p, f"expected a list of [start, end] pairs, got {_short(value)}", fix)
+    pairs = []
+    for i, w in enumerate(value):
+        if not (isinstance(w, list) and len(w) == 2):
+            raise ConfigError(f"{p}[{i}]", f"expected [start, end], got {_short(w)}", fix)
+        a, b = (_number(x, f"{p}[{i}]", False) for x in w)
+        if a < 0 or b <= a:
+            raise ConfigError(f"{p}[{i}]", f"needs 0 <= start < end, got [{a:g}, {b:g}]", fix)
+        pairs.append((a, b))
+    merged: list[tuple[float, float]] = []
+    for a, b in sorted(pairs):
+        if merged and a <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(b, merged[-1][1]))
+        else:
+            merged.append((a, b))
+    return merged
 
 
 def _suggest(key: str, spec: dict[str, Any]) -> str:

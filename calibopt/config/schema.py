@@ -19,6 +19,7 @@ from calibopt.config.fields import (
     Text,
     TextList,
     TextMap,
+    Windows,
     _at_least,
     _non_negative,
     _positive,
@@ -202,6 +203,7 @@ SCHEMA: dict[str, Any] = {
         "robust_mode": Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
         "slew_robust": Flag(default=_D(DesignOptions, "slew_robust")),
         "requirement": Quantity(_ANGLE, default=None, check=_positive),
+        "data_gaps_s": Windows(),
     },
     "monte_carlo": {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),

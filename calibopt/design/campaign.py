@@ -28,8 +28,8 @@ import pandas as pd
 from calibopt.calibration import true_corrections
 from calibopt.choices import Executor, Method, SlewHandling, values
 from calibopt.design.information import steady_error_map
-from calibopt.design.maneuvers import Design, design_spec, flown_program
-from calibopt.errors import CalibOptError
+from calibopt.design.maneuvers import Design, design_spec, flown_program, in_gaps
+from calibopt.errors import CalibOptError, TelemetryError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
@@ -82,16 +82,40 @@ def _truth(p: np.ndarray) -> dict[str, float]:
     return true_corrections({n: p[PARAM_INDEX[n]] for n in names})
 
 
-def _windows(prog: YawProgram) -> tuple[list[tuple[int, int]], list[tuple[int, float]]]:
-    """Step windows at the end of every stop for each trial length; and (stop, length) labels."""
-    wins, labels = [], []
+def _windows(prog: YawProgram, recorded: np.ndarray | None = None
+             ) -> tuple[list[tuple[int, int]], list[tuple[int, float]], list[list[tuple[int, int]]]]:
+    """Step windows at the end of every stop for each trial length, their (stop, length) labels, and for each label
+    the pieces it averages over: ``(window index, steps)``. ``recorded``: per RK4 step, False inside a data gap;
+    a window is then averaged over its recorded runs (a label whose every step is in a gap has no pieces)."""
+    wins, labels, parts = [], [], []
     for length in (*WINDOWS_S, math.inf):
         for s in prog.stop_segments():
             n = s.last_step - s.first_step
             k = n if math.isinf(length) else min(n, max(2, round(length / prog.dt_s)))
-            wins.append((s.last_step - k, s.last_step))
+            a, b = s.last_step - k, s.last_step
+            runs = [(a, b)] if recorded is None else _runs(recorded, a, b)
+            parts.append([(len(wins) + i, hi - lo) for i, (lo, hi) in enumerate(runs)])
+            wins.extend(runs)
             labels.append((s.stop_index, length))
-    return wins, labels
+    return wins, labels, parts
+
+
+def _runs(recorded: np.ndarray, a: int, b: int) -> list[tuple[int, int]]:
+    """The runs ``[lo, hi)`` of consecutive recorded steps in ``[a, b)``."""
+    r = np.concatenate([[False], recorded[a:b], [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(r))
+    return [(a + int(lo), a + int(hi)) for lo, hi in zip(edges[::2], edges[1::2])]
+
+
+def _label_means(window_mean: np.ndarray, parts: list[list[tuple[int, int]]]) -> np.ndarray:
+    """``(draws, labels, k)``: each label's mean over its recorded pieces (steps-weighted); NaN where none."""
+    out = np.full((window_mean.shape[0], len(parts), window_mean.shape[2]), np.nan)
+    for i, pieces in enumerate(parts):
+        if pieces:
+            idx = [w for w, _ in pieces]
+            wt = np.array([n for _, n in pieces], dtype=float)
+            out[:, i] = np.tensordot(window_mean[:, idx], wt / wt.sum(), axes=([1], [0]))
+    return out
 
 
 def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int = 1) -> list[dict[str, Any]]:
@@ -124,7 +148,10 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains
         x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
         averaged = arm.method in (Method.FOUR_POSITION, Method.STOP_AVERAGE)
-        wins, labels = _windows(prog) if averaged else ([], [])
+        gaps = study.design.data_gaps_s
+        # the data gaps are counted from the window's start: the entry slew's first command
+        t_win = prog.times_s() + arm.design.entry_slew_s
+        wins, labels, parts = _windows(prog, ~in_gaps(t_win, gaps) if gaps else None) if averaged else ([], [], [])
         res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first,
@@ -138,6 +165,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
             own = batch.run_monte_carlo(prog, p0, x00, None, seed, study.loop.w0_rad_s, study.loop.stabilisation,
                                         windows=wins, n_threads=1, kinematics=study.loop.onboard_kinematics)
             res = replace(res, window_mean=res.window_mean - own.window_mean[:1])
+        means = _label_means(res.window_mean, parts) if wins else None
         # The telemetry is flown by the estimator's own model, slews included, so the slew model is
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
         opts = study.estimation
@@ -145,6 +173,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         base_spec = design_spec(study)
         spec = replace(base_spec.with_gains(gains), options=replace(base_spec.options, slews=slews))
         psi = prog.yaw_at_steps()[::every]
+        keep = ~in_gaps(t_win[::every], gaps) if gaps else None
         for j in range(last - first):
             truth = _truth(params[j])
             base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,
@@ -152,22 +181,30 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
             if arm.method is Method.FOUR_POSITION:
                 for length in sorted({lab[1] for lab in labels}):
                     stops = {}
-                    for (si, ln), w in zip(labels, res.window_mean[j]):
-                        if ln == length:
+                    for (si, ln), w in zip(labels, means[j]):
+                        if ln == length and np.isfinite(w).all():  # a stop wholly in a data gap has no average
                             a = fp.nearest_position(arm.design.yaw_rad[si])
                             stops[a] = fp.StopAverage(float(np.degrees(arm.design.yaw_rad[si])), *map(float, w), 0,
                                                       0.0, 0.0)
-                    est = fp.corrections(stops, *gains, study.loop.w0_rad_s)
-                    rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
+                    window = "dwell" if math.isinf(length) else length
+                    try:
+                        est = fp.corrections(stops, *gains, study.loop.w0_rad_s)
+                    except TelemetryError as exc:
+                        nan = dict.fromkeys(COMBO_KEYS, math.nan)
+                        rows.append(_row(base, nan, truth, S, window, False, str(exc).splitlines()[0][:200]))
+                        continue
+                    rows.append(_row(base, est, truth, S, window, True))
             elif arm.method is Method.STOP_AVERAGE:
                 for length in sorted({lab[1] for lab in labels}):
-                    sel = [(arm.design.yaw_rad[si], w[:2]) for (si, ln), w in zip(labels, res.window_mean[j])
-                           if ln == length]
+                    sel = [(arm.design.yaw_rad[si], w[:2]) for (si, ln), w in zip(labels, means[j])
+                           if ln == length and np.isfinite(w).all()]
                     est, _ = fit_stop_averages([a for a, _ in sel], np.array([w for _, w in sel]), spec)
                     rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
             else:
                 y = res.trace[j]
                 tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
+                if keep is not None:
+                    tel = tel.keep(keep)  # the samples in the data gaps are missing
                 try:
                     fit = estimate_lsq(tel, spec, analysis=False)
                 except (CalibOptError, np.linalg.LinAlgError) as exc:  # a draw the fit refuses is a failed draw
@@ -289,9 +326,15 @@ def rms_interval(rms: float, n: int, level: float = 0.95) -> list[float]:
 
 
 def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
-    """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window)."""
+    """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window).
+
+    A closed form is averaged over trial windows at the end of every stop; the best of them is reported, and its
+    draws are the arm's (a window that gives nothing in any draw, e.g. one inside a data gap, is not a candidate).
+    """
     out = {}
     for arm, g in df.groupby("arm", sort=False):
+        if g["method"].iloc[0] in (Method.FOUR_POSITION.value, Method.STOP_AVERAGE.value):
+            g = _best_window(g)
         ok = g["success"].astype(bool)
         n_failed = int((~ok).sum())
         reasons = (g.loc[~ok, "failure"].fillna("").astype(str).value_counts().to_dict()
@@ -301,16 +344,8 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
         if g.empty:
             raise CalibOptError(f"Monte Carlo arm {arm!r}: every one of its {n_attempted} draws failed "
                                 f"({next(iter(reasons), 'no reason recorded')}); no RMS to report")
-        if g["method"].iloc[0] in (Method.FOUR_POSITION.value, Method.STOP_AVERAGE.value):
-            best, best_tot = None, math.inf
-            for w, gw in g.groupby(g["window_s"].astype(str)):
-                tot = float(np.sqrt(sum((gw[f"excess_{ax}_rad"] ** 2).mean() for ax in AXES)))
-                if tot < best_tot:
-                    best, best_tot = w, tot
-            g = g[g["window_s"].astype(str) == best]
-            window = best
-        else:
-            window = None
+        window = str(g["window_s"].iloc[0]) if g["method"].iloc[0] in (Method.FOUR_POSITION.value,
+                                                                        Method.STOP_AVERAGE.value) else None
         rms = {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES}
         out[arm] = {"method": g["method"].iloc[0], "window_s": window, "n_draws": int(len(g)),
                     "n_failed_fits": n_failed, "n_draws_attempted": n_attempted,
@@ -321,6 +356,21 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
                     "rms_combination": {k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean()))
                                         for k in COMBO_KEYS}}
     return out
+
+
+def _best_window(g: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the trial window with the smallest total RMS over its successful draws (every draw of it, failed
+    ones included); windows with no successful draw are not candidates (all rows when none has one)."""
+    best, best_tot = None, math.inf
+    key = g["window_s"].astype(str)
+    for w, gw in g.groupby(key):
+        gw = gw[gw["success"].astype(bool)]
+        if gw.empty:
+            continue
+        tot = float(np.sqrt(sum((gw[f"excess_{ax}_rad"] ** 2).mean() for ax in AXES)))
+        if tot < best_tot:
+            best, best_tot = w, tot
+    return g if best is None else g[key == best]
 
 
 def terminal_progress(label: str) -> Callable[[int, int], None]:

@@ -132,12 +132,16 @@ def _sub_parameters(w0, gains, noise: NoiseDensities):
                       noise.gyro_arw_rad_sqrt_s**2, noise.markov_rad, tau, float(noise.telemetry_every))
 
 
-def _model(psi, psi_dot, par, lay: _Layout):
+def _model(psi, psi_dot, par, lay: _Layout, f=1.0):
     """``A, Gamma, Q, H, Pi, R`` of the continuous model at program yaw ``psi`` (SX), columns as ``lay``.
 
     The loop's matrices come from the one model (:func:`calibopt.model.linear.input_driven_model`,
     CasADi's Jacobians of the exact error ODE with the recorded signals as its input); the gyro scale
-    factors' columns are ``B_s`` (:func:`calibopt.model.linear.scale_factor_columns`).
+    factors' columns are ``B_s`` (:func:`calibopt.model.linear.scale_factor_columns`). ``f``: the share of
+    the samples recorded (1; less in a data gap). Where a sample is not recorded the loop's input is unknown: the
+    loop is closed through ``B_u H`` (and the Gauss-Markov and bias columns through ``B_u``) for the unrecorded
+    share ``1 - f`` of the time, and the unrecorded share of the white noise drives it as process noise, as the
+    estimator's filter takes a missing sample.
     """
     w0, gains = par[0], (par[1], par[2], par[3])
     r_white, q_arw, sig_m, tau, every = par[4], par[5], par[6], par[7], par[8]
@@ -146,17 +150,16 @@ def _model(psi, psi_dot, par, lay: _Layout):
         b_c = ca.horzcat(scale_factor_columns(psi, psi_dot, gains, w0), b_c)
         d_c = ca.horzcat(ca.SX.zeros(2, lay.n_sf), d_c)
     q_a = q_arw * ca.SX.eye(3)
-    if lay.closed:
-        a_aa = a_in + b_u @ h_a
-        q_a = q_a + b_u @ b_u.T * (r_white * (1 - 1 / every))
-    else:
-        a_aa = a_in
+    # the share of the time the loop's inputs are unknown: 1 with decimated telemetry, else the unrecorded share
+    closed = 1.0 if lay.closed else 1 - f
+    a_aa = a_in + closed * (b_u @ h_a)
+    q_a = q_a + b_u @ b_u.T * (r_white * (1 - f / every))
     # the forced columns: the drifts act on the attitude (B_c), the EHS biases on the signals (D_c),
     # which drive the loop through B_u where the loop's inputs are not recorded
-    gam_a = ca.horzcat(ca.SX.zeros(3, lay.n_free), b_c + (b_u @ d_c if lay.closed else 0))
+    gam_a = ca.horzcat(ca.SX.zeros(3, lay.n_free), b_c + closed * (b_u @ d_c))
     pi_ = ca.horzcat(ca.SX.zeros(2, lay.n_free), d_c)
     if lay.gm:
-        A = ca.blockcat([[a_aa, b_u if lay.closed else ca.SX.zeros(3, 2)],
+        A = ca.blockcat([[a_aa, closed * b_u],
                          [ca.SX.zeros(2, 3), -1.0 / tau * ca.SX.eye(2)]])
         gam = ca.vertcat(gam_a, ca.SX.zeros(2, lay.n_th))
         Q = ca.diagcat(q_a, 2 * sig_m**2 / tau * ca.SX.eye(2))
@@ -181,15 +184,16 @@ def _expm_taylor(Ah, order: int = 6):
 def _substep_expr(z, s, par, lay: _Layout):
     """One sub-step of a Kalman filter whose measurements over the sub-step are lumped (SX).
 
-    ``s = (psi, psi_dot, h)``: program yaw at the sub-step's middle [rad], yaw rate [rad/s], length [s]. Over
-    ``h`` the ``h / T_s`` samples are one measurement of covariance ``R / h`` (exact for what changes slowly over
-    ``h``; stable for any ``h``, unlike an explicit Riccati integration), then the exact time update of the
-    linear model (Taylor series of the matrix exponential).
+    ``s = (psi, psi_dot, h, f)``: program yaw at the sub-step's middle [rad], yaw rate [rad/s], length [s], the
+    fraction of its samples recorded (1; less where a data gap covers part of it). Over ``h`` the ``f h / T_s``
+    samples are one measurement of covariance ``R / (f h)`` (exact for what changes slowly over ``h``; stable for
+    any ``h``, unlike an explicit Riccati integration), then the exact time update of the linear model (Taylor
+    series of the matrix exponential).
     """
     P, M, I = lay.unpack(z)
-    psi, rate, h = s[0], s[1], s[2]
-    A, gam, Q, H, Pi, R = _model(psi, rate, par, lay)
-    Rh = R / h * ca.SX.eye(2)
+    psi, rate, h, f = s[0], s[1], s[2], s[3]
+    A, gam, Q, H, Pi, R = _model(psi, rate, par, lay, f)
+    Rh = R / (h * f) * ca.SX.eye(2)
     E = H @ M + Pi
     S = H @ P @ H.T + Rh
     K = P @ H.T @ ca.inv(S)
@@ -212,7 +216,7 @@ def _substep(lay: _Layout) -> ca.Function:
     from calibopt.codegen.cache import external
 
     z = ca.SX.sym("z", lay.size)
-    s = ca.SX.sym("s", 3)
+    s = ca.SX.sym("s", 4)
     par = ca.SX.sym("par", N_SUB_PAR)
     fn = ca.Function(f"co_design_substep_{lay.tag}", [z, s, par], [_substep_expr(z, s, par, lay)],
                      ["z", "s", "par"], ["z_next"], {"cse": True})
@@ -224,17 +228,53 @@ def _segment_function(lay: _Layout, n: int) -> ca.Function:
     return _substep(lay).mapaccum(n)
 
 
-def _segment(z, psi0, rate, duration, n: int, par, lay: _Layout):
-    """``n`` sub-steps of :func:`_substep_expr` over ``duration`` from yaw ``psi0`` at ``rate`` (a stop: 0)."""
+#: The recorded fraction of a sub-step wholly inside a data gap: its measurement update is then nil to rounding
+#: (``R / (f h)``), and every expression stays finite.
+GAP_FLOOR = 1e-9
+
+
+#: The width [s] over which the design model's gap edges are rounded (:func:`recorded_fraction`): a few samples, so
+#: the optimiser's derivatives are continuous where a stop's end crosses a gap's edge.
+GAP_EDGE_S = 2.0
+
+
+def _smooth_max(x, y, w):
+    """``max(x, y)`` rounded over ``w``: ``(x + y + sqrt((x - y)^2 + w^2)) / 2`` (above it by at most ``w / 2``)."""
+    return 0.5 * (x + y + ca.sqrt((x - y) ** 2 + w * w))
+
+
+def recorded_fraction(t_start, h, n: int, gaps: tuple[tuple[float, float], ...]):
+    """``(1, n)``: the fraction of each of ``n`` sub-steps of ``h`` [s] from ``t_start`` [s] outside the data gaps
+    ``gaps`` (``(start, end)`` [s], not overlapping); 1 without gaps. ``t_start``, ``h`` may be CasADi
+    expressions of the design variables: the overlap ``max(0, min(b, g1) - max(a, g0))`` of a sub-step ``[a, b]``
+    with a gap, its edges rounded over :data:`GAP_EDGE_S` (smooth in the design variables), so the optimiser sees
+    a stop or slew lose information as it moves into a gap."""
+    if not gaps:
+        return ca.DM.ones(1, n)
+    a = t_start + h * ca.DM(np.arange(n)).T
+    b = a + h
+    w = GAP_EDGE_S
+    lost = 0
+    for g0, g1 in gaps:
+        inner = -_smooth_max(-b, -g1 * ca.DM.ones(1, n), w) - _smooth_max(a, g0 * ca.DM.ones(1, n), w)
+        lost = lost + _smooth_max(inner, ca.DM.zeros(1, n), w)
+    return ca.fmin(ca.fmax(1 - lost / (h + 1e-9), GAP_FLOOR), 1.0)
+
+
+def _segment(z, psi0, rate, duration, n: int, par, lay: _Layout, t_start=0.0, gaps=()):
+    """``n`` sub-steps of :func:`_substep_expr` over ``duration`` from yaw ``psi0`` at ``rate`` (a stop: 0),
+    starting ``t_start`` [s] into the window (where its data gaps ``gaps`` are)."""
     h = duration / n
     mid = ca.DM(np.arange(n) + 0.5).T
-    s = ca.vertcat(psi0 + rate * h * mid, ca.repmat(rate, 1, n), ca.repmat(h, 1, n))
+    s = ca.vertcat(psi0 + rate * h * mid, ca.repmat(rate, 1, n), ca.repmat(h, 1, n),
+                   recorded_fraction(t_start, h, n, gaps))
     # every non-accumulated input repeated explicitly, once per sub-step
     return _segment_function(lay, n)(z, s, ca.repmat(par, 1, n))[:, -1]
 
 
 def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
-                      n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None, scale_factor_prior: float = 0.0):
+                      n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None, scale_factor_prior: float = 0.0,
+                      t_first=0.0, gaps: tuple[tuple[float, float], ...] = ()):
     """Information (8 x 8: nuisance then the five combinations) of stops ``psi`` held ``dwell``.
 
     ``psi``, ``dwell``, ``gains`` may be CasADi MX (design variables). Slews go from stop to
@@ -243,7 +283,9 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     ``scale_factor_prior > 0``: the gyro scale factors are nuisance unknowns with that 1-sigma prior
     (dimensionless), as the estimator takes them (``estimation.gyro_scale_factor_ppm``); they are
     marginalised and the information is that of the initial attitude and the combinations (8 x 8).
-    Each stop is ``n_rk_stop`` sub-steps, each slew ``n_rk_slew`` (:func:`_substep_expr`).
+    Each stop is ``n_rk_stop`` sub-steps, each slew ``n_rk_slew`` (:func:`_substep_expr`). ``t_first``: the first
+    stop's start [s] from the window's start (the entry slew; MX in the NLP); ``gaps``: the data gaps [s] from the
+    window's start (:func:`recorded_fraction`).
     """
     n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
     n_sf = 3 if scale_factor_prior > 0 else 0
@@ -256,12 +298,15 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     M = ca.DM.zeros(lay.nz, n_th)
     M[:3, :N_NUIS] = ca.DM.eye(3)
     z = lay.pack(P, M, ca.DM.zeros(n_th, n_th))
+    t = t_first
     for i in range(n):
         if i > 0:
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
             dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
-            z = _segment(z, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, par, lay)
-        z = _segment(z, psi[i], 0.0, dwell[i], n_rk_stop, par, lay)
+            z = _segment(z, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, par, lay, t, gaps)
+            t = t + dur
+        z = _segment(z, psi[i], 0.0, dwell[i], n_rk_stop, par, lay, t, gaps)
+        t = t + dwell[i]
     I = lay.unpack(z)[2]
     I = 0.5 * (I + I.T)
     if n_sf:
@@ -275,7 +320,8 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
 
 
 def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
-                                 n_rk_stop: int = 32, slew_signs=None):
+                                 n_rk_stop: int = 32, slew_signs=None, t_first=0.0,
+                                 gaps: tuple[tuple[float, float], ...] = ()):
     """Information (5 x 5, every nuisance marginalised) of the stops alone: the ``reset`` problem.
 
     As :func:`calibopt.estimation.problem.reset_problem` poses it: the slews' samples are not used
@@ -289,7 +335,7 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
     nuisance), the two Gauss-Markov directions (``T_i``'s rows there are the Gauss-Markov rows of ``M`` at the
     stop's start, which carry every earlier stop's nuisance and the combinations) and the five forced
     combinations - so one compiled sub-step of fixed size serves any number of stops, and
-    ``I += T_i^T I_local T_i``.
+    ``I += T_i^T I_local T_i``. ``t_first``, ``gaps``: as :func:`information_graph`.
     """
     n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
     gm = noise.markov_rad > 0
@@ -302,12 +348,15 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
     I = ca.DM.zeros(n_th, n_th)
     M0 = ca.DM.zeros(lay.nz, lay.n_th)
     M0[:, :lay.nz] = ca.DM.eye(lay.nz)
+    t = t_first
     for i in range(n):
-        if i > 0 and gm:
-            # the slew: the Gauss-Markov states decorrelate, their samples unused
+        if i > 0:
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            a = ca.exp(-sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s / noise.markov_time_s)
-            p_gm = a**2 * p_gm + (1 - a**2) * noise.markov_rad**2 * ca.DM.eye(2)
+            dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
+            t = t + dur
+            if gm:  # the slew: the Gauss-Markov states decorrelate, their samples unused
+                a = ca.exp(-dur / noise.markov_time_s)
+                p_gm = a**2 * p_gm + (1 - a**2) * noise.markov_rad**2 * ca.DM.eye(2)
         T = ca.DM.zeros(lay.n_th, n_th)
         T[:N_NUIS, N_NUIS * i:N_NUIS * (i + 1)] = ca.DM.eye(3)
         T[lay.n_free:, N_NUIS * n:] = ca.DM.eye(N_PAR)
@@ -316,7 +365,9 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
             P0 = ca.blockcat([[ca.DM.zeros(3, 3), ca.DM.zeros(3, 2)], [ca.DM.zeros(2, 3), p_gm]])
         else:
             P0 = ca.DM.zeros(3, 3)
-        z = _segment(lay.pack(P0, M0, ca.DM.zeros(lay.n_th, lay.n_th)), psi[i], 0.0, dwell[i], n_rk_stop, par, lay)
+        z = _segment(lay.pack(P0, M0, ca.DM.zeros(lay.n_th, lay.n_th)), psi[i], 0.0, dwell[i], n_rk_stop, par, lay,
+                     t, gaps)
+        t = t + dwell[i]
         P, U, I_loc = lay.unpack(z)
         I = I + T.T @ I_loc @ T
         if gm:
@@ -329,12 +380,17 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
 
 
 def stops_only_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
-                                    noise: NoiseDensities, n_rk_stop: int = 32) -> ca.Function:
-    """``F(psi[n], dwell[n]) -> stops-only information (5 x 5)`` as a CasADi Function."""
+                                    noise: NoiseDensities, n_rk_stop: int = 32,
+                                    gaps: tuple[tuple[float, float], ...] = ()) -> ca.Function:
+    """``F(psi[n], dwell[n], t_first) -> stops-only information (5 x 5)`` as a CasADi Function (``t_first``: the
+    first stop's start [s] from the window's start, where the data gaps ``gaps`` are counted from)."""
     psi = ca.MX.sym("psi", n_stops)
     dwell = ca.MX.sym("dwell", n_stops)
-    info = stops_only_information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop=n_rk_stop)
-    return ca.Function(f"stops_only_info_{n_stops}", [psi, dwell], [info], ["psi", "dwell"], ["info"])
+    t_first = ca.MX.sym("t_first")
+    info = stops_only_information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop=n_rk_stop,
+                                        t_first=t_first, gaps=gaps)
+    return ca.Function(f"stops_only_info_{n_stops}", [psi, dwell, t_first], [info], ["psi", "dwell", "t_first"],
+                       ["info"])
 
 
 def marginal(info, ridge: float = 0.0):
@@ -345,12 +401,14 @@ def marginal(info, ridge: float = 0.0):
 
 def information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
                          gains_free: bool = False, **kw) -> ca.Function:
-    """``F(psi[n], dwell[n], gains[3]) -> marginal information (5 x 5)`` as a CasADi Function (``kw``: of
-    :func:`information_graph`, e.g. ``scale_factor_prior``)."""
+    """``F(psi[n], dwell[n], gains[3], t_first) -> marginal information (5 x 5)`` as a CasADi Function (``kw``: of
+    :func:`information_graph`, e.g. ``scale_factor_prior``, ``gaps``; ``t_first``: the first stop's start [s]
+    from the window's start, where the data gaps are counted from)."""
     psi = ca.MX.sym("psi", n_stops)
     dwell = ca.MX.sym("dwell", n_stops)
     g = ca.MX.sym("gains", 3)
+    t_first = ca.MX.sym("t_first")
     gains_used = (g[0], g[1], g[2]) if gains_free else gains
-    info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, **kw)
-    return ca.Function(f"co_design_info_{n_stops}", [psi, dwell, g], [marginal(info, 1e-30)],
-                       ["psi", "dwell", "gains"], ["info"])
+    info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, t_first=t_first, **kw)
+    return ca.Function(f"co_design_info_{n_stops}", [psi, dwell, g, t_first], [marginal(info, 1e-30)],
+                       ["psi", "dwell", "gains", "t_first"], ["info"])

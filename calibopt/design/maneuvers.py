@@ -174,11 +174,40 @@ def exact_information(design: Design, study: Study) -> np.ndarray:
     return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
 
 
+def in_gaps(t_window_s: np.ndarray, gaps: tuple[tuple[float, float], ...]) -> np.ndarray:
+    """True for the times [s from the window's start] inside a data gap ``[start, end)``."""
+    t = np.asarray(t_window_s, dtype=float)
+    out = np.zeros(t.shape, dtype=bool)
+    for a, b in gaps:
+        out |= (t >= a) & (t < b)
+    return out
+
+
+def blind_stops(design: Design, study: Study) -> list[int]:
+    """The stops of ``design`` as flown whose every sample lies in a data gap (``design.data_gaps_s``)."""
+    gaps = study.design.data_gaps_s
+    if not gaps:
+        return []
+    prog = flown_program(design, study)
+    t = prog.times_s() + design.entry_slew_s
+    return [s.stop_index for s in prog.stop_segments() if in_gaps(t[s.first_step:s.last_step], gaps).all()]
+
+
 def design_grid_telemetry(design: Design, study: Study):
-    """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses)."""
+    """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses); the
+    samples in the study's data gaps (``design.data_gaps_s``, from the window's start: the entry slew's start)
+    missing."""
     from calibopt.calibration import grid_telemetry
 
-    return grid_telemetry(study, flown_program(design, study))
+    prog = flown_program(design, study)
+    tel = grid_telemetry(study, prog)
+    gaps = study.design.data_gaps_s
+    if not gaps:
+        return tel
+    keep = ~in_gaps(tel.t_s - prog.t0_s + design.entry_slew_s, gaps)
+    if keep.sum() < 2:
+        raise DesignError("design.data_gaps_s cover every sample of the maneuver; nothing is recorded")
+    return tel.keep(keep)
 
 
 def symmetric_designs(problem: Budget) -> list[Design]:

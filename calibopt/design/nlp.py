@@ -34,7 +34,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
         scales = (max(scales),)
     fs = []
     for k in scales:
-        info = problem.info_fn(n, gains_free, k)(psi, frac * T, g)
+        info = problem.info_fn(n, gains_free, k)(psi, frac * T, g, e_io[0] * T)
         info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
         if smooth:
             fs.append(_smooth_criterion(info, crit, problem, nat))
@@ -83,7 +83,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
         # stops alone (the estimator's fallback when the telemetry rejects the slew model): per-axis expected
         # error no worse than the four-position maneuver's, as ratios of order 1
         # in angle-equivalent units (rates times 1/w0) with a small ridge: merged stops stay finite
-        fn_s = problem.stops_fn(n)(psi, frac * T) * (nat @ nat.T)
+        fn_s = problem.stops_fn(n)(psi, frac * T, e_io[0] * T) * (nat @ nat.T)
         fn_s = fn_s + 1e-9 * ca.trace(fn_s) / 5 * ca.DM.eye(5)
         Sn = ca.DM(problem.S) * ca.repmat(nat.T, 3, 1)  # S F^-1 S^T = (S N) Fn^-1 (S N)^T, Fn = N F N
         v = ca.diag(Sn @ ca.solve(fn_s, Sn.T))
@@ -98,7 +98,8 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     xx = ca.vertcat(x, *extra_x)
     gg = ca.vertcat(*cons, *extra_g)
     nlp = {"x": xx, "f": f, "g": gg, "p": par}
-    # the epigraph and slack forms (worst case, E, modified E) take more iterations than a smooth criterion
+    # the epigraph and slack forms (worst case, E, modified E) take more iterations than a smooth criterion, and so
+    # do data gaps (a stop's information changes fast where its end crosses a gap's rounded edge)
     max_iter = problem.max_iter * (3 if extra_x else 1)
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,
             "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8,
@@ -125,7 +126,7 @@ def _e_norm(problem: DesignProblem, n: int, gains_free: bool) -> float:
     """Mean eigenvalue (natural units) of the equally spaced, equal-dwell design of ``n`` stops."""
     psi = np.arange(n) * 2 * math.pi / n
     frac = np.full(n, max((problem.t_max_s - psi[-1] / problem.slew_rate_rad_s) / n, problem.min_dwell_s))
-    info = np.array(problem.info_fn(n, gains_free)(psi, frac, problem.operational_gains))
+    info = np.array(problem.info_fn(n, gains_free)(psi, frac, problem.operational_gains, 0.0))
     nat = np.array([1, 1, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
     return float(np.trace(info * np.outer(nat, nat)) / 5)
 
@@ -147,7 +148,7 @@ def _lower(m):
 def _slack_start(problem, n, x0, gains_free):
     """Feasible starting slacks for the E / modified-E formulations."""
     psi, frac, g = x0[:n], x0[n:2 * n], x0[2 * n:2 * n + 3]
-    info = np.array(problem.info_fn(n, gains_free)(psi, frac * problem.t_max_s, g))
+    info = np.array(problem.info_fn(n, gains_free)(psi, frac * problem.t_max_s, g, x0[2 * n + 3] * problem.t_max_s))
     nat = np.array([1, 1, problem.w0_rad_s, problem.w0_rad_s, problem.w0_rad_s])
     fn = info * np.outer(nat, nat) / _e_norm(problem, n, gains_free) + 1e-10 * np.eye(5)
     lam = np.linalg.eigvalsh(fn)

@@ -73,14 +73,14 @@ def stops_reference(problem: DesignProblem) -> np.ndarray:
                           "design.slew_robust: false") from None
 
 
-def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: list[tuple[str, np.ndarray]],
+def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: list[tuple],
                       robust: bool, ref_exact: np.ndarray | None) -> list[StartResult]:
-    """IPOPT from each of ``starts`` (label, initial yaws) with ``n`` stops, each result checked on the maneuver as
-    flown and scored by the exact criterion (the NLP built once for them all)."""
+    """IPOPT from each of ``starts`` (label, initial yaws[, initial dwells [s]]) with ``n`` stops, each result
+    checked on the maneuver as flown and scored by the exact criterion (the NLP built once for them all)."""
     T = problem.t_max_s
     results: list[StartResult] = []
     solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
-    for label, psi0 in starts:
+    for label, psi0, *dwell0 in starts:
         t0 = time.perf_counter()
         rate = problem.slew_rate_rad_s
         slew = (psi0[-1] - psi0[0]) / rate
@@ -91,6 +91,9 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
                 par[j] = end - math.remainder(end - given, 2 * math.pi)
                 e0[j], e_hi[j] = abs(end - par[j]) / rate / T, 1.0
         frac0 = np.full(n, max((T - slew - e0.sum() * T) / n, problem.min_dwell_s) / T * 0.999)
+        if dwell0:  # a warm start's own dwells, inside the budget
+            frac0 = np.maximum(np.asarray(dwell0[0]) / T, problem.min_dwell_s / T) * min(
+                1.0, 0.999 * (1 - slew / T - e0.sum()) / max(np.sum(dwell0[0]) / T, 1e-12))
         g0 = np.array(problem.operational_gains)
         x0 = np.concatenate([psi0, frac0, g0, e0 * 1.001])
         lbx = np.concatenate([np.full(n, -math.pi), np.full(n, problem.min_dwell_s / T),
@@ -118,7 +121,7 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
         psi, frac = x[:n], x[n:2 * n]
         gains = tuple(map(float, x[2 * n:2 * n + 3]))
         raw = problem.design(psi, frac * T, gains, f"optimised n={n}")
-        info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains))
+        info_model = np.array(problem.info_fn(n, gains_free)(psi, frac * T, gains, raw.entry_slew_s))
         crit_model = problem.value(info_model)
         try:
             design = problem.finalised(raw)
@@ -160,15 +163,25 @@ def optimise(problem: DesignProblem, progress=None,
     if not n_values:
         raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "
                           "combinations): raise design.n_stops_max, or set design.slew_robust: false")
-    n_total = len(n_values) * problem.starts_per_n
-    if progress:
-        progress(0, n_total)
     tasks = []
     for n in n_values:  # every start drawn here, in this order, so the starts do not depend on the parallelism
         starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
         tasks.append((n, starts))
+    if problem.data_gaps_s:
+        # with data gaps the criterion has a local optimum per way of placing the stops around the gaps: the
+        # optimum without the gaps is one more start of every stop count (and is then kept only if it is best)
+        _, free = optimise(problem.with_options(data_gaps_s=()), parallel=parallel)
+        for n, starts in tasks:
+            ok_n = [r for r in free if r.success and r.n_stops == n and len(r.design.yaw_rad) == n
+                    and math.isfinite(r.criterion_exact)]
+            if ok_n:
+                d = min(ok_n, key=lambda r: r.criterion_exact).design
+                starts.append(("optimum without the gaps", np.array(d.yaw_rad), np.array(d.dwell_s)))
+    n_total = sum(len(s) for _, s in tasks)
+    if progress:
+        progress(0, n_total)
     # the largest stop counts (the longest) first
     jobs = [(problem, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
     for out in map_on_cores(_solve_stop_count, jobs, serial=not parallel,
@@ -180,8 +193,8 @@ def optimise(problem: DesignProblem, progress=None,
     fpd = problem.four_position() if robust and not ok else None
     if fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s:  # it meets the stops-only bound by definition
         results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
-                                   problem.value(np.array(problem.info_fn(4, gains_free)(fpd.yaw_rad, fpd.dwell_s,
-                                                                                       fpd.gains))),
+                                   problem.value(np.array(problem.info_fn(4, gains_free)(
+                                       fpd.yaw_rad, fpd.dwell_s, fpd.gains, fpd.entry_slew_s))),
                                    problem.score(fpd), fpd, [], 0, 0.0, [1.0, 1.0, 1.0]))
         ok = results[-1:]
     if not ok:

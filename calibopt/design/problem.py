@@ -38,17 +38,18 @@ from calibopt.sections import DesignOptions, Study
 
 @functools.lru_cache(maxsize=64)
 def _info_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
-                   noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factor_prior: float = 0.0
-                   ) -> ca.Function:
+                   noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factor_prior: float = 0.0,
+                   gaps: tuple[tuple[float, float], ...] = ()) -> ca.Function:
     """:func:`information_function`, cached on every input it depends on."""
     return information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, gains_free=gains_free,
-                                n_rk_stop=n_rk_stop, scale_factor_prior=scale_factor_prior)
+                                n_rk_stop=n_rk_stop, scale_factor_prior=scale_factor_prior, gaps=gaps)
 
 
 @functools.lru_cache(maxsize=64)
 def _stops_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
-                    noise: NoiseDensities, n_rk_stop: int) -> ca.Function:
-    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop)
+                    noise: NoiseDensities, n_rk_stop: int, gaps: tuple[tuple[float, float], ...] = ()
+                    ) -> ca.Function:
+    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop, gaps)
 
 
 #: Sub-steps per stop of the stops-only model at most (it carries 3 nuisance states per stop; long budgets with
@@ -76,8 +77,8 @@ class InformationModel(Protocol):
     ``design.slew_robust`` (the stops alone against the four-position maneuver)."""
 
     def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        """``(psi [rad] (n), dwell [s] (n), gains [1/s] (3)) -> 5 x 5`` information of ``n`` stops, every noise
-        sigma times ``scale``."""
+        """``(psi [rad] (n), dwell [s] (n), gains [1/s] (3), t_first [s]) -> 5 x 5`` information of ``n`` stops,
+        every noise sigma times ``scale``; ``t_first``: the first stop's start from the window's start."""
 
     def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
         """The exact 5 x 5 information of ``design``."""
@@ -89,7 +90,7 @@ class InformationModel(Protocol):
         """The time ``design`` takes from the window's start [s]."""
 
     def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
-        """``(psi, dwell) -> 5 x 5`` information of the stops alone (design model)."""
+        """``(psi, dwell, t_first) -> 5 x 5`` information of the stops alone (design model)."""
 
     def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
         """Per-axis expected squared error [rad^2] of the stops alone, exact."""
@@ -109,7 +110,7 @@ class GyrocompassModel:
     def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
         noise = problem.noise if scale == 1.0 else problem.noise.scaled(scale)
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
-                              noise, gains_free, problem.n_rk(n), problem.scale_factor_prior)
+                              noise, gains_free, problem.n_rk(n), problem.scale_factor_prior, problem.data_gaps_s)
 
     def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
         return exact_information(design, self.study if scale == 1.0 else self.study.with_noise_scaled(scale))
@@ -122,7 +123,7 @@ class GyrocompassModel:
 
     def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
         return _stops_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
-                               problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS))
+                               problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS), problem.data_gaps_s)
 
     def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
         return exact_stops_excess(design, self.study, problem.S)
@@ -206,6 +207,11 @@ class DesignProblem:
         return self.options.robust_mode
 
     @property
+    def data_gaps_s(self) -> tuple[tuple[float, float], ...]:
+        """Windows ``(start, end)`` [s] from the window's start where the Earth sensor is blind."""
+        return tuple((float(a), float(b)) for a, b in self.options.data_gaps_s)
+
+    @property
     def slew_robust(self) -> bool:
         """Keep the stops-only expected error per axis no worse than the four-position maneuver's."""
         return bool(self.options.slew_robust)
@@ -246,7 +252,7 @@ class DesignProblem:
 
     def stops_excess_model(self, design: Design) -> np.ndarray:
         """Per-axis expected squared error [rad^2] of the stops alone, by the design model."""
-        info = np.array(self.stops_fn(len(design.yaw_rad))(design.yaw_rad, design.dwell_s))
+        info = np.array(self.stops_fn(len(design.yaw_rad))(design.yaw_rad, design.dwell_s, design.entry_slew_s))
         return _axis_excess(info, self.S)
 
     def stops_excess(self, design: Design) -> np.ndarray:

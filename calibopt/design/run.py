@@ -23,6 +23,7 @@ from calibopt.design.export import repeated_attitude_note
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.maneuvers import (
     Design,
+    blind_stops,
     design_grid_telemetry,
     design_spec,
     exact_information,
@@ -51,6 +52,16 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     if d.min_dwell_s * d.n_stops_min > t_max:
         raise ConfigError("design.min_dwell_s", f"{d.n_stops_min} stops of at least {d.min_dwell_s:g} s do not fit in "
                           f"t_max_s = {t_max:g} s", "lower min_dwell_s or n_stops_min, or raise t_max_s")
+    recorded = t_max
+    for i, (a, b) in enumerate(d.data_gaps_s):
+        if a >= t_max:
+            raise ConfigError(f"design.data_gaps_s[{i}]", f"starts at {a:g} s, at or after the end of the budget "
+                              f"t_max_s = {t_max:g} s", "remove it, or raise t_max_s")
+        recorded -= min(b, t_max) - a
+    if recorded < d.min_dwell_s * d.n_stops_min:
+        raise ConfigError("design.data_gaps_s", f"the gaps leave {recorded:g} s of the {t_max:g} s budget recorded, "
+                          f"less than {d.n_stops_min} stops of min_dwell_s = {d.min_dwell_s:g} s",
+                          "raise t_max_s, or check the gaps' times (seconds from the maneuver window's start)")
     if not study.noise_given or not study.noise.ehs_white_rad:
         raise ConfigError("noise.ehs_white_<unit>", "a design needs the Earth-sensor noise",
                           "give noise.ehs_white_deg (1 sigma per sample)")
@@ -203,6 +214,11 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
     """The whole design study; returns ``(results, mc_frame)``."""
     t_start = time.perf_counter()
     problem = problem_from_study(study)
+    if problem.data_gaps_s and (blind := blind_stops(problem.four_position(), study)):
+        raise ConfigError("design.data_gaps_s", f"a gap covers the whole {', '.join(f'{90 * i} deg' for i in blind)} "
+                          "stop of the four-position maneuver every design is compared with (its closed form needs "
+                          "all four stops)", "check the gaps' times (seconds from the maneuver window's start), or "
+                          "raise t_max_s")
     n_draws = int(n_draws or study.monte_carlo.draws)
     S = steady_error_map(problem.operational_gains, problem.w0_rad_s)
     variants = [("realistic", study)]
@@ -227,6 +243,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                                "start_yaw_deg": math.degrees(problem.start_yaw_rad or 0.0),
                                "end_yaw_deg": math.degrees(problem.end_yaw_rad or 0.0),
                                "noise_model": study.noise.describe(), "variants": {}}
+    if problem.data_gaps_s:  # the Earth sensor's known blind windows [s from the window's start] the design planned for
+        results["data_gaps_s"] = [list(g) for g in problem.data_gaps_s]
     frames = []
     for label, st in variants:
         prob = problem_from_study(st)

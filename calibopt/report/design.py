@@ -57,6 +57,8 @@ def figure_maneuver(results):
     for d, lab, st in ((v["design"], "optimised design", "-"), (fp, "four-position (same time)", "--")):
         t, y = _program_curve(d)
         ax.plot(t, y, st, lw=1.5, label=lab)
+    for i, (a, b) in enumerate(results.get("data_gaps_s") or []):
+        ax.axvspan(a, b, color="0.6", alpha=0.35, lw=0, label="data gap (Earth sensor blind)" if i == 0 else None)
     ax.set_xlabel("time from the first command [s]")
     ax.set_ylabel("program yaw ψp [deg]")
     ax.set_title("Calibration maneuvers (stops joined by rate-limited slews; entry and exit slews from and to the "
@@ -267,6 +269,9 @@ def _summary_page(results):
              "gains: " + ("optimised (telemetry decimated below the loop rate)" if results["gains_matter"] else
                           "not a design variable: every loop sample is recorded,"),
              "" if results["gains_matter"] else "       so the lsq information does not depend on them",
+             *([("data gaps (Earth sensor blind; missing samples in the design model, the prediction and the "
+                 "Monte Carlo): " + ", ".join(f"{a:g}-{b:g} s" for a, b in results["data_gaps_s"]))]
+               if results.get("data_gaps_s") else []),
              "", "chosen maneuver:"]
     for s in v["design"]["stops"]:
         lines.append(f"   yaw {s['yaw_deg']:8.2f} deg   dwell {s['dwell_s']:8.1f} s")

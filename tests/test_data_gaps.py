@@ -1,0 +1,167 @@
+"""Data gaps (``design.data_gaps_s``): windows where the Earth sensor is known to be blind. The design model loses
+the share of each sub-step a gap covers (and closes the loop there, the inputs unknown), the exact information and
+the Monte Carlo lose the samples, and the optimiser plans for them."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pytest
+import yaml
+
+from calibopt import ConfigError, study_from_dict
+from calibopt.design.campaign import Arm, _runs, _windows, run_campaign, summarise
+from calibopt.design.information import GAP_EDGE_S, recorded_fraction
+from calibopt.design.maneuvers import design_grid_telemetry, flown_program, in_gaps
+from calibopt.design.optimise import optimise
+from calibopt.design.problem import SLEW_ROBUST_TOL
+from calibopt.design.run import problem_from_study
+
+STUDY = {
+    "name": "gaps", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
+    "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+    "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
+              "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002},
+    "priors": {"ehs_bias_deg": 0.1, "gyro_misalignment_arcsec": 30.0, "gyro_drift_deg_h": 0.05},
+    "maneuver": {"slew_rate_deg_s": 1.0},
+    "design": {"t_max_s": 2400.0, "n_stops_min": 4, "n_stops_max": 4, "starts_per_n": 2,
+               "data_gaps_s": [[1000, 1300], [300, 500]]},
+    "monte_carlo": {"draws": 40, "chunk": 20},
+}
+GAPS = ((300.0, 500.0), (1000.0, 1300.0))
+
+
+@pytest.fixture(scope="module")
+def gapped():
+    return study_from_dict(STUDY, need_maneuver=False)
+
+
+@pytest.fixture(scope="module")
+def nominal(gapped):
+    return replace(gapped, design=replace(gapped.design, data_gaps_s=()))
+
+
+def test_the_gaps_are_read_sorted_and_merged_and_bad_ones_named():
+    st = study_from_dict({**STUDY, "design": {**STUDY["design"], "data_gaps_s": [[900, 1000], [100, 200],
+                                                                                [950, 1100]]}},
+                         need_maneuver=False)
+    assert st.design.data_gaps_s == ((100.0, 200.0), (900.0, 1100.0))
+    for gaps, where, what in (([[500, 400]], "design.data_gaps_s[0]", "start < end"),
+                              ([[-5, 10]], "design.data_gaps_s[0]", "start < end"),
+                              ([300, 500], "design.data_gaps_s[0]", "expected \\[start, end\\]"),
+                              ("300-500", "design.data_gaps_s", "expected a list")):
+        with pytest.raises(ConfigError, match=f"{re.escape(where)}.*{what}"):
+            study_from_dict({**STUDY, "design": {**STUDY["design"], "data_gaps_s": gaps}}, need_maneuver=False)
+    # infeasible with the budget: a one-line error before the optimisation
+    for gaps, match in (([[2400, 2500]], "at or after the end of the budget"),
+                        ([[0, 2300]], "leave 100 s of the 2400 s budget recorded")):
+        st = study_from_dict({**STUDY, "design": {**STUDY["design"], "data_gaps_s": gaps}}, need_maneuver=False)
+        with pytest.raises(ConfigError, match=match):
+            problem_from_study(st)
+
+
+def test_recorded_fraction_is_the_share_of_each_sub_step_outside_the_gaps():
+    """Against a count on a 0.01 s grid: equal to within the rounded edges (GAP_EDGE_S over h)."""
+    t0, h, n = 250.0, 37.0, 30
+    f = np.array(recorded_fraction(t0, h, n, GAPS)).ravel()
+    for j in range(n):
+        t = t0 + j * h + (np.arange(3700) + 0.5) * h / 3700
+        exact = 1.0 - in_gaps(t, GAPS).mean()
+        assert f[j] == pytest.approx(max(exact, 0.0), abs=0.6 * GAP_EDGE_S / h + 1e-9)
+    assert np.all(f > 0) and np.all(f <= 1)
+    assert np.array_equal(np.array(recorded_fraction(t0, h, n, ())), np.ones((1, n)))
+    # smooth in a design variable: the derivative of a sub-step's fraction as its start crosses a gap's edge
+    x = ca.MX.sym("x")
+    d = ca.Function("d", [x], [ca.jacobian(recorded_fraction(x, 20.0, 1, GAPS), x)])
+    slopes = [float(d(v)) for v in np.linspace(270.0, 300.0, 61)]
+    assert max(abs(a - b) for a, b in zip(slopes, slopes[1:])) < 0.02  # no jump: continuous as it crosses
+
+
+def test_the_design_model_with_gaps_agrees_with_the_exact_information(gapped, nominal):
+    """The continuous model's criterion with gaps against the estimator's own filter on the flown grid with the
+    gap samples missing: the same 5 % as without gaps, and both lose about the same to the gaps."""
+    pg, p0 = problem_from_study(gapped), problem_from_study(nominal)
+    for d in (pg.four_position(), pg.design(np.radians([-30.0, 60.0, 170.0, 290.0]), (200.0, 600.0, 700.0, 500.0),
+                                             pg.operational_gains)):
+        d = pg.finalised(d)
+        n = len(d.yaw_rad)
+        model = pg.value(np.array(pg.info_fn(n, False)(d.yaw_rad, d.dwell_s, d.gains, d.entry_slew_s)))
+        exact = pg.score(d)
+        assert model == pytest.approx(exact, rel=0.08)
+        loss_model = model / p0.value(np.array(p0.info_fn(n, False)(d.yaw_rad, d.dwell_s, d.gains, 0.0)))
+        loss_exact = exact / p0.score(d)
+        assert loss_exact > 1.2 and loss_model == pytest.approx(loss_exact, rel=0.08)
+    # the exact information's grid has no sample in a gap, and every other sample
+    fp = pg.four_position()
+    tel = design_grid_telemetry(fp, gapped)
+    full = design_grid_telemetry(fp, nominal)
+    prog = flown_program(fp, gapped)
+    t_win = full.t_s - prog.t0_s + fp.entry_slew_s
+    assert tel.t_s.size == full.t_s.size - in_gaps(t_win, GAPS).sum()
+    assert not in_gaps(tel.t_s - prog.t0_s + fp.entry_slew_s, GAPS).any()
+
+
+def test_the_optimiser_plans_for_the_gaps(gapped, nominal):
+    """The design made for the gaps is better, flown with the gaps, than the design made without them (exact
+    criterion, both in the same budget, the pure criterion: design.slew_robust false) and than the four-position
+    maneuver; with slew_robust (the default) its stops alone stay within the bound of the four-position maneuver's
+    flown with the same gaps."""
+    pg, p0 = problem_from_study(gapped), problem_from_study(nominal)
+    free_g, free_0 = pg.with_options(slew_robust=False), p0.with_options(slew_robust=False)
+    best_g, _ = optimise(free_g)
+    best_0, _ = optimise(free_0)
+    assert pg.duration_s(best_g) <= pg.t_max_s + 1e-9 and min(best_g.dwell_s) >= pg.min_dwell_s - 1e-9
+    assert free_g.score(best_g) < 0.9 * free_g.score(best_0)
+    assert free_g.score(best_g) < 0.9 * free_g.score(pg.four_position())
+    robust, _ = optimise(pg)
+    ratio = pg.stops_excess(robust) / pg.stops_excess(pg.four_position())
+    assert np.all(ratio <= SLEW_ROBUST_TOL) and pg.score(robust) < pg.score(pg.four_position())
+
+
+def test_the_monte_carlo_loses_the_gap_samples_and_matches_the_prediction(gapped):
+    """Every arm's telemetry misses the gap samples (closed forms: their windows skip them); the lsq RMS over 40
+    draws against the exact prediction with the gaps, within the 95 % interval's width."""
+    pg = problem_from_study(gapped)
+    fp = pg.four_position()
+    prog = flown_program(fp, gapped)
+    rec = ~in_gaps(prog.times_s() + fp.entry_slew_s, GAPS)
+    wins, labels, parts = _windows(prog, rec)
+    for (a, b) in wins:
+        assert rec[a:b].all()  # no window step inside a gap
+    assert sum(len(p) for p in parts) == len(wins) and all(len(p) <= 2 for p in parts)
+    assert _runs(np.array([True, True, False, True, False, False, True]), 0, 7) == [(0, 2), (3, 4), (6, 7)]
+    df = run_campaign(gapped, [Arm("four-position closed form", fp, "four-position"),
+                               Arm("four-position lsq", fp, "lsq")], 40, "local")
+    s = summarise(df)
+    assert s["four-position lsq"]["n_failed_fits"] == 0 and s["four-position closed form"]["n_draws_attempted"] == 40
+    cov = np.linalg.inv(pg.exact(fp))
+    pred = np.sqrt(np.diag(pg.S @ cov @ pg.S.T))
+    got = np.array([s["four-position lsq"]["rms_rad"][ax] for ax in ("roll", "yaw", "pitch")])
+    assert np.all(np.abs(got / pred - 1) < 0.35), got / pred
+
+
+def test_a_gap_over_a_whole_four_position_stop_is_one_line_before_the_design(tmp_path):
+    from calibopt.cli import main
+
+    d = {**STUDY, "design": {**STUDY["design"], "data_gaps_s": [[0, 560]]}}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(d))
+    assert main(["design", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_design_records_its_gaps_and_draws_them(tmp_path):
+    import json
+
+    from calibopt.cli import main
+
+    d = {**STUDY, "design": {**STUDY["design"], "starts_per_n": 1}, "monte_carlo": {"draws": 4, "chunk": 2}}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(d))
+    assert main(["design", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"), "--no-gm-variant"]) == 0
+    dj = json.loads((tmp_path / "o" / "design.json").read_text())
+    assert dj["data_gaps_s"] == [list(g) for g in GAPS]
+    assert "Data gaps (Earth sensor blind" in (tmp_path / "o" / "report.html").read_text()
+    assert math.isfinite(dj["criterion"]["value"])
