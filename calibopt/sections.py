@@ -271,6 +271,9 @@ class DesignOptions:
     #: sensor is known to be blind (sun or moon in its field of view): missing samples for the information model,
     #: the Monte Carlo and the prediction; sorted, not overlapping
     data_gaps_s: tuple[tuple[float, float], ...] = ()
+    #: yaw ranges where no stop may sit (the sun on a radiator or a star tracker, power): ``(from [rad] in
+    #: [0, 2 pi), width [rad])``, the arc of increasing yaw from ``from``; slews may pass through them
+    keep_out_yaw_rad: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
         _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode, criterion=Criterion)

@@ -459,7 +459,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
             robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
             slew_robust=d["slew_robust"], requirement_rad=d["requirement"],
-            data_gaps_s=tuple(d["data_gaps_s"] or ())),
+            data_gaps_s=tuple(d["data_gaps_s"] or ()), keep_out_yaw_rad=tuple(d["keep_out_yaw_deg"] or ())),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
                                    v["telemetry"]["time_tolerance_s"], v["telemetry"]["time_scale"]),

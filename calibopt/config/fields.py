@@ -61,6 +61,12 @@ class Windows:
 
 
 @dataclass(frozen=True)
+class YawRanges:
+    """A list of yaw ranges ``[[from, to], ...]`` in degrees (``design.keep_out_yaw_deg``), each the arc from
+    ``from`` counter-clockwise (increasing yaw) to ``to``, as ``(from [rad] in [0, 2 pi), width [rad])``."""
+
+
+@dataclass(frozen=True)
 class Choice:
     options: tuple[str, ...]
     default: str
@@ -209,6 +215,8 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
                     raise ConfigError(p, f"{msg}, got {_short(x)}")
         elif isinstance(kind, Windows):
             out[key] = _windows(value, p, key)
+        elif isinstance(kind, YawRanges):
+            out[key] = _yaw_ranges(value, p, key)
         elif isinstance(kind, Choice):
             if value not in kind.options:
                 raise ConfigError(p, f"must be one of {', '.join(kind.options)}, got {_short(value)}")
@@ -295,6 +303,26 @@ def _windows(value: Any, p: str, key: str) -> list[tuple[float, float]]:
         else:
             merged.append((a, b))
     return merged
+
+
+def _yaw_ranges(value: Any, p: str, key: str) -> list[tuple[float, float]]:
+    """:class:`YawRanges`: ``(from [rad] in [0, 2 pi), width [rad] in (0, 2 pi))`` per range."""
+    fix = f"write {key}: [[60, 120], [350, 10]] (from and to of each range in degrees, increasing yaw)"
+    if not isinstance(value, list):
+        raise ConfigError(p, f"expected a list of [from, to] ranges, got {_short(value)}", fix)
+    out = []
+    for i, w in enumerate(value):
+        if not (isinstance(w, list) and len(w) == 2):
+            raise ConfigError(f"{p}[{i}]", f"expected [from, to], got {_short(w)}", fix)
+        a, b = (_number(x, f"{p}[{i}]", False) for x in w)
+        if max(abs(a), abs(b)) > 720:
+            raise ConfigError(f"{p}[{i}]", f"[{a:g}, {b:g}] is more than two turns", "give yaws within +-720 deg")
+        width = (b - a) % 360.0
+        if width == 0.0:
+            raise ConfigError(f"{p}[{i}]", f"[{a:g}, {b:g}] is empty or the whole circle",
+                              "give a range narrower than 360 deg, from its lower to its upper yaw")
+        out.append((math.radians(a % 360.0), math.radians(width)))
+    return out
 
 
 def _suggest(key: str, spec: dict[str, Any]) -> str:

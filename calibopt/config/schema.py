@@ -20,6 +20,7 @@ from calibopt.config.fields import (
     TextList,
     TextMap,
     Windows,
+    YawRanges,
     _at_least,
     _non_negative,
     _positive,
@@ -204,6 +205,7 @@ SCHEMA: dict[str, Any] = {
         "slew_robust": Flag(default=_D(DesignOptions, "slew_robust")),
         "requirement": Quantity(_ANGLE, default=None, check=_positive),
         "data_gaps_s": Windows(),
+        "keep_out_yaw_deg": YawRanges(),
     },
     "monte_carlo": {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),

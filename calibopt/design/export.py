@@ -26,7 +26,7 @@ _FIX = "give the design.json that calibopt design wrote"
 #: ``total_time_s``, the rest is the record of the design study that made it).
 DESIGN_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg", "dt_s",
                "ehs_sample_period_s", "criterion", "predicted_rms_rad", "gains_matter", "variants", "seed",
-               "calibopt_version", "maneuver_sha256", "data_gaps_s")
+               "calibopt_version", "maneuver_sha256", "data_gaps_s", "keep_out_yaw_deg")
 #: The keys of one stop of a design file.
 STOP_KEYS = ("yaw_deg", "dwell_s")
 #: The keys whose content ``maneuver_sha256`` covers (a hand edit of the maneuver is noticed).
@@ -261,7 +261,8 @@ def design_json(results: dict[str, Any]) -> dict[str, Any]:
                          for k, v in results["variants"].items()},
             "seed": results["seed"], "calibopt_version": results["calibopt_version"],
             # the data gaps the design planned for (design.data_gaps_s): a record, not part of the maneuver
-            **({"data_gaps_s": results["data_gaps_s"]} if results.get("data_gaps_s") else {})}
+            **({"data_gaps_s": results["data_gaps_s"]} if results.get("data_gaps_s") else {}),
+            **({"keep_out_yaw_deg": results["keep_out_yaw_deg"]} if results.get("keep_out_yaw_deg") else {})}
 
 
 def repeated_attitude_note(stops_rad: tuple[float, ...]) -> str | None:

@@ -193,7 +193,8 @@ def _substep_expr(z, s, par, lay: _Layout):
     P, M, I = lay.unpack(z)
     psi, rate, h, f = s[0], s[1], s[2], s[3]
     A, gam, Q, H, Pi, R = _model(psi, rate, par, lay, f)
-    Rh = R / (h * f) * ca.SX.eye(2)
+    # (a zero-length sub-step - a slew between stops the optimiser merges - measures nothing: finite, not 1/0)
+    Rh = R / (h * f + 1e-12) * ca.SX.eye(2)
     E = H @ M + Pi
     S = H @ P @ H.T + Rh
     K = P @ H.T @ ca.inv(S)

@@ -78,6 +78,33 @@ class Budget(Protocol):
     def design(self, yaw_rad, dwell_s, gains, label: str = "") -> Design: ...
 
 
+def allowed_intervals(keep_out: tuple[tuple[float, float], ...], lo: float = -math.pi,
+                      hi: float = 3 * math.pi) -> list[tuple[float, float]]:
+    """The yaw intervals [rad] of ``[lo, hi]`` outside every keep-out range ``(from, width)`` (repeated every turn),
+    sorted; the whole ``[lo, hi]`` without keep-outs."""
+    if not keep_out:
+        return [(lo, hi)]
+    k0, k1 = math.floor((lo - 2 * math.pi) / (2 * math.pi)), math.ceil(hi / (2 * math.pi)) + 1
+    bad = sorted((a + 2 * math.pi * k, a + w + 2 * math.pi * k) for a, w in keep_out for k in range(k0, k1 + 1))
+    out, cur = [], lo
+    for a, b in bad:
+        if b <= cur:
+            continue
+        if a > cur:
+            out.append((cur, min(a, hi)))
+        cur = max(cur, b)
+        if cur >= hi:
+            break
+    if cur < hi:
+        out.append((cur, hi))
+    return [(a, b) for a, b in out if b > a]
+
+
+def in_keep_out(yaw_rad: float, keep_out: tuple[tuple[float, float], ...], tol_rad: float = 1e-9) -> bool:
+    """True when ``yaw_rad`` lies strictly inside a keep-out range (its edges, to ``tol_rad``, are allowed)."""
+    return any(tol_rad < (yaw_rad - a) % (2 * math.pi) < w - tol_rad for a, w in keep_out)
+
+
 def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float) -> float:
     """Duration [s] of a slew the short way round at the rate limit; 0 when either end is None."""
     if from_rad is None or to_rad is None:

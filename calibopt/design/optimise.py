@@ -18,7 +18,7 @@ import numpy as np
 
 from calibopt.choices import Criterion
 from calibopt.design.criteria import damping
-from calibopt.design.maneuvers import Design
+from calibopt.design.maneuvers import Design, allowed_intervals, in_keep_out
 from calibopt.design.nlp import _nlp, _slack_start
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem
 from calibopt.errors import DesignError
@@ -39,6 +39,33 @@ class StartResult:
     time_s: float
     #: exact stops-only expected error per axis over the four-position maneuver's (slew_robust), or None
     stops_only_ratio: list[float] | None = None
+
+
+def _stop_bounds(psi0: np.ndarray, keep_out: tuple[tuple[float, float], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Each stop's yaw bounds [rad] for one start: the allowed interval (outside every keep-out range,
+    :func:`calibopt.design.maneuvers.allowed_intervals`) nearest its starting yaw. A start assigns the stops to the
+    allowed sectors (the projection keeps them in order), IPOPT moves them within; the starts explore the
+    assignments. Without keep-outs: ``[-pi, 3 pi]``."""
+    iv = allowed_intervals(keep_out)
+    lo, hi = np.empty(psi0.size), np.empty(psi0.size)
+    for i, p in enumerate(psi0):
+        a, b = min(iv, key=lambda ab: 0.0 if ab[0] <= p <= ab[1] else min(abs(p - ab[0]), abs(p - ab[1])))
+        lo[i], hi[i] = a, b
+    return lo, hi
+
+
+def _spread(psi: np.ndarray, lo: np.ndarray, hi: np.ndarray, gap_rad: float = math.radians(1.0)) -> np.ndarray:
+    """Starting yaws moved apart where the keep-out projection put several on one edge (a zero-length slew has no
+    information model): consecutive stops in one sector at least ``gap_rad`` apart where the sector allows, in
+    order, within their bounds."""
+    out = psi.copy()
+    for i in range(1, out.size):
+        if lo[i] == lo[i - 1] and out[i] - out[i - 1] < gap_rad:
+            out[i] = min(out[i - 1] + gap_rad, hi[i])
+    for i in range(out.size - 2, -1, -1):  # stops pushed against a sector's upper edge: back down, in order
+        if lo[i] == lo[i + 1] and out[i + 1] - out[i] < gap_rad:
+            out[i] = max(out[i + 1] - gap_rad, lo[i])
+    return out
 
 
 def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> list[str]:
@@ -96,9 +123,11 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
                 1.0, 0.999 * (1 - slew / T - e0.sum()) / max(np.sum(dwell0[0]) / T, 1e-12))
         g0 = np.array(problem.operational_gains)
         x0 = np.concatenate([psi0, frac0, g0, e0 * 1.001])
-        lbx = np.concatenate([np.full(n, -math.pi), np.full(n, problem.min_dwell_s / T),
+        psi_lo, psi_hi = _stop_bounds(psi0, problem.keep_out_yaw_rad)
+        x0[:n] = _spread(np.clip(psi0, psi_lo, psi_hi), psi_lo, psi_hi)
+        lbx = np.concatenate([psi_lo, np.full(n, problem.min_dwell_s / T),
                               [b[0] for b in problem.gain_bounds] if gains_free else g0, np.zeros(2)])
-        ubx = np.concatenate([np.full(n, 3 * math.pi), np.ones(n),
+        ubx = np.concatenate([psi_hi, np.ones(n),
                               [b[1] for b in problem.gain_bounds] if gains_free else g0, e_hi])
         if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
             x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
@@ -130,7 +159,8 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
             design, feasible = raw, False
         crit_exact = problem.score(design) if np.isfinite(crit_model) else math.inf
         feasible &= (problem.duration_s(design) <= T * (1 + 1e-9)
-                     and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9))
+                     and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9)
+                     and not any(in_keep_out(y, problem.keep_out_yaw_rad) for y in design.yaw_rad))
         if gains_free:
             feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
         stops_ratio = None
@@ -191,7 +221,8 @@ def optimise(problem: DesignProblem, progress=None,
             progress(len(results), n_total)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
     fpd = problem.four_position() if robust and not ok else None
-    if fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s:  # it meets the stops-only bound by definition
+    if (fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s  # it meets the stops-only bound by definition
+            and not any(in_keep_out(y, problem.keep_out_yaw_rad) for y in fpd.yaw_rad)):
         results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
                                    problem.value(np.array(problem.info_fn(4, gains_free)(
                                        fpd.yaw_rad, fpd.dwell_s, fpd.gains, fpd.entry_slew_s))),

@@ -33,6 +33,7 @@ from calibopt.design.maneuvers import (
     four_position_fitted,
     window_s,
 )
+from calibopt.errors import TelemetryError
 from calibopt.sections import DesignOptions, Study
 
 
@@ -107,29 +108,34 @@ class GyrocompassModel:
 
     study: Study
 
+    def _study(self, problem: DesignProblem) -> Study:
+        """The study with the problem's own design options (a what-if of the budget, the gaps left out): what the
+        exact side reads (the data gaps of the flown grid) is the problem's."""
+        return self.study if self.study.design == problem.options else replace(self.study, design=problem.options)
+
     def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
         noise = problem.noise if scale == 1.0 else problem.noise.scaled(scale)
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                               noise, gains_free, problem.n_rk(n), problem.scale_factor_prior, problem.data_gaps_s)
 
     def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
-        return exact_information(design, self.study if scale == 1.0 else self.study.with_noise_scaled(scale))
+        return exact_information(design, self._study(problem).with_noise_scaled(scale))
 
     def finalised(self, problem: DesignProblem, design: Design) -> Design:
-        return finalise(design, problem, self.study)
+        return finalise(design, problem, self._study(problem))
 
     def duration_s(self, problem: DesignProblem, design: Design) -> float:
-        return window_s(design, self.study)
+        return window_s(design, self._study(problem))
 
     def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
         return _stops_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                                problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS), problem.data_gaps_s)
 
     def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
-        return exact_stops_excess(design, self.study, problem.S)
+        return exact_stops_excess(design, self._study(problem), problem.S)
 
     def four_position(self, problem: DesignProblem) -> Design:
-        return four_position_fitted(problem, self.study)
+        return four_position_fitted(problem, self._study(problem))
 
 
 @dataclass
@@ -212,6 +218,11 @@ class DesignProblem:
         return tuple((float(a), float(b)) for a, b in self.options.data_gaps_s)
 
     @property
+    def keep_out_yaw_rad(self) -> tuple[tuple[float, float], ...]:
+        """Yaw ranges ``(from, width)`` [rad] where no stop may sit."""
+        return tuple((float(a), float(w)) for a, w in self.options.keep_out_yaw_rad)
+
+    @property
     def slew_robust(self) -> bool:
         """Keep the stops-only expected error per axis no worse than the four-position maneuver's."""
         return bool(self.options.slew_robust)
@@ -256,8 +267,12 @@ class DesignProblem:
         return _axis_excess(info, self.S)
 
     def stops_excess(self, design: Design) -> np.ndarray:
-        """Per-axis expected squared error [rad^2] of the stops alone, exact."""
-        return self.model.stops_excess(self, design)
+        """Per-axis expected squared error [rad^2] of the stops alone, exact; infinite where the estimator would
+        refuse the design's telemetry (a stop left with too few samples by a data gap)."""
+        try:
+            return self.model.stops_excess(self, design)
+        except TelemetryError:
+            return np.full(3, math.inf)
 
     @functools.cached_property
     def stops_reference(self) -> np.ndarray:
@@ -273,8 +288,12 @@ class DesignProblem:
         return float(max(values) if self.robust_mode is RobustMode.WORST else np.mean(values))
 
     def score(self, design: Design) -> float:
-        """The exact criterion of ``design`` (robust over the noise scales when asked)."""
-        return self.combine([self.value(self.exact(design, k)) for k in self.scales])
+        """The exact criterion of ``design`` (robust over the noise scales when asked); infinite where the estimator
+        would refuse the design's telemetry (a stop left with too few samples by a data gap)."""
+        try:
+            return self.combine([self.value(self.exact(design, k)) for k in self.scales])
+        except TelemetryError:
+            return math.inf
 
     def value(self, info: np.ndarray) -> float:
         return criterion_value(info, self.criterion, self.S, self.W, self.w0_rad_s)

@@ -23,6 +23,7 @@ from calibopt.design.export import repeated_attitude_note
 from calibopt.design.information import NoiseDensities, steady_error_map
 from calibopt.design.maneuvers import (
     Design,
+    allowed_intervals,
     blind_stops,
     design_grid_telemetry,
     design_spec,
@@ -30,6 +31,7 @@ from calibopt.design.maneuvers import (
     exact_stops_excess,
     fitted,
     four_position_fitted,
+    in_keep_out,
     symmetric_designs,
     window_s,
 )
@@ -52,6 +54,9 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     if d.min_dwell_s * d.n_stops_min > t_max:
         raise ConfigError("design.min_dwell_s", f"{d.n_stops_min} stops of at least {d.min_dwell_s:g} s do not fit in "
                           f"t_max_s = {t_max:g} s", "lower min_dwell_s or n_stops_min, or raise t_max_s")
+    if d.keep_out_yaw_rad and not allowed_intervals(d.keep_out_yaw_rad, 0.0, 2 * math.pi):
+        raise ConfigError("design.keep_out_yaw_deg", "the ranges cover every yaw: no stop can be placed",
+                          "narrow the keep-out ranges")
     recorded = t_max
     for i, (a, b) in enumerate(d.data_gaps_s):
         if a >= t_max:
@@ -120,15 +125,18 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         angles = list(d.yaw_rad)
         sd = ident.steady_state_directions(angles, spec)
         crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
-        row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict()}
+        row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict(),
+               # a stop in a keep-out range (design.keep_out_yaw_deg): shown, not a candidate
+               "keep_out_ok": not any(in_keep_out(y, problem.keep_out_yaw_rad) for y in d.yaw_rad)}
         if ref is not None:
             ratio = exact_stops_excess(d, study, problem.S) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
             row["stops_only_ratio_to_four_position"] = [_finite_or_none(r) for r in ratio]
             row["slew_robust"] = bool(np.all(ratio <= SLEW_ROBUST_TOL))
         sweep.append(row)
     # the best symmetric design the optimum is compared with meets the same bound
-    eligible = [s for s in sweep if s["criterion"] is not None and s.get("slew_robust", True)]
-    candidates = eligible or [s for s in sweep if s["criterion"] is not None]
+    flyable = [s for s in sweep if s["criterion"] is not None and s["keep_out_ok"]]
+    eligible = [s for s in flyable if s.get("slew_robust", True)]
+    candidates = eligible or flyable
     # none when no symmetric design fits the budget with its dwells
     best_sweep = min(candidates, key=lambda s: s["criterion"]) if candidates else {"label": None, "criterion": None}
     crit_best = problem.score(best)
@@ -245,6 +253,12 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                                "noise_model": study.noise.describe(), "variants": {}}
     if problem.data_gaps_s:  # the Earth sensor's known blind windows [s from the window's start] the design planned for
         results["data_gaps_s"] = [list(g) for g in problem.data_gaps_s]
+    if problem.keep_out_yaw_rad:  # the yaw ranges no stop may sit in, [from, to] deg
+        results["keep_out_yaw_deg"] = [[round(math.degrees(a), 9), round(math.degrees(a + w), 9)]
+                                       for a, w in problem.keep_out_yaw_rad]
+        fp_bad = [y for y in problem.four_position().yaw_rad if in_keep_out(y, problem.keep_out_yaw_rad)]
+        if fp_bad:
+            results["four_position_in_keep_out_deg"] = [math.degrees(y) for y in fp_bad]
     frames = []
     for label, st in variants:
         prob = problem_from_study(st)

@@ -59,6 +59,15 @@ def figure_maneuver(results):
         ax.plot(t, y, st, lw=1.5, label=lab)
     for i, (a, b) in enumerate(results.get("data_gaps_s") or []):
         ax.axvspan(a, b, color="0.6", alpha=0.35, lw=0, label="data gap (Earth sensor blind)" if i == 0 else None)
+    if results.get("keep_out_yaw_deg"):
+        lo, hi = ax.get_ylim()
+        first = True
+        for a, b in results["keep_out_yaw_deg"]:
+            for k in range(math.floor((lo - b) / 360), math.ceil((hi - a) / 360) + 1):
+                ax.axhspan(a + 360 * k, b + 360 * k, color="tab:red", alpha=0.12, lw=0,
+                           label="keep-out (no stop)" if first else None)
+                first = False
+        ax.set_ylim(lo, hi)
     ax.set_xlabel("time from the first command [s]")
     ax.set_ylabel("program yaw ψp [deg]")
     ax.set_title("Calibration maneuvers (stops joined by rate-limited slews; entry and exit slews from and to the "

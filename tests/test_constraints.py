@@ -1,6 +1,7 @@
-"""Data gaps (``design.data_gaps_s``): windows where the Earth sensor is known to be blind. The design model loses
-the share of each sub-step a gap covers (and closes the loop there, the inputs unknown), the exact information and
-the Monte Carlo lose the samples, and the optimiser plans for them."""
+"""A mission's constraints on the design. Data gaps (``design.data_gaps_s``): windows where the Earth sensor is known
+to be blind; the design model loses the share of each sub-step a gap covers (and closes the loop there, the inputs
+unknown), the exact information and the Monte Carlo lose the samples, and the optimiser plans for them. Keep-out yaw
+ranges (``design.keep_out_yaw_deg``): no stop may sit in them."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import yaml
 from calibopt import ConfigError, study_from_dict
 from calibopt.design.campaign import Arm, _runs, _windows, run_campaign, summarise
 from calibopt.design.information import GAP_EDGE_S, recorded_fraction
-from calibopt.design.maneuvers import design_grid_telemetry, flown_program, in_gaps
+from calibopt.design.maneuvers import allowed_intervals, design_grid_telemetry, flown_program, in_gaps, in_keep_out
 from calibopt.design.optimise import optimise
 from calibopt.design.problem import SLEW_ROBUST_TOL
 from calibopt.design.run import problem_from_study
@@ -165,3 +166,54 @@ def test_a_design_records_its_gaps_and_draws_them(tmp_path):
     assert dj["data_gaps_s"] == [list(g) for g in GAPS]
     assert "Data gaps (Earth sensor blind" in (tmp_path / "o" / "report.html").read_text()
     assert math.isfinite(dj["criterion"]["value"])
+
+
+KEEP_OUT = [[60, 120], [350, 10]]
+
+
+def test_keep_out_ranges_are_read_as_arcs_and_bad_ones_named():
+    st = study_from_dict({**STUDY, "design": {**STUDY["design"], "keep_out_yaw_deg": KEEP_OUT}}, need_maneuver=False)
+    np.testing.assert_allclose(np.degrees(st.design.keep_out_yaw_rad), [[60, 60], [350, 20]])
+    for bad, match in (([[60, 60]], "empty or the whole circle"), ([[1000, 10]], "more than two turns"),
+                       ([60, 120], "expected \\[from, to\\]"), ("60-120", "expected a list")):
+        with pytest.raises(ConfigError, match=f"design.keep_out_yaw_deg.*{match}"):
+            study_from_dict({**STUDY, "design": {**STUDY["design"], "keep_out_yaw_deg": bad}}, need_maneuver=False)
+    every = study_from_dict({**STUDY, "design": {**STUDY["design"], "keep_out_yaw_deg": [[0, 200], [180, 10]]}},
+                            need_maneuver=False)
+    with pytest.raises(ConfigError, match="cover every yaw"):
+        problem_from_study(every)
+
+
+def test_the_allowed_intervals_are_the_complement_of_the_keep_outs():
+    ko = tuple((math.radians(a % 360), math.radians((b - a) % 360)) for a, b in KEEP_OUT)
+    iv = allowed_intervals(ko)
+    grid = np.linspace(-math.pi, 3 * math.pi, 4001)
+    inside = np.array([any(a <= y <= b for a, b in iv) for y in grid])
+    kept = np.array([not in_keep_out(y, ko) for y in grid])
+    assert np.array_equal(inside, kept)
+    np.testing.assert_allclose(np.degrees(iv[1]), [10, 60])
+    assert allowed_intervals(()) == [(-math.pi, 3 * math.pi)]
+
+
+def test_the_design_keeps_every_stop_out_and_is_flown_so(nominal):
+    """Every accepted start, and the maneuver flown from the chosen design (its program's stops), outside the
+    keep-outs; the design still beats every flyable symmetric design of the sweep."""
+    from calibopt.design.maneuvers import fitted, symmetric_designs
+
+    st = replace(nominal, design=replace(nominal.design, keep_out_yaw_rad=tuple(
+        (math.radians(a % 360), math.radians((b - a) % 360)) for a, b in KEEP_OUT)))
+    p = problem_from_study(st)
+    best, starts = optimise(p)
+    ko = p.keep_out_yaw_rad
+    for r in starts:
+        if r.success:
+            assert not any(in_keep_out(y, ko) for y in r.design.yaw_rad), np.degrees(r.design.yaw_rad)
+    prog = flown_program(best, st)
+    for s in prog.stop_segments():
+        assert not in_keep_out(s.yaw_start_rad, ko) and s.yaw_start_rad == s.yaw_end_rad
+    # the four-position maneuver turned to clear them (30, 125, 210, 300 deg; the symmetric designs all stop at 0)
+    turned = fitted(p.design(np.radians([30.0, 125.0, 210.0, 300.0]), [1.0] * 4, p.operational_gains), p, st)
+    turned = fitted(replace(turned, dwell_s=((p.t_max_s - turned.total_time_s + 4) / 4,) * 4), p, st)
+    assert not any(in_keep_out(y, ko) for y in turned.yaw_rad)
+    assert not [d for d in symmetric_designs(p) if not any(in_keep_out(y, ko) for y in d.yaw_rad)]
+    assert p.score(best) < p.score(turned)
