@@ -108,6 +108,14 @@ def is_iso(v: str) -> bool:
     return True
 
 
+def si_seconds(t0: datetime, t1: datetime) -> float:
+    """SI seconds from ``t0`` to ``t1`` (UTC instants; a leap second between them counts, ``astropy.time``)."""
+    from astropy.time import Time
+
+    a, b = (Time(t.astimezone(timezone.utc).replace(tzinfo=None), scale="utc") for t in (t0, t1))
+    return float((b - a).to_value("s"))
+
+
 def shift_epoch(epoch_utc: str, seconds: float) -> str:
     """``epoch_utc`` plus ``seconds`` (SI), as ISO 8601 UTC."""
     from astropy.time import Time, TimeDelta

@@ -217,3 +217,21 @@ def test_the_design_keeps_every_stop_out_and_is_flown_so(nominal):
     assert not any(in_keep_out(y, ko) for y in turned.yaw_rad)
     assert not [d for d in symmetric_designs(p) if not any(in_keep_out(y, ko) for y in d.yaw_rad)]
     assert p.score(best) < p.score(turned)
+
+
+def test_gaps_in_utc_are_counted_from_the_window_s_first_command_leap_seconds_included():
+    """``design.data_gaps_utc`` with ``maneuver.start_utc``: SI seconds from the window's start (the leap second
+    at the end of 2016 counts), merged with ``data_gaps_s``; the part before the window dropped."""
+    d = {**STUDY, "maneuver": {**STUDY["maneuver"], "start_utc": "2016-12-31T23:55:00Z"},
+         "design": {**STUDY["design"], "data_gaps_s": [[100, 200]],
+                    "data_gaps_utc": [["2016-12-31T23:59:00Z", "2017-01-01T00:01:00Z"],
+                                      ["2016-12-31T23:50:00Z", "2016-12-31T23:56:00Z"]]}}
+    assert study_from_dict(d, need_maneuver=False).design.data_gaps_s == ((0.0, 60.0), (100.0, 200.0),
+                                                                          (240.0, 361.0))
+    with pytest.raises(ConfigError, match="design.data_gaps_utc: needs maneuver.start_utc"):
+        study_from_dict({**STUDY, "design": {**STUDY["design"], "data_gaps_utc": d["design"]["data_gaps_utc"]}},
+                        need_maneuver=False)
+    with pytest.raises(ConfigError, match=re.escape("design.data_gaps_utc[0]") + ".*start < end"):
+        study_from_dict({**d, "design": {**d["design"], "data_gaps_utc": [["2017-01-01T00:01:00Z",
+                                                                          "2017-01-01T00:00:00Z"]]}},
+                        need_maneuver=False)

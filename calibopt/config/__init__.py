@@ -18,13 +18,25 @@ from calibopt.config.builders import (
     study_from_dict,
 )
 from calibopt.config.checks import MAX_ATTITUDE_ERROR_DEG, MAX_EHS_NOISE_DEG, RK4_STABLE_LAMBDA_DT
-from calibopt.config.fields import Choice, Flag, Num, NumList, Quantity, Text, TextList, TextMap, Windows, YawRanges
+from calibopt.config.fields import (
+    Choice,
+    Flag,
+    Num,
+    NumList,
+    Quantity,
+    Text,
+    TextList,
+    TextMap,
+    UtcWindows,
+    Windows,
+    YawRanges,
+)
 from calibopt.config.loader import load_study, load_yaml, parse_yaml
 from calibopt.config.schema import SCHEMA, SECOND_ORDER
 
 __all__ = [
     "DEFAULT_BIAS_INSTABILITY_AVERAGING_TIME_S", "GM_ADEV_PEAK_RATIO", "GM_ADEV_PEAK_TAU_RATIO",
     "MAX_ATTITUDE_ERROR_DEG", "MAX_EHS_NOISE_DEG", "RK4_STABLE_LAMBDA_DT", "SCHEMA", "SECOND_ORDER",
-    "Choice", "Flag", "Num", "NumList", "Quantity", "Text", "TextList", "TextMap", "Windows", "YawRanges",
+    "Choice", "Flag", "Num", "NumList", "Quantity", "Text", "TextList", "TextMap", "UtcWindows", "Windows", "YawRanges",
     "load_study", "load_yaml", "parse_yaml", "study_from_dict",
 ]

@@ -12,6 +12,7 @@ from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, S
 from calibopt.config.checks import _check_physics
 from calibopt.config.fields import (
     _parse,
+    merge_windows,
 )
 from calibopt.config.schema import SCHEMA, SECOND_ORDER
 from calibopt.errors import ConfigError
@@ -42,7 +43,7 @@ from calibopt.sections import (
     default_of,
 )
 from calibopt.sim.noise import NoiseModel, PeriodicError
-from calibopt.timescales import parse_utc
+from calibopt.timescales import parse_utc, si_seconds
 from calibopt.units import circular_orbit_rate_rad_s
 
 # --------------------------------------------------------------------------- typed study
@@ -241,6 +242,23 @@ _REAL_EARTH_KEYS = ("raan", "argument_of_latitude_at_t0")
 def _resolve(path: str, base_dir: Path | None) -> str:
     p = Path(path).expanduser()
     return str(p if p.is_absolute() or base_dir is None else base_dir / p)
+
+
+def _data_gaps(d: dict[str, Any], maneuver: Maneuver) -> tuple[tuple[float, float], ...]:
+    """``design.data_gaps_s`` and ``design.data_gaps_utc`` as one sorted, merged list of windows [s] from the
+    maneuver window's start; the UTC ones counted from ``maneuver.start_utc`` (the entry slew's first command) in
+    SI seconds, leap seconds included; the part of a gap before the window's start dropped."""
+    gaps = list(d["data_gaps_s"] or ())
+    if d["data_gaps_utc"]:
+        if maneuver.start_utc is None:
+            raise ConfigError("design.data_gaps_utc", "needs maneuver.start_utc (the UTC of the maneuver window's "
+                              "first command) to place the gaps in the window",
+                              "give maneuver.start_utc, or the gaps as data_gaps_s (seconds from the window's start)")
+        for a, b in d["data_gaps_utc"]:
+            ta, tb = (round(si_seconds(maneuver.start_utc, t), 6) for t in (a, b))  # to the microsecond
+            if tb > 0:
+                gaps.append((max(ta, 0.0), tb))
+    return tuple(merge_windows(gaps))
 
 
 def _t0_utc(orbit: dict[str, Any]):
@@ -459,7 +477,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
             robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
             slew_robust=d["slew_robust"], requirement_rad=d["requirement"],
-            data_gaps_s=tuple(d["data_gaps_s"] or ()), keep_out_yaw_rad=tuple(d["keep_out_yaw_deg"] or ())),
+            data_gaps_s=_data_gaps(d, maneuver), keep_out_yaw_rad=tuple(d["keep_out_yaw_deg"] or ())),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
                                    v["telemetry"]["time_tolerance_s"], v["telemetry"]["time_scale"]),

@@ -61,6 +61,12 @@ class Windows:
 
 
 @dataclass(frozen=True)
+class UtcWindows:
+    """A list of time windows ``[[start, end], ...]`` as ISO 8601 UTC texts (``design.data_gaps_utc``), read as
+    ``(start, end)`` datetimes, each start before its end."""
+
+
+@dataclass(frozen=True)
 class YawRanges:
     """A list of yaw ranges ``[[from, to], ...]`` in degrees (``design.keep_out_yaw_deg``), each the arc from
     ``from`` counter-clockwise (increasing yaw) to ``to``, as ``(from [rad] in [0, 2 pi), width [rad])``."""
@@ -215,6 +221,8 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
                     raise ConfigError(p, f"{msg}, got {_short(x)}")
         elif isinstance(kind, Windows):
             out[key] = _windows(value, p, key)
+        elif isinstance(kind, UtcWindows):
+            out[key] = _utc_windows(value, p, key)
         elif isinstance(kind, YawRanges):
             out[key] = _yaw_ranges(value, p, key)
         elif isinstance(kind, Choice):
@@ -296,6 +304,11 @@ def _windows(value: Any, p: str, key: str) -> list[tuple[float, float]]:
         if a < 0 or b <= a:
             raise ConfigError(f"{p}[{i}]", f"needs 0 <= start < end, got [{a:g}, {b:g}]", fix)
         pairs.append((a, b))
+    return merge_windows(pairs)
+
+
+def merge_windows(pairs) -> list[tuple[float, float]]:
+    """``(start, end)`` windows sorted, the overlapping ones merged."""
     merged: list[tuple[float, float]] = []
     for a, b in sorted(pairs):
         if merged and a <= merged[-1][1]:
@@ -303,6 +316,27 @@ def _windows(value: Any, p: str, key: str) -> list[tuple[float, float]]:
         else:
             merged.append((a, b))
     return merged
+
+
+def _utc_windows(value: Any, p: str, key: str) -> list[tuple[Any, Any]]:
+    """:class:`UtcWindows`: ``(start, end)`` UTC datetimes."""
+    from calibopt.timescales import parse_utc
+
+    fix = f"write {key}: [['2026-12-18T10:10:00Z', '2026-12-18T10:15:00Z']] (ISO 8601 UTC start and end of each)"
+    if not isinstance(value, list):
+        raise ConfigError(p, f"expected a list of [start, end] pairs, got {_short(value)}", fix)
+    out = []
+    for i, w in enumerate(value):
+        if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, str) for x in w)):
+            raise ConfigError(f"{p}[{i}]", f"expected [start, end] as two quoted ISO 8601 times, got {_short(w)}", fix)
+        try:
+            a, b = (parse_utc(x, "") for x in w)
+        except ValueError:
+            raise ConfigError(f"{p}[{i}]", f"{_short(w)} is not a pair of ISO 8601 UTC times", fix) from None
+        if b <= a:
+            raise ConfigError(f"{p}[{i}]", f"needs start < end, got {_short(w)}", fix)
+        out.append((a, b))
+    return out
 
 
 def _yaw_ranges(value: Any, p: str, key: str) -> list[tuple[float, float]]:

@@ -19,6 +19,7 @@ from calibopt.config.fields import (
     Text,
     TextList,
     TextMap,
+    UtcWindows,
     Windows,
     YawRanges,
     _at_least,
@@ -205,6 +206,7 @@ SCHEMA: dict[str, Any] = {
         "slew_robust": Flag(default=_D(DesignOptions, "slew_robust")),
         "requirement": Quantity(_ANGLE, default=None, check=_positive),
         "data_gaps_s": Windows(),
+        "data_gaps_utc": UtcWindows(),
         "keep_out_yaw_deg": YawRanges(),
     },
     "monte_carlo": {

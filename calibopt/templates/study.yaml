@@ -138,6 +138,7 @@ design:                      # calibopt design: the optimal maneuver against the
   # pareto_t_max_s: [1200, 3300, 8000]   # time budgets of a Pareto sweep
   # robust_noise_scales: [0.5, 1, 2]     # design robust to these noise multipliers
   # data_gaps_s: [[600, 900], [2000, 2300]]  # Earth sensor blind (sun, moon) [s from the window's start]
+  # data_gaps_utc: [['2026-12-18T10:10:00Z', '2026-12-18T10:15:00Z']]  # the same in UTC (with maneuver.start_utc)
   # keep_out_yaw_deg: [[60, 120]]      # no stop in these yaw ranges (slews may pass through)
 
 monte_carlo:
