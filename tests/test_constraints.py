@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import yaml
+from test_design import STUDY as DESIGN_STUDY
 
 from calibopt import ConfigError, study_from_dict
 from calibopt.design.campaign import Arm, _runs, _windows, run_campaign, summarise
@@ -22,17 +23,11 @@ from calibopt.design.optimise import optimise
 from calibopt.design.problem import SLEW_ROBUST_TOL
 from calibopt.design.run import problem_from_study
 
-STUDY = {
-    "name": "gaps", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
-    "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
-    "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
-              "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002},
-    "priors": {"ehs_bias_deg": 0.1, "gyro_misalignment_arcsec": 30.0, "gyro_drift_deg_h": 0.05},
-    "maneuver": {"slew_rate_deg_s": 1.0},
-    "design": {"t_max_s": 2400.0, "n_stops_min": 4, "n_stops_max": 4, "starts_per_n": 2,
-               "data_gaps_s": [[1000, 1300], [300, 500]]},
-    "monte_carlo": {"draws": 40, "chunk": 20},
-}
+# the design tests' study (tests/test_design.py) with a longer budget, four stops and two data gaps
+STUDY = {**DESIGN_STUDY, "name": "gaps",
+         "design": {"t_max_s": 2400.0, "n_stops_min": 4, "n_stops_max": 4, "starts_per_n": 2,
+                    "data_gaps_s": [[1000, 1300], [300, 500]]},
+         "monte_carlo": {"draws": 40, "chunk": 20}}
 GAPS = ((300.0, 500.0), (1000.0, 1300.0))
 
 

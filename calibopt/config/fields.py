@@ -291,18 +291,28 @@ def _parse(data: Any, spec: dict[str, Any], path: str) -> dict[str, Any]:
     return out
 
 
+def _pairs(value: Any, p: str, fix: str, what: str, texts: bool = False) -> list[tuple[str, Any, Any]]:
+    """The ``[x, y]`` pairs of a list (numbers, or texts with ``texts``), each with its path; a one-line error
+    naming the entry otherwise."""
+    if not isinstance(value, list):
+        raise ConfigError(p, f"expected a list of [{what}] pairs, got {_short(value)}", fix)
+    out = []
+    for i, w in enumerate(value):
+        pi = f"{p}[{i}]"
+        if not (isinstance(w, list) and len(w) == 2 and (not texts or all(isinstance(x, str) for x in w))):
+            raise ConfigError(pi, f"expected [{what}]" + (" as two quoted ISO 8601 times" if texts else "")
+                              + f", got {_short(w)}", fix)
+        out.append((pi, *(w if texts else (_number(x, pi, False) for x in w))))
+    return out
+
+
 def _windows(value: Any, p: str, key: str) -> list[tuple[float, float]]:
     """:class:`Windows`: the checked, sorted, merged ``(start, end)`` pairs [s]."""
     fix = f"write {key}: [[600, 780], [2000, 2150]] (start and end of each, seconds)"
-    if not isinstance(value, list):
-        raise ConfigError(p, f"expected a list of [start, end] pairs, got {_short(value)}", fix)
     pairs = []
-    for i, w in enumerate(value):
-        if not (isinstance(w, list) and len(w) == 2):
-            raise ConfigError(f"{p}[{i}]", f"expected [start, end], got {_short(w)}", fix)
-        a, b = (_number(x, f"{p}[{i}]", False) for x in w)
+    for pi, a, b in _pairs(value, p, fix, "start, end"):
         if a < 0 or b <= a:
-            raise ConfigError(f"{p}[{i}]", f"needs 0 <= start < end, got [{a:g}, {b:g}]", fix)
+            raise ConfigError(pi, f"needs 0 <= start < end, got [{a:g}, {b:g}]", fix)
         pairs.append((a, b))
     return merge_windows(pairs)
 
@@ -323,18 +333,14 @@ def _utc_windows(value: Any, p: str, key: str) -> list[tuple[Any, Any]]:
     from calibopt.timescales import parse_utc
 
     fix = f"write {key}: [['2026-12-18T10:10:00Z', '2026-12-18T10:15:00Z']] (ISO 8601 UTC start and end of each)"
-    if not isinstance(value, list):
-        raise ConfigError(p, f"expected a list of [start, end] pairs, got {_short(value)}", fix)
     out = []
-    for i, w in enumerate(value):
-        if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, str) for x in w)):
-            raise ConfigError(f"{p}[{i}]", f"expected [start, end] as two quoted ISO 8601 times, got {_short(w)}", fix)
+    for pi, ta, tb in _pairs(value, p, fix, "start, end", texts=True):
         try:
-            a, b = (parse_utc(x, "") for x in w)
+            a, b = parse_utc(ta, ""), parse_utc(tb, "")
         except ValueError:
-            raise ConfigError(f"{p}[{i}]", f"{_short(w)} is not a pair of ISO 8601 UTC times", fix) from None
+            raise ConfigError(pi, f"{_short([ta, tb])} is not a pair of ISO 8601 UTC times", fix) from None
         if b <= a:
-            raise ConfigError(f"{p}[{i}]", f"needs start < end, got {_short(w)}", fix)
+            raise ConfigError(pi, f"needs start < end, got {_short([ta, tb])}", fix)
         out.append((a, b))
     return out
 
@@ -342,18 +348,13 @@ def _utc_windows(value: Any, p: str, key: str) -> list[tuple[Any, Any]]:
 def _yaw_ranges(value: Any, p: str, key: str) -> list[tuple[float, float]]:
     """:class:`YawRanges`: ``(from [rad] in [0, 2 pi), width [rad] in (0, 2 pi))`` per range."""
     fix = f"write {key}: [[60, 120], [350, 10]] (from and to of each range in degrees, increasing yaw)"
-    if not isinstance(value, list):
-        raise ConfigError(p, f"expected a list of [from, to] ranges, got {_short(value)}", fix)
     out = []
-    for i, w in enumerate(value):
-        if not (isinstance(w, list) and len(w) == 2):
-            raise ConfigError(f"{p}[{i}]", f"expected [from, to], got {_short(w)}", fix)
-        a, b = (_number(x, f"{p}[{i}]", False) for x in w)
+    for pi, a, b in _pairs(value, p, fix, "from, to"):
         if max(abs(a), abs(b)) > 720:
-            raise ConfigError(f"{p}[{i}]", f"[{a:g}, {b:g}] is more than two turns", "give yaws within +-720 deg")
+            raise ConfigError(pi, f"[{a:g}, {b:g}] is more than two turns", "give yaws within +-720 deg")
         width = (b - a) % 360.0
         if width == 0.0:
-            raise ConfigError(f"{p}[{i}]", f"[{a:g}, {b:g}] is empty or the whole circle",
+            raise ConfigError(pi, f"[{a:g}, {b:g}] is empty or the whole circle",
                               "give a range narrower than 360 deg, from its lower to its upper yaw")
         out.append((math.radians(a % 360.0), math.radians(width)))
     return out
