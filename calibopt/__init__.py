@@ -14,8 +14,16 @@ from __future__ import annotations
 
 import os
 
+from calibopt import folders
 from calibopt._version import __version__
-from calibopt.choices import Backend, Loss, Method, SlewHandling  # noqa: E402
+from calibopt.calibration import design_telemetry, run_study
+from calibopt.calibration import simulate_telemetry as _sim
+from calibopt.choices import Backend, Executor, Loss, Method, SlewHandling, values  # noqa: E402
+from calibopt.config import load_study as _load_file
+from calibopt.config import study_from_dict as _from
+from calibopt.design.export import design_from_mapping, read_design, window_note
+from calibopt.design.export import with_design as _with
+from calibopt.design.run import run_design as _run
 from calibopt.errors import (  # noqa: E402
     CalibOptError,
     CompileError,
@@ -28,29 +36,32 @@ from calibopt.errors import (  # noqa: E402
     SolverError,
     TelemetryError,
 )
+from calibopt.estimation import estimate as _estimate
+from calibopt.estimation import identifiability as ident
+from calibopt.examples import load_example as _load_example
+from calibopt.ops import corrections as oc
+from calibopt.progress import stage
+from calibopt.results import DesignResult, RunResult
 from calibopt.sections import EstimationSpec, Study  # noqa: E402
+from calibopt.telemetry import Telemetry
+from calibopt.telemetry import read_telemetry as _read
 
 
 def load_study(path, need_maneuver: bool = True) -> Study:
     """Load and check a study YAML file (raises :class:`ConfigError` naming the field and the fix)."""
-    from calibopt.config import load_study as _load
-
     if not isinstance(path, (str, os.PathLike)):
         raise ConfigError("path", f"expected a file path, got {type(path).__name__}", "give the study's YAML path")
-    return _load(path, need_maneuver=need_maneuver)
+    return _load_file(path, need_maneuver=need_maneuver)
 
 
 def load_example(name: str, need_maneuver: bool = True) -> Study:
     """An example study shipped with calibopt (``calibopt init --list``: paper_fig3, realistic_leo)."""
-    from calibopt.examples import load_example as _load
-
-    return _load(name, need_maneuver)
+    return _load_example(name, need_maneuver)
 
 
 def study_from_dict(data, name: str = "study", need_maneuver: bool = True, base_dir=None) -> Study:
     """Check a study given as a mapping (the parsed YAML) and return a :class:`Study`; files it names
     (``orbit.omm``, ``orbit.ephemeris``) are relative to ``base_dir`` (default: the working directory)."""
-    from calibopt.config import study_from_dict as _from
 
     if not isinstance(name, str):
         raise ConfigError("name", f"expected text, got {type(name).__name__}", "give the study's name as text")
@@ -67,7 +78,6 @@ def read_telemetry(path, columns=None, units=None, time_tolerance_s=None, sample
     ``time_scale`` ``utc`` / ``tai`` / ``gps`` (default from the time column's name: ``t_utc``, ``t_tai``, ``t_gps``,
     ``t_gps_s`` for GPS seconds), the first row's instant kept as ``Telemetry.epoch_utc``.
     """
-    from calibopt.telemetry import read_telemetry as _read
 
     if not isinstance(path, (str, os.PathLike)):
         raise TelemetryError(f"path: expected a file path, got {type(path).__name__}")
@@ -77,27 +87,22 @@ def read_telemetry(path, columns=None, units=None, time_tolerance_s=None, sample
 
 def estimate(telemetry, study_or_spec, method: Method | str = Method.LSQ):
     """Estimate the five combinations from telemetry (``lsq`` or ``four-position``); returns an EstimateResult."""
-    from calibopt.estimation import estimate as _estimate
 
     return _estimate(telemetry, study_or_spec, method)
 
 
 def identify(study: Study, telemetry=None) -> dict:
     """Which errors the study's maneuver (or ``telemetry``'s yaw program) can determine (stop rank, full-set SVD)."""
-    from calibopt.estimation import identifiability as ident
 
     _check_study(study)
     _check_telemetry(telemetry, optional=True)
     if telemetry is None:
-        from calibopt.calibration import design_telemetry
-
         telemetry = design_telemetry(study)
     return ident.analyse(telemetry, study.estimation_spec())
 
 
 def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) -> list:
     """Fly the study's maneuver ``n_draws`` times (noise draw ``i`` of ``seed``) and return the telemetry of each."""
-    from calibopt.calibration import simulate_telemetry as _sim
 
     _check_study(study)
     n_draws = _check_int("n_draws", n_draws, 1)
@@ -113,9 +118,6 @@ def run_calibration(study: Study, progress: bool = False):
     """Fly the study's calibration passes and verification flights; a :class:`calibopt.results.RunResult`
     (the ``results.json`` mapping; ``.to_frame()`` per-pass corrections, ``.attitude_frame()``,
     ``.stop_averages_frame()``, ``.timeseries()``). ``progress``: a line per pass on stderr."""
-    from calibopt.calibration import run_study
-    from calibopt.progress import stage
-    from calibopt.results import RunResult
 
     _check_study(study)
     _check_bool("progress", progress)
@@ -129,7 +131,6 @@ def corrections(result, study: Study, telemetry=None) -> dict:
     """The corrections to upload (``corrections.json``: the on-board parameters in the study's units, with 1 and 3
     sigma) of a :func:`run_calibration` result, or of an :func:`estimate` result (``telemetry``: the file it came
     from, recorded)."""
-    from calibopt.ops import corrections as oc
 
     _check_study(study)
     if not isinstance(result, dict):
@@ -142,7 +143,6 @@ def corrections(result, study: Study, telemetry=None) -> dict:
 def write_run(result, study: Study, out) -> dict:
     """Write a :func:`run_calibration` result's folder ``out`` (what ``calibopt run`` writes: each pass's telemetry,
     ``timeseries.csv``, ``results.json``, the corrections, the reports), replaced whole; returns the corrections."""
-    from calibopt import folders
 
     _check_study(study)
     if not isinstance(result, dict) or "passes" not in result or not any("_telemetry" in p for p in result["passes"]):
@@ -154,7 +154,6 @@ def write_run(result, study: Study, out) -> dict:
 def write_design(result, study: Study, out) -> None:
     """Write a :func:`run_design` result's folder ``out`` (what ``calibopt design`` writes: ``design.json``,
     ``maneuver.csv``, ``designed_study.yaml``, ``results.json``, ``mc.csv``, the report), replaced whole."""
-    from calibopt import folders
 
     _check_study(study)
     if not isinstance(result, dict) or "_mc" not in result:
@@ -166,7 +165,6 @@ def write_design(result, study: Study, out) -> None:
 def write_estimate(result, study: Study, out, telemetry=None) -> None:
     """Write an :func:`estimate` result's folder ``out`` (what ``calibopt estimate --report`` writes:
     ``estimate.json``, the corrections, the report), replaced whole; a failed fit is an error here."""
-    from calibopt import folders
 
     if not isinstance(result, dict) or "corrections" not in result:
         raise CalibOptError(f"result: expected the result of calibopt.estimate, got {type(result).__name__}")
@@ -181,13 +179,10 @@ def run_design(study: Study, draws: int | None = None, executor: str = "local", 
     """Optimise the study's maneuver and validate it by Monte Carlo; a :class:`calibopt.results.DesignResult`
     (the ``results.json`` mapping; ``.to_frame()`` the compared designs, ``.monte_carlo`` every draw,
     ``.stops_frame()`` the chosen maneuver)."""
-    from calibopt.design.run import run_design as _run
-    from calibopt.results import DesignResult
 
     _check_study(study)
     if draws is not None and (not isinstance(draws, int) or isinstance(draws, bool) or draws < 2):
         raise CalibOptError(f"draws must be an integer >= 2, got {draws!r}")
-    from calibopt.choices import Executor, values
 
     if executor not in values(Executor):
         raise CalibOptError(f"executor must be one of {', '.join(values(Executor))}, got {executor!r}")
@@ -202,8 +197,6 @@ def run_design(study: Study, draws: int | None = None, executor: str = "local", 
 def with_design(study: Study, design) -> Study:
     """``study`` flying a design's maneuver (stops, dwells, gains, slew rate); ``design`` is a
     :class:`calibopt.results.DesignResult`, the mapping of a ``design.json``, or the path of one."""
-    from calibopt.design.export import design_from_mapping, read_design
-    from calibopt.design.export import with_design as _with
 
     _check_study(study)
     if isinstance(design, (str, os.PathLike)):
@@ -215,7 +208,6 @@ def with_design(study: Study, design) -> Study:
                             f"{type(design).__name__}")
     import warnings
 
-    from calibopt.design.export import window_note
 
     if d.edited:
         warnings.warn(d.edited_note, stacklevel=2)
@@ -242,8 +234,6 @@ def _check_bool(name: str, value) -> None:
 
 
 def _check_telemetry(telemetry, optional: bool = False) -> None:
-    from calibopt.telemetry import Telemetry
-
     if telemetry is None and optional:
         return
     if not isinstance(telemetry, Telemetry):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from importlib import resources
 
+from calibopt.config import parse_yaml, study_from_dict
 from calibopt.errors import ConfigError
 
 
@@ -34,7 +35,6 @@ def example_text(name: str) -> str:
 
 def load_example(name: str, need_maneuver: bool = True):
     """The example study ``name`` as a checked :class:`calibopt.sections.Study`."""
-    from calibopt.config import parse_yaml, study_from_dict
 
     return study_from_dict(parse_yaml(example_text(name), name), name, need_maneuver)
 

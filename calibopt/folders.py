@@ -15,8 +15,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from calibopt.design.export import design_from_mapping, design_json, designed_study
+from calibopt.ops import corrections as oc
+from calibopt.ops.maneuver import export_design
 from calibopt.outputs import check_output_dir, finite_json, publish, release_lock, staging
+from calibopt.results import timeseries_frame
 from calibopt.sections import Study
+from calibopt.telemetry import write_telemetry
 
 
 @contextlib.contextmanager
@@ -40,10 +45,7 @@ def write_run(results: dict[str, Any], study: Study, out: str | Path, inputs: tu
     corrections to upload (``corrections.json``, ``corrections.csv``), ``report.html`` and ``report.pdf``.
     ``results``: :func:`calibopt.run_calibration`'s; ``inputs``: files the folder must not be. Returns the
     corrections record."""
-    from calibopt.ops import corrections as oc
     from calibopt.report import write_reports
-    from calibopt.results import timeseries_frame
-    from calibopt.telemetry import write_telemetry
 
     ts = timeseries_frame(results, study.simulation.record_every)
     corrections = oc.from_run(results, study.raw)
@@ -65,8 +67,6 @@ def write_design(results: dict[str, Any], study: Study, out: str | Path, inputs:
     (the Monte Carlo frame under ``_mc``)."""
     import yaml
 
-    from calibopt.design.export import design_from_mapping, design_json, designed_study
-    from calibopt.ops.maneuver import export_design
     from calibopt.report.design import write_design_report
 
     mc = results["_mc"]
@@ -92,7 +92,6 @@ def write_estimate(result: dict[str, Any], corrections: dict[str, Any], out: str
                    inputs: tuple[Path, ...] = ()) -> None:
     """An estimate's folder: ``estimate.json``, the corrections (``corrections.json``, ``corrections.csv``) and the
     report (residuals, their autocorrelation and histogram, the estimates' correlation, the slew test)."""
-    from calibopt.ops import corrections as oc
     from calibopt.report.estimate import write_estimate_report
 
     with _folder(out, inputs) as tmp:

@@ -14,6 +14,9 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from calibopt.blas import one_blas_thread
+from calibopt.estimation import kalman
+
 
 def die_with_parent() -> None:
     """Pool worker initialiser: the kernel sends SIGTERM to the worker when calibopt dies (Linux
@@ -71,8 +74,6 @@ def single_core() -> Iterator[None]:
     """Within the block calibopt's numerics use one core: the BLAS one thread (:func:`calibopt.blas.one_blas_thread`)
     and the estimator no second thread for the trajectory (:func:`calibopt.estimation.kalman.pipeline_threads`).
     For the work of a worker process while the other cores run the other workers."""
-    from calibopt.blas import one_blas_thread
-    from calibopt.estimation import kalman
 
     before = kalman.set_pipeline_threads(0)
     try:

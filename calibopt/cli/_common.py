@@ -9,6 +9,10 @@ import sys
 
 import numpy as np
 
+from calibopt.design.export import read_design
+from calibopt.estimation.grid import with_program
+from calibopt.ops.commands import read_table
+
 DEFAULT_STUDY = "paper_fig3"
 
 
@@ -21,7 +25,6 @@ def _force_option(p: argparse.ArgumentParser, files: str) -> None:
 
 def _read_design_said(path):
     """:func:`~calibopt.design.export.read_design`, with a warning line when its maneuver was edited by hand."""
-    from calibopt.design.export import read_design
 
     d = read_design(path)
     if d.edited:
@@ -47,9 +50,6 @@ def _read_telemetry(args: argparse.Namespace, study):
         print(f"calibopt: {args.telemetry}: time stamps snapped onto the sample grid (largest shift "
               f"{tel.time_snapped_max_s:.3g} s)", file=sys.stderr)
     if getattr(args, "maneuver", None):
-        from calibopt.estimation.grid import with_program
-        from calibopt.ops.commands import read_table
-
         tel = with_program(tel, read_table(args.maneuver), args.maneuver)
     return tel
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from calibopt.codegen import default_cache
 from calibopt.errors import CalibOptError
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.codegen import default_cache
-
     cache = default_cache()
     entries = cache.entries()
     if args.action == "clear":

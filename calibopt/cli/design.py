@@ -6,17 +6,17 @@ import argparse
 import sys
 from pathlib import Path
 
+import calibopt
 from calibopt.choices import Executor, values
 from calibopt.cli._common import (
     _draws,
 )
+from calibopt.design.campaign import check_scheduler
 from calibopt.errors import CalibOptError
 from calibopt.outputs import check_output_dir, safe_name
 
 
 def command(args: argparse.Namespace) -> int:
-    import calibopt
-
     study = calibopt.load_study(args.study, need_maneuver=False)
     out = Path(args.out) if args.out else Path("reports") / f"{safe_name(study.name)}_design"
     check_output_dir(out, [Path(args.study)])  # before the optimisation: a design that cannot be written is not run
@@ -26,8 +26,6 @@ def command(args: argparse.Namespace) -> int:
         except ImportError:
             raise CalibOptError("--executor dask needs Dask distributed (pip install 'calibopt[dask]')") from None
         if args.scheduler:
-            from calibopt.design.campaign import check_scheduler
-
             check_scheduler(args.scheduler)  # before the optimisation, not after it
     results = calibopt.run_design(study, args.draws, args.executor, progress=True, gm_variant=not args.no_gm_variant,
                                   scheduler=args.scheduler)

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import calibopt
+from calibopt import guards
 from calibopt.choices import Method, values
 from calibopt.cli._common import (
     _force_option,
@@ -14,6 +16,7 @@ from calibopt.cli._common import (
     _telemetry_options,
 )
 from calibopt.errors import OutputError, ResultError
+from calibopt.ops import corrections as oc
 from calibopt.outputs import check_json_target as _check_json_target
 from calibopt.outputs import check_output_dir as _check_output_dir
 from calibopt.outputs import check_user_file as _check_user_file
@@ -23,8 +26,6 @@ from calibopt.outputs import write_together as _write_together
 
 
 def command(args: argparse.Namespace) -> int:
-    import calibopt
-
     study = calibopt.load_study(args.config, need_maneuver=False)
     _check_json_target(args.json, [Path(args.telemetry), Path(args.config)], args.force)
     if args.report:
@@ -40,8 +41,6 @@ def command(args: argparse.Namespace) -> int:
                                  args.force, name)
     tel = _read_telemetry(args, study)
     if args.method == Method.LSQ.value:
-        from calibopt import guards
-
         guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
                         "least squares on this telemetry", "estimate a shorter span of telemetry at a time")
     result = calibopt.estimate(tel, study.estimation_spec(), args.method)
@@ -62,7 +61,6 @@ def command(args: argparse.Namespace) -> int:
         print(f"calibopt: error: {args.method}: {result['message']}; wrote the failed fit (status: failed)",
               file=sys.stderr)
         return ResultError.exit_code
-    from calibopt.ops import corrections as oc
 
     rec = calibopt.corrections(result, study, args.telemetry)
     if args.report:  # calibopt's own output folder: the report, the result and the corrections, together

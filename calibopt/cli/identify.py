@@ -6,6 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
+import calibopt
+from calibopt import guards
+from calibopt.calibration import design_telemetry
 from calibopt.cli._common import (
     _force_option,
     _memory_option,
@@ -13,14 +16,15 @@ from calibopt.cli._common import (
     _read_telemetry,
     _telemetry_options,
 )
+from calibopt.design.export import with_design
+from calibopt.design.run import predict
 from calibopt.errors import CalibOptError
 from calibopt.outputs import check_json_target as _check_json_target
 from calibopt.outputs import write_json as _write_json
+from calibopt.progress import stage
 
 
 def command(args: argparse.Namespace) -> int:
-    import calibopt
-
     if args.telemetry is not None and args.design is not None:
         raise CalibOptError("give --telemetry or --design, not both")
     need = args.telemetry is None and args.design is None
@@ -29,11 +33,8 @@ def command(args: argparse.Namespace) -> int:
     _check_json_target(args.json, inputs, args.force)
     inputs = [Path(args.study)]
     if args.design is not None:
-        from calibopt.design.export import with_design
-
         study = with_design(study, _read_design_said(args.design))
         inputs.append(Path(args.design))
-    from calibopt import guards
 
     if args.telemetry is not None:
         tel = _read_telemetry(args, study)
@@ -41,13 +42,10 @@ def command(args: argparse.Namespace) -> int:
         guards.check(guards.telemetry_estimate(tel, study.estimation_spec()), args.max_memory,
                      "the analysis of this telemetry", "analyse a shorter span of telemetry at a time")
     else:
-        from calibopt.calibration import design_telemetry
-
         guards.check(guards.run_estimate(study), args.max_memory, "the analysis of this maneuver",
                      "check the maneuver's dwells and slew rate (its flight and its fit must fit in memory), or "
                      "raise simulation.dt_s")
         tel = design_telemetry(study)
-    from calibopt.progress import stage
 
     stage(f"identify: the information of {tel.t_s.size} samples over {tel.t_s[-1] - tel.t_s[0]:.0f} s "
           "(the estimator's filter at the zero-error point: a few seconds per 10,000 samples; a model not in the "
@@ -56,8 +54,6 @@ def command(args: argparse.Namespace) -> int:
     result = calibopt.identify(study, tel)
     stage(f"identify: analysed in {time.perf_counter() - t0:.1f} s")
     if args.telemetry is None:
-        from calibopt.design.run import predict
-
         stage("identify: the predicted accuracy (the same filter with the study's noise)")
         stops_ok = not result["stops_combinations"]["n_unobservable"]
         result.update(predict(study) if stops_ok else {"predicted_note": "not predicted: the stops cannot determine "

@@ -6,13 +6,12 @@ import argparse
 from importlib import resources
 from pathlib import Path
 
+from calibopt import examples
 from calibopt.errors import CalibOptError, OutputError
 from calibopt.outputs import write_text as _write_text
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt import examples
-
     if args.list:
         for name, desc in examples.list_examples().items():
             print(f"{name:16s} {desc}")

@@ -12,14 +12,13 @@ from calibopt.cli._common import (
     _positive_seconds,
 )
 from calibopt.errors import CalibOptError
+from calibopt.ops.maneuver import export
 from calibopt.outputs import check_user_file as _check_user_file
 from calibopt.outputs import finite_json
 from calibopt.outputs import write_together as _write_together
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.ops.maneuver import export
-
     targets = [(flag, getattr(args, flag.strip("-").replace("-", "_"))) for flag in ("--csv", "--json", "--aem")]
     targets = [(f, t) for f, t in targets if t]
     if not targets:

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from calibopt import noise_fit as nf
 from calibopt.cli._common import _force_option
 from calibopt.errors import OutputError
 from calibopt.outputs import check_user_file as _check_user_file
@@ -13,8 +14,6 @@ from calibopt.outputs import write_together as _write_together
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt import noise_fit as nf
-
     log = nf.read_log(args.log, args.sensor)
     target = Path(args.yaml)
     _check_user_file(target, [Path(args.log)], "--yaml", args.force, "noise.yaml")

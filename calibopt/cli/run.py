@@ -8,18 +8,20 @@ from pathlib import Path
 
 import numpy as np
 
+import calibopt
+from calibopt import guards
 from calibopt.cli._common import (
     DEFAULT_STUDY,
     _memory_option,
     _read_design_said,
 )
+from calibopt.design.export import window_note, with_design
+from calibopt.ops import corrections as oc
 from calibopt.outputs import check_output_dir, safe_name
 from calibopt.units import ARCMIN
 
 
 def command(args: argparse.Namespace) -> int:
-    import calibopt
-
     if args.study is None:
         study = calibopt.load_example(DEFAULT_STUDY)
         inputs: list[Path] = []
@@ -29,15 +31,12 @@ def command(args: argparse.Namespace) -> int:
     design = None
     note = None
     if args.design:
-        from calibopt.design.export import window_note, with_design
-
         design = _read_design_said(args.design)
         study, before = with_design(study, design), study
         note = window_note(before, study)
         inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / safe_name(study.name)
     check_output_dir(out, inputs)  # before the flight: a run that cannot write its folder does not fly
-    from calibopt import guards
 
     guards.check(guards.run_estimate(study), args.max_memory, "this run",
                  "shorten maneuver.dwell_s or calibration.verify_s, raise simulation.dt_s, or fly fewer stops")
@@ -47,7 +46,6 @@ def command(args: argparse.Namespace) -> int:
     if note is not None:  # said with the run's other warnings: on stderr, in results.json and the report
         results["warnings"] = [note, *results["warnings"]]
     corrections = calibopt.write_run(results, study, out)
-    from calibopt.ops import corrections as oc
 
     for w in results["warnings"]:
         print(f"calibopt: warning: {w}", file=sys.stderr)

@@ -9,15 +9,14 @@ from pathlib import Path
 from calibopt.cli._common import (
     _positive_seconds,
 )
+from calibopt.config import load_study
 from calibopt.errors import CalibOptError
 from calibopt.outputs import check_user_file as _check_user_file
 from calibopt.outputs import write_text as _write_text
+from calibopt.sim import files
 
 
 def command(args: argparse.Namespace) -> int:
-    from calibopt.config import load_study
-    from calibopt.sim import files
-
     if (args.out is None) == (args.static_log is None):
         raise CalibOptError("give --out FILE (the maneuver's telemetry) or --static-log FILE (a sensor at rest), "
                             "one of them")

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from calibopt.codegen.cbuf import declare
 from calibopt.errors import CompileError
 from calibopt.outputs import file_sha256
 
@@ -218,7 +219,6 @@ class CompiledCache:
     def library(self, source: str, signatures: dict[str, tuple[str, str]], native: bool = False,
                 libs: tuple[str, ...] = ()) -> ctypes.CDLL:
         """Build (or find) and load ``source``, declaring ``signatures`` (:func:`calibopt.codegen.cbuf.declare`)."""
-        from calibopt.codegen.cbuf import declare
 
         lib = self.load(self.build(source, native, libs))
         for name, (args, ret) in signatures.items():

@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 
 from calibopt.errors import ConfigError
+from calibopt.model.gyrocompass import ERROR_NAMES
+from calibopt.model.linear import linearise
 from calibopt.sections import (
     LoopSpec,
 )
@@ -24,8 +26,6 @@ def _check_physics(loop: LoopSpec, errors: dict[str, float], attitude: tuple[flo
     """Refuse a study the loop or the integrator cannot represent (it would give NaN, not an answer)."""
     import numpy as np
 
-    from calibopt.model.gyrocompass import ERROR_NAMES
-    from calibopt.model.linear import linearise
 
     for name in ("gyro_scale_factor_x", "gyro_scale_factor_y", "gyro_scale_factor_z"):
         if abs(errors.get(name, 0.0)) > 0.1:

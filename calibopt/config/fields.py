@@ -16,6 +16,7 @@ from calibopt.errors import ConfigError
 from calibopt.sections import (
     default_of,
 )
+from calibopt.timescales import parse_utc
 from calibopt.units import ANGLE_UNITS, RATE_UNITS
 
 # --------------------------------------------------------------------------- field kinds
@@ -330,7 +331,6 @@ def merge_windows(pairs) -> list[tuple[float, float]]:
 
 def _utc_windows(value: Any, p: str, key: str) -> list[tuple[Any, Any]]:
     """:class:`UtcWindows`: ``(start, end)`` UTC datetimes."""
-    from calibopt.timescales import parse_utc
 
     fix = f"write {key}: [['2026-12-18T10:10:00Z', '2026-12-18T10:15:00Z']] (ISO 8601 UTC start and end of each)"
     out = []

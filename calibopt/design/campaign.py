@@ -31,10 +31,12 @@ from calibopt.design.information import steady_error_map
 from calibopt.design.maneuvers import Design, design_spec, flown_program, in_gaps
 from calibopt.errors import CalibOptError, TelemetryError
 from calibopt.estimation import four_position as fp
+from calibopt.estimation.lsq import estimate_lsq
 from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.parallel import die_with_parent, single_core, stop_workers, workers_for
+from calibopt.progress import reporter
 from calibopt.sections import Study
 from calibopt.sim import batch
 from calibopt.sim.program import YawProgram
@@ -131,8 +133,6 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
 
 
 def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int) -> list[dict[str, Any]]:
-    from calibopt.estimation.lsq import estimate_lsq
-
     seed = int(study.mc_seed)
     draws = np.array([draw_params(study, i) for i in range(first, last)])
     params, att = draws[:, :-2], draws[:, -2:]
@@ -376,6 +376,5 @@ def _best_window(g: pd.DataFrame) -> pd.DataFrame:
 def terminal_progress(label: str) -> Callable[[int, int], None]:
     """Progress of a stage on stderr: a tqdm bar on a terminal; elsewhere (CI, nohup, a notebook) one log line
     when the stage starts and one every 10 % with the time left (:func:`calibopt.progress.reporter`)."""
-    from calibopt.progress import reporter
 
     return reporter(label)

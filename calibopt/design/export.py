@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from calibopt.config.checks import _check_physics
 from calibopt.errors import ConfigError
 from calibopt.sections import Gains, Maneuver, Study
 from calibopt.sim.program import YawProgram
@@ -179,7 +180,6 @@ def with_design(study: Study, design: DesignFile) -> Study:
     if shortest < 2 * study.simulation.dt_s:
         raise ConfigError(f"{design.path}: stops", f"a dwell of {shortest:g} s is shorter than two time steps",
                           "fix the design file or lower simulation.dt_s")
-    from calibopt.config.checks import _check_physics
 
     for g in {study.loop.gains, *(man.stop_gains or ())} - {None}:  # the design's gains get the study's checks
         try:

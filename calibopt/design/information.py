@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
+from calibopt.codegen.cache import external
 from calibopt.estimation.problem import param_map
 from calibopt.model.linear import input_driven_model, linearise, scale_factor_columns
 from calibopt.model.names import COMBO_KEYS
@@ -214,7 +215,6 @@ def _substep(lay: _Layout) -> ca.Function:
     """``(z, s, par) -> z``: :func:`_substep_expr` as CasADi-generated C with its forward and reverse derivatives
     (compiled once into the cache, :func:`calibopt.codegen.cache.external`); the CasADi virtual machine where there
     is no compiler."""
-    from calibopt.codegen.cache import external
 
     z = ca.SX.sym("z", lay.size)
     s = ca.SX.sym("s", 4)

@@ -12,9 +12,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from calibopt.calibration import grid_telemetry
+from calibopt.design import export
 from calibopt.errors import DesignError
+from calibopt.estimation import identifiability as ident
+from calibopt.estimation.problem import natural_scale
 from calibopt.model.names import COMBO_KEYS
-from calibopt.sections import Study
+from calibopt.sections import Maneuver, Study
 
 
 @dataclass(frozen=True)
@@ -124,8 +128,6 @@ def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
 
 def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarray:
     """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
-    from calibopt.estimation import identifiability as ident
-    from calibopt.estimation.problem import natural_scale
 
     spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
@@ -137,8 +139,6 @@ def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarra
 def flown_program(design: Design, study: Study):
     """The yaw program that flies ``design`` as commanded (:func:`calibopt.design.export.flown_program`: slews of
     ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
-    from calibopt.design import export
-    from calibopt.sections import Maneuver
 
     m = study.sample_grid.steps_per_sample
     man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
@@ -193,8 +193,6 @@ def design_spec(study: Study):
 def exact_information(design: Design, study: Study) -> np.ndarray:
     """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
 
-    from calibopt.estimation import identifiability as ident
-    from calibopt.estimation.problem import natural_scale
 
     spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
@@ -224,7 +222,6 @@ def design_grid_telemetry(design: Design, study: Study):
     """The sample grid and program yaw of ``design`` as flown, as telemetry with zero signals (for analyses); the
     samples in the study's data gaps (``design.data_gaps_s``, from the window's start: the entry slew's start)
     missing."""
-    from calibopt.calibration import grid_telemetry
 
     prog = flown_program(design, study)
     tel = grid_telemetry(study, prog)

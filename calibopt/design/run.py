@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from calibopt._version import __version__
+from calibopt.calibration import maneuver_gains
 from calibopt.choices import Executor, Method, SlewHandling
 from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
 from calibopt.design.criteria import damping, stability_margin
@@ -38,6 +39,7 @@ from calibopt.design.maneuvers import (
 from calibopt.design.optimise import optimise, stops_reference
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem, GyrocompassModel
 from calibopt.errors import ConfigError, DesignError
+from calibopt.estimation import identifiability as ident
 from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
 from calibopt.progress import stage
@@ -108,7 +110,6 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     ref = stops_reference(problem) if problem.slew_robust else None
     best, starts = optimise(problem, terminal_progress("design: IPOPT starts") if progress else None, ref)
     t_opt = time.perf_counter() - t0
-    from calibopt.estimation import identifiability as ident
 
     spec = study.estimation_spec()
     ok = [r for r in starts if r.success and math.isfinite(r.criterion_exact)]
@@ -353,7 +354,6 @@ def repeated_attitude(problem: DesignProblem, study: Study, design: Design) -> d
 
 def _identify(design: Design, study: Study) -> dict[str, Any]:
     """Identifiability of ``design`` as flown (its noise-free telemetry grid)."""
-    from calibopt.estimation import identifiability as ident
 
     return ident.analyse(design_grid_telemetry(design, study), design_spec(study))
 
@@ -367,7 +367,6 @@ def predict(study: Study) -> dict[str, Any]:
     ``predicted_excess_rms_rad`` (expected post-calibration attitude error at yaw 0 beyond the
     misalignment floor of eq. 15, ``sqrt(diag(S C S^T))``, ``S`` the steady error map).
     """
-    from calibopt.calibration import maneuver_gains
 
     if not study.noise_given or not study.noise.ehs_white_rad:
         return {"predicted_note": "not predicted: the study gives no Earth-sensor noise (noise.ehs_white_<unit>)"}

@@ -11,26 +11,24 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from calibopt.choices import Method
+from calibopt.errors import CalibOptError
+from calibopt.estimation.four_position import estimate_four_position
+from calibopt.estimation.lsq import estimate_lsq
 from calibopt.estimation.result import EstimateResult, FourPositionResult, LsqResult
+from calibopt.estimation.stop_average import estimate_stop_average
 from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 
 
 def _lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
-    from calibopt.estimation.lsq import estimate_lsq
-
     return estimate_lsq(tel, spec)
 
 
 def _four_position(tel: Telemetry, spec: EstimationSpec) -> FourPositionResult:
-    from calibopt.estimation.four_position import estimate_four_position
-
     return estimate_four_position(tel, spec)
 
 
 def _stop_average(tel: Telemetry, spec: EstimationSpec) -> EstimateResult:
-    from calibopt.estimation.stop_average import estimate_stop_average
-
     return estimate_stop_average(tel, spec)
 
 
@@ -47,7 +45,6 @@ def estimate(tel: Telemetry, spec: EstimationSpec | Study, method: Method | str 
 
     ``spec``: what the estimator needs (:meth:`calibopt.sections.Study.estimation_spec`), or a whole study.
     """
-    from calibopt.errors import CalibOptError
 
     spec = as_spec(spec)
     if not isinstance(tel, Telemetry):

@@ -24,6 +24,7 @@ import numpy as np
 from calibopt.errors import NEEDS_FOUR_POSITION, NEEDS_ONE_GAIN_SET, TelemetryError
 from calibopt.estimation.orbit_signal import orbit_signal_record, orbit_signals
 from calibopt.estimation.result import FourPositionResult
+from calibopt.model.linear import linearise
 from calibopt.sections import EstimationSpec
 from calibopt.telemetry import Telemetry
 from calibopt.units import yaw_deg_text
@@ -168,7 +169,6 @@ def settling_warnings(tel: Telemetry, segments: list[tuple[int, int]], averages:
                       w0_rad_s: float) -> list[str]:
     """A warning when an averaging window starts before the loop has settled (the slowest eigenvalue of the
     linearised loop, eqs. 11-12, at the stop's yaw and gains); none when every stop is settled."""
-    from calibopt.model.linear import linearise
 
     worst = None
     for (first, _), avg, g in zip(segments, averages, gains):

@@ -36,8 +36,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, warn_once
 from calibopt.codegen.sources import c_source
+from calibopt.errors import ResourceError
+from calibopt.estimation.linear_solve import ReducedRows, fold_rows
 from calibopt.estimation.sample_map import channel_flags, jacobian_buffers, jacobian_buffers_along, reference_trajectory
+from calibopt.guards import limit_bytes
 from calibopt.model.gyrocompass import ERROR_NAMES
 from calibopt.sim.noise import NoiseModel, gauss_markov
 
@@ -246,7 +250,6 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     Returns None when the compiled filter or model is not available
     (or the problem is larger than the compiled filter's fixed sizes): use :func:`innovation_rows`.
     """
-    from calibopt.codegen import as_long_ptr, as_ptr
 
     rec = grid.rec
     chan = grid.channels  # (n, 2): the readings each node recorded
@@ -286,8 +289,6 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     if residuals_of is not None:
         reduce, keep_rows = True, False
     if reduce:
-        from calibopt.estimation.linear_solve import ReducedRows, fold_rows
-
         w_E = np.empty((n_rec, 2, n_th), dtype=np.float32) if keep_rows else None
         w_E_c = np.empty((step, 2, n_th))  # one chunk's rows in float64, folded into the R factor
         acc = np.zeros((0, n_th + 1))
@@ -392,8 +393,6 @@ def _pipeline_pool():
 
 
 def _too_large(n_th: int, n_t0: int, n_resets: int):
-    from calibopt.errors import ResourceError
-
     per_stop = (f" ({n_resets + 1} stops with {n_t0} loop-state unknowns each: the stops-only problem)"
                 if n_resets else "")
     return ResourceError(f"least squares with {n_th} unknowns{per_stop} is more than the {_MAXTH} the compiled filter "
@@ -403,8 +402,6 @@ def _too_large(n_th: int, n_t0: int, n_resets: int):
 def check_reference_size(n: int, d: FilterDims, n_resets: int) -> None:
     """The numpy filter (no C compiler) holds every sample's matrices: refuse before allocating more than the
     memory limit (:func:`calibopt.guards.limit_bytes`)."""
-    from calibopt.errors import ResourceError
-    from calibopt.guards import limit_bytes
 
     nz, n_th, n_t0 = d.nz, d.n_th, d.n_t0
     need = 8.0 * n * (3 * nz * nz + 2 * nz * n_th + 4 * n_th)
@@ -480,7 +477,6 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
     ``sizes = (nx, ne, npar, nz, nt)``: ``co_kalman_fused`` is also compiled with them as constants (any other sizes
     take the general loops): measured on the 10 Hz hour (nz 6, nt 8), 1.6x on the filter (23 ms per pass to 14).
     """
-    from calibopt.codegen import CompilerUnavailable, default_cache, warn_once
 
     src = _KALMAN_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
     if sizes is not None:
@@ -495,8 +491,6 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
 
 
 def _filter_c(lib, F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M):
-    from calibopt.codegen import as_ptr
-
     n, nz, n_th = Gam.shape
     n_rec = int(np.count_nonzero(rec))
     w_e0 = np.empty((n_rec, 2))

@@ -33,6 +33,7 @@ import numpy as np
 from calibopt.blas import one_blas_thread
 from calibopt.choices import Loss, SlewHandling
 from calibopt.errors import CalibOptError, IdentifiabilityError
+from calibopt.estimation import identifiability as ident
 from calibopt.estimation.gauss_newton import Fit, gauss_newton
 from calibopt.estimation.nullspace import unobservable
 from calibopt.estimation.problem import (
@@ -70,7 +71,6 @@ def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = 
     determine all five combinations; with ``analysis`` appends the full-set identifiability
     analysis (``identifiability``). Check :attr:`LsqResult.success` before using the corrections.
     """
-    from calibopt.estimation import identifiability as ident
 
     spec = as_spec(spec)
     check_stops(tel)

@@ -21,6 +21,7 @@ import numpy as np
 
 from calibopt.errors import TelemetryError
 from calibopt.estimation.four_position import average_stops, less_orbit, orbit_averages, settling_warnings
+from calibopt.estimation.identifiability import require_stop_identifiable
 from calibopt.estimation.orbit_signal import orbit_signal_record
 from calibopt.estimation.problem import natural_scale, param_map
 from calibopt.estimation.result import EstimateResult
@@ -54,7 +55,6 @@ def fit_stop_averages(psi_rad, eps_mu_rad: np.ndarray, spec: EstimationSpec,
 
 def estimate_stop_average(tel: Telemetry, spec: EstimationSpec) -> StopAverageResult:
     """Least squares of the generalised Table 1 on the stop averages (any >= 3 determining stop angles)."""
-    from calibopt.estimation.identifiability import require_stop_identifiable
 
     segments = tel.stop_segments()
     if not segments:

@@ -43,6 +43,7 @@ from calibopt.model.gyrocompass import (
 )
 from calibopt.sim.noise import NoiseModel
 from calibopt.sim.program import YawProgram
+from calibopt.sim.simulator import Simulator
 
 #: Samples per vector (lanes): 8 doubles, one AVX-512 register (gcc splits it on smaller ISAs).
 LANES = 8
@@ -225,7 +226,6 @@ def run_monte_carlo(
 def _run_vm(program, params, x0, noise, seed, w0_rad_s, stabilisation, win, tail_steps, trace_every, offset,
             kinematics=None):
     """The same statistics from the CasADi virtual machine and the numpy generator (no C compiler)."""
-    from calibopt.sim.simulator import Simulator
 
     sim = Simulator(stabilisation, backend="vm", kinematics=kinematics)
     n = params.shape[0]
