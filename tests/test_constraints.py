@@ -230,3 +230,19 @@ def test_gaps_in_utc_are_counted_from_the_window_s_first_command_leap_seconds_in
         study_from_dict({**d, "design": {**d["design"], "data_gaps_utc": [["2017-01-01T00:01:00Z",
                                                                           "2017-01-01T00:00:00Z"]]}},
                         need_maneuver=False)
+
+
+def test_a_prediction_the_monte_carlo_contradicts_is_flagged():
+    """The design study says when an arm's Monte Carlo RMS and its exact prediction disagree beyond the draws' 95 %
+    interval (widened by 20 %), as it does for failed draws: such a prediction is not to be relied on."""
+    from calibopt.design.campaign import prediction_flags, rms_interval
+
+    def arm(rms):
+        return {"rms_rad": dict(zip(("roll", "yaw", "pitch"), rms)), "n_draws": 200,
+                "rms_ci95_rad": {ax: rms_interval(r, 200) for ax, r in zip(("roll", "yaw", "pitch"), rms)}}
+
+    mc = {"agrees": arm((1e-4, 2e-4, 1e-4)), "does not": arm((1e-4, 2e-4, 3e-4))}
+    pred = {"agrees": {"roll": 1.05e-4, "yaw": 1.9e-4, "pitch": 0.97e-4},
+            "does not": {"roll": 1.0e-4, "yaw": 2.0e-4, "pitch": 1.0e-4}}
+    (flag,) = prediction_flags(mc, pred)
+    assert flag.startswith("does not:") and "pitch x3.00" in flag and "roll" not in flag

@@ -241,6 +241,28 @@ def failure_flags(mc: dict[str, dict[str, Any]]) -> list[str]:
     return out
 
 
+#: A prediction outside the Monte Carlo RMS's 95 % interval widened by this factor either way is flagged.
+PREDICTION_FLAG_FACTOR = 1.2
+
+
+def prediction_flags(mc: dict[str, dict[str, Any]], predicted: dict[str, dict[str, float]]) -> list[str]:
+    """One line per arm whose predicted RMS (exact information) lies outside its Monte Carlo RMS's 95 % interval
+    widened by :data:`PREDICTION_FLAG_FACTOR`, on some axis: the estimator and its prediction disagree there,
+    and the prediction of that arm is not to be relied on."""
+    out = []
+    for arm, pred in predicted.items():
+        bad = []
+        for ax in AXES:
+            lo, hi = mc[arm]["rms_ci95_rad"][ax]
+            p = pred.get(ax)
+            if p and (p < lo / PREDICTION_FLAG_FACTOR or p > hi * PREDICTION_FLAG_FACTOR):
+                bad.append(f"{ax} x{mc[arm]['rms_rad'][ax] / p:.2f}")
+        if bad:
+            out.append(f"{arm}: the Monte Carlo RMS is not the predicted one ({', '.join(bad)} the prediction, "
+                       f"beyond the {mc[arm]['n_draws']} draws' 95 % interval): its prediction is not to be relied on")
+    return out
+
+
 #: Seconds to wait for a Dask scheduler to answer before the design study gives up on it.
 SCHEDULER_TIMEOUT_S = 10.0
 

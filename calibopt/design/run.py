@@ -18,7 +18,15 @@ import numpy as np
 from calibopt._version import __version__
 from calibopt.calibration import maneuver_gains
 from calibopt.choices import Executor, Method, SlewHandling
-from calibopt.design.campaign import AXES, Arm, failure_flags, run_campaign, summarise, terminal_progress
+from calibopt.design.campaign import (
+    AXES,
+    Arm,
+    failure_flags,
+    prediction_flags,
+    run_campaign,
+    summarise,
+    terminal_progress,
+)
 from calibopt.design.criteria import damping, stability_margin
 from calibopt.design.export import repeated_attitude_note
 from calibopt.design.information import NoiseDensities, steady_error_map
@@ -299,7 +307,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
             "predicted_rms_rad": pred["optimised lsq"],
             "predicted": pred,
             "monte_carlo": mc,
-            "monte_carlo_flags": failure_flags(mc),
+            "monte_carlo_flags": failure_flags(mc) + prediction_flags(mc, pred),
             "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
             "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm]["rms_rad"][ax] / pred[arm][ax]
                                                           if pred[arm][ax] else None) for ax in AXES}

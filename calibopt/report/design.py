@@ -281,6 +281,11 @@ def _summary_page(results):
              *([("data gaps (Earth sensor blind; missing samples in the design model, the prediction and the "
                  "Monte Carlo): " + ", ".join(f"{a:g}-{b:g} s" for a, b in results["data_gaps_s"]))]
                if results.get("data_gaps_s") else []),
+             *([("keep-out yaw (no stop; slews may pass): " + ", ".join(f"{a:g} to {b:g} deg"
+                                                                         for a, b in results["keep_out_yaw_deg"])
+                 + (" - the four-position maneuver has stops in them (the paper's reference, not flyable here)"
+                    if results.get("four_position_in_keep_out_deg") else ""))]
+               if results.get("keep_out_yaw_deg") else []),
              "", "chosen maneuver:"]
     for s in v["design"]["stops"]:
         lines.append(f"   yaw {s['yaw_deg']:8.2f} deg   dwell {s['dwell_s']:8.1f} s")
