@@ -13,6 +13,7 @@ The public API (documented in ``docs/api.md``)::
 from __future__ import annotations
 
 import os
+import warnings
 
 from calibopt import folders
 from calibopt._version import __version__
@@ -206,9 +207,6 @@ def with_design(study: Study, design) -> Study:
     else:
         raise CalibOptError(f"design: expected a DesignResult, a design.json mapping or a path, got "
                             f"{type(design).__name__}")
-    import warnings
-
-
     if d.edited:
         warnings.warn(d.edited_note, stacklevel=2)
     flown = _with(study, d)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from calibopt.errors import ConfigError
 from calibopt.model.gyrocompass import ERROR_NAMES
 from calibopt.model.linear import linearise
@@ -24,9 +26,6 @@ MAX_EHS_NOISE_DEG = 5.0
 def _check_physics(loop: LoopSpec, errors: dict[str, float], attitude: tuple[float, float, float],
                    noise: NoiseModel, dt_s: float) -> None:
     """Refuse a study the loop or the integrator cannot represent (it would give NaN, not an answer)."""
-    import numpy as np
-
-
     for name in ("gyro_scale_factor_x", "gyro_scale_factor_y", "gyro_scale_factor_z"):
         if abs(errors.get(name, 0.0)) > 0.1:
             raise ConfigError(f"errors.gyro.{name[5:]}_ppm", f"{errors[name] * 1e6:g} ppm is not a scale-factor error "

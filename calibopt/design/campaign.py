@@ -28,7 +28,7 @@ import pandas as pd
 from calibopt.calibration import true_corrections
 from calibopt.choices import Executor, Method, SlewHandling, values
 from calibopt.design.information import steady_error_map
-from calibopt.design.maneuvers import Design, design_spec, flown_program, in_gaps
+from calibopt.design.maneuvers import Design, design_spec, flown_program, recorded_steps
 from calibopt.errors import CalibOptError, TelemetryError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.lsq import estimate_lsq
@@ -149,9 +149,8 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
         averaged = arm.method in (Method.FOUR_POSITION, Method.STOP_AVERAGE)
         gaps = study.design.data_gaps_s
-        # the data gaps are counted from the window's start: the entry slew's first command
-        t_win = prog.times_s() + arm.design.entry_slew_s
-        wins, labels, parts = _windows(prog, ~in_gaps(t_win, gaps) if gaps else None) if averaged else ([], [], [])
+        rec = recorded_steps(arm.design, prog, gaps) if gaps else None
+        wins, labels, parts = _windows(prog, rec) if averaged else ([], [], [])
         res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
                                     study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
                                     n_threads=n_threads, sample_offset=first,
@@ -173,7 +172,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         base_spec = design_spec(study)
         spec = replace(base_spec.with_gains(gains), options=replace(base_spec.options, slews=slews))
         psi = prog.yaw_at_steps()[::every]
-        keep = ~in_gaps(t_win[::every], gaps) if gaps else None
+        keep = rec[::every] if gaps else None
         for j in range(last - first):
             truth = _truth(params[j])
             base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,
@@ -189,17 +188,21 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                     window = "dwell" if math.isinf(length) else length
                     try:
                         est = fp.corrections(stops, *gains, study.loop.w0_rad_s)
-                    except TelemetryError as exc:
-                        nan = dict.fromkeys(COMBO_KEYS, math.nan)
-                        rows.append(_row(base, nan, truth, S, window, False, str(exc).splitlines()[0][:200]))
+                    except TelemetryError as exc:  # a stop wholly in a data gap: eq. (14) lacks it
+                        rows.append(_failed_row(base, truth, S, window, exc))
                         continue
                     rows.append(_row(base, est, truth, S, window, True))
             elif arm.method is Method.STOP_AVERAGE:
                 for length in sorted({lab[1] for lab in labels}):
                     sel = [(arm.design.yaw_rad[si], w[:2]) for (si, ln), w in zip(labels, means[j])
                            if ln == length and np.isfinite(w).all()]
-                    est, _ = fit_stop_averages([a for a, _ in sel], np.array([w for _, w in sel]), spec)
-                    rows.append(_row(base, est, truth, S, "dwell" if math.isinf(length) else length, True))
+                    window = "dwell" if math.isinf(length) else length
+                    try:
+                        est, _ = fit_stop_averages([a for a, _ in sel], np.array([w for _, w in sel]), spec)
+                    except CalibOptError as exc:  # the stops data gaps leave cannot give the five combinations
+                        rows.append(_failed_row(base, truth, S, window, exc))
+                        continue
+                    rows.append(_row(base, est, truth, S, window, True))
             else:
                 y = res.trace[j]
                 tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
@@ -208,12 +211,16 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                 try:
                     fit = estimate_lsq(tel, spec, analysis=False)
                 except (CalibOptError, np.linalg.LinAlgError) as exc:  # a draw the fit refuses is a failed draw
-                    nan = dict.fromkeys(COMBO_KEYS, math.nan)
-                    rows.append(_row(base, nan, truth, S, None, False, str(exc).splitlines()[0][:200]))
+                    rows.append(_failed_row(base, truth, S, None, exc))
                     continue
                 rows.append(_row(base, fit["corrections"], truth, S, None, fit.success,
                                  "" if fit.success else str(fit["message"])[:200]))
     return rows
+
+
+def _failed_row(base, truth, S, window, exc: Exception) -> dict[str, Any]:
+    """A draw that gave no estimate: NaN estimates and the first line of why (mc.csv's ``failure``)."""
+    return _row(base, dict.fromkeys(COMBO_KEYS, math.nan), truth, S, window, False, str(exc).splitlines()[0][:200])
 
 
 def _row(base, est, truth, S, window, success: bool, failure: str = "") -> dict[str, Any]:
@@ -398,5 +405,4 @@ def _best_window(g: pd.DataFrame) -> pd.DataFrame:
 def terminal_progress(label: str) -> Callable[[int, int], None]:
     """Progress of a stage on stderr: a tqdm bar on a terminal; elsewhere (CI, nohup, a notebook) one log line
     when the stage starts and one every 10 % with the time left (:func:`calibopt.progress.reporter`)."""
-
     return reporter(label)

@@ -109,6 +109,12 @@ def in_keep_out(yaw_rad: float, keep_out: tuple[tuple[float, float], ...], tol_r
     return any(tol_rad < (yaw_rad - a) % (2 * math.pi) < w - tol_rad for a, w in keep_out)
 
 
+def stops_in_keep_out(yaw_rad, keep_out: tuple[tuple[float, float], ...]) -> list[float]:
+    """The stop yaws [rad] of ``yaw_rad`` that lie inside a keep-out range (:func:`in_keep_out`); empty when the
+    maneuver may be flown."""
+    return [float(y) for y in yaw_rad if in_keep_out(y, keep_out)]
+
+
 def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float) -> float:
     """Duration [s] of a slew the short way round at the rate limit; 0 when either end is None."""
     if from_rad is None or to_rad is None:
@@ -128,7 +134,6 @@ def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
 
 def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarray:
     """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
-
     spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
     info = ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
@@ -192,8 +197,6 @@ def design_spec(study: Study):
 
 def exact_information(design: Design, study: Study) -> np.ndarray:
     """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
-
-
     spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
     return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
@@ -208,14 +211,20 @@ def in_gaps(t_window_s: np.ndarray, gaps: tuple[tuple[float, float], ...]) -> np
     return out
 
 
+def recorded_steps(design: Design, prog, gaps: tuple[tuple[float, float], ...]) -> np.ndarray:
+    """Per RK4 step of ``prog`` (``design`` as flown, its first stop at the program's start): False inside a data
+    gap. The gaps are counted from the window's start, the entry slew's first command."""
+    return ~in_gaps(prog.times_s() + design.entry_slew_s, gaps)
+
+
 def blind_stops(design: Design, study: Study) -> list[int]:
     """The stops of ``design`` as flown whose every sample lies in a data gap (``design.data_gaps_s``)."""
     gaps = study.design.data_gaps_s
     if not gaps:
         return []
     prog = flown_program(design, study)
-    t = prog.times_s() + design.entry_slew_s
-    return [s.stop_index for s in prog.stop_segments() if in_gaps(t[s.first_step:s.last_step], gaps).all()]
+    rec = recorded_steps(design, prog, gaps)
+    return [s.stop_index for s in prog.stop_segments() if not rec[s.first_step:s.last_step].any()]
 
 
 def design_grid_telemetry(design: Design, study: Study):

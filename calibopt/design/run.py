@@ -37,10 +37,8 @@ from calibopt.design.maneuvers import (
     design_grid_telemetry,
     design_spec,
     exact_information,
-    exact_stops_excess,
     fitted,
-    four_position_fitted,
-    in_keep_out,
+    stops_in_keep_out,
     symmetric_designs,
     window_s,
 )
@@ -136,9 +134,9 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
         row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict(),
                # a stop in a keep-out range (design.keep_out_yaw_deg): shown, not a candidate
-               "keep_out_ok": not any(in_keep_out(y, problem.keep_out_yaw_rad) for y in d.yaw_rad)}
+               "keep_out_ok": not stops_in_keep_out(d.yaw_rad, problem.keep_out_yaw_rad)}
         if ref is not None:
-            ratio = exact_stops_excess(d, study, problem.S) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
+            ratio = problem.stops_excess(d) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
             row["stops_only_ratio_to_four_position"] = [_finite_or_none(r) for r in ratio]
             row["slew_robust"] = bool(np.all(ratio <= SLEW_ROBUST_TOL))
         sweep.append(row)
@@ -197,7 +195,7 @@ def _pareto_point(problem: DesignProblem, study: Study, t: float) -> dict[str, A
     except DesignError:
         best, crit = None, None
     try:
-        fpd = four_position_fitted(p, study)
+        fpd = p.four_position()
         crit_fp = _finite_or_none(p.score(fpd)) if min(fpd.dwell_s) > 0 else None
     except DesignError:  # the budget is shorter than the four-position maneuver's slews: infeasible
         crit_fp = None
@@ -265,7 +263,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
     if problem.keep_out_yaw_rad:  # the yaw ranges no stop may sit in, [from, to] deg
         results["keep_out_yaw_deg"] = [[round(math.degrees(a), 9), round(math.degrees(a + w), 9)]
                                        for a, w in problem.keep_out_yaw_rad]
-        fp_bad = [y for y in problem.four_position().yaw_rad if in_keep_out(y, problem.keep_out_yaw_rad)]
+        fp_bad = stops_in_keep_out(problem.four_position().yaw_rad, problem.keep_out_yaw_rad)
         if fp_bad:
             results["four_position_in_keep_out_deg"] = [math.degrees(y) for y in fp_bad]
     frames = []
@@ -276,7 +274,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                   f"{max(prob.n_stops)} stops, then {n_draws} Monte Carlo draws of every compared design")
         block = _design_block(prob, st, progress)
         best: Design = block["best"]
-        fpd = four_position_fitted(prob, st)
+        fpd = prob.four_position()
         arms = [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
                 Arm("optimised lsq", best, Method.LSQ), Arm("optimised stop-average", best, Method.STOP_AVERAGE),
                 # the regime where the telemetry rejects the slew model: lsq on the stops alone
@@ -291,8 +289,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
         mc = summarise(df)
         pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S),
                 "four-position lsq, stops only": _rms(block["stops_reference"] if block["stops_reference"] is not None
-                                                      else exact_stops_excess(fpd, st, S)),
-                "optimised lsq, stops only": _rms(exact_stops_excess(best, st, S))}
+                                                      else prob.stops_excess(fpd)),
+                "optimised lsq, stops only": _rms(prob.stops_excess(best))}
         cf = mc["four-position closed form"]["rms_rad"]
         opt = mc["optimised lsq"]["rms_rad"]
         v = {
