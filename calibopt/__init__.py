@@ -16,6 +16,7 @@ import os
 import warnings
 
 from calibopt import folders
+from calibopt import noise_fit as _nf
 from calibopt._version import __version__
 from calibopt.calibration import design_telemetry, run_study
 from calibopt.calibration import simulate_telemetry as _sim
@@ -41,11 +42,14 @@ from calibopt.estimation import estimate as _estimate
 from calibopt.estimation import identifiability as ident
 from calibopt.examples import load_example as _load_example
 from calibopt.ops import corrections as oc
+from calibopt.ops.maneuver import ManeuverExport
+from calibopt.ops.maneuver import export as _export
 from calibopt.progress import stage
 from calibopt.results import DesignResult, RunResult
 from calibopt.sections import EstimationSpec, Study  # noqa: E402
+from calibopt.sim import files as _files
 from calibopt.telemetry import Telemetry
-from calibopt.telemetry import read_telemetry as _read
+from calibopt.telemetry_csv import read_telemetry as _read
 
 
 def load_study(path, need_maneuver: bool = True) -> Study:
@@ -113,6 +117,63 @@ def simulate_telemetry(study: Study, n_draws: int = 1, seed: int | None = None) 
         raise ConfigError("maneuver", "simulating telemetry needs stops and a dwell",
                           "give maneuver.stops_deg and dwell_s")
     return _sim(study, n_draws=n_draws, seed=seed)
+
+
+def telemetry_table(study: Study, seed: int | None = None, ground_segment: bool = False):
+    """One flight of the study's maneuver as the table ``calibopt simulate --out`` writes (a pandas DataFrame):
+    ``t_s, psi_p_rad, eps_rad, mu_rad, lam_rad``, or with ``ground_segment`` as a ground segment gives it
+    (``time_utc`` ISO 8601 UTC from the study's epoch, ``yaw_deg, roll_arcsec, pitch_arcsec``)."""
+
+    _check_study(study)
+    if seed is not None:
+        seed = _check_int("seed", seed, 0)
+    _check_bool("ground_segment", ground_segment)
+    return _files.telemetry_frame(study, seed, ground_segment)
+
+
+def static_log(study: Study, sensor: str = "gyro", duration_s: float = 4 * 3600.0, seed: int | None = None):
+    """A static log of one sensor (``gyro`` or ``ehs``) at rest for ``duration_s`` [s] (the study's constant
+    errors of that sensor plus its noise): the table ``calibopt simulate --static-log`` writes, the input of
+    :func:`fit_noise`."""
+
+    _check_study(study)
+    if sensor not in ("gyro", "ehs"):
+        raise CalibOptError(f"sensor must be 'gyro' or 'ehs', got {sensor!r}")
+    if isinstance(duration_s, bool) or not isinstance(duration_s, (int, float)) or not 0 < duration_s < float("inf"):
+        raise CalibOptError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
+    if seed is not None:
+        seed = _check_int("seed", seed, 0)
+    return _files.static_log_frame(study, sensor, float(duration_s), seed)
+
+
+def fit_noise(log, sensor: str):
+    """Fit the noise terms of a static log (a CSV path: ``t_s`` and the sensor's axes with units in their names)
+    by its Allan variance: a :class:`calibopt.noise_fit.Fit` (SI terms, the Allan deviations, warnings; its
+    ``noise_section`` the study's ``noise:`` keys, what ``calibopt noise-fit --yaml`` writes)."""
+
+    if sensor not in ("gyro", "ehs"):
+        raise CalibOptError(f"sensor must be 'gyro' or 'ehs', got {sensor!r}")
+    if not isinstance(log, (str, os.PathLike)):
+        raise CalibOptError(f"log: expected the path of a static log CSV, got {type(log).__name__}")
+    return _nf.fit_log(_nf.read_log(log, sensor))
+
+
+def export_maneuver(design, study=None, start_utc: str | None = None, time_resolution_s: float | None = None,
+                    angle_resolution_deg: float | None = None, aem_step_s: float = 1.0, dt_s: float | None = None,
+                    sample_period_s: float | None = None, aem: bool = False) -> ManeuverExport:
+    """The design file ``design`` (a path) as operations fly it: ``.table`` the command table (``maneuver.csv``),
+    ``.record`` its JSON record (conventions, epoch, rounding, prediction), ``.aem`` the CCSDS AEM text (with
+    ``aem``), ``.notes``. ``study``: the study YAML the design belongs to (default: ``designed_study.yaml`` beside
+    the design file); ``start_utc``: the UTC of the first command; the resolutions round the command times [s] and
+    stop yaws [deg] (the prediction is recomputed)."""
+
+    if not isinstance(design, (str, os.PathLike)):
+        raise CalibOptError(f"design: expected the path of a design.json, got {type(design).__name__}")
+    if study is not None and not isinstance(study, (str, os.PathLike)):
+        raise CalibOptError(f"study: expected the path of the study YAML, got {type(study).__name__}")
+    _check_bool("aem", aem)
+    return _export(str(design), None if study is None else str(study), start_utc, time_resolution_s,
+                   angle_resolution_deg, aem_step_s, dt_s, sample_period_s, want_aem=aem)
 
 
 def run_calibration(study: Study, progress: bool = False):
@@ -248,7 +309,7 @@ __all__ = [
     "Backend", "CalibOptError", "CompileError", "ConfigError", "DesignError", "EstimationSpec", "IdentifiabilityError",
     "Loss", "Method", "OutputError", "ResourceError", "ResultError", "SlewHandling", "SolverError", "Study",
     "TelemetryError", "__version__",
-    "corrections", "estimate", "identify", "load_example", "load_study", "read_telemetry", "run_calibration",
-    "run_design", "simulate_telemetry", "study_from_dict", "with_design", "write_design", "write_estimate",
-    "write_run",
+    "corrections", "estimate", "export_maneuver", "fit_noise", "identify", "load_example", "load_study",
+    "read_telemetry", "run_calibration", "run_design", "simulate_telemetry", "static_log", "study_from_dict",
+    "telemetry_table", "with_design", "write_design", "write_estimate", "write_run",
 ]

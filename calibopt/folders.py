@@ -21,7 +21,7 @@ from calibopt.ops.maneuver import export_design
 from calibopt.outputs import check_output_dir, finite_json, publish, release_lock, staging
 from calibopt.results import timeseries_frame
 from calibopt.sections import Study
-from calibopt.telemetry import write_telemetry
+from calibopt.telemetry_csv import write_telemetry
 
 
 @contextlib.contextmanager
@@ -71,7 +71,7 @@ def write_design(results: dict[str, Any], study: Study, out: str | Path, inputs:
 
     mc = results["_mc"]
     dj = design_json(results)
-    design_file = design_from_mapping(dj, "design.json")
+    design_file = design_from_mapping(dj.to_dict(), "design.json")
     man = design_file.maneuver(study)
     table = export_design(design_file, study).table
     designed = designed_study(study.raw, man if results["gains_matter"] else replace(man, stop_gains=None),

@@ -65,6 +65,13 @@ class Fit:
     per_axis: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: axes whose noise disagrees with the others' beyond the statistical spread (one line each)
     warnings: list[str] = field(default_factory=list)
+    #: the static log it was fitted to
+    log: Log | None = None
+
+    @property
+    def noise_section(self) -> dict[str, float]:
+        """The fitted terms as a study's ``noise:`` keys (:func:`noise_section`)."""
+        return noise_section(self)
 
 
 #: Sample-to-sample changes [SI: rad/s for a gyro, rad for the EHS] outside this range are not a sensor's noise in
@@ -288,7 +295,7 @@ def fit_log(log: Log) -> Fit:
         per_axis[ax] = t_ax
     model = _avar_terms(taus, log.sample_period_s, terms)
     return Fit(log.sensor, log.sample_period_s, terms, taus, np.sqrt(pooled), np.sqrt(model), bic, per_axis,
-               _disagreeing_axes(log, avar, edf, per_axis))
+               _disagreeing_axes(log, avar, edf, per_axis), log)
 
 
 def _disagreeing_axes(log: Log, avar: np.ndarray, edf: np.ndarray, per_axis: dict) -> list[str]:

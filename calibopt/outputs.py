@@ -4,6 +4,7 @@ stale files removed only when provably calibopt's), files the user names (never 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -21,6 +22,8 @@ OUTPUT_MARKER = ".calibopt-output"
 
 
 def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and hasattr(obj, "to_dict"):  # a typed record (calibopt.results)
+        return _jsonable(obj.to_dict())
     if isinstance(obj, dict):
         return {k: _jsonable(v) for k, v in obj.items() if not str(k).startswith("_")}
     if isinstance(obj, (list, tuple)):

@@ -1,16 +1,152 @@
-"""Result objects of the public API: mappings (the JSON contracts) that convert to pandas.
+"""Every result calibopt returns, in one module: the JSON contracts and the objects that carry them.
 
-Each is a ``dict`` in the scipy ``OptimizeResult`` habit (keys readable as attributes); the keys
-are what ``calibopt run`` / ``calibopt design`` write to ``results.json``. Private data (the
-flights, the Monte Carlo draws) live under ``_`` keys that :meth:`ResultMapping.to_dict` drops.
-All values are SI (rad, rad/s, s); the frames keep the units in their column names.
+Two kinds, as scipy has both ``OptimizeResult`` (a mapping) and typed records:
+
+- **Mappings** (:class:`ResultMapping`): a ``dict`` with keys readable as attributes, the scipy
+  ``OptimizeResult`` habit; the keys are what ``calibopt run`` / ``design`` / ``estimate --json`` write.
+  Private data (the flights, the Monte Carlo draws, the residual series) live under ``_`` keys that
+  :meth:`ResultMapping.to_dict` and the JSON writer drop. :class:`EstimateResult` (and one subclass per
+  method), :class:`RunResult`, :class:`DesignResult`.
+- **Typed records** (frozen dataclasses with ``to_dict``): the fixed-shape parts of the contracts, built
+  as objects and read as attributes (the report reads ``arm.rms_ci95_rad``, never a string path):
+  :class:`ArmSummary` (one Monte Carlo arm), :class:`FailedDraws`, :class:`VariantRecord` and
+  :class:`DesignRecord` (the ``design.json`` file). :func:`calibopt.outputs.finite_json` writes a record
+  through its ``to_dict``, so the JSON is the record's fields in their declared order.
+
+All values are SI (rad, rad/s, s) unless the key names another unit (``_deg``, ``_deg_s``); the frames keep
+the units in their column names.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from calibopt.model.names import AXES, COMBO_KEYS
+
+#: ``status`` of a usable estimate.
+STATUS_OK = "ok"
+#: ``status`` of a fit that did not converge or that the data rejected (its numbers are not an estimate).
+STATUS_FAILED = "failed"
+
+
+def _plain(value: Any) -> Any:
+    """A record's field as plain data (nested records through their ``to_dict``)."""
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+class Record:
+    """Mixin of the typed records: :meth:`to_dict` gives the fields in declared order (fields that are None and
+    listed in ``_OPTIONAL`` are left out, as the contract omits them)."""
+
+    _OPTIONAL: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if v is None and f.name in self._OPTIONAL:
+                continue
+            out[f.name] = _plain(v)
+        return out
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        """The contract's keys (the fields' names, in order)."""
+        return tuple(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ArmSummary(Record):
+    """One arm of a design's Monte Carlo (a design flown and estimated by one method): the RMS over the draws
+    that gave an answer of the excess attitude error at yaw 0 per axis [rad], its 95 % interval, the failures."""
+
+    method: str
+    #: the closed form's averaging window [s] chosen (the best trial window), as text; None for lsq
+    window_s: str | None
+    n_draws: int
+    n_failed_fits: int
+    n_draws_attempted: int
+    failed_fraction: float
+    #: why draws failed: reason -> count
+    failure_reasons: dict[str, int]
+    rms_rad: dict[str, float]
+    rms_ci95_rad: dict[str, tuple[float, float]]
+    #: RMS estimation error of each combination [rad]
+    rms_combination: dict[str, float]
+
+    @property
+    def failed(self) -> FailedDraws:
+        return FailedDraws(self.n_failed_fits, self.n_draws_attempted, self.failed_fraction, self.failure_reasons)
+
+
+@dataclass(frozen=True)
+class FailedDraws(Record):
+    """The draws of an arm that gave no answer (every RMS is over the others): ``design.json``'s record."""
+
+    n_failed: int
+    n_draws: int
+    failed_fraction: float
+    reasons: dict[str, int]
+
+
+@dataclass(frozen=True)
+class VariantRecord(Record):
+    """One noise variant of a design study as ``design.json`` records it."""
+
+    design: dict[str, Any]
+    criterion: dict[str, Any]
+    predicted_rms_rad: dict[str, float]
+    monte_carlo_rms_rad: dict[str, dict[str, float]]
+    monte_carlo_failed_draws: dict[str, FailedDraws]
+    monte_carlo_flags: list[str]
+    ratio_optimised_lsq_to_closed_form: dict[str, float]
+    ratio_monte_carlo_to_predicted: dict[str, dict[str, float | None]]
+
+    @classmethod
+    def of(cls, v: dict[str, Any]) -> VariantRecord:
+        """From a variant of the design study's results (``results["variants"][label]``)."""
+        mc: dict[str, ArmSummary] = v["monte_carlo"]
+        return cls(v["design"], v["criterion"], v["predicted_rms_rad"], {a: m.rms_rad for a, m in mc.items()},
+                   {a: m.failed for a, m in mc.items()}, v["monte_carlo_flags"],
+                   v["ratio_optimised_lsq_to_closed_form"], v["ratio_monte_carlo_to_predicted"])
+
+
+@dataclass(frozen=True)
+class DesignRecord(Record):
+    """The ``design.json`` file: the maneuver (``stops``, ``gains``, ``slew_rate_deg_s``, ``total_time_s``, the
+    entry/exit attitudes; covered by ``maneuver_sha256``) and the record of the study that made it."""
+
+    _OPTIONAL = ("start_yaw_deg", "end_yaw_deg", "data_gaps_s", "keep_out_yaw_deg")
+
+    stops: list[dict[str, float]]
+    gains: dict[str, float]
+    slew_rate_deg_s: float
+    total_time_s: float
+    start_yaw_deg: float | None
+    end_yaw_deg: float | None
+    maneuver_sha256: str
+    dt_s: float
+    ehs_sample_period_s: float
+    criterion: dict[str, Any]
+    predicted_rms_rad: dict[str, float]
+    gains_matter: bool
+    variants: dict[str, VariantRecord]
+    seed: int
+    calibopt_version: str
+    #: the Earth sensor's known blind windows the design planned for [s from the window's start]: a record
+    data_gaps_s: list[list[float]] | None = None
+    #: the yaw ranges no stop may sit in, [from, to] deg
+    keep_out_yaw_deg: list[list[float]] | None = None
 
 
 class ResultMapping(dict):
@@ -25,6 +161,45 @@ class ResultMapping(dict):
     def to_dict(self) -> dict[str, Any]:
         """The JSON contract: a plain dict (private ``_`` keys dropped)."""
         return {k: v for k, v in self.items() if not str(k).startswith("_")}
+
+
+class EstimateResult(ResultMapping):
+    """Result of an estimator, in the scipy habit: ``method``, ``status``, ``message``, ``corrections``,
+    ``sigma``, ... (the JSON of ``calibopt estimate --json``, docs/study-format.md), keys readable as attributes.
+    Callers check :attr:`success` before they use ``corrections``."""
+
+    @property
+    def success(self) -> bool:
+        return self.get("status", STATUS_OK) == STATUS_OK
+
+    def to_frame(self):
+        """The corrections (and 1 sigma where known) as a pandas DataFrame, one row per combination."""
+        import pandas as pd
+
+        sig = self.get("sigma", {})
+        return pd.DataFrame({"combination": list(self["corrections"]),
+                             "estimate": list(self["corrections"].values()),
+                             "sigma": [sig.get(k) for k in self["corrections"]]}).set_index("combination")
+
+    to_dataframe = to_frame
+
+    def stop_averages_frame(self):
+        """The averages of the correction signals at each stop (four-position / stop-average; eq. 13) [rad]."""
+        import pandas as pd
+
+        return pd.DataFrame(self.get("stops", []))
+
+
+class LsqResult(EstimateResult):
+    """Result of the least-squares estimator (:func:`calibopt.estimation.lsq.estimate_lsq`)."""
+
+
+class FourPositionResult(EstimateResult):
+    """Result of the paper's closed form, eq. (14) (:func:`.four_position.estimate_four_position`)."""
+
+
+class StopAverageResult(EstimateResult):
+    """Result of the generalised eq. (14) (:func:`calibopt.estimation.stop_average.estimate_stop_average`)."""
 
 
 class RunResult(ResultMapping):
@@ -71,8 +246,21 @@ class RunResult(ResultMapping):
         return timeseries_frame(self, every)
 
 
+def arm_summary(m: ArmSummary | dict[str, Any]) -> ArmSummary:
+    """An arm's summary as the record (a ``results.json`` read back holds it as plain data)."""
+    return m if isinstance(m, ArmSummary) else ArmSummary(**{k: m[k] for k in ArmSummary.keys()})
+
+
 class DesignResult(ResultMapping):
-    """What :func:`calibopt.run_design` returns (the ``results.json`` of ``calibopt design``)."""
+    """What :func:`calibopt.run_design` returns (the ``results.json`` of ``calibopt design``); built from that file's
+    content too (``DesignResult({**json.load(f), "_mc": pandas.read_csv(mc_csv)})``): the Monte Carlo arms are
+    :class:`ArmSummary` records either way."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        for v in self.get("variants", {}).values():
+            if isinstance(v, dict) and "monte_carlo" in v:
+                v["monte_carlo"] = {a: arm_summary(m) for a, m in v["monte_carlo"].items()}
 
     @property
     def monte_carlo(self):
@@ -87,11 +275,11 @@ class DesignResult(ResultMapping):
         rows = []
         for variant, v in self["variants"].items():
             for arm, m in v["monte_carlo"].items():
-                row = {"variant": variant, "arm": arm, "method": m["method"], "n_draws": m["n_draws"],
-                       "n_failed_fits": m["n_failed_fits"]}
+                row = {"variant": variant, "arm": arm, "method": m.method, "n_draws": m.n_draws,
+                       "n_failed_fits": m.n_failed_fits}
                 for ax in AXES:
-                    row[f"rms_{ax}_rad"] = m["rms_rad"][ax]
-                    lo, hi = m["rms_ci95_rad"][ax]
+                    row[f"rms_{ax}_rad"] = m.rms_rad[ax]
+                    lo, hi = m.rms_ci95_rad[ax]
                     row[f"rms_{ax}_ci95_lo_rad"], row[f"rms_{ax}_ci95_hi_rad"] = lo, hi
                 rows.append(row)
         return pd.DataFrame(rows).set_index(["variant", "arm"])
@@ -107,7 +295,6 @@ class DesignResult(ResultMapping):
 
 def timeseries_frame(results: dict, every: int):
     """Decimated time series of all flights (calibration passes, then verification): ``timeseries.csv``."""
-    import numpy as np
     import pandas as pd
 
     frames = []

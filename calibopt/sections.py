@@ -21,7 +21,7 @@ from calibopt.model.names import COMBO_KEYS
 from calibopt.model.orbit import OnboardRateMode, Orbit, OrbitRates
 from calibopt.sim.noise import NoiseModel
 from calibopt.sim.program import Stop
-from calibopt.telemetry import read_telemetry
+from calibopt.telemetry_csv import read_telemetry
 from calibopt.units import DEG
 
 
@@ -321,7 +321,7 @@ class TelemetryOptions:
     time_scale: str | None = None
 
     def read(self, path, sample_period_s: float | None = None, **override):
-        """:func:`calibopt.telemetry.read_telemetry` with these options (``override``: CLI values, None = keep)."""
+        """:func:`calibopt.telemetry_csv.read_telemetry` with these options (``override``: CLI values, None = keep)."""
 
         opts = {"columns": self.columns or None, "units": self.units, "time_tolerance_s": self.time_tolerance_s,
                 "time_scale": self.time_scale}

@@ -226,7 +226,7 @@ def test_estimate_exits_3_naming_what_stops_at_0_and_180_cannot_give(tmp_path):
     # telemetry of that design, written by the simulator
     from calibopt import load_study
     from calibopt.calibration import simulate_telemetry
-    from calibopt.telemetry import write_telemetry
+    from calibopt.telemetry_csv import write_telemetry
 
     tel = simulate_telemetry(load_study(study))[0]
     csv = tmp_path / "tel.csv"

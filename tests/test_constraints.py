@@ -133,10 +133,10 @@ def test_the_monte_carlo_loses_the_gap_samples_and_matches_the_prediction(gapped
     df = run_campaign(gapped, [Arm("four-position closed form", fp, "four-position"),
                                Arm("four-position lsq", fp, "lsq")], 40, "local")
     s = summarise(df)
-    assert s["four-position lsq"]["n_failed_fits"] == 0 and s["four-position closed form"]["n_draws_attempted"] == 40
+    assert s["four-position lsq"].n_failed_fits == 0 and s["four-position closed form"].n_draws_attempted == 40
     cov = np.linalg.inv(pg.exact(fp))
     pred = np.sqrt(np.diag(pg.S @ cov @ pg.S.T))
-    got = np.array([s["four-position lsq"]["rms_rad"][ax] for ax in ("roll", "yaw", "pitch")])
+    got = np.array([s["four-position lsq"].rms_rad[ax] for ax in ("roll", "yaw", "pitch")])
     assert np.all(np.abs(got / pred - 1) < 0.35), got / pred
 
 
@@ -236,10 +236,11 @@ def test_a_prediction_the_monte_carlo_contradicts_is_flagged():
     """The design study says when an arm's Monte Carlo RMS and its exact prediction disagree beyond the draws' 95 %
     interval (widened by 20 %), as it does for failed draws: such a prediction is not to be relied on."""
     from calibopt.design.campaign import prediction_flags, rms_interval
+    from calibopt.results import ArmSummary
 
     def arm(rms):
-        return {"rms_rad": dict(zip(("roll", "yaw", "pitch"), rms)), "n_draws": 200,
-                "rms_ci95_rad": {ax: rms_interval(r, 200) for ax, r in zip(("roll", "yaw", "pitch"), rms)}}
+        return ArmSummary("lsq", None, 200, 0, 200, 0.0, {}, dict(zip(("roll", "yaw", "pitch"), rms)),
+                          {ax: rms_interval(r, 200) for ax, r in zip(("roll", "yaw", "pitch"), rms)}, {})
 
     mc = {"agrees": arm((1e-4, 2e-4, 1e-4)), "does not": arm((1e-4, 2e-4, 3e-4))}
     pred = {"agrees": {"roll": 1.05e-4, "yaw": 1.9e-4, "pitch": 0.97e-4},

@@ -197,8 +197,8 @@ def test_campaign_is_the_same_on_any_executor_and_chunking(study):
     np.testing.assert_array_equal(a[cols].to_numpy(), b[cols].to_numpy())
     np.testing.assert_array_equal(a[cols].to_numpy(), c[cols].to_numpy())
     s = summarise(a)
-    assert s["four-position closed form"]["window_s"] is not None
-    assert s["four-position lsq"]["rms_rad"]["roll"] < s["four-position closed form"]["rms_rad"]["roll"]
+    assert s["four-position closed form"].window_s is not None
+    assert s["four-position lsq"].rms_rad["roll"] < s["four-position closed form"].rms_rad["roll"]
 
 
 def test_steady_error_map_is_eq15():
@@ -413,9 +413,9 @@ def test_a_monte_carlo_counts_and_flags_the_draws_whose_fit_failed(study):
     ok.loc[i, ["success", "failure"]] = [False, "Gauss-Newton did not converge in 50 iteration(s)"]
     s = summarise(ok)
     m = s["four-position lsq"]
-    assert (m["n_failed_fits"], m["n_draws"], m["n_draws_attempted"]) == (1, 5, 6)
-    assert m["failure_reasons"] == {"Gauss-Newton did not converge in 50 iteration(s)": 1}
+    assert (m.n_failed_fits, m.n_draws, m.n_draws_attempted) == (1, 5, 6)
+    assert m.failure_reasons == {"Gauss-Newton did not converge in 50 iteration(s)": 1}
     good = ok[(ok["arm"] == "four-position lsq") & ok["success"].astype(bool)]
-    assert m["rms_rad"]["roll"] == pytest.approx(float(np.sqrt((good["excess_roll_rad"] ** 2).mean())))
+    assert m.rms_rad["roll"] == pytest.approx(float(np.sqrt((good["excess_roll_rad"] ** 2).mean())))
     flags = failure_flags(s)
     assert len(flags) == 1 and flags[0].startswith("four-position lsq: 1 of 6 draws failed (16.7 %")

@@ -161,7 +161,7 @@ def test_the_d_criterion_design_writes_its_report(tmp_path):
 
 def _noisy_telemetry(tmp_path) -> tuple:
     from calibopt import simulate_telemetry, study_from_dict
-    from calibopt.telemetry import write_telemetry
+    from calibopt.telemetry_csv import write_telemetry
 
     noise = {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02}
     st = study_from_dict({**BASE, "noise": noise, "errors": {"ehs": {"bias_roll_deg": 0.1}}})

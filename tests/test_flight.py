@@ -283,10 +283,10 @@ def test_design_results_convert_to_frames(designed):
     assert list(f.loc["realistic"].index) == list(arms)
     for arm, m in arms.items():
         for ax in ("roll", "yaw", "pitch"):
-            assert f.loc[("realistic", arm), f"rms_{ax}_rad"] == m["rms_rad"][ax]
-            assert f.loc[("realistic", arm), f"rms_{ax}_ci95_lo_rad"] < m["rms_rad"][ax]
+            assert f.loc[("realistic", arm), f"rms_{ax}_rad"] == m.rms_rad[ax]
+            assert f.loc[("realistic", arm), f"rms_{ax}_ci95_lo_rad"] < m.rms_rad[ax]
     mc = r.monte_carlo  # every draw (the averaging arms once per window tried)
-    assert {a: g.draw.nunique() for a, g in mc.groupby("arm")} == {a: m["n_draws"] for a, m in arms.items()}
+    assert {a: g.draw.nunique() for a, g in mc.groupby("arm")} == {a: m.n_draws for a, m in arms.items()}
     assert list(r.stops_frame()["dwell_s"]) == [s["dwell_s"] for s in r["design"]["stops"]]
     assert "_mc" not in r.to_dict()
 

@@ -23,7 +23,8 @@ import pytest
 import calibopt as co
 from calibopt.calibration import true_corrections
 from calibopt.model.names import COMBO_KEYS
-from calibopt.telemetry import Telemetry, read_telemetry
+from calibopt.telemetry import Telemetry
+from calibopt.telemetry_csv import read_telemetry
 
 sys.path.insert(0, str(Path(__file__).parent))
 import independent_sim as ind  # noqa: E402

@@ -247,7 +247,7 @@ def test_run_and_estimate_write_corrections_to_upload(tmp_path):
 def test_simulate_writes_what_the_readme_examples_read(tmp_path, monkeypatch):
     """calibopt simulate: the ground segment's columns and UTC stamps (read back with the epoch kept), and a static
     gyro log from which noise-fit recovers the study's ARW (the README's lines themselves: tests/test_readme.py)."""
-    from calibopt.telemetry import read_telemetry
+    from calibopt.telemetry_csv import read_telemetry
 
     monkeypatch.chdir(tmp_path)
     assert main(["init", "my_study.yaml"]) == 0

@@ -154,7 +154,7 @@ def test_any_design_mapping_is_a_design_or_one_config_error(d, stops):
 @given(st.one_of(st.none(), st.text(max_size=40), st.dictionaries(st.text(max_size=6), JSONISH, max_size=4)))
 @settings(max_examples=200, deadline=None)
 def test_any_column_mapping_is_a_mapping_or_one_error(text):
-    from calibopt.telemetry import parse_mapping
+    from calibopt.telemetry_csv import parse_mapping
 
     try:
         m = parse_mapping(text, "--columns")

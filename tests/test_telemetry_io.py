@@ -9,7 +9,7 @@ import yaml
 
 from calibopt import TelemetryError, estimate, read_telemetry, simulate_telemetry, study_from_dict
 from calibopt.cli import main
-from calibopt.telemetry import write_telemetry
+from calibopt.telemetry_csv import write_telemetry
 from calibopt.units import ARCSEC, DEG
 
 STUDY = {"name": "tel", "seed": 7, "orbit": {"w0_rad_s": 1.1068e-3},
@@ -114,7 +114,7 @@ def test_units_option_and_study_section(flown, tmp_path):
 def test_the_numeric_reader_equals_the_cell_by_cell_reader(tmp_path):
     """A long file is read by pandas' numeric parser (issue 12: 1,000,000 rows without a string per cell); it
     must give the cell-by-cell reader's values bit for bit, missing cells included, and hand unusual files to it."""
-    from calibopt import telemetry as tm
+    from calibopt import telemetry_csv as tm
 
     rng = np.random.default_rng(3)
     n = 5000

@@ -6,13 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
+import calibopt
 from calibopt.cli._common import (
     _force_option,
     _number_type,
     _positive_seconds,
 )
 from calibopt.errors import CalibOptError
-from calibopt.ops.maneuver import export
 from calibopt.outputs import check_user_file as _check_user_file
 from calibopt.outputs import finite_json
 from calibopt.outputs import write_together as _write_together
@@ -30,8 +30,9 @@ def command(args: argparse.Namespace) -> int:
     for flag, t in targets:
         _check_user_file(t, inputs, flag, args.force, {"--csv": "maneuver.csv", "--json": "maneuver.json",
                                                         "--aem": "maneuver.aem"}[flag])
-    out = export(args.design, args.study, args.start_utc, args.time_resolution, args.angle_resolution,
-                 args.aem_step, args.dt, args.sample_period, want_aem=bool(args.aem))
+    out = calibopt.export_maneuver(args.design, args.study, args.start_utc, args.time_resolution,
+                                   args.angle_resolution, args.aem_step, args.dt, args.sample_period,
+                                   aem=bool(args.aem))
     for note in out.notes:
         print(f"calibopt: note: {note}", file=sys.stderr)
     d_total = out.record["design_total_time_s"]

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import calibopt
 from calibopt import noise_fit as nf
 from calibopt.cli._common import _force_option
 from calibopt.errors import OutputError
@@ -14,20 +15,19 @@ from calibopt.outputs import write_together as _write_together
 
 
 def command(args: argparse.Namespace) -> int:
-    log = nf.read_log(args.log, args.sensor)
     target = Path(args.yaml)
     _check_user_file(target, [Path(args.log)], "--yaml", args.force, "noise.yaml")
     if args.plot:
         if Path(args.plot).suffix.lower() != ".png":
             raise OutputError(f"--plot {args.plot}: give a .png file name")
         _check_user_file(args.plot, [Path(args.log), target], "--plot", args.force, "allan.png")
-    fit = nf.fit_log(log)
+    fit = calibopt.fit_noise(args.log, args.sensor)
+    log, sec = fit.log, fit.noise_section
     for w in fit.warnings:
         print(f"calibopt: warning: {log.path}: {w}", file=sys.stderr)
     text = nf.yaml_text(fit, log)
     # both outputs made beside their targets first, then renamed: they appear together or not at all
     _write_together([*([(Path(args.plot), lambda tmp: nf.plot(fit, tmp))] if args.plot else []), (target, text)])
-    sec = nf.noise_section(fit)
     print(f"calibopt: {args.sensor} noise from {log.data.shape[0]} samples every {log.sample_period_s:g} s: "
           + ", ".join(f"{k} {v:.4g}" for k, v in sec.items()) + f"; wrote {target}"
           + (f" and {args.plot}" if args.plot else ""))

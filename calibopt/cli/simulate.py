@@ -6,10 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from calibopt.cli._common import (
-    _positive_seconds,
-)
-from calibopt.config import load_study
+import calibopt
+from calibopt.cli._common import _positive_seconds
 from calibopt.errors import CalibOptError
 from calibopt.outputs import check_user_file as _check_user_file
 from calibopt.outputs import write_text as _write_text
@@ -23,15 +21,15 @@ def command(args: argparse.Namespace) -> int:
     target = Path(args.out or args.static_log)
     flag = "--out" if args.out else "--static-log"
     _check_user_file(target, [Path(args.study)], flag, args.force, "telemetry.csv")
-    study = load_study(args.study, need_maneuver=args.out is not None)
+    study = calibopt.load_study(args.study, need_maneuver=args.out is not None)
     if args.out:
-        df = files.telemetry_frame(study, args.seed, args.ground_segment)
+        df = calibopt.telemetry_table(study, args.seed, args.ground_segment)
         what = "ground-segment telemetry (time_utc, yaw_deg, roll_arcsec, pitch_arcsec)" if args.ground_segment \
             else "telemetry"
         if args.ground_segment:
             print(f"calibopt: time stamps from {files.epoch_of(study)[1]}", file=sys.stderr)
     else:
-        df = files.static_log_frame(study, args.sensor, args.duration, args.seed)
+        df = calibopt.static_log(study, args.sensor, args.duration, args.seed)
         what = f"a static {args.sensor} log of {args.duration:g} s"
     _write_text(target, df.to_csv(index=False, float_format="%.12g"))
     print(f"calibopt: wrote {what}, {len(df)} rows, to {target} (seed "

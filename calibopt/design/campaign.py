@@ -37,6 +37,7 @@ from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.parallel import die_with_parent, single_core, stop_workers, workers_for
 from calibopt.progress import reporter
+from calibopt.results import ArmSummary
 from calibopt.sections import Study
 from calibopt.sim import batch
 from calibopt.sim.program import YawProgram
@@ -236,15 +237,15 @@ def _row(base, est, truth, S, window, success: bool, failure: str = "") -> dict[
 FAILED_FRACTION_FLAG = 0.01
 
 
-def failure_flags(mc: dict[str, dict[str, Any]]) -> list[str]:
+def failure_flags(mc: dict[str, ArmSummary]) -> list[str]:
     """One line per arm of :func:`summarise` with more than :data:`FAILED_FRACTION_FLAG` failed draws."""
     out = []
     for arm, m in mc.items():
-        if m["failed_fraction"] > FAILED_FRACTION_FLAG:
-            why = "; ".join(f"{n} x {r}" for r, n in list(m["failure_reasons"].items())[:2])
-            out.append(f"{arm}: {m['n_failed_fits']} of {m['n_draws_attempted']} draws failed "
-                       f"({100 * m['failed_fraction']:.1f} %, more than {100 * FAILED_FRACTION_FLAG:g} %); its RMS "
-                       f"is over the {m['n_draws']} that gave an answer ({why})")
+        if m.failed_fraction > FAILED_FRACTION_FLAG:
+            why = "; ".join(f"{n} x {r}" for r, n in list(m.failure_reasons.items())[:2])
+            out.append(f"{arm}: {m.n_failed_fits} of {m.n_draws_attempted} draws failed "
+                       f"({100 * m.failed_fraction:.1f} %, more than {100 * FAILED_FRACTION_FLAG:g} %); its RMS "
+                       f"is over the {m.n_draws} that gave an answer ({why})")
     return out
 
 
@@ -252,7 +253,7 @@ def failure_flags(mc: dict[str, dict[str, Any]]) -> list[str]:
 PREDICTION_FLAG_FACTOR = 1.2
 
 
-def prediction_flags(mc: dict[str, dict[str, Any]], predicted: dict[str, dict[str, float]]) -> list[str]:
+def prediction_flags(mc: dict[str, ArmSummary], predicted: dict[str, dict[str, float]]) -> list[str]:
     """One line per arm whose predicted RMS (exact information) lies outside its Monte Carlo RMS's 95 % interval
     widened by :data:`PREDICTION_FLAG_FACTOR`, on some axis: the estimator and its prediction disagree there,
     and the prediction of that arm is not to be relied on."""
@@ -260,13 +261,13 @@ def prediction_flags(mc: dict[str, dict[str, Any]], predicted: dict[str, dict[st
     for arm, pred in predicted.items():
         bad = []
         for ax in AXES:
-            lo, hi = mc[arm]["rms_ci95_rad"][ax]
+            lo, hi = mc[arm].rms_ci95_rad[ax]
             p = pred.get(ax)
             if p and (p < lo / PREDICTION_FLAG_FACTOR or p > hi * PREDICTION_FLAG_FACTOR):
-                bad.append(f"{ax} x{mc[arm]['rms_rad'][ax] / p:.2f}")
+                bad.append(f"{ax} x{mc[arm].rms_rad[ax] / p:.2f}")
         if bad:
             out.append(f"{arm}: the Monte Carlo RMS is not the predicted one ({', '.join(bad)} the prediction, "
-                       f"beyond the {mc[arm]['n_draws']} draws' 95 % interval): its prediction is not to be relied on")
+                       f"beyond the {mc[arm].n_draws} draws' 95 % interval): its prediction is not to be relied on")
     return out
 
 
@@ -354,7 +355,7 @@ def rms_interval(rms: float, n: int, level: float = 0.95) -> list[float]:
     return [float(rms * math.sqrt(n / chi2.ppf(1 - a, n))), float(rms * math.sqrt(n / chi2.ppf(a, n)))]
 
 
-def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
+def summarise(df: pd.DataFrame) -> dict[str, ArmSummary]:
     """Monte Carlo RMS of the excess error per arm and axis (closed form: the best window).
 
     A closed form is averaged over trial windows at the end of every stop; the best of them is reported, and its
@@ -376,14 +377,12 @@ def summarise(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
         window = str(g["window_s"].iloc[0]) if g["method"].iloc[0] in (Method.FOUR_POSITION.value,
                                                                         Method.STOP_AVERAGE.value) else None
         rms = {ax: float(np.sqrt((g[f"excess_{ax}_rad"] ** 2).mean())) for ax in AXES}
-        out[arm] = {"method": g["method"].iloc[0], "window_s": window, "n_draws": int(len(g)),
-                    "n_failed_fits": n_failed, "n_draws_attempted": n_attempted,
-                    "failed_fraction": n_failed / max(n_attempted, 1),
-                    "failure_reasons": {str(k): int(v) for k, v in reasons.items()},
-                    "rms_rad": rms,
-                    "rms_ci95_rad": {ax: rms_interval(rms[ax], len(g)) for ax in AXES},
-                    "rms_combination": {k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean()))
-                                        for k in COMBO_KEYS}}
+        out[arm] = ArmSummary(
+            method=g["method"].iloc[0], window_s=window, n_draws=int(len(g)), n_failed_fits=n_failed,
+            n_draws_attempted=n_attempted, failed_fraction=n_failed / max(n_attempted, 1),
+            failure_reasons={str(k): int(v) for k, v in reasons.items()}, rms_rad=rms,
+            rms_ci95_rad={ax: rms_interval(rms[ax], len(g)) for ax in AXES},
+            rms_combination={k: float(np.sqrt(((g[f"est_{k}"] - g[f"true_{k}"]) ** 2).mean())) for k in COMBO_KEYS})
     return out
 
 

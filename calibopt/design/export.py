@@ -19,15 +19,14 @@ from typing import Any
 
 from calibopt.config.checks import _check_physics
 from calibopt.errors import ConfigError
+from calibopt.results import DesignRecord, VariantRecord
 from calibopt.sections import Gains, Maneuver, Study
 from calibopt.sim.program import YawProgram
 
 _FIX = "give the design.json that calibopt design wrote"
 #: The keys of a design file (``design_json``; the maneuver is ``stops``, ``gains``, ``slew_rate_deg_s``,
 #: ``total_time_s``, the rest is the record of the design study that made it).
-DESIGN_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg", "dt_s",
-               "ehs_sample_period_s", "criterion", "predicted_rms_rad", "gains_matter", "variants", "seed",
-               "calibopt_version", "maneuver_sha256", "data_gaps_s", "keep_out_yaw_deg")
+DESIGN_KEYS = DesignRecord.keys()
 #: The keys of one stop of a design file.
 STOP_KEYS = ("yaw_deg", "dwell_s")
 #: The keys whose content ``maneuver_sha256`` covers (a hand edit of the maneuver is noticed).
@@ -131,8 +130,7 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     if not isinstance(d, dict):
         raise ConfigError(where, "expected a JSON object with stops", _FIX)
     if "stops" not in d and isinstance(d.get("design"), dict):  # the results of calibopt design
-
-        d = design_json(d)
+        d = design_json(d).to_dict()
     if sha256 is None:
         sha256 = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
     p = where
@@ -237,32 +235,20 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
     return out
 
 
-def design_json(results: dict[str, Any]) -> dict[str, Any]:
-    """The ``design.json`` contract."""
+def design_json(results: dict[str, Any]) -> DesignRecord:
+    """The ``design.json`` contract (:class:`calibopt.results.DesignRecord`) of a design study's results."""
     d = results["design"]
     man = {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
            "total_time_s": d["total_time_s"],
            **{k: d[k] for k in ("start_yaw_deg", "end_yaw_deg") if d.get(k) is not None}}
-    return {**man, "maneuver_sha256": maneuver_sha256(man), "dt_s": results["dt_s"],
-            "ehs_sample_period_s": results["sample_period_s"], "criterion": results["criterion"],
-            "predicted_rms_rad": results["predicted_rms_rad"],
-            "gains_matter": results["gains_matter"],
-            "variants": {k: {"design": v["design"], "criterion": v["criterion"],
-                             "predicted_rms_rad": v["predicted_rms_rad"],
-                             "monte_carlo_rms_rad": {a: m["rms_rad"] for a, m in v["monte_carlo"].items()},
-                             # every RMS is over the draws that gave an answer: the failed ones beside it
-                             "monte_carlo_failed_draws": {
-                                 a: {"n_failed": m["n_failed_fits"], "n_draws": m["n_draws_attempted"],
-                                     "failed_fraction": m["failed_fraction"], "reasons": m["failure_reasons"]}
-                                 for a, m in v["monte_carlo"].items()},
-                             "monte_carlo_flags": v["monte_carlo_flags"],
-                             "ratio_optimised_lsq_to_closed_form": v["ratio_optimised_lsq_to_closed_form"],
-                             "ratio_monte_carlo_to_predicted": v["ratio_monte_carlo_to_predicted"]}
-                         for k, v in results["variants"].items()},
-            "seed": results["seed"], "calibopt_version": results["calibopt_version"],
-            # the data gaps the design planned for (design.data_gaps_s): a record, not part of the maneuver
-            **({"data_gaps_s": results["data_gaps_s"]} if results.get("data_gaps_s") else {}),
-            **({"keep_out_yaw_deg": results["keep_out_yaw_deg"]} if results.get("keep_out_yaw_deg") else {})}
+    return DesignRecord(**{"start_yaw_deg": None, "end_yaw_deg": None, **man}, maneuver_sha256=maneuver_sha256(man),
+                        dt_s=results["dt_s"], ehs_sample_period_s=results["sample_period_s"],
+                        criterion=results["criterion"], predicted_rms_rad=results["predicted_rms_rad"],
+                        gains_matter=results["gains_matter"],
+                        variants={k: VariantRecord.of(v) for k, v in results["variants"].items()},
+                        seed=results["seed"], calibopt_version=results["calibopt_version"],
+                        data_gaps_s=results.get("data_gaps_s") or None,
+                        keep_out_yaw_deg=results.get("keep_out_yaw_deg") or None)
 
 
 def repeated_attitude_note(stops_rad: tuple[float, ...]) -> str | None:

@@ -291,8 +291,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                 "four-position lsq, stops only": _rms(block["stops_reference"] if block["stops_reference"] is not None
                                                       else prob.stops_excess(fpd)),
                 "optimised lsq, stops only": _rms(prob.stops_excess(best))}
-        cf = mc["four-position closed form"]["rms_rad"]
-        opt = mc["optimised lsq"]["rms_rad"]
+        cf = mc["four-position closed form"].rms_rad
+        opt = mc["optimised lsq"].rms_rad
         v = {
             "design": {**best.as_dict(), "total_time_s": window_s(best, st)},
             "criterion": {"name": prob.criterion.value, "value": block["criterion"],
@@ -307,7 +307,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
             "monte_carlo": mc,
             "monte_carlo_flags": failure_flags(mc) + prediction_flags(mc, pred),
             "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
-            "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm]["rms_rad"][ax] / pred[arm][ax]
+            "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm].rms_rad[ax] / pred[arm][ax]
                                                           if pred[arm][ax] else None) for ax in AXES}
                                                for arm in pred},
             "stability": {"damping_roll_yaw_pitch_yaw": damping(best.gains, prob.w0_rad_s),

@@ -14,8 +14,8 @@ from calibopt.choices import Method
 from calibopt.errors import CalibOptError
 from calibopt.estimation.four_position import estimate_four_position
 from calibopt.estimation.lsq import estimate_lsq
-from calibopt.estimation.result import EstimateResult, FourPositionResult, LsqResult
 from calibopt.estimation.stop_average import estimate_stop_average
+from calibopt.results import EstimateResult, FourPositionResult, LsqResult
 from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 

@@ -23,8 +23,8 @@ import numpy as np
 
 from calibopt.errors import NEEDS_FOUR_POSITION, NEEDS_ONE_GAIN_SET, TelemetryError
 from calibopt.estimation.orbit_signal import orbit_signal_record, orbit_signals
-from calibopt.estimation.result import FourPositionResult
 from calibopt.model.linear import linearise
+from calibopt.results import FourPositionResult
 from calibopt.sections import EstimationSpec
 from calibopt.telemetry import Telemetry
 from calibopt.units import yaw_deg_text

@@ -182,7 +182,6 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
         theta = theta_all[n_sf:]
         fit = solve_step(rows if isinstance(rows, ReducedRows) else rows[:2], n_nuis, nat, -bound - theta,
                          bound - theta, opts.loss, opts.huber_threshold_sigma, prior)
-        fit.n_rows -= prob.grid.n_missing_readings  # the zero rows of readings a partial row lacks carry no data
         step = fit.theta[n_nuis:]
         scale2 = 1.0 if prob.weights_known else fit.rss / max(fit.n_rows - fit.theta.size, 1)
         sig_all = np.sqrt(np.maximum(np.diag(fit.cov)[n_front:], 0.0) * scale2)

@@ -87,11 +87,6 @@ class Grid:
         return self.channels.sum(axis=1) == 2
 
     @property
-    def n_missing_readings(self) -> int:
-        """Readings missing at recorded nodes (their whitened innovation rows are zero)."""
-        return int(2 * self.n_recorded - np.count_nonzero(self.measured))
-
-    @property
     def n_partial(self) -> int:
         """Recorded nodes with one reading."""
         return int(np.count_nonzero(self.channels.sum(axis=1) == 1))

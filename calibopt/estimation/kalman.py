@@ -349,7 +349,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     if residuals_of is not None:
         return w_e0
     if reduce:
-        return ReducedRows(w_e0, w_E, acc, col2), S
+        # a reading a node lacks gives a zero row: the rows with data are the readings recorded
+        return ReducedRows(w_e0, w_E, acc, col2, int(np.count_nonzero(grid.measured))), S
     return w_e0, w_E, S
 
 

@@ -27,6 +27,7 @@ class LinearSolve:
     cov: np.ndarray
     r22_nat: np.ndarray  # Cholesky factor of the parameters' marginal information, natural units
     rss: float
+    #: the rows that carry data (readings recorded), for the residual variance's degrees of freedom
     n_rows: int
     solver_status: str
     solve_time_s: float
@@ -39,13 +40,15 @@ class ReducedRows:
 
     ``r_aug``: the R factor of the unscaled ``[A | b]`` (telemetry rows), so ``||A theta - b||^2 =
     ||R theta - z||^2 + rho^2`` exactly; ``col2``: the column sums of squares of ``A``; ``w_E32``: the rows in
-    float32 for the residuals (they multiply the step, which is small where residuals are reported), or None.
+    float32 for the residuals (they multiply the step, which is small where residuals are reported), or None;
+    ``n_data``: the rows that carry data (a reading a node lacks gives a zero row), counted as they were made.
     """
 
     w_e0: np.ndarray
     w_E32: np.ndarray | None
     r_aug: np.ndarray
     col2: np.ndarray
+    n_data: int
 
     @property
     def n_theta(self) -> int:
@@ -197,10 +200,10 @@ def _result(xs, rinv, R, col, nat, n_nuis, rows, status, t0) -> LinearSolve:
             res = rows.w_e0.copy()
             for i in range(0, res.shape[0], QR_BLOCK_ROWS):
                 res[i:i + QR_BLOCK_ROWS] -= rows.w_E32[i:i + QR_BLOCK_ROWS] @ theta
-        n_rows = rows.w_e0.size
+        n_rows = rows.n_data
     else:
         A, b = rows[1].reshape(-1, rows[1].shape[-1]), rows[0].reshape(-1)
         res = (b - A @ theta).reshape(-1, 2)
         rss = float(res.ravel() @ res.ravel())
-        n_rows = b.size
+        n_rows = int(np.count_nonzero(np.any(A != 0.0, axis=1) | (b != 0.0)))  # a reading a node lacks: a zero row
     return LinearSolve(theta, cov, r22, rss, n_rows, status, time.perf_counter() - t0, res)

@@ -45,7 +45,6 @@ from calibopt.estimation.problem import (
     nuisance_keys,
     reset_problem,
 )
-from calibopt.estimation.result import STATUS_FAILED, STATUS_OK, LsqResult
 from calibopt.estimation.slew_tests import (
     NOISE_FREE_RMS_RAD,
     SLEW_TEST_ALPHA,
@@ -59,6 +58,7 @@ from calibopt.estimation.slew_tests import (
 from calibopt.model.frames import attitude_of
 from calibopt.model.gyrocompass import LOOP_PARAM_NAMES
 from calibopt.model.names import COMBO_KEYS, MISALIGNMENT_KEYS, SCALE_FACTOR_KEYS
+from calibopt.results import STATUS_FAILED, STATUS_OK, LsqResult
 from calibopt.sections import EstimationSpec, Study, as_spec
 from calibopt.telemetry import Telemetry
 

@@ -24,15 +24,11 @@ from calibopt.estimation.four_position import average_stops, less_orbit, orbit_a
 from calibopt.estimation.identifiability import require_stop_identifiable
 from calibopt.estimation.orbit_signal import orbit_signal_record
 from calibopt.estimation.problem import natural_scale, param_map
-from calibopt.estimation.result import EstimateResult
 from calibopt.model.linear import linearise
 from calibopt.model.names import COMBO_KEYS
+from calibopt.results import StopAverageResult
 from calibopt.sections import EstimationSpec
 from calibopt.telemetry import Telemetry
-
-
-class StopAverageResult(EstimateResult):
-    """Result of the generalised eq. (14) (:func:`estimate_stop_average`)."""
 
 
 def steady_signal_map(psi_rad: float, spec: EstimationSpec, gains=None) -> np.ndarray:

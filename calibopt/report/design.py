@@ -19,6 +19,7 @@ from calibopt.model.names import AXES  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
 from calibopt.report.review import review_data  # noqa: E402
 from calibopt.report.study import _png, text_lines  # noqa: E402
+from calibopt.results import ArmSummary  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
 
@@ -88,8 +89,8 @@ def figure_rms(results):
         w = 0.8 / len(arms)
         for k, arm in enumerate(arms):
             m = v["monte_carlo"][arm]
-            mc = np.array([m["rms_rad"][a] / ARCSEC for a in AXES])
-            ci = np.array([m["rms_ci95_rad"][a] for a in AXES]).T / ARCSEC
+            mc = np.array([m.rms_rad[a] / ARCSEC for a in AXES])
+            ci = np.array([m.rms_ci95_rad[a] for a in AXES]).T / ARCSEC
             off = (k - (len(arms) - 1) / 2) * w
             ax.bar(x + off, mc, w * 0.92, label=f"{arm} (Monte Carlo)", yerr=[mc - ci[0], ci[1] - mc], capsize=2,
                    error_kw={"lw": 0.8})
@@ -169,17 +170,17 @@ def _rows(results):
         for arm in _arms(v):
             mc = v["monte_carlo"][arm]
             pr = v["predicted"].get(arm)
-            rows.append({"variant": name, "design / estimator": arm, "window [s]": mc["window_s"] or "–",
-                         "draws": str(mc["n_draws"]) + f" ({mc.get('n_failed_fits', 0)} failed)",
+            rows.append({"variant": name, "design / estimator": arm, "window [s]": mc.window_s or "–",
+                         "draws": f"{mc.n_draws} ({mc.n_failed_fits} failed)",
                          **{f"MC {a} [″] (95 %)": _with_interval(mc, a) for a in AXES},
                          **{f"pred. {a} [″]": (f"{pr[a] / ARCSEC:.2f}" if pr and pr[a] is not None else "–")
                             for a in AXES}})
     return rows
 
 
-def _with_interval(mc: dict[str, Any], axis: str) -> str:
-    lo, hi = (x / ARCSEC for x in mc["rms_ci95_rad"][axis])
-    return f"{mc['rms_rad'][axis] / ARCSEC:.2f} ({lo:.2f}–{hi:.2f})"
+def _with_interval(mc: ArmSummary, axis: str) -> str:
+    lo, hi = (x / ARCSEC for x in mc.rms_ci95_rad[axis])
+    return f"{mc.rms_rad[axis] / ARCSEC:.2f} ({lo:.2f}–{hi:.2f})"
 
 
 def _stability_text(st: dict[str, Any]) -> str:
@@ -297,7 +298,7 @@ def _summary_page(results):
         lines.append("   optimised lsq / four-position closed form (MC RMS): "
                      + ", ".join(f"{a} {r[a]:.3f}" for a in AXES))
         lines.append("   Monte Carlo / predicted (optimised lsq): " + ", ".join(f"{a} {m[a]:.2f}" for a in AXES))
-        failed = {a: mc["n_failed_fits"] for a, mc in vv["monte_carlo"].items() if mc.get("n_failed_fits")}
+        failed = {a: mc.n_failed_fits for a, mc in vv["monte_carlo"].items() if mc.n_failed_fits}
         lines.append("   failed draws (every RMS is over the rest): "
                      + (", ".join(f"{a} {n}" for a, n in failed.items()) if failed else "none"))
         lines += [f"   FLAG: {f}" for f in vv.get("monte_carlo_flags", [])]

@@ -8,6 +8,7 @@ from datetime import datetime, timezone
 from typing import Any
 
 from calibopt.model.names import AXES
+from calibopt.results import ArmSummary, arm_summary
 from calibopt.units import ARCSEC, ARW_UNITS, DEG_PER_H
 
 
@@ -15,9 +16,9 @@ def _arcsec(x: float | None) -> str:
     return "–" if x is None else f"{x / ARCSEC:.1f}″"
 
 
-def _ci(mc: dict[str, Any], ax: str) -> str:
-    lo, hi = mc["rms_ci95_rad"][ax]
-    return f"{mc['rms_rad'][ax] / ARCSEC:.1f}″ ({lo / ARCSEC:.1f}–{hi / ARCSEC:.1f})"
+def _ci(mc: ArmSummary, ax: str) -> str:
+    lo, hi = mc.rms_ci95_rad[ax]
+    return f"{mc.rms_rad[ax] / ARCSEC:.1f}″ ({lo / ARCSEC:.1f}–{hi / ARCSEC:.1f})"
 
 
 def _noise_text(n: dict[str, Any] | None) -> str:
@@ -40,12 +41,13 @@ def _noise_text(n: dict[str, Any] | None) -> str:
 def review_data(results: dict[str, Any], design_sha256: str | None = None) -> dict[str, Any]:
     """Everything the review page shows, as plain text cells."""
     v = results["variants"]["realistic"]
-    mc, pred = v["monte_carlo"], v["predicted"]
+    mc = {a: arm_summary(m) for a, m in v["monte_carlo"].items()}  # records, or a results.json read back
+    pred = v["predicted"]
     req = results.get("requirement_rad")
     rows, worst = [], None
     for ax in AXES:
         p = pred["optimised lsq"][ax]
-        hi = mc["optimised lsq"]["rms_ci95_rad"][ax][1]
+        hi = mc["optimised lsq"].rms_ci95_rad[ax][1]
         margin = None if req is None else req / max(p, hi)
         worst = margin if worst is None or (margin is not None and margin < worst) else worst
         rows.append({"axis": ax, "requirement": _arcsec(req), "predicted": _arcsec(p),
@@ -69,7 +71,7 @@ def review_data(results: dict[str, Any], design_sha256: str | None = None) -> di
         verdict = (f"DOES NOT MEET the requirement of {req / ARCSEC:.1f}″: smallest margin {worst:.2f} (requirement "
                    "over the larger of the prediction and the Monte Carlo's upper 95 % bound)")
     d = v["design"]
-    failed = sum(m.get("n_failed_fits", 0) for m in mc.values())
+    failed = sum(m.n_failed_fits for m in mc.values())
     ratio = v["ratio_optimised_lsq_to_closed_form"]
     header = [("study", results["study"]), ("calibopt version", results["calibopt_version"]),
               ("design file", "design.json" + (f", sha256 {design_sha256}" if design_sha256 else "")),
