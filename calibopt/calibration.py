@@ -19,7 +19,7 @@ from calibopt.estimation import estimate
 from calibopt.model.gyrocompass import ERROR_NAMES, OUTPUT_NAMES, PARAM_INDEX
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.sections import Study
-from calibopt.sim.program import Stop, YawProgram
+from calibopt.sim.program import Stop, YawProgram, flown_program
 from calibopt.sim.simulator import SimResult, Simulator, initial_state
 from calibopt.telemetry import Telemetry
 from calibopt.timescales import utc_text
@@ -75,14 +75,13 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
     """Program of ``stops``, prefixed by a one-sample stop at ``from_yaw`` (then a slew) if given, flown from
     ``t0_s`` on the orbit's clock (the time-varying orbital rates of an eccentric orbit).
 
-    The commands are flown as a spacecraft flies them (:meth:`YawProgram.build` ``exact``): a slew lasts
+    The commands are flown as a spacecraft flies them (:func:`calibopt.sim.program.flown_program`): a slew lasts
     ``|delta| / rate`` and a stop its dwell, so boundaries may fall between samples; the program ends on a sample.
     """
     m = study.sample_grid.steps_per_sample
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
-    prog = YawProgram.build(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, align_steps=m,
-                          exact=True)
-    return prog.on_orbit(study.loop.orbit_rates, t0_s), len(prefix)
+    return flown_program(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, m,
+                         study.loop.orbit_rates, t0_s), len(prefix)
 
 
 def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:

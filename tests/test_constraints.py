@@ -18,7 +18,7 @@ from test_design import STUDY as DESIGN_STUDY
 from calibopt import ConfigError, study_from_dict
 from calibopt.design.campaign import Arm, _runs, _windows, run_campaign, summarise
 from calibopt.design.information import GAP_EDGE_S, recorded_fraction
-from calibopt.design.maneuvers import allowed_intervals, design_grid_telemetry, flown_program, in_gaps, in_keep_out
+from calibopt.design.maneuvers import allowed_intervals, design_grid_telemetry, design_program, in_gaps, in_keep_out
 from calibopt.design.optimise import optimise
 from calibopt.design.problem import SLEW_ROBUST_TOL
 from calibopt.design.run import problem_from_study
@@ -95,7 +95,7 @@ def test_the_design_model_with_gaps_agrees_with_the_exact_information(gapped, no
     fp = pg.four_position()
     tel = design_grid_telemetry(fp, gapped)
     full = design_grid_telemetry(fp, nominal)
-    prog = flown_program(fp, gapped)
+    prog = design_program(fp, gapped)
     t_win = full.t_s - prog.t0_s + fp.entry_slew_s
     assert tel.t_s.size == full.t_s.size - in_gaps(t_win, GAPS).sum()
     assert not in_gaps(tel.t_s - prog.t0_s + fp.entry_slew_s, GAPS).any()
@@ -123,7 +123,7 @@ def test_the_monte_carlo_loses_the_gap_samples_and_matches_the_prediction(gapped
     draws against the exact prediction with the gaps, within the 95 % interval's width."""
     pg = problem_from_study(gapped)
     fp = pg.four_position()
-    prog = flown_program(fp, gapped)
+    prog = design_program(fp, gapped)
     rec = ~in_gaps(prog.times_s() + fp.entry_slew_s, GAPS)
     wins, labels, parts = _windows(prog, rec)
     for (a, b) in wins:
@@ -203,7 +203,7 @@ def test_the_design_keeps_every_stop_out_and_is_flown_so(nominal):
     for r in starts:
         if r.success:
             assert not any(in_keep_out(y, ko) for y in r.design.yaw_rad), np.degrees(r.design.yaw_rad)
-    prog = flown_program(best, st)
+    prog = design_program(best, st)
     for s in prog.stop_segments():
         assert not in_keep_out(s.yaw_start_rad, ko) and s.yaw_start_rad == s.yaw_end_rad
     # the four-position maneuver turned to clear them (30, 125, 210, 300 deg; the symmetric designs all stop at 0)

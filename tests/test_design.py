@@ -14,7 +14,7 @@ from calibopt.design import four_position_fitted, problem_from_study
 from calibopt.design.campaign import Arm, run_campaign, summarise
 from calibopt.design.criteria import damping, stability_margin
 from calibopt.design.information import NoiseDensities, information_graph, steady_error_map
-from calibopt.design.maneuvers import Design, exact_information, flown_program, transition_s, window_s
+from calibopt.design.maneuvers import Design, design_program, exact_information, transition_s, window_s
 from calibopt.design.optimise import optimise
 from calibopt.design.problem import DesignProblem
 from calibopt.estimation import identifiability as ident
@@ -128,7 +128,7 @@ def test_optimiser_respects_time_dwell_and_stability(study):
             # the budget holds the entry slew from yaw 0, the flight as flown and the exit slew back to 0
             w = window_s(r.design, study)
             assert w <= prob.t_max_s + 1e-9
-            assert w == pytest.approx(flown_program(r.design, study).duration_s + transition_s(
+            assert w == pytest.approx(design_program(r.design, study).duration_s + transition_s(
                 0.0, r.design.yaw_rad[0], prob.slew_rate_rad_s) + transition_s(r.design.yaw_rad[-1], 0.0,
                                                                                  prob.slew_rate_rad_s))
             assert min(r.design.dwell_s) >= prob.min_dwell_s - 1e-9

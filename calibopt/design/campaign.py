@@ -28,7 +28,7 @@ import pandas as pd
 from calibopt.calibration import true_corrections
 from calibopt.choices import Executor, Method, SlewHandling, values
 from calibopt.design.information import steady_error_map
-from calibopt.design.maneuvers import Design, design_spec, flown_program, recorded_steps
+from calibopt.design.maneuvers import Design, design_program, design_spec, recorded_steps
 from calibopt.errors import CalibOptError, TelemetryError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.lsq import estimate_lsq
@@ -143,7 +143,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
     every = m * study.simulation.telemetry_every
     rows: list[dict[str, Any]] = []
     for arm in arms:
-        prog = flown_program(arm.design, study)
+        prog = design_program(arm.design, study)
         gains = arm.design.gains
         p = params.copy()
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains

@@ -2,7 +2,7 @@
 
 A design file (written by ``calibopt design`` or by hand) gives the stops (``yaw_deg``, ``dwell_s``),
 the calibration ``gains`` (k1, k2, k3 [1/s]) and ``slew_rate_deg_s``. It is flown as a spacecraft
-flies its commands (:meth:`calibopt.sim.program.YawProgram.build` with ``exact``): each slew at the rate
+flies its commands (:func:`calibopt.sim.program.flown_program`): each slew at the rate
 limit for ``|delta| / rate`` seconds the short way round, each stop for its dwell, from the first stop's
 yaw, wherever that puts the boundaries; the table ``maneuver.csv`` gives their exact times, and
 ``calibopt estimate --maneuver maneuver.csv`` reads them back (:func:`calibopt.ops.commands.read_table`).
@@ -21,7 +21,6 @@ from calibopt.config.checks import _check_physics
 from calibopt.errors import ConfigError
 from calibopt.results import DesignRecord, VariantRecord
 from calibopt.sections import Gains, Maneuver, Study
-from calibopt.sim.program import YawProgram
 
 _FIX = "give the design.json that calibopt design wrote"
 #: The keys of a design file (``design_json``; the maneuver is ``stops``, ``gains``, ``slew_rate_deg_s``,
@@ -200,13 +199,6 @@ def window_note(study: Study, flown: Study) -> str | None:
             f"({min(flown.maneuver.dwells_s):g} s): the stop averages (four-position, stop-average) use the second "
             "half of each stop instead (results.json window_s: null); give a window no longer than the shortest "
             "dwell to average over it")
-
-
-def flown_program(maneuver: Maneuver, dt_s: float, steps_per_sample: int) -> YawProgram:
-    """The yaw program that flies ``maneuver`` as commanded (slews of ``|delta| / rate``, boundaries anywhere; the
-    program ends on a sample)."""
-    return YawProgram.build(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, align_steps=steps_per_sample,
-                            exact=True)
 
 
 def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = None) -> dict[str, Any]:

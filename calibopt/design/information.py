@@ -32,7 +32,7 @@ against which designs are finally compared.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -48,7 +48,9 @@ N_PAR = len(COMBO_KEYS)
 
 @dataclass(frozen=True)
 class NoiseDensities:
-    """Continuous-time noise of the design model (SI units)."""
+    """Continuous-time noise of the design model (SI units): the densities of the study's one noise model
+    (:class:`calibopt.sim.noise.NoiseModel`; scaled through :meth:`~calibopt.sim.noise.NoiseModel.scaled`, then
+    read again). The design model has no bias-instability or periodic term."""
 
     ehs_white_rad: float  # 1 sigma per EHS sample
     sample_period_s: float
@@ -64,12 +66,6 @@ class NoiseDensities:
         return cls(n.ehs_white_rad or 1e-9, ts, n.ehs_markov_rad, n.ehs_markov_time_s,
                    float(np.hypot(n.gyro_arw_rad_sqrt_s, n.gyro_white_rad_s * np.sqrt(study.simulation.dt_s))),
                    study.simulation.telemetry_every)
-
-    def scaled(self, k: float) -> NoiseDensities:
-        """Every sigma of the design model times ``k`` (as :meth:`calibopt.sim.noise.NoiseModel.scaled` does for
-        the simulated noise; the design model has no bias-instability or periodic term to scale)."""
-        return replace(self, ehs_white_rad=self.ehs_white_rad * k, markov_rad=self.markov_rad * k,
-                       gyro_arw_rad_sqrt_s=self.gyro_arw_rad_sqrt_s * k)
 
 
 def steady_error_map(gains_1_s: tuple[float, float, float], w0_rad_s: float) -> np.ndarray:

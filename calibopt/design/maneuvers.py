@@ -13,12 +13,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from calibopt.calibration import grid_telemetry
-from calibopt.design import export
 from calibopt.errors import DesignError
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
 from calibopt.model.names import COMBO_KEYS
 from calibopt.sections import Maneuver, Study
+from calibopt.sim.program import flown_program
 
 
 @dataclass(frozen=True)
@@ -141,19 +141,19 @@ def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarra
     return _axis_excess(info, S)
 
 
-def flown_program(design: Design, study: Study):
-    """The yaw program that flies ``design`` as commanded (:func:`calibopt.design.export.flown_program`: slews of
+def design_program(design: Design, study: Study):
+    """The yaw program that flies ``design`` as commanded (:func:`calibopt.sim.program.flown_program`: slews of
     ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
 
-    m = study.sample_grid.steps_per_sample
     man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
-    return export.flown_program(man, study.simulation.dt_s, m).on_orbit(study.loop.orbit_rates)
+    return flown_program(man.stops(), design.slew_rate_rad_s, study.simulation.dt_s,
+                         study.sample_grid.steps_per_sample, study.loop.orbit_rates)
 
 
 def window_s(design: Design, study: Study) -> float:
     """The time the design takes from the window's start [s]: the entry slew, the calibration flight as flown (it
     ends on a sample) and the exit slew (the budget ``design.t_max_s`` holds them all)."""
-    return flown_program(design, study).duration_s + design.entry_slew_s + design.exit_slew_s
+    return design_program(design, study).duration_s + design.entry_slew_s + design.exit_slew_s
 
 
 def finalise(design: Design, problem: Budget, study: Study) -> Design:
@@ -222,7 +222,7 @@ def blind_stops(design: Design, study: Study) -> list[int]:
     gaps = study.design.data_gaps_s
     if not gaps:
         return []
-    prog = flown_program(design, study)
+    prog = design_program(design, study)
     rec = recorded_steps(design, prog, gaps)
     return [s.stop_index for s in prog.stop_segments() if not rec[s.first_step:s.last_step].any()]
 
@@ -232,7 +232,7 @@ def design_grid_telemetry(design: Design, study: Study):
     samples in the study's data gaps (``design.data_gaps_s``, from the window's start: the entry slew's start)
     missing."""
 
-    prog = flown_program(design, study)
+    prog = design_program(design, study)
     tel = grid_telemetry(study, prog)
     gaps = study.design.data_gaps_s
     if not gaps:

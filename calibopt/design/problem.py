@@ -114,7 +114,8 @@ class GyrocompassModel:
         return self.study if self.study.design == problem.options else replace(self.study, design=problem.options)
 
     def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        noise = problem.noise if scale == 1.0 else problem.noise.scaled(scale)
+        # every sigma times `scale` through the one scaling of the noise model (NoiseModel.scaled)
+        noise = problem.noise if scale == 1.0 else NoiseDensities.from_study(self.study.with_noise_scaled(scale))
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                               noise, gains_free, problem.n_rk(n), problem.scale_factor_prior, problem.data_gaps_s)
 

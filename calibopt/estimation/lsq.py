@@ -102,10 +102,10 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     rejected = None
     if mode is SlewHandling.RESET:
         chosen = gauss_newton(reset_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
-        slews["used"] = "reset"
+        slews["used"] = SlewHandling.RESET.value
     else:
         chosen = gauss_newton(make_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
-        slews["used"] = "model"
+        slews["used"] = SlewHandling.MODEL.value
         quiet = mode is SlewHandling.AUTO and chosen.converged and noise_free(chosen)
         if quiet:
             slews["test"] = None
@@ -158,7 +158,7 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                 apart = shift["max_shift_angle_equivalent_rad"] > shift["floor_angle_equivalent_rad"]
                 if p_value < SLEW_TEST_ALPHA and apart and robust.converged:
                     chosen = robust
-                    slews["used"] = "reset"
+                    slews["used"] = SlewHandling.RESET.value
                     slews["note"] = ("the telemetry contradicts the model of the slews (p = "
                                      f"{p_value:.2g}); the estimate uses the stops only, with the loop "
                                      "state free at the start of every stop")
@@ -167,7 +167,7 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
                                 "of the stops alone did not converge: no consistent estimate (check the "
                                 "stabilisation mode and the gyro scale factors, or use estimation.slews: reset)")
     out = _report(chosen, tel)
-    if mode is SlewHandling.AUTO and slews.get("used") == "reset":
+    if mode is SlewHandling.AUTO and slews.get("used") == SlewHandling.RESET.value:
         # a fallback is never silent: one line wherever warnings go (stderr, the reports, the summary)
         out["warnings"].insert(0, f"the slew model was rejected (p = {slews['test']['p_value']:.2g} < "
                                f"{SLEW_TEST_ALPHA:g}): the estimate uses the stops only, with larger sigmas; check "
@@ -186,7 +186,8 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
             out["warnings"].append(f"the estimate leans on the gyro scale factors being zero: 100 ppm per axis, which "
                                    f"the telemetry cannot tell from none, would move {k} by {v:.1f} sigma (declare "
                                    "estimation.gyro_scale_factor_ppm with the gyros' spec)")
-    if (not rejected and slews.get("used") == "reset" and mode is SlewHandling.AUTO and chosen.prob.weights_known
+    if (not rejected and slews.get("used") == SlewHandling.RESET.value and mode is SlewHandling.AUTO
+            and chosen.prob.weights_known
             and out["residuals"]["chi2_per_sample"] <= CHI2_REJECT):  # (beyond it, the plainer message below)
         rejected = _fallback_inconsistent(out["residuals"], slews["test"]["p_value"])
     if rejected:

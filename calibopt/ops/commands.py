@@ -2,7 +2,7 @@
 
 The table holds the whole window: the **entry slew** from the operational attitude (``start_yaw``, default yaw 0)
 to the first stop, the calibration flight exactly as the design's Monte Carlo flies it
-(:func:`calibopt.design.export.flown_program`: slews of ``|delta| / rate`` the short way, stops of their dwells,
+(:func:`calibopt.sim.program.flown_program`: slews of ``|delta| / rate`` the short way, stops of their dwells,
 the last stop running on to a whole sample), and the **exit slew** back to ``end_yaw``. Both transition slews count
 in the design's budget ``design.t_max_s`` (:func:`calibopt.design.maneuvers.window_s`).
 
@@ -22,12 +22,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from calibopt.design.export import flown_program
 from calibopt.design.maneuvers import transition_s
 from calibopt.errors import ConfigError
 from calibopt.ops.attitude import body_quaternions
 from calibopt.sections import Maneuver
-from calibopt.sim.program import YawProgram, _slew_delta
+from calibopt.sim.program import YawProgram, _slew_delta, flown_program
 from calibopt.timescales import utc_text
 
 #: The contract columns of ``maneuver.csv`` (always), then the UTC columns (when an epoch is known), then the
@@ -137,7 +136,7 @@ class CommandPlan:
 def plan(maneuver: Maneuver, dt_s: float, steps_per_sample: int, start_yaw_rad: float | None,
          end_yaw_rad: float | None, exit_start_s: float | None = None) -> CommandPlan:
     """The command plan of ``maneuver`` flown on the grid ``dt_s`` x ``steps_per_sample``."""
-    prog = flown_program(maneuver, dt_s, steps_per_sample)
+    prog = flown_program(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, steps_per_sample)
     return CommandPlan(maneuver, prog, start_yaw_rad, end_yaw_rad,
                        prog.duration_s if exit_start_s is None else max(prog.duration_s, exit_start_s))
 

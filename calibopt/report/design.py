@@ -15,6 +15,7 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
+from calibopt.choices import Criterion  # noqa: E402
 from calibopt.model.names import AXES  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
 from calibopt.report.review import review_data  # noqa: E402
@@ -126,7 +127,7 @@ def _plain_ticks(ax, which: str = "both") -> None:
 def figure_pareto(results):
     v = results["variants"]["realistic"]
     p = [q for q in (v.get("pareto") or []) if q["criterion"] is not None]
-    expected = results["criterion_name"] == "expected_error"  # only then is sqrt(criterion) an angle
+    expected = results["criterion_name"] == Criterion.EXPECTED_ERROR.value  # only then is sqrt(crit) an angle
     fig, ax = plt.subplots(figsize=(10, 4))
 
     def shown(c):

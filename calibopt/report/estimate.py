@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
+from calibopt.choices import SlewHandling  # noqa: E402
 from calibopt.report.study import _png, text_lines  # noqa: E402
 
 #: Lags of the autocorrelation plot [samples].
@@ -110,7 +111,8 @@ def slew_text(result: dict[str, Any]) -> str:
         return f"the slews: {sl['used']} (estimation.slews: {sl.get('requested', sl['used'])}; no test asked)"
     return (f"the slew test (is the slew model consistent with the stops?): p = {t['p_value']:.3g} against alpha "
             f"{t['alpha']:g}; the fit used {sl['used']}"
-            + (" (the telemetry rejected the slew model: the stops alone)" if sl["used"] == "reset" else ""))
+            + (" (the telemetry rejected the slew model: the stops alone)"
+               if sl["used"] == SlewHandling.RESET.value else ""))
 
 
 def summary_rows(result: dict[str, Any], corrections: dict[str, Any]) -> list[tuple[str, str]]:

@@ -17,6 +17,7 @@ import yaml  # noqa: E402
 from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
+from calibopt.choices import SlewHandling  # noqa: E402
 from calibopt.errors import NEEDS_FOUR_POSITION, NEEDS_ONE_GAIN_SET, UNIDENTIFIABLE  # noqa: E402
 from calibopt.model.names import AXES, COMBO_LABELS  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
@@ -95,7 +96,7 @@ def methods_table(results: dict[str, Any]) -> list[dict[str, str]]:
             text = sl["used"]
             if test:
                 text += f" (test p = {test['p_value']:.2g}"
-                if sl["used"] == "model" and test["p_value"] < test["alpha"]:
+                if sl["used"] == SlewHandling.MODEL.value and test["p_value"] < test["alpha"]:
                     text += (f"; shift {test['max_shift_angle_equivalent_rad'] / ARCSEC:.2g}″ below "
                              f"{test['floor_angle_equivalent_rad'] / ARCSEC:.2g}″")
                 text += ")"

@@ -260,3 +260,14 @@ def _slew_delta(target_rad: float, yaw_rad: float) -> float:
     """The slew from ``yaw_rad`` to ``target_rad`` the short way round (``+pi`` at exactly 180 deg)."""
     delta = math.remainder(target_rad - yaw_rad, 2 * math.pi)
     return math.pi if math.isclose(abs(delta), math.pi) else delta
+
+
+def flown_program(stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float, steps_per_sample: int,
+                  orbit_rates: Any = None, t0_s: float = 0.0) -> YawProgram:
+    """The one builder of a program as a spacecraft flies its commands (every flight, design and command table uses
+    it): each slew at the rate limit for ``|delta| / slew_rate_rad_s`` the short way round, each stop for its dwell,
+    wherever that puts the boundaries (:meth:`YawProgram.build` ``exact``); the program ends on a whole Earth-sensor
+    sample (``steps_per_sample`` RK4 steps of ``dt_s``) and is flown from ``t0_s`` [s] on the orbit's clock
+    (``orbit_rates``: None for a circular orbit)."""
+    prog = YawProgram.build(stops, slew_rate_rad_s, dt_s, align_steps=steps_per_sample, exact=True)
+    return prog.on_orbit(orbit_rates, t0_s)
