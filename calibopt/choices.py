@@ -76,6 +76,15 @@ class Criterion(str, Enum):
     MODIFIED_E = "modified_E"
 
 
+class SlewDirection(str, Enum):
+    """Which way a slew turns (a stop record's ``direction``: the slew into that stop; ``maneuver.exit_direction``
+    the slew after the last stop)."""
+
+    SHORTEST = "shortest"  #: the short way round (+180 deg at exactly 180 deg)
+    POSITIVE = "positive"  #: increasing yaw, however far (e.g. round a keep-out range)
+    NEGATIVE = "negative"  #: decreasing yaw
+
+
 def values(enum: type[Enum]) -> tuple[str, ...]:
     """The spelled values of an Enum, in declaration order."""
     return tuple(m.value for m in enum)

@@ -126,7 +126,7 @@ class DesignRecord(Record):
     """The ``design.json`` file: the maneuver (``stops``, ``gains``, ``slew_rate_deg_s``, ``total_time_s``, the
     entry/exit attitudes; covered by ``maneuver_sha256``) and the record of the study that made it."""
 
-    _OPTIONAL = ("start_yaw_deg", "end_yaw_deg", "data_gaps_s", "keep_out_yaw_deg")
+    _OPTIONAL = ("start_yaw_deg", "end_yaw_deg", "exit_direction", "data_gaps_s", "keep_out_yaw_deg", "keep_out_slews")
 
     stops: list[dict[str, float]]
     gains: dict[str, float]
@@ -134,6 +134,8 @@ class DesignRecord(Record):
     total_time_s: float
     start_yaw_deg: float | None
     end_yaw_deg: float | None
+    #: the way the exit slew turns when not the short way (``shortest`` / ``positive`` / ``negative``)
+    exit_direction: str | None
     maneuver_sha256: str
     dt_s: float
     ehs_sample_period_s: float
@@ -147,6 +149,8 @@ class DesignRecord(Record):
     data_gaps_s: list[list[float]] | None = None
     #: the yaw ranges no stop may sit in, [from, to] deg
     keep_out_yaw_deg: list[list[float]] | None = None
+    #: the slews kept out of those ranges too (each turns the way ``stops[i].direction`` says)
+    keep_out_slews: bool | None = None
 
 
 class ResultMapping(dict):

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from calibopt.choices import Backend, Criterion, Loss, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.choices import Backend, Criterion, Loss, Method, OptimiseGains, RobustMode, SlewDirection, SlewHandling
 from calibopt.errors import CalibOptError, ConfigError, TelemetryError
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES, Kinematics, Stabilisation
 from calibopt.model.names import COMBO_KEYS
@@ -183,6 +183,22 @@ class Maneuver:
     end_yaw_rad: float | None = None
     #: when the maneuver's first command is flown (``maneuver.start_utc``, ISO 8601 UTC), or None
     start_utc: Any = None
+    #: the way each slew turns, one per stop: the slew into that stop (the first stop's: the entry slew from
+    #: ``start_yaw_rad``); None = every slew the short way
+    slew_directions: tuple[SlewDirection, ...] | None = None
+    #: the way the exit slew (last stop to ``end_yaw_rad``) turns
+    exit_direction: SlewDirection = SlewDirection.SHORTEST
+
+    def __post_init__(self):
+        if self.slew_directions is not None:
+            object.__setattr__(self, "slew_directions", tuple(SlewDirection(d) for d in self.slew_directions))
+            if all(d is SlewDirection.SHORTEST for d in self.slew_directions):
+                object.__setattr__(self, "slew_directions", None)
+        object.__setattr__(self, "exit_direction", SlewDirection(self.exit_direction))
+
+    def direction_into(self, i: int) -> SlewDirection:
+        """The way the slew into stop ``i`` turns (stop 0: the entry slew)."""
+        return SlewDirection.SHORTEST if self.slew_directions is None else self.slew_directions[i]
 
     @property
     def operational_start_yaw_rad(self) -> float:
@@ -200,7 +216,7 @@ class Maneuver:
 
     def stops(self) -> list[Stop]:
         """The stops as the yaw program takes them."""
-        return [Stop(y, d) for y, d in zip(self.stops_rad, self.dwells_s)]
+        return [Stop(y, d, self.direction_into(i)) for i, (y, d) in enumerate(zip(self.stops_rad, self.dwells_s))]
 
 
 @dataclass(frozen=True)
@@ -273,8 +289,11 @@ class DesignOptions:
     #: the Monte Carlo and the prediction; sorted, not overlapping
     data_gaps_s: tuple[tuple[float, float], ...] = ()
     #: yaw ranges where no stop may sit (the sun on a radiator or a star tracker, power): ``(from [rad] in
-    #: [0, 2 pi), width [rad])``, the arc of increasing yaw from ``from``; slews may pass through them
+    #: [0, 2 pi), width [rad])``, the arc of increasing yaw from ``from``
     keep_out_yaw_rad: tuple[tuple[float, float], ...] = ()
+    #: slews (the entry and exit slews too) may not pass through the keep-out ranges either: they turn the other
+    #: way round where the short way crosses one (the slews' directions become part of the design)
+    keep_out_slews: bool = False
 
     def __post_init__(self):
         _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode, criterion=Criterion)

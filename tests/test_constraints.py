@@ -247,3 +247,80 @@ def test_a_prediction_the_monte_carlo_contradicts_is_flagged():
             "does not": {"roll": 1.0e-4, "yaw": 2.0e-4, "pitch": 1.0e-4}}
     (flag,) = prediction_flags(mc, pred)
     assert flag.startswith("does not:") and "pitch x3.00" in flag and "roll" not in flag
+
+
+def test_slew_delta_turns_the_way_it_is_told_and_crossings_are_found():
+    from calibopt.choices import SlewDirection as D
+    from calibopt.design.maneuvers import crosses_keep_out, route
+    from calibopt.sim.program import slew_delta
+
+    r = math.radians
+    assert slew_delta(r(150), r(30)) == pytest.approx(r(120))
+    assert slew_delta(r(150), r(30), D.NEGATIVE) == pytest.approx(r(-240))
+    assert slew_delta(r(30), r(150), D.POSITIVE) == pytest.approx(r(240))
+    assert slew_delta(r(30), r(30), D.POSITIVE) == 0.0
+    ko = ((r(60), r(60)),)  # 60-120 deg
+    assert crosses_keep_out(r(30), r(120), ko) and not crosses_keep_out(r(30), r(-240), ko)
+    assert not crosses_keep_out(r(0), r(60), ko)  # to its edge: not through it
+    assert crosses_keep_out(r(350), r(80), ko)  # across 0 deg into it
+    assert route(r(30), r(150), ko) is D.NEGATIVE and route(r(150), r(30), ko) is D.POSITIVE
+    assert route(r(130), r(200), ko) is D.SHORTEST
+    two = ((r(60), r(60)), (r(200), r(20)))  # 150 deg and 250 deg lie in different sectors: both ways cross
+    assert route(r(150), r(250), two) is None
+
+
+def test_with_keep_out_slews_no_stop_and_no_slew_passes_a_keep_out_as_flown_and_exported(nominal, tmp_path):
+    """``design.keep_out_slews``: the design keeps its slews (entry and exit too) out of the ranges, turning the
+    long way round where the short way crosses one; the flown program (every slew of it), the exported command
+    table read back, and the designed study flown by ``calibopt run`` all keep out; the directions are recorded."""
+    from calibopt.design.maneuvers import crosses_keep_out, slews_in_keep_out
+    from calibopt.ops.commands import plan, read_table, table
+
+    st = replace(nominal, design=replace(nominal.design, keep_out_slews=True,
+                                         keep_out_yaw_rad=((math.radians(60.0), math.radians(60.0)),)))
+    p = problem_from_study(st)
+    assert p.keep_out_slews
+    best, starts = optimise(p)
+    ko = p.keep_out_yaw_rad
+    for r in starts:
+        if r.success:
+            assert not slews_in_keep_out(r.design, ko) and not any(in_keep_out(y, ko) for y in r.design.yaw_rad)
+    for d in (best, p.design(np.radians([30.0, 150.0, 250.0]), [300.0] * 3, p.operational_gains)):
+        # the optimum, and a maneuver with stops on both sides of the keep-out (its 30 -> 150 deg slew must turn
+        # the long way round, -240 deg)
+        prog = design_program(d, st)
+        for s in prog.segments:
+            assert not crosses_keep_out(s.yaw_start_rad, s.yaw_end_rad - s.yaw_start_rad, ko), s
+        # the command table (entry and exit slews included), read back as the estimator reads it
+        man = d.maneuver()
+        cp = plan(man, st.simulation.dt_s, st.sample_grid.steps_per_sample, man.start_yaw_rad, man.end_yaw_rad)
+        tab = table(cp)
+        assert set(tab[tab.kind == "slew"].direction) <= {"positive", "negative"}
+        assert set(tab[tab.kind == "stop"].direction) == {""}
+        path = tmp_path / "maneuver.csv"
+        tab.to_csv(path, index=False, float_format="%.15g")
+        kt, ky = read_table(path)
+        np.testing.assert_allclose(ky, cp.knots()[1], atol=1e-9)
+        for a, b in zip(ky[:-1], ky[1:]):
+            assert not crosses_keep_out(a, b - a, ko)
+    assert [x.value for x in d.directions] == ["shortest", "negative", "shortest"]
+    assert np.degrees(ky[3] - ky[2]) == pytest.approx(-240.0)  # the 30 -> 150 deg slew, the long way
+    best = d
+    # as a design file and a study record: the directions survive the round trip
+    from calibopt.design.export import design_from_mapping, designed_study
+
+    f = design_from_mapping({**best.as_dict(), "total_time_s": best.total_time_s})
+    assert f.directions == best.directions and f.exit_direction == best.exit_direction
+    flown = study_from_dict(designed_study(st.raw, man), need_maneuver=True)
+    assert flown.maneuver.slew_directions == best.directions
+    assert flown.maneuver.exit_direction == best.exit_direction
+
+
+def test_keep_out_slews_that_no_maneuver_can_meet_are_one_line_before_the_design():
+    base = {**STUDY, "design": {**STUDY["design"], "data_gaps_s": [], "keep_out_slews": True}}
+    for ko, man, match in (([[-20, 20]], {}, "entry attitude 0 deg .* inside a keep-out"),
+                           ([[60, 120], [200, 220]], {"end_yaw_deg": 150.0}, "lie between different keep-out")):
+        d = {**base, "design": {**base["design"], "keep_out_yaw_deg": ko},
+             "maneuver": {**STUDY.get("maneuver", {}), **man}}
+        with pytest.raises(ConfigError, match=match):
+            problem_from_study(study_from_dict(d, need_maneuver=False))

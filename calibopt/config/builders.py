@@ -8,7 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewHandling
+from calibopt.choices import Backend, Loss, Method, OptimiseGains, RobustMode, SlewDirection, SlewHandling
 from calibopt.config.checks import _check_physics
 from calibopt.config.fields import (
     _parse,
@@ -160,6 +160,7 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
     """The ``maneuver`` section: ``stops_<angle>`` + ``dwell_s``, or records ``stops: [{yaw_<angle>, dwell_s}]``."""
     stops = man["stops"]
     gains = None
+    directions = None
     if stops and isinstance(stops[0], dict):
         if man["dwell_s"] is not None:
             raise ConfigError("maneuver.dwell_s", "is not used with per-stop records",
@@ -173,6 +174,7 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
         if any(g["k1"] is not None for g in given):
             gains = tuple(Gains(g["k1"], g["k2"], g["k3"]) if g["k1"] is not None else None for g in given)
         paths = [f"maneuver.stops[{i}].dwell_s" for i in range(len(stops))]
+        directions = tuple(SlewDirection(r["direction"]) for r in stops)
     else:
         yaws = tuple(stops) if stops else None
         dwells = (man["dwell_s"],) * len(yaws) if yaws and man["dwell_s"] is not None else None
@@ -201,7 +203,8 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
         except ValueError:
             raise ConfigError("maneuver.start_utc", f"{man['start_utc']!r} is not an ISO 8601 UTC time",
                               "write e.g. start_utc: '2026-12-18T09:30:00Z'") from None
-    return Maneuver(yaws, dwells, man["slew_rate"], gains, man["start_yaw"], man["end_yaw"], start_utc)
+    return Maneuver(yaws, dwells, man["slew_rate"], gains, man["start_yaw"], man["end_yaw"], start_utc, directions,
+                    SlewDirection(man["exit_direction"]))
 
 
 def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:
@@ -422,7 +425,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
     sim = dict(v["simulation"])
     if sim["dt_s"] is None:  # the RK4 step from the sensor: the largest step <= 0.2 s in whole steps per sample
         ts = _datasheet(v["noise"])["ehs_sample_period_s"]
-        sim["dt_s"] = SimulationOptions.dt_s if not ts else ts / math.ceil(ts / SimulationOptions.dt_s - 1e-9)
+        sim["dt_s"] = SimulationOptions.dt_s if not ts else ts / max(1, math.ceil(ts / SimulationOptions.dt_s - 1e-9))
     maneuver = _maneuver(man, sim["dt_s"], cal["window_s"], need_maneuver)
     ia = v["errors"]["initial_attitude"]
     noise = _noise(v["noise"], sim["dt_s"])
@@ -477,7 +480,8 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             zeta_min=d["zeta_min"], pareto_t_max_s=tuple(d["pareto_t_max"] or ()),
             robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
             slew_robust=d["slew_robust"], requirement_rad=d["requirement"],
-            data_gaps_s=_data_gaps(d, maneuver), keep_out_yaw_rad=tuple(d["keep_out_yaw_deg"] or ())),
+            data_gaps_s=_data_gaps(d, maneuver), keep_out_yaw_rad=tuple(d["keep_out_yaw_deg"] or ()),
+            keep_out_slews=d["keep_out_slews"]),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
                                    v["telemetry"]["time_tolerance_s"], v["telemetry"]["time_scale"]),

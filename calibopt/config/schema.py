@@ -6,7 +6,17 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from calibopt.choices import Backend, Criterion, Loss, Method, OptimiseGains, RobustMode, SlewHandling, values
+from calibopt.choices import (
+    Backend,
+    Criterion,
+    Loss,
+    Method,
+    OptimiseGains,
+    RobustMode,
+    SlewDirection,
+    SlewHandling,
+    values,
+)
 from calibopt.config.fields import (
     _ANGLE,
     _D,
@@ -167,6 +177,7 @@ SCHEMA: dict[str, Any] = {
             "yaw": Quantity(_ANGLE, default=None, required=True),
             "dwell_s": Num(required=True, check=_positive),
             "gains": {k: Num(check=_positive) for k in ("k1", "k2", "k3")},
+            "direction": Choice(values(SlewDirection), SlewDirection.SHORTEST.value),
         }),
         "dwell_s": Num(check=_positive),
         "slew_rate": Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
@@ -174,6 +185,7 @@ SCHEMA: dict[str, Any] = {
         "start_yaw": Quantity(_ANGLE, default=None),
         "end_yaw": Quantity(_ANGLE, default=None),
         "start_utc": Text(None),
+        "exit_direction": Choice(values(SlewDirection), SlewDirection.SHORTEST.value),
     },
     "calibration": {
         "method": Choice(values(Method), _D(CalibrationOptions, "method")),
@@ -208,6 +220,7 @@ SCHEMA: dict[str, Any] = {
         "data_gaps_s": Windows(),
         "data_gaps_utc": UtcWindows(),
         "keep_out_yaw_deg": YawRanges(),
+        "keep_out_slews": Flag(default=_D(DesignOptions, "keep_out_slews")),
     },
     "monte_carlo": {
         "draws": Num(default=_D(MonteCarloOptions, "draws"), integer=True, check=_at_least(2)),

@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from calibopt.choices import SlewDirection, values
 from calibopt.config.checks import _check_physics
 from calibopt.errors import ConfigError
 from calibopt.results import DesignRecord, VariantRecord
@@ -26,10 +27,11 @@ _FIX = "give the design.json that calibopt design wrote"
 #: The keys of a design file (``design_json``; the maneuver is ``stops``, ``gains``, ``slew_rate_deg_s``,
 #: ``total_time_s``, the rest is the record of the design study that made it).
 DESIGN_KEYS = DesignRecord.keys()
-#: The keys of one stop of a design file.
-STOP_KEYS = ("yaw_deg", "dwell_s")
+#: The keys of one stop of a design file (``direction``: the way the slew into it turns, default shortest).
+STOP_KEYS = ("yaw_deg", "dwell_s", "direction")
 #: The keys whose content ``maneuver_sha256`` covers (a hand edit of the maneuver is noticed).
-MANEUVER_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg")
+MANEUVER_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg",
+                 "exit_direction")
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,10 @@ class DesignFile:
     #: the design's sample grid: RK4 step and Earth-sensor sample period [s] (None: not given)
     dt_s: float | None = None
     sample_period_s: float | None = None
+    #: the way each slew turns (one per stop: the slew into it, stop 0's the entry slew; None: the short way each)
+    #: and the exit slew's
+    directions: tuple[SlewDirection, ...] | None = None
+    exit_direction: SlewDirection = SlewDirection.SHORTEST
 
     @property
     def edited_note(self) -> str:
@@ -65,7 +71,8 @@ class DesignFile:
         m = study.maneuver
         return Maneuver(self.stops_rad, self.dwells_s, rate, gains,
                         m.start_yaw_rad if self.start_yaw_rad is None else self.start_yaw_rad,
-                        m.end_yaw_rad if self.end_yaw_rad is None else self.end_yaw_rad, m.start_utc)
+                        m.end_yaw_rad if self.end_yaw_rad is None else self.end_yaw_rad, m.start_utc,
+                        self.directions, self.exit_direction)
 
     def record(self) -> dict[str, str]:
         return {"file": self.path, "sha256": self.sha256}
@@ -139,7 +146,7 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     stops = d.get("stops")
     if not isinstance(stops, list) or len(stops) < 1:
         raise ConfigError(f"{p}: stops", "expected a non-empty list of {yaw_deg, dwell_s}", "fix the design file")
-    yaws, dwells = [], []
+    yaws, dwells, directions = [], [], []
     for i, s in enumerate(stops):
         if not isinstance(s, dict) or "yaw_deg" not in s or "dwell_s" not in s:
             raise ConfigError(f"{p}: stops[{i}]", f"expected {{yaw_deg, dwell_s}}, got {s!r}", "fix the design file")
@@ -152,6 +159,7 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
                 raise _unknown(str(k), STOP_KEYS, f"{p}: stops[{i}]")
         yaws.append(math.radians(_num(s["yaw_deg"], f"{p}: stops[{i}].yaw_deg")))
         dwells.append(_num(s["dwell_s"], f"{p}: stops[{i}].dwell_s", positive=True))
+        directions.append(_direction(s.get("direction", SlewDirection.SHORTEST.value), f"{p}: stops[{i}].direction"))
     gains = None
     if d.get("gains") is not None:
         g = d["gains"]
@@ -167,7 +175,17 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
                                                                                          "end_yaw_deg")]
     grid = [None if d.get(k) is None else _num(d[k], f"{p}: {k}", positive=True) for k in ("dt_s",
                                                                                           "ehs_sample_period_s")]
-    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total, edited, *ends, *grid)
+    exit_dir = _direction(d.get("exit_direction", SlewDirection.SHORTEST.value), f"{p}: exit_direction")
+    return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total, edited, *ends, *grid,
+                      tuple(directions) if any(x is not SlewDirection.SHORTEST for x in directions) else None,
+                      exit_dir)
+
+
+def _direction(value: Any, where: str) -> SlewDirection:
+    try:
+        return SlewDirection(value)
+    except ValueError:
+        raise ConfigError(where, f"is {value!r}", f"give one of {', '.join(values(SlewDirection))}") from None
 
 
 def with_design(study: Study, design: DesignFile) -> Study:
@@ -207,6 +225,8 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
     stops = []
     for i, (y, d) in enumerate(zip(maneuver.stops_rad, maneuver.dwells_s)):
         rec: dict[str, Any] = {"yaw_deg": float(math.degrees(y)), "dwell_s": float(d)}
+        if maneuver.direction_into(i) is not SlewDirection.SHORTEST:
+            rec["direction"] = maneuver.direction_into(i).value
         if maneuver.stop_gains is not None and maneuver.stop_gains[i] is not None:
             rec["gains"] = maneuver.stop_gains[i].as_dict()
         stops.append(rec)
@@ -214,6 +234,8 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
     for key, v in (("start_yaw_deg", maneuver.start_yaw_rad), ("end_yaw_deg", maneuver.end_yaw_rad)):
         if v is not None:
             out["maneuver"][key] = float(math.degrees(v))
+    if maneuver.exit_direction is not SlewDirection.SHORTEST:
+        out["maneuver"]["exit_direction"] = maneuver.exit_direction.value
     start_utc = (raw.get("maneuver") or {}).get("start_utc")
     if start_utc is not None:
         out["maneuver"]["start_utc"] = start_utc
@@ -232,15 +254,17 @@ def design_json(results: dict[str, Any]) -> DesignRecord:
     d = results["design"]
     man = {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
            "total_time_s": d["total_time_s"],
-           **{k: d[k] for k in ("start_yaw_deg", "end_yaw_deg") if d.get(k) is not None}}
-    return DesignRecord(**{"start_yaw_deg": None, "end_yaw_deg": None, **man}, maneuver_sha256=maneuver_sha256(man),
+           **{k: d[k] for k in ("start_yaw_deg", "end_yaw_deg", "exit_direction") if d.get(k) is not None}}
+    return DesignRecord(**{"start_yaw_deg": None, "end_yaw_deg": None, "exit_direction": None, **man},
+                        maneuver_sha256=maneuver_sha256(man),
                         dt_s=results["dt_s"], ehs_sample_period_s=results["sample_period_s"],
                         criterion=results["criterion"], predicted_rms_rad=results["predicted_rms_rad"],
                         gains_matter=results["gains_matter"],
                         variants={k: VariantRecord.of(v) for k, v in results["variants"].items()},
                         seed=results["seed"], calibopt_version=results["calibopt_version"],
                         data_gaps_s=results.get("data_gaps_s") or None,
-                        keep_out_yaw_deg=results.get("keep_out_yaw_deg") or None)
+                        keep_out_yaw_deg=results.get("keep_out_yaw_deg") or None,
+                        keep_out_slews=results.get("keep_out_slews") or None)
 
 
 def repeated_attitude_note(stops_rad: tuple[float, ...]) -> str | None:

@@ -13,12 +13,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from calibopt.calibration import grid_telemetry
+from calibopt.choices import SlewDirection
 from calibopt.errors import DesignError
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
 from calibopt.model.names import COMBO_KEYS
 from calibopt.sections import Maneuver, Study
-from calibopt.sim.program import flown_program
+from calibopt.sim.program import flown_program, slew_delta
 
 
 @dataclass(frozen=True)
@@ -34,22 +35,35 @@ class Design:
     #: slew from the last stop): the operational yaw 0 by default; None = no such slew
     start_yaw_rad: float | None = None
     end_yaw_rad: float | None = None
+    #: the way each slew turns, one per stop (the slew into it; stop 0: the entry slew), None = the short way
+    #: each (``design.keep_out_slews`` sets them); ``exit_direction``: the exit slew's
+    directions: tuple[SlewDirection, ...] | None = None
+    exit_direction: SlewDirection = SlewDirection.SHORTEST
+
+    def direction_into(self, i: int) -> SlewDirection:
+        return SlewDirection.SHORTEST if self.directions is None else self.directions[i]
 
     @property
     def slew_s(self) -> float:
-        """Slew time: every slew takes the short way at the rate limit (as the yaw program flies it)."""
-        return float(sum(abs(math.remainder(b - a, 2 * math.pi)) for a, b in zip(self.yaw_rad, self.yaw_rad[1:]))
-                     / self.slew_rate_rad_s)
+        """Slew time: every slew at the rate limit, the way it turns (as the yaw program flies it)."""
+        return float(sum(abs(slew_delta(b, a, self.direction_into(i + 1)))
+                         for i, (a, b) in enumerate(zip(self.yaw_rad, self.yaw_rad[1:]))) / self.slew_rate_rad_s)
 
     @property
     def entry_slew_s(self) -> float:
-        """The slew from ``start_yaw_rad`` to the first stop [s] (short way, at the rate limit)."""
-        return transition_s(self.start_yaw_rad, self.yaw_rad[0], self.slew_rate_rad_s)
+        """The slew from ``start_yaw_rad`` to the first stop [s] (at the rate limit, the way it turns)."""
+        return transition_s(self.start_yaw_rad, self.yaw_rad[0], self.slew_rate_rad_s, self.direction_into(0))
 
     @property
     def exit_slew_s(self) -> float:
         """The slew from the last stop back to ``end_yaw_rad`` [s]."""
-        return transition_s(self.yaw_rad[-1], self.end_yaw_rad, self.slew_rate_rad_s)
+        return transition_s(self.yaw_rad[-1], self.end_yaw_rad, self.slew_rate_rad_s, self.exit_direction)
+
+    def maneuver(self) -> Maneuver:
+        """The design as a study's maneuver (stops, dwells, slew rate, the slews' directions)."""
+        return Maneuver(tuple(self.yaw_rad), tuple(self.dwell_s), self.slew_rate_rad_s,
+                        start_yaw_rad=self.start_yaw_rad, end_yaw_rad=self.end_yaw_rad,
+                        slew_directions=self.directions, exit_direction=self.exit_direction)
 
     @property
     def total_time_s(self) -> float:
@@ -58,11 +72,16 @@ class Design:
 
     def as_dict(self) -> dict[str, Any]:
         stops = [{"yaw_deg": math.degrees(y), "dwell_s": d} for y, d in zip(self.yaw_rad, self.dwell_s)]
+        for i, s in enumerate(stops):  # a slew the short way says nothing (the design files of before read alike)
+            if self.direction_into(i) is not SlewDirection.SHORTEST:
+                s["direction"] = self.direction_into(i).value
         out = {"stops": stops, "gains": dict(zip(("k1", "k2", "k3"), self.gains)),
                "slew_rate_deg_s": math.degrees(self.slew_rate_rad_s), "total_time_s": self.total_time_s}
         for key, v in (("start_yaw_deg", self.start_yaw_rad), ("end_yaw_deg", self.end_yaw_rad)):
             if v is not None:
                 out[key] = math.degrees(v)
+        if self.exit_direction is not SlewDirection.SHORTEST:
+            out["exit_direction"] = self.exit_direction.value
         return out
 
 
@@ -109,17 +128,71 @@ def in_keep_out(yaw_rad: float, keep_out: tuple[tuple[float, float], ...], tol_r
     return any(tol_rad < (yaw_rad - a) % (2 * math.pi) < w - tol_rad for a, w in keep_out)
 
 
+def crosses_keep_out(from_rad: float, delta_rad: float, keep_out: tuple[tuple[float, float], ...],
+                     tol_rad: float = 1e-9) -> bool:
+    """Whether the slew from ``from_rad`` turning ``delta_rad`` passes through the inside of a keep-out range
+    (``(from, width)``, repeated every turn); touching an edge does not count."""
+    lo, hi = (from_rad, from_rad + delta_rad) if delta_rad >= 0 else (from_rad + delta_rad, from_rad)
+    if hi - lo <= 2 * tol_rad:
+        return False
+    for a, w in keep_out:
+        for k in range(math.floor((lo - a - w) / (2 * math.pi)), math.ceil((hi - a) / (2 * math.pi)) + 1):
+            ka = a + 2 * math.pi * k
+            if ka < hi - tol_rad and ka + w > lo + tol_rad:
+                return True
+    return False
+
+
+def route(from_rad: float | None, to_rad: float | None,
+          keep_out: tuple[tuple[float, float], ...]) -> SlewDirection | None:
+    """The way a slew from ``from_rad`` to ``to_rad`` turns to keep out of the ranges (``design.keep_out_slews``):
+    the short way when it can, else the other way round; None when both ways pass through one."""
+    if from_rad is None or to_rad is None:
+        return SlewDirection.SHORTEST
+    short = slew_delta(to_rad, from_rad)
+    if not crosses_keep_out(from_rad, short, keep_out):
+        return SlewDirection.SHORTEST
+    other = SlewDirection.NEGATIVE if short > 0 else SlewDirection.POSITIVE
+    return None if crosses_keep_out(from_rad, slew_delta(to_rad, from_rad, other), keep_out) else other
+
+
+def routed(design: Design, keep_out: tuple[tuple[float, float], ...]) -> Design:
+    """``design`` with every slew (entry and exit too) turned the way that keeps out of the ranges (:func:`route`);
+    a slew that cannot is left the short way (:func:`slews_in_keep_out` names it)."""
+    ends = [design.start_yaw_rad, *design.yaw_rad]
+    dirs = tuple(route(a, b, keep_out) or SlewDirection.SHORTEST for a, b in zip(ends, design.yaw_rad))
+    ex = route(design.yaw_rad[-1], design.end_yaw_rad, keep_out) or SlewDirection.SHORTEST
+    return replace(design, directions=dirs if any(d is not SlewDirection.SHORTEST for d in dirs) else None,
+                   exit_direction=ex)
+
+
+def slews_in_keep_out(design: Design, keep_out: tuple[tuple[float, float], ...]) -> list[str]:
+    """The slews of ``design`` as it turns them (entry, between stops, exit) that pass through a keep-out range,
+    one text each; empty when none does."""
+    out = []
+    legs = [("entry slew", design.start_yaw_rad, design.yaw_rad[0], design.direction_into(0))]
+    legs += [(f"slew {i} to {i + 1}", a, b, design.direction_into(i))
+             for i, (a, b) in enumerate(zip(design.yaw_rad, design.yaw_rad[1:]), start=1)]
+    legs.append(("exit slew", design.yaw_rad[-1], design.end_yaw_rad, design.exit_direction))
+    for name, a, b, d in legs:
+        if a is not None and b is not None and crosses_keep_out(a, slew_delta(b, a, d), keep_out):
+            out.append(f"{name} ({math.degrees(a) % 360:.1f} to {math.degrees(b) % 360:.1f} deg, {d.value})")
+    return out
+
+
 def stops_in_keep_out(yaw_rad, keep_out: tuple[tuple[float, float], ...]) -> list[float]:
     """The stop yaws [rad] of ``yaw_rad`` that lie inside a keep-out range (:func:`in_keep_out`); empty when the
     maneuver may be flown."""
     return [float(y) for y in yaw_rad if in_keep_out(y, keep_out)]
 
 
-def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float) -> float:
-    """Duration [s] of a slew the short way round at the rate limit; 0 when either end is None."""
+def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float,
+                 direction: SlewDirection = SlewDirection.SHORTEST) -> float:
+    """Duration [s] of a slew at the rate limit turning ``direction`` (the short way round by default); 0 when
+    either end is None."""
     if from_rad is None or to_rad is None:
         return 0.0
-    return abs(math.remainder(to_rad - from_rad, 2 * math.pi)) / rate_rad_s
+    return abs(slew_delta(to_rad, from_rad, direction)) / rate_rad_s
 
 
 def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -145,8 +218,7 @@ def design_program(design: Design, study: Study):
     """The yaw program that flies ``design`` as commanded (:func:`calibopt.sim.program.flown_program`: slews of
     ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
 
-    man = Maneuver(tuple(design.yaw_rad), tuple(design.dwell_s), design.slew_rate_rad_s)
-    return flown_program(man.stops(), design.slew_rate_rad_s, study.simulation.dt_s,
+    return flown_program(design.maneuver().stops(), design.slew_rate_rad_s, study.simulation.dt_s,
                          study.sample_grid.steps_per_sample, study.loop.orbit_rates)
 
 
@@ -161,16 +233,18 @@ def finalise(design: Design, problem: Budget, study: Study) -> Design:
     (slews of ``|delta| / rate``, the program ending on a sample) fits ``T_max`` and every dwell is at least
     ``min_dwell``."""
     ts = study.sample_grid.sample_period_s
-    yaws, dwells = [design.yaw_rad[0]], [design.dwell_s[0]]
-    for y, d in zip(design.yaw_rad[1:], design.dwell_s[1:]):
+    yaws, dwells, dirs = [design.yaw_rad[0]], [design.dwell_s[0]], [design.direction_into(0)]
+    for i, (y, d) in enumerate(zip(design.yaw_rad[1:], design.dwell_s[1:]), start=1):
         if abs(math.remainder(y - yaws[-1], 2 * math.pi)) < math.radians(0.05):
-            dwells[-1] += d
+            dwells[-1] += d  # one attitude: no slew between them, the merged stop keeps the first's way in
         else:
             yaws.append(y)
             dwells.append(d)
+            dirs.append(design.direction_into(i))
     min_d = math.ceil(problem.min_dwell_s / ts - 1e-9) * ts
     dwells = [max(min_d, math.floor(d / ts + 1e-9) * ts) for d in dwells]
-    out = replace(design, yaw_rad=tuple(yaws), dwell_s=tuple(dwells))
+    out = replace(design, yaw_rad=tuple(yaws), dwell_s=tuple(dwells),
+                  directions=None if design.directions is None else tuple(dirs))
     for _ in range(100):
         excess = window_s(out, study) - problem.t_max_s
         if excess <= 1e-9:

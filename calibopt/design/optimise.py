@@ -18,7 +18,7 @@ import numpy as np
 
 from calibopt.choices import Criterion
 from calibopt.design.criteria import damping
-from calibopt.design.maneuvers import Design, allowed_intervals, stops_in_keep_out
+from calibopt.design.maneuvers import Design, allowed_intervals, slews_in_keep_out, stops_in_keep_out
 from calibopt.design.nlp import _nlp, _slack_start
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem
 from calibopt.errors import DesignError
@@ -123,8 +123,21 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
                 1.0, 0.999 * (1 - slew / T - e0.sum()) / max(np.sum(dwell0[0]) / T, 1e-12))
         g0 = np.array(problem.operational_gains)
         x0 = np.concatenate([psi0, frac0, g0, e0 * 1.001])
-        psi_lo, psi_hi = _stop_bounds(psi0, problem.keep_out_yaw_rad)
-        x0[:n] = _spread(np.clip(psi0, psi_lo, psi_hi), psi_lo, psi_hi)
+        if problem.keep_out_slews:
+            # every stop in the allowed arc of the entry attitude, the slews increasing along it (so never through a
+            # keep-out), the entry and exit attitudes at their places on it
+            a, b = problem.slew_arc()
+            psi_lo, psi_hi = np.full(n, a), np.full(n, b)
+            x0[:n] = (np.clip(psi0, a, b) if dwell0 else  # a warm start's yaws are on the arc already
+                      a + (b - a) * (np.asarray(psi0) + math.pi / n) / (2 * math.pi))
+            for j, given in enumerate((problem.start_yaw_rad, problem.end_yaw_rad)):
+                if given is not None:
+                    par[j] = a + (given - a) % (2 * math.pi)
+                    e0[j] = abs(x0[0 if j == 0 else n - 1] - par[j]) / rate / T
+            x0[2 * n + 3:2 * n + 5] = e0 * 1.001
+        else:
+            psi_lo, psi_hi = _stop_bounds(psi0, problem.keep_out_yaw_rad)
+            x0[:n] = _spread(np.clip(psi0, psi_lo, psi_hi), psi_lo, psi_hi)
         lbx = np.concatenate([psi_lo, np.full(n, problem.min_dwell_s / T),
                               [b[0] for b in problem.gain_bounds] if gains_free else g0, np.zeros(2)])
         ubx = np.concatenate([psi_hi, np.ones(n),
@@ -160,7 +173,8 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
         crit_exact = problem.score(design) if np.isfinite(crit_model) else math.inf
         feasible &= (problem.duration_s(design) <= T * (1 + 1e-9)
                      and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9)
-                     and not stops_in_keep_out(design.yaw_rad, problem.keep_out_yaw_rad))
+                     and not stops_in_keep_out(design.yaw_rad, problem.keep_out_yaw_rad)
+                     and not (problem.keep_out_slews and slews_in_keep_out(design, problem.keep_out_yaw_rad)))
         if gains_free:
             feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
         stops_ratio = None
@@ -222,7 +236,8 @@ def optimise(problem: DesignProblem, progress=None,
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
     fpd = problem.four_position() if robust and not ok else None
     if (fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s  # it meets the stops-only bound by definition
-            and not stops_in_keep_out(fpd.yaw_rad, problem.keep_out_yaw_rad)):
+            and not stops_in_keep_out(fpd.yaw_rad, problem.keep_out_yaw_rad)
+            and not (problem.keep_out_slews and slews_in_keep_out(fpd, problem.keep_out_yaw_rad))):
         results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
                                    problem.value(np.array(problem.info_fn(4, gains_free)(
                                        fpd.yaw_rad, fpd.dwell_s, fpd.gains, fpd.entry_slew_s))),

@@ -26,14 +26,16 @@ from calibopt.design.information import (
 from calibopt.design.maneuvers import (
     Design,
     _axis_excess,
+    allowed_intervals,
     exact_information,
     exact_stops_excess,
     finalise,
     four_position_design,
     four_position_fitted,
+    routed,
     window_s,
 )
-from calibopt.errors import TelemetryError
+from calibopt.errors import DesignError, TelemetryError
 from calibopt.sections import DesignOptions, Study
 
 
@@ -224,14 +226,30 @@ class DesignProblem:
         return tuple((float(a), float(w)) for a, w in self.options.keep_out_yaw_rad)
 
     @property
+    def keep_out_slews(self) -> bool:
+        """Slews may not pass through the keep-out ranges either (they turn the other way round)."""
+        return bool(self.options.keep_out_slews) and bool(self.options.keep_out_yaw_rad)
+
+    def slew_arc(self) -> tuple[float, float]:
+        """With :attr:`keep_out_slews`: the allowed yaw interval ``[lo, hi]`` [rad, unwrapped] holding the entry
+        attitude; every stop, and the exit attitude, lie in it (a slew out of it passes a keep-out either way)."""
+        s = 0.0 if self.start_yaw_rad is None else float(self.start_yaw_rad)
+        s = math.remainder(s, 2 * math.pi)
+        for a, b in allowed_intervals(self.keep_out_yaw_rad, -3 * math.pi, 5 * math.pi):
+            if a - 1e-9 <= s <= b + 1e-9 and b - a < 2 * math.pi:
+                return a, b
+        raise DesignError("the entry attitude lies inside a keep-out range (design.keep_out_slews)")
+
+    @property
     def slew_robust(self) -> bool:
         """Keep the stops-only expected error per axis no worse than the four-position maneuver's."""
         return bool(self.options.slew_robust)
 
     def design(self, yaw_rad, dwell_s, gains, label: str = "") -> Design:
         """A :class:`Design` of this problem (its slew rate, entry and exit attitudes)."""
-        return Design(tuple(map(float, yaw_rad)), tuple(map(float, dwell_s)), tuple(map(float, gains)),
-                      self.slew_rate_rad_s, label, self.start_yaw_rad, self.end_yaw_rad)
+        d = Design(tuple(map(float, yaw_rad)), tuple(map(float, dwell_s)), tuple(map(float, gains)),
+                   self.slew_rate_rad_s, label, self.start_yaw_rad, self.end_yaw_rad)
+        return routed(d, self.keep_out_yaw_rad) if self.keep_out_slews else d
 
     @property
     def S(self) -> np.ndarray:

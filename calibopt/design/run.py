@@ -17,7 +17,7 @@ import numpy as np
 
 from calibopt._version import __version__
 from calibopt.calibration import maneuver_gains
-from calibopt.choices import Executor, Method, SlewHandling
+from calibopt.choices import Executor, Method, SlewDirection, SlewHandling
 from calibopt.design.campaign import (
     AXES,
     Arm,
@@ -34,10 +34,13 @@ from calibopt.design.maneuvers import (
     Design,
     allowed_intervals,
     blind_stops,
+    crosses_keep_out,
     design_grid_telemetry,
     design_spec,
     exact_information,
     fitted,
+    in_keep_out,
+    slews_in_keep_out,
     stops_in_keep_out,
     symmetric_designs,
     window_s,
@@ -50,6 +53,7 @@ from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
 from calibopt.progress import stage
 from calibopt.sections import Study
+from calibopt.sim.program import slew_delta
 from calibopt.timescales import utc_text
 
 
@@ -65,6 +69,24 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
     if d.keep_out_yaw_rad and not allowed_intervals(d.keep_out_yaw_rad, 0.0, 2 * math.pi):
         raise ConfigError("design.keep_out_yaw_deg", "the ranges cover every yaw: no stop can be placed",
                           "narrow the keep-out ranges")
+    if d.keep_out_slews and d.keep_out_yaw_rad:
+        man = study.maneuver
+        ends = (("maneuver.start_yaw", man.operational_start_yaw_rad),
+                ("maneuver.end_yaw", man.operational_end_yaw_rad))
+        for key, y in ends:
+            if in_keep_out(y, d.keep_out_yaw_rad):
+                raise ConfigError("design.keep_out_slews", f"the {'entry' if 'start' in key else 'exit'} attitude "
+                                  f"{math.degrees(y):g} deg ({key}) is inside a keep-out range, so its slew must pass "
+                                  "through one", f"set {key}_deg outside the ranges, or design.keep_out_slews: false")
+        s, e = ends[0][1], ends[1][1]
+        if crosses_keep_out(s, slew_delta(e, s), d.keep_out_yaw_rad) and crosses_keep_out(
+                s, slew_delta(e, s, SlewDirection.NEGATIVE if slew_delta(e, s) > 0 else SlewDirection.POSITIVE),
+                d.keep_out_yaw_rad):
+            raise ConfigError("design.keep_out_slews", f"the entry attitude {math.degrees(s):g} deg and the exit "
+                              f"attitude {math.degrees(e):g} deg lie between different keep-out ranges: no maneuver "
+                              "gets from one to the other without slewing through one",
+                              "set maneuver.start_yaw_deg / end_yaw_deg in one allowed sector, or "
+                              "design.keep_out_slews: false")
     recorded = t_max
     for i, (a, b) in enumerate(d.data_gaps_s):
         if a >= t_max:
@@ -134,7 +156,8 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
         row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict(),
                # a stop in a keep-out range (design.keep_out_yaw_deg): shown, not a candidate
-               "keep_out_ok": not stops_in_keep_out(d.yaw_rad, problem.keep_out_yaw_rad)}
+               "keep_out_ok": not stops_in_keep_out(d.yaw_rad, problem.keep_out_yaw_rad) and not (
+                   problem.keep_out_slews and slews_in_keep_out(d, problem.keep_out_yaw_rad))}
         if ref is not None:
             ratio = problem.stops_excess(d) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
             row["stops_only_ratio_to_four_position"] = [_finite_or_none(r) for r in ratio]
@@ -263,6 +286,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
     if problem.keep_out_yaw_rad:  # the yaw ranges no stop may sit in, [from, to] deg
         results["keep_out_yaw_deg"] = [[round(math.degrees(a), 9), round(math.degrees(a + w), 9)]
                                        for a, w in problem.keep_out_yaw_rad]
+        if problem.keep_out_slews:  # the slews keep out of them too (they turn the other way round)
+            results["keep_out_slews"] = True
         fp_bad = stops_in_keep_out(problem.four_position().yaw_rad, problem.keep_out_yaw_rad)
         if fp_bad:
             results["four_position_in_keep_out_deg"] = [math.degrees(y) for y in fp_bad]

@@ -22,17 +22,18 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from calibopt.choices import SlewDirection
 from calibopt.design.maneuvers import transition_s
 from calibopt.errors import ConfigError
 from calibopt.ops.attitude import body_quaternions
 from calibopt.sections import Maneuver
-from calibopt.sim.program import YawProgram, _slew_delta, flown_program
+from calibopt.sim.program import YawProgram, flown_program, slew_delta
 from calibopt.timescales import utc_text
 
 #: The contract columns of ``maneuver.csv`` (always), then the UTC columns (when an epoch is known), then the
 #: commanded attitude at the row's end as quaternions (scalar last, passive; body w.r.t. the orbital frame, and
 #: w.r.t. the inertial frame named in ``inertial_frame`` when the orbit's orientation is known).
-BASE_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s")
+BASE_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s", "direction")
 UTC_COLUMNS = ("t_start_utc", "t_end_utc")
 ORBITAL_Q_COLUMNS = ("q1_orbital", "q2_orbital", "q3_orbital", "qc_orbital")
 INERTIAL_Q_COLUMNS = ("q1_inertial", "q2_inertial", "q3_inertial", "qc_inertial", "inertial_frame")
@@ -61,8 +62,8 @@ def study_epoch(study, entry_s: float | None = None) -> Epoch | None:
     man = study.maneuver
     if man.start_utc is not None:
         if entry_s is None:
-            entry_s = transition_s(man.operational_start_yaw_rad, man.stops_rad[0], man.slew_rate_rad_s) \
-                if man.stops_rad else 0.0
+            entry_s = transition_s(man.operational_start_yaw_rad, man.stops_rad[0], man.slew_rate_rad_s,
+                                   man.direction_into(0)) if man.stops_rad else 0.0
         return Epoch(man.start_utc + timedelta(seconds=entry_s), "maneuver.start_utc (the entry slew's command)")
     orbit = study.loop.orbit
     if orbit is not None and orbit.epoch_utc is not None:
@@ -84,12 +85,14 @@ class CommandPlan:
     @property
     def entry_s(self) -> float:
         """The entry slew's duration [s] (0 when there is none)."""
-        return transition_s(self.start_yaw_rad, self.maneuver.stops_rad[0], self.maneuver.slew_rate_rad_s)
+        return transition_s(self.start_yaw_rad, self.maneuver.stops_rad[0], self.maneuver.slew_rate_rad_s,
+                            self.maneuver.direction_into(0))
 
     @property
     def exit_s(self) -> float:
         """The exit slew's duration [s] (0 when there is none)."""
-        return transition_s(self.program.segments[-1].yaw_end_rad, self.end_yaw_rad, self.maneuver.slew_rate_rad_s)
+        return transition_s(self.program.segments[-1].yaw_end_rad, self.end_yaw_rad, self.maneuver.slew_rate_rad_s,
+                            self.maneuver.exit_direction)
 
     @property
     def t_first_s(self) -> float:
@@ -119,7 +122,7 @@ class CommandPlan:
         first = segs[0].yaw_start_rad
         out: list[dict[str, Any]] = []
         if self.entry_s > 0:
-            d = _slew_delta(first, self.start_yaw_rad)
+            d = slew_delta(first, self.start_yaw_rad, self.maneuver.direction_into(0))
             out.append({"kind": "slew", "t0": -self.entry_s, "t1": 0.0, "y0": first - d, "y1": first})
         for s in segs:
             out.append({"kind": s.kind, "t0": s.t_start_s, "t1": s.t_end_s, "y0": s.yaw_start_rad,
@@ -127,7 +130,7 @@ class CommandPlan:
         out[-1]["t1"] = max(out[-1]["t1"], self.exit_start_s)  # a rounded exit command: the last stop holds on
         if self.exit_s > 0:
             y = segs[-1].yaw_end_rad
-            d = _slew_delta(self.end_yaw_rad, y)
+            d = slew_delta(self.end_yaw_rad, y, self.maneuver.exit_direction)
             out.append({"kind": "slew", "t0": out[-1]["t1"], "t1": out[-1]["t1"] + abs(d) / rate, "y0": y,
                         "y1": y + d})
         return out
@@ -157,7 +160,7 @@ def rounded(p: CommandPlan, dt_s: float, steps_per_sample: int, time_resolution_
                 raise ConfigError("--angle-resolution", f"stops {i} and {i + 1} round to the same yaw "
                                   f"{math.degrees(yaws[i]):g} deg", "give a finer angle resolution")
     dwells = list(man.dwells_s)
-    entry = transition_s(p.start_yaw_rad, yaws[0], rate)
+    entry = transition_s(p.start_yaw_rad, yaws[0], rate, man.direction_into(0))
     if time_resolution_s:
         res = time_resolution_s
         t = entry  # arrival at stop 1, from the first command
@@ -167,7 +170,7 @@ def rounded(p: CommandPlan, dt_s: float, steps_per_sample: int, time_resolution_
                 end = math.ceil((t + res) / res - 1e-9) * res
             dwells[i] = end - t
             if i + 1 < len(yaws):
-                t = end + transition_s(yaws[i], yaws[i + 1], rate)
+                t = end + transition_s(yaws[i], yaws[i + 1], rate, man.direction_into(i + 1))
     out = plan(replace(man, stops_rad=tuple(yaws), dwells_s=tuple(dwells)), dt_s, steps_per_sample, p.start_yaw_rad,
                p.end_yaw_rad)
     if time_resolution_s:  # the exit command rounded up to the resolution (on the record's clock)
@@ -186,6 +189,9 @@ def table(p: CommandPlan, epoch: Epoch | None = None, orbit: Any = None) -> pd.D
         "yaw_end_deg": wrap_deg(np.degrees(y1)),
         "rate_deg_s": [0.0 if r["kind"] == "stop" else math.degrees((r["y1"] - r["y0"]) / (r["t1"] - r["t0"]))
                        for r in rows],
+        # the way each slew turns (the sign of its rate): a slew round a keep-out range may be the long way
+        "direction": ["" if r["kind"] == "stop" else (SlewDirection.POSITIVE.value if r["y1"] > r["y0"]
+                                                      else SlewDirection.NEGATIVE.value) for r in rows],
     }
     if epoch is not None:
         data["t_start_utc"] = [utc_text(epoch.at(r["t0"])) for r in rows]
@@ -267,11 +273,22 @@ def read_table(path) -> tuple[np.ndarray, np.ndarray]:
     if np.any(stop & (np.abs(y1 - y0) > 1e-9)):
         i = int(np.flatnonzero(stop & (np.abs(y1 - y0) > 1e-9))[0])
         raise ConfigError(f"{where}: row {i + 1}", "is a stop whose yaw changes", "a stop holds one yaw")
-    # each row's turn the short way round, a slew of exactly 180 deg the way its rate says (yaws may be wrapped)
+    # each row's turn the way its direction (or else the sign of its rate) says, the short way round when the table
+    # says neither (yaws may be wrapped; a slew round a keep-out range may be the long way)
     turn = np.remainder(y1 - y0 + np.pi, 2 * np.pi) - np.pi
+    sign = np.zeros(turn.size)
     if "rate_deg_s" in df.columns:
         rate = pd.to_numeric(df["rate_deg_s"], errors="coerce").to_numpy(float)
-        half = np.isfinite(rate) & (np.abs(np.abs(turn) - np.pi) < 1e-9)
-        turn = np.where(half, np.copysign(np.pi, rate), turn)
+        sign = np.where(np.isfinite(rate), np.sign(rate), 0.0)
+    if "direction" in df.columns:
+        d = df["direction"].fillna("").astype(str).str.strip().to_numpy()
+        for i in np.flatnonzero((d != "") & (kinds == "slew")):
+            if d[i] not in (SlewDirection.POSITIVE.value, SlewDirection.NEGATIVE.value):
+                raise ConfigError(f"{where}: row {i + 1}, direction", f"is {d[i]!r}",
+                                  "a slew turns positive or negative (empty for a stop)")
+            sign[i] = 1.0 if d[i] == SlewDirection.POSITIVE.value else -1.0
+    slew = (kinds == "slew") & (np.abs(turn) > 1e-12)
+    turn = np.where(slew & (sign > 0) & (turn < 0), turn + 2 * np.pi, turn)
+    turn = np.where(slew & (sign < 0) & (turn > 0), turn - 2 * np.pi, turn)
     kt = np.concatenate([[t0[0]], t1])
     return kt, y0[0] + np.concatenate([[0.0], np.cumsum(turn)])

@@ -14,15 +14,17 @@ from typing import Any
 
 import numpy as np
 
+from calibopt.choices import SlewDirection
 from calibopt.model.gyrocompass import N_ORBIT_INPUTS, N_PROGRAM_INPUTS, ORBIT_INPUT_COLUMNS
 
 
 @dataclass(frozen=True)
 class Stop:
-    """One yaw stop: program yaw [rad] held for ``dwell_s`` [s]."""
+    """One yaw stop: program yaw [rad] held for ``dwell_s`` [s], reached by a slew turning ``direction``."""
 
     yaw_rad: float
     dwell_s: float
+    direction: SlewDirection = SlewDirection.SHORTEST
 
 
 @dataclass(frozen=True)
@@ -160,7 +162,7 @@ class YawProgram:
         yaw = float(stops[0].yaw_rad)
         for i, stop in enumerate(stops):
             if i > 0:
-                delta = _slew_delta(stop.yaw_rad, yaw)
+                delta = slew_delta(stop.yaw_rad, yaw, stop.direction)
                 n_slew = math.ceil(abs(delta) / (slew_rate_rad_s * dt_s) - 1e-9)
                 n_slew = -(-n_slew // align_steps) * align_steps
                 if n_slew > 0:
@@ -180,7 +182,7 @@ class YawProgram:
         t, yaw = 0.0, float(stops[0].yaw_rad)
         for i, stop in enumerate(stops):
             if i > 0:
-                delta = _slew_delta(stop.yaw_rad, yaw)
+                delta = slew_delta(stop.yaw_rad, yaw, stop.direction)
                 if delta != 0.0:
                     pieces.append(("slew", t, t + abs(delta) / rate, yaw, yaw + delta, -1))
                     t, yaw = t + abs(delta) / rate, yaw + delta
@@ -256,10 +258,18 @@ class YawProgram:
         return np.arange(self.n_steps) * self.dt_s
 
 
-def _slew_delta(target_rad: float, yaw_rad: float) -> float:
-    """The slew from ``yaw_rad`` to ``target_rad`` the short way round (``+pi`` at exactly 180 deg)."""
+def slew_delta(target_rad: float, yaw_rad: float, direction: SlewDirection = SlewDirection.SHORTEST) -> float:
+    """The yaw change [rad] of the slew from ``yaw_rad`` to ``target_rad`` turning ``direction``: the short way
+    round (``+pi`` at exactly 180 deg), or the whole way up (``(0, 2 pi)``) or down (``(-2 pi, 0)``); 0 when the
+    two are one attitude."""
     delta = math.remainder(target_rad - yaw_rad, 2 * math.pi)
-    return math.pi if math.isclose(abs(delta), math.pi) else delta
+    if math.isclose(abs(delta), math.pi):
+        delta = math.pi
+    if direction is SlewDirection.POSITIVE and delta < 0.0:
+        return delta + 2 * math.pi
+    if direction is SlewDirection.NEGATIVE and delta > 0.0:
+        return delta - 2 * math.pi
+    return delta
 
 
 def flown_program(stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float, steps_per_sample: int,

@@ -95,6 +95,8 @@ maneuver:                    # the calibration maneuver: yaw stops, their dwell,
   # start_utc: '2026-12-18T10:00:00Z'   # UTC of the first command (the command table's UTC times, the AEM)
   # per-stop records instead of stops_deg + dwell_s (calibopt design writes these):
   # stops: [{yaw_deg: 0, dwell_s: 600}, {yaw_deg: 120, dwell_s: 600, gains: {k1: 0.03, k2: 0.2, k3: 0.03}}]
+  #   (a record's direction: shortest | positive | negative, the way the slew into the stop turns)
+  # exit_direction: shortest   # the way the exit slew turns: shortest | positive | negative
 
 calibration:
   method: lsq                # lsq | four-position (the paper's eq. 14) | stop-average
@@ -140,6 +142,7 @@ design:                      # calibopt design: the optimal maneuver against the
   # data_gaps_s: [[600, 900], [2000, 2300]]  # Earth sensor blind (sun, moon) [s from the window's start]
   # data_gaps_utc: [['2026-12-18T10:10:00Z', '2026-12-18T10:15:00Z']]  # the same in UTC (with maneuver.start_utc)
   # keep_out_yaw_deg: [[60, 120]]      # no stop in these yaw ranges (slews may pass through)
+  # keep_out_slews: false             # true: the slews keep out of them too (turning the long way round)
 
 monte_carlo:
   draws: 200
