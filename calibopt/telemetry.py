@@ -86,6 +86,10 @@ class Telemetry:
     #: rows inside the record with one of eps, mu recorded (the other missing and not recoverable from lam);
     #: None when there are none. They are not in the arrays above (whole samples only).
     partial: PartialRows | None = None
+    #: rows inside the record with the program yaw but neither reading (an Earth-sensor blind window, the yaw
+    #: still commanded on board): ``(t [s], psi_p [rad])``, for the program between the samples only (a slew in the
+    #: blind window is placed from them); None when there are none
+    program_samples: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self):
         """Telemetry made through the API is checked as a file is (the same messages), and its arrays are read-only
@@ -120,6 +124,18 @@ class Telemetry:
                                      "from every whole sample's")
             if not tp.size:
                 object.__setattr__(self, "partial", None)
+        if self.program_samples is not None:
+            try:
+                ts_, ps_ = (np.array(a, dtype=float).reshape(-1) for a in self.program_samples)
+            except (TypeError, ValueError):
+                raise TelemetryError("Telemetry.program_samples: (times, yaws) arrays of numbers, or None") from None
+            if ts_.size != ps_.size or not (np.isfinite(ts_).all() and np.isfinite(ps_).all()) or (
+                    ts_.size and (np.any(np.diff(ts_) <= 0) or ts_[0] <= arrays["t_s"][0]
+                                  or ts_[-1] >= arrays["t_s"][-1])):
+                raise TelemetryError("Telemetry.program_samples: finite times and yaws, one each, the times "
+                                     "increasing and inside the record")
+            ts_.flags.writeable = ps_.flags.writeable = False
+            object.__setattr__(self, "program_samples", (ts_, ps_) if ts_.size else None)
 
     def rows(self, a: int, b: int) -> Telemetry:
         """The whole rows ``a .. b-1`` and the partial rows between the first and the last of them."""

@@ -362,10 +362,15 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     keep = ~nan_rows
     # rows that keep one reading: time and yaw known, one of eps / mu recorded, inside the whole samples' span
     one = ~np.isnan(values["t_s"]) & ~np.isnan(values["psi_p"]) & (np.isnan(values["eps"]) != np.isnan(values["mu"]))
+    # rows with the program yaw but neither reading (the Earth sensor blind, the yaw still commanded): the program
+    # between the samples only
+    prog_only = (~np.isnan(values["t_s"]) & ~np.isnan(values["psi_p"]) & np.isnan(values["eps"])
+                 & np.isnan(values["mu"]))
     kept = np.flatnonzero(keep)
     if kept.size:
         one[:kept[0]] = one[kept[-1] + 1:] = False
-    used = keep | one
+        prog_only[:kept[0]] = prog_only[kept[-1] + 1:] = False
+    used = keep | one | prog_only
     t = values["t_s"][used]
     if int(keep.sum()) < 2:
         raise TelemetryError(f"{p}: fewer than 2 usable samples (record more telemetry)")
@@ -389,9 +394,11 @@ def read_telemetry(path: str | Path, columns: str | dict | None = None, units: s
     lam = values["lam"][keep] if lam_recorded else eps * np.cos(psi) + mu * np.sin(psi)  # eq. (9)
     partial = None
     if one.any():
-        partial = PartialRows(t[~whole], *(values[k][one] for k in ("psi_p", "eps", "mu")))
+        partial = PartialRows(t[one[used]], *(values[k][one] for k in ("psi_p", "eps", "mu")))
+    program = (t[prog_only[used]], values["psi_p"][prog_only]) if prog_only.any() else None
     return Telemetry(t[whole], psi, eps, mu, lam, int(nan_rows.sum() - one.sum()), lam_recorded, snapped,
-                     n_recovered=n_recovered, epoch_utc=epoch, time_scale=scale, partial=partial)
+                     n_recovered=n_recovered, epoch_utc=epoch, time_scale=scale, partial=partial,
+                     program_samples=program)
 
 
 def _text_column(p: Path, col: str, nrows: int | None = None) -> pd.Series:

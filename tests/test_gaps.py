@@ -155,3 +155,57 @@ def _write_no_lam(tmp: Path, name: str, t, psi, eps, mu, blank: dict[str, np.nda
     p = tmp / f"{name}.csv"
     df.to_csv(p, index=False, float_format="%.17g")
     return p
+
+
+def test_a_blind_window_over_a_slew_keeps_the_program_from_the_yaw_rows(flights, tmp_path):
+    """An Earth-sensor blind window (sun in the field of view) over a whole slew: the readings are missing, the
+    commanded yaw is not. Rows with ``psi_p`` and no reading give the program through the window (the slew is
+    placed from them), so the estimate is the one made with the flown program given outright (as a command table
+    gives it), and its errors stay within its sigmas. Rows dropped whole leave the slew with no sample: the estimator
+    says it cannot place it (give the command table), rather than answering with a 200 s slew."""
+    (t, psi, eps, mu, lam), truth = flights
+    true = np.array([truth[k] for k in COMBO_KEYS])
+    blind = (t >= 350.0) & (t < 550.0)  # the end of stop 1, the whole slew to 90 deg, the start of stop 2
+    assert np.ptp(psi[blind]) > math.radians(80)
+    st = co.study_from_dict(CONFIG)
+    z = []
+    for d in range(4):
+        rows = np.flatnonzero(blind)
+        c1, s1, r1 = _fit(_write(tmp_path, f"blind{d}", t, psi, eps[d], mu[d], lam[d],
+                                 {"eps_rad": rows, "mu_rad": rows, "lam_rad": rows}))
+        assert not [w for w in r1["warnings"] if "between samples" in w], r1["warnings"]
+        assert r1["n_dropped_nan"] == rows.size
+        tel = read_telemetry(_write(tmp_path, f"cut{d}", t[~blind], psi[~blind], eps[d][~blind], mu[d][~blind],
+                                    lam[d][~blind]))
+        given = co.estimate(Telemetry(tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad, 0, True,
+                                      program_knots=(t, np.unwrap(psi))), st, "lsq")
+        c2 = np.array([given.corrections[k] for k in COMBO_KEYS])
+        assert np.all(np.abs(c1 - c2) <= 1e-6 * s1), (c1 - c2) / s1
+        z.append((c1 - true) / s1)
+        if d == 0:  # the same rows dropped whole: the slew has no sample, and the estimator says so
+            cut = co.estimate(tel, st, "lsq")
+            assert [w for w in cut["warnings"] if "between samples" in w and "--maneuver" in w], cut["warnings"]
+    assert 0.4 < float(np.sqrt(np.mean(np.array(z) ** 2))) < 1.7, z
+
+
+def test_the_monte_carlo_across_a_gap_over_a_slew_matches_the_prediction():
+    """The design's Monte Carlo (realistic_leo without the Gauss-Markov term, the four-position maneuver with lsq,
+    gaps at 600-900 and 2000-2300 s over two of its slews): the spread of every combination's estimate over 120
+    draws is the exact prediction's sigma (before the program was given through the gaps, 1.5-6x)."""
+    from dataclasses import replace
+
+    from calibopt.choices import Method
+    from calibopt.design.campaign import Arm, run_campaign
+    from calibopt.design.maneuvers import exact_information
+    from calibopt.design.run import problem_from_study
+
+    st = co.load_example("realistic_leo")
+    st = replace(st, noise=replace(st.noise, ehs_markov_rad=0.0, ehs_markov_time_s=math.inf),
+                 design=replace(st.design, data_gaps_s=((600.0, 900.0), (2000.0, 2300.0))))
+    fpd = problem_from_study(st).four_position()
+    sigma = np.sqrt(np.diag(np.linalg.inv(exact_information(fpd, st))))
+    df = run_campaign(st, [Arm("four-position lsq", fpd, Method.LSQ)], 120)
+    assert df.success.astype(bool).all()
+    err = np.array([[r[f"est_{k}"] - r[f"true_{k}"] for k in COMBO_KEYS] for _, r in df.iterrows()])
+    ratio = np.sqrt(np.mean(err**2, axis=0)) / sigma
+    assert np.all((ratio > 0.75) & (ratio < 1.3)), dict(zip(COMBO_KEYS, ratio.round(2)))

@@ -174,6 +174,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         spec = replace(base_spec.with_gains(gains), options=replace(base_spec.options, slews=slews))
         psi = prog.yaw_at_steps()[::every]
         keep = rec[::every] if gaps else None
+        kt, ky = prog.knot_table()
         for j in range(last - first):
             truth = _truth(params[j])
             base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,
@@ -208,7 +209,9 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                 y = res.trace[j]
                 tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
                 if keep is not None:
-                    tel = tel.keep(keep)  # the samples in the data gaps are missing
+                    # the samples in the data gaps are missing; the program is known through them (the commands,
+                    # as `calibopt estimate --maneuver` gives them): a slew inside a gap has no sample to find it by
+                    tel = replace(tel, program_knots=(prog.t0_s + kt, ky)).keep(keep)
                 try:
                     fit = estimate_lsq(tel, spec, analysis=False)
                 except (CalibOptError, np.linalg.LinAlgError) as exc:  # a draw the fit refuses is a failed draw

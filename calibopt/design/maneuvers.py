@@ -314,7 +314,8 @@ def design_grid_telemetry(design: Design, study: Study):
     keep = ~in_gaps(tel.t_s - prog.t0_s + design.entry_slew_s, gaps)
     if keep.sum() < 2:
         raise DesignError("design.data_gaps_s cover every sample of the maneuver; nothing is recorded")
-    return tel.keep(keep)
+    kt, ky = prog.knot_table()  # the program through the gaps: its commands (a slew in a gap has no sample)
+    return replace(tel, program_knots=(prog.t0_s + kt, ky)).keep(keep)
 
 
 def symmetric_designs(problem: Budget) -> list[Design]:

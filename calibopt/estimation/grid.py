@@ -286,6 +286,21 @@ def sample_period_from(tel: Telemetry) -> float:
     return period
 
 
+def program_samples(tel: Telemetry) -> tuple[np.ndarray, np.ndarray]:
+    """Times [s] and unwrapped program yaws [rad] of every row that recorded the yaw: the whole rows, the rows with
+    one reading (``tel.partial``) and those with none (``tel.program_samples``), in time order."""
+    parts = [(tel.t_s, tel.psi_p_rad)]
+    if tel.partial is not None:
+        parts.append((tel.partial.t_s, tel.partial.psi_p_rad))
+    if tel.program_samples is not None:
+        parts.append(tel.program_samples)
+    if len(parts) == 1:
+        return tel.t_s, np.unwrap(tel.psi_p_rad)
+    t = np.concatenate([p[0] for p in parts])
+    order = np.argsort(t, kind="stable")
+    return t[order], np.unwrap(np.concatenate([p[1] for p in parts])[order])
+
+
 def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=None,
                slew_rate_rad_s: float | None = None) -> Grid:
     """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``; the program's boundaries
@@ -304,15 +319,16 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
     t = tel.t_s[0] + np.arange(n) * ts
     if orbit_rates is not None:  # the orbit must be known over the record (ConfigError naming its field)
         orbit_rates.orbit.check_span(float(t[0]), float(t[-1]))
-    psi_rec = np.unwrap(tel.psi_p_rad)
+    # the program yaw of every row that has it: whole rows, rows with one reading and rows with none (a blind window)
+    t_prog, psi_prog = program_samples(tel)
     notes: tuple[str, ...] = ()
     if tel.program_knots is not None:  # a command table's program (checked against the samples)
         knots = tel.program_knots
     else:
-        found = program_knots(tel.t_s, psi_rec, slew_rate_rad_s)
+        found = program_knots(t_prog, psi_prog, slew_rate_rad_s)
         knots = (found.t_s, found.psi_rad) if found.n_placed else None
         notes = found.unplaced
-    psi = np.interp(t, tel.t_s, psi_rec) if knots is None else np.interp(t, *knots)
+    psi = np.interp(t, t_prog, psi_prog) if knots is None else np.interp(t, *knots)
     y = np.zeros((n, 2))
     y[k, 0], y[k, 1] = tel.eps_rad, tel.mu_rad
     rec = np.zeros(n, dtype=bool)

@@ -253,6 +253,15 @@ class YawProgram:
             return np.interp(np.arange(self.n_steps) * self.dt_s, *self.knots)
         return self.step_inputs()[:, 0]
 
+    def knot_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The program's boundaries: times [s from the first step] and yaws [rad, unwrapped] (piecewise linear
+        between them), what a command table gives the estimator (``Telemetry.program_knots``)."""
+        if self.knots is not None:
+            return np.array(self.knots[0], float), np.array(self.knots[1], float)
+        segs = self.segments
+        return (np.array([segs[0].t_start_s] + [s.t_end_s for s in segs]),
+                np.array([segs[0].yaw_start_rad] + [s.yaw_end_rad for s in segs]))
+
     def times_s(self) -> np.ndarray:
         """Start time [s] of every step."""
         return np.arange(self.n_steps) * self.dt_s
