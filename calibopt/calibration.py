@@ -81,7 +81,7 @@ def _program(study: Study, stops: list[Stop], from_yaw: float | None, t0_s: floa
     m = study.sample_grid.steps_per_sample
     prefix = [] if from_yaw is None else [Stop(from_yaw, study.simulation.dt_s * m)]
     return flown_program(prefix + stops, study.maneuver.slew_rate_rad_s, study.simulation.dt_s, m,
-                         study.loop.orbit_rates, t0_s), len(prefix)
+                         study.loop.orbit_rates, t0_s, study.maneuver.slew_acceleration_rad_s2), len(prefix)
 
 
 def telemetry_of(study: Study, prog: YawProgram, res: SimResult, first_step: int) -> Telemetry:

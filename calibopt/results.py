@@ -126,7 +126,8 @@ class DesignRecord(Record):
     """The ``design.json`` file: the maneuver (``stops``, ``gains``, ``slew_rate_deg_s``, ``total_time_s``, the
     entry/exit attitudes; covered by ``maneuver_sha256``) and the record of the study that made it."""
 
-    _OPTIONAL = ("start_yaw_deg", "end_yaw_deg", "exit_direction", "data_gaps_s", "keep_out_yaw_deg", "keep_out_slews")
+    _OPTIONAL = ("start_yaw_deg", "end_yaw_deg", "exit_direction", "slew_acceleration_deg_s2", "data_gaps_s",
+                 "keep_out_yaw_deg", "keep_out_slews")
 
     stops: list[dict[str, float]]
     gains: dict[str, float]
@@ -136,6 +137,8 @@ class DesignRecord(Record):
     end_yaw_deg: float | None
     #: the way the exit slew turns when not the short way (``shortest`` / ``positive`` / ``negative``)
     exit_direction: str | None
+    #: the slews' acceleration limit [deg/s^2] the design was flown with (trapezoid / triangle profiles)
+    slew_acceleration_deg_s2: float | None
     maneuver_sha256: str
     dt_s: float
     ehs_sample_period_s: float

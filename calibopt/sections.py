@@ -188,6 +188,9 @@ class Maneuver:
     slew_directions: tuple[SlewDirection, ...] | None = None
     #: the way the exit slew (last stop to ``end_yaw_rad``) turns
     exit_direction: SlewDirection = SlewDirection.SHORTEST
+    #: the slews' acceleration limit [rad/s^2] (``maneuver.slew_acceleration_<unit>``): trapezoid or triangle
+    #: rate profiles (:func:`calibopt.sim.program.slew_profile`); None = the rate steps to the limit
+    slew_acceleration_rad_s2: float | None = None
 
     def __post_init__(self):
         if self.slew_directions is not None:
@@ -384,6 +387,9 @@ class EstimationSpec:
     stop_gains: tuple[Gains, ...] | None = None
     #: the commanded slew rate [rad/s] (``maneuver.slew_rate_deg_s``): places a slew with one sample inside it
     slew_rate_rad_s: float | None = None
+    #: the slews' acceleration limit [rad/s^2] (``maneuver.slew_acceleration_<unit>``): the slews' profile, placed
+    #: from the samples inside them; None = constant-rate slews
+    slew_acceleration_rad_s2: float | None = None
 
     def with_gains(self, gains) -> EstimationSpec:
         """The spec with one set of gains for the whole telemetry."""
@@ -455,7 +461,8 @@ class Study:
     def estimation_spec(self) -> EstimationSpec:
         """The estimator's view of this study (with the maneuver's per-stop gains when it has them)."""
         return EstimationSpec(self.loop, self.noise, self.noise_given, self.estimation, self.simulation.dt_s,
-                              self.calibration.window_s, self.stop_gains(), self.maneuver.slew_rate_rad_s)
+                              self.calibration.window_s, self.stop_gains(), self.maneuver.slew_rate_rad_s,
+                              self.maneuver.slew_acceleration_rad_s2)
 
     def stop_gains(self) -> tuple[Gains, ...] | None:
         """The gains of every stop of the maneuver when any stop has its own; None when all fly the loop's."""

@@ -74,8 +74,9 @@ class Telemetry:
     #: largest shift [s] of a time stamp snapped onto the sample grid (``time_tolerance_s``)
     time_snapped_max_s: float = 0.0
     #: the flown program from a command table (``--maneuver``): knot times [s, on ``t_s``'s clock] and yaws
-    #: [rad, unwrapped]; None: the program is found from ``psi_p`` (:func:`calibopt.estimation.grid.program_knots`)
-    program_knots: tuple[np.ndarray, np.ndarray] | None = None
+    #: [rad, unwrapped] (and, with acceleration-limited slews, each piece's acceleration [rad/s^2]); None: the
+    #: program is found from ``psi_p`` (:func:`calibopt.estimation.grid.program_knots`)
+    program_knots: tuple[np.ndarray, ...] | None = None
     #: rows whose one missing signal (eps, mu or lam) was filled from the other two, eq. (9) (:func:`recover_from_lam`)
     n_recovered: int = 0
     #: the first row's instant as ISO 8601 UTC (``...Z``) when the file's times are absolute (UTC, TAI or GPS

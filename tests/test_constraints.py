@@ -324,3 +324,29 @@ def test_keep_out_slews_that_no_maneuver_can_meet_are_one_line_before_the_design
              "maneuver": {**STUDY.get("maneuver", {}), **man}}
         with pytest.raises(ConfigError, match=match):
             problem_from_study(study_from_dict(d, need_maneuver=False))
+
+
+def test_a_design_with_an_acceleration_limit_fits_its_profiled_slews_into_the_budget(nominal):
+    """``maneuver.slew_acceleration``: the design's budget holds every slew's trapezoid or triangle (the NLP counts
+    ``rate / accel`` per slew, the design as flown is fitted exactly); the flown program's slews are the profiles;
+    the design file records the limit and its command table reads back the profiles."""
+    from calibopt.design.maneuvers import window_s
+    from calibopt.sim.program import slew_duration_s
+
+    acc = math.radians(0.05)
+    st = replace(nominal, maneuver=replace(nominal.maneuver, slew_acceleration_rad_s2=acc))
+    p = problem_from_study(st)
+    best, starts = optimise(p)
+    assert best.slew_acceleration_rad_s2 == acc
+    assert window_s(best, st) <= p.t_max_s + 1e-9 and best.total_time_s <= p.t_max_s + 1e-9
+    prog = design_program(best, st)
+    slews = [s for s in prog.segments if s.kind == "slew"]
+    assert [s.t_end_s - s.t_start_s for s in slews] == pytest.approx(
+        [slew_duration_s(s.yaw_end_rad - s.yaw_start_rad, p.slew_rate_rad_s, acc) for s in slews])
+    assert len(prog.knots) == 3 and max(abs(a) for a in prog.knots[2]) == pytest.approx(acc)
+    d = best.as_dict()
+    assert d["slew_acceleration_deg_s2"] == pytest.approx(0.05)
+    from calibopt.design.export import design_from_mapping
+
+    f = design_from_mapping({**d, "total_time_s": best.total_time_s})
+    assert f.slew_acceleration_rad_s2 == pytest.approx(acc) and f.maneuver(st).slew_acceleration_rad_s2 == acc

@@ -29,7 +29,7 @@ def test_template_shows_every_key_of_the_schema_and_is_a_valid_study():
     missing = []
     for path, kind in _schema_leaves(SCHEMA):
         key = path.rsplit(".", 1)[-1]
-        pat = rf"\b{re.escape(key)}" + (r"_[a-z_]+\s*:" if isinstance(kind, Quantity) and kind.records is None
+        pat = rf"\b{re.escape(key)}" + (r"_[a-z0-9_]+\s*:" if isinstance(kind, Quantity) and kind.records is None
                                          else r"\s*:")
         if not re.search(pat, uncommented):
             missing.append(path)

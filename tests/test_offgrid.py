@@ -17,7 +17,7 @@ from calibopt.estimation import grid as grid_mod
 from calibopt.estimation.grid import program_knots, with_program
 from calibopt.model.gyrocompass import PARAM_INDEX, PARAM_NAMES
 from calibopt.model.names import COMBO_KEYS
-from calibopt.sim.program import Stop, YawProgram, rk4_yaw_input
+from calibopt.sim.program import Stop, YawProgram, knot_yaw, rk4_yaw_input
 from calibopt.sim.reference import solve_ivp_segments
 from calibopt.sim.simulator import Simulator, initial_state
 from calibopt.telemetry import Telemetry
@@ -250,3 +250,79 @@ def test_noisy_off_grid_flight_keeps_its_slews_and_its_predicted_sigma():
         np.testing.assert_allclose(sig, predicted, rtol=0.05)
         z = [(r["corrections"][k] - truth[k]) / r["sigma"][k] for k in COMBO_KEYS]
         assert max(abs(x) for x in z) < 4.0
+
+
+def test_acceleration_limited_slews_are_trapezoids_and_triangles_flown_to_rk4_order():
+    """``maneuver.slew_acceleration``: each slew accelerates at the limit to the rate limit, coasts, decelerates (a
+    trapezoid, ``|delta| / rate + rate / accel``), or, too short to reach the rate, accelerates half way and
+    decelerates (a triangle, ``2 sqrt(|delta| / accel)``). The program's yaw and rate are continuous, within both
+    limits, and RK4 at 0.2 s flies it as it flies the same program at 0.01 s (the steps holding a phase boundary
+    moment matched over the quadratic pieces)."""
+    from calibopt.sim.program import slew_profile
+
+    acc = math.radians(0.05)  # deg/s^2: 20 s to reach 1 deg/s
+    stops = [Stop(0.0, 100.37), Stop(math.radians(90.0), 80.11), Stop(math.radians(95.0), 60.0),
+             Stop(math.radians(-20.0), 50.0)]
+    prog = YawProgram.build(stops, DEG, 0.2, align_steps=5, exact=True, slew_acceleration_rad_s2=acc)
+    slews = [s for s in prog.segments if s.kind == "slew"]
+    assert [s.t_end_s - s.t_start_s for s in slews] == pytest.approx([90.0 + 20.0, 2 * math.sqrt(5.0 / 0.05),
+                                                                      115.0 + 20.0])
+    p5 = slew_profile(math.radians(5.0), DEG, acc)
+    assert p5.coast_s == 0.0 and math.degrees(p5.peak_rate_rad_s) == pytest.approx(0.5)
+    t = np.linspace(0.0, prog.duration_s, 200001)
+    y = knot_yaw(t, prog.knots)
+    v = np.gradient(y, t)
+    assert np.abs(v).max() <= DEG * (1 + 1e-3) and np.abs(np.diff(v) / np.diff(t)).max() <= acc * 1.05
+    assert prog.yaw_at_steps()[0] == 0.0 and prog.yaw_at_steps()[-1] == pytest.approx(math.radians(-20.0))
+    sim = Simulator("ideal", "compiled")
+    p = _params("ideal")
+    x0 = initial_state(sim.model, 0.0)
+    coarse = sim.run(prog, p, x0).x_final
+    fine = sim.run(YawProgram.build(stops, DEG, 0.01, align_steps=100, exact=True, slew_acceleration_rad_s2=acc),
+                   p, x0).x_final
+    assert np.abs(coarse[:4] - fine[:4]).max() < 1e-10
+    # the same maneuver without the limit is another flight (the profile matters)
+    plain = sim.run(YawProgram.build(stops, DEG, 0.2, align_steps=5, exact=True), p, x0).x_final
+    assert np.abs(plain[:4] - coarse[:4]).max() > 1e-8
+
+
+ACC_STUDY = {"name": "acc", "orbit": {"w0_rad_s": W0}, "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+             "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.01},
+             "errors": {"ehs": {"bias_roll_deg": 0.1, "bias_pitch_deg": -0.05},
+                        "gyro": {"drift_y_deg_h": 0.5, "misalignment_x_arcsec": 30}},
+             "maneuver": {"stops_deg": [0, 90, 180, 270], "dwell_s": 400.3, "slew_rate_deg_s": 1.0,
+                          "slew_acceleration_deg_s2": 0.05}}
+
+
+def test_acceleration_limited_slews_are_estimated_from_their_samples_and_from_their_command_table(tmp_path):
+    """Telemetry flown with acceleration-limited slews: the estimator places each slew's profile from the samples
+    inside it (``maneuver.slew_acceleration``) and recovers the injected errors within their sigmas; the command
+    table (one row per slew with ``accel_deg_s2`` and ``coast_s``) reads back as the program flown, and the estimate
+    with it is the one from the samples."""
+    from calibopt.calibration import maneuver_program, true_corrections
+    from calibopt.ops.commands import plan, read_table, table
+
+    st = co.study_from_dict(ACC_STUDY)
+    truth = true_corrections(st.errors)
+    tel = co.simulate_telemetry(st, 1, seed=3)[0]
+    r = co.estimate(tel, st, "lsq")
+    assert r.success and not [w for w in r["warnings"] if "between samples" in w], r["warnings"]
+    z = np.array([(r.corrections[k] - truth[k]) / r.sigma[k] for k in COMBO_KEYS])
+    assert np.all(np.abs(z) < 3.5), z
+    man = st.maneuver
+    cp = plan(man, st.simulation.dt_s, st.sample_grid.steps_per_sample, man.start_yaw_rad, man.end_yaw_rad)
+    tab = table(cp)
+    slews = tab[tab.kind == "slew"]
+    assert len(slews) == 3 and np.allclose(slews.accel_deg_s2, 0.05) and np.allclose(slews.coast_s, 70.0)
+    assert np.allclose(slews.t_end_s - slews.t_start_s, 110.0)
+    path = tmp_path / "maneuver.csv"
+    tab.to_csv(path, index=False, float_format="%.15g")
+    knots = read_table(path)
+    assert len(knots) == 3
+    prog = maneuver_program(st)
+    tt = np.linspace(0.0, prog.duration_s - 1.0, 50001)
+    np.testing.assert_allclose(knot_yaw(tt, knots), knot_yaw(tt, prog.knots), atol=1e-9)
+    given = co.estimate(with_program(tel, knots), st, "lsq")
+    sig = np.array([r.sigma[k] for k in COMBO_KEYS])
+    diff = np.array([given.corrections[k] - r.corrections[k] for k in COMBO_KEYS])
+    assert np.all(np.abs(diff) < 1e-3 * sig), diff / sig

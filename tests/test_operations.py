@@ -82,7 +82,7 @@ def _export(**kw):
 def test_command_table_holds_the_whole_window_with_utc_and_quaternions():
     out = _export(start_utc="2026-12-18T09:58:00Z")
     tab = out.table
-    assert list(tab.columns[:9]) == [*oc.BASE_COLUMNS, *oc.UTC_COLUMNS]
+    assert list(tab.columns[:11]) == [*oc.BASE_COLUMNS, *oc.UTC_COLUMNS]
     # the entry slew from start_yaw 0 (115.7 deg at 0.5 deg/s) and the exit slew to end_yaw 10 deg
     first, last = tab.iloc[0], tab.iloc[-1]
     assert first["kind"] == "slew" and first["yaw_start_deg"] == 0.0 and first["yaw_end_deg"] == pytest.approx(-115.7)

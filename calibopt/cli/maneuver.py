@@ -56,7 +56,8 @@ def add_parser(sub) -> None:
     _force_option(man, "--csv / --json / --aem")
     man.add_argument("design", help="design.json (written by calibopt design, or by hand)")
     man.add_argument("--csv", help="write the command table here (t_start_s,t_end_s,kind,yaw_start_deg,yaw_end_deg,"
-                                   "rate_deg_s,direction, then t_start_utc,t_end_utc and quaternions)")
+                                   "rate_deg_s,direction,accel_deg_s2,coast_s, then t_start_utc,t_end_utc and "
+                                   "quaternions)")
     man.add_argument("--json", help="write the table with its conventions, epoch and rounding here")
     man.add_argument("--aem", help="write a CCSDS Attitude Ephemeris Message (KVN) of the planned attitude here")
     man.add_argument("--study", help="the study the design belongs to (default: designed_study.yaml beside the "

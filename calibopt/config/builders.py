@@ -204,7 +204,7 @@ def _maneuver(man: dict[str, Any], dt_s: float, window_s: float | None, need: bo
             raise ConfigError("maneuver.start_utc", f"{man['start_utc']!r} is not an ISO 8601 UTC time",
                               "write e.g. start_utc: '2026-12-18T09:30:00Z'") from None
     return Maneuver(yaws, dwells, man["slew_rate"], gains, man["start_yaw"], man["end_yaw"], start_utc, directions,
-                    SlewDirection(man["exit_direction"]))
+                    SlewDirection(man["exit_direction"]), man["slew_acceleration"])
 
 
 def _stabilisation(st: dict[str, Any]) -> tuple[Stabilisation, float, float]:

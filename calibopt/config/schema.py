@@ -182,6 +182,7 @@ SCHEMA: dict[str, Any] = {
         "dwell_s": Num(check=_positive),
         "slew_rate": Quantity({"rad_s": 1.0, "deg_s": math.pi / 180}, default=_D(Maneuver, "slew_rate_rad_s"),
                                check=_positive),
+        "slew_acceleration": Quantity({"rad_s2": 1.0, "deg_s2": math.pi / 180}, default=None, check=_positive),
         "start_yaw": Quantity(_ANGLE, default=None),
         "end_yaw": Quantity(_ANGLE, default=None),
         "start_utc": Text(None),

@@ -31,7 +31,7 @@ DESIGN_KEYS = DesignRecord.keys()
 STOP_KEYS = ("yaw_deg", "dwell_s", "direction")
 #: The keys whose content ``maneuver_sha256`` covers (a hand edit of the maneuver is noticed).
 MANEUVER_KEYS = ("stops", "gains", "slew_rate_deg_s", "total_time_s", "start_yaw_deg", "end_yaw_deg",
-                 "exit_direction")
+                 "exit_direction", "slew_acceleration_deg_s2")
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,8 @@ class DesignFile:
     #: and the exit slew's
     directions: tuple[SlewDirection, ...] | None = None
     exit_direction: SlewDirection = SlewDirection.SHORTEST
+    #: the slews' acceleration limit [rad/s^2] (None: the study's)
+    slew_acceleration_rad_s2: float | None = None
 
     @property
     def edited_note(self) -> str:
@@ -72,7 +74,9 @@ class DesignFile:
         return Maneuver(self.stops_rad, self.dwells_s, rate, gains,
                         m.start_yaw_rad if self.start_yaw_rad is None else self.start_yaw_rad,
                         m.end_yaw_rad if self.end_yaw_rad is None else self.end_yaw_rad, m.start_utc,
-                        self.directions, self.exit_direction)
+                        self.directions, self.exit_direction,
+                        m.slew_acceleration_rad_s2 if self.slew_acceleration_rad_s2 is None
+                        else self.slew_acceleration_rad_s2)
 
     def record(self) -> dict[str, str]:
         return {"file": self.path, "sha256": self.sha256}
@@ -176,9 +180,11 @@ def design_from_mapping(d: Any, where: str = "design", sha256: str | None = None
     grid = [None if d.get(k) is None else _num(d[k], f"{p}: {k}", positive=True) for k in ("dt_s",
                                                                                           "ehs_sample_period_s")]
     exit_dir = _direction(d.get("exit_direction", SlewDirection.SHORTEST.value), f"{p}: exit_direction")
+    acc = d.get("slew_acceleration_deg_s2")
+    acc = None if acc is None else math.radians(_num(acc, f"{p}: slew_acceleration_deg_s2", positive=True))
     return DesignFile(p, sha256, tuple(yaws), tuple(dwells), gains, rate, total, edited, *ends, *grid,
                       tuple(directions) if any(x is not SlewDirection.SHORTEST for x in directions) else None,
-                      exit_dir)
+                      exit_dir, acc)
 
 
 def _direction(value: Any, where: str) -> SlewDirection:
@@ -236,6 +242,8 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
             out["maneuver"][key] = float(math.degrees(v))
     if maneuver.exit_direction is not SlewDirection.SHORTEST:
         out["maneuver"]["exit_direction"] = maneuver.exit_direction.value
+    if maneuver.slew_acceleration_rad_s2:
+        out["maneuver"]["slew_acceleration_deg_s2"] = float(math.degrees(maneuver.slew_acceleration_rad_s2))
     start_utc = (raw.get("maneuver") or {}).get("start_utc")
     if start_utc is not None:
         out["maneuver"]["start_utc"] = start_utc
@@ -254,8 +262,10 @@ def design_json(results: dict[str, Any]) -> DesignRecord:
     d = results["design"]
     man = {"stops": d["stops"], "gains": d["gains"], "slew_rate_deg_s": d["slew_rate_deg_s"],
            "total_time_s": d["total_time_s"],
-           **{k: d[k] for k in ("start_yaw_deg", "end_yaw_deg", "exit_direction") if d.get(k) is not None}}
-    return DesignRecord(**{"start_yaw_deg": None, "end_yaw_deg": None, "exit_direction": None, **man},
+           **{k: d[k] for k in ("start_yaw_deg", "end_yaw_deg", "exit_direction", "slew_acceleration_deg_s2")
+              if d.get(k) is not None}}
+    return DesignRecord(**{"start_yaw_deg": None, "end_yaw_deg": None, "exit_direction": None,
+                           "slew_acceleration_deg_s2": None, **man},
                         maneuver_sha256=maneuver_sha256(man),
                         dt_s=results["dt_s"], ehs_sample_period_s=results["sample_period_s"],
                         criterion=results["criterion"], predicted_rms_rad=results["predicted_rms_rad"],

@@ -19,7 +19,7 @@ from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
 from calibopt.model.names import COMBO_KEYS
 from calibopt.sections import Maneuver, Study
-from calibopt.sim.program import flown_program, slew_delta
+from calibopt.sim.program import flown_program, slew_delta, slew_duration_s
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,8 @@ class Design:
     #: each (``design.keep_out_slews`` sets them); ``exit_direction``: the exit slew's
     directions: tuple[SlewDirection, ...] | None = None
     exit_direction: SlewDirection = SlewDirection.SHORTEST
+    #: the slews' acceleration limit [rad/s^2] (``maneuver.slew_acceleration_<unit>``); None: none
+    slew_acceleration_rad_s2: float | None = None
 
     def direction_into(self, i: int) -> SlewDirection:
         return SlewDirection.SHORTEST if self.directions is None else self.directions[i]
@@ -46,24 +48,31 @@ class Design:
     @property
     def slew_s(self) -> float:
         """Slew time: every slew at the rate limit, the way it turns (as the yaw program flies it)."""
+        if self.slew_acceleration_rad_s2:
+            return float(sum(slew_duration_s(slew_delta(b, a, self.direction_into(i + 1)), self.slew_rate_rad_s,
+                                             self.slew_acceleration_rad_s2)
+                             for i, (a, b) in enumerate(zip(self.yaw_rad, self.yaw_rad[1:]))))
         return float(sum(abs(slew_delta(b, a, self.direction_into(i + 1)))
                          for i, (a, b) in enumerate(zip(self.yaw_rad, self.yaw_rad[1:]))) / self.slew_rate_rad_s)
 
     @property
     def entry_slew_s(self) -> float:
         """The slew from ``start_yaw_rad`` to the first stop [s] (at the rate limit, the way it turns)."""
-        return transition_s(self.start_yaw_rad, self.yaw_rad[0], self.slew_rate_rad_s, self.direction_into(0))
+        return transition_s(self.start_yaw_rad, self.yaw_rad[0], self.slew_rate_rad_s, self.direction_into(0),
+                            self.slew_acceleration_rad_s2)
 
     @property
     def exit_slew_s(self) -> float:
         """The slew from the last stop back to ``end_yaw_rad`` [s]."""
-        return transition_s(self.yaw_rad[-1], self.end_yaw_rad, self.slew_rate_rad_s, self.exit_direction)
+        return transition_s(self.yaw_rad[-1], self.end_yaw_rad, self.slew_rate_rad_s, self.exit_direction,
+                            self.slew_acceleration_rad_s2)
 
     def maneuver(self) -> Maneuver:
         """The design as a study's maneuver (stops, dwells, slew rate, the slews' directions)."""
         return Maneuver(tuple(self.yaw_rad), tuple(self.dwell_s), self.slew_rate_rad_s,
                         start_yaw_rad=self.start_yaw_rad, end_yaw_rad=self.end_yaw_rad,
-                        slew_directions=self.directions, exit_direction=self.exit_direction)
+                        slew_directions=self.directions, exit_direction=self.exit_direction,
+                        slew_acceleration_rad_s2=self.slew_acceleration_rad_s2)
 
     @property
     def total_time_s(self) -> float:
@@ -82,6 +91,8 @@ class Design:
                 out[key] = math.degrees(v)
         if self.exit_direction is not SlewDirection.SHORTEST:
             out["exit_direction"] = self.exit_direction.value
+        if self.slew_acceleration_rad_s2:
+            out["slew_acceleration_deg_s2"] = math.degrees(self.slew_acceleration_rad_s2)
         return out
 
 
@@ -187,11 +198,13 @@ def stops_in_keep_out(yaw_rad, keep_out: tuple[tuple[float, float], ...]) -> lis
 
 
 def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float,
-                 direction: SlewDirection = SlewDirection.SHORTEST) -> float:
-    """Duration [s] of a slew at the rate limit turning ``direction`` (the short way round by default); 0 when
-    either end is None."""
+                 direction: SlewDirection = SlewDirection.SHORTEST, accel_rad_s2: float | None = None) -> float:
+    """Duration [s] of a slew at the rate limit (and acceleration limit, when given: :func:`slew_duration_s`)
+    turning ``direction`` (the short way round by default); 0 when either end is None."""
     if from_rad is None or to_rad is None:
         return 0.0
+    if accel_rad_s2:
+        return slew_duration_s(slew_delta(to_rad, from_rad, direction), rate_rad_s, accel_rad_s2)
     return abs(slew_delta(to_rad, from_rad, direction)) / rate_rad_s
 
 
@@ -219,7 +232,8 @@ def design_program(design: Design, study: Study):
     ``|delta| / rate``, boundaries between samples) from the orbit's t = 0."""
 
     return flown_program(design.maneuver().stops(), design.slew_rate_rad_s, study.simulation.dt_s,
-                         study.sample_grid.steps_per_sample, study.loop.orbit_rates)
+                         study.sample_grid.steps_per_sample, study.loop.orbit_rates,
+                         slew_acceleration_rad_s2=design.slew_acceleration_rad_s2)
 
 
 def window_s(design: Design, study: Study) -> float:
@@ -314,8 +328,8 @@ def design_grid_telemetry(design: Design, study: Study):
     keep = ~in_gaps(tel.t_s - prog.t0_s + design.entry_slew_s, gaps)
     if keep.sum() < 2:
         raise DesignError("design.data_gaps_s cover every sample of the maneuver; nothing is recorded")
-    kt, ky = prog.knot_table()  # the program through the gaps: its commands (a slew in a gap has no sample)
-    return replace(tel, program_knots=(prog.t0_s + kt, ky)).keep(keep)
+    knots = prog.knot_table()  # the program through the gaps: its commands (a slew in a gap has no sample)
+    return replace(tel, program_knots=(prog.t0_s + knots[0], *knots[1:])).keep(keep)
 
 
 def symmetric_designs(problem: Budget) -> list[Design]:

@@ -70,10 +70,15 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
             extra_ub += [0.0] * 15
             f = s_ / t
     rate = problem.slew_rate_rad_s
+    # an acceleration limit adds rate / accel to every slew of a trapezoid profile (and less to a triangle's: the
+    # budget is then conservative; the design as flown is fitted into it exactly, maneuvers.finalise)
+    n_slews = (n - 1) + sum(y is not None for y in (problem.start_yaw_rad, problem.end_yaw_rad))
+    profile_s = n_slews * rate / problem.slew_acceleration_rad_s2 if problem.slew_acceleration_rad_s2 else 0.0
     cons = [psi[1:] - psi[:-1], psi[-1] - psi[0],
-            ca.sum1(frac) * T + (psi[-1] - psi[0]) / rate + ca.sum1(e_io) * T]
+            ca.sum1(frac) * T + (psi[-1] - psi[0]) / rate + ca.sum1(e_io) * T + profile_s]
     lb = [0.0] * (n - 1) + [0.0, 0.0]
-    ub = [math.pi] * (n - 1) + [2 * math.pi, T]  # a gap over 180 deg would be flown the short way
+    # a gap over 180 deg would be flown the short way; with keep_out_slews the slews turn along the allowed sector
+    ub = [2 * math.pi if problem.keep_out_slews else math.pi] * (n - 1) + [2 * math.pi, T]
     for j, (given, end) in enumerate(((problem.start_yaw_rad, psi[0]), (problem.end_yaw_rad, psi[-1]))):
         if given is not None:  # e_j T rate >= |end - a_j|
             cons += [e_io[j] * T * rate - (end - par[j]), e_io[j] * T * rate + (end - par[j])]

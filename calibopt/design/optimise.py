@@ -110,7 +110,9 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
     for label, psi0, *dwell0 in starts:
         t0 = time.perf_counter()
         rate = problem.slew_rate_rad_s
-        slew = (psi0[-1] - psi0[0]) / rate
+        slew = (psi0[-1] - psi0[0]) / rate  # (an acceleration limit's rate / accel per slew, too)
+        if problem.slew_acceleration_rad_s2:
+            slew += (n + 1) * rate / problem.slew_acceleration_rad_s2
         # the start and end yaws on the turn nearest the first and last stops of this start (the slews' branch)
         par, e0, e_hi = np.zeros(2), np.zeros(2), np.zeros(2)
         for j, (given, end) in enumerate(((problem.start_yaw_rad, psi0[0]), (problem.end_yaw_rad, psi0[-1]))):

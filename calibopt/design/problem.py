@@ -162,6 +162,8 @@ class DesignProblem:
     #: entry and exit slews count in ``t_max_s``; None = no such slew
     start_yaw_rad: float | None = 0.0
     end_yaw_rad: float | None = 0.0
+    #: the slews' acceleration limit [rad/s^2] (maneuver.slew_acceleration); None: the rate steps to the limit
+    slew_acceleration_rad_s2: float | None = None
 
     def __post_init__(self):
         if self.options.t_max_s is None:
@@ -248,7 +250,8 @@ class DesignProblem:
     def design(self, yaw_rad, dwell_s, gains, label: str = "") -> Design:
         """A :class:`Design` of this problem (its slew rate, entry and exit attitudes)."""
         d = Design(tuple(map(float, yaw_rad)), tuple(map(float, dwell_s)), tuple(map(float, gains)),
-                   self.slew_rate_rad_s, label, self.start_yaw_rad, self.end_yaw_rad)
+                   self.slew_rate_rad_s, label, self.start_yaw_rad, self.end_yaw_rad,
+                   slew_acceleration_rad_s2=self.slew_acceleration_rad_s2)
         return routed(d, self.keep_out_yaw_rad) if self.keep_out_slews else d
 
     @property

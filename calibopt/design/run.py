@@ -111,6 +111,7 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
         scale_factor_prior=study.priors.gyro_scale_factor,
         start_yaw_rad=study.maneuver.operational_start_yaw_rad,
         end_yaw_rad=study.maneuver.operational_end_yaw_rad,
+        slew_acceleration_rad_s2=study.maneuver.slew_acceleration_rad_s2,
     )
 
 
@@ -177,7 +178,8 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
                     "criterion_model": _finite_or_none(r.criterion_model),
                     "criterion_exact": _finite_or_none(r.criterion_exact),
                     "active_constraints": r.active_constraints, "iterations": r.iterations, "time_s": r.time_s,
-                    "stops_only_ratio_to_four_position": r.stops_only_ratio,
+                    "stops_only_ratio_to_four_position": (None if r.stops_only_ratio is None else
+                                                          [_finite_or_none(x) for x in r.stops_only_ratio]),
                     "design": r.design.as_dict()} for r in starts],
         "time_s": time.perf_counter() - t0, "optimise_time_s": t_opt, "stops_reference": ref,
     }
@@ -402,7 +404,9 @@ def predict(study: Study) -> dict[str, Any]:
     if not study.noise_given or not study.noise.ehs_white_rad:
         return {"predicted_note": "not predicted: the study gives no Earth-sensor noise (noise.ehs_white_<unit>)"}
     man = study.maneuver
-    design = Design(man.stops_rad, man.dwells_s, maneuver_gains(study).as_tuple(), man.slew_rate_rad_s)
+    design = Design(man.stops_rad, man.dwells_s, maneuver_gains(study).as_tuple(), man.slew_rate_rad_s,
+                    start_yaw_rad=None, end_yaw_rad=None, directions=man.slew_directions,
+                    exit_direction=man.exit_direction, slew_acceleration_rad_s2=man.slew_acceleration_rad_s2)
     cov = np.linalg.inv(exact_information(design, study))
     S = steady_error_map(study.loop.gains.as_tuple(), study.loop.w0_rad_s)
     return {

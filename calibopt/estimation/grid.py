@@ -21,7 +21,7 @@ import numpy as np
 
 from calibopt.errors import TelemetryError
 from calibopt.model.gyrocompass import N_ORBIT_INPUTS, N_PROGRAM_INPUTS, ORBIT_INPUT_COLUMNS
-from calibopt.sim.program import rk4_yaw_input
+from calibopt.sim.program import SlewProfile, knot_yaw, program_input, slew_profile
 from calibopt.telemetry import Telemetry, stop_runs
 
 #: Relative tolerance of a time step against a whole number of sample periods.
@@ -49,7 +49,7 @@ class Grid:
     orbit_rates: object = None  # OrbitRates, or None on a circular orbit
     #: ``(times [s], yaws [rad])`` of the program when a boundary lies between samples (:func:`program_knots`);
     #: None when the program is linear between nodes
-    knots: tuple[np.ndarray, np.ndarray] | None = None
+    knots: tuple[np.ndarray, ...] | None = None
     #: slews whose ends :func:`program_knots` could not place (left linear between their outer samples)
     program_notes: tuple[str, ...] = ()
     #: (N, 2) bool: which of eps, mu each node recorded (rows of :class:`~calibopt.telemetry.PartialRows` have one);
@@ -151,7 +151,7 @@ class Grid:
         nu, h, ns = N_PROGRAM_INPUTS, self.h_s, self.n_sub
         t = (self.t_s[a:b, None] + h * np.arange(ns)[None, :]).ravel()
         U = np.zeros((b - a, ns, nu))
-        U[:, :, :6] = rk4_yaw_input(*self.knots, t, h).reshape(b - a, ns, 6)
+        U[:, :, :6] = program_input(self.knots, t, h).reshape(b - a, ns, 6)
         if self.orbit_rates is not None:
             no = N_ORBIT_INPUTS
             orb = self._orbit_offsets(a, b)
@@ -182,6 +182,92 @@ class Knots:
     n_placed: int
     #: slews whose boundaries could not be placed (left linear between their outer samples)
     unplaced: tuple[str, ...]
+    #: each piece's acceleration [rad/s^2] when the slews are acceleration-limited, else None
+    acc_rad_s2: np.ndarray | None = None
+
+    def as_tuple(self) -> tuple[np.ndarray, ...]:
+        return (self.t_s, self.psi_rad) if self.acc_rad_s2 is None else (self.t_s, self.psi_rad, self.acc_rad_s2)
+
+
+def _displacement(prof: SlewProfile, tau: np.ndarray) -> np.ndarray:
+    """How far [rad] a slew of profile ``prof`` has turned ``tau`` [s] after its start."""
+    tau = np.clip(tau, 0.0, prof.duration_s)
+    a, ta, v = prof.accel_rad_s2, prof.accel_s, prof.peak_rate_rad_s
+    d1 = 0.5 * a * ta**2
+    return np.where(tau <= ta, 0.5 * a * tau**2,
+                    np.where(tau <= ta + prof.coast_s, d1 + v * (tau - ta),
+                             2 * d1 + v * prof.coast_s - 0.5 * a * (prof.duration_s - tau) ** 2))
+
+
+def _time_into(prof: SlewProfile, s: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`_displacement`: the time [s] after its start at which the slew has turned ``s``."""
+    a, ta, v = prof.accel_rad_s2, prof.accel_s, prof.peak_rate_rad_s
+    d1 = 0.5 * a * ta**2
+    total = 2 * d1 + v * prof.coast_s
+    s = np.clip(s, 0.0, total)
+    return np.where(s <= d1, np.sqrt(2 * s / a),
+                    np.where(s <= d1 + v * prof.coast_s, ta + (s - d1) / max(v, 1e-300),
+                             prof.duration_s - np.sqrt(np.maximum(2 * (total - s) / a, 0.0))))
+
+
+def profile_program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float,
+                          slew_accel_rad_s2: float) -> Knots:
+    """:func:`program_knots` of acceleration-limited slews (``maneuver.slew_acceleration_<unit>``): each slew's
+    profile is known but for its start, which the samples inside it give (each sample's time less the time the
+    profile takes to its yaw, averaged); the knots are the slews' phases (accelerate, coast, decelerate), each
+    piece with its acceleration. A slew whose samples are not on its profile, or with none inside, stays linear
+    between its outer samples and is named in ``unplaced``."""
+    t = np.asarray(t_s, float)
+    psi = np.asarray(psi_rad, float)
+    runs = stop_runs(psi)
+    kt, ky, ka = [float(t[0])], [float(psi[0])], []
+    placed, unplaced = 0, []
+
+    def add(tk: float, yk: float, acc: float) -> None:
+        if tk <= kt[-1] + KNOT_SNAP_S:  # a boundary on the last knot: that knot is it
+            kt[-1], ky[-1] = max(kt[-1], tk), yk
+            return
+        kt.append(tk)
+        ky.append(yk)
+        ka.append(acc)
+
+    for (_, l0), (f1, _) in zip(runs[:-1], runs[1:]):
+        ia, ib = l0 - 1, f1
+        ya, yb = float(psi[ia]), float(psi[ib])
+        inside = np.arange(ia + 1, ib)
+        prof, sgn = slew_profile(yb - ya, slew_rate_rad_s, slew_accel_rad_s2), math.copysign(1.0, yb - ya)
+        where = f"the slew at t = {t[ia]:g}-{t[ib]:g} s"
+        t_on = None
+        if inside.size:
+            cand = t[inside] - _time_into(prof, np.abs(psi[inside] - ya))
+            t_on = float(np.mean(cand))
+            model = ya + sgn * _displacement(prof, t[inside] - t_on)
+            t_off = t_on + prof.duration_s
+            if np.abs(model - psi[inside]).max() > SLEW_LINE_TOL_RAD:
+                unplaced.append(f"{where} (its samples are not on the profile of maneuver.slew_rate and "
+                                "slew_acceleration)")
+                t_on = None
+            elif not (t[ia] - 1e-3 <= t_on <= t[ia + 1] + 1e-3 and t[ib - 1] - 1e-3 <= t_off <= t[ib] + 1e-3):
+                unplaced.append(f"{where} (its profile does not fit between the samples around it)")
+                t_on = None
+        elif t[ib] - t[ia] > 1.5 * float(np.median(np.diff(t))):
+            unplaced.append(f"{where} (no sample inside it)")
+        if t_on is None:
+            add(float(t[ia]), ya, 0.0)
+            add(float(t[ib]), yb, 0.0)
+            continue
+        t_on = min(max(t_on, float(t[ia])), float(t[ia + 1]))
+        add(t_on, ya, 0.0)  # the stop, up to the slew's start
+        d1 = 0.5 * prof.accel_rad_s2 * prof.accel_s**2
+        for dt_, dy, acc in ((prof.accel_s, d1, prof.accel_rad_s2),
+                             (prof.coast_s, prof.peak_rate_rad_s * prof.coast_s, 0.0),
+                             (prof.accel_s, d1, -prof.accel_rad_s2)):
+            if dt_ > 0.0:
+                add(kt[-1] + dt_, ky[-1] + sgn * dy, sgn * acc)
+        ky[-1] = yb
+        placed += 1
+    add(float(t[-1]), float(psi[-1]), 0.0)
+    return Knots(np.array(kt), np.array(ky), placed, tuple(unplaced), np.array(ka))
 
 
 def program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float | None = None) -> Knots:
@@ -248,13 +334,14 @@ def program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float |
 def with_program(tel: Telemetry, knots: tuple[np.ndarray, np.ndarray], source: str = "the command table") -> Telemetry:
     """``tel`` with its program from a command table (knot times [s] on ``t_s``'s clock, yaws [rad]), checked
     against the recorded ``psi_p`` samples (a TelemetryError naming the worst sample when they disagree)."""
-    kt, ky = (np.asarray(k, float) for k in knots)
+    knots = tuple(np.asarray(k, float) for k in knots)
+    kt, ky = knots[0], knots[1]
     if tel.t_s[0] < kt[0] - 1e-6 or tel.t_s[-1] > kt[-1] + 1e-6:
         raise TelemetryError(f"{source} covers t = {kt[0]:g}-{kt[-1]:g} s, the telemetry t_s = {tel.t_s[0]:g}-"
                              f"{tel.t_s[-1]:g} s (the table's times count from the maneuver's start, as the "
                              "telemetry's t_s does when calibopt wrote it)")
     psi = np.unwrap(tel.psi_p_rad)
-    model = np.interp(tel.t_s, kt, ky)
+    model = knot_yaw(tel.t_s, knots)
     turns = np.round((model[0] - psi[0]) / (2 * np.pi)) * 2 * np.pi  # the table's yaw may start a turn away
     ky, model = ky - turns, model - turns
     dev = np.abs(model - psi)
@@ -263,7 +350,7 @@ def with_program(tel: Telemetry, knots: tuple[np.ndarray, np.ndarray], source: s
         raise TelemetryError(f"{source} does not match the telemetry's psi_p: at t_s = {tel.t_s[worst]:g} s it "
                              f"gives {np.rad2deg(model[worst]):.4f} deg, the telemetry "
                              f"{np.rad2deg(psi[worst]):.4f} deg (give the table of the maneuver that was flown)")
-    return replace(tel, psi_p_rad=psi, program_knots=(kt, ky))
+    return replace(tel, psi_p_rad=psi, program_knots=(kt, ky, *knots[2:]))
 
 
 #: Longest loop sample period calibopt accepts [s]: longer ones are times in the wrong unit.
@@ -302,7 +389,7 @@ def program_samples(tel: Telemetry) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=None,
-               slew_rate_rad_s: float | None = None) -> Grid:
+               slew_rate_rad_s: float | None = None, slew_accel_rad_s2: float | None = None) -> Grid:
     """Place the telemetry on the loop's sample grid; RK4 steps of at most ``dt_s``; the program's boundaries
     between samples from the samples (:func:`program_knots`, ``slew_rate_rad_s`` the commanded rate) or from
     the telemetry's command table.
@@ -324,11 +411,14 @@ def build_grid(tel: Telemetry, sample_period_s: float, dt_s: float, orbit_rates=
     notes: tuple[str, ...] = ()
     if tel.program_knots is not None:  # a command table's program (checked against the samples)
         knots = tel.program_knots
+    elif slew_accel_rad_s2 and slew_rate_rad_s:  # acceleration-limited slews: their profiles placed
+        found = profile_program_knots(t_prog, psi_prog, slew_rate_rad_s, slew_accel_rad_s2)
+        knots, notes = found.as_tuple(), found.unplaced
     else:
         found = program_knots(t_prog, psi_prog, slew_rate_rad_s)
         knots = (found.t_s, found.psi_rad) if found.n_placed else None
         notes = found.unplaced
-    psi = np.interp(t, t_prog, psi_prog) if knots is None else np.interp(t, *knots)
+    psi = np.interp(t, t_prog, psi_prog) if knots is None else knot_yaw(t, knots)
     y = np.zeros((n, 2))
     y[k, 0], y[k, 1] = tel.eps_rad, tel.mu_rad
     rec = np.zeros(n, dtype=bool)

@@ -256,7 +256,7 @@ def problem_grid(tel: Telemetry, spec: EstimationSpec) -> Grid:
     """The estimator's grid of ``tel``: the loop's sample period (``noise.ehs_sample_period_s``, else found from the
     rows), RK4 steps of at most ``dt_s``, the declared orbit's rates, the commanded slew rate."""
     ts = spec.noise.ehs_sample_period_s if spec.noise.ehs_sample_period_s is not None else sample_period_from(tel)
-    return build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s)
+    return build_grid(tel, ts, spec.dt_s, spec.loop.orbit_rates, spec.slew_rate_rad_s, spec.slew_acceleration_rad_s2)
 
 
 #: The on-board calibration corrections of the parameter vector (zero in the estimator's model of a record).

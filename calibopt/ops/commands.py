@@ -27,13 +27,22 @@ from calibopt.design.maneuvers import transition_s
 from calibopt.errors import ConfigError
 from calibopt.ops.attitude import body_quaternions
 from calibopt.sections import Maneuver
-from calibopt.sim.program import YawProgram, flown_program, slew_delta
+from calibopt.sim.program import (
+    SlewProfile,
+    YawProgram,
+    flown_program,
+    knot_yaw,
+    slew_delta,
+    slew_duration_s,
+    slew_profile,
+)
 from calibopt.timescales import utc_text
 
 #: The contract columns of ``maneuver.csv`` (always), then the UTC columns (when an epoch is known), then the
 #: commanded attitude at the row's end as quaternions (scalar last, passive; body w.r.t. the orbital frame, and
 #: w.r.t. the inertial frame named in ``inertial_frame`` when the orbit's orientation is known).
-BASE_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s", "direction")
+BASE_COLUMNS = ("t_start_s", "t_end_s", "kind", "yaw_start_deg", "yaw_end_deg", "rate_deg_s", "direction",
+                "accel_deg_s2", "coast_s")
 UTC_COLUMNS = ("t_start_utc", "t_end_utc")
 ORBITAL_Q_COLUMNS = ("q1_orbital", "q2_orbital", "q3_orbital", "qc_orbital")
 INERTIAL_Q_COLUMNS = ("q1_inertial", "q2_inertial", "q3_inertial", "qc_inertial", "inertial_frame")
@@ -63,7 +72,7 @@ def study_epoch(study, entry_s: float | None = None) -> Epoch | None:
     if man.start_utc is not None:
         if entry_s is None:
             entry_s = transition_s(man.operational_start_yaw_rad, man.stops_rad[0], man.slew_rate_rad_s,
-                                   man.direction_into(0)) if man.stops_rad else 0.0
+                                   man.direction_into(0), man.slew_acceleration_rad_s2) if man.stops_rad else 0.0
         return Epoch(man.start_utc + timedelta(seconds=entry_s), "maneuver.start_utc (the entry slew's command)")
     orbit = study.loop.orbit
     if orbit is not None and orbit.epoch_utc is not None:
@@ -86,13 +95,13 @@ class CommandPlan:
     def entry_s(self) -> float:
         """The entry slew's duration [s] (0 when there is none)."""
         return transition_s(self.start_yaw_rad, self.maneuver.stops_rad[0], self.maneuver.slew_rate_rad_s,
-                            self.maneuver.direction_into(0))
+                            self.maneuver.direction_into(0), self.maneuver.slew_acceleration_rad_s2)
 
     @property
     def exit_s(self) -> float:
         """The exit slew's duration [s] (0 when there is none)."""
         return transition_s(self.program.segments[-1].yaw_end_rad, self.end_yaw_rad, self.maneuver.slew_rate_rad_s,
-                            self.maneuver.exit_direction)
+                            self.maneuver.exit_direction, self.maneuver.slew_acceleration_rad_s2)
 
     @property
     def t_first_s(self) -> float:
@@ -108,9 +117,13 @@ class CommandPlan:
         """The whole window: entry slew, calibration, exit slew [s]."""
         return self.t_last_s - self.t_first_s
 
-    def knots(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(times [s], unwrapped yaws [rad])`` of the whole table (piecewise linear in time)."""
+    def knots(self) -> tuple[np.ndarray, ...]:
+        """``(times [s], unwrapped yaws [rad])`` of the whole table (piecewise linear in time); with an
+        acceleration limit a third array, each piece's acceleration [rad/s^2] (every slew as its phases)."""
         rows = self.rows()
+        acc = self.maneuver.slew_acceleration_rad_s2
+        if acc:
+            return profile_knots(rows, self.maneuver.slew_rate_rad_s, acc)
         kt = [rows[0]["t0"]] + [r["t1"] for r in rows]
         ky = [rows[0]["y0"]] + [r["y1"] for r in rows]
         return np.array(kt), np.array(ky)
@@ -131,15 +144,17 @@ class CommandPlan:
         if self.exit_s > 0:
             y = segs[-1].yaw_end_rad
             d = slew_delta(self.end_yaw_rad, y, self.maneuver.exit_direction)
-            out.append({"kind": "slew", "t0": out[-1]["t1"], "t1": out[-1]["t1"] + abs(d) / rate, "y0": y,
-                        "y1": y + d})
+            out.append({"kind": "slew", "t0": out[-1]["t1"],
+                        "t1": out[-1]["t1"] + slew_duration_s(d, rate, self.maneuver.slew_acceleration_rad_s2),
+                        "y0": y, "y1": y + d})
         return out
 
 
 def plan(maneuver: Maneuver, dt_s: float, steps_per_sample: int, start_yaw_rad: float | None,
          end_yaw_rad: float | None, exit_start_s: float | None = None) -> CommandPlan:
     """The command plan of ``maneuver`` flown on the grid ``dt_s`` x ``steps_per_sample``."""
-    prog = flown_program(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, steps_per_sample)
+    prog = flown_program(maneuver.stops(), maneuver.slew_rate_rad_s, dt_s, steps_per_sample,
+                         slew_acceleration_rad_s2=maneuver.slew_acceleration_rad_s2)
     return CommandPlan(maneuver, prog, start_yaw_rad, end_yaw_rad,
                        prog.duration_s if exit_start_s is None else max(prog.duration_s, exit_start_s))
 
@@ -160,7 +175,7 @@ def rounded(p: CommandPlan, dt_s: float, steps_per_sample: int, time_resolution_
                 raise ConfigError("--angle-resolution", f"stops {i} and {i + 1} round to the same yaw "
                                   f"{math.degrees(yaws[i]):g} deg", "give a finer angle resolution")
     dwells = list(man.dwells_s)
-    entry = transition_s(p.start_yaw_rad, yaws[0], rate, man.direction_into(0))
+    entry = transition_s(p.start_yaw_rad, yaws[0], rate, man.direction_into(0), man.slew_acceleration_rad_s2)
     if time_resolution_s:
         res = time_resolution_s
         t = entry  # arrival at stop 1, from the first command
@@ -170,7 +185,8 @@ def rounded(p: CommandPlan, dt_s: float, steps_per_sample: int, time_resolution_
                 end = math.ceil((t + res) / res - 1e-9) * res
             dwells[i] = end - t
             if i + 1 < len(yaws):
-                t = end + transition_s(yaws[i], yaws[i + 1], rate, man.direction_into(i + 1))
+                t = end + transition_s(yaws[i], yaws[i + 1], rate, man.direction_into(i + 1),
+                                       man.slew_acceleration_rad_s2)
     out = plan(replace(man, stops_rad=tuple(yaws), dwells_s=tuple(dwells)), dt_s, steps_per_sample, p.start_yaw_rad,
                p.end_yaw_rad)
     if time_resolution_s:  # the exit command rounded up to the resolution (on the record's clock)
@@ -182,16 +198,23 @@ def rounded(p: CommandPlan, dt_s: float, steps_per_sample: int, time_resolution_
 def table(p: CommandPlan, epoch: Epoch | None = None, orbit: Any = None) -> pd.DataFrame:
     """The command table (:data:`BASE_COLUMNS`, then UTC and quaternion columns): one row per segment."""
     rows = p.rows()
+    rate, acc = p.maneuver.slew_rate_rad_s, p.maneuver.slew_acceleration_rad_s2
     y1 = np.array([r["y1"] for r in rows])
     data: dict[str, Any] = {
         "t_start_s": [r["t0"] for r in rows], "t_end_s": [r["t1"] for r in rows], "kind": [r["kind"] for r in rows],
         "yaw_start_deg": wrap_deg(np.degrees([r["y0"] for r in rows])),
         "yaw_end_deg": wrap_deg(np.degrees(y1)),
-        "rate_deg_s": [0.0 if r["kind"] == "stop" else math.degrees((r["y1"] - r["y0"]) / (r["t1"] - r["t0"]))
-                       for r in rows],
+        "rate_deg_s": [0.0 if r["kind"] == "stop" else
+                       math.degrees(_peak_rate(r, rate, acc)) for r in rows],
         # the way each slew turns (the sign of its rate): a slew round a keep-out range may be the long way
         "direction": ["" if r["kind"] == "stop" else (SlewDirection.POSITIVE.value if r["y1"] > r["y0"]
                                                       else SlewDirection.NEGATIVE.value) for r in rows],
+        # the slew's profile: its acceleration limit [deg/s^2] (0: the rate steps to the limit) and its time at
+        # the peak rate [s] (0 for a triangle); the accelerating and decelerating phases are (t_end - t_start -
+        # coast_s) / 2 each
+        "accel_deg_s2": [math.nan if r["kind"] == "stop" else math.degrees(acc or 0.0) for r in rows],
+        "coast_s": [math.nan if r["kind"] == "stop" else
+                    (slew_profile(r["y1"] - r["y0"], rate, acc).coast_s if acc else r["t1"] - r["t0"]) for r in rows],
     }
     if epoch is not None:
         data["t_start_utc"] = [utc_text(epoch.at(r["t0"])) for r in rows]
@@ -223,12 +246,48 @@ def inertial_state(orbit: Any, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def samples(p: CommandPlan, step_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Times [s] every ``step_s`` from the table's first to its last time (both included) and the program yaw
     [rad, unwrapped] at them."""
-    kt, ky = p.knots()
+    knots = p.knots()
+    kt = knots[0]
     n = int(math.floor((kt[-1] - kt[0]) / step_s + 1e-9))
     t = kt[0] + step_s * np.arange(n + 1)
     if kt[-1] - t[-1] > 1e-9:
         t = np.append(t, kt[-1])
-    return t, np.interp(t, kt, ky)
+    return t, knot_yaw(t, knots)
+
+
+def _peak_rate(r: dict[str, Any], rate_rad_s: float, accel_rad_s2: float | None) -> float:
+    """A slew row's signed commanded (peak) rate [rad/s]; without an acceleration limit its mean rate."""
+    d = r["y1"] - r["y0"]
+    if accel_rad_s2:
+        return math.copysign(slew_profile(d, rate_rad_s, accel_rad_s2).peak_rate_rad_s, d)
+    return d / (r["t1"] - r["t0"])
+
+
+def profile_knots(rows: list[dict[str, Any]], rate_rad_s: float, accel_rad_s2: float) -> tuple[np.ndarray, ...]:
+    """The knots ``(times, yaws, accelerations)`` of rows (``kind``, ``t0``, ``t1``, ``y0``, ``y1``) whose slews
+    are acceleration-limited (:func:`calibopt.sim.program.slew_profile`): each slew as its phases."""
+    kt, ky, ka = [rows[0]["t0"]], [rows[0]["y0"]], []
+    for r in rows:
+        if r["kind"] == "slew" and r["y1"] != r["y0"]:
+            prof, sgn = slew_profile(r["y1"] - r["y0"], rate_rad_s, accel_rad_s2), math.copysign(1.0, r["y1"] - r["y0"])
+            _phases(kt, ky, ka, prof, sgn)
+        else:
+            kt.append(r["t1"])
+            ky.append(r["y1"])
+            ka.append(0.0)
+        kt[-1], ky[-1] = r["t1"], r["y1"]
+    return np.array(kt), np.array(ky), np.array(ka)
+
+
+def _phases(kt: list, ky: list, ka: list, prof, sgn: float) -> None:
+    """Append a slew's accelerate / coast / decelerate phases to the knot lists."""
+    d_acc = 0.5 * prof.accel_rad_s2 * prof.accel_s**2
+    for dt_, dy, a in ((prof.accel_s, d_acc, prof.accel_rad_s2), (prof.coast_s, prof.peak_rate_rad_s * prof.coast_s,
+                                                                  0.0), (prof.accel_s, d_acc, -prof.accel_rad_s2)):
+        if dt_ > 0.0:
+            kt.append(kt[-1] + dt_)
+            ky.append(ky[-1] + sgn * dy)
+            ka.append(sgn * a)
 
 
 def read_table(path) -> tuple[np.ndarray, np.ndarray]:
@@ -291,4 +350,33 @@ def read_table(path) -> tuple[np.ndarray, np.ndarray]:
     turn = np.where(slew & (sign > 0) & (turn < 0), turn + 2 * np.pi, turn)
     turn = np.where(slew & (sign < 0) & (turn > 0), turn - 2 * np.pi, turn)
     kt = np.concatenate([[t0[0]], t1])
-    return kt, y0[0] + np.concatenate([[0.0], np.cumsum(turn)])
+    ky = y0[0] + np.concatenate([[0.0], np.cumsum(turn)])
+    acc = (pd.to_numeric(df["accel_deg_s2"], errors="coerce").to_numpy(float) if "accel_deg_s2" in df.columns
+           else np.zeros(turn.size))
+    profiled = slew & np.isfinite(acc) & (acc > 0)
+    if not profiled.any():
+        return kt, ky
+    # acceleration-limited slews: each as its phases (accelerate, coast at the peak rate, decelerate)
+    coast = (pd.to_numeric(df["coast_s"], errors="coerce").to_numpy(float) if "coast_s" in df.columns
+             else np.full(turn.size, np.nan))
+    out_t, out_y, out_a = [kt[0]], [ky[0]], []
+    for i in range(turn.size):
+        if not profiled[i]:
+            out_t.append(kt[i + 1])
+            out_y.append(ky[i + 1])
+            out_a.append(0.0)
+            continue
+        dur, c = t1[i] - t0[i], coast[i]
+        if not (np.isfinite(c) and 0.0 <= c < dur):
+            raise ConfigError(f"{where}: row {i + 1}, coast_s", f"is {c!r} for a slew of {dur:g} s with an "
+                              "acceleration limit", "give the time at the peak rate, 0 <= coast_s < the slew's "
+                              "duration (0 for a triangle profile)")
+        ta = 0.5 * (dur - c)
+        a_rad = math.radians(float(acc[i]))
+        if abs(a_rad * ta * (ta + c) - abs(turn[i])) > 1e-6 * max(abs(turn[i]), 1e-9):
+            raise ConfigError(f"{where}: row {i + 1}", f"its profile (accel {acc[i]:g} deg/s^2, coast {c:g} s over "
+                              f"{dur:g} s) turns {math.degrees(a_rad * ta * (ta + c)):.6g} deg, the row "
+                              f"{math.degrees(abs(turn[i])):.6g} deg", "fix accel_deg_s2 / coast_s / the times")
+        _phases(out_t, out_y, out_a, SlewProfile(ta, c, a_rad * ta, a_rad), math.copysign(1.0, turn[i]))
+        out_t[-1], out_y[-1] = kt[i + 1], ky[i + 1]
+    return np.array(out_t), np.array(out_y), np.array(out_a)

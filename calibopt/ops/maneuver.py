@@ -160,7 +160,9 @@ def export_design(d, study=None, study_file: str | None = None, start_utc: str |
     if time_resolution_s or angle_resolution_deg:
         record["prediction"] = _prediction(study, d, designed.maneuver, flown.maneuver)
         notes.append(record["prediction"]["statement"])
-    record["rows"] = table.to_dict(orient="records")
+    # a stop has no slew profile: its accel_deg_s2 / coast_s are empty cells in the CSV, null in the JSON
+    record["rows"] = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+                      for row in table.to_dict(orient="records")]
     aem = None
     if want_aem:
         name = study.name if study is not None else Path(d.path).stem

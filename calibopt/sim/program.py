@@ -61,6 +61,120 @@ def _moments_to_rk4(m0: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> tuple[np.
     return u0, um, u1
 
 
+@dataclass(frozen=True)
+class SlewProfile:
+    """The time history of one rate- and acceleration-limited slew of ``|delta|`` [rad]: ``accel_s`` of constant
+    acceleration to the peak rate, ``coast_s`` at it, ``accel_s`` of deceleration (a trapezoid; a triangle when
+    ``coast_s`` is 0, the slew too short to reach the rate limit). Without an acceleration limit ``accel_s`` is 0
+    and the slew is ``|delta| / rate`` at the rate limit."""
+
+    accel_s: float
+    coast_s: float
+    peak_rate_rad_s: float
+    accel_rad_s2: float
+
+    @property
+    def duration_s(self) -> float:
+        return 2.0 * self.accel_s + self.coast_s
+
+
+def slew_profile(delta_rad: float, rate_rad_s: float, accel_rad_s2: float | None = None) -> SlewProfile:
+    """The profile of a slew of ``delta_rad`` at the rate limit ``rate_rad_s`` [rad/s] and, when given, the
+    acceleration limit ``accel_rad_s2`` [rad/s^2]: a trapezoid when ``|delta| >= rate^2 / accel`` (``accel_s =
+    rate / accel``, ``coast_s = |delta| / rate - rate / accel``), else a triangle (``accel_s = sqrt(|delta| /
+    accel)``, peak rate ``sqrt(accel |delta|)``)."""
+    d = abs(float(delta_rad))
+    if not accel_rad_s2:
+        return SlewProfile(0.0, d / rate_rad_s, rate_rad_s, 0.0)
+    if d >= rate_rad_s**2 / accel_rad_s2:
+        ta = rate_rad_s / accel_rad_s2
+        return SlewProfile(ta, d / rate_rad_s - ta, rate_rad_s, float(accel_rad_s2))
+    ta = math.sqrt(d / accel_rad_s2)
+    return SlewProfile(ta, 0.0, accel_rad_s2 * ta, float(accel_rad_s2))
+
+
+def slew_duration_s(delta_rad: float, rate_rad_s: float, accel_rad_s2: float | None = None) -> float:
+    """Duration [s] of a slew of ``delta_rad`` (:func:`slew_profile`)."""
+    return slew_profile(delta_rad, rate_rad_s, accel_rad_s2).duration_s
+
+
+def program_yaw(t_s, knot_t_s, knot_yaw_rad, knot_acc_rad_s2=None) -> np.ndarray:
+    """The program yaw [rad] at ``t_s`` through the knots: piecewise linear, or piecewise quadratic with the
+    constant acceleration ``knot_acc_rad_s2[i]`` [rad/s^2] on piece ``i`` (an acceleration-limited slew); constant
+    outside the knots."""
+    kt, ky = np.asarray(knot_t_s, float), np.asarray(knot_yaw_rad, float)
+    if knot_acc_rad_s2 is None:
+        return np.interp(t_s, kt, ky)
+    ka = np.asarray(knot_acc_rad_s2, float)
+    t = np.asarray(t_s, float)
+    i = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, kt.size - 2)
+    dt = kt[i + 1] - kt[i]
+    tau = np.clip(t - kt[i], 0.0, dt)
+    v0 = (ky[i + 1] - ky[i]) / dt - 0.5 * ka[i] * dt
+    return ky[i] + v0 * tau + 0.5 * ka[i] * tau**2
+
+
+def program_rate(t_s, knot_t_s, knot_yaw_rad, knot_acc_rad_s2=None, side: str = "right") -> np.ndarray:
+    """The program's yaw rate [rad/s] at ``t_s`` (0 outside the knots; at a knot the piece on ``side``)."""
+    kt, ky = np.asarray(knot_t_s, float), np.asarray(knot_yaw_rad, float)
+    ka = np.zeros(kt.size - 1) if knot_acc_rad_s2 is None else np.asarray(knot_acc_rad_s2, float)
+    t = np.asarray(t_s, float)
+    i = np.searchsorted(kt, t, side=side) - 1
+    ok = (i >= 0) & (i < kt.size - 1)
+    j = np.clip(i, 0, kt.size - 2)
+    dt = kt[j + 1] - kt[j]
+    v0 = (ky[j + 1] - ky[j]) / dt - 0.5 * ka[j] * dt
+    return np.where(ok, v0 + ka[j] * (t - kt[j]), 0.0)
+
+
+#: Gauss-Legendre nodes on [0, 1] and weights (3 points: exact for the degree-4 integrands of a quadratic piece)
+_GL_X = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
+
+
+def _rk4_input_accelerated(kt: np.ndarray, ky: np.ndarray, ka: np.ndarray, t: np.ndarray, h_s: float) -> np.ndarray:
+    """:func:`rk4_yaw_input` of a piecewise-quadratic program: point values in a step without a knot inside
+    (the rate is continuous through an acceleration-limited slew), moment matched in one with a knot (the pieces'
+    exact moments by 3-point Gauss-Legendre)."""
+    out = np.empty((t.size, 6))
+    for c, (frac, side) in enumerate(((0.0, "right"), (0.5, "right"), (1.0, "left"))):
+        out[:, 2 * c] = program_yaw(t + frac * h_s, kt, ky, ka)
+        out[:, 2 * c + 1] = program_rate(t + frac * h_s, kt, ky, ka, side)
+    inner = kt[1:-1]
+    if inner.size and t.size:
+        j = np.searchsorted(t, inner, side="right") - 1
+        tj = t[np.clip(j, 0, None)]
+        ok = (j >= 0) & (inner > tj + KNOT_TOL_S) & (inner < tj + h_s - KNOT_TOL_S)
+        for k in np.unique(j[ok]):
+            a = t[k]
+            cuts = np.concatenate(([0.0], np.sort((inner[(inner > a) & (inner < a + h_s)] - a) / h_s), [1.0]))
+            m = np.zeros((2, 3))
+            for s0, s1 in zip(cuts[:-1], cuts[1:]):
+                sv = s0 + (s1 - s0) * _GL_X
+                tt = a + sv * h_s
+                wts = np.array([np.ones(3), 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * _GL_W * (s1 - s0)
+                m[0] += wts @ program_yaw(tt, kt, ky, ka)
+                m[1] += wts @ program_rate(tt, kt, ky, ka)
+            for r in range(2):
+                u0, um, u1 = _moments_to_rk4(*m[r])
+                out[k, r], out[k, 2 + r], out[k, 4 + r] = u0, um, u1
+    return out
+
+
+def program_input(knots, t_start_s: np.ndarray, h_s: float) -> np.ndarray:
+    """:func:`rk4_yaw_input` of ``knots``: ``(times, yaws)`` (piecewise linear) or ``(times, yaws, accelerations)``
+    (piecewise quadratic: acceleration-limited slews)."""
+    if len(knots) > 2 and knots[2] is not None and np.any(np.asarray(knots[2]) != 0.0):
+        return _rk4_input_accelerated(np.asarray(knots[0], float), np.asarray(knots[1], float),
+                                      np.asarray(knots[2], float), np.asarray(t_start_s, float), h_s)
+    return rk4_yaw_input(knots[0], knots[1], t_start_s, h_s)
+
+
+def knot_yaw(t_s, knots) -> np.ndarray:
+    """The program yaw [rad] at ``t_s`` of ``knots`` (2- or 3-tuple, :func:`program_input`)."""
+    return program_yaw(t_s, knots[0], knots[1], knots[2] if len(knots) > 2 else None)
+
+
 def rk4_yaw_input(knot_t_s: np.ndarray, knot_yaw_rad: np.ndarray, t_start_s: np.ndarray, h_s: float) -> np.ndarray:
     """``(n, 6)``: yaw [rad] and yaw rate [rad/s] at t, t + h/2, t + h for RK4 steps starting at ``t_start_s``.
 
@@ -131,7 +245,10 @@ class YawProgram:
     t0_s: float = 0.0
     #: ``(times [s] from the first step, yaws [rad])`` of an exact program whose boundaries are not all on the
     #: step grid; None when they are (the program is then linear inside every step)
-    knots: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    knots: tuple[tuple[float, ...], ...] | None = None
+    #: the acceleration limit of the slews [rad/s^2] (``maneuver.slew_acceleration_<unit>``); None: none (the rate
+    #: jumps to the limit); the knots then carry each piece's acceleration as a third tuple
+    slew_acceleration_rad_s2: float | None = None
 
     def on_orbit(self, orbit_rates: Any, t0_s: float = 0.0) -> YawProgram:
         """The same program flown from ``t0_s`` [s] on an orbit with time-varying rates (None: circular); the orbit
@@ -142,7 +259,7 @@ class YawProgram:
 
     @classmethod
     def build(cls, stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float,
-              align_steps: int = 1, exact: bool = False) -> YawProgram:
+              align_steps: int = 1, exact: bool = False, slew_acceleration_rad_s2: float | None = None) -> YawProgram:
         """Program of ``stops``; with ``align_steps = m`` every segment spans a multiple of m steps.
 
         Aligning to the steps of one Earth-sensor sample keeps every stop and slew
@@ -155,8 +272,9 @@ class YawProgram:
             raise ValueError("a yaw program needs at least one stop")
         if slew_rate_rad_s <= 0 or dt_s <= 0:
             raise ValueError("slew rate and time step must be positive")
-        if exact:
-            return cls._build_exact(tuple(stops), float(slew_rate_rad_s), float(dt_s), align_steps)
+        if exact or slew_acceleration_rad_s2:
+            return cls._build_exact(tuple(stops), float(slew_rate_rad_s), float(dt_s), align_steps,
+                                    slew_acceleration_rad_s2 or None)
         segments: list[Segment] = []
         step = 0
         yaw = float(stops[0].yaw_rad)
@@ -176,7 +294,8 @@ class YawProgram:
         return cls(tuple(stops), float(slew_rate_rad_s), float(dt_s), tuple(segments))
 
     @classmethod
-    def _build_exact(cls, stops: tuple[Stop, ...], rate: float, h: float, align_steps: int) -> YawProgram:
+    def _build_exact(cls, stops: tuple[Stop, ...], rate: float, h: float, align_steps: int,
+                     accel: float | None = None) -> YawProgram:
         # (kind, t_start, t_end, yaw_start, yaw_end, stop index) with exact times
         pieces: list[tuple[str, float, float, float, float, int]] = []
         t, yaw = 0.0, float(stops[0].yaw_rad)
@@ -184,8 +303,9 @@ class YawProgram:
             if i > 0:
                 delta = slew_delta(stop.yaw_rad, yaw, stop.direction)
                 if delta != 0.0:
-                    pieces.append(("slew", t, t + abs(delta) / rate, yaw, yaw + delta, -1))
-                    t, yaw = t + abs(delta) / rate, yaw + delta
+                    dur = slew_duration_s(delta, rate, accel)
+                    pieces.append(("slew", t, t + dur, yaw, yaw + delta, -1))
+                    t, yaw = t + dur, yaw + delta
             pieces.append(("stop", t, t + float(stop.dwell_s), yaw, yaw, i))
             t += float(stop.dwell_s)
         n_steps = math.ceil(t / (h * align_steps) - 1e-9) * align_steps
@@ -208,11 +328,30 @@ class YawProgram:
             first, last = stop_steps[j] if kind == "stop" else (stop_steps[j - 1][1], stop_steps[j + 1][0])
             fixed.append(Segment(kind, first, last, y0, y1, i, a, b))
         knots = None
-        if not all(on_grid(p[1]) and on_grid(p[2]) for p in pieces):
+        if accel:  # every slew as its phases (accelerate, coast, decelerate), each of constant acceleration
+            kt, ky, ka = [pieces[0][1]], [pieces[0][3]], []
+            for kind, _a, b, y0, y1, _ in pieces:
+                if kind == "slew":
+                    prof, sgn = slew_profile(y1 - y0, rate, accel), math.copysign(1.0, y1 - y0)
+                    d_acc = 0.5 * prof.accel_rad_s2 * prof.accel_s**2
+                    for dt_, dy, acc in ((prof.accel_s, d_acc, prof.accel_rad_s2),
+                                         (prof.coast_s, prof.peak_rate_rad_s * prof.coast_s, 0.0),
+                                         (prof.accel_s, d_acc, -prof.accel_rad_s2)):
+                        if dt_ > 0.0:
+                            kt.append(kt[-1] + dt_)
+                            ky.append(ky[-1] + sgn * dy)
+                            ka.append(sgn * acc)
+                    kt[-1], ky[-1] = b, y1  # the phases end where the slew does (round-off)
+                else:
+                    kt.append(b)
+                    ky.append(y1)
+                    ka.append(0.0)
+            knots = (tuple(kt), tuple(ky), tuple(ka))
+        elif not all(on_grid(p[1]) and on_grid(p[2]) for p in pieces):
             kt = [pieces[0][1]] + [p[2] for p in pieces]
             ky = [pieces[0][3]] + [p[4] for p in pieces]
             knots = (tuple(kt), tuple(ky))
-        return cls(stops, rate, h, tuple(fixed), knots=knots)
+        return cls(stops, rate, h, tuple(fixed), knots=knots, slew_acceleration_rad_s2=accel)
 
     @property
     def n_steps(self) -> int:
@@ -236,7 +375,7 @@ class YawProgram:
             for c0, frac in zip(ORBIT_INPUT_COLUMNS, (0.0, 0.5, 1.0)):
                 u[:, c0: c0 + N_ORBIT_INPUTS] = self.orbit_rates.offsets_rad_s(t + frac * h)
         if self.knots is not None:
-            u[:, :6] = rk4_yaw_input(*self.knots, np.arange(self.n_steps) * h, h)
+            u[:, :6] = program_input(self.knots, np.arange(self.n_steps) * h, h)
             return u
         for seg in self.segments:
             n = seg.last_step - seg.first_step
@@ -250,14 +389,15 @@ class YawProgram:
     def yaw_at_steps(self) -> np.ndarray:
         """The program yaw [rad] at the start of every step (what the telemetry's ``psi_p`` records)."""
         if self.knots is not None:
-            return np.interp(np.arange(self.n_steps) * self.dt_s, *self.knots)
+            return knot_yaw(np.arange(self.n_steps) * self.dt_s, self.knots)
         return self.step_inputs()[:, 0]
 
-    def knot_table(self) -> tuple[np.ndarray, np.ndarray]:
+    def knot_table(self) -> tuple[np.ndarray, ...]:
         """The program's boundaries: times [s from the first step] and yaws [rad, unwrapped] (piecewise linear
-        between them), what a command table gives the estimator (``Telemetry.program_knots``)."""
+        between them; with acceleration-limited slews a third array, each piece's acceleration [rad/s^2]), what a
+        command table gives the estimator (``Telemetry.program_knots``)."""
         if self.knots is not None:
-            return np.array(self.knots[0], float), np.array(self.knots[1], float)
+            return tuple(np.array(k, float) for k in self.knots)
         segs = self.segments
         return (np.array([segs[0].t_start_s] + [s.t_end_s for s in segs]),
                 np.array([segs[0].yaw_start_rad] + [s.yaw_end_rad for s in segs]))
@@ -282,11 +422,15 @@ def slew_delta(target_rad: float, yaw_rad: float, direction: SlewDirection = Sle
 
 
 def flown_program(stops: list[Stop] | tuple[Stop, ...], slew_rate_rad_s: float, dt_s: float, steps_per_sample: int,
-                  orbit_rates: Any = None, t0_s: float = 0.0) -> YawProgram:
+                  orbit_rates: Any = None, t0_s: float = 0.0,
+                  slew_acceleration_rad_s2: float | None = None) -> YawProgram:
     """The one builder of a program as a spacecraft flies its commands (every flight, design and command table uses
-    it): each slew at the rate limit for ``|delta| / slew_rate_rad_s`` the short way round, each stop for its dwell,
-    wherever that puts the boundaries (:meth:`YawProgram.build` ``exact``); the program ends on a whole Earth-sensor
+    it): each slew at the rate limit for ``|delta| / slew_rate_rad_s`` the short way round (or the way its stop's
+    ``direction`` says), accelerating and decelerating at ``slew_acceleration_rad_s2`` when given
+    (:func:`slew_profile`), each stop for its dwell, wherever that puts the boundaries (:meth:`YawProgram.build`
+    ``exact``); the program ends on a whole Earth-sensor
     sample (``steps_per_sample`` RK4 steps of ``dt_s``) and is flown from ``t0_s`` [s] on the orbit's clock
     (``orbit_rates``: None for a circular orbit)."""
-    prog = YawProgram.build(stops, slew_rate_rad_s, dt_s, align_steps=steps_per_sample, exact=True)
+    prog = YawProgram.build(stops, slew_rate_rad_s, dt_s, align_steps=steps_per_sample, exact=True,
+                            slew_acceleration_rad_s2=slew_acceleration_rad_s2)
     return prog.on_orbit(orbit_rates, t0_s)

@@ -90,6 +90,7 @@ maneuver:                    # the calibration maneuver: yaw stops, their dwell,
   stops_deg: [0, 90, 180, 270]
   dwell_s: 600.0             # example; per stop
   slew_rate_deg_s: 1.0
+  # slew_acceleration_deg_s2: 0.05   # acceleration limit: trapezoid / triangle slews (default: the rate steps)
   start_yaw_deg: 0.0         # the operational attitude before the maneuver (the entry slew; in the design's budget)
   end_yaw_deg: 0.0           # and after it (the exit slew)
   # start_utc: '2026-12-18T10:00:00Z'   # UTC of the first command (the command table's UTC times, the AEM)
