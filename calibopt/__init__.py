@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import os
 import warnings
+from importlib import resources as _resources
 
+from calibopt import examples as _examples
 from calibopt import folders
 from calibopt import noise_fit as _nf
 from calibopt._version import __version__
 from calibopt.calibration import design_telemetry, run_study
 from calibopt.calibration import simulate_telemetry as _sim
 from calibopt.choices import Backend, Executor, Loss, Method, SlewHandling, values  # noqa: E402
+from calibopt.codegen.cache import default_cache as _default_cache
 from calibopt.config import load_study as _load_file
 from calibopt.config import study_from_dict as _from
 from calibopt.design.export import design_from_mapping, read_design, window_note
@@ -276,6 +279,32 @@ def with_design(study: Study, design) -> Study:
     return flown
 
 
+def list_examples() -> dict:
+    """``name -> description`` of every example study shipped with calibopt (``calibopt init --list``)."""
+    return _examples.list_examples()
+
+
+def example_text(name: str) -> str:
+    """The YAML text of the shipped example study ``name`` (``calibopt init --example NAME``)."""
+    return _examples.example_text(name)
+
+
+def template_text(name: str = "my_study") -> str:
+    """A commented template study of every section, named ``name`` (``calibopt init FILE``)."""
+    return _examples.template_text(name)
+
+
+def tutorial_notebook_text() -> str:
+    """The tutorial notebook (JSON text; ``calibopt init --notebook FILE``)."""
+    return _resources.files("calibopt").joinpath("notebooks/tutorial.ipynb").read_text()
+
+
+def compiled_cache():
+    """The machine's cache of compiled C (``calibopt cache``): ``.directory``, ``.compiler``, ``.entries()``,
+    ``.damaged()``, ``.clear()``; shared by every calibopt on the machine (``CALIBOPT_CACHE_DIR``)."""
+    return _default_cache()
+
+
 def _check_int(name: str, value, lowest: int) -> int:
     """``value`` as a Python int (numpy integers too), or a one-line error."""
     import numbers
@@ -309,7 +338,8 @@ __all__ = [
     "Backend", "CalibOptError", "CompileError", "ConfigError", "DesignError", "EstimationSpec", "IdentifiabilityError",
     "Loss", "Method", "OutputError", "ResourceError", "ResultError", "SlewHandling", "SolverError", "Study",
     "TelemetryError", "__version__",
-    "corrections", "estimate", "export_maneuver", "fit_noise", "identify", "load_example", "load_study",
-    "read_telemetry", "run_calibration", "run_design", "simulate_telemetry", "static_log", "study_from_dict",
-    "telemetry_table", "with_design", "write_design", "write_estimate", "write_run",
+    "compiled_cache", "corrections", "estimate", "example_text", "export_maneuver", "fit_noise", "identify",
+    "list_examples", "load_example", "load_study", "read_telemetry", "run_calibration", "run_design",
+    "simulate_telemetry", "static_log", "study_from_dict", "telemetry_table", "template_text",
+    "tutorial_notebook_text", "with_design", "write_design", "write_estimate", "write_run",
 ]

@@ -311,6 +311,12 @@ def test_with_keep_out_slews_no_stop_and_no_slew_passes_a_keep_out_as_flown_and_
 
     f = design_from_mapping({**best.as_dict(), "total_time_s": best.total_time_s})
     assert f.directions == best.directions and f.exit_direction == best.exit_direction
+    # the command table operations get from the design file (calibopt maneuver, the design folder's maneuver.csv)
+    from calibopt.ops.maneuver import export_design
+
+    exported = export_design(f, st).table
+    long_way = exported[(exported.kind == "slew") & (exported.direction == "negative")]
+    assert len(long_way) == 1 and (long_way.t_end_s - long_way.t_start_s).iloc[0] == pytest.approx(240.0 / 1.0)
     flown = study_from_dict(designed_study(st.raw, man), need_maneuver=True)
     assert flown.maneuver.slew_directions == best.directions
     assert flown.maneuver.exit_direction == best.exit_direction
@@ -350,3 +356,21 @@ def test_a_design_with_an_acceleration_limit_fits_its_profiled_slews_into_the_bu
 
     f = design_from_mapping({**d, "total_time_s": best.total_time_s})
     assert f.slew_acceleration_rad_s2 == pytest.approx(acc) and f.maneuver(st).slew_acceleration_rad_s2 == acc
+    from calibopt.ops.maneuver import export_design
+
+    tab = export_design(f, st).table
+    slews = tab[tab.kind == "slew"]
+    assert np.allclose(slews.accel_deg_s2, 0.05) and (tab.t_end_s.iloc[-1] - tab.t_start_s.iloc[0]
+                                                      == pytest.approx(best.total_time_s, abs=1.0))
+
+
+def test_the_designed_study_drops_an_averaging_window_longer_than_a_dwell_of_the_design():
+    """A design with a 60 s stop flown by a study whose only calibration setting is a 300 s window: the designed
+    study leaves the window out (the stop averages take the second half of each stop) and runs as it is."""
+    from calibopt.design.export import designed_study
+    from calibopt.sections import Maneuver
+
+    raw = {**DESIGN_STUDY, "calibration": {"window_s": 300.0}}
+    out = designed_study(raw, Maneuver((0.0, 1.5), (60.0, 600.0), math.radians(1.0)))
+    assert "calibration" not in out
+    study_from_dict(out)

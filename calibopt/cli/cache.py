@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from calibopt.codegen import default_cache
+import calibopt
 from calibopt.errors import CalibOptError
 
 
 def command(args: argparse.Namespace) -> int:
-    cache = default_cache()
+    cache = calibopt.compiled_cache()
     entries = cache.entries()
     if args.action == "clear":
         size = sum(e.size_bytes for e in entries) / 1024

@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from importlib import resources
 from pathlib import Path
 
-from calibopt import examples
+import calibopt
 from calibopt.errors import CalibOptError, OutputError
 from calibopt.outputs import write_text as _write_text
 
 
 def command(args: argparse.Namespace) -> int:
     if args.list:
-        for name, desc in examples.list_examples().items():
+        for name, desc in calibopt.list_examples().items():
             print(f"{name:16s} {desc}")
         print(f"{'(default)':16s} a commented template of every section (calibopt init FILE)")
         print("write one with: calibopt init --example NAME FILE.yaml; the tutorial notebook with: calibopt init "
@@ -25,7 +24,7 @@ def command(args: argparse.Namespace) -> int:
             raise OutputError(f"{target}: give a .ipynb file name")
         if target.exists():
             raise OutputError(f"{target} exists; calibopt init never overwrites a file (choose a new name)")
-        _write_text(target, resources.files("calibopt").joinpath("notebooks/tutorial.ipynb").read_text())
+        _write_text(target, calibopt.tutorial_notebook_text())
         print(f"calibopt: wrote the tutorial notebook to {target}; open it with: jupyter lab {target}")
         return 0
     if args.file is None:
@@ -36,7 +35,7 @@ def command(args: argparse.Namespace) -> int:
         raise OutputError(f"{target}: give a .yaml file name")
     if target.exists():
         raise OutputError(f"{target} exists; calibopt init never overwrites a file (choose a new name)")
-    text = examples.example_text(args.example) if args.example else examples.template_text(target.stem)
+    text = calibopt.example_text(args.example) if args.example else calibopt.template_text(target.stem)
     _write_text(target, text)
     what = f"the example {args.example}" if args.example else "a commented template study"
     print(f"calibopt: wrote {what} to {target}; run it with: calibopt run {target}")

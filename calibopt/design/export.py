@@ -252,6 +252,8 @@ def designed_study(raw: dict[str, Any], maneuver: Maneuver, name: str | None = N
         cal = {k: v for k, v in cal.items() if k != "window_s"}  # second half of each stop
     if cal:
         out["calibration"] = cal
+    else:
+        out.pop("calibration", None)
     if name:
         out["name"] = name
     return out

@@ -149,9 +149,10 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     identifiable = [r for r in ok if stop_ok[id(r)]]
     if identifiable:
         best = min(identifiable, key=lambda r: r.criterion_exact).design
-    sweep = []
+    sweep, sweep_designs = [], {}
     for d in symmetric_designs(problem):
         d = fitted(d, problem, study)
+        sweep_designs[d.label] = d
         angles = list(d.yaw_rad)
         sd = ident.steady_state_directions(angles, spec)
         crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
@@ -171,8 +172,15 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     # none when no symmetric design fits the budget with its dwells
     best_sweep = min(candidates, key=lambda s: s["criterion"]) if candidates else {"label": None, "criterion": None}
     crit_best = problem.score(best)
+    source = "optimiser"
+    # the design is never worse than a symmetric design that meets every same condition (flyable, slew-robust when
+    # asked, identifiable, the shortest dwell): the optimiser's starts can miss it (a keep-out sector, a local optimum)
+    if (best_sweep["criterion"] is not None and best_sweep["criterion"] < crit_best and (eligible or not ref)
+            and best_sweep["identifiable"]
+            and min(sweep_designs[best_sweep["label"]].dwell_s) >= problem.min_dwell_s * (1 - 1e-9)):
+        best, crit_best, source = sweep_designs[best_sweep["label"]], best_sweep["criterion"], "symmetric sweep"
     return {
-        "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep,
+        "best": best, "criterion": crit_best, "best_sweep": best_sweep, "sweep": sweep, "source": source,
         "starts": [{"n_stops": r.n_stops, "start": r.start, "status": r.status, "success": r.success,
                     "identifiable_by_stops": stop_ok.get(id(r), False),
                     "criterion_model": _finite_or_none(r.criterion_model),
@@ -324,6 +332,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
             "design": {**best.as_dict(), "total_time_s": window_s(best, st)},
             "criterion": {"name": prob.criterion.value, "value": block["criterion"],
                           "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
+                          "chosen_from": block["source"],
                           "best_symmetric": block["best_sweep"]["label"],
                           "best_symmetric_value": block["best_sweep"]["criterion"],
                           "four_position_lsq_value": prob.score(fpd),

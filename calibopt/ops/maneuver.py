@@ -116,7 +116,12 @@ def export_design(d, study=None, study_file: str | None = None, start_utc: str |
     if end is None:
         end = 0.0 if study is None else study.maneuver.operational_end_yaw_rad
     gains = None if d.gains is None else (d.gains,) * len(d.stops_rad)
-    man = Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s, gains)
+    acc = d.slew_acceleration_rad_s2
+    if acc is None and study is not None:
+        acc = study.maneuver.slew_acceleration_rad_s2
+    # the design's maneuver as flown: its slews' directions (round a keep-out) and acceleration limit too
+    man = Maneuver(d.stops_rad, d.dwells_s, d.slew_rate_rad_s, gains, slew_directions=d.directions,
+                   exit_direction=d.exit_direction, slew_acceleration_rad_s2=acc)
     designed = oc.plan(man, dt, m, start, end)
     flown = designed
     rounding: dict[str, Any] = {"time_resolution_s": time_resolution_s, "angle_resolution_deg": angle_resolution_deg}
