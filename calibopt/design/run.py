@@ -175,7 +175,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     source = "optimiser"
     # the design is never worse than a symmetric design that meets every same condition (flyable, slew-robust when
     # asked, identifiable, the shortest dwell): the optimiser's starts can miss it (a keep-out sector, a local optimum)
-    if (best_sweep["criterion"] is not None and best_sweep["criterion"] < crit_best and (eligible or not ref)
+    if (best_sweep["criterion"] is not None and best_sweep["criterion"] < crit_best and (eligible or ref is None)
             and best_sweep["identifiable"]
             and min(sweep_designs[best_sweep["label"]].dwell_s) >= problem.min_dwell_s * (1 - 1e-9)):
         best, crit_best, source = sweep_designs[best_sweep["label"]], best_sweep["criterion"], "symmetric sweep"
