@@ -140,25 +140,35 @@ def _rk4_input_accelerated(kt: np.ndarray, ky: np.ndarray, ka: np.ndarray, t: np
     for c, (frac, side) in enumerate(((0.0, "right"), (0.5, "right"), (1.0, "left"))):
         out[:, 2 * c] = program_yaw(t + frac * h_s, kt, ky, ka)
         out[:, 2 * c + 1] = program_rate(t + frac * h_s, kt, ky, ka, side)
-    inner = kt[1:-1]
-    if inner.size and t.size:
-        j = np.searchsorted(t, inner, side="right") - 1
-        tj = t[np.clip(j, 0, None)]
-        ok = (j >= 0) & (inner > tj + KNOT_TOL_S) & (inner < tj + h_s - KNOT_TOL_S)
-        for k in np.unique(j[ok]):
-            a = t[k]
-            cuts = np.concatenate(([0.0], np.sort((inner[(inner > a) & (inner < a + h_s)] - a) / h_s), [1.0]))
-            m = np.zeros((2, 3))
-            for s0, s1 in zip(cuts[:-1], cuts[1:]):
-                sv = s0 + (s1 - s0) * _GL_X
-                tt = a + sv * h_s
-                wts = np.array([np.ones(3), 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * _GL_W * (s1 - s0)
-                m[0] += wts @ program_yaw(tt, kt, ky, ka)
-                m[1] += wts @ program_rate(tt, kt, ky, ka)
-            for r in range(2):
-                u0, um, u1 = _moments_to_rk4(*m[r])
-                out[k, r], out[k, 2 + r], out[k, 4 + r] = u0, um, u1
+    for k, cuts in _steps_holding_knots(kt, t, h_s):
+        a = t[k]
+        m = np.zeros((2, 3))
+        for s0, s1 in zip(cuts[:-1], cuts[1:]):
+            sv = s0 + (s1 - s0) * _GL_X
+            tt = a + sv * h_s
+            wts = np.array([np.ones(3), 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * _GL_W * (s1 - s0)
+            m[0] += wts @ program_yaw(tt, kt, ky, ka)
+            m[1] += wts @ program_rate(tt, kt, ky, ka)
+        for r in range(2):
+            u0, um, u1 = _moments_to_rk4(*m[r])
+            out[k, r], out[k, 2 + r], out[k, 4 + r] = u0, um, u1
     return out
+
+
+def _steps_holding_knots(kt: np.ndarray, t: np.ndarray, h_s: float):
+    """``(k, cuts)`` for every RK4 step ``k`` (starting at ``t[k]``) with a knot strictly inside: ``cuts`` the
+    step's pieces as fractions of it, ``[0, ..., 1]``."""
+    inner = kt[1:-1] if kt.size > 2 else kt[:0]
+    if inner.size and t.size:
+        inner = inner[(inner > t.min()) & (inner < t.max() + h_s)]
+    if not inner.size:
+        return
+    j = np.searchsorted(t, inner, side="right") - 1  # the step each inner knot falls in
+    tj = t[np.clip(j, 0, None)]
+    ok = (j >= 0) & (inner > tj + KNOT_TOL_S) & (inner < tj + h_s - KNOT_TOL_S)
+    for k in np.unique(j[ok]):
+        a = t[k]
+        yield k, np.concatenate(([0.0], np.sort((inner[(inner > a) & (inner < a + h_s)] - a) / h_s), [1.0]))
 
 
 def program_input(knots, t_start_s: np.ndarray, h_s: float) -> np.ndarray:
@@ -199,27 +209,19 @@ def rk4_yaw_input(knot_t_s: np.ndarray, knot_yaw_rad: np.ndarray, t_start_s: np.
         out[:, 2 * c] = np.interp(t + frac * h_s, kt, ky)
         out[:, 2 * c + 1] = rate_mid
     # steps holding a knot strictly inside
-    inner = kt[1:-1] if kt.size > 2 else kt[:0]
-    if inner.size and t.size:
-        inner = inner[(inner > t.min()) & (inner < t.max() + h_s)]
-    if inner.size:
-        j = np.searchsorted(t, inner, side="right") - 1  # the step each inner knot falls in
-        tj = t[np.clip(j, 0, None)]
-        ok = (j >= 0) & (inner > tj + KNOT_TOL_S) & (inner < tj + h_s - KNOT_TOL_S)
-        for k in np.unique(j[ok]):
-            a = t[k]
-            cuts = np.concatenate(([0.0], np.sort((inner[(inner > a) & (inner < a + h_s)] - a) / h_s), [1.0]))
-            m = np.zeros((2, 3))
-            for s0, s1 in zip(cuts[:-1], cuts[1:]):
-                sm = 0.5 * (s0 + s1)
-                rate = float(rate_of(np.array([a + sm * h_s]), "right")[0])  # constant on the piece
-                for w, sv in ((1.0, s0), (4.0, sm), (1.0, s1)):
-                    wts = np.array([1.0, 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * w * (s1 - s0) / 6.0
-                    m[0] += wts * np.interp(a + sv * h_s, kt, ky)
-                    m[1] += wts * rate
-            for r in range(2):
-                u0, um, u1 = _moments_to_rk4(*m[r])
-                out[k, r], out[k, 2 + r], out[k, 4 + r] = u0, um, u1
+    for k, cuts in _steps_holding_knots(kt, t, h_s):
+        a = t[k]
+        m = np.zeros((2, 3))
+        for s0, s1 in zip(cuts[:-1], cuts[1:]):
+            sm = 0.5 * (s0 + s1)
+            rate = float(rate_of(np.array([a + sm * h_s]), "right")[0])  # constant on the piece
+            for w, sv in ((1.0, s0), (4.0, sm), (1.0, s1)):
+                wts = np.array([1.0, 1.0 - sv, 0.5 * (1.0 - sv) ** 2]) * w * (s1 - s0) / 6.0
+                m[0] += wts * np.interp(a + sv * h_s, kt, ky)
+                m[1] += wts * rate
+        for r in range(2):
+            u0, um, u1 = _moments_to_rk4(*m[r])
+            out[k, r], out[k, 2 + r], out[k, 4 + r] = u0, um, u1
     return out
 
 
