@@ -149,6 +149,7 @@ def test_a_gap_over_a_whole_four_position_stop_is_one_line_before_the_design(tmp
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow  # 14 s: a whole design study with its report
 def test_a_design_records_its_gaps_and_draws_them(tmp_path):
     import json
 

@@ -148,6 +148,7 @@ def test_a_closed_pipe_is_not_a_traceback():
     assert r.returncode == 0 and "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr
 
 
+@pytest.mark.slow  # 14 s: a whole design study (the default criterion's report is tests/test_design.py's)
 def test_the_d_criterion_design_writes_its_report(tmp_path):
     d = {**BASE, "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02},
          "priors": {"ehs_bias_deg": 0.1, "gyro_drift_deg_h": 0.05},

@@ -45,7 +45,10 @@ def rel_errors(est: dict, study) -> dict:
     return {k: abs(est["corrections"][k] - truth[k]) / abs(truth[k]) for k in KEYS}
 
 
-@pytest.mark.parametrize("mode,sample_s", [("ideal", None), ("ideal", 1.0), ("finite", 1.0)])
+# the finite loop's case takes 18 s: in the slow run (the finite loop's recovery is also
+# test_every_stabilisation_mode_flies_and_estimates_honestly in the default run)
+@pytest.mark.parametrize("mode,sample_s", [("ideal", None), ("ideal", 1.0),
+                                           pytest.param("finite", 1.0, marks=pytest.mark.slow)])
 def test_noise_free_recovery_at_arbitrary_angles_and_short_dwells(mode, sample_s):
     # 150 s stops: the loop's time constant is about 1/0.0149 s = 67 s, so nothing has settled.
     noise = {"ehs_sample_period_s": sample_s} if sample_s else None
