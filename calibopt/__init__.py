@@ -140,8 +140,7 @@ def static_log(study: Study, sensor: str = "gyro", duration_s: float = 4 * 3600.
     :func:`fit_noise`."""
 
     _check_study(study)
-    if sensor not in ("gyro", "ehs"):
-        raise CalibOptError(f"sensor must be 'gyro' or 'ehs', got {sensor!r}")
+    _check_sensor(sensor)
     if isinstance(duration_s, bool) or not isinstance(duration_s, (int, float)) or not 0 < duration_s < float("inf"):
         raise CalibOptError(f"duration_s must be a positive number of seconds, got {duration_s!r}")
     if seed is not None:
@@ -154,8 +153,7 @@ def fit_noise(log, sensor: str):
     by its Allan variance: a :class:`calibopt.noise_fit.Fit` (SI terms, the Allan deviations, warnings; its
     ``noise_section`` the study's ``noise:`` keys, what ``calibopt noise-fit --yaml`` writes)."""
 
-    if sensor not in ("gyro", "ehs"):
-        raise CalibOptError(f"sensor must be 'gyro' or 'ehs', got {sensor!r}")
+    _check_sensor(sensor)
     if not isinstance(log, (str, os.PathLike)):
         raise CalibOptError(f"log: expected the path of a static log CSV, got {type(log).__name__}")
     return _nf.fit_log(_nf.read_log(log, sensor))
@@ -319,6 +317,11 @@ def _check_int(name: str, value, lowest: int) -> int:
 def _check_bool(name: str, value) -> None:
     if not isinstance(value, bool):
         raise CalibOptError(f"{name} must be True or False, got {value!r}")
+
+
+def _check_sensor(sensor) -> None:
+    if sensor not in ("gyro", "ehs"):
+        raise CalibOptError(f"sensor must be 'gyro' or 'ehs', got {sensor!r}")
 
 
 def _check_telemetry(telemetry, optional: bool = False) -> None:

@@ -21,13 +21,15 @@ from calibopt.errors import OutputError, ResultError
 OUTPUT_MARKER = ".calibopt-output"
 
 
-def _jsonable(obj: Any) -> Any:
+def plain_data(obj: Any) -> Any:
+    """``obj`` as JSON-ready plain data: typed records through their ``to_dict``, mappings without their private
+    ``_`` keys, tuples as lists, numpy values as Python numbers."""
     if dataclasses.is_dataclass(obj) and hasattr(obj, "to_dict"):  # a typed record (calibopt.results)
-        return _jsonable(obj.to_dict())
+        return plain_data(obj.to_dict())
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items() if not str(k).startswith("_")}
+        return {k: plain_data(v) for k, v in obj.items() if not str(k).startswith("_")}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [plain_data(v) for v in obj]
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):
@@ -37,7 +39,7 @@ def _jsonable(obj: Any) -> Any:
 
 def finite_json(obj: Any, what: str) -> str:
     """JSON text of ``obj``; a NaN or infinity anywhere is a ResultError naming its key (nothing is written)."""
-    data = _jsonable(obj)
+    data = plain_data(obj)
     try:
         return json.dumps(data, indent=2, allow_nan=False)
     except ValueError:

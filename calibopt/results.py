@@ -26,22 +26,12 @@ from typing import Any
 import numpy as np
 
 from calibopt.model.names import AXES, COMBO_KEYS
+from calibopt.outputs import plain_data
 
 #: ``status`` of a usable estimate.
 STATUS_OK = "ok"
 #: ``status`` of a fit that did not converge or that the data rejected (its numbers are not an estimate).
 STATUS_FAILED = "failed"
-
-
-def _plain(value: Any) -> Any:
-    """A record's field as plain data (nested records through their ``to_dict``)."""
-    if hasattr(value, "to_dict"):
-        return value.to_dict()
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
 
 
 class Record:
@@ -56,7 +46,7 @@ class Record:
             v = getattr(self, f.name)
             if v is None and f.name in self._OPTIONAL:
                 continue
-            out[f.name] = _plain(v)
+            out[f.name] = plain_data(v)
         return out
 
     @classmethod

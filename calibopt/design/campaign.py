@@ -174,7 +174,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         spec = replace(base_spec.with_gains(gains), options=replace(base_spec.options, slews=slews))
         psi = prog.yaw_at_steps()[::every]
         keep = rec[::every] if gaps else None
-        knots = prog.knot_table()
+        program = prog.knot_table() if gaps else None
         for j in range(last - first):
             truth = _truth(params[j])
             base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,
@@ -211,7 +211,7 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                 if keep is not None:
                     # the samples in the data gaps are missing; the program is known through them (the commands,
                     # as `calibopt estimate --maneuver` gives them): a slew inside a gap has no sample to find it by
-                    tel = replace(tel, program_knots=(prog.t0_s + knots[0], *knots[1:])).keep(keep)
+                    tel = replace(tel, program_knots=program).keep(keep)
                 try:
                     fit = estimate_lsq(tel, spec, analysis=False)
                 except (CalibOptError, np.linalg.LinAlgError) as exc:  # a draw the fit refuses is a failed draw

@@ -203,9 +203,7 @@ def transition_s(from_rad: float | None, to_rad: float | None, rate_rad_s: float
     turning ``direction`` (the short way round by default); 0 when either end is None."""
     if from_rad is None or to_rad is None:
         return 0.0
-    if accel_rad_s2:
-        return slew_duration_s(slew_delta(to_rad, from_rad, direction), rate_rad_s, accel_rad_s2)
-    return abs(slew_delta(to_rad, from_rad, direction)) / rate_rad_s
+    return slew_duration_s(slew_delta(to_rad, from_rad, direction), rate_rad_s, accel_rad_s2)
 
 
 def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -328,8 +326,8 @@ def design_grid_telemetry(design: Design, study: Study):
     keep = ~in_gaps(tel.t_s - prog.t0_s + design.entry_slew_s, gaps)
     if keep.sum() < 2:
         raise DesignError("design.data_gaps_s cover every sample of the maneuver; nothing is recorded")
-    knots = prog.knot_table()  # the program through the gaps: its commands (a slew in a gap has no sample)
-    return replace(tel, program_knots=(prog.t0_s + knots[0], *knots[1:])).keep(keep)
+    # the program through the gaps: its commands (a slew in a gap has no sample)
+    return replace(tel, program_knots=prog.knot_table()).keep(keep)
 
 
 def symmetric_designs(problem: Budget) -> list[Design]:

@@ -18,7 +18,7 @@ import numpy as np
 
 from calibopt.choices import Criterion
 from calibopt.design.criteria import damping
-from calibopt.design.maneuvers import Design, allowed_intervals, slews_in_keep_out, stops_in_keep_out
+from calibopt.design.maneuvers import Design, allowed_intervals
 from calibopt.design.nlp import _nlp, _slack_start
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem
 from calibopt.errors import DesignError
@@ -175,8 +175,7 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
         crit_exact = problem.score(design) if np.isfinite(crit_model) else math.inf
         feasible &= (problem.duration_s(design) <= T * (1 + 1e-9)
                      and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9)
-                     and not stops_in_keep_out(design.yaw_rad, problem.keep_out_yaw_rad)
-                     and not (problem.keep_out_slews and slews_in_keep_out(design, problem.keep_out_yaw_rad)))
+                     and problem.keeps_out(design))
         if gains_free:
             feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
         stops_ratio = None
@@ -238,8 +237,7 @@ def optimise(problem: DesignProblem, progress=None,
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
     fpd = problem.four_position() if robust and not ok else None
     if (fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s  # it meets the stops-only bound by definition
-            and not stops_in_keep_out(fpd.yaw_rad, problem.keep_out_yaw_rad)
-            and not (problem.keep_out_slews and slews_in_keep_out(fpd, problem.keep_out_yaw_rad))):
+            and problem.keeps_out(fpd)):
         results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
                                    problem.value(np.array(problem.info_fn(4, gains_free)(
                                        fpd.yaw_rad, fpd.dwell_s, fpd.gains, fpd.entry_slew_s))),

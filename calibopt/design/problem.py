@@ -33,6 +33,8 @@ from calibopt.design.maneuvers import (
     four_position_design,
     four_position_fitted,
     routed,
+    slews_in_keep_out,
+    stops_in_keep_out,
     window_s,
 )
 from calibopt.errors import DesignError, TelemetryError
@@ -231,6 +233,11 @@ class DesignProblem:
     def keep_out_slews(self) -> bool:
         """Slews may not pass through the keep-out ranges either (they turn the other way round)."""
         return bool(self.options.keep_out_slews) and bool(self.options.keep_out_yaw_rad)
+
+    def keeps_out(self, design: Design) -> bool:
+        """No stop of ``design`` in a keep-out range and, with :attr:`keep_out_slews`, no slew through one."""
+        return not stops_in_keep_out(design.yaw_rad, self.keep_out_yaw_rad) and not (
+            self.keep_out_slews and slews_in_keep_out(design, self.keep_out_yaw_rad))
 
     def slew_arc(self) -> tuple[float, float]:
         """With :attr:`keep_out_slews`: the allowed yaw interval ``[lo, hi]`` [rad, unwrapped] holding the entry

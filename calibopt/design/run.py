@@ -17,7 +17,7 @@ import numpy as np
 
 from calibopt._version import __version__
 from calibopt.calibration import maneuver_gains
-from calibopt.choices import Executor, Method, SlewDirection, SlewHandling
+from calibopt.choices import Executor, Method, SlewHandling
 from calibopt.design.campaign import (
     AXES,
     Arm,
@@ -34,13 +34,12 @@ from calibopt.design.maneuvers import (
     Design,
     allowed_intervals,
     blind_stops,
-    crosses_keep_out,
     design_grid_telemetry,
     design_spec,
     exact_information,
     fitted,
     in_keep_out,
-    slews_in_keep_out,
+    route,
     stops_in_keep_out,
     symmetric_designs,
     window_s,
@@ -53,7 +52,6 @@ from calibopt.model.names import COMBO_KEYS
 from calibopt.parallel import map_on_cores
 from calibopt.progress import stage
 from calibopt.sections import Study
-from calibopt.sim.program import slew_delta
 from calibopt.timescales import utc_text
 
 
@@ -79,9 +77,7 @@ def problem_from_study(study: Study, t_max_s: float | None = None) -> DesignProb
                                   f"{math.degrees(y):g} deg ({key}) is inside a keep-out range, so its slew must pass "
                                   "through one", f"set {key}_deg outside the ranges, or design.keep_out_slews: false")
         s, e = ends[0][1], ends[1][1]
-        if crosses_keep_out(s, slew_delta(e, s), d.keep_out_yaw_rad) and crosses_keep_out(
-                s, slew_delta(e, s, SlewDirection.NEGATIVE if slew_delta(e, s) > 0 else SlewDirection.POSITIVE),
-                d.keep_out_yaw_rad):
+        if route(s, e, d.keep_out_yaw_rad) is None:  # both ways from the one to the other pass a keep-out
             raise ConfigError("design.keep_out_slews", f"the entry attitude {math.degrees(s):g} deg and the exit "
                               f"attitude {math.degrees(e):g} deg lie between different keep-out ranges: no maneuver "
                               "gets from one to the other without slewing through one",
@@ -158,8 +154,7 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
         crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
         row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict(),
                # a stop in a keep-out range (design.keep_out_yaw_deg): shown, not a candidate
-               "keep_out_ok": not stops_in_keep_out(d.yaw_rad, problem.keep_out_yaw_rad) and not (
-                   problem.keep_out_slews and slews_in_keep_out(d, problem.keep_out_yaw_rad))}
+               "keep_out_ok": problem.keeps_out(d)}
         if ref is not None:
             ratio = problem.stops_excess(d) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
             row["stops_only_ratio_to_four_position"] = [_finite_or_none(r) for r in ratio]

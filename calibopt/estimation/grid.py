@@ -21,7 +21,7 @@ import numpy as np
 
 from calibopt.errors import TelemetryError
 from calibopt.model.gyrocompass import N_ORBIT_INPUTS, N_PROGRAM_INPUTS, ORBIT_INPUT_COLUMNS
-from calibopt.sim.program import SlewProfile, knot_yaw, program_input, slew_profile
+from calibopt.sim.program import knot_yaw, program_input, slew_profile
 from calibopt.telemetry import Telemetry, stop_runs
 
 #: Relative tolerance of a time step against a whole number of sample periods.
@@ -189,27 +189,6 @@ class Knots:
         return (self.t_s, self.psi_rad) if self.acc_rad_s2 is None else (self.t_s, self.psi_rad, self.acc_rad_s2)
 
 
-def _displacement(prof: SlewProfile, tau: np.ndarray) -> np.ndarray:
-    """How far [rad] a slew of profile ``prof`` has turned ``tau`` [s] after its start."""
-    tau = np.clip(tau, 0.0, prof.duration_s)
-    a, ta, v = prof.accel_rad_s2, prof.accel_s, prof.peak_rate_rad_s
-    d1 = 0.5 * a * ta**2
-    return np.where(tau <= ta, 0.5 * a * tau**2,
-                    np.where(tau <= ta + prof.coast_s, d1 + v * (tau - ta),
-                             2 * d1 + v * prof.coast_s - 0.5 * a * (prof.duration_s - tau) ** 2))
-
-
-def _time_into(prof: SlewProfile, s: np.ndarray) -> np.ndarray:
-    """The inverse of :func:`_displacement`: the time [s] after its start at which the slew has turned ``s``."""
-    a, ta, v = prof.accel_rad_s2, prof.accel_s, prof.peak_rate_rad_s
-    d1 = 0.5 * a * ta**2
-    total = 2 * d1 + v * prof.coast_s
-    s = np.clip(s, 0.0, total)
-    return np.where(s <= d1, np.sqrt(2 * s / a),
-                    np.where(s <= d1 + v * prof.coast_s, ta + (s - d1) / max(v, 1e-300),
-                             prof.duration_s - np.sqrt(np.maximum(2 * (total - s) / a, 0.0))))
-
-
 def profile_program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s: float,
                           slew_accel_rad_s2: float) -> Knots:
     """:func:`program_knots` of acceleration-limited slews (``maneuver.slew_acceleration_<unit>``): each slew's
@@ -239,9 +218,8 @@ def profile_program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s:
         where = f"the slew at t = {t[ia]:g}-{t[ib]:g} s"
         t_on = None
         if inside.size:
-            cand = t[inside] - _time_into(prof, np.abs(psi[inside] - ya))
-            t_on = float(np.mean(cand))
-            model = ya + sgn * _displacement(prof, t[inside] - t_on)
+            t_on = float(np.mean(t[inside] - prof.time_to_turn_s(np.abs(psi[inside] - ya))))
+            model = ya + sgn * prof.turned_rad(t[inside] - t_on)
             t_off = t_on + prof.duration_s
             if np.abs(model - psi[inside]).max() > SLEW_LINE_TOL_RAD:
                 unplaced.append(f"{where} (its samples are not on the profile of maneuver.slew_rate and "
@@ -258,12 +236,8 @@ def profile_program_knots(t_s: np.ndarray, psi_rad: np.ndarray, slew_rate_rad_s:
             continue
         t_on = min(max(t_on, float(t[ia])), float(t[ia + 1]))
         add(t_on, ya, 0.0)  # the stop, up to the slew's start
-        d1 = 0.5 * prof.accel_rad_s2 * prof.accel_s**2
-        for dt_, dy, acc in ((prof.accel_s, d1, prof.accel_rad_s2),
-                             (prof.coast_s, prof.peak_rate_rad_s * prof.coast_s, 0.0),
-                             (prof.accel_s, d1, -prof.accel_rad_s2)):
-            if dt_ > 0.0:
-                add(kt[-1] + dt_, ky[-1] + sgn * dy, sgn * acc)
+        for dt_, dy, acc in prof.phases():
+            add(kt[-1] + dt_, ky[-1] + sgn * dy, sgn * acc)
         ky[-1] = yb
         placed += 1
     add(float(t[-1]), float(psi[-1]), 0.0)

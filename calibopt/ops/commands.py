@@ -30,8 +30,10 @@ from calibopt.sections import Maneuver
 from calibopt.sim.program import (
     SlewProfile,
     YawProgram,
+    append_phases,
     flown_program,
     knot_yaw,
+    profiled_knots,
     slew_delta,
     slew_duration_s,
     slew_profile,
@@ -123,7 +125,8 @@ class CommandPlan:
         rows = self.rows()
         acc = self.maneuver.slew_acceleration_rad_s2
         if acc:
-            return profile_knots(rows, self.maneuver.slew_rate_rad_s, acc)
+            return profiled_knots(((r["kind"], r["t0"], r["t1"], r["y0"], r["y1"]) for r in rows),
+                                  self.maneuver.slew_rate_rad_s, acc)
         kt = [rows[0]["t0"]] + [r["t1"] for r in rows]
         ky = [rows[0]["y0"]] + [r["y1"] for r in rows]
         return np.array(kt), np.array(ky)
@@ -263,36 +266,10 @@ def _peak_rate(r: dict[str, Any], rate_rad_s: float, accel_rad_s2: float | None)
     return d / (r["t1"] - r["t0"])
 
 
-def profile_knots(rows: list[dict[str, Any]], rate_rad_s: float, accel_rad_s2: float) -> tuple[np.ndarray, ...]:
-    """The knots ``(times, yaws, accelerations)`` of rows (``kind``, ``t0``, ``t1``, ``y0``, ``y1``) whose slews
-    are acceleration-limited (:func:`calibopt.sim.program.slew_profile`): each slew as its phases."""
-    kt, ky, ka = [rows[0]["t0"]], [rows[0]["y0"]], []
-    for r in rows:
-        if r["kind"] == "slew" and r["y1"] != r["y0"]:
-            prof, sgn = slew_profile(r["y1"] - r["y0"], rate_rad_s, accel_rad_s2), math.copysign(1.0, r["y1"] - r["y0"])
-            _phases(kt, ky, ka, prof, sgn)
-        else:
-            kt.append(r["t1"])
-            ky.append(r["y1"])
-            ka.append(0.0)
-        kt[-1], ky[-1] = r["t1"], r["y1"]
-    return np.array(kt), np.array(ky), np.array(ka)
-
-
-def _phases(kt: list, ky: list, ka: list, prof, sgn: float) -> None:
-    """Append a slew's accelerate / coast / decelerate phases to the knot lists."""
-    d_acc = 0.5 * prof.accel_rad_s2 * prof.accel_s**2
-    for dt_, dy, a in ((prof.accel_s, d_acc, prof.accel_rad_s2), (prof.coast_s, prof.peak_rate_rad_s * prof.coast_s,
-                                                                  0.0), (prof.accel_s, d_acc, -prof.accel_rad_s2)):
-        if dt_ > 0.0:
-            kt.append(kt[-1] + dt_)
-            ky.append(ky[-1] + sgn * dy)
-            ka.append(sgn * a)
-
-
-def read_table(path) -> tuple[np.ndarray, np.ndarray]:
+def read_table(path) -> tuple[np.ndarray, ...]:
     """The program of a command table (``maneuver.csv``, :data:`BASE_COLUMNS`) as knots: times [s] on the
-    record's clock and yaws [rad, unwrapped]. Rows must be contiguous in time and in yaw (modulo a turn)."""
+    record's clock and yaws [rad, unwrapped], and with acceleration-limited slews (``accel_deg_s2``, ``coast_s``)
+    each piece's acceleration [rad/s^2]. Rows must be contiguous in time and in yaw (modulo a turn)."""
     where = str(path)
     try:
         df = pd.read_csv(path)
@@ -377,6 +354,6 @@ def read_table(path) -> tuple[np.ndarray, np.ndarray]:
             raise ConfigError(f"{where}: row {i + 1}", f"its profile (accel {acc[i]:g} deg/s^2, coast {c:g} s over "
                               f"{dur:g} s) turns {math.degrees(a_rad * ta * (ta + c)):.6g} deg, the row "
                               f"{math.degrees(abs(turn[i])):.6g} deg", "fix accel_deg_s2 / coast_s / the times")
-        _phases(out_t, out_y, out_a, SlewProfile(ta, c, a_rad * ta, a_rad), math.copysign(1.0, turn[i]))
+        append_phases(out_t, out_y, out_a, SlewProfile(ta, c, a_rad * ta, a_rad), math.copysign(1.0, turn[i]))
         out_t[-1], out_y[-1] = kt[i + 1], ky[i + 1]
     return np.array(out_t), np.array(out_y), np.array(out_a)

@@ -77,6 +77,60 @@ class SlewProfile:
     def duration_s(self) -> float:
         return 2.0 * self.accel_s + self.coast_s
 
+    def phases(self) -> list[tuple[float, float, float]]:
+        """``(duration [s], turn [rad], acceleration [rad/s^2])`` of the phases that last: accelerate, coast at the
+        peak rate, decelerate (unsigned: the slew's direction multiplies turn and acceleration)."""
+        d_acc = 0.5 * self.accel_rad_s2 * self.accel_s**2
+        return [(dt, dy, acc) for dt, dy, acc in ((self.accel_s, d_acc, self.accel_rad_s2),
+                                                  (self.coast_s, self.peak_rate_rad_s * self.coast_s, 0.0),
+                                                  (self.accel_s, d_acc, -self.accel_rad_s2)) if dt > 0.0]
+
+    def turned_rad(self, tau_s: np.ndarray) -> np.ndarray:
+        """How far [rad] the slew has turned ``tau_s`` [s] after its start."""
+        tau = np.clip(tau_s, 0.0, self.duration_s)
+        a, ta, v = self.accel_rad_s2, self.accel_s, self.peak_rate_rad_s
+        d1 = 0.5 * a * ta**2
+        return np.where(tau <= ta, 0.5 * a * tau**2,
+                        np.where(tau <= ta + self.coast_s, d1 + v * (tau - ta),
+                                 2 * d1 + v * self.coast_s - 0.5 * a * (self.duration_s - tau) ** 2))
+
+    def time_to_turn_s(self, turn_rad: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`turned_rad`: the time [s] after its start at which the slew has turned
+        ``turn_rad``."""
+        a, ta, v = self.accel_rad_s2, self.accel_s, self.peak_rate_rad_s
+        d1 = 0.5 * a * ta**2
+        total = 2 * d1 + v * self.coast_s
+        s = np.clip(turn_rad, 0.0, total)
+        return np.where(s <= d1, np.sqrt(2 * s / a),
+                        np.where(s <= d1 + v * self.coast_s, ta + (s - d1) / max(v, 1e-300),
+                                 self.duration_s - np.sqrt(np.maximum(2 * (total - s) / a, 0.0))))
+
+
+def append_phases(kt: list, ky: list, ka: list, prof: SlewProfile, sign: float) -> None:
+    """Append a slew's phases (:meth:`SlewProfile.phases`, turning the way ``sign`` says) to knot lists that end
+    at the slew's start."""
+    for dt, dy, acc in prof.phases():
+        kt.append(kt[-1] + dt)
+        ky.append(ky[-1] + sign * dy)
+        ka.append(sign * acc)
+
+
+def profiled_knots(pieces, rate_rad_s: float, accel_rad_s2: float) -> tuple[np.ndarray, ...]:
+    """The knots ``(times [s], yaws [rad], accelerations [rad/s^2])`` of consecutive pieces ``(kind, t_start,
+    t_end, yaw_start, yaw_end)`` (``kind`` ``stop`` or ``slew``) whose slews are acceleration-limited
+    (:func:`slew_profile`): every slew as its phases, each ending where its piece does."""
+    pieces = list(pieces)
+    kt, ky, ka = [pieces[0][1]], [pieces[0][3]], []
+    for kind, _t0, t1, y0, y1 in pieces:
+        if kind == "slew" and y1 != y0:
+            append_phases(kt, ky, ka, slew_profile(y1 - y0, rate_rad_s, accel_rad_s2), math.copysign(1.0, y1 - y0))
+        else:
+            kt.append(t1)
+            ky.append(y1)
+            ka.append(0.0)
+        kt[-1], ky[-1] = t1, y1  # the phases end where the piece does (round-off)
+    return np.array(kt), np.array(ky), np.array(ka)
+
 
 def slew_profile(delta_rad: float, rate_rad_s: float, accel_rad_s2: float | None = None) -> SlewProfile:
     """The profile of a slew of ``delta_rad`` at the rate limit ``rate_rad_s`` [rad/s] and, when given, the
@@ -247,10 +301,8 @@ class YawProgram:
     t0_s: float = 0.0
     #: ``(times [s] from the first step, yaws [rad])`` of an exact program whose boundaries are not all on the
     #: step grid; None when they are (the program is then linear inside every step)
+    #: (with acceleration-limited slews a third tuple, each piece's acceleration [rad/s^2])
     knots: tuple[tuple[float, ...], ...] | None = None
-    #: the acceleration limit of the slews [rad/s^2] (``maneuver.slew_acceleration_<unit>``); None: none (the rate
-    #: jumps to the limit); the knots then carry each piece's acceleration as a third tuple
-    slew_acceleration_rad_s2: float | None = None
 
     def on_orbit(self, orbit_rates: Any, t0_s: float = 0.0) -> YawProgram:
         """The same program flown from ``t0_s`` [s] on an orbit with time-varying rates (None: circular); the orbit
@@ -331,29 +383,12 @@ class YawProgram:
             fixed.append(Segment(kind, first, last, y0, y1, i, a, b))
         knots = None
         if accel:  # every slew as its phases (accelerate, coast, decelerate), each of constant acceleration
-            kt, ky, ka = [pieces[0][1]], [pieces[0][3]], []
-            for kind, _a, b, y0, y1, _ in pieces:
-                if kind == "slew":
-                    prof, sgn = slew_profile(y1 - y0, rate, accel), math.copysign(1.0, y1 - y0)
-                    d_acc = 0.5 * prof.accel_rad_s2 * prof.accel_s**2
-                    for dt_, dy, acc in ((prof.accel_s, d_acc, prof.accel_rad_s2),
-                                         (prof.coast_s, prof.peak_rate_rad_s * prof.coast_s, 0.0),
-                                         (prof.accel_s, d_acc, -prof.accel_rad_s2)):
-                        if dt_ > 0.0:
-                            kt.append(kt[-1] + dt_)
-                            ky.append(ky[-1] + sgn * dy)
-                            ka.append(sgn * acc)
-                    kt[-1], ky[-1] = b, y1  # the phases end where the slew does (round-off)
-                else:
-                    kt.append(b)
-                    ky.append(y1)
-                    ka.append(0.0)
-            knots = (tuple(kt), tuple(ky), tuple(ka))
+            knots = tuple(tuple(map(float, k)) for k in profiled_knots((p[:5] for p in pieces), rate, accel))
         elif not all(on_grid(p[1]) and on_grid(p[2]) for p in pieces):
             kt = [pieces[0][1]] + [p[2] for p in pieces]
             ky = [pieces[0][3]] + [p[4] for p in pieces]
             knots = (tuple(kt), tuple(ky))
-        return cls(stops, rate, h, tuple(fixed), knots=knots, slew_acceleration_rad_s2=accel)
+        return cls(stops, rate, h, tuple(fixed), knots=knots)
 
     @property
     def n_steps(self) -> int:
@@ -395,14 +430,16 @@ class YawProgram:
         return self.step_inputs()[:, 0]
 
     def knot_table(self) -> tuple[np.ndarray, ...]:
-        """The program's boundaries: times [s from the first step] and yaws [rad, unwrapped] (piecewise linear
-        between them; with acceleration-limited slews a third array, each piece's acceleration [rad/s^2]), what a
-        command table gives the estimator (``Telemetry.program_knots``)."""
+        """The program's boundaries as a command table gives them to the estimator (``Telemetry.program_knots``):
+        times [s] on the record's clock (``t0_s`` at the first step) and yaws [rad, unwrapped] (piecewise linear
+        between them; with acceleration-limited slews a third array, each piece's acceleration [rad/s^2])."""
         if self.knots is not None:
-            return tuple(np.array(k, float) for k in self.knots)
-        segs = self.segments
-        return (np.array([segs[0].t_start_s] + [s.t_end_s for s in segs]),
-                np.array([segs[0].yaw_start_rad] + [s.yaw_end_rad for s in segs]))
+            kt, *rest = (np.array(k, float) for k in self.knots)
+        else:
+            segs = self.segments
+            kt = np.array([segs[0].t_start_s] + [s.t_end_s for s in segs])
+            rest = [np.array([segs[0].yaw_start_rad] + [s.yaw_end_rad for s in segs])]
+        return (self.t0_s + kt, *rest)
 
     def times_s(self) -> np.ndarray:
         """Start time [s] of every step."""
