@@ -11,8 +11,8 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="session", autouse=True)
 def _isolated_cache(tmp_path_factory):
     """Compiled libraries of the test session go to a private cache folder, one for all the session's workers
-    (pytest-xdist gives each worker its own temporary folder under a common one; the cache's builds are atomic, so
-    two workers building one library at once both end with it)."""
+    (pytest-xdist gives each worker its own temporary folder under a common one; a worker about to build a library
+    another worker is building waits for that build and loads it)."""
     if "CALIBOPT_CACHE_DIR" not in os.environ:
         base = tmp_path_factory.getbasetemp()
         shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base

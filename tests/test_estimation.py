@@ -430,6 +430,7 @@ def test_information_does_not_depend_on_the_gains_when_every_loop_sample_is_reco
     assert np.max(np.abs(ratios[10] - 1)) > 0.3, ratios[10]
 
 
+@pytest.mark.slow  # 50 s of compiles of its own (the probe's models); nuisance scale factors stay in the default run
 def test_gyro_scale_factors_as_nuisance():
     # Scale factors act during slews (the paper leaves them out). Noise-free, 100-300 ppm bias the
     # slew-model estimate without them by percent; the default auto finds them (its scale-factor probe) and

@@ -2,6 +2,7 @@
 
 import multiprocessing
 import os
+import shutil
 import subprocess
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -97,7 +98,9 @@ def test_cache_hit_and_clear(tmp_path):
     (tmp_path / "c" / ".build-killed" / ".calibopt-build").write_text("")
     (tmp_path / "c" / ".build-notes").mkdir()  # a user's folder of the same pattern
     (tmp_path / "c" / ".build-notes" / "mine.txt").write_text("a user's file")
+    assert len(list((tmp_path / "c").glob(".calibopt_*.lock"))) == 2  # one build lock per library
     assert cache.clear() == 7 and cache.entries() == []
+    assert not list((tmp_path / "c").glob(".calibopt_*.lock"))
     assert (tmp_path / "c" / "calibopt_notes.txt").exists()  # only what calibopt wrote is removed
     assert not (tmp_path / "c" / ".build-killed").exists()
     assert (tmp_path / "c" / ".build-notes" / "mine.txt").exists()
@@ -134,8 +137,9 @@ def test_gcc_rejecting_generated_code_is_an_error_not_a_fallback(tmp_path):
         compiled.CompiledCache(tmp_path).build("int f(void) { return undeclared_symbol; }\n")
 
 
-def _build_in_child(cache: str) -> str:
+def _build_in_child(cache: str, cc: str) -> str:
     os.environ["CALIBOPT_CACHE_DIR"] = cache
+    os.environ["CC"] = cc
     from calibopt.sim import simulator
 
     sim = simulator.Simulator(backend="compiled")
@@ -143,12 +147,19 @@ def _build_in_child(cache: str) -> str:
     return float(sim.run(prog, _paper_params()).y[-1, 0]).hex()
 
 
-def test_two_processes_building_at_once(tmp_path):
+def test_two_processes_building_at_once_compile_once(tmp_path):
+    # a compiler that logs each call and takes its time: the second process waits for the first's build
+    log, cc = tmp_path / "calls.log", tmp_path / "slow-cc"
+    cc.write_text(f"#!/bin/sh\necho \"$@\" >> {log}\nsleep 2\nexec {shutil.which('gcc')} \"$@\"\n")
+    cc.chmod(0o755)
+    cache = tmp_path / "cache"
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
-        a, b = ex.map(_build_in_child, [str(tmp_path)] * 2)
+        a, b = ex.map(_build_in_child, [str(cache)] * 2, [str(cc)] * 2)
     assert a == b
-    assert len(list(tmp_path.glob("calibopt_*.so"))) == 1
-    assert not list(tmp_path.glob(".build-*"))
+    assert len(list(cache.glob("calibopt_*.so"))) == 1
+    assert not list(cache.glob(".build-*"))
+    builds = [line for line in log.read_text().splitlines() if "calibopt_" in line]  # not the OpenMP probes
+    assert len(builds) == 1
 
 
 def test_no_compiler_falls_back_to_vm_with_one_warning(tmp_path):

@@ -5,10 +5,12 @@ A :class:`CompiledCache` owns its directory (``$CALIBOPT_CACHE_DIR``, else
 libraries it has loaded. The key of a library hashes the complete C source, the compiler
 and its flags, the casadi version and the platform/CPU, so a library built for another
 processor or casadi is never loaded. A library is compiled in a temporary folder and
-renamed into place (atomic on POSIX), so two processes building at once both end with a
-complete file. gcc is called with ``-ffp-contract=off`` so results equal the CasADi virtual
-machine bit for bit (docs/physics.md, "Numerics"), and without ``-march=native`` unless asked
-(the CPU is in the key then).
+renamed into place (atomic on POSIX), so a reader sees no file or a complete one; a process
+about to build a library another process is building waits for it (a lock file per library,
+``.calibopt_<key>.lock``) and loads its result instead of compiling it twice. gcc is called
+with ``-ffp-contract=off`` so results equal the CasADi virtual machine bit for bit
+(docs/physics.md, "Numerics"), and without ``-march=native`` unless asked (the CPU is in the
+key then).
 
 No compiler is :class:`CompilerUnavailable` (callers fall back to the CasADi virtual machine
 and warn once); gcc rejecting code calibopt generated is :class:`calibopt.errors.CompileError`
@@ -17,6 +19,7 @@ and warn once); gcc rejecting code calibopt generated is :class:`calibopt.errors
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -31,6 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: builds stay atomic, a second process just compiles too
+    fcntl = None
 
 from calibopt.codegen.cbuf import declare
 from calibopt.errors import CompileError
@@ -113,6 +121,7 @@ class CacheEntry:
 
 #: Suffix of the record written beside every library at build: ``<size> <sha256>`` (the cache's manifest).
 SUM_SUFFIX = ".sum"
+LOCK_SUFFIX = ".lock"
 
 
 class CompiledCache:
@@ -161,6 +170,16 @@ class CompiledCache:
             lib.unlink(missing_ok=True)
         self._ensure_writable()
         lib = self.directory / lib.name  # the directory may have fallen back to a temporary one
+        with _held(self.directory / f".calibopt_{key}{LOCK_SUFFIX}"):
+            if lib.exists() and self._check(lib) is None:  # built by another process while this one waited
+                self._verified.add(str(lib))
+                return lib
+            self._compile(compiler, flags, libs, source, lib)
+        self._verified.add(str(lib))
+        return lib
+
+    def _compile(self, compiler: str, flags: tuple[str, ...], libs: tuple[str, ...], source: str, lib: Path) -> None:
+        key = lib.name[len("calibopt_"): -len(".so")]
         with tempfile.TemporaryDirectory(dir=self.directory, prefix=".build-") as tmp:
             Path(tmp, BUILD_MARKER).write_text("a calibopt build (cache clear removes it when a build was killed)\n")
             src = Path(tmp, f"calibopt_{key}.c")
@@ -177,8 +196,6 @@ class CompiledCache:
             record.write_text(f"{tmp_lib.stat().st_size} {file_sha256(tmp_lib)}\n")
             os.replace(record, self.directory / record.name)  # the record first: a library never lacks one
             os.replace(tmp_lib, lib)  # atomic: readers see no file or a complete one
-        self._verified.add(str(lib))
-        return lib
 
     def _check(self, lib: Path) -> str | None:
         """Why ``lib`` must not be loaded (damaged, substituted, unrecorded), or None."""
@@ -242,7 +259,8 @@ class CompiledCache:
         return [(e.path, p) for e in self.entries() if e.path.suffix == ".so" and (p := self._check(e.path))]
 
     def clear(self) -> int:
-        """Delete what :meth:`entries` lists and any killed build (``.build-*``); return the files removed."""
+        """Delete what :meth:`entries` lists and any killed build (``.build-*``); return how many of those it removed
+        (the empty build locks, ``.calibopt_*.lock``, go too, uncounted)."""
         entries = self.entries()
         for e in entries:
             e.path.unlink(missing_ok=True)
@@ -252,8 +270,27 @@ class CompiledCache:
                   and not (d / BUILD_MARKER).is_symlink()] if self.directory.is_dir() else []
         for d in builds:
             shutil.rmtree(d, ignore_errors=True)
+        locks = [f for f in self.directory.glob(f".calibopt_*{LOCK_SUFFIX}") if f.is_file() and not f.is_symlink()
+                 ] if self.directory.is_dir() else []
+        for f in locks:
+            f.unlink(missing_ok=True)
         self._verified.clear()
         return len(entries) + len(builds)
+
+
+@contextlib.contextmanager
+def _held(lock_path: Path):
+    """Hold an exclusive lock on ``lock_path`` (created if needed) across processes and threads (``flock`` locks
+    an open file: two opens conflict even in one process); without ``fcntl`` (not POSIX) nothing is held."""
+    if fcntl is None:
+        yield
+        return
+    with open(lock_path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 _CACHES: dict[Path, CompiledCache] = {}

@@ -11,7 +11,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
@@ -113,6 +112,23 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
         return _result(x_ls, rinv, R, col, nat, n_nuis, rows, "optimal (direct solve)", t0)
     s = np.maximum(np.abs(x_ls), sd)
     s[~np.isfinite(s) | (s == 0)] = 1.0
+    xs, status, constrained = _solve_clarabel(A, b, R, z, col, s, lo, hi, prior_rows, loss, huber_m, n_nuis, n_th)
+    if Loss(loss) is not Loss.HUBER and not constrained:
+        # Clarabel on the scaled reduced problem must agree with the direct solution.
+        if not np.allclose(xs, x_ls, rtol=1e-5, atol=1e-7 * np.max(np.abs(x_ls) + sd)):
+            xs = x_ls  # pragma: no cover - defensive, reported through solver_status
+            status = f"{status}; replaced by the direct solution (Clarabel disagreed)"
+    return _result(xs, rinv, R, col, nat, n_nuis, rows, status, t0)
+
+
+def _solve_clarabel(A, b, R, z, col, s, lo, hi, prior_rows, loss, huber_m, n_nuis, n_th):
+    """The bounded or Huber fit by cvxpy + Clarabel in the unknowns scaled by ``s`` (order 1); the solution in the
+    column-scaled unknowns, the solver's status and whether any bound constrained it.
+
+    cvxpy is imported here: it takes 0.6 s, half the CLI's start, and only these fits need it.
+    """
+    import cvxpy as cp
+
     v = cp.Variable(n_th)
     x = cp.multiply(s, v)
     cons = []
@@ -138,17 +154,7 @@ def solve_step(rows: tuple[np.ndarray, np.ndarray] | ReducedRows, n_nuis: int, n
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or v.value is None:
         raise SolverError(f"least-squares solver ended with status {prob.status} (check the bounds in "
                             "estimation.bounds and the telemetry)")
-    xs = s * v.value
-    if Loss(loss) is not Loss.HUBER and not cons:
-        # Clarabel on the scaled reduced problem must agree with the direct solution.
-        if not np.allclose(xs, x_ls, rtol=1e-5, atol=1e-7 * np.max(np.abs(x_ls) + sd)):
-            xs = x_ls  # pragma: no cover - defensive, reported through solver_status
-            status = f"{prob.status}; replaced by the direct solution (Clarabel disagreed)"
-        else:
-            status = prob.status
-    else:
-        status = prob.status
-    return _result(xs, rinv, R, col, nat, n_nuis, rows, status, t0)
+    return s * v.value, prob.status, bool(cons)
 
 
 def _bounded(v: np.ndarray | None) -> bool:
