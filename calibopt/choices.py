@@ -29,10 +29,12 @@ class Loss(str, Enum):
 
 
 class RobustMode(str, Enum):
-    """How a robust design combines the criterion over noise-level multipliers (``design.robust_mode``)."""
+    """How a robust design combines the criterion over its models (``design.robust`` over ``design.uncertain``, or
+    ``design.robust_mode`` over the noise multipliers ``design.robust_noise_scales``)."""
 
-    AVERAGE = "average"  #: mean over the multipliers
-    WORST = "worst"  #: maximum over the multipliers (epigraph form)
+    AVERAGE = "average"  #: mean over the listed noise multipliers (``robust_mode``)
+    EXPECTED = "expected"  #: the expectation over the prior (``robust``: a quadrature or sampled set of models)
+    WORST = "worst"  #: maximum over the models (epigraph form)
 
 
 class OptimiseGains(str, Enum):

@@ -267,6 +267,38 @@ class EstimationOptions:
 
 
 @dataclass(frozen=True)
+class Uncertainty:
+    """What the team does not know yet (``design.uncertain``): uniform ranges a robust design plans over
+    (:mod:`calibopt.design.scenarios`); None = known."""
+
+    #: every noise sigma times a factor in ``(low, high)``
+    noise_scale: tuple[float, float] | None = None
+    #: the gyro scale factors' 1-sigma up to this (dimensionless), from the declared ``priors`` one
+    gyro_scale_factor: float | None = None
+    #: the finite loop's natural frequency and damping off by up to this share (0.3 = 30 %)
+    loop_natural_frequency_fraction: float | None = None
+    loop_damping_fraction: float | None = None
+
+    @property
+    def given(self) -> bool:
+        return any(v is not None for v in (self.noise_scale, self.gyro_scale_factor,
+                                           self.loop_natural_frequency_fraction, self.loop_damping_fraction))
+
+    def as_record(self) -> dict[str, Any]:
+        """As the study file writes it (``design.uncertain``): the keys given, in their file units."""
+        out: dict[str, Any] = {}
+        if self.noise_scale is not None:
+            out["noise_scale"] = list(self.noise_scale)
+        if self.gyro_scale_factor is not None:
+            out["gyro_scale_factor_ppm"] = self.gyro_scale_factor * 1e6
+        if self.loop_natural_frequency_fraction is not None:
+            out["loop_natural_frequency_percent"] = self.loop_natural_frequency_fraction * 100.0
+        if self.loop_damping_fraction is not None:
+            out["loop_damping_percent"] = self.loop_damping_fraction * 100.0
+        return out
+
+
+@dataclass(frozen=True)
 class DesignOptions:
     """The optimal-design problem (``design`` section)."""
 
@@ -297,9 +329,14 @@ class DesignOptions:
     #: slews (the entry and exit slews too) may not pass through the keep-out ranges either: they turn the other
     #: way round where the short way crosses one (the slews' directions become part of the design)
     keep_out_slews: bool = False
+    #: plan for the models of ``uncertain``: their expectation or their worst case (None: the declared model)
+    robust: RobustMode | None = None
+    uncertain: Uncertainty = Uncertainty()
 
     def __post_init__(self):
         _coerce(self, optimise_gains=OptimiseGains, robust_mode=RobustMode, criterion=Criterion)
+        if self.robust is not None:
+            _coerce(self, robust=RobustMode)
 
 
 @dataclass(frozen=True)

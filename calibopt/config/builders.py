@@ -40,6 +40,7 @@ from calibopt.sections import (
     SimulationOptions,
     Study,
     TelemetryOptions,
+    Uncertainty,
     default_of,
 )
 from calibopt.sim.noise import NoiseModel, PeriodicError
@@ -264,6 +265,35 @@ def _data_gaps(d: dict[str, Any], maneuver: Maneuver) -> tuple[tuple[float, floa
     return tuple(merge_windows(gaps))
 
 
+def _uncertainty(d: dict[str, Any], loop: LoopSpec) -> Uncertainty:
+    """``design.uncertain`` (the prior of a robust design), checked against ``design.robust`` and the loop."""
+    u = d["uncertain"]
+    out = Uncertainty(
+        noise_scale=tuple(u["noise_scale"]) if u["noise_scale"] else None,
+        gyro_scale_factor=None if u["gyro_scale_factor_ppm"] is None else u["gyro_scale_factor_ppm"] * 1e-6,
+        loop_natural_frequency_fraction=(None if u["loop_natural_frequency_percent"] is None
+                                         else u["loop_natural_frequency_percent"] / 100.0),
+        loop_damping_fraction=None if u["loop_damping_percent"] is None else u["loop_damping_percent"] / 100.0)
+    if out.noise_scale is not None and out.noise_scale[0] > out.noise_scale[1]:
+        raise ConfigError("design.uncertain.noise_scale", f"{list(out.noise_scale)} is not [low, high]",
+                          "write the smaller multiplier first, e.g. noise_scale: [0.7, 2.0]")
+    if d["robust"] is not None and not out.given:
+        raise ConfigError("design.robust", "needs design.uncertain (what the team does not know yet)",
+                          "add e.g. design.uncertain: {noise_scale: [0.7, 2.0]}, or remove design.robust")
+    if out.given and d["robust"] is None:
+        raise ConfigError("design.uncertain", "is used only by a robust design",
+                          "add design.robust: expected (or worst), or remove design.uncertain")
+    if d["robust"] is not None and d["robust_noise_scales"]:
+        raise ConfigError("design.robust_noise_scales", "cannot be combined with design.robust",
+                          "give the noise range as design.uncertain.noise_scale: [low, high] instead")
+    for key in ("loop_natural_frequency_percent", "loop_damping_percent"):
+        if u[key] is not None and loop.stabilisation is Stabilisation.IDEAL:
+            raise ConfigError(f"design.uncertain.{key}", "needs a finite attitude loop (the ideal loop has no "
+                              "natural frequency or damping)", "give gyrocompass.stabilisation.mode: second_order "
+                              "(or finite), or remove the key")
+    return out
+
+
 def _t0_utc(orbit: dict[str, Any]):
     if orbit["t0_utc"] is None:
         return None
@@ -481,7 +511,7 @@ def study_from_dict(data: Any, default_name: str = "study", need_maneuver: bool 
             robust_noise_scales=tuple(d["robust_noise_scales"] or ()), robust_mode=RobustMode(d["robust_mode"]),
             slew_robust=d["slew_robust"], requirement_rad=d["requirement"],
             data_gaps_s=_data_gaps(d, maneuver), keep_out_yaw_rad=tuple(d["keep_out_yaw_deg"] or ()),
-            keep_out_slews=d["keep_out_slews"]),
+            keep_out_slews=d["keep_out_slews"], robust=d["robust"], uncertain=_uncertainty(d, loop)),
         monte_carlo=MonteCarloOptions(mc["draws"], mc["seed"], mc["chunk"]),
         telemetry=TelemetryOptions(v["telemetry"]["columns"] or {}, v["telemetry"]["units"],
                                    v["telemetry"]["time_tolerance_s"], v["telemetry"]["time_scale"]),

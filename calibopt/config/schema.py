@@ -59,6 +59,10 @@ def _seed(v: float) -> str | None:
     return None if seed_ok(v) else SEED_PROBLEM
 
 
+def _percent_off(v: float) -> str | None:
+    return None if 0 < v < 100 else "must be > 0 and < 100 (percent)"
+
+
 def _inclination(v: float) -> str | None:
     return None if 0.0 <= v <= math.pi else "must be from 0 to 180 deg"
 
@@ -215,7 +219,15 @@ SCHEMA: dict[str, Any] = {
         "zeta_min": Num(default=_D(DesignOptions, "zeta_min"), check=_positive),
         "pareto_t_max": Quantity({"s": 1.0}, default=None, many=True, check=_positive),
         "robust_noise_scales": NumList(check=_positive),
-        "robust_mode": Choice(values(RobustMode), _D(DesignOptions, "robust_mode")),
+        "robust_mode": Choice((RobustMode.AVERAGE.value, RobustMode.WORST.value), _D(DesignOptions, "robust_mode")),
+        # plan for what the team does not know yet (calibopt.design.scenarios)
+        "robust": Choice((RobustMode.EXPECTED.value, RobustMode.WORST.value), None),
+        "uncertain": {
+            "noise_scale": NumList(check=_positive, length=2),
+            "gyro_scale_factor_ppm": Num(default=None, check=_positive),
+            "loop_natural_frequency_percent": Num(default=None, check=_percent_off),
+            "loop_damping_percent": Num(default=None, check=_percent_off),
+        },
         "slew_robust": Flag(default=_D(DesignOptions, "slew_robust")),
         "requirement": Quantity(_ANGLE, default=None, check=_positive),
         "data_gaps_s": Windows(),

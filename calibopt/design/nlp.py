@@ -1,5 +1,6 @@
-"""The IPOPT problem of a design with ``n`` stops (CasADi ``nlpsol``): the smooth criteria, the Cholesky-slack
-forms of E and modified E, the epigraph of the worst case and of the entry and exit slews."""
+"""The IPOPT problem of a design with ``n`` stops (CasADi ``nlpsol``): the smooth criteria (their expectation over
+a robust design's models), the Cholesky-slack forms of E and modified E, the epigraph of the entry and exit
+slews."""
 
 from __future__ import annotations
 
@@ -10,7 +11,24 @@ import numpy as np
 
 from calibopt.choices import Criterion, RobustMode
 from calibopt.design.problem import SLEW_ROBUST_MODEL_BOUND, DesignProblem
+from calibopt.design.scenarios import NOMINAL, Scenario
 from calibopt.units import ARCSEC
+
+
+def _nlp_models(problem: DesignProblem) -> list[tuple[Scenario, float]]:
+    """The distinct design models of the problem's scenarios with their summed weights. The design model sees a
+    scenario's noise and scale-factor prior (its loop is the ideal one), so scenarios differing only in the loop
+    share one. For the worst case one model is the worst, exactly: the largest noise multiplier with the largest
+    scale-factor prior. Every noise sigma times ``k`` scales the information by ``1 / k^2`` (all covariances of the
+    linear Gaussian model scale by ``k^2``), a wider prior on the nuisance scale factors leaves the combinations
+    less information (Loewner order), and each criterion increases as the information decreases."""
+    merged: dict[tuple[float, float], float] = {}
+    for sc in problem.scenarios:
+        sf = problem.scale_factor_prior if sc.scale_factor_prior is None else sc.scale_factor_prior
+        merged[(sc.noise_scale, sf)] = merged.get((sc.noise_scale, sf), 0.0) + sc.weight
+    if problem.robust_mode is RobustMode.WORST:
+        merged = {(max(k for k, _ in merged), max(sf for _, sf in merged)): 1.0}
+    return [(Scenario(noise_scale=k, scale_factor_prior=sf), w) for (k, sf), w in merged.items()]
 
 
 def _nlp(problem: DesignProblem, n: int, gains_free: bool):
@@ -27,26 +45,15 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     extra_x, extra_g, extra_lb, extra_ub = [], [], [], []
     crit = problem.criterion
     smooth = crit in (Criterion.EXPECTED_ERROR, Criterion.A, Criterion.D)
-    scales = problem.scales if smooth else (1.0,)
-    if smooth and problem.robust_mode is RobustMode.WORST:
-        # every noise sigma times k scales the information by 1 / k^2 (all covariances of the linear Gaussian model
-        # scale by k^2), and each criterion is increasing in k: the worst case is the largest multiplier, exactly
-        scales = (max(scales),)
+    models = _nlp_models(problem) if smooth else [(NOMINAL, 1.0)]
     fs = []
-    for k in scales:
-        info = problem.info_fn(n, gains_free, k)(psi, frac * T, g, e_io[0] * T)
+    for sc, _ in models:
+        info = problem.info_fn(n, gains_free, sc)(psi, frac * T, g, e_io[0] * T)
         info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
         if smooth:
             fs.append(_smooth_criterion(info, crit, problem, nat))
-    if smooth and len(fs) > 1 and problem.robust_mode is RobustMode.WORST:
-        t_w = ca.MX.sym("t_worst")
-        extra_x.append(t_w)
-        extra_g.append(ca.vertcat(*[t_w - fk for fk in fs]))
-        extra_lb += [0.0] * len(fs)
-        extra_ub += [ca.inf] * len(fs)
-        f = t_w
-    elif smooth:
-        f = sum(fs) / len(fs)
+    if smooth:  # the expectation over the models (the worst case is one model, _nlp_models)
+        f = sum(w * fk for (_, w), fk in zip(models, fs))
     else:
         # E / modified E through Cholesky slacks: Fn - t I = L1 L1^T (and s I - Fn = L2 L2^T), with
         # Fn the natural-unit information divided by a fixed constant (that of the equally spaced start)
@@ -103,7 +110,7 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     xx = ca.vertcat(x, *extra_x)
     gg = ca.vertcat(*cons, *extra_g)
     nlp = {"x": xx, "f": f, "g": gg, "p": par}
-    # the epigraph and slack forms (worst case, E, modified E) take more iterations than a smooth criterion, and so
+    # the slack forms (E, modified E) take more iterations than a smooth criterion, and so
     # do data gaps (a stop's information changes fast where its end crosses a gap's rounded edge)
     max_iter = problem.max_iter * (3 if extra_x else 1)
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,

@@ -37,8 +37,9 @@ from calibopt.design.maneuvers import (
     stops_in_keep_out,
     window_s,
 )
+from calibopt.design.scenarios import NOMINAL, Scenario, scenario_set
 from calibopt.errors import DesignError, TelemetryError
-from calibopt.sections import DesignOptions, Study
+from calibopt.sections import DesignOptions, Study, Uncertainty
 
 
 @functools.lru_cache(maxsize=64)
@@ -81,12 +82,14 @@ class InformationModel(Protocol):
     design on the model's time grid; ``stops_fn``, ``stops_excess`` and ``four_position`` serve
     ``design.slew_robust`` (the stops alone against the four-position maneuver)."""
 
-    def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        """``(psi [rad] (n), dwell [s] (n), gains [1/s] (3), t_first [s]) -> 5 x 5`` information of ``n`` stops,
-        every noise sigma times ``scale``; ``t_first``: the first stop's start from the window's start."""
+    def info_fn(self, problem: DesignProblem, n: int, gains_free: bool,
+                scenario: Scenario = NOMINAL) -> ca.Function:
+        """``(psi [rad] (n), dwell [s] (n), gains [1/s] (3), t_first [s]) -> 5 x 5`` information of ``n`` stops
+        in the model ``scenario`` (:mod:`calibopt.design.scenarios`); ``t_first``: the first stop's start from the
+        window's start."""
 
-    def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
-        """The exact 5 x 5 information of ``design``."""
+    def exact(self, problem: DesignProblem, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
+        """The exact 5 x 5 information of ``design`` in the model ``scenario``."""
 
     def finalised(self, problem: DesignProblem, design: Design) -> Design:
         """``design`` as it can be flown within the budget."""
@@ -117,14 +120,18 @@ class GyrocompassModel:
         exact side reads (the data gaps of the flown grid) is the problem's."""
         return self.study if self.study.design == problem.options else replace(self.study, design=problem.options)
 
-    def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        # every sigma times `scale` through the one scaling of the noise model (NoiseModel.scaled)
-        noise = problem.noise if scale == 1.0 else NoiseDensities.from_study(self.study.with_noise_scaled(scale))
+    def info_fn(self, problem: DesignProblem, n: int, gains_free: bool,
+                scenario: Scenario = NOMINAL) -> ca.Function:
+        # every sigma times the scenario's scale through the one scaling of the noise model (NoiseModel.scaled); the
+        # design model's loop is the ideal one, so a scenario's loop enters through `exact` only
+        k = scenario.noise_scale
+        noise = problem.noise if k == 1.0 else NoiseDensities.from_study(self.study.with_noise_scaled(k))
+        sf = problem.scale_factor_prior if scenario.scale_factor_prior is None else scenario.scale_factor_prior
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
-                              noise, gains_free, problem.n_rk(n), problem.scale_factor_prior, problem.data_gaps_s)
+                              noise, gains_free, problem.n_rk(n), sf, problem.data_gaps_s)
 
-    def exact(self, problem: DesignProblem, design: Design, scale: float = 1.0) -> np.ndarray:
-        return exact_information(design, self._study(problem).with_noise_scaled(scale))
+    def exact(self, problem: DesignProblem, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
+        return exact_information(design, scenario.applied(self._study(problem)))
 
     def finalised(self, problem: DesignProblem, design: Design) -> Design:
         return finalise(design, problem, self._study(problem))
@@ -217,7 +224,29 @@ class DesignProblem:
 
     @property
     def robust_mode(self) -> RobustMode:
-        return self.options.robust_mode
+        """How the criterion combines over :attr:`scenarios`: ``design.robust``, else ``design.robust_mode``."""
+        return self.options.robust if self.options.robust is not None else self.options.robust_mode
+
+    @property
+    def robust(self) -> bool:
+        """The design plans over more than the declared model."""
+        return len(self.scenarios) > 1 or not self.scenarios[0].is_nominal
+
+    @property
+    def scenarios(self) -> tuple[Scenario, ...]:
+        """The weighted models the criterion combines (:mod:`calibopt.design.scenarios`): those of
+        ``design.uncertain`` with ``design.robust``, or the noise multipliers of ``design.robust_noise_scales``
+        (equal weights), or the declared model alone."""
+        if self.options.robust is not None:
+            return scenario_set(self.options.robust, self.options.uncertain, self.scale_factor_prior, self.seed)
+        if self.robust_scales:
+            return tuple(Scenario(noise_scale=float(k), weight=1.0 / len(self.robust_scales))
+                         for k in self.robust_scales)
+        return (NOMINAL,)
+
+    def nominal(self) -> DesignProblem:
+        """This problem for the declared model alone (what a robust design is compared with)."""
+        return self.with_options(robust=None, uncertain=Uncertainty(), robust_noise_scales=())
 
     @property
     def data_gaps_s(self) -> tuple[tuple[float, float], ...]:
@@ -273,13 +302,9 @@ class DesignProblem:
     def gains_matter(self) -> bool:
         return self.noise.telemetry_every > 1
 
-    @property
-    def scales(self) -> tuple[float, ...]:
-        return self.robust_scales or (1.0,)
-
-    def info_fn(self, n: int, gains_free: bool, scale: float = 1.0) -> ca.Function:
-        """The design model's information of ``n`` stops (built once per full set of its inputs)."""
-        return self.model.info_fn(self, n, gains_free, scale)
+    def info_fn(self, n: int, gains_free: bool, scenario: Scenario = NOMINAL) -> ca.Function:
+        """The design model's information of ``n`` stops in ``scenario`` (built once per full set of its inputs)."""
+        return self.model.info_fn(self, n, gains_free, scenario)
 
     def n_rk(self, n: int) -> int:
         """Sub-steps per stop of the continuous model: at most about 30 s each, so the lumped measurement updates
@@ -313,23 +338,31 @@ class DesignProblem:
         return self.model.four_position(self)
 
     def combine(self, values: list[float]) -> float:
-        """Nominal, average or worst case over the noise scales."""
-        return float(max(values) if self.robust_mode is RobustMode.WORST else np.mean(values))
+        """The criterion over :attr:`scenarios` from its value in each: the maximum (``worst``), else the weighted
+        mean (the expectation over the prior; the mean over listed noise multipliers)."""
+        if self.robust_mode is RobustMode.WORST:
+            return float(max(values))
+        return float(sum(sc.weight * v for sc, v in zip(self.scenarios, values, strict=True)))
+
+    def scenario_values(self, design: Design) -> list[float]:
+        """The exact criterion of ``design`` in each of :attr:`scenarios` (infinite where the estimator would refuse
+        the design's telemetry)."""
+        try:
+            return [self.value(self.exact(design, sc)) for sc in self.scenarios]
+        except TelemetryError:
+            return [math.inf] * len(self.scenarios)
 
     def score(self, design: Design) -> float:
-        """The exact criterion of ``design`` (robust over the noise scales when asked); infinite where the estimator
-        would refuse the design's telemetry (a stop left with too few samples by a data gap)."""
-        try:
-            return self.combine([self.value(self.exact(design, k)) for k in self.scales])
-        except TelemetryError:
-            return math.inf
+        """The exact criterion of ``design`` (combined over the scenarios of a robust design); infinite where the
+        estimator would refuse the design's telemetry (a stop left with too few samples by a data gap)."""
+        return self.combine(self.scenario_values(design))
 
     def value(self, info: np.ndarray) -> float:
         return criterion_value(info, self.criterion, self.S, self.W, self.w0_rad_s)
 
-    def exact(self, design: Design, scale: float = 1.0) -> np.ndarray:
-        """The exact information of ``design``, every noise sigma times ``scale``."""
-        return self.model.exact(self, design, scale)
+    def exact(self, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
+        """The exact information of ``design`` in ``scenario``."""
+        return self.model.exact(self, design, scenario)
 
     def finalised(self, design: Design) -> Design:
         return self.model.finalised(self, design)

@@ -17,7 +17,7 @@ import numpy as np
 
 from calibopt._version import __version__
 from calibopt.calibration import maneuver_gains
-from calibopt.choices import Executor, Method, SlewHandling
+from calibopt.choices import Executor, Method, RobustMode, SlewHandling
 from calibopt.design.campaign import (
     AXES,
     Arm,
@@ -46,6 +46,7 @@ from calibopt.design.maneuvers import (
 )
 from calibopt.design.optimise import optimise, stops_reference
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem, GyrocompassModel
+from calibopt.design.scenarios import scenario_set
 from calibopt.errors import ConfigError, DesignError
 from calibopt.estimation import identifiability as ident
 from calibopt.model.names import COMBO_KEYS
@@ -351,6 +352,8 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
             "n_lsq_fits": int((df["method"] == Method.LSQ.value).sum()),
         }
         v["identifiability"] = _identify(best, st.with_gains(best.gains))
+        if prob.options.robust is not None:
+            v["robust"] = robust_comparison(prob, st, best, fpd, progress)
         rep = repeated_attitude(prob, st, best)
         if rep is not None:
             v["repeated_attitude"] = rep
@@ -367,6 +370,33 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
     import pandas as pd
 
     return results, pd.concat(frames, ignore_index=True)
+
+
+def robust_comparison(problem: DesignProblem, study: Study, robust: Design, four_position: Design,
+                      progress: bool) -> dict[str, Any]:
+    """The robust design against the design optimised for the declared model alone and the four-position
+    maneuver: each one's exact criterion in the declared model, its expectation over the prior
+    (``design.uncertain``, the quadrature or sampled set of :mod:`calibopt.design.scenarios`), its worst case over
+    the nominal model and the prior's extremes, and its value in every model of the set the design planned over."""
+    t0 = time.perf_counter()
+    nominal = problem.nominal()
+    optimised = _design_block(nominal, study, progress)["best"]
+    sets = {mode: scenario_set(mode, problem.options.uncertain, problem.scale_factor_prior, problem.seed)
+            for mode in (RobustMode.EXPECTED, RobustMode.WORST)}
+    designs = {}
+    for name, d in (("optimised", optimised), ("robust", robust), ("four-position", four_position)):
+        values = {mode: [problem.value(problem.exact(d, sc)) for sc in ss] for mode, ss in sets.items()}
+        designs[name] = {
+            "design": d.as_dict(),
+            "nominal": _finite_or_none(nominal.score(d)),
+            "expected": _finite_or_none(sum(sc.weight * x for sc, x in zip(sets[RobustMode.EXPECTED],
+                                                                          values[RobustMode.EXPECTED]))),
+            "worst": _finite_or_none(max(values[RobustMode.WORST])),
+            "per_model": [_finite_or_none(x) for x in values[problem.robust_mode]]}
+    return {"mode": problem.robust_mode.value,
+            "uncertain": problem.options.uncertain.as_record(),
+            "models": [sc.as_dict(problem.scale_factor_prior) for sc in problem.scenarios],
+            "designs": designs, "time_s": time.perf_counter() - t0}
 
 
 def repeated_attitude(problem: DesignProblem, study: Study, design: Design) -> dict[str, Any] | None:

@@ -1,0 +1,127 @@
+"""Robust designs over a declared prior (``design.robust: expected | worst`` with ``design.uncertain``): the model
+set, the loop and noise variations it applies, the combined criterion, the optimiser, and the config's errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from calibopt import study_from_dict
+from calibopt.choices import RobustMode
+from calibopt.design.maneuvers import four_position_design
+from calibopt.design.optimise import optimise
+from calibopt.design.run import problem_from_study
+from calibopt.design.scenarios import NOMINAL, Scenario, loop_varied, scenario_set
+from calibopt.errors import ConfigError
+from calibopt.sections import Uncertainty
+
+STUDY = {
+    "name": "r", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
+    "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
+    "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
+              "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002},
+    "priors": {"ehs_bias_deg": 0.1, "gyro_misalignment_arcsec": 30.0, "gyro_drift_deg_h": 0.05},
+    "maneuver": {"slew_rate_deg_s": 1.0},
+    "design": {"t_max_s": 1500.0, "n_stops_min": 4, "n_stops_max": 4, "starts_per_n": 2},
+}
+
+
+def _study(**design):
+    return study_from_dict({**STUDY, "design": {**STUDY["design"], **design}}, need_maneuver=False)
+
+
+def test_the_expected_set_is_the_gauss_legendre_mean_of_the_prior():
+    u = Uncertainty(noise_scale=(0.5, 2.0), gyro_scale_factor=3e-4)
+    ss = scenario_set(RobustMode.EXPECTED, u, declared_sf_prior=0.0)
+    assert len(ss) == 9 and sum(s.weight for s in ss) == pytest.approx(1.0, abs=1e-15)
+    # the tensor 3-point rule is exact for degree 5 per range: E[k^4 s^2] over the uniform prior
+    got = sum(s.weight * s.noise_scale**4 * s.scale_factor_prior**2 for s in ss)
+    e_k4 = (2.0**5 - 0.5**5) / (5 * 1.5)
+    e_s2 = (3e-4) ** 2 / 3
+    assert got == pytest.approx(e_k4 * e_s2, rel=1e-12)
+    assert all(0.5 <= s.noise_scale <= 2.0 and 0 <= s.scale_factor_prior <= 3e-4 for s in ss)
+
+
+def test_the_worst_set_is_the_nominal_model_and_the_extremes():
+    two = scenario_set(RobustMode.WORST, Uncertainty(noise_scale=(0.7, 2.0), gyro_scale_factor=3e-4))
+    assert two[0] == Scenario(weight=0.2) and len(two) == 5  # nominal + the four corners
+    assert {(s.noise_scale, s.scale_factor_prior) for s in two[1:]} == {(0.7, 0.0), (0.7, 3e-4), (2.0, 0.0),
+                                                                         (2.0, 3e-4)}
+    four = scenario_set(RobustMode.WORST, Uncertainty((0.7, 2.0), 3e-4, 0.3, 0.2))
+    assert len(four) == 9 and four[0].is_nominal  # nominal + both ends of each range, the others nominal
+    assert sorted(s.natural_frequency_factor for s in four) == pytest.approx([0.7] + [1.0] * 7 + [1.3])
+    assert scenario_set(None, Uncertainty((0.7, 2.0))) == (NOMINAL,)
+
+
+def test_the_sampled_set_covers_four_ranges_and_follows_the_seed():
+    u = Uncertainty((0.7, 2.0), 3e-4, 0.3, 0.2)
+    a, b, c = (scenario_set(RobustMode.EXPECTED, u, seed=s) for s in (1, 1, 2))
+    assert a == b and a != c and len(a) == 9
+    assert sum(s.weight for s in a) == pytest.approx(1.0)
+    f = np.array([s.natural_frequency_factor for s in a])
+    # a Latin hypercube: one sample in each ninth of every range
+    assert sorted(np.floor((f - 0.7) / 0.6 * 9).astype(int)) == list(range(9))
+
+
+def test_the_loop_varies_by_its_natural_frequency_and_damping():
+    st = study_from_dict({**STUDY, "gyrocompass": {**STUDY["gyrocompass"], "stabilisation": {
+        "mode": "second_order", "natural_frequency_rad_s": 0.15, "damping": 0.8}}}, need_maneuver=False)
+    lv = loop_varied(st.loop, 1.3, 0.8)
+    # tau Delta'' + Delta' + K Delta: wn^2 = K / tau, 2 zeta wn = 1 / tau
+    wn = math.sqrt(lv.stab_attitude_gain_1_s / lv.stab_time_constant_s)
+    assert wn == pytest.approx(0.15 * 1.3, rel=1e-14)
+    assert 1 / (2 * wn * lv.stab_time_constant_s) == pytest.approx(0.8 * 0.8, rel=1e-14)
+    with pytest.raises(ValueError, match="ideal loop"):
+        loop_varied(_study().loop, 1.1, 1.0)
+
+
+def test_a_noise_scale_scales_the_exact_information_by_one_over_k_squared():
+    st = _study(robust="worst", uncertain={"noise_scale": [0.5, 2.0]})
+    prob = problem_from_study(st)
+    d = four_position_design(prob)
+    i1 = prob.exact(d)
+    i2 = prob.exact(d, Scenario(noise_scale=2.0))
+    np.testing.assert_allclose(i2, i1 / 4.0, rtol=1e-9)
+    values = prob.scenario_values(d)  # nominal, then the ends of the range: the criterion scales by k^2
+    assert values == pytest.approx([values[0], values[0] / 4, 4 * values[0]], rel=1e-9)
+    assert prob.score(d) == max(values)
+
+
+def test_the_expected_score_is_the_weighted_mean_and_a_scale_factor_prior_costs_information():
+    st = _study(robust="expected", uncertain={"gyro_scale_factor_ppm": 500})
+    prob = problem_from_study(st)
+    d = four_position_design(prob)
+    values = prob.scenario_values(d)
+    assert prob.score(d) == pytest.approx(sum(s.weight * v for s, v in zip(prob.scenarios, values)), rel=1e-14)
+    assert values == sorted(values) and values[-1] > values[0]  # carrying scale factors loses information
+    assert prob.nominal().score(d) < prob.score(d)
+
+
+def test_the_robust_optimum_is_no_worse_in_the_worst_case_than_the_nominal_optimum():
+    st = _study(robust="worst", uncertain={"noise_scale": [0.7, 2.0], "gyro_scale_factor_ppm": 500})
+    prob = problem_from_study(st)
+    robust, _ = optimise(prob)
+    nominal, _ = optimise(prob.nominal())
+    assert prob.score(robust) <= prob.score(nominal) * (1 + 1e-6)
+    assert prob.nominal().score(nominal) <= prob.nominal().score(robust) * (1 + 1e-6)
+    fp = four_position_design(prob)
+    assert prob.score(robust) < prob.score(fp)
+
+
+@pytest.mark.parametrize("design, field", [
+    ({"robust": "expected"}, "design.robust"),
+    ({"uncertain": {"noise_scale": [0.7, 2.0]}}, "design.uncertain"),
+    ({"robust": "worst", "uncertain": {"noise_scale": [2.0, 0.7]}}, "design.uncertain.noise_scale"),
+    ({"robust": "worst", "uncertain": {"loop_damping_percent": 20}}, "design.uncertain.loop_damping_percent"),
+    ({"robust": "worst", "uncertain": {"loop_natural_frequency_percent": 100}},
+     "design.uncertain.loop_natural_frequency_percent"),
+    ({"robust": "worst", "uncertain": {"noise_scale": [0.7, 2.0]}, "robust_noise_scales": [1, 2]},
+     "design.robust_noise_scales"),
+    ({"robust": "sometimes", "uncertain": {"noise_scale": [0.7, 2.0]}}, "design.robust"),
+])
+def test_a_bad_robust_section_names_the_field(design, field):
+    with pytest.raises(ConfigError) as exc:
+        _study(**design)
+    assert str(exc.value).startswith(field) or field in str(exc.value)
