@@ -290,11 +290,11 @@ class Uncertainty:
         if self.noise_scale is not None:
             out["noise_scale"] = list(self.noise_scale)
         if self.gyro_scale_factor is not None:
-            out["gyro_scale_factor_ppm"] = self.gyro_scale_factor * 1e6
+            out["gyro_scale_factor_ppm"] = round(self.gyro_scale_factor * 1e6, 9)
         if self.loop_natural_frequency_fraction is not None:
-            out["loop_natural_frequency_percent"] = self.loop_natural_frequency_fraction * 100.0
+            out["loop_natural_frequency_percent"] = round(self.loop_natural_frequency_fraction * 100.0, 9)
         if self.loop_damping_fraction is not None:
-            out["loop_damping_percent"] = self.loop_damping_fraction * 100.0
+            out["loop_damping_percent"] = round(self.loop_damping_fraction * 100.0, 9)
         return out
 
 

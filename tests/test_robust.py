@@ -125,3 +125,33 @@ def test_a_bad_robust_section_names_the_field(design, field):
     with pytest.raises(ConfigError) as exc:
         _study(**design)
     assert str(exc.value).startswith(field) or field in str(exc.value)
+
+
+def test_a_robust_design_study_reports_the_three_designs_in_every_model(tmp_path):
+    import json
+
+    import yaml
+
+    from calibopt.cli import main
+
+    d = {**STUDY, "design": {**STUDY["design"], "starts_per_n": 1, "robust": "expected",
+                             "uncertain": {"noise_scale": [0.7, 2.0], "gyro_scale_factor_ppm": 100}},
+         "monte_carlo": {"draws": 4, "chunk": 2}}
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(d))
+    out = tmp_path / "out"
+    assert main(["design", str(p), "--out", str(out), "--no-gm-variant"]) == 0
+    rb = json.loads((out / "results.json").read_text())["variants"]["realistic"]["robust"]
+    assert rb["mode"] == "expected" and len(rb["models"]) == 9
+    assert rb["uncertain"] == {"noise_scale": [0.7, 2.0], "gyro_scale_factor_ppm": 100.0}
+    des = rb["designs"]
+    assert set(des) == {"robust", "optimised", "four-position"}
+    for x in des.values():  # the expectation is the weighted mean of the per-model values
+        assert x["expected"] == pytest.approx(sum(m["weight"] * v for m, v in zip(rb["models"], x["per_model"])))
+        assert x["nominal"] <= x["worst"] and x["expected"] <= x["worst"]
+    assert des["robust"]["expected"] <= des["optimised"]["expected"] * (1 + 1e-6)
+    # each optimum is local (one start per stop count here): the nominal one within 1 % of the best nominal value
+    assert des["optimised"]["nominal"] <= des["robust"]["nominal"] * 1.01
+    assert des["robust"]["expected"] < des["four-position"]["expected"]
+    html = (out / "report.html").read_text()
+    assert "Robust design (expected" in html and "optimised (declared model)" in html

@@ -207,6 +207,7 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("design.html").render(
         r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs], rv=rv,
+        robust_rows=robust_rows(results),
         stability=_stability_text(results["variants"]["realistic"]["stability"]),
         inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES,
         orbit_model=orbit_text.orbit_model(results.get("orbit", {})),
@@ -216,9 +217,57 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
         pdf.savefig(_review_page(rv))
         pdf.savefig(_summary_page(results))
         pdf.savefig(_table_page(results))
+        if robust_rows(results):
+            pdf.savefig(_robust_page(results))
         for f in figs:
             pdf.savefig(f)
     plt.close("all")
+
+
+def robust_rows(results: dict[str, Any]) -> list[dict[str, str]]:
+    """The robust design against the nominal optimum and the four-position maneuver (``variants.realistic.robust``):
+    the exact criterion in the declared model, expected over the prior and in the worst case, and each against the
+    four-position maneuver's; no rows without a robust design."""
+    rb = results["variants"]["realistic"].get("robust")
+    if not rb:
+        return []
+    fp = rb["designs"]["four-position"]
+    rows = []
+    for name, label in (("robust", f"robust ({rb['mode']}, chosen)"), ("optimised", "optimised (declared model)"),
+                        ("four-position", "four-position")):
+        d = rb["designs"][name]
+        row = {"design": label, "stops [deg]": ", ".join(f"{s['yaw_deg']:.1f}" for s in d["design"]["stops"])}
+        for k in ("nominal", "expected", "worst"):
+            x, ref = d[k], fp[k]
+            row[k] = "-" if x is None else (f"{x:.4g}" + (f" ({x / ref:.2f}x 4-pos)" if ref and name != "four-position"
+                                                          else ""))
+        rows.append(row)
+    return rows
+
+
+def _robust_page(results):
+    """The robust comparison and the models it planned over, on a page of its own."""
+    rb = results["variants"]["realistic"]["robust"]
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    ax.axis("off")
+    ax.text(0, 1.0, f"Robust design ({rb['mode']})", fontsize=14, weight="bold", transform=ax.transAxes, va="top")
+    prior = ", ".join(f"{k} {x}" for k, x in rb["uncertain"].items())
+    y = text_lines(ax, 0.965, f"Prior (design.uncertain): {prior}. The exact criterion [rad^2] of each design in the "
+                   "declared model, expected over the prior, and in the worst model of the nominal one and the "
+                   "prior's extremes.", 100, 8.5)
+    y = _page_table(ax, robust_rows(results), y - 0.01, 7)
+    ax.text(0, y, f"The {len(rb['models'])} models the design planned over", fontsize=9, transform=ax.transAxes,
+            va="top")
+    models = [{"weight": f"{m['weight']:.4f}", "noise x": f"{m['noise_scale']:.3f}",
+               "scale factor [ppm]": f"{m['gyro_scale_factor_ppm']:.1f}",
+               "loop wn x": f"{m['loop_natural_frequency_factor']:.3f}",
+               "loop zeta x": f"{m['loop_damping_factor']:.3f}",
+               **{n: ("-" if rb["designs"][n]["per_model"][i] is None else f"{rb['designs'][n]['per_model'][i]:.4g}")
+                  for n in ("robust", "optimised", "four-position")}}
+              for i, m in enumerate(rb["models"])]
+    _page_table(ax, models, y - 0.022, 7)
+    return fig
 
 
 def _page_table(ax, rows: list[dict[str, str]], y: float, fontsize: float = 7.5) -> float:

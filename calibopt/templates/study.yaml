@@ -140,6 +140,12 @@ design:                      # calibopt design: the optimal maneuver against the
   slew_robust: true          # stops-only error no worse than four-position's (if the slew model is rejected)
   # pareto_t_max_s: [1200, 3300, 8000]   # time budgets of a Pareto sweep
   # robust_noise_scales: [0.5, 1, 2]     # design robust to these noise multipliers
+  # robust: expected                     # expected | worst: plan over what is not known yet (design.uncertain)
+  # uncertain:                           # the prior: uniform ranges (give the ones not known)
+  #   noise_scale: [0.7, 2.0]            # every noise sigma times a factor in [low, high]
+  #   gyro_scale_factor_ppm: 300         # gyro scale factors' 1 sigma up to this (from priors.gyro_scale_factor_ppm)
+  #   loop_natural_frequency_percent: 30 # a finite loop's natural frequency off by up to 30 %
+  #   loop_damping_percent: 20           # ... and its damping by up to 20 %
   # data_gaps_s: [[600, 900], [2000, 2300]]  # Earth sensor blind (sun, moon) [s from the window's start]
   # data_gaps_utc: [['2026-12-18T10:10:00Z', '2026-12-18T10:15:00Z']]  # the same in UTC (with maneuver.start_utc)
   # keep_out_yaw_deg: [[60, 120]]      # no stop in these yaw ranges (slews may pass through)
