@@ -1,10 +1,9 @@
-"""Every line of the README's command block runs as written in a fresh folder (exit 0): the lines of the
-realistic_leo design and its flight (minutes) with the slow studies, the rest in the default run."""
+"""Every line of the README's command block runs as written in a fresh folder (exit 0), with the slow studies
+(the realistic_leo design and its flight take minutes; CI runs them after the default run)."""
 
 from __future__ import annotations
 
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -12,8 +11,6 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-#: Lines that need the realistic_leo design (about two minutes) or its outputs.
-SLOW = re.compile(r"calibopt design |realistic_leo_design")
 
 
 def readme_commands() -> list[str]:
@@ -38,12 +35,10 @@ def readme_commands() -> list[str]:
     return cmds
 
 
-def _run_all(tmp_path: Path, slow: bool) -> list[str]:
+def _run_all(tmp_path: Path) -> list[str]:
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     ran = []
     for cmd in readme_commands():
-        if not slow and SLOW.search(cmd):
-            continue
         r = subprocess.run(cmd, shell=True, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1800)
         assert r.returncode == 0, f"README line failed (exit {r.returncode}): {cmd}\n{r.stderr[-2000:]}"
         ran.append(cmd)
@@ -56,18 +51,12 @@ def test_readme_block_is_parsed():
     assert not [c for c in cmds if "[" in c or "<" in c], "usage syntax in a line meant to run as written"
 
 
-def test_every_quick_readme_line_runs_in_a_fresh_folder(tmp_path):
-    ran = _run_all(tmp_path, slow=False)
-    assert len(ran) >= 15
-    for made in ("reports/fig3/corrections.csv", "gs.csv", "upload/corrections.csv", "noise.yaml", "adev.png",
-                 "tutorial.ipynb", "reports/fig3_estimate/report.html", "est.json"):
-        assert (tmp_path / made).is_file(), made
-
-
 @pytest.mark.slow
 def test_every_readme_line_runs_in_a_fresh_folder(tmp_path):
-    ran = _run_all(tmp_path, slow=True)
+    ran = _run_all(tmp_path)
     assert len(ran) == len(readme_commands())
-    for made in ("reports/realistic_leo_design/design.json", "maneuver.csv", "maneuver.aem", "id.json",
+    for made in ("reports/fig3/corrections.csv", "gs.csv", "upload/corrections.csv", "noise.yaml", "adev.png",
+                 "tutorial.ipynb", "reports/fig3_estimate/report.html", "est.json",
+                 "reports/realistic_leo_design/design.json", "maneuver.csv", "maneuver.aem", "id.json",
                  "reports/leo_designed/corrections.csv"):
         assert (tmp_path / made).is_file(), made
