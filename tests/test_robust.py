@@ -13,7 +13,7 @@ from calibopt.choices import RobustMode
 from calibopt.design.maneuvers import four_position_design
 from calibopt.design.optimise import optimise
 from calibopt.design.run import problem_from_study
-from calibopt.design.scenarios import NOMINAL, Scenario, loop_varied, scenario_set
+from calibopt.design.scenarios import NOMINAL, Scenario, draw_model, loop_varied, scenario_set
 from calibopt.errors import ConfigError
 from calibopt.sections import Uncertainty
 
@@ -155,3 +155,27 @@ def test_a_robust_design_study_reports_the_three_designs_in_every_model(tmp_path
     assert des["robust"]["expected"] < des["four-position"]["expected"]
     html = (out / "report.html").read_text()
     assert "Robust design (expected" in html and "optimised (declared model)" in html
+    # the Monte Carlo with the truth from the prior: the same instrument errors per draw, other noise and models
+    mp = rb["monte_carlo_prior"]
+    assert set(mp["predicted_rms_rad"]) == {"four-position lsq", "optimised lsq"}
+    assert mp["monte_carlo"]["optimised lsq"]["n_draws"] == 4 and "truth drawn from the prior" in html
+    import pandas as pd
+
+    mc = pd.read_csv(out / "mc.csv")
+    a = mc[(mc.variant == "realistic") & (mc.arm == "optimised lsq")].set_index("draw")
+    b = mc[(mc.variant == "prior") & (mc.arm == "optimised lsq")].set_index("draw")
+    assert len(b) == 4
+    np.testing.assert_array_equal(a["true_ehs_roll_rad"], b["true_ehs_roll_rad"])
+    assert not np.allclose(a["est_ehs_roll_rad"], b["est_ehs_roll_rad"], rtol=1e-6, atol=0)
+
+
+def test_a_draws_model_comes_from_the_prior_and_its_own_stream():
+    u = Uncertainty((0.7, 2.0), 3e-4, 0.3, 0.2)
+    models = [draw_model(u, 1e-4, 7, i) for i in range(200)]
+    assert draw_model(u, 1e-4, 7, 3) == models[3] and models[3] != models[4]
+    k = np.array([m.noise_scale for m in models])
+    sf = np.array([m.scale_factor_prior for m in models])
+    wn = np.array([m.natural_frequency_factor for m in models])
+    assert k.min() >= 0.7 and k.max() <= 2.0 and sf.min() >= 1e-4 and sf.max() <= 3e-4
+    assert wn.min() >= 0.7 and wn.max() <= 1.3 and abs(k.mean() - 1.35) < 0.1  # uniform: mean mid-range
+    assert all(m.weight == 1.0 and m.damping_factor != 1.0 for m in models)

@@ -29,6 +29,7 @@ from calibopt.calibration import true_corrections
 from calibopt.choices import Executor, Method, SlewHandling, values
 from calibopt.design.information import steady_error_map
 from calibopt.design.maneuvers import Design, design_program, design_spec, recorded_steps
+from calibopt.design.scenarios import draw_model
 from calibopt.errors import CalibOptError, TelemetryError
 from calibopt.estimation import four_position as fp
 from calibopt.estimation.lsq import estimate_lsq
@@ -121,8 +122,13 @@ def _label_means(window_mean: np.ndarray, parts: list[list[tuple[int, int]]]) ->
     return out
 
 
-def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int = 1) -> list[dict[str, Any]]:
+def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int = 1,
+              from_prior: bool = False) -> list[dict[str, Any]]:
     """Fly draws ``[first, last)`` for every arm and return one row per draw, arm (and window).
+
+    ``from_prior``: each draw's truth also comes from the prior of a robust design (``design.uncertain``,
+    :func:`calibopt.design.scenarios.draw_model`: its noise scale, scale-factor sigma, loop), while the estimator
+    keeps the declared model, as in flight.
 
     A chunk is one core's work (the campaign runs chunks in parallel): the BLAS under numpy and scipy is held to
     one thread meanwhile (:func:`calibopt.parallel.single_core`). Left at its default (a thread per core in every
@@ -130,12 +136,32 @@ def run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: i
     instead of 9.5 s.
     """
     with single_core():
-        return _run_chunk(study, arms, first, last, n_threads)
+        return _run_chunk(study, arms, first, last, n_threads, from_prior)
 
 
-def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int) -> list[dict[str, Any]]:
-    seed = int(study.mc_seed)
-    draws = np.array([draw_params(study, i) for i in range(first, last)])
+def _fly(study: Study, truths: list[Study] | None, prog, p: np.ndarray, x0: np.ndarray, first: int, **kw):
+    """:func:`calibopt.sim.batch.run_monte_carlo` of the draws ``p``; with ``truths`` (one study per draw: the
+    prior's models) each draw flies its own noise model, its noise still draw ``first + j`` of the seed."""
+    seed, w0, stab = int(study.mc_seed), study.loop.w0_rad_s, study.loop.stabilisation
+    kin = study.loop.onboard_kinematics
+    if truths is None:
+        return batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, w0, stab,
+                                     sample_offset=first, kinematics=kin, **kw)
+    parts = [batch.run_monte_carlo(prog, p[j:j + 1], x0[j:j + 1], t.noise if study.noise_given else None, seed, w0,
+                                   stab, sample_offset=first + j, kinematics=kin, **kw) for j, t in enumerate(truths)]
+    trace = None if parts[0].trace is None else np.concatenate([r.trace for r in parts])
+    return batch.MonteCarloResult(np.concatenate([r.window_mean for r in parts]),
+                                  np.concatenate([r.tail_mean for r in parts]),
+                                  np.concatenate([r.x_final for r in parts]), trace, parts[0].trace_every)
+
+
+def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: int,
+               from_prior: bool = False) -> list[dict[str, Any]]:
+    truths = None
+    if from_prior:
+        u, sf0 = study.design.uncertain, study.priors.gyro_scale_factor
+        truths = [draw_model(u, sf0, int(study.mc_seed), i).applied(study) for i in range(first, last)]
+    draws = np.array([draw_params(truths[i - first] if truths else study, i) for i in range(first, last)])
     params, att = draws[:, :-2], draws[:, -2:]
     model = build_model(study.loop.stabilisation, study.loop.onboard_kinematics)
     S = steady_error_map(study.loop.gains.as_tuple(), study.loop.w0_rad_s)
@@ -152,19 +178,19 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         gaps = study.design.data_gaps_s
         rec = recorded_steps(arm.design, prog, gaps) if gaps else None
         wins, labels, parts = _windows(prog, rec) if averaged else ([], [], [])
-        res = batch.run_monte_carlo(prog, p, x0, study.noise if study.noise_given else None, seed, study.loop.w0_rad_s,
-                                    study.loop.stabilisation, windows=wins, trace_every=0 if wins else every,
-                                    n_threads=n_threads, sample_offset=first,
-                                    kinematics=study.loop.onboard_kinematics)
+        res = _fly(study, truths, prog, p, x0, first, windows=wins, trace_every=0 if wins else every,
+                   n_threads=n_threads)
         if wins and study.loop.orbit_drives_loop:
             # the closed forms read the stop averages less the orbit's own signal, as `calibopt estimate` does
             # (calibopt/estimation/orbit_signal.py): the same program flown with every instrument error zero, no noise
-            p0 = p[:1].copy()
+            # (each draw's own loop when the truths come from the prior)
+            p0 = (p if truths else p[:1]).copy()
             p0[:, : len(ERROR_NAMES)] = 0.0
-            x00 = initial_state(model, prog.segments[0].yaw_start_rad)[None]
-            own = batch.run_monte_carlo(prog, p0, x00, None, seed, study.loop.w0_rad_s, study.loop.stabilisation,
-                                        windows=wins, n_threads=1, kinematics=study.loop.onboard_kinematics)
-            res = replace(res, window_mean=res.window_mean - own.window_mean[:1])
+            x00 = np.broadcast_to(initial_state(model, prog.segments[0].yaw_start_rad), (len(p0), x0.shape[1]))
+            own = batch.run_monte_carlo(prog, p0, x00, None, int(study.mc_seed), study.loop.w0_rad_s,
+                                        study.loop.stabilisation, windows=wins, n_threads=1,
+                                        kinematics=study.loop.onboard_kinematics)
+            res = replace(res, window_mean=res.window_mean - own.window_mean)
         means = _label_means(res.window_mean, parts) if wins else None
         # The telemetry is flown by the estimator's own model, slews included, so the slew model is
         # right by construction: the Hausman test of ``estimation.slews: auto`` would only cost time.
@@ -293,8 +319,9 @@ def check_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> Non
 
 def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: Executor | str = Executor.LOCAL,
                  scheduler: str | None = None, chunk: int | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
-    """All draws for all arms, in chunks on local processes (default) or Dask; rows in draw order."""
+                 progress: Callable[[int, int], None] | None = None, from_prior: bool = False) -> pd.DataFrame:
+    """All draws for all arms, in chunks on local processes (default) or Dask; rows in draw order.
+    ``from_prior``: the truths drawn from the robust design's prior too (:func:`run_chunk`)."""
     try:
         executor = Executor(executor)
     except ValueError:
@@ -318,7 +345,7 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: Executor
             raise CalibOptError(f"--scheduler {scheduler}: no Dask scheduler answered ({str(exc).splitlines()[0]})"
                                 ) from None
         with client_cm as client:
-            futures = [client.submit(run_chunk, study, arms, a, b, pure=False) for a, b in bounds]
+            futures = [client.submit(run_chunk, study, arms, a, b, 1, from_prior, pure=False) for a, b in bounds]
             for fut in as_completed(futures):
                 rows.extend(fut.result())
                 done += 1
@@ -330,14 +357,14 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: Executor
         workers = workers_for(len(bounds))
         if workers <= 1:
             for a, b in bounds:
-                rows.extend(run_chunk(study, arms, a, b, n_threads=0))
+                rows.extend(run_chunk(study, arms, a, b, n_threads=0, from_prior=from_prior))
                 done += 1
                 if progress:
                     progress(done, len(bounds))
         else:
             with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
                 try:
-                    for out in pool.map(run_chunk, *zip(*[(study, arms, a, b) for a, b in bounds])):
+                    for out in pool.map(run_chunk, *zip(*[(study, arms, a, b, 1, from_prior) for a, b in bounds])):
                         rows.extend(out)
                         done += 1
                         if progress:

@@ -354,6 +354,19 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
         v["identifiability"] = _identify(best, st.with_gains(best.gains))
         if prob.options.robust is not None:
             v["robust"] = robust_comparison(prob, st, best, fpd, progress)
+            if label == "realistic":
+                # the same draws with their truth from the prior too (noise, scale factors, loop): how the designs
+                # fare when the declared model is off, the estimator still assuming it
+                t_p = time.perf_counter()
+                bar = terminal_progress("Monte Carlo (truth from the prior)") if progress else None
+                dfp = run_campaign(st, arms, n_draws, executor, scheduler, from_prior=True, progress=bar)
+                dfp.insert(0, "variant", "prior")
+                frames.append(dfp)
+                v["robust"]["monte_carlo_prior"] = {
+                    "monte_carlo": {arm: m.to_dict() for arm, m in summarise(dfp).items()},
+                    "predicted_rms_rad": {a.name: expected_rms(prob, a.design, S) for a in arms
+                                          if a.method is Method.LSQ and a.slews is None},
+                    "time_s": time.perf_counter() - t_p}
         rep = repeated_attitude(prob, st, best)
         if rep is not None:
             v["repeated_attitude"] = rep
@@ -370,6 +383,15 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
     import pandas as pd
 
     return results, pd.concat(frames, ignore_index=True)
+
+
+def expected_rms(problem: DesignProblem, design: Design, S: np.ndarray) -> dict[str, float]:
+    """Predicted RMS excess error per axis of lsq on ``design`` over the prior of a robust design: the square root of
+    the prior-weighted mean of each model's exact covariance mapped by ``S`` (the expected set,
+    :mod:`calibopt.design.scenarios`; each model's estimator knowing that model)."""
+    ss = scenario_set(RobustMode.EXPECTED, problem.options.uncertain, problem.scale_factor_prior, problem.seed)
+    var = sum(sc.weight * np.diag(S @ np.linalg.inv(problem.exact(design, sc)) @ S.T) for sc in ss)
+    return {ax: float(math.sqrt(x)) for ax, x in zip(AXES, var)}
 
 
 def robust_comparison(problem: DesignProblem, study: Study, robust: Design, four_position: Design,

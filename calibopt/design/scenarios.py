@@ -137,3 +137,15 @@ def scenario_set(mode: RobustMode | None, u: Uncertainty, declared_sf_prior: flo
 
 def _scenario(values: dict, weight: float) -> Scenario:
     return Scenario(weight=weight, **{k: v for k, v in values.items() if v is not None})
+
+
+#: The third entry of a draw's seed sequence for its model (``[seed, i]`` draws the instrument errors).
+_MODEL_STREAM = 20261222
+
+
+def draw_model(u: Uncertainty, declared_sf_prior: float, seed: int, i: int) -> Scenario:
+    """The model of Monte Carlo draw ``i`` drawn from the prior ``u`` (uniform in each range, independent), from
+    its own stream ``numpy.random.default_rng([seed, i, _MODEL_STREAM])``: a draw's instrument errors and noise
+    stay those of the declared-model Monte Carlo."""
+    rng = np.random.default_rng([seed, i, _MODEL_STREAM])
+    return _scenario({n: float(rng.uniform(lo, hi)) for n, lo, hi in _ranges(u, declared_sf_prior)}, 1.0)

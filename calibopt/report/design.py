@@ -207,7 +207,7 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("design.html").render(
         r=results, v=results["variants"]["realistic"], rows=_rows(results), images=[_png(f) for f in figs], rv=rv,
-        robust_rows=robust_rows(results),
+        robust_rows=robust_rows(results), prior_rows=prior_rows(results),
         stability=_stability_text(results["variants"]["realistic"]["stability"]),
         inputs_yaml=yaml.safe_dump(study_raw, sort_keys=False), arcsec=ARCSEC, math=math, axes=AXES,
         orbit_model=orbit_text.orbit_model(results.get("orbit", {})),
@@ -245,6 +245,22 @@ def robust_rows(results: dict[str, Any]) -> list[dict[str, str]]:
     return rows
 
 
+def prior_rows(results: dict[str, Any]) -> list[dict[str, str]]:
+    """The Monte Carlo with each draw's truth from the prior (``robust.monte_carlo_prior``): per arm the RMS excess
+    error with its 95 % interval and the prediction over the prior; no rows without it."""
+    mp = (results["variants"]["realistic"].get("robust") or {}).get("monte_carlo_prior")
+    if not mp:
+        return []
+    rows = []
+    for arm, m in mp["monte_carlo"].items():
+        pr = mp["predicted_rms_rad"].get(arm)
+        rows.append({"design / estimator": arm, "draws": f"{m['n_draws']} ({m['n_failed_fits']} failed)",
+                     **{f"MC {a} [″] (95 %)": (f"{m['rms_rad'][a] / ARCSEC:.2f} ({m['rms_ci95_rad'][a][0] / ARCSEC:.2f}"
+                                               f"–{m['rms_ci95_rad'][a][1] / ARCSEC:.2f})") for a in AXES},
+                     **{f"pred. {a} [″]": f"{pr[a] / ARCSEC:.2f}" if pr else "–" for a in AXES}})
+    return rows
+
+
 def _robust_page(results):
     """The robust comparison and the models it planned over, on a page of its own."""
     rb = results["variants"]["realistic"]["robust"]
@@ -266,7 +282,11 @@ def _robust_page(results):
                **{n: ("-" if rb["designs"][n]["per_model"][i] is None else f"{rb['designs'][n]['per_model'][i]:.4g}")
                   for n in ("robust", "optimised", "four-position")}}
               for i, m in enumerate(rb["models"])]
-    _page_table(ax, models, y - 0.022, 7)
+    y = _page_table(ax, models, y - 0.022, 7)
+    if prior_rows(results):
+        ax.text(0, y, "Monte Carlo with each draw's truth from the prior (the estimator assumes the declared model); "
+                "predicted: over the prior, each model known", fontsize=9, transform=ax.transAxes, va="top")
+        _page_table(ax, prior_rows(results), y - 0.022, 6)
     return fig
 
 
