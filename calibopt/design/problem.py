@@ -228,11 +228,6 @@ class DesignProblem:
         return self.options.robust if self.options.robust is not None else self.options.robust_mode
 
     @property
-    def robust(self) -> bool:
-        """The design plans over more than the declared model."""
-        return len(self.scenarios) > 1 or not self.scenarios[0].is_nominal
-
-    @property
     def scenarios(self) -> tuple[Scenario, ...]:
         """The weighted models the criterion combines (:mod:`calibopt.design.scenarios`): those of
         ``design.uncertain`` with ``design.robust``, or the noise multipliers of ``design.robust_noise_scales``
