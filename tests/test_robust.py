@@ -4,9 +4,11 @@ set, the loop and noise variations it applies, the combined criterion, the optim
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_design import STUDY as DESIGN_STUDY
 
 from calibopt import study_from_dict
 from calibopt.choices import RobustMode
@@ -17,15 +19,8 @@ from calibopt.design.scenarios import NOMINAL, Scenario, draw_model, loop_varied
 from calibopt.errors import ConfigError
 from calibopt.sections import Uncertainty
 
-STUDY = {
-    "name": "r", "seed": 4, "orbit": {"w0_rad_s": 1.1068e-3},
-    "gyrocompass": {"gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03}},
-    "noise": {"ehs_sample_period_s": 1.0, "ehs_white_deg": 0.02, "ehs_markov_deg": 0.01,
-              "ehs_markov_time_s": 300.0, "gyro_arw_deg_sqrt_h": 0.002},
-    "priors": {"ehs_bias_deg": 0.1, "gyro_misalignment_arcsec": 30.0, "gyro_drift_deg_h": 0.05},
-    "maneuver": {"slew_rate_deg_s": 1.0},
-    "design": {"t_max_s": 1500.0, "n_stops_min": 4, "n_stops_max": 4, "starts_per_n": 2},
-}
+# the design tests' study, with four stops
+STUDY = {**DESIGN_STUDY, "design": {**DESIGN_STUDY["design"], "n_stops_min": 4, "n_stops_max": 4}}
 
 
 def _study(**design):
@@ -50,7 +45,7 @@ def test_the_worst_set_is_the_nominal_model_and_the_extremes():
     assert {(s.noise_scale, s.scale_factor_prior) for s in two[1:]} == {(0.7, 0.0), (0.7, 3e-4), (2.0, 0.0),
                                                                          (2.0, 3e-4)}
     four = scenario_set(RobustMode.WORST, Uncertainty((0.7, 2.0), 3e-4, 0.3, 0.2))
-    assert len(four) == 9 and four[0].is_nominal  # nominal + both ends of each range, the others nominal
+    assert len(four) == 9 and replace(four[0], weight=1.0) == NOMINAL  # nominal + both ends of each range
     assert sorted(s.natural_frequency_factor for s in four) == pytest.approx([0.7] + [1.0] * 7 + [1.3])
     assert scenario_set(None, Uncertainty((0.7, 2.0))) == (NOMINAL,)
 

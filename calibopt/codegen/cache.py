@@ -179,10 +179,9 @@ class CompiledCache:
         return lib
 
     def _compile(self, compiler: str, flags: tuple[str, ...], libs: tuple[str, ...], source: str, lib: Path) -> None:
-        key = lib.name[len("calibopt_"): -len(".so")]
         with tempfile.TemporaryDirectory(dir=self.directory, prefix=".build-") as tmp:
             Path(tmp, BUILD_MARKER).write_text("a calibopt build (cache clear removes it when a build was killed)\n")
-            src = Path(tmp, f"calibopt_{key}.c")
+            src = Path(tmp, lib.with_suffix(".c").name)
             src.write_text(source)
             tmp_lib = Path(tmp, lib.name)
             r = subprocess.run([compiler, *flags, str(src), "-o", str(tmp_lib), *libs, "-lm"],

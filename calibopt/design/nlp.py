@@ -24,7 +24,7 @@ def _nlp_models(problem: DesignProblem) -> list[tuple[Scenario, float]]:
     less information (Loewner order), and each criterion increases as the information decreases."""
     merged: dict[tuple[float, float], float] = {}
     for sc in problem.scenarios:
-        sf = problem.scale_factor_prior if sc.scale_factor_prior is None else sc.scale_factor_prior
+        sf = sc.scale_factor_sigma(problem.scale_factor_prior)
         merged[(sc.noise_scale, sf)] = merged.get((sc.noise_scale, sf), 0.0) + sc.weight
     if problem.robust_mode is RobustMode.WORST:
         merged = {(max(k for k, _ in merged), max(sf for _, sf in merged)): 1.0}

@@ -126,7 +126,7 @@ class GyrocompassModel:
         # design model's loop is the ideal one, so a scenario's loop enters through `exact` only
         k = scenario.noise_scale
         noise = problem.noise if k == 1.0 else NoiseDensities.from_study(self.study.with_noise_scaled(k))
-        sf = problem.scale_factor_prior if scenario.scale_factor_prior is None else scenario.scale_factor_prior
+        sf = scenario.scale_factor_sigma(problem.scale_factor_prior)
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                               noise, gains_free, problem.n_rk(n), sf, problem.data_gaps_s)
 

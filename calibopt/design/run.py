@@ -46,7 +46,6 @@ from calibopt.design.maneuvers import (
 )
 from calibopt.design.optimise import optimise, stops_reference
 from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem, GyrocompassModel
-from calibopt.design.scenarios import scenario_set
 from calibopt.errors import ConfigError, DesignError
 from calibopt.estimation import identifiability as ident
 from calibopt.model.names import COMBO_KEYS
@@ -363,7 +362,7 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
                 dfp.insert(0, "variant", "prior")
                 frames.append(dfp)
                 v["robust"]["monte_carlo_prior"] = {
-                    "monte_carlo": {arm: m.to_dict() for arm, m in summarise(dfp).items()},
+                    "monte_carlo": summarise(dfp),
                     "predicted_rms_rad": {a.name: expected_rms(prob, a.design, S) for a in arms
                                           if a.method is Method.LSQ and a.slews is None},
                     "time_s": time.perf_counter() - t_p}
@@ -389,7 +388,7 @@ def expected_rms(problem: DesignProblem, design: Design, S: np.ndarray) -> dict[
     """Predicted RMS excess error per axis of lsq on ``design`` over the prior of a robust design: the square root of
     the prior-weighted mean of each model's exact covariance mapped by ``S`` (the expected set,
     :mod:`calibopt.design.scenarios`; each model's estimator knowing that model)."""
-    ss = scenario_set(RobustMode.EXPECTED, problem.options.uncertain, problem.scale_factor_prior, problem.seed)
+    ss = problem.with_options(robust=RobustMode.EXPECTED).scenarios
     var = sum(sc.weight * np.diag(S @ np.linalg.inv(problem.exact(design, sc)) @ S.T) for sc in ss)
     return {ax: float(math.sqrt(x)) for ax, x in zip(AXES, var)}
 
@@ -403,17 +402,16 @@ def robust_comparison(problem: DesignProblem, study: Study, robust: Design, four
     t0 = time.perf_counter()
     nominal = problem.nominal()
     optimised = _design_block(nominal, study, progress)["best"]
-    sets = {mode: scenario_set(mode, problem.options.uncertain, problem.scale_factor_prior, problem.seed)
-            for mode in (RobustMode.EXPECTED, RobustMode.WORST)}
+    # the same problem planned over the expectation and over the worst case: each combines its own model set
+    planned = {mode: problem.with_options(robust=mode) for mode in (RobustMode.EXPECTED, RobustMode.WORST)}
     designs = {}
     for name, d in (("optimised", optimised), ("robust", robust), ("four-position", four_position)):
-        values = {mode: [problem.value(problem.exact(d, sc)) for sc in ss] for mode, ss in sets.items()}
+        values = {mode: p.scenario_values(d) for mode, p in planned.items()}
         designs[name] = {
             "design": d.as_dict(),
             "nominal": _finite_or_none(nominal.score(d)),
-            "expected": _finite_or_none(sum(sc.weight * x for sc, x in zip(sets[RobustMode.EXPECTED],
-                                                                          values[RobustMode.EXPECTED]))),
-            "worst": _finite_or_none(max(values[RobustMode.WORST])),
+            "expected": _finite_or_none(planned[RobustMode.EXPECTED].combine(values[RobustMode.EXPECTED])),
+            "worst": _finite_or_none(planned[RobustMode.WORST].combine(values[RobustMode.WORST])),
             "per_model": [_finite_or_none(x) for x in values[problem.robust_mode]]}
     return {"mode": problem.robust_mode.value,
             "uncertain": problem.options.uncertain.as_record(),

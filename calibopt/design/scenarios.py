@@ -53,10 +53,9 @@ class Scenario:
     damping_factor: float = 1.0
     weight: float = 1.0
 
-    @property
-    def is_nominal(self) -> bool:
-        return (self.noise_scale == 1.0 and self.scale_factor_prior is None and self.natural_frequency_factor == 1.0
-                and self.damping_factor == 1.0)
+    def scale_factor_sigma(self, declared: float) -> float:
+        """The scale factors' 1-sigma of this model: its own, else the ``declared`` one (``priors``)."""
+        return declared if self.scale_factor_prior is None else self.scale_factor_prior
 
     def applied(self, study: Study) -> Study:
         """``study`` as this model has it (noise scaled, the scale-factor prior, the loop varied)."""
@@ -68,8 +67,8 @@ class Scenario:
         return out
 
     def as_dict(self, declared_sf_prior: float) -> dict:
-        sf = declared_sf_prior if self.scale_factor_prior is None else self.scale_factor_prior
-        return {"weight": self.weight, "noise_scale": self.noise_scale, "gyro_scale_factor_ppm": sf * 1e6,
+        return {"weight": self.weight, "noise_scale": self.noise_scale,
+                "gyro_scale_factor_ppm": self.scale_factor_sigma(declared_sf_prior) * 1e6,
                 "loop_natural_frequency_factor": self.natural_frequency_factor,
                 "loop_damping_factor": self.damping_factor}
 

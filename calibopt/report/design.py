@@ -20,7 +20,7 @@ from calibopt.model.names import AXES  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
 from calibopt.report.review import review_data  # noqa: E402
 from calibopt.report.study import _png, text_lines  # noqa: E402
-from calibopt.results import ArmSummary  # noqa: E402
+from calibopt.results import ArmSummary, arm_summary  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
 
@@ -253,10 +253,9 @@ def prior_rows(results: dict[str, Any]) -> list[dict[str, str]]:
         return []
     rows = []
     for arm, m in mp["monte_carlo"].items():
-        pr = mp["predicted_rms_rad"].get(arm)
-        rows.append({"design / estimator": arm, "draws": f"{m['n_draws']} ({m['n_failed_fits']} failed)",
-                     **{f"MC {a} [″] (95 %)": (f"{m['rms_rad'][a] / ARCSEC:.2f} ({m['rms_ci95_rad'][a][0] / ARCSEC:.2f}"
-                                               f"–{m['rms_ci95_rad'][a][1] / ARCSEC:.2f})") for a in AXES},
+        m, pr = arm_summary(m), mp["predicted_rms_rad"].get(arm)
+        rows.append({"design / estimator": arm, "draws": f"{m.n_draws} ({m.n_failed_fits} failed)",
+                     **{f"MC {a} [″] (95 %)": _with_interval(m, a) for a in AXES},
                      **{f"pred. {a} [″]": f"{pr[a] / ARCSEC:.2f}" if pr else "–" for a in AXES}})
     return rows
 
