@@ -26,7 +26,7 @@ from calibopt.choices import Backend, Executor, Loss, Method, SlewHandling, valu
 from calibopt.codegen.cache import default_cache as _default_cache
 from calibopt.config import load_study as _load_file
 from calibopt.config import study_from_dict as _from
-from calibopt.design.export import design_from_mapping, read_design, window_note
+from calibopt.design.export import DesignFile, design_from_mapping, read_design, window_note
 from calibopt.design.export import with_design as _with
 from calibopt.design.run import run_design as _run
 from calibopt.errors import (  # noqa: E402
@@ -48,7 +48,7 @@ from calibopt.ops import corrections as oc
 from calibopt.ops.maneuver import ManeuverExport
 from calibopt.ops.maneuver import export as _export
 from calibopt.progress import stage
-from calibopt.results import DesignResult, RunResult
+from calibopt.results import DesignResult, ResultMapping, RunResult
 from calibopt.sections import EstimationSpec, Study  # noqa: E402
 from calibopt.sim import files as _files
 from calibopt.telemetry import Telemetry
@@ -257,6 +257,44 @@ def run_design(study: Study, draws: int | None = None, executor: str = "local", 
     return DesignResult({**results, "_mc": mc})
 
 
+def replan(study: Study, design, telemetry, telemetry_path=None, draws: int | None = None, progress: bool = False):
+    """Re-optimise the rest of a design from the telemetry of its flight so far (``calibopt replan``): the prefix
+    fitted by lsq (the noise re-estimated where its residuals contradict the declared one), the remaining stops
+    optimised in the budget left from the attitude at the end of the data, with the fit's information as the prior;
+    compared with continuing as planned (predicted, and a Monte Carlo of both with ``draws``; 0 for none).
+    ``design``: a design.json path (or its checked file); ``telemetry``: a CSV path or :class:`Telemetry`. Returns the
+    ``replan.json`` mapping; ``["design"]`` is the remaining design file."""
+
+    _check_study(study)
+    _check_bool("progress", progress)
+    if draws is not None and draws != 0:
+        draws = _check_int("draws", draws, 2)
+    d = design if isinstance(design, DesignFile) else None
+    if d is None:
+        if not isinstance(design, (str, os.PathLike)):
+            raise CalibOptError(f"design: expected the path of a design.json, got {type(design).__name__}")
+        d = read_design(design)
+    if isinstance(telemetry, (str, os.PathLike)):
+        telemetry_path = str(telemetry) if telemetry_path is None else telemetry_path
+        telemetry = read_telemetry(telemetry)
+    _check_telemetry(telemetry)
+    from calibopt.design.replan import replan as _replan
+
+    return ResultMapping(_replan(study, d, telemetry, None if telemetry_path is None else str(telemetry_path),
+                                 draws, progress=progress))
+
+
+def write_replan(result, study: Study, out) -> None:
+    """Write a :func:`replan` result's folder ``out`` (what ``calibopt replan`` writes: the remaining ``design.json``,
+    ``maneuver.csv`` from the re-plan's start, ``designed_study.yaml``, ``replan.json``, ``mc.csv``, the report),
+    replaced whole."""
+
+    _check_study(study)
+    if not isinstance(result, dict) or "_whole" not in result:
+        raise CalibOptError("result: expected the result of calibopt.replan in this session")
+    folders.write_replan(result, study, out)
+
+
 def with_design(study: Study, design) -> Study:
     """``study`` flying a design's maneuver (stops, dwells, gains, slew rate); ``design`` is a
     :class:`calibopt.results.DesignResult`, the mapping of a ``design.json``, or the path of one."""
@@ -342,7 +380,7 @@ __all__ = [
     "Loss", "Method", "OutputError", "ResourceError", "ResultError", "SlewHandling", "SolverError", "Study",
     "TelemetryError", "__version__",
     "compiled_cache", "corrections", "estimate", "example_text", "export_maneuver", "fit_noise", "identify",
-    "list_examples", "load_example", "load_study", "read_telemetry", "run_calibration", "run_design",
+    "list_examples", "load_example", "load_study", "read_telemetry", "replan", "run_calibration", "run_design",
     "simulate_telemetry", "static_log", "study_from_dict", "telemetry_table", "template_text",
-    "tutorial_notebook_text", "with_design", "write_design", "write_estimate", "write_run",
+    "tutorial_notebook_text", "with_design", "write_design", "write_estimate", "write_replan", "write_run",
 ]

@@ -99,3 +99,36 @@ def write_estimate(result: dict[str, Any], corrections: dict[str, Any], out: str
         (tmp / "corrections.json").write_text(finite_json(corrections, "corrections.json"))
         (tmp / "corrections.csv").write_text(oc.csv_text(corrections))
         write_estimate_report(result, corrections, tmp, title)
+
+
+def write_replan(result: dict[str, Any], study: Study, out: str | Path, inputs: tuple[Path, ...] = ()) -> None:
+    """A re-plan's folder: ``design.json`` (the remaining stops from the attitude at the end of the data, with
+    ``replanned_from`` and the fitted ``prefix``), ``maneuver.csv`` (the whole flight's command table from the
+    re-plan's start, on the flight's clock), ``designed_study.yaml`` (the study flying the remaining stops),
+    ``replan.json`` (the fit, the noise check, the comparison and its Monte Carlo), ``mc.csv`` and
+    ``report.html``. ``result``: :func:`calibopt.replan`'s."""
+    import yaml
+
+    from calibopt.report.replan import write_replan_report
+
+    dj = result["design"]
+    design_file = design_from_mapping(dj, "design.json")
+    man = design_file.maneuver(study)
+    whole = result["_whole"]
+    table = export_design(design_from_mapping(whole.as_dict(), "the whole flight"), study).table
+    t0 = result["prefix"]["t_replan_s"]
+    table = table[table["t_end_s"] > t0 + 1e-9].reset_index(drop=True)
+    table.loc[0, "t_start_s"] = max(float(table.loc[0, "t_start_s"]), t0)
+    designed = designed_study(study.raw, replace(man, stop_gains=None), name=f"{study.name}_replanned")
+    with _folder(out, inputs) as tmp:
+        (tmp / "design.json").write_text(finite_json(dj, "design.json"))
+        table.to_csv(tmp / "maneuver.csv", index=False, float_format="%.15g")
+        (tmp / "designed_study.yaml").write_text(
+            f"# {study.name} flying the re-planned rest (design.json) from the attitude at the end of the data\n"
+            + yaml.safe_dump(designed, sort_keys=False))
+        public = {k: v for k, v in result.items() if not k.startswith("_")}
+        (tmp / "replan.json").write_text(finite_json(public, "replan.json"))
+        if result.get("_mc") is not None:
+            result["_mc"].to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
+        write_replan_report(public, tmp)
+

@@ -117,7 +117,7 @@ class DesignRecord(Record):
     entry/exit attitudes; covered by ``maneuver_sha256``) and the record of the study that made it."""
 
     _OPTIONAL = ("start_yaw_deg", "end_yaw_deg", "exit_direction", "slew_acceleration_deg_s2", "data_gaps_s",
-                 "keep_out_yaw_deg", "keep_out_slews")
+                 "keep_out_yaw_deg", "keep_out_slews", "replanned_from", "prefix")
 
     stops: list[dict[str, float]]
     gains: dict[str, float]
@@ -144,6 +144,11 @@ class DesignRecord(Record):
     keep_out_yaw_deg: list[list[float]] | None = None
     #: the slews kept out of those ranges too (each turns the way ``stops[i].direction`` says)
     keep_out_slews: bool | None = None
+    #: a re-plan's (``calibopt replan``): the design file it re-planned (``file``, ``sha256``, ``maneuver_sha256``)
+    replanned_from: dict[str, Any] | None = None
+    #: a re-plan's: the flight so far it was fitted on (the telemetry file and its ``sha256``, the stops flown, the
+    #: re-plan's start on the flight's clock, the fit and the noise check)
+    prefix: dict[str, Any] | None = None
 
 
 class ResultMapping(dict):

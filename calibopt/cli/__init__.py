@@ -1,5 +1,5 @@
-"""Command line: ``calibopt run``, ``estimate``, ``identify``, ``design``, ``maneuver``, ``simulate``, ``noise-fit``,
-``init``, ``cache``; one module per command, its parser beside its handler.
+"""Command line: ``calibopt run``, ``estimate``, ``identify``, ``design``, ``replan``, ``maneuver``, ``simulate``,
+``noise-fit``, ``init``, ``cache``; one module per command, its parser beside its handler.
 
 The CLI parses arguments, calls the library and writes files; a failure prints
 one line ``calibopt: error: ...`` and exits with code 2 (bad input) or 3 (the
@@ -14,13 +14,13 @@ import sys
 import warnings
 
 from calibopt._version import __version__
-from calibopt.cli import cache, design, estimate, identify, init_, maneuver, noise_fit, run, simulate
+from calibopt.cli import cache, design, estimate, identify, init_, maneuver, noise_fit, replan, run, simulate
 from calibopt.errors import CalibOptError
 from calibopt.outputs import finite_json
 from calibopt.outputs import release_locks as _release_locks
 
 #: The commands, in the order ``calibopt --help`` lists them.
-COMMANDS = (run, estimate, identify, design, maneuver, simulate, noise_fit, init_, cache)
+COMMANDS = (run, estimate, identify, design, replan, maneuver, simulate, noise_fit, init_, cache)
 
 
 class _Parser(argparse.ArgumentParser):

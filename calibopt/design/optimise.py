@@ -189,8 +189,11 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
 
 
 def optimise(problem: DesignProblem, progress=None,
-             reference: np.ndarray | None = None, parallel: bool = True) -> tuple[Design, list[StartResult]]:
+             reference: np.ndarray | None = None, parallel: bool = True,
+             warm: tuple[Design, ...] = ()) -> tuple[Design, list[StartResult]]:
     """Multi-start IPOPT over the number of stops and initial angles; best by the exact criterion.
+
+    ``warm``: designs each added as one more start of its stop count (a re-plan's rest as planned).
 
     ``reference``: :func:`stops_reference` when the caller has it already (computed here otherwise).
     ``parallel``: the stop counts on every core (:func:`calibopt.parallel.map_on_cores`; the same results as
@@ -213,6 +216,8 @@ def optimise(problem: DesignProblem, progress=None,
         starts = [("equally spaced", np.arange(n) * 2 * math.pi / n)]
         for k in range(problem.starts_per_n - 1):
             starts.append((f"random {k + 1}", np.sort(rng.uniform(0, 2 * math.pi * (n - 1) / n, n))))
+        starts += [(w.label or "warm start", np.array(w.yaw_rad), np.array(w.dwell_s)) for w in warm
+                   if len(w.yaw_rad) == n]
         tasks.append((n, starts))
     if problem.data_gaps_s:
         # with data gaps the criterion has a local optimum per way of placing the stops around the gaps: the

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from calibopt.estimation.gauss_newton import Fit
@@ -38,6 +40,11 @@ def noise_free(fit_: Fit) -> bool:
     return residual_rms_rad(fit_) < NOISE_FREE_RMS_RAD
 
 
+#: The Hausman test needs a reset fit precise enough for the linearised loop: its largest angle-equivalent 1-sigma
+#: [rad] at most this (0.5 deg; realistic maneuvers give arcseconds to arcminutes).
+HAUSMAN_MAX_SIGMA_RAD = math.radians(0.5)
+
+
 def hausman(efficient: Fit, robust: Fit) -> dict[str, float]:
     """Hausman test of the slew model: ``d = theta_reset - theta_model``, ``H = d^T (C_r - C_m)^+ d``.
 
@@ -50,6 +57,14 @@ def hausman(efficient: Fit, robust: Fit) -> dict[str, float]:
     s2 = robust.scale2
     d = robust.theta - efficient.theta
     nat = natural_scale(COMBO_KEYS, efficient.prob.spec.loop.w0_rad_s)
+    sig = float(np.max(np.sqrt(np.abs(np.diag(robust.cov_unscaled)) * s2) / nat))
+    if sig > HAUSMAN_MAX_SIGMA_RAD:
+        # the stops alone barely determine the combinations (a short record, a stop of a few samples): the reset
+        # fit is far outside the loop's linear range, its covariance no measure of its error, and the statistic
+        # meaningless (it rejected right slew models at p = 1e-14 on a re-plan's prefix of two stops)
+        return {"statistic": None, "dof": 0, "p_value": 1.0,
+                "note": f"not computed: the stops alone determine the combinations to {math.degrees(sig):.2g} deg "
+                        "(angle-equivalent, 1 sigma), beyond the linear range the test rests on"}
     dc = (robust.cov_unscaled - efficient.cov_unscaled) * s2 / np.outer(nat, nat)
     w, v = np.linalg.eigh(0.5 * (dc + dc.T))
     keep = w > 1e-6 * max(float(w.max()), 1e-300)

@@ -1,0 +1,135 @@
+"""Re-planned in flight (``calibopt replan``): the prefix of a flown design, the whole flight joined from it, the
+fit's information as the re-plan's prior, the noise re-estimated from the residuals, and the command's files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from test_design import STUDY as DESIGN_STUDY
+
+import calibopt
+from calibopt.design.export import design_from_mapping, read_design, with_design
+from calibopt.design.maneuvers import design_program, exact_information
+from calibopt.design.replan import design_of, fit_prefix, joined, prefix_of, replan_design, rest_as_planned
+
+STUDY = {**DESIGN_STUDY, "design": {**DESIGN_STUDY["design"], "n_stops_min": 3, "n_stops_max": 3,
+                                    "starts_per_n": 1}}
+#: three stops of 370 s, slews of 120 s and the exit slew back to 0 deg: 1470 s of the 1500 s budget
+DESIGN = {"stops": [{"yaw_deg": 0.0, "dwell_s": 370.0}, {"yaw_deg": 120.0, "dwell_s": 370.0},
+                    {"yaw_deg": 240.0, "dwell_s": 370.0}], "gains": {"k1": 0.03, "k2": 0.2, "k3": 0.03},
+          "slew_rate_deg_s": 1.0, "start_yaw_deg": 0.0, "end_yaw_deg": 0.0}
+
+
+@pytest.fixture(scope="module")
+def flown():
+    st = calibopt.study_from_dict(STUDY, need_maneuver=False)
+    d = design_from_mapping(DESIGN, "design.json")
+    return st, d, with_design(st, d)
+
+
+def _prefix_telemetry(study, t_end_s: float, noise_scale: float = 1.0, seed: int = 3):
+    tel = calibopt.simulate_telemetry(study.with_noise_scaled(noise_scale), seed=seed)[0]
+    return tel.keep(tel.t_s <= t_end_s + 1e-9)
+
+
+def test_the_prefix_and_the_rest_as_planned_join_into_the_flight_as_planned(flown):
+    """Cut anywhere (inside a stop, inside a slew), the flown part plus the rest as planned is the planned program
+    again, knot for knot; a cut inside a slew re-plans from one sample into the stop it reaches."""
+    _, d, st = flown
+    plan = design_of(st, d)
+    knots = design_program(plan, st).knot_table()
+    for t_end in (200.0, 430.0, 500.0, 1000.0):
+        p = prefix_of(plan, st, t_end)
+        assert p.t_start_s >= t_end and p.flown.dwell_s[-1] >= st.sample_grid.sample_period_s
+        whole = joined(p, rest_as_planned(plan, p))
+        got = design_program(whole, st).knot_table()
+        np.testing.assert_allclose(got[0], knots[0], atol=1e-9)
+        np.testing.assert_allclose(got[1], knots[1], atol=1e-12)
+    inside_slew = prefix_of(plan, st, 430.0)  # the slew 370..490 s into 120 deg
+    assert inside_slew.t_start_s == 491.0 and inside_slew.yaw_rad == pytest.approx(math.radians(120.0))
+    with pytest.raises(calibopt.DesignError, match="nothing is left"):
+        prefix_of(plan, st, 1400.0)
+
+
+def test_the_fits_information_is_the_prefixs_and_the_replan_is_no_worse_than_the_plan(flown):
+    """On telemetry of the declared model: the fit's information agrees with the estimator's filter on the prefix
+    (the prior is consistent), continuing as planned scores what the whole design scores, and the re-plan is no
+    worse; the short prefix's slew model is kept (a stop of a few samples does not make the slew test fire)."""
+    _, d, st = flown
+    plan = design_of(st, d)
+    tel = _prefix_telemetry(st, 1000.0)  # two stops and 20 s of the third
+    out = replan_design(st, plan, tel, parallel=False)
+    assert out["fit"]["slews"] == "model" and not out["noise"]["re_estimated"]
+    p = prefix_of(plan, st, 1000.0)
+    i_fit = fit_prefix(tel, st).information
+    i_pre = exact_information(p.flown, st)
+    nat = np.sqrt(np.diag(i_pre))
+    assert np.max(np.abs((i_fit - i_pre) / np.outer(nat, nat))) < 0.05
+    problem = out["_problem"]
+    whole = problem.value(exact_information(plan, st))
+    assert out["as_planned"]["criterion"] == pytest.approx(whole, rel=0.05)
+    assert out["replanned"]["criterion"] <= out["as_planned"]["criterion"] * (1 + 1e-9)
+    rest = out["_rest"]
+    assert rest.start_yaw_rad == pytest.approx(p.yaw_rad)
+    assert problem.duration_s(rest) <= problem.t_max_s + 1e-9
+    assert out["budget"]["remaining_s"] == pytest.approx(1500.0 - p.window_elapsed_s)
+
+
+def test_a_prefix_too_short_for_five_combinations_enters_by_its_filter_information(flown):
+    """One stop and part of a second cannot determine the five combinations: no estimate, the prefix's information
+    from the estimator's filter on its samples, and the rest is still planned to make the whole flight determine
+    them."""
+    _, d, st = flown
+    plan = design_of(st, d)
+    out = replan_design(st, plan, _prefix_telemetry(st, 600.0), parallel=False)
+    assert out["fit"]["status"] == "not identifiable" and "cannot determine" in out["noise"]["note"]
+    assert math.isfinite(out["replanned"]["criterion"])
+    assert out["replanned"]["criterion"] <= out["as_planned"]["criterion"] * (1 + 1e-9)
+
+
+def test_the_noise_is_re_estimated_where_the_residuals_contradict_it(flown):
+    """Telemetry flown with every noise sigma twice the declared: the chi2 test rejects the declared noise and the
+    re-estimated scale is 2 to within 10 %; the refit's chi2 per sample is then about 1."""
+    _, d, st = flown
+    fit = fit_prefix(_prefix_telemetry(st, 1000.0, noise_scale=2.0), st)
+    assert fit.noise["re_estimated"] and fit.noise["p_value"] < 1e-3
+    assert fit.noise_scale == pytest.approx(2.0, rel=0.1)
+    assert fit.noise["refit_chi2_per_sample"] == pytest.approx(1.0, abs=0.15)
+    same = fit_prefix(_prefix_telemetry(st, 1000.0), st)
+    assert not same.noise["re_estimated"] and same.noise_scale == 1.0
+
+
+def test_the_replan_command_writes_the_rest_from_the_end_of_the_data(flown, tmp_path):
+    _, _, st = flown
+    import yaml
+
+    from calibopt.cli import main
+    from calibopt.telemetry_csv import write_telemetry
+
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(STUDY))
+    (tmp_path / "design.json").write_text(json.dumps(DESIGN))
+    tel = _prefix_telemetry(st, 600.0)
+    write_telemetry(tmp_path / "part.csv", tel.t_s, tel.psi_p_rad, tel.eps_rad, tel.mu_rad, tel.lam_rad)
+    out = tmp_path / "out"
+    rc = main(["replan", str(tmp_path / "s.yaml"), "--design", str(tmp_path / "design.json"), "--telemetry",
+               str(tmp_path / "part.csv"), "--out", str(out), "--draws", "4"])
+    assert rc == 0
+    assert {"design.json", "maneuver.csv", "designed_study.yaml", "replan.json", "mc.csv", "report.html",
+            "report.pdf"} <= {p.name for p in out.iterdir()}
+    d = read_design(out / "design.json")
+    rec = json.loads((out / "design.json").read_text())
+    assert rec["replanned_from"]["sha256"] == read_design(tmp_path / "design.json").sha256
+    assert rec["prefix"]["telemetry"]["sha256"] and rec["prefix"]["t_replan_s"] == 600.0
+    assert not d.edited and d.start_yaw_rad == pytest.approx(math.radians(120.0))
+    import pandas as pd
+
+    table = pd.read_csv(out / "maneuver.csv")
+    assert table["t_start_s"].iloc[0] == pytest.approx(600.0) and table["t_end_s"].is_monotonic_increasing
+    r = json.loads((out / "replan.json").read_text())
+    assert set(r["monte_carlo"]["arms"]) == {"as planned lsq", "re-planned lsq"}
+    # the remaining design flies: the study beside it, its stops from the attitude at the end of the data
+    flown_rest = with_design(calibopt.load_study(out / "designed_study.yaml", need_maneuver=False), d)
+    assert flown_rest.maneuver.operational_start_yaw_rad == pytest.approx(math.radians(120.0))
