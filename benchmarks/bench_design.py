@@ -17,7 +17,9 @@ wall time of each stage. The peers measured in the same run:
 ``--quick``: 20 draws and no Pareto sweep. JSON keys: ``design_total_s``, ``optimise_s`` (IPOPT multistart, both
 variants), ``sweep_s``, ``pareto_s``, ``monte_carlo_s``, ``draws``, ``fits_per_s``, ``single_fit_ms``,
 ``single_fit_reset_ms``, ``fits_per_s_ratio``, ``parallel_efficiency``, ``mc_chunk_s``,
-``mc_chunk_s_previous_release``.
+``mc_chunk_s_previous_release``, ``replan_s`` (``calibopt replan``'s fit of the chosen design's first
+45 % and the re-optimisation of the rest, every core; target <= 10 s on 2 cores for realistic_leo), ``replan_fit_s``
+and ``replan_to_optimise_ratio`` (against the whole design's IPOPT of the same run).
 """
 
 from __future__ import annotations
@@ -84,6 +86,25 @@ def parallel_efficiency(study, chunk: int) -> dict:
             "parallel_efficiency": serial / (cores * par)}
 
 
+def replan_seconds(study, results, share: float = 0.45) -> dict:
+    """``calibopt replan`` on the chosen design of ``results``: its flight (draw 0) cut at ``share`` of the window,
+    fitted and the rest re-optimised [s] (:func:`calibopt.design.replan.replan_design`, every core)."""
+    from calibopt.calibration import simulate_telemetry
+    from calibopt.design.export import design_from_mapping, design_json, with_design
+    from calibopt.design.replan import design_of, replan_design
+
+    d = design_from_mapping(design_json(results).to_dict(), "design.json")
+    flown = with_design(study, d)
+    plan = design_of(flown, d)
+    tel = simulate_telemetry(flown)[0]
+    t_cut = share * float(tel.t_s[-1])
+    tel = tel.keep(tel.t_s <= t_cut)
+    t0 = time.perf_counter()
+    out = replan_design(flown, plan, tel)
+    return {"replan_s": time.perf_counter() - t0, "replan_fit_s": out["fit_s"], "t_cut_s": t_cut,
+            "ratio_replanned_to_planned": out["ratio_replanned_to_planned"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--study", default="realistic_leo", help="an example study (studies/<name>.yaml)")
@@ -125,6 +146,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results, _ = run_design(study, draws, progress=False)
     total = time.perf_counter() - t0
+    rp = replan_seconds(study, results)
     variants = results["variants"].values()
     optimise = sum(v["optimise_time_s"] for v in variants)
     sweep = sum(v["design_time_s"] - v["optimise_time_s"] for v in variants)
@@ -139,6 +161,8 @@ def main(argv=None) -> int:
            "fits_per_s_ratio": fits / mc * single_mix, "variants": len(results["variants"]),
            "parallel_efficiency": eff["parallel_efficiency"], "parallel": eff, "mc_chunk_s": chunk_now["mc_chunk_s"],
            "mc_chunk_s_previous_release": None if prev is None else prev["mc_chunk_s"],
+           "replan_s": rp["replan_s"], "replan_fit_s": rp["replan_fit_s"],
+           "replan_to_optimise_ratio": rp["replan_s"] / results["variants"]["realistic"]["optimise_time_s"],
            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0]}}
     print(f"calibopt design {args.study}, {draws} draws, {out['variants']} noise variants: {total:.1f} s "
           f"(IPOPT {optimise:.1f} s, sweep {sweep:.1f} s, Pareto {pareto:.1f} s, Monte Carlo {mc:.1f} s)")
@@ -148,6 +172,9 @@ def main(argv=None) -> int:
     print(f"parallel efficiency on the work itself: {eff['cores']} chunks of {eff['chunk']} draws one after another "
           f"{eff['serial_s']:.2f} s, on {eff['cores']} cores {eff['parallel_s']:.2f} s: "
           f"{eff['parallel_efficiency']:.2f} (target >= 0.85)")
+    print(f"re-plan from {rp['t_cut_s']:.0f} s of the chosen design's flight: {rp['replan_s']:.1f} s (fit "
+          f"{rp['replan_fit_s']:.1f} s; target <= 10 s on 2 cores), x{out['replan_to_optimise_ratio']:.2f} the whole "
+          "design's IPOPT")
     if prev is not None:
         print(f"Monte Carlo chunk of 8 draws on one core: {chunk_now['mc_chunk_s']:.2f} s; previous release "
               f"{prev['mc_chunk_s']:.2f} s (now x{chunk_now['mc_chunk_s'] / prev['mc_chunk_s']:.2f})")

@@ -295,6 +295,45 @@ def write_replan(result, study: Study, out) -> None:
     folders.write_replan(result, study, out)
 
 
+def run_adaptive(study: Study, design, replan_at, draws: int = 1, truth_noise_scale: float = 1.0,
+                 truth_loop_percent: float = 0.0, progress: bool = False) -> dict:
+    """Fly a design in simulation with re-plans in flight at ``replan_at`` [s from the first stop's start] (fly to T1,
+    fit, re-plan, fly on) against it flown as planned, on the same ``draws`` draws (``calibopt run --replan-at``); the
+    flight's truth may differ from the declared model (``truth_noise_scale``: every noise sigma times it;
+    ``truth_loop_percent``: the loop that flies off by that share). Returns the record (``fixed`` and ``adaptive`` RMS
+    per axis with 95 % intervals; private ``_mc`` the rows per draw)."""
+    from calibopt.design.adaptive import Truth, fly_adaptive
+    from calibopt.design.replan import design_of
+
+    _check_study(study)
+    _check_bool("progress", progress)
+    draws = _check_int("draws", draws, 1)
+    d = design if isinstance(design, DesignFile) else read_design(design)
+    try:
+        times = tuple(float(t) for t in ([replan_at] if isinstance(replan_at, (int, float)) else replan_at))
+    except (TypeError, ValueError):
+        raise CalibOptError(f"replan_at: expected times in seconds, got {replan_at!r}") from None
+    flown = _with(study, d)
+    truth = Truth(float(truth_noise_scale), float(truth_loop_percent))
+    if progress:
+        stage(f"run: the design flown with re-plans at {', '.join(f'{t:g}' for t in times)} s and as planned, "
+              f"{draws} draw(s)")
+    from calibopt.progress import reporter
+
+    rec, df = fly_adaptive(flown, design_of(flown, d), times, draws, truth,
+                           progress=reporter("run: draws") if progress else None)
+    return ResultMapping({**rec, "design_file": d.record(), "calibopt_version": __version__, "_mc": df})
+
+
+def write_adaptive(result, study: Study, out, inputs=()) -> None:
+    """Write a :func:`run_adaptive` result's folder ``out``: ``results.json``, ``mc.csv`` (both arms per draw),
+    ``design_flown.json`` (draw 0's flight with its re-plans, a design file) and ``report.html``, replaced whole."""
+    _check_study(study)
+    if not isinstance(result, dict) or "_mc" not in result or "adaptive" not in result:
+        raise CalibOptError("result: expected the result of calibopt.run_adaptive in this session")
+    folders.write_adaptive(result, out, tuple(inputs))
+
+
 def with_design(study: Study, design) -> Study:
     """``study`` flying a design's maneuver (stops, dwells, gains, slew rate); ``design`` is a
     :class:`calibopt.results.DesignResult`, the mapping of a ``design.json``, or the path of one."""
@@ -380,7 +419,9 @@ __all__ = [
     "Loss", "Method", "OutputError", "ResourceError", "ResultError", "SlewHandling", "SolverError", "Study",
     "TelemetryError", "__version__",
     "compiled_cache", "corrections", "estimate", "example_text", "export_maneuver", "fit_noise", "identify",
-    "list_examples", "load_example", "load_study", "read_telemetry", "replan", "run_calibration", "run_design",
+    "list_examples", "load_example", "load_study", "read_telemetry", "replan", "run_adaptive", "run_calibration",
+    "run_design",
     "simulate_telemetry", "static_log", "study_from_dict", "telemetry_table", "template_text",
-    "tutorial_notebook_text", "with_design", "write_design", "write_estimate", "write_replan", "write_run",
+    "tutorial_notebook_text", "with_design", "write_adaptive", "write_design", "write_estimate", "write_replan",
+    "write_run",
 ]

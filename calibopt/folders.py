@@ -132,3 +132,19 @@ def write_replan(result: dict[str, Any], study: Study, out: str | Path, inputs: 
             result["_mc"].to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
         write_replan_report(public, tmp)
 
+
+
+def write_adaptive(result: dict[str, Any], out: str | Path, inputs: tuple[Path, ...] = ()) -> None:
+    """``calibopt run --replan-at``'s folder: ``results.json`` (both arms' RMS with intervals, draw 0's re-plans),
+    ``mc.csv`` (every draw of both arms), ``design_flown.json`` (draw 0's flight as flown with its re-plans: the
+    maneuver of a design file) and ``report.html``."""
+    from calibopt.report.replan import write_adaptive_report
+
+    public = {k: v for k, v in result.items() if not k.startswith("_")}
+    flown = (public.get("draw_0") or {}).get("flown")
+    with _folder(out, inputs) as tmp:
+        (tmp / "results.json").write_text(finite_json(public, "results.json"))
+        result["_mc"].to_csv(tmp / "mc.csv", index=False, float_format="%.10g")
+        if flown is not None:
+            (tmp / "design_flown.json").write_text(finite_json(flown, "design_flown.json"))
+        write_adaptive_report(public, tmp)

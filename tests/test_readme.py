@@ -58,5 +58,6 @@ def test_every_readme_line_runs_in_a_fresh_folder(tmp_path):
     for made in ("reports/fig3/corrections.csv", "gs.csv", "upload/corrections.csv", "noise.yaml", "adev.png",
                  "tutorial.ipynb", "reports/fig3_estimate/report.html", "est.json",
                  "reports/realistic_leo_design/design.json", "maneuver.csv", "maneuver.aem", "id.json",
-                 "reports/leo_designed/corrections.csv"):
+                 "reports/leo_designed/corrections.csv", "reports/leo_replan/design.json",
+                 "reports/leo_adaptive/results.json"):
         assert (tmp_path / made).is_file(), made

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,7 +14,15 @@ from test_design import STUDY as DESIGN_STUDY
 import calibopt
 from calibopt.design.export import design_from_mapping, read_design, with_design
 from calibopt.design.maneuvers import design_program, exact_information
-from calibopt.design.replan import design_of, fit_prefix, joined, prefix_of, replan_design, rest_as_planned
+from calibopt.design.replan import (
+    data_information,
+    design_of,
+    fit_prefix,
+    joined,
+    prefix_of,
+    replan_design,
+    rest_as_planned,
+)
 
 STUDY = {**DESIGN_STUDY, "design": {**DESIGN_STUDY["design"], "n_stops_min": 3, "n_stops_max": 3,
                                     "starts_per_n": 1}}
@@ -36,22 +45,26 @@ def _prefix_telemetry(study, t_end_s: float, noise_scale: float = 1.0, seed: int
 
 
 def test_the_prefix_and_the_rest_as_planned_join_into_the_flight_as_planned(flown):
-    """Cut anywhere (inside a stop, inside a slew), the flown part plus the rest as planned is the planned program
-    again, knot for knot; a cut inside a slew re-plans from one sample into the stop it reaches."""
+    """Cut anywhere (inside a stop, inside a slew), the stops completed plus the rest as planned are the planned
+    program again, knot for knot; the rest's first stop is the one reached (its yaw fixed, its dwell at least what has
+    been flown of it and min_dwell_s)."""
     _, d, st = flown
     plan = design_of(st, d)
     knots = design_program(plan, st).knot_table()
     for t_end in (200.0, 430.0, 500.0, 1000.0):
         p = prefix_of(plan, st, t_end)
-        assert p.t_start_s >= t_end and p.flown.dwell_s[-1] >= st.sample_grid.sample_period_s
         whole = joined(p, rest_as_planned(plan, p))
         got = design_program(whole, st).knot_table()
         np.testing.assert_allclose(got[0], knots[0], atol=1e-9)
         np.testing.assert_allclose(got[1], knots[1], atol=1e-12)
     inside_slew = prefix_of(plan, st, 430.0)  # the slew 370..490 s into 120 deg
-    assert inside_slew.t_start_s == 491.0 and inside_slew.yaw_rad == pytest.approx(math.radians(120.0))
+    assert inside_slew.current == 1 and inside_slew.yaw_rad == pytest.approx(math.radians(120.0))
+    assert inside_slew.first_dwell_min_s == 60.0 and inside_slew.window_start_s == pytest.approx(370.0)
+    late = prefix_of(plan, st, 1100.0)  # 120 s into the third stop (980..1350 s)
+    assert late.current == 2 and late.first_dwell_min_s == 120.0 and late.start_yaw_rad == pytest.approx(
+        math.radians(120.0))
     with pytest.raises(calibopt.DesignError, match="nothing is left"):
-        prefix_of(plan, st, 1400.0)
+        prefix_of(plan, st, 1350.0)
 
 
 def test_the_fits_information_is_the_prefixs_and_the_replan_is_no_worse_than_the_plan(flown):
@@ -65,17 +78,19 @@ def test_the_fits_information_is_the_prefixs_and_the_replan_is_no_worse_than_the
     assert out["fit"]["slews"] == "model" and not out["noise"]["re_estimated"]
     p = prefix_of(plan, st, 1000.0)
     i_fit = fit_prefix(tel, st).information
-    i_pre = exact_information(p.flown, st)
+    i_pre = data_information(p, st)
     nat = np.sqrt(np.diag(i_pre))
     assert np.max(np.abs((i_fit - i_pre) / np.outer(nat, nat))) < 0.05
     problem = out["_problem"]
     whole = problem.value(exact_information(plan, st))
     assert out["as_planned"]["criterion"] == pytest.approx(whole, rel=0.05)
-    assert out["replanned"]["criterion"] <= out["as_planned"]["criterion"] * (1 + 1e-9)
+    assert out["kept_plan"] or out["replanned"]["criterion"] < out["as_planned"]["criterion"]
     rest = out["_rest"]
-    assert rest.start_yaw_rad == pytest.approx(p.yaw_rad)
+    assert rest.start_yaw_rad == pytest.approx(p.start_yaw_rad)
     assert problem.duration_s(rest) <= problem.t_max_s + 1e-9
-    assert out["budget"]["remaining_s"] == pytest.approx(1500.0 - p.window_elapsed_s)
+    assert out["budget"]["remaining_s"] == pytest.approx(1500.0 - p.window_start_s)
+    assert abs(math.remainder(rest.yaw_rad[0] - p.yaw_rad, 2 * math.pi)) < 1e-9
+    assert rest.dwell_s[0] >= p.first_dwell_min_s
 
 
 def test_a_prefix_too_short_for_five_combinations_enters_by_its_filter_information(flown):
@@ -87,7 +102,7 @@ def test_a_prefix_too_short_for_five_combinations_enters_by_its_filter_informati
     out = replan_design(st, plan, _prefix_telemetry(st, 600.0), parallel=False)
     assert out["fit"]["status"] == "not identifiable" and "cannot determine" in out["noise"]["note"]
     assert math.isfinite(out["replanned"]["criterion"])
-    assert out["replanned"]["criterion"] <= out["as_planned"]["criterion"] * (1 + 1e-9)
+    assert out["kept_plan"] or out["replanned"]["criterion"] < out["as_planned"]["criterion"]
 
 
 def test_the_noise_is_re_estimated_where_the_residuals_contradict_it(flown):
@@ -123,7 +138,8 @@ def test_the_replan_command_writes_the_rest_from_the_end_of_the_data(flown, tmp_
     rec = json.loads((out / "design.json").read_text())
     assert rec["replanned_from"]["sha256"] == read_design(tmp_path / "design.json").sha256
     assert rec["prefix"]["telemetry"]["sha256"] and rec["prefix"]["t_replan_s"] == 600.0
-    assert not d.edited and d.start_yaw_rad == pytest.approx(math.radians(120.0))
+    assert not d.edited and d.start_yaw_rad == pytest.approx(0.0) and d.stops_rad[0] == pytest.approx(
+        math.radians(120.0))
     import pandas as pd
 
     table = pd.read_csv(out / "maneuver.csv")
@@ -132,4 +148,56 @@ def test_the_replan_command_writes_the_rest_from_the_end_of_the_data(flown, tmp_
     assert set(r["monte_carlo"]["arms"]) == {"as planned lsq", "re-planned lsq"}
     # the remaining design flies: the study beside it, its stops from the attitude at the end of the data
     flown_rest = with_design(calibopt.load_study(out / "designed_study.yaml", need_maneuver=False), d)
-    assert flown_rest.maneuver.operational_start_yaw_rad == pytest.approx(math.radians(120.0))
+    assert flown_rest.maneuver.stops_rad[0] == pytest.approx(math.radians(120.0))
+
+
+def test_a_flight_up_to_the_replan_is_the_same_whichever_rest_follows(flown):
+    """The counter-based noise and the causal loop: the joined flight's telemetry up to the re-plan's start is the
+    planned flight's, sample for sample, so "fly to T1, re-plan, fly on" is one flight."""
+    from calibopt.design.adaptive import Truth, fly_draw
+
+    _, d, st = flown
+    plan = design_of(st, d)
+    p = prefix_of(plan, st, 1000.0)
+    other = replace(rest_as_planned(plan, p), yaw_rad=(math.radians(240.0), math.radians(60.0)),
+                    dwell_s=(120.0, 100.0))
+    a = fly_draw(st, Truth(2.0), plan, 5)
+    b = fly_draw(st, Truth(2.0), joined(p, other), 5)
+    n = int(np.searchsorted(a.t_s, p.t_current_start_s + 120.0, side="right"))
+    assert n > 900 and not np.array_equal(a.eps_rad[n + 200:n + 300], b.eps_rad[n + 200:n + 300])
+    np.testing.assert_array_equal(a.eps_rad[:n], b.eps_rad[:n])
+    np.testing.assert_array_equal(a.mu_rad[:n], b.mu_rad[:n])
+
+
+def test_run_replan_at_flies_both_arms_on_the_same_draws(flown, tmp_path):
+    """``calibopt run --design D --replan-at T --draws 2 --truth-noise-scale 2``: both arms per draw with the same
+    true errors, the re-plan's noise check finding the truth's 2x, the folder's files; bad options one line, exit 2."""
+    import yaml
+
+    from calibopt.cli import main
+
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(STUDY))
+    (tmp_path / "design.json").write_text(json.dumps(DESIGN))
+    out = tmp_path / "ad"
+    rc = main(["run", str(tmp_path / "s.yaml"), "--design", str(tmp_path / "design.json"), "--replan-at", "1000",
+               "--draws", "2", "--truth-noise-scale", "2", "--out", str(out)])
+    assert rc == 0
+    assert {"results.json", "mc.csv", "design_flown.json", "report.html"} <= {p.name for p in out.iterdir()}
+    r = json.loads((out / "results.json").read_text())
+    assert r["truth"]["noise_scale"] == 2.0 and r["replan_at_s"] == [1000.0]
+    assert r["fixed"]["n_draws"] + r["fixed"]["n_failed"] == 2 and r["adaptive"]["n_draws"] >= 1
+    noise = r["draw_0"]["replans"][0]["noise"]
+    assert noise["re_estimated"] and noise["scale"] == pytest.approx(2.0, rel=0.15)
+    import pandas as pd
+
+    mc = pd.read_csv(out / "mc.csv")
+    for _, g in mc.groupby("draw"):
+        assert g["true_ehs_roll_rad"].nunique() == 1 and set(g["arm"]) == {"fixed", "adaptive"}
+    assert read_design(out / "design_flown.json").start_yaw_rad == pytest.approx(0.0)
+    for bad in (["--replan-at", "0"], ["--replan-at", "900,800"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["run", str(tmp_path / "s.yaml"), "--design", str(tmp_path / "design.json"), *bad])
+        assert exc.value.code == 2
+    assert main(["run", str(tmp_path / "s.yaml"), "--draws", "3", "--out", str(tmp_path / "x")]) == 2
+    assert main(["run", str(tmp_path / "s.yaml"), "--replan-at", "900", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()

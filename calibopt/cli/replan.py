@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import calibopt
-from calibopt.cli._common import _draws, _read_design_said, _read_telemetry, _telemetry_options
+from calibopt.cli._common import _draws, _positive_seconds, _read_design_said, _read_telemetry, _telemetry_options
 from calibopt.outputs import check_output_dir, safe_name
 from calibopt.units import ARCSEC
 
@@ -19,6 +19,8 @@ def command(args: argparse.Namespace) -> int:
     check_output_dir(out, inputs)  # before the re-plan: one that cannot be written is not made
     design = _read_design_said(args.design)
     tel = _read_telemetry(args, study)
+    if args.until is not None:
+        tel = tel.keep(tel.t_s <= args.until + 1e-9)
     result = calibopt.replan(study, design, tel, telemetry_path=args.telemetry, draws=args.draws, progress=True)
     calibopt.write_replan(result, study, out)
     a, b = result["as_planned"]["predicted_rms_rad"], result["replanned"]["predicted_rms_rad"]
@@ -41,6 +43,8 @@ def add_parser(sub) -> None:
     p.add_argument("--design", required=True, help="the design.json being flown")
     p.add_argument("--telemetry", required=True, help="telemetry CSV of the flight so far (t = 0 at the first stop)")
     p.add_argument("--out", help="output folder (default: reports/<study name>_replan/)")
+    p.add_argument("--until", type=_positive_seconds, metavar="S",
+                   help="use the telemetry up to S seconds only (a what-if of the data ending there)")
     p.add_argument("--draws", type=_draws, help="Monte Carlo draws of both plans, >= 2 (default: monte_carlo.draws)")
     _telemetry_options(p)
     p.set_defaults(func=command)

@@ -216,13 +216,17 @@ def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(v) & (v > 0), v, math.inf)
 
 
-def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarray:
-    """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
+def exact_stops_information(design: Design, study: Study) -> np.ndarray:
+    """The information of lsq on the stops alone (``slews: reset``; the estimator's filter on the flown grid)."""
     spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
-    info = ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
+    return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
                                     stops_only=True) / np.outer(nat, nat)
-    return _axis_excess(info, S)
+
+
+def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarray:
+    """Per-axis expected squared error [rad^2] of lsq on the stops alone (``slews: reset``), exact information."""
+    return _axis_excess(exact_stops_information(design, study), S)
 
 
 def design_program(design: Design, study: Study):

@@ -93,7 +93,7 @@ def stops_reference(problem: DesignProblem) -> np.ndarray:
     """The four-position maneuver's exact stops-only per-axis expected squared error [rad^2] at ``T_max``: the
     bound of ``design.slew_robust`` (DesignError when that maneuver does not fit in the budget)."""
     try:
-        return problem.stops_excess(problem.four_position())
+        return problem.stops_excess(problem.slew_robust_reference())
     except DesignError:
         raise DesignError(f"design.slew_robust compares every design with the four-position maneuver, which "
                           f"does not fit in design.t_max_s = {problem.t_max_s:g} s; raise t_max_s, or set "
@@ -107,8 +107,14 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
     T = problem.t_max_s
     results: list[StartResult] = []
     solver, lbg, ubg, n_extra, parts = _nlp(problem, n, gains_free)
+    fixed = problem.first_stop
+    if fixed is not None:
+        fixed = (math.remainder(fixed[0], 2 * math.pi), fixed[1])
     for label, psi0, *dwell0 in starts:
         t0 = time.perf_counter()
+        if fixed is not None:  # every start from the fixed first stop on
+            psi0 = np.asarray(psi0, dtype=float)
+            psi0 = psi0 - psi0[0] + fixed[0] if not dwell0 else np.concatenate([[fixed[0]], psi0[1:]])
         rate = problem.slew_rate_rad_s
         slew = (psi0[-1] - psi0[0]) / rate  # (an acceleration limit's rate / accel per slew, too)
         if problem.slew_acceleration_rad_s2:
@@ -144,6 +150,11 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
                               [b[0] for b in problem.gain_bounds] if gains_free else g0, np.zeros(2)])
         ubx = np.concatenate([psi_hi, np.ones(n),
                               [b[1] for b in problem.gain_bounds] if gains_free else g0, e_hi])
+        if fixed is not None:  # the first stop's yaw fixed, its dwell at least what has been flown of it
+            x0[0] = lbx[0] = ubx[0] = fixed[0]
+            lbx[n] = max(lbx[n], fixed[1] / T)
+            ubx[n] = max(ubx[n], lbx[n])
+            x0[n] = min(max(x0[n], lbx[n] * 1.001), ubx[n])
         if n_extra and problem.criterion in (Criterion.E, Criterion.MODIFIED_E):
             x0 = np.concatenate([x0, _slack_start(problem, n, x0, gains_free)])
         elif n_extra:  # worst case over the noise scales: the epigraph variable starts just above all
@@ -176,6 +187,9 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
         feasible &= (problem.duration_s(design) <= T * (1 + 1e-9)
                      and min(design.dwell_s) >= problem.min_dwell_s * (1 - 1e-9)
                      and problem.keeps_out(design))
+        if fixed is not None:
+            feasible &= (abs(math.remainder(design.yaw_rad[0] - fixed[0], 2 * math.pi)) < 1e-6
+                         and design.dwell_s[0] >= fixed[1] * (1 - 1e-9))
         if gains_free:
             feasible &= min(damping(gains, problem.w0_rad_s)) >= problem.zeta_min * 0.999
         stops_ratio = None
@@ -207,7 +221,8 @@ def optimise(problem: DesignProblem, progress=None,
     ref_exact = None
     if robust:
         ref_exact = reference if reference is not None else stops_reference(problem)
-    n_values = [n for n in problem.n_stops if not robust or n >= 3]  # 2 stops alone cannot give 5 combinations
+    # 2 stops alone cannot give 5 combinations (a re-plan's rest adds to the stops flown already)
+    n_values = [n for n in problem.n_stops if not robust or n >= 3 or problem.reference is not None]
     if not n_values:
         raise DesignError("design.slew_robust needs at least 3 stops (2 stops alone cannot determine the five "
                           "combinations): raise design.n_stops_max, or set design.slew_robust: false")
@@ -240,11 +255,12 @@ def optimise(problem: DesignProblem, progress=None,
         if progress:
             progress(len(results), n_total)
     ok = [r for r in results if r.success and np.isfinite(r.criterion_exact)]
-    fpd = problem.four_position() if robust and not ok else None
+    fpd = problem.slew_robust_reference() if robust and not ok else None
     if (fpd is not None and min(fpd.dwell_s) >= problem.min_dwell_s  # it meets the stops-only bound by definition
             and problem.keeps_out(fpd)):
-        results.append(StartResult(4, "four-position (no start met slew_robust)", "fallback", True,
-                                   problem.value(np.array(problem.info_fn(4, gains_free)(
+        n_ref = len(fpd.yaw_rad)
+        results.append(StartResult(n_ref, f"{fpd.label or 'four-position'} (no start met slew_robust)", "fallback",
+                                   True, problem.value(np.array(problem.info_fn(n_ref, gains_free)(
                                        fpd.yaw_rad, fpd.dwell_s, fpd.gains, fpd.entry_slew_s))),
                                    problem.score(fpd), fpd, [], 0, 0.0, [1.0, 1.0, 1.0]))
         ok = results[-1:]

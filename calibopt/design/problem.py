@@ -173,6 +173,15 @@ class DesignProblem:
     end_yaw_rad: float | None = 0.0
     #: the slews' acceleration limit [rad/s^2] (maneuver.slew_acceleration); None: the rate steps to the limit
     slew_acceleration_rad_s2: float | None = None
+    #: the maneuver ``design.slew_robust`` compares the stops alone with, and the fallback when no start meets that
+    #: bound: None = the four-position maneuver filling the budget (a re-plan: the rest as planned)
+    reference: Design | None = None
+    #: the design model's per-axis stops-only bound [rad^2] where it is not :attr:`reference`'s (a re-plan: the
+    #: four-position maneuver of the whole budget, the bound the plan was designed to)
+    stops_bound: np.ndarray | None = None
+    #: the first stop's yaw [rad] and shortest dwell [s] when they are not free (a re-plan: the stop the spacecraft
+    #: is at, with what has been flown of it); None: free
+    first_stop: tuple[float, float] | None = None
 
     def __post_init__(self):
         if self.options.t_max_s is None:
@@ -325,12 +334,19 @@ class DesignProblem:
 
     @functools.cached_property
     def stops_reference(self) -> np.ndarray:
-        """The four-position maneuver's stops-only per-axis expected squared error [rad^2] (design model)."""
-        return self.stops_excess_model(four_position_design(self))
+        """The stops-only per-axis expected squared error [rad^2] of :attr:`reference` (default the four-position
+        maneuver; design model)."""
+        if self.stops_bound is not None:
+            return self.stops_bound
+        return self.stops_excess_model(four_position_design(self) if self.reference is None else self.reference)
 
     def four_position(self) -> Design:
         """The four-position maneuver filling the budget as flown."""
         return self.model.four_position(self)
+
+    def slew_robust_reference(self) -> Design:
+        """The maneuver of the stops-only bound as flown (:attr:`reference`, else :meth:`four_position`)."""
+        return self.four_position() if self.reference is None else self.reference
 
     def combine(self, values: list[float]) -> float:
         """The criterion over :attr:`scenarios` from its value in each: the maximum (``worst``), else the weighted

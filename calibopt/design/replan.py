@@ -9,8 +9,9 @@ within what is left of the time budget, from the attitude at the end of the data
 
 - the prefix's information is the prior of the rest: the fit's information ``I_fit`` (the inverse of its
   covariance of the five combinations, every nuisance marginalised);
-- the whole flight's information is ``I_fit + I(prefix + rest) - I(prefix)``, the difference being the rest's
-  increment given the prefix: the estimator's own Kalman filter on the flown sample grid
+- the whole flight's information is ``I_fit + I(prefix + rest) - I(data)``, the difference being the rest's increment
+  given the samples the fit had (``I(data)``, :func:`data_information`): the estimator's own Kalman filter on the flown
+  sample grid
   (:func:`calibopt.design.maneuvers.exact_information`), with the loop state and the Earth-sensor Gauss-Markov error
   carried across the re-plan instant. The design model the optimiser differentiates is the rest alone (its initial
   attitude a nuisance unknown, :func:`calibopt.design.information.information_graph`) plus ``I_fit``;
@@ -18,9 +19,12 @@ within what is left of the time budget, from the attitude at the end of the data
   depend on where it is linearised: the current estimate is recorded with the plan as the point the rest starts
   from, and the criterion is that of :mod:`calibopt.design.criteria`.
 
-The re-plan starts at the last sample, or, when the data end inside a slew or in the first sample of a stop, one
-sample into the stop that slew reaches (commands are not changed mid-slew): the spacecraft's attitude there is the
-re-plan's entry attitude. The calibration gains stay those of the flight (:data:`Design.gains`).
+The re-plan starts at the last sample, or, when the data end inside a slew or less than ``design.min_dwell_s`` into a
+stop, ``min_dwell_s`` into the stop last reached (commands are not changed mid-slew, and no stop of the flight is
+cut below the shortest dwell the design allows): the spacecraft's attitude there is the re-plan's entry attitude.
+The calibration gains stay those of the flight (:data:`Design.gains`). With ``design.slew_robust`` the whole flight's
+stops alone (the estimator's fallback when the telemetry rejects the slew model) stay no worse than the flight as
+planned (:attr:`calibopt.design.problem.DesignProblem.reference`).
 
 "Continue as planned" is the original design scored the same way; the re-plan is kept only where it is better.
 """
@@ -37,7 +41,16 @@ import casadi as ca
 import numpy as np
 
 from calibopt.choices import OptimiseGains, SlewDirection
-from calibopt.design.maneuvers import Design, design_program, design_spec, exact_information
+from calibopt.design.maneuvers import (
+    Design,
+    design_grid_telemetry,
+    design_program,
+    design_spec,
+    exact_information,
+    exact_stops_excess,
+    exact_stops_information,
+    transition_s,
+)
 from calibopt.design.problem import DesignProblem, GyrocompassModel
 from calibopt.design.scenarios import NOMINAL, Scenario
 from calibopt.errors import DesignError, IdentifiabilityError, ResultError, TelemetryError
@@ -52,80 +65,126 @@ from calibopt.telemetry import Telemetry
 NOISE_ALPHA = 1e-3
 #: Noise multipliers beyond this range (either way) are not a noise level but a model the data reject: an error.
 NOISE_SCALE_RANGE = (0.2, 5.0)
-#: Stops closer than this [rad] are one attitude (the rest starting where the spacecraft is holds it on).
-SAME_YAW_RAD = math.radians(0.05)
 
 
 @dataclass(frozen=True)
 class Prefix:
-    """The part of a design flown before the re-plan: its stops as flown (the last one held to ``t_start_s``), on
-    the record's clock (``t = 0`` at the first stop's start, as the telemetry and the command table count)."""
+    """A design's flight up to the re-plan, on the record's clock (``t = 0`` at the first stop's start, as the
+    telemetry and the command table count): the stops completed, and the stop the spacecraft is at (or slewing to)
+    at the data's end, which is the re-planned rest's first stop, its yaw fixed and its dwell at least what has been
+    flown of it (and ``design.min_dwell_s``)."""
 
-    flown: Design
+    plan: Design
     #: the last sample's time [s]
     t_data_end_s: float
-    #: when the re-planned rest starts [s]: the last sample, or one sample into the stop a slew in progress reaches
-    t_start_s: float
-    #: the attitude [rad] at ``t_start_s`` (the rest's entry attitude)
-    yaw_rad: float
-    #: stops of the design completed before ``t_start_s``
-    n_complete: int
-    #: the budget used at ``t_start_s``: the entry slew and the flight so far [s]
-    window_elapsed_s: float
+    #: the stop reached at the data's end (index into the plan's stops): the rest's first stop
+    current: int
+    #: its start [s]
+    t_current_start_s: float
+    #: the shortest dwell [s] left to the rest's first stop: what has been flown of it, on the sample grid, and at
+    #: least ``design.min_dwell_s``
+    first_dwell_min_s: float
+    #: the rest's window start [s, from the plan's window start: the entry slew's first command]: the end of the last
+    #: stop completed (the start of the slew into the current stop), 0 when none is
+    window_start_s: float
+
+    @property
+    def n_complete(self) -> int:
+        return self.current
+
+    @property
+    def yaw_rad(self) -> float:
+        """The attitude of the current stop [rad]."""
+        return float(self.plan.yaw_rad[self.current])
+
+    @property
+    def start_yaw_rad(self) -> float | None:
+        """The rest's entry attitude: the last completed stop's yaw, else the plan's entry attitude."""
+        return self.plan.start_yaw_rad if self.current == 0 else float(self.plan.yaw_rad[self.current - 1])
+
+    def completed(self) -> Design | None:
+        """The stops completed, as a design (None when there are none)."""
+        j = self.current
+        if j == 0:
+            return None
+        p = self.plan
+        return replace(p, yaw_rad=p.yaw_rad[:j], dwell_s=p.dwell_s[:j],
+                       directions=None if p.directions is None else p.directions[:j], end_yaw_rad=None,
+                       label="completed")
 
     def as_dict(self) -> dict[str, Any]:
-        return {"t_data_end_s": self.t_data_end_s, "t_replan_s": self.t_start_s,
-                "window_elapsed_s": self.window_elapsed_s, "yaw_at_replan_deg": math.degrees(self.yaw_rad),
-                "stops_complete": self.n_complete,
-                "stops_flown": [{"yaw_deg": math.degrees(y), "dwell_s": d}
-                                for y, d in zip(self.flown.yaw_rad, self.flown.dwell_s)]}
+        j, p = self.current, self.plan
+        flown = [{"yaw_deg": math.degrees(y), "dwell_s": d} for y, d in zip(p.yaw_rad[:j], p.dwell_s[:j])]
+        held = max(0.0, self.t_data_end_s - self.t_current_start_s)
+        flown.append({"yaw_deg": math.degrees(p.yaw_rad[j]), "dwell_s": held})
+        return {"t_data_end_s": self.t_data_end_s, "t_replan_s": self.t_data_end_s,
+                "window_elapsed_s": self.window_start_s, "yaw_at_replan_deg": math.degrees(self.yaw_rad),
+                "stops_complete": j, "current_stop_start_s": self.t_current_start_s,
+                "current_stop_min_dwell_s": self.first_dwell_min_s, "stops_flown": flown}
 
 
 def prefix_of(design: Design, study: Study, t_data_end_s: float) -> Prefix:
-    """The prefix of ``design`` (flown as ``study`` flies it) whose data end at ``t_data_end_s`` [s, record clock]."""
+    """The flight of ``design`` (as ``study`` flies it) whose data end at ``t_data_end_s`` [s, record clock]."""
     ts = study.sample_grid.sample_period_s
     prog = design_program(design, study)
-    for seg in prog.stop_segments():
-        t_start = max(t_data_end_s, seg.t_start_s + ts)
-        t_start = math.ceil(t_start / ts - 1e-9) * ts  # the re-plan's commands start on a sample
-        if t_start > seg.t_end_s - ts + 1e-9:
-            continue  # this stop ends before (or within a sample of) the re-plan: it is flown as planned
+    segs = prog.stop_segments()
+    for k, seg in enumerate(segs):
+        if t_data_end_s > seg.t_end_s - ts + 1e-9:
+            continue  # this stop is (all but) over at the data's end: flown as planned
         j = seg.stop_index
-        flown = replace(design, yaw_rad=design.yaw_rad[:j + 1],
-                        dwell_s=(*design.dwell_s[:j], t_start - seg.t_start_s),
-                        directions=None if design.directions is None else design.directions[:j + 1],
-                        end_yaw_rad=None, label="flown")
-        return Prefix(flown, float(t_data_end_s), float(t_start), float(design.yaw_rad[j]), j,
-                      design.entry_slew_s + t_start)
-    raise DesignError(f"the telemetry ends at {t_data_end_s:g} s, in or after the design's last stop: nothing is left "
-                      "to re-plan (estimate the whole flight with calibopt estimate)")
+        held = math.ceil(max(0.0, t_data_end_s - seg.t_start_s) / ts - 1e-9) * ts
+        start = 0.0 if k == 0 else design.entry_slew_s + segs[k - 1].t_end_s
+        return Prefix(design, float(t_data_end_s), j, float(seg.t_start_s),
+                      max(held, math.ceil(float(study.design.min_dwell_s) / ts - 1e-9) * ts), float(start))
+    raise DesignError(f"the telemetry ends at {t_data_end_s:g} s, at the end of the design's last stop or after it: "
+                      "nothing is left to re-plan (estimate the whole flight with calibopt estimate)")
+
+
+def _grid_information(design: Design, study: Study, t_until_s: float, stops_only: bool = False) -> np.ndarray:
+    """The exact information (the estimator's filter on the planned sample grid; physical units) of ``design``'s
+    samples up to ``t_until_s`` [s, record clock]."""
+    tel = design_grid_telemetry(design, study)
+    prog = design_program(design, study)
+    tel = tel.keep(tel.t_s - prog.t0_s <= t_until_s + 1e-9)
+    spec = design_spec(study).with_gains(design.gains)
+    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
+    return ident.fisher_information(tel, spec, COMBO_KEYS, stops_only=stops_only) / np.outer(nat, nat)
+
+
+def data_information(prefix: Prefix, study: Study) -> np.ndarray:
+    """The exact information of the samples the fit had (to the data's end; physical units)."""
+    return _grid_information(prefix.plan, study, prefix.t_data_end_s)
+
+
+def completed_information(prefix: Prefix, study: Study, stops_only: bool = False) -> np.ndarray:
+    """The exact information of the samples before the current stop (all of them, or the stops alone)."""
+    if prefix.current == 0:
+        return np.zeros((len(COMBO_KEYS), len(COMBO_KEYS)))
+    if stops_only:
+        return exact_stops_information(prefix.completed(), study)
+    return _grid_information(prefix.plan, study, prefix.t_current_start_s - 1e-6)
 
 
 def joined(prefix: Prefix, rest: Design) -> Design:
-    """The whole flight: the prefix as flown, then ``rest`` (its entry slew from the prefix's last attitude; a first
-    stop at that attitude holds it on)."""
-    p = prefix.flown
-    yaw, dwell = list(p.yaw_rad), list(p.dwell_s)
-    dirs = [p.direction_into(i) for i in range(len(yaw))]
-    for i, (y, d) in enumerate(zip(rest.yaw_rad, rest.dwell_s)):
-        if i == 0 and abs(math.remainder(y - yaw[-1], 2 * math.pi)) < SAME_YAW_RAD:
-            dwell[-1] += d
-            continue
-        yaw.append(y)
-        dwell.append(d)
-        dirs.append(rest.direction_into(i))
+    """The whole flight: the stops completed, then ``rest`` (its first stop the current one, entered by the plan's
+    slew into it)."""
+    done = prefix.completed()
+    if done is None:
+        return replace(rest, start_yaw_rad=prefix.plan.start_yaw_rad, label=f"{rest.label or 'rest'} (whole flight)")
+    dirs = [done.direction_into(i) for i in range(len(done.yaw_rad))]
+    dirs += [rest.direction_into(i) for i in range(len(rest.yaw_rad))]
     shortest = all(x is SlewDirection.SHORTEST for x in dirs)
-    return replace(rest, yaw_rad=tuple(yaw), dwell_s=tuple(dwell), start_yaw_rad=p.start_yaw_rad,
-                   directions=None if shortest else tuple(dirs), label=f"flown + {rest.label or 'rest'}")
+    return replace(rest, yaw_rad=done.yaw_rad + rest.yaw_rad, dwell_s=done.dwell_s + rest.dwell_s,
+                   start_yaw_rad=prefix.plan.start_yaw_rad, directions=None if shortest else tuple(dirs),
+                   label=f"completed + {rest.label or 'rest'}")
 
 
 def rest_as_planned(design: Design, prefix: Prefix) -> Design:
-    """The part of ``design`` after the prefix, from the prefix's last attitude."""
-    j = prefix.n_complete
-    held = prefix.flown.dwell_s[-1]
-    return replace(design, yaw_rad=design.yaw_rad[j:], dwell_s=(design.dwell_s[j] - held, *design.dwell_s[j + 1:]),
+    """The plan from the current stop on, entered from the last completed stop."""
+    j = prefix.current
+    return replace(design, yaw_rad=design.yaw_rad[j:], dwell_s=design.dwell_s[j:],
                    directions=None if design.directions is None else design.directions[j:],
-                   start_yaw_rad=prefix.yaw_rad, label="as planned")
+                   start_yaw_rad=prefix.start_yaw_rad, label="as planned")
 
 
 def _with_prior(fn: ca.Function, prior: np.ndarray) -> ca.Function:
@@ -138,26 +197,34 @@ def _with_prior(fn: ca.Function, prior: np.ndarray) -> ca.Function:
 class ReplanModel:
     """The information model of the rest of a flight (:class:`calibopt.design.problem.InformationModel`): the design
     model of the rest plus the prefix's information for the optimiser; the whole flight's exact information
-    ``I_fit + I(prefix + rest) - I(prefix)`` for the scores (module docstring). ``study``: the flown study, its noise
+    ``I_fit + I(prefix + rest) - I(data)`` for the scores (module docstring). ``study``: the flown study, its noise
     as re-estimated and its ``design`` section the original's (data gaps from the original window's start)."""
 
     study: Study
     prefix: Prefix
     #: the fit's information of the five combinations [physical units, rad and rad/s]
     prior: np.ndarray
-    #: the prefix's exact information as planned on the sample grid (nominal model)
-    prefix_info: np.ndarray
+    #: the exact information (nominal model, the planned sample grid) of the samples the fit had (to the data's end)
+    data_info: np.ndarray
+    #: ... and of the samples before the current stop (what the design model of the rest does not cover)
+    completed_info: np.ndarray
+    #: the completed stops' stops-only information (``slews: reset``), for ``design.slew_robust``'s design model
+    completed_stops_info: np.ndarray
 
     def _rest(self) -> GyrocompassModel:
         return GyrocompassModel(self.study)
 
     def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scenario: Scenario = NOMINAL) -> ca.Function:
+        # the rest from the current stop's start (its flown part included), plus what the fit knows of the samples
+        # before it: I_fit less the information of the current stop's samples it had (every information of a
+        # noise-only scenario scales as 1 / k^2)
+        k2 = scenario.noise_scale**2
         return _with_prior(self._rest().info_fn(problem, n, gains_free, scenario),
-                           self.prior / scenario.noise_scale**2)
+                           (self.prior - self.data_info + self.completed_info) / k2)
 
     def exact(self, problem: DesignProblem, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
         st = scenario.applied(self.study)
-        before = self.prefix_info if scenario == NOMINAL else exact_information(self.prefix.flown, st)
+        before = self.data_info if scenario == NOMINAL else data_information(self.prefix, st)
         return self.prior / scenario.noise_scale**2 + exact_information(joined(self.prefix, design), st) - before
 
     def finalised(self, problem: DesignProblem, design: Design) -> Design:
@@ -167,10 +234,11 @@ class ReplanModel:
         return self._rest().duration_s(problem, design)
 
     def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
-        return self._rest().stops_fn(problem, n)
+        # the whole flight's stops alone: the completed stops' plus the rest's (the current stop among them)
+        return _with_prior(self._rest().stops_fn(problem, n), self.completed_stops_info)
 
     def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
-        return self._rest().stops_excess(problem, design)
+        return exact_stops_excess(joined(self.prefix, design), self.study, problem.S)
 
     def four_position(self, problem: DesignProblem) -> Design:
         return self._rest().four_position(problem)
@@ -241,34 +309,44 @@ def _criterion(problem: DesignProblem, info: np.ndarray) -> dict[str, Any]:
     return {"criterion": problem.value(info), "predicted_rms_rad": dict(zip(AXES, map(float, rms)))}
 
 
-def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit) -> DesignProblem:
-    """The optimal-design problem of the rest of the flight (:class:`ReplanModel`)."""
+def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit) -> tuple[DesignProblem, DesignProblem]:
+    """The optimal-design problem of the rest of the flight (:class:`ReplanModel`), and the design problem of the
+    whole budget it comes from."""
     from calibopt.design.run import problem_from_study
 
     st = fit.study
     base = problem_from_study(st)
-    remaining = base.t_max_s - prefix.window_elapsed_s
-    exit_s = design.exit_slew_s
-    if remaining < base.min_dwell_s:
-        raise DesignError(f"the flight so far ({prefix.window_elapsed_s:g} s) leaves {remaining:g} s of design.t_max_s "
-                          f"= {base.t_max_s:g} s, less than one stop of min_dwell_s = {base.min_dwell_s:g} s (plus the "
-                          f"exit slew, {exit_s:g} s): nothing to re-plan")
-    w = prefix.window_elapsed_s
+    w = prefix.window_start_s
+    remaining = base.t_max_s - w
+    need = prefix.first_dwell_min_s + transition_s(prefix.start_yaw_rad, prefix.yaw_rad, base.slew_rate_rad_s,
+                                                   design.direction_into(prefix.current),
+                                                   base.slew_acceleration_rad_s2)
+    if remaining < need:
+        raise DesignError(f"the flight so far leaves {remaining:g} s of design.t_max_s = {base.t_max_s:g} s, less than "
+                          f"the current stop needs ({need:g} s): nothing to re-plan")
     gaps = tuple((max(a - w, 0.0), b - w) for a, b in base.options.data_gaps_s if b > w)
-    opts = replace(base.options, t_max_s=remaining, data_gaps_s=gaps, slew_robust=False, robust=None,
+    opts = replace(base.options, t_max_s=remaining, data_gaps_s=gaps, robust=None,
                    uncertain=Uncertainty(), robust_noise_scales=(), n_stops_min=1,
                    n_stops_max=max(2, base.options.n_stops_max - prefix.n_complete))
     pinned = tuple(design.gains) != tuple(base.operational_gains)
     opts = replace(opts, optimise_gains=OptimiseGains.YES if pinned else OptimiseGains.NO)
-    model = ReplanModel(st, prefix, fit.information, exact_information(prefix.flown, st))
-    return replace(base, options=opts, model=model, start_yaw_rad=prefix.yaw_rad, end_yaw_rad=design.end_yaw_rad,
-                   gain_bounds=tuple((g, g) for g in design.gains) if pinned else base.gain_bounds)
+    model = ReplanModel(st, prefix, fit.information, data_information(prefix, st), completed_information(prefix, st),
+                        completed_information(prefix, st, stops_only=True))
+    # design.slew_robust: the whole flight's stops alone no worse than the four-position maneuver of the whole budget
+    # (the bound the plan was designed to: a slew-robust plan stays slew-robust); the rest as planned is the fallback
+    # where no start meets it
+    bound = base.stops_reference if base.options.slew_robust else None
+    return replace(base, options=opts, model=model, start_yaw_rad=prefix.start_yaw_rad,
+                   end_yaw_rad=design.end_yaw_rad,
+                   gain_bounds=tuple((g, g) for g in design.gains) if pinned else base.gain_bounds,
+                   reference=rest_as_planned(design, prefix), stops_bound=bound,
+                   first_stop=(prefix.yaw_rad, prefix.first_dwell_min_s)), base
 
 
 def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool = True) -> dict[str, Any]:
     """Fit the prefix ``tel`` of ``design`` (flown as ``study`` flies it) and re-optimise the rest: the record of
     :func:`calibopt.replan` (private ``_`` keys hold the designs)."""
-    from calibopt.design.optimise import optimise
+    from calibopt.design.optimise import optimise, stops_reference
 
     t0 = time.perf_counter()
     if tel.t_s.size < 2:
@@ -279,10 +357,14 @@ def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool =
     prefix = prefix_of(design, study, t_end)
     fit = fit_prefix(tel, study)
     t_fit = time.perf_counter() - t0
-    problem = replan_problem(study, design, prefix, fit)
-    plan_rest = rest_as_planned(design, prefix)
+    problem, whole_problem = replan_problem(study, design, prefix, fit)
+    plan_rest = problem.reference
     as_planned = problem.exact(plan_rest)
-    best, starts = optimise(problem, parallel=parallel, warm=(plan_rest,))
+    ref = stops_reference(whole_problem) if problem.slew_robust else None
+    try:
+        best, starts = optimise(problem, parallel=parallel, warm=(plan_rest,), reference=ref)
+    except DesignError:  # no start feasible (the rest as planned among them): the plan stands
+        best, starts = plan_rest, []
     replanned_info = problem.exact(best)
     plan_rec, new_rec = _criterion(problem, as_planned), _criterion(problem, replanned_info)
     kept = not new_rec["criterion"] < plan_rec["criterion"]
@@ -292,7 +374,7 @@ def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool =
         "prefix": {**prefix.as_dict(), "n_samples": int(tel.t_s.size)},
         "fit": _fit_record(fit),
         "noise": fit.noise,
-        "budget": {"t_max_s": problem.t_max_s + prefix.window_elapsed_s, "remaining_s": problem.t_max_s},
+        "budget": {"t_max_s": problem.t_max_s + prefix.window_start_s, "remaining_s": problem.t_max_s},
         "as_planned": plan_rec,
         "replanned": new_rec,
         "kept_plan": kept,

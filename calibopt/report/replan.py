@@ -121,3 +121,35 @@ def write_replan_report(r: dict[str, Any], out: Path) -> None:
         pdf.savefig(page)
         pdf.savefig(fig)
     plt.close("all")
+
+
+def adaptive_rows(r: dict[str, Any]) -> list[dict[str, str]]:
+    """Fixed and adaptive: the RMS excess error per axis [arcsec] with the 95 % interval, draws and failures."""
+    rows = []
+    for arm, label in (("fixed", "as planned (fixed)"), ("adaptive", "re-planned in flight (adaptive)")):
+        a = r[arm]
+        row = {"design": label, "draws": f"{a['n_draws']} ({a['n_failed']} failed)"}
+        for ax in AXES:
+            lo, hi = a["rms_ci95_rad"][ax]
+            row[f"{ax} [\"]"] = f"{_arcsec(a['rms_rad'][ax])} ({_arcsec(lo)}-{_arcsec(hi)})"
+        rows.append(row)
+    rows.append({"design": "adaptive / fixed", "draws": "",
+                 **{f"{ax} [\"]": f"{r['ratio_adaptive_to_fixed'][ax]:.3f}" for ax in AXES}})
+    return rows
+
+
+def write_adaptive_report(r: dict[str, Any], out: Path) -> None:
+    """``report.html`` of ``calibopt run --replan-at``."""
+    rows = adaptive_rows(r)
+    t = r["truth"]
+    facts = [("design", f"{r['design_file']['file']} (sha256 {r['design_file']['sha256'][:16]})"),
+             ("re-planned at", ", ".join(f"{x:g} s" for x in r["replan_at_s"]) + " from the first stop's start"),
+             ("truth", f"every noise sigma x {t['noise_scale']:g}"
+                       + (f"; {t['loop_varied']} {t['loop_percent']:+g} %" if t["loop_varied"] else "")
+                       + " (the estimator and the re-plans assume the declared model)"),
+             ("draws", f"{r['draws']} (seed {r['seed']}); a re-plan took {r['replan_s_mean']:.1f} s on average")]
+    env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
+                      autoescape=select_autoescape(["html"]))
+    html = env.get_template("adaptive.html").render(title="calibopt run --replan-at", rows=facts, table=rows,
+                                                     columns=list(rows[0]))
+    (out / "report.html").write_text(html, encoding="utf-8")
