@@ -375,3 +375,30 @@ def test_the_designed_study_drops_an_averaging_window_longer_than_a_dwell_of_the
     out = designed_study(raw, Maneuver((0.0, 1.5), (60.0, 600.0), math.radians(1.0)))
     assert "calibration" not in out
     study_from_dict(out)
+
+
+def test_the_design_model_flies_the_profiled_slews_of_an_acceleration_limit(nominal):
+    """With ``maneuver.slew_acceleration`` the design model's slews are the trapezoids and triangles flown (yaw and
+    rate at each sub-step, the duration with ``rate / accel`` more): its criterion agrees with the exact information
+    (the estimator's filter on the profiled program) as closely as without a limit, and closer than slews at the
+    rate limit throughout would."""
+    from calibopt.design.information import slew_time_s
+    from calibopt.sim.program import slew_duration_s
+
+    for d_deg in (2.0, 10.0, 120.0):  # a triangle, the corner, a trapezoid
+        d = math.radians(d_deg)
+        acc, rate = math.radians(0.01), math.radians(1.0)
+        assert float(slew_time_s(ca.DM(d), rate, acc)) == pytest.approx(slew_duration_s(d, rate, acc), rel=1e-9)
+    acc = math.radians(0.01)
+    st = replace(nominal, maneuver=replace(nominal.maneuver, slew_acceleration_rad_s2=acc))
+    p = problem_from_study(st)
+    flat = replace(p, slew_acceleration_rad_s2=None)
+    for d in (p.four_position(), p.design(np.radians([-30.0, 60.0, 170.0, 290.0]), (200.0, 500.0, 600.0, 400.0),
+                                          p.operational_gains)):
+        d = p.finalised(d)
+        n = len(d.yaw_rad)
+        exact = p.score(d)
+        model = p.value(np.array(p.info_fn(n, False)(d.yaw_rad, d.dwell_s, d.gains, d.entry_slew_s)))
+        at_rate = p.value(np.array(flat.info_fn(n, False)(d.yaw_rad, d.dwell_s, d.gains, d.entry_slew_s)))
+        assert model == pytest.approx(exact, rel=0.06)
+        assert abs(model / exact - 1) < abs(at_rate / exact - 1)

@@ -94,6 +94,28 @@ def test_the_expected_score_is_the_weighted_mean_and_a_scale_factor_prior_costs_
     assert prob.nominal().score(d) < prob.score(d)
 
 
+def test_the_models_share_one_information_in_the_design_model_and_in_the_exact_one():
+    """The models of a noise x scale-factor prior: one raw information with each model's 1 / k^2 and prior applied
+    equals each model's own information, in the design model (CasADi, the NLP's) and exactly (the estimator's filter,
+    one pass for them all), to 1e-9."""
+    import casadi as ca
+
+    st = _study(robust="expected", uncertain={"noise_scale": [0.7, 2.0], "gyro_scale_factor_ppm": 400})
+    prob = problem_from_study(st)
+    d = four_position_design(prob)
+    scen = prob.scenarios
+    assert len(scen) == 9 and len({(sc.noise_scale, sc.scale_factor_prior) for sc in scen}) == 9
+    shared = prob.exact_all(d, scen)
+    for sc, info in zip(scen, shared):
+        own = prob.exact(d, sc)
+        np.testing.assert_allclose(info, own, rtol=1e-9, atol=1e-9 * np.abs(own).max())
+    args = (ca.DM(d.yaw_rad), ca.DM(d.dwell_s), ca.DM(d.gains), d.entry_slew_s)
+    models = [Scenario(noise_scale=sc.noise_scale, scale_factor_prior=sc.scale_factor_prior) for sc in scen]
+    for sc, info in zip(models, prob.model_informations(4, False, models, args)):
+        own = np.array(prob.info_fn(4, False, sc)(*args))
+        np.testing.assert_allclose(np.array(ca.evalf(info)), own, rtol=1e-8, atol=1e-9 * np.abs(own).max())
+
+
 def test_the_robust_optimum_is_no_worse_in_the_worst_case_than_the_nominal_optimum():
     st = _study(robust="worst", uncertain={"noise_scale": [0.7, 2.0], "gyro_scale_factor_ppm": 500})
     prob = problem_from_study(st)

@@ -269,9 +269,38 @@ def _segment(z, psi0, rate, duration, n: int, par, lay: _Layout, t_start=0.0, ga
     return _segment_function(lay, n)(z, s, ca.repmat(par, 1, n))[:, -1]
 
 
+def slew_time_s(delta, rate_rad_s: float, accel_rad_s2: float | None):
+    """Duration [s] of a slew of ``delta >= 0`` [rad, CasADi or float]: ``delta / rate``, or with an acceleration
+    limit the trapezoid ``delta / rate + rate / accel`` (``delta >= rate^2 / accel``) or the triangle
+    ``2 sqrt(delta / accel)`` (:func:`calibopt.sim.program.slew_profile`; continuous, with its slope, where they
+    meet)."""
+    if not accel_rad_s2:
+        return delta / rate_rad_s
+    return ca.if_else(delta >= rate_rad_s**2 / accel_rad_s2, delta / rate_rad_s + rate_rad_s / accel_rad_s2,
+                      2 * ca.sqrt(delta / accel_rad_s2 + 1e-30))
+
+
+def _profiled_slew(z, psi0, delta, sign, rate: float, accel: float, n: int, par, lay: _Layout, t_start, gaps):
+    """``n`` sub-steps of an acceleration-limited slew of ``delta >= 0`` [rad] from ``psi0`` turning ``sign``: the
+    trapezoid or triangle of :func:`calibopt.sim.program.slew_profile`, its yaw and rate at each sub-step's middle
+    (:func:`_substep_expr`); returns the state and the slew's duration [s]."""
+    ta = ca.if_else(delta >= rate**2 / accel, rate / accel, ca.sqrt(delta / accel + 1e-30))
+    vp = accel * ta
+    dur = slew_time_s(delta, rate, accel)
+    h = dur / n
+    tm = h * ca.DM(np.arange(n) + 0.5).T
+    coast = 0.5 * accel * ta**2 + vp * (tm - ta)
+    braking = delta - 0.5 * accel * (dur - tm)**2
+    pos = ca.if_else(tm < ta, 0.5 * accel * tm**2, ca.if_else(tm < dur - ta, coast, braking))
+    vel = ca.if_else(tm < ta, accel * tm, ca.if_else(tm < dur - ta, vp * ca.DM.ones(1, n), accel * (dur - tm)))
+    s = ca.vertcat(psi0 + sign * pos, sign * vel, ca.repmat(h, 1, n), recorded_fraction(t_start, h, n, gaps))
+    return _segment_function(lay, n)(z, s, ca.repmat(par, 1, n))[:, -1], dur
+
+
 def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
                       n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None, scale_factor_prior: float = 0.0,
-                      t_first=0.0, gaps: tuple[tuple[float, float], ...] = ()):
+                      t_first=0.0, gaps: tuple[tuple[float, float], ...] = (), raw_scale_factors: bool = False,
+                      slew_acceleration_rad_s2: float | None = None):
     """Information (8 x 8: nuisance then the five combinations) of stops ``psi`` held ``dwell``.
 
     ``psi``, ``dwell``, ``gains`` may be CasADi MX (design variables). Slews go from stop to
@@ -282,10 +311,13 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     marginalised and the information is that of the initial attitude and the combinations (8 x 8).
     Each stop is ``n_rk_stop`` sub-steps, each slew ``n_rk_slew`` (:func:`_substep_expr`). ``t_first``: the first
     stop's start [s] from the window's start (the entry slew; MX in the NLP); ``gaps``: the data gaps [s] from the
-    window's start (:func:`recorded_fraction`).
+    window's start (:func:`recorded_fraction`). ``raw_scale_factors``: the scale factors' columns kept and no prior
+    on them (11 x 11: initial attitude, scale factors, combinations), for :func:`scenario_marginals`.
+    ``slew_acceleration_rad_s2``: the slews' acceleration limit (trapezoid or triangle profiles,
+    :func:`_profiled_slew`); None: at the rate limit throughout.
     """
     n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
-    n_sf = 3 if scale_factor_prior > 0 else 0
+    n_sf = 3 if scale_factor_prior > 0 or raw_scale_factors else 0
     lay = _Layout(noise.markov_rad > 0, noise.telemetry_every > 1, N_NUIS, n_sf)
     n_th = lay.n_th
     par = _sub_parameters(w0_rad_s, gains, noise)
@@ -299,13 +331,19 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     for i in range(n):
         if i > 0:
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
-            z = _segment(z, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, par, lay, t, gaps)
+            if slew_acceleration_rad_s2:
+                z, dur = _profiled_slew(z, psi[i - 1], sign * (psi[i] - psi[i - 1]), sign, slew_rate_rad_s,
+                                        slew_acceleration_rad_s2, n_rk_slew, par, lay, t, gaps)
+            else:
+                dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
+                z = _segment(z, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, par, lay, t, gaps)
             t = t + dur
         z = _segment(z, psi[i], 0.0, dwell[i], n_rk_stop, par, lay, t, gaps)
         t = t + dwell[i]
     I = lay.unpack(z)[2]
     I = 0.5 * (I + I.T)
+    if raw_scale_factors:
+        return I
     if n_sf:
         # the prior on the scale factors, then marginalised (Schur complement): what the combinations keep
         sl = slice(N_NUIS, N_NUIS + n_sf)
@@ -318,7 +356,8 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
 
 def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
                                  n_rk_stop: int = 32, slew_signs=None, t_first=0.0,
-                                 gaps: tuple[tuple[float, float], ...] = ()):
+                                 gaps: tuple[tuple[float, float], ...] = (),
+                                 slew_acceleration_rad_s2: float | None = None):
     """Information (5 x 5, every nuisance marginalised) of the stops alone: the ``reset`` problem.
 
     As :func:`calibopt.estimation.problem.reset_problem` poses it: the slews' samples are not used
@@ -349,7 +388,7 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
     for i in range(n):
         if i > 0:
             sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
+            dur = slew_time_s(sign * (psi[i] - psi[i - 1]), slew_rate_rad_s, slew_acceleration_rad_s2)
             t = t + dur
             if gm:  # the slew: the Gauss-Markov states decorrelate, their samples unused
                 a = ca.exp(-dur / noise.markov_time_s)
@@ -378,14 +417,15 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
 
 def stops_only_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
                                     noise: NoiseDensities, n_rk_stop: int = 32,
-                                    gaps: tuple[tuple[float, float], ...] = ()) -> ca.Function:
+                                    gaps: tuple[tuple[float, float], ...] = (),
+                                    slew_acceleration_rad_s2: float | None = None) -> ca.Function:
     """``F(psi[n], dwell[n], t_first) -> stops-only information (5 x 5)`` as a CasADi Function (``t_first``: the
     first stop's start [s] from the window's start, where the data gaps ``gaps`` are counted from)."""
     psi = ca.MX.sym("psi", n_stops)
     dwell = ca.MX.sym("dwell", n_stops)
     t_first = ca.MX.sym("t_first")
     info = stops_only_information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop=n_rk_stop,
-                                        t_first=t_first, gaps=gaps)
+                                        t_first=t_first, gaps=gaps, slew_acceleration_rad_s2=slew_acceleration_rad_s2)
     return ca.Function(f"stops_only_info_{n_stops}", [psi, dwell, t_first], [info], ["psi", "dwell", "t_first"],
                        ["info"])
 
@@ -409,3 +449,46 @@ def information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, 
     info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, t_first=t_first, **kw)
     return ca.Function(f"co_design_info_{n_stops}", [psi, dwell, g, t_first], [marginal(info, 1e-30)],
                        ["psi", "dwell", "gains", "t_first"], ["info"])
+
+
+def raw_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
+                             scale_factors: bool, gains_free: bool = False, **kw) -> ca.Function:
+    """``F(psi[n], dwell[n], gains[3], t_first) -> information`` before any prior or marginalisation: 8 x 8 (initial
+    attitude, combinations), or with ``scale_factors`` 11 x 11 (initial attitude, the three gyro scale factors with no
+    prior, combinations); the input of :func:`scenario_marginals`."""
+    psi = ca.MX.sym("psi", n_stops)
+    dwell = ca.MX.sym("dwell", n_stops)
+    g = ca.MX.sym("gains", 3)
+    t_first = ca.MX.sym("t_first")
+    gains_used = (g[0], g[1], g[2]) if gains_free else gains
+    info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, t_first=t_first,
+                             raw_scale_factors=scale_factors, **kw)
+    return ca.Function(f"co_design_raw_info_{n_stops}", [psi, dwell, g, t_first], [info],
+                       ["psi", "dwell", "gains", "t_first"], ["info"])
+
+
+def scenario_marginals(raw, scales: list[tuple[float, float]], scale_factors: bool) -> list:
+    """The combinations' information (5 x 5) in each model ``(k, sigma_sf)`` from one raw information ``raw``
+    (:func:`raw_information_function`, CasADi or NumPy): every noise sigma times ``k`` scales every covariance of the
+    linear Gaussian model by ``k^2`` (the filter's gains unchanged), so the data's information by ``1 / k^2``; the
+    scale factors' prior ``1 / sigma_sf^2`` is then added and they are marginalised with the initial attitude (Schur
+    complement), as :func:`information_graph` and :func:`marginal` do one model at a time. ``sigma_sf = 0``: the
+    scale factors known (their columns dropped)."""
+    out = []
+    for k, sf in scales:
+        info = raw / (k * k)
+        if scale_factors and sf > 0:
+            prior = ca.DM.zeros(info.shape[0], info.shape[1])
+            for j in range(N_NUIS, N_NUIS + 3):
+                prior[j, j] = 1.0 / sf**2
+            info = info + prior
+            n_nuis = N_NUIS + 3
+        elif scale_factors:
+            keep = list(range(N_NUIS)) + list(range(N_NUIS + 3, info.shape[0]))
+            info = info[keep, keep]
+            n_nuis = N_NUIS
+        else:
+            n_nuis = N_NUIS
+        inn = info[:n_nuis, :n_nuis] + 1e-30 * ca.DM.eye(n_nuis)
+        out.append(info[n_nuis:, n_nuis:] - info[n_nuis:, :n_nuis] @ ca.solve(inn, info[:n_nuis, n_nuis:]))
+    return out

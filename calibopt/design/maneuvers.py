@@ -17,7 +17,7 @@ from calibopt.choices import SlewDirection
 from calibopt.errors import DesignError
 from calibopt.estimation import identifiability as ident
 from calibopt.estimation.problem import natural_scale
-from calibopt.model.names import COMBO_KEYS
+from calibopt.model.names import COMBO_KEYS, SCALE_FACTOR_KEYS
 from calibopt.sections import Maneuver, Study
 from calibopt.sim.program import flown_program, slew_delta, slew_duration_s
 
@@ -290,6 +290,17 @@ def exact_information(design: Design, study: Study) -> np.ndarray:
     spec = design_spec(study).with_gains(design.gains)
     nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
     return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
+
+
+def exact_raw_information(design: Design, study: Study, scale_factors: bool) -> np.ndarray:
+    """The estimator's information of ``design`` (physical units, the initial state marginalised) before any other
+    prior: of the five combinations, or with ``scale_factors`` of the three gyro scale factors (no prior on them)
+    then the five (:func:`calibopt.design.problem._exact_marginals` applies each model's prior)."""
+    spec = design_spec(study).with_gains(design.gains)
+    spec = replace(spec, options=replace(spec.options, scale_factor_prior=1.0 if scale_factors else None))
+    keys = (SCALE_FACTOR_KEYS if scale_factors else ()) + COMBO_KEYS
+    nat = natural_scale(keys, spec.loop.w0_rad_s)
+    return ident.fisher_information(design_grid_telemetry(design, study), spec, keys) / np.outer(nat, nat)
 
 
 def in_gaps(t_window_s: np.ndarray, gaps: tuple[tuple[float, float], ...]) -> np.ndarray:

@@ -47,8 +47,8 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     smooth = crit in (Criterion.EXPECTED_ERROR, Criterion.A, Criterion.D)
     models = _nlp_models(problem) if smooth else [(NOMINAL, 1.0)]
     fs = []
-    for sc, _ in models:
-        info = problem.info_fn(n, gains_free, sc)(psi, frac * T, g, e_io[0] * T)
+    # one raw information for all the models where they differ in the noise and the scale-factor prior only
+    for info in problem.model_informations(n, gains_free, [sc for sc, _ in models], (psi, frac * T, g, e_io[0] * T)):
         info = info + 1e-10 * ca.trace(info) / 5 * ca.DM.eye(5)  # keeps an unidentifiable start finite
         if smooth:
             fs.append(_smooth_criterion(info, crit, problem, nat))

@@ -20,6 +20,8 @@ from calibopt.design.criteria import criterion_value
 from calibopt.design.information import (
     NoiseDensities,
     information_function,
+    raw_information_function,
+    scenario_marginals,
     steady_error_map,
     stops_only_information_function,
 )
@@ -28,6 +30,7 @@ from calibopt.design.maneuvers import (
     _axis_excess,
     allowed_intervals,
     exact_information,
+    exact_raw_information,
     exact_stops_excess,
     finalise,
     four_position_design,
@@ -45,17 +48,42 @@ from calibopt.sections import DesignOptions, Study, Uncertainty
 @functools.lru_cache(maxsize=64)
 def _info_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
                    noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factor_prior: float = 0.0,
-                   gaps: tuple[tuple[float, float], ...] = ()) -> ca.Function:
+                   gaps: tuple[tuple[float, float], ...] = (), accel: float | None = None) -> ca.Function:
     """:func:`information_function`, cached on every input it depends on."""
     return information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, gains_free=gains_free,
-                                n_rk_stop=n_rk_stop, scale_factor_prior=scale_factor_prior, gaps=gaps)
+                                n_rk_stop=n_rk_stop, scale_factor_prior=scale_factor_prior, gaps=gaps,
+                                slew_acceleration_rad_s2=accel)
+
+
+@functools.lru_cache(maxsize=64)
+def _raw_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
+                  noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factors: bool,
+                  gaps: tuple[tuple[float, float], ...] = (), accel: float | None = None) -> ca.Function:
+    """:func:`raw_information_function`, cached on every input it depends on."""
+    return raw_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, scale_factors, gains_free=gains_free,
+                                    n_rk_stop=n_rk_stop, gaps=gaps, slew_acceleration_rad_s2=accel)
+
+
+def _exact_marginals(raw: np.ndarray, scales: list[tuple[float, float]], scale_factors: bool) -> list[np.ndarray]:
+    """:func:`calibopt.design.information.scenario_marginals` of the exact raw information (the initial state
+    marginalised already; the scale factors first when ``scale_factors``)."""
+    out = []
+    for k, sf in scales:
+        info = raw / (k * k)
+        if scale_factors and sf > 0:
+            i_ss = info[:3, :3] + np.eye(3) / sf**2
+            info = info[3:, 3:] - info[3:, :3] @ np.linalg.solve(i_ss, info[:3, 3:])
+        elif scale_factors:
+            info = info[3:, 3:]
+        out.append(0.5 * (info + info.T))
+    return out
 
 
 @functools.lru_cache(maxsize=64)
 def _stops_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
-                    noise: NoiseDensities, n_rk_stop: int, gaps: tuple[tuple[float, float], ...] = ()
-                    ) -> ca.Function:
-    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop, gaps)
+                    noise: NoiseDensities, n_rk_stop: int, gaps: tuple[tuple[float, float], ...] = (),
+                    accel: float | None = None) -> ca.Function:
+    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop, gaps, accel)
 
 
 #: Sub-steps per stop of the stops-only model at most (it carries 3 nuisance states per stop; long budgets with
@@ -128,10 +156,41 @@ class GyrocompassModel:
         noise = problem.noise if k == 1.0 else NoiseDensities.from_study(self.study.with_noise_scaled(k))
         sf = scenario.scale_factor_sigma(problem.scale_factor_prior)
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
-                              noise, gains_free, problem.n_rk(n), sf, problem.data_gaps_s)
+                              noise, gains_free, problem.n_rk(n), sf, problem.data_gaps_s,
+                              problem.slew_acceleration_rad_s2)
 
     def exact(self, problem: DesignProblem, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
         return exact_information(design, scenario.applied(self._study(problem)))
+
+    def raw_info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scale_factors: bool) -> ca.Function:
+        """The design model's information before any prior (:func:`raw_information_function`)."""
+        return _raw_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
+                             problem.noise, gains_free, problem.n_rk(n), scale_factors, problem.data_gaps_s,
+                             problem.slew_acceleration_rad_s2)
+
+    def exact_all(self, problem: DesignProblem, design: Design, scenarios: tuple[Scenario, ...]) -> list[np.ndarray]:
+        """:meth:`exact` in each of ``scenarios``, with one filter pass per loop: the models differing only in the
+        noise multiplier and the scale factors' prior share the data's information
+        (:func:`calibopt.design.information.scenario_marginals`). Per model where the estimator carries other
+        nuisance (its prior does not scale with the noise) or its own scale-factor prior."""
+        st = self._study(problem)
+        opts = st.estimation
+        if (len(scenarios) < 2 or opts.scale_factor_prior is not None or opts.fit_stabilisation
+                or opts.misalignment_prior_rad > 0):
+            return [self.exact(problem, design, sc) for sc in scenarios]
+        groups: dict[tuple[float, float], list[int]] = {}
+        for i, sc in enumerate(scenarios):
+            groups.setdefault((sc.natural_frequency_factor, sc.damping_factor), []).append(i)
+        out: list[np.ndarray] = [np.empty(0)] * len(scenarios)
+        declared = st.priors.gyro_scale_factor
+        for (nf, df), idx in groups.items():
+            base = Scenario(natural_frequency_factor=nf, damping_factor=df).applied(st)
+            scales = [(scenarios[i].noise_scale, scenarios[i].scale_factor_sigma(declared)) for i in idx]
+            with_sf = any(sf > 0 for _, sf in scales)
+            raw = exact_raw_information(design, base, with_sf)
+            for i, m in zip(idx, _exact_marginals(raw, scales, with_sf)):
+                out[i] = m
+        return out
 
     def finalised(self, problem: DesignProblem, design: Design) -> Design:
         return finalise(design, problem, self._study(problem))
@@ -141,7 +200,8 @@ class GyrocompassModel:
 
     def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
         return _stops_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
-                               problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS), problem.data_gaps_s)
+                               problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS), problem.data_gaps_s,
+                               problem.slew_acceleration_rad_s2)
 
     def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
         return exact_stops_excess(design, self._study(problem), problem.S)
@@ -310,6 +370,18 @@ class DesignProblem:
         """The design model's information of ``n`` stops in ``scenario`` (built once per full set of its inputs)."""
         return self.model.info_fn(self, n, gains_free, scenario)
 
+    def model_informations(self, n: int, gains_free: bool, scenarios: list[Scenario], args) -> list:
+        """The design model's information of ``n`` stops (5 x 5, CasADi expressions of ``args``: psi, dwell, gains,
+        t_first) in each of ``scenarios``: one raw information and each model's noise multiplier and scale-factor
+        prior applied to it (:func:`calibopt.design.information.scenario_marginals`), where the information model
+        has it and there are several; else each model's own function."""
+        raw = getattr(self.model, "raw_info_fn", None)
+        if raw is None or len(scenarios) < 2:
+            return [self.info_fn(n, gains_free, sc)(*args) for sc in scenarios]
+        scales = [(sc.noise_scale, sc.scale_factor_sigma(self.scale_factor_prior)) for sc in scenarios]
+        with_sf = any(sf > 0 for _, sf in scales)
+        return scenario_marginals(raw(self, n, gains_free, with_sf)(*args), scales, with_sf)
+
     def n_rk(self, n: int) -> int:
         """Sub-steps per stop of the continuous model: at most about 30 s each, so the lumped measurement updates
         stay accurate."""
@@ -359,7 +431,7 @@ class DesignProblem:
         """The exact criterion of ``design`` in each of :attr:`scenarios` (infinite where the estimator would refuse
         the design's telemetry)."""
         try:
-            return [self.value(self.exact(design, sc)) for sc in self.scenarios]
+            return [self.value(info) for info in self.exact_all(design, self.scenarios)]
         except TelemetryError:
             return [math.inf] * len(self.scenarios)
 
@@ -374,6 +446,13 @@ class DesignProblem:
     def exact(self, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
         """The exact information of ``design`` in ``scenario``."""
         return self.model.exact(self, design, scenario)
+
+    def exact_all(self, design: Design, scenarios: tuple[Scenario, ...]) -> list[np.ndarray]:
+        """:meth:`exact` in each of ``scenarios`` (one filter pass per loop where the information model can)."""
+        fn = getattr(self.model, "exact_all", None)
+        if fn is None:
+            return [self.exact(design, sc) for sc in scenarios]
+        return fn(self, design, scenarios)
 
     def finalised(self, design: Design) -> Design:
         return self.model.finalised(self, design)

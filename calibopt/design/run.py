@@ -389,7 +389,7 @@ def expected_rms(problem: DesignProblem, design: Design, S: np.ndarray) -> dict[
     the prior-weighted mean of each model's exact covariance mapped by ``S`` (the expected set,
     :mod:`calibopt.design.scenarios`; each model's estimator knowing that model)."""
     ss = problem.with_options(robust=RobustMode.EXPECTED).scenarios
-    var = sum(sc.weight * np.diag(S @ np.linalg.inv(problem.exact(design, sc)) @ S.T) for sc in ss)
+    var = sum(sc.weight * np.diag(S @ np.linalg.inv(info) @ S.T) for sc, info in zip(ss, problem.exact_all(design, ss)))
     return {ax: float(math.sqrt(x)) for ax, x in zip(AXES, var)}
 
 
