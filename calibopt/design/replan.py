@@ -300,6 +300,12 @@ def fit_prefix(tel: Telemetry, study: Study) -> PrefixFit:
     keys = est["covariance"]["keys"]
     idx = [keys.index(kk) for kk in COMBO_KEYS]
     cov = np.asarray(est["covariance"]["matrix"])[np.ix_(idx, idx)]
+    fitted = (est.get("nuisance") or {}).get("stabilisation")
+    if fitted is not None:
+        # estimation.fit_stabilisation: the rest is planned for the attitude loop as fitted (the estimate as the
+        # point the plan is made at; the estimator keeps the declared loop as its prior)
+        study = replace(study, loop=replace(study.loop, stab_time_constant_s=float(fitted["time_constant_s"]),
+                                            stab_attitude_gain_1_s=float(fitted["attitude_gain_1_s"])))
     return PrefixFit(est, np.linalg.inv(cov), k, rec, study)
 
 
@@ -381,6 +387,7 @@ def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool =
         "ratio_replanned_to_planned": {ax: new_rec["predicted_rms_rad"][ax] / plan_rec["predicted_rms_rad"][ax]
                                        for ax in AXES},
         "remaining": rest.as_dict(),
+        "rest_as_planned": plan_rest.as_dict(),
         "optimiser": {"starts": len(starts), "succeeded": sum(r.success for r in starts)},
         "fit_s": t_fit,
         "replan_s": time.perf_counter() - t0,
@@ -393,9 +400,14 @@ def _fit_record(fit: PrefixFit) -> dict[str, Any]:
     if fit.estimate is None:
         return {"status": "not identifiable", "note": fit.noise.get("note", "")}
     e = fit.estimate
-    return {"status": e["status"], "corrections": e["corrections"],
-            "sigma": {k: e["sigma"][k] for k in COMBO_KEYS}, "n_samples_used": e["n_samples_used"],
-            "chi2_per_sample": e["residuals"]["chi2_per_sample"], "slews": e["slews"].get("used")}
+    out = {"status": e["status"], "corrections": e["corrections"],
+           "sigma": {k: e["sigma"][k] for k in COMBO_KEYS}, "n_samples_used": e["n_samples_used"],
+           "chi2_per_sample": e["residuals"]["chi2_per_sample"], "slews": e["slews"].get("used")}
+    loop = (e.get("nuisance") or {}).get("stabilisation")
+    if loop is not None:
+        out["stabilisation"] = {k: loop[k] for k in ("natural_frequency_rad_s", "natural_frequency_sigma_rad_s",
+                                                    "damping", "damping_sigma")}
+    return out
 
 
 def _check_follows(tel: Telemetry, design: Design, study: Study) -> None:

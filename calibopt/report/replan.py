@@ -82,7 +82,12 @@ def figure_programs(r: dict[str, Any]):
     flown = p["stops_flown"]
     tf, yf = _program(flown[:1], flown, 0.0, rate)
     ax.plot(tf, yf, color="black", lw=2, label="flown (telemetry)")
-    tr, yr = _program([{"yaw_deg": yf[-1]}], r["remaining"]["stops"], tf[-1], rate)
+    t0 = p.get("current_stop_start_s", tf[-1])  # the rest's first stop is the current one, from its start
+    planned = r.get("rest_as_planned")
+    if planned is not None:
+        tp, yp = _program([{"yaw_deg": yf[-1]}], planned["stops"], t0, rate)
+        ax.plot(tp, yp, color="grey", lw=1.2, ls="--", label="rest as planned")
+    tr, yr = _program([{"yaw_deg": yf[-1]}], r["remaining"]["stops"], t0, rate)
     ax.plot(tr, yr, color="#1f77b4", lw=1.5, label="re-planned rest")
     ax.axvline(p["t_replan_s"], color="grey", ls=":", lw=1)
     ax.set_xlabel("time from the first stop [s]")
