@@ -296,11 +296,12 @@ def write_replan(result, study: Study, out) -> None:
 
 
 def run_adaptive(study: Study, design, replan_at, draws: int = 1, truth_noise_scale: float = 1.0,
-                 truth_loop_percent: float = 0.0, progress: bool = False) -> dict:
+                 truth_loop_percent: float = 0.0, truth_gaps_s=(), progress: bool = False) -> dict:
     """Fly a design in simulation with re-plans in flight at ``replan_at`` [s from the first stop's start] (fly to T1,
     fit, re-plan, fly on) against it flown as planned, on the same ``draws`` draws (``calibopt run --replan-at``); the
     flight's truth may differ from the declared model (``truth_noise_scale``: every noise sigma times it;
-    ``truth_loop_percent``: the loop that flies off by that share). Returns the record (``fixed`` and ``adaptive`` RMS
+    ``truth_loop_percent``: the loop that flies off by that share; ``truth_gaps_s``: ``[(from, to), ...]`` [s from the
+    window's start] where the Earth sensor is blind unplanned). Returns the record (``fixed`` and ``adaptive`` RMS
     per axis with 95 % intervals; private ``_mc`` the rows per draw)."""
     from calibopt.design.adaptive import Truth, fly_adaptive
     from calibopt.design.replan import design_of
@@ -314,7 +315,11 @@ def run_adaptive(study: Study, design, replan_at, draws: int = 1, truth_noise_sc
     except (TypeError, ValueError):
         raise CalibOptError(f"replan_at: expected times in seconds, got {replan_at!r}") from None
     flown = _with(study, d)
-    truth = Truth(float(truth_noise_scale), float(truth_loop_percent))
+    try:
+        gaps = tuple((float(a), float(b)) for a, b in truth_gaps_s)
+    except (TypeError, ValueError):
+        raise CalibOptError(f"truth_gaps_s: expected (from, to) pairs in seconds, got {truth_gaps_s!r}") from None
+    truth = Truth(float(truth_noise_scale), float(truth_loop_percent), gaps)
     if progress:
         stage(f"run: the design flown with re-plans at {', '.join(f'{t:g}' for t in times)} s and as planned, "
               f"{draws} draw(s)")

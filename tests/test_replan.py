@@ -180,11 +180,13 @@ def test_run_replan_at_flies_both_arms_on_the_same_draws(flown, tmp_path):
     (tmp_path / "design.json").write_text(json.dumps(DESIGN))
     out = tmp_path / "ad"
     rc = main(["run", str(tmp_path / "s.yaml"), "--design", str(tmp_path / "design.json"), "--replan-at", "1000",
-               "--draws", "2", "--truth-noise-scale", "2", "--out", str(out)])
+               "--draws", "2", "--truth-noise-scale", "2", "--truth-gap", "600,700", "--out", str(out)])
     assert rc == 0
     assert {"results.json", "mc.csv", "design_flown.json", "report.html"} <= {p.name for p in out.iterdir()}
     r = json.loads((out / "results.json").read_text())
     assert r["truth"]["noise_scale"] == 2.0 and r["replan_at_s"] == [1000.0]
+    assert r["truth"]["unplanned_gaps_s"] == [[600.0, 700.0]]
+    assert r["draw_0"]["replans"][0]["fit"]["n_samples_used"] == 1001 - 100  # the unplanned gap's samples missing
     assert r["fixed"]["n_draws"] + r["fixed"]["n_failed"] == 2 and r["adaptive"]["n_draws"] >= 1
     noise = r["draw_0"]["replans"][0]["noise"]
     assert noise["re_estimated"] and noise["scale"] == pytest.approx(2.0, rel=0.15)

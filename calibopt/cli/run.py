@@ -40,9 +40,9 @@ def command(args: argparse.Namespace) -> int:
         note = window_note(before, study)
         inputs.append(Path(args.design))
     out = Path(args.out) if args.out else Path("reports") / safe_name(study.name)
-    adaptive_opts = (args.draws, args.truth_noise_scale, args.truth_loop_percent)
+    adaptive_opts = (args.draws, args.truth_noise_scale, args.truth_loop_percent, args.truth_gap)
     if args.replan_at is None and any(v is not None for v in adaptive_opts):
-        raise CalibOptError("--draws, --truth-noise-scale and --truth-loop-percent go with --replan-at")
+        raise CalibOptError("--draws, --truth-noise-scale, --truth-loop-percent and --truth-gap go with --replan-at")
     if args.replan_at is not None and design is None:
         raise CalibOptError("--replan-at re-plans a design in flight: give it with --design design.json")
     check_output_dir(out, inputs)  # before the flight: a run that cannot write its folder does not fly
@@ -77,7 +77,8 @@ def _adaptive(args: argparse.Namespace, study, design, out: Path, inputs: list[P
     """``--replan-at``: the design flown with re-plans in flight against it flown as planned, on the same draws."""
     rec = calibopt.run_adaptive(study, design, args.replan_at, draws=args.draws or 1,
                                 truth_noise_scale=args.truth_noise_scale or 1.0,
-                                truth_loop_percent=args.truth_loop_percent or 0.0, progress=True)
+                                truth_loop_percent=args.truth_loop_percent or 0.0,
+                                truth_gaps_s=tuple(args.truth_gap or ()), progress=True)
     calibopt.write_adaptive(rec, study, out, inputs)
     f, a = rec["fixed"]["rms_rad"], rec["adaptive"]["rms_rad"]
     print(f"calibopt: {study.name}: re-planned at {', '.join(f'{t:g}' for t in rec['replan_at_s'])} s over "
@@ -97,6 +98,16 @@ def _times(text: str) -> tuple[float, ...]:
     return out
 
 
+def _window(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FROM,TO in seconds, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
+        raise argparse.ArgumentTypeError(f"expected 0 <= FROM < TO, got {text!r}")
+    return a, b
+
+
 def add_parser(sub) -> None:
     """Register the command and its options on the subcommand parser ``sub``."""
     run = sub.add_parser("run", help="run a calibration study (default: the embedded paper_fig3)")
@@ -109,6 +120,9 @@ def add_parser(sub) -> None:
     run.add_argument("--draws", type=_draws, help="with --replan-at: draws of both arms, >= 2 (default: one flight)")
     run.add_argument("--truth-noise-scale", type=float, metavar="K",
                      help="with --replan-at: the flight's every noise sigma K times the declared")
+    run.add_argument("--truth-gap", type=_window, action="append", metavar="FROM,TO",
+                     help="with --replan-at: the Earth sensor blind from FROM to TO [s from the window's start] "
+                          "without the design having planned for it (repeat for more)")
     run.add_argument("--truth-loop-percent", type=float, metavar="P",
                      help="with --replan-at: the loop that flies P %% off the declared (a finite attitude loop's "
                           "natural frequency; with the ideal attitude loop the gyrocompass gains)")

@@ -12,7 +12,8 @@ arms alike, so the comparison is the designs'.
 The truth may differ from the declared model (what the re-plan is for): ``truth_noise_scale`` multiplies every noise
 sigma of the flight; ``truth_loop_percent`` puts the loop that flies off by that share: a finite attitude loop's
 natural frequency (:func:`calibopt.design.scenarios.loop_varied`), else (the ideal attitude loop) the gyrocompass's
-gains k1, k2, k3 as the flight software runs them. The estimator and the re-plans assume the declared model.
+gains k1, k2, k3 as the flight software runs them; ``truth_gaps_s`` blinds the Earth sensor in windows the design did
+not plan for. The estimator and the re-plans assume the declared model (the fits see the missing samples).
 """
 
 from __future__ import annotations
@@ -46,6 +47,9 @@ class Truth:
 
     noise_scale: float = 1.0
     loop_percent: float = 0.0
+    #: windows ``(start, end)`` [s from the window's start] where the Earth sensor is blind without the design having
+    #: planned for it (the sun in its field of view, unforeseen): their samples are missing from the flight
+    gaps_s: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
         if not (math.isfinite(self.noise_scale) and self.noise_scale > 0):
@@ -54,6 +58,10 @@ class Truth:
         if not (math.isfinite(self.loop_percent) and -90 < self.loop_percent < 900):
             raise ConfigError("--truth-loop-percent", f"must lie in (-90, 900), got {self.loop_percent!r}",
                               "e.g. 30 for a loop 30 % faster than declared")
+        for a, b in self.gaps_s:
+            if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
+                raise ConfigError("--truth-gap", f"expected FROM,TO with 0 <= FROM < TO [s], got {a:g},{b:g}",
+                                  "e.g. --truth-gap 800,1400 (seconds from the maneuver window's start)")
 
     @property
     def gains_factor(self) -> float:
@@ -75,6 +83,7 @@ class Truth:
     def as_dict(self, study: Study) -> dict[str, Any]:
         ideal = study.loop.stabilisation is Stabilisation.IDEAL
         return {"noise_scale": self.noise_scale, "loop_percent": self.loop_percent,
+                "unplanned_gaps_s": [list(g) for g in self.gaps_s],
                 "loop_varied": None if not self.loop_percent else (
                     "the gyrocompass gains k1, k2, k3 (ideal attitude loop)" if ideal else
                     "the attitude loop's natural frequency")}
@@ -96,7 +105,7 @@ def fly_draw(study: Study, truth: Truth, design: Design, i: int) -> Telemetry:
     y = res.trace[0]
     tel = Telemetry(prog.t0_s + prog.times_s()[::every], prog.yaw_at_steps()[::every], y[:, 3], y[:, 4], y[:, 5], 0,
                     True)
-    gaps = study.design.data_gaps_s
+    gaps = tuple(study.design.data_gaps_s) + tuple(truth.gaps_s)  # the planned blind windows and the others
     if gaps:
         keep = ~in_gaps(tel.t_s - prog.t0_s + design.entry_slew_s, gaps)
         tel = replace(tel, program_knots=prog.knot_table()).keep(keep)

@@ -341,12 +341,15 @@ def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit)
     # design.slew_robust: the whole flight's stops alone no worse than the four-position maneuver of the whole budget
     # (the bound the plan was designed to: a slew-robust plan stays slew-robust); the rest as planned is the fallback
     # where no start meets it
-    bound = base.stops_reference if base.options.slew_robust else None
-    return replace(base, options=opts, model=model, start_yaw_rad=prefix.start_yaw_rad,
-                   end_yaw_rad=design.end_yaw_rad,
-                   gain_bounds=tuple((g, g) for g in design.gains) if pinned else base.gain_bounds,
-                   reference=rest_as_planned(design, prefix), stops_bound=bound,
-                   first_stop=(prefix.yaw_rad, prefix.first_dwell_min_s)), base
+    out = replace(base, options=opts, model=model, start_yaw_rad=prefix.start_yaw_rad,
+                  end_yaw_rad=design.end_yaw_rad,
+                  gain_bounds=tuple((g, g) for g in design.gains) if pinned else base.gain_bounds,
+                  reference=rest_as_planned(design, prefix), first_stop=(prefix.yaw_rad, prefix.first_dwell_min_s))
+    if base.options.slew_robust:
+        # where the flight so far has lost what made the plan slew-robust (an unplanned blind window), the plan's own
+        # stops-only error is the bound: a re-plan never makes the fallback worse than continuing would
+        out = replace(out, stops_bound=np.maximum(base.stops_reference, out.stops_excess_model(out.reference)))
+    return out, base
 
 
 def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool = True) -> dict[str, Any]:
@@ -366,7 +369,8 @@ def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool =
     problem, whole_problem = replan_problem(study, design, prefix, fit)
     plan_rest = problem.reference
     as_planned = problem.exact(plan_rest)
-    ref = stops_reference(whole_problem) if problem.slew_robust else None
+    ref = (np.maximum(stops_reference(whole_problem), problem.stops_excess(plan_rest)) if problem.slew_robust
+           else None)
     try:
         best, starts = optimise(problem, parallel=parallel, warm=(plan_rest,), reference=ref)
     except DesignError:  # no start feasible (the rest as planned among them): the plan stands

@@ -151,6 +151,8 @@ def write_adaptive_report(r: dict[str, Any], out: Path) -> None:
              ("re-planned at", ", ".join(f"{x:g} s" for x in r["replan_at_s"]) + " from the first stop's start"),
              ("truth", f"every noise sigma x {t['noise_scale']:g}"
                        + (f"; {t['loop_varied']} {t['loop_percent']:+g} %" if t["loop_varied"] else "")
+                       + "".join(f"; the Earth sensor blind {a:g}-{b:g} s, unplanned" for a, b in
+                                 t.get("unplanned_gaps_s", []))
                        + " (the estimator and the re-plans assume the declared model)"),
              ("draws", f"{r['draws']} (seed {r['seed']}); a re-plan took {r['replan_s_mean']:.1f} s on average")]
     env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
