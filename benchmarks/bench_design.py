@@ -18,7 +18,7 @@ wall time of each stage. The peers measured in the same run:
 variants), ``sweep_s``, ``pareto_s``, ``monte_carlo_s``, ``draws``, ``fits_per_s``, ``single_fit_ms``,
 ``single_fit_reset_ms``, ``fits_per_s_ratio``, ``parallel_efficiency``, ``mc_chunk_s``,
 ``mc_chunk_s_previous_release``, ``replan_s`` (``calibopt replan``'s fit of the chosen design's first
-45 % and the re-optimisation of the rest, every core; target <= 10 s on 2 cores for realistic_leo), ``replan_fit_s``
+55 % and the re-optimisation of the rest, every core; target <= 10 s on 2 cores for realistic_leo), ``replan_fit_s``
 and ``replan_to_optimise_ratio`` (against the whole design's IPOPT of the same run).
 """
 
@@ -86,7 +86,7 @@ def parallel_efficiency(study, chunk: int) -> dict:
             "parallel_efficiency": serial / (cores * par)}
 
 
-def replan_seconds(study, results, share: float = 0.45) -> dict:
+def replan_seconds(study, results, share: float = 0.55) -> dict:
     """``calibopt replan`` on the chosen design of ``results``: its flight (draw 0) cut at ``share`` of the window,
     fitted and the rest re-optimised [s] (:func:`calibopt.design.replan.replan_design`, every core)."""
     from calibopt.calibration import simulate_telemetry
@@ -173,7 +173,7 @@ def main(argv=None) -> int:
           f"{eff['serial_s']:.2f} s, on {eff['cores']} cores {eff['parallel_s']:.2f} s: "
           f"{eff['parallel_efficiency']:.2f} (target >= 0.85)")
     print(f"re-plan from {rp['t_cut_s']:.0f} s of the chosen design's flight: {rp['replan_s']:.1f} s (fit "
-          f"{rp['replan_fit_s']:.1f} s; target <= 10 s on 2 cores), x{out['replan_to_optimise_ratio']:.2f} the whole "
+          f"{rp['replan_fit_s']:.2f} s; target <= 10 s on 2 cores), x{out['replan_to_optimise_ratio']:.2f} the whole "
           "design's IPOPT")
     if prev is not None:
         print(f"Monte Carlo chunk of 8 draws on one core: {chunk_now['mc_chunk_s']:.2f} s; previous release "
