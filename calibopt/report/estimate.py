@@ -18,7 +18,7 @@ from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E40
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from calibopt.choices import SlewHandling  # noqa: E402
-from calibopt.report.study import _png, text_lines  # noqa: E402
+from calibopt.report.study import _png, key_value_page, text_lines  # noqa: E402
 
 #: Lags of the autocorrelation plot [samples].
 MAX_LAG = 60
@@ -150,16 +150,7 @@ def write_estimate_report(result: dict[str, Any], corrections: dict[str, Any], o
         no_residuals=res is None, method=result.get("method"))
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": title}) as pdf:
-        fig = plt.figure(figsize=(8.27, 11.69))
-        ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
-        ax.axis("off")
-        ax.text(0, 1.0, title, fontsize=14, weight="bold", transform=ax.transAxes, va="top")
-        y = 0.955
-        for w in warnings:
-            y = text_lines(ax, y, "Warning: " + w, None, 8, color="#b00000") - 0.004
-        for k, v in rows:
-            ax.text(0, y, k, fontsize=8.5, transform=ax.transAxes, va="top", weight="bold")
-            y = text_lines(ax, y, v, None, 8.5, x=0.25) - 0.002
+        fig, ax, y = key_value_page(title, rows, warnings)
         if res is None:
             text_lines(ax, y - 0.01, f"{result.get('method')} gives no residual series (lsq does).", None, 8.5)
         pdf.savefig(fig)

@@ -16,7 +16,7 @@ from jinja2 import Environment, FileSystemLoader, select_autoescape  # noqa: E40
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from calibopt.model.names import AXES  # noqa: E402
-from calibopt.report.study import _png, text_lines  # noqa: E402
+from calibopt.report.study import _png, key_value_page, text_lines  # noqa: E402
 from calibopt.units import ARCSEC  # noqa: E402
 
 
@@ -109,14 +109,7 @@ def write_replan_report(r: dict[str, Any], out: Path) -> None:
                                                    draws=(r.get("monte_carlo") or {}).get("draws"))
     (out / "report.html").write_text(html, encoding="utf-8")
     with PdfPages(out / "report.pdf", metadata={"Title": title}) as pdf:
-        page = plt.figure(figsize=(8.27, 11.69))
-        ax = page.add_axes([0.06, 0.04, 0.88, 0.92])
-        ax.axis("off")
-        ax.text(0, 1.0, title, fontsize=14, weight="bold", transform=ax.transAxes, va="top")
-        y = 0.955
-        for k, v in rows:
-            ax.text(0, y, k, fontsize=8.5, transform=ax.transAxes, va="top", weight="bold")
-            y = text_lines(ax, y, v, None, 8.5, x=0.25) - 0.002
+        page, ax, y = key_value_page(title, rows)
         y -= 0.02
         ax.text(0, y, "Predicted and Monte Carlo RMS post-calibration excess error [arcsec] (95 % interval)",
                 fontsize=9, weight="bold", transform=ax.transAxes, va="top")

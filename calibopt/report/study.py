@@ -288,6 +288,22 @@ def _table(ax, rows: list[dict[str, str]], y: float, title: str, height: float) 
     t.set_fontsize(7)
 
 
+def key_value_page(title: str, rows, warnings=()):
+    """An A4 page: ``title``, the ``warnings`` in red, then ``rows`` of ``(key, text)``; returns ``(figure, axes,
+    y)`` with ``y`` the height [axes fraction] below the last row."""
+    fig = plt.figure(figsize=(8.27, 11.69))
+    ax = fig.add_axes([0.06, 0.04, 0.88, 0.92])
+    ax.axis("off")
+    ax.text(0, 1.0, title, fontsize=14, weight="bold", transform=ax.transAxes, va="top")
+    y = 0.955
+    for w in warnings:
+        y = text_lines(ax, y, "Warning: " + w, None, 8, color="#b00000") - 0.004
+    for k, v in rows:
+        ax.text(0, y, k, fontsize=8.5, transform=ax.transAxes, va="top", weight="bold")
+        y = text_lines(ax, y, v, None, 8.5, x=0.25) - 0.002
+    return fig, ax, y
+
+
 def text_lines(ax, y: float, text: str, width: int | None, fontsize: float, x: float = 0.0, **kw) -> float:
     """``text`` wrapped from ``(x, y)`` (axes fraction) down, at ``width`` characters or (None) at what fits between
     ``x`` and the axes' right edge in this font size; returns the next free ``y``, so blocks never overlap."""
