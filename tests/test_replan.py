@@ -86,6 +86,11 @@ def test_the_fits_information_is_the_prefixs_and_the_replan_is_no_worse_than_the
     assert out["as_planned"]["criterion"] == pytest.approx(whole, rel=0.05)
     assert out["kept_plan"] or out["replanned"]["criterion"] < out["as_planned"]["criterion"]
     rest = out["_rest"]
+    # the design model continues the completed stops' filter state: it scores the whole flight as the exact one does
+    plan_rest = rest_as_planned(plan, p)
+    model = problem.value(np.array(problem.info_fn(len(plan_rest.yaw_rad), False)(
+        plan_rest.yaw_rad, plan_rest.dwell_s, plan_rest.gains, plan_rest.entry_slew_s)))
+    assert model == pytest.approx(out["as_planned"]["criterion"], rel=0.08)
     assert rest.start_yaw_rad == pytest.approx(p.start_yaw_rad)
     assert problem.duration_s(rest) <= problem.t_max_s + 1e-9
     assert out["budget"]["remaining_s"] == pytest.approx(1500.0 - p.window_start_s)

@@ -32,6 +32,7 @@ against which designs are finally compared.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -297,10 +298,61 @@ def _profiled_slew(z, psi0, delta, sign, rate: float, accel: float, n: int, par,
     return _segment_function(lay, n)(z, s, ca.repmat(par, 1, n))[:, -1], dur
 
 
+def _layout(noise: NoiseDensities, scale_factors: bool) -> _Layout:
+    return _Layout(noise.markov_rad > 0, noise.telemetry_every > 1, N_NUIS, 3 if scale_factors else 0)
+
+
+def _initial_state(lay: _Layout, noise: NoiseDensities):
+    """The design filter's state at the flight's start: the Gauss-Markov error stationary, the initial attitude
+    unknown (its columns of ``M`` the identity), no information yet."""
+    P = ca.DM.zeros(lay.nz, lay.nz)
+    if lay.gm:
+        P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
+    M = ca.DM.zeros(lay.nz, lay.n_th)
+    M[:3, :N_NUIS] = ca.DM.eye(3)
+    return lay.pack(P, M, ca.DM.zeros(lay.n_th, lay.n_th))
+
+
+def _slew(z, psi_from, delta, sign, rate: float, accel: float | None, n_rk: int, par, lay: _Layout, t, gaps):
+    """A slew of ``delta >= 0`` from ``psi_from`` turning ``sign``: ``(state, time after it)``."""
+    if accel:
+        z, dur = _profiled_slew(z, psi_from, delta, sign, rate, accel, n_rk, par, lay, t, gaps)
+    else:
+        dur = delta / rate
+        z = _segment(z, psi_from, sign * rate, dur, n_rk, par, lay, t, gaps)
+    return z, t + dur
+
+
+def _propagate(z, t, psi, dwell, rate: float, accel: float | None, n_rk_stop: int, n_rk_slew: int, slew_signs, par,
+               lay: _Layout, gaps):
+    """The stops ``psi`` held ``dwell`` and the slews between them from state ``z`` at ``t``: ``(state, time)``."""
+    n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
+    for i in range(n):
+        if i > 0:
+            sign = 1.0 if slew_signs is None else slew_signs[i - 1]
+            z, t = _slew(z, psi[i - 1], sign * (psi[i] - psi[i - 1]), sign, rate, accel, n_rk_slew, par, lay, t, gaps)
+        z = _segment(z, psi[i], 0.0, dwell[i], n_rk_stop, par, lay, t, gaps)
+        t = t + dwell[i]
+    return z, t
+
+
+def state_after(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
+                scale_factors: bool, t_first: float = 0.0, gaps: tuple[tuple[float, float], ...] = (),
+                slew_acceleration_rad_s2: float | None = None, slew_signs=None, n_rk_stop: int = 32,
+                n_rk_slew: int = 8) -> tuple[float, ...]:
+    """The design filter's state (packed ``P, M, I``) after the stops ``psi`` held ``dwell`` from the flight's start
+    (numbers): where a re-plan's rest continues from (``information_graph(start=...)``)."""
+    lay = _layout(noise, scale_factors)
+    par = _sub_parameters(w0_rad_s, gains, noise)
+    z, _ = _propagate(_initial_state(lay, noise), t_first, list(psi), list(dwell), slew_rate_rad_s,
+                      slew_acceleration_rad_s2, n_rk_stop, n_rk_slew, slew_signs, par, lay, gaps)
+    return tuple(float(v) for v in np.array(ca.evalf(z)).ravel())
+
+
 def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains, noise: NoiseDensities,
                       n_rk_stop: int = 32, n_rk_slew: int = 8, slew_signs=None, scale_factor_prior: float = 0.0,
                       t_first=0.0, gaps: tuple[tuple[float, float], ...] = (), raw_scale_factors: bool = False,
-                      slew_acceleration_rad_s2: float | None = None):
+                      slew_acceleration_rad_s2: float | None = None, start=None):
     """Information (8 x 8: nuisance then the five combinations) of stops ``psi`` held ``dwell``.
 
     ``psi``, ``dwell``, ``gains`` may be CasADi MX (design variables). Slews go from stop to
@@ -314,32 +366,23 @@ def information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: float, gains
     window's start (:func:`recorded_fraction`). ``raw_scale_factors``: the scale factors' columns kept and no prior
     on them (11 x 11: initial attitude, scale factors, combinations), for :func:`scenario_marginals`.
     ``slew_acceleration_rad_s2``: the slews' acceleration limit (trapezoid or triangle profiles,
-    :func:`_profiled_slew`); None: at the rate limit throughout.
+    :func:`_profiled_slew`); None: at the rate limit throughout. ``start``: ``(state, psi_from, psi_to)``, a flight
+    so far (:func:`state_after`, its last stop at ``psi_from``) these stops continue, from the slew into ``psi_to``
+    (the first stop's yaw, fixed) the short way; ``t_first`` and the gaps then count from that slew's start.
     """
-    n = psi.shape[0] if hasattr(psi, "shape") else len(psi)
-    n_sf = 3 if scale_factor_prior > 0 or raw_scale_factors else 0
-    lay = _Layout(noise.markov_rad > 0, noise.telemetry_every > 1, N_NUIS, n_sf)
-    n_th = lay.n_th
+    lay = _layout(noise, scale_factor_prior > 0 or raw_scale_factors)
+    n_th, n_sf = lay.n_th, lay.n_sf
     par = _sub_parameters(w0_rad_s, gains, noise)
-    P = ca.DM.zeros(lay.nz, lay.nz)
-    if lay.gm:
-        P[3:, 3:] = noise.markov_rad**2 * ca.DM.eye(2)
-    M = ca.DM.zeros(lay.nz, n_th)
-    M[:3, :N_NUIS] = ca.DM.eye(3)
-    z = lay.pack(P, M, ca.DM.zeros(n_th, n_th))
-    t = t_first
-    for i in range(n):
-        if i > 0:
-            sign = 1.0 if slew_signs is None else slew_signs[i - 1]
-            if slew_acceleration_rad_s2:
-                z, dur = _profiled_slew(z, psi[i - 1], sign * (psi[i] - psi[i - 1]), sign, slew_rate_rad_s,
-                                        slew_acceleration_rad_s2, n_rk_slew, par, lay, t, gaps)
-            else:
-                dur = sign * (psi[i] - psi[i - 1]) / slew_rate_rad_s
-                z = _segment(z, psi[i - 1], sign * slew_rate_rad_s, dur, n_rk_slew, par, lay, t, gaps)
-            t = t + dur
-        z = _segment(z, psi[i], 0.0, dwell[i], n_rk_stop, par, lay, t, gaps)
-        t = t + dwell[i]
+    if start is None:
+        z, t = _initial_state(lay, noise), t_first
+    else:
+        # the flight so far's filter state, then the slew from its last stop into the first of these (the short way)
+        z, t = ca.DM(start[0]), 0.0
+        delta = math.remainder(float(start[2]) - float(start[1]), 2 * math.pi)
+        z, t = _slew(z, float(start[2]) - delta, abs(delta), 1.0 if delta >= 0 else -1.0, slew_rate_rad_s,
+                     slew_acceleration_rad_s2, n_rk_slew, par, lay, t, gaps)
+    z, t = _propagate(z, t, psi, dwell, slew_rate_rad_s, slew_acceleration_rad_s2, n_rk_stop, n_rk_slew, slew_signs,
+                      par, lay, gaps)
     I = lay.unpack(z)[2]
     I = 0.5 * (I + I.T)
     if raw_scale_factors:
@@ -418,14 +461,15 @@ def stops_only_information_graph(psi, dwell, slew_rate_rad_s: float, w0_rad_s: f
 def stops_only_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
                                     noise: NoiseDensities, n_rk_stop: int = 32,
                                     gaps: tuple[tuple[float, float], ...] = (),
-                                    slew_acceleration_rad_s2: float | None = None) -> ca.Function:
+                                    slew_acceleration_rad_s2: float | None = None, slew_signs=None) -> ca.Function:
     """``F(psi[n], dwell[n], t_first) -> stops-only information (5 x 5)`` as a CasADi Function (``t_first``: the
     first stop's start [s] from the window's start, where the data gaps ``gaps`` are counted from)."""
     psi = ca.MX.sym("psi", n_stops)
     dwell = ca.MX.sym("dwell", n_stops)
     t_first = ca.MX.sym("t_first")
     info = stops_only_information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop=n_rk_stop,
-                                        t_first=t_first, gaps=gaps, slew_acceleration_rad_s2=slew_acceleration_rad_s2)
+                                        t_first=t_first, gaps=gaps, slew_acceleration_rad_s2=slew_acceleration_rad_s2,
+                                        slew_signs=slew_signs)
     return ca.Function(f"stops_only_info_{n_stops}", [psi, dwell, t_first], [info], ["psi", "dwell", "t_first"],
                        ["info"])
 
@@ -492,3 +536,17 @@ def scenario_marginals(raw, scales: list[tuple[float, float]], scale_factors: bo
         inn = info[:n_nuis, :n_nuis] + 1e-30 * ca.DM.eye(n_nuis)
         out.append(info[n_nuis:, n_nuis:] - info[n_nuis:, :n_nuis] @ ca.solve(inn, info[:n_nuis, n_nuis:]))
     return out
+
+
+def continued_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
+                                   noise: NoiseDensities, start, gains_free: bool = False, **kw) -> ca.Function:
+    """:func:`information_function` of ``n`` stops continuing a flight so far (``start``, :func:`information_graph`):
+    the whole flight's marginal information (5 x 5), the flight so far's included."""
+    psi = ca.MX.sym("psi", n_stops)
+    dwell = ca.MX.sym("dwell", n_stops)
+    g = ca.MX.sym("gains", 3)
+    t_first = ca.MX.sym("t_first")
+    gains_used = (g[0], g[1], g[2]) if gains_free else gains
+    info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, start=start, **kw)
+    return ca.Function(f"co_design_continued_info_{n_stops}", [psi, dwell, g, t_first], [marginal(info, 1e-30)],
+                       ["psi", "dwell", "gains", "t_first"], ["info"])

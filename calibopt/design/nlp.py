@@ -81,8 +81,10 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     # budget is then conservative; the design as flown is fitted into it exactly, maneuvers.finalise)
     n_slews = (n - 1) + sum(y is not None for y in (problem.start_yaw_rad, problem.end_yaw_rad))
     profile_s = n_slews * rate / problem.slew_acceleration_rad_s2 if problem.slew_acceleration_rad_s2 else 0.0
-    cons = ([psi[1:] - psi[:-1]] if n > 1 else []) + [psi[-1] - psi[0],
-            ca.sum1(frac) * T + (psi[-1] - psi[0]) / rate + ca.sum1(e_io) * T + profile_s]
+    # the yaws increase (or, problem.descending, decrease): each slew's sweep and the whole sweep are positive
+    sweep = psi[0] - psi[-1] if problem.descending else psi[-1] - psi[0]
+    steps = psi[:-1] - psi[1:] if problem.descending else psi[1:] - psi[:-1]
+    cons = ([steps] if n > 1 else []) + [sweep, ca.sum1(frac) * T + sweep / rate + ca.sum1(e_io) * T + profile_s]
     lb = [0.0] * (n - 1) + [0.0, 0.0]
     # a gap over 180 deg would be flown the short way; with keep_out_slews the slews turn along the allowed sector
     ub = [2 * math.pi if problem.keep_out_slews else math.pi] * (n - 1) + [2 * math.pi, T]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -71,16 +71,17 @@ def _spread(psi: np.ndarray, lo: np.ndarray, hi: np.ndarray, gap_rad: float = ma
 def _active(problem: DesignProblem, n: int, x: np.ndarray, gains_free: bool) -> list[str]:
     psi, frac = x[:n], x[n:2 * n]
     out = []
-    total = (frac.sum() + x[2 * n + 3:2 * n + 5].sum()) * problem.t_max_s + (psi[-1] - psi[0]) / problem.slew_rate_rad_s
+    sweep_s = abs(psi[-1] - psi[0]) / problem.slew_rate_rad_s
+    total = (frac.sum() + x[2 * n + 3:2 * n + 5].sum()) * problem.t_max_s + sweep_s
     if total >= problem.t_max_s * (1 - 1e-6):
         out.append("total time = T_max")
     for i, d in enumerate(frac * problem.t_max_s):
         if d <= problem.min_dwell_s * (1 + 1e-6):
             out.append(f"dwell {i + 1} = min_dwell")
     for i in range(n - 1):
-        if psi[i + 1] - psi[i] <= 1e-6:
+        if abs(psi[i + 1] - psi[i]) <= 1e-6:
             out.append(f"stops {i + 1},{i + 2} merge")
-    if psi[-1] - psi[0] >= 2 * math.pi * (1 - 1e-6):
+    if abs(psi[-1] - psi[0]) >= 2 * math.pi * (1 - 1e-6):
         out.append("sweep = 360 deg")
     if gains_free:
         for j, (lo, hi) in enumerate(problem.gain_bounds):
@@ -112,11 +113,15 @@ def _solve_stop_count(problem: DesignProblem, n: int, gains_free: bool, starts: 
         fixed = (math.remainder(fixed[0], 2 * math.pi), fixed[1])
     for label, psi0, *dwell0 in starts:
         t0 = time.perf_counter()
+        if problem.descending and not dwell0:  # the start mirrored: its yaws decrease from the first
+            psi0 = np.asarray(psi0, dtype=float)
+            psi0 = 2 * psi0[0] - psi0
+            label = f"{label}, descending"
         if fixed is not None:  # every start from the fixed first stop on
             psi0 = np.asarray(psi0, dtype=float)
             psi0 = psi0 - psi0[0] + fixed[0] if not dwell0 else np.concatenate([[fixed[0]], psi0[1:]])
         rate = problem.slew_rate_rad_s
-        slew = (psi0[-1] - psi0[0]) / rate  # (an acceleration limit's rate / accel per slew, too)
+        slew = abs(psi0[-1] - psi0[0]) / rate  # (an acceleration limit's rate / accel per slew, too)
         if problem.slew_acceleration_rad_s2:
             slew += (n + 1) * rate / problem.slew_acceleration_rad_s2
         # the start and end yaws on the turn nearest the first and last stops of this start (the slews' branch)
@@ -249,8 +254,15 @@ def optimise(problem: DesignProblem, progress=None,
         progress(0, n_total)
     # the largest stop counts (the longest) first
     jobs = [(problem, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
+    if problem.both_ways and not problem.keep_out_yaw_rad:
+        # the other way round too: the equally spaced start of every stop count mirrored
+        down = replace(problem, descending=True, both_ways=False)
+        jobs += [(down, n, gains_free, starts[:1], robust, ref_exact) for n, starts in tasks if n > 1]
+        n_total = sum(len(j[3]) for j in jobs)
+        if progress:
+            progress(0, n_total)
     for out in map_on_cores(_solve_stop_count, jobs, serial=not parallel,
-                            first=sorted(range(len(jobs)), key=lambda i: -tasks[i][0])):
+                            first=sorted(range(len(jobs)), key=lambda i: -jobs[i][1])):
         results.extend(out)
         if progress:
             progress(len(results), n_total)

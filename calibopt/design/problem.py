@@ -48,20 +48,22 @@ from calibopt.sections import DesignOptions, Study, Uncertainty
 @functools.lru_cache(maxsize=64)
 def _info_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
                    noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factor_prior: float = 0.0,
-                   gaps: tuple[tuple[float, float], ...] = (), accel: float | None = None) -> ca.Function:
+                   gaps: tuple[tuple[float, float], ...] = (), accel: float | None = None,
+                   signs: tuple[float, ...] | None = None) -> ca.Function:
     """:func:`information_function`, cached on every input it depends on."""
     return information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, gains_free=gains_free,
                                 n_rk_stop=n_rk_stop, scale_factor_prior=scale_factor_prior, gaps=gaps,
-                                slew_acceleration_rad_s2=accel)
+                                slew_acceleration_rad_s2=accel, slew_signs=signs)
 
 
 @functools.lru_cache(maxsize=64)
 def _raw_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
                   noise: NoiseDensities, gains_free: bool, n_rk_stop: int, scale_factors: bool,
-                  gaps: tuple[tuple[float, float], ...] = (), accel: float | None = None) -> ca.Function:
+                  gaps: tuple[tuple[float, float], ...] = (), accel: float | None = None,
+                  signs: tuple[float, ...] | None = None) -> ca.Function:
     """:func:`raw_information_function`, cached on every input it depends on."""
     return raw_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, scale_factors, gains_free=gains_free,
-                                    n_rk_stop=n_rk_stop, gaps=gaps, slew_acceleration_rad_s2=accel)
+                                    n_rk_stop=n_rk_stop, gaps=gaps, slew_acceleration_rad_s2=accel, slew_signs=signs)
 
 
 def _exact_marginals(raw: np.ndarray, scales: list[tuple[float, float]], scale_factors: bool) -> list[np.ndarray]:
@@ -82,8 +84,8 @@ def _exact_marginals(raw: np.ndarray, scales: list[tuple[float, float]], scale_f
 @functools.lru_cache(maxsize=64)
 def _stops_function(n: int, slew_rate_rad_s: float, w0_rad_s: float, gains: tuple[float, float, float],
                     noise: NoiseDensities, n_rk_stop: int, gaps: tuple[tuple[float, float], ...] = (),
-                    accel: float | None = None) -> ca.Function:
-    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop, gaps, accel)
+                    accel: float | None = None, signs: tuple[float, ...] | None = None) -> ca.Function:
+    return stops_only_information_function(n, slew_rate_rad_s, w0_rad_s, gains, noise, n_rk_stop, gaps, accel, signs)
 
 
 #: Sub-steps per stop of the stops-only model at most (it carries 3 nuisance states per stop; long budgets with
@@ -157,7 +159,7 @@ class GyrocompassModel:
         sf = scenario.scale_factor_sigma(problem.scale_factor_prior)
         return _info_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                               noise, gains_free, problem.n_rk(n), sf, problem.data_gaps_s,
-                              problem.slew_acceleration_rad_s2)
+                              problem.slew_acceleration_rad_s2, problem.slew_signs(n))
 
     def exact(self, problem: DesignProblem, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
         return exact_information(design, scenario.applied(self._study(problem)))
@@ -166,7 +168,7 @@ class GyrocompassModel:
         """The design model's information before any prior (:func:`raw_information_function`)."""
         return _raw_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                              problem.noise, gains_free, problem.n_rk(n), scale_factors, problem.data_gaps_s,
-                             problem.slew_acceleration_rad_s2)
+                             problem.slew_acceleration_rad_s2, problem.slew_signs(n))
 
     def exact_all(self, problem: DesignProblem, design: Design, scenarios: tuple[Scenario, ...]) -> list[np.ndarray]:
         """:meth:`exact` in each of ``scenarios``, with one filter pass per loop: the models differing only in the
@@ -201,7 +203,7 @@ class GyrocompassModel:
     def stops_fn(self, problem: DesignProblem, n: int) -> ca.Function:
         return _stops_function(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
                                problem.noise, min(problem.n_rk(n), STOPS_ONLY_MAX_SUBSTEPS), problem.data_gaps_s,
-                               problem.slew_acceleration_rad_s2)
+                               problem.slew_acceleration_rad_s2, problem.slew_signs(n))
 
     def stops_excess(self, problem: DesignProblem, design: Design) -> np.ndarray:
         return exact_stops_excess(design, self._study(problem), problem.S)
@@ -242,10 +244,18 @@ class DesignProblem:
     #: the first stop's yaw [rad] and shortest dwell [s] when they are not free (a re-plan: the stop the spacecraft
     #: is at, with what has been flown of it); None: free
     first_stop: tuple[float, float] | None = None
+    #: the stops' yaws decrease (every slew turns the negative way) instead of increasing
+    descending: bool = False
+    #: the multistart explores both ways round (a re-plan: its rest may go back to an attitude already passed)
+    both_ways: bool = False
 
     def __post_init__(self):
         if self.options.t_max_s is None:
             raise ValueError("DesignProblem needs options.t_max_s (the time budget [s])")
+
+    def slew_signs(self, n: int) -> tuple[float, ...] | None:
+        """The way the slews between ``n`` stops turn in the design model: None (increasing yaws), or all negative."""
+        return (-1.0,) * (n - 1) if self.descending else None
 
     def with_options(self, **changes) -> DesignProblem:
         """This problem with fields of its ``design`` options changed (a what-if of the budget, fewer stops)."""

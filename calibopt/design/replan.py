@@ -31,6 +31,7 @@ planned (:attr:`calibopt.design.problem.DesignProblem.reference`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import time
@@ -41,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from calibopt.choices import OptimiseGains, SlewDirection
+from calibopt.design.information import continued_information_function, state_after
 from calibopt.design.maneuvers import (
     Design,
     design_grid_telemetry,
@@ -59,6 +61,7 @@ from calibopt.estimation.lsq import estimate_lsq
 from calibopt.estimation.problem import natural_scale
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.sections import Study, Uncertainty
+from calibopt.sim.program import slew_delta
 from calibopt.telemetry import Telemetry
 
 #: The residuals contradict the declared noise when their chi2 lies outside the two-sided range of this probability.
@@ -210,6 +213,10 @@ class ReplanModel:
     completed_info: np.ndarray
     #: the completed stops' stops-only information (``slews: reset``), for ``design.slew_robust``'s design model
     completed_stops_info: np.ndarray
+    #: the design model's filter state after the completed stops (:func:`calibopt.design.information.state_after`,
+    #: the scale factors' columns where the problem carries them): the rest continues it, so the loop state and the
+    #: Gauss-Markov error are carried across as in the exact scores; None: no stop completed
+    start_state: tuple[float, ...] | None = None
 
     def _rest(self) -> GyrocompassModel:
         return GyrocompassModel(self.study)
@@ -219,6 +226,12 @@ class ReplanModel:
         # before it: I_fit less the information of the current stop's samples it had (every information of a
         # noise-only scenario scales as 1 / k^2)
         k2 = scenario.noise_scale**2
+        if self.start_state is not None and scenario == NOMINAL:
+            # the whole flight in the design model (the rest continuing the completed stops' filter state), plus what
+            # the fit knows beyond the planned samples (an unplanned blind window: less)
+            return _with_prior(_continued_function(n, problem, gains_free, self.start_state,
+                                                   float(self.prefix.start_yaw_rad), self.prefix.yaw_rad),
+                               self.prior - self.data_info)
         return _with_prior(self._rest().info_fn(problem, n, gains_free, scenario),
                            (self.prior - self.data_info + self.completed_info) / k2)
 
@@ -315,6 +328,22 @@ def _criterion(problem: DesignProblem, info: np.ndarray) -> dict[str, Any]:
     return {"criterion": problem.value(info), "predicted_rms_rad": dict(zip(AXES, map(float, rms)))}
 
 
+@functools.lru_cache(maxsize=32)
+def _continued_cached(n: int, rate: float, w0: float, gains: tuple[float, float, float], noise, gains_free: bool,
+                      n_rk: int, sf: float, gaps, accel, signs, start, before: float, first: float) -> ca.Function:
+    return continued_information_function(n, rate, w0, gains, noise, (start, before, first), gains_free=gains_free,
+                                          n_rk_stop=n_rk, scale_factor_prior=sf, gaps=gaps,
+                                          slew_acceleration_rad_s2=accel, slew_signs=signs)
+
+
+def _continued_function(n: int, problem: DesignProblem, gains_free: bool, start, before: float,
+                        first: float) -> ca.Function:
+    return _continued_cached(n, problem.slew_rate_rad_s, problem.w0_rad_s, tuple(problem.operational_gains),
+                             problem.noise, gains_free, problem.n_rk(n), problem.scale_factor_prior,
+                             problem.data_gaps_s, problem.slew_acceleration_rad_s2, problem.slew_signs(n), start,
+                             before, first)
+
+
 def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit) -> tuple[DesignProblem, DesignProblem]:
     """The optimal-design problem of the rest of the flight (:class:`ReplanModel`), and the design problem of the
     whole budget it comes from."""
@@ -336,15 +365,27 @@ def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit)
                    n_stops_max=max(2, base.options.n_stops_max - prefix.n_complete))
     pinned = tuple(design.gains) != tuple(base.operational_gains)
     opts = replace(opts, optimise_gains=OptimiseGains.YES if pinned else OptimiseGains.NO)
+    done = prefix.completed()
+    start = None
+    if done is not None:
+        # the completed stops unwrapped along the slews as flown (each its own way round)
+        yaws = [float(done.yaw_rad[0])]
+        for i in range(1, len(done.yaw_rad)):
+            yaws.append(yaws[-1] + slew_delta(done.yaw_rad[i], done.yaw_rad[i - 1], done.direction_into(i)))
+        signs = [1.0 if b >= a else -1.0 for a, b in zip(yaws, yaws[1:])]
+        start = state_after(yaws, done.dwell_s, base.slew_rate_rad_s, base.w0_rad_s, tuple(base.operational_gains),
+                            base.noise, base.scale_factor_prior > 0, done.entry_slew_s, base.data_gaps_s,
+                            base.slew_acceleration_rad_s2, signs)
     model = ReplanModel(st, prefix, fit.information, data_information(prefix, st), completed_information(prefix, st),
-                        completed_information(prefix, st, stops_only=True))
+                        completed_information(prefix, st, stops_only=True), start)
     # design.slew_robust: the whole flight's stops alone no worse than the four-position maneuver of the whole budget
     # (the bound the plan was designed to: a slew-robust plan stays slew-robust); the rest as planned is the fallback
     # where no start meets it
     out = replace(base, options=opts, model=model, start_yaw_rad=prefix.start_yaw_rad,
                   end_yaw_rad=design.end_yaw_rad,
                   gain_bounds=tuple((g, g) for g in design.gains) if pinned else base.gain_bounds,
-                  reference=rest_as_planned(design, prefix), first_stop=(prefix.yaw_rad, prefix.first_dwell_min_s))
+                  reference=rest_as_planned(design, prefix), first_stop=(prefix.yaw_rad, prefix.first_dwell_min_s),
+                  both_ways=True)
     if base.options.slew_robust:
         # where the flight so far has lost what made the plan slew-robust (an unplanned blind window), the plan's own
         # stops-only error is the bound: a re-plan never makes the fallback worse than continuing would
