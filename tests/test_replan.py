@@ -208,3 +208,22 @@ def test_run_replan_at_flies_both_arms_on_the_same_draws(flown, tmp_path):
     assert main(["run", str(tmp_path / "s.yaml"), "--draws", "3", "--out", str(tmp_path / "x")]) == 2
     assert main(["run", str(tmp_path / "s.yaml"), "--replan-at", "900", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
+
+
+def test_a_rest_may_go_back_the_other_way_round(flown):
+    """The re-plan's multistart mirrors its equally spaced start: those rests' yaws decrease from the current stop
+    (every slew the negative way), so a rest can return to an attitude the flight has passed; the design model of
+    such a rest agrees with its exact score as the ascending ones do."""
+    from calibopt.design.optimise import optimise
+
+    _, d, st = flown
+    plan = design_of(st, d)
+    out = replan_design(st, plan, _prefix_telemetry(st, 1000.0), parallel=False)
+    problem = out["_problem"].with_options(slew_robust=False, n_stops_max=3)
+    _, starts = optimise(problem, parallel=False)
+    down = [r for r in starts if r.start.endswith("descending") and r.status == "Solve_Succeeded"
+            and len(r.design.yaw_rad) > 1]
+    assert down
+    for r in down:
+        assert np.all(np.diff(np.array(r.design.yaw_rad)) <= 1e-9)
+        assert r.criterion_model == pytest.approx(r.criterion_exact, rel=0.15)
