@@ -537,16 +537,3 @@ def scenario_marginals(raw, scales: list[tuple[float, float]], scale_factors: bo
         out.append(info[n_nuis:, n_nuis:] - info[n_nuis:, :n_nuis] @ ca.solve(inn, info[:n_nuis, n_nuis:]))
     return out
 
-
-def continued_information_function(n_stops: int, slew_rate_rad_s: float, w0_rad_s: float, gains,
-                                   noise: NoiseDensities, start, gains_free: bool = False, **kw) -> ca.Function:
-    """:func:`information_function` of ``n`` stops continuing a flight so far (``start``, :func:`information_graph`):
-    the whole flight's marginal information (5 x 5), the flight so far's included."""
-    psi = ca.MX.sym("psi", n_stops)
-    dwell = ca.MX.sym("dwell", n_stops)
-    g = ca.MX.sym("gains", 3)
-    t_first = ca.MX.sym("t_first")
-    gains_used = (g[0], g[1], g[2]) if gains_free else gains
-    info = information_graph(psi, dwell, slew_rate_rad_s, w0_rad_s, gains_used, noise, start=start, **kw)
-    return ca.Function(f"co_design_continued_info_{n_stops}", [psi, dwell, g, t_first], [marginal(info, 1e-30)],
-                       ["psi", "dwell", "gains", "t_first"], ["info"])

@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 
 from calibopt.choices import OptimiseGains, SlewDirection
-from calibopt.design.information import continued_information_function, state_after
+from calibopt.design.information import information_function, state_after
 from calibopt.design.maneuvers import (
     Design,
     design_grid_telemetry,
@@ -331,9 +331,10 @@ def _criterion(problem: DesignProblem, info: np.ndarray) -> dict[str, Any]:
 @functools.lru_cache(maxsize=32)
 def _continued_cached(n: int, rate: float, w0: float, gains: tuple[float, float, float], noise, gains_free: bool,
                       n_rk: int, sf: float, gaps, accel, signs, start, before: float, first: float) -> ca.Function:
-    return continued_information_function(n, rate, w0, gains, noise, (start, before, first), gains_free=gains_free,
-                                          n_rk_stop=n_rk, scale_factor_prior=sf, gaps=gaps,
-                                          slew_acceleration_rad_s2=accel, slew_signs=signs)
+    # the rest continuing the flight so far (information_graph's start): the whole flight's marginal information
+    return information_function(n, rate, w0, gains, noise, gains_free=gains_free, n_rk_stop=n_rk,
+                                scale_factor_prior=sf, gaps=gaps, slew_acceleration_rad_s2=accel, slew_signs=signs,
+                                start=(start, before, first))
 
 
 def _continued_function(n: int, problem: DesignProblem, gains_free: bool, start, before: float,
