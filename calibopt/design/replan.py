@@ -5,26 +5,29 @@ The telemetry of the first part of a design as flown (any number of complete or 
 contradict the declared noise (their chi2 is outside its two-sided :data:`NOISE_ALPHA` range) every noise sigma is
 re-scaled by ``k = sqrt(chi2 per sample)`` (the one scaling of the noise model,
 :meth:`calibopt.sim.noise.NoiseModel.scaled`) and the prefix fitted again. The remaining stops are then optimised
-within what is left of the time budget, from the attitude at the end of the data:
+within what is left of the time budget:
 
-- the prefix's information is the prior of the rest: the fit's information ``I_fit`` (the inverse of its
-  covariance of the five combinations, every nuisance marginalised);
-- the whole flight's information is ``I_fit + I(prefix + rest) - I(data)``, the difference being the rest's increment
-  given the samples the fit had (``I(data)``, :func:`data_information`): the estimator's own Kalman filter on the flown
-  sample grid
-  (:func:`calibopt.design.maneuvers.exact_information`), with the loop state and the Earth-sensor Gauss-Markov error
-  carried across the re-plan instant. The design model the optimiser differentiates is the rest alone (its initial
-  attitude a nuisance unknown, :func:`calibopt.design.information.information_graph`) plus ``I_fit``;
+- the stop the spacecraft is at (or slewing to) at the data's end is the rest's first stop: its yaw fixed, its dwell at
+  least what has been flown of it and ``design.min_dwell_s`` (commands are not changed mid-slew, and no stop of the
+  flight is cut below the shortest dwell the design allows); the rest's window starts with the slew into it, from the
+  last completed stop, and the budget left is ``design.t_max_s`` less the flight before that slew;
+- the prefix's information is the prior of the rest: the fit's information ``I_fit`` (the inverse of its covariance
+  of the five combinations, every nuisance marginalised);
+- every candidate is scored on the whole flight, ``I_fit + I(completed + rest) - I(data)``: the rest's increment given
+  the samples the fit had (``I(data)``, :func:`data_information`), by the estimator's own Kalman filter on the flown
+  sample grid (:func:`calibopt.design.maneuvers.exact_information`), the loop state and the Earth-sensor Gauss-Markov
+  error carried across the re-plan;
+- the design model the optimiser differentiates is the whole flight too: the rest continuing the design filter's state
+  after the completed stops (:func:`calibopt.design.information.state_after`, ``information_graph(start=...)``), plus
+  ``I_fit - I(data)`` (what the fit knows beyond the planned samples: less after an unplanned blind window). The
+  multistart also mirrors its equally spaced starts (decreasing yaws), so a rest may go back to an attitude passed;
 - the linearised loop (eq. 12 with the slew coupling) is linear in the combinations, so the information does not
-  depend on where it is linearised: the current estimate is recorded with the plan as the point the rest starts
-  from, and the criterion is that of :mod:`calibopt.design.criteria`.
+  depend on where it is linearised: the current estimate is recorded with the plan, and with
+  ``estimation.fit_stabilisation`` the rest is planned for the attitude loop as fitted.
 
-The re-plan starts at the last sample, or, when the data end inside a slew or less than ``design.min_dwell_s`` into a
-stop, ``min_dwell_s`` into the stop last reached (commands are not changed mid-slew, and no stop of the flight is
-cut below the shortest dwell the design allows): the spacecraft's attitude there is the re-plan's entry attitude.
 The calibration gains stay those of the flight (:data:`Design.gains`). With ``design.slew_robust`` the whole flight's
-stops alone (the estimator's fallback when the telemetry rejects the slew model) stay no worse than the flight as
-planned (:attr:`calibopt.design.problem.DesignProblem.reference`).
+stops alone (the estimator's fallback when the telemetry rejects the slew model) stay no worse than the larger of the
+four-position maneuver's (the bound the plan was designed to) and the plan's own.
 
 "Continue as planned" is the original design scored the same way; the re-plan is kept only where it is better.
 """
