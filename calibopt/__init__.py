@@ -26,8 +26,11 @@ from calibopt.choices import Backend, Executor, Loss, Method, SlewHandling, valu
 from calibopt.codegen.cache import default_cache as _default_cache
 from calibopt.config import load_study as _load_file
 from calibopt.config import study_from_dict as _from
+from calibopt.design.adaptive import Truth, fly_adaptive
 from calibopt.design.export import DesignFile, design_from_mapping, read_design, window_note
 from calibopt.design.export import with_design as _with
+from calibopt.design.replan import design_of
+from calibopt.design.replan import replan as _replan
 from calibopt.design.run import run_design as _run
 from calibopt.errors import (  # noqa: E402
     CalibOptError,
@@ -47,7 +50,7 @@ from calibopt.examples import load_example as _load_example
 from calibopt.ops import corrections as oc
 from calibopt.ops.maneuver import ManeuverExport
 from calibopt.ops.maneuver import export as _export
-from calibopt.progress import stage
+from calibopt.progress import reporter, stage
 from calibopt.results import DesignResult, ResultMapping, RunResult
 from calibopt.sections import EstimationSpec, Study  # noqa: E402
 from calibopt.sim import files as _files
@@ -278,8 +281,6 @@ def replan(study: Study, design, telemetry, telemetry_path=None, draws: int | No
         telemetry_path = str(telemetry) if telemetry_path is None else telemetry_path
         telemetry = read_telemetry(telemetry)
     _check_telemetry(telemetry)
-    from calibopt.design.replan import replan as _replan
-
     return ResultMapping(_replan(study, d, telemetry, None if telemetry_path is None else str(telemetry_path),
                                  draws, progress=progress))
 
@@ -303,9 +304,6 @@ def run_adaptive(study: Study, design, replan_at, draws: int = 1, truth_noise_sc
     ``truth_loop_percent``: the loop that flies off by that share; ``truth_gaps_s``: ``[(from, to), ...]`` [s from the
     window's start] where the Earth sensor is blind unplanned). Returns the record (``fixed`` and ``adaptive`` RMS
     per axis with 95 % intervals; private ``_mc`` the rows per draw)."""
-    from calibopt.design.adaptive import Truth, fly_adaptive
-    from calibopt.design.replan import design_of
-
     _check_study(study)
     _check_bool("progress", progress)
     draws = _check_int("draws", draws, 1)
@@ -323,8 +321,6 @@ def run_adaptive(study: Study, design, replan_at, draws: int = 1, truth_noise_sc
     if progress:
         stage(f"run: the design flown with re-plans at {', '.join(f'{t:g}' for t in times)} s and as planned, "
               f"{draws} draw(s)")
-    from calibopt.progress import reporter
-
     rec, df = fly_adaptive(flown, design_of(flown, d), times, draws, truth,
                            progress=reporter("run: draws") if progress else None)
     return ResultMapping({**rec, "design_file": d.record(), "calibopt_version": __version__, "_mc": df})

@@ -14,10 +14,10 @@ from test_design import STUDY as DESIGN_STUDY
 import calibopt
 from calibopt.design.export import design_from_mapping, read_design, with_design
 from calibopt.design.maneuvers import design_program, exact_information
+from calibopt.design.prefix_fit import fit_prefix
 from calibopt.design.replan import (
     data_information,
     design_of,
-    fit_prefix,
     joined,
     prefix_of,
     replan_design,

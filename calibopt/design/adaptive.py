@@ -28,11 +28,11 @@ import pandas as pd
 
 from calibopt.design.campaign import _fly, _truth, draw_params, rms_interval
 from calibopt.design.information import steady_error_map
-from calibopt.design.maneuvers import Design, design_program, design_spec, in_gaps
-from calibopt.design.replan import NOISE_ALPHA, NOISE_SCALE_RANGE, _chi2_p, replan_design
+from calibopt.design.maneuvers import Design, design_program, in_gaps
+from calibopt.design.prefix_fit import fit_noise_checked
+from calibopt.design.replan import replan_design
 from calibopt.design.scenarios import loop_varied
 from calibopt.errors import CalibOptError, ConfigError
-from calibopt.estimation.lsq import estimate_lsq
 from calibopt.model.gyrocompass import PARAM_INDEX, Stabilisation, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
 from calibopt.parallel import map_on_cores
@@ -117,17 +117,10 @@ def true_combinations(study: Study, truth: Truth, i: int) -> dict[str, float]:
 
 
 def fit_final(tel: Telemetry, study: Study, design: Design) -> tuple[dict[str, Any] | None, float, str]:
-    """lsq of a whole flight with the re-plan's noise check: ``(result or None, noise scale, failure)``."""
-    spec = design_spec(study).with_gains(design.gains)
+    """lsq of a whole flight with the re-plan's noise check (:func:`calibopt.design.prefix_fit.fit_noise_checked`):
+    ``(result or None, noise scale, failure)``."""
     try:
-        est = estimate_lsq(tel, spec, analysis=False)
-        k = 1.0
-        c = float(est["residuals"]["chi2_per_sample"])
-        n = max(int(2 * est["n_samples_used"]), 1)
-        if math.isfinite(c) and _chi2_p(c, n) < NOISE_ALPHA and NOISE_SCALE_RANGE[0] <= math.sqrt(c) <= \
-                NOISE_SCALE_RANGE[1]:
-            k = math.sqrt(c)
-            est = estimate_lsq(tel, design_spec(study.with_noise_scaled(k)).with_gains(design.gains), analysis=False)
+        est, k, _, _ = fit_noise_checked(tel, study, design.gains)
     except (CalibOptError, np.linalg.LinAlgError) as exc:
         return None, 1.0, str(exc).splitlines()[0][:200]
     if not est.success:

@@ -216,12 +216,22 @@ def _axis_excess(info: np.ndarray, S: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(v) & (v > 0), v, math.inf)
 
 
+def grid_information(design: Design, study: Study, keys: tuple[str, ...] = COMBO_KEYS, spec=None,
+                     stops_only: bool = False, until_s: float | None = None) -> np.ndarray:
+    """The estimator's own information (its Kalman filter on the flown sample grid, the initial state marginalised;
+    physical units) of ``keys`` for ``design``: with the design's estimator (``spec``, default :func:`design_spec`),
+    of the stops alone (``stops_only``: ``slews: reset``), of the samples up to ``until_s`` [s, record clock] only."""
+    spec = design_spec(study).with_gains(design.gains) if spec is None else spec
+    tel = design_grid_telemetry(design, study)
+    if until_s is not None:
+        tel = tel.keep(tel.t_s - design_program(design, study).t0_s <= until_s + 1e-9)
+    nat = natural_scale(keys, spec.loop.w0_rad_s)
+    return ident.fisher_information(tel, spec, keys, stops_only=stops_only) / np.outer(nat, nat)
+
+
 def exact_stops_information(design: Design, study: Study) -> np.ndarray:
     """The information of lsq on the stops alone (``slews: reset``; the estimator's filter on the flown grid)."""
-    spec = design_spec(study).with_gains(design.gains)
-    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
-    return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS,
-                                    stops_only=True) / np.outer(nat, nat)
+    return grid_information(design, study, stops_only=True)
 
 
 def exact_stops_excess(design: Design, study: Study, S: np.ndarray) -> np.ndarray:
@@ -287,9 +297,7 @@ def design_spec(study: Study):
 
 def exact_information(design: Design, study: Study) -> np.ndarray:
     """The estimator's own information (discrete Kalman filter on the sample grid) of a design."""
-    spec = design_spec(study).with_gains(design.gains)
-    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
-    return ident.fisher_information(design_grid_telemetry(design, study), spec, COMBO_KEYS) / np.outer(nat, nat)
+    return grid_information(design, study)
 
 
 def exact_raw_information(design: Design, study: Study, scale_factors: bool) -> np.ndarray:
@@ -298,9 +306,7 @@ def exact_raw_information(design: Design, study: Study, scale_factors: bool) -> 
     then the five (:func:`calibopt.design.problem._exact_marginals` applies each model's prior)."""
     spec = design_spec(study).with_gains(design.gains)
     spec = replace(spec, options=replace(spec.options, scale_factor_prior=1.0 if scale_factors else None))
-    keys = (SCALE_FACTOR_KEYS if scale_factors else ()) + COMBO_KEYS
-    nat = natural_scale(keys, spec.loop.w0_rad_s)
-    return ident.fisher_information(design_grid_telemetry(design, study), spec, keys) / np.outer(nat, nat)
+    return grid_information(design, study, (SCALE_FACTOR_KEYS if scale_factors else ()) + COMBO_KEYS, spec)
 
 
 def in_gaps(t_window_s: np.ndarray, gaps: tuple[tuple[float, float], ...]) -> np.ndarray:

@@ -249,18 +249,15 @@ def optimise(problem: DesignProblem, progress=None,
             if ok_n:
                 d = min(ok_n, key=lambda r: r.criterion_exact).design
                 starts.append(("optimum without the gaps", np.array(d.yaw_rad), np.array(d.dwell_s)))
-    n_total = sum(len(s) for _, s in tasks)
-    if progress:
-        progress(0, n_total)
-    # the largest stop counts (the longest) first
     jobs = [(problem, n, gains_free, starts, robust, ref_exact) for n, starts in tasks]
     if problem.both_ways and not problem.keep_out_yaw_rad:
         # the other way round too: the equally spaced start of every stop count mirrored
         down = replace(problem, descending=True, both_ways=False)
         jobs += [(down, n, gains_free, starts[:1], robust, ref_exact) for n, starts in tasks if n > 1]
-        n_total = sum(len(j[3]) for j in jobs)
-        if progress:
-            progress(0, n_total)
+    n_total = sum(len(j[3]) for j in jobs)
+    if progress:
+        progress(0, n_total)
+    # the largest stop counts (the longest) first
     for out in map_on_cores(_solve_stop_count, jobs, serial=not parallel,
                             first=sorted(range(len(jobs)), key=lambda i: -jobs[i][1])):
         results.extend(out)

@@ -44,33 +44,31 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from calibopt.choices import OptimiseGains, SlewDirection
+from calibopt._version import __version__
+from calibopt.choices import Method, OptimiseGains, SlewDirection
+from calibopt.design.campaign import Arm, run_campaign, summarise
+from calibopt.design.export import maneuver_sha256, with_design
 from calibopt.design.information import information_function, state_after
 from calibopt.design.maneuvers import (
     Design,
-    design_grid_telemetry,
     design_program,
-    design_spec,
     exact_information,
     exact_stops_excess,
     exact_stops_information,
+    grid_information,
     transition_s,
 )
+from calibopt.design.optimise import optimise, stops_reference
+from calibopt.design.prefix_fit import PrefixFit, fit_prefix
 from calibopt.design.problem import DesignProblem, GyrocompassModel
+from calibopt.design.run import problem_from_study
 from calibopt.design.scenarios import NOMINAL, Scenario
-from calibopt.errors import DesignError, IdentifiabilityError, ResultError, TelemetryError
-from calibopt.estimation import identifiability as ident
-from calibopt.estimation.lsq import estimate_lsq
-from calibopt.estimation.problem import natural_scale
+from calibopt.errors import DesignError, TelemetryError
 from calibopt.model.names import AXES, COMBO_KEYS
+from calibopt.progress import reporter, stage
 from calibopt.sections import Study, Uncertainty
 from calibopt.sim.program import slew_delta
 from calibopt.telemetry import Telemetry
-
-#: The residuals contradict the declared noise when their chi2 lies outside the two-sided range of this probability.
-NOISE_ALPHA = 1e-3
-#: Noise multipliers beyond this range (either way) are not a noise level but a model the data reject: an error.
-NOISE_SCALE_RANGE = (0.2, 5.0)
 
 
 @dataclass(frozen=True)
@@ -146,20 +144,9 @@ def prefix_of(design: Design, study: Study, t_data_end_s: float) -> Prefix:
                       "nothing is left to re-plan (estimate the whole flight with calibopt estimate)")
 
 
-def _grid_information(design: Design, study: Study, t_until_s: float, stops_only: bool = False) -> np.ndarray:
-    """The exact information (the estimator's filter on the planned sample grid; physical units) of ``design``'s
-    samples up to ``t_until_s`` [s, record clock]."""
-    tel = design_grid_telemetry(design, study)
-    prog = design_program(design, study)
-    tel = tel.keep(tel.t_s - prog.t0_s <= t_until_s + 1e-9)
-    spec = design_spec(study).with_gains(design.gains)
-    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
-    return ident.fisher_information(tel, spec, COMBO_KEYS, stops_only=stops_only) / np.outer(nat, nat)
-
-
 def data_information(prefix: Prefix, study: Study) -> np.ndarray:
     """The exact information of the samples the fit had (to the data's end; physical units)."""
-    return _grid_information(prefix.plan, study, prefix.t_data_end_s)
+    return grid_information(prefix.plan, study, until_s=prefix.t_data_end_s)
 
 
 def completed_information(prefix: Prefix, study: Study, stops_only: bool = False) -> np.ndarray:
@@ -168,7 +155,7 @@ def completed_information(prefix: Prefix, study: Study, stops_only: bool = False
         return np.zeros((len(COMBO_KEYS), len(COMBO_KEYS)))
     if stops_only:
         return exact_stops_information(prefix.completed(), study)
-    return _grid_information(prefix.plan, study, prefix.t_current_start_s - 1e-6)
+    return grid_information(prefix.plan, study, until_s=prefix.t_current_start_s - 1e-6)
 
 
 def joined(prefix: Prefix, rest: Design) -> Design:
@@ -202,8 +189,8 @@ def _with_prior(fn: ca.Function, prior: np.ndarray) -> ca.Function:
 @dataclass(frozen=True)
 class ReplanModel:
     """The information model of the rest of a flight (:class:`calibopt.design.problem.InformationModel`): the design
-    model of the rest plus the prefix's information for the optimiser; the whole flight's exact information
-    ``I_fit + I(prefix + rest) - I(data)`` for the scores (module docstring). ``study``: the flown study, its noise
+    model of the whole flight plus ``I_fit - I(data)`` for the optimiser; the whole flight's exact information
+    ``I_fit + I(completed + rest) - I(data)`` for the scores (module docstring). ``study``: the flown study, its noise
     as re-estimated and its ``design`` section the original's (data gaps from the original window's start)."""
 
     study: Study
@@ -225,18 +212,17 @@ class ReplanModel:
         return GyrocompassModel(self.study)
 
     def info_fn(self, problem: DesignProblem, n: int, gains_free: bool, scenario: Scenario = NOMINAL) -> ca.Function:
-        # the rest from the current stop's start (its flown part included), plus what the fit knows of the samples
-        # before it: I_fit less the information of the current stop's samples it had (every information of a
-        # noise-only scenario scales as 1 / k^2)
-        k2 = scenario.noise_scale**2
         if self.start_state is not None and scenario == NOMINAL:
             # the whole flight in the design model (the rest continuing the completed stops' filter state), plus what
             # the fit knows beyond the planned samples (an unplanned blind window: less)
             return _with_prior(_continued_function(n, problem, gains_free, self.start_state,
                                                    float(self.prefix.start_yaw_rad), self.prefix.yaw_rad),
                                self.prior - self.data_info)
+        # no stop completed (or another model): the rest from the current stop's start (its flown part included),
+        # plus what the fit knows of the samples before it (every information of a noise-only scenario scales as
+        # 1 / k^2)
         return _with_prior(self._rest().info_fn(problem, n, gains_free, scenario),
-                           (self.prior - self.data_info + self.completed_info) / k2)
+                           (self.prior - self.data_info + self.completed_info) / scenario.noise_scale**2)
 
     def exact(self, problem: DesignProblem, design: Design, scenario: Scenario = NOMINAL) -> np.ndarray:
         st = scenario.applied(self.study)
@@ -258,71 +244,6 @@ class ReplanModel:
 
     def four_position(self, problem: DesignProblem) -> Design:
         return self._rest().four_position(problem)
-
-
-@dataclass(frozen=True)
-class PrefixFit:
-    """The prefix's lsq fit with the noise as the data have it."""
-
-    estimate: dict[str, Any] | None  #: the lsq result (None: the prefix cannot determine all five combinations)
-    information: np.ndarray  #: of the five combinations [physical units]
-    noise_scale: float  #: every declared noise sigma times this
-    noise: dict[str, Any]  #: the record of the noise check
-    study: Study  #: the study with the noise as re-estimated
-
-
-def _chi2_p(chi2_per_sample: float, n: int) -> float:
-    """Two-sided p-value of ``n`` whitened residuals with this mean square, for a right noise model."""
-    from scipy.stats import chi2
-
-    x = chi2_per_sample * n
-    return float(min(1.0, 2 * min(chi2.sf(x, n), chi2.cdf(x, n))))
-
-
-def fit_prefix(tel: Telemetry, study: Study) -> PrefixFit:
-    """lsq on the prefix, the noise re-estimated where the residuals contradict the declared one (module docstring);
-    a prefix too short for the five combinations gives the filter's information of its samples and no estimate."""
-    spec = design_spec(study)
-    nat = natural_scale(COMBO_KEYS, spec.loop.w0_rad_s)
-    try:
-        est = estimate_lsq(tel, spec, analysis=False)
-    except IdentifiabilityError as exc:
-        info = ident.fisher_information(tel, spec, COMBO_KEYS) / np.outer(nat, nat)
-        return PrefixFit(None, info, 1.0, {"re_estimated": False, "scale": 1.0,
-                                           "note": f"the prefix cannot determine all five combinations ({exc}); its "
-                                                   "information enters as it is, the noise as declared"}, study)
-    res = est.get("residuals") or {}
-    c = float(res.get("chi2_per_sample", math.nan))
-    n = max(int(2 * est["n_samples_used"]), 1)
-    rec: dict[str, Any] = {"declared_chi2_per_sample": c, "n_residuals": n, "alpha": NOISE_ALPHA}
-    k = 1.0
-    quiet = any("noise-free" in w for w in est.get("warnings", []))
-    if math.isfinite(c) and not quiet:
-        p = _chi2_p(c, n)
-        rec["p_value"] = p
-        if p < NOISE_ALPHA:
-            k = math.sqrt(c)
-            if not NOISE_SCALE_RANGE[0] <= k <= NOISE_SCALE_RANGE[1]:
-                raise ResultError(f"the prefix's residuals are {k:.3g} times the declared noise: that is a model the "
-                                  "data reject, not a noise level (check the study's noise, loop and gains against "
-                                  "the spacecraft that flew)")
-            study = study.with_noise_scaled(k)
-            spec = design_spec(study)
-            est = estimate_lsq(tel, spec, analysis=False)
-            rec["refit_chi2_per_sample"] = float(est["residuals"]["chi2_per_sample"])
-    rec.update({"re_estimated": k != 1.0, "scale": k})
-    if not est.success:
-        raise ResultError(f"the fit of the prefix failed: {est['message']}; nothing to re-plan from")
-    keys = est["covariance"]["keys"]
-    idx = [keys.index(kk) for kk in COMBO_KEYS]
-    cov = np.asarray(est["covariance"]["matrix"])[np.ix_(idx, idx)]
-    fitted = (est.get("nuisance") or {}).get("stabilisation")
-    if fitted is not None:
-        # estimation.fit_stabilisation: the rest is planned for the attitude loop as fitted (the estimate as the
-        # point the plan is made at; the estimator keeps the declared loop as its prior)
-        study = replace(study, loop=replace(study.loop, stab_time_constant_s=float(fitted["time_constant_s"]),
-                                            stab_attitude_gain_1_s=float(fitted["attitude_gain_1_s"])))
-    return PrefixFit(est, np.linalg.inv(cov), k, rec, study)
 
 
 def _criterion(problem: DesignProblem, info: np.ndarray) -> dict[str, Any]:
@@ -351,8 +272,6 @@ def _continued_function(n: int, problem: DesignProblem, gains_free: bool, start,
 def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit) -> tuple[DesignProblem, DesignProblem]:
     """The optimal-design problem of the rest of the flight (:class:`ReplanModel`), and the design problem of the
     whole budget it comes from."""
-    from calibopt.design.run import problem_from_study
-
     st = fit.study
     base = problem_from_study(st)
     w = prefix.window_start_s
@@ -400,8 +319,6 @@ def replan_problem(study: Study, design: Design, prefix: Prefix, fit: PrefixFit)
 def replan_design(study: Study, design: Design, tel: Telemetry, parallel: bool = True) -> dict[str, Any]:
     """Fit the prefix ``tel`` of ``design`` (flown as ``study`` flies it) and re-optimise the rest: the record of
     :func:`calibopt.replan` (private ``_`` keys hold the designs)."""
-    from calibopt.design.optimise import optimise, stops_reference
-
     t0 = time.perf_counter()
     if tel.t_s.size < 2:
         raise TelemetryError("the telemetry of the flight so far has fewer than 2 samples: nothing to fit")
@@ -480,8 +397,7 @@ def file_sha256(path) -> str:
         return hashlib.sha256(f.read()).hexdigest()
 
 
-__all__ = ["NOISE_ALPHA", "Prefix", "PrefixFit", "ReplanModel", "fit_prefix", "joined", "prefix_of", "replan_design",
-           "replan_problem", "rest_as_planned"]
+__all__ = ["Prefix", "ReplanModel", "joined", "prefix_of", "replan_design", "replan_problem", "rest_as_planned"]
 
 
 def design_of(study: Study, d) -> Design:
@@ -497,9 +413,6 @@ def design_of(study: Study, d) -> Design:
 def monte_carlo_both(result: dict[str, Any], plan: Design, n_draws: int, progress=None) -> tuple[dict, Any]:
     """The same draws flown with the design as planned and with the prefix + re-plan (the noise as re-estimated),
     each estimated by lsq: per-axis RMS with 95 % intervals (:func:`calibopt.design.campaign.summarise`)."""
-    from calibopt.choices import Method
-    from calibopt.design.campaign import Arm, run_campaign, summarise
-
     st = result["_study"]
     arms = [Arm("as planned lsq", plan, Method.LSQ), Arm("re-planned lsq", result["_whole"], Method.LSQ)]
     df = run_campaign(st, arms, n_draws, progress=progress)
@@ -515,10 +428,6 @@ def replan(study: Study, design_file, tel: Telemetry, telemetry_path: str | None
     its flight so far, with a Monte Carlo of both plans (``draws``; 0: none): the record ``calibopt replan`` writes
     as ``replan.json``, ``design`` the remaining design file (private ``_`` keys: the designs, the study, the
     draws)."""
-    from calibopt._version import __version__
-    from calibopt.design.export import maneuver_sha256, with_design
-    from calibopt.progress import reporter, stage
-
     flown = with_design(study, design_file)
     plan = design_of(flown, design_file)
     if progress:
