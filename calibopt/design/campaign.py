@@ -32,7 +32,7 @@ from calibopt.design.maneuvers import Design, design_program, design_spec, recor
 from calibopt.design.scenarios import draw_model
 from calibopt.errors import CalibOptError, TelemetryError
 from calibopt.estimation import four_position as fp
-from calibopt.estimation.lsq import estimate_lsq
+from calibopt.estimation.lsq import estimate_lsq_many
 from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
@@ -201,6 +201,19 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
         psi = prog.yaw_at_steps()[::every]
         keep = rec[::every] if gaps else None
         program = prog.knot_table() if gaps else None
+        fits: list[Any] = []
+        if arm.method is Method.LSQ:
+            # the draws fly one program on one grid: fitted in lockstep, their trajectories made one per SIMD lane
+            tels = []
+            for j in range(last - first):
+                y = res.trace[j]
+                tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
+                if keep is not None:
+                    # the samples in the data gaps are missing; the program is known through them (the commands,
+                    # as `calibopt estimate --maneuver` gives them): a slew inside a gap has no sample to find it by
+                    tel = replace(tel, program_knots=program).keep(keep)
+                tels.append(tel)
+            fits = estimate_lsq_many(tels, spec)
         for j in range(last - first):
             truth = _truth(params[j])
             base = {"draw": first + j, "arm": arm.name, "method": arm.method.value,
@@ -232,17 +245,12 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
                         continue
                     rows.append(_row(base, est, truth, S, window, True))
             else:
-                y = res.trace[j]
-                tel = Telemetry(prog.t0_s + prog.times_s()[::every], psi, y[:, 3], y[:, 4], y[:, 5], 0, True)
-                if keep is not None:
-                    # the samples in the data gaps are missing; the program is known through them (the commands,
-                    # as `calibopt estimate --maneuver` gives them): a slew inside a gap has no sample to find it by
-                    tel = replace(tel, program_knots=program).keep(keep)
-                try:
-                    fit = estimate_lsq(tel, spec, analysis=False)
-                except (CalibOptError, np.linalg.LinAlgError) as exc:  # a draw the fit refuses is a failed draw
-                    rows.append(_failed_row(base, truth, S, None, exc))
+                fit = fits[j]
+                if isinstance(fit, (CalibOptError, np.linalg.LinAlgError)):  # a draw the fit refuses: a failed draw
+                    rows.append(_failed_row(base, truth, S, None, fit))
                     continue
+                if isinstance(fit, Exception):
+                    raise fit
                 rows.append(_row(base, fit["corrections"], truth, S, None, fit.success,
                                  "" if fit.success else str(fit["message"])[:200]))
     return rows

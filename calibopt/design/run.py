@@ -130,6 +130,20 @@ def predicted_rms(design: Design, study: Study, S: np.ndarray) -> dict[str, floa
     return {ax: float(math.sqrt(v)) for ax, v in zip(AXES, np.diag(S @ cov @ S.T))}
 
 
+def _sweep_row(problem: DesignProblem, study: Study, design: Design, stops: bool
+               ) -> tuple[Design, dict[str, Any], np.ndarray | None]:
+    """One symmetric design of the sweep fitted to the flown grid, its row of the results (criterion,
+    identifiability, keep-out) and, with ``stops``, its stops-only excess error (:meth:`DesignProblem.stops_excess`)."""
+    d = fitted(design, problem, study)
+    sd = ident.steady_state_directions(list(d.yaw_rad), study.estimation_spec())
+    ok = sd.n_unobservable == 0
+    row = {"label": d.label, "criterion": _finite_or_none(problem.score(d)) if ok else None, "identifiable": ok,
+           "design": d.as_dict(),
+           # a stop in a keep-out range (design.keep_out_yaw_deg): shown, not a candidate
+           "keep_out_ok": problem.keeps_out(d)}
+    return d, row, (problem.stops_excess(d) if stops and ok else None)
+
+
 def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     ref = stops_reference(problem) if problem.slew_robust else None
@@ -146,17 +160,13 @@ def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[
     if identifiable:
         best = min(identifiable, key=lambda r: r.criterion_exact).design
     sweep, sweep_designs = [], {}
-    for d in symmetric_designs(problem):
-        d = fitted(d, problem, study)
+    # the symmetric designs are independent: on every core (each an exact filter pass or two; 26 s of the
+    # second_order_leo study on one core)
+    tasks = [(problem, study, d, ref is not None) for d in symmetric_designs(problem)]
+    for d, row, excess in map_on_cores(_sweep_row, tasks, serial=len(tasks) < 2):
         sweep_designs[d.label] = d
-        angles = list(d.yaw_rad)
-        sd = ident.steady_state_directions(angles, spec)
-        crit = _finite_or_none(problem.score(d)) if sd.n_unobservable == 0 else None
-        row = {"label": d.label, "criterion": crit, "identifiable": sd.n_unobservable == 0, "design": d.as_dict(),
-               # a stop in a keep-out range (design.keep_out_yaw_deg): shown, not a candidate
-               "keep_out_ok": problem.keeps_out(d)}
         if ref is not None:
-            ratio = problem.stops_excess(d) / ref if sd.n_unobservable == 0 else np.full(3, np.inf)
+            ratio = excess / ref if row["identifiable"] else np.full(3, np.inf)
             row["stops_only_ratio_to_four_position"] = [_finite_or_none(r) for r in ratio]
             row["slew_robust"] = bool(np.all(ratio <= SLEW_ROBUST_TOL))
         sweep.append(row)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -107,12 +108,43 @@ def _prior_rows(prob: Problem, theta_all: np.ndarray, starts: list[np.ndarray], 
     return (np.vstack(rows_A), np.concatenate(rows_b)) if rows_A else None
 
 
+@dataclass(frozen=True)
+class TrajectoryRequest:
+    """What a Gauss-Newton pass asks for before it linearises: the reference trajectory of ``prob`` at
+    ``(theta_all, starts)`` (:meth:`Problem.trajectory`). Answered with ``(x, h0)``, or None: the pass makes the
+    trajectory itself, in the same pass as its Jacobians. :func:`gauss_newton_steps` yields these so that several
+    fits on one grid can have their trajectories made together (:func:`calibopt.estimation.lockstep.run_lockstep`)."""
+
+    prob: Problem
+    theta_all: np.ndarray
+    starts: tuple[np.ndarray, ...]
+
+
+def run_steps(steps: Generator[TrajectoryRequest, tuple[np.ndarray, np.ndarray] | None, Any]) -> Any:
+    """Run a fit's generator (:func:`gauss_newton_steps`, :func:`calibopt.estimation.lsq.fit_lsq_steps`) alone:
+    every trajectory it asks for is made by its own pass. Returns what the generator returns."""
+    try:
+        next(steps)
+        while True:
+            steps.send(None)
+    except StopIteration as stop:
+        return stop.value
+
+
 def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -> Fit:
     """Gauss-Newton from zero errors, or from the solution ``warm`` of the same telemetry.
 
     ``prob`` is not changed: samples the Huber loss rejects are dropped from a copy, which the
     returned :class:`Fit` holds.
     """
+    return run_steps(gauss_newton_steps(prob, spec, warm))
+
+
+def gauss_newton_steps(prob: Problem, spec: EstimationSpec, warm: Fit | None = None
+                       ) -> Generator[TrajectoryRequest, tuple[np.ndarray, np.ndarray] | None, Fit]:
+    """:func:`gauss_newton` as a generator: before each linearisation it yields a :class:`TrajectoryRequest` and
+    takes the trajectory it is sent (None: it makes its own). The same iterations and the same result whichever
+    answers (to the rounding of the trajectory)."""
     prob = replace(prob)
     opts = spec.options
     n_sf = len(prob.keys) - len(COMBO_KEYS)
@@ -132,7 +164,9 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
         starts = [x0] + [xw[off + j].copy() for j in prob.reset_nodes]
     elif prob.reset_nodes:
         # start every stop where the loop, flown through the slews, would be
-        x_cont, _ = replace(prob, reset_nodes=()).trajectory(theta_all, [x0])
+        carried = replace(prob, reset_nodes=())
+        ref = yield TrajectoryRequest(carried, theta_all.copy(), (x0,))
+        x_cont = ref[0] if ref is not None else carried.trajectory(theta_all, [x0])[0]
         starts = [x0] + [x_cont[j].copy() for j in prob.reset_nodes]
     else:
         starts = [x0]
@@ -156,7 +190,8 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
     stalled = False
     for it in range(1, opts.max_iterations + 1):
         rows = None  # the previous linearisation's rows go before the next are made (memory)
-        rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows)
+        ref = yield TrajectoryRequest(prob, theta_all.copy(), tuple(x.copy() for x in starts))
+        rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows, reference=ref)
         n_cols = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
         prior = _prior_rows(prob, theta_all, starts, guesses, n_sf, n_front, n_t0, n_cols)
         b_tel = rows.w_e0 if isinstance(rows, ReducedRows) else rows[0]

@@ -65,6 +65,13 @@ class Grid:
         ch.flags.writeable = False
         object.__setattr__(self, "_channels", ch)  # made once: every pass and chunk reads it
 
+    def share_inputs(self, other: Grid) -> None:
+        """Use ``other``'s kept program inputs and orbital-frame offsets from now on: a grid of the same program on
+        the same nodes (fits in lockstep, :func:`calibopt.estimation.lockstep.grid_key`), whose inputs are equal."""
+        object.__setattr__(self, "_input_cache", other._input_cache)
+        if other._orbit_cache is not None:
+            object.__setattr__(self, "_orbit_cache", other._orbit_cache)
+
     @property
     def n_recorded(self) -> int:
         return int(self.rec.sum())

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -34,7 +35,8 @@ from calibopt.blas import one_blas_thread
 from calibopt.choices import Loss, SlewHandling
 from calibopt.errors import CalibOptError, IdentifiabilityError
 from calibopt.estimation import identifiability as ident
-from calibopt.estimation.gauss_newton import Fit, gauss_newton
+from calibopt.estimation.gauss_newton import Fit, gauss_newton, gauss_newton_steps, run_steps
+from calibopt.estimation.lockstep import run_lockstep
 from calibopt.estimation.nullspace import unobservable
 from calibopt.estimation.problem import (
     UNIT_SIGMA_RAD,
@@ -71,11 +73,26 @@ def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = 
     determine all five combinations; with ``analysis`` appends the full-set identifiability
     analysis (``identifiability``). Check :attr:`LsqResult.success` before using the corrections.
     """
+    return run_steps(estimate_lsq_steps(tel, as_spec(spec), analysis))
 
+
+@one_blas_thread()
+def estimate_lsq_many(tels: Sequence[Telemetry], spec: EstimationSpec | Study, analysis: bool = False
+                      ) -> list[LsqResult | Exception]:
+    """:func:`estimate_lsq` of each telemetry, the fits in lockstep (:mod:`calibopt.estimation.lockstep`): those on
+    one grid (a Monte Carlo's draws of one program) have their reference trajectories made together, one per SIMD
+    lane. The same results as one by one (to the rounding of the trajectories); a fit that raised gives its
+    exception in its place."""
     spec = as_spec(spec)
+    return run_lockstep([estimate_lsq_steps(tel, spec, analysis) for tel in tels])
+
+
+def estimate_lsq_steps(tel: Telemetry, spec: EstimationSpec, analysis: bool = True):
+    """:func:`estimate_lsq` as a generator of the trajectories its first fit asks for
+    (:func:`~calibopt.estimation.gauss_newton.gauss_newton_steps`); returns the result."""
     check_stops(tel)
     ident.require_stop_identifiable(tel, spec)
-    out = fit_lsq(tel, spec)
+    out = yield from fit_lsq_steps(tel, spec)
     if analysis:
         out["identifiability"] = ident.analyse(tel, spec)
     return out
@@ -83,6 +100,13 @@ def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = 
 
 def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     """Gauss-Newton on the nonlinear loop, each step a cvxpy + Clarabel least-squares problem (no pre-checks).
+    :func:`fit_lsq_steps` run alone."""
+    return run_steps(fit_lsq_steps(tel, spec))
+
+
+def fit_lsq_steps(tel: Telemetry, spec: EstimationSpec):
+    """:func:`fit_lsq` as a generator: the first fit's trajectory requests are yielded (the fits that test the
+    slews, ``estimation.slews: auto``, run on their own).
 
     ``estimation.slews`` chooses how the slews enter (:class:`calibopt.config.EstimationOptions`);
     with ``auto`` the stops are also fitted alone, and the stop-only fit is taken when the smallest
@@ -101,10 +125,10 @@ def fit_lsq(tel: Telemetry, spec: EstimationSpec) -> LsqResult:
     slews: dict[str, Any] = {"mode": opts.slews}
     rejected = None
     if mode is SlewHandling.RESET:
-        chosen = gauss_newton(reset_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
+        chosen = yield from gauss_newton_steps(reset_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = SlewHandling.RESET.value
     else:
-        chosen = gauss_newton(make_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
+        chosen = yield from gauss_newton_steps(make_problem(tel, spec, nuis_keys + COMBO_KEYS), spec)
         slews["used"] = SlewHandling.MODEL.value
         quiet = mode is SlewHandling.AUTO and chosen.converged and noise_free(chosen)
         if quiet:

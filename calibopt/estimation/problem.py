@@ -194,26 +194,31 @@ class Problem:
                                                residuals_of=step, starts=list(starts))
 
     def rows(self, theta_par: np.ndarray, starts: np.ndarray | list[np.ndarray], reduce: bool = False,
-             keep_rows: bool = True):
+             keep_rows: bool = True, reference: tuple[np.ndarray, np.ndarray] | None = None):
         """Reference trajectory at ``(theta_par, starts)`` and the whitened innovation rows about it.
 
         ``starts``: the loop state at the first node and at every reset node (a single state
         array when there are no resets). Returns ``(w_e0, w_E, S)`` (:func:`kalman.innovation_rows`; ``S`` is
         None from the streamed filter, which does not keep it); with ``reduce`` what
         :func:`~calibopt.estimation.linear_solve.solve_step` takes: a
-        :class:`~calibopt.estimation.linear_solve.ReducedRows` (the streamed filter) or ``(w_e0, w_E)``."""
+        :class:`~calibopt.estimation.linear_solve.ReducedRows` (the streamed filter) or ``(w_e0, w_E)``.
+        ``reference``: the trajectory ``(x, h0)`` at that point (:meth:`trajectory`), made already (several fits'
+        at once: :mod:`calibopt.estimation.lockstep`); None: made here, in the same pass as its Jacobians."""
         g = self.grid
         starts = [starts] if isinstance(starts, np.ndarray) and starts.ndim == 1 else list(starts)
         p = self.params_with(theta_par)
         resets = tuple((j, x0_tangent(x0)) for j, x0 in zip(self.reset_nodes, starts[1:]))
         fns, T, t0 = self.fns, self.T, x0_tangent(starts[0])
-        # the reference trajectory is made in the same pass as its Jacobians
-        out = kalman.innovation_rows_streamed(fns, g, None, p, None, T, t0, self.periodic, self.noise, resets=resets,
-                                              drift_cols=self.drift_cols, reduce=reduce, keep_rows=keep_rows,
-                                              starts=starts)
+        # the reference trajectory is made in the same pass as its Jacobians, unless it is given
+        x_ref, e0_ref = None, None
+        if reference is not None:
+            x_ref, e0_ref = reference[0], (g.y - reference[1])[g.rec]
+        out = kalman.innovation_rows_streamed(fns, g, x_ref, p, e0_ref, T, t0, self.periodic, self.noise,
+                                              resets=resets, drift_cols=self.drift_cols, reduce=reduce,
+                                              keep_rows=keep_rows, starts=starts)
         if out is not None:
             return out[0] if reduce else out
-        x, h0 = self.trajectory(theta_par, starts)
+        x, h0 = reference if reference is not None else self.trajectory(theta_par, starts)
         e0 = (g.y - h0)[g.rec]  # a missing reading's innovation: zeroed by innovation_rows (channels)
         dims = kalman.FilterDims.of(t0, len(resets), self.periodic, T.shape[1], self.noise)
         kalman.check_reference_size(g.t_s.size, dims, len(resets))

@@ -301,6 +301,59 @@ def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, ta
                                    libs=("-lmvec",) if mvec else ())
 
 
+#: The lane-wise trajectories' driver (a str.format template): calibopt/codegen/c/sample_map_lanes_driver.c.
+_LANES_DRIVER = c_source("sample_map_lanes_driver.c")
+_LANES: dict[tuple[str, int], Any] = {}
+
+
+def lanes_library(fns: SampleFunctions, mvec: int | None = None):
+    """The reference trajectories of several fits on one grid at once, one fit per SIMD lane (``co_ref_lanes``;
+    built once per process and cached like the other libraries), or None where there is no lane-wise form (no
+    compiler, a model with conditionals). ``mvec``: glibc's vector math for sin and cos (default: where the CPU has
+    it; 0: libm per lane). Built on first use only: a single fit never needs it."""
+    lanes = cpu_vector_width()
+    mv = vector_math_lanes(lanes) if mvec is None else int(mvec)
+    key = (fns.ref.name(), mv)
+    if key not in _LANES:
+        lib = None
+        if fns.lib is not None:
+            fx = _with_cse(fns.ref.expand(), f"{fns.ref.name()}_lanes")
+            try:
+                src = vector_code(fx, lanes, mv) + _LANES_DRIVER.format(
+                    nx=fx.nnz_in(0), np=fx.nnz_in(1), nu=fx.nnz_in(2), fname=fx.name(), sz_arg=fx.sz_arg(),
+                    sz_res=fx.sz_res(), sz_iw=fx.sz_iw(), sz_w=fx.sz_w())
+                lib = default_cache().library(src, {"co_ref_lanes": ("llppllpppdpp", "i")}, native=True,
+                                              libs=("-lmvec",) if mv else ())
+            except CompilerUnavailable:
+                lib = None
+        _LANES[key] = lib
+    return _LANES[key]
+
+
+def lane_width() -> int:
+    """Fits per call of :func:`reference_trajectories` (the CPU's doubles per SIMD register)."""
+    return cpu_vector_width()
+
+
+def reference_trajectories(lib, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray, rec: np.ndarray,
+                           h: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`reference_trajectory` of ``L <= lane_width()`` fits on one grid in one pass (``lib``:
+    :func:`lanes_library`): starts ``x0`` ``(L, nx)``, parameters ``p`` ``(L, n_par)`` or per sample
+    ``(L, N, n_par)``, signals ``y`` and per-reading recorded flags ``rec`` ``(L, N, 2)``; the program input ``U``
+    ``(N, nu)`` common. Returns states ``(L, N+1, nx)`` and noise-free signals ``(L, N, 2)``."""
+    nl, nx = x0.shape
+    n = U.shape[0]
+    x = np.empty((nl, n + 1, nx))
+    h0 = np.empty((nl, n, 2))
+    x0c, pc, Uc, yc, rc = (np.ascontiguousarray(a, dtype=float) for a in (x0, p, U, y, rec))
+    p_lane = pc[0].size
+    p_stride = pc.shape[2] if pc.ndim == 3 else 0
+    if lib.co_ref_lanes(n, nl, as_ptr(x0c), as_ptr(pc), p_lane, p_stride, as_ptr(Uc), as_ptr(yc), as_ptr(rc), h,
+                        as_ptr(x), as_ptr(h0)):
+        raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
+    return x, h0
+
+
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,
                          rec: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Propagate the sample map from ``x0``: states ``(N+1, nx)`` and noise-free signals ``(N, 2)``.
