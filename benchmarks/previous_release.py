@@ -22,7 +22,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 #: main at the start of this release's work (2026-12-18): the lane-wise finite-loop Jacobians, the settled-loop
 #: prior and the partial rows came after it
-PREVIOUS_RELEASE = os.environ.get("CALIBOPT_PREVIOUS_RELEASE", "13668d7")
+PREVIOUS_RELEASE = os.environ.get("CALIBOPT_PREVIOUS_RELEASE", "134a680")
 
 
 def checkout(rev: str = PREVIOUS_RELEASE) -> Path | None:

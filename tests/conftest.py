@@ -13,6 +13,9 @@ def _isolated_cache(tmp_path_factory):
     """Compiled libraries of the test session go to a private cache folder, one for all the session's workers
     (pytest-xdist gives each worker its own temporary folder under a common one; a worker about to build a library
     another worker is building waits for that build and loads it)."""
+    # the session's libraries built at -O1 (about half of gcc's time; they run about 10 % slower, which no test
+    # measures: speed lives in benchmarks/), unless the caller chose the flags
+    os.environ.setdefault("CALIBOPT_CFLAGS", "-O1")
     if "CALIBOPT_CACHE_DIR" not in os.environ:
         base = tmp_path_factory.getbasetemp()
         shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base

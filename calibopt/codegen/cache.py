@@ -25,6 +25,7 @@ import functools
 import hashlib
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -92,6 +93,11 @@ def _cpu_id() -> str:
     return platform.processor()
 
 
+def extra_flags() -> tuple[str, ...]:
+    """The compiler flags ``$CALIBOPT_CFLAGS`` adds after calibopt's own (split as a shell would)."""
+    return tuple(shlex.split(os.environ.get("CALIBOPT_CFLAGS", "")))
+
+
 def cache_key(source: str, compiler: str, flags: tuple[str, ...]) -> str:
     """SHA-256 over source, compiler, flags, casadi version, platform and CPU."""
     h = hashlib.sha256()
@@ -145,9 +151,12 @@ class CompiledCache:
         return find_compiler()
 
     def flags(self, native: bool = False) -> tuple[str, ...]:
+        """The compiler's flags: :data:`BASE_FLAGS`, OpenMP where the compiler has it, ``-march=native`` when asked,
+        then ``$CALIBOPT_CFLAGS`` (e.g. ``-O1``: the libraries build in about half the time and run about 10 %
+        slower; the flags are in the cache key, so each set of flags has its own libraries)."""
         compiler = self.compiler
         omp = ("-fopenmp",) if compiler and _supports_openmp(compiler) else ()
-        return BASE_FLAGS + omp + (("-march=native",) if native else ())
+        return BASE_FLAGS + omp + (("-march=native",) if native else ()) + extra_flags()
 
     def build(self, source: str, native: bool = False, libs: tuple[str, ...] = ()) -> Path:
         """Compile ``source`` into the cache (if not there yet) and return the library path."""

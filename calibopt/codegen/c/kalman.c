@@ -10,9 +10,12 @@
    sensor and gyro error states: F[a][a] their own decay, nothing else in the row): only the first nd rows are
    multiplied out in full (nd = nz takes F as dense). The loops over the unknowns (nt) and over the filter states
    run innermost over contiguous rows, element by element (each element summed in the order of the formula): the
-   compiler vectorises them. */
+   compiler vectorises them. Only the unknowns' columns [0, na) and [nb, nt) are worked: the columns [na, nb) of
+   M, G and Pi are zero (the initial states of the stops not yet reached in the stops-only problem), and the
+   whitened row is 0 there (na = nb = nt: every column). */
+#define CO_COLS(b, body) do { for (b = 0; b < na; ++b) { body } for (b = nb; b < nt; ++b) { body } } while (0)
 static inline __attribute__((always_inline))
-void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
+void co_node(int nz, int nd, int nt, int na, int nb, const double* Fj, const double* Gj, const double* Qj, const double* Hj,
                     const double* Pij, int recj, const double* e0k, double rw, double* P, double* m, double* M,
                     double* we0k, double* wEk, double* Sk) {
   double Pn[MZ * MZ], T[MZ * MZ], Tt[MZ * MZ], mn[MZ], Mn[MZ * MT], PHt[MZ * 2], TH[MZ * 2], K[MZ * 2], E[2 * MT];
@@ -35,17 +38,14 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
     v0 = e0k[0]; v1 = e0k[1];
     for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
     /* E = Pi + H M (2 x nt), whitened by L^-1 */
-    for (b = 0; b < nt; ++b) { E[b] = Pij[b]; E[nt + b] = Pij[nt + b]; }
+    CO_COLS(b, E[b] = Pij[b]; E[nt + b] = Pij[nt + b];);
     for (c = 0; c < nz; ++c) {
       const double h0 = Hj[c], h1 = Hj[nz + c];
       const double* Mc = M + c * nt;
-      for (b = 0; b < nt; ++b) { E[b] += h0 * Mc[b]; E[nt + b] += h1 * Mc[b]; }
+      CO_COLS(b, E[b] += h0 * Mc[b]; E[nt + b] += h1 * Mc[b];);
     }
-    for (b = 0; b < nt; ++b) {
-      w0 = E[b] / l11;
-      wEk[b] = w0;
-      wEk[nt + b] = (E[nt + b] - l21 * w0) / l22;
-    }
+    CO_COLS(b, w0 = E[b] / l11; wEk[b] = w0; wEk[nt + b] = (E[nt + b] - l21 * w0) / l22;);
+    for (b = na; b < nb; ++b) { wEk[b] = 0.0; wEk[nt + b] = 0.0; }
     w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
     we0k[0] = w0; we0k[1] = w1;
     if (Sk) { Sk[0] = S00; Sk[1] = S01; Sk[2] = S01; Sk[3] = S11; }
@@ -56,7 +56,7 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
       K[a * 2] = k0;
       K[a * 2 + 1] = k1;
       m[a] += k0 * v0 + k1 * v1;
-      for (b = 0; b < nt; ++b) Ma[b] -= k0 * E[b] + k1 * E[nt + b];
+      CO_COLS(b, Ma[b] -= k0 * E[b] + k1 * E[nt + b];);
     }
     /* Joseph form P = (I - K H) P (I - K H)^T + rw K K^T, by its rank-2 factors: T = P - K (H P) (H P = PHt^T, P
        symmetric), then T (I - K H)^T = T - (T H^T) K^T */
@@ -82,21 +82,21 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
     double s = 0.0;
     for (c = 0; c < nz; ++c) s += Fa[c] * m[c];
     mn[a] = s;
-    for (b = 0; b < nt; ++b) Mna[b] = Gj[a * nt + b];
+    CO_COLS(b, Mna[b] = Gj[a * nt + b];);
     for (b = 0; b < nz; ++b) Ta[b] = 0.0;
     for (c = 0; c < nz; ++c) {
       const double f = Fa[c];
       const double* Mc = M + c * nt;
       const double* Pc = P + c * nz;
       if (f == 0.0) continue;
-      for (b = 0; b < nt; ++b) Mna[b] += f * Mc[b];
+      CO_COLS(b, Mna[b] += f * Mc[b];);
       for (b = 0; b < nz; ++b) Ta[b] += f * Pc[b];
     }
   }
   for (a = nd; a < nz; ++a) {
     const double f = Fj[a * nz + a];
     mn[a] = f * m[a];
-    for (b = 0; b < nt; ++b) Mn[a * nt + b] = Gj[a * nt + b] + f * M[a * nt + b];
+    CO_COLS(b, Mn[a * nt + b] = Gj[a * nt + b] + f * M[a * nt + b];);
     for (b = 0; b < nz; ++b) T[a * nz + b] = f * P[a * nz + b];
   }
   for (a = 0; a < nz; ++a)
@@ -117,7 +117,12 @@ void co_node(int nz, int nd, int nt, const double* Fj, const double* Gj, const d
     for (b = 0; b < nz; ++b) Pn[a * nz + b] = Qj[a * nz + b] + f * Tt[a * nz + b];
   }
   memcpy(m, mn, sizeof(double) * nz);
-  memcpy(M, Mn, sizeof(double) * nz * nt);
+  if (na >= nb) memcpy(M, Mn, sizeof(double) * nz * nt);
+  else
+    for (a = 0; a < nz; ++a) {  /* the zero columns stay zero */
+      memcpy(M + a * nt, Mn + a * nt, sizeof(double) * na);
+      memcpy(M + a * nt + nb, Mn + a * nt + nb, sizeof(double) * (nt - nb));
+    }
   memcpy(P, Pn, sizeof(double) * nz * nz);
 }
 
@@ -133,7 +138,7 @@ int co_kalman(long n, int nz, int nt, const double* F, const double* G, const do
   for (a = 0; a < nz; ++a) m[a] = 0.0;
   for (j = 0; j < n; ++j) {
     int r = rec[j] != 0.0;
-    co_node(nz, nz, nt, F + j * nz * nz, G + j * nz * nt, Q + j * nz * nz, H + j * 2 * nz, Pi + j * 2 * nt, r,
+    co_node(nz, nz, nt, nt, nt, F + j * nz * nz, G + j * nz * nt, Q + j * nz * nz, H + j * 2 * nz, Pi + j * 2 * nt, r,
             e0 + 2 * k, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt, Sout + 4 * k);
     k += r;
   }
@@ -243,8 +248,12 @@ static inline __attribute__((always_inline)) long co_fused_impl(
       }
       ++rr;
     }
-    co_node(nz, nx, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
-            Sout ? Sout + 4 * k : 0);
+    if (nres == 0 || rr >= nres)  /* every column in play (the stops-only problem at its last stop too) */
+      co_node(nz, nx, nt, nt, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we0 + 2 * k, wE + 2 * k * nt,
+              Sout ? Sout + 4 * k : 0);
+    else  /* the stops after the next reset: their initial states' columns are still zero */
+      co_node(nz, nx, nt, nt0 * (int)(rr + 1), n_t, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we0 + 2 * k,
+              wE + 2 * k * nt, Sout ? Sout + 4 * k : 0);
     k += r;
   }
   return k;
