@@ -29,6 +29,7 @@ from calibopt.config import study_from_dict
 from calibopt.estimation.four_position import estimate_four_position
 from calibopt.estimation.lsq import estimate_lsq
 from calibopt.model.gyrocompass import PARAM_INDEX
+from calibopt.parallel import single_core
 from calibopt.units import ARCSEC, DEG, DEG_PER_H
 
 KEYS = ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s", "gyro_drift_z_rad_s")
@@ -186,6 +187,34 @@ def fit_times_second_order(repeat: int = 3) -> dict:
     return out
 
 
+def lockstep_fit_ms(repeat: int = 3, lanes: int = 8) -> dict:
+    """Per-fit time [ms, best of ``repeat``] of ``lanes`` Monte Carlo draws of one program: each fitted alone
+    (``estimate_lsq``), and in lockstep (``estimate_lsq_many``: their trajectories one per SIMD lane), on the
+    realistic_leo-like 1 Hz maneuver (slews modelled) and on second_order_leo (modelled and stops only); with the
+    largest relative difference of the estimates between the two (issue 27: 1e-9)."""
+    import yaml
+
+    from calibopt.estimation.lsq import estimate_lsq_many
+
+    st1 = study(NOISE)
+    cases = {"leo_1hz_model": (st1, replace(st1, estimation=replace(st1.estimation, slews="model")))}
+    so = study_from_dict(yaml.safe_load(SECOND_ORDER_STUDY.read_text()))
+    for slews in ("model", "reset"):
+        cases[f"second_order_2hz_{slews}"] = (so, replace(so, estimation=replace(so.estimation, slews=slews)))
+    out = {}
+    for name, (st, sp) in cases.items():
+        tels = simulate_telemetry(st, n_draws=lanes, params=draw_params(st, lanes, 9), seed=9)
+        alone = [estimate_lsq(t, sp, analysis=False) for t in tels]
+        together = estimate_lsq_many(tels, sp)
+        rel = max(abs(b["corrections"][k] - a["corrections"][k]) / abs(a["corrections"][k])
+                  for a, b in zip(alone, together) for k in a["corrections"])
+        t_alone = _best_ms(lambda tels=tels, sp=sp: [estimate_lsq(t, sp, analysis=False) for t in tels], repeat) / lanes
+        t_lock = _best_ms(lambda tels=tels, sp=sp: estimate_lsq_many(tels, sp), repeat) / lanes
+        out[name] = {"alone_ms": t_alone, "lockstep_ms": t_lock, "speedup": t_alone / t_lock,
+                     "max_rel_difference": rel, "fits": lanes}
+    return out
+
+
 def fit_times_all(repeat: int = 3) -> dict:
     """:func:`fit_times_ms` and :func:`fit_times_second_order` (what the previous release is timed on too)."""
     return {**fit_times_ms(repeat), **fit_times_second_order(repeat)}
@@ -266,6 +295,13 @@ def main(argv=None) -> int:
           f"{fm['second_order_2hz_reset']:.0f} ms ({fm['second_order_2hz_reset_iterations']} iterations); per sample "
           f"x{per_sample['model'] / ideal:.2f} the ideal loop's (target <= 2)")
     result["fit_ms_second_order_per_sample_over_ideal"] = per_sample["model"] / ideal
+    with single_core():
+        ls = lockstep_fit_ms()
+    result["fit_ms_lockstep"] = ls
+    print("8 draws of one program, one core, per fit alone / in lockstep (trajectories one per SIMD lane): "
+          + ", ".join(
+        f"{k} {v['alone_ms']:.0f} / {v['lockstep_ms']:.0f} ms (x{v['speedup']:.2f}, estimates equal to "
+        f"{v['max_rel_difference']:.1g})" for k, v in ls.items()))
     if not a.no_previous:
         from previous_release import PREVIOUS_RELEASE, run_in_previous
 

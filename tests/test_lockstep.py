@@ -75,6 +75,17 @@ def test_lane_trajectories_restart_at_the_stops_as_the_fits_own(repo):
         x1, h1 = r.prob.trajectory(r.theta_all, list(r.starts))
         np.testing.assert_allclose(x, x1, rtol=0, atol=1e-13)
         np.testing.assert_allclose(h0, h1, rtol=0, atol=1e-13)
+    # the filter for all lanes at once: each fit's rows bitwise its own filter's along the same trajectory
+    refs = lockstep.trajectories(reqs, lib)
+    reqs_rows = [replace(r, rows=True) for r in reqs]
+    together = lockstep.rows_in_lanes(reqs_rows, refs)
+    assert together is not None
+    for r, ref, got in zip(reqs_rows, refs, together):
+        alone = r.prob.rows(r.theta_all, list(r.starts), reduce=True, reference=ref)
+        np.testing.assert_array_equal(got.w_e0, alone.w_e0)
+        np.testing.assert_array_equal(got.r_aug, alone.r_aug)
+        np.testing.assert_array_equal(got.w_E32, alone.w_E32)
+        assert got.n_data == alone.n_data
     # another program is another grid
     other = replace(probs[1], reset_nodes=())
     assert lockstep.grid_key(TrajectoryRequest(other, reqs[1].theta_all, reqs[1].starts[:1])) not in keys

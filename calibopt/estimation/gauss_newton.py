@@ -118,6 +118,10 @@ class TrajectoryRequest:
     prob: Problem
     theta_all: np.ndarray
     starts: tuple[np.ndarray, ...]
+    #: the pass will make its least-squares rows folded (:class:`ReducedRows`) there: the answer may carry them
+    #: too, ``(x, h0, rows)`` (several fits' filters run together, :func:`calibopt.estimation.lockstep.run_lockstep`)
+    rows: bool = False
+    keep_rows: bool = True
 
 
 def run_steps(steps: Generator[TrajectoryRequest, tuple[np.ndarray, np.ndarray] | None, Any]) -> Any:
@@ -190,8 +194,12 @@ def gauss_newton_steps(prob: Problem, spec: EstimationSpec, warm: Fit | None = N
     stalled = False
     for it in range(1, opts.max_iterations + 1):
         rows = None  # the previous linearisation's rows go before the next are made (memory)
-        ref = yield TrajectoryRequest(prob, theta_all.copy(), tuple(x.copy() for x in starts))
-        rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows, reference=ref)
+        ref = yield TrajectoryRequest(prob, theta_all.copy(), tuple(x.copy() for x in starts), rows=reduce,
+                                      keep_rows=keep_rows)
+        if ref is not None and len(ref) == 3:  # the rows made with other fits' (one filter pass for all)
+            rows = ref[2]
+        else:
+            rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows, reference=ref)
         n_cols = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
         prior = _prior_rows(prob, theta_all, starts, guesses, n_sf, n_front, n_t0, n_cols)
         b_tel = rows.w_e0 if isinstance(rows, ReducedRows) else rows[0]

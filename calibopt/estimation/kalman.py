@@ -36,13 +36,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, warn_once
+from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, ptr_array, warn_once
 from calibopt.codegen.sources import c_source
 from calibopt.errors import ResourceError
 from calibopt.estimation.linear_solve import ReducedRows, fold_rows
 from calibopt.estimation.sample_map import channel_flags, jacobian_buffers, jacobian_buffers_along, reference_trajectory
 from calibopt.guards import limit_bytes
 from calibopt.model.gyrocompass import ERROR_NAMES
+from calibopt.sim.batch import cpu_vector_width
 from calibopt.sim.noise import NoiseModel, gauss_markov
 
 _DRIFT_COLS = [ERROR_NAMES.index(f"gyro_drift_{a}_rad_s") for a in "xyz"]
@@ -489,6 +490,95 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's Kalman filter runs in numpy (slower)")
         return None
+
+
+#: The same filter for several fits at once, one per SIMD lane (@MAXZ@, @MAXTH@, @LANES@ placeholders):
+#: calibopt/codegen/c/kalman_lanes.c.
+_KALMAN_LANES_C = c_source("kalman_lanes.c")
+
+
+@functools.cache
+def _kalman_lanes_library(sizes: tuple[int, int, int, int, int]):
+    """``co_kalman_lanes`` compiled for ``sizes = (nx, ne, npar, nz, nt)`` (as :func:`_kalman_library`) and this
+    CPU's lanes, or None without a C compiler."""
+    src = (_KALMAN_LANES_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
+           .replace("@LANES@", str(cpu_vector_width())))
+    src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes)) + src
+    try:
+        return default_cache().library(src, {"co_kalman_lanes": ("llliiiiiiiPPPPPPpPpLpplLPPPPPP", "l")},
+                                       native=True)
+    except CompilerUnavailable:
+        return None
+
+
+def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, periodic: np.ndarray | None,
+                          noise: FilterNoise, resets_list, drift_cols: list[int] | None, keep_rows: bool):
+    """:func:`innovation_rows_streamed` with ``reduce`` of several fits on one grid at once (their trajectories
+    ``xs`` given, innovations ``e0s``): the Jacobians of each, then one filter pass for all, one fit per SIMD lane
+    (``co_kalman_lanes``: each lane's rows bitwise its fit's alone), each fit's rows folded into its own R factor.
+    ``grids``: each fit's grid (one program on the same nodes, the same recorded readings; its own signals).
+    Returns one :class:`~calibopt.estimation.linear_solve.ReducedRows` per fit, or None where the lane-wise filter
+    does not serve (no compiler, sizes beyond the compiled filter's)."""
+    g0 = grids[0]
+    nl = len(grids)
+    n = g0.rec.size
+    resets0 = resets_list[0]
+    d = FilterDims.of(t0s[0], len(resets0), periodic, param_map.shape[1], noise)
+    nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
+    if nz > _MAXZ or n_th > _MAXTH or fns.lib is None or nl > cpu_vector_width():
+        return None
+    lib = _kalman_lanes_library((nx, param_map.shape[0], n_par, nz, n_th))
+    if lib is None:
+        return None
+    ne = param_map.shape[0]
+    dcols = np.ascontiguousarray(_DRIFT_COLS if drift_cols is None else drift_cols, dtype=np.int64)
+    cfg = np.array([noise.ehs_white_rad**2, noise.gyro_step_sigma_rad_s**2, noise.markov_a,
+                    noise.markov_sigma_rad**2 * (1 - noise.markov_a**2), noise.bias_a, noise.bias_q,
+                    float(noise.has_markov), float(noise.has_bias)])
+    res_node = np.ascontiguousarray([j for j, _ in resets0], dtype=np.int64)
+    res_tan = [np.ascontiguousarray(np.array([t for _, t in r], dtype=float).reshape(len(r), nx, n_t0))
+               if r else np.zeros(1) for r in resets_list]
+    Tm = np.ascontiguousarray(param_map, dtype=float)
+    per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
+    recf = np.ascontiguousarray(g0.channels, dtype=float)
+    e0c = [np.ascontiguousarray(e, dtype=float) for e in e0s]
+    states = [_initial_state(d, noise, t0) for t0 in t0s]
+    P = [np.ascontiguousarray(s[0]) for s in states]
+    M = [np.ascontiguousarray(s[1]) for s in states]
+    m = [np.zeros(nz) for _ in range(nl)]
+    n_rec = int(np.count_nonzero(g0.rec))
+    step = CHUNK_NODES
+    w_e0 = [np.empty((n_rec, 2)) for _ in range(nl)]
+    w_E = [np.empty((n_rec, 2, n_th), dtype=np.float32) if keep_rows else None for _ in range(nl)]
+    w_E_c = [np.empty((step, 2, n_th)) for _ in range(nl)]
+    acc = [np.zeros((0, n_th + 1)) for _ in range(nl)]
+    col2 = [np.zeros(n_th) for _ in range(nl)]
+    k = 0
+    bounds = sorted(set(range(0, n, step)) | {j for j, _ in resets0}) + [n]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        U = g0.program_input(a, b)
+        jbs = [jacobian_buffers(fns, x[a:b], p[a:b] if p.ndim == 2 else p, U, g.y[a:b], recf[a:b], g.h_s)
+               for g, x, p in zip(grids, xs, ps)]
+        ptrs = {key: ptr_array([jb[key] for jb in jbs]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")}
+        rows = int(lib.co_kalman_lanes(
+            b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, *ptrs.values(),
+            as_ptr(recf[a:b]), ptr_array([e[k:] for e in e0c]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per),
+            as_ptr(cfg), len(resets0), as_long_ptr(res_node), ptr_array(res_tan), ptr_array(m), ptr_array(M),
+            ptr_array(P), ptr_array([w[k:] for w in w_e0]), ptr_array(w_E_c)))
+        if rows < 0:
+            raise MemoryError("the lane-wise Kalman filter could not allocate its work arrays")
+        for i in range(nl):
+            if not rows:
+                continue
+            A_c = w_E_c[i][:rows].reshape(-1, n_th)
+            col2[i] += np.einsum("ij,ij->j", A_c, A_c)
+            acc[i] = fold_rows(acc[i], A_c, w_e0[i][k:k + rows].reshape(-1))
+            if w_E[i] is not None:
+                w_E[i][k:k + rows] = w_E_c[i][:rows]
+        k += rows
+    assert k == n_rec
+    n_data = int(np.count_nonzero(g0.measured))
+    return [ReducedRows(w_e0[i], w_E[i], acc[i], col2[i], n_data) for i in range(nl)]
 
 
 def _filter_c(lib, F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M):

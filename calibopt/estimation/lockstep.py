@@ -23,6 +23,7 @@ import numpy as np
 from calibopt.errors import SolverError
 from calibopt.estimation import kalman
 from calibopt.estimation.gauss_newton import TrajectoryRequest
+from calibopt.estimation.problem import x0_tangent
 from calibopt.estimation.sample_map import lane_width, lanes_library, reference_trajectories
 
 Steps = Generator[TrajectoryRequest, "tuple[np.ndarray, np.ndarray] | None", Any]
@@ -34,7 +35,7 @@ def grid_key(req: TrajectoryRequest) -> tuple:
     prob = req.prob
     g = prob.grid
     digest = hashlib.blake2b(digest_size=16)
-    for a in (g.t_s, g.psi_rad, *(g.knots or ())):
+    for a in (g.t_s, g.psi_rad, g.channels, *(g.knots or ())):
         digest.update(np.ascontiguousarray(a, dtype=float).tobytes())
         digest.update(b"|")
     return (prob.fns.ref.name(), g.t_s.size, g.n_sub, g.h_s, g.sample_period_s, id(g.orbit_rates), prob.reset_nodes,
@@ -63,6 +64,21 @@ def trajectories(reqs: Sequence[TrajectoryRequest], lib) -> list[tuple[np.ndarra
             x[:, c:d + 1], h0[:, c:d] = xs, hs  # x[:, d] is overwritten by the next segment's start at a reset
             xc = xs[:, -1]
     return [(x[i], h0[i]) for i in range(len(reqs))]
+
+
+def rows_in_lanes(reqs: Sequence[TrajectoryRequest], refs: Sequence[tuple[np.ndarray, np.ndarray]]):
+    """The folded least-squares rows of ``reqs`` (one :func:`grid_key`, each wanting its rows) along their
+    trajectories ``refs``: :meth:`~calibopt.estimation.problem.Problem.rows` of each, with one lane-wise filter pass
+    for all (:func:`~calibopt.estimation.kalman.innovation_rows_lanes`); None where that does not serve."""
+    probs = [r.prob for r in reqs]
+    p0 = probs[0]
+    ps = [pr.params_with(r.theta_all) for pr, r in zip(probs, reqs)]
+    resets = [tuple((j, x0_tangent(x0)) for j, x0 in zip(pr.reset_nodes, r.starts[1:])) for pr, r in zip(probs, reqs)]
+    t0s = [x0_tangent(r.starts[0]) for r in reqs]
+    e0s = [(pr.grid.y - h0)[pr.grid.rec] for pr, (_, h0) in zip(probs, refs)]
+    return kalman.innovation_rows_lanes(p0.fns, [pr.grid for pr in probs], [x for x, _ in refs], ps, e0s, p0.T, t0s,
+                                        p0.periodic, p0.noise, resets, p0.drift_cols,
+                                        all(r.keep_rows for r in reqs))
 
 
 def run_lockstep(steps: Sequence[Steps]) -> list[Any]:
@@ -101,10 +117,14 @@ def run_lockstep(steps: Sequence[Steps]) -> list[Any]:
                 part = idx[k:k + width]
                 if len(part) < 2:
                     continue
+                reqs = [pending[i] for i in part]
                 try:
-                    refs = trajectories([pending[i] for i in part], lib)
+                    refs = trajectories(reqs, lib)
+                    rows = rows_in_lanes(reqs, refs) if all(r.rows for r in reqs) else None
                 except (SolverError, FloatingPointError):  # a lane went non-finite: each fit meets it alone
                     continue
+                if rows is not None:
+                    refs = [(x, h0, r) for (x, h0), r in zip(refs, rows)]
                 answers.update(zip(part, refs))
         for i in list(pending):
             advance(i, answers.get(i))

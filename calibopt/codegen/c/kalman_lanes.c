@@ -1,0 +1,295 @@
+
+/* calibopt: the Kalman filter of kalman.c for several fits at once, one fit per SIMD lane (the Monte Carlo's draws
+   in lockstep: one grid, one program, one model; their Jacobians, innovations, starts and filter states their
+   own). Every lane's arithmetic is kalman.c's co_fused_impl / co_node element for element, in the same order, so
+   each lane's rows are bitwise the ones of its fit alone (gcc -ffp-contract=off); only a skip of a zero
+   transition element is taken when it is zero in every lane (adding 0 * M leaves M as it is). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#define MZ @MAXZ@
+#define MT @MAXTH@
+#define CO_W @LANES@
+typedef double co_vec __attribute__((vector_size(8 * CO_W)));
+#define CO_B(c) (((co_vec){0}) + (c))
+static inline co_vec co_vsqrt(co_vec x) { co_vec r; int i; for (i = 0; i < CO_W; ++i) r[i] = sqrt(x[i]); return r; }
+static inline int co_zero(co_vec x) { int i; for (i = 0; i < CO_W; ++i) if (x[i] != 0.0) return 0; return 1; }
+#define CO_COLS(b, body) do { for (b = 0; b < na; ++b) { body } for (b = nb; b < nt; ++b) { body } } while (0)
+
+typedef struct { co_vec *Pn, *T, *Tt, *mn, *Mn, *PHt, *TH, *K, *E; } co_work;
+
+static inline __attribute__((always_inline))
+void co_node_v(int nz, int nd, int nt, int na, int nb, const co_vec* Fj, const co_vec* Gj, const co_vec* Qj,
+               const co_vec* Hj, const co_vec* Pij, int recj, const co_vec* e0k, double rw, co_vec* P, co_vec* m,
+               co_vec* M, co_vec* we0k, co_vec* wEk, co_work* wk) {
+  co_vec *Pn = wk->Pn, *T = wk->T, *Tt = wk->Tt, *mn = wk->mn, *Mn = wk->Mn, *PHt = wk->PHt, *TH = wk->TH,
+         *K = wk->K, *E = wk->E;
+  int a, b, c;
+  if (recj) {
+    co_vec S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < 2; ++b) {
+        co_vec s = CO_B(0.0);
+        for (c = 0; c < nz; ++c) s += P[a * nz + c] * Hj[b * nz + c];
+        PHt[a * 2 + b] = s;
+      }
+    S00 = CO_B(rw); S01 = CO_B(0.0); S11 = CO_B(rw);
+    for (c = 0; c < nz; ++c) {
+      S00 += Hj[c] * PHt[c * 2];
+      S01 += Hj[c] * PHt[c * 2 + 1];
+      S11 += Hj[nz + c] * PHt[c * 2 + 1];
+    }
+    l11 = co_vsqrt(S00); l21 = S01 / l11; l22 = co_vsqrt(S11 - l21 * l21);
+    v0 = e0k[0]; v1 = e0k[1];
+    for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
+    CO_COLS(b, E[b] = Pij[b]; E[nt + b] = Pij[nt + b];);
+    for (c = 0; c < nz; ++c) {
+      const co_vec h0 = Hj[c], h1 = Hj[nz + c];
+      const co_vec* Mc = M + c * nt;
+      CO_COLS(b, E[b] += h0 * Mc[b]; E[nt + b] += h1 * Mc[b];);
+    }
+    CO_COLS(b, w0 = E[b] / l11; wEk[b] = w0; wEk[nt + b] = (E[nt + b] - l21 * w0) / l22;);
+    for (b = na; b < nb; ++b) { wEk[b] = CO_B(0.0); wEk[nt + b] = CO_B(0.0); }
+    w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
+    we0k[0] = w0; we0k[1] = w1;
+    d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
+    for (a = 0; a < nz; ++a) {
+      const co_vec k0 = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01, k1 = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
+      co_vec* Ma = M + a * nt;
+      K[a * 2] = k0;
+      K[a * 2 + 1] = k1;
+      m[a] += k0 * v0 + k1 * v1;
+      CO_COLS(b, Ma[b] -= k0 * E[b] + k1 * E[nt + b];);
+    }
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < nz; ++b) T[a * nz + b] = P[a * nz + b] - K[a * 2] * PHt[b * 2] - K[a * 2 + 1] * PHt[b * 2 + 1];
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < 2; ++b) {
+        co_vec s = CO_B(0.0);
+        for (c = 0; c < nz; ++c) s += T[a * nz + c] * Hj[b * nz + c];
+        TH[a * 2 + b] = s;
+      }
+    for (a = 0; a < nz; ++a)
+      for (b = 0; b < nz; ++b)
+        P[a * nz + b] = T[a * nz + b] - TH[a * 2] * K[b * 2] - TH[a * 2 + 1] * K[b * 2 + 1]
+                        + rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
+  }
+  for (a = 0; a < nd; ++a) {
+    const co_vec* Fa = Fj + a * nz;
+    co_vec* Mna = Mn + a * nt;
+    co_vec* Ta = T + a * nz;
+    co_vec s = CO_B(0.0);
+    for (c = 0; c < nz; ++c) s += Fa[c] * m[c];
+    mn[a] = s;
+    CO_COLS(b, Mna[b] = Gj[a * nt + b];);
+    for (b = 0; b < nz; ++b) Ta[b] = CO_B(0.0);
+    for (c = 0; c < nz; ++c) {
+      const co_vec f = Fa[c];
+      const co_vec* Mc = M + c * nt;
+      const co_vec* Pc = P + c * nz;
+      if (co_zero(f)) continue;
+      CO_COLS(b, Mna[b] += f * Mc[b];);
+      for (b = 0; b < nz; ++b) Ta[b] += f * Pc[b];
+    }
+  }
+  for (a = nd; a < nz; ++a) {
+    const co_vec f = Fj[a * nz + a];
+    mn[a] = f * m[a];
+    CO_COLS(b, Mn[a * nt + b] = Gj[a * nt + b] + f * M[a * nt + b];);
+    for (b = 0; b < nz; ++b) T[a * nz + b] = f * P[a * nz + b];
+  }
+  for (a = 0; a < nz; ++a)
+    for (b = 0; b < nz; ++b) Tt[b * nz + a] = T[a * nz + b];
+  for (a = 0; a < nd; ++a) {
+    const co_vec* Fa = Fj + a * nz;
+    co_vec* Pna = Pn + a * nz;
+    for (b = 0; b < nz; ++b) Pna[b] = Qj[a * nz + b];
+    for (c = 0; c < nz; ++c) {
+      const co_vec f = Fa[c];
+      const co_vec* Tc = Tt + c * nz;
+      if (co_zero(f)) continue;
+      for (b = 0; b < nz; ++b) Pna[b] += f * Tc[b];
+    }
+  }
+  for (a = nd; a < nz; ++a) {
+    const co_vec f = Fj[a * nz + a];
+    for (b = 0; b < nz; ++b) Pn[a * nz + b] = Qj[a * nz + b] + f * Tt[a * nz + b];
+  }
+  memcpy(m, mn, sizeof(co_vec) * nz);
+  if (na >= nb) memcpy(M, Mn, sizeof(co_vec) * nz * nt);
+  else
+    for (a = 0; a < nz; ++a) {
+      memcpy(M + a * nt, Mn + a * nt, sizeof(co_vec) * na);
+      memcpy(M + a * nt + nb, Mn + a * nt + nb, sizeof(co_vec) * (nt - nb));
+    }
+  memcpy(P, Pn, sizeof(co_vec) * nz * nz);
+}
+
+/* kalman.c's co_kalman_fused for nl <= CO_W lanes: per lane l its Jacobian buffers (Gx[l] ..), innovations e0[l],
+   reset tangents res_tan[l], filter state (m[l], M[l], P[l], carried in and out) and rows (we0[l], wE[l]); the
+   recorded flags rec, the parameter map Tm, the drift columns, the periodic regressors, cfg and the reset nodes
+   common. Lanes past nl repeat lane 0 (not written back). Returns the recorded rows written per lane, or -1 (no
+   memory). */
+static inline __attribute__((always_inline)) long co_lanes_impl(
+    long n, long j0, long nl, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
+    const double* const* Gx, const double* const* Gp, const double* const* Gn, const double* const* Hx,
+    const double* const* Hp, const double* const* Qg, const double* rec, const double* const* e0, const double* Tm,
+    const long* dcols, const double* per, const double* cfg, long nres, const long* res_node,
+    const double* const* res_tan, double* const* m_out, double* const* M_out, double* const* P_out,
+    double* const* we0, double* const* wE) {
+  const double rw = cfg[0], qs = cfg[1], ma = cfg[2], mq = cfg[3], ba = cfg[4], bq = cfg[5];
+  const int has_m = cfg[6] != 0.0, has_b = cfg[7] != 0.0;
+  const int ig = nx, ib = nx + 2 * has_m;
+  const int n_t = nt - nper - npar, sper = n_t, spar = n_t + nper;
+  long j, k = 0, rr = 0, l, s;
+  int a, b, c, i;
+  /* one block: F, G, Q, H, Pi, gpp, hpp, the state (m, M, P), the node's Jacobians and the work arrays */
+  const long nblk = MZ * MZ + MZ * MT + MZ * MZ + 2 * MZ + 2 * MT + MZ * MT + 2 * MT + MZ + MZ * MT + MZ * MZ
+                    + (MZ * MZ + MZ * MT + MZ * 2 + 2 * MZ + 2 * MT + MZ * MZ)
+                    + (MZ * MZ + MZ * MZ + MZ * MZ + MZ + MZ * MT + MZ * 2 + MZ * 2 + MZ * 2 + 2 * MT) + 2 + 2 * MT;
+  co_vec* blk = (co_vec*)aligned_alloc(64, sizeof(co_vec) * nblk);
+  co_vec *F, *G, *Q, *H, *Pi, *gpp, *hpp, *m, *M, *P, *gx, *gp, *gn, *hx, *hp, *qg, *we, *wr, *q;
+  co_work wk;
+  if (!blk) return -1;
+  q = blk;
+  F = q; q += MZ * MZ; G = q; q += MZ * MT; Q = q; q += MZ * MZ; H = q; q += 2 * MZ; Pi = q; q += 2 * MT;
+  gpp = q; q += MZ * MT; hpp = q; q += 2 * MT; m = q; q += MZ; M = q; q += MZ * MT; P = q; q += MZ * MZ;
+  gx = q; q += MZ * MZ; gp = q; q += MZ * MT; gn = q; q += MZ * 2; hx = q; q += 2 * MZ; hp = q; q += 2 * MT;
+  qg = q; q += MZ * MZ;
+  wk.Pn = q; q += MZ * MZ; wk.T = q; q += MZ * MZ; wk.Tt = q; q += MZ * MZ; wk.mn = q; q += MZ;
+  wk.Mn = q; q += MZ * MT; wk.PHt = q; q += MZ * 2; wk.TH = q; q += MZ * 2; wk.K = q; q += MZ * 2;
+  wk.E = q; q += 2 * MT;
+  we = q; q += 2; wr = q; q += 2 * MT;
+  for (l = 0; l < CO_W; ++l) {  /* gather the filter state */
+    s = l < nl ? l : 0;
+    for (a = 0; a < nz; ++a) m[a][l] = m_out[s][a];
+    for (a = 0; a < nz * nt; ++a) M[a][l] = M_out[s][a];
+    for (a = 0; a < nz * nz; ++a) P[a][l] = P_out[s][a];
+  }
+  while (rr < nres && res_node[rr] <= j0) ++rr;
+  for (j = 0; j < n; ++j) {
+    const double o0 = rec[2 * j], o1 = rec[2 * j + 1];
+    const double u0 = 1.0 - o0, u1 = 1.0 - o1;
+    const int r = o0 != 0.0 || o1 != 0.0;
+    co_vec e0l[2] = {CO_B(0.0), CO_B(0.0)};
+    for (l = 0; l < CO_W; ++l) {  /* gather the node's Jacobians */
+      s = l < nl ? l : 0;
+      const double* g1 = Gx[s] + j * nx * nx;
+      const double* g2 = Gp[s] + j * nx * ne;
+      const double* g3 = Gn[s] + j * nx * 2;
+      const double* g4 = Hx[s] + j * 2 * nx;
+      const double* g5 = Hp[s] + j * 2 * ne;
+      const double* g6 = Qg[s] + j * nx * nx;
+      for (a = 0; a < nx * nx; ++a) { gx[a][l] = g1[a]; qg[a][l] = g6[a]; }
+      for (a = 0; a < nx * ne; ++a) gp[a][l] = g2[a];
+      for (a = 0; a < nx * 2; ++a) { gn[a][l] = g3[a]; hx[a][l] = g4[a]; }
+      for (a = 0; a < 2 * ne; ++a) hp[a][l] = g5[a];
+      if (r) {
+        e0l[0][l] = o0 != 0.0 ? e0[s][2 * k] : 0.0;
+        e0l[1][l] = o1 != 0.0 ? e0[s][2 * k + 1] : 0.0;
+      }
+    }
+    memset(F, 0, sizeof(co_vec) * nz * nz);
+    memset(G, 0, sizeof(co_vec) * nz * nt);
+    memset(Q, 0, sizeof(co_vec) * nz * nz);
+    memset(H, 0, sizeof(co_vec) * 2 * nz);
+    memset(Pi, 0, sizeof(co_vec) * 2 * nt);
+    for (i = 0; i < 2; ++i)
+      for (b = 0; b < npar; ++b) {
+        co_vec t = CO_B(0.0);
+        for (c = 0; c < ne; ++c) t += hp[c * 2 + i] * Tm[c * npar + b];
+        hpp[i * npar + b] = t;
+      }
+    for (a = 0; a < nx; ++a)
+      for (b = 0; b < npar; ++b) {
+        co_vec t = CO_B(0.0);
+        for (c = 0; c < ne; ++c) t += gp[c * nx + a] * Tm[c * npar + b];
+        gpp[a * npar + b] = t;
+      }
+    for (a = 0; a < nx; ++a) {
+      for (c = 0; c < nx; ++c) {
+        F[a * nz + c] = gx[c * nx + a] - (o0 * gn[a] * hx[c * 2] + o1 * gn[nx + a] * hx[c * 2 + 1]);
+        Q[a * nz + c] = qs * qg[c * nx + a] + rw * (u0 * gn[a] * gn[c] + u1 * gn[nx + a] * gn[nx + c]);
+      }
+      for (b = 0; b < npar; ++b)
+        G[a * nt + spar + b] = gpp[a * npar + b] - (o0 * gn[a] * hpp[b] + o1 * gn[nx + a] * hpp[npar + b]);
+    }
+    if (nper) {
+      const double* pj = per + (j0 + j) * 2 * nper;
+      for (b = 0; b < nper; ++b) {
+        for (a = 0; a < nx; ++a) G[a * nt + sper + b] = u0 * gn[a] * pj[b] + u1 * gn[nx + a] * pj[nper + b];
+        Pi[sper + b] = CO_B(pj[b]);
+        Pi[nt + sper + b] = CO_B(pj[nper + b]);
+      }
+    }
+    if (has_m) {
+      for (i = 0; i < 2; ++i) {
+        for (a = 0; a < nx; ++a) F[a * nz + ig + i] = (i ? u1 : u0) * gn[i * nx + a];
+        F[(ig + i) * nz + ig + i] = CO_B(ma);
+        Q[(ig + i) * nz + ig + i] = CO_B(mq);
+        H[i * nz + ig + i] = CO_B(1.0);
+      }
+    }
+    if (has_b) {
+      for (i = 0; i < 3; ++i) {
+        for (a = 0; a < nx; ++a) F[a * nz + ib + i] = gp[dcols[i] * nx + a];
+        F[(ib + i) * nz + ib + i] = CO_B(ba);
+        Q[(ib + i) * nz + ib + i] = CO_B(bq);
+      }
+    }
+    for (i = 0; i < 2; ++i) {
+      for (c = 0; c < nx; ++c) H[i * nz + c] = hx[c * 2 + i];
+      for (b = 0; b < npar; ++b) Pi[i * nt + spar + b] = hpp[i * npar + b];
+    }
+    if (r && (o0 == 0.0 || o1 == 0.0)) {
+      i = o0 == 0.0 ? 0 : 1;
+      memset(H + i * nz, 0, sizeof(co_vec) * nz);
+      memset(Pi + i * nt, 0, sizeof(co_vec) * nt);
+    }
+    if (rr < nres && res_node[rr] == j0 + j + 1) {
+      for (a = 0; a < nx; ++a) {
+        for (c = 0; c < nz; ++c) { F[a * nz + c] = CO_B(0.0); Q[a * nz + c] = CO_B(0.0); Q[c * nz + a] = CO_B(0.0); }
+        for (b = 0; b < nt; ++b) G[a * nt + b] = CO_B(0.0);
+        for (c = 0; c < nt0; ++c)
+          for (l = 0; l < CO_W; ++l) G[a * nt + nt0 * (rr + 1) + c][l] = res_tan[l < nl ? l : 0][rr * nx * nt0 + a * nt0 + c];
+      }
+      ++rr;
+    }
+    if (nres == 0 || rr >= nres)
+      co_node_v(nz, nx, nt, nt, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we, wr, &wk);
+    else
+      co_node_v(nz, nx, nt, nt0 * (int)(rr + 1), n_t, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we, wr, &wk);
+    if (r) {
+      for (l = 0; l < nl; ++l) {  /* scatter the node's whitened rows */
+        double* w1 = we0[l] + 2 * k;
+        double* w2 = wE[l] + 2 * k * nt;
+        w1[0] = we[0][l]; w1[1] = we[1][l];
+        for (b = 0; b < 2 * nt; ++b) w2[b] = wr[b][l];
+      }
+      ++k;
+    }
+  }
+  for (l = 0; l < nl; ++l) {  /* scatter the filter state */
+    for (a = 0; a < nz; ++a) m_out[l][a] = m[a][l];
+    for (a = 0; a < nz * nt; ++a) M_out[l][a] = M[a][l];
+    for (a = 0; a < nz * nz; ++a) P_out[l][a] = P[a][l];
+  }
+  free(blk);
+  return k;
+}
+
+long co_kalman_lanes(long n, long j0, long nl, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
+                     const double* const* Gx, const double* const* Gp, const double* const* Gn,
+                     const double* const* Hx, const double* const* Hp, const double* const* Qg, const double* rec,
+                     const double* const* e0, const double* Tm, const long* dcols, const double* per,
+                     const double* cfg, long nres, const long* res_node, const double* const* res_tan,
+                     double* const* m, double* const* M, double* const* P, double* const* we0,
+                     double* const* wE) {
+#ifdef CO_FIX_NZ
+  if (nx == CO_FIX_NX && ne == CO_FIX_NE && npar == CO_FIX_NPAR && nz == CO_FIX_NZ && nt == CO_FIX_NT)
+    return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn,
+                         Hx, Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE);
+#endif
+  return co_lanes_impl(n, j0, nl, nx, ne, npar, nper, nt0, nz, nt, Gx, Gp, Gn, Hx, Hp, Qg, rec, e0, Tm, dcols, per,
+                       cfg, nres, res_node, res_tan, m, M, P, we0, wE);
+}
