@@ -62,7 +62,7 @@ def mc_chunk_seconds(study: str = "realistic_leo", draws: int = 8) -> dict:
 
     st = _study(study, need_maneuver=False)
     arms = _arms(st)
-    run_chunk(st, arms, 0, 1)
+    run_chunk(st, arms, 0, 2)  # two draws: the lockstep libraries loaded too
     t0 = time.perf_counter()
     rows = run_chunk(st, arms, 0, draws)
     return {"mc_chunk_s": time.perf_counter() - t0, "draws": draws, "rows": len(rows)}
@@ -74,7 +74,7 @@ def parallel_efficiency(study, chunk: int) -> dict:
 
     arms = _arms(study)
     cores = os.cpu_count() or 1
-    run_chunk(study, arms, 0, 1)  # compiled code loaded here (the workers fork with it)
+    run_chunk(study, arms, 0, 2)  # compiled code loaded here, lockstep too (the workers fork with it)
     t0 = time.perf_counter()
     for c in range(cores):
         run_chunk(study, arms, c * chunk, (c + 1) * chunk)
@@ -139,7 +139,8 @@ def main(argv=None) -> int:
                 estimate_lsq(tel, sp, analysis=False)
             single[slews] = (time.perf_counter() - t0) / n_fit
 
-    eff = parallel_efficiency(study, chunk=4 if args.quick else 8)
+    # on the campaign's own chunks (a worker's start is then what it is in the campaign: a small part)
+    eff = parallel_efficiency(study, chunk=4 if args.quick else int(study.monte_carlo.chunk))
     chunk_now = mc_chunk_seconds(args.study, 8)
     prev = None if args.no_previous else _previous_chunk(args.study)
 

@@ -14,6 +14,7 @@ meets the stop's yaw is the boundary, far below a sample's length), or a command
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, replace
 
@@ -64,6 +65,21 @@ class Grid:
             ch *= self.partial
         ch.flags.writeable = False
         object.__setattr__(self, "_channels", ch)  # made once: every pass and chunk reads it
+
+    @property
+    def program_digest(self) -> str:
+        """A digest of what the program input and the loop's inputs are made of: the nodes, the program yaw and its
+        knots, the readings recorded (two grids with one digest, RK4 step and orbit fly the same loop inputs; made
+        once)."""
+        cached = self.__dict__.get("_digest")
+        if cached is None:
+            digest = hashlib.blake2b(digest_size=16)
+            for a in (self.t_s, self.psi_rad, self.channels, *(self.knots or ())):
+                digest.update(np.ascontiguousarray(a, dtype=float).tobytes())
+                digest.update(b"|")
+            cached = digest.hexdigest()
+            object.__setattr__(self, "_digest", cached)
+        return cached
 
     def share_inputs(self, other: Grid) -> None:
         """Use ``other``'s kept program inputs and orbital-frame offsets from now on: a grid of the same program on

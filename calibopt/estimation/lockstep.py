@@ -14,7 +14,6 @@ alone: the same estimates to the rounding of the trajectory (glibc's vector sin 
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Generator, Sequence
 from typing import Any
 
@@ -34,12 +33,8 @@ def grid_key(req: TrajectoryRequest) -> tuple:
     nodes, the program input (yaw program, knots, orbit), the RK4 steps, the reset nodes and the parameters' form."""
     prob = req.prob
     g = prob.grid
-    digest = hashlib.blake2b(digest_size=16)
-    for a in (g.t_s, g.psi_rad, g.channels, *(g.knots or ())):
-        digest.update(np.ascontiguousarray(a, dtype=float).tobytes())
-        digest.update(b"|")
     return (prob.fns.ref.name(), g.t_s.size, g.n_sub, g.h_s, g.sample_period_s, id(g.orbit_rates), prob.reset_nodes,
-            prob.base_params.ndim, digest.hexdigest())
+            prob.base_params.ndim, g.program_digest)
 
 
 def trajectories(reqs: Sequence[TrajectoryRequest], lib) -> list[tuple[np.ndarray, np.ndarray]]:
