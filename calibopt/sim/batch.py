@@ -123,6 +123,7 @@ def cpu_vector_width() -> int:
     return 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
 
 
+@cache
 def _has_libmvec() -> bool:
     import glob
 
