@@ -14,7 +14,7 @@ from calibopt.design.campaign import Arm, run_chunk
 from calibopt.design.maneuvers import four_position_fitted
 from calibopt.design.run import problem_from_study
 from calibopt.errors import CalibOptError
-from calibopt.estimation import lockstep, lsq
+from calibopt.estimation import kalman, lockstep, lsq
 from calibopt.estimation.gauss_newton import TrajectoryRequest
 from calibopt.estimation.problem import initial_guess, reset_problem
 from calibopt.estimation.sample_map import lane_width, lanes_library
@@ -55,7 +55,7 @@ def test_a_campaigns_draws_fitted_in_lockstep_equal_the_fits_alone(leo, monkeypa
     assert not np.array_equal(together["est_ehs_roll_rad"], together["true_ehs_roll_rad"])
 
 
-def test_lane_trajectories_restart_at_the_stops_as_the_fits_own(repo):
+def test_lane_trajectories_restart_at_the_stops_as_the_fits_own(repo, monkeypatch):
     flown = load_study(repo / "studies" / "realistic_leo.yaml")  # its own maneuver
     tels = simulate_telemetry(flown, n_draws=3, seed=11)
     spec = as_spec(flown)
@@ -75,17 +75,22 @@ def test_lane_trajectories_restart_at_the_stops_as_the_fits_own(repo):
         x1, h1 = r.prob.trajectory(r.theta_all, list(r.starts))
         np.testing.assert_allclose(x, x1, rtol=0, atol=1e-13)
         np.testing.assert_allclose(h0, h1, rtol=0, atol=1e-13)
-    # the filter for all lanes at once: each fit's rows bitwise its own filter's along the same trajectory
+    # the filter for all lanes at once: each fit's rows bitwise its own filter's along the same trajectory, with each
+    # node's Jacobians made in the filter's loop (the model's co_jac_node), and from each fit's Jacobian buffers
     refs = lockstep.trajectories(reqs, lib)
     reqs_rows = [replace(r, rows=True) for r in reqs]
-    together = lockstep.rows_in_lanes(reqs_rows, refs)
-    assert together is not None
-    for r, ref, got in zip(reqs_rows, refs, together):
-        alone = r.prob.rows(r.theta_all, list(r.starts), reduce=True, reference=ref)
-        np.testing.assert_array_equal(got.w_e0, alone.w_e0)
-        np.testing.assert_array_equal(got.r_aug, alone.r_aug)
-        np.testing.assert_array_equal(got.w_E32, alone.w_E32)
-        assert got.n_data == alone.n_data
+    assert kalman.node_lanes_library(probs[0].fns) is not None
+    for fused in (True, False):
+        if not fused:
+            monkeypatch.setattr(kalman, "node_lanes_library", lambda fns: None)
+        together = lockstep.rows_in_lanes(reqs_rows, refs)
+        assert together is not None
+        for r, ref, got in zip(reqs_rows, refs, together):
+            alone = r.prob.rows(r.theta_all, list(r.starts), reduce=True, reference=ref)
+            np.testing.assert_array_equal(got.w_e0, alone.w_e0)
+            np.testing.assert_array_equal(got.r_aug, alone.r_aug)
+            np.testing.assert_array_equal(got.w_E32, alone.w_E32)
+            assert got.n_data == alone.n_data
     # another program is another grid
     other = replace(probs[1], reset_nodes=())
     assert lockstep.grid_key(TrajectoryRequest(other, reqs[1].theta_all, reqs[1].starts[:1])) not in keys

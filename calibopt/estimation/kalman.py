@@ -29,6 +29,7 @@ with ``v`` the white EHS noise (covariance ``R``), ``Gd`` the drift columns of `
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import os
@@ -38,9 +39,15 @@ import numpy as np
 
 from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, ptr_array, warn_once
 from calibopt.codegen.sources import c_source
-from calibopt.errors import ResourceError
+from calibopt.errors import ResourceError, SolverError
 from calibopt.estimation.linear_solve import ReducedRows, fold_rows
-from calibopt.estimation.sample_map import channel_flags, jacobian_buffers, jacobian_buffers_along, reference_trajectory
+from calibopt.estimation.sample_map import (
+    channel_flags,
+    jacobian_buffers,
+    jacobian_buffers_along,
+    node_lanes_library,
+    reference_trajectory,
+)
 from calibopt.guards import limit_bytes
 from calibopt.model.gyrocompass import ERROR_NAMES
 from calibopt.sim.batch import cpu_vector_width
@@ -498,15 +505,19 @@ _KALMAN_LANES_C = c_source("kalman_lanes.c")
 
 
 @functools.cache
-def _kalman_lanes_library(sizes: tuple[int, int, int, int, int]):
-    """``co_kalman_lanes`` compiled for ``sizes = (nx, ne, npar, nz, nt)`` (as :func:`_kalman_library`) and this
-    CPU's lanes, or None without a C compiler."""
-    src = (_KALMAN_LANES_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
+def _kalman_lanes_library(sizes: tuple[int, int, int, int, int], fused: bool = True):
+    """The lane-wise filter compiled for ``sizes = (nx, ne, npar, nz, nt)`` and this CPU's lanes, or None without a C
+    compiler: ``co_kalman_fused_lanes`` (``fused``: each node's Jacobians made in the loop by the model's
+    ``co_jac_node``, :func:`~calibopt.estimation.sample_map.node_lanes_library`, passed as a pointer: the model
+    compiled once, the filter once per size), else ``co_kalman_lanes`` (the fits' Jacobians from their buffers)."""
+    src = ("".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes))
+           + ("" if fused else "#define CO_UNFUSED 1\n")
+           + _KALMAN_LANES_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
            .replace("@LANES@", str(cpu_vector_width())))
-    src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes)) + src
+    entry = ({"co_kalman_fused_lanes": ("llliiiiiiiPPlpPdpPpLpplLPPPPPs", "l")} if fused else
+             {"co_kalman_lanes": ("llliiiiiiiPPPPPPpPpLpplLPPPPPP", "l")})
     try:
-        return default_cache().library(src, {"co_kalman_lanes": ("llliiiiiiiPPPPPPpPpLpplLPPPPPP", "l")},
-                                       native=True)
+        return default_cache().library(src, entry, native=True)
     except CompilerUnavailable:
         return None
 
@@ -527,10 +538,12 @@ def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, p
     nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
     if nz > _MAXZ or n_th > _MAXTH or fns.lib is None or nl > cpu_vector_width():
         return None
-    lib = _kalman_lanes_library((nx, param_map.shape[0], n_par, nz, n_th))
+    ne = param_map.shape[0]
+    # the node's Jacobians made in the filter's loop; else from each fit's buffers
+    node = node_lanes_library(fns)
+    lib = _kalman_lanes_library((nx, ne, n_par, nz, n_th), fused=node is not None)
     if lib is None:
         return None
-    ne = param_map.shape[0]
     dcols = np.ascontiguousarray(_DRIFT_COLS if drift_cols is None else drift_cols, dtype=np.int64)
     cfg = np.array([noise.ehs_white_rad**2, noise.gyro_step_sigma_rad_s**2, noise.markov_a,
                     noise.markov_sigma_rad**2 * (1 - noise.markov_a**2), noise.bias_a, noise.bias_q,
@@ -555,16 +568,31 @@ def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, p
     col2 = [np.zeros(n_th) for _ in range(nl)]
     k = 0
     bounds = sorted(set(range(0, n, step)) | {j for j, _ in resets0}) + [n]
+    ys = [np.ascontiguousarray(g.y, dtype=float) for g in grids]
+    pcs = [np.ascontiguousarray(p, dtype=float) for p in ps]
+    p_stride = pcs[0].shape[1] if pcs[0].ndim == 2 else 0
     for a, b in zip(bounds[:-1], bounds[1:]):
         U = g0.program_input(a, b)
-        jbs = [jacobian_buffers(fns, x[a:b], p[a:b] if p.ndim == 2 else p, U, g.y[a:b], recf[a:b], g.h_s)
-               for g, x, p in zip(grids, xs, ps)]
-        ptrs = {key: ptr_array([jb[key] for jb in jbs]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")}
-        rows = int(lib.co_kalman_lanes(
-            b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, *ptrs.values(),
-            as_ptr(recf[a:b]), ptr_array([e[k:] for e in e0c]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per),
-            as_ptr(cfg), len(resets0), as_long_ptr(res_node), ptr_array(res_tan), ptr_array(m), ptr_array(M),
-            ptr_array(P), ptr_array([w[k:] for w in w_e0]), ptr_array(w_E_c)))
+        tail = (as_ptr(recf[a:b]), ptr_array([e[k:] for e in e0c]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per),
+                as_ptr(cfg), len(resets0), as_long_ptr(res_node), ptr_array(res_tan), ptr_array(m), ptr_array(M),
+                ptr_array(P), ptr_array([w[k:] for w in w_e0]), ptr_array(w_E_c))
+        if node is not None:  # each node's Jacobians made in the filter's loop, one fit per lane
+            Uc = np.ascontiguousarray(U, dtype=float)  # (views and this array held until the call returns)
+            X = [x[a:b] for x in xs]
+            Pp = [p[a:b] if p.ndim == 2 else p for p in pcs]
+            Y = [y[a:b] for y in ys]
+            rows = int(lib.co_kalman_fused_lanes(b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, ptr_array(X),
+                                                 ptr_array(Pp), p_stride, as_ptr(Uc), ptr_array(Y), g0.h_s, *tail,
+                                                 ctypes.cast(node.co_jac_node, ctypes.c_void_p)))
+        else:
+            jbs = [jacobian_buffers(fns, x[a:b], p[a:b] if p.ndim == 2 else p, U, g.y[a:b], recf[a:b], g.h_s)
+                   for g, x, p in zip(grids, xs, ps)]
+            ptrs = [ptr_array([jb[key] for jb in jbs]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")]
+            rows = int(lib.co_kalman_lanes(b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, *ptrs, *tail))
+        if rows == -3:
+            raise AssertionError("the lane-wise filter was called with sizes it was not built for")
+        if rows == -2:
+            raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
         if rows < 0:
             raise MemoryError("the lane-wise Kalman filter could not allocate its work arrays")
         for i in range(nl):

@@ -21,6 +21,7 @@ covariance ``sum_i J_i J_i^T`` for unit white rate noise per RK4 step.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -70,6 +71,8 @@ class SampleFunctions:
     vlib: Any = None
     #: the parameters (:data:`PARAM_NAMES`) the ``Hp``/``Gp`` columns are taken with respect to, in order
     columns: tuple[str, ...] = ()
+    #: the on-board frame's kinematics the model was built with
+    kinematics: Kinematics | None = None
 
 
 def _tag(stabilisation: Stabilisation, columns: tuple[str, ...]) -> str:
@@ -206,7 +209,7 @@ def _sample_functions(stab: Stabilisation, n_sub: int, columns: tuple[str, ...],
                 vlib = _stepwise_vector_library(step, sig, n_sub, f"{mtag}{tag}")
             except CompilerUnavailable:  # no lane-wise form of this model: the scalar loops serve
                 vlib = None
-    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns=columns, vlib=vlib)
+    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns=columns, vlib=vlib, kinematics=kin)
 
 
 #: Outputs of the sample Jacobian function, in order.
@@ -352,6 +355,56 @@ def reference_trajectories(lib, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y:
                         as_ptr(x), as_ptr(h0)):
         raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
     return x, h0
+
+
+_NODE_LANES = c_source("sample_map_node_lanes.c")
+_NODE_LANES_STEPWISE = c_source("sample_map_node_lanes_stepwise.c")
+
+
+def node_lanes_source(fns: SampleFunctions) -> str:
+    """C source of ``co_jac_node``: the sample Jacobians of one node for several fits at once, one fit per lane, as
+    the lane-wise Jacobians compute them (the whole sample expanded, or step by step beyond
+    :data:`VECTOR_MAX_INSTRUCTIONS`): for the Kalman filter that makes each node's Jacobians in its own loop
+    (:func:`calibopt.estimation.kalman.innovation_rows_lanes`). :class:`CompilerUnavailable` where there is no
+    lane-wise form."""
+    lanes = cpu_vector_width()
+    mvec = vector_math_lanes(lanes)
+    fx = fns.jac.expand()
+    if fx.n_instructions() <= VECTOR_MAX_INSTRUCTIONS:
+        fn = _with_cse(fx, f"{fns.jac.name()}_vec")
+        with contextlib.suppress(CompilerUnavailable):  # no lane-wise form of the whole sample: step by step
+            return vector_code(fn, lanes, mvec) + _NODE_LANES.format(
+                nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2), fname=fn.name(), sz_arg=fn.sz_arg(),
+                sz_res=fn.sz_res(), sz_iw=fn.sz_iw(), sz_w=fn.sz_w())
+    tag = f"{model_tag(fns.stabilisation, fns.kinematics)}{_tag(fns.stabilisation, fns.columns)}"
+    step = _step_jacobian(fns.stabilisation, fns.columns, fns.kinematics)
+    sig = _signals(fns.stabilisation, fns.columns, fns.kinematics)
+    fs = _with_cse(step.expand(), f"co_vstep_{tag}", dense=True)
+    fg = _with_cse(sig.expand(), f"co_vsig_{tag}", dense=True)
+    return vector_code((fg, fs), lanes, mvec) + _NODE_LANES_STEPWISE.format(
+        nx=fs.nnz_in(0), ne=fs.size2_out(2), np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=fns.n_sub, sig=fg.name(),
+        step=fs.name(), sig_arg=fg.sz_arg(), sig_res=fg.sz_res(), step_arg=fs.sz_arg(), step_res=fs.sz_res(),
+        iw=max(fg.sz_iw(), fs.sz_iw()), w=max(fg.sz_w(), fs.sz_w()))
+
+
+_NODE_LIBS: dict[str, Any] = {}
+
+
+def node_lanes_library(fns: SampleFunctions):
+    """``co_jac_node`` (:func:`node_lanes_source`) compiled (cached like the other libraries), or None where there is
+    no lane-wise form: the Jacobians the lane-wise Kalman filter makes node by node."""
+    key = fns.jac.name()
+    if key not in _NODE_LIBS:
+        lib = None
+        if fns.lib is not None and fns.vlib is not None:
+            mvec = vector_math_lanes(cpu_vector_width())
+            try:
+                lib = default_cache().library(node_lanes_source(fns), {}, native=True,
+                                              libs=("-lmvec",) if mvec else ())
+            except CompilerUnavailable:
+                lib = None
+        _NODE_LIBS[key] = lib
+    return _NODE_LIBS[key]
 
 
 def reference_trajectory(fns: SampleFunctions, x0: np.ndarray, p: np.ndarray, U: np.ndarray, y: np.ndarray,

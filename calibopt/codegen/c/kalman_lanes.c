@@ -9,11 +9,17 @@
 #include <string.h>
 #define MZ @MAXZ@
 #define MT @MAXTH@
+#ifndef CO_W
 #define CO_W @LANES@
 typedef double co_vec __attribute__((vector_size(8 * CO_W)));
 #define CO_B(c) (((co_vec){0}) + (c))
 static inline co_vec co_vsqrt(co_vec x) { co_vec r; int i; for (i = 0; i < CO_W; ++i) r[i] = sqrt(x[i]); return r; }
+#endif
 static inline int co_zero(co_vec x) { int i; for (i = 0; i < CO_W; ++i) if (x[i] != 0.0) return 0; return 1; }
+/* the sample Jacobians of one node for nl fits, one per lane (sample_map_node_lanes*.c, a library of the model's) */
+typedef int (*co_jac_node_t)(long j, long nl, const double* const* X, const double* const* Pp, long p_stride,
+                             const double* U, const double* const* Y, const double* rec, double h, co_vec* gx,
+                             co_vec* gp, co_vec* gn, co_vec* hx, co_vec* hp, co_vec* qg);
 #define CO_COLS(b, body) do { for (b = 0; b < na; ++b) { body } for (b = nb; b < nt; ++b) { body } } while (0)
 
 typedef struct { co_vec *Pn, *T, *Tt, *mn, *Mn, *PHt, *TH, *K, *E; } co_work;
@@ -136,7 +142,8 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
     const double* const* Hp, const double* const* Qg, const double* rec, const double* const* e0, const double* Tm,
     const long* dcols, const double* per, const double* cfg, long nres, const long* res_node,
     const double* const* res_tan, double* const* m_out, double* const* M_out, double* const* P_out,
-    double* const* we0, double* const* wE) {
+    double* const* we0, double* const* wE, const double* const* X, const double* const* Pp, long p_stride,
+    const double* U, const double* const* Y, double h, co_jac_node_t jac_node) {
   const double rw = cfg[0], qs = cfg[1], ma = cfg[2], mq = cfg[3], ba = cfg[4], bq = cfg[5];
   const int has_m = cfg[6] != 0.0, has_b = cfg[7] != 0.0;
   const int ig = nx, ib = nx + 2 * has_m;
@@ -172,6 +179,14 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
     const double u0 = 1.0 - o0, u1 = 1.0 - o1;
     const int r = o0 != 0.0 || o1 != 0.0;
     co_vec e0l[2] = {CO_B(0.0), CO_B(0.0)};
+    if (jac_node) {  /* the node's Jacobians made here, one fit per lane (the model's code on vectors) */
+      if (jac_node(j, nl, X, Pp, p_stride, U, Y, rec, h, gx, gp, gn, hx, hp, qg)) { free(blk); return -2; }
+      for (l = 0; l < CO_W && r; ++l) {
+        s = l < nl ? l : 0;
+        e0l[0][l] = o0 != 0.0 ? e0[s][2 * k] : 0.0;
+        e0l[1][l] = o1 != 0.0 ? e0[s][2 * k + 1] : 0.0;
+      }
+    } else
     for (l = 0; l < CO_W; ++l) {  /* gather the node's Jacobians */
       s = l < nl ? l : 0;
       const double* g1 = Gx[s] + j * nx * nx;
@@ -278,6 +293,9 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
   return k;
 }
 
+/* One entry per library (CO_UNFUSED: co_kalman_lanes, else co_kalman_fused_lanes), compiled for the sizes of
+   CO_FIX_* only (another size returns -3): one instantiation of the loop, a few seconds of gcc. */
+#ifdef CO_UNFUSED
 long co_kalman_lanes(long n, long j0, long nl, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
                      const double* const* Gx, const double* const* Gp, const double* const* Gn,
                      const double* const* Hx, const double* const* Hp, const double* const* Qg, const double* rec,
@@ -285,11 +303,25 @@ long co_kalman_lanes(long n, long j0, long nl, int nx, int ne, int npar, int npe
                      const double* cfg, long nres, const long* res_node, const double* const* res_tan,
                      double* const* m, double* const* M, double* const* P, double* const* we0,
                      double* const* wE) {
-#ifdef CO_FIX_NZ
-  if (nx == CO_FIX_NX && ne == CO_FIX_NE && npar == CO_FIX_NPAR && nz == CO_FIX_NZ && nt == CO_FIX_NT)
-    return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn,
-                         Hx, Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE);
-#endif
-  return co_lanes_impl(n, j0, nl, nx, ne, npar, nper, nt0, nz, nt, Gx, Gp, Gn, Hx, Hp, Qg, rec, e0, Tm, dcols, per,
-                       cfg, nres, res_node, res_tan, m, M, P, we0, wE);
+  if (nx != CO_FIX_NX || ne != CO_FIX_NE || npar != CO_FIX_NPAR || nz != CO_FIX_NZ || nt != CO_FIX_NT) return -3;
+  return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn, Hx,
+                       Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE,
+                       0, 0, 0, 0, 0, 0.0, 0);
 }
+#else
+/* The same with each node's Jacobians made in the loop by jac_node (the model's library: co_jac_node), one fit per
+   lane, from the fits' trajectories X (per lane, n x nx), parameters Pp (per lane, p_stride apart per node: 0 for one
+   vector), signals Y (per lane, n x 2), the grid's program input U (n x nu) and step h: no Jacobian buffers (each
+   lane bitwise its fit's Jacobians). Returns -2 where the model reported an evaluation error. */
+long co_kalman_fused_lanes(long n, long j0, long nl, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
+                           const double* const* X, const double* const* Pp, long p_stride, const double* U,
+                           const double* const* Y, double h, const double* rec, const double* const* e0,
+                           const double* Tm, const long* dcols, const double* per, const double* cfg, long nres,
+                           const long* res_node, const double* const* res_tan, double* const* m, double* const* M,
+                           double* const* P, double* const* we0, double* const* wE, void* jac_node) {
+  if (nx != CO_FIX_NX || ne != CO_FIX_NE || npar != CO_FIX_NPAR || nz != CO_FIX_NZ || nt != CO_FIX_NT) return -3;
+  return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, 0, 0, 0, 0, 0,
+                       0, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE, X, Pp, p_stride, U,
+                       Y, h, (co_jac_node_t)jac_node);
+}
+#endif
