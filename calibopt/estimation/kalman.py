@@ -476,7 +476,8 @@ def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
 _MAXZ, _MAXTH = 16, 512
 
 #: The Kalman filter with unknowns entering affinely (@MAXZ@, @MAXTH@ placeholders): calibopt/codegen/c/kalman.c.
-_KALMAN_C = c_source("kalman.c")
+_KALMAN_C = (c_source("kalman.c").replace("@NODE@", c_source("kalman_node.c"))
+             .replace("@ASSEMBLE@", c_source("kalman_assemble.c")))
 
 
 @functools.cache
@@ -501,7 +502,8 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
 
 #: The same filter for several fits at once, one per SIMD lane (@MAXZ@, @MAXTH@, @LANES@ placeholders):
 #: calibopt/codegen/c/kalman_lanes.c.
-_KALMAN_LANES_C = c_source("kalman_lanes.c")
+_KALMAN_LANES_C = (c_source("kalman_lanes.c").replace("@NODE@", c_source("kalman_node.c"))
+                   .replace("@ASSEMBLE@", c_source("kalman_assemble.c")))
 
 
 @functools.cache

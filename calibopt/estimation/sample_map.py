@@ -284,6 +284,16 @@ def _vector_library(jac: ca.Function):
 _STEPWISE_DRIVER = c_source("sample_map_stepwise_driver.c")
 
 
+#: A sample's Jacobians chained step by step on vectors (a str.format template):
+#: calibopt/codegen/c/sample_map_step_chain.c.
+_STEP_CHAIN = c_source("sample_map_step_chain.c")
+
+
+def _step_chain(fs: ca.Function) -> str:
+    """``co_chain`` (and ``co_vmm``) for the one-step Jacobian function ``fs`` (:func:`_stepwise_vector_library`)."""
+    return _STEP_CHAIN.format(step=fs.name(), step_arg=fs.sz_arg(), step_res=fs.sz_res())
+
+
 def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, tag: str):
     """The sample Jacobians lane-wise (one sample per lane) with the RK4 steps chained in C: the model's one-step
     Jacobians (``step``, :func:`_step_jacobian`) and its signals (``sig``) compiled with ``casadi_real`` a vector,
@@ -296,7 +306,7 @@ def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, ta
     fg = _with_cse(sig.expand(), f"co_vsig_{tag}", dense=True)
     nx, ne = fs.nnz_in(0), fs.size2_out(2)
     src = vector_code((fg, fs), lanes, mvec) + _STEPWISE_DRIVER.format(
-        nx=nx, ne=ne, np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=n_sub,
+        nx=nx, ne=ne, np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=n_sub, chain=_step_chain(fs),
         sizes=", ".join(map(str, (nx, 2, 2 * nx, 2 * ne, nx * nx, nx * ne, nx * 2, nx * nx))),
         sig=fg.name(), step=fs.name(), sig_arg=fg.sz_arg(), sig_res=fg.sz_res(), step_arg=fs.sz_arg(),
         step_res=fs.sz_res(), iw=max(fg.sz_iw(), fs.sz_iw()), w=max(fg.sz_w(), fs.sz_w()))
@@ -382,7 +392,8 @@ def node_lanes_source(fns: SampleFunctions) -> str:
     fs = _with_cse(step.expand(), f"co_vstep_{tag}", dense=True)
     fg = _with_cse(sig.expand(), f"co_vsig_{tag}", dense=True)
     return vector_code((fg, fs), lanes, mvec) + _NODE_LANES_STEPWISE.format(
-        nx=fs.nnz_in(0), ne=fs.size2_out(2), np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=fns.n_sub, sig=fg.name(),
+        nx=fs.nnz_in(0), ne=fs.size2_out(2), np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=fns.n_sub, chain=_step_chain(fs),
+        sig=fg.name(),
         step=fs.name(), sig_arg=fg.sz_arg(), sig_res=fg.sz_res(), step_arg=fs.sz_arg(), step_res=fs.sz_res(),
         iw=max(fg.sz_iw(), fs.sz_iw()), w=max(fg.sz_w(), fs.sz_w()))
 

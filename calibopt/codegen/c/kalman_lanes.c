@@ -20,117 +20,18 @@ static inline int co_zero(co_vec x) { int i; for (i = 0; i < CO_W; ++i) if (x[i]
 typedef int (*co_jac_node_t)(long j, long nl, const double* const* X, const double* const* Pp, long p_stride,
                              const double* U, const double* const* Y, const double* rec, double h, co_vec* gx,
                              co_vec* gp, co_vec* gn, co_vec* hx, co_vec* hp, co_vec* qg);
-#define CO_COLS(b, body) do { for (b = 0; b < na; ++b) { body } for (b = nb; b < nt; ++b) { body } } while (0)
-
 typedef struct { co_vec *Pn, *T, *Tt, *mn, *Mn, *PHt, *TH, *K, *E; } co_work;
-
-static inline __attribute__((always_inline))
-void co_node_v(int nz, int nd, int nt, int na, int nb, const co_vec* Fj, const co_vec* Gj, const co_vec* Qj,
-               const co_vec* Hj, const co_vec* Pij, int recj, const co_vec* e0k, double rw, co_vec* P, co_vec* m,
-               co_vec* M, co_vec* we0k, co_vec* wEk, co_work* wk) {
-  co_vec *Pn = wk->Pn, *T = wk->T, *Tt = wk->Tt, *mn = wk->mn, *Mn = wk->Mn, *PHt = wk->PHt, *TH = wk->TH,
+#define CO_T co_vec
+#define CO_ZERO CO_B(0.0)
+#define CO_SPLAT(x) CO_B(x)
+#define CO_SQRT(x) co_vsqrt(x)
+#define CO_IS_ZERO(f) co_zero(f)
+#define CO_NODE_NAME co_node_v
+#define CO_NODE_PARAMS , co_work* wk
+#define CO_NODE_WORK \
+  co_vec *Pn = wk->Pn, *T = wk->T, *Tt = wk->Tt, *mn = wk->mn, *Mn = wk->Mn, *PHt = wk->PHt, *TH = wk->TH, \
          *K = wk->K, *E = wk->E;
-  int a, b, c;
-  if (recj) {
-    co_vec S00, S01, S11, l11, l21, l22, d, i00, i01, i11, v0, v1, w0, w1;
-    for (a = 0; a < nz; ++a)
-      for (b = 0; b < 2; ++b) {
-        co_vec s = CO_B(0.0);
-        for (c = 0; c < nz; ++c) s += P[a * nz + c] * Hj[b * nz + c];
-        PHt[a * 2 + b] = s;
-      }
-    S00 = CO_B(rw); S01 = CO_B(0.0); S11 = CO_B(rw);
-    for (c = 0; c < nz; ++c) {
-      S00 += Hj[c] * PHt[c * 2];
-      S01 += Hj[c] * PHt[c * 2 + 1];
-      S11 += Hj[nz + c] * PHt[c * 2 + 1];
-    }
-    l11 = co_vsqrt(S00); l21 = S01 / l11; l22 = co_vsqrt(S11 - l21 * l21);
-    v0 = e0k[0]; v1 = e0k[1];
-    for (c = 0; c < nz; ++c) { v0 -= Hj[c] * m[c]; v1 -= Hj[nz + c] * m[c]; }
-    CO_COLS(b, E[b] = Pij[b]; E[nt + b] = Pij[nt + b];);
-    for (c = 0; c < nz; ++c) {
-      const co_vec h0 = Hj[c], h1 = Hj[nz + c];
-      const co_vec* Mc = M + c * nt;
-      CO_COLS(b, E[b] += h0 * Mc[b]; E[nt + b] += h1 * Mc[b];);
-    }
-    CO_COLS(b, w0 = E[b] / l11; wEk[b] = w0; wEk[nt + b] = (E[nt + b] - l21 * w0) / l22;);
-    for (b = na; b < nb; ++b) { wEk[b] = CO_B(0.0); wEk[nt + b] = CO_B(0.0); }
-    w0 = v0 / l11; w1 = (v1 - l21 * w0) / l22;
-    we0k[0] = w0; we0k[1] = w1;
-    d = S00 * S11 - S01 * S01; i00 = S11 / d; i01 = -S01 / d; i11 = S00 / d;
-    for (a = 0; a < nz; ++a) {
-      const co_vec k0 = PHt[a * 2] * i00 + PHt[a * 2 + 1] * i01, k1 = PHt[a * 2] * i01 + PHt[a * 2 + 1] * i11;
-      co_vec* Ma = M + a * nt;
-      K[a * 2] = k0;
-      K[a * 2 + 1] = k1;
-      m[a] += k0 * v0 + k1 * v1;
-      CO_COLS(b, Ma[b] -= k0 * E[b] + k1 * E[nt + b];);
-    }
-    for (a = 0; a < nz; ++a)
-      for (b = 0; b < nz; ++b) T[a * nz + b] = P[a * nz + b] - K[a * 2] * PHt[b * 2] - K[a * 2 + 1] * PHt[b * 2 + 1];
-    for (a = 0; a < nz; ++a)
-      for (b = 0; b < 2; ++b) {
-        co_vec s = CO_B(0.0);
-        for (c = 0; c < nz; ++c) s += T[a * nz + c] * Hj[b * nz + c];
-        TH[a * 2 + b] = s;
-      }
-    for (a = 0; a < nz; ++a)
-      for (b = 0; b < nz; ++b)
-        P[a * nz + b] = T[a * nz + b] - TH[a * 2] * K[b * 2] - TH[a * 2 + 1] * K[b * 2 + 1]
-                        + rw * (K[a * 2] * K[b * 2] + K[a * 2 + 1] * K[b * 2 + 1]);
-  }
-  for (a = 0; a < nd; ++a) {
-    const co_vec* Fa = Fj + a * nz;
-    co_vec* Mna = Mn + a * nt;
-    co_vec* Ta = T + a * nz;
-    co_vec s = CO_B(0.0);
-    for (c = 0; c < nz; ++c) s += Fa[c] * m[c];
-    mn[a] = s;
-    CO_COLS(b, Mna[b] = Gj[a * nt + b];);
-    for (b = 0; b < nz; ++b) Ta[b] = CO_B(0.0);
-    for (c = 0; c < nz; ++c) {
-      const co_vec f = Fa[c];
-      const co_vec* Mc = M + c * nt;
-      const co_vec* Pc = P + c * nz;
-      if (co_zero(f)) continue;
-      CO_COLS(b, Mna[b] += f * Mc[b];);
-      for (b = 0; b < nz; ++b) Ta[b] += f * Pc[b];
-    }
-  }
-  for (a = nd; a < nz; ++a) {
-    const co_vec f = Fj[a * nz + a];
-    mn[a] = f * m[a];
-    CO_COLS(b, Mn[a * nt + b] = Gj[a * nt + b] + f * M[a * nt + b];);
-    for (b = 0; b < nz; ++b) T[a * nz + b] = f * P[a * nz + b];
-  }
-  for (a = 0; a < nz; ++a)
-    for (b = 0; b < nz; ++b) Tt[b * nz + a] = T[a * nz + b];
-  for (a = 0; a < nd; ++a) {
-    const co_vec* Fa = Fj + a * nz;
-    co_vec* Pna = Pn + a * nz;
-    for (b = 0; b < nz; ++b) Pna[b] = Qj[a * nz + b];
-    for (c = 0; c < nz; ++c) {
-      const co_vec f = Fa[c];
-      const co_vec* Tc = Tt + c * nz;
-      if (co_zero(f)) continue;
-      for (b = 0; b < nz; ++b) Pna[b] += f * Tc[b];
-    }
-  }
-  for (a = nd; a < nz; ++a) {
-    const co_vec f = Fj[a * nz + a];
-    for (b = 0; b < nz; ++b) Pn[a * nz + b] = Qj[a * nz + b] + f * Tt[a * nz + b];
-  }
-  memcpy(m, mn, sizeof(co_vec) * nz);
-  if (na >= nb) memcpy(M, Mn, sizeof(co_vec) * nz * nt);
-  else
-    for (a = 0; a < nz; ++a) {
-      memcpy(M + a * nt, Mn + a * nt, sizeof(co_vec) * na);
-      memcpy(M + a * nt + nb, Mn + a * nt + nb, sizeof(co_vec) * (nt - nb));
-    }
-  memcpy(P, Pn, sizeof(co_vec) * nz * nz);
-}
-
+@NODE@
 /* kalman.c's co_kalman_fused for nl <= CO_W lanes: per lane l its Jacobian buffers (Gx[l] ..), innovations e0[l],
    reset tangents res_tan[l], filter state (m[l], M[l], P[l], carried in and out) and rows (we0[l], wE[l]); the
    recorded flags rec, the parameter map Tm, the drift columns, the periodic regressors, cfg and the reset nodes
@@ -204,63 +105,7 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
         e0l[1][l] = o1 != 0.0 ? e0[s][2 * k + 1] : 0.0;
       }
     }
-    memset(F, 0, sizeof(co_vec) * nz * nz);
-    memset(G, 0, sizeof(co_vec) * nz * nt);
-    memset(Q, 0, sizeof(co_vec) * nz * nz);
-    memset(H, 0, sizeof(co_vec) * 2 * nz);
-    memset(Pi, 0, sizeof(co_vec) * 2 * nt);
-    for (i = 0; i < 2; ++i)
-      for (b = 0; b < npar; ++b) {
-        co_vec t = CO_B(0.0);
-        for (c = 0; c < ne; ++c) t += hp[c * 2 + i] * Tm[c * npar + b];
-        hpp[i * npar + b] = t;
-      }
-    for (a = 0; a < nx; ++a)
-      for (b = 0; b < npar; ++b) {
-        co_vec t = CO_B(0.0);
-        for (c = 0; c < ne; ++c) t += gp[c * nx + a] * Tm[c * npar + b];
-        gpp[a * npar + b] = t;
-      }
-    for (a = 0; a < nx; ++a) {
-      for (c = 0; c < nx; ++c) {
-        F[a * nz + c] = gx[c * nx + a] - (o0 * gn[a] * hx[c * 2] + o1 * gn[nx + a] * hx[c * 2 + 1]);
-        Q[a * nz + c] = qs * qg[c * nx + a] + rw * (u0 * gn[a] * gn[c] + u1 * gn[nx + a] * gn[nx + c]);
-      }
-      for (b = 0; b < npar; ++b)
-        G[a * nt + spar + b] = gpp[a * npar + b] - (o0 * gn[a] * hpp[b] + o1 * gn[nx + a] * hpp[npar + b]);
-    }
-    if (nper) {
-      const double* pj = per + (j0 + j) * 2 * nper;
-      for (b = 0; b < nper; ++b) {
-        for (a = 0; a < nx; ++a) G[a * nt + sper + b] = u0 * gn[a] * pj[b] + u1 * gn[nx + a] * pj[nper + b];
-        Pi[sper + b] = CO_B(pj[b]);
-        Pi[nt + sper + b] = CO_B(pj[nper + b]);
-      }
-    }
-    if (has_m) {
-      for (i = 0; i < 2; ++i) {
-        for (a = 0; a < nx; ++a) F[a * nz + ig + i] = (i ? u1 : u0) * gn[i * nx + a];
-        F[(ig + i) * nz + ig + i] = CO_B(ma);
-        Q[(ig + i) * nz + ig + i] = CO_B(mq);
-        H[i * nz + ig + i] = CO_B(1.0);
-      }
-    }
-    if (has_b) {
-      for (i = 0; i < 3; ++i) {
-        for (a = 0; a < nx; ++a) F[a * nz + ib + i] = gp[dcols[i] * nx + a];
-        F[(ib + i) * nz + ib + i] = CO_B(ba);
-        Q[(ib + i) * nz + ib + i] = CO_B(bq);
-      }
-    }
-    for (i = 0; i < 2; ++i) {
-      for (c = 0; c < nx; ++c) H[i * nz + c] = hx[c * 2 + i];
-      for (b = 0; b < npar; ++b) Pi[i * nt + spar + b] = hpp[i * npar + b];
-    }
-    if (r && (o0 == 0.0 || o1 == 0.0)) {
-      i = o0 == 0.0 ? 0 : 1;
-      memset(H + i * nz, 0, sizeof(co_vec) * nz);
-      memset(Pi + i * nt, 0, sizeof(co_vec) * nt);
-    }
+@ASSEMBLE@
     if (rr < nres && res_node[rr] == j0 + j + 1) {
       for (a = 0; a < nx; ++a) {
         for (c = 0; c < nz; ++c) { F[a * nz + c] = CO_B(0.0); Q[a * nz + c] = CO_B(0.0); Q[c * nz + a] = CO_B(0.0); }
@@ -271,9 +116,9 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
       ++rr;
     }
     if (nres == 0 || rr >= nres)
-      co_node_v(nz, nx, nt, nt, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we, wr, &wk);
+      co_node_v(nz, nx, nt, nt, nt, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we, wr, 0, &wk);
     else
-      co_node_v(nz, nx, nt, nt0 * (int)(rr + 1), n_t, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we, wr, &wk);
+      co_node_v(nz, nx, nt, nt0 * (int)(rr + 1), n_t, F, G, Q, H, Pi, r, e0l, rw, P, m, M, we, wr, 0, &wk);
     if (r) {
       for (l = 0; l < nl; ++l) {  /* scatter the node's whitened rows */
         double* w1 = we0[l] + 2 * k;
