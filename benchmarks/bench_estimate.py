@@ -283,7 +283,10 @@ def main(argv=None) -> int:
               f"per flight; auto kept the slew model in {r['n_slew_model_kept']}/{n} (else the stops only)")
     t = timing_10hz_hour()
     result["timing_10hz_1h"] = t
-    fm = fit_times_all()
+    # in a fresh interpreter, as the previous release is timed below (this process has run the Monte Carlo)
+    from previous_release import run_fresh
+
+    fm = run_fresh("bench_estimate", "fit_times_all") or fit_times_all()
     result["fit_ms"] = fm
     targets = {"hour_10hz_model": 150.0, "hour_10hz_auto": 400.0, "leo_1hz_model": 30.0}
     print("\nfit times (best of 3): " + ", ".join(f"{k} {v:.0f} ms (target {targets[k]:.0f}, x{v / targets[k]:.1f})"

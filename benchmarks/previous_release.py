@@ -45,13 +45,24 @@ def run_in_previous(module: str, function: str, rev: str = PREVIOUS_RELEASE, **k
     tree = checkout(rev)
     if tree is None:
         return None
+    return _run_in_tree(tree, module, function, kwargs, f"previous release {rev}")
+
+
+def run_fresh(module: str, function: str, **kwargs) -> dict | None:
+    """The same with this tree's calibopt, in a fresh interpreter as the previous release is timed (a process that
+    has run a benchmark's Monte Carlo first times its fits 1.1-1.8x slower than a fresh one, measured): the two are
+    compared alike. None when it fails (the reason is printed)."""
+    return _run_in_tree(REPO, module, function, kwargs, "this release")
+
+
+def _run_in_tree(tree: Path, module: str, function: str, kwargs: dict, label: str) -> dict | None:
     code = (f"import json, sys; sys.path.insert(0, {str(REPO / 'benchmarks')!r}); import {module} as m; "
             f"print('@@' + json.dumps(m.{function}(**json.loads({json.dumps(json.dumps(kwargs))}))))")
     env = {**os.environ, "PYTHONPATH": str(tree)}
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=str(tree))
     line = next((ln for ln in proc.stdout.splitlines() if ln.startswith("@@")), None)
     if proc.returncode or line is None:
-        print(f"previous release {rev}: {module}.{function} failed ({(proc.stderr.strip().splitlines() or [''])[-1]})",
+        print(f"{label}: {module}.{function} failed ({(proc.stderr.strip().splitlines() or [''])[-1]})",
               file=sys.stderr)
         return None
     return json.loads(line[2:])
