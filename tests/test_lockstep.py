@@ -14,7 +14,7 @@ from calibopt.design.campaign import Arm, run_chunk
 from calibopt.design.maneuvers import four_position_fitted
 from calibopt.design.run import problem_from_study
 from calibopt.errors import CalibOptError
-from calibopt.estimation import kalman, lockstep, lsq
+from calibopt.estimation import kalman_lanes, lockstep, lsq
 from calibopt.estimation.gauss_newton import TrajectoryRequest
 from calibopt.estimation.problem import initial_guess, reset_problem
 from calibopt.estimation.sample_map import lane_width, lanes_library
@@ -79,10 +79,10 @@ def test_lane_trajectories_restart_at_the_stops_as_the_fits_own(repo, monkeypatc
     # node's Jacobians made in the filter's loop (the model's co_jac_node), and from each fit's Jacobian buffers
     refs = lockstep.trajectories(reqs, lib)
     reqs_rows = [replace(r, rows=True) for r in reqs]
-    assert kalman.node_lanes_library(probs[0].fns) is not None
+    assert kalman_lanes.node_lanes_library(probs[0].fns) is not None
     for fused in (True, False):
         if not fused:
-            monkeypatch.setattr(kalman, "node_lanes_library", lambda fns: None)
+            monkeypatch.setattr(kalman_lanes, "node_lanes_library", lambda fns: None)
         together = lockstep.rows_in_lanes(reqs_rows, refs)
         assert together is not None
         for r, ref, got in zip(reqs_rows, refs, together):

@@ -29,7 +29,6 @@ with ``v`` the white EHS noise (covariance ``R``), ``Gd`` the drift columns of `
 
 from __future__ import annotations
 
-import ctypes
 import functools
 import math
 import os
@@ -37,20 +36,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, ptr_array, warn_once
+from calibopt.codegen import CompilerUnavailable, as_long_ptr, as_ptr, default_cache, warn_once
 from calibopt.codegen.sources import c_source
-from calibopt.errors import ResourceError, SolverError
+from calibopt.errors import ResourceError
 from calibopt.estimation.linear_solve import ReducedRows, fold_rows
-from calibopt.estimation.sample_map import (
-    channel_flags,
-    jacobian_buffers,
-    jacobian_buffers_along,
-    node_lanes_library,
-    reference_trajectory,
-)
+from calibopt.estimation.sample_map import channel_flags, jacobian_buffers, jacobian_buffers_along, reference_trajectory
 from calibopt.guards import limit_bytes
 from calibopt.model.gyrocompass import ERROR_NAMES
-from calibopt.sim.batch import cpu_vector_width
 from calibopt.sim.noise import NoiseModel, gauss_markov
 
 _DRIFT_COLS = [ERROR_NAMES.index(f"gyro_drift_{a}_rad_s") for a in "xyz"]
@@ -116,7 +108,7 @@ class FilterDims:
                    nx + (2 if noise.has_markov else 0) + (3 if noise.has_bias else 0))
 
 
-def _initial_state(d: FilterDims, noise: FilterNoise, x0_tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_filter_state(d: FilterDims, noise: FilterNoise, x0_tangent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(P, M)`` at the first node: the Gauss-Markov and bias states at their stationary / initial variances,
     the loop state's nuisance directions in ``M``."""
     P = np.zeros((d.nz, d.nz))
@@ -219,7 +211,7 @@ def innovation_rows(
         Gam[j - 1, :nx, :] = 0.0
         Gam[j - 1, :nx, n_t0 * (r + 1):n_t0 * (r + 2)] = tan
 
-    P, M = _initial_state(d, noise, x0_tangent)
+    P, M = initial_filter_state(d, noise, x0_tangent)
     args = (F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M)
     lib = _kalman_library() if compiled_filter else None
     if lib is not None and nz <= _MAXZ and n_th <= _MAXTH:
@@ -230,6 +222,48 @@ def innovation_rows(
 #: Nodes per chunk of the streamed filter (:func:`innovation_rows_streamed`): the sample Jacobians of one chunk
 #: (about 700 bytes per node) are all that is held, whatever the length of the record.
 CHUNK_NODES = 8192
+
+
+def filter_inputs(noise: FilterNoise, param_map: np.ndarray, periodic: np.ndarray | None,
+                   drift_cols: list[int] | None, resets) -> tuple:
+    """The compiled filter's constant inputs, C-contiguous: the drift columns, the noise configuration ``cfg``, the
+    parameter map, the periodic regressors (or None) and the reset nodes."""
+    dcols = np.ascontiguousarray(_DRIFT_COLS if drift_cols is None else drift_cols, dtype=np.int64)
+    cfg = np.array([noise.ehs_white_rad**2, noise.gyro_step_sigma_rad_s**2, noise.markov_a,
+                    noise.markov_sigma_rad**2 * (1 - noise.markov_a**2), noise.bias_a, noise.bias_q,
+                    float(noise.has_markov), float(noise.has_bias)])
+    Tm = np.ascontiguousarray(param_map, dtype=float)
+    per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
+    res_node = np.ascontiguousarray([j for j, _ in resets], dtype=np.int64)
+    return dcols, cfg, Tm, per, res_node
+
+
+def reset_tangents(resets, nx: int, n_t0: int) -> np.ndarray:
+    """``(n_resets, nx, n_t0)``: the initial-state directions of every reset, as the compiled filter takes them."""
+    return np.ascontiguousarray(np.array([t for _, t in resets], dtype=float).reshape(len(resets), nx, n_t0))
+
+
+class RowFold:
+    """One fit's whitened rows folded chunk by chunk into the R factor of ``[A | b]`` (float64: every row enters it),
+    with the column sums of squares, and kept in float32 for the residual products (``keep_rows``)."""
+
+    def __init__(self, n_rec: int, n_th: int, keep_rows: bool):
+        self.acc = np.zeros((0, n_th + 1))
+        self.col2 = np.zeros(n_th)
+        self.w_E = np.empty((n_rec, 2, n_th), dtype=np.float32) if keep_rows else None
+
+    def add(self, k: int, w_E: np.ndarray, w_e0: np.ndarray) -> None:
+        """The rows ``k ..`` of a chunk: ``w_E`` ``(rows, 2, n_th)``, ``w_e0`` ``(rows, 2)``."""
+        if not len(w_e0):
+            return
+        A_c = w_E.reshape(-1, self.col2.size)
+        self.col2 += np.einsum("ij,ij->j", A_c, A_c)
+        self.acc = fold_rows(self.acc, A_c, w_e0.reshape(-1))
+        if self.w_E is not None:
+            self.w_E[k:k + len(w_e0)] = w_E
+
+    def reduced(self, w_e0: np.ndarray, n_data: int) -> ReducedRows:
+        return ReducedRows(w_e0, self.w_E, self.acc, self.col2, n_data)
 
 
 def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_meas: np.ndarray | None,
@@ -274,17 +308,11 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
         if not 0 < j < n:
             raise ValueError(f"reset node {j} outside 1..{n - 1}")
     ne = param_map.shape[0]
-    dcols = np.ascontiguousarray(_DRIFT_COLS if drift_cols is None else drift_cols, dtype=np.int64)
-    cfg = np.array([noise.ehs_white_rad**2, noise.gyro_step_sigma_rad_s**2, noise.markov_a,
-                    noise.markov_sigma_rad**2 * (1 - noise.markov_a**2), noise.bias_a, noise.bias_q,
-                    float(noise.has_markov), float(noise.has_bias)])
-    res_node = np.ascontiguousarray([j for j, _ in resets], dtype=np.int64)
-    res_tan = np.ascontiguousarray(np.array([t for _, t in resets], dtype=float).reshape(len(resets), nx, n_t0))
-    Tm = np.ascontiguousarray(param_map, dtype=float)
-    per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
+    dcols, cfg, Tm, per, res_node = filter_inputs(noise, param_map, periodic, drift_cols, resets)
+    res_tan = reset_tangents(resets, nx, n_t0)
     recf = np.ascontiguousarray(chan, dtype=float)
     e0c = None if e0_meas is None else np.ascontiguousarray(e0_meas, dtype=float)
-    P, M = _initial_state(d, noise, x0_tangent)
+    P, M = initial_filter_state(d, noise, x0_tangent)
     m = np.zeros(nz)
     n_rec = int(np.count_nonzero(rec))
     step = int(chunk_nodes or CHUNK_NODES)
@@ -297,10 +325,8 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     if residuals_of is not None:
         reduce, keep_rows = True, False
     if reduce:
-        w_E = np.empty((n_rec, 2, n_th), dtype=np.float32) if keep_rows else None
+        fold = RowFold(n_rec, n_th, keep_rows)
         w_E_c = np.empty((step, 2, n_th))  # one chunk's rows in float64, folded into the R factor
-        acc = np.zeros((0, n_th + 1))
-        col2 = np.zeros(n_th)
     else:
         w_E = np.empty((n_rec, 2, n_th))
     S = np.empty((n_rec, 2, 2)) if keep_covariances else None
@@ -346,19 +372,15 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
             as_ptr(w_e0[k:]), as_ptr(out_E), None if S is None else as_ptr(S[k:])))
         if residuals_of is not None:
             w_e0[k:k + rows] -= w_E_c[:rows] @ residuals_of
-        elif reduce and rows:
-            A_c = w_E_c[:rows].reshape(-1, n_th)
-            col2 += np.einsum("ij,ij->j", A_c, A_c)
-            acc = fold_rows(acc, A_c, w_e0[k:k + rows].reshape(-1))
-            if w_E is not None:
-                w_E[k:k + rows] = w_E_c[:rows]
+        elif reduce:
+            fold.add(k, w_E_c[:rows], w_e0[k:k + rows])
         k += rows
     assert k == n_rec
     if residuals_of is not None:
         return w_e0
     if reduce:
         # a reading a node lacks gives a zero row: the rows with data are the readings recorded
-        return ReducedRows(w_e0, w_E, acc, col2, int(np.count_nonzero(grid.measured))), S
+        return fold.reduced(w_e0, int(np.count_nonzero(grid.measured))), S
     return w_e0, w_E, S
 
 
@@ -475,9 +497,18 @@ def _filter_py(F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M, deterministic):
 
 _MAXZ, _MAXTH = 16, 512
 
-#: The Kalman filter with unknowns entering affinely (@MAXZ@, @MAXTH@ placeholders): calibopt/codegen/c/kalman.c.
-_KALMAN_C = (c_source("kalman.c").replace("@NODE@", c_source("kalman_node.c"))
-             .replace("@ASSEMBLE@", c_source("kalman_assemble.c")))
+def filter_source(name: str) -> str:
+    """A Kalman filter's C source (``codegen/c/<name>``: ``kalman.c``, one fit; ``kalman_lanes.c``, one fit per
+    lane) with the node update and the matrices' assembly it shares (``kalman_node.c``, ``kalman_assemble.c``) and
+    the compiled sizes' limits (:data:`_MAXZ` filter states, :data:`_MAXTH` unknowns) in place."""
+    return (c_source(name).replace("@NODE@", c_source("kalman_node.c"))
+            .replace("@ASSEMBLE@", c_source("kalman_assemble.c"))
+            .replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH)))
+
+
+def fits_compiled(d: FilterDims) -> bool:
+    """The problem's sizes are within the compiled filters' (:data:`_MAXZ`, :data:`_MAXTH`)."""
+    return d.nz <= _MAXZ and d.n_th <= _MAXTH
 
 
 @functools.cache
@@ -488,7 +519,7 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
     take the general loops): measured on the 10 Hz hour (nz 6, nt 8), 1.6x on the filter (23 ms per pass to 14).
     """
 
-    src = _KALMAN_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
+    src = filter_source("kalman.c")
     if sizes is not None:
         src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes)) + src
     try:
@@ -498,117 +529,6 @@ def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's Kalman filter runs in numpy (slower)")
         return None
-
-
-#: The same filter for several fits at once, one per SIMD lane (@MAXZ@, @MAXTH@, @LANES@ placeholders):
-#: calibopt/codegen/c/kalman_lanes.c.
-_KALMAN_LANES_C = (c_source("kalman_lanes.c").replace("@NODE@", c_source("kalman_node.c"))
-                   .replace("@ASSEMBLE@", c_source("kalman_assemble.c")))
-
-
-@functools.cache
-def _kalman_lanes_library(sizes: tuple[int, int, int, int, int], fused: bool = True):
-    """The lane-wise filter compiled for ``sizes = (nx, ne, npar, nz, nt)`` and this CPU's lanes, or None without a C
-    compiler: ``co_kalman_fused_lanes`` (``fused``: each node's Jacobians made in the loop by the model's
-    ``co_jac_node``, :func:`~calibopt.estimation.sample_map.node_lanes_library`, passed as a pointer: the model
-    compiled once, the filter once per size), else ``co_kalman_lanes`` (the fits' Jacobians from their buffers)."""
-    src = ("".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes))
-           + ("" if fused else "#define CO_UNFUSED 1\n")
-           + _KALMAN_LANES_C.replace("@MAXZ@", str(_MAXZ)).replace("@MAXTH@", str(_MAXTH))
-           .replace("@LANES@", str(cpu_vector_width())))
-    entry = ({"co_kalman_fused_lanes": ("llliiiiiiiPPlpPdpPpLpplLPPPPPs", "l")} if fused else
-             {"co_kalman_lanes": ("llliiiiiiiPPPPPPpPpLpplLPPPPPP", "l")})
-    try:
-        return default_cache().library(src, entry, native=True)
-    except CompilerUnavailable:
-        return None
-
-
-def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, periodic: np.ndarray | None,
-                          noise: FilterNoise, resets_list, drift_cols: list[int] | None, keep_rows: bool):
-    """:func:`innovation_rows_streamed` with ``reduce`` of several fits on one grid at once (their trajectories
-    ``xs`` given, innovations ``e0s``): the Jacobians of each, then one filter pass for all, one fit per SIMD lane
-    (``co_kalman_lanes``: each lane's rows bitwise its fit's alone), each fit's rows folded into its own R factor.
-    ``grids``: each fit's grid (one program on the same nodes, the same recorded readings; its own signals).
-    Returns one :class:`~calibopt.estimation.linear_solve.ReducedRows` per fit, or None where the lane-wise filter
-    does not serve (no compiler, sizes beyond the compiled filter's)."""
-    g0 = grids[0]
-    nl = len(grids)
-    n = g0.rec.size
-    resets0 = resets_list[0]
-    d = FilterDims.of(t0s[0], len(resets0), periodic, param_map.shape[1], noise)
-    nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
-    if nz > _MAXZ or n_th > _MAXTH or fns.lib is None or nl > cpu_vector_width():
-        return None
-    ne = param_map.shape[0]
-    # the node's Jacobians made in the filter's loop; else from each fit's buffers
-    node = node_lanes_library(fns)
-    lib = _kalman_lanes_library((nx, ne, n_par, nz, n_th), fused=node is not None)
-    if lib is None:
-        return None
-    dcols = np.ascontiguousarray(_DRIFT_COLS if drift_cols is None else drift_cols, dtype=np.int64)
-    cfg = np.array([noise.ehs_white_rad**2, noise.gyro_step_sigma_rad_s**2, noise.markov_a,
-                    noise.markov_sigma_rad**2 * (1 - noise.markov_a**2), noise.bias_a, noise.bias_q,
-                    float(noise.has_markov), float(noise.has_bias)])
-    res_node = np.ascontiguousarray([j for j, _ in resets0], dtype=np.int64)
-    res_tan = [np.ascontiguousarray(np.array([t for _, t in r], dtype=float).reshape(len(r), nx, n_t0))
-               if r else np.zeros(1) for r in resets_list]
-    Tm = np.ascontiguousarray(param_map, dtype=float)
-    per = None if periodic is None else np.ascontiguousarray(periodic, dtype=float)
-    recf = np.ascontiguousarray(g0.channels, dtype=float)
-    e0c = [np.ascontiguousarray(e, dtype=float) for e in e0s]
-    states = [_initial_state(d, noise, t0) for t0 in t0s]
-    P = [np.ascontiguousarray(s[0]) for s in states]
-    M = [np.ascontiguousarray(s[1]) for s in states]
-    m = [np.zeros(nz) for _ in range(nl)]
-    n_rec = int(np.count_nonzero(g0.rec))
-    step = CHUNK_NODES
-    w_e0 = [np.empty((n_rec, 2)) for _ in range(nl)]
-    w_E = [np.empty((n_rec, 2, n_th), dtype=np.float32) if keep_rows else None for _ in range(nl)]
-    w_E_c = [np.empty((step, 2, n_th)) for _ in range(nl)]
-    acc = [np.zeros((0, n_th + 1)) for _ in range(nl)]
-    col2 = [np.zeros(n_th) for _ in range(nl)]
-    k = 0
-    bounds = sorted(set(range(0, n, step)) | {j for j, _ in resets0}) + [n]
-    ys = [np.ascontiguousarray(g.y, dtype=float) for g in grids]
-    pcs = [np.ascontiguousarray(p, dtype=float) for p in ps]
-    p_stride = pcs[0].shape[1] if pcs[0].ndim == 2 else 0
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        U = g0.program_input(a, b)
-        tail = (as_ptr(recf[a:b]), ptr_array([e[k:] for e in e0c]), as_ptr(Tm), as_long_ptr(dcols), as_ptr(per),
-                as_ptr(cfg), len(resets0), as_long_ptr(res_node), ptr_array(res_tan), ptr_array(m), ptr_array(M),
-                ptr_array(P), ptr_array([w[k:] for w in w_e0]), ptr_array(w_E_c))
-        if node is not None:  # each node's Jacobians made in the filter's loop, one fit per lane
-            Uc = np.ascontiguousarray(U, dtype=float)  # (views and this array held until the call returns)
-            X = [x[a:b] for x in xs]
-            Pp = [p[a:b] if p.ndim == 2 else p for p in pcs]
-            Y = [y[a:b] for y in ys]
-            rows = int(lib.co_kalman_fused_lanes(b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, ptr_array(X),
-                                                 ptr_array(Pp), p_stride, as_ptr(Uc), ptr_array(Y), g0.h_s, *tail,
-                                                 ctypes.cast(node.co_jac_node, ctypes.c_void_p)))
-        else:
-            jbs = [jacobian_buffers(fns, x[a:b], p[a:b] if p.ndim == 2 else p, U, g.y[a:b], recf[a:b], g.h_s)
-                   for g, x, p in zip(grids, xs, ps)]
-            ptrs = [ptr_array([jb[key] for jb in jbs]) for key in ("Gx", "Gp", "Gn", "Hx", "Hp", "Qg")]
-            rows = int(lib.co_kalman_lanes(b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, *ptrs, *tail))
-        if rows == -3:
-            raise AssertionError("the lane-wise filter was called with sizes it was not built for")
-        if rows == -2:
-            raise SolverError("the compiled estimation model reported an evaluation error (a non-finite state)")
-        if rows < 0:
-            raise MemoryError("the lane-wise Kalman filter could not allocate its work arrays")
-        for i in range(nl):
-            if not rows:
-                continue
-            A_c = w_E_c[i][:rows].reshape(-1, n_th)
-            col2[i] += np.einsum("ij,ij->j", A_c, A_c)
-            acc[i] = fold_rows(acc[i], A_c, w_e0[i][k:k + rows].reshape(-1))
-            if w_E[i] is not None:
-                w_E[i][k:k + rows] = w_E_c[i][:rows]
-        k += rows
-    assert k == n_rec
-    n_data = int(np.count_nonzero(g0.measured))
-    return [ReducedRows(w_e0[i], w_E[i], acc[i], col2[i], n_data) for i in range(nl)]
 
 
 def _filter_c(lib, F, Gam, Q, H, Pi, e0_meas, rec, r_w, P, M):

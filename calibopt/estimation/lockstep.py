@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from calibopt.errors import SolverError
-from calibopt.estimation import kalman
+from calibopt.estimation import kalman_lanes
 from calibopt.estimation.gauss_newton import TrajectoryRequest
-from calibopt.estimation.problem import x0_tangent
+from calibopt.estimation.problem import trajectory_chunks, x0_tangent
 from calibopt.estimation.sample_map import lane_width, lanes_library, reference_trajectories
 
 Steps = Generator[TrajectoryRequest, "tuple[np.ndarray, np.ndarray] | None", Any]
@@ -52,31 +52,29 @@ def trajectories(reqs: Sequence[TrajectoryRequest], lib) -> list[tuple[np.ndarra
     R = np.array([r.prob.grid.channels for r in reqs])
     x = np.empty((len(reqs), n + 1, nx))
     h0 = np.empty((len(reqs), n, 2))
-    bounds = (0, *prob0.reset_nodes, n)
-    for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-        xc = np.array([r.starts[s] for r in reqs])
-        for c in range(a, b, kalman.CHUNK_NODES):
-            d = min(c + kalman.CHUNK_NODES, b)
-            pp = P[:, c:d] if P.ndim == 3 else P
-            xs, hs = reference_trajectories(lib, xc, pp, g.program_input(c, d), Y[:, c:d], R[:, c:d], g.h_s)
-            x[:, c:d + 1], h0[:, c:d] = xs, hs  # x[:, d] is overwritten by the next segment's start at a reset
-            xc = xs[:, -1]
+    xc = None
+    for s, c, d, restart in trajectory_chunks(prob0.reset_nodes, n):
+        xc = np.array([r.starts[s] for r in reqs]) if restart else xc
+        pp = P[:, c:d] if P.ndim == 3 else P
+        xs, hs = reference_trajectories(lib, xc, pp, g.program_input(c, d), Y[:, c:d], R[:, c:d], g.h_s)
+        x[:, c:d + 1], h0[:, c:d] = xs, hs  # x[:, d] is overwritten by the next segment's start at a reset
+        xc = xs[:, -1]
     return [(x[i], h0[i]) for i in range(len(reqs))]
 
 
 def rows_in_lanes(reqs: Sequence[TrajectoryRequest], refs: Sequence[tuple[np.ndarray, np.ndarray]]):
     """The folded least-squares rows of ``reqs`` (one :func:`grid_key`, each wanting its rows) along their
     trajectories ``refs``: :meth:`~calibopt.estimation.problem.Problem.rows` of each, with one lane-wise filter pass
-    for all (:func:`~calibopt.estimation.kalman.innovation_rows_lanes`); None where that does not serve."""
+    for all (:func:`~calibopt.estimation.kalman_lanes.innovation_rows_lanes`); None where that does not serve."""
     probs = [r.prob for r in reqs]
     p0 = probs[0]
     ps = [pr.params_with(r.theta_all) for pr, r in zip(probs, reqs)]
     resets = [tuple((j, x0_tangent(x0)) for j, x0 in zip(pr.reset_nodes, r.starts[1:])) for pr, r in zip(probs, reqs)]
     t0s = [x0_tangent(r.starts[0]) for r in reqs]
     e0s = [(pr.grid.y - h0)[pr.grid.rec] for pr, (_, h0) in zip(probs, refs)]
-    return kalman.innovation_rows_lanes(p0.fns, [pr.grid for pr in probs], [x for x, _ in refs], ps, e0s, p0.T, t0s,
-                                        p0.periodic, p0.noise, resets, p0.drift_cols,
-                                        all(r.keep_rows for r in reqs))
+    return kalman_lanes.innovation_rows_lanes(p0.fns, [pr.grid for pr in probs], [x for x, _ in refs], ps, e0s,
+                                              p0.T, t0s, p0.periodic, p0.noise, resets, p0.drift_cols,
+                                              all(r.keep_rows for r in reqs))
 
 
 def run_lockstep(steps: Sequence[Steps]) -> list[Any]:

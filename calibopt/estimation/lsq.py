@@ -80,9 +80,9 @@ def estimate_lsq(tel: Telemetry, spec: EstimationSpec | Study, analysis: bool = 
 def estimate_lsq_many(tels: Sequence[Telemetry], spec: EstimationSpec | Study, analysis: bool = False
                       ) -> list[LsqResult | Exception]:
     """:func:`estimate_lsq` of each telemetry, the fits in lockstep (:mod:`calibopt.estimation.lockstep`): those on
-    one grid (a Monte Carlo's draws of one program) have their reference trajectories made together, one per SIMD
-    lane. The same results as one by one (to the rounding of the trajectories); a fit that raised gives its
-    exception in its place."""
+    one grid (a Monte Carlo's draws of one program) have their reference trajectories and their Kalman filter
+    passes made together, one per SIMD lane. The same results as one by one (to the rounding of the trajectories);
+    a fit that raised gives its exception in its place."""
     spec = as_spec(spec)
     return run_lockstep([estimate_lsq_steps(tel, spec, analysis) for tel in tels])
 

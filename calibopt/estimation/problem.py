@@ -8,6 +8,7 @@ works on its own copy when it drops outliers).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -171,16 +172,13 @@ class Problem:
         fns = self.fns
         x = np.empty((n + 1, fns.nx))
         h0 = np.empty((n, 2))
-        bounds = (0, *self.reset_nodes, n)
-        for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-            xc = starts[s]
-            for c in range(a, b, kalman.CHUNK_NODES):
-                d = min(c + kalman.CHUNK_NODES, b)
-                pp = p[c:d] if p.ndim == 2 else p
-                xs, hs = reference_trajectory(fns, xc, pp, g.program_input(c, d), g.y[c:d], g.channels[c:d],
-                                              g.h_s)
-                x[c:d + 1], h0[c:d] = xs, hs  # x[d] is overwritten by the next segment's start at a reset
-                xc = xs[-1]
+        xc = None
+        for s, c, d, restart in trajectory_chunks(self.reset_nodes, n):
+            xc = starts[s] if restart else xc
+            pp = p[c:d] if p.ndim == 2 else p
+            xs, hs = reference_trajectory(fns, xc, pp, g.program_input(c, d), g.y[c:d], g.channels[c:d], g.h_s)
+            x[c:d + 1], h0[c:d] = xs, hs  # x[d] is overwritten by the next segment's start at a reset
+            xc = xs[-1]
         return x, h0
 
     def residuals(self, theta_par: np.ndarray, starts: list[np.ndarray], step: np.ndarray) -> np.ndarray | None:
@@ -226,6 +224,16 @@ class Problem:
         out = kalman.innovation_rows(jac, g.rec, e0, T, t0, self.periodic, self.noise, resets=resets,
                                      drift_cols=self.drift_cols, channels=g.channels)
         return out[:2] if reduce else out
+
+
+def trajectory_chunks(reset_nodes: tuple[int, ...], n: int) -> Iterator[tuple[int, int, int, bool]]:
+    """``(segment, first, end, restart)`` of a trajectory pass over ``n`` nodes: a segment from the start and from
+    every reset node (``restart``: the chunk that begins it, where the loop starts from the segment's start), each
+    made :data:`kalman.CHUNK_NODES` nodes at a time (the program input of one chunk at a time)."""
+    bounds = (0, *reset_nodes, n)
+    for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+        for c in range(a, b, kalman.CHUNK_NODES):
+            yield s, c, min(c + kalman.CHUNK_NODES, b), c == a
 
 
 def check_stops(tel: Telemetry) -> None:

@@ -21,7 +21,6 @@ covariance ``sum_i J_i J_i^T`` for unit white rate noise per RK4 step.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -71,8 +70,20 @@ class SampleFunctions:
     vlib: Any = None
     #: the parameters (:data:`PARAM_NAMES`) the ``Hp``/``Gp`` columns are taken with respect to, in order
     columns: tuple[str, ...] = ()
-    #: the on-board frame's kinematics the model was built with
-    kinematics: Kinematics | None = None
+    #: the expanded functions ``vlib`` was compiled from (:class:`VectorForm`), or None without ``vlib``; the
+    #: lockstep's node Jacobians compile the same ones (:func:`node_lanes_source`)
+    vform: VectorForm | None = None
+
+
+@dataclass(frozen=True)
+class VectorForm:
+    """The lane-wise form of a sample's Jacobians: the whole sample expanded with its common subexpressions merged
+    (``whole``), or, beyond :data:`VECTOR_MAX_INSTRUCTIONS`, one RK4 step's Jacobians and the signals (``step``,
+    ``sig``), chained in C (``n_sub`` steps)."""
+
+    whole: ca.Function | None = None
+    step: ca.Function | None = None
+    sig: ca.Function | None = None
 
 
 def _tag(stabilisation: Stabilisation, columns: tuple[str, ...]) -> str:
@@ -201,15 +212,19 @@ def _sample_functions(stab: Stabilisation, n_sub: int, columns: tuple[str, ...],
         lib = _loop_library(ref, jac)
     except CompilerUnavailable as exc:
         warn_once(f"calibopt: warning: {exc}; the estimator's model runs on the CasADi virtual machine (slower)")
+    vform = None
     if lib is not None:
         try:
-            vlib = _vector_library(jac)
+            vform = VectorForm(whole=_whole_sample_form(jac))
+            vlib = _vector_library(vform.whole)
         except CompilerUnavailable:  # too large to expand over the sample: lane-wise one RK4 step at a time
             try:
-                vlib = _stepwise_vector_library(step, sig, n_sub, f"{mtag}{tag}")
+                vform = VectorForm(step=_with_cse(step.expand(), f"co_vstep_{mtag}{tag}", dense=True),
+                                   sig=_with_cse(sig.expand(), f"co_vsig_{mtag}{tag}", dense=True))
+                vlib = _stepwise_vector_library(vform.step, vform.sig, n_sub)
             except CompilerUnavailable:  # no lane-wise form of this model: the scalar loops serve
-                vlib = None
-    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns=columns, vlib=vlib, kinematics=kin)
+                vlib = vform = None
+    return SampleFunctions(stab, n_sub, nx, ref, jac, lib, columns=columns, vlib=vlib, vform=vform)
 
 
 #: Outputs of the sample Jacobian function, in order.
@@ -257,8 +272,17 @@ _VECTOR_DRIVER = c_source("sample_map_vector_driver.c")
 VECTOR_MAX_INSTRUCTIONS = 32000
 
 
-def _vector_library(jac: ca.Function):
-    """The sample Jacobians (``jac``, expanded to scalar operations) compiled with ``casadi_real`` a vector of
+def _whole_sample_form(jac: ca.Function) -> ca.Function:
+    """The sample Jacobians ``jac`` expanded to scalar operations, common subexpressions merged (``VectorForm.whole``);
+    :class:`CompilerUnavailable` beyond :data:`VECTOR_MAX_INSTRUCTIONS`."""
+    fx = jac.expand()
+    if fx.n_instructions() > VECTOR_MAX_INSTRUCTIONS:
+        raise CompilerUnavailable(f"{jac.name()} has {fx.n_instructions()} instructions expanded; no vector build")
+    return _with_cse(fx, f"{jac.name()}_vec")
+
+
+def _vector_library(fn: ca.Function):
+    """The sample Jacobians (``fn``: :func:`_whole_sample_form`) compiled with ``casadi_real`` a vector of
     doubles, one sample per lane (:func:`calibopt.sim.batch.vector_code`; glibc's vector math for sin and cos
     where the CPU has it, built for this CPU). :class:`CompilerUnavailable` where there is no lane-wise form.
 
@@ -267,10 +291,6 @@ def _vector_library(jac: ca.Function):
     """
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
-    fx = jac.expand()
-    if fx.n_instructions() > VECTOR_MAX_INSTRUCTIONS:
-        raise CompilerUnavailable(f"{jac.name()} has {fx.n_instructions()} instructions expanded; no vector build")
-    fn = _with_cse(fx, f"{jac.name()}_vec")
     sizes = [fn.nnz_out(i) for i in range(fn.n_out())]
     src = vector_code(fn, lanes, mvec) + _VECTOR_DRIVER.format(
         sizes=", ".join(map(str, sizes)), nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2),
@@ -294,16 +314,14 @@ def _step_chain(fs: ca.Function) -> str:
     return _STEP_CHAIN.format(step=fs.name(), step_arg=fs.sz_arg(), step_res=fs.sz_res())
 
 
-def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, tag: str):
+def _stepwise_vector_library(fs: ca.Function, fg: ca.Function, n_sub: int):
     """The sample Jacobians lane-wise (one sample per lane) with the RK4 steps chained in C: the model's one-step
-    Jacobians (``step``, :func:`_step_jacobian`) and its signals (``sig``) compiled with ``casadi_real`` a vector,
+    Jacobians (``fs``, :func:`_step_jacobian` expanded) and its signals (``fg``) compiled with ``casadi_real`` a vector,
     the products ``Gx = J_n ... J_1`` etc. written out in the driver. For models whose whole-sample expansion is
     beyond :data:`VECTOR_MAX_INSTRUCTIONS` (the finite loop: 99,000 instructions, 75 s of gcc): one step of it
     is 11,700 (a few seconds). :class:`CompilerUnavailable` where there is no lane-wise form."""
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
-    fs = _with_cse(step.expand(), f"co_vstep_{tag}", dense=True)
-    fg = _with_cse(sig.expand(), f"co_vsig_{tag}", dense=True)
     nx, ne = fs.nnz_in(0), fs.size2_out(2)
     src = vector_code((fg, fs), lanes, mvec) + _STEPWISE_DRIVER.format(
         nx=nx, ne=ne, np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=n_sub, chain=_step_chain(fs),
@@ -316,17 +334,17 @@ def _stepwise_vector_library(step: ca.Function, sig: ca.Function, n_sub: int, ta
 
 #: The lane-wise trajectories' driver (a str.format template): calibopt/codegen/c/sample_map_lanes_driver.c.
 _LANES_DRIVER = c_source("sample_map_lanes_driver.c")
-_LANES: dict[tuple[str, int], Any] = {}
+_LANES: dict[str, Any] = {}
 
 
-def lanes_library(fns: SampleFunctions, mvec: int | None = None):
+def lanes_library(fns: SampleFunctions):
     """The reference trajectories of several fits on one grid at once, one fit per SIMD lane (``co_ref_lanes``;
-    built once per process and cached like the other libraries), or None where there is no lane-wise form (no
-    compiler, a model with conditionals). ``mvec``: glibc's vector math for sin and cos (default: where the CPU has
-    it; 0: libm per lane). Built on first use only: a single fit never needs it."""
+    built once per process and cached like the other libraries; glibc's vector math for sin and cos where the CPU
+    has it), or None where there is no lane-wise form (no compiler, a model with conditionals). Built on first use
+    only: a single fit never needs it."""
     lanes = cpu_vector_width()
-    mv = vector_math_lanes(lanes) if mvec is None else int(mvec)
-    key = (fns.ref.name(), mv)
+    mv = vector_math_lanes(lanes)
+    key = fns.ref.name()
     if key not in _LANES:
         lib = None
         if fns.lib is not None:
@@ -372,30 +390,26 @@ _NODE_LANES_STEPWISE = c_source("sample_map_node_lanes_stepwise.c")
 
 
 def node_lanes_source(fns: SampleFunctions) -> str:
-    """C source of ``co_jac_node``: the sample Jacobians of one node for several fits at once, one fit per lane, as
-    the lane-wise Jacobians compute them (the whole sample expanded, or step by step beyond
-    :data:`VECTOR_MAX_INSTRUCTIONS`): for the Kalman filter that makes each node's Jacobians in its own loop
-    (:func:`calibopt.estimation.kalman.innovation_rows_lanes`). :class:`CompilerUnavailable` where there is no
+    """C source of ``co_jac_node``: the sample Jacobians of one node for several fits at once, one fit per lane, from
+    the functions the lane-wise Jacobians were compiled from (``fns.vform``: the whole sample, or step by step): for
+    the Kalman filter that makes each node's Jacobians in its own loop
+    (:func:`calibopt.estimation.kalman_lanes.innovation_rows_lanes`). :class:`CompilerUnavailable` where there is no
     lane-wise form."""
+    vf = fns.vform
+    if vf is None:
+        raise CompilerUnavailable(f"{fns.jac.name()} has no lane-wise form")
     lanes = cpu_vector_width()
     mvec = vector_math_lanes(lanes)
-    fx = fns.jac.expand()
-    if fx.n_instructions() <= VECTOR_MAX_INSTRUCTIONS:
-        fn = _with_cse(fx, f"{fns.jac.name()}_vec")
-        with contextlib.suppress(CompilerUnavailable):  # no lane-wise form of the whole sample: step by step
-            return vector_code(fn, lanes, mvec) + _NODE_LANES.format(
-                nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2), fname=fn.name(), sz_arg=fn.sz_arg(),
-                sz_res=fn.sz_res(), sz_iw=fn.sz_iw(), sz_w=fn.sz_w())
-    tag = f"{model_tag(fns.stabilisation, fns.kinematics)}{_tag(fns.stabilisation, fns.columns)}"
-    step = _step_jacobian(fns.stabilisation, fns.columns, fns.kinematics)
-    sig = _signals(fns.stabilisation, fns.columns, fns.kinematics)
-    fs = _with_cse(step.expand(), f"co_vstep_{tag}", dense=True)
-    fg = _with_cse(sig.expand(), f"co_vsig_{tag}", dense=True)
+    if vf.whole is not None:
+        fn = vf.whole
+        return vector_code(fn, lanes, mvec) + _NODE_LANES.format(
+            nx=fn.nnz_in(0), np=fn.nnz_in(1), nu=fn.nnz_in(2), fname=fn.name(), sz_arg=fn.sz_arg(),
+            sz_res=fn.sz_res(), sz_iw=fn.sz_iw(), sz_w=fn.sz_w())
+    fs, fg = vf.step, vf.sig
     return vector_code((fg, fs), lanes, mvec) + _NODE_LANES_STEPWISE.format(
         nx=fs.nnz_in(0), ne=fs.size2_out(2), np=fs.nnz_in(1), nu=fs.nnz_in(2), nsub=fns.n_sub, chain=_step_chain(fs),
-        sig=fg.name(),
-        step=fs.name(), sig_arg=fg.sz_arg(), sig_res=fg.sz_res(), step_arg=fs.sz_arg(), step_res=fs.sz_res(),
-        iw=max(fg.sz_iw(), fs.sz_iw()), w=max(fg.sz_w(), fs.sz_w()))
+        sig=fg.name(), step=fs.name(), sig_arg=fg.sz_arg(), sig_res=fg.sz_res(), step_arg=fs.sz_arg(),
+        step_res=fs.sz_res(), iw=max(fg.sz_iw(), fs.sz_iw()), w=max(fg.sz_w(), fs.sz_w()))
 
 
 _NODE_LIBS: dict[str, Any] = {}
@@ -407,7 +421,7 @@ def node_lanes_library(fns: SampleFunctions):
     key = fns.jac.name()
     if key not in _NODE_LIBS:
         lib = None
-        if fns.lib is not None and fns.vlib is not None:
+        if fns.vform is not None:
             mvec = vector_math_lanes(cpu_vector_width())
             try:
                 lib = default_cache().library(node_lanes_source(fns), {}, native=True,

@@ -1,6 +1,6 @@
 
 /* ---- calibopt: the sample Jacobians of one node for several fits at once, one fit per lane (the Kalman filter's
-   fused loop, kalman_lanes.c with CO_FUSED): lane l is fit l's sample j (the program input and the recorded flags
+   fused loop, co_kalman_fused_lanes in kalman_lanes.c): lane l is fit l's sample j (the program input and the recorded flags
    the grid's, common); outputs in the generated code's layout (column-major), as vectors ---- */
 #include <stdlib.h>
 int co_jac_node(long j, long nl, const double* const* X, const double* const* Pp, long p_stride,
