@@ -117,10 +117,62 @@ def _nlp(problem: DesignProblem, n: int, gains_free: bool):
     max_iter = problem.max_iter * (3 if extra_x else 1)
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": max_iter,
             "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-8,
-            "ipopt.bound_relax_factor": 0.0}
-    solver = ca.nlpsol(f"co_design_{n}", "ipopt", nlp, opts)
+            "ipopt.bound_relax_factor": 0.0,
+            # the constraints' Jacobian by reverse sweeps: its nonlinear rows are few (the slew-robust bound's three)
+            # against twice the stops' columns, so forward sweeps cost 3.4x as much (8.1 against 2.4 ms, 6 stops)
+            "oracle_options": {"ad_weight": 1.0}}
+    solver = FixedEliminated(f"co_design_{n}", nlp, opts)
     parts = ca.Function(f"co_design_parts_{n}", [x], [ca.vertcat(*fs) if fs else ca.MX(0)])
     return solver, np.array(lb + extra_lb), np.array([float(u) for u in ub] + extra_ub), len(extra_x), parts
+
+
+class FixedEliminated:
+    """An IPOPT solver of ``nlp`` called as ``ca.nlpsol``'s (``x0, lbx, ubx, lbg, ubg, p`` in the whole ``x``) whose
+    fixed variables (``lbx == ubx``: the gains where they are not designed, an entry or exit slew there is not, a
+    re-plan's first stop) are parameters, not variables.
+
+    IPOPT takes a fixed variable out of its problem (``fixed_variable_treatment = make_parameter``), so its iterates
+    are those of the problem without it; but through CasADi it asked for the objective's gradient twice per
+    iteration (measured: ``2 (iterations + 2)`` calls against ``iterations + 2`` with none fixed), and the gradient
+    is the NLP's costliest function. One solver per set of fixed variables, made at its first use."""
+
+    def __init__(self, name: str, nlp: dict, opts: dict):
+        self.name, self.opts = name, opts
+        self.nlp = nlp
+        self._solvers: dict[tuple[int, ...], ca.Function] = {}
+        self._last: ca.Function | None = None
+
+    def _solver(self, fixed: tuple[int, ...]) -> ca.Function:
+        if fixed not in self._solvers:
+            nx = self.nlp["x"].shape[0]
+            free = [i for i in range(nx) if i not in set(fixed)]
+            xf = ca.MX.sym("x", len(free))
+            pf = ca.MX.sym("x_fixed", len(fixed))
+            parts: list = [None] * nx
+            for k, i in enumerate(free):
+                parts[i] = xf[k]
+            for k, i in enumerate(fixed):
+                parts[i] = pf[k]
+            # the same graph with the variable replaced (not a call of it: its derivatives then come by another way)
+            f, g = ca.substitute([self.nlp["f"], self.nlp["g"]], [self.nlp["x"]], [ca.vertcat(*parts)])
+            self._solvers[fixed] = ca.nlpsol(self.name, "ipopt",
+                                             {"x": xf, "p": ca.vertcat(self.nlp["p"], pf), "f": f, "g": g}, self.opts)
+        return self._solvers[fixed]
+
+    def __call__(self, x0, lbx, ubx, lbg, ubg, p) -> dict[str, np.ndarray]:
+        x0, lbx, ubx = (np.asarray(v, dtype=float).ravel() for v in (x0, lbx, ubx))
+        fixed = tuple(int(i) for i in np.flatnonzero(lbx == ubx))
+        free = np.setdiff1d(np.arange(x0.size), fixed)
+        solver = self._last = self._solver(fixed)
+        sol = solver(x0=x0[free], lbx=lbx[free], ubx=ubx[free], lbg=lbg, ubg=ubg,
+                     p=np.concatenate([np.asarray(p, dtype=float).ravel(), lbx[list(fixed)]]))
+        x = lbx.copy()
+        x[free] = np.array(sol["x"]).ravel()
+        return {"x": x}
+
+    def stats(self) -> dict:
+        """The last solve's IPOPT statistics (``ca.Function.stats``)."""
+        return self._last.stats()
 
 
 def _smooth_criterion(info, crit: Criterion, problem: DesignProblem, nat):
