@@ -4,6 +4,10 @@ The Monte Carlo's chunks, the IPOPT multistart's stop counts and the Pareto poin
 deterministic, so they run one per process (a process per core; the BLAS of each held to one thread by the
 work itself, :mod:`calibopt.blas`) and give the same results in any order. A Ctrl-C, a SIGTERM or a failed
 piece stops every worker at once; a killed calibopt leaves none behind.
+
+Within :func:`shared_workers` (a whole design study) every stage uses one pool: its workers are forked once and keep
+what they have loaded and compiled from stage to stage, and stages that run at the same time (from threads of the
+study, :func:`calibopt.design.run.run_design`) share the cores with no pool of their own.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
 from calibopt.blas import one_blas_thread
@@ -48,17 +52,72 @@ def workers_for(n_tasks: int) -> int:
     return min(os.cpu_count() or 1, n_tasks)
 
 
+#: The pool of :func:`shared_workers`: (the process that made it, the pool), or None.
+_SHARED: tuple[int, ProcessPoolExecutor] | None = None
+
+
+def shared_pool() -> ProcessPoolExecutor | None:
+    """The pool of the :func:`shared_workers` block this process is in, or None (a forked worker inherits the
+    variable, not the pool: it is the parent's)."""
+    return _SHARED[1] if _SHARED is not None and _SHARED[0] == os.getpid() else None
+
+
+@contextlib.contextmanager
+def shared_workers() -> Iterator[ProcessPoolExecutor | None]:
+    """One pool of worker processes (one per core) for every :func:`map_on_cores` and Monte Carlo campaign within
+    the block, in any thread of this process: forked once, so the workers keep their loaded libraries and caches
+    from stage to stage, and stages running at once share the cores. A failure or an interrupt anywhere in the
+    block ends the workers at once. Nested blocks use the outer pool; with one core there is none."""
+    global _SHARED
+    if shared_pool() is not None or (os.cpu_count() or 1) <= 1:
+        yield shared_pool()
+        return
+    pool = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, initializer=die_with_parent)
+    _SHARED = (os.getpid(), pool)
+    try:
+        yield pool
+    except BaseException:
+        stop_workers(pool)
+        raise
+    finally:
+        _SHARED = None
+        pool.shutdown(wait=True)
+
+
+def submit(pool: ProcessPoolExecutor, fn: Callable[..., Any], *args: Any) -> Future:
+    """``fn(*args)`` on one core of a worker of ``pool`` (:func:`single_core`)."""
+    return pool.submit(_on_one_core, fn, *args)
+
+
+def in_order(futures: Sequence[Future]) -> Iterator[Any]:
+    """The futures' results in their order; if one fails or the caller stops, the rest are cancelled (a shared
+    pool's other work goes on)."""
+    try:
+        for f in futures:
+            yield f.result()
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+
+
 def map_on_cores(fn: Callable[..., Any], tasks: Sequence[tuple], serial: bool = False,
                  first: Sequence[int] | None = None) -> Iterator[Any]:
     """``fn(*task)`` for every task, yielded in the order of ``tasks``: on every core, or in this process when
     ``serial`` or there is one core. ``first``: the task indices to start first (the longest), default in order.
-    In a worker a task runs on one core (:func:`single_core`): the other cores run the other tasks."""
+    In a worker a task runs on one core (:func:`single_core`): the other cores run the other tasks. Within
+    :func:`shared_workers` the tasks go to its pool."""
+    order = list(first) if first is not None else list(range(len(tasks)))
+    shared = shared_pool()
+    if shared is not None and not serial:
+        futures = {i: submit(shared, fn, *tasks[i]) for i in order}
+        yield from in_order([futures[i] for i in range(len(tasks))])
+        return
     workers = workers_for(len(tasks))
     if serial or workers <= 1:
         for task in tasks:
             yield fn(*task)
         return
-    order = list(first) if first is not None else list(range(len(tasks)))
     with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
         try:
             futures = {i: pool.submit(_on_one_core, fn, *tasks[i]) for i in order}

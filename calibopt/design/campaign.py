@@ -36,7 +36,15 @@ from calibopt.estimation.lsq import estimate_lsq_many
 from calibopt.estimation.stop_average import fit_stop_averages
 from calibopt.model.gyrocompass import ERROR_NAMES, PARAM_INDEX, build_model
 from calibopt.model.names import AXES, COMBO_KEYS
-from calibopt.parallel import die_with_parent, single_core, stop_workers, workers_for
+from calibopt.parallel import (
+    die_with_parent,
+    in_order,
+    shared_pool,
+    single_core,
+    stop_workers,
+    submit,
+    workers_for,
+)
 from calibopt.progress import reporter
 from calibopt.results import ArmSummary
 from calibopt.sections import Study
@@ -363,7 +371,14 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: Executor
             cluster.close()
     else:
         workers = workers_for(len(bounds))
-        if workers <= 1:
+        shared = shared_pool()
+        if shared is not None:  # a design study's one pool (calibopt.parallel.shared_workers)
+            for out in in_order([submit(shared, run_chunk, study, arms, a, b, 1, from_prior) for a, b in bounds]):
+                rows.extend(out)
+                done += 1
+                if progress:
+                    progress(done, len(bounds))
+        elif workers <= 1:
             for a, b in bounds:
                 rows.extend(run_chunk(study, arms, a, b, n_threads=0, from_prior=from_prior))
                 done += 1
@@ -387,10 +402,11 @@ def run_campaign(study: Study, arms: list[Arm], n_draws: int, executor: Executor
 def rms_interval(rms: float, n: int, level: float = 0.95) -> list[float]:
     """Central ``level`` interval of an RMS over ``n`` independent zero-mean Gaussian draws:
     ``n RMS^2 / sigma^2 ~ chi2(n)``, so ``sigma`` lies in ``RMS sqrt(n / chi2_(1+-level)/2(n))``."""
-    from scipy.stats import chi2
+    # chi2.ppf(q, n) = chdtri(n, 1 - q), from scipy.special: scipy.stats would be 0.6 s of imports in a design run
+    from scipy.special import chdtri
 
     a = (1 - level) / 2
-    return [float(rms * math.sqrt(n / chi2.ppf(1 - a, n))), float(rms * math.sqrt(n / chi2.ppf(a, n)))]
+    return [float(rms * math.sqrt(n / chdtri(n, a))), float(rms * math.sqrt(n / chdtri(n, 1 - a)))]
 
 
 def summarise(df: pd.DataFrame) -> dict[str, ArmSummary]:

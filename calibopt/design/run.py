@@ -49,7 +49,7 @@ from calibopt.design.problem import SLEW_ROBUST_TOL, DesignProblem, GyrocompassM
 from calibopt.errors import ConfigError, DesignError
 from calibopt.estimation import identifiability as ident
 from calibopt.model.names import COMBO_KEYS
-from calibopt.parallel import map_on_cores
+from calibopt.parallel import map_on_cores, shared_workers, single_core, stop_workers
 from calibopt.progress import stage
 from calibopt.sections import Study
 from calibopt.timescales import utc_text
@@ -144,10 +144,11 @@ def _sweep_row(problem: DesignProblem, study: Study, design: Design, stops: bool
     return d, row, (problem.stops_excess(d) if stops and ok else None)
 
 
-def _design_block(problem: DesignProblem, study: Study, progress: bool) -> dict[str, Any]:
+def _design_block(problem: DesignProblem, study: Study, progress: bool, label: str = "") -> dict[str, Any]:
     t0 = time.perf_counter()
     ref = stops_reference(problem) if problem.slew_robust else None
-    best, starts = optimise(problem, terminal_progress("design: IPOPT starts") if progress else None, ref)
+    bar = terminal_progress(f"design{f' ({label})' if label else ''}: IPOPT starts") if progress else None
+    best, starts = optimise(problem, bar, ref)
     t_opt = time.perf_counter() - t0
 
     spec = study.estimation_spec()
@@ -306,92 +307,135 @@ def run_design(study: Study, n_draws: int | None = None, executor: Executor | st
         fp_bad = stops_in_keep_out(problem.four_position().yaw_rad, problem.keep_out_yaw_rad)
         if fp_bad:
             results["four_position_in_keep_out_deg"] = [math.degrees(y) for y in fp_bad]
+    # the variants and the Pareto sweep are independent: at once, from threads of this process, on one pool of
+    # workers (each stage's tasks on it as they come, so no core waits for a stage to finish)
+    tasks = [(_variant, (label, st, n_draws, executor, scheduler, S, progress)) for label, st in variants]
+    tv = list(study.design.pareto_t_max_s)
+    if tv:
+        tasks.append((_pareto_stage, (problem_from_study(study), study, tv, progress)))
+    outs = _concurrently(tasks)
     frames = []
-    for label, st in variants:
-        prob = problem_from_study(st)
-        if progress:
-            stage(f"design ({label} noise): optimising {prob.criterion.value} over {min(prob.n_stops)}-"
-                  f"{max(prob.n_stops)} stops, then {n_draws} Monte Carlo draws of every compared design")
-        block = _design_block(prob, st, progress)
-        best: Design = block["best"]
-        fpd = prob.four_position()
-        arms = [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
-                Arm("optimised lsq", best, Method.LSQ), Arm("optimised stop-average", best, Method.STOP_AVERAGE),
-                # the regime where the telemetry rejects the slew model: lsq on the stops alone
-                Arm("four-position lsq, stops only", fpd, Method.LSQ, SlewHandling.RESET),
-                Arm("optimised lsq, stops only", best, Method.LSQ, SlewHandling.RESET)]
-        t_mc = time.perf_counter()
-        df = run_campaign(st, arms, n_draws, executor, scheduler,
-                          progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
-        t_mc = time.perf_counter() - t_mc
-        df.insert(0, "variant", label)
-        frames.append(df)
-        mc = summarise(df)
-        pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S),
-                "four-position lsq, stops only": _rms(block["stops_reference"] if block["stops_reference"] is not None
-                                                      else prob.stops_excess(fpd)),
-                "optimised lsq, stops only": _rms(prob.stops_excess(best))}
-        cf = mc["four-position closed form"].rms_rad
-        opt = mc["optimised lsq"].rms_rad
-        v = {
-            "design": {**best.as_dict(), "total_time_s": window_s(best, st)},
-            "criterion": {"name": prob.criterion.value, "value": block["criterion"],
-                          "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
-                          "chosen_from": block["source"],
-                          "best_symmetric": block["best_sweep"]["label"],
-                          "best_symmetric_value": block["best_sweep"]["criterion"],
-                          "four_position_lsq_value": prob.score(fpd),
-                          "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode,
-                          "slew_robust": prob.slew_robust},
-            "predicted_rms_rad": pred["optimised lsq"],
-            "predicted": pred,
-            "monte_carlo": mc,
-            "monte_carlo_flags": failure_flags(mc) + prediction_flags(mc, pred),
-            "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
-            "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm].rms_rad[ax] / pred[arm][ax]
-                                                          if pred[arm][ax] else None) for ax in AXES}
-                                               for arm in pred},
-            "stability": {"damping_roll_yaw_pitch_yaw": damping(best.gains, prob.w0_rad_s),
-                          **stability_margin(best.gains, prob.w0_rad_s)},
-            "starts": block["starts"],
-            "sweep": block["sweep"],
-            "design_time_s": block["time_s"],
-            "optimise_time_s": block["optimise_time_s"],
-            "monte_carlo_time_s": t_mc,
-            "n_lsq_fits": int((df["method"] == Method.LSQ.value).sum()),
-        }
-        v["identifiability"] = _identify(best, st.with_gains(best.gains))
-        if prob.options.robust is not None:
-            v["robust"] = robust_comparison(prob, st, best, fpd, progress)
-            if label == "realistic":
-                # the same draws with their truth from the prior too (noise, scale factors, loop): how the designs
-                # fare when the declared model is off, the estimator still assuming it
-                t_p = time.perf_counter()
-                bar = terminal_progress("Monte Carlo (truth from the prior)") if progress else None
-                dfp = run_campaign(st, arms, n_draws, executor, scheduler, from_prior=True, progress=bar)
-                dfp.insert(0, "variant", "prior")
-                frames.append(dfp)
-                v["robust"]["monte_carlo_prior"] = {
-                    "monte_carlo": summarise(dfp),
-                    "predicted_rms_rad": {a.name: expected_rms(prob, a.design, S) for a in arms
-                                          if a.method is Method.LSQ and a.slews is None},
-                    "time_s": time.perf_counter() - t_p}
-        rep = repeated_attitude(prob, st, best)
-        if rep is not None:
-            v["repeated_attitude"] = rep
-        if label == "realistic":
-            tv = list(study.design.pareto_t_max_s)
-            if tv:
-                t_p = time.perf_counter()
-                v["pareto"] = pareto(prob, st, tv, progress)
-                v["pareto_time_s"] = time.perf_counter() - t_p
+    for (label, _), (v, fr) in zip(variants, outs):
         results["variants"][label] = v
+        frames += fr
+    if tv:
+        results["variants"]["realistic"]["pareto"], results["variants"]["realistic"]["pareto_time_s"] = outs[-1]
     main = results["variants"]["realistic"]
     results.update({k: main[k] for k in ("design", "criterion", "predicted_rms_rad")})
     results["run_time_s"] = time.perf_counter() - t_start
     import pandas as pd
 
     return results, pd.concat(frames, ignore_index=True)
+
+
+def _variant(label: str, st: Study, n_draws: int, executor, scheduler, S: np.ndarray, progress: bool
+             ) -> tuple[dict[str, Any], list]:
+    """One noise variant of :func:`run_design`: its design block, its Monte Carlo (and, robust, the truths from the
+    prior), its predictions and checks; ``(results of the variant, its Monte Carlo frames)``."""
+    prob = problem_from_study(st)
+    if progress:
+        stage(f"design ({label} noise): optimising {prob.criterion.value} over {min(prob.n_stops)}-"
+              f"{max(prob.n_stops)} stops, then {n_draws} Monte Carlo draws of every compared design")
+    block = _design_block(prob, st, progress, label)
+    best: Design = block["best"]
+    fpd = prob.four_position()
+    arms = [Arm("four-position closed form", fpd, Method.FOUR_POSITION), Arm("four-position lsq", fpd, Method.LSQ),
+            Arm("optimised lsq", best, Method.LSQ), Arm("optimised stop-average", best, Method.STOP_AVERAGE),
+            # the regime where the telemetry rejects the slew model: lsq on the stops alone
+            Arm("four-position lsq, stops only", fpd, Method.LSQ, SlewHandling.RESET),
+            Arm("optimised lsq, stops only", best, Method.LSQ, SlewHandling.RESET)]
+    t_mc = time.perf_counter()
+    df = run_campaign(st, arms, n_draws, executor, scheduler,
+                      progress=terminal_progress(f"Monte Carlo ({label})") if progress else None)
+    t_mc = time.perf_counter() - t_mc
+    df.insert(0, "variant", label)
+    frames = [df]
+    mc = summarise(df)
+    pred = {"four-position lsq": predicted_rms(fpd, st, S), "optimised lsq": predicted_rms(best, st, S),
+            "four-position lsq, stops only": _rms(block["stops_reference"] if block["stops_reference"] is not None
+                                                  else prob.stops_excess(fpd)),
+            "optimised lsq, stops only": _rms(prob.stops_excess(best))}
+    cf = mc["four-position closed form"].rms_rad
+    opt = mc["optimised lsq"].rms_rad
+    v = {
+        "design": {**best.as_dict(), "total_time_s": window_s(best, st)},
+        "criterion": {"name": prob.criterion.value, "value": block["criterion"],
+                      "gauss_markov_floor": gauss_markov_floor(prob, st, prob.t_max_s),
+                      "chosen_from": block["source"],
+                      "best_symmetric": block["best_sweep"]["label"],
+                      "best_symmetric_value": block["best_sweep"]["criterion"],
+                      "four_position_lsq_value": prob.score(fpd),
+                      "robust_noise_scales": list(prob.robust_scales), "robust_mode": prob.robust_mode,
+                      "slew_robust": prob.slew_robust},
+        "predicted_rms_rad": pred["optimised lsq"],
+        "predicted": pred,
+        "monte_carlo": mc,
+        "monte_carlo_flags": failure_flags(mc) + prediction_flags(mc, pred),
+        "ratio_optimised_lsq_to_closed_form": {ax: opt[ax] / cf[ax] for ax in AXES},
+        "ratio_monte_carlo_to_predicted": {arm: {ax: (mc[arm].rms_rad[ax] / pred[arm][ax]
+                                                      if pred[arm][ax] else None) for ax in AXES}
+                                           for arm in pred},
+        "stability": {"damping_roll_yaw_pitch_yaw": damping(best.gains, prob.w0_rad_s),
+                      **stability_margin(best.gains, prob.w0_rad_s)},
+        "starts": block["starts"],
+        "sweep": block["sweep"],
+        "design_time_s": block["time_s"],
+        "optimise_time_s": block["optimise_time_s"],
+        "monte_carlo_time_s": t_mc,
+        "n_lsq_fits": int((df["method"] == Method.LSQ.value).sum()),
+    }
+    v["identifiability"] = _identify(best, st.with_gains(best.gains))
+    if prob.options.robust is not None:
+        v["robust"] = robust_comparison(prob, st, best, fpd, progress)
+        if label == "realistic":
+            # the same draws with their truth from the prior too (noise, scale factors, loop): how the designs
+            # fare when the declared model is off, the estimator still assuming it
+            t_p = time.perf_counter()
+            bar = terminal_progress("Monte Carlo (truth from the prior)") if progress else None
+            dfp = run_campaign(st, arms, n_draws, executor, scheduler, from_prior=True, progress=bar)
+            dfp.insert(0, "variant", "prior")
+            frames.append(dfp)
+            v["robust"]["monte_carlo_prior"] = {
+                "monte_carlo": summarise(dfp),
+                "predicted_rms_rad": {a.name: expected_rms(prob, a.design, S) for a in arms
+                                      if a.method is Method.LSQ and a.slews is None},
+                "time_s": time.perf_counter() - t_p}
+    rep = repeated_attitude(prob, st, best)
+    if rep is not None:
+        v["repeated_attitude"] = rep
+    return v, frames
+
+
+def _pareto_stage(problem: DesignProblem, study: Study, t_values: list[float], progress: bool
+                  ) -> tuple[list[dict[str, Any]], float]:
+    """:func:`pareto` and its time [s]."""
+    t0 = time.perf_counter()
+    return pareto(problem, study, t_values, progress), time.perf_counter() - t0
+
+
+def _concurrently(tasks: list[tuple[Any, tuple]]) -> list[Any]:
+    """``fn(*args)`` of every task, each in a thread of its own, within one pool of worker processes
+    (:func:`calibopt.parallel.shared_workers`); their results in order. The threads mostly wait on the workers.
+    The first failure (or an interrupt) ends the workers at once, and so every stage still running."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with shared_workers() as pool:
+        if pool is None or len(tasks) < 2:
+            return [fn(*args) for fn, args in tasks]
+        threads = ThreadPoolExecutor(max_workers=len(tasks), thread_name_prefix="calibopt-stage")
+        # this process's own numerics (the exact scores) on one core meanwhile: the workers have the cores, and an idle
+        # BLAS thread spins against them
+        held = single_core()
+        held.__enter__()
+        try:
+            futures = [threads.submit(fn, *args) for fn, args in tasks]
+            return [f.result() for f in futures]
+        except BaseException:
+            stop_workers(pool)  # the other stages' tasks fail now, so their threads end
+            raise
+        finally:
+            threads.shutdown(wait=True, cancel_futures=True)
+            held.__exit__(None, None, None)
 
 
 def expected_rms(problem: DesignProblem, design: Design, S: np.ndarray) -> dict[str, float]:
