@@ -13,6 +13,7 @@ study, :func:`calibopt.design.run.run_design`) share the cores with no pool of t
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -38,6 +39,9 @@ def die_with_parent() -> None:
         return
     if os.getppid() == 1:  # the parent died before prctl took effect
         os._exit(1)
+    # what the worker inherits from the parent lives as long as the worker: out of the cyclic collector's passes
+    # (a Monte Carlo chunk makes many short-lived objects; its collections scanned the whole inherited heap)
+    gc.freeze()
 
 
 def stop_workers(pool: ProcessPoolExecutor) -> None:

@@ -345,7 +345,7 @@ class MonteCarloOptions:
 
     draws: int = 200
     seed: int | None = None  #: None: the study's seed
-    chunk: int = 25  #: draws per task
+    chunk: int = 24  #: draws per task (a multiple of the SIMD lanes the lockstep fits fill: 8, or 4)
 
     def __post_init__(self):
         _require("monte_carlo.draws", _whole(self.draws, 2), f"must be a whole number >= 2, got {self.draws!r}",

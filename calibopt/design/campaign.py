@@ -176,25 +176,35 @@ def _run_chunk(study: Study, arms: list[Arm], first: int, last: int, n_threads: 
     m = study.sample_grid.steps_per_sample
     every = m * study.simulation.telemetry_every
     rows: list[dict[str, Any]] = []
+    gaps = study.design.data_gaps_s
+    averaging = (Method.FOUR_POSITION, Method.STOP_AVERAGE)
+    # the arms of one design (the closed forms, lsq, stops only) fly the same draws: one flight each, with the stop
+    # windows' means and the telemetry trace its arms read (the same numbers as a flight per arm)
+    flights: dict[Design, Any] = {}
     for arm in arms:
         prog = design_program(arm.design, study)
         gains = arm.design.gains
         p = params.copy()
         p[:, PARAM_INDEX["k1_1_s"]], p[:, PARAM_INDEX["k2_1_s"]], p[:, PARAM_INDEX["k3_1_s"]] = gains
-        x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
-        averaged = arm.method in (Method.FOUR_POSITION, Method.STOP_AVERAGE)
-        gaps = study.design.data_gaps_s
+        averaged = arm.method in averaging
         rec = recorded_steps(arm.design, prog, gaps) if gaps else None
         wins, labels, parts = _windows(prog, rec) if averaged else ([], [], [])
-        res = _fly(study, truths, prog, p, x0, first, windows=wins, trace_every=0 if wins else every,
-                   n_threads=n_threads)
+        if arm.design not in flights:
+            x0 = np.array([initial_state(model, prog.segments[0].yaw_start_rad, (a[0], 0.0, a[1])) for a in att])
+            mates = [a for a in arms if a.design == arm.design]
+            any_avg = any(a.method in averaging for a in mates)
+            any_trace = any(a.method not in averaging for a in mates)
+            w_all = (wins or _windows(prog, rec)[0]) if any_avg else []
+            flights[arm.design] = (_fly(study, truths, prog, p, x0, first, windows=w_all,
+                                        trace_every=every if any_trace else 0, n_threads=n_threads), x0.shape[1])
+        res, nx = flights[arm.design]
         if wins and study.loop.orbit_drives_loop:
             # the closed forms read the stop averages less the orbit's own signal, as `calibopt estimate` does
             # (calibopt/estimation/orbit_signal.py): the same program flown with every instrument error zero, no noise
             # (each draw's own loop when the truths come from the prior)
             p0 = (p if truths else p[:1]).copy()
             p0[:, : len(ERROR_NAMES)] = 0.0
-            x00 = np.broadcast_to(initial_state(model, prog.segments[0].yaw_start_rad), (len(p0), x0.shape[1]))
+            x00 = np.broadcast_to(initial_state(model, prog.segments[0].yaw_start_rad), (len(p0), nx))
             own = batch.run_monte_carlo(prog, p0, x00, None, int(study.mc_seed), study.loop.w0_rad_s,
                                         study.loop.stabilisation, windows=wins, n_threads=1,
                                         kinematics=study.loop.onboard_kinematics)

@@ -16,7 +16,7 @@ paper's Table 1 for any yaw angle.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -104,10 +104,20 @@ def nominal_params(k1: float, k2: float, k3: float, w0: float) -> np.ndarray:
 
 
 def linearise(psi_rad: float, k1: float, k2: float, k3: float, w0_rad_s: float) -> LinearStopModel:
-    """Linear model at a yaw stop ``psi_rad`` by CasADi's exact Jacobians at zero error."""
+    """Linear model at a yaw stop ``psi_rad`` by CasADi's exact Jacobians at zero error (its matrices read-only)."""
+    return LinearStopModel(float(psi_rad), *_linear_matrices(float(psi_rad), float(k1), float(k2), float(k3),
+                                                            float(w0_rad_s)))
+
+
+@lru_cache(maxsize=4096)
+def _linear_matrices(psi_rad: float, k1: float, k2: float, k3: float, w0_rad_s: float) -> tuple[np.ndarray, ...]:
+    """``A, B, C, D`` of :func:`linearise`, kept: a Monte Carlo asks them of the same stops in every draw (the
+    identifiability check, the stop averages' fit), 0.25 ms of CasADi each."""
     jac = _error_functions()[1]
-    A, B, C, D = (np.array(m) for m in jac(np.zeros(3), nominal_params(k1, k2, k3, w0_rad_s), psi_rad))
-    return LinearStopModel(float(psi_rad), A, B, C, D)
+    out = tuple(np.array(m) for m in jac(np.zeros(3), nominal_params(k1, k2, k3, w0_rad_s), psi_rad))
+    for m in out:
+        m.flags.writeable = False
+    return out
 
 
 def eq12_matrices(psi_rad: float, k1: float, k2: float, k3: float, w0: float) -> tuple[np.ndarray, ...]:
