@@ -80,6 +80,14 @@ def test_lane_trajectories_restart_at_the_stops_as_the_fits_own(repo, monkeypatc
     refs = lockstep.trajectories(reqs, lib)
     reqs_rows = [replace(r, rows=True) for r in reqs]
     assert kalman_lanes.node_lanes_library(probs[0].fns) is not None
+    # the trajectories made in the filter's own pass (each node's sample map gives the next state): the same states,
+    # signals and rows as the trajectory pass and the filter after it
+    for (x, h0, got), (x1, h1), alone in zip(lockstep.rows_with_trajectories(reqs_rows), refs,
+                                             lockstep.rows_in_lanes(reqs_rows, refs)):
+        np.testing.assert_array_equal(x, x1)
+        np.testing.assert_array_equal(h0, h1)
+        np.testing.assert_array_equal(got.w_e0, alone.w_e0)
+        np.testing.assert_array_equal(got.r_aug, alone.r_aug)
     for fused in (True, False):
         if not fused:
             monkeypatch.setattr(kalman_lanes, "node_lanes_library", lambda fns: None)

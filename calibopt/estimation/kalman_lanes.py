@@ -40,7 +40,7 @@ def _kalman_lanes_library(sizes: tuple[int, int, int, int, int], fused: bool = T
     src = ("".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes))
            + ("" if fused else "#define CO_UNFUSED 1\n")
            + filter_source("kalman_lanes.c").replace("@LANES@", str(cpu_vector_width())))
-    entry = ({"co_kalman_fused_lanes": ("llliiiiiiiPPlpPdpPpLpplLPPPPPs", "l")} if fused else
+    entry = ({"co_kalman_fused_lanes": ("llliiiiiiiPPlpPdpPpLpplLPPPPPPsPP", "l")} if fused else
              {"co_kalman_lanes": ("llliiiiiiiPPPPPPpPpLpplLPPPPPP", "l")})
     try:
         return default_cache().library(src, entry, native=True)
@@ -49,13 +49,20 @@ def _kalman_lanes_library(sizes: tuple[int, int, int, int, int], fused: bool = T
 
 
 def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, periodic: np.ndarray | None,
-                          noise: FilterNoise, resets_list, drift_cols: list[int] | None, keep_rows: bool):
+                          noise: FilterNoise, resets_list, drift_cols: list[int] | None, keep_rows: bool,
+                          starts_list=None):
     """:func:`~calibopt.estimation.kalman.innovation_rows_streamed` with ``reduce`` of several fits on one grid at
     once (their trajectories ``xs`` given, innovations ``e0s``): one filter pass for all, one fit per SIMD lane, each
     node's Jacobians made in its loop (each lane's rows bitwise its fit's alone), each fit's rows folded into its own
     R factor. ``grids``: each fit's grid (one program on the same nodes, the same recorded readings; its own
     signals). Returns one :class:`~calibopt.estimation.linear_solve.ReducedRows` per fit, or None where the
-    lane-wise filter does not serve (no compiler, sizes beyond the compiled filter's, more fits than lanes)."""
+    lane-wise filter does not serve (no compiler, sizes beyond the compiled filter's, more fits than lanes).
+
+    With ``xs`` and ``e0s`` None, the trajectories are made in the same pass from ``starts_list`` (each fit's loop
+    state at the first node and at every reset node): each node's state is the one the previous node's sample map
+    gave (the Jacobians' own code: no separate trajectory pass), the innovations ``y - h0`` of it. Returns then
+    ``(x, h0, rows)`` per fit (as :func:`calibopt.estimation.lockstep.trajectories` and this function give them), or
+    None where the Jacobians are not made in the loop."""
     g0 = grids[0]
     nl = len(grids)
     n = g0.rec.size
@@ -67,13 +74,22 @@ def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, p
     ne = param_map.shape[0]
     # the node's Jacobians made in the filter's loop; else from each fit's buffers
     node = node_lanes_library(fns)
+    own = xs is None
+    if own and node is None:
+        return None
     lib = _kalman_lanes_library((nx, ne, n_par, nz, n_th), fused=node is not None)
     if lib is None:
         return None
+    if own:  # each fit's states (n + 1 nodes) and noise-free signals, made in the pass
+        xs = [np.empty((n + 1, nx)) for _ in range(nl)]
+        h0s = [np.empty((n, 2)) for _ in range(nl)]
+        restart = [dict(zip((j for j, _ in resets0), st[1:])) for st in starts_list]
+        for x, st in zip(xs, starts_list):
+            x[0] = st[0]
     dcols, cfg, Tm, per, res_node = filter_inputs(noise, param_map, periodic, drift_cols, resets0)
     res_tan = [reset_tangents(r, nx, n_t0) for r in resets_list]
     recf = np.ascontiguousarray(g0.channels, dtype=float)
-    e0c = [np.ascontiguousarray(e, dtype=float) for e in e0s]
+    e0c = [np.empty((1, 2))] * nl if own else [np.ascontiguousarray(e, dtype=float) for e in e0s]
     states = [initial_filter_state(d, noise, t0) for t0 in t0s]
     P = [np.ascontiguousarray(s[0]) for s in states]
     M = [np.ascontiguousarray(s[1]) for s in states]
@@ -95,12 +111,18 @@ def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, p
                 ptr_array(P), ptr_array([w[k:] for w in w_e0]), ptr_array(w_E_c))
         if node is not None:  # each node's Jacobians made in the filter's loop, one fit per lane
             Uc = np.ascontiguousarray(U, dtype=float)  # (views and this array held until the call returns)
-            X = [x[a:b] for x in xs]
+            if own:  # the chunk's first state: the trajectory's restart at a reset node, else the one carried to it
+                for x, rs in zip(xs, restart):
+                    if a in rs:
+                        x[a] = rs[a]
+            X = [x[a:b + 1] for x in xs] if own else [x[a:b] for x in xs]
             Pp = [p[a:b] if p.ndim == 2 else p for p in pcs]
             Y = [y[a:b] for y in ys]
+            H0 = [h[a:b] for h in h0s] if own else None
             rows = int(lib.co_kalman_fused_lanes(b - a, a, nl, nx, ne, n_par, n_per, n_t0, nz, n_th, ptr_array(X),
                                                  ptr_array(Pp), p_stride, as_ptr(Uc), ptr_array(Y), g0.h_s, *tail,
-                                                 ctypes.cast(node.co_jac_node, ctypes.c_void_p)))
+                                                 ctypes.cast(node.co_jac_node, ctypes.c_void_p),
+                                                 ptr_array(X) if own else None, ptr_array(H0) if own else None))
         else:
             jbs = [jacobian_buffers(fns, x[a:b], p[a:b] if p.ndim == 2 else p, U, g.y[a:b], recf[a:b], g.h_s)
                    for g, x, p in zip(grids, xs, ps)]
@@ -117,4 +139,5 @@ def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, p
         k += rows
     assert k == n_rec
     n_data = int(np.count_nonzero(g0.measured))
-    return [fold.reduced(we, n_data) for fold, we in zip(folds, w_e0)]
+    rows_out = [fold.reduced(we, n_data) for fold, we in zip(folds, w_e0)]
+    return list(zip(xs, h0s, rows_out)) if own else rows_out

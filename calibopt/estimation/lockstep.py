@@ -10,7 +10,9 @@ pass). Fits in lockstep put one fit per lane: every round, each fit runs until i
 (:class:`~calibopt.estimation.gauss_newton.TrajectoryRequest`), the requests on the same grid are made in one
 lane-wise pass (:func:`~calibopt.estimation.sample_map.reference_trajectories`), then their least-squares rows in one
 lane-wise filter pass that makes each node's Jacobians in its own loop (:func:`rows_in_lanes`: each fit's rows bitwise
-its own filter's), and each fit goes on with its own step. A fit that converges leaves the lockstep; the others carry
+its own filter's), and each fit goes on with its own step. Where every request of a pass wants its rows, the filter
+makes the trajectories itself (:func:`rows_with_trajectories`: each node's sample map gives the next node's state with
+its Jacobians; the same states, bitwise, with no trajectory pass of their own). A fit that converges leaves the lockstep; the others carry
 on. Every fit takes the iterations it takes alone: the same estimates to the rounding of the trajectory (glibc's
 vector sin and cos: 1e-15 of a state; the estimates to 1e-11).
 """
@@ -77,6 +79,21 @@ def rows_in_lanes(reqs: Sequence[TrajectoryRequest], refs: Sequence[tuple[np.nda
                                               all(r.keep_rows for r in reqs))
 
 
+def rows_with_trajectories(reqs: Sequence[TrajectoryRequest]):
+    """:func:`trajectories` and :func:`rows_in_lanes` of ``reqs`` in one lane-wise filter pass: each node's sample map
+    gives the next node's state with its Jacobians (:func:`~calibopt.estimation.kalman_lanes.innovation_rows_lanes`
+    with the trajectories made in the pass), so no trajectory pass of its own. ``(x, h0, rows)`` per request, or None
+    where that does not serve."""
+    probs = [r.prob for r in reqs]
+    p0 = probs[0]
+    ps = [pr.params_with(r.theta_all) for pr, r in zip(probs, reqs)]
+    resets = [tuple((j, x0_tangent(x0)) for j, x0 in zip(pr.reset_nodes, r.starts[1:])) for pr, r in zip(probs, reqs)]
+    t0s = [x0_tangent(r.starts[0]) for r in reqs]
+    return kalman_lanes.innovation_rows_lanes(p0.fns, [pr.grid for pr in probs], None, ps, None, p0.T, t0s,
+                                              p0.periodic, p0.noise, resets, p0.drift_cols,
+                                              all(r.keep_rows for r in reqs), starts_list=[r.starts for r in reqs])
+
+
 def run_lockstep(steps: Sequence[Steps]) -> list[Any]:
     """Run the fits' generators (:func:`~calibopt.estimation.gauss_newton.gauss_newton_steps`,
     :func:`~calibopt.estimation.lsq.estimate_lsq_steps`) together; returns what each returns, or the exception it
@@ -115,12 +132,15 @@ def run_lockstep(steps: Sequence[Steps]) -> list[Any]:
                     continue
                 reqs = [pending[i] for i in part]
                 try:
-                    refs = trajectories(reqs, lib)
-                    rows = rows_in_lanes(reqs, refs) if all(r.rows for r in reqs) else None
+                    # the rows with the trajectories made in the same pass; else the trajectories, then their rows
+                    refs = rows_with_trajectories(reqs) if all(r.rows for r in reqs) else None
+                    if refs is None:
+                        refs = trajectories(reqs, lib)
+                        rows = rows_in_lanes(reqs, refs) if all(r.rows for r in reqs) else None
+                        if rows is not None:
+                            refs = [(x, h0, r) for (x, h0), r in zip(refs, rows)]
                 except (SolverError, FloatingPointError):  # a lane went non-finite: each fit meets it alone
                     continue
-                if rows is not None:
-                    refs = [(x, h0, r) for (x, h0), r in zip(refs, rows)]
                 answers.update(zip(part, refs))
         for i in list(pending):
             advance(i, answers.get(i))

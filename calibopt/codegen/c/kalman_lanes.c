@@ -19,7 +19,7 @@ static inline int co_zero(co_vec x) { int i; for (i = 0; i < CO_W; ++i) if (x[i]
 /* the sample Jacobians of one node for nl fits, one per lane (sample_map_node_lanes*.c, a library of the model's) */
 typedef int (*co_jac_node_t)(long j, long nl, const double* const* X, const double* const* Pp, long p_stride,
                              const double* U, const double* const* Y, const double* rec, double h, co_vec* gx,
-                             co_vec* gp, co_vec* gn, co_vec* hx, co_vec* hp, co_vec* qg);
+                             co_vec* gp, co_vec* gn, co_vec* hx, co_vec* hp, co_vec* qg, co_vec* xn, co_vec* h0);
 typedef struct { co_vec *Pn, *T, *Tt, *mn, *Mn, *PHt, *TH, *K, *E; } co_work;
 #define CO_T co_vec
 #define CO_ZERO CO_B(0.0)
@@ -44,7 +44,8 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
     const long* dcols, const double* per, const double* cfg, long nres, const long* res_node,
     const double* const* res_tan, double* const* m_out, double* const* M_out, double* const* P_out,
     double* const* we0, double* const* wE, const double* const* X, const double* const* Pp, long p_stride,
-    const double* U, const double* const* Y, double h, co_jac_node_t jac_node) {
+    const double* U, const double* const* Y, double h, co_jac_node_t jac_node, double* const* Xw,
+    double* const* H0w) {
   const double rw = cfg[0], qs = cfg[1], ma = cfg[2], mq = cfg[3], ba = cfg[4], bq = cfg[5];
   const int has_m = cfg[6] != 0.0, has_b = cfg[7] != 0.0;
   const int ig = nx, ib = nx + 2 * has_m;
@@ -54,9 +55,10 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
   /* one block: F, G, Q, H, Pi, gpp, hpp, the state (m, M, P), the node's Jacobians and the work arrays */
   const long nblk = MZ * MZ + MZ * MT + MZ * MZ + 2 * MZ + 2 * MT + MZ * MT + 2 * MT + MZ + MZ * MT + MZ * MZ
                     + (MZ * MZ + MZ * MT + MZ * 2 + 2 * MZ + 2 * MT + MZ * MZ)
-                    + (MZ * MZ + MZ * MZ + MZ * MZ + MZ + MZ * MT + MZ * 2 + MZ * 2 + MZ * 2 + 2 * MT) + 2 + 2 * MT;
+                    + (MZ * MZ + MZ * MZ + MZ * MZ + MZ + MZ * MT + MZ * 2 + MZ * 2 + MZ * 2 + 2 * MT) + 2 + 2 * MT
+                    + MZ + 2;
   co_vec* blk = (co_vec*)aligned_alloc(64, sizeof(co_vec) * nblk);
-  co_vec *F, *G, *Q, *H, *Pi, *gpp, *hpp, *m, *M, *P, *gx, *gp, *gn, *hx, *hp, *qg, *we, *wr, *q;
+  co_vec *F, *G, *Q, *H, *Pi, *gpp, *hpp, *m, *M, *P, *gx, *gp, *gn, *hx, *hp, *qg, *we, *wr, *xn, *h0, *q;
   co_work wk;
   if (!blk) return -1;
   q = blk;
@@ -67,7 +69,7 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
   wk.Pn = q; q += MZ * MZ; wk.T = q; q += MZ * MZ; wk.Tt = q; q += MZ * MZ; wk.mn = q; q += MZ;
   wk.Mn = q; q += MZ * MT; wk.PHt = q; q += MZ * 2; wk.TH = q; q += MZ * 2; wk.K = q; q += MZ * 2;
   wk.E = q; q += 2 * MT;
-  we = q; q += 2; wr = q; q += 2 * MT;
+  we = q; q += 2; wr = q; q += 2 * MT; xn = q; q += MZ; h0 = q; q += 2;
   for (l = 0; l < CO_W; ++l) {  /* gather the filter state */
     s = l < nl ? l : 0;
     for (a = 0; a < nz; ++a) m[a][l] = m_out[s][a];
@@ -81,11 +83,21 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
     const int r = o0 != 0.0 || o1 != 0.0;
     co_vec e0l[2] = {CO_B(0.0), CO_B(0.0)};
     if (jac_node) {  /* the node's Jacobians made here, one fit per lane (the model's code on vectors) */
-      if (jac_node(j, nl, X, Pp, p_stride, U, Y, rec, h, gx, gp, gn, hx, hp, qg)) { free(blk); return -2; }
+      if (jac_node(j, nl, X, Pp, p_stride, U, Y, rec, h, gx, gp, gn, hx, hp, qg, xn, h0)) { free(blk); return -2; }
+      if (Xw)  /* the trajectory made in this pass: the next node's state, this node's noise-free signals */
+        for (l = 0; l < nl; ++l) {
+          for (a = 0; a < nx; ++a) Xw[l][(j + 1) * nx + a] = xn[a][l];
+          H0w[l][2 * j] = h0[0][l]; H0w[l][2 * j + 1] = h0[1][l];
+        }
       for (l = 0; l < CO_W && r; ++l) {
         s = l < nl ? l : 0;
-        e0l[0][l] = o0 != 0.0 ? e0[s][2 * k] : 0.0;
-        e0l[1][l] = o1 != 0.0 ? e0[s][2 * k + 1] : 0.0;
+        if (Xw) {  /* the innovations of the trajectory just made, as y - h0 of the recorded readings */
+          e0l[0][l] = o0 != 0.0 ? Y[s][2 * j] - h0[0][l] : 0.0;
+          e0l[1][l] = o1 != 0.0 ? Y[s][2 * j + 1] - h0[1][l] : 0.0;
+        } else {
+          e0l[0][l] = o0 != 0.0 ? e0[s][2 * k] : 0.0;
+          e0l[1][l] = o1 != 0.0 ? e0[s][2 * k + 1] : 0.0;
+        }
       }
     } else
     for (l = 0; l < CO_W; ++l) {  /* gather the node's Jacobians */
@@ -151,22 +163,26 @@ long co_kalman_lanes(long n, long j0, long nl, int nx, int ne, int npar, int npe
   if (nx != CO_FIX_NX || ne != CO_FIX_NE || npar != CO_FIX_NPAR || nz != CO_FIX_NZ || nt != CO_FIX_NT) return -3;
   return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn, Hx,
                        Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE,
-                       0, 0, 0, 0, 0, 0.0, 0);
+                       0, 0, 0, 0, 0, 0.0, 0, 0, 0);
 }
 #else
 /* The same with each node's Jacobians made in the loop by jac_node (the model's library: co_jac_node), one fit per
    lane, from the fits' trajectories X (per lane, n x nx), parameters Pp (per lane, p_stride apart per node: 0 for one
    vector), signals Y (per lane, n x 2), the grid's program input U (n x nu) and step h: no Jacobian buffers (each
-   lane bitwise its fit's Jacobians). Returns -2 where the model reported an evaluation error. */
+   lane bitwise its fit's Jacobians). With Xw (the arrays of X, (n + 1) x nx per lane, the first row given) and H0w
+   (n x 2 per lane) the trajectory is made in the same pass: each node's state is the one the previous node's sample
+   map gave (written into X[l][j + 1]), its noise-free signals go to H0w, and the innovations are y - h0 (e0 unread).
+   Returns -2 where the model reported an evaluation error. */
 long co_kalman_fused_lanes(long n, long j0, long nl, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
                            const double* const* X, const double* const* Pp, long p_stride, const double* U,
                            const double* const* Y, double h, const double* rec, const double* const* e0,
                            const double* Tm, const long* dcols, const double* per, const double* cfg, long nres,
                            const long* res_node, const double* const* res_tan, double* const* m, double* const* M,
-                           double* const* P, double* const* we0, double* const* wE, void* jac_node) {
+                           double* const* P, double* const* we0, double* const* wE, void* jac_node,
+                           double* const* Xw, double* const* H0w) {
   if (nx != CO_FIX_NX || ne != CO_FIX_NE || npar != CO_FIX_NPAR || nz != CO_FIX_NZ || nt != CO_FIX_NT) return -3;
   return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, 0, 0, 0, 0, 0,
                        0, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE, X, Pp, p_stride, U,
-                       Y, h, (co_jac_node_t)jac_node);
+                       Y, h, (co_jac_node_t)jac_node, Xw, H0w);
 }
 #endif

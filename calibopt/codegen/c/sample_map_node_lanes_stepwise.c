@@ -11,10 +11,11 @@
 {chain}
 int co_jac_node(long j, long nl, const double* const* X, const double* const* Pp, long p_stride,
                        const double* U, const double* const* Y, const double* rec, double h, co_vec* gx, co_vec* gp,
-                       co_vec* gn, co_vec* hx, co_vec* hp, co_vec* qg) {{
+                       co_vec* gn, co_vec* hx, co_vec* hp, co_vec* qg, co_vec* oxn, co_vec* oh0) {{
   static __thread co_vec* w = 0;
   static __thread casadi_int* iw = 0;
-  co_vec ax[CO_NX], ap[CO_NP], au[CO_NU * CO_NSUB], ay[2], ar[2], ah[1], nin[2], h0[2], xk[CO_NX];
+  co_vec ax[CO_NX], ap[CO_NP], au[CO_NU * CO_NSUB], ay[2], ar[2], ah[1], nin[2], xk[CO_NX];
+  co_vec* h0 = oh0;
   const co_vec* sarg[{sig_arg} + 3];
   co_vec* sres[{sig_res} + 3];
   long l, s;
@@ -40,5 +41,6 @@ int co_jac_node(long j, long nl, const double* const* X, const double* const* Pp
   nin[1] = ar[1] * (ay[1] - h0[1]);
   memcpy(xk, ax, sizeof(xk));
   if (co_chain(xk, ap, au, nin, ah, gx, gp, gn, qg, iw, w)) return 1;
+  memcpy(oxn, xk, sizeof(xk));  /* the state after the sample */
   return 0;
 }}
