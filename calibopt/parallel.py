@@ -150,3 +150,47 @@ def _on_one_core(fn: Callable[..., Any], *args: Any) -> Any:
     """``fn(*args)`` within :func:`single_core` (a task of :func:`map_on_cores` in a worker process)."""
     with single_core():
         return fn(*args)
+
+
+@contextlib.contextmanager
+def beside(fn: Callable[..., Any], *args: Any) -> Iterator[None]:
+    """``fn(*args)`` in a forked copy of this process while the block runs here (for work that only writes files,
+    such as one of two reports drawn from the same figures); the block's end waits for it, and its failure is an
+    error here (:class:`calibopt.errors.CalibOptError`, its message the child's). Serially (``fn`` first) where
+    there is no ``fork`` or one core."""
+    import multiprocessing as mp
+
+    if (os.cpu_count() or 1) < 2 or "fork" not in mp.get_all_start_methods():
+        fn(*args)
+        yield
+        return
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_beside_child, args=(send, fn, args), daemon=True)
+    proc.start()
+    send.close()
+    try:
+        yield
+    except BaseException:
+        proc.terminate()
+        proc.join()
+        raise
+    proc.join()
+    error = recv.recv() if recv.poll() else f"exited with status {proc.exitcode}"
+    recv.close()
+    if error:
+        from calibopt.errors import CalibOptError
+
+        raise CalibOptError(f"{getattr(fn, '__name__', 'a task')} (in a child process) failed: {error}")
+
+
+def _beside_child(send, fn: Callable[..., Any], args: tuple) -> None:
+    """The child of :func:`beside`: ``fn(*args)``, then an empty message (or the error's) to the parent."""
+    try:
+        fn(*args)
+        send.send("")
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        send.send(f"{type(exc).__name__}: {exc}")
+    finally:
+        send.close()
+

@@ -116,3 +116,24 @@ def test_the_why_not_column_reads_the_errors_reason_not_its_message():
     assert row["four-position error, pass 1"] == "needs 0/90/180/270°"
     assert row["stop-average error, pass 1"] == "not computed"
     assert row["lsq error, pass 1"] == "not identifiable"
+
+
+def _fail_writing(path):
+    path.write_text("half")
+    raise ValueError("the disk is full")
+
+
+def test_a_report_half_drawn_in_a_forked_child_that_fails_is_an_error_here(tmp_path):
+    """calibopt.parallel.beside (the design report's PDF drawn beside its HTML): the child's failure reaches the
+    parent as a CalibOptError naming it, after the parent's own part ran; a child that succeeds wrote its file."""
+    from calibopt.errors import CalibOptError
+    from calibopt.parallel import beside
+
+    ran = []
+    with pytest.raises(CalibOptError, match="_fail_writing .*ValueError: the disk is full"):
+        with beside(_fail_writing, tmp_path / "a.txt"):
+            ran.append(True)
+    assert ran == [True]
+    with beside(Path.write_text, tmp_path / "b.txt", "whole"):
+        pass
+    assert (tmp_path / "b.txt").read_text() == "whole"

@@ -1,20 +1,20 @@
-"""Several fits on one grid in lockstep: their reference trajectories and Kalman filters run together, one fit per
-SIMD lane.
+"""Several fits on one grid in lockstep: their reference trajectories and Kalman filters run together, one fit per SIMD
+lane.
 
-The draws of a Monte Carlo fly the same program on the same sample grid with the same model; only their
-telemetry and their estimates differ. Each Gauss-Newton pass starts with the reference trajectory at the
-current estimate (:meth:`~calibopt.estimation.problem.Problem.trajectory`): a sequential recursion, so one fit
-cannot use the CPU's SIMD lanes for it (the Jacobians along it are lane-wise over samples already,
-:mod:`~calibopt.estimation.sample_map`), and it was the largest part of a realistic_leo fit (5.9 of 13.5 ms per
-pass). Fits in lockstep put one fit per lane: every round, each fit runs until it needs its next trajectory
-(:class:`~calibopt.estimation.gauss_newton.TrajectoryRequest`), the requests on the same grid are made in one
-lane-wise pass (:func:`~calibopt.estimation.sample_map.reference_trajectories`), then their least-squares rows in one
-lane-wise filter pass that makes each node's Jacobians in its own loop (:func:`rows_in_lanes`: each fit's rows bitwise
-its own filter's), and each fit goes on with its own step. Where every request of a pass wants its rows, the filter
-makes the trajectories itself (:func:`rows_with_trajectories`: each node's sample map gives the next node's state with
-its Jacobians; the same states, bitwise, with no trajectory pass of their own). A fit that converges leaves the lockstep; the others carry
-on. Every fit takes the iterations it takes alone: the same estimates to the rounding of the trajectory (glibc's
-vector sin and cos: 1e-15 of a state; the estimates to 1e-11).
+The draws of a Monte Carlo fly the same program on the same sample grid with the same model; only their telemetry and
+their estimates differ. Each Gauss-Newton pass starts with the reference trajectory at the current estimate
+(:meth:`~calibopt.estimation.problem.Problem.trajectory`): a sequential recursion, so one fit cannot use the CPU's SIMD
+lanes for it (the Jacobians along it are lane-wise over samples already, :mod:`~calibopt.estimation.sample_map`), and it
+was the largest part of a realistic_leo fit (5.9 of 13.5 ms per pass). Fits in lockstep put one fit per lane: every
+round, each fit runs until it needs its next trajectory (:class:`~calibopt.estimation.gauss_newton.TrajectoryRequest`),
+the requests on the same grid are made in one lane-wise pass
+(:func:`~calibopt.estimation.sample_map.reference_trajectories`), then their least-squares rows in one lane-wise filter
+pass that makes each node's Jacobians in its own loop (:func:`rows_in_lanes`: each fit's rows bitwise its own filter's),
+and each fit goes on with its own step. Where every request of a pass wants its rows, the filter makes the trajectories
+itself (:func:`rows_with_trajectories`: each node's sample map gives the next node's state with its Jacobians; the same
+states, bitwise, with no trajectory pass of their own). A fit that converges leaves the lockstep; the others carry on.
+Every fit takes the iterations it takes alone: the same estimates to the rounding of the trajectory (glibc's vector sin
+and cos: 1e-15 of a state; the estimates to 1e-11).
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from calibopt.choices import Criterion  # noqa: E402
 from calibopt.model.names import AXES  # noqa: E402
+from calibopt.parallel import beside  # noqa: E402
 from calibopt.report import orbit_text  # noqa: E402
 from calibopt.report.review import review_data  # noqa: E402
 from calibopt.report.study import _png, text_lines  # noqa: E402
@@ -203,6 +204,14 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
     """``report.html`` and ``report.pdf`` of a design study: the review board's page first (:mod:`review`)."""
     figs = [figure_maneuver(results), figure_rms(results), figure_pareto(results)]
     rv = review_data(results, design_sha256)
+    # the PDF is drawn by a forked copy of this process while this one draws the HTML's images (each is half of
+    # the report's time); serially where there is no fork
+    with beside(_write_pdf, results, rv, figs, out):
+        _write_html(results, study_raw, rv, figs, out)
+    plt.close("all")
+
+
+def _write_html(results: dict[str, Any], study_raw: dict[str, Any], rv: dict[str, Any], figs: list, out: Path) -> None:
     env = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"),
                       autoescape=select_autoescape(["html"]))
     html = env.get_template("design.html").render(
@@ -213,6 +222,9 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
         orbit_model=orbit_text.orbit_model(results.get("orbit", {})),
         onboard=orbit_text.onboard(results.get("orbit", {}), results.get("orbit", {}).get("mean_motion_rad_s", 0.0)))
     (out / "report.html").write_text(html, encoding="utf-8")
+
+
+def _write_pdf(results: dict[str, Any], rv: dict[str, Any], figs: list, out: Path) -> None:
     with PdfPages(out / "report.pdf", metadata={"Title": f"calibopt design: {results['study']}"}) as pdf:
         pdf.savefig(_review_page(rv))
         pdf.savefig(_summary_page(results))
@@ -221,7 +233,6 @@ def write_design_report(results: dict[str, Any], study_raw: dict[str, Any], out:
             pdf.savefig(_robust_page(results))
         for f in figs:
             pdf.savefig(f)
-    plt.close("all")
 
 
 def robust_rows(results: dict[str, Any]) -> list[dict[str, str]]:
