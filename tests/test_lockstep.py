@@ -17,7 +17,7 @@ from calibopt.errors import CalibOptError
 from calibopt.estimation import kalman_lanes, lockstep, lsq
 from calibopt.estimation.gauss_newton import TrajectoryRequest
 from calibopt.estimation.problem import initial_guess, reset_problem
-from calibopt.estimation.sample_map import lane_width, lanes_library
+from calibopt.estimation.sample_lanes import lane_width, lanes_library
 from calibopt.sections import as_spec
 
 EST = [f"est_{k}" for k in ("ehs_roll_rad", "ehs_pitch_rad", "gyro_drift_x_rad_s", "gyro_drift_y_rad_s",

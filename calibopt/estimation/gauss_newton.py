@@ -109,22 +109,39 @@ def _prior_rows(prob: Problem, theta_all: np.ndarray, starts: list[np.ndarray], 
 
 
 @dataclass(frozen=True)
+class TrajectoryAnswer:
+    """The answer to a :class:`TrajectoryRequest` made elsewhere (several fits together,
+    :func:`calibopt.estimation.lockstep.run_lockstep`): the states ``x`` ``(N+1, nx)`` and noise-free signals ``h0``
+    ``(N, 2)`` of the trajectory, and, where the request wanted them, the folded rows along it."""
+
+    x: np.ndarray
+    h0: np.ndarray
+    rows: ReducedRows | None = None
+
+    @property
+    def reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, h0)``, as :meth:`Problem.rows` takes a trajectory made already."""
+        return self.x, self.h0
+
+
+@dataclass(frozen=True)
 class TrajectoryRequest:
     """What a Gauss-Newton pass asks for before it linearises: the reference trajectory of ``prob`` at
-    ``(theta_all, starts)`` (:meth:`Problem.trajectory`). Answered with ``(x, h0)``, or None: the pass makes the
-    trajectory itself, in the same pass as its Jacobians. :func:`gauss_newton_steps` yields these so that several
-    fits on one grid can have their trajectories made together (:func:`calibopt.estimation.lockstep.run_lockstep`)."""
+    ``(theta_all, starts)`` (:meth:`Problem.trajectory`). Answered with a :class:`TrajectoryAnswer`, or None: the
+    pass makes the trajectory itself, in the same pass as its Jacobians. :func:`gauss_newton_steps` yields these so
+    that several fits on one grid can have their trajectories made together
+    (:func:`calibopt.estimation.lockstep.run_lockstep`)."""
 
     prob: Problem
     theta_all: np.ndarray
     starts: tuple[np.ndarray, ...]
     #: the pass will make its least-squares rows folded (:class:`ReducedRows`) there: the answer may carry them
-    #: too, ``(x, h0, rows)`` (several fits' filters run together, :func:`calibopt.estimation.lockstep.run_lockstep`)
+    #: too (several fits' filters run together, :func:`calibopt.estimation.lockstep.run_lockstep`)
     rows: bool = False
     keep_rows: bool = True
 
 
-def run_steps(steps: Generator[TrajectoryRequest, tuple[np.ndarray, np.ndarray] | None, Any]) -> Any:
+def run_steps(steps: Generator[TrajectoryRequest, TrajectoryAnswer | None, Any]) -> Any:
     """Run a fit's generator (:func:`gauss_newton_steps`, :func:`calibopt.estimation.lsq.fit_lsq_steps`) alone:
     every trajectory it asks for is made by its own pass. Returns what the generator returns."""
     try:
@@ -145,7 +162,7 @@ def gauss_newton(prob: Problem, spec: EstimationSpec, warm: Fit | None = None) -
 
 
 def gauss_newton_steps(prob: Problem, spec: EstimationSpec, warm: Fit | None = None
-                       ) -> Generator[TrajectoryRequest, tuple[np.ndarray, np.ndarray] | None, Fit]:
+                       ) -> Generator[TrajectoryRequest, TrajectoryAnswer | None, Fit]:
     """:func:`gauss_newton` as a generator: before each linearisation it yields a :class:`TrajectoryRequest` and
     takes the trajectory it is sent (None: it makes its own). The same iterations and the same result whichever
     answers (to the rounding of the trajectory)."""
@@ -170,7 +187,7 @@ def gauss_newton_steps(prob: Problem, spec: EstimationSpec, warm: Fit | None = N
         # start every stop where the loop, flown through the slews, would be
         carried = replace(prob, reset_nodes=())
         ref = yield TrajectoryRequest(carried, theta_all.copy(), (x0,))
-        x_cont = ref[0] if ref is not None else carried.trajectory(theta_all, [x0])[0]
+        x_cont = ref.x if ref is not None else carried.trajectory(theta_all, [x0])[0]
         starts = [x0] + [x_cont[j].copy() for j in prob.reset_nodes]
     else:
         starts = [x0]
@@ -196,10 +213,11 @@ def gauss_newton_steps(prob: Problem, spec: EstimationSpec, warm: Fit | None = N
         rows = None  # the previous linearisation's rows go before the next are made (memory)
         ref = yield TrajectoryRequest(prob, theta_all.copy(), tuple(x.copy() for x in starts), rows=reduce,
                                       keep_rows=keep_rows)
-        if ref is not None and len(ref) == 3:  # the rows made with other fits' (one filter pass for all)
-            rows = ref[2]
+        if ref is not None and ref.rows is not None:  # the rows made with other fits' (one filter pass for all)
+            rows = ref.rows
         else:
-            rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows, reference=ref)
+            rows = prob.rows(theta_all, starts, reduce=reduce, keep_rows=keep_rows,
+                             reference=None if ref is None else ref.reference)
         n_cols = rows.n_theta if isinstance(rows, ReducedRows) else rows[1].shape[2]
         prior = _prior_rows(prob, theta_all, starts, guesses, n_sf, n_front, n_t0, n_cols)
         b_tel = rows.w_e0 if isinstance(rows, ReducedRows) else rows[0]

@@ -3,7 +3,7 @@
 The lockstep's filter (:mod:`calibopt.estimation.lockstep`): kalman.c's node update and matrix assembly on vectors
 (``codegen/c/kalman_lanes.c`` with ``kalman_node.c`` and ``kalman_assemble.c``, shared with the one-fit filter), so
 each lane's rows are bitwise its fit's alone; each node's sample Jacobians made in the filter's loop, one fit per lane
-(:func:`~calibopt.estimation.sample_map.node_lanes_library`), or read from each fit's buffers where the model has no
+(:func:`~calibopt.estimation.sample_lanes.node_lanes_library`), or read from each fit's buffers where the model has no
 lane-wise form.
 """
 
@@ -27,7 +27,8 @@ from calibopt.estimation.kalman import (
     initial_filter_state,
     reset_tangents,
 )
-from calibopt.estimation.sample_map import jacobian_buffers, node_lanes_library
+from calibopt.estimation.sample_lanes import node_lanes_library
+from calibopt.estimation.sample_map import jacobian_buffers
 from calibopt.sim.batch import cpu_vector_width
 
 
@@ -35,7 +36,7 @@ from calibopt.sim.batch import cpu_vector_width
 def _kalman_lanes_library(sizes: tuple[int, int, int, int, int], fused: bool = True):
     """The lane-wise filter compiled for ``sizes = (nx, ne, npar, nz, nt)`` and this CPU's lanes, or None without a C
     compiler: ``co_kalman_fused_lanes`` (``fused``: each node's Jacobians made in the loop by the model's
-    ``co_jac_node``, :func:`~calibopt.estimation.sample_map.node_lanes_library`, passed as a pointer: the model
+    ``co_jac_node``, :func:`~calibopt.estimation.sample_lanes.node_lanes_library`, passed as a pointer: the model
     compiled once, the filter once per size), else ``co_kalman_lanes`` (the fits' Jacobians from their buffers)."""
     src = ("".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes))
            + ("" if fused else "#define CO_UNFUSED 1\n")

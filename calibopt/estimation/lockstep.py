@@ -8,13 +8,13 @@ lanes for it (the Jacobians along it are lane-wise over samples already, :mod:`~
 was the largest part of a realistic_leo fit (5.9 of 13.5 ms per pass). Fits in lockstep put one fit per lane: every
 round, each fit runs until it needs its next trajectory (:class:`~calibopt.estimation.gauss_newton.TrajectoryRequest`),
 the requests on the same grid are made in one lane-wise pass
-(:func:`~calibopt.estimation.sample_map.reference_trajectories`), then their least-squares rows in one lane-wise filter
-pass that makes each node's Jacobians in its own loop (:func:`rows_in_lanes`: each fit's rows bitwise its own filter's),
-and each fit goes on with its own step. Where every request of a pass wants its rows, the filter makes the trajectories
-itself (:func:`rows_with_trajectories`: each node's sample map gives the next node's state with its Jacobians; the same
-states, bitwise, with no trajectory pass of their own). A fit that converges leaves the lockstep; the others carry on.
-Every fit takes the iterations it takes alone: the same estimates to the rounding of the trajectory (glibc's vector sin
-and cos: 1e-15 of a state; the estimates to 1e-11).
+(:func:`~calibopt.estimation.sample_lanes.reference_trajectories`), then their least-squares rows in one lane-wise
+filter pass that makes each node's Jacobians in its own loop (:func:`rows_in_lanes`: each fit's rows bitwise its own
+filter's), and each fit goes on with its own step. Where every request of a pass wants its rows, the filter makes the
+trajectories itself (:func:`rows_with_trajectories`: each node's sample map gives the next node's state with its
+Jacobians; the same states, bitwise, with no trajectory pass of their own). A fit that converges leaves the lockstep;
+the others carry on. Every fit takes the iterations it takes alone: the same estimates to the rounding of the trajectory
+(glibc's vector sin and cos: 1e-15 of a state; the estimates to 1e-11).
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ import numpy as np
 
 from calibopt.errors import SolverError
 from calibopt.estimation import kalman_lanes
-from calibopt.estimation.gauss_newton import TrajectoryRequest
+from calibopt.estimation.gauss_newton import TrajectoryAnswer, TrajectoryRequest
 from calibopt.estimation.problem import trajectory_chunks, x0_tangent
-from calibopt.estimation.sample_map import lane_width, lanes_library, reference_trajectories
+from calibopt.estimation.sample_lanes import lane_width, lanes_library, reference_trajectories
 
-Steps = Generator[TrajectoryRequest, "tuple[np.ndarray, np.ndarray] | None", Any]
+Steps = Generator[TrajectoryRequest, "TrajectoryAnswer | None", Any]
 
 
 def grid_key(req: TrajectoryRequest) -> tuple:
@@ -133,15 +133,14 @@ def run_lockstep(steps: Sequence[Steps]) -> list[Any]:
                 reqs = [pending[i] for i in part]
                 try:
                     # the rows with the trajectories made in the same pass; else the trajectories, then their rows
-                    refs = rows_with_trajectories(reqs) if all(r.rows for r in reqs) else None
-                    if refs is None:
+                    made = rows_with_trajectories(reqs) if all(r.rows for r in reqs) else None
+                    if made is None:
                         refs = trajectories(reqs, lib)
                         rows = rows_in_lanes(reqs, refs) if all(r.rows for r in reqs) else None
-                        if rows is not None:
-                            refs = [(x, h0, r) for (x, h0), r in zip(refs, rows)]
+                        made = [(x, h0, None if rows is None else rows[i]) for i, (x, h0) in enumerate(refs)]
                 except (SolverError, FloatingPointError):  # a lane went non-finite: each fit meets it alone
                     continue
-                answers.update(zip(part, refs))
+                answers.update(zip(part, (TrajectoryAnswer(*m) for m in made)))
         for i in list(pending):
             advance(i, answers.get(i))
     return out
