@@ -4,13 +4,16 @@
 
 Runs the whole design study in process (both noise variants, the sweep of symmetric designs, the
 Pareto sweep, the Monte Carlo of every compared design with the real estimator) and reports the
-wall time of each stage. The peers measured in the same run:
+wall time of each stage. The stages overlap: the two noise variants and the Pareto sweep run at once on one pool of
+workers (:func:`calibopt.parallel.shared_workers`), so a stage's time includes its wait for the cores and the stages
+add up to more than ``design_total_s``. The peers measured in the same run:
 
 * one lsq fit of the study's four-position telemetry on one core (slews modelled, and stops only), so
   ``fits_per_s`` of the Monte Carlo reads as a multiple of the single-core fit rate;
 * the Monte Carlo's parallel efficiency, measured on the work itself: the same draws of the same arms run one
-  chunk after another on one core, then as the campaign runs them (a chunk per core): ``parallel_efficiency`` =
-  serial time / (cores x parallel time) (1: every core does a core's work; the rest is the pool's own cost);
+  chunk after another on one core, then as the design study runs them (a chunk per core, on its pool of workers,
+  started before): ``parallel_efficiency`` = serial time / (cores x parallel time) (1: every core does a core's
+  work; the rest is the pool's own cost);
 * the previous release (:mod:`previous_release`) on the serial Monte Carlo chunk: ``mc_chunk_s_previous_release``
   and the ratio.
 
@@ -68,21 +71,27 @@ def mc_chunk_seconds(study: str = "realistic_leo", draws: int = 8) -> dict:
     return {"mc_chunk_s": time.perf_counter() - t0, "draws": draws, "rows": len(rows)}
 
 
-def parallel_efficiency(study, chunk: int) -> dict:
-    """The same draws one chunk after another on one core, then in the campaign's pool (a chunk per core)."""
+def parallel_efficiency(study, chunk: int, rounds: int = 3) -> dict:
+    """The same draws one chunk after another on one core, then in the design study's pool (a chunk per core; the
+    pool's workers started and warmed first, as the design's stages find them: :func:`calibopt.parallel.shared_workers`
+    forks them once for the whole study)."""
     from calibopt.design.campaign import run_campaign, run_chunk
+    from calibopt.parallel import shared_workers
 
     arms = _arms(study)
     cores = os.cpu_count() or 1
     run_chunk(study, arms, 0, 2)  # compiled code loaded here, lockstep too (the workers fork with it)
     t0 = time.perf_counter()
-    for c in range(cores):
+    for c in range(cores * rounds):  # (rounds chunks per core: a chunk is under a second of work)
         run_chunk(study, arms, c * chunk, (c + 1) * chunk)
     serial = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    run_campaign(study, arms, cores * chunk, chunk=chunk)
-    par = time.perf_counter() - t0
+    with shared_workers():
+        run_campaign(study, arms, cores * 2, chunk=2)  # the workers forked and their libraries loaded
+        t0 = time.perf_counter()
+        run_campaign(study, arms, cores * rounds * chunk, chunk=chunk)
+        par = time.perf_counter() - t0
     return {"serial_s": serial, "parallel_s": par, "cores": cores, "chunk": chunk,
+            "rounds": rounds,
             "parallel_efficiency": serial / (cores * par)}
 
 
@@ -166,11 +175,13 @@ def main(argv=None) -> int:
            "replan_to_optimise_ratio": rp["replan_s"] / results["variants"]["realistic"]["optimise_time_s"],
            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0]}}
     print(f"calibopt design {args.study}, {draws} draws, {out['variants']} noise variants: {total:.1f} s "
-          f"(IPOPT {optimise:.1f} s, sweep {sweep:.1f} s, Pareto {pareto:.1f} s, Monte Carlo {mc:.1f} s)")
+          f"(stages at once, each with its wait for the cores: IPOPT {optimise:.1f} s, sweep {sweep:.1f} s, "
+          f"Pareto {pareto:.1f} s, Monte Carlo {mc:.1f} s)")
     print(f"Monte Carlo lsq fits: {fits} in {mc:.1f} s = {out['fits_per_s']:.1f} fits/s; one fit alone on one core "
           f"{out['single_fit_ms']:.0f} ms modelled, {out['single_fit_reset_ms']:.0f} ms stops only: ratio "
           f"{out['fits_per_s_ratio']:.2f} (cores x efficiency, the simulation and the other arms included)")
-    print(f"parallel efficiency on the work itself: {eff['cores']} chunks of {eff['chunk']} draws one after another "
+    print(f"parallel efficiency on the work itself: {eff['cores'] * eff['rounds']} chunks of {eff['chunk']} draws one "
+          "after another "
           f"{eff['serial_s']:.2f} s, on {eff['cores']} cores {eff['parallel_s']:.2f} s: "
           f"{eff['parallel_efficiency']:.2f} (target >= 0.85)")
     print(f"re-plan from {rp['t_cut_s']:.0f} s of the chosen design's flight: {rp['replan_s']:.1f} s (fit "
