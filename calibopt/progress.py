@@ -8,12 +8,19 @@ in the work done), so a long ``calibopt design`` is never silent.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Callable
 
+_LINES = threading.Lock()
+
 
 def _line(text: str) -> None:
-    print(f"calibopt: {text}", file=sys.stderr, flush=True)
+    """One whole line in one write (the design's noise variants report from threads of their own: ``print`` writes
+    the text and its newline apart, and two stages' lines ran together)."""
+    with _LINES:
+        sys.stderr.write(f"calibopt: {text}\n")
+        sys.stderr.flush()
 
 
 def stage(text: str) -> None:
