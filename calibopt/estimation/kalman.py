@@ -299,7 +299,7 @@ def innovation_rows_streamed(fns, grid, x: np.ndarray | None, p: np.ndarray, e0_
     d = FilterDims.of(x0_tangent, len(resets), periodic, param_map.shape[1], noise)
     nx, n_t0, n_per, n_par, n_th, nz = d.nx, d.n_t0, d.n_per, d.n_par, d.n_th, d.nz
     fits = nz <= _MAXZ and n_th <= _MAXTH
-    lib = _kalman_library((nx, param_map.shape[0], n_par, nz, n_th) if fits else None)
+    lib = _kalman_library((nx, param_map.shape[0], n_par, nz) if fits else None)
     if lib is not None and fns.lib is not None and not fits:
         raise _too_large(n_th, n_t0, len(resets))
     if lib is None or fns.lib is None:
@@ -512,16 +512,18 @@ def fits_compiled(d: FilterDims) -> bool:
 
 
 @functools.cache
-def _kalman_library(sizes: tuple[int, int, int, int, int] | None = None):
+def _kalman_library(sizes: tuple[int, int, int, int] | None = None):
     """The compiled filter (cached like the simulator), or None without a C compiler (warned once).
 
-    ``sizes = (nx, ne, npar, nz, nt)``: ``co_kalman_fused`` is also compiled with them as constants (any other sizes
-    take the general loops): measured on the 10 Hz hour (nz 6, nt 8), 1.6x on the filter (23 ms per pass to 14).
+    ``sizes = (nx, ne, npar, nz)``, the model's: ``co_kalman_fused`` is also compiled with them as constants, for any
+    number of unknowns (other sizes take the general loops): measured on the 10 Hz hour (nz 6), 1.6x on the filter
+    (23 ms per pass to 14). One library per model, not per problem (the unknowns' count as a constant too built one
+    per number of stops, 5-13 s of gcc each, for no measurable speed).
     """
 
     src = filter_source("kalman.c")
     if sizes is not None:
-        src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes)) + src
+        src = "".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ"), sizes)) + src
     try:
         return default_cache().library(src, {"co_kalman": ("liipppppppdppppp", "i"),
                                              "co_kalman_fused": ("lliiiiiiipppppppppLpplLppppppp", "l")},

@@ -33,12 +33,13 @@ from calibopt.sim.batch import cpu_vector_width
 
 
 @functools.cache
-def _kalman_lanes_library(sizes: tuple[int, int, int, int, int], fused: bool = True):
-    """The lane-wise filter compiled for ``sizes = (nx, ne, npar, nz, nt)`` and this CPU's lanes, or None without a C
-    compiler: ``co_kalman_fused_lanes`` (``fused``: each node's Jacobians made in the loop by the model's
-    ``co_jac_node``, :func:`~calibopt.estimation.sample_lanes.node_lanes_library`, passed as a pointer: the model
-    compiled once, the filter once per size), else ``co_kalman_lanes`` (the fits' Jacobians from their buffers)."""
-    src = ("".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ", "NT"), sizes))
+def _kalman_lanes_library(sizes: tuple[int, int, int, int], fused: bool = True):
+    """The lane-wise filter compiled for the model's ``sizes = (nx, ne, npar, nz)`` and this CPU's lanes (any number
+    of unknowns up to the compiled limit: one library per model, not per problem), or None without a C compiler:
+    ``co_kalman_fused_lanes`` (``fused``: each node's Jacobians made in the loop by the model's ``co_jac_node``,
+    :func:`~calibopt.estimation.sample_lanes.node_lanes_library`, passed as a pointer: the model compiled once, the
+    filter once per model's sizes), else ``co_kalman_lanes`` (the fits' Jacobians from their buffers)."""
+    src = ("".join(f"#define CO_FIX_{k} {v}\n" for k, v in zip(("NX", "NE", "NPAR", "NZ"), sizes))
            + ("" if fused else "#define CO_UNFUSED 1\n")
            + filter_source("kalman_lanes.c").replace("@LANES@", str(cpu_vector_width())))
     entry = ({"co_kalman_fused_lanes": ("llliiiiiiiPPlpPdpPpLpplLPPPPPPsPP", "l")} if fused else
@@ -78,7 +79,7 @@ def innovation_rows_lanes(fns, grids, xs, ps, e0s, param_map: np.ndarray, t0s, p
     own = xs is None
     if own and node is None:
         return None
-    lib = _kalman_lanes_library((nx, ne, n_par, nz, n_th), fused=node is not None)
+    lib = _kalman_lanes_library((nx, ne, n_par, nz), fused=node is not None)
     if lib is None:
         return None
     if own:  # each fit's states (n + 1 nodes) and noise-free signals, made in the pass

@@ -99,9 +99,12 @@ long co_kalman_fused(long n, long j0, int nx, int ne, int npar, int nper, int nt
                      const double* res_tan, double* m, double* M, double* P, double* we0, double* wE,
                      double* Sout) {
 #ifdef CO_FIX_NZ
-  /* the sizes this library was built for are constants of the loops (unrolled, vectorised) */
-  if (nx == CO_FIX_NX && ne == CO_FIX_NE && npar == CO_FIX_NPAR && nz == CO_FIX_NZ && nt == CO_FIX_NT)
-    return co_fused_impl(n, j0, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn,
+  /* the model's sizes this library was built for are constants of the loops (unrolled, vectorised); the unknowns'
+     count is the caller's (one library per model, not one per problem: the stops-only problems add a stop's initial
+     state per stop, and second_order_leo's first design built 16 of these at 5-13 s of gcc each; nt as a constant
+     was no faster, measured, and the rows are bitwise the same) */
+  if (nx == CO_FIX_NX && ne == CO_FIX_NE && npar == CO_FIX_NPAR && nz == CO_FIX_NZ)
+    return co_fused_impl(n, j0, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, nt, Gx, Gp, Gn,
                          Hx, Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE, Sout);
 #endif
   return co_fused_impl(n, j0, nx, ne, npar, nper, nt0, nz, nt, Gx, Gp, Gn, Hx, Hp, Qg, rec, e0, Tm, dcols, per,

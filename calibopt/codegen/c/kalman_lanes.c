@@ -150,8 +150,13 @@ static inline __attribute__((always_inline)) long co_lanes_impl(
   return k;
 }
 
-/* One entry per library (CO_UNFUSED: co_kalman_lanes, else co_kalman_fused_lanes), compiled for the sizes of
-   CO_FIX_* only (another size returns -3): one instantiation of the loop, a few seconds of gcc. */
+/* One entry per library (CO_UNFUSED: co_kalman_lanes, else co_kalman_fused_lanes), compiled for the model's sizes
+   CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, CO_FIX_NZ only (another size, or more than MT unknowns, returns -3): one
+   instantiation of the loop, 5-8 s of gcc at -O3. The unknowns' count nt is the caller's, at run time: one library per
+   model, not one per problem (the stops-only problems add a stop's initial state per stop: second_order_leo's first
+   design built 18 of them, 115 s of gcc; nt as a constant was no faster, measured, and the rows are bitwise the
+   same). */
+#define CO_SIZES_OK (nx == CO_FIX_NX && ne == CO_FIX_NE && npar == CO_FIX_NPAR && nz == CO_FIX_NZ && nt <= MT)
 #ifdef CO_UNFUSED
 long co_kalman_lanes(long n, long j0, long nl, int nx, int ne, int npar, int nper, int nt0, int nz, int nt,
                      const double* const* Gx, const double* const* Gp, const double* const* Gn,
@@ -160,8 +165,8 @@ long co_kalman_lanes(long n, long j0, long nl, int nx, int ne, int npar, int npe
                      const double* cfg, long nres, const long* res_node, const double* const* res_tan,
                      double* const* m, double* const* M, double* const* P, double* const* we0,
                      double* const* wE) {
-  if (nx != CO_FIX_NX || ne != CO_FIX_NE || npar != CO_FIX_NPAR || nz != CO_FIX_NZ || nt != CO_FIX_NT) return -3;
-  return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, Gx, Gp, Gn, Hx,
+  if (!CO_SIZES_OK) return -3;
+  return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, nt, Gx, Gp, Gn, Hx,
                        Hp, Qg, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE,
                        0, 0, 0, 0, 0, 0.0, 0, 0, 0);
 }
@@ -180,8 +185,8 @@ long co_kalman_fused_lanes(long n, long j0, long nl, int nx, int ne, int npar, i
                            const long* res_node, const double* const* res_tan, double* const* m, double* const* M,
                            double* const* P, double* const* we0, double* const* wE, void* jac_node,
                            double* const* Xw, double* const* H0w) {
-  if (nx != CO_FIX_NX || ne != CO_FIX_NE || npar != CO_FIX_NPAR || nz != CO_FIX_NZ || nt != CO_FIX_NT) return -3;
-  return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, CO_FIX_NT, 0, 0, 0, 0, 0,
+  if (!CO_SIZES_OK) return -3;
+  return co_lanes_impl(n, j0, nl, CO_FIX_NX, CO_FIX_NE, CO_FIX_NPAR, nper, nt0, CO_FIX_NZ, nt, 0, 0, 0, 0, 0,
                        0, rec, e0, Tm, dcols, per, cfg, nres, res_node, res_tan, m, M, P, we0, wE, X, Pp, p_stride, U,
                        Y, h, (co_jac_node_t)jac_node, Xw, H0w);
 }
