@@ -20,9 +20,11 @@ add up to more than ``design_total_s``. The peers measured in the same run:
 ``--quick``: 20 draws and no Pareto sweep. JSON keys: ``design_total_s``, ``optimise_s`` (IPOPT multistart, both
 variants), ``sweep_s``, ``pareto_s``, ``monte_carlo_s``, ``draws``, ``fits_per_s``, ``single_fit_ms``,
 ``single_fit_reset_ms``, ``fits_per_s_ratio``, ``parallel_efficiency``, ``mc_chunk_s``,
-``mc_chunk_s_previous_release``, ``replan_s`` (``calibopt replan``'s fit of the chosen design's first
-55 % and the re-optimisation of the rest, every core; target <= 10 s on 2 cores for realistic_leo), ``replan_fit_s``
-and ``replan_to_optimise_ratio`` (against the whole design's IPOPT of the same run).
+``mc_chunk_s_previous_release``, ``warm_design_code_s`` (the design's compiled models built or loaded before the
+timed study, in a fresh interpreter: the compile a first run on a new cache adds, about 0 s on a warm one),
+``replan_s`` (``calibopt replan``'s fit of the chosen design's first 55 % and the re-optimisation of the rest, every
+core; target <= 10 s on 2 cores for realistic_leo), ``replan_fit_s`` and ``replan_to_optimise_ratio`` (against the
+whole design's IPOPT of the same run).
 """
 
 from __future__ import annotations
@@ -114,6 +116,28 @@ def replan_seconds(study, results, share: float = 0.55) -> dict:
             "ratio_replanned_to_planned": out["ratio_replanned_to_planned"]}
 
 
+def warm_design_code(study: str = "realistic_leo") -> dict:
+    """Build (or load) the design's compiled information models for every stop count of both noise variants of the
+    example study ``study``, as its IPOPT starts will ask for them: ``{"warm_design_code_s": s}``. Run in a fresh
+    interpreter (:func:`previous_release.run_fresh`), so only the disk cache is warmed: on a machine whose cache is
+    new the timed study is then the steady state, as a second run finds it, and this is the compile a first run adds
+    (the estimator's and the Monte Carlo's libraries are built by the peers' warm-ups)."""
+    from calibopt.design.nlp import _nlp
+    from calibopt.design.run import problem_from_study
+
+    t0 = time.perf_counter()
+    st0 = _study(study, need_maneuver=False)
+    studies = [st0]
+    if st0.noise.ehs_markov_rad:
+        studies.append(replace(st0, noise=replace(st0.noise, ehs_markov_rad=0.0, ehs_markov_time_s=float("inf"))))
+    for st in studies:
+        problem = problem_from_study(st)
+        gains_free = problem.gains_matter if problem.optimise_gains is None else problem.optimise_gains
+        for n in problem.n_stops:
+            _nlp(problem, n, gains_free)
+    return {"warm_design_code_s": time.perf_counter() - t0}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--study", default="realistic_leo", help="an example study (studies/<name>.yaml)")
@@ -153,6 +177,10 @@ def main(argv=None) -> int:
     chunk_now = mc_chunk_seconds(args.study, 8)
     prev = None if args.no_previous else _previous_chunk(args.study)
 
+    sys.path.insert(0, str(Path(__file__).parent))
+    from previous_release import run_fresh
+
+    warm = (run_fresh("bench_design", "warm_design_code", study=args.study) or {}).get("warm_design_code_s")
     t0 = time.perf_counter()
     results, _ = run_design(study, draws, progress=False)
     total = time.perf_counter() - t0
@@ -171,7 +199,7 @@ def main(argv=None) -> int:
            "fits_per_s_ratio": fits / mc * single_mix, "variants": len(results["variants"]),
            "parallel_efficiency": eff["parallel_efficiency"], "parallel": eff, "mc_chunk_s": chunk_now["mc_chunk_s"],
            "mc_chunk_s_previous_release": None if prev is None else prev["mc_chunk_s"],
-           "replan_s": rp["replan_s"], "replan_fit_s": rp["replan_fit_s"],
+           "warm_design_code_s": warm, "replan_s": rp["replan_s"], "replan_fit_s": rp["replan_fit_s"],
            "replan_to_optimise_ratio": rp["replan_s"] / results["variants"]["realistic"]["optimise_time_s"],
            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0]}}
     print(f"calibopt design {args.study}, {draws} draws, {out['variants']} noise variants: {total:.1f} s "
@@ -184,6 +212,9 @@ def main(argv=None) -> int:
           "after another "
           f"{eff['serial_s']:.2f} s, on {eff['cores']} cores {eff['parallel_s']:.2f} s: "
           f"{eff['parallel_efficiency']:.2f} (target >= 0.85)")
+    if warm is not None:
+        print(f"the design's compiled models built or loaded before the timed study (a fresh interpreter): "
+              f"{warm:.1f} s")
     print(f"re-plan from {rp['t_cut_s']:.0f} s of the chosen design's flight: {rp['replan_s']:.1f} s (fit "
           f"{rp['replan_fit_s']:.2f} s; target <= 10 s on 2 cores), x{out['replan_to_optimise_ratio']:.2f} the whole "
           "design's IPOPT")

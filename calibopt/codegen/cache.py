@@ -47,6 +47,7 @@ from calibopt.outputs import file_sha256
 
 BASE_FLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-math-errno")
 _LOCK = threading.Lock()
+_WRITABLE = threading.Lock()
 
 #: The file inside every build folder calibopt makes (``.build-*``): what ``cache clear`` may remove.
 BUILD_MARKER = ".calibopt-build"
@@ -222,10 +223,17 @@ class CompiledCache:
         return None
 
     def _ensure_writable(self) -> None:
-        """Create the directory, or fall back to a temporary one (with a warning) where it cannot be written."""
+        """Create the directory, or fall back to a temporary one (with a warning) where it cannot be written.
+
+        Under a lock, with a probe named by process and thread: the design's stages build from threads of one process,
+        and two threads' probes of one name (one unlinking the other's) sent a new cache to a temporary directory."""
+        with _WRITABLE:
+            self._ensure_writable_locked()
+
+    def _ensure_writable_locked(self) -> None:
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            probe = self.directory / f".write-test-{os.getpid()}"
+            probe = self.directory / f".write-test-{os.getpid()}-{threading.get_ident()}"
             probe.write_text("")
             probe.unlink()
         except OSError as exc:
