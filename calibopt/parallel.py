@@ -77,6 +77,10 @@ def shared_workers() -> Iterator[ProcessPoolExecutor | None]:
         yield shared_pool()
         return
     pool = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, initializer=die_with_parent)
+    # every worker forked now, from this thread, before the stages' threads exist (a fork-context pool forks all its
+    # workers at its first task and none after): forked at a stage thread's first task, a worker inherited whatever
+    # lock another stage's thread held at that instant, an import's module lock among them, and waited for it forever
+    pool.submit(os.getpid).result()
     _SHARED = (os.getpid(), pool)
     try:
         yield pool

@@ -236,6 +236,40 @@ def test_every_error_survives_a_process_pool():
     assert pickle.loads(pickle.dumps(IdentifiabilityError("m", ["x"]))).names == ["x"]
 
 
+def _imported_value(name: str) -> int:
+    import importlib
+
+    return importlib.import_module(name).VALUE
+
+
+def test_the_design_workers_are_forked_before_the_stages_threads(tmp_path, monkeypatch):
+    """A worker forked while another thread of the study was importing a module inherited that import's lock and
+    waited for it forever (a calibopt design hung in CI): the shared pool forks every worker on entry, from the thread
+    that enters it, before the stages' threads exist."""
+    import threading
+    import time
+    from concurrent.futures import TimeoutError as FutureTimeout
+
+    from calibopt.parallel import shared_workers, stop_workers
+
+    (tmp_path / "co_slow_import.py").write_text("import time\ntime.sleep(2.0)\nVALUE = 7\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with shared_workers() as pool:
+        if pool is None:
+            pytest.skip("one core: no pool of workers")
+        importer = threading.Thread(target=__import__, args=("co_slow_import",))
+        importer.start()
+        time.sleep(0.5)  # that thread holds the module's import lock now
+        future = pool.submit(_imported_value, "co_slow_import")
+        try:
+            assert future.result(timeout=30) == 7
+        except FutureTimeout:
+            stop_workers(pool)
+            raise AssertionError("a worker inherited another thread's import lock and hangs") from None
+        finally:
+            importer.join()
+
+
 def test_design_workers_die_with_a_killed_parent(tmp_path):
     """SIGKILL to calibopt design (no chance to clean up): its pool workers go too, none is orphaned."""
     import os
