@@ -334,6 +334,15 @@ def test_infeasible_designs_are_one_line_exit_2(tmp_path, capsys, design, match)
     assert all(ln.startswith("calibopt: ") for ln in err.strip().splitlines())
 
 
+@pytest.mark.parametrize("noise", [{"ehs": {"sample_rate_hz": 5e-324}}, {"ehs_sample_rate_hz": 5e-324}])
+def test_a_sample_rate_with_no_finite_period_is_a_config_error(noise):
+    """(found by the property test: 1 / 5e-324 Hz overflowed into an OverflowError deep in the study's checks)"""
+    from calibopt import ConfigError, study_from_dict
+
+    with pytest.raises(ConfigError, match="sample_rate_hz.*no finite sample period"):
+        study_from_dict({**BASE, "name": "p", "noise": noise})
+
+
 def test_an_infeasible_pareto_budget_is_reported_infeasible():
     from calibopt import study_from_dict
     from calibopt.design.run import pareto, problem_from_study

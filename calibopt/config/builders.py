@@ -121,7 +121,12 @@ def _datasheet(n: dict[str, Any]) -> dict[str, Any]:
     if rate is not None:
         if n["ehs_sample_period_s"] is not None:
             raise ConfigError("noise.ehs_sample_rate_hz", "is given beside ehs_sample_period_s", "keep one")
-        out["ehs_sample_period_s"] = 1.0 / rate
+        period = 1.0 / rate
+        if not math.isfinite(period):  # (a rate so small its period overflows: 5e-324 Hz)
+            where = "noise.ehs.sample_rate_hz" if n["ehs"]["sample_rate_hz"] is not None else "noise.ehs_sample_rate_hz"
+            raise ConfigError(where, f"= {rate:g} Hz gives no finite sample period",
+                              "give the Earth sensor's sample rate in Hz (e.g. 1 or 10)")
+        out["ehs_sample_period_s"] = period
     return out
 
 
