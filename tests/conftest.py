@@ -45,3 +45,24 @@ def paper_results(paper_out) -> dict:
     import json
 
     return json.loads((paper_out / "results.json").read_text())
+
+
+@pytest.fixture
+def run_threads_racing():
+    """``run(targets)``: each callable in a thread of its own, the interpreter switching between them as often as it
+    can (a race between two steps of one thread shows up), every thread joined."""
+    import threading
+
+    def run(targets):
+        threads = [threading.Thread(target=t) for t in targets]
+        old = sys.getswitchinterval()
+        sys.setswitchinterval(1e-6)
+        try:
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+        finally:
+            sys.setswitchinterval(old)
+
+    return run

@@ -2,7 +2,6 @@
 
 import math
 import re
-import sys
 
 import numpy as np
 import pandas as pd
@@ -151,27 +150,20 @@ def test_progress_off_a_terminal_is_a_line_per_10_percent_with_time_left(capsys)
     assert all("s left" in ln for ln in lines[1:-1])
 
 
-def test_progress_lines_from_threads_never_run_together(capsys):
-    """The design's noise variants report from threads of their own: every line whole, on a line of its own."""
-    import threading
-
+def test_progress_lines_from_threads_never_run_together(capsys, run_threads_racing):
+    """The design's noise variants report from threads of their own: every line whole, on a line of its own
+    (print's two writes, the text and its newline, came apart)."""
     from calibopt.progress import stage
 
-    def talk(k):
-        for i in range(400):
-            stage(f"thread {k} line {i}")
+    def talker(k):
+        def talk():
+            for i in range(2500):
+                stage(f"thread {k} line {i}")
+        return talk
 
-    threads = [threading.Thread(target=talk, args=(k,)) for k in range(4)]
-    sys.setswitchinterval(1e-6)  # (switch threads as often as the interpreter can: print's two writes came apart)
-    try:
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-    finally:
-        sys.setswitchinterval(0.005)
+    run_threads_racing([talker(k) for k in range(4)])
     lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == 1600
+    assert len(lines) == 10000
     assert all(re.fullmatch(r"calibopt: thread \d line \d+", ln) for ln in lines)
 
 

@@ -132,7 +132,7 @@ def test_an_unwritable_cache_falls_back_to_a_temporary_one(tmp_path):
     assert lib.exists() and not str(lib).startswith(str(blocker))
 
 
-def test_threads_opening_a_new_cache_at_once_keep_it(tmp_path):
+def test_threads_opening_a_new_cache_at_once_keep_it(tmp_path, run_threads_racing):
     """The design's stages build from threads of one process: each checks the new directory can be written, none may
     take another's check for a failure (one probe name per process sent the cache to a temporary directory)."""
     import threading
@@ -145,15 +145,7 @@ def test_threads_opening_a_new_cache_at_once_keep_it(tmp_path):
         for c in caches:
             c._ensure_writable()
 
-    sys.setswitchinterval(1e-6)
-    try:
-        threads = [threading.Thread(target=open_all) for _ in range(4)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-    finally:
-        sys.setswitchinterval(0.005)
+    run_threads_racing([open_all] * 4)
     assert all(c.directory == tmp_path / f"cache{k}" for k, c in enumerate(caches))
 
 
