@@ -137,7 +137,7 @@ def test_threads_opening_a_new_cache_at_once_keep_it(tmp_path, run_threads_racin
     take another's check for a failure (one probe name per process sent the cache to a temporary directory)."""
     import threading
 
-    caches = [compiled.CompiledCache(tmp_path / f"cache{k}") for k in range(20)]
+    caches = [compiled.CompiledCache(tmp_path / f"cache{k}") for k in range(200)]
     go = threading.Barrier(4)
 
     def open_all():
